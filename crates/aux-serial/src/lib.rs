@@ -1,0 +1,1 @@
+//! aux-serial (under construction).

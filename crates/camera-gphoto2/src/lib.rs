@@ -1,0 +1,1 @@
+//! camera-gphoto2 (under construction).

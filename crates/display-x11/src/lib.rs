@@ -1,0 +1,1 @@
+//! display-x11 (under construction).

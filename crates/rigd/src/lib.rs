@@ -1,0 +1,1 @@
+//! rigd (under construction).

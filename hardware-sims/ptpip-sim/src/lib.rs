@@ -1,0 +1,1 @@
+//! ptpip-sim (under construction).

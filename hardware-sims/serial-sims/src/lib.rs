@@ -1,0 +1,1 @@
+//! serial-sims (under construction).

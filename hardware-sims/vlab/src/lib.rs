@@ -1,0 +1,1 @@
+//! vlab (under construction).
