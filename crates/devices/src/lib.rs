@@ -6,6 +6,7 @@
 //! - [`Clock`]: the time devices and the capture engine live on; the
 //!   [`VirtualClock`] lets a ten-hour capture run in seconds.
 //! - [`LightSensor`] and [`Photometer`]: serial auxiliaries.
+//! - [`ScreenSource`]: where simulated cameras learn what the monitor shows.
 //!
 //! Real backends live in their own crates (`camera-gphoto2`, `display-x11`,
 //! `aux-serial`) and implement these traits; the rig picks one per device
@@ -18,6 +19,7 @@
 pub mod camera;
 pub mod clock;
 pub mod display;
+pub mod screen;
 pub mod sensor;
 
 pub use camera::{
@@ -26,4 +28,5 @@ pub use camera::{
 };
 pub use clock::{Clock, SystemClock, VirtualClock};
 pub use display::{Display, DisplayError, DisplayInfo, OnScreen, Picture};
+pub use screen::{ScreenFile, ScreenSource, ScreenState, SharedScreen};
 pub use sensor::{LightSensor, Photometer, SensorError};
