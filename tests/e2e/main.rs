@@ -1,0 +1,3 @@
+//! End-to-end tests across crates, built as one test binary.
+
+mod tidy;
