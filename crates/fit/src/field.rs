@@ -1,0 +1,626 @@
+//! The reflectance field of one side and its file format.
+//!
+//! A [`ReflectanceField`] holds, per patch, the pixel-patches whose model is
+//! not "nothing", sorted by camera pixel. File layout (all integers and
+//! floats little-endian), version [`VERSION`]:
+//!
+//! ```text
+//! offset  size  content
+//! 0       8     magic "HEMIRFLD"
+//! 8       4     u32 version (1)
+//! 12      4     u32 H: length of the header
+//! 16      H     header, UTF-8 TOML (FieldHeader: side set-up with monitor
+//!               pose and patch grid, camera size, pattern set, method, ...)
+//! then, for patch 0 .. n_patches-1 in order, one block:
+//!         4     u32 patch index
+//!         4     u32 n: number of entries
+//!         n x   entry: u32 camera pixel (row-major, strictly increasing)
+//!                      u8 model (1 diffuse, 2 support, 3 diffuse+support)
+//!                      u8 flags (bit 0: support identifiable)
+//!                      f32 x3 r           (all models)
+//!                      f32 x3 rd          (model 3 only)
+//!                      u16 x4 x0 y0 x1 y1 (models 2 and 3; patch-local pixels)
+//!                      f32 residual
+//! last    4     u32 CRC-32 (IEEE) of every byte before it
+//! ```
+//!
+//! A pixel-patch with no entry sees nothing of that patch. Relighting adds
+//! `r * mean(env over support) + rd * mean(env over whole patch)`; for model
+//! 1 the support is the whole patch. Files are written to a temporary name
+//! and renamed, so a reader never sees half a file.
+
+use crate::error::{Error, Result};
+use crate::methods::{Model, PixelFit};
+use crate::support::{PatchFrame, Support};
+use hemi::{PatternSet, SideSetup};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Magic bytes of a field file.
+pub const MAGIC: &[u8; 8] = b"HEMIRFLD";
+/// Magic bytes of one finished tile (patch) of a fit in progress.
+pub const TILE_MAGIC: &[u8; 8] = b"HEMIRFTL";
+/// Current version of both formats.
+pub const VERSION: u32 = 1;
+
+/// Counts of the models chosen, and of supports on a ridge.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Histogram {
+    /// Pixel-patches with no parameters.
+    pub nothing: u64,
+    /// Diffuse (whole patch).
+    pub diffuse: u64,
+    /// One support.
+    pub support: u64,
+    /// Diffuse plus support.
+    pub diffuse_support: u64,
+    /// Pixel-patches whose support is not determined by the readings.
+    pub not_identifiable: u64,
+}
+
+impl Histogram {
+    /// Counts one patch's entries out of `n_pixels` camera pixels.
+    pub fn add_patch(&mut self, entries: &[PixelFit], n_pixels: usize) {
+        self.nothing += (n_pixels - entries.len()) as u64;
+        for e in entries {
+            match e.model {
+                Model::Nothing => self.nothing += 1,
+                Model::Diffuse => self.diffuse += 1,
+                Model::Support => self.support += 1,
+                Model::DiffuseSupport => self.diffuse_support += 1,
+            }
+            if !e.identifiable {
+                self.not_identifiable += 1;
+            }
+        }
+    }
+
+    /// Total pixel-patches.
+    pub fn total(&self) -> u64 {
+        self.nothing + self.diffuse + self.support + self.diffuse_support
+    }
+}
+
+impl std::fmt::Display for Histogram {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let t = self.total().max(1) as f64;
+        let pct = |n: u64| 100.0 * n as f64 / t;
+        write!(
+            f,
+            "nothing {} ({:.1}%), diffuse {} ({:.1}%), support {} ({:.1}%), diffuse+support {} ({:.1}%); supports not identifiable: {} ({:.1}%)",
+            self.nothing,
+            pct(self.nothing),
+            self.diffuse,
+            pct(self.diffuse),
+            self.support,
+            pct(self.support),
+            self.diffuse_support,
+            pct(self.diffuse_support),
+            self.not_identifiable,
+            pct(self.not_identifiable)
+        )
+    }
+}
+
+/// The header of a field file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldHeader {
+    /// The side, its monitor pose and patch grid.
+    pub side: SideSetup,
+    /// Camera image width.
+    pub camera_width: u32,
+    /// Camera image height.
+    pub camera_height: u32,
+    /// Pattern set of the readings.
+    pub pattern_set: PatternSet,
+    /// Method name ([`crate::Method::name`]).
+    pub method: String,
+    /// Whether model selection was on.
+    pub select: bool,
+    /// Whether the set leaves the aspect ratio free (supports then lie on a
+    /// ridge of equally good rectangles; the canonical one is stored).
+    pub aspect_free: bool,
+    /// Model histogram.
+    pub histogram: Histogram,
+    /// Where the data came from.
+    #[serde(default)]
+    pub source: String,
+}
+
+impl FieldHeader {
+    /// Camera pixels.
+    pub fn n_pixels(&self) -> usize {
+        self.camera_width as usize * self.camera_height as usize
+    }
+
+    /// Frame of patch `patch_idx`.
+    pub fn frame(&self, patch_idx: usize) -> PatchFrame {
+        PatchFrame::of(&self.side.patch_rect(patch_idx))
+    }
+}
+
+/// A side's reflectance field.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReflectanceField {
+    /// Geometry and provenance.
+    pub header: FieldHeader,
+    /// Per patch, the entries sorted by camera pixel.
+    pub patches: Vec<Vec<PixelFit>>,
+}
+
+impl ReflectanceField {
+    /// Number of stored entries.
+    pub fn n_entries(&self) -> usize {
+        self.patches.iter().map(|p| p.len()).sum()
+    }
+
+    /// Serialises the field.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(64 + self.n_entries() * 26);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        let header = toml::to_string(&self.header).expect("header serialises");
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(header.as_bytes());
+        for (i, entries) in self.patches.iter().enumerate() {
+            encode_block(&mut out, i as u32, entries);
+        }
+        let crc = crc32(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    /// Parses a field; `origin` names the file in errors.
+    pub fn from_bytes(bytes: &[u8], origin: &Path) -> Result<ReflectanceField> {
+        let bad = |offset: usize, reason: String| Error::Field {
+            path: origin.into(),
+            offset,
+            reason,
+        };
+        let body = check_frame(bytes, MAGIC, origin)?;
+        let mut r = Reader {
+            bytes: body,
+            pos: 12,
+        };
+        let h_len = r
+            .u32()
+            .ok_or_else(|| bad(12, "truncated header length".into()))? as usize;
+        let h_bytes = r
+            .take(h_len)
+            .ok_or_else(|| bad(16, format!("header of {h_len} bytes runs past the end")))?;
+        let text =
+            std::str::from_utf8(h_bytes).map_err(|_| bad(16, "header is not UTF-8".into()))?;
+        let header: FieldHeader =
+            toml::from_str(text).map_err(|e| bad(16, format!("header: {e}")))?;
+        let setup = &header.side;
+        let g = setup.grid;
+        if !(1..=64).contains(&g.nu) || !(1..=64).contains(&g.nv) {
+            return Err(bad(
+                16,
+                format!("header: grid {}x{} out of range", g.nu, g.nv),
+            ));
+        }
+        if setup.monitor.px_w / g.nu < 1
+            || setup.monitor.px_h / g.nv < 1
+            || setup.monitor.px_w > 16384
+            || setup.monitor.px_h > 16384
+        {
+            return Err(bad(
+                16,
+                "header: monitor smaller than its grid or too large".into(),
+            ));
+        }
+        let n_pixels = header.n_pixels();
+        let mut patches = Vec::with_capacity(g.n_patches());
+        for i in 0..g.n_patches() {
+            let frame = header.frame(i);
+            patches.push(decode_block(&mut r, i as u32, frame, n_pixels, origin)?);
+        }
+        if r.pos != body.len() {
+            return Err(bad(
+                r.pos,
+                format!("{} bytes after the last patch", body.len() - r.pos),
+            ));
+        }
+        Ok(ReflectanceField { header, patches })
+    }
+
+    /// Writes the field atomically (temporary file, then rename).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        write_atomic(path, &self.to_bytes())
+    }
+
+    /// Reads a field file.
+    pub fn load(path: &Path) -> Result<ReflectanceField> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        ReflectanceField::from_bytes(&bytes, path)
+    }
+}
+
+/// One finished patch of a fit in progress (the worker's resume unit).
+pub fn tile_to_bytes(fingerprint: u64, patch_idx: u32, entries: &[PixelFit]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(32 + entries.len() * 26);
+    out.extend_from_slice(TILE_MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&fingerprint.to_le_bytes());
+    encode_block(&mut out, patch_idx, entries);
+    let crc = crc32(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Parses a tile; errors if it is damaged or belongs to another fit.
+pub fn tile_from_bytes(
+    bytes: &[u8],
+    fingerprint: u64,
+    patch_idx: u32,
+    frame: PatchFrame,
+    n_pixels: usize,
+    origin: &Path,
+) -> Result<Vec<PixelFit>> {
+    let body = check_frame(bytes, TILE_MAGIC, origin)?;
+    let mut r = Reader {
+        bytes: body,
+        pos: 12,
+    };
+    let fp = r.u64().ok_or_else(|| Error::Field {
+        path: origin.into(),
+        offset: 12,
+        reason: "truncated".into(),
+    })?;
+    if fp != fingerprint {
+        return Err(Error::Field {
+            path: origin.into(),
+            offset: 12,
+            reason: "tile belongs to a fit with other data or options".into(),
+        });
+    }
+    let entries = decode_block(&mut r, patch_idx, frame, n_pixels, origin)?;
+    if r.pos != body.len() {
+        return Err(Error::Field {
+            path: origin.into(),
+            offset: r.pos,
+            reason: "trailing bytes".into(),
+        });
+    }
+    Ok(entries)
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
+        f.sync_all().map_err(|e| Error::io(&tmp, e))?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Checks magic, version and CRC; returns the bytes before the CRC.
+fn check_frame<'a>(bytes: &'a [u8], magic: &[u8; 8], origin: &Path) -> Result<&'a [u8]> {
+    let bad = |offset: usize, reason: String| Error::Field {
+        path: origin.into(),
+        offset,
+        reason,
+    };
+    if bytes.len() < 16 {
+        return Err(bad(
+            0,
+            format!("{} bytes is too short to be a field file", bytes.len()),
+        ));
+    }
+    if &bytes[..8] != magic {
+        return Err(bad(
+            0,
+            format!(
+                "wrong magic (expected {:?})",
+                String::from_utf8_lossy(magic)
+            ),
+        ));
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != VERSION {
+        return Err(bad(
+            8,
+            format!("version {version} is not supported (expected {VERSION})"),
+        ));
+    }
+    let (body, tail) = bytes.split_at(bytes.len() - 4);
+    let stored = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
+    if crc32(body) != stored {
+        return Err(bad(
+            bytes.len() - 4,
+            "checksum mismatch: the file is damaged or truncated".into(),
+        ));
+    }
+    Ok(body)
+}
+
+fn encode_block(out: &mut Vec<u8>, patch_idx: u32, entries: &[PixelFit]) {
+    out.extend_from_slice(&patch_idx.to_le_bytes());
+    out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
+    for e in entries {
+        out.extend_from_slice(&e.pixel.to_le_bytes());
+        out.push(e.model as u8);
+        out.push(e.identifiable as u8);
+        for c in e.r {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        if e.model == Model::DiffuseSupport {
+            for c in e.rd {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        if matches!(e.model, Model::Support | Model::DiffuseSupport) {
+            for v in [e.support.x0, e.support.y0, e.support.x1, e.support.y1] {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        out.extend_from_slice(&e.residual.to_le_bytes());
+    }
+}
+
+fn decode_block(
+    r: &mut Reader<'_>,
+    patch_idx: u32,
+    frame: PatchFrame,
+    n_pixels: usize,
+    origin: &Path,
+) -> Result<Vec<PixelFit>> {
+    let bad = |offset: usize, reason: String| Error::Field {
+        path: origin.into(),
+        offset,
+        reason: format!("patch {patch_idx}: {reason}"),
+    };
+    let start = r.pos;
+    let idx = r.u32().ok_or_else(|| bad(start, "truncated".into()))?;
+    if idx != patch_idx {
+        return Err(bad(start, format!("block holds patch {idx}")));
+    }
+    let n = r.u32().ok_or_else(|| bad(start + 4, "truncated".into()))? as usize;
+    // Each entry takes at least 18 bytes: refuse counts the file cannot hold.
+    if n > n_pixels || n.saturating_mul(18) > r.bytes.len() - r.pos {
+        return Err(bad(start + 4, format!("{n} entries do not fit")));
+    }
+    let mut out = Vec::with_capacity(n);
+    let mut last: Option<u32> = None;
+    for _ in 0..n {
+        let at = r.pos;
+        let trunc = || bad(at, "truncated entry".into());
+        let pixel = r.u32().ok_or_else(trunc)?;
+        if pixel as usize >= n_pixels || last.is_some_and(|l| pixel <= l) {
+            return Err(bad(
+                at,
+                format!("pixel {pixel} out of range or out of order"),
+            ));
+        }
+        last = Some(pixel);
+        let model = r
+            .u8()
+            .and_then(|m| Model::from_u8(m).filter(|&m| m != Model::Nothing))
+            .ok_or_else(|| bad(at + 4, "unknown model".into()))?;
+        let flags = r.u8().ok_or_else(trunc)?;
+        let mut f3 = || -> Option<[f32; 3]> { Some([r.f32()?, r.f32()?, r.f32()?]) };
+        let rr = f3().ok_or_else(trunc)?;
+        let rd = if model == Model::DiffuseSupport {
+            f3().ok_or_else(trunc)?
+        } else {
+            [0.0; 3]
+        };
+        let support = if model == Model::Diffuse {
+            Support::whole(frame)
+        } else {
+            let s = Support {
+                x0: r.u16().ok_or_else(trunc)?,
+                y0: r.u16().ok_or_else(trunc)?,
+                x1: r.u16().ok_or_else(trunc)?,
+                y1: r.u16().ok_or_else(trunc)?,
+            };
+            if !s.is_valid(frame) {
+                return Err(bad(
+                    at,
+                    format!(
+                        "support {s} is not inside the {}x{} patch",
+                        frame.w, frame.h
+                    ),
+                ));
+            }
+            s
+        };
+        let residual = r.f32().ok_or_else(trunc)?;
+        if !rr
+            .iter()
+            .chain(&rd)
+            .chain([&residual])
+            .all(|x| x.is_finite())
+        {
+            return Err(bad(at, format!("non-finite value at pixel {pixel}")));
+        }
+        out.push(PixelFit {
+            pixel,
+            model,
+            identifiable: flags & 1 != 0,
+            r: rr,
+            rd,
+            support,
+            residual,
+        });
+    }
+    Ok(out)
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let end = self.pos.checked_add(n)?;
+        let s = self.bytes.get(self.pos..end)?;
+        self.pos = end;
+        Some(s)
+    }
+    fn u8(&mut self) -> Option<u8> {
+        self.take(1).map(|b| b[0])
+    }
+    fn u16(&mut self) -> Option<u16> {
+        self.take(2).map(|b| u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        self.take(8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+    }
+    fn f32(&mut self) -> Option<f32> {
+        self.u32().map(f32::from_bits)
+    }
+}
+
+/// CRC-32 (IEEE 802.3, reflected, as zlib's `crc32`).
+pub fn crc32(bytes: &[u8]) -> u32 {
+    static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
+    let table = TABLE.get_or_init(|| {
+        std::array::from_fn(|i| {
+            let mut c = i as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+            c
+        })
+    });
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc = table[((crc ^ b as u32) & 0xff) as usize] ^ (crc >> 8);
+    }
+    !crc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hemi::{PatchGrid, Side};
+    use proptest::prelude::*;
+
+    pub(crate) fn small_field() -> ReflectanceField {
+        let mut side = SideSetup::default_for(Side::Back);
+        side.grid = PatchGrid { nu: 2, nv: 2 };
+        side.monitor.px_w = 40;
+        side.monitor.px_h = 30;
+        let header = FieldHeader {
+            side,
+            camera_width: 4,
+            camera_height: 3,
+            pattern_set: PatternSet::Moments6,
+            method: "fast".into(),
+            select: true,
+            aspect_free: false,
+            histogram: Histogram::default(),
+            source: "unit test".into(),
+        };
+        let frame = header.frame(0);
+        let mk = |pixel, model, s: Support| PixelFit {
+            pixel,
+            model,
+            identifiable: pixel % 2 == 0,
+            r: [0.5, 0.25, pixel as f32],
+            rd: if model == Model::DiffuseSupport {
+                [0.1, 0.2, 0.3]
+            } else {
+                [0.0; 3]
+            },
+            support: s,
+            residual: 1e-3,
+        };
+        let spot = Support {
+            x0: 1,
+            y0: 2,
+            x1: 5,
+            y1: 3,
+        };
+        let patches = vec![
+            vec![
+                mk(0, Model::Diffuse, Support::whole(frame)),
+                mk(3, Model::Support, spot),
+                mk(11, Model::DiffuseSupport, spot),
+            ],
+            vec![],
+            vec![mk(5, Model::Support, Support::whole(frame))],
+            vec![],
+        ];
+        ReflectanceField { header, patches }
+    }
+
+    #[test]
+    fn crc_matches_zlib() {
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+    }
+
+    #[test]
+    fn roundtrip_and_damage_is_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("back.rf");
+        let field = small_field();
+        field.save(&path).unwrap();
+        let back = ReflectanceField::load(&path).unwrap();
+        assert_eq!(back, field);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let n = bytes.len();
+        bytes[n - 10] ^= 0x40;
+        let e = ReflectanceField::from_bytes(&bytes, &path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("back.rf") && e.contains("checksum"), "{e}");
+        let e = ReflectanceField::from_bytes(&bytes[..n / 2], &path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("checksum"), "{e}");
+        let tile = tile_to_bytes(7, 0, &field.patches[0]);
+        let frame = field.header.frame(0);
+        assert_eq!(
+            tile_from_bytes(&tile, 7, 0, frame, 12, &path).unwrap(),
+            field.patches[0]
+        );
+        assert!(tile_from_bytes(&tile, 8, 0, frame, 12, &path).is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        #[test]
+        fn reader_never_panics_on_damaged_bytes(
+            cut in 0usize..400, flips in proptest::collection::vec((0usize..400, any::<u8>()), 0..6),
+            fix_crc in any::<bool>(),
+        ) {
+            let mut bytes = small_field().to_bytes();
+            for (at, v) in flips {
+                let n = bytes.len();
+                bytes[at % n] ^= v;
+            }
+            let cut = cut.min(bytes.len());
+            bytes.truncate(bytes.len() - cut);
+            if fix_crc && bytes.len() >= 4 {
+                let n = bytes.len() - 4;
+                let crc = crc32(&bytes[..n]);
+                bytes[n..].copy_from_slice(&crc.to_le_bytes());
+            }
+            if let Ok(f) = ReflectanceField::from_bytes(&bytes, Path::new("x.rf")) {
+                for e in f.patches.iter().flatten() {
+                    prop_assert!(e.r.iter().all(|x| x.is_finite()));
+                    prop_assert!((e.pixel as usize) < f.header.n_pixels());
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,887 @@
+//! The fitting methods and the model selection, per pixel and patch.
+//!
+//! All methods work on the same [`PatchStats`] and share one error measure:
+//! the squared distance, in reading space, between the pixel's luminance
+//! readings and those a model predicts (see [`crate::basis`]). What differs is
+//! how the support is found:
+//!
+//! - [`Method::Paper`]: the report's Algorithm 1. `R` is the least-squares
+//!   estimate of the solid reading; the initial rectangle is the previous
+//!   pixel's (left neighbour in the row) when their normalised readings
+//!   differ by less than `paper_threshold`, else the whole patch; each
+//!   iteration tries the 80 moves that push each side of the rectangle one
+//!   step in, out or not at all (`3^4 - 1`), keeps the best, and stops when
+//!   none improves.
+//! - [`Method::Lightstage`]: `R` only, the support is the whole patch.
+//! - [`Method::Fast`]: closed form. The least-squares moments `M = G^+ b`
+//!   give the centre (first moments) and, where the set identifies them, the
+//!   two variances; the pixel widths follow from the exact discrete variance
+//!   `(n^2 - 1) / (12 len^2)`. With `report9` only `var_u + var_v` is known:
+//!   the canonical rectangle on that ridge is the squarest in patch
+//!   coordinates (`var_u = var_v`), moved along the ridge only as far as the
+//!   patch border forces; the result says whether the ridge had any length
+//!   ([`PixelFit::identifiable`]). Snapping to whole pixels and clipping at the
+//!   border evaluate the few candidates exactly, then `polish` rounds of
+//!   one-pixel single-side moves refine.
+//!
+//! Model selection ([`FitOptions::select`]) compares, per pixel and patch,
+//! nothing / diffuse / support / diffuse + support by a chi-square test on
+//! the readings' noise (`relvar` from the HDR merge plus a floor): the
+//! simplest model whose residual is within `dof + z sqrt(2 dof)` noise units
+//! wins; when none is, the lowest `residual / sigma^2 + 2 p` does.
+
+use crate::basis::PatternBasis;
+use crate::stats::PatchStats;
+use crate::support::{axis_moments, axis_variance, axis_width, PatchFrame, Support};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Step of the report's search.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Step {
+    /// A fixed number of monitor pixels.
+    Pixels(u32),
+    /// A fraction of the patch's width (and height, for vertical sides).
+    Fraction(f64),
+}
+
+impl Step {
+    /// Step in pixels along an axis `len` pixels long (at least 1).
+    pub fn pixels(self, len: u32) -> u32 {
+        match self {
+            Step::Pixels(n) => n.max(1),
+            Step::Fraction(f) => ((f * len as f64).round() as u32).max(1),
+        }
+    }
+}
+
+/// A fitting method.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Method {
+    /// The report's Algorithm 1 with the given step.
+    Paper(Step),
+    /// `R` only, support = whole patch.
+    Lightstage,
+    /// Closed-form moment matching on exact pixel sums.
+    Fast,
+}
+
+impl Method {
+    /// Short name (`paper`, `paper-5%`, `lightstage`, `fast`).
+    pub fn name(&self) -> String {
+        match self {
+            Method::Paper(Step::Pixels(1)) => "paper".into(),
+            Method::Paper(Step::Pixels(n)) => format!("paper-{n}px"),
+            Method::Paper(Step::Fraction(f)) => format!("paper-{}%", (f * 100.0).round()),
+            Method::Lightstage => "lightstage".into(),
+            Method::Fast => "fast".into(),
+        }
+    }
+
+    /// Parses `paper`, `paper-<n>px`, `paper-<p>%`, `lightstage`, `fast`.
+    pub fn from_name(s: &str) -> Option<Method> {
+        match s {
+            "paper" => Some(Method::Paper(Step::Pixels(1))),
+            "lightstage" => Some(Method::Lightstage),
+            "fast" => Some(Method::Fast),
+            _ => {
+                let rest = s.strip_prefix("paper-")?;
+                if let Some(n) = rest.strip_suffix("px") {
+                    n.parse()
+                        .ok()
+                        .filter(|&n| n > 0)
+                        .map(|n| Method::Paper(Step::Pixels(n)))
+                } else if let Some(p) = rest.strip_suffix('%') {
+                    p.parse::<f64>()
+                        .ok()
+                        .filter(|p| *p > 0.0 && *p <= 100.0)
+                        .map(|p| Method::Paper(Step::Fraction(p / 100.0)))
+                } else {
+                    None
+                }
+            }
+        }
+    }
+}
+
+/// Options of a fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitOptions {
+    /// The method.
+    pub method: Method,
+    /// Choose per pixel and patch between nothing, diffuse, support and
+    /// diffuse + support.
+    pub select: bool,
+    /// Standard deviation added to every reading's noise, in units of the
+    /// monitor's full white (covers read noise where `relvar` is small).
+    pub noise_floor: f64,
+    /// Width of the acceptance band of the selection test, in standard
+    /// deviations of the chi-square statistic.
+    pub z: f64,
+    /// The report's "pixel values differ less than a threshold", on the
+    /// normalised readings (reading / solid reading).
+    pub paper_threshold: f64,
+    /// Rounds of one-pixel refinement after the closed form.
+    pub polish: u32,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            method: Method::Fast,
+            select: false,
+            noise_floor: 1e-5,
+            z: 3.0,
+            paper_threshold: 0.02,
+            polish: 1,
+        }
+    }
+}
+
+impl FitOptions {
+    /// Defaults with `method`.
+    pub fn with_method(method: Method) -> FitOptions {
+        FitOptions {
+            method,
+            ..FitOptions::default()
+        }
+    }
+}
+
+/// Which model a pixel-patch got.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Model {
+    /// Sees nothing of the patch (no parameters stored).
+    Nothing = 0,
+    /// `R` times the patch average.
+    Diffuse = 1,
+    /// `R` times the support average.
+    Support = 2,
+    /// A diffuse term plus a support.
+    DiffuseSupport = 3,
+}
+
+impl Model {
+    /// All models, simplest first.
+    pub const ALL: [Model; 4] = [
+        Model::Nothing,
+        Model::Diffuse,
+        Model::Support,
+        Model::DiffuseSupport,
+    ];
+
+    /// Decodes the stored byte.
+    pub fn from_u8(v: u8) -> Option<Model> {
+        Model::ALL.get(v as usize).copied()
+    }
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Nothing => "nothing",
+            Model::Diffuse => "diffuse",
+            Model::Support => "support",
+            Model::DiffuseSupport => "diffuse+support",
+        }
+    }
+}
+
+/// The fit of one pixel for one patch. Relighting adds
+/// `r * mean(env over support) + rd * mean(env over patch)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PixelFit {
+    /// Camera pixel index (row-major).
+    pub pixel: u32,
+    /// The model.
+    pub model: Model,
+    /// Whether the support is determined by the readings (false on the
+    /// report set's ridge of equally good rectangles).
+    pub identifiable: bool,
+    /// Coefficient of the support (for [`Model::Diffuse`], of the whole patch).
+    pub r: [f32; 3],
+    /// Diffuse coefficient of [`Model::DiffuseSupport`], else zero.
+    pub rd: [f32; 3],
+    /// The support (the whole patch for [`Model::Diffuse`]).
+    pub support: Support,
+    /// Squared luminance residual over the patterns.
+    pub residual: f32,
+}
+
+/// What one pixel's readings say, in moment space.
+struct PixelData {
+    /// Luminance moments `G^+ b_Y`.
+    m: [f64; 6],
+    /// `F M` (reading-space coordinates of `M`).
+    fm: [f64; 6],
+    /// Residual no model can remove.
+    pure: f64,
+    /// `sum_k Y_k^2`.
+    yy: f64,
+    /// Mean noise variance per reading.
+    sigma2: f64,
+}
+
+struct Ctx<'a> {
+    basis: &'a PatternBasis,
+    frame: PatchFrame,
+    opts: &'a FitOptions,
+    whole: Support,
+    whole_m: [f64; 6],
+}
+
+impl Ctx<'_> {
+    fn f_of(&self, x: &[f64; 6]) -> [f64; 6] {
+        let f = &self.basis.factor;
+        std::array::from_fn(|k| (0..6).map(|i| f[k][i] * x[i]).sum())
+    }
+
+    fn pixel_data(&self, stats: &PatchStats, p: usize) -> PixelData {
+        let (by, yy, noise) = stats.luminance(p);
+        let m = self.basis.moments(&by);
+        let fm = self.f_of(&m);
+        let explained: f64 = fm.iter().map(|x| x * x).sum();
+        let k = self.basis.n_patterns() as f64;
+        let sigma2 = (noise + k * self.opts.noise_floor * self.opts.noise_floor) / k;
+        PixelData {
+            m,
+            fm,
+            pure: (yy - explained).max(0.0),
+            yy,
+            sigma2: sigma2.max(1e-30),
+        }
+    }
+
+    /// Residual of `r` times the support's moments.
+    fn residual(&self, d: &PixelData, r: f64, s: Support) -> f64 {
+        let fs = self.f_of(&s.moments(self.frame));
+        let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
+        d.pure + e
+    }
+
+    /// The squared-error rectangle search of the report from `start`.
+    fn paper_search(&self, d: &PixelData, r: f64, start: Support, step: Step) -> (Support, f64) {
+        let (sx, sy) = (
+            step.pixels(self.frame.w) as i32,
+            step.pixels(self.frame.h) as i32,
+        );
+        let (w, h) = (self.frame.w as i32, self.frame.h as i32);
+        let mut cur = start;
+        let mut cur_e = self.residual(d, r, cur);
+        let max_iter = 4 * (w / sx + h / sy) + 16;
+        for _ in 0..max_iter {
+            let mut best = (cur, cur_e);
+            for code in 1..81 {
+                // Each side moves by -1, 0 or +1 steps: base-3 digits of `code`.
+                let dir = |k: u32| (code / 3i32.pow(k)) % 3 - 1;
+                let x0 = (cur.x0 as i32 + dir(0) * sx).clamp(0, w);
+                let x1 = (cur.x1 as i32 + dir(1) * sx).clamp(0, w);
+                let y0 = (cur.y0 as i32 + dir(2) * sy).clamp(0, h);
+                let y1 = (cur.y1 as i32 + dir(3) * sy).clamp(0, h);
+                if x0 >= x1 || y0 >= y1 {
+                    continue;
+                }
+                let cand = Support {
+                    x0: x0 as u16,
+                    x1: x1 as u16,
+                    y0: y0 as u16,
+                    y1: y1 as u16,
+                };
+                if cand == cur {
+                    continue;
+                }
+                let e = self.residual(d, r, cand);
+                if e < best.1 {
+                    best = (cand, e);
+                }
+            }
+            if best.0 == cur {
+                break;
+            }
+            (cur, cur_e) = best;
+        }
+        (cur, cur_e)
+    }
+
+    /// One axis of the closed form: candidate `(start, width)` pairs for a
+    /// centre `c` and wanted width `wd`, both in pixels.
+    fn axis_candidates(c: f64, wd: f64, len: u32) -> ([(u32, u32); 2], usize) {
+        let len_f = len as f64;
+        let c = c.clamp(0.0, len_f);
+        let place = |nw: f64| {
+            let nw = (nw.round() as i64).clamp(1, len as i64) as u32;
+            let a = ((c - nw as f64 / 2.0).round() as i64).clamp(0, (len - nw) as i64) as u32;
+            (a, a + nw)
+        };
+        let keep_width = place(wd);
+        let clipped = c - wd / 2.0 < 0.0 || c + wd / 2.0 > len_f;
+        if clipped {
+            let keep_mean = place(2.0 * c.min(len_f - c));
+            (
+                [keep_width, keep_mean],
+                if keep_mean == keep_width { 1 } else { 2 },
+            )
+        } else {
+            ([keep_width, keep_width], 1)
+        }
+    }
+
+    /// The closed-form rectangle for normalised moments `n`, and whether
+    /// the readings determine it.
+    fn closed_form(&self, n: &[f64; 6]) -> (f64, f64, f64, f64, bool) {
+        let (w, h) = (self.frame.w as f64, self.frame.h as f64);
+        let (cu, cv) = (n[1] * w, n[2] * h);
+        let max_var = |c: f64, len: f64| {
+            let half = c.clamp(0.0, len).min(len - c.clamp(0.0, len));
+            axis_variance((2.0 * half).max(1.0), len)
+        };
+        if self.basis.identifies_aspect() {
+            let var_u = n[3] - n[1] * n[1];
+            let var_v = n[5] - n[2] * n[2];
+            (cu, cv, axis_width(var_u, w), axis_width(var_v, h), true)
+        } else {
+            let s = (n[3] + n[5] - n[1] * n[1] - n[2] * n[2]).max(0.0);
+            let (mu, mv) = (max_var(cu, w), max_var(cv, h));
+            let mut var_u = (s / 2.0).min(mu);
+            let var_v = (s - var_u).min(mv);
+            var_u = (s - var_v).min(mu);
+            // Ends of the ridge var_u + var_v = s inside the patch.
+            let lo = (s - mv).max(0.0);
+            let hi = mu.min(s);
+            let identifiable = hi <= lo || axis_width(hi, w) - axis_width(lo, w) < 1.0;
+            (
+                cu,
+                cv,
+                axis_width(var_u, w),
+                axis_width(var_v, h),
+                identifiable,
+            )
+        }
+    }
+
+    /// The fast method's support for normalised moments `n` with amplitude `r`.
+    fn fast_support(&self, d: &PixelData, r: f64, n: &[f64; 6]) -> (Support, f64, bool) {
+        let (cu, cv, wu, wv, identifiable) = self.closed_form(n);
+        let (xs, nx) = Self::axis_candidates(cu, wu, self.frame.w);
+        let (ys, ny) = Self::axis_candidates(cv, wv, self.frame.h);
+        let mut best = (self.whole, f64::INFINITY);
+        for &(x0, x1) in &xs[..nx] {
+            for &(y0, y1) in &ys[..ny] {
+                let s = Support {
+                    x0: x0 as u16,
+                    x1: x1 as u16,
+                    y0: y0 as u16,
+                    y1: y1 as u16,
+                };
+                let e = self.residual(d, r, s);
+                if e < best.1 {
+                    best = (s, e);
+                }
+            }
+        }
+        let (mut cur, mut cur_e) = best;
+        for _ in 0..self.opts.polish {
+            let mut next = (cur, cur_e);
+            for side in 0..4 {
+                for delta in [-1i32, 1] {
+                    let mut c = [cur.x0 as i32, cur.x1 as i32, cur.y0 as i32, cur.y1 as i32];
+                    c[side] += delta;
+                    let s = Support {
+                        x0: c[0].max(0) as u16,
+                        x1: c[1].max(0) as u16,
+                        y0: c[2].max(0) as u16,
+                        y1: c[3].max(0) as u16,
+                    };
+                    if c.iter().any(|&v| v < 0) || !s.is_valid(self.frame) {
+                        continue;
+                    }
+                    let e = self.residual(d, r, s);
+                    if e < next.1 {
+                        next = (s, e);
+                    }
+                }
+            }
+            if next.0 == cur {
+                break;
+            }
+            (cur, cur_e) = next;
+        }
+        let identifiable = if self.basis.identifies_aspect() {
+            true
+        } else {
+            identifiable || self.ridge_is_point(&cur)
+        };
+        (cur, cur_e, identifiable)
+    }
+
+    /// Whether a rectangle is the only one with its readings under a set
+    /// that sees `var_u + var_v` only: no other split fits in the patch.
+    fn ridge_is_point(&self, s: &Support) -> bool {
+        if self.basis.identifies_aspect() {
+            return true;
+        }
+        let (w, h) = (self.frame.w as f64, self.frame.h as f64);
+        let (mu, muu) = axis_moments(s.x0 as u32, s.x1 as u32, self.frame.w);
+        let (mv, mvv) = axis_moments(s.y0 as u32, s.y1 as u32, self.frame.h);
+        let total = (muu - mu * mu) + (mvv - mv * mv);
+        let cu = mu * w;
+        let cv = mv * h;
+        let max_var = |c: f64, len: f64| axis_variance((2.0 * c.min(len - c)).max(1.0), len);
+        let (xu, xv) = (max_var(cu, w), max_var(cv, h));
+        let lo = (total - xv).max(0.0);
+        let hi = xu.min(total);
+        hi <= lo || axis_width(hi, w) - axis_width(lo, w) < 1.0
+    }
+
+    /// Per-channel coefficients of `r_support * m_s + r_diffuse * m_whole`
+    /// by least squares in reading space, clamped at zero.
+    fn two_term(&self, mc: &[[f64; 6]; 3], s: Support) -> ([f32; 3], [f32; 3]) {
+        let fs = self.f_of(&s.moments(self.frame));
+        let fw = self.f_of(&self.whole_m);
+        let dot = |a: &[f64; 6], b: &[f64; 6]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let (ss, sw, ww) = (dot(&fs, &fs), dot(&fs, &fw), dot(&fw, &fw));
+        let det = ss * ww - sw * sw;
+        let mut rs = [0.0f32; 3];
+        let mut rd = [0.0f32; 3];
+        for c in 0..3 {
+            let fm = self.f_of(&mc[c]);
+            let (bs, bw) = (dot(&fs, &fm), dot(&fw, &fm));
+            let (mut a, mut b) = if det > 1e-12 * ss * ww {
+                ((bs * ww - bw * sw) / det, (bw * ss - bs * sw) / det)
+            } else {
+                (mc[c][0], 0.0)
+            };
+            if a < 0.0 {
+                a = 0.0;
+                b = (bw / ww).max(0.0);
+            }
+            if b < 0.0 {
+                b = 0.0;
+                a = (bs / ss).max(0.0);
+            }
+            rs[c] = finite(a);
+            rd[c] = finite(b);
+        }
+        (rs, rd)
+    }
+
+    fn channel_moments(&self, stats: &PatchStats, p: usize) -> [[f64; 6]; 3] {
+        std::array::from_fn(|c| self.basis.moments(&stats.channel(p, c)))
+    }
+}
+
+fn finite(x: f64) -> f32 {
+    let x = x as f32;
+    if x.is_finite() {
+        x
+    } else {
+        0.0
+    }
+}
+
+/// Chooses, by the noise test, among fitted candidates `(error, n_params)`
+/// ordered simplest first; returns the index of the winner.
+fn choose(candidates: &[(f64, f64)], n_readings: f64, sigma2: f64, z: f64) -> usize {
+    for (i, &(e, p)) in candidates.iter().enumerate() {
+        let dof = (n_readings - p).max(0.0);
+        if e <= sigma2 * (dof + z * (2.0 * dof.max(1.0)).sqrt()) {
+            return i;
+        }
+    }
+    let score = |&(e, p): &(f64, f64)| e / sigma2 + 2.0 * p;
+    (0..candidates.len())
+        .min_by(|&a, &b| score(&candidates[a]).total_cmp(&score(&candidates[b])))
+        .unwrap_or(0)
+}
+
+/// Fits one pixel; `prev` is the left neighbour's normalised moments and
+/// support (the paper's warm start).
+fn fit_pixel(
+    ctx: &Ctx<'_>,
+    stats: &PatchStats,
+    p: usize,
+    prev: Option<&([f64; 6], Support)>,
+) -> Option<(PixelFit, [f64; 6])> {
+    let d = ctx.pixel_data(stats, p);
+    let r_y = d.m[0];
+    if !(r_y > 0.0 && r_y.is_finite()) {
+        return None;
+    }
+    let n: [f64; 6] = d.m.map(|x| x / r_y);
+    let r_rgb: [f32; 3] = std::array::from_fn(|c| {
+        let b = stats.channel(p, c);
+        let m0: f64 = (0..6).map(|j| ctx.basis.gram_pinv[0][j] * b[j]).sum();
+        finite(m0.max(0.0))
+    });
+    let diffuse_e = || ctx.residual(&d, r_y, ctx.whole);
+    let (support, support_e, identifiable) = match ctx.opts.method {
+        Method::Lightstage => (ctx.whole, diffuse_e(), true),
+        Method::Fast => ctx.fast_support(&d, r_y, &n),
+        Method::Paper(step) => {
+            let start = match prev {
+                Some((np, sp)) => {
+                    let diff = n.iter().zip(np).map(|(a, b)| a - b).collect::<Vec<_>>();
+                    let max_diff = ctx
+                        .basis
+                        .rows
+                        .iter()
+                        .map(|row| row.iter().zip(&diff).map(|(a, b)| a * b).sum::<f64>().abs())
+                        .fold(0.0, f64::max);
+                    if max_diff < ctx.opts.paper_threshold {
+                        *sp
+                    } else {
+                        ctx.whole
+                    }
+                }
+                None => ctx.whole,
+            };
+            let (s, e) = ctx.paper_search(&d, r_y, start, step);
+            (s, e, ctx.ridge_is_point(&s))
+        }
+    };
+    let base_model = if ctx.opts.method == Method::Lightstage {
+        Model::Diffuse
+    } else {
+        Model::Support
+    };
+    let mut fit = PixelFit {
+        pixel: p as u32,
+        model: base_model,
+        identifiable,
+        r: r_rgb,
+        rd: [0.0; 3],
+        support,
+        residual: finite(support_e),
+    };
+    if !ctx.opts.select {
+        return Some((fit, n));
+    }
+    let k = ctx.basis.n_patterns() as f64;
+    let p_support = if ctx.basis.identifies_aspect() {
+        5.0
+    } else {
+        4.0
+    };
+    let mut cands = vec![(d.yy, 0.0), (diffuse_e(), 1.0)];
+    if base_model == Model::Support {
+        cands.push((support_e, p_support));
+    }
+    let mut winner = choose(&cands, k, d.sigma2, ctx.opts.z);
+    let passed = |e: f64, p: f64| {
+        let dof = (k - p).max(0.0);
+        e <= d.sigma2 * (dof + ctx.opts.z * (2.0 * dof.max(1.0)).sqrt())
+    };
+    let none_passed = !passed(cands[winner].0, cands[winner].1);
+    if base_model == Model::Support && none_passed {
+        if let Some((two, e)) = diffuse_plus_support(ctx, &d, stats, p) {
+            cands.push((e, p_support + 1.0));
+            winner = choose(&cands, k, d.sigma2, ctx.opts.z);
+            if winner == 3 {
+                fit = PixelFit {
+                    residual: finite(e),
+                    ..two
+                };
+            }
+        }
+    }
+    match winner {
+        0 => None,
+        1 => {
+            fit.model = Model::Diffuse;
+            fit.support = ctx.whole;
+            fit.identifiable = true;
+            fit.rd = [0.0; 3];
+            fit.r = r_rgb;
+            fit.residual = finite(cands[1].0);
+            Some((fit, n))
+        }
+        _ => Some((fit, n)),
+    }
+}
+
+/// The diffuse + support model: for a grid of diffuse shares, the closed
+/// form on the remaining moments; the best rectangle then gets per-channel
+/// least-squares coefficients.
+fn diffuse_plus_support(
+    ctx: &Ctx<'_>,
+    d: &PixelData,
+    stats: &PatchStats,
+    p: usize,
+) -> Option<(PixelFit, f64)> {
+    let r_y = d.m[0];
+    let mut best: Option<(Support, f64, bool)> = None;
+    for share in [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9] {
+        let diffuse: [f64; 6] = ctx.whole_m.map(|x| x * share * r_y);
+        let rest: [f64; 6] = std::array::from_fn(|i| d.m[i] - diffuse[i]);
+        let r_rest = rest[0];
+        if r_rest <= 0.0 {
+            continue;
+        }
+        let n_rest = rest.map(|x| x / r_rest);
+        let d_rest = PixelData {
+            m: rest,
+            fm: ctx.f_of(&rest),
+            pure: d.pure,
+            yy: d.yy,
+            sigma2: d.sigma2,
+        };
+        let (s, e, ident) = ctx.fast_support(&d_rest, r_rest, &n_rest);
+        if best.is_none_or(|b| e < b.1) {
+            best = Some((s, e, ident));
+        }
+    }
+    let (s, _, identifiable) = best?;
+    let mc = ctx.channel_moments(stats, p);
+    let (rs, rd) = ctx.two_term(&mc, s);
+    let mean = |v: [f32; 3]| (v[0] as f64 + v[1] as f64 + v[2] as f64) / 3.0;
+    let fs = ctx.f_of(&s.moments(ctx.frame));
+    let fw = ctx.f_of(&ctx.whole_m);
+    let (a, b) = (mean(rs), mean(rd));
+    let e = d.pure
+        + (0..6)
+            .map(|i| (d.fm[i] - a * fs[i] - b * fw[i]).powi(2))
+            .sum::<f64>();
+    Some((
+        PixelFit {
+            pixel: p as u32,
+            model: Model::DiffuseSupport,
+            identifiable,
+            r: rs,
+            rd,
+            support: s,
+            residual: finite(e),
+        },
+        e,
+    ))
+}
+
+/// Fits every camera pixel of an image `camera_width` wide for one patch
+/// of size `frame`. Returns the pixel-patches whose model is not
+/// [`Model::Nothing`], sorted by pixel.
+pub fn fit_patch(
+    stats: &PatchStats,
+    basis: &PatternBasis,
+    frame: PatchFrame,
+    opts: &FitOptions,
+    camera_width: usize,
+) -> Vec<PixelFit> {
+    let whole = Support::whole(frame);
+    let ctx = Ctx {
+        basis,
+        frame,
+        opts,
+        whole,
+        whole_m: whole.moments(frame),
+    };
+    let row_len = camera_width.max(1);
+    let n_rows = stats.n_pixels.div_ceil(row_len);
+    let rows: Vec<Vec<PixelFit>> = (0..n_rows)
+        .into_par_iter()
+        .map(|row| {
+            let start = row * row_len;
+            let end = (start + row_len).min(stats.n_pixels);
+            let mut out = Vec::new();
+            let mut prev: Option<([f64; 6], Support)> = None;
+            for p in start..end {
+                match fit_pixel(&ctx, stats, p, prev.as_ref()) {
+                    Some((fit, n)) => {
+                        prev = Some((n, fit.support));
+                        out.push(fit);
+                    }
+                    None => prev = None,
+                }
+            }
+            out
+        })
+        .collect();
+    rows.into_iter().flatten().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hemi::PatternSet;
+
+    fn stats_of(set: PatternSet, mus: &[[f64; 6]]) -> (PatternBasis, PatchStats) {
+        let basis = PatternBasis::new(set);
+        let mut stats = PatchStats::new(mus.len());
+        for k in 0..basis.n_patterns() {
+            let data: Vec<[f32; 3]> = mus
+                .iter()
+                .map(|mu| {
+                    let l = basis.readings(mu)[k] as f32;
+                    [l, l, l]
+                })
+                .collect();
+            stats.add(&basis, k, &data, None);
+        }
+        (basis, stats)
+    }
+
+    fn rect_mu(s: Support, frame: PatchFrame, r: f64) -> [f64; 6] {
+        s.moments(frame).map(|x| x * r)
+    }
+
+    #[test]
+    fn method_names_roundtrip() {
+        for m in [
+            Method::Fast,
+            Method::Lightstage,
+            Method::Paper(Step::Pixels(1)),
+            Method::Paper(Step::Pixels(4)),
+            Method::Paper(Step::Fraction(0.05)),
+        ] {
+            assert_eq!(Method::from_name(&m.name()), Some(m), "{}", m.name());
+        }
+        assert_eq!(Method::from_name("paper-0px"), None);
+        assert_eq!(Method::from_name("quick"), None);
+    }
+
+    #[test]
+    fn fast_recovers_rectangles_exactly_with_moment_sets() {
+        let frame = PatchFrame { w: 64, h: 48 };
+        let truth = [
+            Support {
+                x0: 10,
+                x1: 30,
+                y0: 5,
+                y1: 9,
+            },
+            Support {
+                x0: 0,
+                x1: 1,
+                y0: 0,
+                y1: 1,
+            },
+            Support {
+                x0: 63,
+                x1: 64,
+                y0: 20,
+                y1: 48,
+            },
+            Support::whole(frame),
+        ];
+        let mus: Vec<_> = truth.iter().map(|&s| rect_mu(s, frame, 0.8)).collect();
+        for set in [PatternSet::Moments6, PatternSet::Moments11] {
+            let (basis, stats) = stats_of(set, &mus);
+            let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+            assert_eq!(fits.len(), truth.len());
+            for (f, t) in fits.iter().zip(&truth) {
+                assert_eq!(f.support, *t, "{set}");
+                assert!(f.identifiable);
+                assert!((f.r[0] - 0.8).abs() < 1e-5);
+                assert!(f.residual < 1e-6, "{}", f.residual);
+            }
+        }
+    }
+
+    #[test]
+    fn report_set_lands_on_the_ridge_and_says_so() {
+        // A square and a sliver with the same centre and w^2 + h^2 give the
+        // same readings; the canonical answer is the squarest.
+        let frame = PatchFrame { w: 100, h: 100 };
+        let square = Support {
+            x0: 40,
+            x1: 60,
+            y0: 40,
+            y1: 60,
+        };
+        let sliver = Support {
+            x0: 36,
+            x1: 64,
+            y0: 49,
+            y1: 51,
+        };
+        let (basis, _) = stats_of(PatternSet::Report9, &[]);
+        let ra = basis.readings(&rect_mu(square, frame, 1.0));
+        let rb = basis.readings(&rect_mu(sliver, frame, 1.0));
+        let max_diff = ra
+            .iter()
+            .zip(&rb)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(max_diff < 1e-3, "{max_diff}");
+        let (basis, stats) = stats_of(
+            PatternSet::Report9,
+            &[rect_mu(sliver, frame, 1.0), rect_mu(square, frame, 1.0)],
+        );
+        let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        for f in &fits {
+            assert!(!f.identifiable);
+            let (w, h) = (f.support.width() as i32, f.support.height() as i32);
+            assert!((w - h).abs() <= 2, "{}", f.support);
+        }
+        // A single-pixel support has no ridge.
+        let dot = Support {
+            x0: 10,
+            x1: 11,
+            y0: 70,
+            y1: 71,
+        };
+        let (basis, stats) = stats_of(PatternSet::Report9, &[rect_mu(dot, frame, 2.0)]);
+        let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        assert_eq!(fits[0].support, dot);
+        assert!(fits[0].identifiable);
+    }
+
+    #[test]
+    fn paper_search_finds_a_rectangle_from_the_whole_patch() {
+        let frame = PatchFrame { w: 40, h: 30 };
+        let truth = Support {
+            x0: 5,
+            x1: 17,
+            y0: 20,
+            y1: 26,
+        };
+        let (basis, stats) = stats_of(PatternSet::Moments6, &[rect_mu(truth, frame, 1.5)]);
+        let opts = FitOptions::with_method(Method::Paper(Step::Pixels(1)));
+        let fits = fit_patch(&stats, &basis, frame, &opts, 1);
+        assert_eq!(fits[0].support, truth);
+        let lightstage = fit_patch(
+            &stats,
+            &basis,
+            frame,
+            &FitOptions::with_method(Method::Lightstage),
+            1,
+        );
+        assert_eq!(lightstage[0].support, Support::whole(frame));
+        assert_eq!(lightstage[0].model, Model::Diffuse);
+        assert!(lightstage[0].residual > fits[0].residual);
+    }
+
+    #[test]
+    fn selection_picks_the_simplest_adequate_model() {
+        let frame = PatchFrame { w: 32, h: 32 };
+        let whole = Support::whole(frame);
+        let spot = Support {
+            x0: 4,
+            x1: 8,
+            y0: 20,
+            y1: 23,
+        };
+        let diffuse = rect_mu(whole, frame, 1.0);
+        let specular = rect_mu(spot, frame, 1.0);
+        let both: [f64; 6] = std::array::from_fn(|i| diffuse[i] * 0.5 + specular[i] * 0.5);
+        let mus = [[0.0; 6], diffuse, specular, both];
+        let (basis, stats) = stats_of(PatternSet::Moments11, &mus);
+        let opts = FitOptions {
+            select: true,
+            ..FitOptions::default()
+        };
+        let fits = fit_patch(&stats, &basis, frame, &opts, 4);
+        let models: Vec<_> = fits.iter().map(|f| (f.pixel, f.model)).collect();
+        assert_eq!(
+            models,
+            vec![
+                (1, Model::Diffuse),
+                (2, Model::Support),
+                (3, Model::DiffuseSupport)
+            ]
+        );
+        let ds = fits[2];
+        assert!(
+            (ds.rd[0] - 0.5).abs() < 0.1 && (ds.r[0] - 0.5).abs() < 0.1,
+            "{ds:?}"
+        );
+    }
+}

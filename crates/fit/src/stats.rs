@@ -1,0 +1,94 @@
+//! Per-pixel sufficient statistics of one patch's readings, accumulated one
+//! photograph at a time.
+//!
+//! Every method's error for every candidate model is a function of
+//! `b_c = A^T L_c` (six numbers per colour channel), `sum_k Y_k^2` and the
+//! readings' noise, so the worker never holds more than one photograph and
+//! these 84 bytes per camera pixel: a side of a 24 MP camera is fitted one
+//! patch at a time in about 2 GB plus one image. `Y` is the mean of the
+//! three channels; the support is fitted to `Y`, the reflection coefficient
+//! per channel.
+
+use crate::basis::PatternBasis;
+
+/// Statistics of one patch for every camera pixel.
+#[derive(Clone, Debug)]
+pub struct PatchStats {
+    /// Camera pixels.
+    pub n_pixels: usize,
+    /// `A^T L` per pixel: six moments for R, then G, then B.
+    pub b: Vec<[f32; 18]>,
+    /// `sum_k Y_k^2` per pixel (f64: the residual is a difference of it).
+    pub yy: Vec<f64>,
+    /// `sum_k relvar_k Y_k^2` per pixel: the readings' variance from the HDR merge.
+    pub noise: Vec<f32>,
+    /// Number of photographs added.
+    pub n_added: usize,
+}
+
+impl PatchStats {
+    /// Empty statistics for `n_pixels` camera pixels.
+    pub fn new(n_pixels: usize) -> PatchStats {
+        PatchStats {
+            n_pixels,
+            b: vec![[0.0; 18]; n_pixels],
+            yy: vec![0.0; n_pixels],
+            noise: vec![0.0; n_pixels],
+            n_added: 0,
+        }
+    }
+
+    /// Adds the photograph of pattern `pattern_idx` (index into the set's
+    /// patterns). `relvar`, if given, is the relative variance per pixel.
+    /// Non-finite values are treated as unknown (zero reading, no weight
+    /// change) rather than spread into the fit.
+    pub fn add(
+        &mut self,
+        basis: &PatternBasis,
+        pattern_idx: usize,
+        data: &[[f32; 3]],
+        relvar: Option<&[f32]>,
+    ) {
+        let row = basis.rows[pattern_idx].map(|c| c as f32);
+        let nz: Vec<usize> = (0..6).filter(|&i| row[i] != 0.0).collect();
+        for (p, l) in data.iter().enumerate() {
+            let l = l.map(|c| if c.is_finite() { c } else { 0.0 });
+            let b = &mut self.b[p];
+            for &i in &nz {
+                b[i] += row[i] * l[0];
+                b[6 + i] += row[i] * l[1];
+                b[12 + i] += row[i] * l[2];
+            }
+            let y = (l[0] + l[1] + l[2]) / 3.0;
+            self.yy[p] += (y as f64) * (y as f64);
+            if let Some(rv) = relvar {
+                let r = rv[p];
+                // A huge relvar marks a pixel with no valid sample: cap it so
+                // the test sees "very noisy", not infinity.
+                let r = if r.is_finite() {
+                    r.clamp(0.0, 1e6)
+                } else {
+                    1e6
+                };
+                self.noise[p] += r * y * y;
+            }
+        }
+        self.n_added += 1;
+    }
+
+    /// The luminance statistics of pixel `p`: `(b_Y, yy, noise)`.
+    pub fn luminance(&self, p: usize) -> ([f64; 6], f64, f64) {
+        let b = &self.b[p];
+        let mut by = [0.0; 6];
+        for (i, v) in by.iter_mut().enumerate() {
+            *v = (b[i] as f64 + b[6 + i] as f64 + b[12 + i] as f64) / 3.0;
+        }
+        (by, self.yy[p], self.noise[p] as f64)
+    }
+
+    /// `b` of channel `c` (0 = R) at pixel `p`.
+    pub fn channel(&self, p: usize, c: usize) -> [f64; 6] {
+        let b = &self.b[p];
+        std::array::from_fn(|i| b[6 * c + i] as f64)
+    }
+}
