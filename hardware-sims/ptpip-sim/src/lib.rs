@@ -1,1 +1,31 @@
-//! ptpip-sim (under construction).
+//! A PTP/IP camera that the real libgphoto2 accepts as "PTP/IP Camera".
+//!
+//! The simulator lets CI exercise the rig's real camera path — libgphoto2,
+//! the `camera-gphoto2` backend, the stock `gphoto2` command — without a
+//! DSLR. Its parts:
+//!
+//! - [`wire`]: PTP/IP packets and PTP data-set encodings.
+//! - [`camera::SimCamera`]: the body — ExposureTime, FNumber,
+//!   ExposureIndex and BatteryLevel properties, a card with DCIM folders
+//!   that roll over, captures, and [`camera::Faults`] on demand (busy,
+//!   slow, dropped connection, hang, card full).
+//! - [`server::SimServer`]: command and event channels on 127.0.0.1,
+//!   sessions, multi-packet data phases, and capture events sent after the
+//!   reply (libgphoto2 gives every socket read only about 2.5 s).
+//! - [`render::ShotRenderer`]: what turns a shot into files. The product
+//!   renders through the virtual lab's camera model (the scene under what
+//!   the display shows); [`render::DirectViewRenderer`] is a camera looking
+//!   straight at the monitor.
+//!
+//! The display's picture comes from a [`devices::ScreenSource`], usually a
+//! [`devices::ScreenFile`] published by the rig's simulated display.
+#![deny(missing_docs)]
+
+pub mod camera;
+pub mod render;
+pub mod server;
+pub mod wire;
+
+pub use camera::{Faults, SimCamera, SimConfig};
+pub use render::{DirectViewRenderer, RenderError, RenderedShot, ShotRenderer, ShotRequest};
+pub use server::{ServerConfig, SimServer};

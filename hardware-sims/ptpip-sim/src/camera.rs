@@ -1,0 +1,983 @@
+//! The simulated camera behind the protocol: properties, card, objects,
+//! faults, and the answers to each PTP operation.
+//!
+//! [`SimCamera`] knows nothing of sockets: the server hands it decoded
+//! requests and writes out what it answers, so every operation is testable
+//! without a network.
+
+use crate::render::{RenderError, ShotRenderer, ShotRequest};
+use crate::wire::Writer;
+use devices::{ExposureSettings, ImageFormat};
+use hemi::ShutterSpeed;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+/// PTP operation codes the simulator implements.
+pub mod op {
+    /// GetDeviceInfo.
+    pub const GET_DEVICE_INFO: u16 = 0x1001;
+    /// OpenSession.
+    pub const OPEN_SESSION: u16 = 0x1002;
+    /// CloseSession.
+    pub const CLOSE_SESSION: u16 = 0x1003;
+    /// GetStorageIDs.
+    pub const GET_STORAGE_IDS: u16 = 0x1004;
+    /// GetStorageInfo.
+    pub const GET_STORAGE_INFO: u16 = 0x1005;
+    /// GetNumObjects.
+    pub const GET_NUM_OBJECTS: u16 = 0x1006;
+    /// GetObjectHandles.
+    pub const GET_OBJECT_HANDLES: u16 = 0x1007;
+    /// GetObjectInfo.
+    pub const GET_OBJECT_INFO: u16 = 0x1008;
+    /// GetObject.
+    pub const GET_OBJECT: u16 = 0x1009;
+    /// DeleteObject.
+    pub const DELETE_OBJECT: u16 = 0x100B;
+    /// InitiateCapture.
+    pub const INITIATE_CAPTURE: u16 = 0x100E;
+    /// GetDevicePropDesc.
+    pub const GET_DEVICE_PROP_DESC: u16 = 0x1014;
+    /// GetDevicePropValue.
+    pub const GET_DEVICE_PROP_VALUE: u16 = 0x1015;
+    /// SetDevicePropValue.
+    pub const SET_DEVICE_PROP_VALUE: u16 = 0x1016;
+}
+
+/// PTP response codes the simulator answers.
+pub mod rc {
+    /// OK.
+    pub const OK: u16 = 0x2001;
+    /// General error.
+    pub const GENERAL_ERROR: u16 = 0x2002;
+    /// Session not open.
+    pub const SESSION_NOT_OPEN: u16 = 0x2003;
+    /// Operation not supported.
+    pub const OPERATION_NOT_SUPPORTED: u16 = 0x2005;
+    /// Invalid storage id.
+    pub const INVALID_STORAGE_ID: u16 = 0x2008;
+    /// Invalid object handle.
+    pub const INVALID_OBJECT_HANDLE: u16 = 0x2009;
+    /// Device property not supported.
+    pub const DEVICE_PROP_NOT_SUPPORTED: u16 = 0x200A;
+    /// Store full.
+    pub const STORE_FULL: u16 = 0x200C;
+    /// Device busy.
+    pub const DEVICE_BUSY: u16 = 0x2019;
+    /// Invalid device property value.
+    pub const INVALID_DEVICE_PROP_VALUE: u16 = 0x201C;
+    /// Session already open.
+    pub const SESSION_ALREADY_OPEN: u16 = 0x201E;
+}
+
+/// PTP event codes the simulator sends.
+pub mod ec {
+    /// ObjectAdded (parameter: handle).
+    pub const OBJECT_ADDED: u16 = 0x4002;
+    /// ObjectRemoved.
+    pub const OBJECT_REMOVED: u16 = 0x4003;
+    /// DevicePropChanged.
+    pub const DEVICE_PROP_CHANGED: u16 = 0x4006;
+    /// StoreFull.
+    pub const STORE_FULL: u16 = 0x400A;
+    /// CaptureComplete (parameter: transaction of the InitiateCapture).
+    pub const CAPTURE_COMPLETE: u16 = 0x400D;
+}
+
+/// Device property codes.
+pub mod prop {
+    /// BatteryLevel, UINT8 range 0..100.
+    pub const BATTERY_LEVEL: u16 = 0x5001;
+    /// FNumber, UINT16 enumeration in 1/100.
+    pub const F_NUMBER: u16 = 0x5007;
+    /// ExposureTime, UINT32 enumeration in 1/10000 s.
+    pub const EXPOSURE_TIME: u16 = 0x500D;
+    /// ExposureIndex (ISO), UINT16 enumeration.
+    pub const EXPOSURE_INDEX: u16 = 0x500F;
+}
+
+/// The only storage: a removable card.
+pub const STORAGE_ID: u32 = 0x0001_0001;
+/// Object format of folders.
+pub const FORMAT_ASSOCIATION: u16 = 0x3001;
+/// Object format of raw files (PTP "undefined" image data).
+pub const FORMAT_RAW: u16 = 0x3000;
+/// Object format of JPEG files.
+pub const FORMAT_JPEG: u16 = 0x3801;
+
+/// Apertures offered, in 1/100 f-stop units.
+pub const APERTURES: [u16; 16] = [
+    280, 350, 400, 450, 500, 560, 630, 710, 800, 900, 1000, 1100, 1300, 1400, 1600, 2200,
+];
+/// ISO values offered.
+pub const ISOS: [u16; 13] = [
+    100, 125, 160, 200, 250, 320, 400, 500, 640, 800, 1600, 3200, 6400,
+];
+
+/// ExposureTime value (1/10000 s) of a shutter speed: its label's time,
+/// rounded down so that 1/4000 and 1/3200 stay distinct.
+pub fn exposure_time_value(s: ShutterSpeed) -> u32 {
+    (s.label_seconds() * 10_000.0 + 1e-6).floor() as u32
+}
+
+/// The shutter speed with that ExposureTime value, if it is one of the set.
+pub fn shutter_for_value(v: u32) -> Option<ShutterSpeed> {
+    ShutterSpeed::all().find(|&s| exposure_time_value(s) == v)
+}
+
+/// Static description and behaviour of the simulated body.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimConfig {
+    /// Model in the device info and EXIF.
+    pub model: String,
+    /// Serial number in the device info.
+    pub serial: String,
+    /// What each capture writes.
+    pub format: ImageFormat,
+    /// Card size in bytes.
+    pub card_capacity_bytes: u64,
+    /// Files per folder before the camera opens the next (100CANON → 101CANON).
+    pub files_per_folder: u32,
+    /// Time between the end of the exposure and the files being on the card.
+    pub capture_overhead: Duration,
+    /// Battery level reported.
+    pub battery_percent: u8,
+    /// Bytes per data packet in GetObject (multi-packet transfers).
+    pub data_chunk: usize,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            model: "Hemi Simulated DSLR".into(),
+            serial: "SIM0001".into(),
+            format: ImageFormat::Jpeg,
+            card_capacity_bytes: 8 << 30,
+            files_per_folder: 9999,
+            capture_overhead: Duration::from_millis(200),
+            battery_percent: 87,
+            data_chunk: 32 * 1024,
+        }
+    }
+}
+
+/// Faults that tests and the operator switch on at run time.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Faults {
+    /// The next this many InitiateCapture requests answer DeviceBusy.
+    pub busy_captures: u32,
+    /// Delay before every reply (keep it under libgphoto2's 2.5 s read timeout).
+    pub slow: Duration,
+    /// The next InitiateCapture closes both connections without answering.
+    pub drop_next_capture: bool,
+    /// The next InitiateCapture is acknowledged but its events never come,
+    /// so a host waiting for them hangs.
+    pub hang_next_capture: bool,
+    /// The card reports itself full.
+    pub card_full: bool,
+}
+
+/// A file or folder on the card.
+#[derive(Clone, Debug)]
+pub struct Object {
+    /// PTP handle.
+    pub handle: u32,
+    /// Parent folder handle, 0 at the root.
+    pub parent: u32,
+    /// Object format code.
+    pub format: u16,
+    /// File or folder name.
+    pub name: String,
+    /// Contents (empty for folders).
+    pub data: Arc<Vec<u8>>,
+    /// `YYYYMMDDThhmmss`.
+    pub date: String,
+}
+
+/// The answer to one request.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Answer {
+    /// A response, with a data phase first when `data` is set.
+    Reply {
+        /// Response code.
+        code: u16,
+        /// Response parameters.
+        params: Vec<u32>,
+        /// Data sent to the host before the response.
+        data: Option<Arc<Vec<u8>>>,
+    },
+    /// Acknowledge, then take the shot in the background and send its events.
+    Capture {
+        /// The shot to take.
+        shot: Box<ShotRequest>,
+        /// When its files are on the card.
+        delay: Duration,
+        /// Whether to send events at all (no: the hang fault).
+        send_events: bool,
+    },
+    /// Close both connections without answering.
+    Drop,
+}
+
+impl Answer {
+    fn code(code: u16) -> Answer {
+        Answer::Reply {
+            code,
+            params: Vec::new(),
+            data: None,
+        }
+    }
+    fn data(bytes: Vec<u8>) -> Answer {
+        Answer::Reply {
+            code: rc::OK,
+            params: Vec::new(),
+            data: Some(Arc::new(bytes)),
+        }
+    }
+}
+
+/// Mutable state of the body and its card.
+#[derive(Debug)]
+struct State {
+    shutter: ShutterSpeed,
+    iso: u16,
+    aperture: u16,
+    objects: BTreeMap<u32, Object>,
+    next_handle: u32,
+    file_number: u32,
+    folder: u32,
+    folder_number: u32,
+    files_in_folder: u32,
+    shots: u32,
+    last_shot_bytes: u64,
+}
+
+/// The simulated camera: configuration, state, faults and renderer.
+pub struct SimCamera {
+    config: SimConfig,
+    state: Mutex<State>,
+    faults: Arc<Mutex<Faults>>,
+    renderer: Arc<dyn ShotRenderer>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl SimCamera {
+    /// A camera with an empty card except DCIM/100CANON.
+    pub fn new(config: SimConfig, renderer: Arc<dyn ShotRenderer>) -> SimCamera {
+        let mut objects = BTreeMap::new();
+        let date = now_ptp_date();
+        objects.insert(
+            1,
+            Object {
+                handle: 1,
+                parent: 0,
+                format: FORMAT_ASSOCIATION,
+                name: "DCIM".into(),
+                data: Arc::new(Vec::new()),
+                date: date.clone(),
+            },
+        );
+        objects.insert(
+            2,
+            Object {
+                handle: 2,
+                parent: 1,
+                format: FORMAT_ASSOCIATION,
+                name: "100CANON".into(),
+                data: Arc::new(Vec::new()),
+                date,
+            },
+        );
+        SimCamera {
+            config,
+            state: Mutex::new(State {
+                shutter: ShutterSpeed::from_label("1/125").expect("in the set"),
+                iso: 100,
+                aperture: 800,
+                objects,
+                next_handle: 3,
+                file_number: 1,
+                folder: 2,
+                folder_number: 100,
+                files_in_folder: 0,
+                shots: 0,
+                last_shot_bytes: 64 * 1024,
+            }),
+            faults: Arc::new(Mutex::new(Faults::default())),
+            renderer,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// The fault switches, shared with whoever wants to flip them.
+    pub fn faults(&self) -> Arc<Mutex<Faults>> {
+        self.faults.clone()
+    }
+
+    /// Current settings.
+    pub fn settings(&self) -> ExposureSettings {
+        let s = lock(&self.state);
+        ExposureSettings {
+            shutter: s.shutter,
+            iso: s.iso as u32,
+            aperture: s.aperture as f32 / 100.0,
+        }
+    }
+
+    /// Names (`/DCIM/100CANON/IMG_0001.JPG`) of the files on the card.
+    pub fn files(&self) -> Vec<String> {
+        let s = lock(&self.state);
+        s.objects
+            .values()
+            .filter(|o| o.format != FORMAT_ASSOCIATION)
+            .map(|o| path_of(&s.objects, o.handle))
+            .collect()
+    }
+
+    /// Shots taken since the camera was made.
+    pub fn shots(&self) -> u32 {
+        lock(&self.state).shots
+    }
+
+    /// Delay before each reply (the slow fault).
+    pub fn reply_delay(&self) -> Duration {
+        lock(&self.faults).slow
+    }
+
+    fn used_bytes(s: &State) -> u64 {
+        s.objects.values().map(|o| o.data.len() as u64).sum()
+    }
+
+    fn free_bytes(&self, s: &State) -> u64 {
+        if lock(&self.faults).card_full {
+            return 0;
+        }
+        self.config
+            .card_capacity_bytes
+            .saturating_sub(Self::used_bytes(s))
+    }
+
+    /// Answers one request; `data_in` is what the host sent in a data phase.
+    pub fn handle(&self, code: u16, params: &[u32], data_in: &[u8], transaction: u32) -> Answer {
+        let p = |i: usize| params.get(i).copied().unwrap_or(0);
+        match code {
+            op::GET_DEVICE_INFO => Answer::data(self.device_info()),
+            op::GET_STORAGE_IDS => {
+                let mut w = Writer::default();
+                w.array_u32(&[STORAGE_ID]);
+                Answer::data(w.into_bytes())
+            }
+            op::GET_STORAGE_INFO => {
+                if p(0) != STORAGE_ID {
+                    return Answer::code(rc::INVALID_STORAGE_ID);
+                }
+                Answer::data(self.storage_info())
+            }
+            op::GET_NUM_OBJECTS | op::GET_OBJECT_HANDLES => {
+                if p(0) != STORAGE_ID && p(0) != 0xFFFF_FFFF {
+                    return Answer::code(rc::INVALID_STORAGE_ID);
+                }
+                let handles = self.handles(p(1) as u16, p(2));
+                if code == op::GET_NUM_OBJECTS {
+                    return Answer::Reply {
+                        code: rc::OK,
+                        params: vec![handles.len() as u32],
+                        data: None,
+                    };
+                }
+                let mut w = Writer::default();
+                w.array_u32(&handles);
+                Answer::data(w.into_bytes())
+            }
+            op::GET_OBJECT_INFO => match self.object_info(p(0)) {
+                Some(d) => Answer::data(d),
+                None => Answer::code(rc::INVALID_OBJECT_HANDLE),
+            },
+            op::GET_OBJECT => {
+                let s = lock(&self.state);
+                match s.objects.get(&p(0)) {
+                    Some(o) if o.format != FORMAT_ASSOCIATION => Answer::Reply {
+                        code: rc::OK,
+                        params: Vec::new(),
+                        data: Some(o.data.clone()),
+                    },
+                    _ => Answer::code(rc::INVALID_OBJECT_HANDLE),
+                }
+            }
+            op::DELETE_OBJECT => self.delete(p(0)),
+            op::GET_DEVICE_PROP_DESC => match self.prop_desc(p(0) as u16) {
+                Some(d) => Answer::data(d),
+                None => Answer::code(rc::DEVICE_PROP_NOT_SUPPORTED),
+            },
+            op::GET_DEVICE_PROP_VALUE => match self.prop_value(p(0) as u16) {
+                Some(d) => Answer::data(d),
+                None => Answer::code(rc::DEVICE_PROP_NOT_SUPPORTED),
+            },
+            op::SET_DEVICE_PROP_VALUE => Answer::code(self.set_prop(p(0) as u16, data_in)),
+            op::INITIATE_CAPTURE => self.initiate_capture(transaction),
+            _ => Answer::code(rc::OPERATION_NOT_SUPPORTED),
+        }
+    }
+
+    fn device_info(&self) -> Vec<u8> {
+        let mut w = Writer::default();
+        w.u16(100); // standard version 1.00
+                    // Vendor extension 0 keeps libgphoto2 on its generic PTP code path.
+        w.u32(0);
+        w.u16(0);
+        w.string("");
+        w.u16(0); // functional mode
+        w.array_u16(&[
+            op::GET_DEVICE_INFO,
+            op::OPEN_SESSION,
+            op::CLOSE_SESSION,
+            op::GET_STORAGE_IDS,
+            op::GET_STORAGE_INFO,
+            op::GET_NUM_OBJECTS,
+            op::GET_OBJECT_HANDLES,
+            op::GET_OBJECT_INFO,
+            op::GET_OBJECT,
+            op::DELETE_OBJECT,
+            op::INITIATE_CAPTURE,
+            op::GET_DEVICE_PROP_DESC,
+            op::GET_DEVICE_PROP_VALUE,
+            op::SET_DEVICE_PROP_VALUE,
+        ]);
+        w.array_u16(&[
+            ec::OBJECT_ADDED,
+            ec::OBJECT_REMOVED,
+            ec::DEVICE_PROP_CHANGED,
+            ec::STORE_FULL,
+            ec::CAPTURE_COMPLETE,
+        ]);
+        w.array_u16(&[
+            prop::BATTERY_LEVEL,
+            prop::F_NUMBER,
+            prop::EXPOSURE_TIME,
+            prop::EXPOSURE_INDEX,
+        ]);
+        w.array_u16(&[FORMAT_JPEG, FORMAT_RAW]);
+        w.array_u16(&[FORMAT_ASSOCIATION, FORMAT_JPEG, FORMAT_RAW]);
+        // A maker without "Canon"/"Nikon" so no vendor quirks are assumed.
+        w.string("Hemi Virtual Lab");
+        w.string(&self.config.model);
+        w.string("1.0");
+        w.string(&self.config.serial);
+        w.into_bytes()
+    }
+
+    fn storage_info(&self) -> Vec<u8> {
+        let s = lock(&self.state);
+        let free = self.free_bytes(&s);
+        let per_shot = s.last_shot_bytes.max(1);
+        let mut w = Writer::default();
+        w.u16(4); // removable RAM
+        w.u16(2); // generic hierarchical
+        w.u16(0); // read-write
+        w.u64(self.config.card_capacity_bytes);
+        w.u64(free);
+        w.u32((free / per_shot).min(u32::MAX as u64) as u32);
+        w.string("SD card");
+        w.string("HEMI");
+        w.into_bytes()
+    }
+
+    fn handles(&self, format: u16, parent: u32) -> Vec<u32> {
+        let s = lock(&self.state);
+        s.objects
+            .values()
+            .filter(|o| format == 0 || o.format == format)
+            .filter(|o| match parent {
+                0 => true,
+                0xFFFF_FFFF => o.parent == 0,
+                p => o.parent == p,
+            })
+            .map(|o| o.handle)
+            .collect()
+    }
+
+    fn object_info(&self, handle: u32) -> Option<Vec<u8>> {
+        let s = lock(&self.state);
+        let o = s.objects.get(&handle)?;
+        let folder = o.format == FORMAT_ASSOCIATION;
+        let mut w = Writer::default();
+        w.u32(STORAGE_ID);
+        w.u16(o.format);
+        w.u16(0); // no protection
+        w.u32(o.data.len() as u32);
+        w.u16(0); // no thumbnail
+        w.u32(0);
+        w.u32(0);
+        w.u32(0);
+        w.u32(0); // image size not given
+        w.u32(0);
+        w.u32(0);
+        w.u32(o.parent);
+        w.u16(if folder { 1 } else { 0 }); // generic folder
+        w.u32(0);
+        w.u32(0);
+        w.string(&o.name);
+        w.string(&o.date);
+        w.string(&o.date);
+        w.string("");
+        Some(w.into_bytes())
+    }
+
+    fn delete(&self, handle: u32) -> Answer {
+        let mut s = lock(&self.state);
+        if handle == 0xFFFF_FFFF {
+            s.objects.retain(|_, o| o.format == FORMAT_ASSOCIATION);
+            return Answer::code(rc::OK);
+        }
+        match s.objects.get(&handle) {
+            Some(o) if o.format == FORMAT_ASSOCIATION => {
+                let has_children = s.objects.values().any(|c| c.parent == handle);
+                if has_children {
+                    return Answer::code(rc::GENERAL_ERROR);
+                }
+            }
+            Some(_) => {}
+            None => return Answer::code(rc::INVALID_OBJECT_HANDLE),
+        }
+        s.objects.remove(&handle);
+        Answer::code(rc::OK)
+    }
+
+    fn prop_desc(&self, code: u16) -> Option<Vec<u8>> {
+        let s = lock(&self.state);
+        let mut w = Writer::default();
+        w.u16(code);
+        match code {
+            prop::EXPOSURE_TIME => {
+                w.u16(0x0006);
+                w.u8(1);
+                let def = ShutterSpeed::from_label("1/125").expect("in the set");
+                w.u32(exposure_time_value(def));
+                w.u32(exposure_time_value(s.shutter));
+                w.u8(2);
+                let values: Vec<u32> = ShutterSpeed::all().map(exposure_time_value).collect();
+                w.u16(values.len() as u16);
+                for v in values {
+                    w.u32(v);
+                }
+            }
+            prop::F_NUMBER | prop::EXPOSURE_INDEX => {
+                let (def, cur, values): (u16, u16, &[u16]) = if code == prop::F_NUMBER {
+                    (800, s.aperture, &APERTURES)
+                } else {
+                    (100, s.iso, &ISOS)
+                };
+                w.u16(0x0004);
+                w.u8(1);
+                w.u16(def);
+                w.u16(cur);
+                w.u8(2);
+                w.u16(values.len() as u16);
+                for &v in values {
+                    w.u16(v);
+                }
+            }
+            prop::BATTERY_LEVEL => {
+                w.u16(0x0002);
+                w.u8(0);
+                w.u8(100);
+                w.u8(self.config.battery_percent);
+                // A range form: libgphoto2 names the property only then.
+                w.u8(1);
+                w.u8(0);
+                w.u8(100);
+                w.u8(1);
+            }
+            _ => return None,
+        }
+        Some(w.into_bytes())
+    }
+
+    fn prop_value(&self, code: u16) -> Option<Vec<u8>> {
+        let s = lock(&self.state);
+        let mut w = Writer::default();
+        match code {
+            prop::EXPOSURE_TIME => w.u32(exposure_time_value(s.shutter)),
+            prop::F_NUMBER => w.u16(s.aperture),
+            prop::EXPOSURE_INDEX => w.u16(s.iso),
+            prop::BATTERY_LEVEL => w.u8(self.config.battery_percent),
+            _ => return None,
+        }
+        Some(w.into_bytes())
+    }
+
+    fn set_prop(&self, code: u16, data: &[u8]) -> u16 {
+        let mut s = lock(&self.state);
+        let u16_at = || data.get(..2).map(|b| u16::from_le_bytes([b[0], b[1]]));
+        match code {
+            prop::EXPOSURE_TIME => {
+                let Some(v) = data
+                    .get(..4)
+                    .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                else {
+                    return rc::INVALID_DEVICE_PROP_VALUE;
+                };
+                match shutter_for_value(v) {
+                    Some(sp) => s.shutter = sp,
+                    None => return rc::INVALID_DEVICE_PROP_VALUE,
+                }
+            }
+            prop::F_NUMBER => match u16_at() {
+                Some(v) if APERTURES.contains(&v) => s.aperture = v,
+                _ => return rc::INVALID_DEVICE_PROP_VALUE,
+            },
+            prop::EXPOSURE_INDEX => match u16_at() {
+                Some(v) if ISOS.contains(&v) => s.iso = v,
+                _ => return rc::INVALID_DEVICE_PROP_VALUE,
+            },
+            prop::BATTERY_LEVEL => return rc::INVALID_DEVICE_PROP_VALUE,
+            _ => return rc::DEVICE_PROP_NOT_SUPPORTED,
+        }
+        rc::OK
+    }
+
+    fn initiate_capture(&self, _transaction: u32) -> Answer {
+        let mut faults = lock(&self.faults);
+        if faults.drop_next_capture {
+            faults.drop_next_capture = false;
+            return Answer::Drop;
+        }
+        if faults.busy_captures > 0 {
+            faults.busy_captures -= 1;
+            return Answer::code(rc::DEVICE_BUSY);
+        }
+        let hang = std::mem::take(&mut faults.hang_next_capture);
+        let slow = faults.slow;
+        drop(faults);
+        let s = lock(&self.state);
+        if self.free_bytes(&s) < s.last_shot_bytes {
+            return Answer::code(rc::STORE_FULL);
+        }
+        let settings = ExposureSettings {
+            shutter: s.shutter,
+            iso: s.iso as u32,
+            aperture: s.aperture as f32 / 100.0,
+        };
+        let sequence = s.shots + 1;
+        drop(s);
+        Answer::Capture {
+            shot: Box::new(ShotRequest {
+                settings,
+                format: self.config.format,
+                sequence,
+                model: self.config.model.clone(),
+                taken_at: now_exif_date(),
+            }),
+            delay: Duration::from_secs_f64(settings.shutter.seconds())
+                + self.config.capture_overhead
+                + slow,
+            send_events: !hang,
+        }
+    }
+
+    /// Renders and stores a shot; returns the handles to announce, a new
+    /// folder first when the shot opened one.
+    pub fn store_shot(&self, shot: &ShotRequest) -> Result<Vec<u32>, RenderError> {
+        let files = self.renderer.render(shot)?;
+        let mut s = lock(&self.state);
+        let mut added = Vec::new();
+        s.shots += 1;
+        if s.files_in_folder >= self.config.files_per_folder || s.file_number > 9999 {
+            s.folder_number += 1;
+            s.files_in_folder = 0;
+            if s.file_number > 9999 {
+                s.file_number = 1;
+            }
+            let handle = s.next_handle;
+            s.next_handle += 1;
+            let name = format!("{}CANON", s.folder_number);
+            s.objects.insert(
+                handle,
+                Object {
+                    handle,
+                    parent: 1,
+                    format: FORMAT_ASSOCIATION,
+                    name,
+                    data: Arc::new(Vec::new()),
+                    date: now_ptp_date(),
+                },
+            );
+            s.folder = handle;
+            added.push(handle);
+        }
+        let number = s.file_number;
+        s.file_number += 1;
+        s.files_in_folder += 1;
+        let mut bytes = 0;
+        // Raw first, so the JPEG is the last object announced.
+        for (data, ext, format) in [
+            (files.raw, "PPM", FORMAT_RAW),
+            (files.jpeg, "JPG", FORMAT_JPEG),
+        ] {
+            let Some(data) = data else { continue };
+            bytes += data.len() as u64;
+            let handle = s.next_handle;
+            s.next_handle += 1;
+            let parent = s.folder;
+            s.objects.insert(
+                handle,
+                Object {
+                    handle,
+                    parent,
+                    format,
+                    name: format!("IMG_{number:04}.{ext}"),
+                    data: Arc::new(data),
+                    date: now_ptp_date(),
+                },
+            );
+            added.push(handle);
+        }
+        s.last_shot_bytes = bytes.max(1);
+        Ok(added)
+    }
+}
+
+fn path_of(objects: &BTreeMap<u32, Object>, handle: u32) -> String {
+    let mut parts = Vec::new();
+    let mut h = handle;
+    while let Some(o) = objects.get(&h) {
+        parts.push(o.name.clone());
+        h = o.parent;
+        if parts.len() > 16 {
+            break;
+        }
+    }
+    parts.reverse();
+    format!("/{}", parts.join("/"))
+}
+
+/// Civil date (UTC) of a Unix time: (year, month, day, hour, minute, second).
+pub fn civil(unix: u64) -> (i64, u32, u32, u32, u32, u32) {
+    let days = (unix / 86_400) as i64;
+    let secs = unix % 86_400;
+    // Days-to-civil conversion on the proleptic Gregorian calendar.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
+    (
+        y,
+        m,
+        d,
+        (secs / 3600) as u32,
+        (secs / 60 % 60) as u32,
+        (secs % 60) as u32,
+    )
+}
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+fn now_ptp_date() -> String {
+    let (y, mo, d, h, mi, s) = civil(unix_now());
+    format!("{y:04}{mo:02}{d:02}T{h:02}{mi:02}{s:02}")
+}
+
+fn now_exif_date() -> String {
+    let (y, mo, d, h, mi, s) = civil(unix_now());
+    format!("{y:04}:{mo:02}:{d:02} {h:02}:{mi:02}:{s:02}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::DirectViewRenderer;
+    use crate::wire::Reader;
+    use devices::SharedScreen;
+
+    fn camera(config: SimConfig) -> SimCamera {
+        SimCamera::new(
+            config,
+            Arc::new(DirectViewRenderer::new(Arc::new(SharedScreen::new()), 8, 8)),
+        )
+    }
+
+    fn data(a: Answer) -> Vec<u8> {
+        match a {
+            Answer::Reply {
+                code: rc::OK,
+                data: Some(d),
+                ..
+            } => d.to_vec(),
+            other => panic!("expected data, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn exposure_time_values_are_distinct_and_map_back() {
+        let values: Vec<u32> = ShutterSpeed::all().map(exposure_time_value).collect();
+        let mut sorted = values.clone();
+        sorted.dedup();
+        assert_eq!(sorted.len(), values.len());
+        assert_eq!(
+            exposure_time_value(ShutterSpeed::from_label("1/125").unwrap()),
+            80
+        );
+        assert_eq!(
+            exposure_time_value(ShutterSpeed::from_label("30").unwrap()),
+            300_000
+        );
+        for s in ShutterSpeed::all() {
+            assert_eq!(shutter_for_value(exposure_time_value(s)), Some(s));
+        }
+    }
+
+    #[test]
+    fn properties_set_and_read_back_and_bad_values_are_refused() {
+        let cam = camera(SimConfig::default());
+        let v = exposure_time_value(ShutterSpeed::from_label("1/30").unwrap());
+        let a = cam.handle(
+            op::SET_DEVICE_PROP_VALUE,
+            &[prop::EXPOSURE_TIME as u32],
+            &v.to_le_bytes(),
+            1,
+        );
+        assert_eq!(a, Answer::code(rc::OK));
+        assert_eq!(cam.settings().shutter.label(), "1/30");
+        let a = cam.handle(
+            op::SET_DEVICE_PROP_VALUE,
+            &[prop::EXPOSURE_TIME as u32],
+            &7u32.to_le_bytes(),
+            2,
+        );
+        assert_eq!(a, Answer::code(rc::INVALID_DEVICE_PROP_VALUE));
+        let a = cam.handle(
+            op::SET_DEVICE_PROP_VALUE,
+            &[prop::EXPOSURE_INDEX as u32],
+            &400u16.to_le_bytes(),
+            3,
+        );
+        assert_eq!(a, Answer::code(rc::OK));
+        let d = data(cam.handle(
+            op::GET_DEVICE_PROP_VALUE,
+            &[prop::EXPOSURE_INDEX as u32],
+            &[],
+            4,
+        ));
+        assert_eq!(d, 400u16.to_le_bytes());
+        let desc = data(cam.handle(
+            op::GET_DEVICE_PROP_DESC,
+            &[prop::BATTERY_LEVEL as u32],
+            &[],
+            5,
+        ));
+        // code, type, getset, default, current, form=range, min, max, step
+        assert_eq!(desc, vec![0x01, 0x50, 0x02, 0x00, 0, 100, 87, 1, 0, 100, 1]);
+        assert_eq!(
+            cam.handle(op::GET_DEVICE_PROP_DESC, &[0x5555], &[], 6),
+            Answer::code(rc::DEVICE_PROP_NOT_SUPPORTED)
+        );
+        assert_eq!(
+            cam.handle(0x9999, &[], &[], 7),
+            Answer::code(rc::OPERATION_NOT_SUPPORTED)
+        );
+    }
+
+    #[test]
+    fn captures_roll_folders_and_fill_the_card() {
+        let cam = camera(SimConfig {
+            files_per_folder: 2,
+            format: ImageFormat::RawPlusJpeg,
+            ..SimConfig::default()
+        });
+        let mut announced = Vec::new();
+        for _ in 0..3 {
+            let Answer::Capture {
+                shot, send_events, ..
+            } = cam.handle(op::INITIATE_CAPTURE, &[], &[], 9)
+            else {
+                panic!("capture refused");
+            };
+            assert!(send_events);
+            announced.push(cam.store_shot(&shot).unwrap());
+        }
+        assert_eq!(announced[0].len(), 2);
+        // Third shot: the new folder, then its raw and JPEG.
+        assert_eq!(announced[2].len(), 3);
+        let files = cam.files();
+        assert!(
+            files.contains(&"/DCIM/100CANON/IMG_0002.JPG".to_string()),
+            "{files:?}"
+        );
+        assert!(
+            files.contains(&"/DCIM/101CANON/IMG_0003.PPM".to_string()),
+            "{files:?}"
+        );
+        let info = data(cam.handle(op::GET_OBJECT_INFO, &[announced[2][0]], &[], 10));
+        let mut r = Reader::new(&info);
+        assert_eq!(r.u32().unwrap(), STORAGE_ID);
+        assert_eq!(r.u16().unwrap(), FORMAT_ASSOCIATION);
+        // Folders with files cannot be deleted; files can.
+        assert_eq!(
+            cam.handle(op::DELETE_OBJECT, &[2], &[], 11),
+            Answer::code(rc::GENERAL_ERROR)
+        );
+        assert_eq!(
+            cam.handle(op::DELETE_OBJECT, &[announced[0][1]], &[], 12),
+            Answer::code(rc::OK)
+        );
+        assert_eq!(cam.files().len(), 5);
+        cam.faults().lock().unwrap().card_full = true;
+        assert_eq!(
+            cam.handle(op::INITIATE_CAPTURE, &[], &[], 13),
+            Answer::code(rc::STORE_FULL)
+        );
+    }
+
+    #[test]
+    fn faults_answer_busy_then_drop_then_hang() {
+        let cam = camera(SimConfig::default());
+        {
+            let f = cam.faults();
+            let mut f = f.lock().unwrap();
+            f.busy_captures = 1;
+            f.drop_next_capture = true;
+        }
+        assert_eq!(cam.handle(op::INITIATE_CAPTURE, &[], &[], 1), Answer::Drop);
+        assert_eq!(
+            cam.handle(op::INITIATE_CAPTURE, &[], &[], 2),
+            Answer::code(rc::DEVICE_BUSY)
+        );
+        cam.faults().lock().unwrap().hang_next_capture = true;
+        let Answer::Capture { send_events, .. } = cam.handle(op::INITIATE_CAPTURE, &[], &[], 3)
+        else {
+            panic!("expected a capture");
+        };
+        assert!(!send_events);
+        assert!(matches!(
+            cam.handle(op::INITIATE_CAPTURE, &[], &[], 4),
+            Answer::Capture {
+                send_events: true,
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn civil_dates() {
+        assert_eq!(civil(0), (1970, 1, 1, 0, 0, 0));
+        assert_eq!(civil(951_782_400 + 3661), (2000, 2, 29, 1, 1, 1));
+    }
+}

@@ -1,0 +1,119 @@
+//! `ptpip-sim`: serve a simulated PTP/IP camera on 127.0.0.1.
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use devices::{ImageFormat, ScreenFile};
+use ptpip_sim::{DirectViewRenderer, ServerConfig, SimCamera, SimConfig, SimServer};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(about = "A PTP/IP camera simulator for libgphoto2 (\"PTP/IP Camera\" on 127.0.0.1)")]
+struct Args {
+    /// Command port (0: any free port, printed on start).
+    #[arg(long, default_value_t = 15740)]
+    port: u16,
+    /// Event port; defaults to the command port (use `ptpip:127.0.0.1:P:P`).
+    #[arg(long)]
+    event_port: Option<u16>,
+    /// Screen file published by the simulated display (what the monitor shows).
+    #[arg(long)]
+    screen_file: PathBuf,
+    /// What a capture writes: jpeg, raw or raw-plus-jpeg.
+    #[arg(long, default_value = "jpeg")]
+    format: String,
+    /// Image width and height in pixels.
+    #[arg(long, default_value_t = 320)]
+    width: u32,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 213)]
+    height: u32,
+    /// Card capacity in bytes.
+    #[arg(long, default_value_t = 8 << 30)]
+    card_bytes: u64,
+    /// Files per folder before roll-over to the next folder.
+    #[arg(long, default_value_t = 9999)]
+    files_per_folder: u32,
+    /// Processing time after the exposure, in milliseconds.
+    #[arg(long, default_value_t = 200)]
+    overhead_ms: u64,
+    /// Battery level in percent.
+    #[arg(long, default_value_t = 87)]
+    battery: u8,
+    /// Fault: the first N captures answer Device Busy.
+    #[arg(long, default_value_t = 0)]
+    busy: u32,
+    /// Fault: delay every reply by this many milliseconds (< 2000).
+    #[arg(long, default_value_t = 0)]
+    slow_ms: u64,
+    /// Fault: the first capture drops the connection.
+    #[arg(long)]
+    drop_first_capture: bool,
+    /// Fault: the first capture never sends its events.
+    #[arg(long)]
+    hang_first_capture: bool,
+    /// Fault: the card is full.
+    #[arg(long)]
+    card_full: bool,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let format = match args.format.as_str() {
+        "jpeg" => ImageFormat::Jpeg,
+        "raw" => ImageFormat::Raw,
+        "raw-plus-jpeg" => ImageFormat::RawPlusJpeg,
+        other => bail!("--format {other}: expected jpeg, raw or raw-plus-jpeg"),
+    };
+    if args.slow_ms >= 2000 {
+        bail!(
+            "--slow-ms {}: libgphoto2 gives up on a reply after about 2500 ms; use < 2000",
+            args.slow_ms
+        );
+    }
+    if args.battery > 100 {
+        bail!("--battery {}: a percentage, 0..=100", args.battery);
+    }
+    let screen = Arc::new(ScreenFile::new(&args.screen_file));
+    let renderer = Arc::new(DirectViewRenderer::new(screen, args.width, args.height));
+    let camera = SimCamera::new(
+        SimConfig {
+            format,
+            card_capacity_bytes: args.card_bytes,
+            files_per_folder: args.files_per_folder.max(1),
+            capture_overhead: Duration::from_millis(args.overhead_ms),
+            battery_percent: args.battery,
+            ..SimConfig::default()
+        },
+        renderer,
+    );
+    {
+        let f = camera.faults();
+        let mut f = f.lock().unwrap_or_else(|e| e.into_inner());
+        f.busy_captures = args.busy;
+        f.slow = Duration::from_millis(args.slow_ms);
+        f.drop_next_capture = args.drop_first_capture;
+        f.hang_next_capture = args.hang_first_capture;
+        f.card_full = args.card_full;
+    }
+    let server = SimServer::start(
+        camera,
+        ServerConfig {
+            port: args.port,
+            event_port: args.event_port,
+        },
+    )
+    .with_context(|| format!("listening on 127.0.0.1:{}", args.port))?;
+    // The port line is what scripts wait for.
+    println!("ptpip-sim listening on {}", server.gphoto_port());
+    server.wait();
+    Ok(())
+}

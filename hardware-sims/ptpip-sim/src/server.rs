@@ -1,0 +1,500 @@
+//! The PTP/IP server: command and event channels over TCP, sessions, data
+//! phases, and capture events sent after the reply.
+//!
+//! libgphoto2 times out every socket read after about 2.5 s whatever the
+//! capture timeout, and a late reply desynchronises its stream for good, so
+//! every request is answered at once; the shot itself is taken on another
+//! thread, which announces it on the event channel when its files exist.
+
+use crate::camera::{ec, op, rc, Answer, Faults, SimCamera};
+use crate::wire::{container, packet, Packet, Reader, Request, Writer};
+use std::collections::HashMap;
+use std::io;
+use std::net::{Ipv4Addr, Shutdown, SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use tracing::{debug, info, warn};
+
+/// Where the simulator listens.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ServerConfig {
+    /// Command port; 0 picks a free one.
+    pub port: u16,
+    /// Event port; `None` uses the command port for both channels (the host
+    /// must then be given `ptpip:127.0.0.1:P:P`).
+    pub event_port: Option<u16>,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            port: 0,
+            event_port: None,
+        }
+    }
+}
+
+/// The simulator's GUID in the Init Command Ack.
+const GUID: [u8; 16] = *b"hemi-ptpip-sim-1";
+
+struct Session {
+    event: Mutex<Option<TcpStream>>,
+    command: TcpStream,
+    alive: AtomicBool,
+}
+
+impl Session {
+    fn send_event(&self, code: u16, transaction: u32, params: &[u32]) -> bool {
+        if !self.alive.load(Ordering::SeqCst) {
+            return false;
+        }
+        let mut guard = self.event.lock().unwrap_or_else(|e| e.into_inner());
+        match guard.as_mut() {
+            Some(s) => container(packet::EVENT, code, transaction, params)
+                .write_to(s)
+                .is_ok(),
+            None => false,
+        }
+    }
+
+    fn close(&self) {
+        self.alive.store(false, Ordering::SeqCst);
+        let _ = self.command.shutdown(Shutdown::Both);
+        if let Some(s) = self
+            .event
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+        {
+            let _ = s.shutdown(Shutdown::Both);
+        }
+    }
+}
+
+struct Shared {
+    camera: Arc<SimCamera>,
+    sessions: Mutex<HashMap<u32, Arc<Session>>>,
+    next_id: AtomicU32,
+    stop: AtomicBool,
+}
+
+/// A running simulator; dropping it stops the listeners and closes sessions.
+pub struct SimServer {
+    shared: Arc<Shared>,
+    port: u16,
+    event_port: u16,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl SimServer {
+    /// Binds 127.0.0.1 and starts serving `camera`.
+    pub fn start(camera: SimCamera, config: ServerConfig) -> io::Result<SimServer> {
+        let shared = Arc::new(Shared {
+            camera: Arc::new(camera),
+            sessions: Mutex::new(HashMap::new()),
+            next_id: AtomicU32::new(1),
+            stop: AtomicBool::new(false),
+        });
+        let cmd = TcpListener::bind((Ipv4Addr::LOCALHOST, config.port))?;
+        let port = cmd.local_addr()?.port();
+        let mut listeners = vec![cmd];
+        let event_port = match config.event_port {
+            Some(p) if p != port => {
+                let l = TcpListener::bind((Ipv4Addr::LOCALHOST, p))?;
+                let p = l.local_addr()?.port();
+                listeners.push(l);
+                p
+            }
+            _ => port,
+        };
+        let mut threads = Vec::new();
+        for l in listeners {
+            l.set_nonblocking(true)?;
+            let shared = shared.clone();
+            threads.push(std::thread::spawn(move || accept_loop(l, shared)));
+        }
+        info!(port, event_port, "PTP/IP camera simulator listening");
+        Ok(SimServer {
+            shared,
+            port,
+            event_port,
+            threads,
+        })
+    }
+
+    /// Command port.
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    /// Event port.
+    pub fn event_port(&self) -> u16 {
+        self.event_port
+    }
+
+    /// The libgphoto2 port string, `ptpip:127.0.0.1:P:E`.
+    pub fn gphoto_port(&self) -> String {
+        format!("ptpip:127.0.0.1:{}:{}", self.port, self.event_port)
+    }
+
+    /// The simulated camera (settings, files on the card).
+    pub fn camera(&self) -> &Arc<SimCamera> {
+        &self.shared.camera
+    }
+
+    /// Changes the faults.
+    pub fn set_faults(&self, f: impl FnOnce(&mut Faults)) {
+        let faults = self.shared.camera.faults();
+        let mut g = faults.lock().unwrap_or_else(|e| e.into_inner());
+        f(&mut g);
+    }
+
+    /// Open host connections.
+    pub fn sessions(&self) -> usize {
+        self.shared
+            .sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .len()
+    }
+
+    /// Stops listening and closes every connection.
+    pub fn stop(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        for s in self
+            .shared
+            .sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .values()
+        {
+            s.close();
+        }
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+
+    /// Serves until the process is killed.
+    pub fn wait(mut self) {
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for SimServer {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
+    while !shared.stop.load(Ordering::SeqCst) {
+        match listener.accept() {
+            Ok((stream, peer)) => {
+                let shared = shared.clone();
+                std::thread::spawn(move || {
+                    if let Err(e) = connection(stream, peer, shared) {
+                        debug!(%peer, "connection ended: {e}");
+                    }
+                });
+            }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(10))
+            }
+            Err(e) => {
+                warn!("accept failed: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    }
+}
+
+fn connection(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> io::Result<()> {
+    stream.set_nonblocking(false)?;
+    stream.set_nodelay(true)?;
+    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
+    let Some(first) = Packet::read_from(&mut stream)? else {
+        return Ok(());
+    };
+    stream.set_read_timeout(None)?;
+    match first.kind {
+        packet::INIT_COMMAND_REQUEST => {
+            let mut r = Reader::new(&first.payload);
+            for _ in 0..16 {
+                r.u8()?;
+            }
+            let host = r.utf16z().unwrap_or_default();
+            let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
+            info!(%peer, host, id, "host connected");
+            let session = Arc::new(Session {
+                event: Mutex::new(None),
+                command: stream.try_clone()?,
+                alive: AtomicBool::new(true),
+            });
+            shared
+                .sessions
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .insert(id, session.clone());
+            let mut w = Writer::default();
+            w.u32(id);
+            w.bytes(&GUID);
+            w.utf16z(&shared.camera.config().model);
+            w.u32(0x0001_0000);
+            Packet {
+                kind: packet::INIT_COMMAND_ACK,
+                payload: w.into_bytes(),
+            }
+            .write_to(&mut stream)?;
+            let result = command_loop(&mut stream, &session, &shared);
+            session.close();
+            shared
+                .sessions
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .remove(&id);
+            info!(id, "host disconnected");
+            result
+        }
+        packet::INIT_EVENT_REQUEST => {
+            let id = Reader::new(&first.payload).u32()?;
+            let session = shared
+                .sessions
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .get(&id)
+                .cloned();
+            let Some(session) = session else {
+                let mut w = Writer::default();
+                w.u32(1);
+                Packet {
+                    kind: packet::INIT_FAIL,
+                    payload: w.into_bytes(),
+                }
+                .write_to(&mut stream)?;
+                return Ok(());
+            };
+            // Ack before the stream is shared, so no event precedes it.
+            Packet {
+                kind: packet::INIT_EVENT_ACK,
+                payload: Vec::new(),
+            }
+            .write_to(&mut stream)?;
+            *session.event.lock().unwrap_or_else(|e| e.into_inner()) = Some(stream.try_clone()?);
+            // The host never sends on this channel except probes; read until it closes.
+            while let Some(p) = Packet::read_from(&mut stream)? {
+                if p.kind == packet::PROBE_REQUEST {
+                    let mut g = session.event.lock().unwrap_or_else(|e| e.into_inner());
+                    if let Some(s) = g.as_mut() {
+                        Packet {
+                            kind: packet::PROBE_RESPONSE,
+                            payload: Vec::new(),
+                        }
+                        .write_to(s)?;
+                    }
+                }
+            }
+            Ok(())
+        }
+        other => {
+            warn!(%peer, kind = other, "unexpected first packet");
+            let mut w = Writer::default();
+            w.u32(1);
+            Packet {
+                kind: packet::INIT_FAIL,
+                payload: w.into_bytes(),
+            }
+            .write_to(&mut stream)
+        }
+    }
+}
+
+fn read_data_phase(stream: &mut TcpStream) -> io::Result<Vec<u8>> {
+    let start = Packet::read_from(stream)?
+        .ok_or_else(|| io::Error::new(io::ErrorKind::UnexpectedEof, "no data phase"))?;
+    if start.kind != packet::START_DATA {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("expected a start-data packet, got type {}", start.kind),
+        ));
+    }
+    let mut r = Reader::new(&start.payload);
+    r.u32()?;
+    let total = r.u64()?;
+    let mut data = Vec::with_capacity(total.min(1 << 20) as usize);
+    loop {
+        let p = Packet::read_from(stream)?
+            .ok_or_else(|| io::Error::new(io::ErrorKind::UnexpectedEof, "data phase cut"))?;
+        match p.kind {
+            packet::DATA | packet::END_DATA => {
+                data.extend_from_slice(p.payload.get(4..).unwrap_or(&[]));
+                if p.kind == packet::END_DATA || data.len() as u64 >= total {
+                    // libgphoto2 ends with an end-data packet; a host that
+                    // sent only data packets is done once all bytes came.
+                    if p.kind == packet::END_DATA {
+                        return Ok(data);
+                    }
+                }
+            }
+            other => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!("packet type {other} inside a data phase"),
+                ))
+            }
+        }
+    }
+}
+
+fn send_data(
+    stream: &mut TcpStream,
+    transaction: u32,
+    data: &[u8],
+    chunk: usize,
+) -> io::Result<()> {
+    let mut w = Writer::default();
+    w.u32(transaction);
+    w.u64(data.len() as u64);
+    Packet {
+        kind: packet::START_DATA,
+        payload: w.into_bytes(),
+    }
+    .write_to(stream)?;
+    let chunk = chunk.max(1);
+    let mut pieces = data.chunks(chunk).peekable();
+    if pieces.peek().is_none() {
+        let mut w = Writer::default();
+        w.u32(transaction);
+        return Packet {
+            kind: packet::END_DATA,
+            payload: w.into_bytes(),
+        }
+        .write_to(stream);
+    }
+    while let Some(piece) = pieces.next() {
+        let kind = if pieces.peek().is_some() {
+            packet::DATA
+        } else {
+            packet::END_DATA
+        };
+        let mut payload = Vec::with_capacity(piece.len() + 4);
+        payload.extend_from_slice(&transaction.to_le_bytes());
+        payload.extend_from_slice(piece);
+        Packet { kind, payload }.write_to(stream)?;
+    }
+    Ok(())
+}
+
+fn command_loop(
+    stream: &mut TcpStream,
+    session: &Arc<Session>,
+    shared: &Arc<Shared>,
+) -> io::Result<()> {
+    let camera = &shared.camera;
+    let mut open = false;
+    while let Some(p) = Packet::read_from(stream)? {
+        match p.kind {
+            packet::CMD_REQUEST => {}
+            packet::PROBE_REQUEST => {
+                Packet {
+                    kind: packet::PROBE_RESPONSE,
+                    payload: Vec::new(),
+                }
+                .write_to(stream)?;
+                continue;
+            }
+            other => {
+                warn!(kind = other, "ignoring packet on the command channel");
+                continue;
+            }
+        }
+        let req = Request::parse(&p.payload)?;
+        let data_in = if req.data_phase == 2 {
+            read_data_phase(stream)?
+        } else {
+            Vec::new()
+        };
+        debug!(code = format!("{:#06x}", req.code), params = ?req.params, "request");
+        let delay = camera.reply_delay();
+        if !delay.is_zero() {
+            std::thread::sleep(delay);
+        }
+        let answer = match req.code {
+            op::OPEN_SESSION if open => Answer::Reply {
+                code: rc::SESSION_ALREADY_OPEN,
+                params: Vec::new(),
+                data: None,
+            },
+            op::OPEN_SESSION => {
+                open = true;
+                Answer::Reply {
+                    code: rc::OK,
+                    params: Vec::new(),
+                    data: None,
+                }
+            }
+            op::CLOSE_SESSION => {
+                open = false;
+                Answer::Reply {
+                    code: rc::OK,
+                    params: Vec::new(),
+                    data: None,
+                }
+            }
+            op::GET_DEVICE_INFO => camera.handle(req.code, &req.params, &data_in, req.transaction),
+            _ if !open => Answer::Reply {
+                code: rc::SESSION_NOT_OPEN,
+                params: Vec::new(),
+                data: None,
+            },
+            _ => camera.handle(req.code, &req.params, &data_in, req.transaction),
+        };
+        match answer {
+            Answer::Reply { code, params, data } => {
+                if let Some(d) = data {
+                    send_data(stream, req.transaction, &d, camera.config().data_chunk)?;
+                }
+                container(packet::CMD_RESPONSE, code, req.transaction, &params).write_to(stream)?;
+            }
+            Answer::Drop => {
+                info!("dropping the connection (fault)");
+                session.close();
+                return Ok(());
+            }
+            Answer::Capture {
+                shot,
+                delay,
+                send_events,
+            } => {
+                container(packet::CMD_RESPONSE, rc::OK, req.transaction, &[]).write_to(stream)?;
+                let camera = camera.clone();
+                let session = session.clone();
+                let transaction = req.transaction;
+                std::thread::spawn(move || {
+                    std::thread::sleep(delay);
+                    match camera.store_shot(&shot) {
+                        Ok(handles) if send_events => {
+                            for h in handles {
+                                session.send_event(ec::OBJECT_ADDED, transaction, &[h]);
+                            }
+                            session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
+                        }
+                        Ok(_) => info!(
+                            sequence = shot.sequence,
+                            "shot stored, events withheld (hang fault)"
+                        ),
+                        Err(e) => {
+                            warn!("{e}");
+                            session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
+                        }
+                    }
+                });
+            }
+        }
+    }
+    Ok(())
+}

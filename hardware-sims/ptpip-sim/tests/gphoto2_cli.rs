@@ -1,0 +1,199 @@
+//! The stock `gphoto2` command against the simulator, in process.
+//!
+//! Skips (with a printed reason) only when the `gphoto2` binary is absent.
+
+use devices::{Picture, SharedScreen};
+use hemi::Side;
+use ptpip_sim::{DirectViewRenderer, ServerConfig, SimCamera, SimConfig, SimServer};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn gphoto2_present() -> bool {
+    Command::new("gphoto2")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok()
+}
+
+/// Runs gphoto2 with a hard kill timeout (its generic capture loop never
+/// gives up on missing events).
+fn gphoto2(home: &Path, cwd: &Path, port: &str, args: &[&str]) -> Output {
+    let mut child = Command::new("gphoto2")
+        .args(["--port", port, "--camera", "PTP/IP Camera"])
+        .args(args)
+        .env("HOME", home)
+        .env("LC_ALL", "C")
+        .env("LANGUAGE", "")
+        .current_dir(cwd)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start gphoto2");
+    let start = Instant::now();
+    while child.try_wait().expect("wait").is_none() {
+        if start.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            panic!("gphoto2 {args:?} still running after 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("output")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ptpip-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(d.join("home")).unwrap();
+    d
+}
+
+#[test]
+fn stock_gphoto2_sets_captures_downloads_lists_and_deletes() {
+    if !gphoto2_present() {
+        println!("SKIPPED: the gphoto2 command is not installed");
+        return;
+    }
+    let dir = temp_dir("cli");
+    let home = dir.join("home");
+    let screen = SharedScreen::new();
+    let mut pic = Picture::black(4, 4);
+    pic.data.iter_mut().for_each(|p| *p = [200, 200, 200]);
+    screen.publish(Side::Top, pic);
+    let camera = SimCamera::new(
+        SimConfig {
+            capture_overhead: Duration::from_millis(50),
+            // Small chunks so the download is many data packets.
+            data_chunk: 1000,
+            ..SimConfig::default()
+        },
+        Arc::new(DirectViewRenderer::new(Arc::new(screen), 64, 48)),
+    );
+    let server = SimServer::start(camera, ServerConfig::default()).unwrap();
+    let port = server.gphoto_port();
+
+    let o = gphoto2(&home, &dir, &port, &["--summary"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("Hemi Simulated DSLR"), "{}", text(&o));
+
+    let o = gphoto2(&home, &dir, &port, &["--list-config"]);
+    let t = text(&o);
+    for w in ["/shutterspeed", "/f-number", "/iso", "/batterylevel"] {
+        assert!(t.contains(w), "{w} missing from {t}");
+    }
+
+    let o = gphoto2(
+        &home,
+        &dir,
+        &port,
+        &[
+            "--set-config",
+            "shutterspeed=1/30",
+            "--set-config",
+            "iso=400",
+            "--set-config",
+            "f-number=f/5.6",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let s = server.camera().settings();
+    assert_eq!((s.shutter.label(), s.iso, s.aperture), ("1/30", 400, 5.6));
+    let o = gphoto2(&home, &dir, &port, &["--get-config", "shutterspeed"]);
+    assert!(text(&o).contains("Current: 0.0333s"), "{}", text(&o));
+
+    let shot = dir.join("shot.jpg");
+    let o = gphoto2(
+        &home,
+        &dir,
+        &port,
+        &[
+            "--capture-image-and-download",
+            "--filename",
+            shot.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let bytes = std::fs::read(&shot).unwrap();
+    let ex = exif::Reader::new()
+        .read_from_container(&mut std::io::Cursor::new(&bytes))
+        .unwrap();
+    let t = ex
+        .get_field(exif::Tag::ExposureTime, exif::In::PRIMARY)
+        .unwrap();
+    assert_eq!(t.display_value().to_string(), "1/30");
+    assert!(image::load_from_memory(&bytes).is_ok());
+    // gphoto2 deletes the shot from the card after downloading it.
+    assert!(
+        server.camera().files().is_empty(),
+        "{:?}",
+        server.camera().files()
+    );
+
+    let o = gphoto2(
+        &home,
+        &dir,
+        &port,
+        &[
+            "--capture-image-and-download",
+            "--keep",
+            "--filename",
+            "kept.jpg",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let o = gphoto2(&home, &dir, &port, &["--list-files"]);
+    assert!(text(&o).contains("IMG_0002.JPG"), "{}", text(&o));
+    let o = gphoto2(&home, &dir, &port, &["--delete-all-files", "--recurse"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(server.camera().files().is_empty());
+    // libgphoto2 kept its settings file in our HOME, not the real one.
+    assert!(home.join(".gphoto").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn stock_gphoto2_reports_a_full_card_and_a_busy_camera() {
+    if !gphoto2_present() {
+        println!("SKIPPED: the gphoto2 command is not installed");
+        return;
+    }
+    let dir = temp_dir("faults");
+    let home = dir.join("home");
+    let camera = SimCamera::new(
+        SimConfig {
+            capture_overhead: Duration::from_millis(20),
+            ..SimConfig::default()
+        },
+        Arc::new(DirectViewRenderer::new(
+            Arc::new(SharedScreen::new()),
+            16,
+            16,
+        )),
+    );
+    let server = SimServer::start(camera, ServerConfig::default()).unwrap();
+    let port = server.gphoto_port();
+    server.set_faults(|f| f.card_full = true);
+    let o = gphoto2(&home, &dir, &port, &["--capture-image-and-download"]);
+    assert!(!o.status.success(), "{}", text(&o));
+    server.set_faults(|f| {
+        f.card_full = false;
+        f.busy_captures = 1;
+    });
+    let o = gphoto2(&home, &dir, &port, &["--capture-image"]);
+    assert!(!o.status.success(), "{}", text(&o));
+    let o = gphoto2(&home, &dir, &port, &["--capture-image"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(server.camera().files().len(), 1);
+    let _ = std::fs::remove_dir_all(&dir);
+}
