@@ -6,7 +6,10 @@
 # The server picks a free display number itself (-displayfd) and has one
 # screen of 1024x768 at depth 24 unless told otherwise: the size of the
 # monitors in the default configuration, with the 24-bit TrueColor visual
-# the pattern window needs. The command's exit status is the script's.
+# the pattern window needs. -noreset keeps the server from resetting (and
+# refusing connections for a moment) whenever its last client leaves, which
+# tests opening and closing connections in turn would hit. The command's exit
+# status is the script's.
 set -euo pipefail
 
 size=1024x768
@@ -39,7 +42,7 @@ cleanup() {
 }
 trap cleanup EXIT INT TERM
 
-Xvfb -displayfd 3 -screen 0 "${size}x${depth}" -nolisten tcp -br \
+Xvfb -displayfd 3 -screen 0 "${size}x${depth}" -nolisten tcp -noreset -br \
   3>"$tmp/display" 2>"$tmp/xvfb.log" &
 xvfb_pid=$!
 
