@@ -1,0 +1,367 @@
+//! Fitting a side (or a whole scan) from a dataset directory.
+//!
+//! The worker streams one photograph at a time into the patch's
+//! [`PatchStats`], fits the patch, and writes it as a tile
+//! (`<out>.tiles/p<patch:03>.tile`) before going on. A restarted worker keeps
+//! every tile whose fingerprint (manifest, options, image sizes) matches and
+//! fits only the rest; the field file is assembled from the tiles at the end
+//! and written atomically, then the tiles are removed. Memory: one image
+//! plus 84 bytes per camera pixel plus the patch's entries (a 24 MP side
+//! fits in about 3.5 GB).
+
+use crate::basis::PatternBasis;
+use crate::error::{Error, Result};
+use crate::field::{self, FieldHeader, Histogram, ReflectanceField};
+use crate::methods::{fit_patch, FitOptions, Method, Model, PixelFit};
+use crate::stats::PatchStats;
+use crate::support::{PatchFrame, Support};
+use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry, SideSetup};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What a fit of one side did.
+#[derive(Clone, Debug, Default)]
+pub struct FitReport {
+    /// Model histogram.
+    pub histogram: Histogram,
+    /// Seconds spent reading images.
+    pub read_s: f64,
+    /// Seconds spent accumulating and fitting.
+    pub fit_s: f64,
+    /// Patches taken from tiles of an earlier run.
+    pub resumed_patches: usize,
+    /// Pixel-patches fitted in this run.
+    pub pixel_patches: u64,
+}
+
+/// Where a side stands in a manifest.
+fn side_entry<'a>(
+    manifest: &'a DatasetManifest,
+    dir: &Path,
+    side: Side,
+) -> Result<(&'a SideEntry, &'a SideSetup)> {
+    let entry = manifest
+        .sides
+        .iter()
+        .find(|s| s.side == side)
+        .ok_or_else(|| Error::Dataset {
+            path: dir.join(hemi::dataset::MANIFEST_FILE),
+            reason: format!(
+                "side `{side}` is not in the dataset (it has: {})",
+                manifest
+                    .sides
+                    .iter()
+                    .map(|s| s.side.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        })?;
+    if !entry.complete {
+        return Err(Error::Dataset {
+            path: dir.join(hemi::dataset::MANIFEST_FILE),
+            reason: format!("side `{side}` is not complete yet (complete = false)"),
+        });
+    }
+    let setup = manifest.geometry.side(side).ok_or_else(|| Error::Dataset {
+        path: dir.join(hemi::dataset::MANIFEST_FILE),
+        reason: format!("side `{side}` has no geometry"),
+    })?;
+    Ok((entry, setup))
+}
+
+/// Reads one image and checks it against the camera size.
+pub fn read_image(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
+    let img = RgbImage::read_exr(path)?;
+    if img.width != width || img.height != height {
+        return Err(Error::Dataset {
+            path: path.into(),
+            reason: format!(
+                "{}x{} pixels, the camera gives {width}x{height}",
+                img.width, img.height
+            ),
+        });
+    }
+    Ok(img)
+}
+
+/// Fits one patch from its photographs in memory (one image per pattern of
+/// the basis, in the set's order).
+pub fn fit_patch_images(
+    basis: &PatternBasis,
+    frame: PatchFrame,
+    opts: &FitOptions,
+    images: &[&RgbImage],
+) -> Vec<PixelFit> {
+    let Some(first) = images.first() else {
+        return Vec::new();
+    };
+    let mut stats = PatchStats::new(first.width * first.height);
+    for (k, img) in images.iter().enumerate() {
+        stats.add(basis, k, &img.data, img.relvar.as_deref());
+    }
+    fit_patch(&stats, basis, frame, opts, first.width)
+}
+
+/// A dark patch has only its solid photograph: keep `R` where it is above
+/// the noise, as the light stage would.
+fn fit_dark_patch(solid: &RgbImage, frame: PatchFrame, opts: &FitOptions) -> Vec<PixelFit> {
+    let whole = Support::whole(frame);
+    solid
+        .data
+        .iter()
+        .enumerate()
+        .filter_map(|(p, l)| {
+            let y = (l[0] + l[1] + l[2]) as f64 / 3.0;
+            let rv = solid
+                .relvar
+                .as_ref()
+                .map_or(0.0, |v| v[p].clamp(0.0, 1e6) as f64);
+            let sigma = (rv * y * y + opts.noise_floor * opts.noise_floor).sqrt();
+            (y.is_finite() && y > opts.z * sigma).then(|| PixelFit {
+                pixel: p as u32,
+                model: Model::Diffuse,
+                identifiable: true,
+                r: l.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 }),
+                rd: [0.0; 3],
+                support: whole,
+                residual: 0.0,
+            })
+        })
+        .collect()
+}
+
+/// 64-bit FNV-1a.
+fn fnv(bytes: &[u8], mut h: u64) -> u64 {
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    h
+}
+
+/// Fingerprint of a fit's inputs: manifest, side, options and image sizes.
+fn fingerprint(manifest: &DatasetManifest, entry: &SideEntry, opts: &FitOptions) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325;
+    h = fnv(toml::to_string(manifest).unwrap_or_default().as_bytes(), h);
+    h = fnv(entry.side.name().as_bytes(), h);
+    h = fnv(toml::to_string(opts).unwrap_or_default().as_bytes(), h);
+    h
+}
+
+/// Fingerprint of one patch's tile: the fit's, plus the sizes of the
+/// patch's images (all present when the tile was written).
+fn tile_fingerprint(
+    fp: u64,
+    manifest: &DatasetManifest,
+    dir: &Path,
+    entry: &SideEntry,
+    patch: usize,
+) -> u64 {
+    let mut h = fnv(&(patch as u64).to_le_bytes(), fp);
+    for (_, _, rel) in manifest
+        .expected_images(entry)
+        .iter()
+        .filter(|(p, _, _)| *p == patch)
+    {
+        let len = std::fs::metadata(dir.join(rel)).map_or(u64::MAX, |m| m.len());
+        h = fnv(&len.to_le_bytes(), h);
+    }
+    h
+}
+
+fn header_for(
+    manifest: &DatasetManifest,
+    setup: &SideSetup,
+    opts: &FitOptions,
+    histogram: Histogram,
+) -> FieldHeader {
+    FieldHeader {
+        side: setup.clone(),
+        camera_width: manifest.geometry.camera.width,
+        camera_height: manifest.geometry.camera.height,
+        pattern_set: manifest.pattern_set,
+        method: opts.method.name(),
+        select: opts.select,
+        aspect_free: !manifest.pattern_set.identifies_aspect() && opts.method != Method::Lightstage,
+        histogram,
+        source: manifest.source.clone(),
+    }
+}
+
+/// Fits one side in memory, without tiles or progress.
+pub fn fit_side(
+    manifest: &DatasetManifest,
+    dir: &Path,
+    side: Side,
+    opts: &FitOptions,
+) -> Result<ReflectanceField> {
+    fit_side_inner(manifest, dir, side, opts, None, false).map(|(f, _)| f)
+}
+
+/// Fits one side and writes the field to `out`, keeping finished patches
+/// as tiles beside it so that a restarted run resumes; shows a progress bar
+/// when `progress` is set.
+pub fn fit_side_to_file(
+    manifest: &DatasetManifest,
+    dir: &Path,
+    side: Side,
+    opts: &FitOptions,
+    out: &Path,
+    progress: bool,
+) -> Result<FitReport> {
+    let mut tiles = out.as_os_str().to_owned();
+    tiles.push(".tiles");
+    let tiles = PathBuf::from(tiles);
+    std::fs::create_dir_all(&tiles).map_err(|e| Error::io(&tiles, e))?;
+    let (field, report) = fit_side_inner(manifest, dir, side, opts, Some(&tiles), progress)?;
+    field.save(out)?;
+    std::fs::remove_dir_all(&tiles).map_err(|e| Error::io(&tiles, e))?;
+    Ok(report)
+}
+
+fn fit_side_inner(
+    manifest: &DatasetManifest,
+    dir: &Path,
+    side: Side,
+    opts: &FitOptions,
+    tiles: Option<&Path>,
+    progress: bool,
+) -> Result<(ReflectanceField, FitReport)> {
+    let (entry, setup) = side_entry(manifest, dir, side)?;
+    let basis = PatternBasis::new(manifest.pattern_set);
+    let patterns: Vec<Pattern> = manifest.pattern_set.patterns();
+    let (w, h) = (
+        manifest.geometry.camera.width as usize,
+        manifest.geometry.camera.height as usize,
+    );
+    let n_patches = setup.grid.n_patches();
+    let fp = fingerprint(manifest, entry, opts);
+    let bar = if progress {
+        indicatif::ProgressBar::new((n_patches * patterns.len()) as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} images, eta {eta}",
+        )
+        .expect("progress template is valid"),
+    );
+    bar.set_prefix(format!("fit {side}"));
+    let mut report = FitReport::default();
+    let mut patches = Vec::with_capacity(n_patches);
+    for patch in 0..n_patches {
+        let frame = PatchFrame::of(&setup.patch_rect(patch));
+        let tile_path = tiles.map(|t| t.join(format!("p{patch:03}.tile")));
+        let tile_fp = tile_fingerprint(fp, manifest, dir, entry, patch);
+        if let Some(tp) = tile_path.as_ref().filter(|tp| tp.exists()) {
+            let bytes = std::fs::read(tp).map_err(|e| Error::io(tp, e))?;
+            match field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, w * h, tp) {
+                Ok(entries) => {
+                    tracing::info!(patch, "kept finished tile {}", tp.display());
+                    report.resumed_patches += 1;
+                    bar.inc(patterns.len() as u64);
+                    patches.push(entries);
+                    continue;
+                }
+                Err(e) => tracing::warn!("refitting patch {patch}: {e}"),
+            }
+        }
+        let dark = entry.dark_patches.contains(&patch);
+        let t0 = Instant::now();
+        let entries = if dark {
+            let path = dir.join(DatasetManifest::image_relpath(side, patch, Pattern::Solid));
+            let solid = read_image(&path, w, h)?;
+            report.read_s += t0.elapsed().as_secs_f64();
+            bar.inc(patterns.len() as u64);
+            let t1 = Instant::now();
+            let e = fit_dark_patch(&solid, frame, opts);
+            report.fit_s += t1.elapsed().as_secs_f64();
+            e
+        } else {
+            let mut stats = PatchStats::new(w * h);
+            for (k, &pattern) in patterns.iter().enumerate() {
+                let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
+                let t_read = Instant::now();
+                let img = read_image(&path, w, h)?;
+                report.read_s += t_read.elapsed().as_secs_f64();
+                let t_fit = Instant::now();
+                if let Some(rv) = &img.relvar {
+                    if rv.len() != img.data.len() {
+                        return Err(Error::Dataset {
+                            path,
+                            reason: "relvar channel has the wrong size".into(),
+                        });
+                    }
+                }
+                stats.add(&basis, k, &img.data, img.relvar.as_deref());
+                report.fit_s += t_fit.elapsed().as_secs_f64();
+                bar.inc(1);
+            }
+            let t_fit = Instant::now();
+            let e = fit_patch(&stats, &basis, frame, opts, w);
+            report.fit_s += t_fit.elapsed().as_secs_f64();
+            e
+        };
+        report.pixel_patches += (w * h) as u64;
+        if let Some(tp) = &tile_path {
+            field::write_atomic(tp, &field::tile_to_bytes(tile_fp, patch as u32, &entries))?;
+        }
+        patches.push(entries);
+    }
+    bar.finish_and_clear();
+    let mut histogram = Histogram::default();
+    for p in &patches {
+        histogram.add_patch(p, w * h);
+    }
+    report.histogram = histogram;
+    tracing::info!(%side, "models: {histogram}");
+    let header = header_for(manifest, setup, opts, histogram);
+    Ok((ReflectanceField { header, patches }, report))
+}
+
+/// Checks a dataset: the manifest, every image of every complete side, and
+/// each `relvar` channel. Returns every problem found (empty when sound).
+pub fn validate_dataset(dir: &Path) -> Result<Vec<String>> {
+    let manifest = DatasetManifest::load(dir)?;
+    let mut problems: Vec<String> = Vec::new();
+    let (w, h) = (
+        manifest.geometry.camera.width as usize,
+        manifest.geometry.camera.height as usize,
+    );
+    for entry in manifest.sides.iter().filter(|s| s.complete) {
+        for (_, _, rel) in manifest.expected_images(entry) {
+            let path = dir.join(&rel);
+            match read_image(&path, w, h) {
+                Ok(img) => {
+                    if let Some(rv) = &img.relvar {
+                        if rv.len() != img.data.len() {
+                            problems.push(format!(
+                                "{}: relvar channel has the wrong size",
+                                path.display()
+                            ));
+                        } else if let Some(i) =
+                            rv.iter().position(|x| !(x.is_finite() && *x >= 0.0))
+                        {
+                            problems.push(format!(
+                                "{}: relvar at pixel ({}, {}) is {} (must be finite and >= 0)",
+                                path.display(),
+                                i % w,
+                                i / w,
+                                rv[i]
+                            ));
+                        }
+                    }
+                }
+                Err(e) => problems.push(e.to_string()),
+            }
+        }
+    }
+    if manifest.sides.iter().all(|s| !s.complete) {
+        problems.push(format!(
+            "{}: no side is complete",
+            dir.join(hemi::dataset::MANIFEST_FILE).display()
+        ));
+    }
+    Ok(problems)
+}
