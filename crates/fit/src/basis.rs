@@ -9,6 +9,9 @@
 //! `mu` is `pure + (M - mu)^T G (M - mu)`. For `report9`, `G` has rank 5:
 //! its null direction is `u^2 - v^2`, the one the set cannot see.
 
+// Index loops read as the matrix formulas they implement.
+#![allow(clippy::needless_range_loop)]
+
 use hemi::PatternSet;
 
 /// Design matrix and derived factors of one pattern set.

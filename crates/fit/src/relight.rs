@@ -73,7 +73,7 @@ pub fn relight(
         first.header.camera_width as usize,
         first.header.camera_height as usize,
     );
-    if !(exposure.is_finite() && exposure >= 0.0) || !rotation_rad.is_finite() {
+    if !exposure.is_finite() || exposure < 0.0 || !rotation_rad.is_finite() {
         return Err(Error::Mismatch(format!(
             "exposure {exposure} and rotation {rotation_rad} must be finite, exposure >= 0"
         )));
