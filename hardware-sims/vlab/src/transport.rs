@@ -1,0 +1,1091 @@
+//! Light transport from the monitors' pixels to the camera's pixels,
+//! precomputed once by Monte-Carlo path tracing, then applied to any
+//! picture as a fast linear map.
+//!
+//! Representation, per camera pixel and side:
+//!
+//! - **Diffuse part**: weights on a coarse grid of monitor *cells*
+//!   ([`CellGrid`], default 16x12 per monitor, nested in the 4x4 patch grid).
+//!   Paths whose last scattering before the monitor is diffuse are estimated
+//!   by next-event estimation to a jittered point in *every* cell (so every
+//!   patch is covered), and diffuse-then-specular paths (caustics) deposit
+//!   into the cell they reach. A picture enters through its cell means,
+//!   computed in `f64` once per render.
+//! - **Specular part**: camera-to-monitor chains of mirror, glass and glossy
+//!   scattering with no diffuse vertex, stored as exact sparse monitor-pixel
+//!   footprints (many sub-pixel samples per camera pixel through the chain).
+//!
+//! Both parts are fixed weights, so [`Transport::render`] is linear in the
+//! picture to float precision. The result is camera-pixel radiance before
+//! any camera effect, in the picture's radiance units.
+
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+use crate::scene::{cosine_sample, lambert_brdf, sample_glass, sample_metal, Scene, Surface};
+use glam::DVec3;
+use hemi::{EnvMap, Hemicube, MonitorPose, RgbImage, Side};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// What a camera pixel sees first, for per-material error reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Material {
+    /// Directly lit diffuse floor (or a Lambertian object).
+    Diffuse,
+    /// Diffuse surface whose view of the monitors is partly blocked.
+    Shadowed,
+    /// Diffuse surface receiving much of its light through glass or off
+    /// metal (a caustic).
+    Caustic,
+    /// Rough (glossy) metal.
+    Glossy,
+    /// Near-mirror metal.
+    Mirror,
+    /// Glass.
+    Glass,
+    /// A monitor seen directly.
+    Monitor,
+    /// Nothing: the dark room.
+    Background,
+}
+
+impl Material {
+    /// Every material, in report order.
+    pub const ALL: [Material; 8] = [
+        Material::Diffuse,
+        Material::Shadowed,
+        Material::Caustic,
+        Material::Glossy,
+        Material::Mirror,
+        Material::Glass,
+        Material::Monitor,
+        Material::Background,
+    ];
+
+    /// Lower-case name for reports and files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Material::Diffuse => "diffuse",
+            Material::Shadowed => "shadowed",
+            Material::Caustic => "caustic",
+            Material::Glossy => "glossy",
+            Material::Mirror => "mirror",
+            Material::Glass => "glass",
+            Material::Monitor => "monitor",
+            Material::Background => "background",
+        }
+    }
+
+    /// A display colour for mask pictures.
+    pub fn colour(self) -> [u8; 3] {
+        match self {
+            Material::Diffuse => [200, 200, 200],
+            Material::Shadowed => [90, 90, 110],
+            Material::Caustic => [255, 230, 60],
+            Material::Glossy => [230, 140, 40],
+            Material::Mirror => [120, 200, 255],
+            Material::Glass => [60, 220, 160],
+            Material::Monitor => [255, 60, 200],
+            Material::Background => [0, 0, 0],
+        }
+    }
+}
+
+impl std::fmt::Display for Material {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Material {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Material> {
+        Material::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| Error::UnknownName {
+                what: "material",
+                name: s.into(),
+                expected: Material::ALL.map(|m| m.name()).join(", "),
+            })
+    }
+}
+
+/// Knobs of the precomputation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TransportOptions {
+    /// Sub-pixel samples for pixels whose first hit is diffuse (or nothing);
+    /// each does next-event estimation to every cell of every monitor.
+    pub samples: u32,
+    /// Sub-pixel samples for pixels whose first hit is metal or glass (their
+    /// footprints on the monitors are made of these samples).
+    pub specular_samples: u32,
+    /// Indirect rays from the first diffuse vertex of each sample (carry
+    /// caustics and inter-reflection).
+    pub bounce_samples: u32,
+    /// Cells per monitor, `[across, down]`.
+    pub cells: [u32; 2],
+    /// Longest path, in scattering events.
+    pub max_depth: u32,
+    /// Seed: the same seed gives the same transport, on any thread count.
+    pub seed: u64,
+    /// Show a progress bar on a terminal.
+    pub progress: bool,
+}
+
+impl Default for TransportOptions {
+    fn default() -> Self {
+        TransportOptions {
+            samples: 4,
+            specular_samples: 64,
+            bounce_samples: 8,
+            cells: [16, 12],
+            max_depth: 6,
+            seed: 1,
+            progress: true,
+        }
+    }
+}
+
+impl TransportOptions {
+    fn validate(&self) -> Result<()> {
+        for (name, v, max) in [
+            ("samples", self.samples, 4096),
+            ("specular_samples", self.specular_samples, 65536),
+            ("bounce_samples", self.bounce_samples, 4096),
+            ("max_depth", self.max_depth, 64),
+        ] {
+            if v == 0 || v > max {
+                return Err(Error::invalid(
+                    format!("transport.{name}"),
+                    format!("{v} is not between 1 and {max}"),
+                ));
+            }
+        }
+        if self.cells.iter().any(|&c| c == 0 || c > 256) {
+            return Err(Error::invalid(
+                "transport.cells",
+                format!("{:?} is not between 1 and 256 per axis", self.cells),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The coarse cells of one monitor: column `i` covers pixel `x` from
+/// `x_edges[i]` to `x_edges[i + 1]` (like [`hemi::PatchGrid::patch_rect`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CellGrid {
+    /// Cells across.
+    pub ncx: usize,
+    /// Cells down.
+    pub ncy: usize,
+    /// Column edges in monitor pixels, `ncx + 1` values.
+    pub x_edges: Vec<u32>,
+    /// Row edges in monitor pixels, `ncy + 1` values.
+    pub y_edges: Vec<u32>,
+    x_of_pixel: Vec<u16>,
+    y_of_pixel: Vec<u16>,
+}
+
+impl CellGrid {
+    fn new(ncx: u32, ncy: u32, px_w: u32, px_h: u32) -> CellGrid {
+        let ncx = ncx.min(px_w) as usize;
+        let ncy = ncy.min(px_h) as usize;
+        let edges = |n: usize, len: u32| -> Vec<u32> {
+            (0..=n)
+                .map(|i| ((i as u64 * len as u64) / n as u64) as u32)
+                .collect()
+        };
+        let x_edges = edges(ncx, px_w);
+        let y_edges = edges(ncy, px_h);
+        let owner = |e: &[u32], len: u32| -> Vec<u16> {
+            let mut v = vec![0u16; len as usize];
+            for i in 0..e.len() - 1 {
+                for p in e[i]..e[i + 1] {
+                    v[p as usize] = i as u16;
+                }
+            }
+            v
+        };
+        CellGrid {
+            ncx,
+            ncy,
+            x_of_pixel: owner(&x_edges, px_w),
+            y_of_pixel: owner(&y_edges, px_h),
+            x_edges,
+            y_edges,
+        }
+    }
+
+    /// Number of cells.
+    pub fn n_cells(&self) -> usize {
+        self.ncx * self.ncy
+    }
+
+    /// The cell holding monitor pixel `(x, y)`.
+    pub fn cell_of(&self, x: u32, y: u32) -> usize {
+        self.y_of_pixel[y as usize] as usize * self.ncx + self.x_of_pixel[x as usize] as usize
+    }
+
+    /// The pixels of cell `idx` as a rectangle.
+    pub fn cell_rect(&self, idx: usize) -> hemi::PixelRect {
+        let (cx, cy) = (idx % self.ncx, idx / self.ncx);
+        hemi::PixelRect {
+            x0: self.x_edges[cx],
+            x1: self.x_edges[cx + 1],
+            y0: self.y_edges[cy],
+            y1: self.y_edges[cy + 1],
+        }
+    }
+}
+
+/// One entry of a specular footprint: a monitor pixel and its RGB weight.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FootprintEntry {
+    /// Monitor pixel index, row-major (`y * px_w + x`).
+    pub pixel: u32,
+    /// Weight per channel: camera radiance per unit monitor radiance there.
+    pub weight: [f32; 3],
+}
+
+#[derive(Clone, Debug)]
+struct SideData {
+    side: Side,
+    monitor: MonitorPose,
+    normal: DVec3,
+    cells: CellGrid,
+    cell_offset: usize,
+    /// CSR offsets into `entries`, one per camera pixel plus one.
+    offsets: Vec<u32>,
+    entries: Vec<FootprintEntry>,
+}
+
+/// The precomputed transport of a scene seen through a hemicube rig.
+#[derive(Clone, Debug)]
+pub struct Transport {
+    cube: Hemicube,
+    width: usize,
+    height: usize,
+    sides: Vec<SideData>,
+    total_cells: usize,
+    /// `width * height * total_cells` RGB weights, pixel-major.
+    diffuse: Vec<[f32; 3]>,
+    materials: Vec<Material>,
+    precompute_seconds: f64,
+}
+
+/// Per-pixel breakdown of the light under all-white monitors, used to
+/// classify diffuse pixels.
+#[derive(Default, Clone, Copy)]
+struct Stats {
+    nee_visible: f64,
+    nee_unoccluded: f64,
+    caustic: f64,
+}
+
+#[derive(Clone, Copy)]
+struct PathState {
+    had_diffuse: bool,
+    specular_since_diffuse: bool,
+    /// Whether this path's first diffuse vertex is the primary hit (its
+    /// light counts in the pixel's classification statistics).
+    stats: bool,
+}
+
+struct Tracer<'a> {
+    scene: &'a Scene,
+    sides: &'a [SideData],
+    opts: &'a TransportOptions,
+}
+
+struct PixelAccum {
+    cells: Vec<DVec3>,
+    sparse: Vec<Vec<(u32, DVec3)>>,
+    stats: Stats,
+}
+
+fn lum(v: DVec3) -> f64 {
+    0.2126 * v.x + 0.7152 * v.y + 0.0722 * v.z
+}
+
+impl Tracer<'_> {
+    /// Nearest monitor hit in front of `t_max`: (side index, t, px, py).
+    fn monitor_hit(&self, o: DVec3, d: DVec3, t_max: f64) -> Option<(usize, f64, f64, f64)> {
+        let mut best = None;
+        let mut limit = t_max;
+        for (i, s) in self.sides.iter().enumerate() {
+            if let Some((t, px, py)) = s.monitor.intersect(o, d) {
+                if t < limit {
+                    limit = t;
+                    best = Some((i, t, px, py));
+                }
+            }
+        }
+        best
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn next_event(
+        &self,
+        x: DVec3,
+        n: DVec3,
+        weight: DVec3,
+        q: f64,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+        stats: bool,
+    ) {
+        let origin = x + n * 1e-7;
+        for s in self.sides {
+            let m = &s.monitor;
+            let nm = s.normal;
+            let area_px = m.pixel_area();
+            for cy in 0..s.cells.ncy {
+                let (y0, y1) = (s.cells.y_edges[cy] as f64, s.cells.y_edges[cy + 1] as f64);
+                for cx in 0..s.cells.ncx {
+                    if q < 1.0 && rng.uniform() >= q {
+                        continue;
+                    }
+                    let (x0, x1) = (s.cells.x_edges[cx] as f64, s.cells.x_edges[cx + 1] as f64);
+                    let px = x0 + (x1 - x0) * rng.uniform();
+                    let py = y0 + (y1 - y0) * rng.uniform();
+                    let y = m.point_at(px, py);
+                    let d = y - x;
+                    let r2 = d.length_squared();
+                    let dn = d / r2.sqrt();
+                    let cos_x = n.dot(dn);
+                    let cos_m = -nm.dot(dn);
+                    if cos_x <= 0.0 || cos_m <= 0.0 {
+                        continue;
+                    }
+                    let g = cos_x * cos_m / r2 * (x1 - x0) * (y1 - y0) * area_px / q;
+                    if stats {
+                        acc.stats.nee_unoccluded += lum(weight) * g;
+                    }
+                    if self.scene.occluded(origin, y) {
+                        continue;
+                    }
+                    if stats {
+                        acc.stats.nee_visible += lum(weight) * g;
+                    }
+                    acc.cells[s.cell_offset + cy * s.cells.ncx + cx] += weight * g;
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn trace(
+        &self,
+        mut o: DVec3,
+        mut d: DVec3,
+        mut beta: DVec3,
+        mut depth: u32,
+        mut state: PathState,
+        nee_q_first: f64,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+    ) {
+        loop {
+            if depth > self.opts.max_depth || beta.max_element() <= 0.0 {
+                return;
+            }
+            let hit = self.scene.intersect(o, d, f64::INFINITY);
+            let t_scene = hit.map_or(f64::INFINITY, |h| h.t);
+            if let Some((si, _, px, py)) = self.monitor_hit(o, d, t_scene) {
+                let s = &self.sides[si];
+                let (mx, my) = (
+                    (px as u32).min(s.monitor.px_w - 1),
+                    (py as u32).min(s.monitor.px_h - 1),
+                );
+                if !state.had_diffuse {
+                    acc.sparse[si].push((my * s.monitor.px_w + mx, beta));
+                } else if state.specular_since_diffuse {
+                    acc.cells[s.cell_offset + s.cells.cell_of(mx, my)] += beta;
+                    if state.stats {
+                        acc.stats.caustic += lum(beta);
+                    }
+                }
+                // Diffuse-then-monitor light is counted by next-event estimation.
+                return;
+            }
+            let Some(hit) = hit else { return };
+            match self.scene.surface(&hit) {
+                Surface::Diffuse(albedo) => {
+                    let n = if hit.normal.dot(d) < 0.0 {
+                        hit.normal
+                    } else {
+                        -hit.normal
+                    };
+                    let first = !state.had_diffuse;
+                    let stats = first && depth == 0;
+                    let q = if first {
+                        nee_q_first
+                    } else {
+                        // Deeper diffuse vertices carry little light: thin
+                        // their next-event estimation to ~2 cells per side.
+                        (2.0 / self.sides[0].cells.n_cells() as f64).min(1.0)
+                    };
+                    self.next_event(
+                        hit.point,
+                        n,
+                        beta * lambert_brdf(albedo),
+                        q,
+                        rng,
+                        acc,
+                        stats,
+                    );
+                    let n_bounce = if first { self.opts.bounce_samples } else { 1 };
+                    let b = beta * DVec3::from_array(albedo) / n_bounce as f64;
+                    let next = PathState {
+                        had_diffuse: true,
+                        specular_since_diffuse: false,
+                        stats: stats || (state.stats && !first),
+                    };
+                    for _ in 0..n_bounce {
+                        let nd = cosine_sample(n, rng);
+                        self.trace(
+                            hit.point + n * 1e-7,
+                            nd,
+                            b,
+                            depth + 1,
+                            next,
+                            nee_q_first,
+                            rng,
+                            acc,
+                        );
+                    }
+                    return;
+                }
+                Surface::Metal { f0, roughness } => {
+                    let Some(sc) = sample_metal(d, hit.normal, f0, roughness, rng) else {
+                        return;
+                    };
+                    beta *= sc.weight;
+                    d = sc.dir;
+                }
+                Surface::Glass { ior, tint } => {
+                    let sc = sample_glass(d, hit.normal, ior, tint, rng);
+                    beta *= sc.weight;
+                    d = sc.dir;
+                }
+            }
+            state.specular_since_diffuse = state.had_diffuse;
+            o = hit.point + d * 1e-6;
+            depth += 1;
+        }
+    }
+}
+
+impl Transport {
+    /// Precomputes the transport of `scene` seen by `cube`'s camera to every
+    /// monitor of `cube`. Parallel over camera rows (rayon); the result
+    /// depends on `opts.seed` only, not on the number of threads.
+    pub fn precompute(
+        scene: &Scene,
+        cube: &Hemicube,
+        opts: &TransportOptions,
+    ) -> Result<Transport> {
+        scene.validate()?;
+        cube.validate()?;
+        opts.validate()?;
+        let start = Instant::now();
+        let (width, height) = (cube.camera.width as usize, cube.camera.height as usize);
+        let mut sides = Vec::new();
+        let mut total_cells = 0;
+        for s in &cube.sides {
+            let cells = CellGrid::new(opts.cells[0], opts.cells[1], s.monitor.px_w, s.monitor.px_h);
+            let n = cells.n_cells();
+            sides.push(SideData {
+                side: s.side,
+                monitor: s.monitor.clone(),
+                normal: s.monitor.normal(),
+                cells,
+                cell_offset: total_cells,
+                offsets: Vec::new(),
+                entries: Vec::new(),
+            });
+            total_cells += n;
+        }
+        let bytes = width * height * total_cells * 12;
+        tracing::info!(
+            width,
+            height,
+            sides = sides.len(),
+            total_cells,
+            diffuse_mib = bytes / (1 << 20),
+            "precomputing light transport"
+        );
+        let mut diffuse = vec![[0f32; 3]; width * height * total_cells];
+        let tracer = Tracer {
+            scene,
+            sides: &sides,
+            opts,
+        };
+        let bar = if opts.progress {
+            indicatif::ProgressBar::new(height as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "transport {bar:40} {pos}/{len} rows, {elapsed} elapsed, eta {eta}",
+            )
+            .expect("static template"),
+        );
+        let rows: Vec<RowOut> = diffuse
+            .par_chunks_mut(width * total_cells)
+            .enumerate()
+            .map(|(row, chunk)| {
+                let out = tracer.trace_row(row, width, cube, chunk);
+                bar.inc(1);
+                out
+            })
+            .collect();
+        bar.finish_and_clear();
+        let mut materials = Vec::with_capacity(width * height);
+        for s in &mut sides {
+            s.offsets.push(0);
+        }
+        for row in rows {
+            materials.extend(row.materials);
+            for (si, per_pixel) in row.sparse.into_iter().enumerate() {
+                let s = &mut sides[si];
+                for entries in per_pixel {
+                    s.entries.extend(entries);
+                    s.offsets.push(s.entries.len() as u32);
+                }
+            }
+        }
+        let t = Transport {
+            cube: cube.clone(),
+            width,
+            height,
+            sides,
+            total_cells,
+            diffuse,
+            materials,
+            precompute_seconds: start.elapsed().as_secs_f64(),
+        };
+        tracing::info!(
+            seconds = t.precompute_seconds,
+            mib = t.memory_bytes() / (1 << 20),
+            sparse_entries = t.sides.iter().map(|s| s.entries.len()).sum::<usize>(),
+            "transport ready"
+        );
+        Ok(t)
+    }
+}
+
+struct RowOut {
+    materials: Vec<Material>,
+    /// Per side, per pixel of the row, the merged footprint.
+    sparse: Vec<Vec<Vec<FootprintEntry>>>,
+}
+
+impl Tracer<'_> {
+    fn trace_row(
+        &self,
+        row: usize,
+        width: usize,
+        cube: &Hemicube,
+        chunk: &mut [[f32; 3]],
+    ) -> RowOut {
+        let total = chunk.len() / width;
+        let mut acc = PixelAccum {
+            cells: vec![DVec3::ZERO; total],
+            sparse: vec![Vec::new(); self.sides.len()],
+            stats: Stats::default(),
+        };
+        let mut out = RowOut {
+            materials: Vec::with_capacity(width),
+            sparse: vec![Vec::with_capacity(width); self.sides.len()],
+        };
+        for x in 0..width {
+            let pixel = (row * width + x) as u64;
+            let mut rng = Rng::for_item(self.opts.seed, pixel);
+            acc.cells.iter_mut().for_each(|c| *c = DVec3::ZERO);
+            acc.sparse.iter_mut().for_each(Vec::clear);
+            acc.stats = Stats::default();
+            // The centre ray decides the sample budget and the material.
+            let (o, d) = cube.camera.ray(x as f64 + 0.5, row as f64 + 0.5);
+            let hit = self.scene.intersect(o, d, f64::INFINITY);
+            let t_scene = hit.map_or(f64::INFINITY, |h| h.t);
+            let direct_monitor = self.monitor_hit(o, d, t_scene).is_some();
+            let surface = hit
+                .filter(|_| !direct_monitor)
+                .map(|h| self.scene.surface(&h));
+            let specular = matches!(surface, Some(Surface::Metal { .. } | Surface::Glass { .. }));
+            let n = if specular {
+                self.opts.specular_samples
+            } else {
+                self.opts.samples
+            };
+            let nee_q_first = (self.opts.samples as f64 / n as f64).min(1.0);
+            let k = (n as f64).sqrt().floor() as u32;
+            for i in 0..n {
+                let (jx, jy) = if i < k * k {
+                    (
+                        ((i % k) as f64 + rng.uniform()) / k as f64,
+                        ((i / k) as f64 + rng.uniform()) / k as f64,
+                    )
+                } else {
+                    (rng.uniform(), rng.uniform())
+                };
+                let (o, d) = cube.camera.ray(x as f64 + jx, row as f64 + jy);
+                let state = PathState {
+                    had_diffuse: false,
+                    specular_since_diffuse: false,
+                    stats: false,
+                };
+                self.trace(
+                    o,
+                    d,
+                    DVec3::splat(1.0 / n as f64),
+                    0,
+                    state,
+                    nee_q_first,
+                    &mut rng,
+                    &mut acc,
+                );
+            }
+            let dst = &mut chunk[x * total..(x + 1) * total];
+            for (w, c) in dst.iter_mut().zip(&acc.cells) {
+                *w = [c.x as f32, c.y as f32, c.z as f32];
+            }
+            for (si, list) in acc.sparse.iter_mut().enumerate() {
+                list.sort_unstable_by_key(|e| e.0);
+                let mut merged: Vec<FootprintEntry> = Vec::new();
+                let mut last: Option<(u32, DVec3)> = None;
+                for &(p, w) in list.iter() {
+                    match &mut last {
+                        Some((lp, lw)) if *lp == p => *lw += w,
+                        _ => {
+                            if let Some((lp, lw)) = last {
+                                merged.push(entry(lp, lw));
+                            }
+                            last = Some((p, w));
+                        }
+                    }
+                }
+                if let Some((lp, lw)) = last {
+                    merged.push(entry(lp, lw));
+                }
+                merged.retain(|e| e.weight.iter().any(|&c| c > 0.0));
+                out.sparse[si].push(merged);
+            }
+            let st = acc.stats;
+            let material = if direct_monitor {
+                Material::Monitor
+            } else {
+                match surface {
+                    None => Material::Background,
+                    Some(Surface::Glass { .. }) => Material::Glass,
+                    Some(Surface::Metal { roughness, .. }) => {
+                        if roughness < crate::scene::MIRROR_ROUGHNESS {
+                            Material::Mirror
+                        } else {
+                            Material::Glossy
+                        }
+                    }
+                    Some(Surface::Diffuse(_)) => {
+                        if st.caustic > 0.25 * st.nee_visible.max(1e-30)
+                            && st.caustic > 0.02 * st.nee_unoccluded
+                        {
+                            Material::Caustic
+                        } else if st.nee_visible < 0.85 * st.nee_unoccluded {
+                            Material::Shadowed
+                        } else {
+                            Material::Diffuse
+                        }
+                    }
+                }
+            };
+            out.materials.push(material);
+        }
+        out
+    }
+}
+
+fn entry(p: u32, w: DVec3) -> FootprintEntry {
+    FootprintEntry {
+        pixel: p,
+        weight: [w.x as f32, w.y as f32, w.z as f32],
+    }
+}
+
+impl Transport {
+    /// Camera width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Camera height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// The geometry this transport was computed for.
+    pub fn hemicube(&self) -> &Hemicube {
+        &self.cube
+    }
+
+    /// Seconds the precomputation took.
+    pub fn precompute_seconds(&self) -> f64 {
+        self.precompute_seconds
+    }
+
+    /// Bytes held by the transport's weights.
+    pub fn memory_bytes(&self) -> usize {
+        self.diffuse.len() * 12
+            + self
+                .sides
+                .iter()
+                .map(|s| s.entries.len() * 16 + s.offsets.len() * 4)
+                .sum::<usize>()
+            + self.materials.len()
+    }
+
+    /// Per camera pixel (row-major) what it sees first.
+    pub fn materials(&self) -> &[Material] {
+        &self.materials
+    }
+
+    /// How many camera pixels show each material.
+    pub fn material_counts(&self) -> Vec<(Material, usize)> {
+        Material::ALL
+            .iter()
+            .map(|&m| (m, self.materials.iter().filter(|&&x| x == m).count()))
+            .collect()
+    }
+
+    /// The material mask as a colour picture (see [`Material::colour`]).
+    pub fn material_picture(&self) -> image::RgbImage {
+        image::RgbImage::from_fn(self.width as u32, self.height as u32, |x, y| {
+            image::Rgb(self.materials[y as usize * self.width + x as usize].colour())
+        })
+    }
+
+    fn side_data(&self, side: Side) -> Result<&SideData> {
+        self.sides
+            .iter()
+            .find(|s| s.side == side)
+            .ok_or_else(|| Error::UnknownName {
+                what: "side of this transport",
+                name: side.name().into(),
+                expected: self
+                    .sides
+                    .iter()
+                    .map(|s| s.side.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
+    }
+
+    /// The cell grid of `side`'s monitor.
+    pub fn cell_grid(&self, side: Side) -> Result<&CellGrid> {
+        Ok(&self.side_data(side)?.cells)
+    }
+
+    /// The diffuse cell weights of camera pixel `(x, y)` towards `side`
+    /// (camera radiance per unit of the cell's mean monitor radiance).
+    pub fn diffuse_weights(&self, x: usize, y: usize, side: Side) -> Result<&[[f32; 3]]> {
+        let s = self.side_data(side)?;
+        let p = self.pixel_index(x, y)?;
+        let start = p * self.total_cells + s.cell_offset;
+        Ok(&self.diffuse[start..start + s.cells.n_cells()])
+    }
+
+    /// The exact specular footprint of camera pixel `(x, y)` on `side`.
+    pub fn footprint(&self, x: usize, y: usize, side: Side) -> Result<&[FootprintEntry]> {
+        let s = self.side_data(side)?;
+        let p = self.pixel_index(x, y)?;
+        Ok(&s.entries[s.offsets[p] as usize..s.offsets[p + 1] as usize])
+    }
+
+    /// The reflectance function of camera pixel `(x, y)` on `side` at the
+    /// monitor's resolution: `render(side, pic)[pixel] = sum over monitor
+    /// pixels m of f[m] * pic[m]`, per channel. Cell weights are spread
+    /// evenly over their cell's pixels. This is what a fit of the pixel
+    /// tries to recover.
+    pub fn reflectance_function(&self, x: usize, y: usize, side: Side) -> Result<Vec<[f32; 3]>> {
+        let s = self.side_data(side)?;
+        let (w, h) = (s.monitor.px_w as usize, s.monitor.px_h as usize);
+        let mut f = vec![[0f32; 3]; w * h];
+        let weights = self.diffuse_weights(x, y, side)?;
+        for (c, wt) in weights.iter().enumerate() {
+            let r = s.cells.cell_rect(c);
+            let k = 1.0 / r.area() as f32;
+            for my in r.y0..r.y1 {
+                for mx in r.x0..r.x1 {
+                    let dst = &mut f[my as usize * w + mx as usize];
+                    for ch in 0..3 {
+                        dst[ch] += wt[ch] * k;
+                    }
+                }
+            }
+        }
+        for e in self.footprint(x, y, side)? {
+            for ch in 0..3 {
+                f[e.pixel as usize][ch] += e.weight[ch];
+            }
+        }
+        Ok(f)
+    }
+
+    fn pixel_index(&self, x: usize, y: usize) -> Result<usize> {
+        if x >= self.width || y >= self.height {
+            return Err(Error::Size {
+                what: "camera pixel".into(),
+                got: format!("({x}, {y})"),
+                expected: format!("inside {}x{}", self.width, self.height),
+            });
+        }
+        Ok(y * self.width + x)
+    }
+
+    fn check_picture(s: &SideData, picture: &[[f32; 3]]) -> Result<()> {
+        if picture.len() != s.monitor.n_pixels() {
+            return Err(Error::Size {
+                what: format!("picture for side {}", s.side),
+                got: format!("{} pixels", picture.len()),
+                expected: format!(
+                    "{} ({}x{})",
+                    s.monitor.n_pixels(),
+                    s.monitor.px_w,
+                    s.monitor.px_h
+                ),
+            });
+        }
+        if let Some(i) = picture
+            .iter()
+            .position(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            return Err(Error::invalid(
+                format!("picture for side {}", s.side),
+                format!(
+                    "non-finite radiance at monitor pixel ({}, {})",
+                    i % s.monitor.px_w as usize,
+                    i / s.monitor.px_w as usize
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Mean radiance of the picture over each cell, summed in `f64`.
+    fn cell_means(s: &SideData, picture: &[[f32; 3]]) -> Vec<[f32; 3]> {
+        let w = s.monitor.px_w as usize;
+        let g = &s.cells;
+        let mut sums = vec![[0f64; 3]; g.n_cells()];
+        for cy in 0..g.ncy {
+            let mut row_sums = vec![[0f64; 3]; g.ncx];
+            for y in g.y_edges[cy]..g.y_edges[cy + 1] {
+                let line = &picture[y as usize * w..(y as usize + 1) * w];
+                for cx in 0..g.ncx {
+                    let acc = &mut row_sums[cx];
+                    for p in &line[g.x_edges[cx] as usize..g.x_edges[cx + 1] as usize] {
+                        acc[0] += p[0] as f64;
+                        acc[1] += p[1] as f64;
+                        acc[2] += p[2] as f64;
+                    }
+                }
+            }
+            for cx in 0..g.ncx {
+                sums[cy * g.ncx + cx] = row_sums[cx];
+            }
+        }
+        sums.iter()
+            .enumerate()
+            .map(|(c, s)| {
+                let n = g.cell_rect(c).area() as f64;
+                [(s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32]
+            })
+            .collect()
+    }
+
+    /// The camera image (radiance per camera pixel, before camera effects)
+    /// when `side`'s monitor shows `picture` (linear radiance per monitor
+    /// pixel, row-major, `px_w x px_h`) and every other monitor is dark.
+    pub fn render(&self, side: Side, picture: &[[f32; 3]]) -> Result<RgbImage> {
+        let s = self.side_data(side)?;
+        Self::check_picture(s, picture)?;
+        let means = Self::cell_means(s, picture);
+        let mut img = RgbImage::new(self.width, self.height);
+        let (w, total, nc) = (self.width, self.total_cells, s.cells.n_cells());
+        img.data
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(row, out)| {
+                for (x, dst) in out.iter_mut().enumerate() {
+                    let p = row * w + x;
+                    let start = p * total + s.cell_offset;
+                    let weights = &self.diffuse[start..start + nc];
+                    let mut acc = [0f32; 3];
+                    for (wt, m) in weights.iter().zip(&means) {
+                        acc[0] += wt[0] * m[0];
+                        acc[1] += wt[1] * m[1];
+                        acc[2] += wt[2] * m[2];
+                    }
+                    for e in &s.entries[s.offsets[p] as usize..s.offsets[p + 1] as usize] {
+                        let m = picture[e.pixel as usize];
+                        acc[0] += e.weight[0] * m[0];
+                        acc[1] += e.weight[1] * m[1];
+                        acc[2] += e.weight[2] * m[2];
+                    }
+                    *dst = acc;
+                }
+            });
+        img.meta.insert("vlab.side".into(), side.name().into());
+        Ok(img)
+    }
+
+    /// The camera image with several monitors lit at once: the sum of
+    /// [`Transport::render`] over `pictures`.
+    pub fn render_all(&self, pictures: &[(Side, &[[f32; 3]])]) -> Result<RgbImage> {
+        let mut total = RgbImage::new(self.width, self.height);
+        for (side, pic) in pictures {
+            let img = self.render(*side, pic)?;
+            for (t, p) in total.data.iter_mut().zip(&img.data) {
+                t[0] += p[0];
+                t[1] += p[1];
+                t[2] += p[2];
+            }
+        }
+        Ok(total)
+    }
+
+    /// A picture of constant radiance `value` for `side`'s monitor.
+    pub fn solid_picture(&self, side: Side, value: [f32; 3]) -> Result<Vec<[f32; 3]>> {
+        Ok(vec![value; self.side_data(side)?.monitor.n_pixels()])
+    }
+
+    /// Ground truth for re-lighting: the same transport applied to the
+    /// environment projected onto every monitor of the rig as seen from the
+    /// object ([`EnvMap::project_onto`]), full float, no camera.
+    pub fn ground_truth(&self, env: &EnvMap, rotation_rad: f64, exposure: f64) -> Result<RgbImage> {
+        if !rotation_rad.is_finite() || !exposure.is_finite() || exposure < 0.0 {
+            return Err(Error::invalid(
+                "ground truth",
+                format!(
+                    "rotation {rotation_rad} and exposure {exposure} must be finite, exposure >= 0"
+                ),
+            ));
+        }
+        let pictures: Vec<(Side, Vec<[f32; 3]>)> = self
+            .sides
+            .par_iter()
+            .map(|s| (s.side, env.project_onto(&s.monitor, rotation_rad, exposure)))
+            .collect();
+        let refs: Vec<(Side, &[[f32; 3]])> =
+            pictures.iter().map(|(s, p)| (*s, p.as_slice())).collect();
+        let mut img = self.render_all(&refs)?;
+        img.meta.insert("vlab.kind".into(), "ground truth".into());
+        img.meta
+            .insert("vlab.rotation_rad".into(), rotation_rad.to_string());
+        img.meta
+            .insert("vlab.exposure".into(), exposure.to_string());
+        Ok(img)
+    }
+
+    /// What the camera sees when turned to face `side`'s monitor squarely
+    /// from the object's position, the screen filling 90% of the frame
+    /// (camera resolution), everything around it dark. Each camera pixel is
+    /// the exact area mean of the picture over its footprint on the screen.
+    /// Used by monitor calibration (photograph a ramp, sample each level).
+    pub fn monitor_view(&self, side: Side, picture: &[[f32; 3]]) -> Result<RgbImage> {
+        let s = self.side_data(side)?;
+        Self::check_picture(s, picture)?;
+        Ok(monitor_view_image(
+            s.monitor.px_w as usize,
+            s.monitor.px_h as usize,
+            picture,
+            self.width,
+            self.height,
+        ))
+    }
+
+    /// Where screen pixel `(mx, my)`'s centre lands in [`Transport::monitor_view`]
+    /// of `side` (continuous camera pixel coordinates).
+    pub fn monitor_view_position(&self, side: Side, mx: f64, my: f64) -> Result<(f64, f64)> {
+        let s = self.side_data(side)?;
+        let (scale, ox, oy) = view_mapping(
+            s.monitor.px_w as usize,
+            s.monitor.px_h as usize,
+            self.width,
+            self.height,
+        );
+        Ok((ox + (mx + 0.5) * scale, oy + (my + 0.5) * scale))
+    }
+}
+
+fn view_mapping(mw: usize, mh: usize, w: usize, h: usize) -> (f64, f64, f64) {
+    let scale = 0.9 * (w as f64 / mw as f64).min(h as f64 / mh as f64);
+    let ox = (w as f64 - mw as f64 * scale) / 2.0;
+    let oy = (h as f64 - mh as f64 * scale) / 2.0;
+    (scale, ox, oy)
+}
+
+fn monitor_view_image(mw: usize, mh: usize, picture: &[[f32; 3]], w: usize, h: usize) -> RgbImage {
+    // Summed-area table in f64 over (mw + 1) x (mh + 1) corners; the
+    // integral of the piecewise-constant picture is bilinear between corners.
+    let sw = mw + 1;
+    let mut sat = vec![[0f64; 3]; sw * (mh + 1)];
+    for y in 0..mh {
+        let mut row = [0f64; 3];
+        for x in 0..mw {
+            let p = picture[y * mw + x];
+            for c in 0..3 {
+                row[c] += p[c] as f64;
+                sat[(y + 1) * sw + x + 1][c] = sat[y * sw + x + 1][c] + row[c];
+            }
+        }
+    }
+    let integral = |x: f64, y: f64| -> [f64; 3] {
+        let x = x.clamp(0.0, mw as f64);
+        let y = y.clamp(0.0, mh as f64);
+        let (x0, y0) = (
+            (x.floor() as usize).min(mw - 1),
+            (y.floor() as usize).min(mh - 1),
+        );
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let at = |xx: usize, yy: usize| sat[yy * sw + xx];
+        let (a, b, c, d) = (
+            at(x0, y0),
+            at(x0 + 1, y0),
+            at(x0, y0 + 1),
+            at(x0 + 1, y0 + 1),
+        );
+        let mut out = [0.0; 3];
+        for k in 0..3 {
+            out[k] = a[k] * (1.0 - fx) * (1.0 - fy)
+                + b[k] * fx * (1.0 - fy)
+                + c[k] * (1.0 - fx) * fy
+                + d[k] * fx * fy;
+        }
+        out
+    };
+    let (scale, ox, oy) = view_mapping(mw, mh, w, h);
+    let mut img = RgbImage::new(w, h);
+    img.data.par_chunks_mut(w).enumerate().for_each(|(j, out)| {
+        for (i, dst) in out.iter_mut().enumerate() {
+            let (x0, x1) = ((i as f64 - ox) / scale, (i as f64 + 1.0 - ox) / scale);
+            let (y0, y1) = ((j as f64 - oy) / scale, (j as f64 + 1.0 - oy) / scale);
+            let (a, b, c, d) = (
+                integral(x0, y0),
+                integral(x1, y0),
+                integral(x0, y1),
+                integral(x1, y1),
+            );
+            let area = (x1 - x0) * (y1 - y0);
+            for k in 0..3 {
+                dst[k] = ((d[k] - b[k] - c[k] + a[k]) / area).max(0.0) as f32;
+            }
+        }
+    });
+    img
+}
