@@ -1,0 +1,170 @@
+//! Accuracy against known radiance on brackets from the virtual lab's DSLR:
+//! JPEG with a recovered curve (Robertson and Debevec–Malik), and raw; noise
+//! weights and the hat for comparison.
+//!
+//! After one scale per channel (the median ratio), reports the median
+//! relative error and the median signed error (bias) per radiance decile,
+//! over pixels that at least one shot saw unsaturated and above the noise
+//! floor. `cargo bench -p hdr --bench accuracy`.
+
+mod common;
+
+use hdr::{
+    merge_bracket, read_bracket, CalibrateOptions, CurveMethod, MergeOptions, ReadOptions,
+    ResponseCurve, Weighting,
+};
+use hemi::{RgbImage, ShutterSpeed};
+
+fn main() {
+    let (w, h) = (1024, 256);
+    let dslr = vlab::Dslr::new(vlab::DslrParams::default()).expect("camera");
+    let p = dslr.params().clone();
+    let scene = common::radiance(w, h, 0.0005, 4.0);
+    let labels = ["1/1000", "1/250", "1/60", "1/15", "1/4", "1", "4"];
+    // Seen: some shot's expected signal is above 3 read-noise sigmas and
+    // below saturation, in every channel.
+    let e_per_l: Vec<f64> = labels
+        .iter()
+        .map(|l| p.electrons_per_unit * p.actual_seconds(ShutterSpeed::from_label(l).unwrap()))
+        .collect();
+    let seen: Vec<bool> = scene
+        .data
+        .iter()
+        .map(|px| {
+            e_per_l.iter().any(|k| {
+                px.iter().all(|&l| {
+                    l as f64 * k > 3.0 * p.read_noise_e && l as f64 * k < 0.98 * p.full_well_e
+                })
+            })
+        })
+        .collect();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let jpeg_dir = dir.path().join("jpeg");
+    let raw_dir = dir.path().join("raw");
+    std::fs::create_dir_all(&jpeg_dir).unwrap();
+    std::fs::create_dir_all(&raw_dir).unwrap();
+    let jpegs = common::bracket(&dslr, &scene, &labels, &jpeg_dir, true, 7);
+    let raws = common::bracket(&dslr, &scene, &labels, &raw_dir, false, 7);
+    let noise = hdr::SensorNoise {
+        full_well_e: p.full_well_e,
+        read_noise_e: p.read_noise_e,
+    };
+    let jpeg_shots = read_bracket(&jpegs, None, &ReadOptions::default()).expect("read jpeg");
+    let raw_shots = read_bracket(&raws, None, &ReadOptions::default()).expect("read raw");
+    println!(
+        "scene {w}x{h}, radiance 0.0005..4 (13 stops), bracket {}",
+        labels.join(" ")
+    );
+    println!(
+        "pixels seen unsaturated and above the noise floor: {}",
+        seen.iter().filter(|s| **s).count()
+    );
+    for (name, shots, method, weighting) in [
+        ("raw, noise weights", &raw_shots, None, Weighting::Noise),
+        ("raw, hat weights", &raw_shots, None, Weighting::Hat),
+        (
+            "jpeg robertson, noise",
+            &jpeg_shots,
+            Some(CurveMethod::Robertson),
+            Weighting::Noise,
+        ),
+        (
+            "jpeg robertson, hat",
+            &jpeg_shots,
+            Some(CurveMethod::Robertson),
+            Weighting::Hat,
+        ),
+        (
+            "jpeg debevec, noise",
+            &jpeg_shots,
+            Some(CurveMethod::Debevec),
+            Weighting::Noise,
+        ),
+    ] {
+        let curve = method.map(|m| {
+            ResponseCurve::recover(
+                shots,
+                &CalibrateOptions {
+                    method: m,
+                    ..Default::default()
+                },
+            )
+            .expect("curve")
+        });
+        let options = MergeOptions {
+            weighting,
+            noise,
+            ..Default::default()
+        };
+        let merged = merge_bracket(shots, curve.as_ref(), &options).expect("merge");
+        report(name, &merged, &scene, &seen, &p, &labels);
+    }
+}
+
+fn report(
+    name: &str,
+    merged: &hdr::Merged,
+    truth: &RgbImage,
+    seen: &[bool],
+    p: &vlab::DslrParams,
+    labels: &[&str],
+) {
+    let mut rows: Vec<(f64, f64)> = Vec::new(); // (truth, signed relative error)
+    for c in 0..3 {
+        let mut ratios: Vec<f64> = (0..truth.data.len())
+            .filter(|&i| seen[i])
+            .map(|i| merged.image.data[i][c] as f64 / truth.data[i][c] as f64)
+            .collect();
+        ratios.sort_by(f64::total_cmp);
+        let scale = ratios[ratios.len() / 2];
+        rows.extend((0..truth.data.len()).filter(|&i| seen[i]).map(|i| {
+            let t = truth.data[i][c] as f64;
+            (t, merged.image.data[i][c] as f64 / (scale * t) - 1.0)
+        }));
+    }
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let all = median(rows.iter().map(|r| r.1.abs()).collect());
+    let corr: Vec<String> = merged
+        .report
+        .shots
+        .iter()
+        .zip(labels)
+        .map(|(s, l)| {
+            let actual = p.actual_seconds(ShutterSpeed::from_label(l).unwrap());
+            format!(
+                "{:+.3}/{:+.3}",
+                s.correction_stops,
+                (actual / s.nominal_seconds).log2()
+            )
+        })
+        .collect();
+    println!(
+        "\n{name}: median |relative error| {:.3} % (acceptance < 1.5 %)",
+        100.0 * all
+    );
+    println!(
+        "  exposure correction estimated/true stops: {}",
+        corr.join(" ")
+    );
+    println!(
+        "  {:>8} {:>12} {:>12} {:>10} {:>10}",
+        "decile", "radiance lo", "radiance hi", "median|e|%", "bias %"
+    );
+    for d in 0..10 {
+        let part = &rows[rows.len() * d / 10..rows.len() * (d + 1) / 10];
+        let e = median(part.iter().map(|r| r.1.abs()).collect());
+        let b = median(part.iter().map(|r| r.1).collect());
+        println!(
+            "  {:>8} {:>12.4e} {:>12.4e} {:>10.3} {:>+10.3}",
+            d + 1,
+            part[0].0,
+            part[part.len() - 1].0,
+            100.0 * e,
+            100.0 * b
+        );
+    }
+}

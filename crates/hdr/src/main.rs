@@ -1,0 +1,396 @@
+//! The `hdr` command: calibrate a response curve, merge brackets to EXR,
+//! plan brackets. All logic lives in the library.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use hdr::{
+    plan_bracket_with, read_bracket, CalibrateOptions, CurveMethod, MergeOptions, PlanOptions,
+    RadianceStats, ReadOptions, ResponseCurve, SensorNoise, Weighting,
+};
+use hemi::image::ExrPrecision;
+use hemi::ShutterSpeed;
+use std::path::{Path, PathBuf};
+
+#[derive(Parser)]
+#[command(
+    name = "hdr",
+    version,
+    about = "Merge bracketed exposures into linear radiance (OpenEXR)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Recover the camera response from a bracket of 8-bit shots and save it.
+    Calibrate {
+        /// Curve file to write (JSON).
+        #[arg(long)]
+        out: PathBuf,
+        /// `debevec` (default, the more exact here) or `robertson`.
+        #[arg(long, default_value = "debevec")]
+        method: String,
+        /// Samples per level, channel and shot.
+        #[arg(long, default_value_t = 6)]
+        samples: usize,
+        /// Debevec smoothness weight.
+        #[arg(long, default_value_t = 4.0)]
+        smoothness: f64,
+        /// Curve id (default: derived from the method and values).
+        #[arg(long)]
+        id: Option<String>,
+        /// Picture of the curve (default: OUT with .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        #[command(flatten)]
+        input: InputArgs,
+    },
+    /// Merge a bracket into one EXR with a relative-variance channel.
+    Merge {
+        /// EXR file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Response curve for 8-bit shots (from `hdr calibrate`).
+        #[arg(long)]
+        curve: Option<PathBuf>,
+        /// `noise` (inverse variance) or `hat` (Debevec–Malik, for comparison).
+        #[arg(long, default_value = "noise")]
+        weights: String,
+        /// Store colour as half floats (values above 65504 are clamped, with a warning).
+        #[arg(long)]
+        half: bool,
+        /// Trust the nominal exposure times instead of estimating the ratios.
+        #[arg(long)]
+        nominal: bool,
+        /// Preview picture (default: OUT with .png).
+        #[arg(long)]
+        preview: Option<PathBuf>,
+        /// Confidence picture (black measured, blue dark, red saturated).
+        #[arg(long)]
+        confidence: Option<PathBuf>,
+        #[command(flatten)]
+        noise: NoiseArgs,
+        #[command(flatten)]
+        input: InputArgs,
+    },
+    /// Plan the fewest exposures that reach a target SNR over a radiance range.
+    Plan {
+        /// Target signal-to-noise ratio.
+        #[arg(long, default_value_t = 20.0)]
+        snr: f64,
+        /// A previous merge (.exr) or a metering shot.
+        #[arg(long, conflicts_with = "range")]
+        from: Option<PathBuf>,
+        /// Radiance range `MIN:MAX` (full-scale fraction per second).
+        #[arg(long)]
+        range: Option<String>,
+        /// Response curve, when `--from` is an 8-bit metering shot.
+        #[arg(long)]
+        curve: Option<PathBuf>,
+        /// Exposure time of the metering shot if it has no metadata.
+        #[arg(long)]
+        time: Option<String>,
+        /// Allowed speeds: `FAST..SLOW` labels or a comma list.
+        #[arg(long, default_value = "1/4000..30")]
+        speeds: String,
+        /// ISO of the planned bracket.
+        #[arg(long)]
+        iso: Option<u32>,
+        /// Stops added above a metering shot's saturated pixels.
+        #[arg(long, default_value_t = 3.0)]
+        headroom: f64,
+        /// Print the plan as JSON.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        noise: NoiseArgs,
+    },
+}
+
+#[derive(Args)]
+struct InputArgs {
+    /// Exposure times, one per shot, comma-separated (`1/125,1/30,0.5`);
+    /// labels of the camera's set mean their nominal time (1/125 = 2^-7 s).
+    #[arg(long)]
+    times: Option<String>,
+    /// Black level (DN) for linear input, overriding metadata.
+    #[arg(long)]
+    black: Option<f32>,
+    /// White level (DN) for linear input, overriding metadata.
+    #[arg(long)]
+    white: Option<f32>,
+    /// The shots, in any order.
+    #[arg(required = true)]
+    shots: Vec<PathBuf>,
+}
+
+#[derive(Args)]
+struct NoiseArgs {
+    /// Electrons at full scale at ISO 100.
+    #[arg(long, default_value_t = SensorNoise::default().full_well_e)]
+    full_well: f64,
+    /// Read noise in electrons.
+    #[arg(long, default_value_t = SensorNoise::default().read_noise_e)]
+    read_noise: f64,
+}
+
+impl NoiseArgs {
+    fn noise(&self) -> SensorNoise {
+        SensorNoise {
+            full_well_e: self.full_well,
+            read_noise_e: self.read_noise,
+        }
+    }
+}
+
+fn parse_times(text: &str) -> Result<Vec<f64>> {
+    text.split(',')
+        .map(|t| {
+            hdr::shot::parse_seconds(t)
+                .with_context(|| format!("--times: `{t}` is not an exposure time"))
+        })
+        .collect()
+}
+
+fn read_input(input: &InputArgs) -> Result<Vec<hdr::Shot>> {
+    let times = input.times.as_deref().map(parse_times).transpose()?;
+    let options = ReadOptions {
+        black_level: input.black,
+        white_level: input.white,
+        ..Default::default()
+    };
+    let bar = indicatif::ProgressBar::new_spinner()
+        .with_message(format!("reading {} shots", input.shots.len()));
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    let shots = read_bracket(&input.shots, times.as_deref(), &options);
+    bar.finish_and_clear();
+    Ok(shots?)
+}
+
+fn parse_speeds(text: &str) -> Result<Vec<ShutterSpeed>> {
+    let label = |s: &str| {
+        ShutterSpeed::from_label(s)
+            .with_context(|| format!("--speeds: `{s}` is not a shutter speed of the camera's set"))
+    };
+    if let Some((a, b)) = text.split_once("..") {
+        let (a, b) = (label(a)?, label(b)?);
+        let (lo, hi) = (a.min(b), a.max(b));
+        Ok(ShutterSpeed::all()
+            .filter(|s| *s >= lo && *s <= hi)
+            .collect())
+    } else {
+        text.split(',').map(label).collect()
+    }
+}
+
+fn with_ext(path: &Path, ext: &str) -> PathBuf {
+    path.with_extension(ext)
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "hdr=info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e}");
+        for cause in e.chain().skip(1) {
+            eprintln!("  caused by: {cause}");
+        }
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Calibrate {
+            out,
+            method,
+            samples,
+            smoothness,
+            id,
+            plot,
+            input,
+        } => {
+            let shots = read_input(&input)?;
+            let options = CalibrateOptions {
+                method: method.parse::<CurveMethod>()?,
+                samples_per_level: samples,
+                smoothness,
+                id,
+                ..Default::default()
+            };
+            let curve = ResponseCurve::recover(&shots, &options)?;
+            curve.save(&out)?;
+            let plot = plot.unwrap_or_else(|| with_ext(&out, "png"));
+            curve.write_plot_png(&plot)?;
+            let unobserved: Vec<usize> = curve
+                .observed
+                .iter()
+                .map(|o| o.iter().filter(|k| **k == 0).count())
+                .collect();
+            println!(
+                "curve {} ({} shots) written to {} (plot {})",
+                curve.id,
+                shots.len(),
+                out.display(),
+                plot.display()
+            );
+            println!("levels filled in (never observed) per channel R,G,B: {unobserved:?}");
+        }
+        Command::Merge {
+            out,
+            curve,
+            weights,
+            half,
+            nominal,
+            preview,
+            confidence,
+            noise,
+            input,
+        } => {
+            let shots = read_input(&input)?;
+            let curve = curve.map(|p| ResponseCurve::load(&p)).transpose()?;
+            let options = MergeOptions {
+                weighting: weights.parse::<Weighting>()?,
+                noise: noise.noise(),
+                estimate_ratios: !nominal,
+                ..Default::default()
+            };
+            let start = std::time::Instant::now();
+            let merged = hdr::merge_bracket(&shots, curve.as_ref(), &options)?;
+            let precision = if half {
+                ExrPrecision::F16
+            } else {
+                ExrPrecision::F32
+            };
+            let over = merged.write_exr(&out, precision)?;
+            let preview = preview.unwrap_or_else(|| with_ext(&out, "png"));
+            merged.image.write_preview_png(&preview)?;
+            if let Some(c) = confidence {
+                merged.write_confidence_png(&c)?;
+            }
+            println!(
+                "{:<40} {:>14} {:>14} {:>10}",
+                "shot", "nominal s", "used s", "stops"
+            );
+            for r in &merged.report.shots {
+                println!(
+                    "{:<40} {:>14.6e} {:>14.6e} {:>+10.4}",
+                    r.path.display(),
+                    r.nominal_seconds,
+                    r.seconds,
+                    r.correction_stops
+                );
+            }
+            println!(
+                "merged {} shots into {} ({}x{}, {:?}) in {:.2} s; {} saturated and {} dark pixels flagged; preview {}",
+                shots.len(),
+                out.display(),
+                merged.image.width,
+                merged.image.height,
+                precision,
+                start.elapsed().as_secs_f64(),
+                merged.report.n_saturated,
+                merged.report.n_dark,
+                preview.display()
+            );
+            if half && over > 0 {
+                println!("warning: {over} values above 65504 were clamped in the half-float file");
+            }
+        }
+        Command::Plan {
+            snr,
+            from,
+            range,
+            curve,
+            time,
+            speeds,
+            iso,
+            headroom,
+            json,
+            noise,
+        } => {
+            let noise = noise.noise();
+            let stats = match (from, range) {
+                (Some(path), _)
+                    if path
+                        .extension()
+                        .is_some_and(|e| e.eq_ignore_ascii_case("exr")) =>
+                {
+                    let img = hemi::RgbImage::read_exr(&path)?;
+                    RadianceStats::from_image(&img, 0.01, 0.9999, headroom)?
+                }
+                (Some(path), _) => {
+                    let options = ReadOptions {
+                        seconds: time
+                            .as_deref()
+                            .map(|t| {
+                                hdr::shot::parse_seconds(t)
+                                    .context("--time is not an exposure time")
+                            })
+                            .transpose()?,
+                        ..Default::default()
+                    };
+                    let shot = hdr::read_shot(&path, &options)?;
+                    let curve = curve.map(|p| ResponseCurve::load(&p)).transpose()?;
+                    let m = MergeOptions {
+                        noise,
+                        ..Default::default()
+                    };
+                    RadianceStats::from_shot(&shot, curve.as_ref(), &m, headroom)?
+                }
+                (None, Some(r)) => {
+                    let (a, b) = r.split_once(':').context("--range must be MIN:MAX")?;
+                    RadianceStats::new(a.trim().parse()?, b.trim().parse()?)?
+                }
+                (None, None) => bail!("give --from FILE or --range MIN:MAX"),
+            };
+            let options = PlanOptions {
+                iso,
+                ..Default::default()
+            };
+            let plan = plan_bracket_with(&stats, &noise, snr, &parse_speeds(&speeds)?, &options)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&plan)?);
+                return Ok(());
+            }
+            println!(
+                "radiance {:.3e} .. {:.3e}{} ({:.1} stops), target SNR {snr}",
+                stats.min,
+                stats.max,
+                if stats.top_clipped {
+                    " (top clipped: headroom added)"
+                } else {
+                    ""
+                },
+                (stats.max / stats.min).log2()
+            );
+            println!(
+                "{} exposures: {}",
+                plan.speeds.len(),
+                plan.speeds
+                    .iter()
+                    .map(|s| s.label())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            );
+            println!("{:>12} {:>10} {:>7}", "radiance", "SNR", "shots");
+            let step = (plan.levels.len() / 24).max(1);
+            for (k, l) in plan.levels.iter().enumerate() {
+                if k % step == 0 || k + 1 == plan.levels.len() {
+                    println!("{:>12.4e} {:>10.1} {:>7}", l.radiance, l.snr, l.n_shots);
+                }
+            }
+            if !plan.covered {
+                println!("warning: target SNR {snr} not reached everywhere (lowest {:.1}); allow more speeds or a lower target", plan.min_snr);
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,662 @@
+//! The merge: a bracket of shots to one linear radiance image with a
+//! per-pixel relative variance, using noise-aware weights (or the classic hat).
+//!
+//! For shot `i` with effective exposure `τ_i` and linear sample `y_i` (a
+//! fraction of full scale), each unsaturated sample estimates the radiance
+//! `x_i = y_i / τ_i`. With the noise-aware weights the merge is the
+//! inverse-variance mean, `w_i = τ_i^2 / Var[y_i]`, where `Var[y_i]` is photon
+//! plus read plus quantisation noise ([`crate::SensorNoise`]) evaluated at the
+//! *predicted* signal `X τ_i` of the current estimate rather than the measured
+//! one, which would favour samples that came out low (Granados et al. 2010,
+//! Hanji et al. 2020). Its variance is `1 / Σ w_i`. The hat weights
+//! (Debevec & Malik) are kept for comparison; their variance follows from the
+//! same noise model.
+//!
+//! Radiance unit: fraction of full scale per second at the ISO and aperture
+//! of the first shot given (the reference); shots at other ISO or aperture
+//! are scaled to it.
+//!
+//! Pixels with no usable sample get a documented bound and a flag (see
+//! [`Confidence`]); nothing non-finite is ever produced.
+
+use crate::error::{Error, Result};
+use crate::noise::SensorNoise;
+use crate::ratio;
+use crate::response::{ResponseCurve, N_LEVELS};
+use crate::shot::{check_bracket, Pixels, Shot};
+use hemi::image::ExrPrecision;
+use hemi::RgbImage;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Relative variance written for a pixel saturated in every shot: its value
+/// is a lower bound (the saturation level over the shortest exposure).
+pub const RELVAR_SATURATED: f32 = 1.0e6;
+/// Relative variance written for a pixel below the noise floor in every
+/// shot: its value is the clamped estimate, within `[0, floor / τ_max]`.
+pub const RELVAR_DARK: f32 = 1.0e8;
+/// Largest relative variance of a measured pixel (SNR 0.01); larger values
+/// are clamped so that they never collide with the two flags above.
+pub const RELVAR_MEASURED_MAX: f32 = 1.0e4;
+
+/// Per-pixel confidence of a merge.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Confidence {
+    /// At least one shot measured the pixel.
+    Measured = 0,
+    /// No shot saw any channel above the noise floor; the value is in
+    /// `[0, floor / τ_max]` and its `relvar` is [`RELVAR_DARK`].
+    Dark = 1,
+    /// Some channel was saturated in every shot; that channel holds the
+    /// lower bound `y_sat / τ_min` and `relvar` is [`RELVAR_SATURATED`].
+    Saturated = 2,
+}
+
+/// How samples are weighted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Weighting {
+    /// Inverse variance from photon, read and quantisation noise.
+    Noise,
+    /// Debevec–Malik hat over the level range (for comparison).
+    Hat,
+}
+
+impl std::str::FromStr for Weighting {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "noise" => Ok(Weighting::Noise),
+            "hat" => Ok(Weighting::Hat),
+            _ => Err(Error::invalid(
+                "weights",
+                format!("`{s}` is not `noise` or `hat`"),
+            )),
+        }
+    }
+}
+
+impl Weighting {
+    fn name(self) -> &'static str {
+        match self {
+            Weighting::Noise => "noise",
+            Weighting::Hat => "hat",
+        }
+    }
+}
+
+/// Settings of [`merge_bracket`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct MergeOptions {
+    /// Sample weights.
+    pub weighting: Weighting,
+    /// Sensor noise model used by the weights and the variance.
+    pub noise: SensorNoise,
+    /// Estimate the true exposure ratios from the images (else trust the
+    /// nominal times).
+    pub estimate_ratios: bool,
+    /// Linear input: fraction of the black-to-white range at and above which
+    /// a sample counts as saturated.
+    pub raw_saturation: f32,
+    /// 8-bit input: levels at and above this are saturated.
+    pub jpeg_saturation_level: u8,
+    /// 8-bit input: levels at and below this are clipped black (no weight).
+    pub jpeg_dark_level: u8,
+    /// 8-bit input: extra noise of the encoding (JPEG), in levels (std).
+    pub jpeg_noise_levels: f32,
+    /// A sample is above the noise floor when its signal exceeds this many
+    /// read-noise standard deviations.
+    pub dark_floor_sigmas: f64,
+}
+
+impl Default for MergeOptions {
+    fn default() -> Self {
+        MergeOptions {
+            weighting: Weighting::Noise,
+            noise: SensorNoise::default(),
+            estimate_ratios: true,
+            raw_saturation: 0.98,
+            jpeg_saturation_level: 254,
+            jpeg_dark_level: 0,
+            jpeg_noise_levels: 0.5,
+            dark_floor_sigmas: 3.0,
+        }
+    }
+}
+
+/// What happened to one shot in a merge.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShotReport {
+    /// The shot's file.
+    pub path: PathBuf,
+    /// Time from metadata or the caller (nominal).
+    pub nominal_seconds: f64,
+    /// Time used after ratio estimation.
+    pub seconds: f64,
+    /// `log2(seconds / nominal_seconds)`.
+    pub correction_stops: f64,
+}
+
+/// Summary of a merge.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MergeReport {
+    /// One entry per shot, in the order given.
+    pub shots: Vec<ShotReport>,
+    /// Id of the response curve used (`None` for linear input).
+    pub curve_id: Option<String>,
+    /// Weights used.
+    pub weighting: Weighting,
+    /// Pixels flagged [`Confidence::Saturated`].
+    pub n_saturated: usize,
+    /// Pixels flagged [`Confidence::Dark`].
+    pub n_dark: usize,
+}
+
+/// A merged bracket.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Merged {
+    /// Linear radiance with `relvar` and `hdr.*` metadata.
+    pub image: RgbImage,
+    /// Per-pixel confidence, row-major.
+    pub confidence: Vec<Confidence>,
+    /// What was done.
+    pub report: MergeReport,
+}
+
+impl Merged {
+    /// Writes the EXR (float32 unless `precision` says half). Returns the
+    /// number of values above the half range (clamped, with a warning, when
+    /// writing half).
+    pub fn write_exr(&self, path: &Path, precision: ExrPrecision) -> Result<usize> {
+        let over = self.image.count_above_half_max();
+        if precision == ExrPrecision::F16 && over > 0 {
+            tracing::warn!(
+                path = %path.display(),
+                values = over,
+                "values exceed the half-float maximum 65504 and are clamped; write float32 to keep them"
+            );
+        }
+        self.image.write_exr(path, precision)?;
+        Ok(over)
+    }
+
+    /// Writes the confidence as a PNG: black measured, blue dark, red saturated.
+    pub fn write_confidence_png(&self, path: &Path) -> Result<()> {
+        let img =
+            image::RgbImage::from_fn(self.image.width as u32, self.image.height as u32, |x, y| {
+                match self.confidence[y as usize * self.image.width + x as usize] {
+                    Confidence::Measured => image::Rgb([0, 0, 0]),
+                    Confidence::Dark => image::Rgb([40, 60, 255]),
+                    Confidence::Saturated => image::Rgb([255, 40, 40]),
+                }
+            });
+        img.save(path)
+            .map_err(|e| Error::bad_shot(path, format!("writing PNG: {e}")))
+    }
+}
+
+/// Whether a sample may be used.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum State {
+    Valid,
+    Saturated,
+    Clipped,
+}
+
+/// One shot prepared for the merge: how to turn its values into linear
+/// samples with a variance.
+pub(crate) struct Prepared<'a> {
+    /// Effective exposure (seconds, scaled to the reference ISO/aperture).
+    pub tau: f64,
+    data8: &'a [u8],
+    data16: &'a [u16],
+    lin: [[f32; N_LEVELS]; 3],
+    qvar8: [[f32; N_LEVELS]; 3],
+    state8: [State; N_LEVELS],
+    hat8: [f32; N_LEVELS],
+    black: f32,
+    inv_range: f32,
+    sat_dn: f32,
+    qvar16: f32,
+    /// Electrons at full scale.
+    full_scale: f64,
+    /// Read variance in full-scale units.
+    read_var: f64,
+    /// Signal above which a sample is above the noise floor.
+    pub floor: f64,
+    /// Linear signal at the saturation threshold, per channel.
+    pub y_sat: [f64; 3],
+}
+
+impl Prepared<'_> {
+    /// Linear value, quantisation variance, state and hat weight.
+    #[inline]
+    pub(crate) fn sample(&self, p: usize, c: usize) -> (f32, f32, State, f32) {
+        if !self.data8.is_empty() {
+            let z = self.data8[3 * p + c] as usize;
+            (
+                self.lin[c][z],
+                self.qvar8[c][z],
+                self.state8[z],
+                self.hat8[z],
+            )
+        } else {
+            let dn = self.data16[3 * p + c] as f32;
+            let y = (dn - self.black) * self.inv_range;
+            let state = if dn >= self.sat_dn {
+                State::Saturated
+            } else {
+                State::Valid
+            };
+            (y, self.qvar16, state, y.min(1.0 - y).max(0.0) + 1e-3)
+        }
+    }
+
+    /// Linear value if the sample is usable.
+    #[inline]
+    pub(crate) fn valid(&self, p: usize, c: usize) -> Option<f32> {
+        let (y, _, s, _) = self.sample(p, c);
+        (s == State::Valid).then_some(y)
+    }
+
+    #[inline]
+    fn variance(&self, y: f64, qvar: f32) -> f64 {
+        y.max(0.0) / self.full_scale + self.read_var + qvar as f64
+    }
+}
+
+pub(crate) fn prepare<'a>(
+    shots: &'a [Shot],
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+) -> Result<Vec<Prepared<'a>>> {
+    check_bracket(shots)?;
+    options.noise.validate()?;
+    let reference = &shots[0].exposure;
+    let (iso_ref, f_ref) = (reference.iso, reference.aperture);
+    let nonlinear = matches!(shots[0].pixels, Pixels::Nonlinear8(_));
+    let curve = match (nonlinear, curve) {
+        (true, None) => {
+            return Err(Error::Bracket(format!(
+                "{} is 8-bit non-linear: merging it needs a response curve (hdr calibrate)",
+                shots[0].path.display()
+            )))
+        }
+        (true, Some(c)) => Some(c),
+        (false, Some(c)) => {
+            tracing::warn!(curve = %c.id, "linear input: the response curve is not used");
+            None
+        }
+        (false, None) => None,
+    };
+    let lin = curve
+        .map(|c| c.linear_tables())
+        .unwrap_or([[0.0; N_LEVELS]; 3]);
+    let steps = curve
+        .map(|c| c.step_tables())
+        .unwrap_or([[0.0; N_LEVELS]; 3]);
+    let mut qvar8 = [[0f32; N_LEVELS]; 3];
+    let extra = options.jpeg_noise_levels.max(0.0).powi(2);
+    for c in 0..3 {
+        for z in 0..N_LEVELS {
+            qvar8[c][z] = steps[c][z].powi(2) * (1.0 / 12.0 + extra);
+        }
+    }
+    let mut state8 = [State::Valid; N_LEVELS];
+    let mut hat8 = [0f32; N_LEVELS];
+    let (lo, hi) = (
+        options.jpeg_dark_level as usize,
+        options.jpeg_saturation_level as usize,
+    );
+    if hi <= lo + 1 {
+        return Err(Error::invalid(
+            "jpeg_saturation_level",
+            "must be above jpeg_dark_level + 1",
+        ));
+    }
+    for z in 0..N_LEVELS {
+        state8[z] = if z >= hi {
+            State::Saturated
+        } else if z <= lo {
+            State::Clipped
+        } else {
+            State::Valid
+        };
+        hat8[z] = ((z - lo.min(z)).min(hi.saturating_sub(z))) as f32;
+    }
+    if !(options.raw_saturation > 0.0 && options.raw_saturation <= 1.0) {
+        return Err(Error::invalid("raw_saturation", "must be in (0, 1]"));
+    }
+    shots
+        .iter()
+        .map(|s| {
+            let e = &s.exposure;
+            let mut scale = 1.0;
+            if let (Some(a), Some(b)) = (e.iso, iso_ref) {
+                scale *= a as f64 / b as f64;
+            }
+            if let (Some(a), Some(b)) = (e.aperture, f_ref) {
+                scale *= (b as f64 / a as f64).powi(2);
+            }
+            let tau = e.seconds * scale;
+            if !(tau.is_finite() && tau > 0.0) {
+                return Err(Error::bad_field(
+                    &s.path,
+                    "exposure time",
+                    format!("{tau} s is not usable"),
+                ));
+            }
+            let full_scale = options.noise.full_scale_e(e.iso);
+            let read_var = options.noise.floor(e.iso).powi(2);
+            let (data8, data16, black, inv_range, sat_dn, qvar16, y_sat) = match &s.pixels {
+                Pixels::Nonlinear8(d) => {
+                    let ys = [0, 1, 2].map(|c| lin[c][hi.min(255)] as f64);
+                    (d.as_slice(), &[][..], 0.0, 0.0, 0.0, 0.0, ys)
+                }
+                Pixels::Linear16 { data, black, white } => {
+                    let range = white - black;
+                    let sat = black + options.raw_saturation * range;
+                    let ys = (options.raw_saturation) as f64;
+                    (
+                        &[][..],
+                        data.as_slice(),
+                        *black,
+                        1.0 / range,
+                        sat,
+                        1.0 / (12.0 * range * range),
+                        [ys; 3],
+                    )
+                }
+            };
+            let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
+            Ok(Prepared {
+                tau,
+                data8,
+                data16,
+                lin,
+                qvar8,
+                state8,
+                hat8,
+                black,
+                inv_range,
+                sat_dn,
+                qvar16,
+                full_scale,
+                read_var,
+                floor,
+                y_sat,
+            })
+        })
+        .collect()
+}
+
+/// Merges a bracket (any order, any number of shots, same size and
+/// encoding). 8-bit shots need `curve`.
+pub fn merge_bracket(
+    shots: &[Shot],
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+) -> Result<Merged> {
+    let mut prepared = prepare(shots, curve, options)?;
+    let nominal: Vec<f64> = prepared.iter().map(|p| p.tau).collect();
+    if options.estimate_ratios && prepared.len() > 1 {
+        let taus = ratio::estimate_exposures(&prepared, shots[0].width * shots[0].height);
+        for (p, t) in prepared.iter_mut().zip(taus) {
+            p.tau = t;
+        }
+    }
+    let (width, height) = (shots[0].width, shots[0].height);
+    let n = width * height;
+    let mut data = vec![[0f32; 3]; n];
+    let mut relvar = vec![0f32; n];
+    let mut confidence = vec![Confidence::Measured; n];
+    let tau_min = prepared.iter().map(|p| p.tau).fold(f64::INFINITY, f64::min);
+    let tau_max = prepared.iter().map(|p| p.tau).fold(0.0, f64::max);
+    let floor_radiance = prepared
+        .iter()
+        .map(|p| p.floor / p.tau)
+        .fold(f64::INFINITY, f64::min);
+    let row_len = width.max(1);
+    data.par_chunks_mut(row_len)
+        .zip(relvar.par_chunks_mut(row_len))
+        .zip(confidence.par_chunks_mut(row_len))
+        .enumerate()
+        .for_each(|(row, ((d, v), k))| {
+            for x in 0..d.len() {
+                let p = row * row_len + x;
+                let (value, rv, conf) =
+                    merge_pixel(&prepared, p, options.weighting, floor_radiance, tau_min);
+                d[x] = value;
+                v[x] = rv;
+                k[x] = conf;
+            }
+        });
+    let n_saturated = confidence
+        .iter()
+        .filter(|c| **c == Confidence::Saturated)
+        .count();
+    let n_dark = confidence
+        .iter()
+        .filter(|c| **c == Confidence::Dark)
+        .count();
+    let report = MergeReport {
+        shots: shots
+            .iter()
+            .zip(prepared.iter().zip(&nominal))
+            .map(|(s, (p, nom))| {
+                let scale = p.tau / nom;
+                ShotReport {
+                    path: s.path.clone(),
+                    nominal_seconds: s.exposure.seconds,
+                    seconds: s.exposure.seconds * scale,
+                    correction_stops: scale.log2(),
+                }
+            })
+            .collect(),
+        curve_id: curve
+            .filter(|_| !prepared[0].data8.is_empty())
+            .map(|c| c.id.clone()),
+        weighting: options.weighting,
+        n_saturated,
+        n_dark,
+    };
+    for r in &report.shots {
+        tracing::info!(
+            shot = %r.path.display(),
+            nominal_s = r.nominal_seconds,
+            used_s = r.seconds,
+            correction_stops = format!("{:+.4}", r.correction_stops),
+            "exposure"
+        );
+    }
+    let mut image = RgbImage::new(width, height);
+    image.data = data;
+    image.relvar = Some(relvar);
+    let name = |p: &Path| {
+        p.file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let m = &mut image.meta;
+    m.insert(
+        "hdr.shots".into(),
+        report
+            .shots
+            .iter()
+            .map(|r| format!("{}@{:.9}s", ascii(&name(&r.path)), r.nominal_seconds))
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    m.insert(
+        "hdr.exposure_corrections_stops".into(),
+        report
+            .shots
+            .iter()
+            .map(|r| format!("{:+.5}", r.correction_stops))
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    m.insert(
+        "hdr.curve".into(),
+        report.curve_id.clone().unwrap_or_else(|| "linear".into()),
+    );
+    m.insert("hdr.weighting".into(), options.weighting.name().into());
+    m.insert(
+        "hdr.unit".into(),
+        format!(
+            "full-scale fraction per second at ISO {} f/{}",
+            shots[0]
+                .exposure
+                .iso
+                .map(|i| i.to_string())
+                .unwrap_or("?".into()),
+            shots[0]
+                .exposure
+                .aperture
+                .map(|a| a.to_string())
+                .unwrap_or("?".into())
+        ),
+    );
+    m.insert(
+        "hdr.relvar".into(),
+        "variance of the channel mean over its square".into(),
+    );
+    m.insert(
+        "hdr.relvar_saturated".into(),
+        format!("{RELVAR_SATURATED:e}"),
+    );
+    m.insert("hdr.relvar_dark".into(), format!("{RELVAR_DARK:e}"));
+    m.insert("hdr.n_saturated".into(), n_saturated.to_string());
+    m.insert("hdr.n_dark".into(), n_dark.to_string());
+    m.insert(
+        "hdr.dark_upper_bound".into(),
+        format!("{:e}", floor_radiance),
+    );
+    m.insert(
+        "hdr.tau_range_s".into(),
+        format!("{tau_min:e}..{tau_max:e}"),
+    );
+    Ok(Merged {
+        image,
+        confidence,
+        report,
+    })
+}
+
+fn ascii(s: &str) -> String {
+    s.chars()
+        .map(|c| if c.is_ascii() && c != ',' { c } else { '_' })
+        .collect()
+}
+
+/// Merges one pixel: value, relative variance, confidence.
+#[inline]
+fn merge_pixel(
+    shots: &[Prepared],
+    p: usize,
+    weighting: Weighting,
+    floor_radiance: f64,
+    tau_min: f64,
+) -> ([f32; 3], f32, Confidence) {
+    let mut value = [0f32; 3];
+    let mut var = [0f64; 3];
+    let mut any_saturated_channel = false;
+    let mut any_above_floor = false;
+    for c in 0..3 {
+        // First estimate: weights from the measured values.
+        let (mut sw, mut swx) = (0f64, 0f64);
+        let mut n_valid = 0;
+        let mut saturated_bound = 0f64;
+        for s in shots {
+            let (y, q, state, h) = s.sample(p, c);
+            match state {
+                State::Valid => {
+                    n_valid += 1;
+                    let y = y as f64;
+                    if y > s.floor {
+                        any_above_floor = true;
+                    }
+                    let w = match weighting {
+                        Weighting::Noise => s.tau * s.tau / s.variance(y, q),
+                        Weighting::Hat => h as f64,
+                    };
+                    sw += w;
+                    swx += w * y / s.tau;
+                }
+                State::Saturated => saturated_bound = saturated_bound.max(s.y_sat[c] / s.tau),
+                State::Clipped => {}
+            }
+        }
+        if n_valid == 0 || sw <= 0.0 {
+            if saturated_bound > 0.0 {
+                any_saturated_channel = true;
+                value[c] = saturated_bound as f32;
+            } else {
+                value[c] = 0.0;
+            }
+            var[c] = 0.0;
+            continue;
+        }
+        let mut x = swx / sw;
+        // Refine: variances at the predicted signal; samples the estimate
+        // says should be saturated are dropped too, so that noise just
+        // below saturation does not bias the bright end low.
+        let passes = if weighting == Weighting::Noise { 2 } else { 1 };
+        let mut v = 0.0;
+        for _ in 0..passes {
+            let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
+            for s in shots {
+                let (y, q, state, h) = s.sample(p, c);
+                if state != State::Valid {
+                    continue;
+                }
+                let pred = x * s.tau;
+                if pred >= s.y_sat[c] * 1.02 && n_valid > 1 {
+                    continue;
+                }
+                let var_y = s.variance(pred, q);
+                let w = match weighting {
+                    Weighting::Noise => s.tau * s.tau / var_y,
+                    Weighting::Hat => h as f64,
+                };
+                sw += w;
+                swx += w * y as f64 / s.tau;
+                sw2v += w * w * var_y / (s.tau * s.tau);
+            }
+            if sw > 0.0 {
+                x = swx / sw;
+                v = sw2v / (sw * sw);
+            }
+        }
+        value[c] = x as f32;
+        var[c] = v;
+    }
+    let _ = tau_min;
+    if any_saturated_channel {
+        return (value, RELVAR_SATURATED, Confidence::Saturated);
+    }
+    if !any_above_floor {
+        for v in &mut value {
+            *v = v.clamp(0.0, floor_radiance as f32);
+        }
+        return (value, RELVAR_DARK, Confidence::Dark);
+    }
+    let mean = (value[0] as f64 + value[1] as f64 + value[2] as f64) / 3.0;
+    let var_mean = (var[0] + var[1] + var[2]) / 9.0;
+    let rv = if mean > 0.0 {
+        (var_mean / (mean * mean)).min(RELVAR_MEASURED_MAX as f64) as f32
+    } else {
+        RELVAR_MEASURED_MAX
+    };
+    let rv = if rv.is_finite() {
+        rv
+    } else {
+        RELVAR_MEASURED_MAX
+    };
+    for v in &mut value {
+        if !v.is_finite() {
+            *v = 0.0;
+        }
+    }
+    (value, rv, Confidence::Measured)
+}

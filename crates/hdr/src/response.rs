@@ -1,0 +1,725 @@
+//! Camera response curves for 8-bit non-linear shots: recovery by
+//! Debevec–Malik or Robertson, monotone filling of unobserved levels, and the
+//! curve file a rig writes once per camera set-up.
+//!
+//! A curve holds, per channel, `g(z) = ln(y)` for each 8-bit level `z`: the
+//! log of the linear signal (as a fraction of full scale) that the camera
+//! maps to `z`. Each channel is scaled so that `g(255) = 0` (level 255 means
+//! full scale); a per-channel scale is all a curve cannot know.
+
+use crate::error::{Error, Result};
+use crate::shot::{Pixels, Shot};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Number of 8-bit levels.
+pub const N_LEVELS: usize = 256;
+const CHANNELS: [&str; 3] = ["R", "G", "B"];
+
+/// How a response curve was recovered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CurveMethod {
+    /// Debevec & Malik 1997: least squares in log space with a smoothness term.
+    Debevec,
+    /// Robertson, Borman & Stevenson 2003: iterative maximum likelihood.
+    Robertson,
+    /// Given, not recovered (a known or identity curve).
+    Given,
+}
+
+impl std::str::FromStr for CurveMethod {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "debevec" => Ok(CurveMethod::Debevec),
+            "robertson" => Ok(CurveMethod::Robertson),
+            _ => Err(Error::invalid(
+                "method",
+                format!("`{s}` is not `debevec` or `robertson`"),
+            )),
+        }
+    }
+}
+
+/// Settings of [`ResponseCurve::recover`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrateOptions {
+    /// Recovery method.
+    pub method: CurveMethod,
+    /// Pixels taken for each level of each channel of each shot, so that the
+    /// samples cover the whole 0–255 range rather than a fixed grid.
+    pub samples_per_level: usize,
+    /// Debevec–Malik smoothness weight (relative to the data term).
+    pub smoothness: f64,
+    /// Robertson iteration limit.
+    pub max_iterations: usize,
+    /// Curve id; `None` derives one from the method and the values.
+    pub id: Option<String>,
+}
+
+impl Default for CalibrateOptions {
+    fn default() -> Self {
+        CalibrateOptions {
+            method: CurveMethod::Debevec,
+            samples_per_level: 6,
+            smoothness: 4.0,
+            max_iterations: 400,
+            id: None,
+        }
+    }
+}
+
+/// A per-channel camera response: log linear signal for each 8-bit level.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResponseCurve {
+    /// Identifier written into every merge that uses the curve.
+    pub id: String,
+    /// How it was obtained.
+    pub method: CurveMethod,
+    /// `g[c][z] = ln(y)`, strictly increasing in `z`, `g[c][255] = 0`.
+    pub log_exposure: [Vec<f64>; 3],
+    /// How many samples saw each level during recovery (0 = filled in).
+    pub observed: [Vec<u32>; 3],
+}
+
+#[derive(Serialize, Deserialize)]
+struct CurveFile {
+    format: String,
+    version: u32,
+    id: String,
+    method: CurveMethod,
+    /// `ln(y)` per level, per channel.
+    channels: std::collections::BTreeMap<String, Vec<f64>>,
+    #[serde(default)]
+    observed: std::collections::BTreeMap<String, Vec<u32>>,
+}
+
+impl ResponseCurve {
+    /// A curve from a function `level -> linear value` (same for all
+    /// channels), e.g. a known camera response or an identity ramp.
+    pub fn from_fn(id: &str, f: impl Fn(u8) -> f64) -> Result<ResponseCurve> {
+        let g: Vec<f64> = (0..=255u8).map(|z| f(z).ln()).collect();
+        let mut curve = ResponseCurve {
+            id: id.into(),
+            method: CurveMethod::Given,
+            log_exposure: [g.clone(), g.clone(), g],
+            observed: [vec![1; N_LEVELS], vec![1; N_LEVELS], vec![1; N_LEVELS]],
+        };
+        for c in 0..3 {
+            curve.log_exposure[c] = make_monotone(&curve.log_exposure[c], &curve.observed[c])
+                .ok_or_else(|| Error::Curve(format!("channel {}: no finite value", CHANNELS[c])))?;
+        }
+        Ok(curve)
+    }
+
+    /// Recovers the response from a bracket of 8-bit shots of a static scene.
+    pub fn recover(shots: &[Shot], options: &CalibrateOptions) -> Result<ResponseCurve> {
+        crate::shot::check_bracket(shots)?;
+        let planes: Vec<&[u8]> = shots
+            .iter()
+            .map(|s| match &s.pixels {
+                Pixels::Nonlinear8(d) => Ok(d.as_slice()),
+                Pixels::Linear16 { .. } => Err(Error::Curve(format!(
+                    "{} is linear: a response curve is recovered from 8-bit shots",
+                    s.path.display()
+                ))),
+            })
+            .collect::<Result<_>>()?;
+        if shots.len() < 2 {
+            return Err(Error::Curve("at least two exposures are needed".into()));
+        }
+        let log_t: Vec<f64> = shots.iter().map(|s| s.exposure.seconds.ln()).collect();
+        let distinct = log_t.iter().any(|t| (t - log_t[0]).abs() > 1e-3);
+        if !distinct {
+            return Err(Error::Curve(
+                "all exposures have the same time: nothing to recover a curve from".into(),
+            ));
+        }
+        let n_pixels = shots[0].width * shots[0].height;
+        let per_level = match options.method {
+            CurveMethod::Robertson => options.samples_per_level * 4,
+            _ => options.samples_per_level,
+        };
+        let results: Vec<Result<(Vec<f64>, Vec<u32>)>> = (0..3usize)
+            .map(|c| {
+                let samples = select_samples(&planes, c, n_pixels, per_level.max(1));
+                let z: Vec<Vec<u8>> = samples
+                    .iter()
+                    .map(|&p| planes.iter().map(|pl| pl[3 * p + c]).collect())
+                    .collect();
+                let (g, observed) = match options.method {
+                    CurveMethod::Debevec => debevec(&z, &log_t, options.smoothness),
+                    _ => robertson(&z, &log_t, options.max_iterations),
+                };
+                let g = make_monotone(&g, &observed).ok_or_else(|| {
+                    Error::Curve(format!(
+                        "channel {}: no usable samples (all shots clipped?)",
+                        CHANNELS[c]
+                    ))
+                })?;
+                Ok((g, observed))
+            })
+            .collect();
+        let mut log_exposure: [Vec<f64>; 3] = Default::default();
+        let mut observed: [Vec<u32>; 3] = Default::default();
+        for (c, r) in results.into_iter().enumerate() {
+            let (g, o) = r?;
+            log_exposure[c] = g;
+            observed[c] = o;
+        }
+        let mut curve = ResponseCurve {
+            id: String::new(),
+            method: options.method,
+            log_exposure,
+            observed,
+        };
+        curve.id = options.id.clone().unwrap_or_else(|| curve.derived_id());
+        tracing::info!(id = %curve.id, "recovered response curve");
+        Ok(curve)
+    }
+
+    fn derived_id(&self) -> String {
+        // FNV-1a over the rounded values: same data, same id.
+        let mut h: u64 = 0xcbf29ce484222325;
+        for v in self.log_exposure.iter().flatten() {
+            for b in ((v * 1e6).round() as i64).to_le_bytes() {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x100000001b3);
+            }
+        }
+        let name = match self.method {
+            CurveMethod::Debevec => "debevec",
+            CurveMethod::Robertson => "robertson",
+            CurveMethod::Given => "given",
+        };
+        format!("{name}-{:08x}", h >> 32)
+    }
+
+    /// Linear signal (fraction of full scale) of level `z` in channel `c`.
+    pub fn linear(&self, c: usize, z: u8) -> f64 {
+        self.log_exposure[c][z as usize].exp()
+    }
+
+    /// Per channel, the linear value of every level.
+    pub fn linear_tables(&self) -> [[f32; N_LEVELS]; 3] {
+        let mut t = [[0f32; N_LEVELS]; 3];
+        for (c, row) in t.iter_mut().enumerate() {
+            for (z, v) in row.iter_mut().enumerate() {
+                *v = self.linear(c, z as u8) as f32;
+            }
+        }
+        t
+    }
+
+    /// Per channel, the width in linear units of each level's quantisation
+    /// interval (the distance between the midpoints to its neighbours).
+    pub fn step_tables(&self) -> [[f32; N_LEVELS]; 3] {
+        let mut t = [[0f32; N_LEVELS]; 3];
+        for (c, row) in t.iter_mut().enumerate() {
+            let y = |z: usize| self.log_exposure[c][z].exp();
+            for (z, v) in row.iter_mut().enumerate() {
+                let lo = if z == 0 {
+                    y(0) - (y(1) - y(0)) / 2.0
+                } else {
+                    (y(z) + y(z - 1)) / 2.0
+                };
+                let hi = if z == 255 {
+                    y(255) + (y(255) - y(254)) / 2.0
+                } else {
+                    (y(z) + y(z + 1)) / 2.0
+                };
+                *v = (hi - lo).max(0.0) as f32;
+            }
+        }
+        t
+    }
+
+    /// Writes the curve as JSON (format `hdr-response-curve`, version 1).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut channels = std::collections::BTreeMap::new();
+        let mut observed = std::collections::BTreeMap::new();
+        for c in 0..3 {
+            channels.insert(CHANNELS[c].to_string(), self.log_exposure[c].clone());
+            observed.insert(CHANNELS[c].to_string(), self.observed[c].clone());
+        }
+        let file = CurveFile {
+            format: "hdr-response-curve".into(),
+            version: 1,
+            id: self.id.clone(),
+            method: self.method,
+            channels,
+            observed,
+        };
+        let text = serde_json::to_string_pretty(&file).map_err(|e| Error::Curve(e.to_string()))?;
+        std::fs::write(path, text).map_err(|e| Error::io(path, e))
+    }
+
+    /// Reads a curve written by [`ResponseCurve::save`], checking every value.
+    pub fn load(path: &Path) -> Result<ResponseCurve> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let file: CurveFile = serde_json::from_str(&text).map_err(|e| {
+            Error::bad_field(
+                path,
+                "json",
+                format!("line {}, column {}: {e}", e.line(), e.column()),
+            )
+        })?;
+        if file.format != "hdr-response-curve" {
+            return Err(Error::bad_field(
+                path,
+                "format",
+                format!("`{}` is not `hdr-response-curve`", file.format),
+            ));
+        }
+        if file.version != 1 {
+            return Err(Error::bad_field(
+                path,
+                "version",
+                format!("{} is not supported (1 is)", file.version),
+            ));
+        }
+        let mut log_exposure: [Vec<f64>; 3] = Default::default();
+        let mut observed: [Vec<u32>; 3] = Default::default();
+        for c in 0..3 {
+            let name = CHANNELS[c];
+            let g = file
+                .channels
+                .get(name)
+                .ok_or_else(|| Error::bad_field(path, format!("channels.{name}"), "missing"))?;
+            if g.len() != N_LEVELS {
+                return Err(Error::bad_field(
+                    path,
+                    format!("channels.{name}"),
+                    format!("{} values, expected 256", g.len()),
+                ));
+            }
+            for z in 0..N_LEVELS {
+                if !g[z].is_finite() {
+                    return Err(Error::bad_field(
+                        path,
+                        format!("channels.{name}[{z}]"),
+                        "not a finite number",
+                    ));
+                }
+                if z > 0 && g[z] <= g[z - 1] {
+                    return Err(Error::bad_field(
+                        path,
+                        format!("channels.{name}[{z}]"),
+                        "curve is not strictly increasing",
+                    ));
+                }
+            }
+            log_exposure[c] = g.clone();
+            observed[c] = file
+                .observed
+                .get(name)
+                .filter(|o| o.len() == N_LEVELS)
+                .cloned()
+                .unwrap_or_else(|| vec![1; N_LEVELS]);
+        }
+        Ok(ResponseCurve {
+            id: file.id,
+            method: file.method,
+            log_exposure,
+            observed,
+        })
+    }
+
+    /// Writes a picture of the curve: linear signal (log scale, 16 stops)
+    /// against level, one line per channel.
+    pub fn write_plot_png(&self, path: &Path) -> Result<()> {
+        let (w, h) = (512u32, 384u32);
+        let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+        let stops = 16.0;
+        for s in 0..=16 {
+            let y = ((s as f64 / stops) * (h - 1) as f64) as u32;
+            for x in 0..w {
+                img.put_pixel(x, y, image::Rgb([225, 225, 225]));
+            }
+        }
+        let colours = [[220, 40, 40], [30, 160, 30], [40, 60, 220]];
+        for c in 0..3 {
+            for z in 0..N_LEVELS {
+                let x = (z as f64 / 255.0 * (w - 1) as f64) as u32;
+                let stop = -self.log_exposure[c][z] / std::f64::consts::LN_2;
+                let y = (stop / stops * (h - 1) as f64).clamp(0.0, (h - 1) as f64) as u32;
+                for dy in 0..2 {
+                    for dx in 0..2 {
+                        let (px, py) = ((x + dx).min(w - 1), (y + dy).min(h - 1));
+                        img.put_pixel(px, py, image::Rgb(colours[c]));
+                    }
+                }
+            }
+        }
+        img.save(path)
+            .map_err(|e| Error::bad_shot(path, format!("writing PNG: {e}")))
+    }
+}
+
+/// Picks pixels so that every level of channel `c` seen in any shot gets up
+/// to `per_level` samples, visiting pixels in a scrambled order so the
+/// samples spread over the frame.
+pub(crate) fn select_samples(
+    planes: &[&[u8]],
+    c: usize,
+    n_pixels: usize,
+    per_level: usize,
+) -> Vec<usize> {
+    let mut chosen = Vec::new();
+    if n_pixels == 0 {
+        return chosen;
+    }
+    // A large prime step coprime with n_pixels visits every pixel once.
+    let mut step = 2_654_435_761usize % n_pixels.max(2);
+    while gcd(step.max(1), n_pixels) != 1 {
+        step += 1;
+    }
+    let step = step.max(1);
+    for plane in planes {
+        let mut counts = [0usize; N_LEVELS];
+        let mut missing = N_LEVELS;
+        let mut p = 0usize;
+        for _ in 0..n_pixels {
+            let z = plane[3 * p + c] as usize;
+            if counts[z] < per_level {
+                counts[z] += 1;
+                chosen.push(p);
+                if counts[z] == per_level {
+                    missing -= 1;
+                    if missing == 0 {
+                        break;
+                    }
+                }
+            }
+            p = (p + step) % n_pixels;
+        }
+    }
+    chosen.sort_unstable();
+    chosen.dedup();
+    chosen
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
+/// Debevec's hat: zero at the clipped ends.
+fn hat(z: u8) -> f64 {
+    (z.min(255 - z)) as f64
+}
+
+/// Debevec–Malik for one channel. `z[j][i]` is sample `j` in shot `i`.
+/// The per-sample log radiances are eliminated (Schur complement), leaving
+/// a 256 x 256 positive definite system.
+fn debevec(z: &[Vec<u8>], log_t: &[f64], smoothness: f64) -> (Vec<f64>, Vec<u32>) {
+    let n = N_LEVELS;
+    let mut a = vec![0f64; n * n];
+    let mut b = vec![0f64; n];
+    let mut observed = vec![0u32; n];
+    let mut data_weight = 0.0;
+    for sample in z {
+        let d: f64 = sample.iter().map(|&zi| hat(zi).powi(2)).sum();
+        if d <= 0.0 {
+            continue;
+        }
+        let mut be = 0.0;
+        for (i, &zi) in sample.iter().enumerate() {
+            let w2 = hat(zi).powi(2);
+            if w2 == 0.0 {
+                continue;
+            }
+            observed[zi as usize] += 1;
+            data_weight += w2;
+            a[zi as usize * n + zi as usize] += w2;
+            b[zi as usize] += w2 * log_t[i];
+            be -= w2 * log_t[i];
+        }
+        // Subtract v v^T / d and v * be / d, where v[z] = -sum of w^2 at z.
+        for (i, &zi) in sample.iter().enumerate() {
+            let wi = hat(zi).powi(2);
+            if wi == 0.0 {
+                continue;
+            }
+            b[zi as usize] -= -wi * be / d;
+            for (k, &zk) in sample.iter().enumerate() {
+                let wk = hat(zk).powi(2);
+                if wk == 0.0 {
+                    continue;
+                }
+                let _ = (i, k);
+                a[zi as usize * n + zk as usize] -= wi * wk / d;
+            }
+        }
+    }
+    let hat_sq: f64 = (1..255u8).map(|z| hat(z).powi(2)).sum();
+    let lambda2 = smoothness.powi(2) * data_weight / hat_sq.max(1.0);
+    for zc in 1..n - 1 {
+        let w2 = lambda2 * hat(zc as u8).powi(2);
+        let idx = [zc - 1, zc, zc + 1];
+        let coef = [1.0, -2.0, 1.0];
+        for p in 0..3 {
+            for q in 0..3 {
+                a[idx[p] * n + idx[q]] += w2 * coef[p] * coef[q];
+            }
+        }
+    }
+    // Pin g(128) = 0; the final scale is set later.
+    let pin = data_weight.max(1.0);
+    a[128 * n + 128] += pin;
+    for i in 0..n {
+        a[i * n + i] += 1e-9 * pin;
+    }
+    let g = cholesky_solve(&mut a, &b, n).unwrap_or_else(|| vec![f64::NAN; n]);
+    (g, observed)
+}
+
+fn cholesky_solve(a: &mut [f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if d <= 0.0 || !d.is_finite() {
+            return None;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s / d;
+        }
+    }
+    let mut y = vec![0f64; n];
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= a[i * n + k] * y[k];
+        }
+        y[i] = s / a[i * n + i];
+    }
+    let mut x = vec![0f64; n];
+    for i in (0..n).rev() {
+        let mut s = y[i];
+        for k in i + 1..n {
+            s -= a[k * n + i] * x[k];
+        }
+        x[i] = s / a[i * n + i];
+    }
+    Some(x)
+}
+
+/// Robertson's weight: a bell over the level range, zero at the clipped ends.
+fn bell(z: u8) -> f64 {
+    // Levels next to the clipped ends mix clipped and unclipped samples
+    // (JPEG ringing), which would pull the estimates.
+    if !(3..=250).contains(&z) {
+        return 0.0;
+    }
+    let d = (z as f64 - 127.5) / 127.5;
+    (-4.0 * d * d).exp()
+}
+
+/// Robertson et al. for one channel: alternate the radiance of each sample
+/// and the linear value of each level until the curve stops changing.
+fn robertson(z: &[Vec<u8>], log_t: &[f64], max_iterations: usize) -> (Vec<f64>, Vec<u32>) {
+    let n = N_LEVELS;
+    let t: Vec<f64> = log_t.iter().map(|l| l.exp()).collect();
+    let mut observed = vec![0u32; n];
+    for sample in z {
+        for &zi in sample {
+            if bell(zi) > 0.0 {
+                observed[zi as usize] += 1;
+            }
+        }
+    }
+    // Start from the Debevec–Malik solution: Robertson's fixed point is
+    // reached in far fewer iterations than from a linear guess.
+    let (g0, obs0) = debevec(z, log_t, 1.0);
+    let mut inv: Vec<f64> = match make_monotone(&g0, &obs0) {
+        Some(g) => g.iter().map(|v| v.exp()).collect(),
+        None => (0..n).map(|m| (m as f64 + 0.5) / 128.0).collect(),
+    };
+    let mut e = vec![0f64; z.len()];
+    for iteration in 0..max_iterations {
+        for (j, sample) in z.iter().enumerate() {
+            let (mut num, mut den) = (0.0, 0.0);
+            for (i, &zi) in sample.iter().enumerate() {
+                let w = bell(zi);
+                num += w * t[i] * inv[zi as usize];
+                den += w * t[i] * t[i];
+            }
+            e[j] = if den > 0.0 { num / den } else { -1.0 };
+        }
+        let mut sum = vec![0f64; n];
+        let mut cnt = vec![0f64; n];
+        for (j, sample) in z.iter().enumerate() {
+            if e[j] <= 0.0 {
+                continue;
+            }
+            for (i, &zi) in sample.iter().enumerate() {
+                if bell(zi) > 0.0 {
+                    sum[zi as usize] += t[i] * e[j];
+                    cnt[zi as usize] += 1.0;
+                }
+            }
+        }
+        let mut next = inv.clone();
+        for m in 0..n {
+            if cnt[m] > 0.0 {
+                next[m] = sum[m] / cnt[m];
+            }
+        }
+        // Fix the scale at a well-observed middle level.
+        let norm = (100..156)
+            .filter(|&m| cnt[m] > 0.0)
+            .map(|m| next[m].ln())
+            .fold((0.0, 0), |(s, k), v| (s + v, k + 1));
+        let shift = if norm.1 > 0 {
+            norm.0 / norm.1 as f64
+        } else {
+            0.0
+        };
+        let mut change = 0f64;
+        for m in 0..n {
+            let v = next[m] * (-shift).exp();
+            if cnt[m] > 0.0 && v > 0.0 && inv[m] > 0.0 {
+                change = change.max((v / inv[m]).ln().abs());
+            }
+            next[m] = v;
+        }
+        inv = next;
+        if change < 1e-7 {
+            tracing::debug!(iteration, "Robertson converged");
+            break;
+        }
+    }
+    let g = inv
+        .iter()
+        .zip(&observed)
+        .map(|(v, o)| if *o > 0 && *v > 0.0 { v.ln() } else { f64::NAN })
+        .collect();
+    (g, observed)
+}
+
+/// Replaces unobserved (or non-finite) levels by interpolation between
+/// observed neighbours in log space, extrapolates the ends with the slope of
+/// the nearest observed levels, forces the curve strictly increasing
+/// (pool-adjacent-violators), and scales it so that `g(255) = 0`.
+/// `None` if no level is usable.
+pub(crate) fn make_monotone(g: &[f64], observed: &[u32]) -> Option<Vec<f64>> {
+    let n = g.len();
+    let good: Vec<usize> = (0..n)
+        .filter(|&z| observed[z] > 0 && g[z].is_finite())
+        .collect();
+    if good.is_empty() {
+        return None;
+    }
+    // Isotonic regression on the observed levels, weighted by observations.
+    let mut blocks: Vec<(f64, f64, usize)> = Vec::new(); // (mean, weight, count)
+    for &z in &good {
+        blocks.push((g[z], observed[z] as f64, 1));
+        while blocks.len() > 1 {
+            let (m2, w2, c2) = blocks[blocks.len() - 1];
+            let (m1, w1, c1) = blocks[blocks.len() - 2];
+            if m1 < m2 {
+                break;
+            }
+            blocks.pop();
+            let last = blocks.last_mut().expect("two blocks");
+            *last = ((m1 * w1 + m2 * w2) / (w1 + w2), w1 + w2, c1 + c2);
+        }
+    }
+    let mut fitted = Vec::with_capacity(good.len());
+    for (m, _, c) in blocks {
+        fitted.extend(std::iter::repeat_n(m, c));
+    }
+    let mut out = vec![f64::NAN; n];
+    for (k, &z) in good.iter().enumerate() {
+        out[z] = fitted[k];
+    }
+    // Interpolate inside; extrapolate outside with a robust end slope.
+    let (lo, hi) = (good[0], *good.last().expect("non-empty"));
+    for w in good.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        for z in a + 1..b {
+            let f = (z - a) as f64 / (b - a) as f64;
+            out[z] = out[a] + f * (out[b] - out[a]);
+        }
+    }
+    let slope = |out: &[f64], from: usize, to: usize| -> f64 {
+        let s = (out[to] - out[from]) / (to as f64 - from as f64);
+        if s.is_finite() && s > 1e-4 {
+            s
+        } else {
+            // A flat or unknown end still must rise: assume a gentle slope.
+            0.02
+        }
+    };
+    let s_lo = slope(&out, lo, (lo + 8).min(hi));
+    for z in 0..lo {
+        out[z] = out[lo] - s_lo * (lo - z) as f64;
+    }
+    let s_hi = slope(&out, hi.saturating_sub(8).max(lo), hi);
+    for z in hi + 1..n {
+        out[z] = out[hi] + s_hi * (z - hi) as f64;
+    }
+    // Strictly increasing, so that no two levels claim the same signal.
+    for z in 1..n {
+        if out[z] <= out[z - 1] {
+            out[z] = out[z - 1] + 1e-6;
+        }
+    }
+    let top = out[n - 1];
+    for v in &mut out {
+        *v -= top;
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotone_fill_covers_gaps_and_ends() {
+        let mut g = vec![f64::NAN; 256];
+        let mut o = vec![0u32; 256];
+        for z in (40..200).step_by(10) {
+            g[z] = (z as f64 / 255.0).ln();
+            o[z] = 3;
+        }
+        // A noisy dip that violates monotonicity.
+        g[100] = g[90] - 0.01;
+        let f = make_monotone(&g, &o).unwrap();
+        assert!(f.iter().all(|v| v.is_finite()));
+        assert!(f.windows(2).all(|w| w[1] > w[0]));
+        assert_eq!(f[255], 0.0);
+        assert!(make_monotone(&[f64::NAN; 256], &[0; 256]).is_none());
+    }
+
+    #[test]
+    fn sampling_reaches_every_present_level() {
+        let plane: Vec<u8> = (0..3 * 4096).map(|i| ((i / 3) % 256) as u8).collect();
+        let s = select_samples(&[&plane], 0, 4096, 2);
+        let mut seen = [0; 256];
+        for p in &s {
+            seen[plane[3 * p] as usize] += 1;
+        }
+        assert!(seen.iter().all(|&k| k == 2), "{seen:?}");
+    }
+
+    #[test]
+    fn cholesky_solves_small_system() {
+        let mut a = vec![4.0, 2.0, 2.0, 3.0];
+        let x = cholesky_solve(&mut a, &[2.0, 1.0], 2).unwrap();
+        assert!((x[0] - 0.5).abs() < 1e-12 && x[1].abs() < 1e-12);
+    }
+}

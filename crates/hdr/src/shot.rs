@@ -1,0 +1,505 @@
+//! Shots: one photograph of a bracket, its pixels and its exposure, read from
+//! JPEG (with EXIF), the virtual lab's raw format (16-bit TIFF plus JSON
+//! sidecar), or plain 16-bit TIFF/PNG with an explicit exposure time.
+//!
+//! Exposure times written as labels (`1/125`, EXIF `ExposureTime = 1/125`)
+//! are read as the nominal time the shutter aims for ([`ShutterSpeed::seconds`],
+//! 2^-7 s for `1/125`); the merge then estimates the remaining error from the
+//! images themselves.
+
+use crate::error::{Error, Result};
+use hemi::ShutterSpeed;
+use rayon::prelude::*;
+use serde::Deserialize;
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+/// Where a shot's exposure time came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TimeSource {
+    /// EXIF `ExposureTime` of a JPEG.
+    Exif,
+    /// The raw file's JSON sidecar.
+    Sidecar,
+    /// Given by the caller.
+    Explicit,
+}
+
+/// How a shot was exposed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Exposure {
+    /// Exposure time in seconds used by the merge before ratio estimation:
+    /// the nominal time of a shutter label (2^-7 s for `1/125`).
+    pub seconds: f64,
+    /// The label as written in the file (`1/125`), when there was one.
+    pub label: Option<String>,
+    /// ISO sensitivity, when known.
+    pub iso: Option<u32>,
+    /// Aperture f-number, when known.
+    pub aperture: Option<f32>,
+    /// Where [`Exposure::seconds`] came from.
+    pub source: TimeSource,
+}
+
+impl Exposure {
+    /// A known time in seconds, given by the caller.
+    pub fn explicit(seconds: f64) -> Exposure {
+        Exposure {
+            seconds,
+            label: None,
+            iso: None,
+            aperture: None,
+            source: TimeSource::Explicit,
+        }
+    }
+}
+
+/// Pixel values of a shot, interleaved RGB, row-major, top row first.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Pixels {
+    /// 8-bit values through an unknown non-linear response (JPEG, 8-bit PNG):
+    /// merging needs a [`crate::ResponseCurve`].
+    Nonlinear8(Vec<u8>),
+    /// Linear sensor values in DN, with the black level (DN of no light) and
+    /// the white level (DN at saturation).
+    Linear16 {
+        /// `3 * width * height` values.
+        data: Vec<u16>,
+        /// DN that means no light.
+        black: f32,
+        /// DN at and above which a sample is saturated.
+        white: f32,
+    },
+}
+
+impl Pixels {
+    /// Short name of the encoding, for messages.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Pixels::Nonlinear8(_) => "8-bit non-linear",
+            Pixels::Linear16 { .. } => "16-bit linear",
+        }
+    }
+}
+
+/// One photograph of a bracket.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Shot {
+    /// The file it was read from (or a name for in-memory shots).
+    pub path: PathBuf,
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// How it was exposed.
+    pub exposure: Exposure,
+    /// Its pixel values.
+    pub pixels: Pixels,
+}
+
+/// Overrides for reading shots; `None` keeps what the file says.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ReadOptions {
+    /// Exposure time in seconds (required for files without metadata).
+    pub seconds: Option<f64>,
+    /// Black level in DN for linear input (default: sidecar, else 0).
+    pub black_level: Option<f32>,
+    /// White (saturation) level in DN for linear input (default: sidecar,
+    /// else 65535).
+    pub white_level: Option<f32>,
+    /// ISO, when the file does not say.
+    pub iso: Option<u32>,
+    /// Aperture f-number, when the file does not say.
+    pub aperture: Option<f32>,
+}
+
+/// Parses an exposure time: a shutter label of the camera's set (`1/125`,
+/// `30"`) gives its nominal time (2^-7 s); other fractions (`1/128`) and
+/// decimals (`0.0078125`) are taken as exact seconds.
+pub fn parse_seconds(text: &str) -> Option<f64> {
+    if let Some(s) = ShutterSpeed::from_label(text) {
+        return Some(s.seconds());
+    }
+    let clean = text.trim().trim_end_matches(['s', '"']);
+    let v = if let Some((n, d)) = clean.split_once('/') {
+        n.trim().parse::<f64>().ok()? / d.trim().parse::<f64>().ok()?
+    } else {
+        clean.parse::<f64>().ok()?
+    };
+    (v.is_finite() && v > 0.0).then_some(v)
+}
+
+/// Maps a time read from metadata to the time the shutter aims for: a value
+/// within 1% of a label's face value (0.008 for `1/125`) becomes that label's
+/// nominal time (2^-7 s); anything else is kept as it is.
+pub fn nominal_seconds(seconds: f64) -> f64 {
+    ShutterSpeed::all()
+        .find(|s| (s.label_seconds() / seconds - 1.0).abs() < 0.01)
+        .map(|s| s.seconds())
+        .unwrap_or(seconds)
+}
+
+fn check_seconds(path: &Path, field: &str, seconds: f64) -> Result<f64> {
+    if seconds.is_finite() && seconds > 0.0 && seconds < 1e5 {
+        Ok(seconds)
+    } else {
+        Err(Error::bad_field(
+            path,
+            field,
+            format!("exposure time {seconds} s is not a positive finite time"),
+        ))
+    }
+}
+
+/// Reads one shot, detecting its kind from the file's first bytes.
+pub fn read_shot(path: &Path, options: &ReadOptions) -> Result<Shot> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    if bytes.len() < 8 {
+        return Err(Error::bad_shot(path, "file is empty or truncated"));
+    }
+    let shot = if bytes.starts_with(&[0xFF, 0xD8]) {
+        read_jpeg(path, &bytes, options)?
+    } else if bytes.starts_with(b"\x89PNG") {
+        read_plain(path, &bytes, image::ImageFormat::Png, options)?
+    } else if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
+        let sidecar = path.with_extension("json");
+        if sidecar.exists() {
+            read_vlab_raw(path, &bytes, &sidecar, options)?
+        } else {
+            read_plain(path, &bytes, image::ImageFormat::Tiff, options)?
+        }
+    } else {
+        return Err(Error::bad_shot(
+            path,
+            "not a JPEG, PNG or TIFF file (unrecognised first bytes)",
+        ));
+    };
+    tracing::debug!(path = %path.display(), seconds = shot.exposure.seconds, kind = shot.pixels.kind(), "read shot");
+    Ok(shot)
+}
+
+/// Reads a bracket in parallel. `seconds`, when given, holds one explicit
+/// time per path. Shots may come in any order; all must have the same size
+/// and encoding.
+pub fn read_bracket(
+    paths: &[PathBuf],
+    seconds: Option<&[f64]>,
+    options: &ReadOptions,
+) -> Result<Vec<Shot>> {
+    if paths.is_empty() {
+        return Err(Error::Bracket("no shots given".into()));
+    }
+    if let Some(t) = seconds {
+        if t.len() != paths.len() {
+            return Err(Error::invalid(
+                "times",
+                format!("{} times given for {} shots", t.len(), paths.len()),
+            ));
+        }
+    }
+    let shots: Vec<Shot> = paths
+        .par_iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let mut o = options.clone();
+            if let Some(t) = seconds {
+                o.seconds = Some(t[k]);
+            }
+            read_shot(p, &o)
+        })
+        .collect::<Result<_>>()?;
+    check_bracket(&shots)?;
+    Ok(shots)
+}
+
+/// Checks that shots fit together: at least one, same size, same encoding.
+pub fn check_bracket(shots: &[Shot]) -> Result<()> {
+    let first = shots
+        .first()
+        .ok_or_else(|| Error::Bracket("no shots given".into()))?;
+    for s in &shots[1..] {
+        if (s.width, s.height) != (first.width, first.height) {
+            return Err(Error::Bracket(format!(
+                "mixed image sizes: {} is {}x{} but {} is {}x{}",
+                first.path.display(),
+                first.width,
+                first.height,
+                s.path.display(),
+                s.width,
+                s.height
+            )));
+        }
+        if std::mem::discriminant(&s.pixels) != std::mem::discriminant(&first.pixels) {
+            return Err(Error::Bracket(format!(
+                "mixed formats: {} is {} but {} is {}",
+                first.path.display(),
+                first.pixels.kind(),
+                s.path.display(),
+                s.pixels.kind()
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn decode(path: &Path, bytes: &[u8], format: image::ImageFormat) -> Result<image::DynamicImage> {
+    image::load_from_memory_with_format(bytes, format)
+        .map_err(|e| Error::bad_shot(path, format!("cannot decode {format:?}: {e}")))
+}
+
+fn read_jpeg(path: &Path, bytes: &[u8], options: &ReadOptions) -> Result<Shot> {
+    // Lenient decoders fill a truncated scan with grey; a missing end marker
+    // is the reliable sign of a cut-off file.
+    let end = bytes
+        .iter()
+        .rposition(|b| *b != 0)
+        .map(|i| i + 1)
+        .unwrap_or(0);
+    if end < 4 || bytes[end - 2..end] != [0xFF, 0xD9] {
+        return Err(Error::bad_shot(
+            path,
+            "truncated JPEG (no end-of-image marker)",
+        ));
+    }
+    let img = decode(path, bytes, image::ImageFormat::Jpeg)?.into_rgb8();
+    let (width, height) = (img.width() as usize, img.height() as usize);
+    let exif = exif::Reader::new()
+        .read_from_container(&mut Cursor::new(bytes))
+        .ok();
+    let field = |tag: exif::Tag| {
+        exif.as_ref()
+            .and_then(|e| e.get_field(tag, exif::In::PRIMARY))
+    };
+    let rational = |tag: exif::Tag| -> Option<(u32, u32)> {
+        match &field(tag)?.value {
+            exif::Value::Rational(v) => v.first().map(|r| (r.num, r.denom)),
+            _ => None,
+        }
+    };
+    let iso = field(exif::Tag::PhotographicSensitivity)
+        .and_then(|f| f.value.get_uint(0))
+        .or(options.iso);
+    let aperture = rational(exif::Tag::FNumber)
+        .filter(|(_, d)| *d != 0)
+        .map(|(n, d)| n as f32 / d as f32)
+        .or(options.aperture);
+    let (seconds, label, source) = if let Some(t) = options.seconds {
+        (
+            check_seconds(path, "seconds", t)?,
+            None,
+            TimeSource::Explicit,
+        )
+    } else {
+        let (n, d) = rational(exif::Tag::ExposureTime).ok_or_else(|| {
+            Error::bad_field(
+                path,
+                "ExposureTime",
+                "no EXIF exposure time; give the time explicitly",
+            )
+        })?;
+        if d == 0 || n == 0 {
+            return Err(Error::bad_field(
+                path,
+                "ExposureTime",
+                format!("{n}/{d} is not a time"),
+            ));
+        }
+        let raw = n as f64 / d as f64;
+        let label = if n == 1 {
+            format!("1/{d}")
+        } else {
+            format!("{raw}")
+        };
+        (
+            check_seconds(path, "ExposureTime", nominal_seconds(raw))?,
+            Some(label),
+            TimeSource::Exif,
+        )
+    };
+    Ok(Shot {
+        path: path.into(),
+        width,
+        height,
+        exposure: Exposure {
+            seconds,
+            label,
+            iso,
+            aperture,
+            source,
+        },
+        pixels: Pixels::Nonlinear8(img.into_raw()),
+    })
+}
+
+fn read_plain(
+    path: &Path,
+    bytes: &[u8],
+    format: image::ImageFormat,
+    options: &ReadOptions,
+) -> Result<Shot> {
+    let img = decode(path, bytes, format)?;
+    let seconds = options.seconds.ok_or_else(|| {
+        Error::bad_field(
+            path,
+            "exposure time",
+            "the file carries no exposure time; give it explicitly (--times)",
+        )
+    })?;
+    let seconds = check_seconds(path, "seconds", seconds)?;
+    let (width, height) = (img.width() as usize, img.height() as usize);
+    let sixteen = matches!(
+        img.color(),
+        image::ColorType::L16
+            | image::ColorType::La16
+            | image::ColorType::Rgb16
+            | image::ColorType::Rgba16
+    );
+    let pixels = if sixteen {
+        let black = options.black_level.unwrap_or(0.0);
+        let white = options.white_level.unwrap_or(65535.0);
+        check_levels(path, black, white)?;
+        Pixels::Linear16 {
+            data: img.into_rgb16().into_raw(),
+            black,
+            white,
+        }
+    } else {
+        Pixels::Nonlinear8(img.into_rgb8().into_raw())
+    };
+    Ok(Shot {
+        path: path.into(),
+        width,
+        height,
+        exposure: Exposure {
+            seconds,
+            label: None,
+            iso: options.iso,
+            aperture: options.aperture,
+            source: TimeSource::Explicit,
+        },
+        pixels,
+    })
+}
+
+fn check_levels(path: &Path, black: f32, white: f32) -> Result<()> {
+    if !(black.is_finite() && white.is_finite() && black >= 0.0 && white > black + 1.0) {
+        return Err(Error::bad_field(
+            path,
+            "black_level/white_level",
+            format!("black {black} and white {white} do not leave a signal range"),
+        ));
+    }
+    Ok(())
+}
+
+/// The virtual lab's raw sidecar (`<stem>.json` beside `<stem>.tiff`).
+#[derive(Deserialize)]
+struct Sidecar {
+    format: String,
+    version: u32,
+    width: usize,
+    height: usize,
+    shutter: Option<String>,
+    exposure_s: Option<f64>,
+    iso: Option<u32>,
+    aperture: Option<f32>,
+    black_level: f32,
+    white_level: f32,
+}
+
+fn read_vlab_raw(path: &Path, bytes: &[u8], sidecar: &Path, options: &ReadOptions) -> Result<Shot> {
+    let text = std::fs::read_to_string(sidecar).map_err(|e| Error::io(sidecar, e))?;
+    let meta: Sidecar = serde_json::from_str(&text).map_err(|e| {
+        Error::bad_field(
+            sidecar,
+            "json",
+            format!("line {}, column {}: {e}", e.line(), e.column()),
+        )
+    })?;
+    if meta.format != "vlab-raw" {
+        return Err(Error::bad_field(
+            sidecar,
+            "format",
+            format!("`{}` is not `vlab-raw`", meta.format),
+        ));
+    }
+    if meta.version != 1 {
+        return Err(Error::bad_field(
+            sidecar,
+            "version",
+            format!("version {} is not supported (1 is)", meta.version),
+        ));
+    }
+    let img = decode(path, bytes, image::ImageFormat::Tiff)?;
+    if (img.width() as usize, img.height() as usize) != (meta.width, meta.height) {
+        return Err(Error::bad_field(
+            sidecar,
+            "width/height",
+            format!(
+                "sidecar says {}x{} but {} is {}x{}",
+                meta.width,
+                meta.height,
+                path.display(),
+                img.width(),
+                img.height()
+            ),
+        ));
+    }
+    let black = options.black_level.unwrap_or(meta.black_level);
+    let white = options.white_level.unwrap_or(meta.white_level);
+    check_levels(sidecar, black, white)?;
+    let (seconds, source) = if let Some(t) = options.seconds {
+        (check_seconds(path, "seconds", t)?, TimeSource::Explicit)
+    } else if let Some(t) = meta.exposure_s {
+        (
+            check_seconds(sidecar, "exposure_s", t)?,
+            TimeSource::Sidecar,
+        )
+    } else if let Some(label) = &meta.shutter {
+        let t = parse_seconds(label).ok_or_else(|| {
+            Error::bad_field(sidecar, "shutter", format!("`{label}` is not a time"))
+        })?;
+        (t, TimeSource::Sidecar)
+    } else {
+        return Err(Error::bad_field(
+            sidecar,
+            "exposure_s",
+            "neither `exposure_s` nor `shutter` given",
+        ));
+    };
+    Ok(Shot {
+        path: path.into(),
+        width: meta.width,
+        height: meta.height,
+        exposure: Exposure {
+            seconds,
+            label: meta.shutter.clone(),
+            iso: meta.iso.or(options.iso),
+            aperture: meta.aperture.or(options.aperture),
+            source,
+        },
+        pixels: Pixels::Linear16 {
+            data: img.into_rgb16().into_raw(),
+            black,
+            white,
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_read_as_nominal_powers_of_two() {
+        assert_eq!(parse_seconds("1/125"), Some(2f64.powi(-7)));
+        assert_eq!(parse_seconds("1/128"), Some(1.0 / 128.0));
+        assert_eq!(parse_seconds("30\""), Some(2f64.powf(5.0)));
+        assert_eq!(parse_seconds("0.0125"), Some(0.0125));
+        assert_eq!(parse_seconds("-1"), None);
+        assert_eq!(parse_seconds("x"), None);
+        assert_eq!(nominal_seconds(0.008), 2f64.powi(-7));
+        assert_eq!(nominal_seconds(0.3), 2f64.powf(-5.0 / 3.0));
+        assert_eq!(nominal_seconds(0.0123), 0.0123);
+    }
+}

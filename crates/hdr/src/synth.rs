@@ -1,0 +1,272 @@
+//! A small synthetic camera for tests and benchmarks: a known radiance
+//! field, a known S-shaped response, photon (Poisson) and read (Gaussian)
+//! noise, saturation, 8-bit quantisation and JPEG with EXIF, or 14-bit raw in
+//! the virtual lab's format (16-bit TIFF plus JSON sidecar).
+//!
+//! It exists so that the merge can be checked against ground truth without
+//! any device or simulator; it is deterministic for a given seed.
+
+use crate::error::{Error, Result};
+use crate::noise::SensorNoise;
+use hemi::ShutterSpeed;
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+/// Deterministic random numbers (SplitMix64).
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator from a seed.
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u = self.uniform().max(1e-300);
+        let v = self.uniform();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    /// Poisson with mean `lambda` (normal approximation above 40).
+    pub fn poisson(&mut self, lambda: f64) -> f64 {
+        if lambda <= 0.0 {
+            return 0.0;
+        }
+        if lambda > 40.0 {
+            return (lambda + lambda.sqrt() * self.normal()).round().max(0.0);
+        }
+        let l = (-lambda).exp();
+        let (mut k, mut p) = (0.0, 1.0);
+        loop {
+            p *= self.uniform();
+            if p <= l {
+                return k;
+            }
+            k += 1.0;
+        }
+    }
+}
+
+/// The known S-shaped response: linear signal (fraction of full scale) to
+/// encoded value in [0, 1] (a 2.2 gamma with a gentle S on top).
+pub fn s_curve(y: f64) -> f64 {
+    let u = y.clamp(0.0, 1.0).powf(1.0 / 2.2);
+    0.3 * u * u * (3.0 - 2.0 * u) + 0.7 * u
+}
+
+/// A smooth radiance field: log-uniform from `min` to `max` left to right,
+/// with a mild colour change top to bottom (smooth, so JPEG keeps it).
+pub fn radiance_ramp(width: usize, height: usize, min: f64, max: f64) -> Vec<[f64; 3]> {
+    let stops = (max / min).log2();
+    let mut out = Vec::with_capacity(width * height);
+    for y in 0..height {
+        let v = if height > 1 {
+            y as f64 / (height - 1) as f64
+        } else {
+            0.5
+        };
+        let tint = [1.0, 0.8 + 0.3 * v, 1.1 - 0.4 * v];
+        for x in 0..width {
+            let u = if width > 1 {
+                x as f64 / (width - 1) as f64
+            } else {
+                0.5
+            };
+            let l = min * 2f64.powf(stops * u);
+            out.push([l * tint[0], l * tint[1], l * tint[2]]);
+        }
+    }
+    out
+}
+
+/// A synthetic camera.
+#[derive(Clone, Debug)]
+pub struct SynthCamera {
+    /// Width of its pictures.
+    pub width: usize,
+    /// Height of its pictures.
+    pub height: usize,
+    /// Photon and read noise.
+    pub noise: SensorNoise,
+    /// Raw black level (DN).
+    pub black_level: u16,
+    /// Raw white level (DN at saturation).
+    pub white_level: u16,
+    /// JPEG quality (1–100).
+    pub jpeg_quality: u8,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl SynthCamera {
+    /// A camera of the given size with default noise and a 14-bit raw.
+    pub fn new(width: usize, height: usize) -> SynthCamera {
+        SynthCamera {
+            width,
+            height,
+            noise: SensorNoise::default(),
+            black_level: 512,
+            white_level: 16383,
+            jpeg_quality: 95,
+            seed: 1,
+        }
+    }
+
+    /// Noisy linear signal per sample (fraction of full scale, clipped to
+    /// [.., 1]) for an exposure of `seconds` (the true time).
+    pub fn expose(&self, radiance: &[[f64; 3]], seconds: f64, shot_seed: u64) -> Vec<[f64; 3]> {
+        let mut rng = Rng::new(self.seed.wrapping_mul(1_000_003) ^ shot_seed);
+        let f = self.noise.full_scale_e(None);
+        radiance
+            .iter()
+            .map(|p| {
+                p.map(|l| {
+                    let e = rng.poisson((l * seconds).clamp(0.0, 2.0) * f);
+                    ((e + self.noise.read_noise_e * rng.normal()) / f).min(1.0)
+                })
+            })
+            .collect()
+    }
+
+    /// An 8-bit JPEG through [`s_curve`], with EXIF `ExposureTime` set to the
+    /// label's face value (`1/125`), ISO 100 and f/8.
+    pub fn jpeg(
+        &self,
+        radiance: &[[f64; 3]],
+        shutter: ShutterSpeed,
+        true_seconds: f64,
+        shot_seed: u64,
+    ) -> Result<Vec<u8>> {
+        let y = self.expose(radiance, true_seconds, shot_seed);
+        let bytes: Vec<u8> = y
+            .iter()
+            .flat_map(|p| p.map(|v| (s_curve(v) * 255.0).round().clamp(0.0, 255.0) as u8))
+            .collect();
+        let mut out = Vec::new();
+        let encoder =
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, self.jpeg_quality);
+        image::ImageEncoder::write_image(
+            encoder,
+            &bytes,
+            self.width as u32,
+            self.height as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::bad_shot("synthetic.jpg", e.to_string()))?;
+        Ok(insert_exif(&out, shutter, 100, 8.0))
+    }
+
+    /// Raw DN: black level plus signal, 14-bit, clipped at the white level.
+    pub fn raw(&self, radiance: &[[f64; 3]], true_seconds: f64, shot_seed: u64) -> Vec<u16> {
+        let range = (self.white_level - self.black_level) as f64;
+        self.expose(radiance, true_seconds, shot_seed)
+            .iter()
+            .flat_map(|p| {
+                p.map(|v| {
+                    (self.black_level as f64 + v * range)
+                        .round()
+                        .clamp(0.0, self.white_level as f64) as u16
+                })
+            })
+            .collect()
+    }
+
+    /// Writes a raw shot as `<dir>/<stem>.tiff` plus `<stem>.json`.
+    pub fn write_raw(
+        &self,
+        radiance: &[[f64; 3]],
+        shutter: ShutterSpeed,
+        true_seconds: f64,
+        shot_seed: u64,
+        dir: &Path,
+        stem: &str,
+    ) -> Result<PathBuf> {
+        let data = self.raw(radiance, true_seconds, shot_seed);
+        let path = dir.join(format!("{stem}.tiff"));
+        image::save_buffer(
+            &path,
+            bytemuck_u16(&data).as_slice(),
+            self.width as u32,
+            self.height as u32,
+            image::ExtendedColorType::Rgb16,
+        )
+        .map_err(|e| Error::bad_shot(&path, e.to_string()))?;
+        let sidecar = serde_json::json!({
+            "format": "vlab-raw", "version": 1, "width": self.width, "height": self.height,
+            "shutter": shutter.label(), "exposure_s": shutter.seconds(), "iso": 100, "aperture": 8.0,
+            "black_level": self.black_level, "white_level": self.white_level, "bits": 14, "model": "hdr-synth"
+        });
+        let side = dir.join(format!("{stem}.json"));
+        std::fs::write(&side, sidecar.to_string()).map_err(|e| Error::io(&side, e))?;
+        Ok(path)
+    }
+}
+
+/// `save_buffer` takes bytes in native order for 16-bit images.
+fn bytemuck_u16(data: &[u16]) -> Vec<u8> {
+    data.iter().flat_map(|v| v.to_ne_bytes()).collect()
+}
+
+/// Inserts an EXIF block (exposure time as the label's rational, ISO,
+/// f-number) after the JPEG's start marker.
+pub fn insert_exif(jpeg: &[u8], shutter: ShutterSpeed, iso: u16, f_number: f32) -> Vec<u8> {
+    use exif::{Field, In, Rational, Tag, Value};
+    let label = shutter.label();
+    let (num, denom) = match label.split_once('/') {
+        Some((n, d)) => (n.parse().unwrap_or(1), d.parse().unwrap_or(1)),
+        None => {
+            let v: f64 = label.parse().unwrap_or(1.0);
+            ((v * 10.0).round() as u32, 10)
+        }
+    };
+    let fields = [
+        Field {
+            tag: Tag::ExposureTime,
+            ifd_num: In::PRIMARY,
+            value: Value::Rational(vec![Rational { num, denom }]),
+        },
+        Field {
+            tag: Tag::PhotographicSensitivity,
+            ifd_num: In::PRIMARY,
+            value: Value::Short(vec![iso]),
+        },
+        Field {
+            tag: Tag::FNumber,
+            ifd_num: In::PRIMARY,
+            value: Value::Rational(vec![Rational {
+                num: (f_number * 10.0).round() as u32,
+                denom: 10,
+            }]),
+        },
+    ];
+    let mut writer = exif::experimental::Writer::new();
+    for f in &fields {
+        writer.push_field(f);
+    }
+    let mut tiff = Cursor::new(Vec::new());
+    if writer.write(&mut tiff, false).is_err() {
+        return jpeg.to_vec();
+    }
+    let tiff = tiff.into_inner();
+    let len = (2 + 6 + tiff.len()) as u16;
+    let mut out = Vec::with_capacity(jpeg.len() + tiff.len() + 10);
+    out.extend_from_slice(&jpeg[..2]);
+    out.extend_from_slice(&[0xFF, 0xE1]);
+    out.extend_from_slice(&len.to_be_bytes());
+    out.extend_from_slice(b"Exif\0\0");
+    out.extend_from_slice(&tiff);
+    out.extend_from_slice(&jpeg[2..]);
+    out
+}

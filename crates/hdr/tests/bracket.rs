@@ -1,0 +1,679 @@
+//! End-to-end checks of reading, calibrating and merging synthetic brackets
+//! against their known radiance, including the extreme cases.
+
+use hdr::synth::{radiance_ramp, s_curve, SynthCamera};
+use hdr::{
+    merge_bracket, read_bracket, read_shot, CalibrateOptions, Confidence, CurveMethod, Exposure,
+    MergeOptions, Pixels, ReadOptions, ResponseCurve, Shot, Weighting, RELVAR_DARK,
+    RELVAR_SATURATED,
+};
+use hemi::image::ExrPrecision;
+use hemi::{RgbImage, ShutterSpeed};
+use std::path::{Path, PathBuf};
+
+fn speed(label: &str) -> ShutterSpeed {
+    ShutterSpeed::from_label(label).unwrap()
+}
+
+/// Writes a JPEG bracket; returns the paths (in the order of `labels`).
+fn jpeg_bracket(
+    cam: &SynthCamera,
+    radiance: &[[f64; 3]],
+    labels: &[&str],
+    dir: &Path,
+) -> Vec<PathBuf> {
+    labels
+        .iter()
+        .enumerate()
+        .map(|(k, l)| {
+            let s = speed(l);
+            let bytes = cam.jpeg(radiance, s, s.seconds(), k as u64 + 1).unwrap();
+            let p = dir.join(format!("shot{k}.jpg"));
+            std::fs::write(&p, bytes).unwrap();
+            p
+        })
+        .collect()
+}
+
+fn raw_bracket(
+    cam: &SynthCamera,
+    radiance: &[[f64; 3]],
+    labels: &[&str],
+    dir: &Path,
+) -> Vec<PathBuf> {
+    labels
+        .iter()
+        .enumerate()
+        .map(|(k, l)| {
+            let s = speed(l);
+            cam.write_raw(
+                radiance,
+                s,
+                s.seconds(),
+                k as u64 + 1,
+                dir,
+                &format!("raw{k}"),
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
+/// Median relative error after one least-squares-free scale per channel
+/// (the median ratio), over pixels a shot saw well exposed.
+fn median_rel_error(merged: &RgbImage, truth: &[[f64; 3]], mask: &[bool]) -> f64 {
+    let mut errs = Vec::new();
+    for c in 0..3 {
+        let mut ratios: Vec<f64> = (0..truth.len())
+            .filter(|&i| mask[i])
+            .map(|i| merged.data[i][c] as f64 / truth[i][c])
+            .collect();
+        ratios.sort_by(f64::total_cmp);
+        let scale = ratios[ratios.len() / 2];
+        errs.extend(
+            (0..truth.len())
+                .filter(|&i| mask[i])
+                .map(|i| (merged.data[i][c] as f64 / (scale * truth[i][c]) - 1.0).abs()),
+        );
+    }
+    errs.sort_by(f64::total_cmp);
+    errs[errs.len() / 2]
+}
+
+/// Pixels that some shot saw between 2% and 90% of full scale in all channels.
+fn seen_mask(truth: &[[f64; 3]], times: &[f64]) -> Vec<bool> {
+    truth
+        .iter()
+        .map(|p| {
+            times
+                .iter()
+                .any(|t| p.iter().all(|l| l * t > 0.02 && l * t < 0.9))
+        })
+        .collect()
+}
+
+#[test]
+fn jpeg_bracket_with_recovered_curve_matches_radiance() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (192, 96);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.5, 2000.0);
+    let labels = ["1/1000", "1/250", "1/60", "1/15", "1/4"];
+    let paths = jpeg_bracket(&cam, &truth, &labels, dir.path());
+    let shots = read_bracket(&paths, None, &ReadOptions::default()).unwrap();
+    assert_eq!(
+        shots[2].exposure.seconds,
+        2f64.powi(-6),
+        "EXIF 1/60 is read as 2^-6 s"
+    );
+    assert_eq!(shots[2].exposure.iso, Some(100));
+    assert_eq!(shots[2].exposure.aperture, Some(8.0));
+    let times: Vec<f64> = labels.iter().map(|l| speed(l).seconds()).collect();
+    let mask = seen_mask(&truth, &times);
+    for method in [CurveMethod::Debevec, CurveMethod::Robertson] {
+        let options = CalibrateOptions {
+            method,
+            ..Default::default()
+        };
+        let curve = ResponseCurve::recover(&shots, &options).unwrap();
+        // The recovered curve follows the true one (up to scale) mid-range.
+        let mut dev = 0f64;
+        let offset = curve.log_exposure[1][128] - inverse_s_curve(128).ln();
+        for z in 30..230u8 {
+            dev = dev
+                .max((curve.log_exposure[1][z as usize] - offset - inverse_s_curve(z).ln()).abs());
+        }
+        // Robertson's fixed point is less exact than Debevec–Malik here.
+        let (max_dev, max_err) = match method {
+            CurveMethod::Debevec => (0.06, 0.015),
+            _ => (0.15, 0.03),
+        };
+        assert!(dev < max_dev, "{method:?}: curve off by {dev} (log)");
+        let merged = merge_bracket(&shots, Some(&curve), &MergeOptions::default()).unwrap();
+        assert!(merged.image.all_finite());
+        let err = median_rel_error(&merged.image, &truth, &mask);
+        assert!(err < max_err, "{method:?}: median relative error {err}");
+        assert_eq!(merged.image.meta.get("hdr.curve").unwrap(), &curve.id);
+    }
+}
+
+fn inverse_s_curve(z: u8) -> f64 {
+    // Bisection on the known forward curve.
+    let target = z as f64 / 255.0;
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if s_curve(mid) < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+#[test]
+fn raw_bracket_from_files_matches_radiance() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (160, 60);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.05, 500.0);
+    let labels = ["1/500", "1/60", "1/8", "1"];
+    let paths = raw_bracket(&cam, &truth, &labels, dir.path());
+    let shots = read_bracket(&paths, None, &ReadOptions::default()).unwrap();
+    assert!(
+        matches!(shots[0].pixels, Pixels::Linear16 { black, white, .. } if black == 512.0 && white == 16383.0)
+    );
+    let merged = merge_bracket(&shots, None, &MergeOptions::default()).unwrap();
+    let times: Vec<f64> = labels.iter().map(|l| speed(l).seconds()).collect();
+    let err = median_rel_error(&merged.image, &truth, &seen_mask(&truth, &times));
+    assert!(err < 0.01, "median relative error {err}");
+    // Without a scale: raw radiance is absolute (full-scale fraction per second).
+    let mid = truth.len() / 2 + w / 2;
+    let r = merged.image.data[mid][1] as f64 / truth[mid][1];
+    assert!((r - 1.0).abs() < 0.03, "absolute scale off: {r}");
+    let out = dir.path().join("m.exr");
+    merged.write_exr(&out, ExrPrecision::F32).unwrap();
+    let back = RgbImage::read_exr(&out).unwrap();
+    assert_eq!(back.data, merged.image.data);
+    assert!(back.relvar.is_some());
+    assert!(back.meta.get("hdr.shots").unwrap().contains("raw0.tiff"));
+}
+
+/// In-memory linear shot of a constant-radiance frame.
+fn flat_raw(cam: &SynthCamera, radiance: f64, t: f64, seed: u64) -> Shot {
+    let truth = vec![[radiance; 3]; cam.width * cam.height];
+    Shot {
+        path: format!("flat-{seed}").into(),
+        width: cam.width,
+        height: cam.height,
+        exposure: Exposure::explicit(t),
+        pixels: Pixels::Linear16 {
+            data: cam.raw(&truth, t, seed),
+            black: cam.black_level as f32,
+            white: cam.white_level as f32,
+        },
+    }
+}
+
+#[test]
+fn all_saturated_gives_flagged_lower_bound() {
+    let cam = SynthCamera::new(16, 8);
+    let shots: Vec<Shot> = [1.0 / 64.0, 1.0 / 8.0, 1.0]
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| flat_raw(&cam, 1e6, t, k as u64))
+        .collect();
+    let merged = merge_bracket(&shots, None, &MergeOptions::default()).unwrap();
+    assert!(merged
+        .confidence
+        .iter()
+        .all(|c| *c == Confidence::Saturated));
+    assert!(merged
+        .image
+        .relvar
+        .as_ref()
+        .unwrap()
+        .iter()
+        .all(|v| *v == RELVAR_SATURATED));
+    // Lower bound: saturation over the shortest exposure.
+    let bound = 0.98 * 64.0;
+    assert!(
+        merged
+            .image
+            .data
+            .iter()
+            .all(|p| (p[0] - bound).abs() < 1e-3),
+        "{:?}",
+        merged.image.data[0]
+    );
+    assert_eq!(merged.report.n_saturated, 16 * 8);
+    assert!(merged.image.all_finite());
+}
+
+#[test]
+fn all_black_gives_flagged_dark_pixels() {
+    let cam = SynthCamera::new(16, 8);
+    let shots: Vec<Shot> = [1.0 / 64.0, 1.0]
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| flat_raw(&cam, 0.0, t, k as u64))
+        .collect();
+    let merged = merge_bracket(&shots, None, &MergeOptions::default()).unwrap();
+    assert!(merged.image.all_finite());
+    let dark = merged
+        .confidence
+        .iter()
+        .filter(|c| **c == Confidence::Dark)
+        .count();
+    assert!(dark > 16 * 8 * 9 / 10, "{dark} dark");
+    let bound: f32 = merged.image.meta["hdr.dark_upper_bound"].parse().unwrap();
+    for (p, c) in merged.image.data.iter().zip(&merged.confidence) {
+        if *c == Confidence::Dark {
+            assert!(p.iter().all(|v| *v >= 0.0 && *v <= bound));
+        }
+    }
+    assert!(merged.image.relvar.as_ref().unwrap().contains(&RELVAR_DARK));
+    // JPEG black: every level 0 is clipped, so no sample is usable at all.
+    let jpeg = Shot {
+        path: "black.jpg".into(),
+        width: 4,
+        height: 4,
+        exposure: Exposure::explicit(1.0),
+        pixels: Pixels::Nonlinear8(vec![0; 48]),
+    };
+    let curve =
+        ResponseCurve::from_fn("gamma", |z| (z as f64 / 255.0).powf(2.2).max(1e-6)).unwrap();
+    let m = merge_bracket(&[jpeg], Some(&curve), &MergeOptions::default()).unwrap();
+    assert!(m.confidence.iter().all(|c| *c == Confidence::Dark));
+    assert!(m.image.data.iter().all(|p| *p == [0.0; 3]));
+}
+
+#[test]
+fn one_shot_only_is_merged() {
+    let cam = SynthCamera::new(32, 8);
+    let shot = flat_raw(&cam, 4.0, 0.125, 7);
+    let merged = merge_bracket(&[shot], None, &MergeOptions::default()).unwrap();
+    let mean: f64 = merged.image.data.iter().map(|p| p[1] as f64).sum::<f64>() / 256.0;
+    assert!((mean / 4.0 - 1.0).abs() < 0.01, "{mean}");
+    assert!(merged.confidence.iter().all(|c| *c == Confidence::Measured));
+}
+
+#[test]
+fn unsorted_and_duplicate_times_give_the_same_merge() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (96, 32);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.2, 300.0);
+    let labels = ["1/250", "1/30", "1/30", "1/4"];
+    let paths = raw_bracket(&cam, &truth, &labels, dir.path());
+    let shuffled = vec![
+        paths[3].clone(),
+        paths[0].clone(),
+        paths[2].clone(),
+        paths[1].clone(),
+    ];
+    let a = merge_bracket(
+        &read_bracket(&paths, None, &ReadOptions::default()).unwrap(),
+        None,
+        &MergeOptions::default(),
+    )
+    .unwrap();
+    let b = merge_bracket(
+        &read_bracket(&shuffled, None, &ReadOptions::default()).unwrap(),
+        None,
+        &MergeOptions::default(),
+    )
+    .unwrap();
+    let mut worst = 0f64;
+    for (p, q) in a.image.data.iter().zip(&b.image.data) {
+        for c in 0..3 {
+            worst = worst.max(((p[c] - q[c]) / p[c].abs().max(1e-6)).abs() as f64);
+        }
+    }
+    // Only the reference ISO/aperture could differ, and they are the same.
+    assert!(worst < 1e-3, "order changed the merge by {worst}");
+    // The duplicate pair agrees on its ratio.
+    let dup = &a.report.shots;
+    assert!((dup[1].correction_stops - dup[2].correction_stops).abs() < 0.01);
+    let times: Vec<f64> = labels.iter().map(|l| speed(l).seconds()).collect();
+    assert!(median_rel_error(&a.image, &truth, &seen_mask(&truth, &times)) < 0.01);
+}
+
+#[test]
+fn times_from_1_4000_to_30_s() {
+    let (w, h) = (256, 8);
+    let cam = SynthCamera::new(w, h);
+    // 26 stops of radiance: each end seen only by the extreme exposures.
+    let truth = radiance_ramp(w, h, 0.004, 0.004 * 2f64.powi(26));
+    let labels = ["1/4000", "1/500", "1/60", "1/8", "1", "8", "30"];
+    let shots: Vec<Shot> = labels
+        .iter()
+        .enumerate()
+        .map(|(k, l)| {
+            let t = speed(l).seconds();
+            Shot {
+                path: format!("{k}").into(),
+                width: w,
+                height: h,
+                exposure: Exposure::explicit(t),
+                pixels: Pixels::Linear16 {
+                    data: cam.raw(&truth, t, k as u64),
+                    black: 512.0,
+                    white: 16383.0,
+                },
+            }
+        })
+        .collect();
+    let merged = merge_bracket(&shots, None, &MergeOptions::default()).unwrap();
+    assert!(merged.image.all_finite());
+    let times: Vec<f64> = labels.iter().map(|l| speed(l).seconds()).collect();
+    let err = median_rel_error(&merged.image, &truth, &seen_mask(&truth, &times));
+    assert!(err < 0.01, "{err}");
+    // Brightest pixels: saturated even at 1/4000 s, flagged with a bound.
+    assert_eq!(merged.confidence[w - 1], Confidence::Saturated);
+    assert!(merged
+        .report
+        .shots
+        .iter()
+        .all(|r| r.correction_stops.abs() < 0.02));
+}
+
+#[test]
+fn unobserved_levels_are_filled_monotonically() {
+    // A scene of only 12 distinct radiances: most 8-bit levels never occur.
+    let (w, h) = (48, 16);
+    let mut cam = SynthCamera::new(w, h);
+    cam.noise.read_noise_e = 0.1;
+    let truth: Vec<[f64; 3]> = (0..w * h)
+        .map(|i| [2f64.powi((i % w / 4) as i32 - 4); 3])
+        .collect();
+    let labels = ["1/60", "1/15", "1/4"];
+    let shots: Vec<Shot> = labels
+        .iter()
+        .map(|l| {
+            let s = speed(l);
+            let bytes = cam.jpeg(&truth, s, s.seconds(), 3).unwrap();
+            let dir = std::env::temp_dir().join(format!("hdr-unobs-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let p = dir.join(format!("{}.jpg", s.index()));
+            std::fs::write(&p, bytes).unwrap();
+            read_shot(&p, &ReadOptions::default()).unwrap()
+        })
+        .collect();
+    for method in [CurveMethod::Robertson, CurveMethod::Debevec] {
+        let curve = ResponseCurve::recover(
+            &shots,
+            &CalibrateOptions {
+                method,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let unobserved = curve.observed[0].iter().filter(|k| **k == 0).count();
+        assert!(unobserved > 150, "{unobserved} levels unobserved");
+        for g in &curve.log_exposure {
+            assert!(g.iter().all(|v| v.is_finite()));
+            assert!(
+                g.windows(2).all(|p| p[1] > p[0]),
+                "{method:?} not increasing"
+            );
+        }
+        let merged = merge_bracket(&shots, Some(&curve), &MergeOptions::default()).unwrap();
+        assert!(merged.image.all_finite());
+    }
+}
+
+#[test]
+fn mixed_sizes_and_formats_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = SynthCamera::new(32, 16);
+    let b = SynthCamera::new(16, 16);
+    let ta = radiance_ramp(32, 16, 1.0, 10.0);
+    let tb = radiance_ramp(16, 16, 1.0, 10.0);
+    let pa = jpeg_bracket(&a, &ta, &["1/60"], dir.path());
+    let pb = b
+        .write_raw(&tb, speed("1/30"), 1.0 / 32.0, 1, dir.path(), "small")
+        .unwrap();
+    let e = read_bracket(&[pa[0].clone(), pb.clone()], None, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("mixed image sizes") && e.contains("small.tiff"),
+        "{e}"
+    );
+    let pc = a
+        .write_raw(&ta, speed("1/30"), 1.0 / 32.0, 1, dir.path(), "big")
+        .unwrap();
+    let e = read_bracket(&[pa[0].clone(), pc], None, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("mixed formats") && e.contains("shot0.jpg"),
+        "{e}"
+    );
+    let e = read_bracket(&[pa[0].clone()], Some(&[1.0, 2.0]), &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("2 times given for 1 shots"), "{e}");
+}
+
+#[test]
+fn truncated_or_corrupt_files_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cam = SynthCamera::new(64, 32);
+    let truth = radiance_ramp(64, 32, 1.0, 10.0);
+    let paths = jpeg_bracket(&cam, &truth, &["1/60"], dir.path());
+    let bytes = std::fs::read(&paths[0]).unwrap();
+    let cut = dir.path().join("cut.jpg");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let e = read_shot(&cut, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cut.jpg") && e.contains("truncated"), "{e}");
+    let junk = dir.path().join("junk.jpg");
+    std::fs::write(&junk, b"\xFF\xD8garbage garbage garbage\xFF\xD9").unwrap();
+    let e = read_shot(&junk, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("junk.jpg"), "{e}");
+    let empty = dir.path().join("empty.tiff");
+    std::fs::write(&empty, b"").unwrap();
+    assert!(read_shot(&empty, &ReadOptions::default())
+        .unwrap_err()
+        .to_string()
+        .contains("empty.tiff"));
+    let raw = cam
+        .write_raw(&truth, speed("1/60"), 1.0 / 64.0, 1, dir.path(), "r")
+        .unwrap();
+    let tiff = std::fs::read(&raw).unwrap();
+    std::fs::write(&raw, &tiff[..tiff.len() / 2]).unwrap();
+    let e = read_shot(&raw, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("r.tiff"), "{e}");
+    let raw2 = cam
+        .write_raw(&truth, speed("1/60"), 1.0 / 64.0, 1, dir.path(), "s")
+        .unwrap();
+    std::fs::write(raw2.with_extension("json"), r#"{"format":"vlab-raw","version":1,"width":64,"height":32,"black_level":"x","white_level":1}"#).unwrap();
+    let e = read_shot(&raw2, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("s.json") && e.contains("line 1"), "{e}");
+    let nojpeg = dir.path().join("plain.png");
+    image::RgbImage::new(4, 4).save(&nojpeg).unwrap();
+    let e = read_shot(&nojpeg, &ReadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("plain.png") && e.contains("exposure time"),
+        "{e}"
+    );
+    let bad_curve = dir.path().join("c.json");
+    std::fs::write(&bad_curve, r#"{"format":"hdr-response-curve","version":1,"id":"x","method":"debevec","channels":{"R":[1,2]}}"#).unwrap();
+    let e = ResponseCurve::load(&bad_curve).unwrap_err().to_string();
+    assert!(e.contains("channels.R") && e.contains("c.json"), "{e}");
+}
+
+#[test]
+fn half_float_overflow_is_counted_and_clamped() {
+    let dir = tempfile::tempdir().unwrap();
+    let cam = SynthCamera::new(8, 4);
+    // 2e5 full scale per second seen at 1 microsecond: 0.2 of full scale.
+    let shot = flat_raw(&cam, 2e5, 1e-6, 1);
+    let merged = merge_bracket(&[shot], None, &MergeOptions::default()).unwrap();
+    let path = dir.path().join("h.exr");
+    let over = merged.write_exr(&path, ExrPrecision::F16).unwrap();
+    assert_eq!(over, 8 * 4 * 3);
+    let back = RgbImage::read_exr(&path).unwrap();
+    assert!(back.all_finite());
+    assert!(back.data.iter().all(|p| p[0] == hemi::image::HALF_MAX));
+    // Float32 keeps the values.
+    merged.write_exr(&path, ExrPrecision::F32).unwrap();
+    assert!(RgbImage::read_exr(&path).unwrap().data[0][0] > 1e5);
+}
+
+#[test]
+fn merged_variance_is_below_every_single_shot() {
+    // Flat fields, many pixels: the spread over pixels is the noise.
+    let cam = SynthCamera::new(200, 100);
+    let radiance = 3.0;
+    let times = [1.0 / 32.0, 1.0 / 16.0, 1.0 / 8.0, 0.25];
+    let shots: Vec<Shot> = times
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| flat_raw(&cam, radiance, t, 10 + k as u64))
+        .collect();
+    let spread = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64
+    };
+    let opts = MergeOptions {
+        estimate_ratios: false,
+        ..Default::default()
+    };
+    for weighting in [Weighting::Noise, Weighting::Hat] {
+        let merged = merge_bracket(
+            &shots,
+            None,
+            &MergeOptions {
+                weighting,
+                ..opts.clone()
+            },
+        )
+        .unwrap();
+        let v_merged = spread(
+            &merged
+                .image
+                .data
+                .iter()
+                .map(|p| p[1] as f64)
+                .collect::<Vec<_>>(),
+        );
+        for s in &shots {
+            let single = merge_bracket(std::slice::from_ref(s), None, &opts).unwrap();
+            let v_single = spread(
+                &single
+                    .image
+                    .data
+                    .iter()
+                    .map(|p| p[1] as f64)
+                    .collect::<Vec<_>>(),
+            );
+            assert!(
+                v_merged < v_single,
+                "{weighting:?}: merged {v_merged} vs single {v_single}"
+            );
+        }
+        if weighting == Weighting::Noise {
+            // The predicted relative variance matches the measured one.
+            let predicted = merged
+                .image
+                .relvar
+                .as_ref()
+                .unwrap()
+                .iter()
+                .map(|v| *v as f64)
+                .sum::<f64>()
+                / 20000.0;
+            let measured_grey = v_merged / 3.0 / radiance.powi(2);
+            let r = predicted / measured_grey;
+            assert!((0.7..1.4).contains(&r), "relvar predicted/measured = {r}");
+        }
+    }
+    // The noise-aware merge beats the hat.
+    let noise = merge_bracket(&shots, None, &opts).unwrap();
+    let hat = merge_bracket(
+        &shots,
+        None,
+        &MergeOptions {
+            weighting: Weighting::Hat,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    let vn = spread(
+        &noise
+            .image
+            .data
+            .iter()
+            .map(|p| p[1] as f64)
+            .collect::<Vec<_>>(),
+    );
+    let vh = spread(
+        &hat.image
+            .data
+            .iter()
+            .map(|p| p[1] as f64)
+            .collect::<Vec<_>>(),
+    );
+    assert!(vn < vh, "noise {vn} vs hat {vh}");
+}
+
+#[test]
+fn exposure_ratios_correct_an_inexact_shutter() {
+    let (w, h) = (128, 32);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.5, 400.0);
+    // The 1/30 shutter really runs 0.15 stops long.
+    let nominal = [1.0 / 128.0, 1.0 / 32.0, 1.0 / 8.0];
+    let actual = [nominal[0], nominal[1] * 2f64.powf(0.15), nominal[2]];
+    let shots: Vec<Shot> = (0..3)
+        .map(|k| Shot {
+            path: format!("{k}").into(),
+            width: w,
+            height: h,
+            exposure: Exposure::explicit(nominal[k]),
+            pixels: Pixels::Linear16 {
+                data: cam.raw(&truth, actual[k], k as u64),
+                black: 512.0,
+                white: 16383.0,
+            },
+        })
+        .collect();
+    let merged = merge_bracket(&shots, None, &MergeOptions::default()).unwrap();
+    let c: Vec<f64> = merged
+        .report
+        .shots
+        .iter()
+        .map(|r| r.correction_stops)
+        .collect();
+    // Relative to its neighbours, shot 1 is 0.15 stops long.
+    let rel = c[1] - (c[0] + c[2]) / 2.0;
+    assert!((rel - 0.15).abs() < 0.01, "corrections {c:?}");
+    assert!(merged.image.meta["hdr.exposure_corrections_stops"].contains(&format!("{:+.5}", c[1])));
+    let nominal_only = merge_bracket(
+        &shots,
+        None,
+        &MergeOptions {
+            estimate_ratios: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mask = seen_mask(&truth, &nominal);
+    let e_est = median_rel_error(&merged.image, &truth, &mask);
+    let e_nom = median_rel_error(&nominal_only.image, &truth, &mask);
+    assert!(
+        e_est < e_nom && e_est < 0.01,
+        "estimated {e_est} vs nominal {e_nom}"
+    );
+}
+
+#[test]
+fn curve_file_roundtrip_keeps_id_and_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let curve = ResponseCurve::from_fn("cam-a", |z| ((z as f64 + 1.0) / 256.0).powf(2.2)).unwrap();
+    let path = dir.path().join("curve.json");
+    curve.save(&path).unwrap();
+    let back = ResponseCurve::load(&path).unwrap();
+    assert_eq!(back.id, curve.id);
+    assert_eq!(back.method, curve.method);
+    for c in 0..3 {
+        for z in 0..256 {
+            assert!((back.log_exposure[c][z] - curve.log_exposure[c][z]).abs() < 1e-12);
+        }
+    }
+    curve.write_plot_png(&dir.path().join("curve.png")).unwrap();
+    assert!(dir.path().join("curve.png").exists());
+}
