@@ -101,8 +101,11 @@ pub mod prop {
 pub const STORAGE_ID: u32 = 0x0001_0001;
 /// Object format of folders.
 pub const FORMAT_ASSOCIATION: u16 = 0x3001;
-/// Object format of raw files (PTP "undefined" image data).
-pub const FORMAT_RAW: u16 = 0x3000;
+/// Object format of raw files (TIFF; libgphoto2 will not download objects
+/// of undefined format).
+pub const FORMAT_RAW: u16 = 0x380D;
+/// Object format of raw sidecars (text).
+pub const FORMAT_TEXT: u16 = 0x3004;
 /// Object format of JPEG files.
 pub const FORMAT_JPEG: u16 = 0x3801;
 
@@ -465,7 +468,7 @@ impl SimCamera {
             prop::EXPOSURE_INDEX,
         ]);
         w.array_u16(&[FORMAT_JPEG, FORMAT_RAW]);
-        w.array_u16(&[FORMAT_ASSOCIATION, FORMAT_JPEG, FORMAT_RAW]);
+        w.array_u16(&[FORMAT_ASSOCIATION, FORMAT_JPEG, FORMAT_RAW, FORMAT_TEXT]);
         // A maker without "Canon"/"Nikon" so no vendor quirks are assumed.
         w.string("Hemi Virtual Lab");
         w.string(&self.config.model);
@@ -719,7 +722,8 @@ impl SimCamera {
         let mut bytes = 0;
         // Raw first, so the JPEG is the last object announced.
         for (data, ext, format) in [
-            (files.raw, "PPM", FORMAT_RAW),
+            (files.raw, "TIF", FORMAT_RAW),
+            (files.raw_sidecar, "JSON", FORMAT_TEXT),
             (files.jpeg, "JPG", FORMAT_JPEG),
         ] {
             let Some(data) = data else { continue };
@@ -922,7 +926,7 @@ mod tests {
             "{files:?}"
         );
         assert!(
-            files.contains(&"/DCIM/101CANON/IMG_0003.PPM".to_string()),
+            files.contains(&"/DCIM/101CANON/IMG_0003.TIF".to_string()),
             "{files:?}"
         );
         let info = data(cam.handle(op::GET_OBJECT_INFO, &[announced[2][0]], &[], 10));

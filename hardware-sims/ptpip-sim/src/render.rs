@@ -29,8 +29,10 @@ pub struct ShotRequest {
 pub struct RenderedShot {
     /// JPEG with EXIF, when the format includes a JPEG.
     pub jpeg: Option<Vec<u8>>,
-    /// Linear raw, when the format includes a raw (16-bit binary PPM).
+    /// Linear raw as a TIFF, when the format includes a raw.
     pub raw: Option<Vec<u8>>,
+    /// Metadata written next to the raw (JSON), if the renderer has any.
+    pub raw_sidecar: Option<Vec<u8>>,
 }
 
 /// A rendering failure, reported to the host as a camera error.
@@ -142,22 +144,29 @@ impl ShotRenderer for DirectViewRenderer {
             );
         }
         if matches!(shot.format, ImageFormat::Raw | ImageFormat::RawPlusJpeg) {
-            out.raw = Some(encode_raw_ppm(self.width, self.height, &sensor));
+            out.raw = Some(
+                encode_raw_tiff(self.width, self.height, &sensor).map_err(|e| RenderError {
+                    sequence: shot.sequence,
+                    detail: e,
+                })?,
+            );
         }
         Ok(out)
     }
 }
 
-/// A 16-bit binary PPM of linear sensor values (0..1 to 0..65535).
-pub fn encode_raw_ppm(width: u32, height: u32, sensor: &[[f64; 3]]) -> Vec<u8> {
-    let mut out = format!("P6\n{width} {height}\n65535\n").into_bytes();
-    for p in sensor {
-        for c in p {
-            let v = (c.clamp(0.0, 1.0) * 65535.0).round() as u16;
-            out.extend_from_slice(&v.to_be_bytes());
-        }
-    }
-    out
+/// A 16-bit RGB TIFF of linear sensor values (0..1 to 0..65535).
+pub fn encode_raw_tiff(width: u32, height: u32, sensor: &[[f64; 3]]) -> Result<Vec<u8>, String> {
+    let data: Vec<u16> = sensor
+        .iter()
+        .flat_map(|p| p.map(|c| (c.clamp(0.0, 1.0) * 65535.0).round() as u16))
+        .collect();
+    let img = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_raw(width, height, data)
+        .ok_or_else(|| format!("{} values for a {width}x{height} raw", sensor.len()))?;
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Tiff)
+        .map_err(|e| format!("TIFF encoding: {e}"))?;
+    Ok(out.into_inner())
 }
 
 /// The EXIF fields the rig checks on every shot.
@@ -366,7 +375,8 @@ mod tests {
         let screen = SharedScreen::new();
         let r = DirectViewRenderer::new(Arc::new(screen.clone()), 4, 4);
         let s = shot("1/125", ImageFormat::Raw).settings;
-        assert!(r.sensor(&s).iter().all(|p| p[0] == 0.0));
+        // Nothing shown: only the monitor's black level.
+        assert!(r.sensor(&s).iter().all(|p| p[0] > 0.0 && p[0] < 1e-3));
         let mut pic = Picture::black(2, 2);
         pic.data[0] = [128, 128, 128];
         screen.publish(Side::Left, pic);
@@ -386,9 +396,9 @@ mod tests {
     fn raw_plus_jpeg_gives_both_files_and_labels_become_rationals() {
         let r = DirectViewRenderer::new(Arc::new(SharedScreen::new()), 3, 2);
         let files = r.render(&shot("0.3", ImageFormat::RawPlusJpeg)).unwrap();
-        let raw = files.raw.unwrap();
-        assert!(raw.starts_with(b"P6\n3 2\n65535\n"));
-        assert_eq!(raw.len(), 13 + 3 * 2 * 3 * 2);
+        let raw = image::load_from_memory(&files.raw.unwrap()).unwrap();
+        assert_eq!((raw.width(), raw.height()), (3, 2));
+        assert!(matches!(raw, image::DynamicImage::ImageRgb16(_)));
         assert!(files.jpeg.is_some());
         assert_eq!(label_rational("1/4000"), (1, 4000));
         assert_eq!(label_rational("0.3"), (3, 10));

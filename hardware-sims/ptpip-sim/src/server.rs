@@ -17,23 +17,14 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 use tracing::{debug, info, warn};
 
-/// Where the simulator listens.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Where the simulator listens; the default is any free port for both.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ServerConfig {
     /// Command port; 0 picks a free one.
     pub port: u16,
     /// Event port; `None` uses the command port for both channels (the host
     /// must then be given `ptpip:127.0.0.1:P:P`).
     pub event_port: Option<u16>,
-}
-
-impl Default for ServerConfig {
-    fn default() -> Self {
-        ServerConfig {
-            port: 0,
-            event_port: None,
-        }
-    }
 }
 
 /// The simulator's GUID in the Init Command Ack.
@@ -459,6 +450,15 @@ fn command_loop(
                     send_data(stream, req.transaction, &d, camera.config().data_chunk)?;
                 }
                 container(packet::CMD_RESPONSE, code, req.transaction, &params).write_to(stream)?;
+                // A real body also raises StoreFull on the event channel;
+                // libgphoto2's capture loop ends on that event.
+                if req.code == op::INITIATE_CAPTURE && code == rc::STORE_FULL {
+                    session.send_event(
+                        ec::STORE_FULL,
+                        req.transaction,
+                        &[crate::camera::STORAGE_ID],
+                    );
+                }
             }
             Answer::Drop => {
                 info!("dropping the connection (fault)");

@@ -113,7 +113,7 @@ pub struct Request {
 impl Request {
     /// Decodes the payload of a `CMD_REQUEST`.
     pub fn parse(payload: &[u8]) -> io::Result<Request> {
-        if payload.len() < 10 || (payload.len() - 10) % 4 != 0 {
+        if payload.len() < 10 || (payload.len() - 10) & 3 != 0 {
             return Err(io::Error::new(
                 io::ErrorKind::InvalidData,
                 format!("operation request of {} bytes", payload.len()),

@@ -190,10 +190,16 @@ fn stock_gphoto2_reports_a_full_card_and_a_busy_camera() {
         f.card_full = false;
         f.busy_captures = 1;
     });
-    let o = gphoto2(&home, &dir, &port, &["--capture-image"]);
+    // Busy: gphoto2's capture loop would wait for events that never come,
+    // so trigger without waiting; the refusal comes back at once.
+    let o = gphoto2(&home, &dir, &port, &["--trigger-capture"]);
     assert!(!o.status.success(), "{}", text(&o));
-    let o = gphoto2(&home, &dir, &port, &["--capture-image"]);
+    let o = gphoto2(&home, &dir, &port, &["--trigger-capture"]);
     assert!(o.status.success(), "{}", text(&o));
+    let start = Instant::now();
+    while server.camera().files().is_empty() && start.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     assert_eq!(server.camera().files().len(), 1);
     let _ = std::fs::remove_dir_all(&dir);
 }

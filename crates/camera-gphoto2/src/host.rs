@@ -1,0 +1,531 @@
+//! The camera host: the child process that owns libgphoto2.
+//!
+//! libgphoto2 calls are not thread-safe and a hung call cannot be
+//! cancelled, so one process holds one camera and runs one call at a time;
+//! the supervisor kills it when a call outlives its timeout. [`serve_stdio`]
+//! is its whole life: read a [`HostRequest`] line, answer a [`HostReply`]
+//! line, until `close` or end of input.
+
+use crate::exifcheck;
+use crate::matching::{is_card_target, pick_aperture, pick_iso, pick_shutter};
+use crate::protocol::{HostReply, HostRequest};
+use devices::{
+    CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile, ExposureSettings,
+    ImageFormat,
+};
+use gphoto2::error::ErrorKind;
+use gphoto2::widget::{RadioWidget, Widget};
+use gphoto2::{Camera, Context};
+use std::collections::HashSet;
+use std::io::{self, BufRead, Write};
+use std::path::Path;
+use std::time::Duration;
+use tracing::{info, warn};
+
+/// A failure inside the host, as sent to the supervisor.
+#[derive(Debug)]
+struct Failure {
+    kind: CameraErrorKind,
+    operation: String,
+    detail: String,
+}
+
+fn fail(kind: CameraErrorKind, operation: &str, detail: impl Into<String>) -> Failure {
+    Failure {
+        kind,
+        operation: operation.into(),
+        detail: detail.into(),
+    }
+}
+
+/// Maps a libgphoto2 error to the kind that decides the recovery.
+pub fn classify(kind: &ErrorKind) -> CameraErrorKind {
+    match kind {
+        ErrorKind::CameraBusy => CameraErrorKind::Busy,
+        ErrorKind::NoSpace | ErrorKind::NoMemory => CameraErrorKind::CardFull,
+        ErrorKind::Timeout => CameraErrorKind::Io,
+        // libgphoto2's unspecified error is what a dropped transport gives.
+        ErrorKind::Other => CameraErrorKind::Io,
+        ErrorKind::Io
+        | ErrorKind::IoRead
+        | ErrorKind::IoWrite
+        | ErrorKind::IoUpdate
+        | ErrorKind::IoSerialSpeed
+        | ErrorKind::IoUsbClearHalt
+        | ErrorKind::IoLock
+        | ErrorKind::IoUsbClaim
+        | ErrorKind::CorruptedData => CameraErrorKind::Io,
+        ErrorKind::IoUsbFind | ErrorKind::ModelNotFound | ErrorKind::UnknownPort => {
+            CameraErrorKind::Disconnected
+        }
+        ErrorKind::NotSupported => CameraErrorKind::Unsupported,
+        _ => CameraErrorKind::Protocol,
+    }
+}
+
+fn gp(operation: &str) -> impl Fn(gphoto2::Error) -> Failure + '_ {
+    move |e| fail(classify(&e.kind()), operation, e.to_string())
+}
+
+/// The open camera and what the host remembers about it.
+struct Session {
+    context: Context,
+    camera: Option<Camera>,
+    asked: Option<ExposureSettings>,
+    seen: HashSet<String>,
+}
+
+impl Session {
+    fn camera(&self, operation: &str) -> Result<&Camera, Failure> {
+        self.camera
+            .as_ref()
+            .ok_or_else(|| fail(CameraErrorKind::Disconnected, operation, "camera not open"))
+    }
+
+    fn open(&mut self, model: &str, port: &str, clear_card: bool) -> Result<HostReply, Failure> {
+        self.camera = None;
+        let desc = gphoto2::list::CameraDescriptor {
+            model: model.to_string(),
+            port: port.to_string(),
+        };
+        let camera = self.context.get_camera(&desc).wait().map_err(gp("open"))?;
+        info!(model, port, "camera open");
+        self.camera = Some(camera);
+        let info = CameraInfo {
+            model: model.to_string(),
+            port: port.to_string(),
+        };
+        let cleared = if clear_card { self.clear_card()? } else { 0 };
+        Ok(HostReply::Opened { info, cleared })
+    }
+
+    /// Deletes every file under the storage folders: files left by a shot
+    /// whose download was interrupted would otherwise fill the card.
+    fn clear_card(&mut self) -> Result<u32, Failure> {
+        let camera = self.camera("clear card")?;
+        let fs = camera.fs();
+        let mut stack = vec!["/".to_string()];
+        let mut deleted = 0;
+        while let Some(folder) = stack.pop() {
+            let files: Vec<String> = fs
+                .list_files(&folder)
+                .wait()
+                .map_err(gp("list files"))?
+                .collect();
+            for f in files {
+                warn!(folder, file = f, "deleting a file left on the card");
+                fs.delete_file(&folder, &f)
+                    .wait()
+                    .map_err(gp("delete file"))?;
+                deleted += 1;
+            }
+            let subs: Vec<String> = fs
+                .list_folders(&folder)
+                .wait()
+                .map_err(gp("list folders"))?
+                .collect();
+            for s in subs {
+                stack.push(format!("{}/{s}", folder.trim_end_matches('/')));
+            }
+        }
+        Ok(deleted)
+    }
+
+    fn radio(&self, names: &[&str]) -> Option<RadioWidget> {
+        let camera = self.camera.as_ref()?;
+        names
+            .iter()
+            .find_map(|n| camera.config_key::<RadioWidget>(n).wait().ok())
+    }
+
+    fn set_radio(
+        &self,
+        names: &[&str],
+        what: &str,
+        pick: impl Fn(&[String]) -> Option<String>,
+    ) -> Result<(), Failure> {
+        let op = format!("set {what}");
+        let camera = self.camera(&op)?;
+        let widget = self.radio(names).ok_or_else(|| {
+            fail(
+                CameraErrorKind::Unsupported,
+                &op,
+                format!("no {} widget", names.join("/")),
+            )
+        })?;
+        let choices: Vec<String> = widget.choices_iter().collect();
+        let choice = pick(&choices).ok_or_else(|| {
+            fail(
+                CameraErrorKind::Unsupported,
+                &op,
+                format!("no matching choice among {}", choices.join(", ")),
+            )
+        })?;
+        if widget.choice() != choice {
+            widget.set_choice(&choice).map_err(gp(&op))?;
+            camera.set_config(&widget).wait().map_err(gp(&op))?;
+            // Read back: some bodies refuse a value without an error.
+            let back = self.radio(names).map(|w| w.choice()).unwrap_or_default();
+            if back != choice {
+                return Err(fail(
+                    CameraErrorKind::Protocol,
+                    &op,
+                    format!("set {choice}, camera reports {back}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn set_exposure(&mut self, s: &ExposureSettings) -> Result<HostReply, Failure> {
+        self.set_radio(&["shutterspeed", "shutterspeed2"], "shutterspeed", |c| {
+            pick_shutter(c, s.shutter)
+        })?;
+        self.set_radio(&["iso", "isospeed"], "iso", |c| pick_iso(c, s.iso))?;
+        self.set_radio(&["aperture", "f-number"], "aperture", |c| {
+            pick_aperture(c, s.aperture as f64)
+        })?;
+        self.asked = Some(*s);
+        Ok(HostReply::Done)
+    }
+
+    /// Sets the capture target back to the card if it drifted to internal
+    /// RAM (where shots vanish once downloaded or lost); true when fixed.
+    fn ensure_card_target(&self) -> Result<bool, Failure> {
+        let Some(widget) = self.radio(&["capturetarget"]) else {
+            // Generic PTP bodies always write to the card.
+            return Ok(false);
+        };
+        if is_card_target(&widget.choice()) {
+            return Ok(false);
+        }
+        let camera = self.camera("set capturetarget")?;
+        let card = widget
+            .choices_iter()
+            .find(|c| is_card_target(c))
+            .ok_or_else(|| {
+                fail(
+                    CameraErrorKind::Unsupported,
+                    "set capturetarget",
+                    "no card choice",
+                )
+            })?;
+        warn!(
+            was = widget.choice(),
+            "capture target drifted off the card; setting it back"
+        );
+        widget.set_choice(&card).map_err(gp("set capturetarget"))?;
+        camera
+            .set_config(&widget)
+            .wait()
+            .map_err(gp("set capturetarget"))?;
+        Ok(true)
+    }
+
+    fn capture(
+        &mut self,
+        dest_dir: &Path,
+        stem: &str,
+        check_exif: bool,
+        delete_from_card: bool,
+        expect_files: u32,
+    ) -> Result<HostReply, Failure> {
+        let target_fixed = self.ensure_card_target()?;
+        let asked = self.asked;
+        let camera = self
+            .camera
+            .as_ref()
+            .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
+        let seen = &mut self.seen;
+        // Trigger and collect the file-added events rather than
+        // capture_image(): libgphoto2 reports only the last file of a
+        // RAW+JPEG shot there, and its folder cache hides the other.
+        if let Err(e) = camera.trigger_capture().wait() {
+            // libgphoto2 reports PTP Store Full as an unspecified error;
+            // the storage info tells a full card from a broken link.
+            let full = camera
+                .storages()
+                .wait()
+                .map(|st| !st.is_empty() && st.iter().all(|s| s.free_images() == Some(0)))
+                .unwrap_or(false);
+            if full {
+                return Err(fail(
+                    CameraErrorKind::CardFull,
+                    "capture",
+                    format!("card full ({e})"),
+                ));
+            }
+            return Err(gp("capture")(e));
+        }
+        let started = std::time::Instant::now();
+        let mut added: Vec<(String, String)> = Vec::new();
+        let mut complete = false;
+        loop {
+            let ev = camera
+                .wait_event(Duration::from_millis(100))
+                .wait()
+                .map_err(gp("capture"))?;
+            match ev {
+                gphoto2::camera::CameraEvent::NewFile(p) => {
+                    added.push((p.folder().to_string(), p.name().to_string()))
+                }
+                gphoto2::camera::CameraEvent::CaptureComplete => complete = true,
+                gphoto2::camera::CameraEvent::Timeout if !added.is_empty() && complete => break,
+                _ => {}
+            }
+            if added.len() >= expect_files.max(1) as usize && complete {
+                break;
+            }
+            // The supervisor's deadline is the real limit; this one only
+            // keeps an orphaned host from spinning for ever.
+            if started.elapsed() > Duration::from_secs(600) {
+                return Err(fail(
+                    CameraErrorKind::Timeout,
+                    "capture",
+                    "no capture events in 600 s",
+                ));
+            }
+        }
+        let folder = added[0].0.clone();
+        let mut names: Vec<String> = added
+            .iter()
+            .filter(|(f, _)| *f == folder)
+            .map(|(_, n)| n.clone())
+            .collect();
+        names.sort();
+        names.dedup();
+        let fs = camera.fs();
+        std::fs::create_dir_all(dest_dir).map_err(|e| {
+            fail(
+                CameraErrorKind::Io,
+                "download",
+                format!("{}: {e}", dest_dir.display()),
+            )
+        })?;
+        let mut files = Vec::new();
+        let mut camera_paths = Vec::new();
+        for n in &names {
+            let full = format!("{folder}/{n}");
+            if !seen.insert(full.clone()) {
+                return Err(fail(
+                    CameraErrorKind::WrongFile,
+                    "capture",
+                    format!("{full} was already downloaded in this session"),
+                ));
+            }
+            let ext = n
+                .rsplit_once('.')
+                .map_or("", |(_, e)| e)
+                .to_ascii_lowercase();
+            let format = if ext == "jpg" || ext == "jpeg" {
+                ImageFormat::Jpeg
+            } else {
+                ImageFormat::Raw
+            };
+            let dest = dest_dir.join(format!("{stem}.{ext}"));
+            fs.download_to(&folder, n, &dest)
+                .wait()
+                .map_err(gp("download"))?;
+            if format == ImageFormat::Jpeg && check_exif {
+                if let Some(asked) = &asked {
+                    let ex = exifcheck::read_exposure(&dest)
+                        .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
+                    exifcheck::check(&ex, asked).map_err(|e| {
+                        fail(
+                            CameraErrorKind::WrongFile,
+                            "check exif",
+                            format!("{}: {e}", dest.display()),
+                        )
+                    })?;
+                }
+            }
+            files.push(CapturedFile { path: dest, format });
+            camera_paths.push(full);
+        }
+        if delete_from_card {
+            for n in &names {
+                fs.delete_file(&folder, n)
+                    .wait()
+                    .map_err(gp("delete from card"))?;
+            }
+        }
+        Ok(HostReply::Captured {
+            files,
+            camera_paths,
+            target_fixed,
+        })
+    }
+
+    fn text(&self, name: &str) -> Option<String> {
+        let camera = self.camera.as_ref()?;
+        match camera.config_key::<Widget>(name).wait().ok()? {
+            Widget::Text(t) => Some(t.value()),
+            Widget::Radio(r) => Some(r.choice()),
+            Widget::Range(r) => Some(format!("{}", r.value())),
+            _ => None,
+        }
+    }
+
+    fn health(&self) -> Result<HostReply, Failure> {
+        let camera = self.camera("health")?;
+        let battery_percent = self
+            .text("batterylevel")
+            .and_then(|t| t.trim().trim_end_matches('%').trim().parse::<f64>().ok())
+            .filter(|v| v.is_finite() && (0.0..=100.0).contains(v))
+            .map(|v| v.round() as u8);
+        let storages = camera.storages().wait().map_err(gp("storage info"))?;
+        // gphoto2's `free_kb` already multiplies libgphoto2's kilobytes out to bytes.
+        let free_bytes = storages
+            .iter()
+            .filter_map(|s| s.free_kb())
+            .reduce(|a, b| a + b);
+        let available_shots = self
+            .text("availableshots")
+            .and_then(|t| t.trim().parse::<f64>().ok())
+            .map(|v| v.max(0.0) as u32)
+            .or_else(|| {
+                storages
+                    .iter()
+                    .filter_map(|s| s.free_images())
+                    .reduce(|a, b| a + b)
+                    .map(|v| v.min(u32::MAX as u64) as u32)
+            });
+        Ok(HostReply::Health {
+            health: CameraHealth {
+                battery_percent,
+                free_bytes,
+                available_shots,
+            },
+        })
+    }
+
+    fn drain_events(&self) -> Result<HostReply, Failure> {
+        let camera = self.camera("drain events")?;
+        let mut events = Vec::new();
+        for _ in 0..100 {
+            let ev = camera
+                .wait_event(Duration::from_millis(5))
+                .wait()
+                .map_err(gp("drain events"))?;
+            events.push(match ev {
+                gphoto2::camera::CameraEvent::Timeout => break,
+                gphoto2::camera::CameraEvent::NewFile(p) => CameraEvent::ObjectAdded {
+                    name: format!("{}/{}", p.folder(), p.name()),
+                },
+                gphoto2::camera::CameraEvent::CaptureComplete => CameraEvent::CaptureComplete,
+                gphoto2::camera::CameraEvent::Unknown(s) => CameraEvent::Other(s),
+                gphoto2::camera::CameraEvent::NewFolder(p) => {
+                    CameraEvent::Other(format!("folder added {}/{}", p.folder(), p.name()))
+                }
+                gphoto2::camera::CameraEvent::FileChanged(p) => {
+                    CameraEvent::Other(format!("file changed {}/{}", p.folder(), p.name()))
+                }
+            });
+        }
+        Ok(HostReply::Events { events })
+    }
+
+    fn handle(&mut self, req: HostRequest) -> Result<HostReply, Failure> {
+        match req {
+            HostRequest::Open {
+                model,
+                port,
+                clear_card,
+            } => self.open(&model, &port, clear_card),
+            HostRequest::SetExposure { settings } => self.set_exposure(&settings),
+            HostRequest::Capture {
+                dest_dir,
+                stem,
+                check_exif,
+                delete_from_card,
+                expect_files,
+            } => self.capture(&dest_dir, &stem, check_exif, delete_from_card, expect_files),
+            HostRequest::Health => self.health(),
+            HostRequest::KeepAwake => {
+                // A property read is a full PTP transaction: enough to reset
+                // the body's auto-power-off timer.
+                self.camera("keep awake")?;
+                self.text("batterylevel");
+                Ok(HostReply::Done)
+            }
+            HostRequest::DrainEvents => self.drain_events(),
+            HostRequest::Close => {
+                self.camera = None;
+                Ok(HostReply::Done)
+            }
+        }
+    }
+}
+
+/// Serves requests from `input` to `output` until `close` or end of input.
+pub fn serve(input: impl BufRead, mut output: impl Write) -> io::Result<()> {
+    let context =
+        Context::new().map_err(|e| io::Error::other(format!("libgphoto2 context: {e}")))?;
+    let mut session = Session {
+        context,
+        camera: None,
+        asked: None,
+        seen: HashSet::new(),
+    };
+    for line in input.lines() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let (reply, close) = match serde_json::from_str::<HostRequest>(&line) {
+            Ok(req) => {
+                let close = req == HostRequest::Close;
+                let reply = match session.handle(req) {
+                    Ok(r) => r,
+                    Err(f) => {
+                        // A broken transport leaves libgphoto2's camera
+                        // unusable; drop it so the next open starts clean.
+                        if matches!(f.kind, CameraErrorKind::Io | CameraErrorKind::Disconnected) {
+                            session.camera = None;
+                        }
+                        HostReply::Failed {
+                            kind: f.kind,
+                            operation: f.operation,
+                            detail: f.detail,
+                        }
+                    }
+                };
+                (reply, close)
+            }
+            Err(e) => (
+                HostReply::Failed {
+                    kind: CameraErrorKind::Protocol,
+                    operation: "parse request".into(),
+                    detail: format!("{e}: {line}"),
+                },
+                false,
+            ),
+        };
+        let text = serde_json::to_string(&reply).map_err(io::Error::other)?;
+        writeln!(output, "{text}")?;
+        output.flush()?;
+        if close {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Runs the host on stdin/stdout, as the supervisor starts it.
+///
+/// The protocol gets a private copy of stdout and fd 1 is pointed at stderr,
+/// so nothing a C library prints can corrupt the reply stream.
+pub fn serve_stdio() -> io::Result<()> {
+    use std::os::fd::FromRawFd;
+    // SAFETY: dup/dup2 on the process's own standard descriptors; the new
+    // descriptor is owned by the File created from it and nothing else.
+    let proto = unsafe {
+        let fd = libc::dup(1);
+        if fd < 0 || libc::dup2(2, 1) < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        std::fs::File::from_raw_fd(fd)
+    };
+    let stdin = io::stdin();
+    serve(stdin.lock(), io::BufWriter::new(proto))
+}

@@ -1,0 +1,346 @@
+//! The camera on the USB bus: finding it, noticing it move, resetting it.
+//!
+//! A DSLR that hiccups drops off the bus and comes back at a new address;
+//! libgphoto2's port (`usb:BUS,ADDR`) then points at nothing. [`UsbTracker`]
+//! turns successive enumerations into [`UsbChange`]s and
+//! [`recovery_step`] decides what to do — pure logic, tested without a
+//! device. [`find_cameras`] and [`reset_device`] are the real bus.
+
+use devices::{CameraError, CameraErrorKind};
+use std::time::Duration;
+
+/// Canon's USB vendor id.
+pub const CANON_VENDOR_ID: u16 = 0x04A9;
+
+/// A camera seen on the bus.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UsbCamera {
+    /// Bus number.
+    pub bus: u8,
+    /// Device address on the bus (changes on re-enumeration).
+    pub address: u8,
+    /// Vendor id.
+    pub vendor_id: u16,
+    /// Product id (one per model).
+    pub product_id: u16,
+    /// Physical port path (`1-2.3`): stays when the address changes.
+    pub port_path: String,
+}
+
+impl UsbCamera {
+    /// The libgphoto2 port string, `usb:001,007`.
+    pub fn gphoto_port(&self) -> String {
+        format!("usb:{:03},{:03}", self.bus, self.address)
+    }
+}
+
+/// Parses a libgphoto2 USB port (`usb:001,007`) into bus and address.
+pub fn parse_usb_port(port: &str) -> Option<(u8, u8)> {
+    let rest = port.strip_prefix("usb:")?;
+    let (b, a) = rest.split_once(',')?;
+    Some((b.trim().parse().ok()?, a.trim().parse().ok()?))
+}
+
+fn usb_err(op: &str, e: rusb::Error) -> CameraError {
+    let kind = match e {
+        rusb::Error::NoDevice | rusb::Error::NotFound => CameraErrorKind::Disconnected,
+        rusb::Error::Timeout => CameraErrorKind::Timeout,
+        rusb::Error::Busy => CameraErrorKind::Busy,
+        rusb::Error::NotSupported => CameraErrorKind::Unsupported,
+        _ => CameraErrorKind::Io,
+    };
+    CameraError::new(kind, op, e.to_string())
+}
+
+/// Every device of `vendor_id` on the buses (none is a valid answer).
+pub fn find_cameras(vendor_id: u16) -> Result<Vec<UsbCamera>, CameraError> {
+    let list = rusb::devices().map_err(|e| usb_err("usb enumerate", e))?;
+    let mut out = Vec::new();
+    for d in list.iter() {
+        let Ok(desc) = d.device_descriptor() else {
+            continue;
+        };
+        if desc.vendor_id() != vendor_id {
+            continue;
+        }
+        let ports = d.port_numbers().unwrap_or_default();
+        let path = ports
+            .iter()
+            .map(|p| p.to_string())
+            .collect::<Vec<_>>()
+            .join(".");
+        out.push(UsbCamera {
+            bus: d.bus_number(),
+            address: d.address(),
+            vendor_id: desc.vendor_id(),
+            product_id: desc.product_id(),
+            port_path: format!("{}-{path}", d.bus_number()),
+        });
+    }
+    out.sort_by_key(|c| (c.bus, c.address));
+    Ok(out)
+}
+
+/// Resets the device at `bus`/`address` (a port reset: the camera
+/// re-enumerates, usually at a new address).
+pub fn reset_device(bus: u8, address: u8) -> Result<(), CameraError> {
+    let list = rusb::devices().map_err(|e| usb_err("usb reset", e))?;
+    let dev = list
+        .iter()
+        .find(|d| d.bus_number() == bus && d.address() == address)
+        .ok_or_else(|| {
+            CameraError::new(
+                CameraErrorKind::Disconnected,
+                "usb reset",
+                format!("no device at bus {bus} address {address}"),
+            )
+        })?;
+    let handle = dev.open().map_err(|e| usb_err("usb reset", e))?;
+    match handle.reset() {
+        // After a reset the old handle reports the device gone: that is success.
+        Ok(()) | Err(rusb::Error::NotFound) | Err(rusb::Error::NoDevice) => Ok(()),
+        Err(e) => Err(usb_err("usb reset", e)),
+    }
+}
+
+/// What changed between two looks at the bus.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum UsbChange {
+    /// First look, and the camera is there.
+    Found(UsbCamera),
+    /// Still at the same bus and address.
+    Same(UsbCamera),
+    /// Back, at a new address (the port string must change).
+    Moved {
+        /// Where it was.
+        from: UsbCamera,
+        /// Where it is.
+        to: UsbCamera,
+    },
+    /// Not on the bus.
+    Gone,
+    /// Several candidates and none at the last known place.
+    Ambiguous(Vec<UsbCamera>),
+}
+
+/// Follows one camera across enumerations.
+#[derive(Clone, Debug, Default)]
+pub struct UsbTracker {
+    product_id: Option<u16>,
+    last: Option<UsbCamera>,
+}
+
+impl UsbTracker {
+    /// Tracks the camera with `product_id` (any product when `None`).
+    pub fn new(product_id: Option<u16>) -> UsbTracker {
+        UsbTracker {
+            product_id,
+            last: None,
+        }
+    }
+
+    /// Where the camera was last seen.
+    pub fn last(&self) -> Option<&UsbCamera> {
+        self.last.as_ref()
+    }
+
+    /// Updates from one enumeration.
+    pub fn observe(&mut self, found: &[UsbCamera]) -> UsbChange {
+        let candidates: Vec<&UsbCamera> = found
+            .iter()
+            .filter(|c| self.product_id.is_none_or(|p| c.product_id == p))
+            .collect();
+        let Some(last) = self.last.clone() else {
+            return match candidates.as_slice() {
+                [] => UsbChange::Gone,
+                [one] => {
+                    self.last = Some((*one).clone());
+                    self.product_id.get_or_insert(one.product_id);
+                    UsbChange::Found((*one).clone())
+                }
+                many => UsbChange::Ambiguous(many.iter().map(|c| (*c).clone()).collect()),
+            };
+        };
+        if let Some(same) = candidates
+            .iter()
+            .find(|c| c.bus == last.bus && c.address == last.address)
+        {
+            return UsbChange::Same((*same).clone());
+        }
+        // Same physical port, or the only candidate: the camera moved.
+        let moved = candidates
+            .iter()
+            .find(|c| c.port_path == last.port_path)
+            .or(if candidates.len() == 1 {
+                candidates.first()
+            } else {
+                None
+            });
+        match moved {
+            Some(to) => {
+                let to = (*to).clone();
+                self.last = Some(to.clone());
+                UsbChange::Moved { from: last, to }
+            }
+            None if candidates.is_empty() => UsbChange::Gone,
+            None => UsbChange::Ambiguous(candidates.iter().map(|c| (*c).clone()).collect()),
+        }
+    }
+}
+
+/// The next recovery step after a camera failure.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RecoveryStep {
+    /// Reopen at the same port.
+    Reopen,
+    /// Reopen at the camera's new port.
+    ReopenAt(String),
+    /// Reset the USB device, then look again.
+    Reset {
+        /// Bus.
+        bus: u8,
+        /// Address.
+        address: u8,
+    },
+    /// Wait and look again (the camera is off the bus).
+    WaitFor(Duration),
+    /// Stop and ask the operator.
+    GiveUp(String),
+}
+
+/// Decides what to do, given what the bus shows and how many reopens at the
+/// same place failed already: reopen once, then reset, then give up; follow
+/// a moved camera; wait for a vanished one up to `max_waits` times.
+pub fn recovery_step(
+    change: &UsbChange,
+    failed_reopens: u32,
+    waits: u32,
+    max_waits: u32,
+) -> RecoveryStep {
+    match change {
+        UsbChange::Found(c) => RecoveryStep::ReopenAt(c.gphoto_port()),
+        UsbChange::Moved { to, .. } => RecoveryStep::ReopenAt(to.gphoto_port()),
+        UsbChange::Same(c) => match failed_reopens {
+            0 => RecoveryStep::Reopen,
+            1 | 2 => RecoveryStep::Reset {
+                bus: c.bus,
+                address: c.address,
+            },
+            n => RecoveryStep::GiveUp(format!(
+                "camera at {} failed {n} reopens, also after USB resets",
+                c.gphoto_port()
+            )),
+        },
+        UsbChange::Gone if waits < max_waits => RecoveryStep::WaitFor(Duration::from_secs(2)),
+        UsbChange::Gone => RecoveryStep::GiveUp(format!(
+            "camera absent from the USB bus after {waits} looks: check cable and power"
+        )),
+        UsbChange::Ambiguous(c) => RecoveryStep::GiveUp(format!(
+            "{} candidate cameras on the bus; configure the product id",
+            c.len()
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam(bus: u8, address: u8, path: &str) -> UsbCamera {
+        UsbCamera {
+            bus,
+            address,
+            vendor_id: CANON_VENDOR_ID,
+            product_id: 0x3199,
+            port_path: path.into(),
+        }
+    }
+
+    #[test]
+    fn ports_parse_and_print() {
+        assert_eq!(parse_usb_port("usb:001,007"), Some((1, 7)));
+        assert_eq!(parse_usb_port("ptpip:127.0.0.1:1"), None);
+        assert_eq!(parse_usb_port("usb:1,x"), None);
+        assert_eq!(cam(1, 7, "1-2").gphoto_port(), "usb:001,007");
+    }
+
+    #[test]
+    fn tracker_follows_a_camera_that_comes_back_elsewhere() {
+        let mut t = UsbTracker::new(None);
+        assert_eq!(t.observe(&[]), UsbChange::Gone);
+        assert_eq!(
+            t.observe(&[cam(1, 7, "1-2")]),
+            UsbChange::Found(cam(1, 7, "1-2"))
+        );
+        assert_eq!(
+            t.observe(&[cam(1, 7, "1-2")]),
+            UsbChange::Same(cam(1, 7, "1-2"))
+        );
+        assert_eq!(t.observe(&[]), UsbChange::Gone);
+        assert_eq!(
+            t.observe(&[cam(1, 9, "1-2")]),
+            UsbChange::Moved {
+                from: cam(1, 7, "1-2"),
+                to: cam(1, 9, "1-2")
+            }
+        );
+        assert_eq!(t.last(), Some(&cam(1, 9, "1-2")));
+        // Two bodies, the tracked one on its port at a new address.
+        let c = t.observe(&[cam(1, 3, "1-4"), cam(1, 11, "1-2")]);
+        assert_eq!(
+            c,
+            UsbChange::Moved {
+                from: cam(1, 9, "1-2"),
+                to: cam(1, 11, "1-2")
+            }
+        );
+        let mut other = cam(2, 5, "2-1");
+        other.product_id = 0x1111;
+        assert_eq!(t.observe(&[other]), UsbChange::Gone);
+    }
+
+    #[test]
+    fn recovery_escalates_from_reopen_to_reset_to_giving_up() {
+        let here = UsbChange::Same(cam(1, 7, "1-2"));
+        assert_eq!(recovery_step(&here, 0, 0, 3), RecoveryStep::Reopen);
+        assert_eq!(
+            recovery_step(&here, 1, 0, 3),
+            RecoveryStep::Reset { bus: 1, address: 7 }
+        );
+        assert!(matches!(
+            recovery_step(&here, 3, 0, 3),
+            RecoveryStep::GiveUp(_)
+        ));
+        let moved = UsbChange::Moved {
+            from: cam(1, 7, "1-2"),
+            to: cam(1, 9, "1-2"),
+        };
+        assert_eq!(
+            recovery_step(&moved, 5, 0, 3),
+            RecoveryStep::ReopenAt("usb:001,009".into())
+        );
+        assert!(matches!(
+            recovery_step(&UsbChange::Gone, 0, 1, 3),
+            RecoveryStep::WaitFor(_)
+        ));
+        assert!(matches!(
+            recovery_step(&UsbChange::Gone, 0, 3, 3),
+            RecoveryStep::GiveUp(_)
+        ));
+        let amb = UsbChange::Ambiguous(vec![cam(1, 2, "1-1"), cam(1, 3, "1-3")]);
+        assert!(
+            matches!(recovery_step(&amb, 0, 0, 3), RecoveryStep::GiveUp(m) if m.contains("2 candidate"))
+        );
+    }
+
+    #[test]
+    fn enumeration_runs_on_the_real_bus() {
+        // No camera in CI is a valid outcome; the call itself must work.
+        let found = find_cameras(CANON_VENDOR_ID).expect("USB enumeration");
+        for c in &found {
+            assert_eq!(c.vendor_id, CANON_VENDOR_ID);
+            assert!(parse_usb_port(&c.gphoto_port()).is_some());
+        }
+        println!("Canon cameras on the bus: {}", found.len());
+    }
+}

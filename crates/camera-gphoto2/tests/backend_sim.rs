@@ -1,0 +1,206 @@
+//! The gphoto2 backend against the PTP/IP simulator, through the real
+//! libgphoto2: settings, captures, RAW+JPEG, folder roll-over, and faults
+//! (hang, dropped connection, busy, full card) with nothing lost.
+
+use camera_gphoto2::{Gphoto2Camera, Gphoto2Config, HostCommand};
+use devices::{Camera, CameraErrorKind, ExposureSettings, ImageFormat, Picture, SharedScreen};
+use hemi::{ShutterSpeed, Side};
+use ptpip_sim::{DirectViewRenderer, ServerConfig, SimCamera, SimConfig, SimServer};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+struct Rig {
+    server: SimServer,
+    dir: PathBuf,
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn rig(name: &str, sim: SimConfig) -> Rig {
+    let dir = std::env::temp_dir().join(format!("gphoto2-backend-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("home")).unwrap();
+    let screen = SharedScreen::new();
+    let mut pic = Picture::black(2, 2);
+    pic.data[0] = [255, 255, 255];
+    screen.publish(Side::Back, pic);
+    let camera = SimCamera::new(
+        sim,
+        Arc::new(DirectViewRenderer::new(Arc::new(screen), 48, 32)),
+    );
+    let server = SimServer::start(camera, ServerConfig::default()).unwrap();
+    Rig { server, dir }
+}
+
+fn sim_config() -> SimConfig {
+    SimConfig {
+        capture_overhead: Duration::from_millis(30),
+        data_chunk: 4096,
+        ..SimConfig::default()
+    }
+}
+
+fn config(r: &Rig) -> Gphoto2Config {
+    Gphoto2Config {
+        model: "PTP/IP Camera".into(),
+        port: r.server.gphoto_port(),
+        host: HostCommand {
+            program: env!("CARGO_BIN_EXE_gphoto2-camera-host").into(),
+            args: vec![],
+        },
+        home: Some(r.dir.join("home")),
+        open_timeout: Duration::from_secs(20),
+        call_timeout: Duration::from_secs(10),
+        capture_timeout: Duration::from_secs(10),
+        format: ImageFormat::Jpeg,
+        check_exif: true,
+        delete_from_card: true,
+        clear_card_on_open: true,
+        busy_retries: 3,
+        busy_pause: Duration::from_millis(50),
+        recover_attempts: 2,
+    }
+}
+
+fn settings(shutter: &str, iso: u32, aperture: f32) -> ExposureSettings {
+    ExposureSettings {
+        shutter: ShutterSpeed::from_label(shutter).unwrap(),
+        iso,
+        aperture,
+    }
+}
+
+#[test]
+fn settings_capture_download_health() {
+    let r = rig("basic", sim_config());
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    assert_eq!(cam.info().model, "PTP/IP Camera");
+    let s = settings("1/60", 200, 5.6);
+    cam.set_exposure(&s).unwrap();
+    assert_eq!(r.server.camera().settings(), s);
+    let out = r.dir.join("session");
+    let files = cam.capture(&out, "top_p0001_b00").unwrap();
+    assert_eq!(files.len(), 1);
+    assert_eq!(files[0].path, out.join("top_p0001_b00.jpg"));
+    assert_eq!(files[0].format, ImageFormat::Jpeg);
+    let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
+    assert_eq!(ex.iso, Some(200));
+    assert!((ex.seconds.unwrap() - 1.0 / 60.0).abs() < 1e-9);
+    // Downloaded shots do not stay on the card.
+    assert!(r.server.camera().files().is_empty());
+    let h = cam.health().unwrap();
+    assert_eq!(h.battery_percent, Some(87));
+    assert!(h.free_bytes.unwrap() > 1 << 30);
+    assert!(h.available_shots.unwrap() > 1000);
+    cam.keep_awake().unwrap();
+    cam.drain_events().unwrap();
+    // A second shot at other settings: the EXIF follows.
+    cam.set_exposure(&settings("0.3", 100, 8.0)).unwrap();
+    let files = cam.capture(&out, "top_p0001_b01").unwrap();
+    let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
+    assert!((ex.seconds.unwrap() - 0.3).abs() < 1e-9);
+    assert_eq!(cam.stats().host_starts, 1);
+    // A speed the body lacks is refused, not rounded to a neighbour.
+    let e = cam
+        .set_exposure(&settings("1/4000", 100, 11.5))
+        .unwrap_err();
+    assert_eq!(e.kind, CameraErrorKind::Unsupported, "{e}");
+}
+
+#[test]
+fn raw_plus_jpeg_across_a_folder_roll_over() {
+    let r = rig(
+        "rawjpeg",
+        SimConfig {
+            format: ImageFormat::RawPlusJpeg,
+            files_per_folder: 2,
+            ..sim_config()
+        },
+    );
+    let mut cfg = config(&r);
+    cfg.format = ImageFormat::RawPlusJpeg;
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    for i in 0..3 {
+        let files = cam.capture(&out, &format!("shot{i}")).unwrap();
+        assert_eq!(files.len(), 2, "{files:?}");
+        for f in &files {
+            assert!(f.path.is_file(), "{}", f.path.display());
+        }
+        assert!(files.iter().any(|f| f.path.extension().unwrap() == "tif"));
+    }
+    // The third shot went to 101CANON and still came down; nothing remains.
+    assert_eq!(r.server.camera().shots(), 3);
+    assert!(r.server.camera().files().is_empty());
+}
+
+#[test]
+fn a_hung_capture_kills_the_host_and_the_capture_goes_on() {
+    let r = rig("hang", sim_config());
+    let mut cfg = config(&r);
+    cfg.capture_timeout = Duration::from_secs(3);
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 400, 8.0)).unwrap();
+    let first_pid = cam.host_pid().unwrap();
+    r.server.set_faults(|f| f.hang_next_capture = true);
+    let out = r.dir.join("session");
+    let files = cam.capture(&out, "shot").unwrap();
+    assert_eq!(files.len(), 1);
+    let st = cam.stats();
+    assert_eq!(st.timeouts, 1, "{st:?}");
+    assert_eq!(st.host_starts, 2, "{st:?}");
+    assert_ne!(cam.host_pid().unwrap(), first_pid);
+    // The hung shot's file was left on the card and cleared on reopening;
+    // the settings were applied again to the new host.
+    assert_eq!(st.cleared_files, 1, "{st:?}");
+    assert_eq!(r.server.camera().settings().iso, 400);
+    assert!(r.server.camera().files().is_empty());
+    let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
+    assert_eq!(ex.iso, Some(400));
+}
+
+#[test]
+fn a_dropped_connection_is_reopened_and_busy_is_retried() {
+    let r = rig("drop", sim_config());
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    r.server.set_faults(|f| f.drop_next_capture = true);
+    let files = cam.capture(&out, "a").unwrap();
+    assert_eq!(files.len(), 1);
+    assert!(cam.stats().reopens >= 1, "{:?}", cam.stats());
+    r.server.set_faults(|f| f.busy_captures = 2);
+    let files = cam.capture(&out, "b").unwrap();
+    assert_eq!(files.len(), 1);
+    assert_eq!(cam.stats().busy_retries, 2);
+    // Busy for longer than the retries allow: reported as Busy.
+    r.server.set_faults(|f| f.busy_captures = 10);
+    let e = cam.capture(&out, "c").unwrap_err();
+    assert_eq!(e.kind, CameraErrorKind::Busy, "{e}");
+    r.server.set_faults(|f| f.busy_captures = 0);
+    assert_eq!(cam.capture(&out, "c").unwrap().len(), 1);
+    assert!(
+        out.join("a.jpg").is_file() && out.join("b.jpg").is_file() && out.join("c.jpg").is_file()
+    );
+}
+
+#[test]
+fn a_full_card_stops_resumably() {
+    let r = rig("full", sim_config());
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    r.server.set_faults(|f| f.card_full = true);
+    let e = cam.capture(&out, "x").unwrap_err();
+    assert_eq!(e.kind, CameraErrorKind::CardFull, "{e}");
+    assert!(!out.join("x.jpg").exists());
+    assert_eq!(cam.health().unwrap().available_shots, Some(0));
+    r.server.set_faults(|f| f.card_full = false);
+    assert_eq!(cam.capture(&out, "x").unwrap().len(), 1);
+}
