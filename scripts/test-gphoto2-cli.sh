@@ -33,7 +33,7 @@ fail() { echo "FAIL: $*" >&2; echo "--- simulator log:" >&2; tail -n 30 "$WORK/s
 timeout -k 5 300 "$SIM" --port 0 --screen-file "$WORK/screen" --overhead-ms 100 >"$WORK/sim.out" 2>"$WORK/sim.log" &
 SIM_PID=$!
 PORT=""
-for _ in $(seq 1 100); do
+for _ in $(seq 1 1200); do  # the lab precomputes its light transport first
     PORT="$(sed -n 's/^ptpip-sim listening on //p' "$WORK/sim.out")"
     [ -n "$PORT" ] && break
     kill -0 "$SIM_PID" 2>/dev/null || fail "simulator exited"

@@ -16,7 +16,7 @@ use devices::{
 use gphoto2::error::ErrorKind;
 use gphoto2::widget::{RadioWidget, Widget};
 use gphoto2::{Camera, Context};
-use std::collections::HashSet;
+use std::collections::{HashSet, VecDeque};
 use std::io::{self, BufRead, Write};
 use std::path::Path;
 use std::time::Duration;
@@ -72,7 +72,33 @@ struct Session {
     context: Context,
     camera: Option<Camera>,
     asked: Option<ExposureSettings>,
-    seen: HashSet<String>,
+    seen: RecentFiles,
+}
+
+/// Camera paths downloaded lately: a name seen again means the camera handed
+/// back an old file. Bounded, so a long session does not grow the host.
+#[derive(Default)]
+struct RecentFiles {
+    set: HashSet<String>,
+    order: VecDeque<String>,
+}
+
+impl RecentFiles {
+    const KEEP: usize = 4096;
+
+    /// Records `path`; false if it was already there.
+    fn insert(&mut self, path: String) -> bool {
+        if !self.set.insert(path.clone()) {
+            return false;
+        }
+        self.order.push_back(path);
+        if self.order.len() > Self::KEEP {
+            if let Some(old) = self.order.pop_front() {
+                self.set.remove(&old);
+            }
+        }
+        true
+    }
 }
 
 impl Session {
@@ -465,7 +491,7 @@ pub fn serve(input: impl BufRead, mut output: impl Write) -> io::Result<()> {
         context,
         camera: None,
         asked: None,
-        seen: HashSet::new(),
+        seen: RecentFiles::default(),
     };
     for line in input.lines() {
         let line = line?;

@@ -14,8 +14,10 @@
 //!   reply (libgphoto2 gives every socket read only about 2.5 s).
 //! - [`render::ShotRenderer`]: what turns a shot into files. The product
 //!   renders through the virtual lab's camera model (the scene under what
-//!   the display shows); [`render::DirectViewRenderer`] is a camera looking
-//!   straight at the monitor.
+//!   the display shows): [`vlab_render::VlabRenderer`], the CRT, light
+//!   transport and DSLR models of `vlab`, as the in-process simulated
+//!   camera uses them. [`render::DirectViewRenderer`] is a camera looking
+//!   straight at the monitor, for protocol tests.
 //!
 //! The display's picture comes from a [`devices::ScreenSource`], usually a
 //! [`devices::ScreenFile`] published by the rig's simulated display.
@@ -24,8 +26,10 @@
 pub mod camera;
 pub mod render;
 pub mod server;
+pub mod vlab_render;
 pub mod wire;
 
 pub use camera::{Faults, SimCamera, SimConfig};
 pub use render::{DirectViewRenderer, RenderError, RenderedShot, ShotRenderer, ShotRequest};
 pub use server::{ServerConfig, SimServer};
+pub use vlab_render::VlabRenderer;

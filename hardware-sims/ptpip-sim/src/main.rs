@@ -3,7 +3,9 @@
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use devices::{ImageFormat, ScreenFile};
-use ptpip_sim::{DirectViewRenderer, ServerConfig, SimCamera, SimConfig, SimServer};
+use ptpip_sim::{
+    DirectViewRenderer, ServerConfig, ShotRenderer, SimCamera, SimConfig, SimServer, VlabRenderer,
+};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -23,12 +25,25 @@ struct Args {
     /// What a capture writes: jpeg, raw or raw-plus-jpeg.
     #[arg(long, default_value = "jpeg")]
     format: String,
-    /// Image width and height in pixels.
-    #[arg(long, default_value_t = 320)]
-    width: u32,
-    /// Image height in pixels.
-    #[arg(long, default_value_t = 213)]
-    height: u32,
+    /// How shots are rendered: `vlab` (the virtual lab's scene, CRT and DSLR
+    /// models) or `direct` (a camera looking straight at the monitor).
+    #[arg(long, default_value = "vlab")]
+    renderer: String,
+    /// Scene file for the virtual lab (default: the lab's built-in scene).
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Monitor resolution of the lab, WxH (must match what the display shows).
+    #[arg(long, default_value = "64x48")]
+    monitor_resolution: String,
+    /// Camera image size, WxH.
+    #[arg(long, default_value = "96x64")]
+    camera_resolution: String,
+    /// Sub-pixel samples of the light-transport precomputation.
+    #[arg(long, default_value_t = 2)]
+    samples: u32,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
     /// Card capacity in bytes.
     #[arg(long, default_value_t = 8 << 30)]
     card_bytes: u64,
@@ -83,7 +98,38 @@ fn main() -> Result<()> {
         bail!("--battery {}: a percentage, 0..=100", args.battery);
     }
     let screen = Arc::new(ScreenFile::new(&args.screen_file));
-    let renderer = Arc::new(DirectViewRenderer::new(screen, args.width, args.height));
+    let (cw, ch) = parse_size("--camera-resolution", &args.camera_resolution)?;
+    let renderer: Arc<dyn ShotRenderer> = match args.renderer.as_str() {
+        "vlab" => {
+            let (mw, mh) = parse_size("--monitor-resolution", &args.monitor_resolution)?;
+            let scene = match &args.scene {
+                Some(p) => {
+                    vlab::Scene::load(p).with_context(|| format!("scene {}", p.display()))?
+                }
+                None => vlab::Scene::default_scene(),
+            };
+            let mut cube = hemi::Hemicube::default().with_monitor_resolution(mw, mh);
+            cube.camera.width = cw;
+            cube.camera.height = ch;
+            let opts = vlab::TransportOptions {
+                samples: args.samples,
+                ..Default::default()
+            };
+            tracing::info!("precomputing the lab's light transport");
+            let transport = vlab::Transport::precompute(&scene, &cube, &opts)
+                .context("light transport precomputation")?;
+            Arc::new(VlabRenderer::new(
+                Arc::new(transport),
+                vlab::Crt::new(vlab::CrtParams::default()).context("CRT model")?,
+                vlab::Dslr::new(vlab::DslrParams::default()).context("DSLR model")?,
+                screen,
+                args.seed,
+                std::env::temp_dir().join(format!("ptpip-sim-{}", std::process::id())),
+            ))
+        }
+        "direct" => Arc::new(DirectViewRenderer::new(screen, cw, ch)),
+        other => bail!("--renderer {other}: expected vlab or direct"),
+    };
     let camera = SimCamera::new(
         SimConfig {
             format,
@@ -116,4 +162,22 @@ fn main() -> Result<()> {
     println!("ptpip-sim listening on {}", server.gphoto_port());
     server.wait();
     Ok(())
+}
+
+fn parse_size(flag: &str, text: &str) -> Result<(u32, u32)> {
+    let (w, h) = text
+        .split_once('x')
+        .with_context(|| format!("{flag} {text}: expected WxH, e.g. 64x48"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .with_context(|| format!("{flag} {text}: bad width"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .with_context(|| format!("{flag} {text}: bad height"))?;
+    if w == 0 || h == 0 || w > 8192 || h > 8192 {
+        bail!("{flag} {text}: each side must be 1..=8192");
+    }
+    Ok((w, h))
 }

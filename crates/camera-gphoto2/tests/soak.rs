@@ -1,7 +1,9 @@
 //! Soak: thousands of captures through the gphoto2 backend against the
 //! PTP/IP simulator, watching the memory of the camera host and of this
-//! process. Run: `cargo bench -p camera-gphoto2 --bench soak -- [CAPTURES]`
-//! (default 5000; the first 10% are warm-up).
+//! process. Opt-in (not in the default suite):
+//! `SOAK_CAPTURES=5000 cargo test -p camera-gphoto2 --test soak -- --ignored --nocapture`
+//! (default 5000; the first 10% are warm-up). Fails if either process grows
+//! by 10% or more after warm-up.
 
 use camera_gphoto2::{Gphoto2Camera, Gphoto2Config, HostCommand};
 use devices::{Camera, ExposureSettings, ImageFormat, Picture, SharedScreen};
@@ -21,10 +23,12 @@ fn rss_kib(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
-fn main() {
-    let n: usize = std::env::args()
-        .skip(1)
-        .find_map(|a| a.parse().ok())
+#[test]
+#[ignore = "soak run, minutes long: run with --ignored"]
+fn soak_captures_keep_memory_flat() {
+    let n: usize = std::env::var("SOAK_CAPTURES")
+        .ok()
+        .and_then(|v| v.parse().ok())
         .unwrap_or(5000);
     let warm = (n / 10).max(1);
     let dir = std::env::temp_dir().join(format!("gphoto2-soak-{}", std::process::id()));
@@ -103,4 +107,9 @@ fn main() {
     );
     drop(cam);
     let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        growth(host_warm, host_end) < 10.0,
+        "camera host memory grew"
+    );
+    assert!(growth(self_warm, self_end) < 10.0, "supervisor memory grew");
 }
