@@ -204,3 +204,16 @@ fn a_full_card_stops_resumably() {
     r.server.set_faults(|f| f.card_full = false);
     assert_eq!(cam.capture(&out, "x").unwrap().len(), 1);
 }
+
+#[test]
+fn a_slow_camera_is_waited_for() {
+    let r = rig("slow", sim_config());
+    // Every reply late by 150 ms: well inside libgphoto2's 2.5 s read timeout.
+    r.server.set_faults(|f| f.slow = Duration::from_millis(150));
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    assert_eq!(cam.capture(&out, "slow").unwrap().len(), 1);
+    let st = cam.stats();
+    assert_eq!((st.timeouts, st.reopens, st.host_starts), (0, 0, 1), "{st:?}");
+}
