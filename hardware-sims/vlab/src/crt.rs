@@ -175,6 +175,38 @@ impl Crt {
         Ok(out)
     }
 
+    /// [`Crt::exposure_fraction_at`] for every row of a `px_h`-row screen.
+    pub fn row_fractions(&self, px_h: u32, exposure_s: f64, start_s: f64) -> Vec<f64> {
+        (0..px_h)
+            .map(|y| self.exposure_fraction_at(exposure_s, start_s, (y as f64 + 0.5) / px_h as f64))
+            .collect()
+    }
+
+    /// The radiance per monitor pixel averaged over the exposure
+    /// `[start_s, start_s + exposure_s)`: [`Crt::emit`] times each row's
+    /// collected fraction. A short exposure sees a partial picture (the
+    /// rows that flashed in or just before it); long ones see
+    /// [`Crt::emit`].
+    pub fn emit_during(
+        &self,
+        picture: &Picture,
+        exposure_s: f64,
+        start_s: f64,
+    ) -> Result<Vec<[f32; 3]>> {
+        let mut out = self.emit(picture)?;
+        let w = picture.width as usize;
+        for (y, f) in self
+            .row_fractions(picture.height, exposure_s, start_s)
+            .into_iter()
+            .enumerate()
+        {
+            for p in &mut out[y * w..(y + 1) * w] {
+                *p = p.map(|c| (c as f64 * f) as f32);
+            }
+        }
+        Ok(out)
+    }
+
     /// Frame period in seconds.
     pub fn frame_period_s(&self) -> f64 {
         1.0 / self.params.refresh_hz
@@ -195,15 +227,25 @@ impl Crt {
         // Flashes before a - 40 tau have faded completely.
         let k0 = ((a - 40.0 * tau - phase) / period).floor() as i64;
         let k1 = ((b - phase) / period).ceil() as i64;
+        // Flashes after `a` that end 40 tau before `b` deliver their whole
+        // frame's worth (period x radiance); only the ends need the decay.
+        let full_from = ((a - phase) / period).ceil() as i64;
+        let full_to = ((b - 40.0 * tau - phase) / period).floor() as i64;
         let mut collected = 0.0;
-        for k in k0..=k1 {
+        let mut k = k0;
+        while k <= k1 {
+            if k >= full_from && k <= full_to {
+                collected += period * (full_to - k + 1) as f64;
+                k = full_to + 1;
+                continue;
+            }
             let tk = k as f64 * period + phase;
             if tk >= b {
                 break;
             }
             let from = a.max(tk);
-            // Each flash emits the frame's worth, period x radiance.
             collected += period * ((-(from - tk) / tau).exp() - (-(b - tk) / tau).exp());
+            k += 1;
         }
         collected / exposure_s
     }
@@ -273,6 +315,27 @@ mod tests {
             let f = crt.exposure_fraction(2.0, start);
             assert!((f - 1.0).abs() < 0.01, "{f}");
         }
+        // The fast path for long exposures agrees with flash-by-flash sums.
+        let long = crt.exposure_fraction_at(3.7, 0.0123, 0.41);
+        let per = crt.frame_period_s();
+        let (a, b, tau, ph) = (
+            0.0123,
+            0.0123 + 3.7,
+            crt.params().phosphor_decay_s,
+            0.41 * per,
+        );
+        let mut brute = 0.0;
+        for k in -10..400 {
+            let tk = k as f64 * per + ph;
+            if tk < b && tk > a - 1.0 {
+                brute += per * ((-(a.max(tk) - tk) / tau).exp() - (-(b - tk) / tau).exp());
+            }
+        }
+        assert!(
+            (long - brute / 3.7).abs() < 1e-9,
+            "{long} vs {}",
+            brute / 3.7
+        );
         // Averaged over phase, even a short exposure collects the mean.
         let n = 2000;
         let period = crt.frame_period_s();

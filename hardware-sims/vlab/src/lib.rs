@@ -20,6 +20,8 @@
 //!   EXIF. [`raw`] holds the linear raw format (TIFF plus JSON sidecar).
 //! - [`timing`]: how long a slow DSLR takes per shot, on a
 //!   [`devices::VirtualClock`].
+//! - [`lab`]: [`Lab`] puts transport, CRT and DSLR together: show an
+//!   8-bit picture on a side, take a photograph at a clock time.
 //! - [`faults`]: camera faults on demand (busy, I/O error, hang, disconnect,
 //!   card full, stale file, crash) and a memory-card model.
 //!
@@ -47,6 +49,7 @@ pub mod dslr;
 pub mod envmaps;
 pub mod error;
 pub mod faults;
+pub mod lab;
 pub mod raw;
 pub mod rng;
 pub mod scene;
@@ -57,6 +60,7 @@ pub use crt::{Crt, CrtParams};
 pub use dslr::{Dslr, DslrParams, Shot};
 pub use error::{Error, Result};
 pub use faults::{CameraOp, Card, FaultKind, FaultPlan};
+pub use lab::Lab;
 pub use raw::RawMeta;
 pub use rng::Rng;
 pub use scene::{Bsdf, Scene, Shape};

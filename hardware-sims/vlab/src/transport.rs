@@ -262,6 +262,13 @@ struct SideData {
     /// CSR offsets into `entries`, one per camera pixel plus one.
     offsets: Vec<u32>,
     entries: Vec<FootprintEntry>,
+    /// Per camera pixel, its row in `block`, or `u32::MAX` when the pixel
+    /// has no diffuse light from this side (background, direct monitor
+    /// view, surfaces facing away), so renders skip it.
+    diffuse_row: Vec<u32>,
+    /// Diffuse cell weights, `n_cells` per stored pixel.
+    block: Vec<[f32; 3]>,
+    zeros: Vec<[f32; 3]>,
 }
 
 /// The precomputed transport of a scene seen through a hemicube rig.
@@ -271,9 +278,6 @@ pub struct Transport {
     width: usize,
     height: usize,
     sides: Vec<SideData>,
-    total_cells: usize,
-    /// `width * height * total_cells` RGB weights, pixel-major.
-    diffuse: Vec<[f32; 3]>,
     materials: Vec<Material>,
     precompute_seconds: f64,
 }
@@ -508,6 +512,9 @@ impl Transport {
                 cell_offset: total_cells,
                 offsets: Vec::new(),
                 entries: Vec::new(),
+                diffuse_row: Vec::new(),
+                block: Vec::new(),
+                zeros: vec![[0.0; 3]; n],
             });
             total_cells += n;
         }
@@ -561,13 +568,29 @@ impl Transport {
                 }
             }
         }
+        // Keep only the pixels that receive diffuse light from each side.
+        for s in &mut sides {
+            let n = s.cells.n_cells();
+            let mut n_rows = 0u32;
+            s.diffuse_row = (0..width * height)
+                .map(|p| {
+                    let w = &diffuse[p * total_cells + s.cell_offset..][..n];
+                    if w.iter().any(|c| c.iter().any(|&v| v != 0.0)) {
+                        s.block.extend_from_slice(w);
+                        n_rows += 1;
+                        n_rows - 1
+                    } else {
+                        u32::MAX
+                    }
+                })
+                .collect();
+        }
+        drop(diffuse);
         let t = Transport {
             cube: cube.clone(),
             width,
             height,
             sides,
-            total_cells,
-            diffuse,
             materials,
             precompute_seconds: start.elapsed().as_secs_f64(),
         };
@@ -711,6 +734,38 @@ impl Tracer<'_> {
     }
 }
 
+impl SideData {
+    fn diffuse_weights(&self, p: usize) -> &[[f32; 3]] {
+        let n = self.cells.n_cells();
+        match self.diffuse_row[p] {
+            u32::MAX => &self.zeros,
+            r => &self.block[r as usize * n..(r as usize + 1) * n],
+        }
+    }
+}
+
+/// Per-channel dot product of interleaved RGB weights and cell means, in
+/// twelve lanes so the compiler can vectorise it.
+fn dot3(w: &[f32], m: &[f32]) -> [f32; 3] {
+    let mut acc = [0f32; 12];
+    let (wc, mc) = (w.chunks_exact(12), m.chunks_exact(12));
+    let (wr, mr) = (wc.remainder(), mc.remainder());
+    for (a, b) in wc.zip(mc) {
+        for i in 0..12 {
+            acc[i] += a[i] * b[i];
+        }
+    }
+    let mut out = [
+        acc[0] + acc[3] + acc[6] + acc[9],
+        acc[1] + acc[4] + acc[7] + acc[10],
+        acc[2] + acc[5] + acc[8] + acc[11],
+    ];
+    for (i, (a, b)) in wr.iter().zip(mr).enumerate() {
+        out[i % 3] += a * b;
+    }
+    out
+}
+
 fn entry(p: u32, w: DVec3) -> FootprintEntry {
     FootprintEntry {
         pixel: p,
@@ -741,12 +796,15 @@ impl Transport {
 
     /// Bytes held by the transport's weights.
     pub fn memory_bytes(&self) -> usize {
-        self.diffuse.len() * 12
-            + self
-                .sides
-                .iter()
-                .map(|s| s.entries.len() * 16 + s.offsets.len() * 4)
-                .sum::<usize>()
+        self.sides
+            .iter()
+            .map(|s| {
+                s.block.len() * 12
+                    + s.diffuse_row.len() * 4
+                    + s.entries.len() * 16
+                    + s.offsets.len() * 4
+            })
+            .sum::<usize>()
             + self.materials.len()
     }
 
@@ -796,8 +854,7 @@ impl Transport {
     pub fn diffuse_weights(&self, x: usize, y: usize, side: Side) -> Result<&[[f32; 3]]> {
         let s = self.side_data(side)?;
         let p = self.pixel_index(x, y)?;
-        let start = p * self.total_cells + s.cell_offset;
-        Ok(&self.diffuse[start..start + s.cells.n_cells()])
+        Ok(s.diffuse_weights(p))
     }
 
     /// The exact specular footprint of camera pixel `(x, y)` on `side`.
@@ -916,21 +973,19 @@ impl Transport {
         Self::check_picture(s, picture)?;
         let means = Self::cell_means(s, picture);
         let mut img = RgbImage::new(self.width, self.height);
-        let (w, total, nc) = (self.width, self.total_cells, s.cells.n_cells());
+        let w = self.width;
+        let means_flat = means.as_flattened();
         img.data
             .par_chunks_mut(w)
             .enumerate()
             .for_each(|(row, out)| {
                 for (x, dst) in out.iter_mut().enumerate() {
                     let p = row * w + x;
-                    let start = p * total + s.cell_offset;
-                    let weights = &self.diffuse[start..start + nc];
-                    let mut acc = [0f32; 3];
-                    for (wt, m) in weights.iter().zip(&means) {
-                        acc[0] += wt[0] * m[0];
-                        acc[1] += wt[1] * m[1];
-                        acc[2] += wt[2] * m[2];
-                    }
+                    let mut acc = if s.diffuse_row[p] == u32::MAX {
+                        [0f32; 3]
+                    } else {
+                        dot3(s.diffuse_weights(p).as_flattened(), means_flat)
+                    };
                     for e in &s.entries[s.offsets[p] as usize..s.offsets[p + 1] as usize] {
                         let m = picture[e.pixel as usize];
                         acc[0] += e.weight[0] * m[0];
