@@ -57,6 +57,6 @@ pub mod worker;
 
 pub use error::{Error, Result};
 pub use field::{FieldHeader, Histogram, ReflectanceField};
-pub use methods::{fit_patch, FitOptions, Method, Model, PixelFit, Step};
+pub use methods::{fit_patch, fit_patch_readings, FitOptions, Method, Model, PixelFit, Step};
 pub use relight::relight;
 pub use worker::{fit_side, fit_side_to_file, validate_dataset, FitReport};

@@ -133,7 +133,7 @@ impl Default for FitOptions {
             noise_floor: 1e-5,
             z: 3.0,
             paper_threshold: 0.02,
-            polish: 1,
+            polish: 0,
         }
     }
 }
@@ -500,6 +500,7 @@ fn fit_pixel(
     ctx: &Ctx<'_>,
     stats: &PatchStats,
     p: usize,
+    pixel: u32,
     prev: Option<&([f64; 6], Support)>,
 ) -> Option<(PixelFit, [f64; 6])> {
     let d = ctx.pixel_data(stats, p);
@@ -545,7 +546,7 @@ fn fit_pixel(
         Model::Support
     };
     let mut fit = PixelFit {
-        pixel: p as u32,
+        pixel,
         model: base_model,
         identifiable,
         r: r_rgb,
@@ -573,7 +574,7 @@ fn fit_pixel(
     };
     let none_passed = !passed(cands[winner].0, cands[winner].1);
     if base_model == Model::Support && none_passed {
-        if let Some((two, e)) = diffuse_plus_support(ctx, &d, stats, p) {
+        if let Some((two, e)) = diffuse_plus_support(ctx, &d, stats, p, pixel) {
             cands.push((e, p_support + 1.0));
             winner = choose(&cands, k, d.sigma2, ctx.opts.z);
             if winner == 3 {
@@ -607,6 +608,7 @@ fn diffuse_plus_support(
     d: &PixelData,
     stats: &PatchStats,
     p: usize,
+    pixel: u32,
 ) -> Option<(PixelFit, f64)> {
     let r_y = d.m[0];
     let mut best: Option<(Support, f64, bool)> = None;
@@ -643,7 +645,7 @@ fn diffuse_plus_support(
             .sum::<f64>();
     Some((
         PixelFit {
-            pixel: p as u32,
+            pixel,
             model: Model::DiffuseSupport,
             identifiable,
             r: rs,
@@ -665,14 +667,7 @@ pub fn fit_patch(
     opts: &FitOptions,
     camera_width: usize,
 ) -> Vec<PixelFit> {
-    let whole = Support::whole(frame);
-    let ctx = Ctx {
-        basis,
-        frame,
-        opts,
-        whole,
-        whole_m: whole.moments(frame),
-    };
+    let ctx = Ctx::new(basis, frame, opts);
     let row_len = camera_width.max(1);
     let n_rows = stats.n_pixels.div_ceil(row_len);
     let rows: Vec<Vec<PixelFit>> = (0..n_rows)
@@ -680,21 +675,73 @@ pub fn fit_patch(
         .map(|row| {
             let start = row * row_len;
             let end = (start + row_len).min(stats.n_pixels);
-            let mut out = Vec::new();
-            let mut prev: Option<([f64; 6], Support)> = None;
-            for p in start..end {
-                match fit_pixel(&ctx, stats, p, prev.as_ref()) {
-                    Some((fit, n)) => {
-                        prev = Some((n, fit.support));
-                        out.push(fit);
-                    }
-                    None => prev = None,
-                }
-            }
-            out
+            fit_row(&ctx, stats, start..end, start)
         })
         .collect();
     rows.into_iter().flatten().collect()
+}
+
+/// Like [`fit_patch`], from the patch's photographs in memory (one pixel
+/// slice per pattern, optional `relvar` each): statistics are built row by
+/// row and never stored for the whole image.
+pub fn fit_patch_readings(
+    images: &[&[[f32; 3]]],
+    relvars: &[Option<&[f32]>],
+    basis: &PatternBasis,
+    frame: PatchFrame,
+    opts: &FitOptions,
+    camera_width: usize,
+) -> Vec<PixelFit> {
+    let ctx = Ctx::new(basis, frame, opts);
+    let n_pixels = images.first().map_or(0, |i| i.len());
+    let row_len = camera_width.max(1);
+    let n_rows = n_pixels.div_ceil(row_len);
+    let rows: Vec<Vec<PixelFit>> = (0..n_rows)
+        .into_par_iter()
+        .map(|row| {
+            let start = row * row_len;
+            let end = (start + row_len).min(n_pixels);
+            let stats = PatchStats::from_images(basis, images, relvars, start..end);
+            fit_row(&ctx, &stats, 0..end - start, start)
+        })
+        .collect();
+    rows.into_iter().flatten().collect()
+}
+
+/// Fits stats indices `range`, whose first is camera pixel `first_pixel`.
+fn fit_row(
+    ctx: &Ctx<'_>,
+    stats: &PatchStats,
+    range: std::ops::Range<usize>,
+    first_pixel: usize,
+) -> Vec<PixelFit> {
+    let mut out = Vec::new();
+    let mut prev: Option<([f64; 6], Support)> = None;
+    let base = range.start;
+    for p in range {
+        let pixel = (first_pixel + p - base) as u32;
+        match fit_pixel(ctx, stats, p, pixel, prev.as_ref()) {
+            Some((fit, n)) => {
+                prev = Some((n, fit.support));
+                out.push(fit);
+            }
+            None => prev = None,
+        }
+    }
+    out
+}
+
+impl<'a> Ctx<'a> {
+    fn new(basis: &'a PatternBasis, frame: PatchFrame, opts: &'a FitOptions) -> Ctx<'a> {
+        let whole = Support::whole(frame);
+        Ctx {
+            basis,
+            frame,
+            opts,
+            whole,
+            whole_m: whole.moments(frame),
+        }
+    }
 }
 
 #[cfg(test)]

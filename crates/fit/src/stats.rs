@@ -76,6 +76,56 @@ impl PatchStats {
         self.n_added += 1;
     }
 
+    /// Statistics of camera pixels `range` from all of a patch's
+    /// photographs at once (one per pattern, in the set's order), pixel by
+    /// pixel so that the sums stay in registers: the fast path when the
+    /// images fit in memory. Pixel `range.start` becomes index 0.
+    pub fn from_images(
+        basis: &PatternBasis,
+        images: &[&[[f32; 3]]],
+        relvars: &[Option<&[f32]>],
+        range: std::ops::Range<usize>,
+    ) -> PatchStats {
+        let n = range.len();
+        let rows: Vec<[f32; 6]> = basis.rows.iter().map(|r| r.map(|c| c as f32)).collect();
+        let mut st = PatchStats {
+            n_pixels: n,
+            b: Vec::with_capacity(n),
+            yy: Vec::with_capacity(n),
+            noise: Vec::with_capacity(n),
+            n_added: images.len(),
+        };
+        for p in range {
+            let mut b = [0.0f32; 18];
+            let mut yy = 0.0f64;
+            let mut noise = 0.0f32;
+            for (k, img) in images.iter().enumerate() {
+                let l = img[p].map(|c| if c.is_finite() { c } else { 0.0 });
+                let a = &rows[k];
+                for j in 0..6 {
+                    b[j] += a[j] * l[0];
+                    b[6 + j] += a[j] * l[1];
+                    b[12 + j] += a[j] * l[2];
+                }
+                let y = (l[0] + l[1] + l[2]) / 3.0;
+                yy += (y as f64) * (y as f64);
+                if let Some(rv) = relvars[k] {
+                    let r = rv[p];
+                    let r = if r.is_finite() {
+                        r.clamp(0.0, 1e6)
+                    } else {
+                        1e6
+                    };
+                    noise += r * y * y;
+                }
+            }
+            st.b.push(b);
+            st.yy.push(yy);
+            st.noise.push(noise);
+        }
+        st
+    }
+
     /// The luminance statistics of pixel `p`: `(b_Y, yy, noise)`.
     pub fn luminance(&self, p: usize) -> ([f64; 6], f64, f64) {
         let b = &self.b[p];

@@ -12,7 +12,7 @@
 use crate::basis::PatternBasis;
 use crate::error::{Error, Result};
 use crate::field::{self, FieldHeader, Histogram, ReflectanceField};
-use crate::methods::{fit_patch, FitOptions, Method, Model, PixelFit};
+use crate::methods::{fit_patch, fit_patch_readings, FitOptions, Method, Model, PixelFit};
 use crate::stats::PatchStats;
 use crate::support::{PatchFrame, Support};
 use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry, SideSetup};
@@ -95,11 +95,9 @@ pub fn fit_patch_images(
     let Some(first) = images.first() else {
         return Vec::new();
     };
-    let mut stats = PatchStats::new(first.width * first.height);
-    for (k, img) in images.iter().enumerate() {
-        stats.add(basis, k, &img.data, img.relvar.as_deref());
-    }
-    fit_patch(&stats, basis, frame, opts, first.width)
+    let data: Vec<&[[f32; 3]]> = images.iter().map(|i| i.data.as_slice()).collect();
+    let relvars: Vec<Option<&[f32]>> = images.iter().map(|i| i.relvar.as_deref()).collect();
+    fit_patch_readings(&data, &relvars, basis, frame, opts, first.width)
 }
 
 /// A dark patch has only its solid photograph: keep `R` where it is above
@@ -128,6 +126,26 @@ fn fit_dark_patch(solid: &RgbImage, frame: PatchFrame, opts: &FitOptions) -> Vec
             })
         })
         .collect()
+}
+
+/// Memory the worker may use to hold one patch's photographs at once
+/// (bytes); above it, photographs are streamed into per-pixel statistics.
+/// `FIT_MEMORY_BUDGET` (bytes) overrides the default of 1.5 GB.
+fn opts_memory_budget() -> u64 {
+    std::env::var("FIT_MEMORY_BUDGET")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_500_000_000)
+}
+
+fn check_relvar(img: &RgbImage, path: &Path) -> Result<()> {
+    match &img.relvar {
+        Some(rv) if rv.len() != img.data.len() => Err(Error::Dataset {
+            path: path.into(),
+            reason: "relvar channel has the wrong size".into(),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// 64-bit FNV-1a.
@@ -278,6 +296,24 @@ fn fit_side_inner(
             let e = fit_dark_patch(&solid, frame, opts);
             report.fit_s += t1.elapsed().as_secs_f64();
             e
+        } else if (w * h * patterns.len() * 16) as u64 <= opts_memory_budget() {
+            // The patch's photographs fit in memory: keep them and build the
+            // statistics row by row (no per-pixel statistics written out).
+            let mut images = Vec::with_capacity(patterns.len());
+            for &pattern in &patterns {
+                let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
+                let t_read = Instant::now();
+                let img = read_image(&path, w, h)?;
+                report.read_s += t_read.elapsed().as_secs_f64();
+                check_relvar(&img, &path)?;
+                images.push(img);
+                bar.inc(1);
+            }
+            let t_fit = Instant::now();
+            let refs: Vec<&RgbImage> = images.iter().collect();
+            let e = fit_patch_images(&basis, frame, opts, &refs);
+            report.fit_s += t_fit.elapsed().as_secs_f64();
+            e
         } else {
             let mut stats = PatchStats::new(w * h);
             for (k, &pattern) in patterns.iter().enumerate() {
@@ -286,14 +322,7 @@ fn fit_side_inner(
                 let img = read_image(&path, w, h)?;
                 report.read_s += t_read.elapsed().as_secs_f64();
                 let t_fit = Instant::now();
-                if let Some(rv) = &img.relvar {
-                    if rv.len() != img.data.len() {
-                        return Err(Error::Dataset {
-                            path,
-                            reason: "relvar channel has the wrong size".into(),
-                        });
-                    }
-                }
+                check_relvar(&img, &path)?;
                 stats.add(&basis, k, &img.data, img.relvar.as_deref());
                 report.fit_s += t_fit.elapsed().as_secs_f64();
                 bar.inc(1);
