@@ -170,6 +170,7 @@ pub struct Gphoto2Camera {
     info: CameraInfo,
     settings: Option<ExposureSettings>,
     stats: RecoveryStats,
+    usb: Option<crate::usb::UsbTracker>,
 }
 
 fn err(kind: CameraErrorKind, op: &str, detail: impl Into<String>) -> CameraError {
@@ -188,7 +189,14 @@ impl Gphoto2Camera {
             host: None,
             settings: None,
             stats: RecoveryStats::default(),
+            usb: None,
         };
+        if let Some((bus, address)) = crate::usb::parse_usb_port(&cam.config.port) {
+            // Follow the body across re-enumeration; enumeration failing
+            // here only means the port cannot be followed.
+            let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID).unwrap_or_default();
+            cam.usb = crate::usb::UsbTracker::at(&found, bus, address);
+        }
         cam.restart()?;
         Ok(cam)
     }
@@ -254,6 +262,11 @@ impl Gphoto2Camera {
     /// last settings again.
     fn restart(&mut self) -> Result<(), CameraError> {
         self.kill_host();
+        if let Some(tracker) = self.usb.as_mut() {
+            let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID)?;
+            let port = tracker.port_after(&found, &self.config.port)?;
+            self.config.port = port;
+        }
         self.spawn()?;
         let reply = self.call(
             HostRequest::Open {
@@ -538,7 +551,22 @@ impl Camera for Gphoto2Camera {
         // The host holds the device open; let it go before resetting.
         self.kill_host();
         crate::usb::reset_device(bus, address)?;
-        self.restart()
+        // The body re-enumerates, usually at a new address, within seconds.
+        let mut last = None;
+        for _ in 0..20 {
+            std::thread::sleep(Duration::from_millis(500));
+            match self.restart() {
+                Err(e) if e.kind == CameraErrorKind::Disconnected => last = Some(e),
+                other => return other,
+            }
+        }
+        Err(last.unwrap_or_else(|| {
+            err(
+                CameraErrorKind::Disconnected,
+                "usb reset",
+                "camera did not come back",
+            )
+        }))
     }
 }
 

@@ -139,6 +139,53 @@ impl UsbTracker {
         }
     }
 
+    /// Tracks the camera found at `bus`/`address` in `found`; `None` when
+    /// nothing is there.
+    pub fn at(found: &[UsbCamera], bus: u8, address: u8) -> Option<UsbTracker> {
+        let cam = found
+            .iter()
+            .find(|c| c.bus == bus && c.address == address)?;
+        Some(UsbTracker {
+            product_id: Some(cam.product_id),
+            last: Some(cam.clone()),
+        })
+    }
+
+    /// The port to open after a failure, given a fresh enumeration: the
+    /// same one, the camera's new one if it moved, or an error if it is
+    /// gone or cannot be told from another body.
+    pub fn port_after(
+        &mut self,
+        found: &[UsbCamera],
+        current: &str,
+    ) -> Result<String, CameraError> {
+        match self.observe(found) {
+            UsbChange::Same(_) => Ok(current.to_string()),
+            UsbChange::Found(c) => Ok(c.gphoto_port()),
+            UsbChange::Moved { from, to } => {
+                tracing::warn!(
+                    from = from.gphoto_port(),
+                    to = to.gphoto_port(),
+                    "camera re-enumerated at a new USB address"
+                );
+                Ok(to.gphoto_port())
+            }
+            UsbChange::Gone => Err(CameraError::new(
+                CameraErrorKind::Disconnected,
+                "usb",
+                format!("camera last at {current} is not on the USB bus"),
+            )),
+            UsbChange::Ambiguous(c) => Err(CameraError::new(
+                CameraErrorKind::Disconnected,
+                "usb",
+                format!(
+                    "camera at {current} gone; {} other candidates on the bus",
+                    c.len()
+                ),
+            )),
+        }
+    }
+
     /// Where the camera was last seen.
     pub fn last(&self) -> Option<&UsbCamera> {
         self.last.as_ref()
@@ -297,6 +344,18 @@ mod tests {
         let mut other = cam(2, 5, "2-1");
         other.product_id = 0x1111;
         assert_eq!(t.observe(&[other]), UsbChange::Gone);
+    }
+
+    #[test]
+    fn the_port_follows_a_camera_to_its_new_address() {
+        let bus = [cam(1, 7, "1-2"), cam(1, 3, "1-4")];
+        assert!(UsbTracker::at(&bus, 1, 9).is_none());
+        let mut t = UsbTracker::at(&bus, 1, 7).unwrap();
+        assert_eq!(t.port_after(&bus, "usb:001,007").unwrap(), "usb:001,007");
+        let moved = [cam(1, 3, "1-4"), cam(1, 12, "1-2")];
+        assert_eq!(t.port_after(&moved, "usb:001,007").unwrap(), "usb:001,012");
+        let e = t.port_after(&[], "usb:001,012").unwrap_err();
+        assert_eq!(e.kind, CameraErrorKind::Disconnected);
     }
 
     #[test]

@@ -215,5 +215,9 @@ fn a_slow_camera_is_waited_for() {
     let out = r.dir.join("session");
     assert_eq!(cam.capture(&out, "slow").unwrap().len(), 1);
     let st = cam.stats();
-    assert_eq!((st.timeouts, st.reopens, st.host_starts), (0, 0, 1), "{st:?}");
+    assert_eq!(
+        (st.timeouts, st.reopens, st.host_starts),
+        (0, 0, 1),
+        "{st:?}"
+    );
 }
