@@ -365,7 +365,11 @@ impl Session {
                     })?;
                 }
             }
-            files.push(CapturedFile { path: dest, format });
+            // A raw's metadata sidecar (the lab's `.json`) is downloaded next
+            // to it but is not a picture of its own.
+            if ext != "json" {
+                files.push(CapturedFile { path: dest, format });
+            }
             camera_paths.push(full);
         }
         if delete_from_card {
