@@ -27,7 +27,7 @@ pub struct XScreen {
     inner: Mutex<Inner>,
     format: PixelFormat,
     output: OutputInfo,
-    side: Side,
+    side: Mutex<Side>,
 }
 
 impl XScreen {
@@ -65,8 +65,19 @@ impl XScreen {
             }),
             format,
             output,
-            side,
+            side: Mutex::new(side),
         })
+    }
+
+    /// Says the monitor now stands on `side` (the operator moved it); the
+    /// next state reports it, as a new generation.
+    pub fn set_side(&self, side: Side) {
+        *self.side.lock().unwrap_or_else(|e| e.into_inner()) = side;
+    }
+
+    /// The side the monitor stands on.
+    pub fn side(&self) -> Side {
+        *self.side.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// The output being read.
@@ -106,10 +117,11 @@ impl XScreen {
     pub fn refresh(&self) -> Result<ScreenState, DisplayError> {
         let mut inner = self.inner.lock().unwrap_or_else(|e| e.into_inner());
         let picture = self.grab_locked(&inner)?;
+        let side = self.side();
         let state = match &inner.last {
-            Some(last) if *last.picture == picture => last.clone(),
+            Some(last) if last.side == side && *last.picture == picture => last.clone(),
             last => ScreenState {
-                side: self.side,
+                side,
                 picture: Arc::new(picture),
                 generation: last.as_ref().map_or(1, |l| l.generation + 1),
             },

@@ -130,6 +130,15 @@ fn a_managed_fullscreen_window_is_exact_as_well() {
     );
     window.show(&picture).unwrap();
     assert_eq!(first_difference(&screen.grab().unwrap(), &picture), None);
+    // Moving the monitor is a new state even when the picture stays.
+    let before = screen.current().unwrap();
+    assert_eq!(screen.current().unwrap().generation, before.generation);
+    screen.set_side(Side::Right);
+    let moved = screen.current().unwrap();
+    assert_eq!(
+        (moved.side, moved.generation),
+        (Side::Right, before.generation + 1)
+    );
 }
 
 #[test]
