@@ -56,6 +56,9 @@ pub struct CalibrateOptions {
     pub max_iterations: usize,
     /// Curve id; `None` derives one from the method and the values.
     pub id: Option<String>,
+    /// Rounds of re-estimating the exposure times from the images and
+    /// solving again (0 trusts the nominal times).
+    pub refine_rounds: usize,
 }
 
 impl Default for CalibrateOptions {
@@ -66,6 +69,7 @@ impl Default for CalibrateOptions {
             smoothness: 4.0,
             max_iterations: 400,
             id: None,
+            refine_rounds: 2,
         }
     }
 }
@@ -141,38 +145,31 @@ impl ResponseCurve {
             CurveMethod::Robertson => options.samples_per_level * 4,
             _ => options.samples_per_level,
         };
-        let results: Vec<Result<(Vec<f64>, Vec<u32>)>> = (0..3usize)
-            .map(|c| {
-                let samples = select_samples(&planes, c, n_pixels, per_level.max(1));
-                let z: Vec<Vec<u8>> = samples
-                    .iter()
-                    .map(|&p| planes.iter().map(|pl| pl[3 * p + c]).collect())
-                    .collect();
-                let (g, observed) = match options.method {
-                    CurveMethod::Debevec => debevec(&z, &log_t, options.smoothness),
-                    _ => robertson(&z, &log_t, options.max_iterations),
-                };
-                let g = make_monotone(&g, &observed).ok_or_else(|| {
-                    Error::Curve(format!(
-                        "channel {}: no usable samples (all shots clipped?)",
-                        CHANNELS[c]
-                    ))
-                })?;
-                Ok((g, observed))
-            })
-            .collect();
-        let mut log_exposure: [Vec<f64>; 3] = Default::default();
-        let mut observed: [Vec<u32>; 3] = Default::default();
-        for (c, r) in results.into_iter().enumerate() {
-            let (g, o) = r?;
-            log_exposure[c] = g;
-            observed[c] = o;
-        }
-        let mut curve = ResponseCurve {
-            id: String::new(),
-            method: options.method,
-            log_exposure,
-            observed,
+        let nominal = log_t.clone();
+        let mut log_t = log_t;
+        let rounds = 1 + options.refine_rounds;
+        let mut round = 0;
+        let mut curve = loop {
+            let curve = solve_channels(&planes, n_pixels, per_level, &log_t, options)?;
+            round += 1;
+            if round == rounds {
+                break curve;
+            }
+            // Shutters are not exact: re-estimate the times from the images
+            // with this curve and solve again. The exponent ambiguity of
+            // curve and times (g -> a g, ln t -> a ln t) is pinned by taking
+            // out the part of the correction that is linear in ln t.
+            let merge_options = crate::merge::MergeOptions::default();
+            let prepared = crate::merge::prepare(shots, Some(&curve), &merge_options)?;
+            let base: Vec<f64> = prepared.iter().map(|p| p.tau.ln()).collect();
+            let taus = crate::ratio::estimate_exposures(&prepared, n_pixels);
+            let d: Vec<f64> = taus.iter().zip(&base).map(|(t, b)| t.ln() - b).collect();
+            log_t = nominal
+                .iter()
+                .zip(detrend(&nominal, &d))
+                .map(|(l, c)| l + c)
+                .collect();
+            tracing::debug!(?d, "curve recovery: exposure corrections");
         };
         curve.id = options.id.clone().unwrap_or_else(|| curve.derived_id());
         tracing::info!(id = %curve.id, "recovered response curve");
@@ -355,6 +352,62 @@ impl ResponseCurve {
         img.save(path)
             .map_err(|e| Error::bad_shot(path, format!("writing PNG: {e}")))
     }
+}
+
+/// One solve of all three channels for the given log exposure times.
+fn solve_channels(
+    planes: &[&[u8]],
+    n_pixels: usize,
+    per_level: usize,
+    log_t: &[f64],
+    options: &CalibrateOptions,
+) -> Result<ResponseCurve> {
+    let results: Vec<Result<(Vec<f64>, Vec<u32>)>> = (0..3usize)
+        .map(|c| {
+            let samples = select_samples(planes, c, n_pixels, per_level.max(1));
+            let z: Vec<Vec<u8>> = samples
+                .iter()
+                .map(|&p| planes.iter().map(|pl| pl[3 * p + c]).collect())
+                .collect();
+            let (g, observed) = match options.method {
+                CurveMethod::Debevec => debevec(&z, log_t, options.smoothness),
+                _ => robertson(&z, log_t, options.max_iterations),
+            };
+            let g = make_monotone(&g, &observed).ok_or_else(|| {
+                Error::Curve(format!(
+                    "channel {}: no usable samples (all shots clipped?)",
+                    CHANNELS[c]
+                ))
+            })?;
+            Ok((g, observed))
+        })
+        .collect();
+    let mut log_exposure: [Vec<f64>; 3] = Default::default();
+    let mut observed: [Vec<u32>; 3] = Default::default();
+    for (c, r) in results.into_iter().enumerate() {
+        let (g, o) = r?;
+        log_exposure[c] = g;
+        observed[c] = o;
+    }
+    Ok(ResponseCurve {
+        id: String::new(),
+        method: options.method,
+        log_exposure,
+        observed,
+    })
+}
+
+/// `d` minus its least-squares line in `x` (mean and slope removed).
+fn detrend(x: &[f64], d: &[f64]) -> Vec<f64> {
+    let n = x.len() as f64;
+    let (mx, md) = (x.iter().sum::<f64>() / n, d.iter().sum::<f64>() / n);
+    let sxx: f64 = x.iter().map(|v| (v - mx).powi(2)).sum();
+    let sxd: f64 = x.iter().zip(d).map(|(a, b)| (a - mx) * (b - md)).sum();
+    let slope = if sxx > 0.0 { sxd / sxx } else { 0.0 };
+    x.iter()
+        .zip(d)
+        .map(|(a, b)| b - md - slope * (a - mx))
+        .collect()
 }
 
 /// Picks pixels so that every level of channel `c` seen in any shot gets up
