@@ -25,10 +25,12 @@
 //!   one-pixel single-side moves refine.
 //!
 //! Model selection ([`FitOptions::select`]) compares, per pixel and patch,
-//! nothing / diffuse / support / diffuse + support by a chi-square test on
-//! the readings' noise (`relvar` from the HDR merge plus a floor): the
-//! simplest model whose residual is within `dof + z sqrt(2 dof)` noise units
-//! wins; when none is, the lowest `residual / sigma^2 + 2 p` does.
+//! nothing / diffuse / support / diffuse + support by a nested chi-square
+//! test on the readings' noise (`relvar` from the HDR merge plus a floor):
+//! the simplest model whose residual exceeds the best model's by no more
+//! than `dp + z sqrt(2 dp)` noise variances (for `dp` extra parameters)
+//! wins. Diffuse + support is fitted only where the support alone leaves
+//! more than `dof + z sqrt(2 dof)` noise variances unexplained.
 
 use crate::basis::PatternBasis;
 use crate::stats::PatchStats;
@@ -479,19 +481,22 @@ fn finite(x: f64) -> f32 {
     }
 }
 
-/// Chooses, by the noise test, among fitted candidates `(error, n_params)`
-/// ordered simplest first; returns the index of the winner.
-fn choose(candidates: &[(f64, f64)], n_readings: f64, sigma2: f64, z: f64) -> usize {
-    for (i, &(e, p)) in candidates.iter().enumerate() {
-        let dof = (n_readings - p).max(0.0);
-        if e <= sigma2 * (dof + z * (2.0 * dof.max(1.0)).sqrt()) {
+/// Chooses, by a nested noise test, among fitted candidates
+/// `(error, n_params)` ordered simplest first: the simplest whose error
+/// exceeds the best candidate's by no more than noise would explain
+/// (`sigma^2 (dp + z sqrt(2 dp))` for `dp` extra parameters).
+fn choose(candidates: &[(f64, f64)], sigma2: f64, z: f64) -> usize {
+    let best = (0..candidates.len())
+        .min_by(|&a, &b| candidates[a].0.total_cmp(&candidates[b].0))
+        .unwrap_or(0);
+    let (e_best, p_best) = candidates[best];
+    for (i, &(e, p)) in candidates.iter().enumerate().take(best) {
+        let dp = (p_best - p).max(1.0);
+        if e - e_best <= sigma2 * (dp + z * (2.0 * dp).sqrt()) {
             return i;
         }
     }
-    let score = |&(e, p): &(f64, f64)| e / sigma2 + 2.0 * p;
-    (0..candidates.len())
-        .min_by(|&a, &b| score(&candidates[a]).total_cmp(&score(&candidates[b])))
-        .unwrap_or(0)
+    best
 }
 
 /// Fits one pixel; `prev` is the left neighbour's normalised moments and
@@ -567,16 +572,17 @@ fn fit_pixel(
     if base_model == Model::Support {
         cands.push((support_e, p_support));
     }
-    let mut winner = choose(&cands, k, d.sigma2, ctx.opts.z);
-    let passed = |e: f64, p: f64| {
-        let dof = (k - p).max(0.0);
-        e <= d.sigma2 * (dof + ctx.opts.z * (2.0 * dof.max(1.0)).sqrt())
-    };
-    let none_passed = !passed(cands[winner].0, cands[winner].1);
-    if base_model == Model::Support && none_passed {
+    let mut winner = choose(&cands, d.sigma2, ctx.opts.z);
+    // The two-term model is tried only where the support leaves more than
+    // noise unexplained.
+    let dof = (k - p_support).max(1.0);
+    let support_misfit = cands
+        .last()
+        .is_some_and(|&(e, _)| e > d.sigma2 * (dof + ctx.opts.z * (2.0 * dof).sqrt()));
+    if base_model == Model::Support && support_misfit {
         if let Some((two, e)) = diffuse_plus_support(ctx, &d, stats, p, pixel) {
             cands.push((e, p_support + 1.0));
-            winner = choose(&cands, k, d.sigma2, ctx.opts.z);
+            winner = choose(&cands, d.sigma2, ctx.opts.z);
             if winner == 3 {
                 fit = PixelFit {
                     residual: finite(e),
@@ -612,7 +618,7 @@ fn diffuse_plus_support(
 ) -> Option<(PixelFit, f64)> {
     let r_y = d.m[0];
     let mut best: Option<(Support, f64, bool)> = None;
-    for share in [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9] {
+    for share in [0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9] {
         let diffuse: [f64; 6] = ctx.whole_m.map(|x| x * share * r_y);
         let rest: [f64; 6] = std::array::from_fn(|i| d.m[i] - diffuse[i]);
         let r_rest = rest[0];
