@@ -273,7 +273,8 @@ fn main() {
         root.fill(&WHITE).unwrap();
         let tmin = points.iter().map(|p| p.1).fold(f64::MAX, f64::min) / 2.0;
         let tmax = points.iter().map(|p| p.1).fold(0.0, f64::max) * 2.0;
-        let emax = points.iter().map(|p| p.2).fold(0.0, f64::max) * 1.2;
+        let emax = points.iter().map(|p| p.2).fold(0.0, f64::max) * 2.0;
+        let emin = points.iter().map(|p| p.2).fold(f64::MAX, f64::min) / 2.0;
         let mut chart = ChartBuilder::on(&root)
             .caption(
                 "relit error vs fit time (4x4 grid, 3 maps)",
@@ -282,7 +283,7 @@ fn main() {
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d((tmin..tmax).log_scale(), 0.0..emax)
+            .build_cartesian_2d((tmin..tmax).log_scale(), (emin..emax).log_scale())
             .unwrap();
         chart
             .configure_mesh()
@@ -310,7 +311,8 @@ fn main() {
     {
         let root = BitMapBackend::new(&path2, (900, 600)).into_drawing_area();
         root.fill(&WHITE).unwrap();
-        let emax = series.values().flatten().map(|p| p.1).fold(0.0, f64::max) * 1.2;
+        let emax = series.values().flatten().map(|p| p.1).fold(0.0, f64::max) * 2.0;
+        let emin = series.values().flatten().map(|p| p.1).fold(f64::MAX, f64::min) / 2.0;
         let mut chart = ChartBuilder::on(&root)
             .caption(
                 "relit error vs photographs per side (grids 2x2, 4x4, 8x8)",
@@ -319,7 +321,7 @@ fn main() {
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d((10.0f64..1000.0).log_scale(), 0.0..emax)
+            .build_cartesian_2d((10.0f64..1000.0).log_scale(), (emin..emax).log_scale())
             .unwrap();
         chart
             .configure_mesh()
