@@ -141,7 +141,7 @@ impl Default for TransportOptions {
         TransportOptions {
             samples: 4,
             specular_samples: 64,
-            bounce_samples: 8,
+            bounce_samples: 24,
             cells: [16, 12],
             max_depth: 6,
             seed: 1,
@@ -289,6 +289,7 @@ struct Stats {
     nee_visible: f64,
     nee_unoccluded: f64,
     caustic: f64,
+    caustic_hits: u32,
 }
 
 #[derive(Clone, Copy)]
@@ -348,12 +349,24 @@ impl Tracer<'_> {
             let m = &s.monitor;
             let nm = s.normal;
             let area_px = m.pixel_area();
-            for cy in 0..s.cells.ncy {
-                let (y0, y1) = (s.cells.y_edges[cy] as f64, s.cells.y_edges[cy + 1] as f64);
-                for cx in 0..s.cells.ncx {
-                    if q < 1.0 && rng.uniform() >= q {
-                        continue;
-                    }
+            let n_cells = s.cells.n_cells();
+            // Every cell once, or (thinned) `q n` cells drawn at random,
+            // each standing for n / (q n) cells: unbiased either way.
+            let (count, scale) = if q >= 1.0 {
+                (n_cells, 1.0)
+            } else {
+                let m = ((q * n_cells as f64).round() as usize).max(1);
+                (m, n_cells as f64 / m as f64)
+            };
+            for k in 0..count {
+                let c = if q >= 1.0 {
+                    k
+                } else {
+                    rng.below(n_cells as u64) as usize
+                };
+                let (cx, cy) = (c % s.cells.ncx, c / s.cells.ncx);
+                {
+                    let (y0, y1) = (s.cells.y_edges[cy] as f64, s.cells.y_edges[cy + 1] as f64);
                     let (x0, x1) = (s.cells.x_edges[cx] as f64, s.cells.x_edges[cx + 1] as f64);
                     let px = x0 + (x1 - x0) * rng.uniform();
                     let py = y0 + (y1 - y0) * rng.uniform();
@@ -366,7 +379,7 @@ impl Tracer<'_> {
                     if cos_x <= 0.0 || cos_m <= 0.0 {
                         continue;
                     }
-                    let g = cos_x * cos_m / r2 * (x1 - x0) * (y1 - y0) * area_px / q;
+                    let g = cos_x * cos_m / r2 * (x1 - x0) * (y1 - y0) * area_px * scale;
                     if stats {
                         acc.stats.nee_unoccluded += lum(weight) * g;
                     }
@@ -376,7 +389,7 @@ impl Tracer<'_> {
                     if stats {
                         acc.stats.nee_visible += lum(weight) * g;
                     }
-                    acc.cells[s.cell_offset + cy * s.cells.ncx + cx] += weight * g;
+                    acc.cells[s.cell_offset + c] += weight * g;
                 }
             }
         }
@@ -412,6 +425,7 @@ impl Tracer<'_> {
                     acc.cells[s.cell_offset + s.cells.cell_of(mx, my)] += beta;
                     if state.stats {
                         acc.stats.caustic += lum(beta);
+                        acc.stats.caustic_hits += 1;
                     }
                 }
                 // Diffuse-then-monitor light is counted by next-event estimation.

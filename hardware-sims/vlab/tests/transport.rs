@@ -255,18 +255,43 @@ fn mean_over(img: &hemi::RgbImage, t: &Transport, m: Material) -> (f64, usize) {
 #[test]
 fn caustic_under_the_glass_is_brighter_than_the_floor_beside_it() {
     let t = uniform_transport();
+    let scene = uniform_floor_scene();
+    let (centre, radius) = match scene.objects[2].shape {
+        Shape::Sphere { center, radius } => (center, radius),
+        _ => unreachable!("the default scene's third object is the glass sphere"),
+    };
     let white = t.solid_picture(Side::Top, [1.0; 3]).unwrap();
     let img = t.render(Side::Top, &white).unwrap();
-    let (caustic, n_caustic) = mean_over(&img, t, Material::Caustic);
-    let (diffuse, n_diffuse) = mean_over(&img, t, Material::Diffuse);
+    let cam = &t.hemicube().camera;
+    let (mut under, mut beside) = (Vec::new(), Vec::new());
+    for y in 0..48 {
+        for x in 0..64 {
+            let (o, d) = cam.ray(x as f64 + 0.5, y as f64 + 0.5);
+            let Some(hit) = scene.intersect(o, d, f64::INFINITY) else {
+                continue;
+            };
+            if hit.object.is_some() {
+                continue;
+            }
+            let r = ((hit.point.x - centre[0]).powi(2) + (hit.point.z - centre[2]).powi(2)).sqrt();
+            let m = t.materials()[y * 64 + x];
+            let v = img.get(x, y)[1] as f64;
+            if r < 0.7 * radius && m == Material::Caustic {
+                under.push(v);
+            } else if r > 2.5 * radius && r < 4.0 * radius && m == Material::Diffuse {
+                beside.push(v);
+            }
+        }
+    }
     assert!(
-        n_caustic >= 3 && n_diffuse > 100,
-        "{n_caustic} caustic, {n_diffuse} diffuse pixels"
+        under.len() >= 3 && beside.len() >= 20,
+        "{} under, {} beside",
+        under.len(),
+        beside.len()
     );
-    assert!(
-        caustic > 1.2 * diffuse,
-        "caustic {caustic} vs floor {diffuse}"
-    );
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (c, f) = (mean(&under), mean(&beside));
+    assert!(c > 1.2 * f, "caustic {c} vs floor beside it {f}");
 }
 
 #[test]
