@@ -312,7 +312,12 @@ fn main() {
         let root = BitMapBackend::new(&path2, (900, 600)).into_drawing_area();
         root.fill(&WHITE).unwrap();
         let emax = series.values().flatten().map(|p| p.1).fold(0.0, f64::max) * 2.0;
-        let emin = series.values().flatten().map(|p| p.1).fold(f64::MAX, f64::min) / 2.0;
+        let emin = series
+            .values()
+            .flatten()
+            .map(|p| p.1)
+            .fold(f64::MAX, f64::min)
+            / 2.0;
         let mut chart = ChartBuilder::on(&root)
             .caption(
                 "relit error vs photographs per side (grids 2x2, 4x4, 8x8)",
