@@ -1,0 +1,80 @@
+//! The daemon's own settings (`rigd.toml`): worker commands, health
+//! thresholds, the control group, and the rehearsal plan.
+//!
+//! The capture itself is configured by the rig's configuration; this file
+//! holds only what the daemon adds around it. Every field has a default, so
+//! an empty file (or none) is valid.
+
+use crate::dryrun::DryRunPlan;
+use crate::health::HealthThresholds;
+use crate::workers::WorkerConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Contents of `rigd.toml`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaemonConfig {
+    /// Merge and fit worker commands.
+    pub workers: WorkerConfig,
+    /// When the health watch pauses.
+    pub health: HealthThresholds,
+    /// Group whose members may use the control socket (mode 0660).
+    pub control_group: Option<String>,
+    /// The plan walked by `--dry-run`.
+    pub dry_run: DryRunPlan,
+}
+
+impl DaemonConfig {
+    /// Parses `text`, naming `origin` (a file name) and the line in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<DaemonConfig, String> {
+        toml::from_str(text).map_err(|e| {
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+                .map(|l| format!(":{l}"))
+                .unwrap_or_default();
+            format!("{origin}{line}: {}", e.message())
+        })
+    }
+
+    /// Reads and parses a file.
+    pub fn load(path: &Path) -> Result<DaemonConfig, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        DaemonConfig::parse(&text, &path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_defaults() {
+        assert_eq!(
+            DaemonConfig::parse("", "x").unwrap(),
+            DaemonConfig::default()
+        );
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let text = "control_group = \"video\"\n[health]\nmin_battery_percent = \"low\"\n";
+        let err = DaemonConfig::parse(text, "rigd.toml").unwrap_err();
+        assert!(err.starts_with("rigd.toml:3"), "{err}");
+        let err = DaemonConfig::parse("[workers]\nmax_paralel = 2\n", "rigd.toml").unwrap_err();
+        assert!(err.contains("max_paralel"), "{err}");
+    }
+
+    #[test]
+    fn worker_steps_parse() {
+        let text = r#"
+[workers]
+max_parallel = 2
+steps = [ { name = "fit", command = ["fit", "side", "--side", "{side}"] } ]
+"#;
+        let c = DaemonConfig::parse(text, "rigd.toml").unwrap();
+        assert_eq!(c.workers.max_parallel, 2);
+        assert_eq!(c.workers.steps[0].command[3], "{side}");
+    }
+}

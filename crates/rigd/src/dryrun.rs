@@ -1,0 +1,531 @@
+//! A rehearsal engine: walks a capture plan's photographs on a virtual
+//! camera clock without camera or monitor.
+//!
+//! Operators use it (`rigd run --dry-run`) to rehearse the operator flow
+//! and check the control setup, systemd unit and worker commands before a
+//! ten-hour capture; the daemon's tests use it to drive every control path
+//! quickly. It keeps its progress in `dryrun-progress.json` (written
+//! atomically after every photograph), so a restarted daemon resumes where
+//! it stopped, and it simulates camera health running down so the health
+//! watch can be exercised. Where the monitor "really" stands is unknown
+//! until [`CaptureEngine::sim_move_monitor`] sets it; from then on the test
+//! photograph of [`CaptureEngine::confirm_side`] compares against it.
+
+use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};
+use devices::CameraHealth;
+use hemi::Side;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
+
+/// The plan the rehearsal walks through.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DryRunPlan {
+    /// Sides in capture order.
+    pub sides: Vec<Side>,
+    /// Patches per side.
+    pub n_patches: usize,
+    /// Patterns per patch.
+    pub n_patterns: usize,
+    /// Exposures per pattern (the bracket).
+    pub exposures_per_pattern: usize,
+    /// Camera time per photograph, in seconds of the camera's clock.
+    pub camera_s_per_photograph: f64,
+    /// Wall time per photograph, in milliseconds (0 runs as fast as possible).
+    pub wall_ms_per_photograph: u64,
+    /// Bytes one photograph takes on the card.
+    pub bytes_per_photograph: u64,
+    /// Battery level at photograph zero, in percent.
+    pub battery_start_percent: f64,
+    /// Battery used per photograph, in percent.
+    pub battery_per_photograph_percent: f64,
+    /// Free bytes on the card at photograph zero.
+    pub card_free_bytes: u64,
+}
+
+impl Default for DryRunPlan {
+    fn default() -> DryRunPlan {
+        DryRunPlan {
+            sides: Side::ALL.to_vec(),
+            n_patches: 16,
+            n_patterns: 9,
+            exposures_per_pattern: 5,
+            camera_s_per_photograph: 12.0,
+            wall_ms_per_photograph: 1,
+            bytes_per_photograph: 25_000_000,
+            battery_start_percent: 100.0,
+            battery_per_photograph_percent: 0.02,
+            card_free_bytes: 128_000_000_000,
+        }
+    }
+}
+
+impl DryRunPlan {
+    /// Photographs per side.
+    pub fn per_side(&self) -> u64 {
+        (self.n_patches * self.n_patterns * self.exposures_per_pattern) as u64
+    }
+
+    /// Photographs in the whole plan.
+    pub fn total(&self) -> u64 {
+        self.per_side() * self.sides.len() as u64
+    }
+
+    fn check(&self) -> Result<(), String> {
+        if self.sides.is_empty() || self.per_side() == 0 {
+            return Err("dry-run plan has no photographs (sides, n_patches, n_patterns and exposures_per_pattern must be positive)".into());
+        }
+        for (i, s) in self.sides.iter().enumerate() {
+            if self.sides[..i].contains(s) {
+                return Err(format!("dry-run plan lists side {} twice", s.name()));
+            }
+        }
+        if !(self.camera_s_per_photograph.is_finite() && self.camera_s_per_photograph >= 0.0) {
+            return Err(format!(
+                "dry-run plan field camera_s_per_photograph: {} is not a non-negative number",
+                self.camera_s_per_photograph
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct Progress {
+    done: u64,
+    /// Whether the last finished side's monitor move was confirmed.
+    confirmed_through: usize,
+}
+
+struct Inner {
+    state: EngineState,
+    done: u64,
+    confirmed_through: usize,
+    stop_requested: bool,
+    pause_requested: bool,
+    last_error: Option<String>,
+    events: VecDeque<EngineEvent>,
+}
+
+/// The rehearsal engine. Its thread starts on [`CaptureEngine::start`].
+pub struct DryRunEngine {
+    plan: DryRunPlan,
+    paths: SessionPaths,
+    shared: Arc<(Mutex<Inner>, Condvar)>,
+    thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+    monitor_at: Mutex<Option<Side>>,
+}
+
+const PROGRESS_FILE: &str = "dryrun-progress.json";
+
+impl DryRunEngine {
+    /// Opens (or resumes) a rehearsal in `session`.
+    pub fn open(plan: DryRunPlan, session: &Path) -> Result<DryRunEngine, String> {
+        plan.check()?;
+        std::fs::create_dir_all(session)
+            .map_err(|e| format!("cannot create session directory {}: {e}", session.display()))?;
+        let progress_path = session.join(PROGRESS_FILE);
+        let (done, confirmed_through) = match std::fs::read_to_string(&progress_path) {
+            Ok(text) => {
+                let p: Progress = serde_json::from_str(&text)
+                    .map_err(|e| format!("{}: {e}", progress_path.display()))?;
+                if p.done > plan.total() {
+                    return Err(format!(
+                        "{}: {} photographs done but the plan holds {}; the plan changed, use a new session directory",
+                        progress_path.display(),
+                        p.done,
+                        plan.total()
+                    ));
+                }
+                (p.done, p.confirmed_through)
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => (0, 0),
+            Err(e) => return Err(format!("{}: {e}", progress_path.display())),
+        };
+        let paths = SessionPaths {
+            session: session.to_path_buf(),
+            dataset: session.join("dataset"),
+            config: session.join("dryrun.toml"),
+        };
+        let inner = Inner {
+            state: if done == plan.total() {
+                EngineState::Finished
+            } else {
+                EngineState::Idle
+            },
+            done,
+            confirmed_through,
+            stop_requested: false,
+            pause_requested: false,
+            last_error: None,
+            events: VecDeque::new(),
+        };
+        Ok(DryRunEngine {
+            plan,
+            paths,
+            shared: Arc::new((Mutex::new(inner), Condvar::new())),
+            thread: Mutex::new(None),
+            monitor_at: Mutex::new(None),
+        })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.shared.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// State to enter when (re)starting with `done` photographs taken.
+    fn resume_state(plan: &DryRunPlan, done: u64, confirmed_through: usize) -> EngineState {
+        let per_side = plan.per_side();
+        if done == plan.total() {
+            return EngineState::Finished;
+        }
+        let sides_done = (done / per_side) as usize;
+        if done.is_multiple_of(per_side) && sides_done > 0 && confirmed_through < sides_done {
+            EngineState::AwaitingSide {
+                side: plan.sides[sides_done],
+            }
+        } else {
+            EngineState::Running
+        }
+    }
+}
+
+fn save_progress(session: &Path, done: u64, confirmed_through: usize) -> std::io::Result<()> {
+    let tmp = session.join(format!("{PROGRESS_FILE}.tmp"));
+    let text = serde_json::to_string(&Progress {
+        done,
+        confirmed_through,
+    })?;
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        std::io::Write::write_all(&mut f, text.as_bytes())?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, session.join(PROGRESS_FILE))
+}
+
+fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Condvar)>) {
+    let (lock, cvar) = &*shared;
+    let per_side = plan.per_side();
+    loop {
+        let mut g = lock.lock().unwrap_or_else(|e| e.into_inner());
+        // Requests take effect between photographs only.
+        if g.stop_requested && !g.state.is_terminal() {
+            g.state = EngineState::Stopped;
+        }
+        if g.pause_requested {
+            g.pause_requested = false;
+            if g.state == EngineState::Running {
+                g.state = EngineState::Paused;
+            }
+        }
+        match g.state {
+            EngineState::Running => {}
+            ref s if s.is_terminal() => return,
+            _ => {
+                let _unused = cvar
+                    .wait_timeout(g, Duration::from_millis(50))
+                    .unwrap_or_else(|e| e.into_inner());
+                continue;
+            }
+        }
+        drop(g);
+        if plan.wall_ms_per_photograph > 0 {
+            std::thread::sleep(Duration::from_millis(plan.wall_ms_per_photograph));
+        }
+        let mut g = lock.lock().unwrap_or_else(|e| e.into_inner());
+        g.done += 1;
+        let done = g.done;
+        let side_finished = done.is_multiple_of(per_side);
+        if let Err(e) = save_progress(&session, done, g.confirmed_through) {
+            g.last_error = Some(format!(
+                "cannot record progress in {}: {e}",
+                session.display()
+            ));
+            g.state = EngineState::Failed;
+            return;
+        }
+        if side_finished {
+            let side_idx = (done / per_side) as usize - 1;
+            g.events
+                .push_back(EngineEvent::SideCaptured(plan.sides[side_idx]));
+            if done == plan.total() {
+                g.state = EngineState::Finished;
+            } else if !matches!(g.state, EngineState::Aborted | EngineState::Stopped) {
+                g.state = EngineState::AwaitingSide {
+                    side: plan.sides[side_idx + 1],
+                };
+            }
+        }
+        cvar.notify_all();
+    }
+}
+
+impl CaptureEngine for DryRunEngine {
+    fn start(&self) -> Result<(), String> {
+        let mut g = self.lock();
+        match g.state {
+            EngineState::Idle => {}
+            EngineState::Finished => return Err("the capture is already finished".into()),
+            ref s => return Err(format!("the capture is already started ({})", s.name())),
+        }
+        g.state = DryRunEngine::resume_state(&self.plan, g.done, g.confirmed_through);
+        let (plan, session, shared) = (
+            self.plan.clone(),
+            self.paths.session.clone(),
+            self.shared.clone(),
+        );
+        let handle = std::thread::Builder::new()
+            .name("dryrun-engine".into())
+            .spawn(move || run_thread(plan, session, shared))
+            .map_err(|e| format!("cannot start the engine thread: {e}"))?;
+        *self.thread.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
+        self.shared.1.notify_all();
+        Ok(())
+    }
+
+    fn pause(&self) -> Result<(), String> {
+        let mut g = self.lock();
+        match g.state {
+            // The photograph in flight is finished first.
+            EngineState::Running => {
+                g.pause_requested = true;
+                Ok(())
+            }
+            EngineState::Paused => Ok(()),
+            ref s => Err(format!("cannot pause while {}", s.name())),
+        }
+    }
+
+    fn resume(&self) -> Result<(), String> {
+        let mut g = self.lock();
+        match g.state {
+            EngineState::Paused => {
+                g.state = EngineState::Running;
+                self.shared.1.notify_all();
+                Ok(())
+            }
+            EngineState::Running => {
+                g.pause_requested = false;
+                Ok(())
+            }
+            EngineState::AwaitingSide { side } => Err(format!(
+                "the monitor must be moved to the {} side first; confirm with `rigctl confirm-side {}`",
+                side.name(),
+                side.name()
+            )),
+            ref s => Err(format!("cannot resume while {}", s.name())),
+        }
+    }
+
+    fn abort(&self) -> Result<(), String> {
+        let mut g = self.lock();
+        if g.state.is_terminal() {
+            return Err(format!(
+                "nothing to abort: the capture is {}",
+                g.state.name()
+            ));
+        }
+        g.state = EngineState::Aborted;
+        self.shared.1.notify_all();
+        Ok(())
+    }
+
+    fn confirm_side(&self, side: Side) -> Result<(), String> {
+        let expected = match self.lock().state {
+            EngineState::AwaitingSide { side } => side,
+            ref s => {
+                return Err(format!(
+                    "no monitor move is awaited (the capture is {})",
+                    s.name()
+                ))
+            }
+        };
+        if side != expected {
+            return Err(format!(
+                "the monitor must go to the {} side, not {}",
+                expected.name(),
+                side.name()
+            ));
+        }
+        // The rehearsal's test photograph: where the monitor really stands.
+        let monitor_at = *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(actual) = monitor_at.filter(|&a| a != side) {
+            return Err(format!(
+                "test photograph: the light comes from the {} side, not the {} side; \
+                 move the monitor to the {} side and confirm again",
+                actual.name(),
+                side.name(),
+                side.name()
+            ));
+        }
+        let mut g = self.lock();
+        g.confirmed_through = (g.done / self.plan.per_side()) as usize;
+        save_progress(&self.paths.session, g.done, g.confirmed_through)
+            .map_err(|e| format!("cannot record the confirmation: {e}"))?;
+        g.state = EngineState::Running;
+        self.shared.1.notify_all();
+        Ok(())
+    }
+
+    fn shutdown(&self) {
+        let mut g = self.lock();
+        g.stop_requested = true;
+        let thread_running = self
+            .thread
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+            .is_some_and(|h| !h.is_finished());
+        if !thread_running && !g.state.is_terminal() {
+            g.state = EngineState::Stopped;
+        }
+        self.shared.1.notify_all();
+    }
+
+    fn snapshot(&self) -> EngineSnapshot {
+        let g = self.lock();
+        let plan = &self.plan;
+        let per_side = plan.per_side();
+        let total = plan.total();
+        let at = if g.done < total { Some(g.done) } else { None };
+        let (side, patch, pattern) = match at {
+            Some(i) => {
+                let side = plan.sides[(i / per_side) as usize];
+                let in_side = i % per_side;
+                let per_patch = (plan.n_patterns * plan.exposures_per_pattern) as u64;
+                let patch = (in_side / per_patch) as usize;
+                let pattern = ((in_side % per_patch) / plan.exposures_per_pattern as u64) as usize;
+                (Some(side), Some(patch), Some(format!("pattern-{pattern}")))
+            }
+            None => (None, None, None),
+        };
+        let battery = (plan.battery_start_percent
+            - plan.battery_per_photograph_percent * g.done as f64)
+            .clamp(0.0, 100.0);
+        let free = plan
+            .card_free_bytes
+            .saturating_sub(plan.bytes_per_photograph * g.done);
+        let shots = free
+            .checked_div(plan.bytes_per_photograph)
+            .unwrap_or(u64::MAX);
+        EngineSnapshot {
+            state: g.state.clone(),
+            photographs_done: g.done,
+            photographs_total: total,
+            camera_elapsed_s: g.done as f64 * plan.camera_s_per_photograph,
+            camera_remaining_s: (total - g.done) as f64 * plan.camera_s_per_photograph,
+            side,
+            patch,
+            pattern,
+            last_error: g.last_error.clone(),
+            health: Some(CameraHealth {
+                battery_percent: Some(battery.floor() as u8),
+                free_bytes: Some(free),
+                available_shots: Some(shots.min(u64::from(u32::MAX)) as u32),
+            }),
+            bytes_per_photograph: Some(plan.bytes_per_photograph),
+            sides_captured: plan.sides[..(g.done / per_side) as usize].to_vec(),
+        }
+    }
+
+    fn next_event(&self) -> Option<EngineEvent> {
+        self.lock().events.pop_front()
+    }
+
+    fn paths(&self) -> SessionPaths {
+        self.paths.clone()
+    }
+
+    fn sim_move_monitor(&self, side: Side) -> Result<(), String> {
+        *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner()) = Some(side);
+        Ok(())
+    }
+}
+
+impl Drop for DryRunEngine {
+    fn drop(&mut self) {
+        self.shutdown();
+        if let Some(h) = self.thread.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> DryRunPlan {
+        DryRunPlan {
+            sides: vec![Side::Top, Side::Left],
+            n_patches: 2,
+            n_patterns: 2,
+            exposures_per_pattern: 1,
+            camera_s_per_photograph: 10.0,
+            wall_ms_per_photograph: 0,
+            ..DryRunPlan::default()
+        }
+    }
+
+    fn wait_for(e: &DryRunEngine, f: impl Fn(&EngineSnapshot) -> bool) -> EngineSnapshot {
+        for _ in 0..1000 {
+            let s = e.snapshot();
+            if f(&s) {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        panic!("timed out: {:?}", e.snapshot());
+    }
+
+    #[test]
+    fn walks_sides_with_a_confirmed_move_between() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = DryRunEngine::open(tiny(), dir.path()).unwrap();
+        e.start().unwrap();
+        let s = wait_for(&e, |s| matches!(s.state, EngineState::AwaitingSide { .. }));
+        assert_eq!(s.state, EngineState::AwaitingSide { side: Side::Left });
+        assert_eq!((s.photographs_done, s.camera_elapsed_s), (4, 40.0));
+        assert_eq!(e.next_event(), Some(EngineEvent::SideCaptured(Side::Top)));
+        assert!(e
+            .confirm_side(Side::Top)
+            .unwrap_err()
+            .contains("must go to the left side"));
+        e.sim_move_monitor(Side::Top).unwrap();
+        let err = e.confirm_side(Side::Left).unwrap_err();
+        assert!(err.contains("light comes from the top side"), "{err}");
+        e.sim_move_monitor(Side::Left).unwrap();
+        e.confirm_side(Side::Left).unwrap();
+        let s = wait_for(&e, |s| s.state == EngineState::Finished);
+        assert_eq!(s.sides_captured, vec![Side::Top, Side::Left]);
+        assert_eq!(s.camera_remaining_s, 0.0);
+    }
+
+    #[test]
+    fn resumes_from_recorded_progress() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let e = DryRunEngine::open(tiny(), dir.path()).unwrap();
+            e.start().unwrap();
+            wait_for(&e, |s| matches!(s.state, EngineState::AwaitingSide { .. }));
+            e.shutdown();
+        }
+        let e = DryRunEngine::open(tiny(), dir.path()).unwrap();
+        assert_eq!(e.snapshot().photographs_done, 4);
+        e.start().unwrap();
+        // Still awaiting the move that was never confirmed.
+        assert_eq!(
+            e.snapshot().state,
+            EngineState::AwaitingSide { side: Side::Left }
+        );
+        let mut smaller = tiny();
+        smaller.sides = vec![Side::Top];
+        smaller.n_patches = 1;
+        let err = DryRunEngine::open(smaller, dir.path()).err().unwrap();
+        assert!(err.contains("plan changed"), "{err}");
+    }
+}

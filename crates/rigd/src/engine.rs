@@ -1,0 +1,157 @@
+//! What the daemon needs from a capture engine, as a trait.
+//!
+//! The daemon drives an engine that runs on its own thread and answers
+//! through a handle: start, pause, resume, abort, confirm a monitor move,
+//! stop after the current photograph, a status snapshot, and events. The
+//! adapter over the `rig` crate's engine and the [`crate::dryrun`] rehearsal
+//! engine both implement [`CaptureEngine`], so the daemon's operator flow,
+//! control socket and worker supervision are the same for either.
+
+use devices::CameraHealth;
+use hemi::Side;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Where the engine stands.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "name", rename_all = "kebab-case")]
+pub enum EngineState {
+    /// Opened, plan known, nothing started.
+    Idle,
+    /// Taking photographs.
+    Running,
+    /// Paused on request (or by the daemon's health watch).
+    Paused,
+    /// A side is finished; waiting for the monitor to be moved to `side`.
+    AwaitingSide {
+        /// Where the monitor must go next.
+        side: Side,
+    },
+    /// Waiting for the operator to do something other than a monitor move
+    /// (aim the camera, replace the card, check the camera), then resume.
+    AwaitingOperator {
+        /// What to do, in words.
+        request: String,
+    },
+    /// Stopped after a photograph on shutdown; resumable.
+    Stopped,
+    /// Aborted by the operator; what was taken stays on disk.
+    Aborted,
+    /// Every photograph of every side is taken.
+    Finished,
+    /// Stopped by an error the engine could not recover from; resumable.
+    Failed,
+}
+
+impl EngineState {
+    /// Whether the engine thread has nothing more to do.
+    pub fn is_terminal(&self) -> bool {
+        matches!(
+            self,
+            EngineState::Stopped
+                | EngineState::Aborted
+                | EngineState::Finished
+                | EngineState::Failed
+        )
+    }
+
+    /// Short name for logs and the status line.
+    pub fn name(&self) -> String {
+        match self {
+            EngineState::Idle => "idle".into(),
+            EngineState::Running => "running".into(),
+            EngineState::Paused => "paused".into(),
+            EngineState::AwaitingSide { side } => format!("awaiting-side {}", side.name()),
+            EngineState::AwaitingOperator { .. } => "awaiting-operator".into(),
+            EngineState::Stopped => "stopped".into(),
+            EngineState::Aborted => "aborted".into(),
+            EngineState::Finished => "finished".into(),
+            EngineState::Failed => "failed".into(),
+        }
+    }
+}
+
+/// One status snapshot of the engine.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EngineSnapshot {
+    /// Where the engine stands.
+    pub state: EngineState,
+    /// Photographs taken so far (including those of earlier runs resumed).
+    pub photographs_done: u64,
+    /// Photographs the plan holds.
+    pub photographs_total: u64,
+    /// Camera time spent so far, on the camera's clock, in seconds.
+    pub camera_elapsed_s: f64,
+    /// Camera time the rest of the plan needs, in seconds.
+    pub camera_remaining_s: f64,
+    /// The side being captured.
+    pub side: Option<Side>,
+    /// The patch being captured on that side.
+    pub patch: Option<usize>,
+    /// The pattern being shown.
+    pub pattern: Option<String>,
+    /// The last error, recovered from or not.
+    pub last_error: Option<String>,
+    /// The camera's last reported health.
+    pub health: Option<CameraHealth>,
+    /// Bytes one photograph takes on the camera's target, for the health
+    /// watch's estimate of how many more fit.
+    pub bytes_per_photograph: Option<u64>,
+    /// Sides whose photographs are complete.
+    pub sides_captured: Vec<Side>,
+}
+
+/// Something the engine reports once.
+#[derive(Clone, Debug, PartialEq)]
+pub enum EngineEvent {
+    /// Every photograph of this side is on disk: its workers may start.
+    SideCaptured(Side),
+}
+
+/// Where a session's files are, as the workers need them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SessionPaths {
+    /// The session directory (journal, photographs).
+    pub session: PathBuf,
+    /// The dataset directory the merge writes and the fit reads
+    /// (`dataset.toml` and one EXR per side, patch and pattern).
+    pub dataset: PathBuf,
+    /// The configuration file the session was opened with.
+    pub config: PathBuf,
+}
+
+/// A capture engine running on its own thread, seen through its handle.
+///
+/// Every method returns promptly except [`CaptureEngine::confirm_side`],
+/// which may take a test photograph; the daemon calls it off its event loop.
+pub trait CaptureEngine: Send + Sync {
+    /// Begins (or, after a restart, resumes) the capture.
+    fn start(&self) -> Result<(), String>;
+    /// Pauses after the current photograph.
+    fn pause(&self) -> Result<(), String>;
+    /// Resumes a paused capture.
+    fn resume(&self) -> Result<(), String>;
+    /// Stops for good; photographs taken stay on disk.
+    fn abort(&self) -> Result<(), String>;
+    /// The operator says the monitor stands at `side`; the engine checks
+    /// from a test photograph that the light comes from there, and refuses
+    /// with a message for the operator when it does not.
+    fn confirm_side(&self, side: Side) -> Result<(), String>;
+    /// Finishes the current photograph, then stops leaving the session
+    /// resumable (SIGTERM).
+    fn shutdown(&self);
+    /// The current snapshot.
+    fn snapshot(&self) -> EngineSnapshot;
+    /// The next event, if one is waiting.
+    fn next_event(&self) -> Option<EngineEvent>;
+    /// The session's paths.
+    fn paths(&self) -> SessionPaths;
+    /// Simulated lab only: the simulated operator's hands move the monitor
+    /// to `side` (what a person does before `confirm-side` on a real rig).
+    fn sim_move_monitor(&self, side: Side) -> Result<(), String> {
+        Err(format!(
+            "this rig has real hardware: move the monitor to the {} side by hand",
+            side.name()
+        ))
+    }
+}

@@ -1,0 +1,135 @@
+//! Camera health watch: pause before the battery, the card or the shot
+//! counter runs out, not after.
+//!
+//! The check is a pure function of the camera's last report, the
+//! photographs still to take and the thresholds, so it is tested apart from
+//! any camera. The daemon runs it on every status tick and pauses the
+//! engine with the reason when it fires.
+
+use devices::CameraHealth;
+use serde::{Deserialize, Serialize};
+
+/// When to pause. All margins are kept in hand, so that the photograph in
+/// flight and the one after it still succeed when the pause fires.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HealthThresholds {
+    /// Pause when the battery is at or below this level, in percent.
+    pub min_battery_percent: u8,
+    /// Pause when fewer than this many photographs fit on the card (by free
+    /// bytes or by the camera's own count of available shots) and more than
+    /// that remain to be taken.
+    pub min_shots_margin: u64,
+}
+
+impl Default for HealthThresholds {
+    fn default() -> HealthThresholds {
+        HealthThresholds {
+            min_battery_percent: 15,
+            min_shots_margin: 20,
+        }
+    }
+}
+
+/// Why the health watch wants a pause, in words for the operator.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HealthAlarm {
+    /// What runs out.
+    pub reason: String,
+}
+
+/// Checks one health report against the thresholds, given how many
+/// photographs remain and how many bytes each takes.
+pub fn check(
+    health: &CameraHealth,
+    photographs_remaining: u64,
+    bytes_per_photograph: Option<u64>,
+    thresholds: &HealthThresholds,
+) -> Option<HealthAlarm> {
+    if photographs_remaining == 0 {
+        return None;
+    }
+    if let Some(battery) = health.battery_percent {
+        if battery <= thresholds.min_battery_percent {
+            return Some(HealthAlarm {
+                reason: format!(
+                    "camera battery at {battery}% (pause threshold {}%): replace or charge it, then resume",
+                    thresholds.min_battery_percent
+                ),
+            });
+        }
+    }
+    let needed = photographs_remaining.min(thresholds.min_shots_margin);
+    if let (Some(free), Some(per)) = (health.free_bytes, bytes_per_photograph) {
+        if let Some(fit) = free.checked_div(per) {
+            if fit < needed {
+                return Some(HealthAlarm {
+                    reason: format!(
+                        "camera card nearly full: {free} bytes free hold about {fit} more photographs, \
+                         {photographs_remaining} remain; free space on the card, then resume"
+                    ),
+                });
+            }
+        }
+    }
+    if let Some(shots) = health.available_shots {
+        let shots = u64::from(shots);
+        if shots < needed {
+            return Some(HealthAlarm {
+                reason: format!(
+                    "camera reports {shots} shots available, {photographs_remaining} remain; \
+                     free space on the card, then resume"
+                ),
+            });
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn health(b: Option<u8>, free: Option<u64>, shots: Option<u32>) -> CameraHealth {
+        CameraHealth {
+            battery_percent: b,
+            free_bytes: free,
+            available_shots: shots,
+        }
+    }
+
+    #[test]
+    fn low_battery_pauses_before_it_is_empty() {
+        let t = HealthThresholds::default();
+        assert!(check(&health(Some(16), None, None), 100, None, &t).is_none());
+        let alarm = check(&health(Some(15), None, None), 100, None, &t).unwrap();
+        assert!(alarm.reason.contains("battery at 15%"), "{}", alarm.reason);
+    }
+
+    #[test]
+    fn card_space_counts_photographs_not_bytes() {
+        let t = HealthThresholds::default();
+        // 30 photographs fit, 25 remain: fine.
+        assert!(check(&health(None, Some(30_000), None), 25, Some(1000), &t).is_none());
+        // 19 fit (below the margin of 20), 100 remain: pause now.
+        let alarm = check(&health(None, Some(19_000), None), 100, Some(1000), &t).unwrap();
+        assert!(alarm.reason.contains("19 more"), "{}", alarm.reason);
+        // 19 fit and only 5 remain: they all fit, no pause.
+        assert!(check(&health(None, Some(19_000), None), 5, Some(1000), &t).is_none());
+    }
+
+    #[test]
+    fn available_shots_reported_by_the_camera_are_watched() {
+        let t = HealthThresholds::default();
+        assert!(check(&health(None, None, Some(500)), 100, None, &t).is_none());
+        assert!(check(&health(None, None, Some(10)), 100, None, &t).is_some());
+        assert!(check(&health(None, None, Some(10)), 3, None, &t).is_none());
+    }
+
+    #[test]
+    fn nothing_fires_when_the_capture_is_done_or_unknown() {
+        let t = HealthThresholds::default();
+        assert!(check(&health(Some(1), Some(0), Some(0)), 0, Some(1000), &t).is_none());
+        assert!(check(&CameraHealth::default(), 100, None, &t).is_none());
+    }
+}

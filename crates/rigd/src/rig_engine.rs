@@ -1,0 +1,382 @@
+//! The adapter over the `rig` crate's capture engine.
+//!
+//! [`RigEngine::open`] loads a rig configuration, opens (or resumes) the
+//! session, builds the devices the configuration names, and replaces the
+//! rig's operator with [`DaemonOperator`]: every monitor move waits for
+//! `rigctl confirm-side`, and on real hardware every other request (aim the
+//! camera, swap the card) waits for `rigctl resume`. In the simulated lab
+//! the camera is aimed at once, and the monitor moves only when the
+//! simulated operator's hands move it ([`CaptureEngine::sim_move_monitor`]),
+//! so the rig's test photograph can refuse a move that did not happen.
+//!
+//! The rig engine runs on its own thread; its [`rig::Control`] handle and
+//! event stream are translated into the daemon's [`EngineSnapshot`] and
+//! [`EngineEvent`].
+
+use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};
+use hemi::Side;
+use rig::engine::{Operator, OperatorReply, OperatorRequest};
+use rig::{Control, RunState};
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Who the rig engine asks for help when it runs under the daemon.
+pub struct DaemonOperator {
+    sim: Option<rig::backends::SimLab>,
+}
+
+impl Operator for DaemonOperator {
+    fn request(&mut self, request: &OperatorRequest) -> OperatorReply {
+        use devices::sim::CameraView;
+        match (request, &self.sim) {
+            // Always confirmed through the control socket, even simulated.
+            (OperatorRequest::MoveMonitor { .. }, _) => OperatorReply::Pending,
+            (OperatorRequest::AimAtMonitor { .. }, Some(lab)) => {
+                lab.world.set_view(CameraView::Monitor);
+                OperatorReply::Done
+            }
+            (OperatorRequest::AimAtObject { .. }, Some(lab)) => {
+                lab.world.set_view(CameraView::Scene);
+                OperatorReply::Done
+            }
+            _ => OperatorReply::Pending,
+        }
+    }
+}
+
+#[derive(Default)]
+struct Events {
+    queue: VecDeque<EngineEvent>,
+    captured: Vec<Side>,
+    refusals: u64,
+    last_refusal: Option<(Side, String)>,
+}
+
+/// The rig's engine behind the daemon's [`CaptureEngine`] trait.
+pub struct RigEngine {
+    control: Control,
+    paths: SessionPaths,
+    sim: Option<rig::backends::SimLab>,
+    bytes_per_photograph: Option<u64>,
+    engine: Mutex<Option<rig::Engine>>,
+    thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+    receiver: Mutex<mpsc::Receiver<rig::EngineEvent>>,
+    events: Mutex<Events>,
+    aborted: AtomicBool,
+    confirm_timeout: Duration,
+}
+
+impl RigEngine {
+    /// Opens (or resumes) the session at `session` with the configuration
+    /// file `config`. Refuses a plan the disk cannot hold, and a session
+    /// whose recorded configuration differs.
+    pub fn open(config: &Path, session: &Path) -> Result<RigEngine, String> {
+        let cfg = rig::RigConfig::load(config).map_err(|e| e.to_string())?;
+        RigEngine::open_config(&cfg, session)
+    }
+
+    /// Like [`RigEngine::open`] with a configuration already parsed.
+    pub fn open_config(cfg: &rig::RigConfig, session: &Path) -> Result<RigEngine, String> {
+        std::fs::create_dir_all(session)
+            .map_err(|e| format!("cannot create session directory {}: {e}", session.display()))?;
+        let plan = rig::Plan::from_config(cfg).map_err(|e| e.to_string())?;
+        plan.check_disk(session, cfg).map_err(|e| e.to_string())?;
+        let estimate = plan.estimate();
+        tracing::info!(
+            photographs = estimate.n_photos,
+            camera_hours = estimate.camera_time.as_secs_f64() / 3600.0,
+            disk_mb = estimate.disk_bytes as f64 / 1e6,
+            "plan"
+        );
+        let s = rig::Session::open(session, cfg).map_err(|e| e.to_string())?;
+        let mut devices = rig::backends::build(cfg).map_err(|e| e.to_string())?;
+        let sim = devices.sim.clone();
+        devices.operator = Box::new(DaemonOperator { sim: sim.clone() });
+        let captured = s.sides_done();
+        let engine = rig::Engine::new(s, devices, false);
+        let control = engine.control();
+        let receiver = control.subscribe();
+        Ok(RigEngine {
+            control,
+            paths: SessionPaths {
+                session: session.to_path_buf(),
+                dataset: session.join("dataset"),
+                config: session.join("config.toml"),
+            },
+            sim,
+            bytes_per_photograph: estimate.disk_bytes.checked_div(estimate.n_photos),
+            engine: Mutex::new(Some(engine)),
+            thread: Mutex::new(None),
+            receiver: Mutex::new(receiver),
+            events: Mutex::new(Events {
+                captured,
+                ..Events::default()
+            }),
+            aborted: AtomicBool::new(false),
+            confirm_timeout: Duration::from_secs(120),
+        })
+    }
+
+    /// Moves waiting rig events into the daemon's queue.
+    fn pump(&self) {
+        let rx = self.receiver.lock().unwrap_or_else(|e| e.into_inner());
+        let mut ev = self.events.lock().unwrap_or_else(|e| e.into_inner());
+        while let Ok(event) = rx.try_recv() {
+            match event {
+                rig::EngineEvent::SideCaptured(side) => {
+                    if !ev.captured.contains(&side) {
+                        ev.captured.push(side);
+                    }
+                    ev.queue.push_back(EngineEvent::SideCaptured(side));
+                }
+                rig::EngineEvent::SideRefused { side, reason } => {
+                    ev.refusals += 1;
+                    ev.last_refusal = Some((side, reason));
+                }
+                rig::EngineEvent::Recovery { step, error } => {
+                    tracing::warn!(%step, %error, "camera recovery step");
+                }
+                rig::EngineEvent::OperatorNeeded(request) => {
+                    tracing::info!(?request, "the engine waits for the operator");
+                }
+                rig::EngineEvent::Finished => tracing::info!("every side captured"),
+                rig::EngineEvent::Stopped(reason) => tracing::warn!(%reason, "capture stopped"),
+            }
+        }
+    }
+
+    fn state(&self, status: &rig::Status) -> EngineState {
+        match &status.state {
+            RunState::Idle => EngineState::Idle,
+            RunState::Running => EngineState::Running,
+            RunState::Paused => EngineState::Paused,
+            RunState::WaitingForOperator(OperatorRequest::MoveMonitor { side }) => {
+                EngineState::AwaitingSide { side: *side }
+            }
+            RunState::WaitingForOperator(request) => EngineState::AwaitingOperator {
+                request: describe(request),
+            },
+            RunState::Finished => EngineState::Finished,
+            RunState::Stopped(_) if self.aborted.load(Ordering::SeqCst) => EngineState::Aborted,
+            RunState::Stopped(_) => EngineState::Stopped,
+            RunState::Failed(_) => EngineState::Failed,
+        }
+    }
+}
+
+fn describe(request: &OperatorRequest) -> String {
+    match request {
+        OperatorRequest::MoveMonitor { side } => format!("move the monitor to the {side} side"),
+        OperatorRequest::AimAtMonitor { side } => {
+            format!("aim the camera at the monitor on the {side} side (calibration)")
+        }
+        OperatorRequest::AimAtObject { side } => {
+            format!("aim the camera at the object again (monitor on the {side} side)")
+        }
+        OperatorRequest::ReplaceCard => "replace the camera's card".into(),
+        OperatorRequest::CheckCamera { detail } => format!("check the camera: {detail}"),
+    }
+}
+
+impl CaptureEngine for RigEngine {
+    fn start(&self) -> Result<(), String> {
+        let Some(mut engine) = self.engine.lock().unwrap_or_else(|e| e.into_inner()).take() else {
+            return Err("the capture is already started".into());
+        };
+        let handle = std::thread::Builder::new()
+            .name("rig-engine".into())
+            .spawn(move || match engine.run() {
+                Ok(outcome) => tracing::info!(
+                    ?outcome,
+                    shots = engine.shots_this_run(),
+                    "engine run ended"
+                ),
+                Err(e) => tracing::error!(error = %e, "engine run failed"),
+            })
+            .map_err(|e| format!("cannot start the engine thread: {e}"))?;
+        *self.thread.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
+        Ok(())
+    }
+
+    fn pause(&self) -> Result<(), String> {
+        let state = self.state(&self.control.status());
+        if state.is_terminal() || state == EngineState::Idle {
+            return Err(format!("nothing to pause: the capture is {}", state.name()));
+        }
+        self.control.pause();
+        Ok(())
+    }
+
+    fn resume(&self) -> Result<(), String> {
+        match self.state(&self.control.status()) {
+            EngineState::AwaitingSide { side } => Err(format!(
+                "the monitor must be moved to the {} side first; confirm with `rigctl confirm-side {}`",
+                side.name(),
+                side.name()
+            )),
+            s if s.is_terminal() || s == EngineState::Idle => {
+                Err(format!("cannot resume: the capture is {}", s.name()))
+            }
+            _ => {
+                self.control.resume();
+                Ok(())
+            }
+        }
+    }
+
+    fn abort(&self) -> Result<(), String> {
+        let state = self.state(&self.control.status());
+        if state.is_terminal() {
+            return Err(format!("nothing to abort: the capture is {}", state.name()));
+        }
+        self.aborted.store(true, Ordering::SeqCst);
+        self.control.abort();
+        Ok(())
+    }
+
+    fn confirm_side(&self, side: Side) -> Result<(), String> {
+        self.pump();
+        let status = self.control.status();
+        match self.state(&status) {
+            EngineState::AwaitingSide { side: expected } if expected == side => {}
+            EngineState::AwaitingSide { side: expected } => {
+                return Err(format!(
+                    "the monitor must go to the {} side, not {}",
+                    expected.name(),
+                    side.name()
+                ))
+            }
+            s => {
+                return Err(format!(
+                    "no monitor move is awaited (the capture is {})",
+                    s.name()
+                ))
+            }
+        }
+        let refusals_before = self
+            .events
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .refusals;
+        let shots_before = status.shots_done;
+        self.control.confirm_side(side);
+        // The engine takes its test photograph; wait for its verdict: a
+        // refusal event, or the capture moving on.
+        let deadline = Instant::now() + self.confirm_timeout;
+        let mut left_waiting = false;
+        loop {
+            std::thread::sleep(Duration::from_millis(5));
+            self.pump();
+            {
+                let ev = self.events.lock().unwrap_or_else(|e| e.into_inner());
+                if ev.refusals > refusals_before {
+                    let reason = ev
+                        .last_refusal
+                        .as_ref()
+                        .map(|(_, r)| r.clone())
+                        .unwrap_or_default();
+                    return Err(format!("test photograph: {reason}"));
+                }
+                if ev.captured.contains(&side) {
+                    return Ok(());
+                }
+            }
+            let status = self.control.status();
+            let state = self.state(&status);
+            if state != (EngineState::AwaitingSide { side }) {
+                left_waiting = true;
+            }
+            let moved_on = status.shots_done > shots_before
+                || state.is_terminal()
+                || matches!(
+                    state,
+                    EngineState::AwaitingOperator { .. } | EngineState::Paused
+                )
+                || (left_waiting
+                    && matches!(state, EngineState::AwaitingSide { side: s } if s != side));
+            if moved_on {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(format!(
+                    "no verdict from the test photograph within {:?}; see `rigctl logs`",
+                    self.confirm_timeout
+                ));
+            }
+        }
+    }
+
+    fn shutdown(&self) {
+        // The rig stops before its next photograph, resumable.
+        self.control.abort();
+    }
+
+    fn snapshot(&self) -> EngineSnapshot {
+        self.pump();
+        let status = self.control.status();
+        let state = self.state(&status);
+        let last_error = match &status.state {
+            RunState::Failed(msg) => Some(msg.clone()),
+            RunState::Stopped(reason) if !reason.contains("aborted") => Some(reason.clone()),
+            _ => status.last_error.clone(),
+        };
+        let ev = self.events.lock().unwrap_or_else(|e| e.into_inner());
+        let total = status.shots_planned.saturating_sub(status.shots_skipped);
+        EngineSnapshot {
+            state,
+            photographs_done: status.shots_done,
+            photographs_total: total.max(status.shots_done),
+            camera_elapsed_s: status.camera_clock_s,
+            camera_remaining_s: status.eta_s,
+            side: status.side,
+            patch: status.patch,
+            pattern: status.stage.clone(),
+            last_error,
+            health: status.health,
+            bytes_per_photograph: self.bytes_per_photograph,
+            sides_captured: Side::ALL
+                .iter()
+                .copied()
+                .filter(|s| ev.captured.contains(s))
+                .collect(),
+        }
+    }
+
+    fn next_event(&self) -> Option<EngineEvent> {
+        self.pump();
+        self.events
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .queue
+            .pop_front()
+    }
+
+    fn paths(&self) -> SessionPaths {
+        self.paths.clone()
+    }
+
+    fn sim_move_monitor(&self, side: Side) -> Result<(), String> {
+        match &self.sim {
+            Some(lab) => {
+                lab.placement.move_to(side);
+                Ok(())
+            }
+            None => Err(format!(
+                "this rig has real hardware: move the monitor to the {} side by hand",
+                side.name()
+            )),
+        }
+    }
+}
+
+impl Drop for RigEngine {
+    fn drop(&mut self) {
+        self.control.abort();
+        if let Some(h) = self.thread.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            let _ = h.join();
+        }
+    }
+}

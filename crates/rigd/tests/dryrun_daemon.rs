@@ -1,0 +1,228 @@
+//! The daemon process driven through its control socket on the rehearsal
+//! engine: operator flow, pause and resume, refusals, the health watch,
+//! worker hand-off and rerun, SIGTERM and resume after restart.
+
+mod common;
+
+use common::Daemon;
+use hemi::Side;
+use rigd::engine::EngineState;
+use rigd::protocol::Request;
+use rigd::workers::WorkerStage;
+use std::path::Path;
+
+/// A daemon configuration: a small plan that takes ~1 ms of wall time per
+/// photograph, and shell-script workers that leave a trace per side.
+fn write_config(dir: &Path, extra: &str) -> std::path::PathBuf {
+    let trace = dir.join("trace");
+    let path = dir.join("rigd.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+[dry_run]
+sides = ["top", "left", "back", "right"]
+n_patches = 4
+n_patterns = 3
+exposures_per_pattern = 2
+camera_s_per_photograph = 10.0
+wall_ms_per_photograph = 2
+bytes_per_photograph = 1000
+card_free_bytes = 1000000000
+[workers]
+nice = 0
+max_parallel = 2
+steps = [
+  {{ name = "merge", command = ["sh", "-c", "echo merge {{side}} >> {trace}; echo 100%"] }},
+  {{ name = "fit", command = ["sh", "-c", "test ! -e {dir}/fail-{{side}} || {{ echo fit broke >&2; exit 4; }}; echo fit {{side}} >> {trace}"] }},
+]
+{extra}
+"#,
+            trace = trace.display(),
+            dir = dir.display()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+#[test]
+fn operator_flow_pause_refusals_restart_and_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(dir.path(), "");
+    let session = dir.path().join("session");
+    std::fs::write(dir.path().join("fail-left"), "").unwrap();
+    let args = ["--dry-run", "--daemon-config", cfg.to_str().unwrap()];
+    let d = Daemon::start(&session, &args);
+
+    let s = d.status();
+    assert_eq!(s.engine.state, EngineState::Idle);
+    assert_eq!(s.engine.photographs_total, 4 * 4 * 3 * 2);
+    assert!(s.operator_action.unwrap().contains("rigctl start"));
+
+    assert!(d.request(Request::Start).ok);
+    assert!(!d.request(Request::Start).ok, "a second start is refused");
+    // Pause in the middle of the first side, check nothing moves, resume.
+    let paused = d.request(Request::Pause);
+    assert!(paused.ok, "{paused:?}");
+    let a = d.wait_for("paused", 10.0, |s| s.engine.state == EngineState::Paused);
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    let b = d.status();
+    assert_eq!(
+        a.engine.photographs_done, b.engine.photographs_done,
+        "paused capture moved on"
+    );
+    assert!(d.request(Request::Resume).ok);
+
+    let s = d.wait_for("the left side to be awaited", 20.0, |s| {
+        s.engine.state == EngineState::AwaitingSide { side: Side::Left }
+    });
+    assert_eq!(s.engine.photographs_done, 24);
+    assert!(s.operator_action.unwrap().contains("confirm-side left"));
+    // Naming the wrong side is refused; so is a move that did not happen.
+    let r = d.request(Request::ConfirmSide { side: Side::Back });
+    assert!(!r.ok);
+    assert!(r.error.unwrap().contains("must go to the left side"));
+    assert!(d.request(Request::SimMoveMonitor { side: Side::Top }).ok);
+    let r = d.request(Request::ConfirmSide { side: Side::Left });
+    assert!(!r.ok);
+    assert!(r.error.unwrap().contains("light comes from the top side"));
+    assert!(
+        !d.request(Request::Resume).ok,
+        "resume cannot skip a monitor move"
+    );
+    assert!(d.request(Request::SimMoveMonitor { side: Side::Left }).ok);
+    let r = d.request(Request::ConfirmSide { side: Side::Left });
+    assert!(r.ok, "{r:?}");
+
+    let logs = d.request(Request::Logs { n: 500 }).logs.unwrap();
+    assert!(
+        logs.iter().any(|l| l.contains("monitor move refused")),
+        "{logs:?}"
+    );
+
+    // Stop in the middle of the left side with SIGTERM.
+    d.wait_for("some of the left side", 20.0, |s| {
+        s.engine.photographs_done > 30
+    });
+    d.terminate();
+    let stopped_at: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(session.join("dryrun-progress.json")).unwrap(),
+    )
+    .unwrap();
+    let stopped_at = stopped_at["done"].as_u64().unwrap();
+    assert!(stopped_at > 30 && stopped_at < 96, "{stopped_at}");
+
+    // A restart resumes by itself (the capture was started) where it stopped.
+    let d = Daemon::start(&session, &args);
+    let s = d.status();
+    assert!(s.engine.photographs_done >= stopped_at);
+    assert_ne!(s.engine.state, EngineState::Idle, "restart did not resume");
+    for side in [Side::Back, Side::Right] {
+        d.wait_for("the next side to be awaited", 20.0, |s| {
+            s.engine.state == EngineState::AwaitingSide { side }
+        });
+        assert!(d.request(Request::SimMoveMonitor { side }).ok);
+        assert!(d.request(Request::ConfirmSide { side }).ok);
+    }
+    let s = d.wait_for("capture and workers done", 30.0, |s| {
+        s.all_done() && s.workers.len() == 4
+    });
+    assert_eq!(s.engine.state, EngineState::Finished);
+    assert_eq!(s.engine.photographs_done, 96);
+    assert_eq!(s.engine.camera_elapsed_s, 960.0);
+    let left = s.workers.iter().find(|w| w.side == Side::Left).unwrap();
+    assert_eq!(left.stage, WorkerStage::Failed);
+    assert!(
+        left.error.as_ref().unwrap().contains("fit broke"),
+        "{left:?}"
+    );
+    assert!(s.operator_action.unwrap().contains("rerun-worker left"));
+    for w in s.workers.iter().filter(|w| w.side != Side::Left) {
+        assert_eq!(w.stage, WorkerStage::Done, "{w:?}");
+    }
+    // Fix the cause and rerun the failed worker by command.
+    std::fs::remove_file(dir.path().join("fail-left")).unwrap();
+    let r = d.request(Request::RerunWorker { side: Side::Left });
+    assert!(r.ok, "{r:?}");
+    let s = d.wait_for("left rerun", 20.0, |s| {
+        s.workers
+            .iter()
+            .any(|w| w.side == Side::Left && w.stage == WorkerStage::Done)
+    });
+    assert_eq!(
+        s.workers
+            .iter()
+            .find(|w| w.side == Side::Left)
+            .unwrap()
+            .attempts,
+        2
+    );
+    let trace = std::fs::read_to_string(dir.path().join("trace")).unwrap();
+    for side in ["top", "left", "back", "right"] {
+        assert!(trace.contains(&format!("fit {side}")), "{trace}");
+    }
+    let logs = d.request(Request::Logs { n: 500 }).logs.unwrap();
+    assert!(
+        logs.iter().any(|l| l.contains("resumed after restart")),
+        "{logs:?}"
+    );
+    assert_eq!(d.request(Request::Logs { n: 3 }).logs.unwrap().len(), 3);
+    d.terminate();
+}
+
+#[test]
+fn health_watch_pauses_before_the_battery_runs_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(dir.path(), "");
+    // Battery 20% at the start, 0.5% per photograph: 15% after 10 shots.
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "card_free_bytes",
+        "battery_start_percent = 20.0\nbattery_per_photograph_percent = 0.5\ncard_free_bytes",
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let session = dir.path().join("session");
+    let d = Daemon::start(
+        &session,
+        &[
+            "--dry-run",
+            "--start",
+            "--daemon-config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    let s = d.wait_for("the health alarm", 20.0, |s| s.health_alarm.is_some());
+    let s2 = d.wait_for("the pause", 20.0, |s| s.engine.state == EngineState::Paused);
+    assert!(s.health_alarm.unwrap().contains("battery"));
+    // Paused before it ran out, with photographs to spare.
+    let battery = s2.engine.health.unwrap().battery_percent.unwrap();
+    assert!((10..=15).contains(&battery), "battery {battery}%");
+    let r = d.request(Request::Resume);
+    assert!(
+        !r.ok && r.error.unwrap().contains("battery"),
+        "resume while still low is refused"
+    );
+    assert!(d.request(Request::Abort).ok);
+    d.wait_for("aborted", 10.0, |s| s.engine.state == EngineState::Aborted);
+    d.terminate();
+}
+
+#[test]
+fn bad_daemon_config_names_the_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("rigd.toml");
+    std::fs::write(&cfg, "[health]\nmin_battery_percent = 15\nmin_shots = 3\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .args(["run", "--dry-run", "--session"])
+        .arg(dir.path().join("s"))
+        .arg("--daemon-config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("rigd.toml:3") && err.contains("min_shots"),
+        "{err}"
+    );
+}
