@@ -241,17 +241,6 @@ fn mirror_footprint_is_small_and_moves_with_the_reflection() {
     assert_eq!(tested, 3);
 }
 
-fn mean_over(img: &hemi::RgbImage, t: &Transport, m: Material) -> (f64, usize) {
-    let v: Vec<f64> = img
-        .data
-        .iter()
-        .zip(t.materials())
-        .filter(|(_, &mm)| mm == m)
-        .map(|(p, _)| p[1] as f64)
-        .collect();
-    (v.iter().sum::<f64>() / v.len().max(1) as f64, v.len())
-}
-
 #[test]
 fn caustic_under_the_glass_is_brighter_than_the_floor_beside_it() {
     let t = uniform_transport();
