@@ -21,6 +21,7 @@ pub mod clock;
 pub mod display;
 pub mod screen;
 pub mod sensor;
+pub mod sim;
 
 pub use camera::{
     Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile,

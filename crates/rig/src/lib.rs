@@ -1,1 +1,71 @@
-//! rig (under construction).
+//! The rig's capture engine: from a configuration to a complete,
+//! trustworthy dataset, on real or simulated hardware.
+//!
+//! - [`config`]: [`RigConfig::load`] reads the TOML configuration; every
+//!   error names the file, the field and the reason.
+//! - [`plan`]: the [`Plan`] of a configuration (calibration, black image,
+//!   patches x patterns x bracket), with its estimated camera time and disk
+//!   space; [`Plan::check_disk`] refuses a plan the disk cannot hold.
+//! - [`calibration`]: the monitor's measured response and its inverse,
+//!   through which every pattern picture is drawn.
+//! - [`backends`]: the registry from configuration names (`sim`, later
+//!   `gphoto2`, `x11`) to devices.
+//! - [`supervise`]: camera calls with timeouts on a worker that is abandoned
+//!   and replaced when it hangs or dies.
+//! - [`recovery`]: the recovery ladder.
+//! - [`journal`]: the crash-safe journal and atomic photograph storage.
+//! - [`session`]: a session directory, opened or resumed.
+//! - [`engine`]: the [`Engine`] that captures a session, steered through
+//!   its [`Control`] handle (pause, resume, abort, confirm_side, status,
+//!   events).
+//! - [`merge`]: [`merge_side`] turns a captured side into hemi's dataset
+//!   layout (HDR merge by the `hdr` crate, net of black, in units of the
+//!   calibrated white).
+//!
+//! ```no_run
+//! use rig::{RigConfig, Session, Engine};
+//! let cfg = RigConfig::load(std::path::Path::new("config/rig.sim.toml")).unwrap();
+//! let session = Session::open(std::path::Path::new("/tmp/scan"), &cfg).unwrap();
+//! let devices = rig::backends::build(&cfg).unwrap();
+//! let mut engine = Engine::new(session, devices, true);
+//! let control = engine.control();
+//! let outcome = engine.run().unwrap();
+//! println!("{outcome:?}, {:?}", control.status());
+//! ```
+//!
+//! Architecture invariant: the engine talks to devices only through the
+//! `devices` traits; which backend runs is decided by configuration, never
+//! by `cfg(test)`. The engine never merges or fits on its own: merging is
+//! the `hdr` crate's, fitting the `fit` crate's.
+#![deny(missing_docs)]
+
+pub mod backends;
+pub mod calibration;
+pub mod config;
+pub mod engine;
+pub mod journal;
+pub mod merge;
+pub mod plan;
+pub mod recovery;
+pub mod session;
+pub mod supervise;
+
+pub use config::{ConfigError, RigConfig};
+pub use engine::{Control, Engine, EngineEvent, Outcome, RunState, Status};
+pub use merge::merge_side;
+pub use plan::{Estimate, Plan};
+pub use session::Session;
+
+/// Every shutter speed a plan may photograph with (full and calibration
+/// brackets), shortest first.
+pub fn config_speeds(plan: &Plan) -> Vec<hemi::ShutterSpeed> {
+    let mut v: Vec<_> = plan
+        .bracket
+        .iter()
+        .chain(&plan.calibration_bracket)
+        .copied()
+        .collect();
+    v.sort();
+    v.dedup();
+    v
+}

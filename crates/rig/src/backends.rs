@@ -1,0 +1,296 @@
+//! The backend registry: configuration names to device constructors.
+//!
+//! Each device kind has a static table ([`CAMERA_BACKENDS`],
+//! [`DISPLAY_BACKENDS`]) of `(name, constructor)`. Adding a backend (the
+//! `gphoto2` camera, the `x11` display) is one entry in a table plus its
+//! constructor function; nothing else in the engine changes. The simulated
+//! backends share one [`SimLab`] (clock, screen, monitor placement, camera
+//! world), built on first use inside the [`BuildContext`].
+
+use crate::config::RigConfig;
+use crate::engine::{Operator, OperatorReply, OperatorRequest};
+use devices::sim::toy::ToyModel;
+use devices::sim::{
+    CameraView, FaultSource, MonitorPlacement, NoFaults, RandomFaults, SimCamera, SimDisplay,
+    SimFault, SimTiming, SimWorld,
+};
+use devices::{Camera, CameraError, Clock, Display, SharedScreen, SystemClock, VirtualClock};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Opens a camera; called again whenever the camera must be reopened from
+/// scratch (after a crash or a hang of its worker).
+pub type CameraFactory = Arc<dyn Fn() -> Result<Box<dyn Camera>, CameraError> + Send + Sync>;
+
+/// A backend could not be built.
+#[derive(Debug, thiserror::Error)]
+#[error("{device} backend `{backend}`: {reason}")]
+pub struct BackendError {
+    /// `camera` or `display`.
+    pub device: &'static str,
+    /// The backend's name.
+    pub backend: String,
+    /// Why.
+    pub reason: String,
+}
+
+/// A camera backend.
+pub struct CameraBackend {
+    /// Name used in `[camera] backend`.
+    pub name: &'static str,
+    /// Builds the factory.
+    pub build: fn(&RigConfig, &mut BuildContext) -> Result<CameraFactory, BackendError>,
+}
+
+/// A display backend.
+pub struct DisplayBackend {
+    /// Name used in `[display] backend`.
+    pub name: &'static str,
+    /// Opens the display.
+    pub build: fn(&RigConfig, &mut BuildContext) -> Result<Box<dyn Display>, BackendError>,
+}
+
+/// Known camera backends.
+pub const CAMERA_BACKENDS: &[CameraBackend] = &[CameraBackend {
+    name: "sim",
+    build: sim_camera,
+}];
+
+/// Known display backends.
+pub const DISPLAY_BACKENDS: &[DisplayBackend] = &[DisplayBackend {
+    name: "sim",
+    build: sim_display,
+}];
+
+/// Models the simulated camera can photograph through.
+pub const SIM_MODELS: &[&str] = &["toy"];
+
+/// Names of the camera backends, for messages.
+pub fn camera_backend_names() -> String {
+    CAMERA_BACKENDS
+        .iter()
+        .map(|b| b.name)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Names of the display backends, for messages.
+pub fn display_backend_names() -> String {
+    DISPLAY_BACKENDS
+        .iter()
+        .map(|b| b.name)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The simulated lab shared by the `sim` backends.
+#[derive(Clone)]
+pub struct SimLab {
+    /// What the monitor shows.
+    pub screen: SharedScreen,
+    /// Where the monitor stands.
+    pub placement: MonitorPlacement,
+    /// The camera's lasting state.
+    pub world: Arc<SimWorld>,
+}
+
+/// State shared while building the backends of one configuration.
+pub struct BuildContext {
+    /// The clock every device runs on.
+    pub clock: Arc<dyn Clock>,
+    /// The same clock when it is virtual (so a session can restore it).
+    pub virtual_clock: Option<VirtualClock>,
+    /// The simulated lab, once a `sim` backend asked for it.
+    pub sim: Option<SimLab>,
+}
+
+impl BuildContext {
+    fn sim_lab(&mut self, cfg: &RigConfig) -> Result<SimLab, BackendError> {
+        if let Some(lab) = &self.sim {
+            return Ok(lab.clone());
+        }
+        let cube = cfg.hemicube().map_err(|e| BackendError {
+            device: "camera",
+            backend: "sim".into(),
+            reason: e.to_string(),
+        })?;
+        let model: Arc<dyn devices::sim::PhotoModel> = match cfg.sim.model.as_str() {
+            "toy" => Arc::new(ToyModel {
+                camera: (cube.camera.width, cube.camera.height),
+                refresh_hz: cfg.display.refresh_hz,
+                ..ToyModel::default()
+            }),
+            other => {
+                return Err(BackendError {
+                    device: "camera",
+                    backend: "sim".into(),
+                    reason: format!("unknown model `{other}`"),
+                })
+            }
+        };
+        let screen = SharedScreen::new();
+        let f = &cfg.sim.faults;
+        let faults: Box<dyn FaultSource> = if f.rate > 0.0 || !f.crash_at.is_empty() {
+            Box::new(RandomFaults {
+                rate: f.rate,
+                kinds: f.kinds.iter().filter_map(|k| fault_kind(k)).collect(),
+                seed: f.seed,
+                crash_at: f.crash_at.clone(),
+            })
+        } else {
+            Box::new(NoFaults)
+        };
+        let timing = SimTiming {
+            overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
+            ..SimTiming::default()
+        };
+        let world = SimWorld::new(
+            self.clock.clone(),
+            Arc::new(screen.clone()),
+            model,
+            Arc::new(timing),
+            faults,
+            cfg.camera.format,
+            cfg.sim.card_bytes,
+        );
+        let first = cfg.capture.sides[0];
+        let lab = SimLab {
+            screen,
+            placement: MonitorPlacement::new(first),
+            world,
+        };
+        self.sim = Some(lab.clone());
+        Ok(lab)
+    }
+}
+
+fn fault_kind(name: &str) -> Option<SimFault> {
+    Some(match name {
+        "busy" => SimFault::Busy,
+        "io" => SimFault::Io,
+        "hang" => SimFault::Hang,
+        "disconnect" => SimFault::Disconnect { reopen_failures: 2 },
+        "stale" => SimFault::StaleFile,
+        "card-full" => SimFault::CardFull,
+        _ => return None,
+    })
+}
+
+fn sim_camera(cfg: &RigConfig, ctx: &mut BuildContext) -> Result<CameraFactory, BackendError> {
+    let lab = ctx.sim_lab(cfg)?;
+    Ok(Arc::new(move || {
+        SimCamera::open(lab.world.clone()).map(|c| Box::new(c) as Box<dyn Camera>)
+    }))
+}
+
+fn sim_display(cfg: &RigConfig, ctx: &mut BuildContext) -> Result<Box<dyn Display>, BackendError> {
+    let lab = ctx.sim_lab(cfg)?;
+    let cube = cfg.hemicube().map_err(|e| BackendError {
+        device: "display",
+        backend: "sim".into(),
+        reason: e.to_string(),
+    })?;
+    let m = &cube.sides[0].monitor;
+    Ok(Box::new(SimDisplay::new(
+        Arc::new(lab.screen.clone()),
+        ctx.clock.clone(),
+        lab.placement.clone(),
+        (m.px_w, m.px_h),
+        cfg.display.refresh_hz,
+        cfg.display.settle_frames,
+    )))
+}
+
+/// The simulated operator: moves the monitor and aims the camera at once;
+/// cannot swap a card or look at a camera.
+pub struct SimOperator {
+    lab: SimLab,
+}
+
+impl Operator for SimOperator {
+    fn request(&mut self, request: &OperatorRequest) -> OperatorReply {
+        match request {
+            OperatorRequest::MoveMonitor { side } => {
+                self.lab.placement.move_to(*side);
+                OperatorReply::Done
+            }
+            OperatorRequest::AimAtMonitor { .. } => {
+                self.lab.world.set_view(CameraView::Monitor);
+                OperatorReply::Done
+            }
+            OperatorRequest::AimAtObject { .. } => {
+                self.lab.world.set_view(CameraView::Scene);
+                OperatorReply::Done
+            }
+            _ => OperatorReply::Pending,
+        }
+    }
+}
+
+/// An operator reached only through the control handle (real rigs: the
+/// daemon shows the request and the person confirms).
+pub struct RemoteOperator;
+
+impl Operator for RemoteOperator {
+    fn request(&mut self, _request: &OperatorRequest) -> OperatorReply {
+        OperatorReply::Pending
+    }
+}
+
+/// The devices of one configuration.
+pub struct Devices {
+    /// The clock all devices run on.
+    pub clock: Arc<dyn Clock>,
+    /// The same clock when virtual.
+    pub virtual_clock: Option<VirtualClock>,
+    /// Opens the camera (again).
+    pub camera: CameraFactory,
+    /// The display.
+    pub display: Box<dyn Display>,
+    /// Who moves the monitor and aims the camera.
+    pub operator: Box<dyn Operator>,
+    /// The simulated lab, for `sim` backends (tests look inside).
+    pub sim: Option<SimLab>,
+}
+
+/// Builds the devices named by the configuration.
+pub fn build(cfg: &RigConfig) -> Result<Devices, BackendError> {
+    let virtual_clock =
+        (cfg.camera.backend == "sim" && cfg.sim.virtual_clock).then(VirtualClock::new);
+    let clock: Arc<dyn Clock> = match &virtual_clock {
+        Some(v) => Arc::new(v.clone()),
+        None => Arc::new(SystemClock::default()),
+    };
+    let mut ctx = BuildContext {
+        clock: clock.clone(),
+        virtual_clock: virtual_clock.clone(),
+        sim: None,
+    };
+    let unknown = |device: &'static str, backend: &str| BackendError {
+        device,
+        backend: backend.into(),
+        reason: "not registered".into(),
+    };
+    let cam = CAMERA_BACKENDS
+        .iter()
+        .find(|b| b.name == cfg.camera.backend)
+        .ok_or_else(|| unknown("camera", &cfg.camera.backend))?;
+    let camera = (cam.build)(cfg, &mut ctx)?;
+    let disp = DISPLAY_BACKENDS
+        .iter()
+        .find(|b| b.name == cfg.display.backend)
+        .ok_or_else(|| unknown("display", &cfg.display.backend))?;
+    let display = (disp.build)(cfg, &mut ctx)?;
+    let operator: Box<dyn Operator> = match &ctx.sim {
+        Some(lab) => Box::new(SimOperator { lab: lab.clone() }),
+        None => Box::new(RemoteOperator),
+    };
+    Ok(Devices {
+        clock,
+        virtual_clock,
+        camera,
+        display,
+        operator,
+        sim: ctx.sim,
+    })
+}

@@ -1,0 +1,318 @@
+//! Monitor calibration: the measured response of the 256 drive levels and
+//! its inverse, through which every pattern is drawn.
+//!
+//! The camera, aimed at the monitor (its screen filling the frame), takes
+//! HDR images of ramp pictures: tiles of distinct levels, arranged
+//! differently for each screen place so that every level is sampled at
+//! several places. Each tile's radiance, net of the all-black picture and
+//! divided by the all-white picture at the same place (which removes the
+//! screen's non-uniformity), gives the response `r(level)` in `[0, 1]`;
+//! the mean white, net of black, is the unit of the dataset ("the monitor's
+//! full calibrated white"). A pattern value `P` is drawn with the level
+//! whose response is `P`, dithering between the two nearest levels where
+//! the 8-bit steps are coarse.
+
+use devices::Picture;
+use hemi::{PatchGrid, Pattern, PixelRect, RgbImage, Side};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Levels of the 8-bit input.
+pub const N_LEVELS: usize = 256;
+
+/// The measured response of one side's monitor.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The side.
+    pub side: Side,
+    /// Response per level and channel, net of black, relative to white:
+    /// non-decreasing, `0` at level 0, `1` at level 255.
+    pub response: Vec<[f64; 3]>,
+    /// Mean radiance of the full white picture, net of black, in the merge's
+    /// units: the dataset's unit.
+    pub white: [f64; 3],
+    /// Screen places sampled per level.
+    pub places: u32,
+}
+
+/// Tile rectangles of a ramp picture and the level shown in each.
+pub fn ramp_layout(
+    (mw, mh): (u32, u32),
+    tiles: [u32; 2],
+    places: u32,
+    place: u32,
+    picture: u32,
+) -> Vec<(usize, PixelRect)> {
+    let grid = PatchGrid {
+        nu: tiles[0],
+        nv: tiles[1],
+    };
+    let n = grid.n_patches();
+    let shift = (n / places.max(1) as usize).max(1) * place as usize + place as usize;
+    (0..n)
+        .filter_map(|slot| {
+            let level = picture as usize * n + slot;
+            (level < N_LEVELS).then(|| (level, grid.patch_rect((slot + shift) % n, mw, mh)))
+        })
+        .collect()
+}
+
+/// The ramp picture for `place` and `picture`.
+pub fn ramp_picture(
+    size: (u32, u32),
+    tiles: [u32; 2],
+    places: u32,
+    place: u32,
+    picture: u32,
+) -> Picture {
+    let mut pic = Picture::black(size.0, size.1);
+    for (level, r) in ramp_layout(size, tiles, places, place, picture) {
+        for y in r.y0..r.y1 {
+            for x in r.x0..r.x1 {
+                pic.data[(y * size.0 + x) as usize] = [level as u8; 3];
+            }
+        }
+    }
+    pic
+}
+
+/// A picture of one grey level everywhere.
+pub fn flat_picture(size: (u32, u32), level: u8) -> Picture {
+    Picture {
+        width: size.0,
+        height: size.1,
+        data: vec![[level; 3]; (size.0 * size.1) as usize],
+    }
+}
+
+/// Camera pixels that see the inner half of monitor rectangle `r` when the
+/// screen fills the frame (at least the one nearest its centre).
+fn pixels_in(r: &PixelRect, (mw, mh): (u32, u32), (cw, ch): (usize, usize)) -> Vec<usize> {
+    let (qx, qy) = (r.width() as f64 / 4.0, r.height() as f64 / 4.0);
+    let (x0, x1) = (r.x0 as f64 + qx, r.x1 as f64 - qx);
+    let (y0, y1) = (r.y0 as f64 + qy, r.y1 as f64 - qy);
+    let mut out = Vec::new();
+    for j in 0..ch {
+        let my = (j as f64 + 0.5) / ch as f64 * mh as f64;
+        if my < y0 || my >= y1 {
+            continue;
+        }
+        for i in 0..cw {
+            let mx = (i as f64 + 0.5) / cw as f64 * mw as f64;
+            if mx >= x0 && mx < x1 {
+                out.push(j * cw + i);
+            }
+        }
+    }
+    if out.is_empty() {
+        let cx = ((r.x0 + r.x1) as f64 / 2.0 / mw as f64 * cw as f64) as usize;
+        let cy = ((r.y0 + r.y1) as f64 / 2.0 / mh as f64 * ch as f64) as usize;
+        out.push(cy.min(ch - 1) * cw + cx.min(cw - 1));
+    }
+    out
+}
+
+impl Calibration {
+    /// The calibration from merged monitor-view images: `black`, `white`
+    /// and one per ramp `(place, picture)`.
+    pub fn from_images(
+        side: Side,
+        monitor: (u32, u32),
+        tiles: [u32; 2],
+        places: u32,
+        black: &RgbImage,
+        white: &RgbImage,
+        ramps: &[((u32, u32), RgbImage)],
+    ) -> Result<Calibration, String> {
+        let cam = (black.width, black.height);
+        let n = cam.0 * cam.1;
+        let mut white_sum = [0.0f64; 3];
+        for i in 0..n {
+            for k in 0..3 {
+                white_sum[k] += (white.data[i][k] - black.data[i][k]) as f64;
+            }
+        }
+        let white_mean = white_sum.map(|s| s / n as f64);
+        if white_mean.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+            return Err(format!(
+                "the white picture is not brighter than the black one on side {side} ({white_mean:?}): is the camera aimed at the monitor?"
+            ));
+        }
+        let mut sum = vec![[0.0f64; 3]; N_LEVELS];
+        let mut count = vec![0u32; N_LEVELS];
+        for ((place, picture), img) in ramps {
+            for (level, rect) in ramp_layout(monitor, tiles, places, *place, *picture) {
+                for i in pixels_in(&rect, monitor, cam) {
+                    let mut r = [0.0; 3];
+                    for k in 0..3 {
+                        let net_w = (white.data[i][k] - black.data[i][k]) as f64;
+                        r[k] = (img.data[i][k] - black.data[i][k]) as f64 / net_w.max(1e-12);
+                    }
+                    if r.iter().all(|v| v.is_finite()) {
+                        for k in 0..3 {
+                            sum[level][k] += r[k];
+                        }
+                        count[level] += 1;
+                    }
+                }
+            }
+        }
+        if let Some(l) = count.iter().position(|&c| c == 0) {
+            return Err(format!("level {l} was not sampled"));
+        }
+        let mut response: Vec<[f64; 3]> = sum
+            .iter()
+            .zip(&count)
+            .map(|(s, &c)| s.map(|v| v / c as f64))
+            .collect();
+        // Pin the ends and make the curve non-decreasing (noise in the
+        // darkest levels can make it dip).
+        let (lo, hi) = (response[0], response[N_LEVELS - 1]);
+        for r in response.iter_mut() {
+            for k in 0..3 {
+                r[k] = ((r[k] - lo[k]) / (hi[k] - lo[k]).max(1e-12)).clamp(0.0, 1.0);
+            }
+        }
+        for l in 1..N_LEVELS {
+            for k in 0..3 {
+                response[l][k] = response[l][k].max(response[l - 1][k]);
+            }
+        }
+        response[N_LEVELS - 1] = [1.0; 3];
+        Ok(Calibration {
+            side,
+            response,
+            white: white_mean,
+            places,
+        })
+    }
+
+    /// The drive level showing fraction `target` of white on channel `k`;
+    /// `threshold` in `[0, 1)` picks between the two nearest levels
+    /// (0.5: nearest; an ordered-dither threshold: dithering).
+    pub fn level(&self, target: f64, k: usize, threshold: f64) -> u8 {
+        let t = target.clamp(0.0, 1.0);
+        // First level whose response reaches the target.
+        let hi = self
+            .response
+            .partition_point(|r| r[k] < t)
+            .min(N_LEVELS - 1);
+        if hi == 0 {
+            return 0;
+        }
+        let (r0, r1) = (self.response[hi - 1][k], self.response[hi][k]);
+        let frac = if r1 > r0 { (t - r0) / (r1 - r0) } else { 1.0 };
+        if frac >= threshold {
+            hi as u8
+        } else {
+            (hi - 1) as u8
+        }
+    }
+
+    /// The picture showing `pattern` in patch `patch_idx`, black elsewhere.
+    pub fn pattern_picture(
+        &self,
+        grid: &PatchGrid,
+        patch_idx: usize,
+        pattern: Pattern,
+        size: (u32, u32),
+        dither: bool,
+    ) -> Picture {
+        const BAYER: [[f64; 4]; 4] = [
+            [0.0, 8.0, 2.0, 10.0],
+            [12.0, 4.0, 14.0, 6.0],
+            [3.0, 11.0, 1.0, 9.0],
+            [15.0, 7.0, 13.0, 5.0],
+        ];
+        let mut pic = Picture::black(size.0, size.1);
+        let r = grid.patch_rect(patch_idx, size.0, size.1);
+        for y in r.y0..r.y1 {
+            for x in r.x0..r.x1 {
+                let (u, v) = r.uv_of_pixel(x, y);
+                let p = pattern.value(u, v);
+                let th = if dither {
+                    (BAYER[(y % 4) as usize][(x % 4) as usize] + 0.5) / 16.0
+                } else {
+                    0.5
+                };
+                let px = &mut pic.data[(y * size.0 + x) as usize];
+                for k in 0..3 {
+                    px[k] = self.level(p, k, th);
+                }
+            }
+        }
+        pic
+    }
+
+    /// Saves as JSON (atomically).
+    pub fn save(&self, path: &Path) -> Result<(), crate::journal::JournalError> {
+        crate::journal::write_atomically(
+            path,
+            &serde_json::to_vec_pretty(self).expect("calibration serialises"),
+        )
+    }
+
+    /// Loads a saved calibration.
+    pub fn load(path: &Path) -> Result<Calibration, String> {
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let c: Calibration =
+            serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        if c.response.len() != N_LEVELS || c.white.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+            return Err(format!("{}: not a complete calibration", path.display()));
+        }
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_level_appears_at_each_place_and_inverse_roundtrips() {
+        let size = (64, 48);
+        for place in 0..3 {
+            let mut seen = [false; N_LEVELS];
+            for picture in 0..16 {
+                for (l, _) in ramp_layout(size, [4, 4], 3, place, picture) {
+                    seen[l] = true;
+                }
+            }
+            assert!(seen.iter().all(|&s| s));
+        }
+        // Levels move between places.
+        let a = ramp_layout(size, [4, 4], 3, 0, 0);
+        let b = ramp_layout(size, [4, 4], 3, 1, 0);
+        assert_ne!(a[0].1, b[0].1);
+        let gamma = 2.3;
+        let cal = Calibration {
+            side: Side::Back,
+            response: (0..N_LEVELS)
+                .map(|l| [(l as f64 / 255.0).powf(gamma); 3])
+                .collect(),
+            white: [1.0; 3],
+            places: 3,
+        };
+        for t in [0.0, 0.001, 0.2, 0.5, 0.999, 1.0] {
+            let l = cal.level(t, 0, 0.5);
+            let got = cal.response[l as usize][0];
+            // Nearest level: within half a step of the target.
+            let step = if l < 255 {
+                cal.response[l as usize + 1][0] - got
+            } else {
+                got - cal.response[254][0]
+            };
+            assert!((got - t).abs() <= step.max(1e-12), "{t} -> {l} ({got})");
+        }
+        // Dithering averages to the target over a 4x4 cell.
+        let t = 0.0004;
+        let mean: f64 = (0..16)
+            .map(|i| cal.response[cal.level(t, 0, (i as f64 + 0.5) / 16.0) as usize][0])
+            .sum::<f64>()
+            / 16.0;
+        assert!((mean - t).abs() < 0.3 * t, "{mean} vs {t}");
+        let pic = cal.pattern_picture(&PatchGrid { nu: 2, nv: 2 }, 3, Pattern::Solid, size, true);
+        assert_eq!(pic.data[0], [0; 3]);
+        assert_eq!(pic.data[(47 * 64 + 63) as usize], [255; 3]);
+    }
+}

@@ -1,0 +1,813 @@
+//! The rig's configuration file: what to capture, with which devices, and
+//! how to recover from faults.
+//!
+//! TOML, every table `deny_unknown_fields`; [`RigConfig::load`] parses and
+//! then validates, and every error names the file, the field and the reason
+//! ([`ConfigError`]). See `config/rig.example.toml` for every field.
+
+use hemi::{Hemicube, PatchGrid, PatternSet, ShutterSpeed, Side};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A configuration problem, with the field and the reason.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML does not parse or a field has the wrong type or name (the
+    /// message names line, column and field).
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value is out of range or inconsistent with another.
+    #[error("{path}: field `{field}`: {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Dotted path of the field (`capture.bracket[2]`).
+        field: String,
+        /// Why it is refused.
+        reason: String,
+    },
+}
+
+impl ConfigError {
+    /// The field at fault, for [`ConfigError::Invalid`].
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            ConfigError::Invalid { field, .. } => Some(field),
+            _ => None,
+        }
+    }
+}
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigConfig {
+    /// Free text naming the capture.
+    #[serde(default)]
+    pub name: String,
+    /// Camera and monitor geometry.
+    #[serde(default)]
+    pub geometry: GeometryConfig,
+    /// What to photograph.
+    pub capture: CaptureConfig,
+    /// Monitor calibration.
+    #[serde(default)]
+    pub calibration: CalibrationConfig,
+    /// The camera backend.
+    #[serde(default)]
+    pub camera: CameraConfig,
+    /// The display backend.
+    #[serde(default)]
+    pub display: DisplayConfig,
+    /// The recovery ladder.
+    #[serde(default)]
+    pub recovery: RecoveryConfig,
+    /// Disk margins.
+    #[serde(default)]
+    pub disk: DiskConfig,
+    /// The simulated lab (used by `sim` backends).
+    #[serde(default)]
+    pub sim: SimConfig,
+}
+
+/// Geometry: a hemicube file, or the default one, with overrides.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometryConfig {
+    /// A `hemi::Hemicube` TOML file (relative to the configuration file).
+    pub file: Option<PathBuf>,
+    /// Camera image size `[width, height]`, overriding the geometry's.
+    pub camera: Option<[u32; 2]>,
+    /// Monitor resolution `[width, height]`, overriding every side's.
+    pub monitor: Option<[u32; 2]>,
+    /// Patch grid `[nu, nv]`, overriding every side's.
+    pub grid: Option<[u32; 2]>,
+}
+
+/// What to photograph and how.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureConfig {
+    /// Sides in capture order.
+    pub sides: Vec<Side>,
+    /// The pattern set shown in every patch.
+    pub pattern_set: PatternSet,
+    /// Adaptive capture: solid first, dark patches skipped, brackets planned
+    /// from the measured range. Off: every pattern gets `bracket`.
+    #[serde(default = "yes")]
+    pub adaptive: bool,
+    /// The full plan's bracket (and the metering bracket of adaptive
+    /// capture), shortest first.
+    pub bracket: Vec<ShutterSpeed>,
+    /// ISO.
+    #[serde(default = "default_iso")]
+    pub iso: u32,
+    /// Aperture f-number.
+    #[serde(default = "default_aperture")]
+    pub aperture: f32,
+    /// Target signal-to-noise ratio of adaptive brackets.
+    #[serde(default = "default_snr")]
+    pub target_snr: f64,
+    /// Noise floor, in units of the monitor's full white: a solid image
+    /// with no pixel above it marks its patch dark.
+    #[serde(default = "default_noise_floor")]
+    pub noise_floor: f64,
+    /// Dither the darkest steps of the 8-bit patterns.
+    #[serde(default = "yes")]
+    pub dither: bool,
+}
+
+/// Monitor calibration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Screen places at which every level is sampled (each a differently
+    /// arranged ramp picture).
+    #[serde(default = "default_places")]
+    pub places: u32,
+    /// Bracket of the ramp photographs (default: the capture bracket).
+    #[serde(default)]
+    pub bracket: Option<Vec<ShutterSpeed>>,
+    /// Ramp tiles per picture `[across, down]`; the 256 levels are spread
+    /// over `ceil(256 / (across x down))` pictures per place.
+    #[serde(default = "default_tiles")]
+    pub tiles: [u32; 2],
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        CalibrationConfig {
+            places: default_places(),
+            bracket: None,
+            tiles: default_tiles(),
+        }
+    }
+}
+
+/// The camera backend.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Backend name (`sim`; `gphoto2` once registered).
+    #[serde(default = "default_sim")]
+    pub backend: String,
+    /// Backend port (`usb:`, `ptpip:127.0.0.1:15740`).
+    #[serde(default)]
+    pub port: Option<String>,
+    /// Seconds a camera call may take beyond its expected duration.
+    #[serde(default = "default_call_timeout")]
+    pub call_timeout_s: f64,
+    /// Capture format.
+    #[serde(default = "default_format")]
+    pub format: devices::ImageFormat,
+    /// Seconds per shot beyond the shutter time (mirror, processing,
+    /// download), for estimates and the simulated camera.
+    #[serde(default = "default_overhead")]
+    pub overhead_s: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            backend: default_sim(),
+            port: None,
+            call_timeout_s: default_call_timeout(),
+            format: default_format(),
+            overhead_s: default_overhead(),
+        }
+    }
+}
+
+/// The display backend.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisplayConfig {
+    /// Backend name (`sim`; `x11` once registered).
+    #[serde(default = "default_sim")]
+    pub backend: String,
+    /// Output name (backend specific).
+    #[serde(default)]
+    pub output: Option<String>,
+    /// Refresh rate in Hz.
+    #[serde(default = "default_refresh")]
+    pub refresh_hz: f64,
+    /// Frames to wait after a flip before the picture is steady.
+    #[serde(default = "default_settle")]
+    pub settle_frames: u32,
+    /// Shortest exposure in refresh frames: a CRT is a scanned flash, and
+    /// exposures of only a few frames catch a partial picture.
+    #[serde(default = "default_min_frames")]
+    pub min_exposure_frames: f64,
+}
+
+impl Default for DisplayConfig {
+    fn default() -> Self {
+        DisplayConfig {
+            backend: default_sim(),
+            output: None,
+            refresh_hz: default_refresh(),
+            settle_frames: default_settle(),
+            min_exposure_frames: default_min_frames(),
+        }
+    }
+}
+
+/// The recovery ladder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecoveryConfig {
+    /// Retries of a busy camera before going up the ladder.
+    #[serde(default = "default_busy_retries")]
+    pub busy_retries: u32,
+    /// First back-off pause in seconds (doubles each retry).
+    #[serde(default = "default_backoff")]
+    pub backoff_s: f64,
+    /// Longest back-off pause in seconds.
+    #[serde(default = "default_backoff_max")]
+    pub backoff_max_s: f64,
+    /// Reopen attempts before a USB reset.
+    #[serde(default = "default_reopen")]
+    pub reopen_attempts: u32,
+    /// Failed attempts on one photograph before the operator is asked.
+    #[serde(default = "default_max_attempts")]
+    pub max_attempts: u32,
+}
+
+impl Default for RecoveryConfig {
+    fn default() -> Self {
+        RecoveryConfig {
+            busy_retries: default_busy_retries(),
+            backoff_s: default_backoff(),
+            backoff_max_s: default_backoff_max(),
+            reopen_attempts: default_reopen(),
+            max_attempts: default_max_attempts(),
+        }
+    }
+}
+
+/// Disk margins.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiskConfig {
+    /// Bytes to keep free beyond the plan's estimate.
+    #[serde(default = "default_reserve")]
+    pub reserve_bytes: u64,
+    /// Pretend the disk has this many free bytes (tests, dry runs).
+    #[serde(default)]
+    pub assume_free_bytes: Option<u64>,
+}
+
+impl Default for DiskConfig {
+    fn default() -> Self {
+        DiskConfig {
+            reserve_bytes: default_reserve(),
+            assume_free_bytes: None,
+        }
+    }
+}
+
+/// The simulated lab behind `sim` backends.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Photograph model: `toy` (the stand-in of `devices::sim::toy`).
+    #[serde(default = "default_model")]
+    pub model: String,
+    /// Run on the virtual clock (else the system clock).
+    #[serde(default = "yes")]
+    pub virtual_clock: bool,
+    /// Memory card capacity in bytes.
+    #[serde(default = "default_card")]
+    pub card_bytes: u64,
+    /// Injected faults.
+    #[serde(default)]
+    pub faults: SimFaultsConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            model: default_model(),
+            virtual_clock: true,
+            card_bytes: default_card(),
+            faults: SimFaultsConfig::default(),
+        }
+    }
+}
+
+/// Injected camera faults.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimFaultsConfig {
+    /// Fraction of camera calls that fail.
+    #[serde(default)]
+    pub rate: f64,
+    /// Kinds drawn from: `busy`, `io`, `hang`, `disconnect`, `stale`, `card-full`.
+    #[serde(default)]
+    pub kinds: Vec<String>,
+    /// Seed of the draw.
+    #[serde(default)]
+    pub seed: u64,
+    /// Camera call numbers at which the camera process crashes.
+    #[serde(default)]
+    pub crash_at: Vec<u64>,
+}
+
+fn yes() -> bool {
+    true
+}
+fn default_iso() -> u32 {
+    100
+}
+fn default_aperture() -> f32 {
+    8.0
+}
+fn default_snr() -> f64 {
+    20.0
+}
+fn default_noise_floor() -> f64 {
+    2e-4
+}
+fn default_places() -> u32 {
+    4
+}
+fn default_tiles() -> [u32; 2] {
+    [16, 16]
+}
+fn default_sim() -> String {
+    "sim".into()
+}
+fn default_call_timeout() -> f64 {
+    30.0
+}
+fn default_format() -> devices::ImageFormat {
+    devices::ImageFormat::Raw
+}
+fn default_refresh() -> f64 {
+    85.0
+}
+fn default_settle() -> u32 {
+    3
+}
+fn default_min_frames() -> f64 {
+    8.0
+}
+fn default_busy_retries() -> u32 {
+    5
+}
+fn default_backoff() -> f64 {
+    0.5
+}
+fn default_backoff_max() -> f64 {
+    8.0
+}
+fn default_reopen() -> u32 {
+    3
+}
+fn default_max_attempts() -> u32 {
+    12
+}
+fn default_reserve() -> u64 {
+    1 << 30
+}
+fn default_model() -> String {
+    "toy".into()
+}
+fn default_overhead() -> f64 {
+    1.8
+}
+fn default_card() -> u64 {
+    64 << 30
+}
+
+/// Fault kind names accepted in `sim.faults.kinds`.
+pub const FAULT_KINDS: [&str; 6] = ["busy", "io", "hang", "disconnect", "stale", "card-full"];
+
+impl RigConfig {
+    /// Reads, parses and validates a configuration file.
+    pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.into(),
+            source,
+        })?;
+        RigConfig::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors and
+    /// anchors relative paths.
+    pub fn from_toml_str(text: &str, origin: &Path) -> Result<RigConfig, ConfigError> {
+        let mut cfg: RigConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
+        if let Some(file) = &cfg.geometry.file {
+            if file.is_relative() {
+                let base = origin.parent().unwrap_or(Path::new("."));
+                cfg.geometry.file = Some(base.join(file));
+            }
+        }
+        cfg.validate(origin)?;
+        Ok(cfg)
+    }
+
+    /// The configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("configuration serialises")
+    }
+
+    /// The geometry: file or default, with the overrides applied.
+    pub fn hemicube(&self) -> Result<Hemicube, ConfigError> {
+        let origin = self.geometry.file.clone().unwrap_or_default();
+        let mut cube = match &self.geometry.file {
+            Some(f) => Hemicube::load(f).map_err(|e| ConfigError::Invalid {
+                path: origin.clone(),
+                field: "geometry.file".into(),
+                reason: e.to_string(),
+            })?,
+            None => Hemicube::default(),
+        };
+        if let Some([w, h]) = self.geometry.camera {
+            cube.camera.width = w;
+            cube.camera.height = h;
+        }
+        if let Some([w, h]) = self.geometry.monitor {
+            cube = cube.with_monitor_resolution(w, h);
+        }
+        if let Some([nu, nv]) = self.geometry.grid {
+            cube = cube.with_grid(PatchGrid { nu, nv });
+        }
+        cube.validate().map_err(|e| ConfigError::Invalid {
+            path: origin,
+            field: "geometry".into(),
+            reason: e.to_string(),
+        })?;
+        Ok(cube)
+    }
+
+    /// Checks every value.
+    pub fn validate(&self, origin: &Path) -> Result<(), ConfigError> {
+        let bad = |field: &str, reason: String| ConfigError::Invalid {
+            path: origin.into(),
+            field: field.into(),
+            reason,
+        };
+        let c = &self.capture;
+        if c.sides.is_empty() {
+            return Err(bad("capture.sides", "at least one side is needed".into()));
+        }
+        for (i, s) in c.sides.iter().enumerate() {
+            if c.sides[..i].contains(s) {
+                return Err(bad(
+                    &format!("capture.sides[{i}]"),
+                    format!("`{s}` is listed twice"),
+                ));
+            }
+        }
+        if c.bracket.is_empty() {
+            return Err(bad(
+                "capture.bracket",
+                "at least one shutter speed is needed".into(),
+            ));
+        }
+        for i in 1..c.bracket.len() {
+            if c.bracket[i] <= c.bracket[i - 1] {
+                return Err(bad(
+                    &format!("capture.bracket[{i}]"),
+                    format!(
+                        "`{}` does not follow `{}`: list speeds shortest first, each once",
+                        c.bracket[i],
+                        c.bracket[i - 1]
+                    ),
+                ));
+            }
+        }
+        if !(50..=102_400).contains(&c.iso) {
+            return Err(bad(
+                "capture.iso",
+                format!("{} is not between 50 and 102400", c.iso),
+            ));
+        }
+        if !(c.aperture.is_finite() && (1.0..=64.0).contains(&c.aperture)) {
+            return Err(bad(
+                "capture.aperture",
+                format!("f/{} is not between f/1 and f/64", c.aperture),
+            ));
+        }
+        if !(c.target_snr.is_finite() && c.target_snr > 0.0 && c.target_snr <= 10_000.0) {
+            return Err(bad(
+                "capture.target_snr",
+                format!("{} is not between 0 and 10000", c.target_snr),
+            ));
+        }
+        if !(c.noise_floor.is_finite() && c.noise_floor > 0.0 && c.noise_floor < 1.0) {
+            return Err(bad(
+                "capture.noise_floor",
+                format!(
+                    "{} is not a fraction of white between 0 and 1",
+                    c.noise_floor
+                ),
+            ));
+        }
+        if !(1..=16).contains(&self.calibration.places) {
+            return Err(bad(
+                "calibration.places",
+                format!("{} is not between 1 and 16", self.calibration.places),
+            ));
+        }
+        let [tx, ty] = self.calibration.tiles;
+        if !(1..=64).contains(&tx) || !(1..=64).contains(&ty) || tx * ty < 2 {
+            return Err(bad(
+                "calibration.tiles",
+                format!("{tx}x{ty} is not between 1x2 and 64x64 tiles"),
+            ));
+        }
+        if let Some(b) = &self.calibration.bracket {
+            if b.is_empty() {
+                return Err(bad(
+                    "calibration.bracket",
+                    "give at least one shutter speed or leave it out".into(),
+                ));
+            }
+        }
+        let positive = |field: &str, v: f64, max: f64| {
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(())
+            } else {
+                Err(bad(field, format!("{v} is not between 0 and {max}")))
+            }
+        };
+        positive("camera.call_timeout_s", self.camera.call_timeout_s, 3600.0)?;
+        positive("display.refresh_hz", self.display.refresh_hz, 500.0)?;
+        if !(self.display.min_exposure_frames.is_finite()
+            && self.display.min_exposure_frames >= 0.0)
+        {
+            return Err(bad(
+                "display.min_exposure_frames",
+                format!("{} is not a frame count", self.display.min_exposure_frames),
+            ));
+        }
+        let shortest = self.display.min_exposure_frames / self.display.refresh_hz;
+        let brackets = [
+            ("capture.bracket", Some(&c.bracket)),
+            ("calibration.bracket", self.calibration.bracket.as_ref()),
+        ];
+        for (name, b) in brackets {
+            for (i, s) in b.into_iter().flatten().enumerate() {
+                if s.seconds() < shortest {
+                    return Err(bad(
+                        &format!("{name}[{i}]"),
+                        format!(
+                            "`{s}` is shorter than {} frames at {} Hz ({shortest:.3} s): the CRT would show a partial picture",
+                            self.display.min_exposure_frames, self.display.refresh_hz
+                        ),
+                    ));
+                }
+            }
+        }
+        positive("display.refresh_hz", self.display.refresh_hz, 500.0)?;
+        positive("recovery.backoff_s", self.recovery.backoff_s, 600.0)?;
+        positive(
+            "recovery.backoff_max_s",
+            self.recovery.backoff_max_s,
+            3600.0,
+        )?;
+        if self.recovery.backoff_max_s < self.recovery.backoff_s {
+            return Err(bad(
+                "recovery.backoff_max_s",
+                format!(
+                    "{} is below recovery.backoff_s = {}",
+                    self.recovery.backoff_max_s, self.recovery.backoff_s
+                ),
+            ));
+        }
+        if self.recovery.max_attempts == 0 {
+            return Err(bad("recovery.max_attempts", "must be at least 1".into()));
+        }
+        if !crate::backends::CAMERA_BACKENDS
+            .iter()
+            .any(|b| b.name == self.camera.backend)
+        {
+            return Err(bad(
+                "camera.backend",
+                format!(
+                    "`{}` is not a known camera backend (known: {})",
+                    self.camera.backend,
+                    crate::backends::camera_backend_names()
+                ),
+            ));
+        }
+        if !crate::backends::DISPLAY_BACKENDS
+            .iter()
+            .any(|b| b.name == self.display.backend)
+        {
+            return Err(bad(
+                "display.backend",
+                format!(
+                    "`{}` is not a known display backend (known: {})",
+                    self.display.backend,
+                    crate::backends::display_backend_names()
+                ),
+            ));
+        }
+        if (self.camera.backend == "sim") != (self.display.backend == "sim") {
+            return Err(bad(
+                "display.backend",
+                format!(
+                    "the simulated camera needs the simulated display and back (camera `{}`, display `{}`)",
+                    self.camera.backend, self.display.backend
+                ),
+            ));
+        }
+        let s = &self.sim;
+        if !crate::backends::SIM_MODELS.contains(&s.model.as_str()) {
+            return Err(bad(
+                "sim.model",
+                format!(
+                    "`{}` is not a known model (known: {})",
+                    s.model,
+                    crate::backends::SIM_MODELS.join(", ")
+                ),
+            ));
+        }
+        positive("camera.overhead_s", self.camera.overhead_s, 600.0)?;
+        if !(s.faults.rate.is_finite() && (0.0..=0.5).contains(&s.faults.rate)) {
+            return Err(bad(
+                "sim.faults.rate",
+                format!("{} is not between 0 and 0.5", s.faults.rate),
+            ));
+        }
+        for (i, k) in s.faults.kinds.iter().enumerate() {
+            if !FAULT_KINDS.contains(&k.as_str()) {
+                return Err(bad(
+                    &format!("sim.faults.kinds[{i}]"),
+                    format!(
+                        "`{k}` is not a fault kind (known: {})",
+                        FAULT_KINDS.join(", ")
+                    ),
+                ));
+            }
+        }
+        if s.faults.rate > 0.0 && s.faults.kinds.is_empty() {
+            return Err(bad(
+                "sim.faults.kinds",
+                "a fault rate needs at least one kind".into(),
+            ));
+        }
+        if self.camera.backend == "sim"
+            && s.model == "toy"
+            && self.camera.format != devices::ImageFormat::Raw
+        {
+            return Err(bad(
+                "camera.format",
+                "the `toy` model writes raw files only".into(),
+            ));
+        }
+        self.hemicube().map_err(|e| match e {
+            ConfigError::Invalid { field, reason, .. } if field == "geometry" => {
+                ConfigError::Invalid {
+                    path: origin.into(),
+                    field,
+                    reason,
+                }
+            }
+            other => other,
+        })?;
+        Ok(())
+    }
+
+    /// Stable hash of the configuration (its canonical TOML).
+    pub fn hash(&self) -> String {
+        blake3::hash(self.to_toml().as_bytes()).to_hex().to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const SMALL: &str = r#"
+name = "small"
+[geometry]
+camera = [48, 36]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = ["back", "left"]
+pattern_set = "report9"
+bracket = ["1/8", "0.5", "2"]
+aperture = 22.0
+"#;
+
+    fn check(text: &str, field: &str, reason: &str) {
+        let e = RigConfig::from_toml_str(text, Path::new("cfg/rig.toml")).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.starts_with("cfg/rig.toml"), "{msg}");
+        assert!(msg.contains(field), "wanted field `{field}` in: {msg}");
+        assert!(msg.contains(reason), "wanted `{reason}` in: {msg}");
+    }
+
+    #[test]
+    fn small_config_loads_and_roundtrips() {
+        let cfg = RigConfig::from_toml_str(SMALL, Path::new("x.toml")).unwrap();
+        assert_eq!(cfg.capture.sides, vec![Side::Back, Side::Left]);
+        assert!(cfg.capture.adaptive);
+        let cube = cfg.hemicube().unwrap();
+        assert_eq!((cube.camera.width, cube.sides[0].monitor.px_w), (48, 64));
+        let again = RigConfig::from_toml_str(&cfg.to_toml(), Path::new("x.toml")).unwrap();
+        assert_eq!(again, cfg);
+        assert_eq!(again.hash(), cfg.hash());
+    }
+
+    #[test]
+    fn bad_configurations_name_field_and_reason() {
+        check(
+            &SMALL.replace("\"left\"]", "\"back\"]"),
+            "capture.sides[1]",
+            "listed twice",
+        );
+        check(
+            &SMALL.replace("\"0.5\"", "\"1/7\""),
+            "line 10",
+            "`1/7` is not a shutter speed",
+        );
+        check(
+            &SMALL.replace("\"0.5\", \"2\"", "\"2\", \"0.5\""),
+            "capture.bracket[2]",
+            "shortest first",
+        );
+        check(
+            &SMALL.replace("\"1/8\"", "\"1/250\""),
+            "capture.bracket[0]",
+            "partial picture",
+        );
+        check(
+            &SMALL.replace("grid = [2, 2]", "grid = [0, 2]"),
+            "geometry",
+            "between 1x1 and 64x64",
+        );
+        check(
+            &format!("{SMALL}iso = 3\n"),
+            "capture.iso",
+            "between 50 and 102400",
+        );
+        check(
+            &format!("{SMALL}frobnicate = 1\n"),
+            "frobnicate",
+            "unknown field",
+        );
+        check(
+            &format!("{SMALL}[camera]\nbackend = \"canon\"\n"),
+            "camera.backend",
+            "not a known camera backend",
+        );
+        check(
+            &format!("{SMALL}[camera]\ncall_timeout_s = -1\n"),
+            "camera.call_timeout_s",
+            "between 0",
+        );
+        check(
+            &format!("{SMALL}[recovery]\nbackoff_s = 4\nbackoff_max_s = 1\n"),
+            "recovery.backoff_max_s",
+            "below",
+        );
+        check(
+            &format!("{SMALL}[sim.faults]\nrate = 0.05\nkinds = [\"gremlins\"]\n"),
+            "sim.faults.kinds[0]",
+            "not a fault kind",
+        );
+        check(
+            &format!("{SMALL}[sim.faults]\nrate = 0.05\n"),
+            "sim.faults.kinds",
+            "at least one kind",
+        );
+        check(
+            &SMALL.replace("pattern_set = \"report9\"", "pattern_set = \"report10\""),
+            "pattern_set",
+            "report10",
+        );
+        check(
+            &SMALL.replace("sides = [\"back\", \"left\"]", "sides = [\"front\"]"),
+            "sides",
+            "front",
+        );
+        let e = RigConfig::load(Path::new("/nonexistent/rig.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/rig.toml"), "{e}");
+    }
+}

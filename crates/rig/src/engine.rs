@@ -1,0 +1,1024 @@
+//! The capture engine: turns a session's plan into stored photographs,
+//! recovering from camera faults, and can be driven from another thread.
+//!
+//! [`Engine::run`] walks the plan side by side. Before a side it asks the
+//! [`Operator`] to move the monitor, waits for [`Control::confirm_side`]
+//! (unless started with `auto_confirm`) and checks from a test photograph
+//! that the light now comes from a new side. Then: calibration (camera aimed
+//! at the monitor), the object's black image, and every patch with the
+//! solid pattern first; adaptive capture skips the gradients of dark
+//! patches and plans each patch's bracket from its solid image. After each
+//! side it records `SideDone` and sends [`EngineEvent::SideCaptured`], so a
+//! daemon can start `rig merge-side` and a fit worker while the next side
+//! is captured.
+//!
+//! Photographs already in the journal are skipped, so running the engine on
+//! a resumed session continues at the first missing photograph.
+
+use crate::backends::Devices;
+use crate::calibration::{flat_picture, ramp_picture, Calibration};
+use crate::journal::{store_atomically, JournalError, Record};
+use crate::merge::{merge_files, net_of_black};
+use crate::plan::{ShotKey, Stage};
+use crate::recovery::{Ladder, Step};
+use crate::session::Session;
+use crate::supervise::SupervisedCamera;
+use devices::{CameraHealth, ExposureSettings, Picture};
+use hemi::{Pattern, ShutterSpeed, Side};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
+
+/// Something only a person (or the simulated lab) can do.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub enum OperatorRequest {
+    /// Put the monitor on `side`.
+    MoveMonitor {
+        /// Where.
+        side: Side,
+    },
+    /// Aim the camera at the monitor (calibration).
+    AimAtMonitor {
+        /// The monitor's side.
+        side: Side,
+    },
+    /// Aim the camera at the object again.
+    AimAtObject {
+        /// The monitor's side.
+        side: Side,
+    },
+    /// The card is full.
+    ReplaceCard,
+    /// The camera does not recover on its own.
+    CheckCamera {
+        /// What failed.
+        detail: String,
+    },
+}
+
+/// Whether the operator did it at once.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OperatorReply {
+    /// Done now.
+    Done,
+    /// Will be confirmed through the [`Control`] handle.
+    Pending,
+}
+
+/// Who moves the monitor and aims the camera.
+pub trait Operator: Send {
+    /// Asks for `request`.
+    fn request(&mut self, request: &OperatorRequest) -> OperatorReply;
+}
+
+/// What the engine reports as it goes.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub enum EngineEvent {
+    /// Every photograph of a side is stored: its merge and fit can start.
+    SideCaptured(Side),
+    /// The engine waits for the operator.
+    OperatorNeeded(OperatorRequest),
+    /// The side check refused the confirmed side.
+    SideRefused {
+        /// The side confirmed.
+        side: Side,
+        /// Why it was refused.
+        reason: String,
+    },
+    /// A recovery step was taken.
+    Recovery {
+        /// Step name.
+        step: String,
+        /// The error that caused it.
+        error: String,
+    },
+    /// All sides are captured.
+    Finished,
+    /// Stopped in a resumable state.
+    Stopped(String),
+}
+
+/// The engine's state.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub enum RunState {
+    /// Not started.
+    #[default]
+    Idle,
+    /// Taking photographs.
+    Running,
+    /// Paused by the control handle.
+    Paused,
+    /// Waiting for the operator.
+    WaitingForOperator(OperatorRequest),
+    /// Every side done.
+    Finished,
+    /// Stopped, resumable (card or disk full, aborted).
+    Stopped(String),
+    /// Failed with an error.
+    Failed(String),
+}
+
+/// A snapshot of the engine for a status display.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Status {
+    /// State.
+    pub state: RunState,
+    /// Photographs stored (including those of earlier runs).
+    pub shots_done: u64,
+    /// Photographs of the full plan (adaptive capture takes fewer).
+    pub shots_planned: u64,
+    /// Photographs adaptive capture decided not to take.
+    pub shots_skipped: u64,
+    /// Camera clock now, seconds.
+    pub camera_clock_s: f64,
+    /// Estimated camera seconds left (upper bound for adaptive capture).
+    pub eta_s: f64,
+    /// Current side.
+    pub side: Option<Side>,
+    /// Current patch.
+    pub patch: Option<usize>,
+    /// Current pattern (or calibration stage).
+    pub stage: Option<String>,
+    /// Last error seen.
+    pub last_error: Option<String>,
+    /// Last camera health reading.
+    pub health: Option<CameraHealth>,
+    /// Recovery steps taken in this run.
+    pub recoveries: u64,
+}
+
+#[derive(Default)]
+struct ControlState {
+    paused: bool,
+    abort: bool,
+    confirmed: Option<Side>,
+    operator_done: bool,
+    status: Status,
+    subscribers: Vec<mpsc::Sender<EngineEvent>>,
+}
+
+/// A handle to steer a running engine from another thread.
+#[derive(Clone, Default)]
+pub struct Control {
+    inner: Arc<(Mutex<ControlState>, Condvar)>,
+}
+
+impl Control {
+    fn lock(&self) -> std::sync::MutexGuard<'_, ControlState> {
+        self.inner.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+    fn notify(&self) {
+        self.inner.1.notify_all();
+    }
+    /// Pauses before the next photograph.
+    pub fn pause(&self) {
+        self.lock().paused = true;
+        self.notify();
+    }
+    /// Resumes after a pause (and after an operator request).
+    pub fn resume(&self) {
+        let mut st = self.lock();
+        st.paused = false;
+        st.operator_done = true;
+        drop(st);
+        self.notify();
+    }
+    /// Stops before the next photograph, resumable.
+    pub fn abort(&self) {
+        self.lock().abort = true;
+        self.notify();
+    }
+    /// The operator says the monitor now stands on `side`.
+    pub fn confirm_side(&self, side: Side) {
+        self.lock().confirmed = Some(side);
+        self.notify();
+    }
+    /// A snapshot of the engine.
+    pub fn status(&self) -> Status {
+        self.lock().status.clone()
+    }
+    /// Events from now on.
+    pub fn subscribe(&self) -> mpsc::Receiver<EngineEvent> {
+        let (tx, rx) = mpsc::channel();
+        self.lock().subscribers.push(tx);
+        rx
+    }
+    fn emit(&self, e: EngineEvent) {
+        self.lock()
+            .subscribers
+            .retain(|s| s.send(e.clone()).is_ok());
+    }
+    fn update(&self, f: impl FnOnce(&mut Status)) {
+        f(&mut self.lock().status);
+    }
+}
+
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// Every side captured.
+    Complete,
+    /// Stopped in a resumable state, with the reason.
+    Stopped(String),
+}
+
+/// A failure that ends a run.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EngineError {
+    /// Journal or file problem.
+    #[error(transparent)]
+    Journal(#[from] JournalError),
+    /// The display failed.
+    #[error(transparent)]
+    Display(#[from] devices::DisplayError),
+    /// A merge failed.
+    #[error("merging {what}: {reason}")]
+    Merge {
+        /// Which bracket.
+        what: String,
+        /// Why.
+        reason: String,
+    },
+    /// The side check refused and no operator can be asked.
+    #[error("side check for {side}: {reason}")]
+    SideCheck {
+        /// Side.
+        side: Side,
+        /// Why.
+        reason: String,
+    },
+    /// Calibration failed.
+    #[error("calibration of {side}: {reason}")]
+    Calibration {
+        /// Side.
+        side: Side,
+        /// Why.
+        reason: String,
+    },
+}
+
+enum Halt {
+    Stop(String),
+    Error(EngineError),
+}
+
+impl From<EngineError> for Halt {
+    fn from(e: EngineError) -> Halt {
+        Halt::Error(e)
+    }
+}
+impl From<JournalError> for Halt {
+    fn from(e: JournalError) -> Halt {
+        match &e {
+            JournalError::Io { source, .. } if source.raw_os_error() == Some(libc::ENOSPC) => {
+                Halt::Stop(format!("disk full: {e}"))
+            }
+            _ => Halt::Error(e.into()),
+        }
+    }
+}
+
+/// The capture engine of one session.
+pub struct Engine {
+    session: Session,
+    devices: Devices,
+    camera: SupervisedCamera,
+    control: Control,
+    auto_confirm: bool,
+    shown: Option<(Side, String)>,
+    settings: Option<(ExposureSettings, u64)>,
+    last_hash: Option<String>,
+    shots_this_run: u64,
+}
+
+impl Engine {
+    /// An engine for `session` on `devices`. With `auto_confirm` the engine
+    /// confirms every side itself (unattended simulated runs).
+    pub fn new(session: Session, devices: Devices, auto_confirm: bool) -> Engine {
+        if let (Some(vc), Some(t)) = (&devices.virtual_clock, session.journal.last_clock()) {
+            // The camera clock continues where the last run stopped.
+            vc.set(t);
+        }
+        let camera = SupervisedCamera::new(
+            devices.camera.clone(),
+            devices.clock.clone(),
+            Duration::from_secs_f64(session.config.camera.call_timeout_s),
+        );
+        let control = Control::default();
+        let planned = session.plan.estimate().n_photos;
+        let done = session.stored.len() as u64;
+        control.update(|s| {
+            s.shots_planned = planned;
+            s.shots_done = done;
+        });
+        Engine {
+            session,
+            devices,
+            camera,
+            control,
+            auto_confirm,
+            shown: None,
+            settings: None,
+            last_hash: None,
+            shots_this_run: 0,
+        }
+    }
+
+    /// The control handle.
+    pub fn control(&self) -> Control {
+        self.control.clone()
+    }
+
+    /// The session.
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// The devices (tests look into the simulated lab).
+    pub fn devices(&self) -> &Devices {
+        &self.devices
+    }
+
+    /// Photographs taken in this run.
+    pub fn shots_this_run(&self) -> u64 {
+        self.shots_this_run
+    }
+
+    /// Runs until every side is captured or the run stops.
+    pub fn run(&mut self) -> Result<Outcome, EngineError> {
+        self.control.update(|s| s.state = RunState::Running);
+        let res = self.run_sides();
+        let (outcome, state, event) = match res {
+            Ok(()) => (
+                Ok(Outcome::Complete),
+                RunState::Finished,
+                EngineEvent::Finished,
+            ),
+            Err(Halt::Stop(r)) => {
+                tracing::warn!(reason = %r, "capture stopped; the session can be resumed");
+                (
+                    Ok(Outcome::Stopped(r.clone())),
+                    RunState::Stopped(r.clone()),
+                    EngineEvent::Stopped(r),
+                )
+            }
+            Err(Halt::Error(e)) => {
+                let msg = e.to_string();
+                (
+                    Err(e),
+                    RunState::Failed(msg.clone()),
+                    EngineEvent::Stopped(msg),
+                )
+            }
+        };
+        self.control.update(|s| s.state = state);
+        self.control.emit(event);
+        outcome
+    }
+
+    fn run_sides(&mut self) -> Result<(), Halt> {
+        let sides = self.session.plan.sides.clone();
+        let done = self.session.sides_done();
+        for side in sides {
+            if done.contains(&side) {
+                continue;
+            }
+            self.control.update(|s| s.side = Some(side));
+            self.capture_side(side)?;
+            self.session.journal.append(Record::SideDone { side })?;
+            tracing::info!(%side, "side captured");
+            self.control.emit(EngineEvent::SideCaptured(side));
+        }
+        Ok(())
+    }
+
+    fn ask(&mut self, request: OperatorRequest) -> Result<(), Halt> {
+        if self.devices.operator.request(&request) == OperatorReply::Done {
+            return Ok(());
+        }
+        tracing::warn!(?request, "waiting for the operator");
+        self.control.lock().operator_done = false;
+        self.control
+            .update(|s| s.state = RunState::WaitingForOperator(request.clone()));
+        self.control.emit(EngineEvent::OperatorNeeded(request));
+        let (lock, cv) = &*self.control.inner;
+        let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
+        while !st.operator_done && !st.abort {
+            st = cv.wait(st).unwrap_or_else(|e| e.into_inner());
+        }
+        if st.abort {
+            return Err(Halt::Stop("aborted by the operator".into()));
+        }
+        st.status.state = RunState::Running;
+        Ok(())
+    }
+
+    /// Blocks while paused; stops when aborted.
+    fn checkpoint(&mut self) -> Result<(), Halt> {
+        let (lock, cv) = &*self.control.inner;
+        let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
+        if st.paused {
+            st.status.state = RunState::Paused;
+            while st.paused && !st.abort {
+                st = cv.wait(st).unwrap_or_else(|e| e.into_inner());
+            }
+            st.status.state = RunState::Running;
+        }
+        if st.abort {
+            return Err(Halt::Stop("aborted by the operator".into()));
+        }
+        Ok(())
+    }
+
+    fn capture_side(&mut self, side: Side) -> Result<(), Halt> {
+        self.begin_side(side)?;
+        let plan = self.session.plan.clone();
+        let setup = plan
+            .cube
+            .side(side)
+            .expect("plan sides have geometry")
+            .clone();
+        let size = (setup.monitor.px_w, setup.monitor.px_h);
+
+        // Calibration, camera aimed at the monitor.
+        let cal_path = self
+            .session
+            .dir
+            .join("calibration")
+            .join(format!("{side}.json"));
+        let calibration = match Calibration::load(&cal_path) {
+            Ok(c)
+                if plan
+                    .calibration_shots(side)
+                    .iter()
+                    .all(|k| self.session.stored.contains_key(&k.id())) =>
+            {
+                c
+            }
+            _ => {
+                self.ask(OperatorRequest::AimAtMonitor { side })?;
+                let shots = plan.calibration_shots(side);
+                for key in &shots {
+                    let picture = match key.stage {
+                        Stage::CalBlack => flat_picture(size, 0),
+                        Stage::CalWhite => flat_picture(size, 255),
+                        Stage::Ramp { place, picture } => {
+                            ramp_picture(size, plan.tiles, plan.places, place, picture)
+                        }
+                        _ => unreachable_stage(),
+                    };
+                    self.shoot(key, &picture)?;
+                }
+                let merge =
+                    |s: &Self, stage: Stage| s.merge_stage(side, stage, &plan.calibration_bracket);
+                let black = merge(self, Stage::CalBlack)?;
+                let white = merge(self, Stage::CalWhite)?;
+                let mut ramps = Vec::new();
+                for place in 0..plan.places {
+                    for picture in 0..plan.ramp_pictures() {
+                        ramps.push((
+                            (place, picture),
+                            merge(self, Stage::Ramp { place, picture })?,
+                        ));
+                    }
+                }
+                let cal = Calibration::from_images(
+                    side,
+                    size,
+                    plan.tiles,
+                    plan.places,
+                    &black,
+                    &white,
+                    &ramps,
+                )
+                .map_err(|reason| EngineError::Calibration { side, reason })?;
+                cal.save(&cal_path)?;
+                tracing::info!(%side, white = ?cal.white, "monitor calibrated");
+                cal
+            }
+        };
+        self.ask(OperatorRequest::AimAtObject { side })?;
+
+        // The object's black level.
+        let black_picture = Picture::black(size.0, size.1);
+        for &shutter in &plan.bracket {
+            self.shoot(
+                &ShotKey {
+                    side,
+                    stage: Stage::Black,
+                    shutter,
+                },
+                &black_picture,
+            )?;
+        }
+        let black = if plan.adaptive {
+            Some(self.merge_stage(side, Stage::Black, &plan.bracket)?)
+        } else {
+            None
+        };
+
+        let patterns = plan.pattern_set.patterns();
+        let dither = self.session.config.capture.dither;
+        for patch in 0..setup.grid.n_patches() {
+            self.control.update(|s| s.patch = Some(patch));
+            let solid = Stage::Pattern {
+                patch,
+                pattern: Pattern::Solid,
+            };
+            let picture =
+                calibration.pattern_picture(&setup.grid, patch, Pattern::Solid, size, dither);
+            for &shutter in &plan.bracket {
+                self.shoot(
+                    &ShotKey {
+                        side,
+                        stage: solid,
+                        shutter,
+                    },
+                    &picture,
+                )?;
+            }
+            let bracket = match &black {
+                Some(black) => {
+                    let solid_img = self.merge_stage(side, solid, &plan.bracket)?;
+                    let net = net_of_black(&solid_img, black);
+                    match self.adaptive_bracket(&net, &calibration) {
+                        None => {
+                            tracing::info!(%side, patch, "dark patch: gradients skipped");
+                            let n = (patterns.len() as u64 - 1) * plan.bracket.len() as u64;
+                            self.control.update(|s| s.shots_skipped += n);
+                            continue;
+                        }
+                        Some(b) => b,
+                    }
+                }
+                None => plan.bracket.clone(),
+            };
+            let skipped = (patterns.len() as u64 - 1)
+                * (plan.bracket.len() as u64).saturating_sub(bracket.len() as u64);
+            self.control.update(|s| s.shots_skipped += skipped);
+            for &pattern in &patterns[1..] {
+                let picture =
+                    calibration.pattern_picture(&setup.grid, patch, pattern, size, dither);
+                for &shutter in &bracket {
+                    self.shoot(
+                        &ShotKey {
+                            side,
+                            stage: Stage::Pattern { patch, pattern },
+                            shutter,
+                        },
+                        &picture,
+                    )?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The bracket for the other patterns of a patch whose solid image (net
+    /// of black) is `net`, or `None` when the patch lights no pixel above
+    /// the noise floor.
+    fn adaptive_bracket(
+        &self,
+        net: &hemi::RgbImage,
+        cal: &Calibration,
+    ) -> Option<Vec<ShutterSpeed>> {
+        let cfg = &self.session.config.capture;
+        let floor = cfg.noise_floor;
+        let rv = net.relvar.as_deref();
+        let mut max = 0.0f64;
+        let mut brightest = 0usize;
+        for (i, p) in net.data.iter().enumerate() {
+            let measured = rv.is_none_or(|v| v[i] < hdr::RELVAR_SATURATED);
+            // Above the floor by five standard deviations, not by chance.
+            let rel_ok = rv.is_none_or(|v| v[i] < 1.0 / 25.0);
+            for k in 0..3 {
+                let x = p[k] as f64;
+                if measured && rel_ok && x / cal.white[k] > floor && x > max {
+                    max = x;
+                    brightest = i;
+                }
+            }
+        }
+        tracing::debug!(
+            max,
+            brightest,
+            relvar = rv.map(|v| v[brightest]),
+            "solid image, net of black"
+        );
+        if max <= 0.0 {
+            return None;
+        }
+        // Patterns range from the solid's brightest pixel down to the
+        // noise floor (gradients reach zero at a corner).
+        let white_min = cal.white.iter().copied().fold(f64::INFINITY, f64::min);
+        let lo = (floor * white_min).min(max);
+        let stats = hdr::RadianceStats::new(lo, max).ok()?;
+        let allowed: Vec<ShutterSpeed> = self.session.plan.bracket.clone();
+        let noise = hdr::SensorNoise::default();
+        match hdr::plan_bracket(&stats, &noise, cfg.target_snr, &allowed) {
+            Ok(p) if !p.speeds.is_empty() => {
+                let mut speeds = p.speeds;
+                speeds.sort();
+                speeds.dedup();
+                Some(speeds)
+            }
+            _ => Some(allowed),
+        }
+    }
+
+    fn merge_stage(
+        &self,
+        side: Side,
+        stage: Stage,
+        bracket: &[ShutterSpeed],
+    ) -> Result<hemi::RgbImage, Halt> {
+        let what = || format!("{side}/{}", stage.dir_name());
+        let mut files = Vec::new();
+        for &shutter in bracket {
+            let key = ShotKey {
+                side,
+                stage,
+                shutter,
+            }
+            .id();
+            match self.session.image_files(&key) {
+                Some(f) => files.extend(f),
+                None => {
+                    return Err(EngineError::Merge {
+                        what: what(),
+                        reason: format!("{key} is not stored"),
+                    }
+                    .into())
+                }
+            }
+        }
+        merge_files(&files).map_err(|reason| {
+            EngineError::Merge {
+                what: what(),
+                reason,
+            }
+            .into()
+        })
+    }
+
+    /// Confirms the monitor's move to `side` and checks it from a test
+    /// photograph.
+    fn begin_side(&mut self, side: Side) -> Result<(), Halt> {
+        let reply = self
+            .devices
+            .operator
+            .request(&OperatorRequest::MoveMonitor { side });
+        loop {
+            if !self.auto_confirm {
+                let request = OperatorRequest::MoveMonitor { side };
+                self.control
+                    .update(|s| s.state = RunState::WaitingForOperator(request.clone()));
+                self.control.emit(EngineEvent::OperatorNeeded(request));
+                let (lock, cv) = &*self.control.inner;
+                let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
+                while st.confirmed != Some(side) && !st.abort {
+                    st = cv.wait(st).unwrap_or_else(|e| e.into_inner());
+                }
+                if st.abort {
+                    return Err(Halt::Stop("aborted by the operator".into()));
+                }
+                st.confirmed = None;
+                st.status.state = RunState::Running;
+            } else if reply == OperatorReply::Pending {
+                return Err(EngineError::SideCheck {
+                    side,
+                    reason: "nobody can move the monitor in an unattended run".into(),
+                }
+                .into());
+            }
+            self.ask(OperatorRequest::AimAtObject { side })?;
+            match self.side_check(side)? {
+                Ok(()) => return Ok(()),
+                Err(reason) => {
+                    tracing::warn!(%side, %reason, "side check refused");
+                    self.control.update(|s| s.last_error = Some(reason.clone()));
+                    self.control.emit(EngineEvent::SideRefused {
+                        side,
+                        reason: reason.clone(),
+                    });
+                    if self.auto_confirm {
+                        return Err(EngineError::SideCheck { side, reason }.into());
+                    }
+                }
+            }
+        }
+    }
+
+    /// The test photograph: the monitor all white, net of all black; refused
+    /// when nothing is lit or when the light looks like that of a side
+    /// already captured (the monitor was not moved).
+    fn side_check(&mut self, side: Side) -> Result<Result<(), String>, Halt> {
+        let plan = self.session.plan.clone();
+        let m = &plan
+            .cube
+            .side(side)
+            .expect("plan sides have geometry")
+            .monitor;
+        let size = (m.px_w, m.px_h);
+        // The shortest speed: the whole monitor lit must not saturate.
+        let shutter = plan.bracket[0];
+        let dir = self.session.dir.join("checks");
+        let mut imgs = Vec::new();
+        for (name, level) in [("black", 0u8), ("white", 255u8)] {
+            let picture = flat_picture(size, level);
+            self.show(side, &format!("check-{name}"), &picture)?;
+            let files = self.photograph(
+                &format!("check {side}"),
+                &dir.join(format!("{side}-{name}")),
+                shutter,
+            )?;
+            let image: Vec<PathBuf> = files
+                .into_iter()
+                .filter(|p| p.extension().is_none_or(|e| e != "json"))
+                .collect();
+            imgs.push(merge_files(&image).map_err(|reason| EngineError::Merge {
+                what: format!("check {side}"),
+                reason,
+            })?);
+        }
+        let net = net_of_black(&imgs[1], &imgs[0]);
+        let lum: Vec<f64> = net
+            .data
+            .iter()
+            .map(|p| (p[0] + p[1] + p[2]) as f64)
+            .collect();
+        let peak = lum.iter().copied().fold(0.0, f64::max);
+        let noise = 30.0 * hdr::SensorNoise::default().floor(None) / shutter.seconds();
+        if peak <= noise {
+            return Ok(Err(format!("no light from the monitor reaches the object (peak {peak:.3e} <= {noise:.3e}): is it on and on the {side} side?")));
+        }
+        let path = dir.join(format!("{side}.exr"));
+        net.write_exr(&path, hemi::image::ExrPrecision::F32)
+            .map_err(|e| EngineError::Merge {
+                what: format!("check {side}"),
+                reason: e.to_string(),
+            })?;
+        for other in plan.sides.iter().filter(|&&o| o != side) {
+            let Ok(prev) = hemi::RgbImage::read_exr(&dir.join(format!("{other}.exr"))) else {
+                continue;
+            };
+            if prev.data.len() != net.data.len() {
+                continue;
+            }
+            let p: Vec<f64> = prev
+                .data
+                .iter()
+                .map(|p| (p[0] + p[1] + p[2]) as f64)
+                .collect();
+            let dot: f64 = p.iter().zip(&lum).map(|(a, b)| a * b).sum();
+            let na = p.iter().map(|a| a * a).sum::<f64>().sqrt();
+            let nb = lum.iter().map(|a| a * a).sum::<f64>().sqrt();
+            let cos = dot / (na * nb).max(1e-30);
+            if cos > 0.9995 {
+                return Ok(Err(format!(
+                    "the light looks like that of the {other} side (similarity {cos:.5}): has the monitor been moved to {side}?"
+                )));
+            }
+        }
+        Ok(Ok(()))
+    }
+
+    fn show(&mut self, side: Side, tag: &str, picture: &Picture) -> Result<(), Halt> {
+        if self
+            .shown
+            .as_ref()
+            .is_some_and(|(s, t)| *s == side && t == tag)
+        {
+            return Ok(());
+        }
+        let on = self
+            .devices
+            .display
+            .show(picture)
+            .map_err(EngineError::from)?;
+        let now = self.devices.clock.now();
+        if on.steady_at > now {
+            self.devices.clock.sleep(on.steady_at - now);
+        }
+        self.shown = Some((side, tag.to_string()));
+        Ok(())
+    }
+
+    /// Takes one photograph and stores it, unless the journal has it.
+    fn shoot(&mut self, key: &ShotKey, picture: &Picture) -> Result<(), Halt> {
+        let id = key.id();
+        if self.session.stored.contains_key(&id) {
+            return Ok(());
+        }
+        self.checkpoint()?;
+        let stage = key.stage.dir_name();
+        self.control.update(|s| s.stage = Some(stage.clone()));
+        self.show(key.side, &stage, picture)?;
+        let (rel_dir, stem) = key.location();
+        let dest = self.session.dir.join(&rel_dir);
+        let files = self.photograph(&id, &dest.join(&stem), key.shutter)?;
+        let mut stored = Vec::new();
+        for f in &files {
+            stored.push(crate::journal::StoredFile {
+                path: f.strip_prefix(&self.session.dir).unwrap_or(f).to_path_buf(),
+                blake3: crate::journal::hash_file(f)?.0,
+                bytes: std::fs::metadata(f).map(|m| m.len()).unwrap_or(0),
+            });
+        }
+        let clock_ns = self.devices.clock.now().as_nanos() as u64;
+        self.session.journal.append(Record::Shot {
+            key: id.clone(),
+            files: stored.clone(),
+            clock_ns,
+        })?;
+        self.session.stored.insert(id, stored);
+        self.shots_this_run += 1;
+        let plan_time = self.session.plan.estimate().camera_time.as_secs_f64();
+        let done = self.session.stored.len() as u64;
+        self.control.update(|s| {
+            s.shots_done = done;
+            s.camera_clock_s = clock_ns as f64 / 1e9;
+            let frac = ((done + s.shots_skipped) as f64 / s.shots_planned.max(1) as f64).min(1.0);
+            s.eta_s = plan_time * (1.0 - frac);
+        });
+        Ok(())
+    }
+
+    /// Takes a photograph at `shutter`, recovering from faults, and moves
+    /// its files to `dest_stem.<ext>` durably. Returns the stored paths.
+    fn photograph(
+        &mut self,
+        what: &str,
+        dest_stem: &Path,
+        shutter: ShutterSpeed,
+    ) -> Result<Vec<PathBuf>, Halt> {
+        let cfg = &self.session.config;
+        let settings = ExposureSettings {
+            shutter,
+            iso: cfg.capture.iso,
+            aperture: cfg.capture.aperture,
+        };
+        let incoming = self.session.dir.join("incoming");
+        let overhead = Duration::from_secs_f64(cfg.camera.overhead_s);
+        let mut ladder = Ladder::new(&cfg.recovery);
+        loop {
+            clear_dir(&incoming)?;
+            let res = self.try_photograph(&settings, &incoming, overhead);
+            let err = match res {
+                Ok(files) => {
+                    let main = files
+                        .iter()
+                        .find(|p| p.extension().is_none_or(|e| e != "json"))
+                        .cloned();
+                    // The whole shot (image and sidecar) identifies it: two
+                    // saturated images can be equal, their metadata differ.
+                    let mut hasher = blake3::Hasher::new();
+                    let mut sorted = files.clone();
+                    sorted.sort();
+                    for f in &sorted {
+                        hasher.update(crate::journal::hash_file(f)?.0.as_bytes());
+                    }
+                    let hash = main
+                        .as_ref()
+                        .map(|_| hasher.finalize().to_hex().to_string());
+                    if hash.is_none() {
+                        devices::CameraError::new(
+                            devices::CameraErrorKind::WrongFile,
+                            "capture",
+                            "no image file came back",
+                        )
+                    } else if hash == self.last_hash {
+                        devices::CameraError::new(
+                            devices::CameraErrorKind::WrongFile,
+                            "capture",
+                            "the camera handed back the previous photograph",
+                        )
+                    } else {
+                        self.last_hash = hash;
+                        ladder.reset();
+                        let mut out = Vec::new();
+                        std::fs::create_dir_all(dest_stem.parent().expect("has a parent"))
+                            .map_err(|source| JournalError::Io {
+                                path: dest_stem.into(),
+                                source,
+                            })?;
+                        for f in files {
+                            let ext = f
+                                .extension()
+                                .map(|e| e.to_string_lossy().to_string())
+                                .unwrap_or_default();
+                            let dest = dest_stem.with_extension(ext);
+                            store_atomically(&f, &dest, &self.session.dir)?;
+                            out.push(dest);
+                        }
+                        return Ok(out);
+                    }
+                }
+                Err(e) => e,
+            };
+            let step = ladder.next(&err);
+            self.recover(what, &err, step)?;
+        }
+    }
+
+    fn try_photograph(
+        &mut self,
+        settings: &ExposureSettings,
+        incoming: &Path,
+        overhead: Duration,
+    ) -> Result<Vec<PathBuf>, devices::CameraError> {
+        let worker = self.camera.n_started;
+        if self.settings != Some((*settings, worker)) || self.camera.n_started == 0 {
+            let s = *settings;
+            self.camera
+                .call("set exposure", Duration::from_secs(2), move |c| {
+                    c.set_exposure(&s)
+                })?;
+            self.settings = Some((*settings, self.camera.n_started));
+        }
+        let dir = incoming.to_path_buf();
+        let expected = overhead + Duration::from_secs_f64(settings.shutter.seconds());
+        let files = self
+            .camera
+            .call("capture", expected, move |c| c.capture(&dir, "shot"))?;
+        Ok(files.into_iter().map(|f| f.path).collect())
+    }
+
+    fn recover(&mut self, what: &str, err: &devices::CameraError, step: Step) -> Result<(), Halt> {
+        let name = step.name();
+        tracing::warn!(shot = what, error = %err, step = name, "camera recovery");
+        let clock_ns = self.devices.clock.now().as_nanos() as u64;
+        self.session.journal.append(Record::Incident {
+            kind: name.into(),
+            detail: format!("{what}: {err}"),
+            clock_ns,
+        })?;
+        self.control.update(|s| {
+            s.recoveries += 1;
+            s.last_error = Some(err.to_string());
+        });
+        self.control.emit(EngineEvent::Recovery {
+            step: name.into(),
+            error: err.to_string(),
+        });
+        self.settings = None;
+        match step {
+            Step::Backoff(d) => self.devices.clock.sleep(d),
+            Step::DrainEvents => {
+                let _ = self
+                    .camera
+                    .call("drain events", Duration::from_secs(1), |c| c.drain_events());
+            }
+            Step::Reopen | Step::RestartWorker => {
+                self.devices.clock.sleep(Duration::from_secs(1));
+                if let Err(e) = self.camera.restart() {
+                    tracing::warn!(error = %e, "reopening the camera failed");
+                }
+            }
+            Step::UsbReset => {
+                let _ = self
+                    .camera
+                    .call("usb reset", Duration::from_secs(5), |c| c.usb_reset());
+                self.camera.abandon();
+            }
+            Step::AskOperator(detail) => {
+                self.ask(OperatorRequest::CheckCamera { detail })?;
+                self.camera.abandon();
+            }
+            Step::Stop(reason) => {
+                self.control
+                    .emit(EngineEvent::OperatorNeeded(OperatorRequest::ReplaceCard));
+                return Err(Halt::Stop(reason));
+            }
+        }
+        if let Ok(h) = self
+            .camera
+            .call("health", Duration::from_secs(1), |c| c.health())
+        {
+            self.control.update(|s| s.health = Some(h));
+        }
+        Ok(())
+    }
+}
+
+fn unreachable_stage() -> Picture {
+    // Calibration shots are only ramp, white and black stages.
+    Picture::black(1, 1)
+}
+
+fn clear_dir(dir: &Path) -> Result<(), JournalError> {
+    let io = |source| JournalError::Io {
+        path: dir.into(),
+        source,
+    };
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries {
+            let e = e.map_err(io)?;
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+    Ok(())
+}

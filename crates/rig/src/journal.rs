@@ -1,0 +1,394 @@
+//! The crash-safe capture journal and atomic photograph files.
+//!
+//! `journal.log` is an append-only file of one record per line:
+//! `<checksum> <json>\n`, the checksum being the first 16 hex digits of the
+//! BLAKE3 hash of the JSON. Every append is followed by `fsync`, so a
+//! record on disk is complete or detectably torn. On opening, a torn tail
+//! (power lost mid-write) is cut off; a damaged record in the middle is an
+//! error. The first record is a [`Record::Header`] with the hash of the
+//! plan; a session whose plan hash differs is refused.
+//!
+//! Photographs are moved into place with [`store_atomically`]: `fsync` of
+//! the file, `rename` to its final name, `fsync` of the directory, and only
+//! then the journal record with the file's checksum.
+
+use serde::{Deserialize, Serialize};
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+
+/// Journal format version.
+pub const JOURNAL_VERSION: u32 = 1;
+
+/// A journal or photograph-storage problem.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum JournalError {
+    /// File system error.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A record before the last one is damaged.
+    #[error("{path}: line {line}: damaged record ({reason})")]
+    Damaged {
+        /// The journal.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The journal belongs to another plan.
+    #[error("{path}: this session was captured with another configuration (plan {found}, now {expected}); refusing to mix them: use a new session directory or the original configuration")]
+    PlanChanged {
+        /// The journal.
+        path: PathBuf,
+        /// Plan hash in the journal.
+        found: String,
+        /// Plan hash of the configuration given now.
+        expected: String,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> JournalError + '_ {
+    move |source| JournalError::Io {
+        path: path.into(),
+        source,
+    }
+}
+
+/// One file of a stored photograph.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StoredFile {
+    /// Path relative to the session directory.
+    pub path: PathBuf,
+    /// BLAKE3 of the contents, hex.
+    pub blake3: String,
+    /// Size in bytes.
+    pub bytes: u64,
+}
+
+/// A journal record.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "kebab-case")]
+pub enum Record {
+    /// First record: what the session captures.
+    Header {
+        /// [`JOURNAL_VERSION`].
+        version: u32,
+        /// Hash of the plan (what decides the photographs).
+        plan_hash: String,
+        /// The configuration as TOML, for the record.
+        config: String,
+    },
+    /// A photograph safely stored.
+    Shot {
+        /// The shot's key (see `plan::ShotKey::id`).
+        key: String,
+        /// Its files.
+        files: Vec<StoredFile>,
+        /// Camera clock when it was stored, nanoseconds.
+        clock_ns: u64,
+    },
+    /// A stored photograph found damaged: it is taken again.
+    Invalidate {
+        /// The shot's key.
+        key: String,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A recovery step or another incident.
+    Incident {
+        /// What happened (`busy`, `reopen`, `usb-reset`, `restart-worker`, ...).
+        kind: String,
+        /// Details.
+        detail: String,
+        /// Camera clock, nanoseconds.
+        clock_ns: u64,
+    },
+    /// A side's photographs are complete.
+    SideDone {
+        /// The side.
+        side: hemi::Side,
+    },
+}
+
+/// The open journal.
+pub struct Journal {
+    path: PathBuf,
+    file: File,
+    records: Vec<Record>,
+}
+
+fn checksum(json: &str) -> String {
+    blake3::hash(json.as_bytes()).to_hex()[..16].to_string()
+}
+
+impl Journal {
+    /// Opens `path` (creating it with a header when absent) for a session
+    /// whose plan hashes to `plan_hash`.
+    pub fn open(path: &Path, plan_hash: &str, config_toml: &str) -> Result<Journal, JournalError> {
+        let mut records = Vec::new();
+        let mut good_len = 0u64;
+        if path.exists() {
+            let f = File::open(path).map_err(io(path))?;
+            let mut reader = BufReader::new(f);
+            let mut line_no = 0;
+            let mut buf = String::new();
+            let mut torn = false;
+            loop {
+                buf.clear();
+                let n = reader.read_line(&mut buf).map_err(io(path))?;
+                if n == 0 {
+                    break;
+                }
+                line_no += 1;
+                let parsed = (|| {
+                    let line = buf.strip_suffix('\n').ok_or("no end of line")?;
+                    let (sum, json) = line.split_once(' ').ok_or("no checksum")?;
+                    if checksum(json) != sum {
+                        return Err("checksum mismatch");
+                    }
+                    serde_json::from_str::<Record>(json).map_err(|_| "not a record")
+                })();
+                if torn {
+                    return Err(JournalError::Damaged {
+                        path: path.into(),
+                        line: line_no - 1,
+                        reason: "damaged record followed by more records".into(),
+                    });
+                }
+                match parsed {
+                    Ok(r) => {
+                        records.push(r);
+                        good_len += n as u64;
+                    }
+                    Err(_) => torn = true,
+                }
+            }
+            if torn {
+                tracing::warn!(path = %path.display(), "cutting a torn last journal record");
+                let f = OpenOptions::new()
+                    .write(true)
+                    .open(path)
+                    .map_err(io(path))?;
+                f.set_len(good_len).map_err(io(path))?;
+                f.sync_all().map_err(io(path))?;
+            }
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io(path))?;
+        let mut journal = Journal {
+            path: path.into(),
+            file,
+            records: Vec::new(),
+        };
+        match records.first() {
+            None => {
+                journal.append(Record::Header {
+                    version: JOURNAL_VERSION,
+                    plan_hash: plan_hash.into(),
+                    config: config_toml.into(),
+                })?;
+                if let Some(dir) = path.parent() {
+                    sync_dir(dir)?;
+                }
+            }
+            Some(Record::Header {
+                plan_hash: found, ..
+            }) if found != plan_hash => {
+                return Err(JournalError::PlanChanged {
+                    path: path.into(),
+                    found: found.clone(),
+                    expected: plan_hash.into(),
+                })
+            }
+            Some(Record::Header { .. }) => journal.records = records,
+            Some(_) => {
+                return Err(JournalError::Damaged {
+                    path: path.into(),
+                    line: 1,
+                    reason: "the first record is not a header".into(),
+                })
+            }
+        }
+        Ok(journal)
+    }
+
+    /// Appends a record and waits until it is on disk.
+    pub fn append(&mut self, record: Record) -> Result<(), JournalError> {
+        let json = serde_json::to_string(&record).expect("records serialise");
+        let line = format!("{} {json}\n", checksum(&json));
+        self.file
+            .write_all(line.as_bytes())
+            .map_err(io(&self.path))?;
+        self.file.sync_data().map_err(io(&self.path))?;
+        // Photographs are tracked by the session; keeping their records here
+        // too would make memory grow with every shot.
+        if !matches!(record, Record::Shot { .. }) {
+            self.records.push(record);
+        }
+        Ok(())
+    }
+
+    /// Every record read on opening plus those appended since, except
+    /// appended photographs, oldest first.
+    pub fn records(&self) -> &[Record] {
+        &self.records
+    }
+
+    /// The journal's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The stored photographs in effect when the journal was opened: each
+    /// key's last `Shot` unless an
+    /// `Invalidate` came after it, in the order they were first stored.
+    pub fn shots(&self) -> Vec<(String, Vec<StoredFile>)> {
+        let mut order: Vec<String> = Vec::new();
+        let mut map: std::collections::HashMap<String, Option<Vec<StoredFile>>> =
+            Default::default();
+        for r in &self.records {
+            match r {
+                Record::Shot { key, files, .. } => {
+                    if !map.contains_key(key) {
+                        order.push(key.clone());
+                    }
+                    map.insert(key.clone(), Some(files.clone()));
+                }
+                Record::Invalidate { key, .. } => {
+                    map.insert(key.clone(), None);
+                }
+                _ => {}
+            }
+        }
+        order
+            .into_iter()
+            .filter_map(|k| map.remove(&k).flatten().map(|f| (k, f)))
+            .collect()
+    }
+
+    /// Camera clock of the last record that has one.
+    pub fn last_clock(&self) -> Option<std::time::Duration> {
+        self.records.iter().rev().find_map(|r| match r {
+            Record::Shot { clock_ns, .. } | Record::Incident { clock_ns, .. } => {
+                Some(std::time::Duration::from_nanos(*clock_ns))
+            }
+            _ => None,
+        })
+    }
+}
+
+/// `fsync` of a directory, so a rename inside it is durable.
+pub fn sync_dir(dir: &Path) -> Result<(), JournalError> {
+    File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
+}
+
+/// BLAKE3 of a file, hex.
+pub fn hash_file(path: &Path) -> Result<(String, u64), JournalError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    Ok((
+        blake3::hash(&bytes).to_hex().to_string(),
+        bytes.len() as u64,
+    ))
+}
+
+/// Moves `src` to `dest` durably: fsync, rename, fsync of the directory.
+/// Returns the stored file's checksum and size.
+pub fn store_atomically(
+    src: &Path,
+    dest: &Path,
+    session_dir: &Path,
+) -> Result<StoredFile, JournalError> {
+    let (hash, bytes) = hash_file(src)?;
+    File::open(src)
+        .and_then(|f| f.sync_all())
+        .map_err(io(src))?;
+    let dir = dest.parent().expect("photograph paths have a directory");
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    std::fs::rename(src, dest).map_err(io(dest))?;
+    sync_dir(dir)?;
+    Ok(StoredFile {
+        path: dest.strip_prefix(session_dir).unwrap_or(dest).to_path_buf(),
+        blake3: hash,
+        bytes,
+    })
+}
+
+/// Writes `bytes` to `dest` atomically (temporary file, fsync, rename,
+/// fsync of the directory).
+pub fn write_atomically(dest: &Path, bytes: &[u8]) -> Result<(), JournalError> {
+    let dir = dest.parent().expect("paths have a directory");
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let tmp = dest.with_extension("tmp");
+    {
+        let mut f = File::create(&tmp).map_err(io(&tmp))?;
+        f.write_all(bytes).map_err(io(&tmp))?;
+        f.sync_all().map_err(io(&tmp))?;
+    }
+    std::fs::rename(&tmp, dest).map_err(io(dest))?;
+    sync_dir(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shot(key: &str) -> Record {
+        Record::Shot {
+            key: key.into(),
+            files: vec![],
+            clock_ns: 5,
+        }
+    }
+
+    #[test]
+    fn torn_tail_is_cut_and_plan_change_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.log");
+        {
+            let mut j = Journal::open(&path, "plan-a", "").unwrap();
+            j.append(shot("a")).unwrap();
+            j.append(shot("b")).unwrap();
+        }
+        // Power lost in the middle of the third record.
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"0123456789abcdef {\"type\":\"sh").unwrap();
+        drop(f);
+        let mut j = Journal::open(&path, "plan-a", "").unwrap();
+        assert_eq!(j.shots().len(), 2);
+        j.append(Record::Invalidate {
+            key: "a".into(),
+            reason: "test".into(),
+        })
+        .unwrap();
+        j.append(shot("c")).unwrap();
+        drop(j);
+        let j = Journal::open(&path, "plan-a", "").unwrap();
+        let keys: Vec<String> = j.shots().into_iter().map(|(k, _)| k).collect();
+        assert_eq!(keys, vec!["b", "c"]);
+        let e = Journal::open(&path, "plan-b", "")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("another configuration"), "{e}");
+        // A damaged record in the middle is an error, not silently dropped.
+        let text = std::fs::read_to_string(&path).unwrap();
+        let broken = text.replacen("\"b\"", "\"x\"", 1);
+        std::fs::write(&path, broken).unwrap();
+        let e = Journal::open(&path, "plan-a", "")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("damaged"), "{e}");
+    }
+}

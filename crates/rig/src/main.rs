@@ -1,0 +1,104 @@
+//! `rig`: plan, capture and merge from the command line.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(about = "Capture engine of the hemicube re-lighting rig")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Shows the plan of a configuration: photographs, camera time, disk.
+    Plan {
+        /// Configuration file.
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Captures (or resumes) a session.
+    Capture {
+        /// Configuration file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Session directory (created, or resumed).
+        #[arg(long)]
+        session: PathBuf,
+        /// Confirm every side without waiting (simulated runs).
+        #[arg(long)]
+        auto_confirm: bool,
+        /// Merge every side after capture.
+        #[arg(long)]
+        merge: bool,
+    },
+    /// Merges one captured side into the session's dataset.
+    MergeSide {
+        /// Session directory.
+        #[arg(long)]
+        session: PathBuf,
+        /// Side to merge.
+        #[arg(long)]
+        side: hemi::Side,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Plan { config } => {
+            let cfg = rig::RigConfig::load(&config)?;
+            print!("{}", rig::Plan::from_config(&cfg)?.summary());
+        }
+        Command::Capture {
+            config,
+            session,
+            auto_confirm,
+            merge,
+        } => {
+            let cfg = rig::RigConfig::load(&config)?;
+            std::fs::create_dir_all(&session)
+                .with_context(|| format!("creating {}", session.display()))?;
+            let plan = rig::Plan::from_config(&cfg)?;
+            eprint!("{}", plan.summary());
+            plan.check_disk(&session, &cfg)?;
+            let s = rig::Session::open(&session, &cfg)?;
+            let devices = rig::backends::build(&cfg)?;
+            let mut engine = rig::Engine::new(s, devices, auto_confirm);
+            let outcome = engine.run()?;
+            let status = engine.control().status();
+            println!(
+                "{outcome:?}: {} photographs stored ({} this run), {} skipped, camera clock {:.2} h, {} recoveries",
+                status.shots_done,
+                engine.shots_this_run(),
+                status.shots_skipped,
+                status.camera_clock_s / 3600.0,
+                status.recoveries
+            );
+            if merge && outcome == rig::Outcome::Complete {
+                for side in cfg.capture.sides.clone() {
+                    rig::merge_side(engine.session(), side).map_err(anyhow::Error::msg)?;
+                }
+            }
+            if let rig::Outcome::Stopped(reason) = outcome {
+                anyhow::bail!("stopped: {reason}");
+            }
+        }
+        Command::MergeSide { session, side } => {
+            let text = std::fs::read_to_string(session.join("config.toml"))
+                .with_context(|| format!("{}: not a session directory", session.display()))?;
+            let cfg = rig::RigConfig::from_toml_str(&text, &session.join("config.toml"))?;
+            let s = rig::Session::open(&session, &cfg)?;
+            let entry = rig::merge_side(&s, side).map_err(anyhow::Error::msg)?;
+            println!("merged {side}: dark patches {:?}", entry.dark_patches);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,447 @@
+//! The capture plan: every photograph a configuration can ask for, its
+//! estimated camera time and disk space, and the check that the disk can
+//! hold it.
+//!
+//! Per side, in order: monitor calibration (camera aimed at the monitor:
+//! ramp pictures at several places, full white, full black), the object
+//! under an all-black picture, then every patch with the solid pattern
+//! first. The full plan photographs every pattern with the configured
+//! bracket; adaptive capture takes a subset of it (dark patches' gradients
+//! skipped, shorter brackets), decided from the photographs themselves, so
+//! the full plan is also the adaptive plan's upper bound.
+
+use crate::config::{ConfigError, RigConfig};
+use hemi::{Hemicube, Pattern, PatternSet, ShutterSpeed, Side};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// What a photograph is of.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Stage {
+    /// Calibration ramp picture `picture` arranged for screen place `place`.
+    Ramp {
+        /// Screen arrangement.
+        place: u32,
+        /// Which group of levels.
+        picture: u32,
+    },
+    /// Calibration: the monitor all white.
+    CalWhite,
+    /// Calibration: the monitor all black.
+    CalBlack,
+    /// The object under an all-black picture (the black level to subtract).
+    Black,
+    /// The object under one pattern in one patch.
+    Pattern {
+        /// Patch index.
+        patch: usize,
+        /// Pattern.
+        pattern: Pattern,
+    },
+}
+
+impl Stage {
+    /// Path of the stage's photographs below the side's directory.
+    pub fn dir_name(&self) -> String {
+        match self {
+            Stage::Ramp { place, picture } => format!("cal/ramp-{place}-{picture:02}"),
+            Stage::CalWhite => "cal/white".into(),
+            Stage::CalBlack => "cal/black".into(),
+            Stage::Black => "black".into(),
+            Stage::Pattern { patch, pattern } => format!("p{patch:03}/{}", pattern.name()),
+        }
+    }
+}
+
+/// One photograph: side, stage and shutter speed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ShotKey {
+    /// The side.
+    pub side: Side,
+    /// What is on the monitor and where the camera points.
+    pub stage: Stage,
+    /// Shutter speed.
+    pub shutter: ShutterSpeed,
+}
+
+impl ShotKey {
+    /// Stable identifier, e.g. `back/p003/grad045/1-250`.
+    pub fn id(&self) -> String {
+        format!(
+            "{}/{}/{}",
+            self.side,
+            self.stage.dir_name(),
+            shutter_stem(self.shutter)
+        )
+    }
+
+    /// Directory (relative to the session) and file stem of its files.
+    pub fn location(&self) -> (PathBuf, String) {
+        (
+            PathBuf::from("photos")
+                .join(self.side.name())
+                .join(self.stage.dir_name()),
+            shutter_stem(self.shutter),
+        )
+    }
+}
+
+/// A shutter label usable in file names (`1/250` -> `1-250`, `0.3` -> `0.3s`).
+pub fn shutter_stem(s: ShutterSpeed) -> String {
+    let l = s.label().replace('/', "-");
+    if l.contains('-') {
+        l
+    } else {
+        format!("{l}s")
+    }
+}
+
+/// Estimated cost of a plan.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Estimate {
+    /// Photographs.
+    pub n_photos: u64,
+    /// Camera time (shutter, overhead, settle).
+    pub camera_time: Duration,
+    /// Bytes on disk (photographs and merged images).
+    pub disk_bytes: u64,
+}
+
+impl std::ops::AddAssign for Estimate {
+    fn add_assign(&mut self, o: Estimate) {
+        self.n_photos += o.n_photos;
+        self.camera_time += o.camera_time;
+        self.disk_bytes += o.disk_bytes;
+    }
+}
+
+/// A plan problem.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanError {
+    /// The configuration is unusable.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The disk cannot hold the capture.
+    #[error("{dir}: the plan needs {needed} bytes (with the {reserve} byte reserve) but only {free} are free; free space or choose a smaller plan")]
+    DiskTooSmall {
+        /// The session directory.
+        dir: PathBuf,
+        /// Bytes needed including the reserve.
+        needed: u64,
+        /// The reserve of `disk.reserve_bytes`.
+        reserve: u64,
+        /// Bytes free.
+        free: u64,
+    },
+    /// Free space could not be measured.
+    #[error("{dir}: cannot measure free space: {reason}")]
+    FreeSpace {
+        /// The directory.
+        dir: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// The plan of a configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Geometry (camera, monitors, grids).
+    pub cube: Hemicube,
+    /// Sides in capture order.
+    pub sides: Vec<Side>,
+    /// Pattern set.
+    pub pattern_set: PatternSet,
+    /// The full bracket.
+    pub bracket: Vec<ShutterSpeed>,
+    /// The calibration bracket.
+    pub calibration_bracket: Vec<ShutterSpeed>,
+    /// Screen places per calibration level.
+    pub places: u32,
+    /// Ramp tiles per picture.
+    pub tiles: [u32; 2],
+    /// Camera seconds per shot beyond the shutter.
+    pub overhead: Duration,
+    /// Display settle time.
+    pub settle: Duration,
+    /// Bytes per photograph.
+    pub bytes_per_shot: u64,
+    /// Adaptive capture.
+    pub adaptive: bool,
+    /// Hash of everything that decides the photographs.
+    pub hash: String,
+}
+
+impl Plan {
+    /// The plan of `cfg`.
+    pub fn from_config(cfg: &RigConfig) -> Result<Plan, PlanError> {
+        let cube = cfg.hemicube()?;
+        let (w, h) = (cube.camera.width as u64, cube.camera.height as u64);
+        let bytes_per_shot = match cfg.camera.format {
+            devices::ImageFormat::Raw => w * h * 6 + 4096,
+            devices::ImageFormat::Jpeg => w * h + 65536,
+            devices::ImageFormat::RawPlusJpeg => w * h * 7 + 69632,
+        };
+        // What decides the photographs; recovery, timeouts and injected
+        // faults may change between runs of one session.
+        let decisive = serde_json::json!({
+            "geometry": cube,
+            "capture": cfg.capture,
+            "calibration": cfg.calibration,
+            "format": cfg.camera.format,
+            "camera_backend": cfg.camera.backend,
+            "display": [cfg.display.backend.clone(), cfg.display.refresh_hz.to_string(), cfg.display.settle_frames.to_string()],
+            "sim_model": cfg.sim.model,
+        });
+        let hash = blake3::hash(decisive.to_string().as_bytes()).to_hex()[..32].to_string();
+        Ok(Plan {
+            sides: cfg.capture.sides.clone(),
+            pattern_set: cfg.capture.pattern_set,
+            bracket: cfg.capture.bracket.clone(),
+            calibration_bracket: cfg
+                .calibration
+                .bracket
+                .clone()
+                .unwrap_or_else(|| cfg.capture.bracket.clone()),
+            places: cfg.calibration.places,
+            tiles: cfg.calibration.tiles,
+            overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
+            settle: Duration::from_secs_f64(
+                cfg.display.settle_frames as f64 / cfg.display.refresh_hz,
+            ),
+            bytes_per_shot,
+            adaptive: cfg.capture.adaptive,
+            hash,
+            cube,
+        })
+    }
+
+    /// Ramp pictures per place (`ceil(256 / tiles)`).
+    pub fn ramp_pictures(&self) -> u32 {
+        256u32.div_ceil(self.tiles[0] * self.tiles[1])
+    }
+
+    /// Patches on `side`.
+    pub fn n_patches(&self, side: Side) -> usize {
+        self.cube.side(side).map_or(0, |s| s.grid.n_patches())
+    }
+
+    /// The calibration photographs of `side`, in capture order.
+    pub fn calibration_shots(&self, side: Side) -> Vec<ShotKey> {
+        let mut stages = vec![Stage::CalBlack, Stage::CalWhite];
+        for place in 0..self.places {
+            for picture in 0..self.ramp_pictures() {
+                stages.push(Stage::Ramp { place, picture });
+            }
+        }
+        stages
+            .into_iter()
+            .flat_map(|stage| {
+                self.calibration_bracket
+                    .iter()
+                    .map(move |&shutter| ShotKey {
+                        side,
+                        stage,
+                        shutter,
+                    })
+            })
+            .collect()
+    }
+
+    /// Cost of shooting `speeds` once each.
+    pub fn cost(&self, speeds: &[ShutterSpeed]) -> Estimate {
+        let mut e = Estimate::default();
+        for s in speeds {
+            e.n_photos += 1;
+            e.camera_time += self.overhead + Duration::from_secs_f64(s.seconds());
+            e.disk_bytes += self.bytes_per_shot;
+        }
+        e.camera_time += self.settle;
+        e
+    }
+
+    /// Bytes of one merged image (RGB + relvar, float32, before compression).
+    pub fn merged_bytes(&self) -> u64 {
+        self.cube.camera.width as u64 * self.cube.camera.height as u64 * 16
+    }
+
+    /// The full plan's cost for one side.
+    pub fn side_estimate(&self, side: Side) -> Estimate {
+        let mut e = Estimate::default();
+        let n_cal = 2 + self.places * self.ramp_pictures();
+        for _ in 0..n_cal {
+            e += self.cost(&self.calibration_bracket);
+        }
+        e += self.cost(&self.bracket);
+        let n_images = self.n_patches(side) * self.pattern_set.patterns().len();
+        for _ in 0..n_images {
+            e += self.cost(&self.bracket);
+        }
+        e.disk_bytes += (n_images as u64 + n_cal as u64 + 1) * self.merged_bytes();
+        e
+    }
+
+    /// The full plan's cost.
+    pub fn estimate(&self) -> Estimate {
+        let mut e = Estimate::default();
+        for &s in &self.sides {
+            e += self.side_estimate(s);
+        }
+        e
+    }
+
+    /// A human-readable summary of the plan.
+    pub fn summary(&self) -> String {
+        let e = self.estimate();
+        let mut out = String::new();
+        out.push_str(&format!(
+            "plan {}: {} side(s), pattern set {}, {} bracket ({}), {}\n",
+            self.hash,
+            self.sides.len(),
+            self.pattern_set,
+            self.bracket.len(),
+            self.bracket
+                .iter()
+                .map(|s| s.label())
+                .collect::<Vec<_>>()
+                .join(" "),
+            if self.adaptive {
+                "adaptive (estimate is the upper bound)"
+            } else {
+                "full"
+            },
+        ));
+        for &s in &self.sides {
+            let se = self.side_estimate(s);
+            out.push_str(&format!(
+                "  {s:<5}: {} patches, {} photographs, {:.2} camera hours, {:.1} MB\n",
+                self.n_patches(s),
+                se.n_photos,
+                se.camera_time.as_secs_f64() / 3600.0,
+                se.disk_bytes as f64 / 1e6
+            ));
+        }
+        out.push_str(&format!(
+            "  total: {} photographs, {:.2} camera hours, {:.1} MB\n",
+            e.n_photos,
+            e.camera_time.as_secs_f64() / 3600.0,
+            e.disk_bytes as f64 / 1e6
+        ));
+        out
+    }
+
+    /// Refuses when the disk under `dir` cannot hold the plan plus the reserve.
+    pub fn check_disk(&self, dir: &Path, cfg: &RigConfig) -> Result<u64, PlanError> {
+        let free = match cfg.disk.assume_free_bytes {
+            Some(b) => b,
+            None => free_bytes(dir)?,
+        };
+        let needed = self.estimate().disk_bytes + cfg.disk.reserve_bytes;
+        if needed > free {
+            return Err(PlanError::DiskTooSmall {
+                dir: dir.into(),
+                needed,
+                reserve: cfg.disk.reserve_bytes,
+                free,
+            });
+        }
+        Ok(free)
+    }
+}
+
+/// Free bytes on the file system holding `dir`.
+pub fn free_bytes(dir: &Path) -> Result<u64, PlanError> {
+    use std::os::unix::ffi::OsStrExt;
+    let c =
+        std::ffi::CString::new(dir.as_os_str().as_bytes()).map_err(|e| PlanError::FreeSpace {
+            dir: dir.into(),
+            reason: e.to_string(),
+        })?;
+    // SAFETY: statvfs writes into the zeroed struct we own; the path is a
+    // valid NUL-terminated string.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    if rc != 0 {
+        return Err(PlanError::FreeSpace {
+            dir: dir.into(),
+            reason: std::io::Error::last_os_error().to_string(),
+        });
+    }
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> RigConfig {
+        let text = r#"
+[geometry]
+camera = [48, 36]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = ["back"]
+pattern_set = "report9"
+bracket = ["1/8", "0.5", "2"]
+[calibration]
+tiles = [4, 4]
+places = 2
+"#;
+        RigConfig::from_toml_str(text, Path::new("t.toml")).unwrap()
+    }
+
+    #[test]
+    fn estimate_counts_photographs_and_time() {
+        let cfg = small();
+        let plan = Plan::from_config(&cfg).unwrap();
+        assert_eq!(plan.ramp_pictures(), 16);
+        // Calibration (2 + 2 x 16) x 3, black 3, 4 patches x 9 patterns x 3.
+        let e = plan.estimate();
+        assert_eq!(e.n_photos, 34 * 3 + 3 + 108);
+        let shutter: f64 = plan.bracket.iter().map(|s| s.seconds()).sum();
+        let want = e.n_photos as f64 * 1.8 + (34.0 + 1.0 + 36.0) * (shutter + 3.0 / 85.0);
+        assert!(
+            (e.camera_time.as_secs_f64() - want).abs() < 1e-3,
+            "{:?} {want}",
+            e.camera_time
+        );
+        assert_eq!(plan.calibration_shots(Side::Back).len(), 34 * 3);
+        assert!(
+            plan.summary().contains("213 photographs"),
+            "{}",
+            plan.summary()
+        );
+        let key = ShotKey {
+            side: Side::Back,
+            stage: Stage::Pattern {
+                patch: 3,
+                pattern: Pattern::Gradient { angle_deg: 45 },
+            },
+            shutter: plan.bracket[0],
+        };
+        assert_eq!(key.id(), "back/p003/grad045/1-8");
+    }
+
+    #[test]
+    fn refuses_when_disk_too_small_and_hash_tracks_decisive_fields() {
+        let mut cfg = small();
+        let plan = Plan::from_config(&cfg).unwrap();
+        cfg.disk.assume_free_bytes = Some(1000);
+        let e = plan
+            .check_disk(Path::new("/tmp"), &cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("only 1000 are free"), "{e}");
+        cfg.disk.assume_free_bytes = Some(1 << 40);
+        plan.check_disk(Path::new("/tmp"), &cfg).unwrap();
+        assert!(free_bytes(Path::new("/tmp")).unwrap() > 0);
+        let mut c2 = cfg.clone();
+        c2.recovery.busy_retries = 9;
+        assert_eq!(Plan::from_config(&c2).unwrap().hash, plan.hash);
+        c2.capture.bracket.pop();
+        assert_ne!(Plan::from_config(&c2).unwrap().hash, plan.hash);
+    }
+}

@@ -1,0 +1,192 @@
+//! The recovery ladder: what to do after a camera call fails.
+//!
+//! Rungs, lowest first: retry after a back-off pause (busy camera), drain the
+//! camera's events (a broken transfer, a stale file), reopen the camera
+//! (disconnects, protocol errors), restart the camera's worker (hangs and
+//! crashes), reset its USB device, and finally ask the operator. A full card
+//! stops the capture in a resumable state. The [`Ladder`] only decides; the
+//! engine acts, logs every step with `tracing` and records it in the
+//! journal.
+
+use crate::config::RecoveryConfig;
+use devices::{CameraError, CameraErrorKind};
+use std::time::Duration;
+
+/// One recovery step.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Step {
+    /// Wait, then try again.
+    Backoff(Duration),
+    /// Read and discard the camera's queued events, then try again.
+    DrainEvents,
+    /// Close and open the camera.
+    Reopen,
+    /// Abandon the camera's worker and start a new one.
+    RestartWorker,
+    /// Reset the camera's USB device, then reopen.
+    UsbReset,
+    /// Nothing more to try: the operator must look at the camera.
+    AskOperator(String),
+    /// Stop cleanly; the session can be resumed.
+    Stop(String),
+}
+
+impl Step {
+    /// Short name used in logs and the journal.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Step::Backoff(_) => "backoff",
+            Step::DrainEvents => "drain-events",
+            Step::Reopen => "reopen",
+            Step::RestartWorker => "restart-worker",
+            Step::UsbReset => "usb-reset",
+            Step::AskOperator(_) => "ask-operator",
+            Step::Stop(_) => "stop",
+        }
+    }
+}
+
+/// The ladder's state for one photograph.
+#[derive(Clone, Debug)]
+pub struct Ladder {
+    cfg: RecoveryConfig,
+    attempts: u32,
+    busy: u32,
+    io: u32,
+    reopens: u32,
+    reset_done: bool,
+}
+
+impl Ladder {
+    /// A fresh ladder.
+    pub fn new(cfg: &RecoveryConfig) -> Ladder {
+        Ladder {
+            cfg: cfg.clone(),
+            attempts: 0,
+            busy: 0,
+            io: 0,
+            reopens: 0,
+            reset_done: false,
+        }
+    }
+
+    /// Back to the bottom rung (after a success, or after the operator).
+    pub fn reset(&mut self) {
+        *self = Ladder::new(&self.cfg);
+    }
+
+    fn backoff(&self, n: u32) -> Duration {
+        let s = self.cfg.backoff_s * 2f64.powi(n.saturating_sub(1).min(30) as i32);
+        Duration::from_secs_f64(s.min(self.cfg.backoff_max_s))
+    }
+
+    /// The next step after `err`.
+    pub fn next(&mut self, err: &CameraError) -> Step {
+        self.attempts += 1;
+        if self.attempts > self.cfg.max_attempts {
+            return Step::AskOperator(format!(
+                "{} failed attempts, last: {err}; check the camera and its cable, then resume",
+                self.attempts - 1
+            ));
+        }
+        match err.kind {
+            CameraErrorKind::Busy => {
+                self.busy += 1;
+                if self.busy <= self.cfg.busy_retries {
+                    Step::Backoff(self.backoff(self.busy))
+                } else if self.busy == self.cfg.busy_retries + 1 {
+                    Step::DrainEvents
+                } else {
+                    self.busy = 0;
+                    Step::Reopen
+                }
+            }
+            CameraErrorKind::Io | CameraErrorKind::WrongFile => {
+                self.io += 1;
+                if self.io == 1 {
+                    Step::DrainEvents
+                } else {
+                    self.io = 0;
+                    Step::Reopen
+                }
+            }
+            CameraErrorKind::Timeout | CameraErrorKind::Crashed => Step::RestartWorker,
+            CameraErrorKind::Disconnected
+            | CameraErrorKind::Protocol
+            | CameraErrorKind::Unsupported => {
+                self.reopens += 1;
+                if self.reopens <= self.cfg.reopen_attempts {
+                    Step::Reopen
+                } else if !self.reset_done {
+                    self.reset_done = true;
+                    self.reopens = 0;
+                    Step::UsbReset
+                } else {
+                    Step::AskOperator(format!(
+                        "the camera does not come back ({err}); check it, then resume"
+                    ))
+                }
+            }
+            CameraErrorKind::CardFull => Step::Stop(format!(
+                "the camera's card is full ({}): replace or empty it, then resume",
+                err.detail
+            )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(kind: CameraErrorKind) -> CameraError {
+        CameraError::new(kind, "capture", "test")
+    }
+
+    #[test]
+    fn ladder_climbs_in_order() {
+        let cfg = RecoveryConfig {
+            busy_retries: 2,
+            backoff_s: 0.5,
+            backoff_max_s: 0.8,
+            reopen_attempts: 1,
+            max_attempts: 12,
+        };
+        let mut l = Ladder::new(&cfg);
+        let busy: Vec<Step> = (0..4)
+            .map(|_| l.next(&err(CameraErrorKind::Busy)))
+            .collect();
+        assert_eq!(
+            busy,
+            vec![
+                Step::Backoff(Duration::from_millis(500)),
+                Step::Backoff(Duration::from_millis(800)),
+                Step::DrainEvents,
+                Step::Reopen
+            ]
+        );
+        l.reset();
+        assert_eq!(l.next(&err(CameraErrorKind::Disconnected)), Step::Reopen);
+        assert_eq!(l.next(&err(CameraErrorKind::Disconnected)), Step::UsbReset);
+        assert_eq!(l.next(&err(CameraErrorKind::Disconnected)), Step::Reopen);
+        assert!(matches!(
+            l.next(&err(CameraErrorKind::Disconnected)),
+            Step::AskOperator(_)
+        ));
+        assert_eq!(l.next(&err(CameraErrorKind::Timeout)), Step::RestartWorker);
+        assert!(matches!(
+            l.next(&err(CameraErrorKind::CardFull)),
+            Step::Stop(_)
+        ));
+        let mut l = Ladder::new(&RecoveryConfig {
+            max_attempts: 2,
+            ..cfg
+        });
+        l.next(&err(CameraErrorKind::Io));
+        l.next(&err(CameraErrorKind::Io));
+        assert!(matches!(
+            l.next(&err(CameraErrorKind::Io)),
+            Step::AskOperator(_)
+        ));
+    }
+}

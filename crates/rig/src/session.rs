@@ -1,0 +1,160 @@
+//! A session directory: the configuration, the journal, the photographs
+//! and the dataset of one capture.
+//!
+//! ```text
+//! SESSION/
+//!   config.toml        the configuration the session was started with
+//!   journal.log        the crash-safe journal (see [`crate::journal`])
+//!   photos/<side>/...  the photographs, one directory per stage
+//!   incoming/          where the camera writes before files are stored
+//!   calibration/<side>.json   measured monitor responses
+//!   checks/            test photographs of the side checks
+//!   dataset/           the merged dataset (hemi's layout)
+//! ```
+//!
+//! [`Session::open`] creates or resumes one: a journal written for another
+//! plan is refused, stored photographs are checked (every file's presence
+//! and size, the last ones' checksums) and damaged ones are marked to be
+//! taken again.
+
+use crate::config::RigConfig;
+use crate::journal::{hash_file, Journal, JournalError, Record, StoredFile};
+use crate::plan::{Plan, PlanError};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// How many of the most recent photographs get their checksum verified on
+/// resume (older ones are checked for presence and size).
+pub const VERIFY_LAST: usize = 8;
+
+/// A session problem.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SessionError {
+    /// Plan or disk problem.
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    /// Journal problem (including a changed configuration).
+    #[error(transparent)]
+    Journal(#[from] JournalError),
+}
+
+/// An open session.
+pub struct Session {
+    /// The session directory.
+    pub dir: PathBuf,
+    /// The configuration.
+    pub config: RigConfig,
+    /// Its plan.
+    pub plan: Plan,
+    /// The journal.
+    pub journal: Journal,
+    /// Stored photographs by key.
+    pub stored: HashMap<String, Vec<StoredFile>>,
+    /// Photographs found damaged on opening (to be taken again).
+    pub retake: Vec<String>,
+}
+
+impl Session {
+    /// Opens or creates the session at `dir` for `config`.
+    pub fn open(dir: &Path, config: &RigConfig) -> Result<Session, SessionError> {
+        let plan = Plan::from_config(config)?;
+        for sub in ["photos", "incoming", "calibration", "checks", "dataset"] {
+            let p = dir.join(sub);
+            std::fs::create_dir_all(&p).map_err(|source| JournalError::Io {
+                path: p.clone(),
+                source,
+            })?;
+        }
+        let toml = config.to_toml();
+        let journal = Journal::open(&dir.join("journal.log"), &plan.hash, &toml)?;
+        let cfg_path = dir.join("config.toml");
+        if !cfg_path.exists() {
+            crate::journal::write_atomically(&cfg_path, toml.as_bytes())?;
+        }
+        let mut session = Session {
+            dir: dir.into(),
+            config: config.clone(),
+            plan,
+            journal,
+            stored: HashMap::new(),
+            retake: Vec::new(),
+        };
+        session.verify()?;
+        Ok(session)
+    }
+
+    /// Checks the stored photographs; damaged ones are invalidated in the
+    /// journal and listed in [`Session::retake`].
+    fn verify(&mut self) -> Result<(), SessionError> {
+        let shots = self.journal.shots();
+        let n = shots.len();
+        for (i, (key, files)) in shots.into_iter().enumerate() {
+            let full = i + VERIFY_LAST >= n;
+            let mut problem = None;
+            for f in &files {
+                let path = self.dir.join(&f.path);
+                match std::fs::metadata(&path) {
+                    Err(_) => problem = Some(format!("{} is missing", f.path.display())),
+                    Ok(m) if m.len() != f.bytes => {
+                        problem = Some(format!(
+                            "{} has {} bytes, the journal says {}",
+                            f.path.display(),
+                            m.len(),
+                            f.bytes
+                        ))
+                    }
+                    Ok(_) if full => match hash_file(&path) {
+                        Ok((h, _)) if h != f.blake3 => {
+                            problem =
+                                Some(format!("{} does not match its checksum", f.path.display()))
+                        }
+                        Ok(_) => {}
+                        Err(e) => problem = Some(e.to_string()),
+                    },
+                    Ok(_) => {}
+                }
+                if problem.is_some() {
+                    break;
+                }
+            }
+            match problem {
+                Some(reason) => {
+                    tracing::warn!(%key, %reason, "stored photograph damaged: it will be taken again");
+                    self.journal.append(Record::Invalidate {
+                        key: key.clone(),
+                        reason,
+                    })?;
+                    self.retake.push(key);
+                }
+                None => {
+                    self.stored.insert(key, files);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sides the journal marks complete.
+    pub fn sides_done(&self) -> Vec<hemi::Side> {
+        self.journal
+            .records()
+            .iter()
+            .filter_map(|r| match r {
+                Record::SideDone { side } => Some(*side),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The image files (not sidecars) of a stored photograph.
+    pub fn image_files(&self, key: &str) -> Option<Vec<PathBuf>> {
+        self.stored.get(key).map(|files| {
+            files
+                .iter()
+                .filter(|f| f.path.extension().is_none_or(|e| e != "json"))
+                .map(|f| self.dir.join(&f.path))
+                .collect()
+        })
+    }
+}

@@ -1,0 +1,239 @@
+//! Fault soak, card full, resume after damage, changed configuration,
+//! operator control.
+
+mod common;
+
+use devices::sim::SimFault;
+use hemi::Side;
+use rig::journal::Record;
+use rig::{Engine, EngineEvent, Outcome, RunState, Session};
+
+fn engine(dir: &std::path::Path, cfg: &rig::RigConfig, auto: bool) -> Engine {
+    let session = Session::open(dir, cfg).unwrap();
+    let devices = rig::backends::build(cfg).unwrap();
+    Engine::new(session, devices, auto)
+}
+
+fn incidents(dir: &std::path::Path, cfg: &rig::RigConfig) -> Vec<String> {
+    let plan = rig::Plan::from_config(cfg).unwrap();
+    let j = rig::journal::Journal::open(&dir.join("journal.log"), &plan.hash, "").unwrap();
+    j.records()
+        .iter()
+        .filter_map(|r| match r {
+            Record::Incident { kind, .. } => Some(kind.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn fault_soak_completes_and_logs_every_recovery() {
+    let dir = common::tmp().unwrap();
+    let cfg = common::small(
+        "[\"back\"]",
+        "sim.faults|rate = 0.05\nsim.faults|kinds = [\"busy\", \"io\", \"hang\", \"disconnect\"]\nsim.faults|seed = 11\nsim.faults|crash_at = [60]",
+    );
+    let mut e = engine(dir.path(), &cfg, true);
+    let faults_world = e.devices().sim.as_ref().unwrap().world.clone();
+    assert_eq!(e.run().unwrap(), Outcome::Complete);
+    let injected = faults_world.faults_injected();
+    let steps = incidents(dir.path(), &cfg);
+    assert!(
+        injected.len() >= 8,
+        "too few faults to be a soak: {injected:?}"
+    );
+    assert!(injected.iter().any(|f| f.1 == SimFault::Crash));
+    // Every fault made the call fail, and every failure took a step.
+    assert!(
+        steps.len() >= injected.len(),
+        "{} steps for {} faults",
+        steps.len(),
+        injected.len()
+    );
+    let has = |f: &dyn Fn(&SimFault) -> bool| injected.iter().any(|(_, k)| f(k));
+    if has(&|k| *k == SimFault::Busy) {
+        assert!(steps.iter().any(|s| s == "backoff"));
+    }
+    if has(&|k| *k == SimFault::Io) {
+        assert!(steps.iter().any(|s| s == "drain-events"));
+    }
+    if has(&|k| matches!(k, SimFault::Disconnect { .. })) {
+        assert!(steps.iter().any(|s| s == "reopen"));
+    }
+    assert!(
+        steps.iter().any(|s| s == "restart-worker"),
+        "crash and hangs restart the worker"
+    );
+    rig::merge_side(e.session(), Side::Back).unwrap();
+}
+
+#[test]
+fn card_full_stops_cleanly_and_resumes() {
+    let dir = common::tmp().unwrap();
+    // A card for 60 photographs: every run stops when it fills, and a new
+    // run (a fresh card) continues.
+    let cfg = common::small(
+        "[\"back\"]",
+        &format!("sim|card_bytes = {}", 60 * (48 * 36 * 6 + 1024)),
+    );
+    let mut runs = 0;
+    loop {
+        runs += 1;
+        let mut e = engine(dir.path(), &cfg, true);
+        match e.run().unwrap() {
+            Outcome::Complete => break,
+            Outcome::Stopped(reason) => {
+                assert!(reason.contains("card is full"), "{reason}");
+                assert!(matches!(e.control().status().state, RunState::Stopped(_)));
+            }
+        }
+        assert!(runs < 10);
+    }
+    assert!(runs >= 2);
+    let reference = common::tmp().unwrap();
+    let cfg_ref = common::small("[\"back\"]", "");
+    assert_eq!(
+        engine(reference.path(), &cfg_ref, true).run().unwrap(),
+        Outcome::Complete
+    );
+    assert_eq!(
+        common::photo_hashes(dir.path()).len(),
+        common::photo_hashes(reference.path()).len()
+    );
+}
+
+#[test]
+fn damaged_last_file_is_retaken_and_changed_config_refused() {
+    let dir = common::tmp().unwrap();
+    let cfg = common::small("[\"back\"]", "");
+    let mut e = engine(dir.path(), &cfg, true);
+    let control = e.control();
+    let handle = std::thread::spawn(move || {
+        let out = e.run().unwrap();
+        (out, e)
+    });
+    // Abort early from another thread.
+    while control.status().shots_done < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    control.abort();
+    let (out, e) = handle.join().unwrap();
+    assert!(matches!(out, Outcome::Stopped(_)));
+    let last = e.session().journal.path().to_path_buf();
+    drop(e);
+    // Damage the newest photograph.
+    let hashes = common::photo_hashes(dir.path());
+    assert!(hashes.len() >= 20);
+    let text = std::fs::read_to_string(&last).unwrap();
+    let last_shot = text
+        .lines()
+        .rev()
+        .find(|l| l.contains("\"type\":\"shot\""))
+        .unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(last_shot.split_once(' ').unwrap().1).unwrap();
+    let file = dir.path().join(json["files"][0]["path"].as_str().unwrap());
+    let mut bytes = std::fs::read(&file).unwrap();
+    let n = bytes.len();
+    bytes[n / 2] ^= 0xFF;
+    std::fs::write(&file, bytes).unwrap();
+    let s = Session::open(dir.path(), &cfg).unwrap();
+    assert_eq!(s.retake, vec![json["key"].as_str().unwrap().to_string()]);
+    drop(s);
+    // A changed configuration is refused.
+    let changed = common::small("[\"back\"]", "capture|bracket = [\"1/8\", \"0.5\"]");
+    let err = Session::open(dir.path(), &changed)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("another configuration"), "{err}");
+    // Resume completes with the same photographs as an uninterrupted run.
+    assert_eq!(
+        engine(dir.path(), &cfg, true).run().unwrap(),
+        Outcome::Complete
+    );
+    let reference = common::tmp().unwrap();
+    engine(reference.path(), &cfg, true).run().unwrap();
+    assert_eq!(
+        common::photo_hashes(dir.path()),
+        common::photo_hashes(reference.path())
+    );
+}
+
+#[test]
+fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
+    struct Lazy;
+    impl rig::engine::Operator for Lazy {
+        fn request(&mut self, r: &rig::engine::OperatorRequest) -> rig::engine::OperatorReply {
+            match r {
+                rig::engine::OperatorRequest::CheckCamera { .. }
+                | rig::engine::OperatorRequest::ReplaceCard => rig::engine::OperatorReply::Pending,
+                // Says yes, moves nothing, aims nothing.
+                _ => rig::engine::OperatorReply::Done,
+            }
+        }
+    }
+    let dir = common::tmp().unwrap();
+    let cfg = common::small(
+        "[\"back\", \"left\"]",
+        "capture|adaptive = false\ncalibration|places = 1",
+    );
+    let session = Session::open(dir.path(), &cfg).unwrap();
+    let mut devices = rig::backends::build(&cfg).unwrap();
+    let lab = devices.sim.clone().unwrap();
+    // Calibration needs the camera aimed; this operator aims through the lab.
+    struct Aims(rig::backends::SimLab, Lazy);
+    impl rig::engine::Operator for Aims {
+        fn request(&mut self, r: &rig::engine::OperatorRequest) -> rig::engine::OperatorReply {
+            use devices::sim::CameraView;
+            match r {
+                rig::engine::OperatorRequest::AimAtMonitor { .. } => {
+                    self.0.world.set_view(CameraView::Monitor)
+                }
+                rig::engine::OperatorRequest::AimAtObject { .. } => {
+                    self.0.world.set_view(CameraView::Scene)
+                }
+                _ => {}
+            }
+            self.1.request(r)
+        }
+    }
+    devices.operator = Box::new(Aims(lab.clone(), Lazy));
+    let mut e = Engine::new(session, devices, false);
+    let control = e.control();
+    let events = control.subscribe();
+    let handle = std::thread::spawn(move || e.run().unwrap());
+    let wait = |want: &dyn Fn(&EngineEvent) -> bool| loop {
+        let ev = events
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("engine stalled");
+        if want(&ev) {
+            return ev;
+        }
+    };
+    wait(&|e| {
+        matches!(
+            e,
+            EngineEvent::OperatorNeeded(rig::engine::OperatorRequest::MoveMonitor {
+                side: Side::Back
+            })
+        )
+    });
+    control.confirm_side(Side::Back);
+    wait(&|e| *e == EngineEvent::SideCaptured(Side::Back));
+    wait(&|e| {
+        matches!(
+            e,
+            EngineEvent::OperatorNeeded(rig::engine::OperatorRequest::MoveMonitor {
+                side: Side::Left
+            })
+        )
+    });
+    control.confirm_side(Side::Left); // the monitor is still at the back
+    let refused = wait(&|e| matches!(e, EngineEvent::SideRefused { .. }));
+    assert!(format!("{refused:?}").contains("back"), "{refused:?}");
+    lab.placement.move_to(Side::Left);
+    control.confirm_side(Side::Left);
+    wait(&|e| *e == EngineEvent::SideCaptured(Side::Left));
+    assert_eq!(handle.join().unwrap(), Outcome::Complete);
+}
