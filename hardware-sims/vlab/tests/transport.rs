@@ -407,3 +407,10 @@ fn reflectance_function_reproduces_render() {
         );
     }
 }
+
+#[test]
+fn shipped_scene_file_is_the_default_scene() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/default.toml");
+    let scene = Scene::load(&path).unwrap();
+    assert_eq!(scene, Scene::default_scene());
+}

@@ -28,6 +28,9 @@ struct Args {
     /// Scene TOML (default: the built-in scene).
     #[arg(long)]
     scene: Option<PathBuf>,
+    /// Print the scene as TOML and exit.
+    #[arg(long)]
+    print_scene: bool,
 }
 
 fn main() -> Result<()> {
@@ -48,6 +51,10 @@ fn main() -> Result<()> {
         Some(p) => Scene::load(p)?,
         None => Scene::default_scene(),
     };
+    if args.print_scene {
+        print!("{}", scene.to_toml());
+        return Ok(());
+    }
     let mut cube = Hemicube::default().with_monitor_resolution(mw, mh);
     cube.camera.width = args.width;
     cube.camera.height = args.height;
