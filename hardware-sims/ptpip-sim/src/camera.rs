@@ -5,6 +5,7 @@
 //! requests and writes out what it answers, so every operation is testable
 //! without a network.
 
+use crate::eos;
 use crate::render::{RenderError, ShotRenderer, ShotRequest};
 use crate::wire::Writer;
 use devices::{ExposureSettings, ImageFormat};
@@ -37,6 +38,8 @@ pub mod op {
     pub const DELETE_OBJECT: u16 = 0x100B;
     /// InitiateCapture.
     pub const INITIATE_CAPTURE: u16 = 0x100E;
+    /// GetPartialObject (handle, offset, bytes).
+    pub const GET_PARTIAL_OBJECT: u16 = 0x101B;
     /// GetDevicePropDesc.
     pub const GET_DEVICE_PROP_DESC: u16 = 0x1014;
     /// GetDevicePropValue.
@@ -129,6 +132,17 @@ pub fn shutter_for_value(v: u32) -> Option<ShutterSpeed> {
     ShutterSpeed::all().find(|&s| exposure_time_value(s) == v)
 }
 
+/// Which maker's protocol the body speaks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Vendor {
+    /// Plain PTP, vendor extension 0: libgphoto2's generic code path.
+    #[default]
+    Generic,
+    /// Canon EOS (vendor extension 0x0B): GetEvent polling,
+    /// SetDevicePropValueEx, RemoteReleaseOn/Off, capture destination.
+    CanonEos,
+}
+
 /// Static description and behaviour of the simulated body.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
@@ -148,6 +162,19 @@ pub struct SimConfig {
     pub battery_percent: u8,
     /// Bytes per data packet in GetObject (multi-packet transfers).
     pub data_chunk: usize,
+    /// Protocol personality.
+    pub vendor: Vendor,
+}
+
+impl SimConfig {
+    /// A Canon EOS 5D Mark II speaking the EOS extension.
+    pub fn canon_eos() -> SimConfig {
+        SimConfig {
+            model: "Canon EOS 5D Mark II".into(),
+            vendor: Vendor::CanonEos,
+            ..SimConfig::default()
+        }
+    }
 }
 
 impl Default for SimConfig {
@@ -161,6 +188,7 @@ impl Default for SimConfig {
             capture_overhead: Duration::from_millis(200),
             battery_percent: 87,
             data_chunk: 32 * 1024,
+            vendor: Vendor::Generic,
         }
     }
 }
@@ -179,6 +207,10 @@ pub struct Faults {
     pub hang_next_capture: bool,
     /// The card reports itself full.
     pub card_full: bool,
+    /// Canon EOS: the next shot switches the capture destination to
+    /// internal RAM (as bodies do after some menu visits), so it is held
+    /// for the host instead of written to the card.
+    pub target_to_ram: bool,
 }
 
 /// A file or folder on the card.
@@ -254,6 +286,12 @@ struct State {
     files_in_folder: u32,
     shots: u32,
     last_shot_bytes: u64,
+    /// EOS GetEvent records not yet fetched.
+    eos_events: Writer,
+    /// EOS capture destination.
+    capture_dest: u32,
+    /// Shots held in RAM (EOS destination RAM), by handle.
+    ram: BTreeMap<u32, Object>,
 }
 
 /// The simulated camera: configuration, state, faults and renderer.
@@ -309,6 +347,9 @@ impl SimCamera {
                 files_in_folder: 0,
                 shots: 0,
                 last_shot_bytes: 64 * 1024,
+                eos_events: Writer::default(),
+                capture_dest: eos::DEST_CARD,
+                ram: BTreeMap::new(),
             }),
             faults: Arc::new(Mutex::new(Faults::default())),
             renderer,
@@ -368,9 +409,24 @@ impl SimCamera {
             .saturating_sub(Self::used_bytes(s))
     }
 
+    /// Whether the body speaks the Canon EOS extension.
+    pub fn is_eos(&self) -> bool {
+        self.config.vendor == Vendor::CanonEos
+    }
+
+    /// EOS capture destination ([`eos::DEST_CARD`] or [`eos::DEST_RAM`]).
+    pub fn capture_destination(&self) -> u32 {
+        lock(&self.state).capture_dest
+    }
+
     /// Answers one request; `data_in` is what the host sent in a data phase.
     pub fn handle(&self, code: u16, params: &[u32], data_in: &[u8], transaction: u32) -> Answer {
         let p = |i: usize| params.get(i).copied().unwrap_or(0);
+        if self.is_eos() {
+            if let Some(a) = self.handle_eos(code, params, data_in, transaction) {
+                return a;
+            }
+        }
         match code {
             op::GET_DEVICE_INFO => Answer::data(self.device_info()),
             op::GET_STORAGE_IDS => {
@@ -406,7 +462,7 @@ impl SimCamera {
             },
             op::GET_OBJECT => {
                 let s = lock(&self.state);
-                match s.objects.get(&p(0)) {
+                match s.objects.get(&p(0)).or_else(|| s.ram.get(&p(0))) {
                     Some(o) if o.format != FORMAT_ASSOCIATION => Answer::Reply {
                         code: rc::OK,
                         params: Vec::new(),
@@ -432,13 +488,20 @@ impl SimCamera {
 
     fn device_info(&self) -> Vec<u8> {
         let mut w = Writer::default();
+        let eos = self.is_eos();
         w.u16(100); // standard version 1.00
-                    // Vendor extension 0 keeps libgphoto2 on its generic PTP code path.
-        w.u32(0);
-        w.u16(0);
-        w.string("");
+        if eos {
+            w.u32(eos::VENDOR_CANON);
+            w.u16(100);
+            w.string("");
+        } else {
+            // Vendor extension 0 keeps libgphoto2 on its generic PTP code path.
+            w.u32(0);
+            w.u16(0);
+            w.string("");
+        }
         w.u16(0); // functional mode
-        w.array_u16(&[
+        let mut ops = vec![
             op::GET_DEVICE_INFO,
             op::OPEN_SESSION,
             op::CLOSE_SESSION,
@@ -453,7 +516,26 @@ impl SimCamera {
             op::GET_DEVICE_PROP_DESC,
             op::GET_DEVICE_PROP_VALUE,
             op::SET_DEVICE_PROP_VALUE,
-        ]);
+        ];
+        if eos {
+            // EOS bodies capture by remote release only.
+            ops.retain(|&o| o != op::INITIATE_CAPTURE);
+            ops.extend_from_slice(&[
+                op::GET_PARTIAL_OBJECT,
+                eos::op::GET_STORAGE_IDS,
+                eos::op::GET_STORAGE_INFO,
+                eos::op::SET_DEVICE_PROP_VALUE_EX,
+                eos::op::SET_REMOTE_MODE,
+                eos::op::SET_EVENT_MODE,
+                eos::op::GET_EVENT,
+                eos::op::TRANSFER_COMPLETE,
+                eos::op::PC_HDD_CAPACITY,
+                eos::op::KEEP_DEVICE_ON,
+                eos::op::REMOTE_RELEASE_ON,
+                eos::op::REMOTE_RELEASE_OFF,
+            ]);
+        }
+        w.array_u16(&ops);
         w.array_u16(&[
             ec::OBJECT_ADDED,
             ec::OBJECT_REMOVED,
@@ -461,16 +543,26 @@ impl SimCamera {
             ec::STORE_FULL,
             ec::CAPTURE_COMPLETE,
         ]);
-        w.array_u16(&[
-            prop::BATTERY_LEVEL,
-            prop::F_NUMBER,
-            prop::EXPOSURE_TIME,
-            prop::EXPOSURE_INDEX,
-        ]);
+        if eos {
+            // EOS properties come in GetEvent records, not GetDevicePropDesc.
+            w.array_u16(&[]);
+        } else {
+            w.array_u16(&[
+                prop::BATTERY_LEVEL,
+                prop::F_NUMBER,
+                prop::EXPOSURE_TIME,
+                prop::EXPOSURE_INDEX,
+            ]);
+        }
         w.array_u16(&[FORMAT_JPEG, FORMAT_RAW]);
         w.array_u16(&[FORMAT_ASSOCIATION, FORMAT_JPEG, FORMAT_RAW, FORMAT_TEXT]);
-        // A maker without "Canon"/"Nikon" so no vendor quirks are assumed.
-        w.string("Hemi Virtual Lab");
+        // The generic body names a maker without "Canon"/"Nikon", so
+        // libgphoto2 assumes no vendor quirks.
+        w.string(if eos {
+            "Canon Inc."
+        } else {
+            "Hemi Virtual Lab"
+        });
         w.string(&self.config.model);
         w.string("1.0");
         w.string(&self.config.serial);
@@ -509,7 +601,7 @@ impl SimCamera {
 
     fn object_info(&self, handle: u32) -> Option<Vec<u8>> {
         let s = lock(&self.state);
-        let o = s.objects.get(&handle)?;
+        let o = s.objects.get(&handle).or_else(|| s.ram.get(&handle))?;
         let folder = o.format == FORMAT_ASSOCIATION;
         let mut w = Writer::default();
         w.u32(STORAGE_ID);
@@ -647,6 +739,182 @@ impl SimCamera {
         rc::OK
     }
 
+    /// The whole property state as GetEvent records, as a body sends it
+    /// when the host turns events on.
+    fn queue_eos_state(&self, s: &mut State) {
+        let shots = (self.free_bytes(s) / s.last_shot_bytes.max(1)).min(u32::MAX as u64) as u32;
+        // Values first: libgphoto2 files an allowed-values list only under
+        // a property it has already seen.
+        let (shutter, aperture, iso, dest) = (s.shutter, s.aperture, s.iso, s.capture_dest);
+        let w = &mut s.eos_events;
+        eos::prop_value(w, eos::prop::SHUTTER_SPEED, eos::tv_code(shutter));
+        eos::prop_value(w, eos::prop::APERTURE, eos::av_code(aperture));
+        eos::prop_value(w, eos::prop::ISO, eos::iso_code(iso));
+        eos::prop_value(w, eos::prop::CAPTURE_DESTINATION, dest);
+        eos::prop_value(
+            w,
+            eos::prop::BATTERY_POWER,
+            eos::battery_code(self.config.battery_percent),
+        );
+        eos::prop_value(w, eos::prop::AVAILABLE_SHOTS, shots);
+        eos::prop_value(w, eos::prop::EVF_OUTPUT_DEVICE, 1);
+        let tvs: Vec<u32> = ShutterSpeed::all().map(eos::tv_code).collect();
+        let avs: Vec<u32> = APERTURES.iter().map(|&a| eos::av_code(a)).collect();
+        let isos: Vec<u32> = ISOS.iter().map(|&i| eos::iso_code(i)).collect();
+        eos::avail_list(w, eos::prop::SHUTTER_SPEED, &tvs);
+        eos::avail_list(w, eos::prop::APERTURE, &avs);
+        eos::avail_list(w, eos::prop::ISO, &isos);
+        eos::avail_list(
+            w,
+            eos::prop::CAPTURE_DESTINATION,
+            &[eos::DEST_CARD, eos::DEST_RAM],
+        );
+    }
+
+    fn handle_eos(
+        &self,
+        code: u16,
+        params: &[u32],
+        data_in: &[u8],
+        transaction: u32,
+    ) -> Option<Answer> {
+        let p = |i: usize| params.get(i).copied().unwrap_or(0);
+        Some(match code {
+            eos::op::SET_REMOTE_MODE
+            | eos::op::KEEP_DEVICE_ON
+            | eos::op::PC_HDD_CAPACITY
+            | eos::op::REMOTE_RELEASE_OFF => Answer::code(rc::OK),
+            eos::op::SET_EVENT_MODE => {
+                let mut s = lock(&self.state);
+                self.queue_eos_state(&mut s);
+                Answer::code(rc::OK)
+            }
+            eos::op::GET_EVENT => {
+                let mut s = lock(&self.state);
+                let mut w = std::mem::take(&mut s.eos_events);
+                eos::terminator(&mut w);
+                Answer::data(w.into_bytes())
+            }
+            eos::op::GET_STORAGE_IDS => {
+                let mut w = Writer::default();
+                w.array_u32(&[STORAGE_ID]);
+                Answer::data(w.into_bytes())
+            }
+            eos::op::GET_STORAGE_INFO => Answer::data(self.storage_info()),
+            eos::op::SET_DEVICE_PROP_VALUE_EX => Answer::code(self.set_eos_prop(data_in)),
+            eos::op::TRANSFER_COMPLETE => {
+                lock(&self.state).ram.remove(&p(0));
+                Answer::code(rc::OK)
+            }
+            op::GET_PARTIAL_OBJECT => {
+                let s = lock(&self.state);
+                match s.objects.get(&p(0)).or_else(|| s.ram.get(&p(0))) {
+                    Some(o) if o.format != FORMAT_ASSOCIATION => {
+                        let start = (p(1) as usize).min(o.data.len());
+                        let end = start.saturating_add(p(2) as usize).min(o.data.len());
+                        Answer::Reply {
+                            code: rc::OK,
+                            params: vec![(end - start) as u32],
+                            data: Some(Arc::new(o.data[start..end].to_vec())),
+                        }
+                    }
+                    _ => Answer::code(rc::INVALID_OBJECT_HANDLE),
+                }
+            }
+            // Half press (1) focuses; full press (2, or 3 on EOS M) shoots.
+            eos::op::REMOTE_RELEASE_ON if p(0) == 1 => Answer::code(rc::OK),
+            eos::op::REMOTE_RELEASE_ON => {
+                if std::mem::take(&mut lock(&self.faults).target_to_ram) {
+                    let mut s = lock(&self.state);
+                    s.capture_dest = eos::DEST_RAM;
+                    eos::prop_value(
+                        &mut s.eos_events,
+                        eos::prop::CAPTURE_DESTINATION,
+                        eos::DEST_RAM,
+                    );
+                }
+                self.initiate_capture(transaction)
+            }
+            op::INITIATE_CAPTURE => Answer::code(rc::OPERATION_NOT_SUPPORTED),
+            _ => return None,
+        })
+    }
+
+    fn set_eos_prop(&self, data: &[u8]) -> u16 {
+        let word = |i: usize| {
+            data.get(4 * i..4 * i + 4)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        };
+        let (Some(code), Some(value)) = (word(1), word(2)) else {
+            return rc::INVALID_DEVICE_PROP_VALUE;
+        };
+        let mut s = lock(&self.state);
+        match code {
+            eos::prop::SHUTTER_SPEED => match eos::shutter_for_tv(value) {
+                Some(sp) => s.shutter = sp,
+                None => return rc::INVALID_DEVICE_PROP_VALUE,
+            },
+            eos::prop::APERTURE => match APERTURES.iter().find(|&&a| eos::av_code(a) == value) {
+                Some(&a) => s.aperture = a,
+                None => return rc::INVALID_DEVICE_PROP_VALUE,
+            },
+            eos::prop::ISO => match ISOS.iter().find(|&&i| eos::iso_code(i) == value) {
+                Some(&i) => s.iso = i,
+                None => return rc::INVALID_DEVICE_PROP_VALUE,
+            },
+            eos::prop::CAPTURE_DESTINATION if value == eos::DEST_CARD || value == eos::DEST_RAM => {
+                s.capture_dest = value
+            }
+            eos::prop::CAPTURE_DESTINATION => return rc::INVALID_DEVICE_PROP_VALUE,
+            _ => return rc::DEVICE_PROP_NOT_SUPPORTED,
+        }
+        // The body confirms the new value in its next event block.
+        eos::prop_value(&mut s.eos_events, code, value);
+        rc::OK
+    }
+
+    /// Queues the GetEvent records of a stored shot (EOS: files on the
+    /// card, or transfer requests for shots held in RAM, then the shots
+    /// left); false for a generic body, which sends PTP events instead.
+    pub fn announce_eos(&self, handles: &[u32]) -> bool {
+        if !self.is_eos() {
+            return false;
+        }
+        let mut s = lock(&self.state);
+        let mut w = std::mem::take(&mut s.eos_events);
+        for &h in handles {
+            if let Some(o) = s.ram.get(&h) {
+                eos::transfer_request(
+                    &mut w,
+                    &eos::ObjectRecord {
+                        handle: h,
+                        storage: 0,
+                        parent: 0,
+                        format: o.format,
+                        size: o.data.len() as u32,
+                        name: &o.name,
+                    },
+                );
+            } else if let Some(o) = s.objects.get(&h) {
+                eos::object_added(
+                    &mut w,
+                    &eos::ObjectRecord {
+                        handle: h,
+                        storage: STORAGE_ID,
+                        parent: o.parent,
+                        format: o.format,
+                        size: o.data.len() as u32,
+                        name: &o.name,
+                    },
+                );
+            }
+        }
+        let shots = (self.free_bytes(&s) / s.last_shot_bytes.max(1)).min(u32::MAX as u64) as u32;
+        eos::prop_value(&mut w, eos::prop::AVAILABLE_SHOTS, shots);
+        s.eos_events = w;
+        true
+    }
+
     fn initiate_capture(&self, _transaction: u32) -> Answer {
         let mut faults = lock(&self.faults);
         if faults.drop_next_capture {
@@ -693,6 +961,36 @@ impl SimCamera {
         let mut s = lock(&self.state);
         let mut added = Vec::new();
         s.shots += 1;
+        if self.is_eos() && s.capture_dest == eos::DEST_RAM {
+            // Held in RAM for the host: no folder, no file number.
+            let mut bytes = 0;
+            for (data, ext, format) in [
+                (files.raw, "TIF", FORMAT_RAW),
+                (files.raw_sidecar, "JSON", FORMAT_TEXT),
+                (files.jpeg, "JPG", FORMAT_JPEG),
+            ] {
+                let Some(data) = data else { continue };
+                bytes += data.len() as u64;
+                let handle = s.next_handle;
+                s.next_handle += 1;
+                let name = format!("IMG_{:04}.{ext}", s.file_number);
+                s.ram.insert(
+                    handle,
+                    Object {
+                        handle,
+                        parent: 0,
+                        format,
+                        name,
+                        data: Arc::new(data),
+                        date: now_ptp_date(),
+                    },
+                );
+                added.push(handle);
+            }
+            s.file_number += 1;
+            s.last_shot_bytes = bytes.max(1);
+            return Ok(added);
+        }
         if s.files_in_folder >= self.config.files_per_folder || s.file_number > 9999 {
             s.folder_number += 1;
             s.files_in_folder = 0;

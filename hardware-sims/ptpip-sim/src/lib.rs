@@ -24,12 +24,13 @@
 #![deny(missing_docs)]
 
 pub mod camera;
+pub mod eos;
 pub mod render;
 pub mod server;
 pub mod vlab_render;
 pub mod wire;
 
-pub use camera::{Faults, SimCamera, SimConfig};
+pub use camera::{Faults, SimCamera, SimConfig, Vendor};
 pub use render::{DirectViewRenderer, RenderError, RenderedShot, ShotRenderer, ShotRequest};
 pub use server::{ServerConfig, SimServer};
 pub use vlab_render::VlabRenderer;

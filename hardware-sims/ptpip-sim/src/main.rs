@@ -22,6 +22,13 @@ struct Args {
     /// Screen file published by the simulated display (what the monitor shows).
     #[arg(long)]
     screen_file: PathBuf,
+    /// Protocol personality: `generic` (plain PTP, "PTP/IP Camera") or
+    /// `canon-eos` (a Canon EOS 5D Mark II speaking the EOS extension).
+    #[arg(long, default_value = "generic")]
+    vendor: String,
+    /// Model name (default: by personality).
+    #[arg(long)]
+    model: Option<String>,
     /// What a capture writes: jpeg, raw or raw-plus-jpeg.
     #[arg(long, default_value = "jpeg")]
     format: String,
@@ -130,14 +137,21 @@ fn main() -> Result<()> {
         "direct" => Arc::new(DirectViewRenderer::new(screen, cw, ch)),
         other => bail!("--renderer {other}: expected vlab or direct"),
     };
+    let base = match args.vendor.as_str() {
+        "generic" => SimConfig::default(),
+        "canon-eos" => SimConfig::canon_eos(),
+        other => bail!("--vendor {other}: expected generic or canon-eos"),
+    };
+    let model = args.model.clone().unwrap_or_else(|| base.model.clone());
     let camera = SimCamera::new(
         SimConfig {
+            model,
             format,
             card_capacity_bytes: args.card_bytes,
             files_per_folder: args.files_per_folder.max(1),
             capture_overhead: Duration::from_millis(args.overhead_ms),
             battery_percent: args.battery,
-            ..SimConfig::default()
+            ..base
         },
         renderer,
     );

@@ -477,6 +477,7 @@ fn command_loop(
                 std::thread::spawn(move || {
                     std::thread::sleep(delay);
                     match camera.store_shot(&shot) {
+                        Ok(handles) if send_events && camera.announce_eos(&handles) => {}
                         Ok(handles) if send_events => {
                             for h in handles {
                                 session.send_event(ec::OBJECT_ADDED, transaction, &[h]);

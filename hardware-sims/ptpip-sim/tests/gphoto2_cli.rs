@@ -203,3 +203,104 @@ fn stock_gphoto2_reports_a_full_card_and_a_busy_camera() {
     assert_eq!(server.camera().files().len(), 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn stock_gphoto2_takes_its_canon_eos_path_against_the_canon_personality() {
+    if !gphoto2_present() {
+        println!("SKIPPED: the gphoto2 command is not installed");
+        return;
+    }
+    let dir = temp_dir("canon");
+    let home = dir.join("home");
+    let camera = SimCamera::new(
+        SimConfig {
+            capture_overhead: Duration::from_millis(50),
+            data_chunk: 1000,
+            ..SimConfig::canon_eos()
+        },
+        Arc::new(DirectViewRenderer::new(
+            Arc::new(SharedScreen::new()),
+            32,
+            24,
+        )),
+    );
+    let server = SimServer::start(camera, ServerConfig::default()).unwrap();
+    let port = server.gphoto_port();
+
+    let o = gphoto2(&home, &dir, &port, &["--summary"]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("Manufacturer: Canon Inc."), "{t}");
+    assert!(t.contains("Model: Canon EOS 5D Mark II"), "{t}");
+    assert!(t.contains("Canon EOS Capture"), "{t}");
+
+    let o = gphoto2(&home, &dir, &port, &["--get-config", "shutterspeed"]);
+    let t = text(&o);
+    assert!(t.contains("Current: 1/125"), "{t}");
+    assert!(t.contains(" 1/4000\n") && t.contains(" 30\n"), "{t}");
+    let o = gphoto2(
+        &home,
+        &dir,
+        &port,
+        &[
+            "--set-config",
+            "shutterspeed=1/125",
+            "--set-config",
+            "shutterspeed=1/60",
+            "--set-config",
+            "iso=800",
+            "--set-config",
+            "aperture=11",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let s = server.camera().settings();
+    assert_eq!((s.shutter.label(), s.iso, s.aperture), ("1/60", 800, 11.0));
+
+    // libgphoto2's default target is internal RAM: the shot is fetched
+    // with GetPartialObject and never reaches the card.
+    let o = gphoto2(
+        &home,
+        &dir,
+        &port,
+        &["--capture-image-and-download", "--filename", "ram.jpg"],
+    );
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("/capt0000.jpg"), "{t}");
+    // (libgphoto2 sets the target back to the card when it closes.)
+    assert!(server.camera().files().is_empty());
+    let bytes = std::fs::read(dir.join("ram.jpg")).unwrap();
+    assert!(image::load_from_memory(&bytes).is_ok());
+
+    let o = gphoto2(
+        &home,
+        &dir,
+        &port,
+        &[
+            "--set-config",
+            "capturetarget=Memory card",
+            "--capture-image-and-download",
+            "--keep",
+            "--filename",
+            "card.jpg",
+        ],
+    );
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert_eq!(
+        server.camera().capture_destination(),
+        ptpip_sim::eos::DEST_CARD
+    );
+    assert!(t.contains("DCIM/100CANON/IMG_0002.JPG"), "{t}");
+    assert_eq!(server.camera().files(), vec!["/DCIM/100CANON/IMG_0002.JPG"]);
+    let bytes = std::fs::read(dir.join("card.jpg")).unwrap();
+    let ex = exif::Reader::new()
+        .read_from_container(&mut std::io::Cursor::new(&bytes))
+        .unwrap();
+    let t = ex
+        .get_field(exif::Tag::ExposureTime, exif::In::PRIMARY)
+        .unwrap();
+    assert_eq!(t.display_value().to_string(), "1/60");
+    let _ = std::fs::remove_dir_all(&dir);
+}
