@@ -151,6 +151,18 @@ impl Default for TransportOptions {
 }
 
 impl TransportOptions {
+    /// Fewer samples for tests at small resolutions (a 64x48 camera
+    /// precomputes in about a second): noisier, same physics.
+    pub fn quick() -> TransportOptions {
+        TransportOptions {
+            samples: 2,
+            specular_samples: 16,
+            bounce_samples: 4,
+            progress: false,
+            ..TransportOptions::default()
+        }
+    }
+
     fn validate(&self) -> Result<()> {
         for (name, v, max) in [
             ("samples", self.samples, 4096),

@@ -414,3 +414,37 @@ fn shipped_scene_file_is_the_default_scene() {
     let scene = Scene::load(&path).unwrap();
     assert_eq!(scene, Scene::default_scene());
 }
+
+#[test]
+fn bad_options_and_sizes_are_refused_with_the_field_named() {
+    let cube = small_cube();
+    let bad = TransportOptions {
+        cells: [0, 12],
+        ..TransportOptions::quick()
+    };
+    let e = Transport::precompute(&Scene::default_scene(), &cube, &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("transport.cells"), "{e}");
+    let mut scene = Scene::default_scene();
+    scene.floor.albedo = [1.5, 0.0, 0.0];
+    let e = Transport::precompute(&scene, &cube, &TransportOptions::quick())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("floor.albedo"), "{e}");
+    let t = default_transport();
+    assert!(t.footprint(64, 0, Side::Top).is_err());
+    let mut one_side = small_cube();
+    one_side.sides.retain(|s| s.side == Side::Back);
+    let t1 = Transport::precompute(
+        &Scene::default_scene(),
+        &one_side,
+        &TransportOptions::quick(),
+    )
+    .unwrap();
+    let e = t1
+        .render(Side::Top, &[[0.0; 3]; 4])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("top") && e.contains("back"), "{e}");
+}
