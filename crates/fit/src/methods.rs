@@ -579,6 +579,18 @@ fn fit_pixel(
     let support_misfit = cands
         .last()
         .is_some_and(|&(e, _)| e > d.sigma2 * (dof + ctx.opts.z * (2.0 * dof).sqrt()));
+    if base_model == Model::Support && support_misfit && ctx.opts.method == Method::Fast {
+        // Before adding a term, let the support itself settle: the report's
+        // 80-move descent from the closed form (a few steps at most).
+        let (s, e) = ctx.paper_search(&d, r_y, fit.support, Step::Pixels(1));
+        if e < cands[2].0 {
+            fit.support = s;
+            fit.residual = finite(e);
+            fit.identifiable = ctx.ridge_is_point(&s);
+            cands[2].0 = e;
+            winner = choose(&cands, d.sigma2, ctx.opts.z);
+        }
+    }
     if base_model == Model::Support && support_misfit {
         if let Some((two, e)) = diffuse_plus_support(ctx, &d, stats, p, pixel) {
             cands.push((e, p_support + 1.0));
@@ -606,6 +618,9 @@ fn fit_pixel(
     }
 }
 
+/// Smallest diffuse share of the diffuse + support model.
+pub const MIN_DIFFUSE_SHARE: f64 = 0.25;
+
 /// The diffuse + support model: for a grid of diffuse shares, the closed
 /// form on the remaining moments; the best rectangle then gets per-channel
 /// least-squares coefficients.
@@ -618,7 +633,7 @@ fn diffuse_plus_support(
 ) -> Option<(PixelFit, f64)> {
     let r_y = d.m[0];
     let mut best: Option<(Support, f64, bool)> = None;
-    for share in [0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9] {
+    for share in [0.25, 0.35, 0.5, 0.65, 0.8, 0.9] {
         let diffuse: [f64; 6] = ctx.whole_m.map(|x| x * share * r_y);
         let rest: [f64; 6] = std::array::from_fn(|i| d.m[i] - diffuse[i]);
         let r_rest = rest[0];
@@ -645,6 +660,12 @@ fn diffuse_plus_support(
     let fs = ctx.f_of(&s.moments(ctx.frame));
     let fw = ctx.f_of(&ctx.whole_m);
     let (a, b) = (mean(rs), mean(rd));
+    // A diffuse term of a few percent is the rectangle's shape error, not a
+    // diffuse surface; spread over the patch it would carry a sun into a
+    // mirror pixel. Such pixels keep the single support.
+    if !(b >= MIN_DIFFUSE_SHARE * (a + b)) {
+        return None;
+    }
     let e = d.pure
         + (0..6)
             .map(|i| (d.fm[i] - a * fs[i] - b * fw[i]).powi(2))

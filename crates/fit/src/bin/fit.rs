@@ -31,6 +31,9 @@ struct FitArgs {
     /// Acceptance band of the selection test, in standard deviations.
     #[arg(long, default_value_t = 3.0)]
     z: f64,
+    /// Rounds of one-pixel refinement after the fast method's closed form.
+    #[arg(long, default_value_t = 0)]
+    polish: u32,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -113,6 +116,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         select: args.select,
         noise_floor: args.noise_floor,
         z: args.z,
+        polish: args.polish,
         ..FitOptions::default()
     })
 }
