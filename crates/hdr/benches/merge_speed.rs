@@ -10,6 +10,16 @@ mod common;
 use hdr::{merge_bracket, read_bracket, MergeOptions, ReadOptions, ResponseCurve};
 use std::time::Instant;
 
+/// CPU seconds used by this process so far (user + system), from
+/// `/proc/self/stat`; `None` off Linux.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 fn main() {
     let threads: usize = std::env::var("HDR_BENCH_THREADS")
         .ok()
@@ -33,7 +43,9 @@ fn main() {
     .expect("curve");
     let options = MergeOptions::default();
     let mut times = Vec::new();
+    let mut cpus = Vec::new();
     for run in 0..4 {
+        let cpu0 = cpu_seconds();
         let start = Instant::now();
         let (t_read, t_merge) = pool.install(|| {
             let shots = read_bracket(&paths, None, &ReadOptions::default()).expect("read");
@@ -43,10 +55,25 @@ fn main() {
             (t_read, start.elapsed().as_secs_f64() - t_read)
         });
         let total = start.elapsed().as_secs_f64();
-        println!("run {run}: decode {t_read:.3} s + merge {t_merge:.3} s = {total:.3} s ({threads} threads)");
+        let cpu = cpu_seconds()
+            .zip(cpu0)
+            .map(|(a, b)| a - b)
+            .unwrap_or(f64::NAN);
+        println!(
+            "run {run}: decode {t_read:.3} s + merge {t_merge:.3} s = {total:.3} s wall, {cpu:.2} CPU s ({threads} threads)"
+        );
         times.push(total);
+        cpus.push(cpu);
     }
     times.sort_by(f64::total_cmp);
+    cpus.sort_by(f64::total_cmp);
+    // Wall time suffers when other processes share the cores; CPU time per
+    // thread is what a quiet machine would take.
+    println!(
+        "CPU time per run: median {:.2} s, i.e. {:.2} s on {threads} quiet cores",
+        cpus[cpus.len() / 2],
+        cpus[cpus.len() / 2] / threads as f64
+    );
     println!(
         "7 x 3 MP JPEG bracket, {threads} threads: best {:.3} s, median {:.3} s (target < 1.5 s)",
         times[0],

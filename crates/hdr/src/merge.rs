@@ -422,10 +422,16 @@ pub fn merge_bracket(
         .zip(confidence.par_chunks_mut(row_len))
         .enumerate()
         .for_each(|(row, ((d, v), k))| {
+            let mut scratch = Vec::with_capacity(prepared.len());
             for x in 0..d.len() {
                 let p = row * row_len + x;
-                let (value, rv, conf) =
-                    merge_pixel(&prepared, p, options.weighting, floor_radiance, tau_min);
+                let (value, rv, conf) = merge_pixel(
+                    &prepared,
+                    p,
+                    options.weighting,
+                    floor_radiance,
+                    &mut scratch,
+                );
                 d[x] = value;
                 v[x] = rv;
                 k[x] = conf;
@@ -556,19 +562,21 @@ fn merge_pixel(
     p: usize,
     weighting: Weighting,
     floor_radiance: f64,
-    tau_min: f64,
+    scratch: &mut Vec<(f32, f32, State, f32)>,
 ) -> ([f32; 3], f32, Confidence) {
     let mut value = [0f32; 3];
     let mut var = [0f64; 3];
     let mut any_saturated_channel = false;
     let mut any_above_floor = false;
     for c in 0..3 {
+        // Decode each shot's sample once; the passes below reuse them.
+        scratch.clear();
+        scratch.extend(shots.iter().map(|s| s.sample(p, c)));
         // First estimate: weights from the measured values.
         let (mut sw, mut swx) = (0f64, 0f64);
         let mut n_valid = 0;
         let mut saturated_bound = 0f64;
-        for s in shots {
-            let (y, q, state, h) = s.sample(p, c);
+        for (s, &(y, q, state, h)) in shots.iter().zip(scratch.iter()) {
             match state {
                 State::Valid => {
                     n_valid += 1;
@@ -601,12 +609,10 @@ fn merge_pixel(
         // Refine: variances at the predicted signal; samples the estimate
         // says should be saturated are dropped too, so that noise just
         // below saturation does not bias the bright end low.
-        let passes = if weighting == Weighting::Noise { 2 } else { 1 };
         let mut v = 0.0;
-        for _ in 0..passes {
+        {
             let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
-            for s in shots {
-                let (y, q, state, h) = s.sample(p, c);
+            for (s, &(y, q, state, h)) in shots.iter().zip(scratch.iter()) {
                 if state != State::Valid {
                     continue;
                 }
@@ -631,7 +637,6 @@ fn merge_pixel(
         value[c] = x as f32;
         var[c] = v;
     }
-    let _ = tau_min;
     if any_saturated_channel {
         return (value, RELVAR_SATURATED, Confidence::Saturated);
     }
