@@ -663,7 +663,7 @@ fn diffuse_plus_support(
     // A diffuse term of a few percent is the rectangle's shape error, not a
     // diffuse surface; spread over the patch it would carry a sun into a
     // mirror pixel. Such pixels keep the single support.
-    if !(b >= MIN_DIFFUSE_SHARE * (a + b)) {
+    if b.is_nan() || b < MIN_DIFFUSE_SHARE * (a + b) {
         return None;
     }
     let e = d.pure
