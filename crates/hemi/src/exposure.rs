@@ -80,7 +80,7 @@ impl ShutterSpeed {
         let k = self.0 as i32 + thirds;
         (0..N_SHUTTER_SPEEDS as i32)
             .contains(&k)
-            .then(|| ShutterSpeed(k as u8))
+            .then_some(ShutterSpeed(k as u8))
     }
 }
 

@@ -320,11 +320,12 @@ fn rank(rows: &[[f64; 6]]) -> usize {
             continue;
         }
         m.swap(r, piv);
-        for i in 0..m.len() {
+        let pivot_row = m[r];
+        for (i, row) in m.iter_mut().enumerate() {
             if i != r {
-                let f = m[i][col] / m[r][col];
-                for k in 0..6 {
-                    m[i][k] -= f * m[r][k];
+                let f = row[col] / pivot_row[col];
+                for (x, p) in row.iter_mut().zip(pivot_row) {
+                    *x -= f * p;
                 }
             }
         }
