@@ -236,6 +236,41 @@ fn main() {
         points.push((format!("{set} {label}"), secs.max(1e-4), all));
     }
 
+    // A picture: per map, the ground truth, fast (moments11) and the light
+    // stage (report9), enlarged 8x.
+    {
+        let (fast, _) = case.fit(PatternSet::Moments11, &FitOptions::default());
+        let (ls, _) = case.fit(
+            PatternSet::Report9,
+            &FitOptions::with_method(Method::Lightstage),
+        );
+        let big = |img: &hemi::RgbImage| {
+            let k = 8;
+            let mut out = hemi::RgbImage::new(img.width * k, img.height * k);
+            for y in 0..out.height {
+                for x in 0..out.width {
+                    out.data[y * out.width + x] = img.get(x / k, y / k);
+                }
+            }
+            out
+        };
+        let mut items = Vec::new();
+        for ((_, map), truth) in case.maps.iter().zip(&case.truths) {
+            items.push((big(truth), map));
+            for f in [&fast, &ls] {
+                let img = fit::relight(std::slice::from_ref(f), &case.cube, map, 0.0, 1.0).unwrap();
+                items.push((big(&img), map));
+            }
+        }
+        let sheet = fit::relight::contact_sheet(&items, 3);
+        let path = out_dir.join("fit-contact-sheet.png");
+        sheet.save(&path).unwrap();
+        println!(
+            "\ncontact sheet (rows: maps; columns: truth, fast moments11, lightstage): {}",
+            path.display()
+        );
+    }
+
     println!("\n## Error against number of photographs (fast+select, 3 maps)\n");
     println!("| set | grid | photographs | diffuse | glossy | mirror | glass | all |");
     println!("|---|---|---|---|---|---|---|---|");
