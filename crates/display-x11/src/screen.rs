@@ -20,6 +20,9 @@ struct Inner {
     conn: RustConnection,
     root: u32,
     last: Option<ScreenState>,
+    // The raw image behind `last`: an unchanged screen is recognised
+    // without converting it again.
+    last_raw: Vec<u8>,
 }
 
 /// The framebuffer of one output of an X server, seen as a monitor on `side`.
@@ -62,6 +65,7 @@ impl XScreen {
                 conn,
                 root: screen.root,
                 last: None,
+                last_raw: Vec::new(),
             }),
             format,
             output,
@@ -92,6 +96,17 @@ impl XScreen {
     }
 
     fn grab_locked(&self, inner: &Inner) -> Result<Picture, DisplayError> {
+        let raw = self.grab_raw(inner)?;
+        self.decode(&raw)
+    }
+
+    fn decode(&self, raw: &[u8]) -> Result<Picture, DisplayError> {
+        self.format
+            .decode(self.output.width, self.output.height, raw)
+            .map_err(DisplayError::Backend)
+    }
+
+    fn grab_raw(&self, inner: &Inner) -> Result<Vec<u8>, DisplayError> {
         let o = &self.output;
         let reply = inner
             .conn
@@ -107,17 +122,21 @@ impl XScreen {
             .map_err(|e| DisplayError::Backend(format!("X11 get image: {e}")))?
             .reply()
             .map_err(|e| DisplayError::Backend(format!("X11 get image: {e}")))?;
-        self.format
-            .decode(o.width, o.height, &reply.data)
-            .map_err(DisplayError::Backend)
+        Ok(reply.data)
     }
 
     /// Reads the framebuffer and updates the generation; errors are returned
     /// here and logged by [`ScreenSource::current`].
     pub fn refresh(&self) -> Result<ScreenState, DisplayError> {
         let mut inner = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        let picture = self.grab_locked(&inner)?;
+        let raw = self.grab_raw(&inner)?;
         let side = self.side();
+        if let Some(last) = &inner.last {
+            if last.side == side && raw == inner.last_raw {
+                return Ok(last.clone());
+            }
+        }
+        let picture = self.decode(&raw)?;
         let state = match &inner.last {
             Some(last) if last.side == side && *last.picture == picture => last.clone(),
             last => ScreenState {
@@ -127,6 +146,7 @@ impl XScreen {
             },
         };
         inner.last = Some(state.clone());
+        inner.last_raw = raw;
         Ok(state)
     }
 }
