@@ -34,6 +34,10 @@ pub struct BackendError {
     pub reason: String,
 }
 
+/// Builds a display from the configuration.
+pub type DisplayBuilder =
+    fn(&RigConfig, &mut BuildContext) -> Result<Box<dyn Display>, BackendError>;
+
 /// A camera backend.
 pub struct CameraBackend {
     /// Name used in `[camera] backend`.
@@ -47,7 +51,7 @@ pub struct DisplayBackend {
     /// Name used in `[display] backend`.
     pub name: &'static str,
     /// Opens the display.
-    pub build: fn(&RigConfig, &mut BuildContext) -> Result<Box<dyn Display>, BackendError>,
+    pub build: DisplayBuilder,
 }
 
 /// Known camera backends.

@@ -994,11 +994,22 @@ impl Engine {
                 return Err(Halt::Stop(reason));
             }
         }
-        if let Ok(h) = self
+        match self
             .camera
             .call("health", Duration::from_secs(1), |c| c.health())
         {
-            self.control.update(|s| s.health = Some(h));
+            Ok(h) => self.control.update(|s| s.health = Some(h)),
+            Err(e) => {
+                // Not a step of its own: the next photograph meets the
+                // fault again if it lasts. Logged so that no failure is silent.
+                tracing::warn!(error = %e, "camera health unavailable after recovery");
+                let clock_ns = self.devices.clock.now().as_nanos() as u64;
+                self.session.journal.append(Record::Incident {
+                    kind: "health-unavailable".into(),
+                    detail: e.to_string(),
+                    clock_ns,
+                })?;
+            }
         }
         Ok(())
     }

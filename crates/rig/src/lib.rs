@@ -38,6 +38,8 @@
 //! by `cfg(test)`. The engine never merges or fits on its own: merging is
 //! the `hdr` crate's, fitting the `fit` crate's.
 #![deny(missing_docs)]
+// Per-channel colour arithmetic reads best with an explicit channel index.
+#![allow(clippy::needless_range_loop)]
 
 pub mod backends;
 pub mod calibration;

@@ -37,39 +37,48 @@ fn merge(session: &Path) {
 
 #[test]
 fn twenty_kills_leave_the_same_dataset() {
-    let tmp = common::tmp().unwrap();
+    let tmp = common::tmp();
     let cfg = write_config(tmp.path());
     let reference = tmp.path().join("reference");
     let t0 = Instant::now();
     assert!(capture(&cfg, &reference).status().unwrap().success());
-    let full = t0.elapsed();
     merge(&reference);
 
     let crashed = tmp.path().join("crashed");
-    // Kill points spread over the run, drawn from a fixed seed.
+    let lines = |p: &Path| {
+        std::fs::read(p.join("journal.log"))
+            .map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count())
+    };
+    let total = lines(&reference);
+    // Twenty kill points spread over the run (journal lines reached), from
+    // a fixed seed; the kill lands wherever the capture is at that moment.
     let mut seed = 0x5eed_u64;
+    let mut targets: Vec<usize> = (0..20)
+        .map(|_| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            1 + ((seed >> 33) as usize % (total - 1))
+        })
+        .collect();
+    targets.sort();
     let mut kills = 0;
-    let mut completed_early = 0;
-    while kills < 20 {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let frac = (seed >> 33) as f64 / (1u64 << 31) as f64;
+    for target in targets {
         let mut child = capture(&cfg, &crashed).spawn().unwrap();
-        std::thread::sleep(full.mul_f64(frac.clamp(0.02, 1.0)) / 3);
-        match child.try_wait().unwrap() {
-            Some(_) => completed_early += 1,
-            None => {
-                child.kill().unwrap(); // SIGKILL
-                child.wait().unwrap();
-                kills += 1;
+        loop {
+            if child.try_wait().unwrap().is_some() {
+                break;
             }
+            if lines(&crashed) >= target {
+                child.kill().unwrap(); // SIGKILL
+                kills += 1;
+                break;
+            }
+            std::thread::sleep(Duration::from_micros(200));
         }
-        assert!(
-            completed_early < 10,
-            "the capture finishes too fast to be killed"
-        );
+        child.wait().unwrap();
     }
+    assert!(kills >= 15, "only {kills} kills landed");
     assert!(capture(&cfg, &crashed).status().unwrap().success());
     merge(&crashed);
 

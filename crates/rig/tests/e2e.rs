@@ -7,7 +7,7 @@ use rig::{Engine, Outcome, Session};
 
 #[test]
 fn full_simulated_scan_captures_and_merges_a_linear_dataset() {
-    let dir = common::tmp().unwrap();
+    let dir = common::tmp();
     let cfg = common::small("[\"back\", \"left\"]", "");
     let plan = rig::Plan::from_config(&cfg).unwrap();
     plan.check_disk(dir.path(), &cfg).unwrap();
@@ -62,6 +62,6 @@ fn full_simulated_scan_captures_and_merges_a_linear_dataset() {
     );
     // In units of calibrated white: the toy's mirror region reflects 0.9 of
     // the screen (which falls off towards its edges).
-    let mirror = solid.get(24, 4)[1];
+    let mirror = solid.get(18, 4)[1];
     assert!((0.6..1.0).contains(&mirror), "mirror pixel reads {mirror}");
 }

@@ -28,7 +28,7 @@ fn incidents(dir: &std::path::Path, cfg: &rig::RigConfig) -> Vec<String> {
 
 #[test]
 fn fault_soak_completes_and_logs_every_recovery() {
-    let dir = common::tmp().unwrap();
+    let dir = common::tmp();
     let cfg = common::small(
         "[\"back\"]",
         "sim.faults|rate = 0.05\nsim.faults|kinds = [\"busy\", \"io\", \"hang\", \"disconnect\"]\nsim.faults|seed = 11\nsim.faults|crash_at = [60]",
@@ -69,7 +69,7 @@ fn fault_soak_completes_and_logs_every_recovery() {
 
 #[test]
 fn card_full_stops_cleanly_and_resumes() {
-    let dir = common::tmp().unwrap();
+    let dir = common::tmp();
     // A card for 60 photographs: every run stops when it fills, and a new
     // run (a fresh card) continues.
     let cfg = common::small(
@@ -90,7 +90,7 @@ fn card_full_stops_cleanly_and_resumes() {
         assert!(runs < 10);
     }
     assert!(runs >= 2);
-    let reference = common::tmp().unwrap();
+    let reference = common::tmp();
     let cfg_ref = common::small("[\"back\"]", "");
     assert_eq!(
         engine(reference.path(), &cfg_ref, true).run().unwrap(),
@@ -104,7 +104,7 @@ fn card_full_stops_cleanly_and_resumes() {
 
 #[test]
 fn damaged_last_file_is_retaken_and_changed_config_refused() {
-    let dir = common::tmp().unwrap();
+    let dir = common::tmp();
     let cfg = common::small("[\"back\"]", "");
     let mut e = engine(dir.path(), &cfg, true);
     let control = e.control();
@@ -141,7 +141,7 @@ fn damaged_last_file_is_retaken_and_changed_config_refused() {
     assert_eq!(s.retake, vec![json["key"].as_str().unwrap().to_string()]);
     drop(s);
     // A changed configuration is refused.
-    let changed = common::small("[\"back\"]", "capture|bracket = [\"1/8\", \"0.5\"]");
+    let changed = common::small("[\"back\"]", "capture|bracket = [\"0.5\", \"2\"]");
     let err = Session::open(dir.path(), &changed)
         .err()
         .unwrap()
@@ -152,7 +152,7 @@ fn damaged_last_file_is_retaken_and_changed_config_refused() {
         engine(dir.path(), &cfg, true).run().unwrap(),
         Outcome::Complete
     );
-    let reference = common::tmp().unwrap();
+    let reference = common::tmp();
     engine(reference.path(), &cfg, true).run().unwrap();
     assert_eq!(
         common::photo_hashes(dir.path()),
@@ -173,7 +173,7 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
             }
         }
     }
-    let dir = common::tmp().unwrap();
+    let dir = common::tmp();
     let cfg = common::small(
         "[\"back\", \"left\"]",
         "capture|adaptive = false\ncalibration|places = 1",

@@ -7,10 +7,10 @@ use std::time::{Duration, Instant};
 
 #[test]
 fn ten_camera_hours_in_under_a_minute() {
-    let dir = common::tmp().unwrap();
+    let dir = common::tmp();
     let cfg = common::small(
         "[\"back\"]",
-        "geometry|grid = [8, 8]\ncapture|pattern_set = \"moments11\"\ncapture|adaptive = false\ncapture|bracket = [\"4\", \"15\", \"30\"]\ncalibration|places = 1\ncalibration|bracket = [\"1/8\"]",
+        "geometry|grid = [8, 8]\ncapture|pattern_set = \"moments11\"\ncapture|adaptive = false\ncapture|bracket = [\"4\", \"15\", \"30\"]\ncalibration|places = 1\ncalibration|bracket = [\"0.5\"]",
     );
     let plan = rig::Plan::from_config(&cfg).unwrap();
     assert!(

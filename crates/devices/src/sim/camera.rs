@@ -297,9 +297,10 @@ impl Camera for SimCamera {
     fn set_exposure(&mut self, settings: &ExposureSettings) -> Result<(), CameraError> {
         let fault = self.begin(CameraCall::SetExposure, "set exposure")?;
         self.fail(fault, "set exposure")?;
-        if !(settings.aperture.is_finite() && settings.aperture >= 1.0)
-            || !(50..=102_400).contains(&settings.iso)
-        {
+        let valid = settings.aperture.is_finite()
+            && settings.aperture >= 1.0
+            && (50..=102_400).contains(&settings.iso);
+        if !valid {
             return Err(CameraError::new(
                 CameraErrorKind::Protocol,
                 "set exposure",

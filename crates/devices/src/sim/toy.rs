@@ -12,6 +12,8 @@
 //! request, which is what the engine's tests need; the physics lives in the
 //! virtual lab.
 
+#![allow(clippy::needless_range_loop)] // per-channel arithmetic reads best indexed
+
 use super::camera::{CameraView, PhotoModel, ShotRequest};
 use super::faults::splitmix64;
 use crate::camera::{CapturedFile, ImageFormat};
@@ -223,7 +225,7 @@ fn hash_request(request: &ShotRequest) -> u64 {
         ^ splitmix64(request.settings.aperture.to_bits() as u64 + 7);
     h = splitmix64(h ^ matches!(request.view, CameraView::Monitor) as u64);
     if let Some(screen) = &request.screen {
-        h = splitmix64(h ^ screen.side as u64 + 11);
+        h = splitmix64(h ^ (screen.side as u64 + 11));
         for chunk in screen.picture.data.chunks(64) {
             let mut acc = 0u64;
             for (k, p) in chunk.iter().enumerate() {
@@ -329,10 +331,13 @@ impl PhotoModel for ToyModel {
     }
 }
 
+/// A raw photograph read back: linear values, saturation flags, sidecar.
+pub type RawPhoto = (Vec<[f32; 3]>, Vec<bool>, RawSidecar);
+
 /// Reads a raw photograph written by [`ToyModel`]: linear values in units
 /// of "radiance x seconds x ISO/100 x (8/f)^2 x gain", with saturated
 /// pixels flagged, as `(values, saturated, sidecar)`.
-pub fn read_raw(tiff: &Path) -> Result<(Vec<[f32; 3]>, Vec<bool>, RawSidecar), String> {
+pub fn read_raw(tiff: &Path) -> Result<RawPhoto, String> {
     let json = tiff.with_extension("json");
     let text = std::fs::read(&json).map_err(|e| format!("{}: {e}", json.display()))?;
     let side: RawSidecar =
