@@ -38,6 +38,7 @@ pub mod notify;
 pub mod protocol;
 pub mod rig_engine;
 pub mod status;
+pub mod steps;
 pub mod workers;
 
 pub use engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};

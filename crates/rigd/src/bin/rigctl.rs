@@ -50,6 +50,12 @@ enum Cmd {
         /// The side.
         side: hemi::Side,
     },
+    /// Simulated lab only: move the simulated monitor to SIDE (what the
+    /// operator's hands do before confirm-side).
+    SimMoveMonitor {
+        /// Where to put the monitor.
+        side: hemi::Side,
+    },
     /// The daemon's last log lines.
     Logs {
         /// How many.
@@ -69,6 +75,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Abort => Request::Abort,
         Cmd::ConfirmSide { side } => Request::ConfirmSide { side: *side },
         Cmd::RerunWorker { side } => Request::RerunWorker { side: *side },
+        Cmd::SimMoveMonitor { side } => Request::SimMoveMonitor { side: *side },
         Cmd::Logs { n } => Request::Logs { n: *n },
     };
     if let Cmd::Watch { interval } = args.cmd {

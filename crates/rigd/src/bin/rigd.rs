@@ -24,6 +24,30 @@ struct Args {
 enum Cmd {
     /// Run the daemon on a session directory (resuming it if it exists).
     Run(RunArgs),
+    /// Worker step: HDR-merge one captured side of a session into its dataset.
+    MergeSide {
+        /// Session directory.
+        #[arg(long)]
+        session: PathBuf,
+        /// Side to merge.
+        #[arg(long)]
+        side: hemi::Side,
+    },
+    /// Worker step: fit one side of a dataset into a reflectance-field file.
+    FitSide {
+        /// Dataset directory (holding dataset.toml).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Side to fit.
+        #[arg(long)]
+        side: hemi::Side,
+        /// Output field file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Fit method (fast, paper, lightstage, ...).
+        #[arg(long, default_value = "fast")]
+        method: String,
+    },
 }
 
 #[derive(clap::Args)]
@@ -31,6 +55,9 @@ struct RunArgs {
     /// The session directory (journal, photographs, dataset, fields).
     #[arg(long)]
     session: PathBuf,
+    /// The rig configuration (capture plan and devices).
+    #[arg(long, required_unless_present = "dry_run")]
+    config: Option<PathBuf>,
     /// The daemon's own settings (worker commands, health thresholds).
     #[arg(long)]
     daemon_config: Option<PathBuf>,
@@ -55,6 +82,22 @@ fn main() -> anyhow::Result<()> {
     rigd::logs::init(args.log_format, &ring);
     match args.cmd {
         Cmd::Run(run) => run_daemon(run, ring),
+        Cmd::MergeSide { session, side } => {
+            let entry = rigd::steps::merge_side(&session, side).map_err(anyhow::Error::msg)?;
+            println!("merged {side}: dark patches {:?}", entry.dark_patches);
+            Ok(())
+        }
+        Cmd::FitSide {
+            dataset,
+            side,
+            out,
+            method,
+        } => {
+            let line =
+                rigd::steps::fit_side(&dataset, side, &out, &method).map_err(anyhow::Error::msg)?;
+            println!("{line}");
+            Ok(())
+        }
     }
 }
 
@@ -69,7 +112,13 @@ fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
                 .map_err(anyhow::Error::msg)?,
         )
     } else {
-        anyhow::bail!("no capture engine selected: pass --dry-run to rehearse")
+        let config = args
+            .config
+            .as_ref()
+            .context("--config is required without --dry-run")?;
+        Arc::new(
+            rigd::rig_engine::RigEngine::open(config, &args.session).map_err(anyhow::Error::msg)?,
+        )
     };
     let mut opts = DaemonOptions::new(
         args.socket
