@@ -1,0 +1,181 @@
+//! Acceptance on the virtual lab: its physically based scene (light
+//! transport to the monitors) is photographed under every pattern of every
+//! patch of every side, fitted by each method, relit under three of its
+//! environment maps (one with a sun) and compared with its ground truth
+//! `Transport::ground_truth`, per material class.
+//!
+//! `cargo bench -p fit --bench vlab_acceptance` (`-- --quick` for a 48x36
+//! camera).
+
+use fit::basis::PatternBasis;
+use fit::support::PatchFrame;
+use fit::{FitOptions, Method, ReflectanceField, Step};
+use hemi::{Hemicube, PatternSet, RgbImage};
+use std::collections::BTreeMap;
+use std::time::Instant;
+use vlab::transport::{Material, Transport, TransportOptions};
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let (cw, ch) = if quick { (48, 36) } else { (96, 72) };
+    let mut cube = Hemicube::default().with_monitor_resolution(256, 192);
+    cube.camera.width = cw;
+    cube.camera.height = ch;
+    let scene = vlab::scene::Scene::default_scene();
+    let opts = TransportOptions {
+        progress: false,
+        ..TransportOptions::quick()
+    };
+    let t = Instant::now();
+    let transport = Transport::precompute(&scene, &cube, &opts).expect("transport");
+    println!("# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport in {:.1} s", t.elapsed().as_secs_f64());
+    let maps: Vec<(&str, hemi::EnvMap)> = ["sky_with_sun", "studio", "interior"]
+        .iter()
+        .map(|n| (*n, vlab::envmaps::by_name(n, 256, 128).expect("env map")))
+        .collect();
+    let truths: Vec<RgbImage> = maps
+        .iter()
+        .map(|(_, m)| transport.ground_truth(m, 0.0, 1.0).expect("truth"))
+        .collect();
+    let materials = transport.materials().to_vec();
+
+    for set in [PatternSet::Report9, PatternSet::Moments11] {
+        let basis = PatternBasis::new(set);
+        // Photographs: render every pattern in every patch of every side.
+        let t = Instant::now();
+        let mut photos: Vec<Vec<Vec<RgbImage>>> = Vec::new();
+        for side in &cube.sides {
+            let mut per_patch = Vec::new();
+            for p in 0..side.grid.n_patches() {
+                let rect = side.patch_rect(p);
+                let imgs: Vec<RgbImage> = set
+                    .patterns()
+                    .iter()
+                    .map(|pattern| {
+                        let (w, h) = (side.monitor.px_w, side.monitor.px_h);
+                        let mut pic = vec![[0.0f32; 3]; (w * h) as usize];
+                        for y in rect.y0..rect.y1 {
+                            for x in rect.x0..rect.x1 {
+                                let (u, v) = rect.uv_of_pixel(x, y);
+                                let val = pattern.value(u, v) as f32;
+                                pic[(y * w + x) as usize] = [val; 3];
+                            }
+                        }
+                        let mut img = transport.render(side.side, &pic).expect("render");
+                        img.relvar = Some(vec![1e-6; img.data.len()]);
+                        img
+                    })
+                    .collect();
+                per_patch.push(imgs);
+            }
+            photos.push(per_patch);
+        }
+        println!(
+            "\n## {set}: {} photographs rendered in {:.1} s",
+            cube.sides.len() * 16 * set.patterns().len(),
+            t.elapsed().as_secs_f64()
+        );
+        print!("| method | fit s |");
+        let shown: Vec<Material> = Material::ALL
+            .iter()
+            .copied()
+            .filter(|m| materials.contains(m))
+            .collect();
+        for m in &shown {
+            print!(" {} |", m.name());
+        }
+        println!();
+        println!("|---|---|{}", "---|".repeat(shown.len()));
+        for opts in [
+            FitOptions::with_method(Method::Lightstage),
+            FitOptions::with_method(Method::Paper(Step::Pixels(1))),
+            FitOptions::with_method(Method::Paper(Step::Fraction(0.05))),
+            FitOptions::with_method(Method::Fast),
+            FitOptions {
+                polish: 1,
+                ..FitOptions::default()
+            },
+            FitOptions {
+                select: true,
+                ..FitOptions::default()
+            },
+        ] {
+            let t = Instant::now();
+            let fields: Vec<ReflectanceField> = cube
+                .sides
+                .iter()
+                .zip(&photos)
+                .map(|(side, per_patch)| {
+                    let patches: Vec<_> = per_patch
+                        .iter()
+                        .enumerate()
+                        .map(|(p, imgs)| {
+                            let refs: Vec<&RgbImage> = imgs.iter().collect();
+                            fit::worker::fit_patch_images(
+                                &basis,
+                                PatchFrame::of(&side.patch_rect(p)),
+                                &opts,
+                                &refs,
+                            )
+                        })
+                        .collect();
+                    let mut histogram = fit::Histogram::default();
+                    for p in &patches {
+                        histogram.add_patch(p, (cw * ch) as usize);
+                    }
+                    ReflectanceField {
+                        header: fit::FieldHeader {
+                            side: side.clone(),
+                            camera_width: cw,
+                            camera_height: ch,
+                            pattern_set: set,
+                            method: opts.method.name(),
+                            select: opts.select,
+                            aspect_free: !set.identifies_aspect(),
+                            histogram,
+                            source: "vlab".into(),
+                        },
+                        patches,
+                    }
+                })
+                .collect();
+            let secs = t.elapsed().as_secs_f64();
+            let mut acc: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
+            for ((_, map), truth) in maps.iter().zip(&truths) {
+                let img = fit::relight(&fields, &cube, map, 0.0, 1.0).expect("relight");
+                assert!(img.all_finite());
+                let mut per: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
+                for (i, (a, b)) in img.data.iter().zip(&truth.data).enumerate() {
+                    let e = per.entry(materials[i]).or_default();
+                    for c in 0..3 {
+                        e.0 += (a[c] as f64 - b[c] as f64).powi(2);
+                        e.1 += (b[c] as f64).powi(2);
+                    }
+                }
+                for (m, (num, den)) in per {
+                    let rel = if den > 0.0 {
+                        (num / den).sqrt()
+                    } else {
+                        num.sqrt()
+                    };
+                    let e = acc.entry(m).or_default();
+                    e.0 += rel * rel;
+                    e.1 += 1.0;
+                }
+            }
+            let mut label = opts.method.name();
+            if opts.select {
+                label.push_str("+select");
+            }
+            if opts.polish > 0 {
+                label.push_str("+polish");
+            }
+            print!("| {label} | {secs:.2} |");
+            for m in &shown {
+                let (s, n) = acc.get(m).copied().unwrap_or((0.0, 1.0));
+                print!(" {:.4} |", (s / n).sqrt());
+            }
+            println!();
+        }
+    }
+}
