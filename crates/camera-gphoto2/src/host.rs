@@ -248,6 +248,30 @@ impl Session {
         Ok(true)
     }
 
+    /// Puts the capture target on the card again even though the widget
+    /// already says so: libgphoto2's Canon widget shows its own setting, not
+    /// the body's destination (0xD11C), so a body that drifted to RAM is only
+    /// seen when a shot arrives from RAM. Choosing another value first marks
+    /// the widget changed, so libgphoto2 writes the card target to the body.
+    fn force_card_target(&self) -> Result<(), Failure> {
+        let op = "set capturetarget";
+        let camera = self.camera(op)?;
+        let widget = self
+            .radio(&["capturetarget"])
+            .ok_or_else(|| fail(CameraErrorKind::Unsupported, op, "no capturetarget widget"))?;
+        let choices: Vec<String> = widget.choices_iter().collect();
+        let card = choices
+            .iter()
+            .find(|c| is_card_target(c))
+            .ok_or_else(|| fail(CameraErrorKind::Unsupported, op, "no card choice"))?;
+        if let Some(other) = choices.iter().find(|c| !is_card_target(c)) {
+            widget.set_choice(other).map_err(gp(op))?;
+        }
+        widget.set_choice(card).map_err(gp(op))?;
+        camera.set_config(&widget).wait().map_err(gp(op))?;
+        Ok(())
+    }
+
     fn capture(
         &mut self,
         dest_dir: &Path,
@@ -296,7 +320,14 @@ impl Session {
                     added.push((p.folder().to_string(), p.name().to_string()))
                 }
                 gphoto2::camera::CameraEvent::CaptureComplete => complete = true,
-                gphoto2::camera::CameraEvent::Timeout if !added.is_empty() && complete => break,
+                // Canon EOS bodies send no CaptureComplete: a quiet moment
+                // once the expected files are in ends the shot there.
+                gphoto2::camera::CameraEvent::Timeout
+                    if !added.is_empty()
+                        && (complete || added.len() >= expect_files.max(1) as usize) =>
+                {
+                    break
+                }
                 _ => {}
             }
             if added.len() >= expect_files.max(1) as usize && complete {
@@ -313,6 +344,11 @@ impl Session {
             }
         }
         let folder = added[0].0.clone();
+        // libgphoto2 files a shot fetched from the body's RAM (a Canon whose
+        // destination drifted off the card) in its virtual root, named
+        // `captNNNN`: it is downloaded like any other, is not on the card,
+        // and the target is put back on the card for the next shot.
+        let from_ram = folder == "/";
         let mut names: Vec<String> = added
             .iter()
             .filter(|(f, _)| *f == folder)
@@ -332,7 +368,9 @@ impl Session {
         let mut camera_paths = Vec::new();
         for n in &names {
             let full = format!("{folder}/{n}");
-            if !seen.insert(full.clone()) {
+            // RAM shots are fresh transfers whose names restart with each
+            // connection, so they are not checked against earlier names.
+            if !from_ram && !seen.insert(full.clone()) {
                 return Err(fail(
                     CameraErrorKind::WrongFile,
                     "capture",
@@ -372,12 +410,18 @@ impl Session {
             }
             camera_paths.push(full);
         }
-        if delete_from_card {
+        if delete_from_card && !from_ram {
             for n in &names {
                 fs.delete_file(&folder, n)
                     .wait()
                     .map_err(gp("delete from card"))?;
             }
+        }
+        let mut target_fixed = target_fixed;
+        if from_ram {
+            warn!("shot came from the camera's RAM: capture target drifted off the card");
+            self.force_card_target()?;
+            target_fixed = true;
         }
         Ok(HostReply::Captured {
             files,

@@ -221,3 +221,58 @@ fn a_slow_camera_is_waited_for() {
         "{st:?}"
     );
 }
+
+#[test]
+fn canon_eos_path_settings_capture_health_and_capture_target_drift() {
+    let r = rig(
+        "canon",
+        SimConfig {
+            capture_overhead: Duration::from_millis(30),
+            data_chunk: 4096,
+            ..SimConfig::canon_eos()
+        },
+    );
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    let s = settings("1/125", 400, 5.6);
+    cam.set_exposure(&s).unwrap();
+    assert_eq!(r.server.camera().settings(), s);
+    let out = r.dir.join("session");
+    let files = cam.capture(&out, "left_p0001_b00").unwrap();
+    assert_eq!(files.len(), 1);
+    let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
+    assert_eq!(ex.iso, Some(400));
+    // libgphoto2's Canon default is RAM; the backend put the target on the card.
+    assert_eq!(
+        r.server.camera().capture_destination(),
+        ptpip_sim::eos::DEST_CARD
+    );
+    assert!(r.server.camera().files().is_empty());
+    let h = cam.health().unwrap();
+    // EOS reports battery in steps: 87% is the 75% step.
+    assert_eq!(h.battery_percent, Some(75));
+    assert!(h.available_shots.unwrap() > 1000);
+    cam.keep_awake().unwrap();
+    let fixes = cam.stats().target_fixes;
+
+    // The body silently switches to RAM at the next release: the shot still
+    // arrives (from RAM), and the target goes back to the card.
+    r.server.set_faults(|f| f.target_to_ram = true);
+    cam.set_exposure(&settings("1/30", 400, 5.6)).unwrap();
+    let files = cam.capture(&out, "left_p0001_b01").unwrap();
+    assert_eq!(files.len(), 1);
+    let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
+    assert!((ex.seconds.unwrap() - 1.0 / 30.0).abs() < 1e-9);
+    assert_eq!(cam.stats().target_fixes, fixes + 1);
+    assert_eq!(
+        r.server.camera().capture_destination(),
+        ptpip_sim::eos::DEST_CARD
+    );
+    let files = cam.capture(&out, "left_p0001_b02").unwrap();
+    assert_eq!(files.len(), 1);
+    assert_eq!(cam.stats().target_fixes, fixes + 1);
+    assert_eq!(r.server.camera().shots(), 3);
+    assert!(r.server.camera().files().is_empty());
+    for stem in ["left_p0001_b00", "left_p0001_b01", "left_p0001_b02"] {
+        assert!(out.join(format!("{stem}.jpg")).exists(), "{stem} lost");
+    }
+}
