@@ -30,6 +30,7 @@
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod demo;
 pub mod dryrun;
 pub mod engine;
 pub mod health;

@@ -24,6 +24,13 @@ struct Args {
 enum Cmd {
     /// Run the daemon on a session directory (resuming it if it exists).
     Run(RunArgs),
+    /// The demo: a whole simulated scan through the daemon, ending with
+    /// re-lit pictures, a contact sheet and a report in OUT.
+    Demo {
+        /// Output directory.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+    },
     /// Worker step: HDR-merge one captured side of a session into its dataset.
     MergeSide {
         /// Session directory.
@@ -82,6 +89,13 @@ fn main() -> anyhow::Result<()> {
     rigd::logs::init(args.log_format, &ring);
     match args.cmd {
         Cmd::Run(run) => run_daemon(run, ring),
+        Cmd::Demo { out } => {
+            let exe = std::env::current_exe().context("locating the rigd executable")?;
+            let report = rigd::demo::run(&out, &exe).map_err(anyhow::Error::msg)?;
+            print!("{}", rigd::demo::markdown(&report));
+            println!("\nreport: {}", report.report_path.display());
+            Ok(())
+        }
         Cmd::MergeSide { session, side } => {
             let entry = rigd::steps::merge_side(&session, side).map_err(anyhow::Error::msg)?;
             println!("merged {side}: dark patches {:?}", entry.dark_patches);
