@@ -249,7 +249,7 @@ fn relight_all(out: &Path, session: &Path) -> Result<Vec<(String, f64)>, String>
         for setup in &cube.sides {
             let m = &setup.monitor;
             let radiance = env.project_onto(m, 0.0, 1.0);
-            let gt = toy.ground_truth(setup.side, (m.px_w as u32, m.px_h as u32), &radiance);
+            let gt = toy.ground_truth(setup.side, (m.px_w, m.px_h), &radiance);
             for (t, g) in truth.iter_mut().zip(&gt) {
                 for k in 0..3 {
                     t[k] += g[k];
