@@ -516,9 +516,13 @@ impl Session {
             } => self.capture(&dest_dir, &stem, check_exif, delete_from_card, expect_files),
             HostRequest::Health => self.health(),
             HostRequest::KeepAwake => {
-                // A property read is a full PTP transaction: enough to reset
-                // the body's auto-power-off timer.
-                self.camera("keep awake")?;
+                // The storage info is read from the body every time (property
+                // reads are served from libgphoto2's cache for 2 s), so it
+                // is a real transaction and resets the auto-power-off timer.
+                // The config read also lets libgphoto2 send a Canon EOS its
+                // KeepDeviceOn.
+                let camera = self.camera("keep awake")?;
+                camera.storages().wait().map_err(gp("keep awake"))?;
                 self.text("batterylevel");
                 Ok(HostReply::Done)
             }

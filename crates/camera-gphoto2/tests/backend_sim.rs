@@ -276,3 +276,35 @@ fn canon_eos_path_settings_capture_health_and_capture_target_drift() {
         assert!(out.join(format!("{stem}.jpg")).exists(), "{stem} lost");
     }
 }
+
+#[test]
+fn keep_awake_stops_auto_power_off_during_a_long_side_change() {
+    let r = rig(
+        "awake",
+        SimConfig {
+            auto_power_off: Some(Duration::from_millis(1200)),
+            ..sim_config()
+        },
+    );
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    cam.set_exposure(&settings("1/60", 200, 5.6)).unwrap();
+    let out = r.dir.join("session");
+    cam.capture(&out, "top_p0001_b00").unwrap();
+    // A side change three times the power-off delay, kept awake.
+    for _ in 0..9 {
+        std::thread::sleep(Duration::from_millis(400));
+        cam.keep_awake().unwrap();
+    }
+    assert_eq!(r.server.power_offs(), 0);
+    assert_eq!(r.server.sessions(), 1);
+    cam.capture(&out, "left_p0001_b00").unwrap();
+    assert_eq!(cam.stats().host_starts, 1);
+    // Without keep-awake the body does switch off (the fault is real)...
+    std::thread::sleep(Duration::from_millis(2000));
+    assert_eq!(r.server.power_offs(), 1);
+    // ...and the backend reconnects for the next shot, nothing lost.
+    cam.capture(&out, "right_p0001_b00").unwrap();
+    for stem in ["top_p0001_b00", "left_p0001_b00", "right_p0001_b00"] {
+        assert!(out.join(format!("{stem}.jpg")).exists(), "{stem} lost");
+    }
+}

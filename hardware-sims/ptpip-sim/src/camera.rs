@@ -164,6 +164,10 @@ pub struct SimConfig {
     pub data_chunk: usize,
     /// Protocol personality.
     pub vendor: Vendor,
+    /// Auto power off: after this long without an operation request the
+    /// body switches itself off, dropping its connections (a host must
+    /// reconnect). `None`: never.
+    pub auto_power_off: Option<Duration>,
 }
 
 impl SimConfig {
@@ -189,6 +193,7 @@ impl Default for SimConfig {
             battery_percent: 87,
             data_chunk: 32 * 1024,
             vendor: Vendor::Generic,
+            auto_power_off: None,
         }
     }
 }

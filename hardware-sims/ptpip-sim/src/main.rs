@@ -60,6 +60,9 @@ struct Args {
     /// Processing time after the exposure, in milliseconds.
     #[arg(long, default_value_t = 200)]
     overhead_ms: u64,
+    /// Auto power off after this many seconds without a request (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    auto_power_off_s: f64,
     /// Battery level in percent.
     #[arg(long, default_value_t = 87)]
     battery: u8,
@@ -151,6 +154,8 @@ fn main() -> Result<()> {
             files_per_folder: args.files_per_folder.max(1),
             capture_overhead: Duration::from_millis(args.overhead_ms),
             battery_percent: args.battery,
+            auto_power_off: (args.auto_power_off_s.is_finite() && args.auto_power_off_s > 0.0)
+                .then(|| Duration::from_secs_f64(args.auto_power_off_s)),
             ..base
         },
         renderer,

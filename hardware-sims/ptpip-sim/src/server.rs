@@ -14,7 +14,7 @@ use std::net::{Ipv4Addr, Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tracing::{debug, info, warn};
 
 /// Where the simulator listens; the default is any free port for both.
@@ -69,6 +69,45 @@ struct Shared {
     sessions: Mutex<HashMap<u32, Arc<Session>>>,
     next_id: AtomicU32,
     stop: AtomicBool,
+    /// When the last operation request came (the auto-power-off timer).
+    last_request: Mutex<Instant>,
+    power_offs: AtomicU32,
+}
+
+impl Shared {
+    fn touch(&self) {
+        *self.last_request.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
+    }
+}
+
+/// Switches the body off (closing every connection) once it has had no
+/// request for `after`, as a DSLR's auto power off does.
+fn power_watch(shared: Arc<Shared>, after: Duration) {
+    while !shared.stop.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(20));
+        let idle = shared
+            .last_request
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .elapsed();
+        if idle < after {
+            continue;
+        }
+        let sessions = shared.sessions.lock().unwrap_or_else(|e| e.into_inner());
+        if sessions.is_empty() {
+            continue;
+        }
+        info!(
+            idle_s = idle.as_secs_f64(),
+            "auto power off: closing connections"
+        );
+        for s in sessions.values() {
+            s.close();
+        }
+        drop(sessions);
+        shared.power_offs.fetch_add(1, Ordering::SeqCst);
+        shared.touch();
+    }
 }
 
 /// A running simulator; dropping it stops the listeners and closes sessions.
@@ -87,6 +126,8 @@ impl SimServer {
             sessions: Mutex::new(HashMap::new()),
             next_id: AtomicU32::new(1),
             stop: AtomicBool::new(false),
+            last_request: Mutex::new(Instant::now()),
+            power_offs: AtomicU32::new(0),
         });
         let cmd = TcpListener::bind((Ipv4Addr::LOCALHOST, config.port))?;
         let port = cmd.local_addr()?.port();
@@ -105,6 +146,10 @@ impl SimServer {
             l.set_nonblocking(true)?;
             let shared = shared.clone();
             threads.push(std::thread::spawn(move || accept_loop(l, shared)));
+        }
+        if let Some(after) = shared.camera.config().auto_power_off {
+            let shared = shared.clone();
+            threads.push(std::thread::spawn(move || power_watch(shared, after)));
         }
         info!(port, event_port, "PTP/IP camera simulator listening");
         Ok(SimServer {
@@ -140,6 +185,11 @@ impl SimServer {
         let faults = self.shared.camera.faults();
         let mut g = faults.lock().unwrap_or_else(|e| e.into_inner());
         f(&mut g);
+    }
+
+    /// Times the body has switched itself off (auto power off).
+    pub fn power_offs(&self) -> u32 {
+        self.shared.power_offs.load(Ordering::SeqCst)
     }
 
     /// Open host connections.
@@ -220,6 +270,8 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> i
             }
             let host = r.utf16z().unwrap_or_default();
             let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
+            // A connecting host wakes the body.
+            shared.touch();
             info!(%peer, host, id, "host connected");
             let session = Arc::new(Session {
                 event: Mutex::new(None),
@@ -403,6 +455,7 @@ fn command_loop(
                 continue;
             }
         }
+        shared.touch();
         let req = Request::parse(&p.payload)?;
         let data_in = if req.data_phase == 2 {
             read_data_phase(stream)?
