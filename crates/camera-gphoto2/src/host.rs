@@ -76,22 +76,32 @@ struct Session {
 }
 
 /// Camera paths downloaded lately: a name seen again means the camera handed
-/// back an old file. Bounded, so a long session does not grow the host.
+/// back an old file. Bounded, so a long session does not grow the host; it
+/// keeps 64-bit hashes of the paths, not the paths, so that filling it up
+/// costs ~100 KiB rather than ~0.5 MiB (which a 5,000-shot soak showed as a
+/// steady creep of the host's memory).
 #[derive(Default)]
 struct RecentFiles {
-    set: HashSet<String>,
-    order: VecDeque<String>,
+    set: HashSet<u64>,
+    order: VecDeque<u64>,
 }
 
 impl RecentFiles {
     const KEEP: usize = 4096;
 
     /// Records `path`; false if it was already there.
-    fn insert(&mut self, path: String) -> bool {
-        if !self.set.insert(path.clone()) {
+    fn insert(&mut self, path: &str) -> bool {
+        use std::hash::{BuildHasher, Hasher};
+        // A fixed-key hasher: the same path always gives the same key.
+        let mut h =
+            std::hash::BuildHasherDefault::<std::collections::hash_map::DefaultHasher>::default()
+                .build_hasher();
+        h.write(path.as_bytes());
+        let key = h.finish();
+        if !self.set.insert(key) {
             return false;
         }
-        self.order.push_back(path);
+        self.order.push_back(key);
         if self.order.len() > Self::KEEP {
             if let Some(old) = self.order.pop_front() {
                 self.set.remove(&old);
@@ -370,7 +380,7 @@ impl Session {
             let full = format!("{folder}/{n}");
             // RAM shots are fresh transfers whose names restart with each
             // connection, so they are not checked against earlier names.
-            if !from_ram && !seen.insert(full.clone()) {
+            if !from_ram && !seen.insert(&full) {
                 return Err(fail(
                     CameraErrorKind::WrongFile,
                     "capture",
@@ -606,4 +616,27 @@ pub fn serve_stdio() -> io::Result<()> {
     };
     let stdin = io::stdin();
     serve(stdin.lock(), io::BufWriter::new(proto))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RecentFiles;
+
+    #[test]
+    fn recent_files_spot_repeats_and_forget_the_oldest() {
+        let mut r = RecentFiles::default();
+        assert!(r.insert("/DCIM/100CANON/IMG_0001.JPG"));
+        assert!(!r.insert("/DCIM/100CANON/IMG_0001.JPG"));
+        assert!(r.insert("/DCIM/101CANON/IMG_0001.JPG"));
+        for i in 0..RecentFiles::KEEP {
+            assert!(r.insert(&format!("/DCIM/200CANON/IMG_{i:05}.JPG")));
+        }
+        assert_eq!(r.set.len(), RecentFiles::KEEP);
+        // The first path has been forgotten; the newest is still known.
+        assert!(r.insert("/DCIM/100CANON/IMG_0001.JPG"));
+        assert!(!r.insert(&format!(
+            "/DCIM/200CANON/IMG_{:05}.JPG",
+            RecentFiles::KEEP - 1
+        )));
+    }
 }
