@@ -12,7 +12,8 @@
 //! - [`timing`]: the CRT exposure rule ([`CrtTiming`]: minimum whole frames,
 //!   refuse or round up) and the photodiode checks ([`PatternWaiter`]: lag
 //!   measurement once per session, confirmation before each shot, settle
-//!   time where no confirmation is possible).
+//!   time where no confirmation is possible); [`ConfirmedDisplay`] wraps a
+//!   display so that `show` returns only once the photodiode confirmed.
 //!
 //! ```no_run
 //! use aux_serial::{PortSettings, SerialPhotodiode};
@@ -41,6 +42,6 @@ pub use link::{PortSettings, SerialLink};
 pub use photodiode::SerialPhotodiode;
 pub use photometer::SerialPhotometer;
 pub use timing::{
-    Confirmation, CrtTiming, ExposureCheck, LagReport, PatternWaiter, SensorRegion,
-    ShortExposurePolicy, TimingError, WaitConfig,
+    Confirmation, ConfirmedDisplay, CrtTiming, ExposureCheck, LagReport, PatternWaiter,
+    SensorRegion, ShortExposurePolicy, TimingError, WaitConfig,
 };

@@ -555,6 +555,64 @@ impl PatternWaiter {
     }
 }
 
+/// A display whose pictures count as on screen only once the photodiode
+/// confirms them (or the settle time passed where it cannot tell): wrap the
+/// real display in it and the capture engine needs no photodiode of its own.
+pub struct ConfirmedDisplay<D: Display> {
+    inner: D,
+    waiter: PatternWaiter,
+    confirmations: Vec<Confirmation>,
+}
+
+impl<D: Display> ConfirmedDisplay<D> {
+    /// Wraps `inner`; call [`Self::measure_lag`] before the first picture.
+    pub fn new(inner: D, waiter: PatternWaiter) -> ConfirmedDisplay<D> {
+        ConfirmedDisplay {
+            inner,
+            waiter,
+            confirmations: Vec::new(),
+        }
+    }
+
+    /// Measures the display's lag (see [`PatternWaiter::measure_lag`]).
+    pub fn measure_lag(&mut self) -> Result<Option<LagReport>, TimingError> {
+        self.waiter.measure_lag(&mut self.inner)
+    }
+
+    /// How each picture shown so far was confirmed.
+    pub fn confirmations(&self) -> &[Confirmation] {
+        &self.confirmations
+    }
+
+    /// The wrapped display.
+    pub fn inner(&self) -> &D {
+        &self.inner
+    }
+}
+
+impl<D: Display> Display for ConfirmedDisplay<D> {
+    fn info(&self) -> devices::DisplayInfo {
+        self.inner.info()
+    }
+
+    fn show(&mut self, picture: &Picture) -> Result<OnScreen, DisplayError> {
+        let on = self.inner.show(picture)?;
+        let confirmation = self
+            .waiter
+            .wait_for(picture, on)
+            .map_err(|e| DisplayError::Backend(e.to_string()))?;
+        self.confirmations.push(confirmation);
+        let confirmed_at = match confirmation {
+            Confirmation::Confirmed { at, .. } => at,
+            Confirmation::Settled { until, .. } => until,
+        };
+        Ok(OnScreen {
+            flipped_at: on.flipped_at,
+            steady_at: on.steady_at.max(confirmed_at),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
