@@ -65,6 +65,15 @@ enum Cmd {
 }
 
 fn main() -> anyhow::Result<()> {
+    // Behave like other command-line tools when piped into `head` or `grep -q`:
+    // a closed pipe ends the program quietly instead of a panic.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        let _ = nix::sys::signal::signal(
+            nix::sys::signal::Signal::SIGPIPE,
+            nix::sys::signal::SigHandler::SigDfl,
+        );
+    }
     let args = Args::parse();
     let mut client = Client::connect(&args.socket)?;
     let req = match &args.cmd {
