@@ -308,3 +308,30 @@ fn keep_awake_stops_auto_power_off_during_a_long_side_change() {
         assert!(out.join(format!("{stem}.jpg")).exists(), "{stem} lost");
     }
 }
+
+#[test]
+fn canon_eos_raw_plus_jpeg_rolls_folders() {
+    let r = rig(
+        "canonraw",
+        SimConfig {
+            format: ImageFormat::RawPlusJpeg,
+            files_per_folder: 1,
+            capture_overhead: Duration::from_millis(30),
+            ..SimConfig::canon_eos()
+        },
+    );
+    let mut cfg = config(&r);
+    cfg.format = ImageFormat::RawPlusJpeg;
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    for i in 0..2 {
+        let files = cam.capture(&out, &format!("shot{i}")).unwrap();
+        assert_eq!(files.len(), 2, "{files:?}");
+        assert!(files.iter().any(|f| f.path.extension().unwrap() == "tif"));
+        assert!(files.iter().all(|f| f.path.is_file()));
+    }
+    // The second shot opened 101CANON; nothing remains on the card.
+    assert_eq!(r.server.camera().shots(), 2);
+    assert!(r.server.camera().files().is_empty());
+}
