@@ -783,6 +783,23 @@ mod tests {
     }
 
     #[test]
+    fn a_confirmed_display_reports_steady_once_the_photodiode_agrees() {
+        let lag = Duration::from_millis(30);
+        let (display, waiter, _) = rig(lag);
+        let mut confirmed = ConfirmedDisplay::new(display, waiter);
+        assert!(confirmed.measure_lag().unwrap().is_some());
+        let picture = Picture::black(32, 24);
+        let on = confirmed.show(&picture).unwrap();
+        assert!(on.steady_at >= on.flipped_at + lag, "{on:?}");
+        assert_eq!(confirmed.confirmations().len(), 1);
+        assert!(matches!(
+            confirmed.confirmations()[0],
+            Confirmation::Confirmed { .. }
+        ));
+        assert_eq!(confirmed.info().width, 32);
+    }
+
+    #[test]
     fn no_sensor_means_the_settle_time_and_a_dead_sensor_times_out() {
         let clock = VirtualClock::new();
         let rect = PixelRect {
