@@ -32,8 +32,8 @@ fn main() {
         .replace("pattern_set = \"report9\"", "pattern_set = \"moments11\"")
         .replace("adaptive = true", "adaptive = false")
         .replace(
-            "bracket = [\"1/8\", \"0.5\", \"2\", \"8\"]",
-            "bracket = [\"1/8\", \"1/4\", \"0.5\", \"2\", \"8\"]",
+            "bracket = [\"0.5\", \"2\", \"8\", \"30\"]",
+            "bracket = [\"0.5\", \"1\", \"2\", \"8\", \"30\"]",
         );
     let cfg = RigConfig::from_toml_str(&text, Path::new("rig.sim.toml")).unwrap();
     let plan = rig::Plan::from_config(&cfg).unwrap();
