@@ -226,3 +226,42 @@ fn bad_daemon_config_names_the_file_and_line() {
         "{err}"
     );
 }
+
+#[test]
+fn systemd_hears_ready_watchdog_and_stopping() {
+    let dir = tempfile::tempdir().unwrap();
+    let notify = dir.path().join("notify.sock");
+    let listener = std::os::unix::net::UnixDatagram::bind(&notify).unwrap();
+    listener
+        .set_read_timeout(Some(std::time::Duration::from_secs(20)))
+        .unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .args(["run", "--dry-run", "--session"])
+        .arg(dir.path().join("session"))
+        .env("NOTIFY_SOCKET", &notify)
+        .env("WATCHDOG_USEC", "200000")
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut seen = Vec::new();
+    let mut buf = [0u8; 512];
+    while !(seen.iter().any(|m: &String| m.starts_with("READY=1"))
+        && seen.iter().any(|m| m == "WATCHDOG=1"))
+    {
+        let n = listener.recv(&mut buf).expect("a notification");
+        seen.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+    }
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    loop {
+        let n = listener.recv(&mut buf).expect("a notification");
+        if String::from_utf8_lossy(&buf[..n]).starts_with("STOPPING=1") {
+            break;
+        }
+    }
+    assert!(child.wait().unwrap().success());
+    assert!(seen[0].contains("STATUS=idle"), "{seen:?}");
+}
