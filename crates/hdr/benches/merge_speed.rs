@@ -65,6 +65,36 @@ fn main() {
         times.push(total);
         cpus.push(cpu);
     }
+    // One thread: the CPU time per megapixel of bracket (all 7 shots of one
+    // pixel count once) is what the 2-core wall time is reasoned from on a
+    // shared machine: wall on n quiet cores >= that / n.
+    let single = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("thread pool");
+    let mut single_cpu = Vec::new();
+    for _ in 0..2 {
+        let cpu0 = cpu_seconds();
+        single.install(|| {
+            let shots = read_bracket(&paths, None, &ReadOptions::default()).expect("read");
+            let merged = merge_bracket(&shots, Some(&curve), &options).expect("merge");
+            assert!(merged.image.all_finite());
+        });
+        single_cpu.push(
+            cpu_seconds()
+                .zip(cpu0)
+                .map(|(a, b)| a - b)
+                .unwrap_or(f64::NAN),
+        );
+    }
+    single_cpu.sort_by(f64::total_cmp);
+    let mp = (w * h) as f64 / 1e6;
+    println!(
+        "single thread: {:.2} CPU s per bracket, {:.3} CPU s per MP of a 7-shot bracket (2 quiet cores: >= {:.2} s wall)",
+        single_cpu[0],
+        single_cpu[0] / mp,
+        single_cpu[0] / 2.0
+    );
     times.sort_by(f64::total_cmp);
     cpus.sort_by(f64::total_cmp);
     // Wall time suffers when other processes share the cores; CPU time per

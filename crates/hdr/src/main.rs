@@ -185,6 +185,23 @@ fn parse_speeds(text: &str) -> Result<Vec<ShutterSpeed>> {
     }
 }
 
+/// `println!` that returns the write error instead of panicking, so a closed
+/// pipe (`hdr plan ... | head`) ends the command quietly.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)?;
+    }};
+}
+
+/// Whether the error is a write to a pipe whose reader has gone.
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 fn with_ext(path: &Path, ext: &str) -> PathBuf {
     path.with_extension(ext)
 }
@@ -198,6 +215,10 @@ fn main() {
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = run(Cli::parse()) {
+        if is_broken_pipe(&e) {
+            // The reader stopped reading (`| head`): nothing more to say.
+            std::process::exit(0);
+        }
         eprintln!("error: {e}");
         for cause in e.chain().skip(1) {
             eprintln!("  caused by: {cause}");
@@ -234,14 +255,14 @@ fn run(cli: Cli) -> Result<()> {
                 .iter()
                 .map(|o| o.iter().filter(|k| **k == 0).count())
                 .collect();
-            println!(
+            say!(
                 "curve {} ({} shots) written to {} (plot {})",
                 curve.id,
                 shots.len(),
                 out.display(),
                 plot.display()
             );
-            println!("levels filled in (never observed) per channel R,G,B: {unobserved:?}");
+            say!("levels filled in (never observed) per channel R,G,B: {unobserved:?}");
         }
         Command::Merge {
             out,
@@ -275,12 +296,15 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(c) = confidence {
                 merged.write_confidence_png(&c)?;
             }
-            println!(
+            say!(
                 "{:<40} {:>14} {:>14} {:>10}",
-                "shot", "nominal s", "used s", "stops"
+                "shot",
+                "nominal s",
+                "used s",
+                "stops"
             );
             for r in &merged.report.shots {
-                println!(
+                say!(
                     "{:<40} {:>14.6e} {:>14.6e} {:>+10.4}",
                     r.path.display(),
                     r.nominal_seconds,
@@ -288,7 +312,7 @@ fn run(cli: Cli) -> Result<()> {
                     r.correction_stops
                 );
             }
-            println!(
+            say!(
                 "merged {} shots into {} ({}x{}, {:?}) in {:.2} s; {} saturated and {} dark pixels flagged; preview {}",
                 shots.len(),
                 out.display(),
@@ -301,7 +325,7 @@ fn run(cli: Cli) -> Result<()> {
                 preview.display()
             );
             if half && over > 0 {
-                println!("warning: {over} values above 65504 were clamped in the half-float file");
+                say!("warning: {over} values above 65504 were clamped in the half-float file");
             }
         }
         Command::Plan {
@@ -357,10 +381,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             let plan = plan_bracket_with(&stats, &noise, snr, &parse_speeds(&speeds)?, &options)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&plan)?);
+                say!("{}", serde_json::to_string_pretty(&plan)?);
                 return Ok(());
             }
-            println!(
+            say!(
                 "radiance {:.3e} .. {:.3e}{} ({:.1} stops), target SNR {snr}",
                 stats.min,
                 stats.max,
@@ -371,7 +395,7 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 (stats.max / stats.min).log2()
             );
-            println!(
+            say!(
                 "{} exposures: {}",
                 plan.speeds.len(),
                 plan.speeds
@@ -380,15 +404,15 @@ fn run(cli: Cli) -> Result<()> {
                     .collect::<Vec<_>>()
                     .join(" ")
             );
-            println!("{:>12} {:>10} {:>7}", "radiance", "SNR", "shots");
+            say!("{:>12} {:>10} {:>7}", "radiance", "SNR", "shots");
             let step = (plan.levels.len() / 24).max(1);
             for (k, l) in plan.levels.iter().enumerate() {
                 if k % step == 0 || k + 1 == plan.levels.len() {
-                    println!("{:>12.4e} {:>10.1} {:>7}", l.radiance, l.snr, l.n_shots);
+                    say!("{:>12.4e} {:>10.1} {:>7}", l.radiance, l.snr, l.n_shots);
                 }
             }
             if !plan.covered {
-                println!("warning: target SNR {snr} not reached everywhere (lowest {:.1}); allow more speeds or a lower target", plan.min_snr);
+                say!("warning: target SNR {snr} not reached everywhere (lowest {:.1}); allow more speeds or a lower target", plan.min_snr);
             }
         }
     }

@@ -371,7 +371,7 @@ fn solve_channels(
                 .collect();
             let (g, observed) = match options.method {
                 CurveMethod::Debevec => debevec(&z, log_t, options.smoothness),
-                _ => robertson(&z, log_t, options.max_iterations),
+                _ => robertson(&z, log_t, options.max_iterations, options.smoothness),
             };
             let g = make_monotone(&g, &observed).ok_or_else(|| {
                 Error::Curve(format!(
@@ -580,28 +580,167 @@ fn bell(z: u8) -> f64 {
     (-4.0 * d * d).exp()
 }
 
-/// Robertson et al. for one channel: alternate the radiance of each sample
-/// and the linear value of each level until the curve stops changing.
-fn robertson(z: &[Vec<u8>], log_t: &[f64], max_iterations: usize) -> (Vec<f64>, Vec<u32>) {
+/// Per-level weights of the Robertson iteration: `bell(z) / step(z)²`,
+/// normalised to a maximum of 1; the bell alone if no reference curve can
+/// be made.
+fn robertson_weights(z: &[Vec<u8>], log_t: &[f64], smoothness: f64) -> Vec<f64> {
+    let n = N_LEVELS;
+    let plain: Vec<f64> = (0..=255u8).map(bell).collect();
+    let (g0, obs0) = debevec(z, log_t, smoothness.max(0.5));
+    let Some(g0) = make_monotone(&g0, &obs0) else {
+        return plain;
+    };
+    let r: Vec<f64> = g0.iter().map(|v| v.exp()).collect();
+    let mut w: Vec<f64> = (0..n)
+        .map(|m| {
+            let (lo, hi) = (m.saturating_sub(1), (m + 1).min(n - 1));
+            let step = (r[hi] - r[lo]) / (hi - lo) as f64;
+            if step > 0.0 && step.is_finite() {
+                plain[m] / (step * step)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let top = w.iter().cloned().fold(0.0, f64::max);
+    if top <= 0.0 || !top.is_finite() {
+        return plain;
+    }
+    for v in &mut w {
+        *v /= top;
+    }
+    w
+}
+
+/// Robertson et al. for one channel. Robertson's alternation (radiance of
+/// each sample, then the linear value of each level as the mean of `t x`
+/// over its samples) is coordinate descent on
+/// `Σ_ij w(z_ij) (I[z_ij] - t_i x_j)²`. With the weights a function of the
+/// level only, eliminating `x_j` leaves a quadratic form `Iᵀ A I`, whose
+/// minimum with a well-observed middle level pinned to 1 is one 256 x 256
+/// solve. It lies within a fraction of a percent of the alternation's fixed
+/// point, which from a linear guess is reached only after many rounds (its
+/// smooth modes converge slowly).
+///
+/// The weight of a level is the maximum-likelihood one, the inverse of its
+/// variance in linear units: 8-bit quantisation spreads a level over the
+/// width of its interval, `g'`, so `w(z) = bell(z) / step(z)²`, with the
+/// step taken from a Debevec–Malik curve (`smoothness`) of the same
+/// samples. The bell alone (equal absolute variance at every level) lets
+/// the bright levels' coarse steps decide the dark samples' radiances.
+/// The direct solution is polished by up to `max_iterations` (at most 8)
+/// alternation rounds.
+fn robertson(
+    z: &[Vec<u8>],
+    log_t: &[f64],
+    max_iterations: usize,
+    smoothness: f64,
+) -> (Vec<f64>, Vec<u32>) {
     let n = N_LEVELS;
     let t: Vec<f64> = log_t.iter().map(|l| l.exp()).collect();
+    let weight = robertson_weights(z, log_t, smoothness);
+    let bell = |m: u8| weight[m as usize];
     let mut observed = vec![0u32; n];
+    let mut a = vec![0f64; n * n];
     for sample in z {
-        for &zi in sample {
-            if bell(zi) > 0.0 {
-                observed[zi as usize] += 1;
+        let d: f64 = sample
+            .iter()
+            .zip(&t)
+            .map(|(&zi, ti)| bell(zi) * ti * ti)
+            .sum();
+        if d <= 0.0 {
+            continue;
+        }
+        for (i, &zi) in sample.iter().enumerate() {
+            let wi = bell(zi);
+            if wi == 0.0 {
+                continue;
+            }
+            observed[zi as usize] += 1;
+            a[zi as usize * n + zi as usize] += wi;
+            for (k, &zk) in sample.iter().enumerate() {
+                let wk = bell(zk);
+                if wk == 0.0 {
+                    continue;
+                }
+                a[zi as usize * n + zk as usize] -= wi * t[i] * wk * t[k] / d;
             }
         }
     }
-    // Start from the Debevec–Malik solution: Robertson's fixed point is
-    // reached in far fewer iterations than from a linear guess.
-    let (g0, obs0) = debevec(z, log_t, 1.0);
-    let mut inv: Vec<f64> = match make_monotone(&g0, &obs0) {
-        Some(g) => g.iter().map(|v| v.exp()).collect(),
-        None => (0..n).map(|m| (m as f64 + 0.5) / 128.0).collect(),
+    let mut b = vec![0f64; n];
+    let mut reference = vec![1.0; n];
+    let mut polish = max_iterations;
+    if smoothness > 0.0 {
+        // With exposures a constant step apart, a ripple of the curve with
+        // that period (in log signal) is invisible to the data term; the
+        // Debevec–Malik smoothness prior on the second difference of ln I,
+        // linearised about the Debevec–Malik curve r (ln I ≈ ln r + I/r - 1)
+        // so the system stays quadratic, removes it.
+        let (g0, obs0) = debevec(z, log_t, smoothness);
+        if let Some(g0) = make_monotone(&g0, &obs0) {
+            let r: Vec<f64> = g0.iter().map(|v| v.exp()).collect();
+            let data: f64 = (0..n).map(|m| a[m * n + m] * r[m] * r[m]).sum();
+            let hat_sq: f64 = (1..255u8).map(|m| hat(m).powi(2)).sum();
+            let lambda2 = smoothness.powi(2) * data / hat_sq.max(1.0);
+            for m in 1..n - 1 {
+                let w2 = lambda2 * hat(m as u8).powi(2);
+                let idx = [m - 1, m, m + 1];
+                let coef = [1.0, -2.0, 1.0];
+                // Σ c_k I_k / r_k = -D(ln r) makes D(ln I) = 0.
+                let rhs: f64 = -idx.iter().zip(coef).map(|(&k, c)| c * g0[k]).sum::<f64>();
+                for p in 0..3 {
+                    b[idx[p]] += w2 * coef[p] / r[idx[p]] * rhs;
+                    for q in 0..3 {
+                        a[idx[p] * n + idx[q]] += w2 * coef[p] * coef[q] / (r[idx[p]] * r[idx[q]]);
+                    }
+                }
+            }
+            reference = r;
+            // Alternation rounds would undo the prior.
+            polish = 0;
+        }
+    }
+    robertson_solve(z, &t, (a, b), observed, polish, &weight, &reference)
+}
+
+/// Solves `(A + pin) I = b + pin` for the level values, the pinned level
+/// held at its `reference` value (1 without a prior; the prior's
+/// linearisation point with one), with the per-level `weight`s, then polishes by
+/// up to `polish` Robertson alternation rounds (none with a prior: they
+/// would undo it).
+fn robertson_solve(
+    z: &[Vec<u8>],
+    t: &[f64],
+    (mut a, mut b): (Vec<f64>, Vec<f64>),
+    observed: Vec<u32>,
+    polish: usize,
+    weight: &[f64],
+    reference: &[f64],
+) -> (Vec<f64>, Vec<u32>) {
+    let n = N_LEVELS;
+    let bell = |m: u8| weight[m as usize];
+    // Pin the best-observed middle level (scale is set later anyway).
+    let Some(pin) = (96..160)
+        .filter(|&m| observed[m] > 0)
+        .max_by_key(|&m| observed[m])
+    else {
+        return (vec![f64::NAN; n], observed);
     };
+    let scale: f64 = (0..n).map(|m| a[m * n + m]).sum::<f64>().max(1.0);
+    a[pin * n + pin] += scale;
+    b[pin] += scale * reference[pin];
+    for m in 0..n {
+        // Unobserved levels have empty rows: keep the system definite; they
+        // come out 0 and are filled in by `make_monotone`.
+        a[m * n + m] += 1e-12 * scale;
+    }
+    let Some(mut inv) = cholesky_solve(&mut a, &b, n) else {
+        return (vec![f64::NAN; n], observed);
+    };
+    // A few alternation rounds from the direct solution take it the rest of
+    // the way to Robertson's fixed point (the pin row's residual).
     let mut e = vec![0f64; z.len()];
-    for iteration in 0..max_iterations {
+    for iteration in 0..polish.min(8) {
         for (j, sample) in z.iter().enumerate() {
             let (mut num, mut den) = (0.0, 0.0);
             for (i, &zi) in sample.iter().enumerate() {
@@ -624,33 +763,23 @@ fn robertson(z: &[Vec<u8>], log_t: &[f64], max_iterations: usize) -> (Vec<f64>, 
                 }
             }
         }
-        let mut next = inv.clone();
+        let mut change = 0f64;
+        let k = if sum[pin] > 0.0 {
+            cnt[pin] / sum[pin]
+        } else {
+            1.0
+        };
         for m in 0..n {
             if cnt[m] > 0.0 {
-                next[m] = sum[m] / cnt[m];
+                let v = k * sum[m] / cnt[m];
+                if v > 0.0 && inv[m] > 0.0 {
+                    change = change.max((v / inv[m]).ln().abs());
+                }
+                inv[m] = v;
             }
         }
-        // Fix the scale at a well-observed middle level.
-        let norm = (100..156)
-            .filter(|&m| cnt[m] > 0.0)
-            .map(|m| next[m].ln())
-            .fold((0.0, 0), |(s, k), v| (s + v, k + 1));
-        let shift = if norm.1 > 0 {
-            norm.0 / norm.1 as f64
-        } else {
-            0.0
-        };
-        let mut change = 0f64;
-        for m in 0..n {
-            let v = next[m] * (-shift).exp();
-            if cnt[m] > 0.0 && v > 0.0 && inv[m] > 0.0 {
-                change = change.max((v / inv[m]).ln().abs());
-            }
-            next[m] = v;
-        }
-        inv = next;
+        tracing::debug!(iteration, change, "Robertson polish");
         if change < 1e-7 {
-            tracing::debug!(iteration, "Robertson converged");
             break;
         }
     }
@@ -767,6 +896,73 @@ mod tests {
             seen[plane[3 * p] as usize] += 1;
         }
         assert!(seen.iter().all(|&k| k == 2), "{seen:?}");
+    }
+
+    /// Samples of a gamma camera (with a little noise) over 5 exposures.
+    fn gamma_samples() -> (Vec<Vec<u8>>, Vec<f64>) {
+        let log_t: Vec<f64> = (0..5)
+            .map(|i| (i as f64 * 2.0 - 6.0) * std::f64::consts::LN_2)
+            .collect();
+        let mut state = 12345u64;
+        let mut noise = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 33) as f64 / (1u64 << 31) as f64) - 0.5
+        };
+        let z = (0..3000)
+            .map(|j| {
+                let x = (2f64).powf(-1.0 + 10.0 * j as f64 / 3000.0);
+                log_t
+                    .iter()
+                    .map(|lt| {
+                        let y = (x * lt.exp()).min(1.0);
+                        (255.0 * y.powf(1.0 / 2.2) + noise())
+                            .round()
+                            .clamp(0.0, 255.0) as u8
+                    })
+                    .collect()
+            })
+            .collect();
+        (z, log_t)
+    }
+
+    #[test]
+    fn robertson_direct_solve_is_near_the_fixed_point() {
+        let (z, log_t) = gamma_samples();
+        let (direct, _) = robertson(&z, &log_t, 0, 0.0);
+        let (polished, obs) = robertson(&z, &log_t, 8, 0.0);
+        let mut worst = 0f64;
+        for m in 0..N_LEVELS {
+            if obs[m] > 0 && direct[m].is_finite() {
+                worst = worst.max((direct[m] - polished[m]).abs());
+            }
+        }
+        assert!(
+            worst < 0.01,
+            "alternation moved the direct solution by {worst}"
+        );
+    }
+
+    #[test]
+    fn robertson_recovers_a_gamma_curve() {
+        let (z, log_t) = gamma_samples();
+        for smoothness in [4.0] {
+            let (g, obs) = robertson(&z, &log_t, 8, smoothness);
+            let g = make_monotone(&g, &obs).unwrap();
+            // Compare ln y relative to level 128 with the true gamma curve
+            // (about 20 noisy samples per level; without the prior the
+            // exposure-period ripple reaches 0.4).
+            let truth = |m: usize| 2.2 * (m as f64 / 255.0).ln();
+            let mut worst = 0f64;
+            for m in 40..250 {
+                worst = worst.max(((g[m] - g[128]) - (truth(m) - truth(128))).abs());
+            }
+            assert!(
+                worst < 0.15,
+                "smoothness {smoothness}: worst log error {worst}"
+            );
+        }
     }
 
     #[test]
