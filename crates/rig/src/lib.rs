@@ -46,6 +46,7 @@ pub mod calibration;
 pub mod config;
 pub mod engine;
 pub mod journal;
+pub mod lab_model;
 pub mod merge;
 pub mod plan;
 pub mod recovery;

@@ -384,6 +384,10 @@ impl Camera for SimCamera {
             });
         }
         st.events.push(CameraEvent::CaptureComplete);
+        // A camera's event queue is bounded: old events fall off when nobody
+        // reads them.
+        let excess = st.events.len().saturating_sub(64);
+        st.events.drain(..excess);
         Ok(files)
     }
 

@@ -398,11 +398,11 @@ mod tests {
             std::fs::read(dir.join("a.tif")).unwrap(),
             std::fs::read(dir.join("b.tif")).unwrap()
         );
-        m.photograph(&shot(255, "1/125"), &dir, "c").unwrap();
+        m.photograph(&shot(255, "1/8"), &dir, "c").unwrap();
         m.photograph(&shot(255, "4"), &dir, "d").unwrap();
         let (c, sat_c, side) = read_raw(&dir.join("c.tif")).unwrap();
         let (_, sat_d, _) = read_raw(&dir.join("d.tif")).unwrap();
-        assert_eq!(side.shutter, "1/125");
+        assert_eq!(side.shutter, "1/8");
         assert!(sat_d.iter().filter(|&&s| s).count() > sat_c.iter().filter(|&&s| s).count());
         // The dark region (bottom right) reads zero light, up to noise.
         let (w, h) = (48usize, 36usize);
