@@ -7,7 +7,9 @@ fn product_sources() -> Vec<std::path::PathBuf> {
     let root = workspace_root();
     let mut files = Vec::new();
     for top in ["crates", "hardware-sims"] {
-        let Ok(entries) = std::fs::read_dir(root.join(top)) else { continue };
+        let Ok(entries) = std::fs::read_dir(root.join(top)) else {
+            continue;
+        };
         for krate in entries.flatten() {
             files.extend(rust_files(&krate.path().join("src")));
         }
@@ -28,7 +30,11 @@ fn every_module_starts_with_a_doc_line() {
         })
         .map(|f| f.display().to_string())
         .collect();
-    assert!(offenders.is_empty(), "modules without a leading //! line:\n{}", offenders.join("\n"));
+    assert!(
+        offenders.is_empty(),
+        "modules without a leading //! line:\n{}",
+        offenders.join("\n")
+    );
 }
 
 #[test]
@@ -43,5 +49,9 @@ fn no_placeholders_in_product_code() {
             }
         }
     }
-    assert!(offenders.is_empty(), "placeholders left in:\n{}", offenders.join("\n"));
+    assert!(
+        offenders.is_empty(),
+        "placeholders left in:\n{}",
+        offenders.join("\n")
+    );
 }
