@@ -302,8 +302,15 @@ fn relight_bench(quick: bool) {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
-    in_memory(quick);
+    // `--relight-only` repeats just the relight timing (it is the noisiest
+    // figure on a shared machine).
+    if !args.iter().any(|a| a == "--relight-only") {
+        in_memory(quick);
+    }
     relight_bench(quick);
+    if args.iter().any(|a| a == "--relight-only") {
+        return;
+    }
     if !args.iter().any(|a| a == "--no-disk") {
         report_scale(quick);
     }

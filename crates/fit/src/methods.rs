@@ -230,6 +230,14 @@ struct Ctx<'a> {
     opts: &'a FitOptions,
     whole: Support,
     whole_m: [f64; 6],
+    /// Per axis (u, then v): `sum_{i < n} (i + 1/2)^2 / len^2` for
+    /// `n = 0..=len`, so a support's moments need no division.
+    sq_u: Vec<f64>,
+    sq_v: Vec<f64>,
+    /// `1 / n` for `n = 0..=max(w, h)` (entry 0 unused).
+    recip: Vec<f64>,
+    /// `1 / (2 w)`, `1 / (2 h)`.
+    half_inv: [f64; 2],
 }
 
 impl Ctx<'_> {
@@ -254,9 +262,22 @@ impl Ctx<'_> {
         }
     }
 
+    /// [`Support::moments`] from the tables (the searches' inner loop:
+    /// multiplications and lookups only).
+    #[inline]
+    fn support_moments(&self, s: Support) -> [f64; 6] {
+        let (x0, x1, y0, y1) = (s.x0 as usize, s.x1 as usize, s.y0 as usize, s.y1 as usize);
+        let mu = (x0 + x1) as f64 * self.half_inv[0];
+        let mv = (y0 + y1) as f64 * self.half_inv[1];
+        let muu = (self.sq_u[x1] - self.sq_u[x0]) * self.recip[x1 - x0];
+        let mvv = (self.sq_v[y1] - self.sq_v[y0]) * self.recip[y1 - y0];
+        [1.0, mu, mv, muu, mu * mv, mvv]
+    }
+
     /// Residual of `r` times the support's moments.
+    #[inline]
     fn residual(&self, d: &PixelData, r: f64, s: Support) -> f64 {
-        let fs = self.f_of(&s.moments(self.frame));
+        let fs = self.f_of(&self.support_moments(s));
         let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
         d.pure + e
     }
@@ -310,9 +331,11 @@ impl Ctx<'_> {
     fn axis_candidates(c: f64, wd: f64, len: u32) -> ([(u32, u32); 2], usize) {
         let len_f = len as f64;
         let c = c.clamp(0.0, len_f);
+        // `(x + 0.5) as i64` rounds like `x.round()` wherever the clamp
+        // keeps the result (x >= -0.5), without a call into libm.
         let place = |nw: f64| {
-            let nw = (nw.round() as i64).clamp(1, len as i64) as u32;
-            let a = ((c - nw as f64 / 2.0).round() as i64).clamp(0, (len - nw) as i64) as u32;
+            let nw = ((nw + 0.5) as i64).clamp(1, len as i64) as u32;
+            let a = ((c - nw as f64 / 2.0 + 0.5) as i64).clamp(0, (len - nw) as i64) as u32;
             (a, a + nw)
         };
         let keep_width = place(wd);
@@ -767,14 +790,64 @@ impl<'a> Ctx<'a> {
             opts,
             whole,
             whole_m: whole.moments(frame),
+            sq_u: axis_sq_table(frame.w),
+            sq_v: axis_sq_table(frame.h),
+            recip: (0..=frame.w.max(frame.h))
+                .map(|n| 1.0 / (n as f64).max(1.0))
+                .collect(),
+            half_inv: [0.5 / frame.w.max(1) as f64, 0.5 / frame.h.max(1) as f64],
         }
     }
+}
+
+/// `sum_{i < n} (i + 1/2)^2 / len^2` for `n = 0..=len`.
+fn axis_sq_table(len: u32) -> Vec<f64> {
+    let l2 = (len as f64).max(1.0).powi(2);
+    (0..=len)
+        .map(|n| {
+            let n = n as f64;
+            (n * n * n / 3.0 - n / 12.0) / l2
+        })
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use hemi::PatternSet;
+
+    #[test]
+    fn table_moments_match_the_closed_form() {
+        let frame = PatchFrame { w: 37, h: 23 };
+        let basis = PatternBasis::new(PatternSet::Report9);
+        let opts = FitOptions::default();
+        let ctx = Ctx::new(&basis, frame, &opts);
+        for s in [
+            Support {
+                x0: 0,
+                x1: 37,
+                y0: 0,
+                y1: 23,
+            },
+            Support {
+                x0: 3,
+                x1: 4,
+                y0: 22,
+                y1: 23,
+            },
+            Support {
+                x0: 10,
+                x1: 30,
+                y0: 5,
+                y1: 6,
+            },
+        ] {
+            let (a, b) = (ctx.support_moments(s), s.moments(frame));
+            for i in 0..6 {
+                assert!((a[i] - b[i]).abs() < 1e-12, "{s} {i}: {} vs {}", a[i], b[i]);
+            }
+        }
+    }
 
     fn stats_of(set: PatternSet, mus: &[[f64; 6]]) -> (PatternBasis, PatchStats) {
         let basis = PatternBasis::new(set);
