@@ -44,19 +44,16 @@ impl PatchSat {
     #[inline]
     pub fn mean(&self, s: &Support) -> [f64; 3] {
         let stride = self.w + 1;
-        let (x0, x1) = (s.x0 as usize, s.x1 as usize);
-        // The two rows the corners lie on, sliced once: one bounds check
-        // per row instead of one per corner and channel.
-        let top = &self.sums[s.y0 as usize * stride..][..stride];
-        let bottom = &self.sums[s.y1 as usize * stride..][..stride];
-        let (a, b, c, d) = (top[x0], top[x1], bottom[x0], bottom[x1]);
+        let at = |x: u16, y: u16| &self.sums[y as usize * stride + x as usize];
+        let (a, b, c, d) = (
+            at(s.x0, s.y0),
+            at(s.x1, s.y0),
+            at(s.x0, s.y1),
+            at(s.x1, s.y1),
+        );
         // One division per support rather than one per channel.
         let inv = 1.0 / (s.width() as f64 * s.height() as f64).max(1.0);
-        [
-            ((d[0] - b[0] - c[0] + a[0]) * inv).max(0.0),
-            ((d[1] - b[1] - c[1] + a[1]) * inv).max(0.0),
-            ((d[2] - b[2] - c[2] + a[2]) * inv).max(0.0),
-        ]
+        std::array::from_fn(|k| ((d[k] - b[k] - c[k] + a[k]) * inv).max(0.0))
     }
 }
 
@@ -128,18 +125,11 @@ pub fn relight(
             let hi = lo + out.len() as u32;
             for (entries, (sat, whole)) in field.patches.iter().zip(&sats) {
                 let start = entries.partition_point(|e| e.pixel < lo);
-                let end = start + entries[start..].partition_point(|e| e.pixel < hi);
-                for e in &entries[start..end] {
+                for e in entries[start..].iter().take_while(|e| e.pixel < hi) {
                     let m = sat.mean(&e.support);
                     let o = &mut out[(e.pixel - lo) as usize];
                     for c in 0..3 {
-                        o[c] += e.r[c] as f64 * m[c];
-                    }
-                    // Most pixel-patches have no diffuse term.
-                    if e.rd != [0.0; 3] {
-                        for c in 0..3 {
-                            o[c] += e.rd[c] as f64 * whole[c];
-                        }
+                        o[c] += e.r[c] as f64 * m[c] + e.rd[c] as f64 * whole[c];
                     }
                 }
             }
