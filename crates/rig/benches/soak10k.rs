@@ -31,6 +31,8 @@ fn main() {
         )
         .replace("pattern_set = \"report9\"", "pattern_set = \"moments11\"")
         .replace("adaptive = true", "adaptive = false")
+        // Memory, not light transport, is measured: the cheap toy model.
+        .replace("model = \"lab\"", "model = \"toy\"")
         .replace(
             "bracket = [\"0.5\", \"2\", \"8\", \"30\"]",
             "bracket = [\"0.5\", \"1\", \"2\", \"8\", \"30\"]",

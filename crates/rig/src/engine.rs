@@ -454,7 +454,7 @@ impl Engine {
                 if plan
                     .calibration_shots(side)
                     .iter()
-                    .all(|k| self.session.stored.contains_key(&k.id())) =>
+                    .all(|k| self.session.stored.contains_shot(k)) =>
             {
                 c
             }
@@ -810,7 +810,7 @@ impl Engine {
     /// Takes one photograph and stores it, unless the journal has it.
     fn shoot(&mut self, key: &ShotKey, picture: &Picture) -> Result<(), Halt> {
         let id = key.id();
-        if self.session.stored.contains_key(&id) {
+        if self.session.stored.contains_shot(key) {
             return Ok(());
         }
         self.checkpoint()?;
@@ -820,7 +820,7 @@ impl Engine {
         let (rel_dir, stem) = key.location();
         let dest = self.session.dir.join(&rel_dir);
         let files = self.photograph(&id, &dest.join(&stem), key.shutter)?;
-        let mut stored = Vec::new();
+        let mut stored = Vec::with_capacity(files.len());
         for f in &files {
             stored.push(crate::journal::StoredFile {
                 path: f.strip_prefix(&self.session.dir).unwrap_or(f).to_path_buf(),
@@ -829,12 +829,13 @@ impl Engine {
             });
         }
         let clock_ns = self.devices.clock.now().as_nanos() as u64;
+        let paths: Vec<PathBuf> = stored.iter().map(|f| f.path.clone()).collect();
         self.session.journal.append(Record::Shot {
             key: id.clone(),
-            files: stored.clone(),
+            files: stored,
             clock_ns,
         })?;
-        self.session.stored.insert(id, stored);
+        self.session.stored.insert(&id, &paths);
         self.shots_this_run += 1;
         let plan_time = self.session.plan.estimate().camera_time.as_secs_f64();
         let done = self.session.stored.len() as u64;
@@ -910,7 +911,14 @@ impl Engine {
                                 .extension()
                                 .map(|e| e.to_string_lossy().to_string())
                                 .unwrap_or_default();
-                            let dest = dest_stem.with_extension(ext);
+                            // Appended, not `with_extension`: stems such as
+                            // `0.3s` have a dot of their own.
+                            let mut name = dest_stem.as_os_str().to_owned();
+                            if !ext.is_empty() {
+                                name.push(".");
+                                name.push(&ext);
+                            }
+                            let dest = PathBuf::from(name);
                             store_atomically(&f, &dest, &self.session.dir)?;
                             out.push(dest);
                         }

@@ -123,6 +123,14 @@ pub struct Journal {
     path: PathBuf,
     file: File,
     records: Vec<Record>,
+    last_clock_ns: Option<u64>,
+}
+
+fn clock_of(r: &Record) -> Option<u64> {
+    match r {
+        Record::Shot { clock_ns, .. } | Record::Incident { clock_ns, .. } => Some(*clock_ns),
+        _ => None,
+    }
 }
 
 fn checksum(json: &str) -> String {
@@ -190,6 +198,7 @@ impl Journal {
             path: path.into(),
             file,
             records: Vec::new(),
+            last_clock_ns: records.iter().rev().find_map(clock_of),
         };
         match records.first() {
             None => {
@@ -231,16 +240,21 @@ impl Journal {
             .write_all(line.as_bytes())
             .map_err(io(&self.path))?;
         self.file.sync_data().map_err(io(&self.path))?;
-        // Photographs are tracked by the session; keeping their records here
-        // too would make memory grow with every shot.
-        if !matches!(record, Record::Shot { .. }) {
+        if let Some(t) = clock_of(&record) {
+            self.last_clock_ns = Some(t);
+        }
+        // Photographs are tracked by the session and incidents are only
+        // read back from the file; keeping either here would make memory
+        // grow with every shot or fault of a long capture.
+        if !matches!(record, Record::Shot { .. } | Record::Incident { .. }) {
             self.records.push(record);
         }
         Ok(())
     }
 
-    /// Every record read on opening plus those appended since, except
-    /// appended photographs, oldest first.
+    /// Every record read on opening (until [`Journal::forget_photographs`])
+    /// plus those appended since, except appended photographs and
+    /// incidents, oldest first.
     pub fn records(&self) -> &[Record] {
         &self.records
     }
@@ -277,14 +291,22 @@ impl Journal {
             .collect()
     }
 
+    /// Drops the photograph, invalidation and incident records read on
+    /// opening (after the session has taken what it needs from
+    /// [`Journal::shots`]), so a resumed long capture does not carry them.
+    pub fn forget_photographs(&mut self) {
+        self.records.retain(|r| {
+            !matches!(
+                r,
+                Record::Shot { .. } | Record::Invalidate { .. } | Record::Incident { .. }
+            )
+        });
+        self.records.shrink_to_fit();
+    }
+
     /// Camera clock of the last record that has one.
     pub fn last_clock(&self) -> Option<std::time::Duration> {
-        self.records.iter().rev().find_map(|r| match r {
-            Record::Shot { clock_ns, .. } | Record::Incident { clock_ns, .. } => {
-                Some(std::time::Duration::from_nanos(*clock_ns))
-            }
-            _ => None,
-        })
+        self.last_clock_ns.map(std::time::Duration::from_nanos)
     }
 }
 
@@ -349,6 +371,29 @@ mod tests {
             files: vec![],
             clock_ns: 5,
         }
+    }
+
+    #[test]
+    fn forgetting_photographs_keeps_sides_and_clock() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.log");
+        {
+            let mut j = Journal::open(&path, "plan-a", "").unwrap();
+            j.append(shot("a")).unwrap();
+            j.append(Record::SideDone {
+                side: hemi::Side::Back,
+            })
+            .unwrap();
+            // Appended photographs are not kept in memory, the clock is.
+            assert_eq!(j.records().len(), 2);
+            assert_eq!(j.last_clock(), Some(std::time::Duration::from_nanos(5)));
+        }
+        let mut j = Journal::open(&path, "plan-a", "").unwrap();
+        assert_eq!(j.shots().len(), 1);
+        j.forget_photographs();
+        assert!(j.shots().is_empty());
+        assert_eq!(j.records().len(), 2);
+        assert_eq!(j.last_clock(), Some(std::time::Duration::from_nanos(5)));
     }
 
     #[test]

@@ -51,6 +51,7 @@ pub mod merge;
 pub mod plan;
 pub mod recovery;
 pub mod session;
+pub mod stored;
 pub mod supervise;
 
 pub use config::{ConfigError, RigConfig};

@@ -18,9 +18,9 @@
 //! taken again.
 
 use crate::config::RigConfig;
-use crate::journal::{hash_file, Journal, JournalError, Record, StoredFile};
+use crate::journal::{hash_file, Journal, JournalError, Record};
 use crate::plan::{Plan, PlanError};
-use std::collections::HashMap;
+use crate::stored::StoredPhotos;
 use std::path::{Path, PathBuf};
 
 /// How many of the most recent photographs get their checksum verified on
@@ -49,8 +49,8 @@ pub struct Session {
     pub plan: Plan,
     /// The journal.
     pub journal: Journal,
-    /// Stored photographs by key.
-    pub stored: HashMap<String, Vec<StoredFile>>,
+    /// Stored photographs by key (compact: see [`crate::stored`]).
+    pub stored: StoredPhotos,
     /// Photographs found damaged on opening (to be taken again).
     pub retake: Vec<String>,
 }
@@ -77,10 +77,17 @@ impl Session {
             config: config.clone(),
             plan,
             journal,
-            stored: HashMap::new(),
+            stored: StoredPhotos::default(),
             retake: Vec::new(),
         };
+        // Room for every photograph of the full plan, so the record does
+        // not grow (and reallocate) during capture.
+        let capacity = session.plan.estimate().n_photos as usize;
+        session.stored = StoredPhotos::with_capacity(capacity);
         session.verify()?;
+        // The journal's photograph records were read to verify them; the
+        // record above is all the capture needs.
+        session.journal.forget_photographs();
         Ok(session)
     }
 
@@ -128,7 +135,8 @@ impl Session {
                     self.retake.push(key);
                 }
                 None => {
-                    self.stored.insert(key, files);
+                    let paths: Vec<&Path> = files.iter().map(|f| f.path.as_path()).collect();
+                    self.stored.insert(&key, &paths);
                 }
             }
         }
@@ -149,11 +157,11 @@ impl Session {
 
     /// The image files (not sidecars) of a stored photograph.
     pub fn image_files(&self, key: &str) -> Option<Vec<PathBuf>> {
-        self.stored.get(key).map(|files| {
+        self.stored.files(key).map(|files| {
             files
                 .iter()
-                .filter(|f| f.path.extension().is_none_or(|e| e != "json"))
-                .map(|f| self.dir.join(&f.path))
+                .filter(|f| f.extension().is_none_or(|e| e != "json"))
+                .map(|f| self.dir.join(f))
                 .collect()
         })
     }
