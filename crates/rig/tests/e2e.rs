@@ -1,4 +1,5 @@
-//! One full simulated scan through capture and HDR merge.
+//! One full simulated scan through the virtual lab: capture, HDR merge and
+//! fit, and the re-lit picture checked against the lab's ground truth.
 
 mod common;
 
@@ -6,13 +7,20 @@ use hemi::{DatasetManifest, Pattern, RgbImage, Side};
 use rig::{Engine, Outcome, Session};
 
 #[test]
-fn full_simulated_scan_captures_and_merges_a_linear_dataset() {
+fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
     let dir = common::tmp();
-    let cfg = common::small("[\"back\", \"left\"]", "");
+    let cfg = common::small_lab("[\"back\", \"left\"]", "");
     let plan = rig::Plan::from_config(&cfg).unwrap();
     plan.check_disk(dir.path(), &cfg).unwrap();
     let session = Session::open(dir.path(), &cfg).unwrap();
     let devices = rig::backends::build(&cfg).unwrap();
+    let lab = devices
+        .sim
+        .as_ref()
+        .unwrap()
+        .lab
+        .clone()
+        .expect("the lab model");
     let mut engine = Engine::new(session, devices, true);
     let control = engine.control();
     let events = control.subscribe();
@@ -28,9 +36,7 @@ fn full_simulated_scan_captures_and_merges_a_linear_dataset() {
     assert!(status.shots_done + status.shots_skipped <= plan.estimate().n_photos);
     assert!(status.camera_clock_s > 100.0);
     for side in [Side::Back, Side::Left] {
-        let entry = rig::merge_side(engine.session(), side).unwrap();
-        // The toy scene's bottom-right quarter of the screen lights nothing.
-        assert_eq!(entry.dark_patches, vec![3], "{side}");
+        rig::merge_side(engine.session(), side).unwrap();
     }
     let ds = dir.path().join("dataset");
     let manifest = DatasetManifest::load(&ds).unwrap();
@@ -56,12 +62,67 @@ fn full_simulated_scan_captures_and_merges_a_linear_dataset() {
     }
     assert!(norm > 0.0);
     assert!(
-        err / norm < 0.03,
+        // The lab's calibration is measured through a noisy DSLR and a CRT
+        // with edge falloff: a few per cent.
+        err / norm < 0.05,
         "gradient + inverse differs from solid by {:.3}",
         err / norm
     );
-    // In units of calibrated white: the toy's mirror region reflects 0.9 of
-    // the screen (which falls off towards its edges).
-    let mirror = solid.get(18, 4)[1];
-    assert!((0.6..1.0).contains(&mirror), "mirror pixel reads {mirror}");
+    // Fit both sides and re-light under the sky; the lab's transport under
+    // the same map projected onto the captured sides' monitors is the truth.
+    let opts = fit::FitOptions {
+        method: fit::Method::from_name("fast").unwrap(),
+        ..fit::FitOptions::default()
+    };
+    let mut fields = Vec::new();
+    for side in [Side::Back, Side::Left] {
+        let out = dir.path().join(format!("{side}.rf"));
+        fit::fit_side_to_file(&manifest, &ds, side, &opts, &out, false).unwrap();
+        fields.push(fit::ReflectanceField::load(&out).unwrap());
+    }
+    let env = vlab::envmaps::by_name("sky", 128, 64).unwrap();
+    let relit = fit::relight::relight(&fields, &manifest.geometry, &env, 0.0, 1.0).unwrap();
+    let pictures: Vec<(Side, Vec<[f32; 3]>)> = manifest
+        .geometry
+        .sides
+        .iter()
+        .filter(|s| [Side::Back, Side::Left].contains(&s.side))
+        .map(|s| (s.side, env.project_onto(&s.monitor, 0.0, 1.0)))
+        .collect();
+    let refs: Vec<(Side, &[[f32; 3]])> = pictures.iter().map(|(s, p)| (*s, p.as_slice())).collect();
+    let truth = lab.transport.render_all(&refs).unwrap();
+    let err = relative_error(&relit, &truth);
+    eprintln!(
+        "relit error against ground truth (sky): {:.1} %",
+        100.0 * err
+    );
+    assert!(err < 0.10, "relit error {:.1} %", 100.0 * err);
+    // A wrong truth (another map) is far off: the check can fail.
+    let studio = vlab::envmaps::by_name("studio", 128, 64).unwrap();
+    let other = lab.transport.ground_truth(&studio, 1.0, 1.0).unwrap();
+    assert!(relative_error(&relit, &other) > err);
+}
+
+/// Relative RMS error after the one global scale that fits best (the
+/// dataset is in calibrated-white units, the truth in monitor radiance).
+fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
+    let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
+    for (p, t) in img.data.iter().zip(&truth.data) {
+        for k in 0..3 {
+            let (x, y) = (p[k] as f64, t[k] as f64);
+            xy += x * y;
+            xx += x * x;
+            yy += y * y;
+        }
+    }
+    assert!(xx > 0.0 && yy > 0.0);
+    let scale = xy / xx;
+    let mut e = 0.0;
+    for (p, t) in img.data.iter().zip(&truth.data) {
+        for k in 0..3 {
+            let d = scale * p[k] as f64 - t[k] as f64;
+            e += d * d;
+        }
+    }
+    (e / yy).sqrt()
 }

@@ -10,7 +10,10 @@
 //! sidecar ([`RawSidecar`]).
 //! Everything is linear in the picture's radiance and deterministic in the
 //! request, which is what the engine's tests need; the physics lives in the
-//! virtual lab.
+//! virtual lab. It is only for tests of the engine's bookkeeping (journal,
+//! crashes, faults, long runs on the virtual clock): the rig's simulated
+//! camera photographs through the virtual lab by default (model `lab`), and
+//! nothing measured against this model says anything about re-lighting.
 
 #![allow(clippy::needless_range_loop)] // per-channel arithmetic reads best indexed
 

@@ -5,9 +5,16 @@
 use rig::RigConfig;
 use std::path::Path;
 
-/// The small configuration of `config/rig.sim.toml`, with `extra` TOML
-/// lines replacing its sides and appended.
+/// The small configuration of `config/rig.sim.toml` on the `toy` model
+/// (cheap: for tests of the engine's bookkeeping, not of what it measures),
+/// with `extra` TOML lines replacing its sides and appended.
 pub fn small(sides: &str, extra: &str) -> RigConfig {
+    small_lab(sides, &format!("sim|model = \"toy\"\n{extra}"))
+}
+
+/// The small configuration of `config/rig.sim.toml` as it stands: the
+/// virtual lab's camera model.
+pub fn small_lab(sides: &str, extra: &str) -> RigConfig {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../config/rig.sim.toml"
