@@ -179,6 +179,27 @@ pub struct CameraConfig {
     /// download), for estimates and the simulated camera.
     #[serde(default = "default_overhead")]
     pub overhead_s: f64,
+    /// `gphoto2`: the camera model as libgphoto2 names it (`Canon EOS 5D
+    /// Mark II`, `PTP/IP Camera`); cameras are opened by model and port,
+    /// never autodetected.
+    #[serde(default)]
+    pub model: Option<String>,
+    /// `gphoto2`: seconds to open the camera (default 30).
+    #[serde(default)]
+    pub open_timeout_s: Option<f64>,
+    /// `gphoto2`: seconds a capture may take beyond its shutter time
+    /// (default 30).
+    #[serde(default)]
+    pub capture_timeout_s: Option<f64>,
+    /// `gphoto2`: HOME of the camera host, where libgphoto2 keeps its
+    /// settings (`rig capture` puts it inside the session directory).
+    #[serde(default)]
+    pub home: Option<PathBuf>,
+    /// `gphoto2`: the camera host's program and arguments (default: the
+    /// `gphoto2-camera-host` binary next to the running program, else the
+    /// `rig` binary's `camera-host` mode).
+    #[serde(default)]
+    pub host: Option<Vec<String>>,
 }
 
 impl Default for CameraConfig {
@@ -189,6 +210,11 @@ impl Default for CameraConfig {
             call_timeout_s: default_call_timeout(),
             format: default_format(),
             overhead_s: default_overhead(),
+            model: None,
+            open_timeout_s: None,
+            capture_timeout_s: None,
+            home: None,
+            host: None,
         }
     }
 }
@@ -285,20 +311,9 @@ impl Default for DiskConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
-    /// Photograph model: `lab` (the default: the virtual lab's light
-    /// transport, CRT and DSLR, [`crate::lab_model::LabModel`]) or `toy`
-    /// (the cheap stand-in of `devices::sim::toy`, for tests of the
-    /// engine's bookkeeping only).
+    /// Photograph model: `toy` (the stand-in of `devices::sim::toy`).
     #[serde(default = "default_model")]
     pub model: String,
-    /// The virtual lab's scene: a `vlab::Scene` TOML file (relative to the
-    /// configuration file); absent, the default scene.
-    #[serde(default)]
-    pub scene: Option<PathBuf>,
-    /// Light transport precomputation of the `lab` model (samples, cells,
-    /// seed; the seed also seeds the sensor noise).
-    #[serde(default = "default_transport")]
-    pub transport: vlab::TransportOptions,
     /// Run on the virtual clock (else the system clock).
     #[serde(default = "yes")]
     pub virtual_clock: bool,
@@ -314,8 +329,6 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             model: default_model(),
-            scene: None,
-            transport: default_transport(),
             virtual_clock: true,
             card_bytes: default_card(),
             faults: SimFaultsConfig::default(),
@@ -399,13 +412,7 @@ fn default_reserve() -> u64 {
     1 << 30
 }
 fn default_model() -> String {
-    "lab".into()
-}
-fn default_transport() -> vlab::TransportOptions {
-    vlab::TransportOptions {
-        progress: false,
-        ..vlab::TransportOptions::quick()
-    }
+    "toy".into()
 }
 fn default_overhead() -> f64 {
     1.8
@@ -438,12 +445,6 @@ impl RigConfig {
             if file.is_relative() {
                 let base = origin.parent().unwrap_or(Path::new("."));
                 cfg.geometry.file = Some(base.join(file));
-            }
-        }
-        if let Some(file) = &cfg.sim.scene {
-            if file.is_relative() {
-                let base = origin.parent().unwrap_or(Path::new("."));
-                cfg.sim.scene = Some(base.join(file));
             }
         }
         cfg.validate(origin)?;
@@ -649,11 +650,13 @@ impl RigConfig {
                 ),
             ));
         }
-        if (self.camera.backend == "sim") != (self.display.backend == "sim") {
+        // The simulated display alone is fine: a camera simulator outside the
+        // process (PTP/IP) can watch the screen it publishes.
+        if self.camera.backend == "sim" && self.display.backend != "sim" {
             return Err(bad(
                 "display.backend",
                 format!(
-                    "the simulated camera needs the simulated display and back (camera `{}`, display `{}`)",
+                    "the simulated camera needs the simulated display (camera `{}`, display `{}`)",
                     self.camera.backend, self.display.backend
                 ),
             ));
@@ -667,17 +670,6 @@ impl RigConfig {
                     s.model,
                     crate::backends::SIM_MODELS.join(", ")
                 ),
-            ));
-        }
-        if s.model == "lab" {
-            if let Some(scene) = &s.scene {
-                vlab::Scene::load(scene).map_err(|e| bad("sim.scene", e.to_string()))?;
-            }
-        }
-        if s.transport.samples == 0 || s.transport.cells.contains(&0) {
-            return Err(bad(
-                "sim.transport",
-                "samples and cells must be at least 1".into(),
             ));
         }
         positive("camera.overhead_s", self.camera.overhead_s, 600.0)?;
@@ -767,8 +759,6 @@ aperture = 22.0
         let again = RigConfig::from_toml_str(&cfg.to_toml(), Path::new("x.toml")).unwrap();
         assert_eq!(again, cfg);
         assert_eq!(again.hash(), cfg.hash());
-        // The virtual lab is the simulated camera's default model.
-        assert_eq!(cfg.sim.model, "lab");
     }
 
     #[test]
@@ -822,16 +812,6 @@ aperture = 22.0
             &format!("{SMALL}[recovery]\nbackoff_s = 4\nbackoff_max_s = 1\n"),
             "recovery.backoff_max_s",
             "below",
-        );
-        check(
-            &format!("{SMALL}[sim]\nscene = \"no-such-scene.toml\"\n"),
-            "sim.scene",
-            "no-such-scene.toml",
-        );
-        check(
-            &format!("{SMALL}[sim.transport]\nsamples = 0\n"),
-            "sim.transport",
-            "at least 1",
         );
         check(
             &format!("{SMALL}[sim.faults]\nrate = 0.05\nkinds = [\"gremlins\"]\n"),

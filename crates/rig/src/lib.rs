@@ -45,6 +45,7 @@ pub mod backends;
 pub mod calibration;
 pub mod config;
 pub mod engine;
+pub mod gphoto2_backend;
 pub mod journal;
 pub mod lab_model;
 pub mod merge;

@@ -43,9 +43,18 @@ enum Command {
         #[arg(long)]
         side: hemi::Side,
     },
+    /// Serves as the gphoto2 camera host (started by the gphoto2 backend:
+    /// one libgphoto2 call at a time, JSON lines on stdin/stdout).
+    #[command(hide = true)]
+    CameraHost,
 }
 
 fn main() -> anyhow::Result<()> {
+    // The camera host answers on stdout: nothing else may print there, and
+    // it parses no further arguments.
+    if std::env::args().nth(1).as_deref() == Some(rig::gphoto2_backend::CAMERA_HOST_MODE) {
+        return camera_gphoto2::host::serve_stdio().context("camera host");
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
@@ -70,6 +79,12 @@ fn main() -> anyhow::Result<()> {
             eprint!("{}", plan.summary());
             plan.check_disk(&session, &cfg)?;
             let s = rig::Session::open(&session, &cfg)?;
+            // libgphoto2 keeps its settings under HOME: the session's own,
+            // not the operator's (set after opening: not part of the plan).
+            let mut cfg = cfg;
+            if cfg.camera.backend == "gphoto2" && cfg.camera.home.is_none() {
+                cfg.camera.home = Some(session.join("gphoto2"));
+            }
             let devices = rig::backends::build(&cfg)?;
             let mut engine = rig::Engine::new(s, devices, auto_confirm);
             let outcome = engine.run()?;
@@ -90,6 +105,9 @@ fn main() -> anyhow::Result<()> {
             if let rig::Outcome::Stopped(reason) = outcome {
                 anyhow::bail!("stopped: {reason}");
             }
+        }
+        Command::CameraHost => {
+            camera_gphoto2::host::serve_stdio().context("camera host")?;
         }
         Command::MergeSide { session, side } => {
             let text = std::fs::read_to_string(session.join("config.toml"))

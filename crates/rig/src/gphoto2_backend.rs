@@ -1,0 +1,162 @@
+//! The `gphoto2` camera backend: a tethered camera through libgphoto2
+//! (`camera_gphoto2::Gphoto2Camera`), run in a supervised camera host
+//! process.
+//!
+//! Configuration (`[camera]`): `backend = "gphoto2"`, `model` (as
+//! libgphoto2 names it), `port` (`usb:BUS,ADDR` or
+//! `ptpip:HOST:PORT[:EVENTPORT]`), `format`, `call_timeout_s`,
+//! `open_timeout_s`, `capture_timeout_s`, `home` (HOME of the host, where
+//! libgphoto2 keeps its settings; `rig capture` puts it inside the session
+//! directory). The host is the `gphoto2-camera-host` binary next to the
+//! running program, or else the `rig` binary itself in its `camera-host`
+//! mode.
+
+use crate::backends::{BackendError, BuildContext, CameraFactory};
+use crate::config::RigConfig;
+use camera_gphoto2::{Gphoto2Camera, Gphoto2Config, HostCommand};
+use devices::Camera;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Subcommand of the `rig` binary that serves as camera host.
+pub const CAMERA_HOST_MODE: &str = "camera-host";
+
+fn seconds(field: &str, v: Option<f64>, default: f64) -> Result<Duration, String> {
+    let s = v.unwrap_or(default);
+    if s.is_finite() && s > 0.0 {
+        Ok(Duration::from_secs_f64(s))
+    } else {
+        Err(format!(
+            "camera.{field}: {s} is not a positive number of seconds"
+        ))
+    }
+}
+
+/// The backend's settings from the configuration.
+pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
+    let c = &cfg.camera;
+    let model = c
+        .model
+        .as_deref()
+        .ok_or("camera.model: required by the gphoto2 backend (e.g. \"Canon EOS 5D Mark II\")")?;
+    let port = c.port.as_deref().ok_or(
+        "camera.port: required by the gphoto2 backend (`usb:BUS,ADDR` or `ptpip:HOST:PORT`)",
+    )?;
+    if !(port.starts_with("usb:") || port.starts_with("ptpip:")) {
+        return Err(format!(
+            "camera.port: `{port}` is neither `usb:BUS,ADDR` nor `ptpip:HOST:PORT[:EVENTPORT]`"
+        ));
+    }
+    let host = match &c.host {
+        Some(cmd) => {
+            let (program, args) = cmd
+                .split_first()
+                .ok_or("camera.host: empty (give the program, then its arguments)")?;
+            HostCommand {
+                program: program.into(),
+                args: args.to_vec(),
+            }
+        }
+        None => default_host()?,
+    };
+    Ok(Gphoto2Config {
+        model: model.into(),
+        port: port.into(),
+        host,
+        home: c.home.clone(),
+        open_timeout: seconds("open_timeout_s", c.open_timeout_s, 30.0)?,
+        call_timeout: seconds("call_timeout_s", Some(c.call_timeout_s), 15.0)?,
+        capture_timeout: seconds("capture_timeout_s", c.capture_timeout_s, 30.0)?,
+        format: c.format,
+        check_exif: true,
+        delete_from_card: true,
+        clear_card_on_open: true,
+        busy_retries: 5,
+        busy_pause: Duration::from_millis(500),
+        recover_attempts: 2,
+    })
+}
+
+fn default_host() -> Result<HostCommand, String> {
+    match HostCommand::sibling() {
+        Ok(h) => Ok(h),
+        // The rig binary serves as its own host.
+        Err(_) if is_rig_binary() => {
+            HostCommand::this_exe(CAMERA_HOST_MODE).map_err(|e| e.to_string())
+        }
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn is_rig_binary() -> bool {
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.file_stem().map(|s| s == "rig"))
+        .unwrap_or(false)
+}
+
+/// Constructor registered as camera backend `gphoto2`.
+pub fn gphoto2_camera(
+    cfg: &RigConfig,
+    _ctx: &mut BuildContext,
+) -> Result<CameraFactory, BackendError> {
+    let g = gphoto2_config(cfg).map_err(|reason| BackendError {
+        device: "camera",
+        backend: "gphoto2".into(),
+        reason,
+    })?;
+    if let Some(home) = &g.home {
+        std::fs::create_dir_all(home).map_err(|e| BackendError {
+            device: "camera",
+            backend: "gphoto2".into(),
+            reason: format!("camera.home: {}: {e}", home.display()),
+        })?;
+    }
+    Ok(Arc::new(move || {
+        Gphoto2Camera::open(g.clone()).map(|c| Box::new(c) as Box<dyn Camera>)
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(camera: &str) -> RigConfig {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/rig.sim.toml"
+        ))
+        .unwrap();
+        let mut cfg =
+            RigConfig::from_toml_str(&text, std::path::Path::new("rig.sim.toml")).unwrap();
+        let c: crate::config::CameraConfig = toml::from_str(camera).unwrap();
+        cfg.camera = c;
+        cfg
+    }
+
+    #[test]
+    fn settings_come_from_the_configuration_and_bad_ones_are_named() {
+        let g = gphoto2_config(&cfg(
+            "backend = \"gphoto2\"\nmodel = \"PTP/IP Camera\"\nport = \"ptpip:127.0.0.1:15740:15741\"\n\
+             open_timeout_s = 5.0\nhost = [\"/usr/bin/host\", \"camera-host\"]\nhome = \"/tmp/h\"",
+        ))
+        .unwrap();
+        assert_eq!(g.model, "PTP/IP Camera");
+        assert_eq!(g.port, "ptpip:127.0.0.1:15740:15741");
+        assert_eq!(g.open_timeout, Duration::from_secs(5));
+        assert_eq!(g.host.args, vec!["camera-host".to_string()]);
+        assert_eq!(g.home.as_deref(), Some(std::path::Path::new("/tmp/h")));
+        let e = gphoto2_config(&cfg("backend = \"gphoto2\"\nport = \"usb:001,002\"")).unwrap_err();
+        assert!(e.contains("camera.model"), "{e}");
+        let e = gphoto2_config(&cfg(
+            "backend = \"gphoto2\"\nmodel = \"x\"\nport = \"serial:/dev/ttyS0\"\nhost = [\"h\"]",
+        ))
+        .unwrap_err();
+        assert!(e.contains("camera.port"), "{e}");
+        let e = gphoto2_config(&cfg(
+            "backend = \"gphoto2\"\nmodel = \"x\"\nport = \"usb:1,2\"\nhost = [\"h\"]\ncapture_timeout_s = -1.0",
+        ))
+        .unwrap_err();
+        assert!(e.contains("capture_timeout_s"), "{e}");
+    }
+}
