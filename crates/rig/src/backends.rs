@@ -6,13 +6,22 @@
 //! constructor function; nothing else in the engine changes. The simulated
 //! backends share one [`SimLab`] (clock, screen, monitor placement, camera
 //! world), built on first use inside the [`BuildContext`].
+//!
+//! The simulated camera photographs through the model named by `sim.model`:
+//! `lab` (the default) is the virtual lab ([`crate::lab_model::LabModel`]:
+//! the scene's light transport, precomputed once per process by
+//! [`lab_of`], the CRT and the DSLR), whose transport also gives the ground
+//! truth of re-lighting ([`SimLab::lab`]); `toy` is a cheap stand-in kept
+//! for tests of the engine's bookkeeping (journal, crashes, faults, long
+//! runs), never the default.
 
 use crate::config::RigConfig;
 use crate::engine::{Operator, OperatorReply, OperatorRequest};
+use crate::lab_model::{shared_lab, LabModel, LabSpec, LabTiming};
 use devices::sim::toy::ToyModel;
 use devices::sim::{
-    CameraView, FaultSource, MonitorPlacement, NoFaults, RandomFaults, SimCamera, SimDisplay,
-    SimFault, SimTiming, SimWorld,
+    CameraView, FaultSource, MonitorPlacement, NoFaults, RandomFaults, ShotTiming, SimCamera,
+    SimDisplay, SimFault, SimTiming, SimWorld,
 };
 use devices::{Camera, CameraError, Clock, Display, SharedScreen, SystemClock, VirtualClock};
 use std::sync::Arc;
@@ -73,7 +82,9 @@ pub const DISPLAY_BACKENDS: &[DisplayBackend] = &[DisplayBackend {
 }];
 
 /// Models the simulated camera can photograph through.
-pub const SIM_MODELS: &[&str] = &["toy"];
+/// `lab` (the default) photographs through the virtual lab; `toy` is the
+/// cheap stand-in for tests of the engine's bookkeeping.
+pub const SIM_MODELS: &[&str] = &["lab", "toy"];
 
 /// Names of the camera backends, for messages.
 pub fn camera_backend_names() -> String {
@@ -102,6 +113,9 @@ pub struct SimLab {
     pub placement: MonitorPlacement,
     /// The camera's lasting state.
     pub world: Arc<SimWorld>,
+    /// The virtual lab photographed through (`lab` model): its transport
+    /// gives the ground truth of re-lighting.
+    pub lab: Option<Arc<vlab::Lab>>,
 }
 
 /// State shared while building the backends of one configuration.
@@ -124,20 +138,52 @@ impl BuildContext {
             backend: "sim".into(),
             reason: e.to_string(),
         })?;
-        let model: Arc<dyn devices::sim::PhotoModel> = match cfg.sim.model.as_str() {
-            "toy" => Arc::new(ToyModel {
-                camera: (cube.camera.width, cube.camera.height),
-                refresh_hz: cfg.display.refresh_hz,
-                ..ToyModel::default()
-            }),
-            other => {
-                return Err(BackendError {
-                    device: "camera",
-                    backend: "sim".into(),
-                    reason: format!("unknown model `{other}`"),
-                })
-            }
+        let toy_timing = || -> Arc<dyn ShotTiming> {
+            Arc::new(SimTiming {
+                overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
+                ..SimTiming::default()
+            })
         };
+        let mut vlab_lab = None;
+        let (model, timing): (Arc<dyn devices::sim::PhotoModel>, Arc<dyn ShotTiming>) =
+            match cfg.sim.model.as_str() {
+                "lab" => {
+                    let lab = lab_of(cfg, &cube)?;
+                    vlab_lab = Some(lab.clone());
+                    let dslr = lab.dslr.params().clone();
+                    let timing = LabTiming {
+                        // `camera.overhead_s` is the whole per-shot overhead
+                        // (download included), as the plan estimates it.
+                        timing: vlab::DslrTiming {
+                            per_shot_overhead_s: cfg.camera.overhead_s,
+                            download_jpeg_s: 0.0,
+                            download_raw_s: 0.0,
+                            ..vlab::DslrTiming::default()
+                        },
+                        format: cfg.camera.format,
+                        dslr,
+                    };
+                    (
+                        Arc::new(LabModel::new(lab, cfg.sim.transport.seed)),
+                        Arc::new(timing),
+                    )
+                }
+                "toy" => (
+                    Arc::new(ToyModel {
+                        camera: (cube.camera.width, cube.camera.height),
+                        refresh_hz: cfg.display.refresh_hz,
+                        ..ToyModel::default()
+                    }),
+                    toy_timing(),
+                ),
+                other => {
+                    return Err(BackendError {
+                        device: "camera",
+                        backend: "sim".into(),
+                        reason: format!("unknown model `{other}`"),
+                    })
+                }
+            };
         let screen = SharedScreen::new();
         let f = &cfg.sim.faults;
         let faults: Box<dyn FaultSource> = if f.rate > 0.0 || !f.crash_at.is_empty() {
@@ -150,15 +196,11 @@ impl BuildContext {
         } else {
             Box::new(NoFaults)
         };
-        let timing = SimTiming {
-            overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
-            ..SimTiming::default()
-        };
         let world = SimWorld::new(
             self.clock.clone(),
             Arc::new(screen.clone()),
             model,
-            Arc::new(timing),
+            timing,
             faults,
             cfg.camera.format,
             cfg.sim.card_bytes,
@@ -168,10 +210,37 @@ impl BuildContext {
             screen,
             placement: MonitorPlacement::new(first),
             world,
+            lab: vlab_lab,
         };
         self.sim = Some(lab.clone());
         Ok(lab)
     }
+}
+
+/// The virtual lab of a configuration: its scene, the geometry `cube`
+/// (camera resolution from the camera pose), the transport options and the
+/// display's refresh rate; precomputed once per process and shared.
+pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, BackendError> {
+    let err = |reason: String| BackendError {
+        device: "camera",
+        backend: "sim".into(),
+        reason,
+    };
+    let scene = match &cfg.sim.scene {
+        Some(path) => vlab::Scene::load(path).map_err(|e| err(format!("sim.scene: {e}")))?,
+        None => vlab::Scene::default_scene(),
+    };
+    let spec = LabSpec {
+        scene,
+        cube: cube.clone(),
+        options: cfg.sim.transport.clone(),
+        crt: vlab::CrtParams {
+            refresh_hz: cfg.display.refresh_hz,
+            ..vlab::CrtParams::default()
+        },
+        dslr: vlab::DslrParams::default(),
+    };
+    shared_lab(&spec).map_err(err)
 }
 
 fn fault_kind(name: &str) -> Option<SimFault> {

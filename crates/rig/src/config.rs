@@ -311,9 +311,20 @@ impl Default for DiskConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
-    /// Photograph model: `toy` (the stand-in of `devices::sim::toy`).
+    /// Photograph model: `lab` (the default: the virtual lab's light
+    /// transport, CRT and DSLR, [`crate::lab_model::LabModel`]) or `toy`
+    /// (the cheap stand-in of `devices::sim::toy`, for tests of the
+    /// engine's bookkeeping only).
     #[serde(default = "default_model")]
     pub model: String,
+    /// The virtual lab's scene: a `vlab::Scene` TOML file (relative to the
+    /// configuration file); absent, the default scene.
+    #[serde(default)]
+    pub scene: Option<PathBuf>,
+    /// Light transport precomputation of the `lab` model (samples, cells,
+    /// seed; the seed also seeds the sensor noise).
+    #[serde(default = "default_transport")]
+    pub transport: vlab::TransportOptions,
     /// Run on the virtual clock (else the system clock).
     #[serde(default = "yes")]
     pub virtual_clock: bool,
@@ -329,6 +340,8 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             model: default_model(),
+            scene: None,
+            transport: default_transport(),
             virtual_clock: true,
             card_bytes: default_card(),
             faults: SimFaultsConfig::default(),
@@ -412,7 +425,13 @@ fn default_reserve() -> u64 {
     1 << 30
 }
 fn default_model() -> String {
-    "toy".into()
+    "lab".into()
+}
+fn default_transport() -> vlab::TransportOptions {
+    vlab::TransportOptions {
+        progress: false,
+        ..vlab::TransportOptions::quick()
+    }
 }
 fn default_overhead() -> f64 {
     1.8
@@ -445,6 +464,12 @@ impl RigConfig {
             if file.is_relative() {
                 let base = origin.parent().unwrap_or(Path::new("."));
                 cfg.geometry.file = Some(base.join(file));
+            }
+        }
+        if let Some(file) = &cfg.sim.scene {
+            if file.is_relative() {
+                let base = origin.parent().unwrap_or(Path::new("."));
+                cfg.sim.scene = Some(base.join(file));
             }
         }
         cfg.validate(origin)?;
@@ -672,6 +697,17 @@ impl RigConfig {
                 ),
             ));
         }
+        if s.model == "lab" {
+            if let Some(scene) = &s.scene {
+                vlab::Scene::load(scene).map_err(|e| bad("sim.scene", e.to_string()))?;
+            }
+        }
+        if s.transport.samples == 0 || s.transport.cells.contains(&0) {
+            return Err(bad(
+                "sim.transport",
+                "samples and cells must be at least 1".into(),
+            ));
+        }
         positive("camera.overhead_s", self.camera.overhead_s, 600.0)?;
         if !(s.faults.rate.is_finite() && (0.0..=0.5).contains(&s.faults.rate)) {
             return Err(bad(
@@ -759,6 +795,8 @@ aperture = 22.0
         let again = RigConfig::from_toml_str(&cfg.to_toml(), Path::new("x.toml")).unwrap();
         assert_eq!(again, cfg);
         assert_eq!(again.hash(), cfg.hash());
+        // The virtual lab is the simulated camera's default model.
+        assert_eq!(cfg.sim.model, "lab");
     }
 
     #[test]
@@ -812,6 +850,16 @@ aperture = 22.0
             &format!("{SMALL}[recovery]\nbackoff_s = 4\nbackoff_max_s = 1\n"),
             "recovery.backoff_max_s",
             "below",
+        );
+        check(
+            &format!("{SMALL}[sim]\nscene = \"no-such-scene.toml\"\n"),
+            "sim.scene",
+            "no-such-scene.toml",
+        );
+        check(
+            &format!("{SMALL}[sim.transport]\nsamples = 0\n"),
+            "sim.transport",
+            "at least 1",
         );
         check(
             &format!("{SMALL}[sim.faults]\nrate = 0.05\nkinds = [\"gremlins\"]\n"),
