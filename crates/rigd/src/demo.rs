@@ -8,8 +8,11 @@
 //! moves the simulated monitor there and confirms through the socket. Each
 //! side's merge and fit run as worker processes. Then the fields re-light
 //! the scene under the virtual lab's procedural environment maps, and each
-//! picture is compared with the simulated camera model's own ground truth
-//! under the same map.
+//! picture is compared with the virtual lab's ground truth under the same
+//! map ([`vlab::Transport::ground_truth`] of the transport the simulated
+//! camera photographed through, precomputed here from the same
+//! configuration while the capture runs), overall and per material class
+//! ([`vlab::Transport::materials`]).
 
 use crate::control::Client;
 use crate::engine::EngineState;
@@ -41,6 +44,11 @@ pub struct DemoReport {
     /// Per environment map: relative RMS error of the re-lit picture
     /// against ground truth, after one global scale.
     pub relit_error: Vec<(String, f64)>,
+    /// Per environment map, per material class seen by the camera (pixel
+    /// count, relative RMS error under the map's global scale).
+    pub material_error: Vec<(String, Vec<(vlab::Material, usize, f64)>)>,
+    /// Wall seconds of each phase, in order.
+    pub phases: Vec<(String, f64)>,
     /// Wall seconds of the whole demo.
     pub total_wall_s: f64,
     /// The markdown report's path.
@@ -60,6 +68,17 @@ impl Drop for DaemonChild {
 /// and its worker steps.
 pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
     let t0 = Instant::now();
+    // The ground truth's transport: the same configuration gives the same
+    // transport the daemon's camera photographs through (seeded,
+    // deterministic); precomputed while the capture runs.
+    let truth_lab = std::thread::spawn(|| -> Result<(std::sync::Arc<vlab::Lab>, f64), String> {
+        let t = Instant::now();
+        let cfg = rig::RigConfig::from_toml_str(DEMO_CONFIG, Path::new("config/demo.toml"))
+            .map_err(|e| e.to_string())?;
+        let cube = cfg.hemicube().map_err(|e| e.to_string())?;
+        let lab = rig::backends::lab_of(&cfg, &cube).map_err(|e| e.to_string())?;
+        Ok((lab, t.elapsed().as_secs_f64()))
+    });
     let session = out.join("session");
     if session.exists() {
         std::fs::remove_dir_all(&session)
@@ -171,7 +190,37 @@ pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
     );
     let _ = daemon.0.wait();
 
-    let relit_error = relight_all(out, &session)?;
+    let captured_s = t0.elapsed().as_secs_f64();
+    let t_wait = Instant::now();
+    let (lab, truth_precompute_s) = truth_lab
+        .join()
+        .map_err(|_| "the ground-truth precomputation panicked".to_string())??;
+    let waited_s = t_wait.elapsed().as_secs_f64();
+    let t_relight = Instant::now();
+    let (relit_error, material_error) = relight_all(out, &session, &lab.transport)?;
+    let relight_s = t_relight.elapsed().as_secs_f64();
+    let capture_s = capture_wall_s.unwrap_or(captured_s);
+    let phases = vec![
+        (
+            "capture (daemon start to last photograph)".to_string(),
+            capture_s,
+        ),
+        (
+            "last merge + fit workers after capture".to_string(),
+            captured_s - capture_s,
+        ),
+        (
+            format!(
+                "ground-truth transport (precompute {truth_precompute_s:.1} s, alongside capture)"
+            ),
+            waited_s,
+        ),
+        ("relight, ground truth, pictures".to_string(), relight_s),
+    ];
+    for (name, secs) in &phases {
+        tracing::info!(phase = %name, seconds = format!("{secs:.1}"), "demo phase");
+        eprintln!("phase: {name}: {secs:.1} s");
+    }
     let mut report = DemoReport {
         photographs: status.engine.photographs_done,
         camera_s: status.engine.camera_elapsed_s,
@@ -182,6 +231,8 @@ pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
             .map(|w| (w.side, w.elapsed_s))
             .collect(),
         relit_error,
+        material_error,
+        phases,
         total_wall_s: t0.elapsed().as_secs_f64(),
         report_path: out.join("report.md"),
     };
@@ -212,9 +263,20 @@ fn connect(socket: &Path, child: &mut Child) -> Result<Client, String> {
     }
 }
 
-/// Re-lights the fields under each map, writes EXR + PNG per map and the
-/// contact sheet, and returns each map's error against ground truth.
-fn relight_all(out: &Path, session: &Path) -> Result<Vec<(String, f64)>, String> {
+/// Per environment map: `(name, error)` overall and per material class.
+type MapErrors = (
+    Vec<(String, f64)>,
+    Vec<(String, Vec<(vlab::Material, usize, f64)>)>,
+);
+
+/// Re-lights the fields under each map, writes EXR + PNG per map (and its
+/// ground truth) and the contact sheet, and returns each map's error
+/// against the lab's ground truth, overall and per material.
+fn relight_all(
+    out: &Path,
+    session: &Path,
+    transport: &vlab::Transport,
+) -> Result<MapErrors, String> {
     let dataset = session.join("dataset");
     let manifest = hemi::DatasetManifest::load(&dataset).map_err(|e| e.to_string())?;
     let fields: Vec<fit::ReflectanceField> = manifest
@@ -225,44 +287,34 @@ fn relight_all(out: &Path, session: &Path) -> Result<Vec<(String, f64)>, String>
         })
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
-    let cfg = rig::RigConfig::from_toml_str(DEMO_CONFIG, Path::new("config/demo.toml"))
-        .map_err(|e| e.to_string())?;
     let cube = &manifest.geometry;
-    let toy = devices::sim::toy::ToyModel {
-        camera: (cube.camera.width, cube.camera.height),
-        refresh_hz: cfg.display.refresh_hz,
-        ..devices::sim::toy::ToyModel::default()
-    };
+    if (transport.width(), transport.height())
+        != (cube.camera.width as usize, cube.camera.height as usize)
+    {
+        return Err("the ground truth's camera differs from the dataset's".into());
+    }
     let relit_dir = out.join("relit");
     std::fs::create_dir_all(&relit_dir).map_err(|e| format!("{}: {e}", relit_dir.display()))?;
     let mut maps = Vec::new();
     let mut errors = Vec::new();
+    let mut by_material = Vec::new();
     for name in ENV_MAPS {
         let env = vlab::envmaps::by_name(name, 128, 64).map_err(|e| e.to_string())?;
         let img =
             fit::relight::relight(&fields, cube, &env, 0.0, 1.0).map_err(|e| e.to_string())?;
         fit::relight::write_relit(&img, &relit_dir.join(format!("{name}.exr")))
             .map_err(|e| e.to_string())?;
-        // Ground truth: the camera model's own response to the map projected
-        // onto every side's monitor.
-        let mut truth = vec![[0.0f64; 3]; img.data.len()];
-        for setup in &cube.sides {
-            let m = &setup.monitor;
-            let radiance = env.project_onto(m, 0.0, 1.0);
-            let gt = toy.ground_truth(setup.side, (m.px_w, m.px_h), &radiance);
-            for (t, g) in truth.iter_mut().zip(&gt) {
-                for k in 0..3 {
-                    t[k] += g[k];
-                }
-            }
-        }
-        let mut gt_img = RgbImage::new(img.width, img.height);
-        for (o, t) in gt_img.data.iter_mut().zip(&truth) {
-            *o = [t[0] as f32, t[1] as f32, t[2] as f32];
-        }
-        fit::relight::write_relit(&gt_img, &relit_dir.join(format!("{name}-truth.exr")))
+        let gt = transport
+            .ground_truth(&env, 0.0, 1.0)
             .map_err(|e| e.to_string())?;
+        fit::relight::write_relit(&gt, &relit_dir.join(format!("{name}-truth.exr")))
+            .map_err(|e| e.to_string())?;
+        let truth: Vec<[f64; 3]> = gt.data.iter().map(|p| p.map(f64::from)).collect();
         errors.push((name.to_string(), relative_error(&img, &truth)));
+        by_material.push((
+            name.to_string(),
+            material_errors(&img, &truth, transport.materials()),
+        ));
         maps.push((img, env));
     }
     let items: Vec<(RgbImage, &EnvMap)> = maps.iter().map(|(i, e)| (i.clone(), e)).collect();
@@ -271,7 +323,62 @@ fn relight_all(out: &Path, session: &Path) -> Result<Vec<(String, f64)>, String>
     sheet
         .save(&sheet_path)
         .map_err(|e| format!("{}: {e}", sheet_path.display()))?;
-    Ok(errors)
+    let mask_path = out.join("materials.png");
+    transport
+        .material_picture()
+        .save(&mask_path)
+        .map_err(|e| format!("{}: {e}", mask_path.display()))?;
+    Ok((errors, by_material))
+}
+
+/// Relative RMS error per material class of `materials` (one per pixel),
+/// under the global scale of [`relative_error`]: `(material, pixels,
+/// error)` for every class that some pixel shows and the truth lights.
+pub fn material_errors(
+    img: &RgbImage,
+    truth: &[[f64; 3]],
+    materials: &[vlab::Material],
+) -> Vec<(vlab::Material, usize, f64)> {
+    let scale = best_scale(img, truth);
+    let mut out = Vec::new();
+    for m in vlab::Material::ALL {
+        let (mut err, mut norm, mut n) = (0.0, 0.0, 0);
+        for ((p, t), _) in img
+            .data
+            .iter()
+            .zip(truth)
+            .zip(materials)
+            .filter(|(_, &pm)| pm == m)
+        {
+            n += 1;
+            for k in 0..3 {
+                let d = scale * f64::from(p[k]) - t[k];
+                err += d * d;
+                norm += t[k] * t[k];
+            }
+        }
+        if n > 0 && norm > 0.0 {
+            out.push((m, n, (err / norm).sqrt()));
+        }
+    }
+    out
+}
+
+/// The scale `s` minimising `|s img - truth|` (0 when either is black).
+fn best_scale(img: &RgbImage, truth: &[[f64; 3]]) -> f64 {
+    let (mut xy, mut xx) = (0.0, 0.0);
+    for (p, t) in img.data.iter().zip(truth) {
+        for k in 0..3 {
+            let x = f64::from(p[k]);
+            xy += x * t[k];
+            xx += x * x;
+        }
+    }
+    if xx > 0.0 {
+        xy / xx
+    } else {
+        0.0
+    }
 }
 
 /// Relative RMS error of `img` against `truth` after the one global scale
@@ -317,6 +424,9 @@ pub fn markdown(r: &DemoReport) -> String {
     for (side, t) in &r.worker_s {
         let _ = writeln!(s, "| merge + fit of {side} (wall) | {t:.2} s |");
     }
+    for (name, t) in &r.phases {
+        let _ = writeln!(s, "| phase: {name} | {t:.1} s |");
+    }
     let _ = writeln!(s, "| whole demo (wall) | {:.1} s |\n", r.total_wall_s);
     let _ = writeln!(
         s,
@@ -328,8 +438,23 @@ pub fn markdown(r: &DemoReport) -> String {
     }
     let _ = writeln!(
         s,
-        "\nPictures: `relit/<map>.png` (and `-truth`), `contact-sheet.png`. The simulated camera is the toy model \
-         of the device simulators; it has no material masks, so the error is given per map, not per material."
+        "\nPer material class (what each camera pixel sees first; pixels, error):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| environment map | material | pixels | error |\n|---|---|---|---|"
+    );
+    for (name, list) in &r.material_error {
+        for (m, n, e) in list {
+            let _ = writeln!(s, "| {name} | {m} | {n} | {:.1} % |", 100.0 * e);
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\nPictures: `relit/<map>.png` (and `-truth`), `contact-sheet.png`, `materials.png` (the \
+         material classes). The simulated camera photographs through the virtual lab (light \
+         transport of its default scene, CRT, DSLR); the ground truth is the same transport under \
+         each map projected onto the monitors."
     );
     s
 }
