@@ -30,6 +30,9 @@ pub const DEMO_CONFIG: &str = include_str!("../../../config/demo.toml");
 /// Environment maps the demo re-lights under (the virtual lab's names).
 pub const ENV_MAPS: [&str; 3] = ["sky", "studio", "interior"];
 
+/// One material class's error: `(material, pixels, relative RMS error)`.
+pub type MaterialError = (vlab::Material, usize, f64);
+
 /// What the demo measured.
 #[derive(Clone, Debug)]
 pub struct DemoReport {
@@ -46,7 +49,7 @@ pub struct DemoReport {
     pub relit_error: Vec<(String, f64)>,
     /// Per environment map, per material class seen by the camera (pixel
     /// count, relative RMS error under the map's global scale).
-    pub material_error: Vec<(String, Vec<(vlab::Material, usize, f64)>)>,
+    pub material_error: Vec<(String, Vec<MaterialError>)>,
     /// Wall seconds of each phase, in order.
     pub phases: Vec<(String, f64)>,
     /// Wall seconds of the whole demo.
@@ -264,10 +267,7 @@ fn connect(socket: &Path, child: &mut Child) -> Result<Client, String> {
 }
 
 /// Per environment map: `(name, error)` overall and per material class.
-type MapErrors = (
-    Vec<(String, f64)>,
-    Vec<(String, Vec<(vlab::Material, usize, f64)>)>,
-);
+type MapErrors = (Vec<(String, f64)>, Vec<(String, Vec<MaterialError>)>);
 
 /// Re-lights the fields under each map, writes EXR + PNG per map (and its
 /// ground truth) and the contact sheet, and returns each map's error
@@ -338,7 +338,7 @@ pub fn material_errors(
     img: &RgbImage,
     truth: &[[f64; 3]],
     materials: &[vlab::Material],
-) -> Vec<(vlab::Material, usize, f64)> {
+) -> Vec<MaterialError> {
     let scale = best_scale(img, truth);
     let mut out = Vec::new();
     for m in vlab::Material::ALL {
