@@ -26,7 +26,11 @@ fn one_side_config() -> RigConfig {
         "/../../config/rig.sim.toml"
     ))
     .unwrap();
-    let text = text.replace("sides = [\"back\", \"left\"]", "sides = [\"back\"]");
+    // Both runs must photograph with the same model: the full-stack world
+    // below is built on the toy model, so the in-process run uses it too.
+    let text = text
+        .replace("sides = [\"back\", \"left\"]", "sides = [\"back\"]")
+        .replace("model = \"lab\"", "model = \"toy\"");
     RigConfig::from_toml_str(&text, Path::new("rig.sim.toml")).unwrap()
 }
 
