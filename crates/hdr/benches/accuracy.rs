@@ -59,36 +59,98 @@ fn main() {
         "pixels seen unsaturated and above the noise floor: {}",
         seen.iter().filter(|s| **s).count()
     );
-    for (name, shots, method, weighting) in [
-        ("raw, noise weights", &raw_shots, None, Weighting::Noise),
-        ("raw, hat weights", &raw_shots, None, Weighting::Hat),
+    // The shutter errors' trend in ln t: the part 8-bit data cannot see.
+    let lt: Vec<f64> = labels
+        .iter()
+        .map(|l| ShutterSpeed::from_label(l).unwrap().seconds().ln())
+        .collect();
+    let err: Vec<f64> = labels
+        .iter()
+        .zip(&lt)
+        .map(|(l, t)| p.actual_seconds(ShutterSpeed::from_label(l).unwrap()).ln() - t)
+        .collect();
+    let n = lt.len() as f64;
+    let (mt, me) = (lt.iter().sum::<f64>() / n, err.iter().sum::<f64>() / n);
+    let slope = lt
+        .iter()
+        .zip(&err)
+        .map(|(t, e)| (t - mt) * (e - me))
+        .sum::<f64>()
+        / lt.iter().map(|t| (t - mt).powi(2)).sum::<f64>();
+    let span = (4.0f64 / 0.0005).ln();
+    println!(
+        "true shutter errors: slope {slope:+.5} stops per stop; an exponent error of that size tilts the merge by {:+.2} % from the darkest to the brightest radiance",
+        100.0 * (span * slope).abs()
+    );
+    let raw_noise = MergeOptions {
+        noise,
+        ..Default::default()
+    };
+    println!(
+        "times measured from the raw bracket (s): {:?}",
+        hdr::estimate_exposure_times(&raw_shots, None, &raw_noise)
+            .expect("raw times")
+            .iter()
+            .map(|t| format!("{t:.6}"))
+            .collect::<Vec<_>>()
+    );
+    // Curve: none (raw), recovered from the JPEGs alone, or recovered with
+    // the times measured from the raw bracket of the same scene (RAW+JPEG).
+    for (name, shots, method, reference, weighting) in [
+        (
+            "raw, noise weights",
+            &raw_shots,
+            None,
+            false,
+            Weighting::Noise,
+        ),
+        ("raw, hat weights", &raw_shots, None, false, Weighting::Hat),
         (
             "jpeg robertson, noise",
             &jpeg_shots,
             Some(CurveMethod::Robertson),
+            false,
             Weighting::Noise,
         ),
         (
             "jpeg robertson, hat",
             &jpeg_shots,
             Some(CurveMethod::Robertson),
+            false,
             Weighting::Hat,
         ),
         (
             "jpeg debevec, noise",
             &jpeg_shots,
             Some(CurveMethod::Debevec),
+            false,
+            Weighting::Noise,
+        ),
+        (
+            "jpeg debevec, noise, curve calibrated with raw times",
+            &jpeg_shots,
+            Some(CurveMethod::Debevec),
+            true,
+            Weighting::Noise,
+        ),
+        (
+            "jpeg robertson, noise, curve calibrated with raw times",
+            &jpeg_shots,
+            Some(CurveMethod::Robertson),
+            true,
             Weighting::Noise,
         ),
     ] {
         let curve = method.map(|m| {
-            ResponseCurve::recover(
-                shots,
-                &CalibrateOptions {
-                    method: m,
-                    ..Default::default()
-                },
-            )
+            let options = CalibrateOptions {
+                method: m,
+                ..Default::default()
+            };
+            if reference {
+                ResponseCurve::recover_with_linear_reference(shots, &raw_shots, &options)
+            } else {
+                ResponseCurve::recover(shots, &options)
+            }
             .expect("curve")
         });
         let options = MergeOptions {
@@ -154,10 +216,12 @@ fn report(
         "  {:>8} {:>12} {:>12} {:>10} {:>10}",
         "decile", "radiance lo", "radiance hi", "median|e|%", "bias %"
     );
+    let mut biases = Vec::new();
     for d in 0..10 {
         let part = &rows[rows.len() * d / 10..rows.len() * (d + 1) / 10];
         let e = median(part.iter().map(|r| r.1.abs()).collect());
         let b = median(part.iter().map(|r| r.1).collect());
+        biases.push(b);
         println!(
             "  {:>8} {:>12.4e} {:>12.4e} {:>10.3} {:>+10.3}",
             d + 1,
@@ -167,4 +231,12 @@ fn report(
             100.0 * b
         );
     }
+    let worst = biases.iter().fold(0f64, |m, b| m.max(b.abs()));
+    println!(
+        "  bias: worst decile {:.3} %, spread (max - min) {:.3} %",
+        100.0 * worst,
+        100.0
+            * (biases.iter().cloned().fold(f64::MIN, f64::max)
+                - biases.iter().cloned().fold(f64::MAX, f64::min))
+    );
 }

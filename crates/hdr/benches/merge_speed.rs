@@ -20,6 +20,20 @@ fn cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// Peak resident memory of this process in MB (`VmHWM`), after
+/// [`reset_peak`].
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Resets the peak-RSS counter (Linux: `5` to `/proc/self/clear_refs`).
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
 fn main() {
     let threads: usize = std::env::var("HDR_BENCH_THREADS")
         .ok()
@@ -42,14 +56,28 @@ fn main() {
     })
     .expect("curve");
     let options = MergeOptions::default();
+    // The scene and camera are set-up only: free them before measuring.
+    drop(scene);
+    drop(dslr);
+    let bytes_on_disk: u64 = paths
+        .iter()
+        .map(|p| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0))
+        .sum();
+    let before = peak_rss_mb();
+    reset_peak();
     let mut times = Vec::new();
     let mut cpus = Vec::new();
     for run in 0..4 {
         let cpu0 = cpu_seconds();
         let start = Instant::now();
+        let mut cpu_read = f64::NAN;
         let (t_read, t_merge) = pool.install(|| {
             let shots = read_bracket(&paths, None, &ReadOptions::default()).expect("read");
             let t_read = start.elapsed().as_secs_f64();
+            cpu_read = cpu_seconds()
+                .zip(cpu0)
+                .map(|(a, b)| a - b)
+                .unwrap_or(f64::NAN);
             let merged = merge_bracket(&shots, Some(&curve), &options).expect("merge");
             assert!(merged.image.all_finite());
             (t_read, start.elapsed().as_secs_f64() - t_read)
@@ -60,10 +88,33 @@ fn main() {
             .map(|(a, b)| a - b)
             .unwrap_or(f64::NAN);
         println!(
-            "run {run}: decode {t_read:.3} s + merge {t_merge:.3} s = {total:.3} s wall, {cpu:.2} CPU s ({threads} threads)"
+            "run {run}: decode {t_read:.3} s + merge {t_merge:.3} s = {total:.3} s wall; CPU s: decode {cpu_read:.2} + merge {:.2} = {cpu:.2} ({threads} threads)",
+            cpu - cpu_read
         );
         times.push(total);
         cpus.push(cpu);
+    }
+    // Where the merge's time goes: the same merge with the nominal times
+    // (no ratio estimation), on one thread.
+    {
+        let shots = read_bracket(&paths, None, &ReadOptions::default()).expect("read");
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("thread pool");
+        for estimate_ratios in [true, false] {
+            let o = MergeOptions {
+                estimate_ratios,
+                ..options.clone()
+            };
+            let cpu0 = cpu_seconds();
+            one.install(|| merge_bracket(&shots, Some(&curve), &o).expect("merge"));
+            let cpu = cpu_seconds()
+                .zip(cpu0)
+                .map(|(a, b)| a - b)
+                .unwrap_or(f64::NAN);
+            println!("merge alone, one thread, estimate_ratios {estimate_ratios}: {cpu:.2} CPU s");
+        }
     }
     // One thread: the CPU time per megapixel of bracket (all 7 shots of one
     // pixel count once) is what the 2-core wall time is reasoned from on a
@@ -95,6 +146,16 @@ fn main() {
         single_cpu[0] / mp,
         single_cpu[0] / 2.0
     );
+    if let (Some(b), Some(p)) = (before, peak_rss_mb()) {
+        let mb = |x: usize| x as f64 / 1e6;
+        println!(
+            "peak RSS over the runs {p:.0} MB (set-up peaked at {b:.0} MB): 7 shots of 8-bit samples {:.0} MB + output {:.0} MB (17 B/px) + files {:.0} MB; 7 float copies would be {:.0} MB",
+            mb(7 * 3 * w * h),
+            mb(17 * w * h),
+            bytes_on_disk as f64 / 1e6,
+            mb(7 * 12 * w * h)
+        );
+    }
     times.sort_by(f64::total_cmp);
     cpus.sort_by(f64::total_cmp);
     // Wall time suffers when other processes share the cores; CPU time per

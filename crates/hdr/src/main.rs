@@ -44,6 +44,12 @@ enum Command {
         /// Picture of the curve (default: OUT with .png).
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// A linear (raw) bracket of the same scene at the same speeds
+        /// (comma-separated files, or a folder of `.tiff`): its measured
+        /// exposure times pin the curve's exponent, which 8-bit data alone
+        /// cannot (a trend of the shutter errors would tilt every merge).
+        #[arg(long, value_delimiter = ',')]
+        ratios_from: Vec<PathBuf>,
         #[command(flatten)]
         input: InputArgs,
     },
@@ -169,6 +175,28 @@ fn read_input(input: &InputArgs) -> Result<Vec<hdr::Shot>> {
     Ok(shots?)
 }
 
+/// `--ratios-from`: files as given, a folder stands for its `.tiff` files.
+fn expand_reference(given: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut paths = Vec::new();
+    for p in given {
+        if p.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("--ratios-from: reading {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|e| e == "tiff" || e == "tif"))
+                .collect();
+            if found.is_empty() {
+                bail!("--ratios-from: {} holds no .tiff files", p.display());
+            }
+            found.sort();
+            paths.extend(found);
+        } else {
+            paths.push(p.clone());
+        }
+    }
+    Ok(paths)
+}
+
 fn parse_speeds(text: &str) -> Result<Vec<ShutterSpeed>> {
     let label = |s: &str| {
         ShutterSpeed::from_label(s)
@@ -236,6 +264,7 @@ fn run(cli: Cli) -> Result<()> {
             smoothness,
             id,
             plot,
+            ratios_from,
             input,
         } => {
             let shots = read_input(&input)?;
@@ -246,7 +275,14 @@ fn run(cli: Cli) -> Result<()> {
                 id,
                 ..Default::default()
             };
-            let curve = ResponseCurve::recover(&shots, &options)?;
+            let curve = if ratios_from.is_empty() {
+                ResponseCurve::recover(&shots, &options)?
+            } else {
+                let paths = expand_reference(&ratios_from)?;
+                let reference = read_bracket(&paths, None, &ReadOptions::default())
+                    .context("reading the --ratios-from bracket")?;
+                ResponseCurve::recover_with_linear_reference(&shots, &reference, &options)?
+            };
             curve.save(&out)?;
             let plot = plot.unwrap_or_else(|| with_ext(&out, "png"));
             curve.write_plot_png(&plot)?;

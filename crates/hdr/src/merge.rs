@@ -39,6 +39,11 @@ pub const RELVAR_DARK: f32 = 1.0e8;
 /// are clamped so that they never collide with the two flags above.
 pub const RELVAR_MEASURED_MAX: f32 = 1.0e4;
 
+/// Rows merged by one parallel task of [`merge_bracket`]: small enough that
+/// two cores share out even a small image, large enough that the task
+/// overhead is negligible.
+const ROW_BLOCK: usize = 16;
+
 /// Per-pixel confidence of a merge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -226,9 +231,79 @@ pub(crate) struct Prepared<'a> {
     pub floor: f64,
     /// Linear signal at the saturation threshold, per channel.
     pub y_sat: [f64; 3],
+    /// 8-bit input: per channel and level, the first-pass weight and
+    /// weight times radiance, `(w, w y / τ)` (weights from the measured
+    /// value depend on the level alone). Refreshed by [`Prepared::set_tau`].
+    first8: Vec<[[f64; 2]; N_LEVELS]>,
+    weighting: Weighting,
+}
+
+/// A sample decoded for the merge, with its first-pass weight.
+#[derive(Clone, Copy)]
+pub(crate) struct Sample {
+    y: f32,
+    q: f32,
+    state: State,
+    h: f32,
+    w1: f64,
+    wx1: f64,
 }
 
 impl Prepared<'_> {
+    /// Sets the effective exposure and refreshes what depends on it.
+    pub(crate) fn set_tau(&mut self, tau: f64) {
+        self.tau = tau;
+        if self.data8.is_empty() {
+            return;
+        }
+        let mut tables = std::mem::take(&mut self.first8);
+        tables.resize(3, [[0.0; 2]; N_LEVELS]);
+        for (c, table) in tables.iter_mut().enumerate() {
+            for (z, entry) in table.iter_mut().enumerate() {
+                let y = self.lin[c][z] as f64;
+                let w = self.first_weight(y, self.qvar8[c][z], self.hat8[z]);
+                *entry = [w, w * y / self.tau];
+            }
+        }
+        self.first8 = tables;
+    }
+
+    #[inline]
+    fn first_weight(&self, y: f64, q: f32, h: f32) -> f64 {
+        match self.weighting {
+            Weighting::Noise => self.tau * self.tau / self.variance(y, q),
+            Weighting::Hat => h as f64,
+        }
+    }
+
+    /// The sample of pixel `p`, channel `c`, with its first-pass weight.
+    #[inline]
+    fn merge_sample(&self, p: usize, c: usize) -> Sample {
+        if !self.data8.is_empty() {
+            let z = self.data8[3 * p + c] as usize;
+            let [w1, wx1] = self.first8[c][z];
+            Sample {
+                y: self.lin[c][z],
+                q: self.qvar8[c][z],
+                state: self.state8[z],
+                h: self.hat8[z],
+                w1,
+                wx1,
+            }
+        } else {
+            let (y, q, state, h) = self.sample(p, c);
+            let w1 = self.first_weight(y as f64, q, h);
+            Sample {
+                y,
+                q,
+                state,
+                h,
+                w1,
+                wx1: w1 * y as f64 / self.tau,
+            }
+        }
+    }
+
     /// Linear value, quantisation variance, state and hat weight.
     #[inline]
     pub(crate) fn sample(&self, p: usize, c: usize) -> (f32, f32, State, f32) {
@@ -385,6 +460,14 @@ pub(crate) fn prepare<'a>(
                 read_var,
                 floor,
                 y_sat,
+                first8: Vec::new(),
+                weighting: options.weighting,
+            })
+        })
+        .map(|p: Result<Prepared>| {
+            p.map(|mut p| {
+                p.set_tau(p.tau);
+                p
             })
         })
         .collect()
@@ -402,7 +485,7 @@ pub fn merge_bracket(
     if options.estimate_ratios && prepared.len() > 1 {
         let taus = ratio::estimate_exposures(&prepared, shots[0].width * shots[0].height);
         for (p, t) in prepared.iter_mut().zip(taus) {
-            p.tau = t;
+            p.set_tau(t);
         }
     }
     let (width, height) = (shots[0].width, shots[0].height);
@@ -416,18 +499,22 @@ pub fn merge_bracket(
         .iter()
         .map(|p| p.floor / p.tau)
         .fold(f64::INFINITY, f64::min);
-    let row_len = width.max(1);
-    data.par_chunks_mut(row_len)
-        .zip(relvar.par_chunks_mut(row_len))
-        .zip(confidence.par_chunks_mut(row_len))
+    // Row blocks: each task merges `ROW_BLOCK` whole rows straight from the
+    // shots' native samples into its slice of the output, counting its
+    // flags on the way; no per-shot float copy of the bracket is ever made.
+    let block = width.max(1) * ROW_BLOCK;
+    let (n_saturated, n_dark) = data
+        .par_chunks_mut(block)
+        .zip(relvar.par_chunks_mut(block))
+        .zip(confidence.par_chunks_mut(block))
         .enumerate()
-        .for_each(|(row, ((d, v), k))| {
+        .map(|(b, ((d, v), k))| {
             let mut scratch = Vec::with_capacity(prepared.len());
+            let (mut sat, mut dark) = (0usize, 0usize);
             for x in 0..d.len() {
-                let p = row * row_len + x;
                 let (value, rv, conf) = merge_pixel(
                     &prepared,
-                    p,
+                    b * block + x,
                     options.weighting,
                     floor_radiance,
                     &mut scratch,
@@ -435,16 +522,15 @@ pub fn merge_bracket(
                 d[x] = value;
                 v[x] = rv;
                 k[x] = conf;
+                match conf {
+                    Confidence::Saturated => sat += 1,
+                    Confidence::Dark => dark += 1,
+                    Confidence::Measured => {}
+                }
             }
-        });
-    let n_saturated = confidence
-        .iter()
-        .filter(|c| **c == Confidence::Saturated)
-        .count();
-    let n_dark = confidence
-        .iter()
-        .filter(|c| **c == Confidence::Dark)
-        .count();
+            (sat, dark)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     let report = MergeReport {
         shots: shots
             .iter()
@@ -475,9 +561,15 @@ pub fn merge_bracket(
             "exposure"
         );
     }
-    let mut image = RgbImage::new(width, height);
-    image.data = data;
-    image.relvar = Some(relvar);
+    // Built around the merged buffers: `RgbImage::new` would allocate (and
+    // zero) a second full-size pixel array only to drop it.
+    let mut image = RgbImage {
+        width,
+        height,
+        data,
+        relvar: Some(relvar),
+        meta: Default::default(),
+    };
     let name = |p: &Path| {
         p.file_name()
             .map(|f| f.to_string_lossy().into_owned())
@@ -562,7 +654,7 @@ fn merge_pixel(
     p: usize,
     weighting: Weighting,
     floor_radiance: f64,
-    scratch: &mut Vec<(f32, f32, State, f32)>,
+    scratch: &mut Vec<Sample>,
 ) -> ([f32; 3], f32, Confidence) {
     let mut value = [0f32; 3];
     let mut var = [0f64; 3];
@@ -571,25 +663,20 @@ fn merge_pixel(
     for c in 0..3 {
         // Decode each shot's sample once; the passes below reuse them.
         scratch.clear();
-        scratch.extend(shots.iter().map(|s| s.sample(p, c)));
+        scratch.extend(shots.iter().map(|s| s.merge_sample(p, c)));
         // First estimate: weights from the measured values.
         let (mut sw, mut swx) = (0f64, 0f64);
         let mut n_valid = 0;
         let mut saturated_bound = 0f64;
-        for (s, &(y, q, state, h)) in shots.iter().zip(scratch.iter()) {
-            match state {
+        for (s, m) in shots.iter().zip(scratch.iter()) {
+            match m.state {
                 State::Valid => {
                     n_valid += 1;
-                    let y = y as f64;
-                    if y > s.floor {
+                    if m.y as f64 > s.floor {
                         any_above_floor = true;
                     }
-                    let w = match weighting {
-                        Weighting::Noise => s.tau * s.tau / s.variance(y, q),
-                        Weighting::Hat => h as f64,
-                    };
-                    sw += w;
-                    swx += w * y / s.tau;
+                    sw += m.w1;
+                    swx += m.wx1;
                 }
                 State::Saturated => saturated_bound = saturated_bound.max(s.y_sat[c] / s.tau),
                 State::Clipped => {}
@@ -612,7 +699,7 @@ fn merge_pixel(
         let mut v = 0.0;
         {
             let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
-            for (s, &(y, q, state, h)) in shots.iter().zip(scratch.iter()) {
+            for (s, &Sample { y, q, state, h, .. }) in shots.iter().zip(scratch.iter()) {
                 if state != State::Valid {
                     continue;
                 }

@@ -8,7 +8,9 @@
 //! the nominal times that fixes the overall scale: the corrected times keep
 //! the nominal times' geometric mean.
 
-use crate::merge::Prepared;
+use crate::merge::{MergeOptions, Prepared};
+use crate::response::ResponseCurve;
+use crate::shot::Shot;
 use rayon::prelude::*;
 
 /// Fewest overlapping samples for a pair's ratio to be used.
@@ -91,6 +93,36 @@ pub(crate) fn estimate_exposures(shots: &[Prepared], n_pixels: usize) -> Vec<f64
             }
         })
         .collect()
+}
+
+/// The exposure times of a bracket (seconds, in the order of `shots`) as
+/// measured from the images: what the merge uses when
+/// [`MergeOptions::estimate_ratios`] is set. 8-bit shots need `curve`.
+///
+/// With linear (raw) shots the ratios are exact up to noise; this is how a
+/// RAW+JPEG calibration bracket gives the JPEG curve recovery true times
+/// (see [`ResponseCurve::recover`]): 8-bit data alone cannot tell a trend of
+/// the shutter errors in `ln t` from the curve's exponent.
+pub fn estimate_exposure_times(
+    shots: &[Shot],
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+) -> crate::Result<Vec<f64>> {
+    let prepared = crate::merge::prepare(shots, curve, options)?;
+    let n_pixels = shots[0].width * shots[0].height;
+    let taus = if prepared.len() > 1 {
+        estimate_exposures(&prepared, n_pixels)
+    } else {
+        prepared.iter().map(|p| p.tau).collect()
+    };
+    // Back from effective exposure (scaled to the reference ISO and
+    // aperture) to each shot's own seconds.
+    Ok(taus
+        .iter()
+        .zip(&prepared)
+        .zip(shots)
+        .map(|((t, p), s)| s.exposure.seconds * t / p.tau)
+        .collect())
 }
 
 /// `Σ y_b / Σ y_a` over samples well exposed in both, with the count.

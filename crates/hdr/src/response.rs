@@ -176,6 +176,64 @@ impl ResponseCurve {
         Ok(curve)
     }
 
+    /// Like [`ResponseCurve::recover`], with the exposure times measured
+    /// from `reference`, a linear (raw) bracket of the same scene at the same
+    /// shutter speeds (a camera shooting RAW+JPEG gives both at once).
+    ///
+    /// 8-bit data alone fixes the curve only up to an exponent
+    /// (`g -> a g` with `ln t -> a ln t` fits equally well), so the part of
+    /// the shutter errors that is linear in `ln t` is invisible in JPEGs and
+    /// [`ResponseCurve::recover`] takes it as zero; over a 13-stop bracket a
+    /// slope of 0.003 stops per stop tilts the merge by about ±1 %. Linear
+    /// shots have no such ambiguity, so their measured times pin the
+    /// exponent; merges with the resulting curve then measure the true
+    /// ratios of any later bracket.
+    ///
+    /// Each 8-bit shot takes the measured time of the reference shot with
+    /// the same nominal time (within 0.1 %); a shot without one is an error
+    /// naming it.
+    pub fn recover_with_linear_reference(
+        shots: &[Shot],
+        reference: &[Shot],
+        options: &CalibrateOptions,
+    ) -> Result<ResponseCurve> {
+        crate::shot::check_bracket(reference)?;
+        if let Some(s) = reference
+            .iter()
+            .find(|s| matches!(s.pixels, Pixels::Nonlinear8(_)))
+        {
+            return Err(Error::Curve(format!(
+                "{} is 8-bit: the reference bracket must be linear (raw)",
+                s.path.display()
+            )));
+        }
+        let measured = crate::ratio::estimate_exposure_times(
+            reference,
+            None,
+            &crate::merge::MergeOptions::default(),
+        )?;
+        let mut timed = shots.to_vec();
+        for s in &mut timed {
+            let nominal = s.exposure.seconds;
+            let k = reference
+                .iter()
+                .position(|r| (r.exposure.seconds / nominal - 1.0).abs() < 1e-3)
+                .ok_or_else(|| {
+                    Error::bad_field(
+                        &s.path,
+                        "exposure time",
+                        format!("no reference (raw) shot has its nominal time {nominal} s"),
+                    )
+                })?;
+            s.exposure.seconds = measured[k];
+        }
+        tracing::info!(
+            times = ?timed.iter().map(|s| s.exposure.seconds).collect::<Vec<_>>(),
+            "exposure times measured from the linear reference"
+        );
+        ResponseCurve::recover(&timed, options)
+    }
+
     fn derived_id(&self) -> String {
         // FNV-1a over the rounded values: same data, same id.
         let mut h: u64 = 0xcbf29ce484222325;

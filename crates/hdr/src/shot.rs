@@ -11,7 +11,6 @@ use crate::error::{Error, Result};
 use hemi::ShutterSpeed;
 use rayon::prelude::*;
 use serde::Deserialize;
-use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 /// Where a shot's exposure time came from.
@@ -247,6 +246,53 @@ fn decode(path: &Path, bytes: &[u8], format: image::ImageFormat) -> Result<image
         .map_err(|e| Error::bad_shot(path, format!("cannot decode {format:?}: {e}")))
 }
 
+/// Decodes a JPEG straight into interleaved 8-bit RGB (one allocation, the
+/// output; no intermediate image) and parses the EXIF segment the decoder
+/// has already found, rather than scanning the file a second time.
+fn decode_jpeg_rgb(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<(usize, usize, Vec<u8>, Option<exif::Exif>)> {
+    use zune_core::bytestream::ZCursor;
+    use zune_core::colorspace::ColorSpace;
+    let options = zune_core::options::DecoderOptions::default()
+        .set_strict_mode(false)
+        .set_max_width(1 << 16)
+        .set_max_height(1 << 16)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    decoder
+        .decode_headers()
+        .map_err(|e| Error::bad_shot(path, format!("cannot decode JPEG: {e}")))?;
+    let (width, height) = decoder
+        .dimensions()
+        .ok_or_else(|| Error::bad_shot(path, "cannot decode JPEG: no frame header"))?;
+    let exif = decoder
+        .exif()
+        .and_then(|raw| exif::Reader::new().read_raw(raw.clone()).ok());
+    let rgb = if decoder.output_buffer_size() == Some(3 * width * height) {
+        decoder
+            .decode()
+            .map_err(|e| Error::bad_shot(path, format!("cannot decode JPEG: {e}")))?
+    } else {
+        // Colour spaces the decoder does not turn into RGB itself (CMYK,
+        // YCCK): the general path converts.
+        decode(path, bytes, image::ImageFormat::Jpeg)?
+            .into_rgb8()
+            .into_raw()
+    };
+    if rgb.len() != 3 * width * height {
+        return Err(Error::bad_shot(
+            path,
+            format!(
+                "JPEG decoded to {} values for {width}x{height} RGB",
+                rgb.len()
+            ),
+        ));
+    }
+    Ok((width, height, rgb, exif))
+}
+
 fn read_jpeg(path: &Path, bytes: &[u8], options: &ReadOptions) -> Result<Shot> {
     // Lenient decoders fill a truncated scan with grey; a missing end marker
     // is the reliable sign of a cut-off file.
@@ -261,11 +307,7 @@ fn read_jpeg(path: &Path, bytes: &[u8], options: &ReadOptions) -> Result<Shot> {
             "truncated JPEG (no end-of-image marker)",
         ));
     }
-    let img = decode(path, bytes, image::ImageFormat::Jpeg)?.into_rgb8();
-    let (width, height) = (img.width() as usize, img.height() as usize);
-    let exif = exif::Reader::new()
-        .read_from_container(&mut Cursor::new(bytes))
-        .ok();
+    let (width, height, rgb, exif) = decode_jpeg_rgb(path, bytes)?;
     let field = |tag: exif::Tag| {
         exif.as_ref()
             .and_then(|e| e.get_field(tag, exif::In::PRIMARY))
@@ -327,7 +369,7 @@ fn read_jpeg(path: &Path, bytes: &[u8], options: &ReadOptions) -> Result<Shot> {
             aperture,
             source,
         },
-        pixels: Pixels::Nonlinear8(img.into_raw()),
+        pixels: Pixels::Nonlinear8(rgb),
     })
 }
 
@@ -489,6 +531,35 @@ fn read_vlab_raw(path: &Path, bytes: &[u8], sidecar: &Path, options: &ReadOption
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn encode(pixels: &[u8], w: u32, h: u32, color: image::ExtendedColorType) -> Vec<u8> {
+        let mut out = Vec::new();
+        let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90);
+        image::ImageEncoder::write_image(encoder, pixels, w, h, color).unwrap();
+        out
+    }
+
+    #[test]
+    fn direct_jpeg_decoding_is_bit_identical_to_the_image_crate() {
+        let (w, h) = (37u32, 21u32);
+        let rgb: Vec<u8> = (0..w * h * 3)
+            .map(|i| ((i * 7919) % 251) as u8 ^ ((i / 3) as u8))
+            .collect();
+        let grey: Vec<u8> = (0..w * h).map(|i| ((i * 13) % 256) as u8).collect();
+        for (pixels, color) in [
+            (&rgb, image::ExtendedColorType::Rgb8),
+            (&grey, image::ExtendedColorType::L8),
+        ] {
+            let bytes = encode(pixels, w, h, color);
+            let (dw, dh, direct, _) = decode_jpeg_rgb(Path::new("t.jpg"), &bytes).unwrap();
+            let general = image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+                .unwrap()
+                .into_rgb8();
+            assert_eq!((dw as u32, dh as u32), general.dimensions());
+            assert_eq!(direct, general.into_raw(), "{color:?}");
+        }
+        assert!(decode_jpeg_rgb(Path::new("bad.jpg"), &[0xFF, 0xD8, 0, 1, 2, 3]).is_err());
+    }
 
     #[test]
     fn labels_read_as_nominal_powers_of_two() {

@@ -677,3 +677,90 @@ fn curve_file_roundtrip_keeps_id_and_values() {
     curve.write_plot_png(&dir.path().join("curve.png")).unwrap();
     assert!(dir.path().join("curve.png").exists());
 }
+
+/// Slope of `ln(merged / truth)` against `ln truth` (green, masked pixels):
+/// zero when the merge has no tilt across the radiance range.
+fn log_tilt(merged: &RgbImage, truth: &[[f64; 3]], mask: &[bool]) -> f64 {
+    let pts: Vec<(f64, f64)> = (0..truth.len())
+        .filter(|&i| mask[i] && merged.data[i][1] > 0.0)
+        .map(|i| {
+            let t = truth[i][1].ln();
+            (t, (merged.data[i][1] as f64).ln() - t)
+        })
+        .collect();
+    let n = pts.len() as f64;
+    let (mx, my) = (
+        pts.iter().map(|p| p.0).sum::<f64>() / n,
+        pts.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>()
+        / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>()
+}
+
+#[test]
+fn raw_reference_times_remove_the_tilt_8_bit_data_cannot_see() {
+    let (w, h) = (192, 64);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.5, 2000.0);
+    let nominal = [1.0 / 1024.0, 1.0 / 256.0, 1.0 / 64.0, 1.0 / 16.0, 0.25];
+    // Shutter errors with a trend in ln t: 0.02 stops per stop.
+    let actual: Vec<f64> = nominal
+        .iter()
+        .map(|&t: &f64| t * 2f64.powf(0.02 * (t / nominal[2]).log2()))
+        .collect();
+    let shot = |k: usize, pixels: Pixels| Shot {
+        path: format!("shot{k}").into(),
+        width: w,
+        height: h,
+        exposure: Exposure::explicit(nominal[k]),
+        pixels,
+    };
+    let jpeg: Vec<Shot> = (0..nominal.len())
+        .map(|k| {
+            let y = cam.expose(&truth, actual[k], k as u64 + 1);
+            shot(
+                k,
+                Pixels::Nonlinear8(
+                    y.iter()
+                        .flat_map(|p| p.map(|v| (s_curve(v) * 255.0).round() as u8))
+                        .collect(),
+                ),
+            )
+        })
+        .collect();
+    let raw: Vec<Shot> = (0..nominal.len())
+        .map(|k| {
+            shot(
+                k,
+                Pixels::Linear16 {
+                    data: cam.raw(&truth, actual[k], k as u64 + 11),
+                    black: cam.black_level as f32,
+                    white: cam.white_level as f32,
+                },
+            )
+        })
+        .collect();
+    let mask = seen_mask(&truth, &nominal);
+    let options = CalibrateOptions::default();
+    let alone = ResponseCurve::recover(&jpeg, &options).unwrap();
+    let pinned = ResponseCurve::recover_with_linear_reference(&jpeg, &raw, &options).unwrap();
+    let merge = |c: &ResponseCurve| merge_bracket(&jpeg, Some(c), &MergeOptions::default());
+    let tilt_alone = log_tilt(&merge(&alone).unwrap().image, &truth, &mask);
+    let tilt_pinned = log_tilt(&merge(&pinned).unwrap().image, &truth, &mask);
+    // JPEG alone takes the trend as zero: the merge is tilted by about it.
+    assert!(
+        tilt_alone.abs() > 0.01,
+        "8-bit alone should show the tilt, got {tilt_alone}"
+    );
+    assert!(
+        tilt_pinned.abs() < 0.3 * tilt_alone.abs(),
+        "raw reference: tilt {tilt_pinned} vs {tilt_alone} without"
+    );
+    // A reference bracket missing a speed is refused, naming the shot.
+    let err = ResponseCurve::recover_with_linear_reference(&jpeg, &raw[..4], &options)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("shot4"), "{err}");
+    // An 8-bit reference is refused.
+    assert!(ResponseCurve::recover_with_linear_reference(&jpeg, &jpeg, &options).is_err());
+}

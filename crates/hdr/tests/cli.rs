@@ -34,3 +34,56 @@ fn bad_range_is_an_error_on_stderr() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("MIN:MAX"), "stderr: {stderr}");
 }
+
+#[test]
+fn calibrate_takes_times_from_a_raw_bracket() {
+    use hdr::synth::{radiance_ramp, SynthCamera};
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (96, 48);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.5, 1000.0);
+    let raw_dir = dir.path().join("raw");
+    std::fs::create_dir_all(&raw_dir).unwrap();
+    let mut jpegs = Vec::new();
+    for (k, label) in ["1/250", "1/60", "1/15", "1/4"].iter().enumerate() {
+        let s = hemi::ShutterSpeed::from_label(label).unwrap();
+        let p = dir.path().join(format!("shot{k}.jpg"));
+        std::fs::write(&p, cam.jpeg(&truth, s, s.seconds(), k as u64).unwrap()).unwrap();
+        jpegs.push(p);
+        cam.write_raw(
+            &truth,
+            s,
+            s.seconds(),
+            10 + k as u64,
+            &raw_dir,
+            &format!("raw{k}"),
+        )
+        .unwrap();
+    }
+    let out = dir.path().join("cam.json");
+    let run = |ratios_from: &std::path::Path| {
+        Command::new(env!("CARGO_BIN_EXE_hdr"))
+            .arg("calibrate")
+            .arg("--out")
+            .arg(&out)
+            .arg("--ratios-from")
+            .arg(ratios_from)
+            .args(&jpegs)
+            .output()
+            .expect("run hdr")
+    };
+    let ok = run(&raw_dir);
+    let stderr = String::from_utf8_lossy(&ok.stderr);
+    assert!(ok.status.success(), "stderr: {stderr}");
+    assert!(hdr::ResponseCurve::load(&out).is_ok());
+    // A folder without raw files is refused, naming it.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let bad = run(&empty);
+    assert!(!bad.status.success());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        stderr.contains("empty") && stderr.contains("no .tiff"),
+        "stderr: {stderr}"
+    );
+}
