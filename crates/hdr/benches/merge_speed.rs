@@ -29,6 +29,14 @@ fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// Resident memory of this process now, in MB (`VmRSS`).
+fn rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
 /// Resets the peak-RSS counter (Linux: `5` to `/proc/self/clear_refs`).
 fn reset_peak() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
@@ -65,6 +73,7 @@ fn main() {
         .sum();
     let before = peak_rss_mb();
     reset_peak();
+    let baseline = rss_mb();
     let mut times = Vec::new();
     let mut cpus = Vec::new();
     for run in 0..4 {
@@ -146,15 +155,60 @@ fn main() {
         single_cpu[0] / mp,
         single_cpu[0] / 2.0
     );
-    if let (Some(b), Some(p)) = (before, peak_rss_mb()) {
+    if let (Some(b), Some(p), Some(base)) = (before, peak_rss_mb(), baseline) {
         let mb = |x: usize| x as f64 / 1e6;
         println!(
-            "peak RSS over the runs {p:.0} MB (set-up peaked at {b:.0} MB): 7 shots of 8-bit samples {:.0} MB + output {:.0} MB (17 B/px) + files {:.0} MB; 7 float copies would be {:.0} MB",
+            "peak RSS over the runs {p:.0} MB, {:.0} MB above the {base:.0} MB resident before them (set-up peaked at {b:.0} MB): 7 shots of 8-bit samples {:.0} MB + output {:.0} MB (17 B/px) + files {:.0} MB; 7 float copies would be {:.0} MB",
+            p - base,
             mb(7 * 3 * w * h),
             mb(17 * w * h),
             bytes_on_disk as f64 / 1e6,
             mb(7 * 12 * w * h)
         );
+    }
+    // The smooth ramp compresses to ~150 KB per shot; a textured scene gives
+    // JPEGs of a real photograph's size, where decoding costs more.
+    {
+        let dslr = vlab::Dslr::new(vlab::DslrParams::default()).expect("camera");
+        let mut scene = common::radiance(w, h, 0.002, 4.0);
+        let mut rng = vlab::Rng::new(5);
+        for px in scene.data.iter_mut() {
+            let k = (1.0 + 0.6 * (rng.uniform() - 0.5)) as f32;
+            for v in px.iter_mut() {
+                *v *= k;
+            }
+        }
+        let tdir = tempfile::tempdir().expect("temp dir");
+        let tpaths = common::bracket(&dslr, &scene, &labels, tdir.path(), true, 2);
+        drop(scene);
+        let mb: f64 = tpaths
+            .iter()
+            .map(|p| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0) as f64)
+            .sum::<f64>()
+            / 1e6;
+        for run in 0..2 {
+            let cpu0 = cpu_seconds();
+            let start = Instant::now();
+            let (cpu_read, t_read) = pool.install(|| {
+                let shots = read_bracket(&tpaths, None, &ReadOptions::default()).expect("read");
+                let c = cpu_seconds();
+                let t = start.elapsed().as_secs_f64();
+                let merged = merge_bracket(&shots, Some(&curve), &options).expect("merge");
+                assert!(merged.image.all_finite());
+                (c, t)
+            });
+            let total = start.elapsed().as_secs_f64();
+            let cpu1 = cpu_seconds();
+            let d =
+                |a: Option<f64>, b: Option<f64>| a.zip(b).map(|(a, b)| a - b).unwrap_or(f64::NAN);
+            println!(
+                "textured scene ({mb:.1} MB of JPEG), run {run}: decode {t_read:.3} s + merge {:.3} s = {total:.3} s wall; CPU s: decode {:.2} + merge {:.2} = {:.2}",
+                total - t_read,
+                d(cpu_read, cpu0),
+                d(cpu1, cpu_read),
+                d(cpu1, cpu0)
+            );
+        }
     }
     times.sort_by(f64::total_cmp);
     cpus.sort_by(f64::total_cmp);

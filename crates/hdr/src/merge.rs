@@ -236,6 +236,8 @@ pub(crate) struct Prepared<'a> {
     /// value depend on the level alone). Refreshed by [`Prepared::set_tau`].
     first8: Vec<[[f64; 2]; N_LEVELS]>,
     weighting: Weighting,
+    /// `1 / tau`, so the inner loops multiply.
+    inv_tau: f64,
 }
 
 /// A sample decoded for the merge, with its first-pass weight.
@@ -253,6 +255,7 @@ impl Prepared<'_> {
     /// Sets the effective exposure and refreshes what depends on it.
     pub(crate) fn set_tau(&mut self, tau: f64) {
         self.tau = tau;
+        self.inv_tau = 1.0 / tau;
         if self.data8.is_empty() {
             return;
         }
@@ -299,7 +302,7 @@ impl Prepared<'_> {
                 state,
                 h,
                 w1,
-                wx1: w1 * y as f64 / self.tau,
+                wx1: w1 * y as f64 * self.inv_tau,
             }
         }
     }
@@ -462,6 +465,7 @@ pub(crate) fn prepare<'a>(
                 y_sat,
                 first8: Vec::new(),
                 weighting: options.weighting,
+                inv_tau: 1.0 / tau,
             })
         })
         .map(|p: Result<Prepared>| {
@@ -708,17 +712,28 @@ fn merge_pixel(
                     continue;
                 }
                 let var_y = s.variance(pred, q);
-                let w = match weighting {
-                    Weighting::Noise => s.tau * s.tau / var_y,
-                    Weighting::Hat => h as f64,
-                };
-                sw += w;
-                swx += w * y as f64 / s.tau;
-                sw2v += w * w * var_y / (s.tau * s.tau);
+                match weighting {
+                    // Inverse variance: the variance of the mean is 1 / Σw,
+                    // so only one division per sample is needed.
+                    Weighting::Noise => {
+                        let w = s.tau * s.tau / var_y;
+                        sw += w;
+                        swx += w * y as f64 * s.inv_tau;
+                    }
+                    Weighting::Hat => {
+                        let w = h as f64;
+                        sw += w;
+                        swx += w * y as f64 * s.inv_tau;
+                        sw2v += w * w * var_y * s.inv_tau * s.inv_tau;
+                    }
+                }
             }
             if sw > 0.0 {
                 x = swx / sw;
-                v = sw2v / (sw * sw);
+                v = match weighting {
+                    Weighting::Noise => 1.0 / sw,
+                    Weighting::Hat => sw2v / (sw * sw),
+                };
             }
         }
         value[c] = x as f32;
