@@ -13,8 +13,13 @@
 //!   by Debevec–Malik or Robertson ([`ResponseCurve::recover`]) from samples
 //!   covering all 256 levels, with unobserved levels filled monotonically.
 //!   Saved and loaded as JSON with a curve id, so a rig calibrates once.
+//!   8-bit data leave the curve's exponent free (it trades against a trend
+//!   of the shutter errors in `ln t`);
+//!   [`ResponseCurve::recover_with_linear_reference`] pins it with times
+//!   measured from a raw bracket of the same scene.
 //! - [`ratio`]: true exposure ratios estimated from the well-exposed overlap
-//!   of shots, correcting nominal labels and inexact shutters.
+//!   of shots, correcting nominal labels and inexact shutters
+//!   ([`estimate_exposure_times`]).
 //! - [`merge`]: [`merge_bracket`] averages the shots in linear radiance with
 //!   noise-aware weights (photon + read + quantisation noise of
 //!   [`SensorNoise`], evaluated at the predicted signal), or the classic hat
@@ -22,6 +27,8 @@
 //!   sample get a bound and a [`Confidence`] flag. The result is a
 //!   [`hemi::RgbImage`] with a `relvar` channel and `hdr.*` metadata, written
 //!   with [`Merged::write_exr`] (float32, or half with an overflow warning).
+//!   Shots stay as their native 8- or 16-bit samples; the merge runs over
+//!   row blocks in parallel and allocates little beyond its output.
 //! - [`plan`]: [`plan_bracket`] picks the fewest shutter speeds that reach a
 //!   target SNR over a radiance range measured from a metering shot or the
 //!   previous merge ([`RadianceStats`]), and reports the expected SNR per level.

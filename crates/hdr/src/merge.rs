@@ -18,6 +18,11 @@
 //!
 //! Pixels with no usable sample get a documented bound and a flag (see
 //! [`Confidence`]); nothing non-finite is ever produced.
+//!
+//! Memory: the shots are read in place as their native samples (through
+//! per-level tables for 8-bit input); blocks of rows are merged in parallel
+//! straight into the output, which (17 bytes per pixel) is the only large
+//! allocation. The result does not depend on the thread count.
 
 use crate::error::{Error, Result};
 use crate::noise::SensorNoise;
