@@ -413,11 +413,10 @@ impl Session {
                     })?;
                 }
             }
-            // A raw's metadata sidecar (the lab's `.json`) is downloaded next
-            // to it but is not a picture of its own.
-            if ext != "json" {
-                files.push(CapturedFile { path: dest, format });
-            }
+            // A raw's metadata sidecar (the lab's `.json`) is handed back with
+            // it, as the in-process simulated camera does: the raw cannot be
+            // read without it, so it must be stored with the photograph.
+            files.push(CapturedFile { path: dest, format });
             camera_paths.push(full);
         }
         if delete_from_card && !from_ram {

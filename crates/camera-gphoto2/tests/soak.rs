@@ -3,7 +3,9 @@
 //! process. Opt-in (not in the default suite):
 //! `SOAK_CAPTURES=5000 cargo test -p camera-gphoto2 --test soak -- --ignored --nocapture`
 //! (default 5000; the first 10% are warm-up). Fails if either process grows
-//! by 10% or more after warm-up.
+//! by 10% or more after warm-up. `SOAK_VENDOR=canon-eos` soaks the Canon EOS
+//! personality (libgphoto2's EOS code path: GetEvent polling, remote
+//! release) instead of the generic PTP one.
 
 use camera_gphoto2::{Gphoto2Camera, Gphoto2Config, HostCommand};
 use devices::{Camera, ExposureSettings, ImageFormat, Picture, SharedScreen};
@@ -35,10 +37,17 @@ fn soak_captures_keep_memory_flat() {
     std::fs::create_dir_all(dir.join("home")).expect("temp dir");
     let screen = SharedScreen::new();
     screen.publish(Side::Top, Picture::black(2, 2));
+    let vendor = std::env::var("SOAK_VENDOR").unwrap_or_else(|_| "generic".into());
+    let body = match vendor.as_str() {
+        "generic" => SimConfig::default(),
+        "canon-eos" => SimConfig::canon_eos(),
+        other => panic!("SOAK_VENDOR={other}: expected generic or canon-eos"),
+    };
+    println!("personality {vendor}, {n} captures");
     let camera = SimCamera::new(
         SimConfig {
             capture_overhead: Duration::ZERO,
-            ..SimConfig::default()
+            ..body
         },
         Arc::new(DirectViewRenderer::new(Arc::new(screen), 32, 24)),
     );

@@ -1,155 +1,252 @@
-//! The `gphoto2` camera backend from the registry, through the real
-//! libgphoto2 and the `rig camera-host` child, against the PTP/IP camera
-//! simulator in this process: the camera sees what the rig's simulated
-//! display shows, with the virtual lab's physics, and its photograph
-//! agrees within noise with the same renderer called in process.
+//! One side captured by the rig's engine through the `gphoto2` camera
+//! backend — the real libgphoto2, the `rig camera-host` child, the PTP/IP
+//! camera simulator — against the same side captured with the in-process
+//! `sim` camera: the two datasets agree within the noise the HDR merge
+//! reports, and a third of a stop of exposure error is caught.
+//!
+//! The simulator photographs through the rig's own virtual-lab photo
+//! model (`rig::lab_model::LabModel`, injected into `ptpip-sim` as a trait
+//! object): it sees what the rig's simulated display shows, aimed where
+//! the simulated operator turned the camera (the monitor for calibration,
+//! the object for capture), at the exposure libgphoto2 set. Its noise is
+//! drawn from another seed, so the comparison is one of two independent
+//! photographs of the same physics. The gphoto2 run goes at the pace of
+//! the system clock, the in-process one on the virtual clock; photographs
+//! depend on what is shown and the settings, never on the time, so the
+//! clocks do not enter the comparison (and the simulator's body skips the
+//! wall-clock wait of its long exposures to keep the test short).
 
-use devices::{ExposureSettings, ImageFormat, Picture};
-use hemi::ShutterSpeed;
+mod common;
+
+use hemi::{DatasetManifest, RgbImage, Side};
 use ptpip_sim::{
-    RenderedShot, ServerConfig, ShotRenderer, ShotRequest, SimCamera, SimConfig, SimServer,
-    VlabRenderer,
+    DirectViewRenderer, PhotoModelRenderer, ServerConfig, SimCamera, SimConfig, SimServer,
 };
+use rig::{Engine, Outcome, RigConfig, Session};
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Duration;
-use vlab::{Crt, CrtParams, Dslr, DslrParams, Scene, Transport, TransportOptions};
+use std::time::{Duration, Instant};
 
-fn channel_means(img: &image::RgbImage) -> [f64; 3] {
-    let n = (img.width() * img.height()) as f64;
-    let mut m = [0.0; 3];
-    for p in img.pixels() {
-        for (acc, v) in m.iter_mut().zip(p.0) {
-            *acc += v as f64 / n;
-        }
-    }
-    m
-}
+const SIDE: Side = Side::Back;
 
-fn renderer(
-    transport: &Arc<Transport>,
-    screen: Arc<dyn devices::ScreenSource>,
-    seed: u64,
-    scratch: &Path,
-) -> VlabRenderer {
-    VlabRenderer::new(
-        transport.clone(),
-        Crt::new(CrtParams::default()).unwrap(),
-        Dslr::new(DslrParams::default()).unwrap(),
-        screen,
-        seed,
-        scratch.into(),
-    )
-}
-
-#[test]
-fn gphoto2_backend_photographs_the_rig_display_like_the_in_process_renderer() {
-    let dir = tempfile::tempdir().unwrap();
-    let base = std::fs::read_to_string(concat!(
+/// A small one-side scan of `config/rig.sim.toml` (its bracket of 0.5 to
+/// 30 s) at an aperture the simulator's body offers, one calibration place.
+fn scan_toml() -> String {
+    let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../config/rig.sim.toml"
     ))
-    .unwrap()
-    .replace("model = \"lab\"", "model = \"toy\"");
-    let cfg0 = rig::RigConfig::from_toml_str(&base, Path::new("rig.sim.toml")).unwrap();
-    let cube = cfg0.hemicube().unwrap();
-    let transport = Arc::new(
-        Transport::precompute(&Scene::default_scene(), &cube, &TransportOptions::quick()).unwrap(),
-    );
+    .unwrap();
+    common::apply(
+        &text,
+        "geometry|camera = [24, 18]\n\
+         geometry|monitor = [32, 24]\n\
+         geometry|grid = [2, 2]\n\
+         capture|sides = [\"back\"]\n\
+         capture|aperture = 22.0\n\
+         calibration|places = 1\n",
+    )
+}
 
-    // The simulator's camera looks at a screen the rig's display publishes
-    // to; it is connected once the rig's devices exist.
-    let screen = devices::SharedScreen::new();
+fn capture(dir: &Path, cfg: &RigConfig, devices: rig::backends::Devices) {
+    let session = Session::open(dir, cfg).unwrap();
+    let mut engine = Engine::new(session, devices, true);
+    assert_eq!(engine.run().unwrap(), Outcome::Complete);
+    rig::merge_side(engine.session(), SIDE).unwrap();
+}
+
+/// How two datasets of one side agree, pixel by pixel, against the noise
+/// the merge reports for each (`relvar`).
+#[derive(Debug)]
+struct Agreement {
+    /// Images compared (patch x pattern).
+    images: usize,
+    /// Pixels compared (measured in both).
+    pixels: usize,
+    /// Mean of z² over every pixel, z = (a - b) / sqrt(var a + var b):
+    /// 1 when the difference is the noise and nothing else.
+    mean_z2: f64,
+    /// The largest |mean z| x sqrt(n) of one image: a systematic offset of
+    /// a whole image (a wrong exposure) shows here, noise stays near 1.
+    worst_offset: f64,
+    /// Where the worst offset is.
+    worst_image: String,
+}
+
+fn agreement(a: &Path, b: &Path, scale_b: f64) -> Agreement {
+    let ma = DatasetManifest::load(a).unwrap();
+    let mb = DatasetManifest::load(b).unwrap();
+    let (ea, eb) = (&ma.sides[0], &mb.sides[0]);
+    assert_eq!((ea.side, eb.side), (SIDE, SIDE));
+    assert!(ea.complete && eb.complete);
+    let n_patches = ma.geometry.side(SIDE).unwrap().grid.n_patches();
+    let (mut images, mut pixels, mut z2) = (0usize, 0usize, 0.0f64);
+    let (mut worst_offset, mut worst_image) = (0.0f64, String::new());
+    for patch in 0..n_patches {
+        if ea.dark_patches.contains(&patch) || eb.dark_patches.contains(&patch) {
+            continue;
+        }
+        for &pattern in ma.pattern_set.patterns().iter() {
+            let rel = DatasetManifest::image_relpath(SIDE, patch, pattern);
+            let ia = RgbImage::read_exr(&a.join(&rel)).unwrap();
+            let ib = RgbImage::read_exr(&b.join(&rel)).unwrap();
+            let (n, sum_z2, sum_z) = image_z(&ia, &ib, scale_b);
+            images += 1;
+            pixels += n;
+            z2 += sum_z2;
+            let offset = sum_z.abs() / (n.max(1) as f64).sqrt();
+            if offset > worst_offset {
+                worst_offset = offset;
+                worst_image = format!("p{patch}/{}", pattern.name());
+            }
+        }
+    }
+    Agreement {
+        images,
+        pixels,
+        mean_z2: z2 / pixels.max(1) as f64,
+        worst_offset,
+        worst_image,
+    }
+}
+
+/// `(pixels, sum z², sum z)` over the pixels measured in both images
+/// (luminance; saturated, dark and unmeasurable pixels left out).
+fn image_z(a: &RgbImage, b: &RgbImage, scale_b: f64) -> (usize, f64, f64) {
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    let (ra, rb) = (
+        a.relvar.as_ref().expect("merged images carry relvar"),
+        b.relvar.as_ref().expect("merged images carry relvar"),
+    );
+    let (mut n, mut z2, mut z1) = (0usize, 0.0, 0.0);
+    for i in 0..a.data.len() {
+        if ra[i] >= hdr::RELVAR_MEASURED_MAX || rb[i] >= hdr::RELVAR_MEASURED_MAX {
+            continue;
+        }
+        let la = a.data[i].iter().map(|&v| v as f64).sum::<f64>() / 3.0;
+        let lb = scale_b * b.data[i].iter().map(|&v| v as f64).sum::<f64>() / 3.0;
+        let var = ra[i] as f64 * la * la + rb[i] as f64 * lb * lb;
+        if !(var > 0.0 && var.is_finite()) {
+            continue;
+        }
+        let z = (la - lb) / var.sqrt();
+        n += 1;
+        z2 += z * z;
+        z1 += z;
+    }
+    (n, z2, z1)
+}
+
+#[test]
+fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_noise() {
+    let dir = common::tmp();
+    let text = scan_toml();
+
+    // The side with the in-process simulated camera, on the virtual clock.
+    let cfg_sim = RigConfig::from_toml_str(&text, Path::new("sim.toml")).unwrap();
+    let started = Instant::now();
+    capture(
+        &dir.path().join("sim"),
+        &cfg_sim,
+        rig::backends::build(&cfg_sim).unwrap(),
+    );
+    let sim_s = started.elapsed().as_secs_f64();
+
+    // The same side through libgphoto2. The body starts with a stand-in
+    // renderer; the rig's display and lab exist only once the devices of a
+    // configuration naming the body's port are built.
     let server = SimServer::start(
         SimCamera::new(
             SimConfig {
-                capture_overhead: Duration::from_millis(20),
+                format: devices::ImageFormat::Raw,
+                capture_overhead: Duration::from_millis(5),
+                // The photographs are exposed for their full time; only the
+                // wait is skipped (a side of 0.5-30 s brackets is minutes).
+                shutter_time_scale: 0.0,
                 ..SimConfig::default()
             },
-            Arc::new(renderer(
-                &transport,
-                Arc::new(screen.clone()),
-                11,
-                &dir.path().join("scratch-sim"),
+            Arc::new(DirectViewRenderer::new(
+                Arc::new(devices::SharedScreen::new()),
+                24,
+                18,
             )),
         ),
         ServerConfig::default(),
     )
     .unwrap();
     let camera = format!(
-        "[camera]\nbackend = \"gphoto2\"\nmodel = \"PTP/IP Camera\"\nport = \"{}\"\n\
-         host = [\"{}\", \"camera-host\"]\nhome = \"{}\"\nopen_timeout_s = 20.0\n\
-         capture_timeout_s = 20.0\n",
+        "camera|backend = \"gphoto2\"\n\
+         camera|model = \"PTP/IP Camera\"\n\
+         camera|port = \"{}\"\n\
+         camera|host = [\"{}\", \"camera-host\"]\n\
+         camera|home = \"{}\"\n\
+         camera|open_timeout_s = 20.0\n\
+         camera|capture_timeout_s = 20.0\n",
         server.gphoto_port(),
         env!("CARGO_BIN_EXE_rig"),
         dir.path().join("home").display()
     );
-    let text = base
-        .replace("[camera]\nbackend = \"sim\"\n", &camera)
-        .replace("format = \"raw\"", "format = \"jpeg\"");
-    let cfg = rig::RigConfig::from_toml_str(&text, Path::new("rig.gphoto2.toml")).unwrap();
-    assert_eq!(cfg.camera.backend, "gphoto2");
-    let mut devices = rig::backends::build(&cfg).unwrap();
-
-    // What the rig shows goes to the simulator's screen.
-    let sim = devices.sim.clone().expect("the sim display's lab");
-    let m = &cube.sides[0].monitor;
-    let mut picture = Picture::black(m.px_w, m.px_h);
-    for (i, p) in picture.data.iter_mut().enumerate() {
-        *p = if (i as u32 % m.px_w) < m.px_w / 2 {
-            [255, 240, 200]
-        } else {
-            [60, 60, 60]
-        };
-    }
-    devices.display.show(&picture).unwrap();
-    let shown = devices::ScreenSource::current(&sim.screen).expect("the display published");
-    screen.publish(shown.side, (*shown.picture).clone());
-
-    let settings = ExposureSettings {
-        shutter: ShutterSpeed::from_label("1/4").unwrap(),
-        iso: 100,
-        aperture: 8.0,
-    };
-    let mut cam = (devices.camera)().unwrap();
-    cam.set_exposure(&settings).unwrap();
-    let files = cam.capture(&dir.path().join("incoming"), "shot").unwrap();
-    let jpeg = files
-        .iter()
-        .find(|f| {
-            f.path
-                .extension()
-                .is_some_and(|e| e == "jpg" || e == "jpeg")
-        })
-        .expect("a JPEG came back");
-    let via_gphoto = image::open(&jpeg.path).unwrap().to_rgb8();
-    drop(cam);
-
-    // The same renderer in process, another noise draw.
-    let local = renderer(
-        &transport,
-        Arc::new(sim.screen.clone()),
-        99,
-        &dir.path().join("scratch-local"),
+    let cfg_gp =
+        RigConfig::from_toml_str(&common::apply(&text, &camera), Path::new("gphoto2.toml"))
+            .unwrap();
+    assert_eq!(cfg_gp.camera.backend, "gphoto2");
+    let devices = rig::backends::build(&cfg_gp).unwrap();
+    assert!(devices.virtual_clock.is_none(), "gphoto2 runs in real time");
+    let lab = devices.sim.clone().expect("the simulated display's lab");
+    let model = rig::lab_model::LabModel::new(
+        lab.lab.clone().expect("the lab model"),
+        cfg_sim.sim.transport.seed ^ 0x9e37_79b9_7f4a_7c15,
     );
-    let RenderedShot { jpeg, .. } = local
-        .render(&ShotRequest {
-            settings,
-            format: ImageFormat::Jpeg,
-            sequence: 1,
-            model: "PTP/IP Camera".into(),
-            taken_at: "2026:01:01 00:00:00".into(),
-        })
-        .unwrap();
-    let in_process = image::load_from_memory(&jpeg.unwrap()).unwrap().to_rgb8();
-    assert_eq!(via_gphoto.dimensions(), in_process.dimensions());
-    let (a, b) = (channel_means(&via_gphoto), channel_means(&in_process));
-    println!("mean levels through the gphoto2 backend {a:?}, in process {b:?}");
-    for c in 0..3 {
-        assert!(b[c] > 5.0, "in-process image is black: {b:?}");
-        assert!(
-            (a[c] - b[c]).abs() < 2.0 + 0.02 * b[c],
-            "channel {c}: gphoto2 {a:?} vs in-process {b:?}"
-        );
+    server.set_renderer(Arc::new(PhotoModelRenderer::new(
+        Arc::new(model),
+        Arc::new(lab.screen.clone()),
+        lab.world.clone(),
+        dir.path().join("sim-scratch"),
+    )));
+    let started = Instant::now();
+    capture(&dir.path().join("gphoto2"), &cfg_gp, devices);
+    let gp_s = started.elapsed().as_secs_f64();
+    let shots = server.camera().shots();
+    eprintln!("one side: in process {sim_s:.1} s, through gphoto2 {gp_s:.1} s ({shots} captures)");
+
+    // Calibration went through the monitor view in both runs: the same
+    // white (a camera left aimed at the object would see a fraction of it).
+    let white = |run: &str| {
+        rig::calibration::Calibration::load(
+            &dir.path()
+                .join(run)
+                .join(format!("calibration/{SIDE}.json")),
+        )
+        .unwrap()
+        .white
+    };
+    let (wg, ws) = (white("gphoto2"), white("sim"));
+    eprintln!("calibrated white: gphoto2 {wg:?}, in process {ws:?}");
+    for k in 0..3 {
+        assert!((wg[k] / ws[k] - 1.0).abs() < 0.02, "{wg:?} vs {ws:?}");
     }
+
+    // The datasets, against the noise model of the merge. Noise alone gives
+    // a mean z² of 1 (the merge's relvar errs on the safe side: below 1),
+    // within sqrt(2 / pixels) ~ 0.015; the bound leaves room for the two
+    // runs' calibrations, measured with noise of their own. A whole image
+    // off by more than 6 standard errors is a systematic difference.
+    let (a, b) = (
+        dir.path().join("gphoto2/dataset"),
+        dir.path().join("sim/dataset"),
+    );
+    let same = agreement(&a, &b, 1.0);
+    eprintln!("gphoto2 vs in process: {same:?}");
+    assert!(same.images >= 9, "{same:?}");
+    assert!(same.pixels > 1000, "{same:?}");
+    assert!(same.mean_z2 < 2.0, "{same:?}");
+    assert!(
+        same.worst_offset < 6.0,
+        "image {} is off: {same:?}",
+        same.worst_image
+    );
+    // A third of a stop of exposure error is far outside the noise.
+    let off = agreement(&a, &b, 2f64.powf(1.0 / 3.0));
+    eprintln!("with a third of a stop more exposure: {off:?}");
+    assert!(off.mean_z2 > 4.0 && off.worst_offset > 12.0, "{off:?}");
 }

@@ -132,6 +132,15 @@ pub fn shutter_for_value(v: u32) -> Option<ShutterSpeed> {
     ShutterSpeed::all().find(|&s| exposure_time_value(s) == v)
 }
 
+/// The shutter-time scale made safe: a NaN or infinite one is a real shutter.
+fn shutter_wait(scale: f64) -> f64 {
+    if scale.is_finite() {
+        scale.clamp(0.0, 1e3)
+    } else {
+        1.0
+    }
+}
+
 /// Which maker's protocol the body speaks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Vendor {
@@ -158,6 +167,11 @@ pub struct SimConfig {
     pub files_per_folder: u32,
     /// Time between the end of the exposure and the files being on the card.
     pub capture_overhead: Duration,
+    /// Wall-clock seconds the body waits per second of exposure: 1 is a
+    /// real shutter; 0 puts the shot on the card after `capture_overhead`
+    /// alone, so tests can shoot the seconds-long brackets of a real scan
+    /// quickly. The photograph is exposed for the full time either way.
+    pub shutter_time_scale: f64,
     /// Battery level reported.
     pub battery_percent: u8,
     /// Bytes per data packet in GetObject (multi-packet transfers).
@@ -190,6 +204,7 @@ impl Default for SimConfig {
             card_capacity_bytes: 8 << 30,
             files_per_folder: 9999,
             capture_overhead: Duration::from_millis(200),
+            shutter_time_scale: 1.0,
             battery_percent: 87,
             data_chunk: 32 * 1024,
             vendor: Vendor::Generic,
@@ -304,7 +319,10 @@ pub struct SimCamera {
     config: SimConfig,
     state: Mutex<State>,
     faults: Arc<Mutex<Faults>>,
-    renderer: Arc<dyn ShotRenderer>,
+    // Replaceable while serving: a harness may connect the body to a
+    // display that is built after the server (the server's port goes into
+    // the display's configuration).
+    renderer: Mutex<Arc<dyn ShotRenderer>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -357,13 +375,18 @@ impl SimCamera {
                 ram: BTreeMap::new(),
             }),
             faults: Arc::new(Mutex::new(Faults::default())),
-            renderer,
+            renderer: Mutex::new(renderer),
         }
     }
 
     /// The configuration.
     pub fn config(&self) -> &SimConfig {
         &self.config
+    }
+
+    /// Renders every later shot with `renderer`.
+    pub fn set_renderer(&self, renderer: Arc<dyn ShotRenderer>) {
+        *lock(&self.renderer) = renderer;
     }
 
     /// The fault switches, shared with whoever wants to flip them.
@@ -756,6 +779,7 @@ impl SimCamera {
         eos::prop_value(w, eos::prop::APERTURE, eos::av_code(aperture));
         eos::prop_value(w, eos::prop::ISO, eos::iso_code(iso));
         eos::prop_value(w, eos::prop::CAPTURE_DESTINATION, dest);
+        eos::prop_value(w, eos::prop::FOCUS_MODE, eos::FOCUS_MANUAL);
         eos::prop_value(
             w,
             eos::prop::BATTERY_POWER,
@@ -952,8 +976,9 @@ impl SimCamera {
                 model: self.config.model.clone(),
                 taken_at: now_exif_date(),
             }),
-            delay: Duration::from_secs_f64(settings.shutter.seconds())
-                + self.config.capture_overhead
+            delay: Duration::from_secs_f64(
+                settings.shutter.seconds() * shutter_wait(self.config.shutter_time_scale),
+            ) + self.config.capture_overhead
                 + slow,
             send_events: !hang,
         }
@@ -962,7 +987,9 @@ impl SimCamera {
     /// Renders and stores a shot; returns the handles to announce, a new
     /// folder first when the shot opened one.
     pub fn store_shot(&self, shot: &ShotRequest) -> Result<Vec<u32>, RenderError> {
-        let files = self.renderer.render(shot)?;
+        // Cloned out of the lock: rendering takes long, swapping must not wait.
+        let renderer = lock(&self.renderer).clone();
+        let files = renderer.render(shot)?;
         let mut s = lock(&self.state);
         let mut added = Vec::new();
         s.shots += 1;

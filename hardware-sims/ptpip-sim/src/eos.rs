@@ -59,6 +59,8 @@ pub mod prop {
     pub const SHUTTER_SPEED: u32 = 0xD102;
     /// ISO (Canon ISO code).
     pub const ISO: u32 = 0xD103;
+    /// Focus mode ([`FOCUS_MANUAL`]: the lens switched to MF).
+    pub const FOCUS_MODE: u32 = 0xD108;
     /// Battery (0 low, 1 half, 2 full, 4 three quarters, 5 quarter).
     pub const BATTERY_POWER: u32 = 0xD111;
     /// Shots that fit on the card.
@@ -68,6 +70,11 @@ pub mod prop {
     /// Live view output device.
     pub const EVF_OUTPUT_DEVICE: u32 = 0xD1B0;
 }
+
+/// Focus mode value of a lens switched to manual focus. A copy stand
+/// focuses once by hand on a still object; libgphoto2 then skips its wait
+/// for autofocus results on each half press.
+pub const FOCUS_MANUAL: u32 = 3;
 
 /// Capture destination: the card.
 pub const DEST_CARD: u32 = 2;

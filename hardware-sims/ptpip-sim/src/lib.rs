@@ -16,8 +16,13 @@
 //!   renders through the virtual lab's camera model (the scene under what
 //!   the display shows): [`vlab_render::VlabRenderer`], the CRT, light
 //!   transport and DSLR models of `vlab`, as the in-process simulated
-//!   camera uses them. [`render::DirectViewRenderer`] is a camera looking
-//!   straight at the monitor, for protocol tests.
+//!   camera uses them. [`model_render::PhotoModelRenderer`] photographs
+//!   through any in-process [`devices::sim::PhotoModel`] (the rig's own
+//!   lab model, injected as a trait object), aimed where a
+//!   [`model_render::ViewSource`] says: the same photographs as the rig's
+//!   in-process camera, calibration views included.
+//!   [`render::DirectViewRenderer`] is a camera looking straight at the
+//!   monitor, for protocol tests.
 //!
 //! The display's picture comes from a [`devices::ScreenSource`], usually a
 //! [`devices::ScreenFile`] published by the rig's simulated display.
@@ -25,12 +30,14 @@
 
 pub mod camera;
 pub mod eos;
+pub mod model_render;
 pub mod render;
 pub mod server;
 pub mod vlab_render;
 pub mod wire;
 
 pub use camera::{Faults, SimCamera, SimConfig, Vendor};
+pub use model_render::{PhotoModelRenderer, ViewSource};
 pub use render::{DirectViewRenderer, RenderError, RenderedShot, ShotRenderer, ShotRequest};
 pub use server::{ServerConfig, SimServer};
 pub use vlab_render::VlabRenderer;

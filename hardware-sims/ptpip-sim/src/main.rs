@@ -60,6 +60,10 @@ struct Args {
     /// Processing time after the exposure, in milliseconds.
     #[arg(long, default_value_t = 200)]
     overhead_ms: u64,
+    /// Wall-clock seconds waited per second of exposure (1: a real
+    /// shutter; 0: only the processing time, for quick test scans).
+    #[arg(long, default_value_t = 1.0)]
+    shutter_time_scale: f64,
     /// Auto power off after this many seconds without a request (0: never).
     #[arg(long, default_value_t = 0.0)]
     auto_power_off_s: f64,
@@ -153,6 +157,7 @@ fn main() -> Result<()> {
             card_capacity_bytes: args.card_bytes,
             files_per_folder: args.files_per_folder.max(1),
             capture_overhead: Duration::from_millis(args.overhead_ms),
+            shutter_time_scale: args.shutter_time_scale,
             battery_percent: args.battery,
             auto_power_off: (args.auto_power_off_s.is_finite() && args.auto_power_off_s > 0.0)
                 .then(|| Duration::from_secs_f64(args.auto_power_off_s)),

@@ -180,6 +180,11 @@ impl SimServer {
         &self.shared.camera
     }
 
+    /// Renders every later shot with `renderer` (see [`SimCamera::set_renderer`]).
+    pub fn set_renderer(&self, renderer: Arc<dyn crate::ShotRenderer>) {
+        self.shared.camera.set_renderer(renderer);
+    }
+
     /// Changes the faults.
     pub fn set_faults(&self, f: impl FnOnce(&mut Faults)) {
         let faults = self.shared.camera.faults();
