@@ -1,12 +1,15 @@
 //! The capture trade: full against adaptive plans, both pattern sets,
-//! patch grids 2x2, 4x4 and 8x8, on the simulated lab: photographs, camera
-//! hours and relit error against ground truth, as a table and a plot.
+//! patch grids 2x2, 4x4 and 8x8, on the virtual lab (`config/rig.sim.toml`:
+//! the default scene's light transport, CRT and DSLR; 48x36 camera, 64x48
+//! monitors, back and left sides): photographs, camera hours and relit
+//! error against the lab's ground truth (its transport under the same
+//! environment projected onto the captured sides' monitors), as a table
+//! and a plot.
 //!
 //! `cargo bench -p rig --bench trade` (writes `target/rig-trade.png` and
-//! `target/rig-trade.csv` under the crate's target directory).
+//! `target/rig-trade.csv` at the workspace root).
 
-use devices::sim::toy::ToyModel;
-use hemi::{EnvMap, PatternSet};
+use hemi::{EnvMap, PatternSet, RgbImage, Side};
 use plotters::prelude::*;
 use rig::{Engine, Outcome, RigConfig, Session};
 use std::path::Path;
@@ -82,39 +85,56 @@ fn run(set: PatternSet, grid: u32, adaptive: bool, env: &EnvMap) -> Row {
         fields.push(fit::fit_side(&manifest, &ds, side, &fit::FitOptions::default()).unwrap());
     }
     let relit = fit::relight(&fields, &cube, env, 0.0, 1.0).unwrap();
-    let model = ToyModel {
-        camera: (cube.camera.width, cube.camera.height),
-        ..ToyModel::default()
-    };
-    let mut truth = vec![[0.0f64; 3]; relit.data.len()];
-    for &side in &cfg.capture.sides {
-        let m = &cube.side(side).unwrap().monitor;
-        let pic = env.project_onto(m, 0.0, 1.0);
-        for (t, g) in truth
-            .iter_mut()
-            .zip(model.ground_truth(side, (m.px_w, m.px_h), &pic))
-        {
-            for k in 0..3 {
-                t[k] += g[k];
-            }
-        }
-    }
-    let (mut num, mut den) = (0.0, 0.0);
-    for (r, t) in relit.data.iter().zip(&truth) {
-        for k in 0..3 {
-            num += (r[k] as f64 - t[k]).powi(2);
-            den += t[k] * t[k];
-        }
-    }
+    // The truth: the same lab's transport under the map projected onto the
+    // captured sides' monitors (the camera photographed through it).
+    let lab = rig::backends::lab_of(&cfg, &cube).unwrap();
+    let pictures: Vec<(Side, Vec<[f32; 3]>)> = cfg
+        .capture
+        .sides
+        .iter()
+        .map(|&side| {
+            let m = &cube.side(side).unwrap().monitor;
+            (side, env.project_onto(m, 0.0, 1.0))
+        })
+        .collect();
+    let refs: Vec<(Side, &[[f32; 3]])> = pictures.iter().map(|(s, p)| (*s, p.as_slice())).collect();
+    let truth = lab.transport.render_all(&refs).unwrap();
     Row {
         set,
         grid,
         adaptive,
         photos: status.shots_done,
         hours: status.camera_clock_s / 3600.0,
-        relit_err: (num / den.max(1e-30)).sqrt(),
+        relit_err: relative_error(&relit, &truth),
         wall_s: wall.elapsed().as_secs_f64(),
     }
+}
+
+/// Relative RMS error after the one global scale that fits best (the
+/// dataset is in calibrated-white units, the truth in monitor radiance).
+fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
+    let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
+    for (p, t) in img.data.iter().zip(&truth.data) {
+        for k in 0..3 {
+            let (x, y) = (p[k] as f64, t[k] as f64);
+            xy += x * y;
+            xx += x * x;
+            yy += y * y;
+        }
+    }
+    assert!(
+        xx > 0.0 && yy > 0.0,
+        "the relit picture or the truth is black"
+    );
+    let scale = xy / xx;
+    let mut e = 0.0;
+    for (p, t) in img.data.iter().zip(&truth.data) {
+        for k in 0..3 {
+            let d = scale * p[k] as f64 - t[k] as f64;
+            e += d * d;
+        }
+    }
+    (e / yy).sqrt()
 }
 
 fn main() {

@@ -123,6 +123,127 @@ pub struct BuildContext {
     /// The clock every device runs on.
     pub clock: Arc<dyn Clock>,
     /// The same clock when it is virtual (so a session can restore it).
+    /// The camera's battery (outlives every connection, like the card).
+    pub battery: SimBattery,
+}
+
+/// The simulated camera's battery: every photograph drains
+/// `100 / shots_per_charge` percent; an empty battery switches the camera
+/// off (calls fail as if it left the bus) until it is charged. With
+/// `shots_per_charge = 0` the camera runs on a mains adapter and reports a
+/// full battery forever.
+#[derive(Clone, Debug)]
+pub struct SimBattery {
+    state: Arc<std::sync::Mutex<(f64, f64)>>,
+}
+
+impl SimBattery {
+    /// A battery at `percent` that lasts `shots_per_charge` photographs
+    /// (0: mains power).
+    pub fn new(percent: f64, shots_per_charge: u64) -> SimBattery {
+        let per_shot = if shots_per_charge == 0 {
+            0.0
+        } else {
+            100.0 / shots_per_charge as f64
+        };
+        SimBattery {
+            state: Arc::new(std::sync::Mutex::new((percent.clamp(0.0, 100.0), per_shot))),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, (f64, f64)> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Charge left, percent.
+    pub fn level(&self) -> f64 {
+        self.lock().0
+    }
+
+    /// Whether it is empty (the camera is off).
+    pub fn is_empty(&self) -> bool {
+        self.level() <= 0.0
+    }
+
+    /// The operator puts in a charged battery.
+    pub fn charge(&self) {
+        self.lock().0 = 100.0;
+    }
+
+    fn drain_one_shot(&self) {
+        let mut st = self.lock();
+        st.0 = (st.0 - st.1).max(0.0);
+    }
+
+    /// The level as a camera reports it: whole percent, rounded down, and
+    /// never 0 % while any charge is left.
+    fn reported(&self) -> u8 {
+        let l = self.level();
+        if l <= 0.0 {
+            0
+        } else {
+            (l.floor() as u8).max(1)
+        }
+    }
+}
+
+/// The simulated camera with its battery: a [`SimCamera`] whose captures
+/// drain the [`SimBattery`] and whose health reports its level.
+struct SimBody {
+    camera: SimCamera,
+    battery: SimBattery,
+}
+
+impl SimBody {
+    fn powered(&self, operation: &str) -> Result<(), CameraError> {
+        if self.battery.is_empty() {
+            return Err(CameraError::new(
+                devices::CameraErrorKind::Disconnected,
+                operation,
+                "the battery is empty: the camera switched itself off",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Camera for SimBody {
+    fn info(&self) -> devices::CameraInfo {
+        self.camera.info()
+    }
+    fn set_exposure(&mut self, settings: &devices::ExposureSettings) -> Result<(), CameraError> {
+        self.powered("set exposure")?;
+        self.camera.set_exposure(settings)
+    }
+    fn capture(
+        &mut self,
+        dest_dir: &std::path::Path,
+        stem: &str,
+    ) -> Result<Vec<devices::CapturedFile>, CameraError> {
+        self.powered("capture")?;
+        let files = self.camera.capture(dest_dir, stem)?;
+        self.battery.drain_one_shot();
+        Ok(files)
+    }
+    fn health(&mut self) -> Result<devices::CameraHealth, CameraError> {
+        self.powered("health")?;
+        let mut h = self.camera.health()?;
+        h.battery_percent = Some(self.battery.reported());
+        Ok(h)
+    }
+    fn drain_events(&mut self) -> Result<Vec<devices::CameraEvent>, CameraError> {
+        self.camera.drain_events()
+    }
+    fn reopen(&mut self) -> Result<(), CameraError> {
+        self.powered("open")?;
+        self.camera.reopen()
+    }
+    fn usb_reset(&mut self) -> Result<(), CameraError> {
+        self.camera.usb_reset()
+    }
+    fn overhead_hint(&self, settings: &devices::ExposureSettings) -> Option<Duration> {
+        self.camera.overhead_hint(settings)
+    }
     pub virtual_clock: Option<VirtualClock>,
     /// The simulated lab, once a `sim` backend asked for it.
     pub sim: Option<SimLab>,
@@ -225,6 +346,10 @@ pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, 
         device: "camera",
         backend: "sim".into(),
         reason,
+            battery: SimBattery::new(
+                cfg.sim.battery.start_percent,
+                cfg.sim.battery.shots_per_charge,
+            ),
     };
     let scene = match &cfg.sim.scene {
         Some(path) => vlab::Scene::load(path).map_err(|e| err(format!("sim.scene: {e}")))?,
@@ -258,7 +383,12 @@ fn fault_kind(name: &str) -> Option<SimFault> {
 fn sim_camera(cfg: &RigConfig, ctx: &mut BuildContext) -> Result<CameraFactory, BackendError> {
     let lab = ctx.sim_lab(cfg)?;
     Ok(Arc::new(move || {
-        SimCamera::open(lab.world.clone()).map(|c| Box::new(c) as Box<dyn Camera>)
+        let body = SimBody {
+            camera: SimCamera::open(lab.world.clone())?,
+            battery: lab.battery.clone(),
+        };
+        body.powered("open")?;
+        Ok(Box::new(body) as Box<dyn Camera>)
     }))
 }
 

@@ -85,29 +85,137 @@ pub fn flat_picture(size: (u32, u32), level: u8) -> Picture {
     }
 }
 
-/// Camera pixels that see the inner half of monitor rectangle `r` when the
-/// screen fills the frame (at least the one nearest its centre).
-fn pixels_in(r: &PixelRect, (mw, mh): (u32, u32), (cw, ch): (usize, usize)) -> Vec<usize> {
+/// Where the screen lies in a monitor-view photograph: `[x0, x1) x [y0,
+/// y1)` in continuous camera pixel coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScreenBox {
+    /// Left edge.
+    pub x0: f64,
+    /// Right edge.
+    pub x1: f64,
+    /// Top edge.
+    pub y0: f64,
+    /// Bottom edge.
+    pub y1: f64,
+}
+
+impl ScreenBox {
+    /// The screen's box in `net` (white minus black luminance per camera
+    /// pixel, row-major `cw x ch`): the bounding box of the pixels above half
+    /// the brightest (99th percentile), each edge refined to a fraction of a
+    /// pixel from the coverage of the edge pixels (a pixel half on the screen
+    /// shows half the light of its inner neighbour). The operator aims the
+    /// camera so that the screen nearly fills the frame, never exactly, so
+    /// the screen's pixels are mapped through this box rather than the
+    /// whole frame.
+    pub fn locate(net: &[f64], (cw, ch): (usize, usize)) -> Option<ScreenBox> {
+        let mut sorted: Vec<f64> = net.iter().copied().filter(|v| v.is_finite()).collect();
+        if sorted.is_empty() {
+            return None;
+        }
+        sorted.sort_by(f64::total_cmp);
+        let top = sorted[(sorted.len() - 1) * 99 / 100];
+        if top.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return None;
+        }
+        let half = top / 2.0;
+        let (mut bx0, mut bx1, mut by0, mut by1) = (cw, 0, ch, 0);
+        for j in 0..ch {
+            for i in 0..cw {
+                if net[j * cw + i] > half {
+                    bx0 = bx0.min(i);
+                    bx1 = bx1.max(i + 1);
+                    by0 = by0.min(j);
+                    by1 = by1.max(j + 1);
+                }
+            }
+        }
+        if bx0 >= bx1 || by0 >= by1 {
+            return None;
+        }
+        // Mean profiles over the central half of the box, across and down.
+        let (qx0, qx1) = (bx0 + (bx1 - bx0) / 4, bx1 - (bx1 - bx0) / 4);
+        let (qy0, qy1) = (by0 + (by1 - by0) / 4, by1 - (by1 - by0) / 4);
+        let col = |i: usize| {
+            let n = (qy1 - qy0).max(1) as f64;
+            (qy0..qy1.max(qy0 + 1))
+                .map(|j| net[j.min(ch - 1) * cw + i])
+                .sum::<f64>()
+                / n
+        };
+        let row = |j: usize| {
+            let n = (qx1 - qx0).max(1) as f64;
+            (qx0..qx1.max(qx0 + 1))
+                .map(|i| net[j * cw + i.min(cw - 1)])
+                .sum::<f64>()
+                / n
+        };
+        // How far inside the pixel boundary of `first` (the outermost pixel
+        // above half; `inward` points into the screen) the edge lies: the
+        // uncovered part of `first` less the covered part of the pixel
+        // beyond it, coverage relative to the profile just inside.
+        let edge = |profile: &dyn Fn(usize) -> f64, first: usize, inward: isize, len: usize| {
+            let at = |k: isize| profile(k.clamp(0, len as isize - 1) as usize);
+            let f = first as isize;
+            let plateau = at(f + 2 * inward).max(at(f + inward)).max(at(f));
+            let cover = |k: isize| {
+                if (0..len as isize).contains(&k) {
+                    (at(k) / plateau).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                }
+            };
+            (1.0 - cover(f)) - cover(f - inward)
+        };
+        let left = edge(&col, bx0, 1, cw);
+        let right = edge(&col, bx1 - 1, -1, cw);
+        let top_e = edge(&row, by0, 1, ch);
+        let bottom = edge(&row, by1 - 1, -1, ch);
+        let b = ScreenBox {
+            x0: bx0 as f64 + left.clamp(-1.0, 1.0),
+            x1: bx1 as f64 - right.clamp(-1.0, 1.0),
+            y0: by0 as f64 + top_e.clamp(-1.0, 1.0),
+            y1: by1 as f64 - bottom.clamp(-1.0, 1.0),
+        };
+        (b.x1 > b.x0 && b.y1 > b.y0).then_some(b)
+    }
+}
+
+/// Camera pixels whose centres see the inner half of monitor rectangle `r`
+/// when the screen lies in `screen` (at least the one nearest its centre).
+fn pixels_in(
+    r: &PixelRect,
+    (mw, mh): (u32, u32),
+    (cw, ch): (usize, usize),
+    screen: &ScreenBox,
+) -> Vec<usize> {
     let (qx, qy) = (r.width() as f64 / 4.0, r.height() as f64 / 4.0);
     let (x0, x1) = (r.x0 as f64 + qx, r.x1 as f64 - qx);
     let (y0, y1) = (r.y0 as f64 + qy, r.y1 as f64 - qy);
+    let (sw, sh) = (screen.x1 - screen.x0, screen.y1 - screen.y0);
+    let to_mon_x = |i: usize| (i as f64 + 0.5 - screen.x0) / sw * mw as f64;
+    let to_mon_y = |j: usize| (j as f64 + 0.5 - screen.y0) / sh * mh as f64;
     let mut out = Vec::new();
     for j in 0..ch {
-        let my = (j as f64 + 0.5) / ch as f64 * mh as f64;
+        let my = to_mon_y(j);
         if my < y0 || my >= y1 {
             continue;
         }
         for i in 0..cw {
-            let mx = (i as f64 + 0.5) / cw as f64 * mw as f64;
+            let mx = to_mon_x(i);
             if mx >= x0 && mx < x1 {
                 out.push(j * cw + i);
             }
         }
     }
     if out.is_empty() {
-        let cx = ((r.x0 + r.x1) as f64 / 2.0 / mw as f64 * cw as f64) as usize;
-        let cy = ((r.y0 + r.y1) as f64 / 2.0 / mh as f64 * ch as f64) as usize;
-        out.push(cy.min(ch - 1) * cw + cx.min(cw - 1));
+        let cx = screen.x0 + (r.x0 + r.x1) as f64 / 2.0 / mw as f64 * sw;
+        let cy = screen.y0 + (r.y0 + r.y1) as f64 / 2.0 / mh as f64 * sh;
+        let (cx, cy) = (
+            (cx.max(0.0) as usize).min(cw - 1),
+            (cy.max(0.0) as usize).min(ch - 1),
+        );
+        out.push(cy * cw + cx);
     }
     out
 }
@@ -138,11 +246,22 @@ impl Calibration {
                 "the white picture is not brighter than the black one on side {side} ({white_mean:?}): is the camera aimed at the monitor?"
             ));
         }
+        let net: Vec<f64> = (0..n)
+            .map(|i| {
+                (0..3)
+                    .map(|k| (white.data[i][k] - black.data[i][k]) as f64)
+                    .sum()
+            })
+            .collect();
+        let screen = ScreenBox::locate(&net, cam).ok_or_else(|| {
+            format!("the screen cannot be found in the white photograph of side {side}: is the camera aimed at the monitor?")
+        })?;
+        tracing::debug!(%side, ?screen, "screen in the calibration view");
         let mut sum = vec![[0.0f64; 3]; N_LEVELS];
         let mut count = vec![0u32; N_LEVELS];
         for ((place, picture), img) in ramps {
             for (level, rect) in ramp_layout(monitor, tiles, places, *place, *picture) {
-                for i in pixels_in(&rect, monitor, cam) {
+                for i in pixels_in(&rect, monitor, cam, &screen) {
                     let mut r = [0.0; 3];
                     for k in 0..3 {
                         let net_w = (white.data[i][k] - black.data[i][k]) as f64;

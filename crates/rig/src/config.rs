@@ -134,6 +134,49 @@ pub struct CaptureConfig {
 
 /// Monitor calibration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    /// How the test photographs before a side are judged: `direction`
+    /// (the light must come from the confirmed side, judged from the
+    /// image's response to gradient patterns against the geometry), `light`
+    /// (only: the monitor lights the object and the light differs from the
+    /// sides already captured) or `auto` (the default: `direction`, except
+    /// for the simulated `toy` model, whose pixels are not light transport
+    /// and so have no direction).
+    #[serde(default, skip_serializing_if = "SideCheckMode::is_auto")]
+    pub side_check: SideCheckMode,
+}
+
+/// How the side check judges its test photographs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SideCheckMode {
+    /// `direction`, except for the simulated `toy` model (`light`).
+    #[default]
+    Auto,
+    /// The light must come from the confirmed side.
+    Direction,
+    /// The monitor must light the object, differently from the sides
+    /// already captured.
+    Light,
+}
+
+impl SideCheckMode {
+    fn is_auto(&self) -> bool {
+        *self == SideCheckMode::Auto
+    }
+}
+
+impl RigConfig {
+    /// The side check in force: `auto` resolved (`light` for the simulated
+    /// `toy` model, else `direction`).
+    pub fn side_check(&self) -> SideCheckMode {
+        match self.capture.side_check {
+            SideCheckMode::Auto if self.camera.backend == "sim" && self.sim.model == "toy" => {
+                SideCheckMode::Light
+            }
+            SideCheckMode::Auto => SideCheckMode::Direction,
+            m => m,
+        }
+    }
 #[serde(deny_unknown_fields)]
 pub struct CalibrationConfig {
     /// Screen places at which every level is sampled (each a differently
@@ -144,9 +187,11 @@ pub struct CalibrationConfig {
     #[serde(default)]
     pub bracket: Option<Vec<ShutterSpeed>>,
     /// Ramp tiles per picture `[across, down]`; the 256 levels are spread
-    /// over `ceil(256 / (across x down))` pictures per place.
-    #[serde(default = "default_tiles")]
-    pub tiles: [u32; 2],
+    /// over `ceil(256 / (across x down))` pictures per place. Absent: the
+    /// finest grid up to 16x16 whose tiles are large enough for the monitor
+    /// and the camera ([`RigConfig::calibration_tiles`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tiles: Option<[u32; 2]>,
 }
 
 impl Default for CalibrationConfig {
@@ -154,7 +199,7 @@ impl Default for CalibrationConfig {
         CalibrationConfig {
             places: default_places(),
             bracket: None,
-            tiles: default_tiles(),
+            tiles: None,
         }
     }
 }
@@ -204,6 +249,16 @@ pub struct CameraConfig {
 
 impl Default for CameraConfig {
     fn default() -> Self {
+    /// Camera health, read after every photograph: the capture pauses
+    /// (stops, in an unattended run) when the battery is at or below this
+    /// level, in percent, before it runs out.
+    #[serde(default = "default_min_battery")]
+    pub min_battery_percent: u8,
+    /// Camera health: the capture pauses (stops, unattended) when fewer than
+    /// this many photographs still fit on the card (by free bytes or by the
+    /// camera's count of available shots) and more than that remain.
+    #[serde(default = "default_min_shots")]
+    pub min_shots_margin: u32,
         CameraConfig {
             backend: default_sim(),
             port: None,
@@ -219,6 +274,8 @@ impl Default for CameraConfig {
     }
 }
 
+            min_battery_percent: default_min_battery(),
+            min_shots_margin: default_min_shots(),
 /// The display backend.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -385,9 +442,8 @@ fn default_noise_floor() -> f64 {
 fn default_places() -> u32 {
     4
 }
-fn default_tiles() -> [u32; 2] {
-    [16, 16]
-}
+/// The finest calibration grid used when `calibration.tiles` is absent.
+pub const DEFAULT_TILES: [u32; 2] = [16, 16];
 fn default_sim() -> String {
     "sim".into()
 }
@@ -415,6 +471,9 @@ fn default_backoff() -> f64 {
 fn default_backoff_max() -> f64 {
     8.0
 }
+    /// The camera's battery.
+    #[serde(default)]
+    pub battery: SimBatteryConfig,
 fn default_reopen() -> u32 {
     3
 }
@@ -428,11 +487,35 @@ fn default_model() -> String {
     "lab".into()
 }
 fn default_transport() -> vlab::TransportOptions {
+            battery: SimBatteryConfig::default(),
     vlab::TransportOptions {
         progress: false,
         ..vlab::TransportOptions::quick()
     }
 }
+/// The simulated camera's battery: drained by every photograph; the camera
+/// switches itself off when it is empty.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimBatteryConfig {
+    /// Photographs one full charge lasts; 0: the camera runs on a mains
+    /// adapter and never drains (the default).
+    #[serde(default)]
+    pub shots_per_charge: u64,
+    /// Charge at the start, in percent.
+    #[serde(default = "default_start_percent")]
+    pub start_percent: f64,
+}
+
+impl Default for SimBatteryConfig {
+    fn default() -> Self {
+        SimBatteryConfig {
+            shots_per_charge: 0,
+            start_percent: default_start_percent(),
+        }
+    }
+}
+
 fn default_overhead() -> f64 {
     1.8
 }
@@ -563,6 +646,25 @@ impl RigConfig {
             return Err(bad(
                 "capture.target_snr",
                 format!("{} is not between 0 and 10000", c.target_snr),
+fn default_start_percent() -> f64 {
+    100.0
+}
+fn default_min_battery() -> u8 {
+    10
+}
+fn default_min_shots() -> u32 {
+    10
+}
+
+/// Smallest calibration tile, in monitor pixels each way: a CRT's beam
+/// spreads over its neighbours, so a finer tile's radiance is not its level's.
+pub const MIN_TILE_MONITOR_PX: u32 = 4;
+/// Smallest calibration tile, in camera pixels each way when the screen fills
+/// the frame: the tile's sampled inner half (a quarter of the tile kept
+/// clear on each side) must hold whole camera pixels, not blends with the
+/// neighbouring tiles' levels, even when the screen fills only 90 % of the
+/// frame and its edges are found to half a pixel.
+pub const MIN_TILE_CAMERA_PX: u32 = 4;
             ));
         }
         if !(c.noise_floor.is_finite() && c.noise_floor > 0.0 && c.noise_floor < 1.0) {
@@ -580,12 +682,13 @@ impl RigConfig {
                 format!("{} is not between 1 and 16", self.calibration.places),
             ));
         }
-        let [tx, ty] = self.calibration.tiles;
-        if !(1..=64).contains(&tx) || !(1..=64).contains(&ty) || tx * ty < 2 {
-            return Err(bad(
-                "calibration.tiles",
-                format!("{tx}x{ty} is not between 1x2 and 64x64 tiles"),
-            ));
+        if let Some([tx, ty]) = self.calibration.tiles {
+            if !(1..=64).contains(&tx) || !(1..=64).contains(&ty) || tx * ty < 2 {
+                return Err(bad(
+                    "calibration.tiles",
+                    format!("{tx}x{ty} is not between 1x2 and 64x64 tiles"),
+                ));
+            }
         }
         if let Some(b) = &self.calibration.bracket {
             if b.is_empty() {
@@ -741,7 +844,39 @@ impl RigConfig {
                 "the `toy` model writes raw files only".into(),
             ));
         }
-        self.hemicube().map_err(|e| match e {
+        let b = &s.battery;
+        if !(b.start_percent.is_finite() && b.start_percent > 0.0 && b.start_percent <= 100.0) {
+            return Err(bad(
+                "sim.battery.start_percent",
+                format!("{} is not a charge between 0 and 100 %", b.start_percent),
+            ));
+        }
+        if self.camera.min_battery_percent >= 100 {
+            return Err(bad(
+                "camera.min_battery_percent",
+                format!(
+                    "{} % would pause at once: give a level below 100",
+                    self.camera.min_battery_percent
+                ),
+            ));
+        }
+        if self.camera.min_shots_margin == 0 {
+            return Err(bad(
+                "camera.min_shots_margin",
+                "must be at least 1: the photograph after the pause must still fit".into(),
+            ));
+        }
+        if self.capture.side_check == SideCheckMode::Direction
+            && self.camera.backend == "sim"
+            && s.model == "toy"
+        {
+            return Err(bad(
+                "capture.side_check",
+                "`direction` needs light transport; the `toy` model has none (use `light` or `auto`)"
+                    .into(),
+            ));
+        }
+        let cube = self.hemicube().map_err(|e| match e {
             ConfigError::Invalid { field, reason, .. } if field == "geometry" => {
                 ConfigError::Invalid {
                     path: origin.into(),
@@ -887,3 +1022,136 @@ aperture = 22.0
         assert!(e.contains("/nonexistent/rig.toml"), "{e}");
     }
 }
+        self.check_tiles(&cube)
+            .map_err(|reason| bad("calibration.tiles", reason))?;
+        Ok(())
+    }
+
+    /// The calibration's ramp tiles: `calibration.tiles`, or when absent
+    /// the finest grid up to [`DEFAULT_TILES`] whose tiles pass
+    /// [`MIN_TILE_MONITOR_PX`] and [`MIN_TILE_CAMERA_PX`] on `cube`.
+    pub fn calibration_tiles(&self, cube: &Hemicube) -> [u32; 2] {
+        if let Some(t) = self.calibration.tiles {
+            return t;
+        }
+        let mut mon = (u32::MAX, u32::MAX);
+        for side in &self.capture.sides {
+            if let Some(s) = cube.side(*side) {
+                mon = (mon.0.min(s.monitor.px_w), mon.1.min(s.monitor.px_h));
+            }
+        }
+        let fit = |finest: u32, monitor: u32, camera: u32| {
+            finest
+                .min(monitor / MIN_TILE_MONITOR_PX)
+                .min(camera / MIN_TILE_CAMERA_PX)
+                .max(1)
+        };
+        let tx = fit(DEFAULT_TILES[0], mon.0, cube.camera.width);
+        let ty = fit(DEFAULT_TILES[1], mon.1, cube.camera.height);
+        // At least two tiles: one picture cannot hold black and white alone.
+        if tx * ty < 2 {
+            [2, 1]
+        } else {
+            [tx, ty]
+        }
+    }
+
+    /// Whether the ramp tiles are coarse enough for every captured side's
+    /// monitor and for the camera: each tile at least
+    /// [`MIN_TILE_MONITOR_PX`] monitor pixels and [`MIN_TILE_CAMERA_PX`]
+    /// camera pixels each way (the camera aimed so that the screen fills
+    /// the frame, the most it can). Finer tiles blend with their
+    /// neighbours' levels, and the response measured from them makes
+    /// patterns dark.
+    fn check_tiles(&self, cube: &Hemicube) -> Result<(), String> {
+        let [tx, ty] = self.calibration_tiles(cube);
+        for side in &self.capture.sides {
+            let Some(setup) = cube.side(*side) else {
+                continue;
+            };
+            let (mw, mh) = (setup.monitor.px_w, setup.monitor.px_h);
+            // Tiles are cut at floor(i * len / n): the narrowest has floor(len / n).
+            let (w, h) = (mw / tx, mh / ty);
+            let max = |len: u32, min: u32| (len / min).max(1);
+            if w < MIN_TILE_MONITOR_PX || h < MIN_TILE_MONITOR_PX {
+                return Err(format!(
+                    "{tx}x{ty} tiles on the {side} side's {mw}x{mh} monitor are {w}x{h} pixels: \
+                     a tile needs at least {MIN_TILE_MONITOR_PX}x{MIN_TILE_MONITOR_PX} monitor pixels \
+                     (at most {}x{} tiles), else its light blends with its neighbours' levels",
+                    max(mw, MIN_TILE_MONITOR_PX),
+                    max(mh, MIN_TILE_MONITOR_PX),
+                ));
+            }
+        }
+        let (cw, ch) = (cube.camera.width, cube.camera.height);
+        let (w, h) = (cw / tx, ch / ty);
+        if w < MIN_TILE_CAMERA_PX || h < MIN_TILE_CAMERA_PX {
+            return Err(format!(
+                "{tx}x{ty} tiles cover {w}x{h} pixels of the {cw}x{ch} camera even with the screen \
+                 filling the frame: a tile needs at least {MIN_TILE_CAMERA_PX}x{MIN_TILE_CAMERA_PX} \
+                 camera pixels (at most {}x{} tiles)",
+                (cw / MIN_TILE_CAMERA_PX).max(1),
+                (ch / MIN_TILE_CAMERA_PX).max(1),
+            ));
+        }
+        check(
+            &format!("{SMALL}[camera]\nmin_battery_percent = 100\n"),
+            "camera.min_battery_percent",
+            "below 100",
+        );
+        check(
+            &format!("{SMALL}[camera]\nmin_shots_margin = 0\n"),
+            "camera.min_shots_margin",
+            "at least 1",
+        );
+        check(
+            &format!("{SMALL}[sim.battery]\nshots_per_charge = 500\nstart_percent = 0\n"),
+            "sim.battery.start_percent",
+            "between 0 and 100",
+        );
+        check(
+            &format!("{SMALL}side_check = \"direction\"\n[sim]\nmodel = \"toy\"\n"),
+            "capture.side_check",
+            "needs light transport",
+        );
+    }
+
+    #[test]
+    fn calibration_tiles_must_suit_the_monitor_and_the_camera() {
+        // 32x16 tiles on the 64x48 monitor are 2x3 pixels.
+        check(
+            &format!("{SMALL}[calibration]\ntiles = [32, 16]\n"),
+            "calibration.tiles",
+            "32x16 tiles on the back side's 64x48 monitor are 2x3 pixels",
+        );
+        check(
+            &format!("{SMALL}[calibration]\ntiles = [32, 16]\n"),
+            "calibration.tiles",
+            "at most 16x12 tiles",
+        );
+        // 8x8 tiles suit the monitor (8x6 pixels) but not a 16x12 camera.
+        check(
+            &format!(
+                "{}[calibration]\ntiles = [8, 8]\n",
+                SMALL.replace("[48, 36]", "[16, 12]")
+            ),
+            "calibration.tiles",
+            "cover 2x1 pixels of the 16x12 camera",
+        );
+        let ok = |text: &str| RigConfig::from_toml_str(text, Path::new("t.toml")).unwrap();
+        let explicit = ok(&format!("{SMALL}[calibration]\ntiles = [4, 4]\n"));
+        let cube = explicit.hemicube().unwrap();
+        assert_eq!(explicit.calibration_tiles(&cube), [4, 4]);
+        // Absent, the finest grid up to 16x16 that passes both rules.
+        let auto = ok(SMALL);
+        assert_eq!(auto.calibration.tiles, None);
+        assert_eq!(auto.calibration_tiles(&cube), [12, 9]);
+        let big = ok(&SMALL
+            .replace("camera = [48, 36]", "camera = [640, 480]")
+            .replace("monitor = [64, 48]", "monitor = [1024, 768]"));
+        assert_eq!(big.calibration_tiles(&big.hemicube().unwrap()), [16, 16]);
+        // The resolved default passes the check it is built from.
+        let tiny = ok(&SMALL
+            .replace("camera = [48, 36]", "camera = [8, 6]")
+            .replace("monitor = [64, 48]", "monitor = [8, 8]"));
+        assert_eq!(tiny.calibration_tiles(&tiny.hemicube().unwrap()), [2, 1]);

@@ -17,11 +17,14 @@
 
 use crate::backends::Devices;
 use crate::calibration::{flat_picture, ramp_picture, Calibration};
+use crate::config::SideCheckMode;
 use crate::journal::{store_atomically, JournalError, Record};
 use crate::merge::{merge_files, net_of_black};
 use crate::plan::{ShotKey, Stage};
 use crate::recovery::{Ladder, Step};
 use crate::session::Session;
+pub use crate::side_check::SideCheck;
+use crate::side_check::CHECK_PICTURES;
 use crate::supervise::SupervisedCamera;
 use devices::{CameraHealth, ExposureSettings, Picture};
 use hemi::{Pattern, ShutterSpeed, Side};
@@ -143,10 +146,124 @@ pub struct Status {
     pub stage: Option<String>,
     /// Last error seen.
     pub last_error: Option<String>,
-    /// Last camera health reading.
+    /// Last camera health reading (the camera's own answer; see
+    /// `health_reading` for what it means for the capture).
     pub health: Option<CameraHealth>,
+    /// The last camera health reading, taken after every photograph, with
+    /// the photographs that still fit and the alarm that pauses the
+    /// capture before the battery or the card runs out.
+    pub health_reading: Option<HealthReading>,
     /// Recovery steps taken in this run.
     pub recoveries: u64,
+    /// The last side check's verdict.
+    pub side_check: Option<SideCheck>,
+}
+
+/// One reading of the camera's health and what it means for the capture.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HealthReading {
+    /// The camera's answer.
+    pub health: CameraHealth,
+    /// Camera clock when it was read, seconds.
+    pub clock_s: f64,
+    /// Photographs that still fit: the camera's own count of available
+    /// shots, else its free bytes over the plan's bytes per photograph.
+    pub shots_fit: Option<u64>,
+    /// Photographs the plan may still take (an upper bound: adaptive
+    /// capture may skip some).
+    pub shots_remaining: u64,
+    /// Why the capture pauses now, if it does.
+    pub alarm: Option<HealthAlarm>,
+}
+
+/// What runs out.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub enum HealthAlarm {
+    /// The battery is at or below `camera.min_battery_percent`.
+    Battery {
+        /// Level reported, percent.
+        percent: u8,
+        /// The configured threshold.
+        threshold: u8,
+    },
+    /// Fewer than `camera.min_shots_margin` photographs fit on the card and
+    /// more remain.
+    Card {
+        /// Photographs that still fit.
+        shots_fit: u64,
+        /// Photographs that remain.
+        shots_remaining: u64,
+        /// The configured margin.
+        margin: u32,
+    },
+}
+
+impl std::fmt::Display for HealthAlarm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            HealthAlarm::Battery { percent, threshold } => write!(
+                f,
+                "camera battery at {percent} % (pause at {threshold} %): charge or replace it, then resume"
+            ),
+            HealthAlarm::Card {
+                shots_fit,
+                shots_remaining,
+                margin,
+            } => write!(
+                f,
+                "camera card nearly full: {shots_fit} more photographs fit, {shots_remaining} remain (margin {margin}): free space on the card, then resume"
+            ),
+        }
+    }
+}
+
+/// The health watch's rule: an alarm when the battery is at or below
+/// `min_battery_percent`, or when fewer than `min(margin, remaining)`
+/// photographs fit (so that the pause comes while `margin - 1` still do,
+/// and a nearly finished capture is not stopped for photographs it will not
+/// take). `bytes_per_shot` turns free bytes into photographs when the
+/// camera does not count its available shots. Returns the photographs that
+/// fit, where known, and the alarm.
+pub fn health_alarm(
+    health: &CameraHealth,
+    shots_remaining: u64,
+    bytes_per_shot: u64,
+    min_battery_percent: u8,
+    margin: u32,
+) -> (Option<u64>, Option<HealthAlarm>) {
+    // The camera knows its own file sizes; the plan's bytes per photograph
+    // are an estimate for cameras that report free bytes only.
+    let shots_fit = health
+        .available_shots
+        .map(u64::from)
+        .or_else(|| health.free_bytes.map(|b| b / bytes_per_shot.max(1)));
+    if shots_remaining == 0 {
+        return (shots_fit, None);
+    }
+    if let Some(percent) = health.battery_percent {
+        if percent <= min_battery_percent {
+            return (
+                shots_fit,
+                Some(HealthAlarm::Battery {
+                    percent,
+                    threshold: min_battery_percent,
+                }),
+            );
+        }
+    }
+    if let Some(fit) = shots_fit {
+        if fit < shots_remaining.min(margin as u64) {
+            return (
+                shots_fit,
+                Some(HealthAlarm::Card {
+                    shots_fit: fit,
+                    shots_remaining,
+                    margin,
+                }),
+            );
+        }
+    }
+    (shots_fit, None)
 }
 
 #[derive(Default)]
@@ -228,6 +345,10 @@ pub enum Outcome {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum EngineError {
+    /// Stopped in a resumable state (aborted, disk full) during a call
+    /// made outside [`Engine::run`].
+    #[error("stopped: {0}")]
+    Stopped(String),
     /// Journal or file problem.
     #[error(transparent)]
     Journal(#[from] JournalError),
@@ -382,6 +503,10 @@ impl Engine {
     fn run_sides(&mut self) -> Result<(), Halt> {
         let sides = self.session.plan.sides.clone();
         let done = self.session.sides_done();
+        if done.len() < sides.len() {
+            // A run started on a flat battery or a full card pauses at once.
+            self.watch_health()?;
+        }
         for side in sides {
             if done.contains(&side) {
                 continue;
@@ -695,9 +820,9 @@ impl Engine {
                 .into());
             }
             self.ask(OperatorRequest::AimAtObject { side })?;
-            match self.side_check(side)? {
-                Ok(()) => return Ok(()),
-                Err(reason) => {
+            match self.side_check(side)?.refusal {
+                None => return Ok(()),
+                Some(reason) => {
                     tracing::warn!(%side, %reason, "side check refused");
                     self.control.update(|s| s.last_error = Some(reason.clone()));
                     self.control.emit(EngineEvent::SideRefused {
@@ -712,10 +837,37 @@ impl Engine {
         }
     }
 
-    /// The test photograph: the monitor all white, net of all black; refused
-    /// when nothing is lit or when the light looks like that of a side
-    /// already captured (the monitor was not moved).
-    fn side_check(&mut self, side: Side) -> Result<Result<(), String>, Halt> {
+    /// Takes the side check's test photographs with the monitor on `side`
+    /// (as the operator confirmed) and judges them ([`SideCheck`]): the
+    /// monitor must light the object, the light must differ from that of
+    /// the sides already captured, and with `capture.side_check` in
+    /// `direction` mode it must come from `side` ([`crate::side_check`]).
+    /// The verdict is also in [`Status::side_check`].
+    pub fn check_side(&mut self, side: Side) -> Result<SideCheck, EngineError> {
+        match self.side_check(side) {
+            Ok(c) => Ok(c),
+            Err(Halt::Error(e)) => Err(e),
+            Err(Halt::Stop(reason)) => Err(EngineError::Stopped(reason)),
+        }
+    }
+
+    fn side_check(&mut self, side: Side) -> Result<SideCheck, Halt> {
+        let check = self.judge_side(side)?;
+        tracing::info!(
+            %side,
+            apparent = ?check.apparent,
+            scores = ?check.scores,
+            refusal = ?check.refusal,
+            "side check"
+        );
+        let c = check.clone();
+        self.control.update(|s| s.side_check = Some(c));
+        Ok(check)
+    }
+
+    fn judge_side(&mut self, side: Side) -> Result<SideCheck, Halt> {
+        // The monitor may have moved since it last showed anything.
+        self.shown = None;
         let plan = self.session.plan.clone();
         let m = &plan
             .cube
@@ -723,12 +875,17 @@ impl Engine {
             .expect("plan sides have geometry")
             .monitor;
         let size = (m.px_w, m.px_h);
+        let mode = self.session.config.side_check();
         // The shortest speed: the whole monitor lit must not saturate.
         let shutter = plan.bracket[0];
         let dir = self.session.dir.join("checks");
+        let n_pictures = match mode {
+            SideCheckMode::Light => 2,
+            _ => CHECK_PICTURES.len(),
+        };
         let mut imgs = Vec::new();
-        for (name, level) in [("black", 0u8), ("white", 255u8)] {
-            let picture = flat_picture(size, level);
+        for (name, level) in &CHECK_PICTURES[..n_pictures] {
+            let picture = check_picture(size, *level);
             self.show(side, &format!("check-{name}"), &picture)?;
             let files = self.photograph(
                 &format!("check {side}"),
@@ -744,6 +901,13 @@ impl Engine {
                 reason,
             })?);
         }
+        let light_only = |refusal: Option<String>| SideCheck {
+            expected: side,
+            apparent: None,
+            scores: Vec::new(),
+            measurement: None,
+            refusal,
+        };
         let net = net_of_black(&imgs[1], &imgs[0]);
         let lum: Vec<f64> = net
             .data
@@ -753,7 +917,7 @@ impl Engine {
         let peak = lum.iter().copied().fold(0.0, f64::max);
         let noise = 30.0 * hdr::SensorNoise::default().floor(None) / shutter.seconds();
         if peak <= noise {
-            return Ok(Err(format!("no light from the monitor reaches the object (peak {peak:.3e} <= {noise:.3e}): is it on and on the {side} side?")));
+            return Ok(light_only(Some(format!("no light from the monitor reaches the object (peak {peak:.3e} <= {noise:.3e}): is it on and on the {side} side?"))));
         }
         let path = dir.join(format!("{side}.exr"));
         net.write_exr(&path, hemi::image::ExrPrecision::F32)
@@ -761,6 +925,18 @@ impl Engine {
                 what: format!("check {side}"),
                 reason: e.to_string(),
             })?;
+        if mode != SideCheckMode::Light {
+            let six: [hemi::RgbImage; 6] = imgs.try_into().map_err(|_| EngineError::Merge {
+                what: format!("check {side}"),
+                reason: "test photographs missing".into(),
+            })?;
+            let Some(measurement) = crate::side_check::measure(&six) else {
+                return Ok(light_only(Some(
+                    "the test photographs differ in size: is one camera taking them all?".into(),
+                )));
+            };
+            return Ok(crate::side_check::judge(&plan.cube, side, measurement));
+        }
         for other in plan.sides.iter().filter(|&&o| o != side) {
             let Ok(prev) = hemi::RgbImage::read_exr(&dir.join(format!("{other}.exr"))) else {
                 continue;
@@ -778,12 +954,12 @@ impl Engine {
             let nb = lum.iter().map(|a| a * a).sum::<f64>().sqrt();
             let cos = dot / (na * nb).max(1e-30);
             if cos > 0.9995 {
-                return Ok(Err(format!(
+                return Ok(light_only(Some(format!(
                     "the light looks like that of the {other} side (similarity {cos:.5}): has the monitor been moved to {side}?"
-                )));
+                ))));
             }
         }
-        Ok(Ok(()))
+        Ok(light_only(None))
     }
 
     fn show(&mut self, side: Side, tag: &str, picture: &Picture) -> Result<(), Halt> {
@@ -845,7 +1021,87 @@ impl Engine {
             let frac = ((done + s.shots_skipped) as f64 / s.shots_planned.max(1) as f64).min(1.0);
             s.eta_s = plan_time * (1.0 - frac);
         });
-        Ok(())
+        // Before the next photograph, not after the battery or card failed it.
+        self.watch_health()
+    }
+
+    /// Reads the camera's health into the status; `None` (logged and
+    /// journalled) when the camera does not answer: the next photograph
+    /// meets the fault again if it lasts.
+    fn read_health(&mut self) -> Result<Option<HealthReading>, Halt> {
+        match self
+            .camera
+            .call("health", Duration::from_secs(1), |c| c.health())
+        {
+            Ok(health) => {
+                let cfg = &self.session.config.camera;
+                let st = self.control.status();
+                let remaining = st
+                    .shots_planned
+                    .saturating_sub(st.shots_done + st.shots_skipped);
+                let (shots_fit, alarm) = health_alarm(
+                    &health,
+                    remaining,
+                    self.session.plan.bytes_per_shot,
+                    cfg.min_battery_percent,
+                    cfg.min_shots_margin,
+                );
+                let reading = HealthReading {
+                    health,
+                    clock_s: self.devices.clock.now().as_secs_f64(),
+                    shots_fit,
+                    shots_remaining: remaining,
+                    alarm,
+                };
+                let r = reading.clone();
+                self.control.update(|s| {
+                    s.health = Some(r.health);
+                    s.health_reading = Some(r);
+                });
+                Ok(Some(reading))
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "camera health unavailable");
+                let clock_ns = self.devices.clock.now().as_nanos() as u64;
+                self.session.journal.append(Record::Incident {
+                    kind: "health-unavailable".into(),
+                    detail: e.to_string(),
+                    clock_ns,
+                })?;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Reads the camera's health and, when the battery or the card is about
+    /// to run out, pauses for the operator (charge the battery, free the
+    /// card, then resume) or, in an unattended run, stops resumably.
+    fn watch_health(&mut self) -> Result<(), Halt> {
+        loop {
+            let Some(reading) = self.read_health()? else {
+                return Ok(());
+            };
+            let Some(alarm) = reading.alarm else {
+                return Ok(());
+            };
+            let msg = alarm.to_string();
+            tracing::warn!(alarm = %msg, "camera health: pausing before it runs out");
+            let clock_ns = self.devices.clock.now().as_nanos() as u64;
+            self.session.journal.append(Record::Incident {
+                kind: "health-pause".into(),
+                detail: msg.clone(),
+                clock_ns,
+            })?;
+            self.control.update(|s| s.last_error = Some(msg.clone()));
+            if self.auto_confirm {
+                return Err(Halt::Stop(msg));
+            }
+            let request = match alarm {
+                HealthAlarm::Battery { .. } => OperatorRequest::CheckCamera { detail: msg },
+                HealthAlarm::Card { .. } => OperatorRequest::ReplaceCard,
+            };
+            self.ask(request)?;
+        }
     }
 
     /// Takes a photograph at `shutter`, recovering from faults, and moves
@@ -1002,25 +1258,26 @@ impl Engine {
                 return Err(Halt::Stop(reason));
             }
         }
-        match self
-            .camera
-            .call("health", Duration::from_secs(1), |c| c.health())
-        {
-            Ok(h) => self.control.update(|s| s.health = Some(h)),
-            Err(e) => {
-                // Not a step of its own: the next photograph meets the
-                // fault again if it lasts. Logged so that no failure is silent.
-                tracing::warn!(error = %e, "camera health unavailable after recovery");
-                let clock_ns = self.devices.clock.now().as_nanos() as u64;
-                self.session.journal.append(Record::Incident {
-                    kind: "health-unavailable".into(),
-                    detail: e.to_string(),
-                    clock_ns,
-                })?;
-            }
-        }
+        // Not a step of its own: the next photograph meets the fault again
+        // if it lasts; a failed reading is logged so that none is silent.
+        self.read_health()?;
         Ok(())
     }
+}
+
+/// A full-screen test picture whose level at `(u, v)` is `level(u, v)` of
+/// white.
+fn check_picture(size: (u32, u32), level: crate::side_check::Level) -> Picture {
+    let mut pic = Picture::black(size.0, size.1);
+    for y in 0..size.1 {
+        for x in 0..size.0 {
+            let u = (x as f64 + 0.5) / size.0 as f64;
+            let v = (y as f64 + 0.5) / size.1 as f64;
+            let l = (level(u, v) * 255.0).round().clamp(0.0, 255.0) as u8;
+            pic.data[(y * size.0 + x) as usize] = [l; 3];
+        }
+    }
+    pic
 }
 
 fn unreachable_stage() -> Picture {
@@ -1040,4 +1297,64 @@ fn clear_dir(dir: &Path) -> Result<(), JournalError> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn health(battery: Option<u8>, free: Option<u64>, shots: Option<u32>) -> CameraHealth {
+        CameraHealth {
+            battery_percent: battery,
+            free_bytes: free,
+            available_shots: shots,
+        }
+    }
+
+    #[test]
+    fn health_alarm_comes_before_the_battery_or_the_card_runs_out() {
+        // Battery at the threshold: pause; one above: go on.
+        let (_, a) = health_alarm(&health(Some(10), None, None), 100, 1000, 10, 5);
+        assert_eq!(
+            a,
+            Some(HealthAlarm::Battery {
+                percent: 10,
+                threshold: 10
+            })
+        );
+        assert!(a.unwrap().to_string().contains("battery at 10 %"));
+        assert_eq!(
+            health_alarm(&health(Some(11), None, None), 100, 1000, 10, 5).1,
+            None
+        );
+        // The camera's own count wins over free bytes.
+        let (fit, a) = health_alarm(&health(None, Some(100_000), Some(4)), 100, 1000, 10, 5);
+        assert_eq!(fit, Some(4));
+        assert!(matches!(a, Some(HealthAlarm::Card { shots_fit: 4, .. })));
+        // Free bytes alone: 5 fit, margin 5: fine; 4 fit: pause.
+        assert_eq!(
+            health_alarm(&health(None, Some(5_000), None), 100, 1000, 10, 5),
+            (Some(5), None)
+        );
+        assert!(
+            health_alarm(&health(None, Some(4_999), None), 100, 1000, 10, 5)
+                .1
+                .is_some()
+        );
+        // Only three photographs remain and four fit: no pause.
+        assert_eq!(
+            health_alarm(&health(Some(50), None, Some(4)), 3, 1000, 10, 5).1,
+            None
+        );
+        // Nothing left to take: never an alarm, even on a flat battery.
+        assert_eq!(
+            health_alarm(&health(Some(1), None, Some(0)), 0, 1000, 10, 5).1,
+            None
+        );
+        // A camera that says nothing raises nothing.
+        assert_eq!(
+            health_alarm(&health(None, None, None), 10, 1000, 10, 5),
+            (None, None)
+        );
+    }
 }

@@ -19,6 +19,8 @@
 //!   its [`Control`] handle (pause, resume, abort, confirm_side, status,
 //!   events).
 //! - [`merge`]: [`merge_side`] turns a captured side into hemi's dataset
+//! - [`side_check`]: the rule that judges, from test photographs, whether
+//!   the light comes from the side the operator confirmed ([`SideCheck`]).
 //!   layout (HDR merge by the `hdr` crate, net of black, in units of the
 //!   calibrated white).
 //!
@@ -56,8 +58,11 @@ pub mod stored;
 pub mod supervise;
 
 pub use config::{ConfigError, RigConfig};
-pub use engine::{Control, Engine, EngineEvent, Outcome, RunState, Status};
+pub use engine::{
+    Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, RunState, Status,
+};
 pub use merge::merge_side;
+pub mod side_check;
 pub use plan::{Estimate, Plan};
 pub use session::Session;
 
@@ -67,6 +72,7 @@ pub fn config_speeds(plan: &Plan) -> Vec<hemi::ShutterSpeed> {
     let mut v: Vec<_> = plan
         .bracket
         .iter()
+pub use side_check::SideCheck;
         .chain(&plan.calibration_bracket)
         .copied()
         .collect();

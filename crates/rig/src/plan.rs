@@ -206,7 +206,7 @@ impl Plan {
                 .clone()
                 .unwrap_or_else(|| cfg.capture.bracket.clone()),
             places: cfg.calibration.places,
-            tiles: cfg.calibration.tiles,
+            tiles: cfg.calibration_tiles(&cube),
             overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
             settle: Duration::from_secs_f64(
                 cfg.display.settle_frames as f64 / cfg.display.refresh_hz,

@@ -70,8 +70,8 @@ fn fault_soak_completes_and_logs_every_recovery() {
 #[test]
 fn card_full_stops_cleanly_and_resumes() {
     let dir = common::tmp();
-    // A card for 60 photographs: every run stops when it fills, and a new
-    // run (a fresh card) continues.
+    // A card for 60 photographs: every run stops as it nearly fills (the
+    // health watch's margin), and a new run (a fresh card) continues.
     let cfg = common::small(
         "[\"back\"]",
         &format!("sim|card_bytes = {}", 60 * (48 * 36 * 6 + 1024)),
@@ -83,7 +83,7 @@ fn card_full_stops_cleanly_and_resumes() {
         match e.run().unwrap() {
             Outcome::Complete => break,
             Outcome::Stopped(reason) => {
-                assert!(reason.contains("card is full"), "{reason}");
+                assert!(reason.contains("camera card nearly full"), "{reason}");
                 assert!(matches!(e.control().status().state, RunState::Stopped(_)));
             }
         }
