@@ -116,13 +116,6 @@ pub struct SimLab {
     /// The virtual lab photographed through (`lab` model): its transport
     /// gives the ground truth of re-lighting.
     pub lab: Option<Arc<vlab::Lab>>,
-}
-
-/// State shared while building the backends of one configuration.
-pub struct BuildContext {
-    /// The clock every device runs on.
-    pub clock: Arc<dyn Clock>,
-    /// The same clock when it is virtual (so a session can restore it).
     /// The camera's battery (outlives every connection, like the card).
     pub battery: SimBattery,
 }
@@ -244,6 +237,13 @@ impl Camera for SimBody {
     fn overhead_hint(&self, settings: &devices::ExposureSettings) -> Option<Duration> {
         self.camera.overhead_hint(settings)
     }
+}
+
+/// State shared while building the backends of one configuration.
+pub struct BuildContext {
+    /// The clock every device runs on.
+    pub clock: Arc<dyn Clock>,
+    /// The same clock when it is virtual (so a session can restore it).
     pub virtual_clock: Option<VirtualClock>,
     /// The simulated lab, once a `sim` backend asked for it.
     pub sim: Option<SimLab>,
@@ -332,6 +332,10 @@ impl BuildContext {
             placement: MonitorPlacement::new(first),
             world,
             lab: vlab_lab,
+            battery: SimBattery::new(
+                cfg.sim.battery.start_percent,
+                cfg.sim.battery.shots_per_charge,
+            ),
         };
         self.sim = Some(lab.clone());
         Ok(lab)
@@ -346,10 +350,6 @@ pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, 
         device: "camera",
         backend: "sim".into(),
         reason,
-            battery: SimBattery::new(
-                cfg.sim.battery.start_percent,
-                cfg.sim.battery.shots_per_charge,
-            ),
     };
     let scene = match &cfg.sim.scene {
         Some(path) => vlab::Scene::load(path).map_err(|e| err(format!("sim.scene: {e}")))?,

@@ -130,10 +130,6 @@ pub struct CaptureConfig {
     /// Dither the darkest steps of the 8-bit patterns.
     #[serde(default = "yes")]
     pub dither: bool,
-}
-
-/// Monitor calibration.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
     /// How the test photographs before a side are judged: `direction`
     /// (the light must come from the confirmed side, judged from the
     /// image's response to gradient patterns against the geometry), `light`
@@ -177,6 +173,10 @@ impl RigConfig {
             m => m,
         }
     }
+}
+
+/// Monitor calibration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CalibrationConfig {
     /// Screen places at which every level is sampled (each a differently
@@ -245,10 +245,6 @@ pub struct CameraConfig {
     /// `rig` binary's `camera-host` mode).
     #[serde(default)]
     pub host: Option<Vec<String>>,
-}
-
-impl Default for CameraConfig {
-    fn default() -> Self {
     /// Camera health, read after every photograph: the capture pauses
     /// (stops, in an unattended run) when the battery is at or below this
     /// level, in percent, before it runs out.
@@ -259,6 +255,10 @@ impl Default for CameraConfig {
     /// camera's count of available shots) and more than that remain.
     #[serde(default = "default_min_shots")]
     pub min_shots_margin: u32,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
         CameraConfig {
             backend: default_sim(),
             port: None,
@@ -270,12 +270,12 @@ impl Default for CameraConfig {
             capture_timeout_s: None,
             home: None,
             host: None,
+            min_battery_percent: default_min_battery(),
+            min_shots_margin: default_min_shots(),
         }
     }
 }
 
-            min_battery_percent: default_min_battery(),
-            min_shots_margin: default_min_shots(),
 /// The display backend.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -388,6 +388,9 @@ pub struct SimConfig {
     /// Memory card capacity in bytes.
     #[serde(default = "default_card")]
     pub card_bytes: u64,
+    /// The camera's battery.
+    #[serde(default)]
+    pub battery: SimBatteryConfig,
     /// Injected faults.
     #[serde(default)]
     pub faults: SimFaultsConfig,
@@ -401,7 +404,31 @@ impl Default for SimConfig {
             transport: default_transport(),
             virtual_clock: true,
             card_bytes: default_card(),
+            battery: SimBatteryConfig::default(),
             faults: SimFaultsConfig::default(),
+        }
+    }
+}
+
+/// The simulated camera's battery: drained by every photograph; the camera
+/// switches itself off when it is empty.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimBatteryConfig {
+    /// Photographs one full charge lasts; 0: the camera runs on a mains
+    /// adapter and never drains (the default).
+    #[serde(default)]
+    pub shots_per_charge: u64,
+    /// Charge at the start, in percent.
+    #[serde(default = "default_start_percent")]
+    pub start_percent: f64,
+}
+
+impl Default for SimBatteryConfig {
+    fn default() -> Self {
+        SimBatteryConfig {
+            shots_per_charge: 0,
+            start_percent: default_start_percent(),
         }
     }
 }
@@ -471,9 +498,6 @@ fn default_backoff() -> f64 {
 fn default_backoff_max() -> f64 {
     8.0
 }
-    /// The camera's battery.
-    #[serde(default)]
-    pub battery: SimBatteryConfig,
 fn default_reopen() -> u32 {
     3
 }
@@ -487,41 +511,36 @@ fn default_model() -> String {
     "lab".into()
 }
 fn default_transport() -> vlab::TransportOptions {
-            battery: SimBatteryConfig::default(),
     vlab::TransportOptions {
         progress: false,
         ..vlab::TransportOptions::quick()
     }
 }
-/// The simulated camera's battery: drained by every photograph; the camera
-/// switches itself off when it is empty.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SimBatteryConfig {
-    /// Photographs one full charge lasts; 0: the camera runs on a mains
-    /// adapter and never drains (the default).
-    #[serde(default)]
-    pub shots_per_charge: u64,
-    /// Charge at the start, in percent.
-    #[serde(default = "default_start_percent")]
-    pub start_percent: f64,
-}
-
-impl Default for SimBatteryConfig {
-    fn default() -> Self {
-        SimBatteryConfig {
-            shots_per_charge: 0,
-            start_percent: default_start_percent(),
-        }
-    }
-}
-
 fn default_overhead() -> f64 {
     1.8
 }
 fn default_card() -> u64 {
     64 << 30
 }
+fn default_start_percent() -> f64 {
+    100.0
+}
+fn default_min_battery() -> u8 {
+    10
+}
+fn default_min_shots() -> u32 {
+    10
+}
+
+/// Smallest calibration tile, in monitor pixels each way: a CRT's beam
+/// spreads over its neighbours, so a finer tile's radiance is not its level's.
+pub const MIN_TILE_MONITOR_PX: u32 = 4;
+/// Smallest calibration tile, in camera pixels each way when the screen fills
+/// the frame: the tile's sampled inner half (a quarter of the tile kept
+/// clear on each side) must hold whole camera pixels, not blends with the
+/// neighbouring tiles' levels, even when the screen fills only 90 % of the
+/// frame and its edges are found to half a pixel.
+pub const MIN_TILE_CAMERA_PX: u32 = 4;
 
 /// Fault kind names accepted in `sim.faults.kinds`.
 pub const FAULT_KINDS: [&str; 6] = ["busy", "io", "hang", "disconnect", "stale", "card-full"];
@@ -646,25 +665,6 @@ impl RigConfig {
             return Err(bad(
                 "capture.target_snr",
                 format!("{} is not between 0 and 10000", c.target_snr),
-fn default_start_percent() -> f64 {
-    100.0
-}
-fn default_min_battery() -> u8 {
-    10
-}
-fn default_min_shots() -> u32 {
-    10
-}
-
-/// Smallest calibration tile, in monitor pixels each way: a CRT's beam
-/// spreads over its neighbours, so a finer tile's radiance is not its level's.
-pub const MIN_TILE_MONITOR_PX: u32 = 4;
-/// Smallest calibration tile, in camera pixels each way when the screen fills
-/// the frame: the tile's sampled inner half (a quarter of the tile kept
-/// clear on each side) must hold whole camera pixels, not blends with the
-/// neighbouring tiles' levels, even when the screen fills only 90 % of the
-/// frame and its edges are found to half a pixel.
-pub const MIN_TILE_CAMERA_PX: u32 = 4;
             ));
         }
         if !(c.noise_floor.is_finite() && c.noise_floor > 0.0 && c.noise_floor < 1.0) {
@@ -886,6 +886,78 @@ pub const MIN_TILE_CAMERA_PX: u32 = 4;
             }
             other => other,
         })?;
+        self.check_tiles(&cube)
+            .map_err(|reason| bad("calibration.tiles", reason))?;
+        Ok(())
+    }
+
+    /// The calibration's ramp tiles: `calibration.tiles`, or when absent
+    /// the finest grid up to [`DEFAULT_TILES`] whose tiles pass
+    /// [`MIN_TILE_MONITOR_PX`] and [`MIN_TILE_CAMERA_PX`] on `cube`.
+    pub fn calibration_tiles(&self, cube: &Hemicube) -> [u32; 2] {
+        if let Some(t) = self.calibration.tiles {
+            return t;
+        }
+        let mut mon = (u32::MAX, u32::MAX);
+        for side in &self.capture.sides {
+            if let Some(s) = cube.side(*side) {
+                mon = (mon.0.min(s.monitor.px_w), mon.1.min(s.monitor.px_h));
+            }
+        }
+        let fit = |finest: u32, monitor: u32, camera: u32| {
+            finest
+                .min(monitor / MIN_TILE_MONITOR_PX)
+                .min(camera / MIN_TILE_CAMERA_PX)
+                .max(1)
+        };
+        let tx = fit(DEFAULT_TILES[0], mon.0, cube.camera.width);
+        let ty = fit(DEFAULT_TILES[1], mon.1, cube.camera.height);
+        // At least two tiles: one picture cannot hold black and white alone.
+        if tx * ty < 2 {
+            [2, 1]
+        } else {
+            [tx, ty]
+        }
+    }
+
+    /// Whether the ramp tiles are coarse enough for every captured side's
+    /// monitor and for the camera: each tile at least
+    /// [`MIN_TILE_MONITOR_PX`] monitor pixels and [`MIN_TILE_CAMERA_PX`]
+    /// camera pixels each way (the camera aimed so that the screen fills
+    /// the frame, the most it can). Finer tiles blend with their
+    /// neighbours' levels, and the response measured from them makes
+    /// patterns dark.
+    fn check_tiles(&self, cube: &Hemicube) -> Result<(), String> {
+        let [tx, ty] = self.calibration_tiles(cube);
+        for side in &self.capture.sides {
+            let Some(setup) = cube.side(*side) else {
+                continue;
+            };
+            let (mw, mh) = (setup.monitor.px_w, setup.monitor.px_h);
+            // Tiles are cut at floor(i * len / n): the narrowest has floor(len / n).
+            let (w, h) = (mw / tx, mh / ty);
+            let max = |len: u32, min: u32| (len / min).max(1);
+            if w < MIN_TILE_MONITOR_PX || h < MIN_TILE_MONITOR_PX {
+                return Err(format!(
+                    "{tx}x{ty} tiles on the {side} side's {mw}x{mh} monitor are {w}x{h} pixels: \
+                     a tile needs at least {MIN_TILE_MONITOR_PX}x{MIN_TILE_MONITOR_PX} monitor pixels \
+                     (at most {}x{} tiles), else its light blends with its neighbours' levels",
+                    max(mw, MIN_TILE_MONITOR_PX),
+                    max(mh, MIN_TILE_MONITOR_PX),
+                ));
+            }
+        }
+        let (cw, ch) = (cube.camera.width, cube.camera.height);
+        let (w, h) = (cw / tx, ch / ty);
+        if w < MIN_TILE_CAMERA_PX || h < MIN_TILE_CAMERA_PX {
+            return Err(format!(
+                "{tx}x{ty} tiles cover {w}x{h} pixels of the {cw}x{ch} camera even with the screen \
+                 filling the frame: a tile needs at least {MIN_TILE_CAMERA_PX}x{MIN_TILE_CAMERA_PX} \
+                 camera pixels (at most {}x{} tiles)",
+                (cw / MIN_TILE_CAMERA_PX).max(1),
+                (ch / MIN_TILE_CAMERA_PX).max(1),
+            ));
+        }
         Ok(())
     }
 
@@ -1020,80 +1092,6 @@ aperture = 22.0
             .unwrap_err()
             .to_string();
         assert!(e.contains("/nonexistent/rig.toml"), "{e}");
-    }
-}
-        self.check_tiles(&cube)
-            .map_err(|reason| bad("calibration.tiles", reason))?;
-        Ok(())
-    }
-
-    /// The calibration's ramp tiles: `calibration.tiles`, or when absent
-    /// the finest grid up to [`DEFAULT_TILES`] whose tiles pass
-    /// [`MIN_TILE_MONITOR_PX`] and [`MIN_TILE_CAMERA_PX`] on `cube`.
-    pub fn calibration_tiles(&self, cube: &Hemicube) -> [u32; 2] {
-        if let Some(t) = self.calibration.tiles {
-            return t;
-        }
-        let mut mon = (u32::MAX, u32::MAX);
-        for side in &self.capture.sides {
-            if let Some(s) = cube.side(*side) {
-                mon = (mon.0.min(s.monitor.px_w), mon.1.min(s.monitor.px_h));
-            }
-        }
-        let fit = |finest: u32, monitor: u32, camera: u32| {
-            finest
-                .min(monitor / MIN_TILE_MONITOR_PX)
-                .min(camera / MIN_TILE_CAMERA_PX)
-                .max(1)
-        };
-        let tx = fit(DEFAULT_TILES[0], mon.0, cube.camera.width);
-        let ty = fit(DEFAULT_TILES[1], mon.1, cube.camera.height);
-        // At least two tiles: one picture cannot hold black and white alone.
-        if tx * ty < 2 {
-            [2, 1]
-        } else {
-            [tx, ty]
-        }
-    }
-
-    /// Whether the ramp tiles are coarse enough for every captured side's
-    /// monitor and for the camera: each tile at least
-    /// [`MIN_TILE_MONITOR_PX`] monitor pixels and [`MIN_TILE_CAMERA_PX`]
-    /// camera pixels each way (the camera aimed so that the screen fills
-    /// the frame, the most it can). Finer tiles blend with their
-    /// neighbours' levels, and the response measured from them makes
-    /// patterns dark.
-    fn check_tiles(&self, cube: &Hemicube) -> Result<(), String> {
-        let [tx, ty] = self.calibration_tiles(cube);
-        for side in &self.capture.sides {
-            let Some(setup) = cube.side(*side) else {
-                continue;
-            };
-            let (mw, mh) = (setup.monitor.px_w, setup.monitor.px_h);
-            // Tiles are cut at floor(i * len / n): the narrowest has floor(len / n).
-            let (w, h) = (mw / tx, mh / ty);
-            let max = |len: u32, min: u32| (len / min).max(1);
-            if w < MIN_TILE_MONITOR_PX || h < MIN_TILE_MONITOR_PX {
-                return Err(format!(
-                    "{tx}x{ty} tiles on the {side} side's {mw}x{mh} monitor are {w}x{h} pixels: \
-                     a tile needs at least {MIN_TILE_MONITOR_PX}x{MIN_TILE_MONITOR_PX} monitor pixels \
-                     (at most {}x{} tiles), else its light blends with its neighbours' levels",
-                    max(mw, MIN_TILE_MONITOR_PX),
-                    max(mh, MIN_TILE_MONITOR_PX),
-                ));
-            }
-        }
-        let (cw, ch) = (cube.camera.width, cube.camera.height);
-        let (w, h) = (cw / tx, ch / ty);
-        if w < MIN_TILE_CAMERA_PX || h < MIN_TILE_CAMERA_PX {
-            return Err(format!(
-                "{tx}x{ty} tiles cover {w}x{h} pixels of the {cw}x{ch} camera even with the screen \
-                 filling the frame: a tile needs at least {MIN_TILE_CAMERA_PX}x{MIN_TILE_CAMERA_PX} \
-                 camera pixels (at most {}x{} tiles)",
-                (cw / MIN_TILE_CAMERA_PX).max(1),
-                (ch / MIN_TILE_CAMERA_PX).max(1),
-            ));
-        }
         check(
             &format!("{SMALL}[camera]\nmin_battery_percent = 100\n"),
             "camera.min_battery_percent",
@@ -1155,3 +1153,5 @@ aperture = 22.0
             .replace("camera = [48, 36]", "camera = [8, 6]")
             .replace("monitor = [64, 48]", "monitor = [8, 8]"));
         assert_eq!(tiny.calibration_tiles(&tiny.hemicube().unwrap()), [2, 1]);
+    }
+}

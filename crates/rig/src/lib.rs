@@ -15,12 +15,12 @@
 //! - [`recovery`]: the recovery ladder.
 //! - [`journal`]: the crash-safe journal and atomic photograph storage.
 //! - [`session`]: a session directory, opened or resumed.
+//! - [`side_check`]: the rule that judges, from test photographs, whether
+//!   the light comes from the side the operator confirmed ([`SideCheck`]).
 //! - [`engine`]: the [`Engine`] that captures a session, steered through
 //!   its [`Control`] handle (pause, resume, abort, confirm_side, status,
 //!   events).
 //! - [`merge`]: [`merge_side`] turns a captured side into hemi's dataset
-//! - [`side_check`]: the rule that judges, from test photographs, whether
-//!   the light comes from the side the operator confirmed ([`SideCheck`]).
 //!   layout (HDR merge by the `hdr` crate, net of black, in units of the
 //!   calibrated white).
 //!
@@ -54,6 +54,7 @@ pub mod merge;
 pub mod plan;
 pub mod recovery;
 pub mod session;
+pub mod side_check;
 pub mod stored;
 pub mod supervise;
 
@@ -62,9 +63,9 @@ pub use engine::{
     Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, RunState, Status,
 };
 pub use merge::merge_side;
-pub mod side_check;
 pub use plan::{Estimate, Plan};
 pub use session::Session;
+pub use side_check::SideCheck;
 
 /// Every shutter speed a plan may photograph with (full and calibration
 /// brackets), shortest first.
@@ -72,7 +73,6 @@ pub fn config_speeds(plan: &Plan) -> Vec<hemi::ShutterSpeed> {
     let mut v: Vec<_> = plan
         .bracket
         .iter()
-pub use side_check::SideCheck;
         .chain(&plan.calibration_bracket)
         .copied()
         .collect();
