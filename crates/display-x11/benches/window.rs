@@ -6,10 +6,10 @@
 
 use devices::{Display, ScreenSource, SystemClock};
 use display_x11::{
-    pattern_picture, test_display, CalibrationLut, OutputSelector, SyncMethod, X11Display,
-    X11DisplayConfig, XScreen,
+    test_display, OutputSelector, SyncMethod, X11Display, X11DisplayConfig, XScreen,
 };
 use hemi::{PatchGrid, Pattern, Side};
+use rig::calibration::{Calibration, N_LEVELS};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -21,15 +21,23 @@ fn median(mut v: Vec<Duration>) -> Duration {
 fn main() {
     let display = test_display(1024, 768).expect("an X server");
     let grid = PatchGrid::default();
-    let lut = CalibrationLut::identity();
+    // The rig's pattern pictures, through a 2.2 power-law calibration.
+    let calibration = Calibration {
+        side: Side::Back,
+        response: (0..N_LEVELS)
+            .map(|l| [(l as f64 / 255.0).powf(2.2); 3])
+            .collect(),
+        white: [1.0; 3],
+        places: 1,
+    };
     let pictures: Vec<_> = (0..grid.n_patches())
         .map(|i| {
-            pattern_picture(
-                1024,
-                768,
-                grid.patch_rect(i, 1024, 768),
+            calibration.pattern_picture(
+                &grid,
+                i,
                 Pattern::Gradient { angle_deg: 45 },
-                &lut,
+                (1024, 768),
+                true,
             )
         })
         .collect();

@@ -14,32 +14,31 @@
 //! - [`XScreen`] implements [`devices::ScreenSource`] by reading the output's
 //!   pixels back from the root window, so simulated cameras and serial
 //!   devices see what the window really put on the framebuffer.
-//! - [`draw_pattern`] / [`pattern_picture`] evaluate a [`hemi::Pattern`] over
-//!   a patch at the monitor's resolution, to 8-bit through the calibration
-//!   table.
+//! - Pattern pictures are not drawn here: the rig draws them through its
+//!   monitor calibration (`rig::calibration::Calibration::pattern_picture`,
+//!   the one definition, also used by this crate's tests and bench) and the
+//!   window shows them as they are.
 //! - [`xvfb`] starts private Xvfb servers for tests and simulations.
 //!
 //! ```no_run
-//! use display_x11::{X11Display, X11DisplayConfig, pattern_picture, CalibrationLut};
-//! use devices::{Display, SystemClock};
-//! use hemi::{PatchGrid, Pattern};
+//! use display_x11::{X11Display, X11DisplayConfig};
+//! use devices::{Display, Picture, SystemClock};
 //! use std::sync::Arc;
 //! let mut display = X11Display::open(X11DisplayConfig::default(), Arc::new(SystemClock::default()))?;
 //! let info = display.info();
-//! let rect = PatchGrid::default().patch_rect(5, info.width, info.height);
-//! let picture = pattern_picture(info.width, info.height, rect, Pattern::Solid, &CalibrationLut::identity());
+//! let mut picture = Picture::black(info.width, info.height);
+//! picture.data[0] = [255, 255, 255];
 //! let on_screen = display.show(&picture)?;
 //! println!("steady at {:?}", on_screen.steady_at);
 //! # Ok::<(), devices::DisplayError>(())
 //! ```
 //!
 //! Architecture invariant: the window shows pictures; it knows nothing about
-//! patches or datasets ([`pattern`] is a helper beside it, used by the rig).
+//! patches or datasets.
 #![deny(missing_docs)]
 
 pub mod lut;
 pub mod output;
-pub mod pattern;
 pub mod pixels;
 pub mod screen;
 pub mod window;
@@ -47,7 +46,6 @@ pub mod xvfb;
 
 pub use lut::CalibrationLut;
 pub use output::{ExpectedMode, OutputInfo, OutputSelector};
-pub use pattern::{draw_pattern, linear_step, pattern_picture};
 pub use screen::XScreen;
 pub use window::{
     PresentMethod, Presentation, SyncMethod, WindowMode, X11Display, X11DisplayConfig,

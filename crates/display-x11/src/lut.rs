@@ -3,8 +3,10 @@
 //! Monitor calibration measures the CRT's response and inverts it; the
 //! result maps a wanted linear level `k / 255` to the drive level that gives
 //! it. The table is applied in exactly one place: either when a pattern is
-//! drawn ([`crate::draw_pattern`]) or by the window
-//! ([`crate::X11DisplayConfig::lut`]), never both.
+//! drawn (the rig draws through its own calibration,
+//! `rig::calibration::Calibration::pattern_picture`, and leaves this table
+//! at identity) or by the window ([`crate::X11DisplayConfig::lut`]), never
+//! both.
 
 /// A drive-level table per channel; entry `k` is the level sent for input `k`.
 #[derive(Clone, Debug, PartialEq, Eq)]

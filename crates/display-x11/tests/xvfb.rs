@@ -1,13 +1,19 @@
 //! The window backend against a real X server (Xvfb): pixel-exact read-back
 //! of every pattern, mode and output errors, cursor, timing.
+//!
+//! Pattern pictures come from the rig's one definition
+//! (`rig::calibration::Calibration::pattern_picture`), drawn through a
+//! CRT-like calibration with dithering on: the drive levels the rig really
+//! sends.
 
 use devices::{Clock, Display, DisplayError, Picture, ScreenSource, VirtualClock};
 use display_x11::xvfb::screen_lock;
 use display_x11::{
-    draw_pattern, test_display, CalibrationLut, ExpectedMode, OutputSelector, PresentMethod,
-    SyncMethod, WindowMode, X11Display, X11DisplayConfig, XScreen,
+    test_display, CalibrationLut, ExpectedMode, OutputSelector, PresentMethod, SyncMethod,
+    WindowMode, X11Display, X11DisplayConfig, XScreen,
 };
 use hemi::{PatchGrid, Pattern, PatternSet, Side};
+use rig::calibration::{Calibration, N_LEVELS};
 use std::sync::Arc;
 use std::time::Duration;
 use x11rb::protocol::xfixes::ConnectionExt as _;
@@ -26,13 +32,32 @@ fn config(display: &str) -> X11DisplayConfig {
     }
 }
 
-/// `pattern` drawn into every patch of the 4x4 grid, so every pixel of the
-/// screen carries a pattern value.
-fn tiled(pattern: Pattern, lut: &CalibrationLut) -> Picture {
+/// A monitor calibration with a 2.2 power-law response.
+fn crt_calibration() -> Calibration {
+    Calibration {
+        side: Side::Back,
+        response: (0..N_LEVELS)
+            .map(|l| [(l as f64 / 255.0).powf(2.2); 3])
+            .collect(),
+        white: [1.0; 3],
+        places: 1,
+    }
+}
+
+/// `pattern` drawn by the rig into every patch of the 4x4 grid, so every
+/// pixel of the screen carries a pattern value.
+fn tiled(pattern: Pattern) -> Picture {
+    let calibration = crt_calibration();
     let grid = PatchGrid::default();
     let mut picture = Picture::black(W, H);
     for patch_idx in 0..grid.n_patches() {
-        draw_pattern(&mut picture, grid.patch_rect(patch_idx, W, H), pattern, lut);
+        let one = calibration.pattern_picture(&grid, patch_idx, pattern, (W, H), true);
+        let r = grid.patch_rect(patch_idx, W, H);
+        for y in r.y0..r.y1 {
+            let row = (y * W) as usize;
+            picture.data[row + r.x0 as usize..row + r.x1 as usize]
+                .copy_from_slice(&one.data[row + r.x0 as usize..row + r.x1 as usize]);
+        }
     }
     picture
 }
@@ -60,10 +85,19 @@ fn every_pattern_of_both_sets_reads_back_pixel_exact() {
         .patterns()
         .iter()
         .all(|p| patterns.contains(p)));
-    let lut = CalibrationLut::identity();
     let mut last_generation = 0;
     for pattern in patterns {
-        let picture = tiled(pattern, &lut);
+        let picture = tiled(pattern);
+        // Not a blank screen: the gradients use most of the 256 levels.
+        let mut levels = [false; 256];
+        picture
+            .data
+            .iter()
+            .for_each(|p| levels[p[0] as usize] = true);
+        assert!(
+            pattern == Pattern::Solid || levels.iter().filter(|&&l| l).count() > 100,
+            "{pattern}"
+        );
         window.show(&picture).unwrap();
         let state = screen.current().expect("the screen reads back");
         assert_eq!(state.side, Side::Back);
@@ -98,10 +132,7 @@ fn the_calibration_table_is_applied_and_round_trip_sync_is_exact_too() {
     let mut window = X11Display::open(cfg, Arc::new(VirtualClock::new())).unwrap();
     assert!(!window.uses_present());
     let screen = XScreen::open(Some(&display), &OutputSelector::Index(0), Side::Top).unwrap();
-    let linear = tiled(
-        Pattern::Gradient { angle_deg: 135 },
-        &CalibrationLut::identity(),
-    );
+    let linear = tiled(Pattern::Gradient { angle_deg: 135 });
     window.show(&linear).unwrap();
     assert_eq!(
         window.last_presentation().unwrap().method,
@@ -124,10 +155,7 @@ fn a_managed_fullscreen_window_is_exact_as_well() {
     };
     let mut window = X11Display::open(cfg, Arc::new(VirtualClock::new())).unwrap();
     let screen = XScreen::open(Some(&display), &OutputSelector::default(), Side::Left).unwrap();
-    let picture = tiled(
-        Pattern::InverseGradient { angle_deg: 315 },
-        &CalibrationLut::identity(),
-    );
+    let picture = tiled(Pattern::InverseGradient { angle_deg: 315 });
     window.show(&picture).unwrap();
     assert_eq!(first_difference(&screen.grab().unwrap(), &picture), None);
     // Moving the monitor is a new state even when the picture stays.
@@ -230,7 +258,7 @@ fn on_screen_times_count_settle_and_black_frames_on_the_clock() {
     let hz = window.info().refresh_hz;
     assert!(hz > 0.0);
     let frame = Duration::from_secs_f64(1.0 / hz);
-    let picture = tiled(Pattern::Solid, &CalibrationLut::identity());
+    let picture = tiled(Pattern::Solid);
     let before = clock.now();
     let on = window.show(&picture).unwrap();
     // Black first (two frames), then the picture, then three settle frames.
@@ -250,9 +278,7 @@ fn the_cursor_over_the_window_is_invisible() {
     let display = display_name();
     let _lock = screen_lock();
     let mut window = X11Display::open(config(&display), Arc::new(VirtualClock::new())).unwrap();
-    window
-        .show(&tiled(Pattern::Solid, &CalibrationLut::identity()))
-        .unwrap();
+    window.show(&tiled(Pattern::Solid)).unwrap();
     let (conn, _) = x11rb::connect(Some(&display)).unwrap();
     conn.xfixes_query_version(4, 0).unwrap().reply().unwrap();
     let image = conn.xfixes_get_cursor_image().unwrap().reply().unwrap();

@@ -76,10 +76,16 @@ pub const CAMERA_BACKENDS: &[CameraBackend] = &[
 ];
 
 /// Known display backends.
-pub const DISPLAY_BACKENDS: &[DisplayBackend] = &[DisplayBackend {
-    name: "sim",
-    build: sim_display,
-}];
+pub const DISPLAY_BACKENDS: &[DisplayBackend] = &[
+    DisplayBackend {
+        name: "sim",
+        build: sim_display,
+    },
+    DisplayBackend {
+        name: "x11",
+        build: crate::x11_backend::x11_display,
+    },
+];
 
 /// Models the simulated camera can photograph through.
 /// `lab` (the default) photographs through the virtual lab; `toy` is the
@@ -259,6 +265,15 @@ impl BuildContext {
             backend: "sim".into(),
             reason: e.to_string(),
         })?;
+        let first = cfg.capture.sides[0];
+        let placement = MonitorPlacement::new(first);
+        let screen = SharedScreen::new();
+        // Under the `x11` window the camera watches the X framebuffer (opened
+        // before the lab's precomputation, so a missing server fails fast).
+        let source: Arc<dyn devices::ScreenSource> = match cfg.display.backend.as_str() {
+            "x11" => crate::x11_backend::x_screen_source(cfg, placement.clone())?,
+            _ => Arc::new(screen.clone()),
+        };
         let toy_timing = || -> Arc<dyn ShotTiming> {
             Arc::new(SimTiming {
                 overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
@@ -305,7 +320,6 @@ impl BuildContext {
                     })
                 }
             };
-        let screen = SharedScreen::new();
         let f = &cfg.sim.faults;
         let faults: Box<dyn FaultSource> = if f.rate > 0.0 || !f.crash_at.is_empty() {
             Box::new(RandomFaults {
@@ -319,17 +333,16 @@ impl BuildContext {
         };
         let world = SimWorld::new(
             self.clock.clone(),
-            Arc::new(screen.clone()),
+            source,
             model,
             timing,
             faults,
             cfg.camera.format,
             cfg.sim.card_bytes,
         );
-        let first = cfg.capture.sides[0];
         let lab = SimLab {
             screen,
-            placement: MonitorPlacement::new(first),
+            placement,
             world,
             lab: vlab_lab,
             battery: SimBattery::new(
@@ -466,6 +479,17 @@ pub struct Devices {
 pub fn build(cfg: &RigConfig) -> Result<Devices, BackendError> {
     let virtual_clock =
         (cfg.camera.backend == "sim" && cfg.sim.virtual_clock).then(VirtualClock::new);
+    build_on(cfg, virtual_clock)
+}
+
+/// Builds the devices on a virtual clock the caller holds, so that
+/// simulators outside the registry (a photodiode simulator on a
+/// pseudo-terminal, named by `photodiode.port`) run on the same time.
+pub fn build_with_clock(cfg: &RigConfig, clock: VirtualClock) -> Result<Devices, BackendError> {
+    build_on(cfg, Some(clock))
+}
+
+fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devices, BackendError> {
     let clock: Arc<dyn Clock> = match &virtual_clock {
         Some(v) => Arc::new(v.clone()),
         None => Arc::new(SystemClock::default()),
@@ -490,6 +514,7 @@ pub fn build(cfg: &RigConfig) -> Result<Devices, BackendError> {
         .find(|b| b.name == cfg.display.backend)
         .ok_or_else(|| unknown("display", &cfg.display.backend))?;
     let display = (disp.build)(cfg, &mut ctx)?;
+    let (display, _lag) = crate::photodiode::confirm_display(cfg, display, ctx.clock.clone())?;
     let operator: Box<dyn Operator> = match &ctx.sim {
         Some(lab) => Box::new(SimOperator { lab: lab.clone() }),
         None => Box::new(RemoteOperator),

@@ -83,6 +83,10 @@ pub struct RigConfig {
     /// The simulated lab (used by `sim` backends).
     #[serde(default)]
     pub sim: SimConfig,
+    /// The photodiode on the monitor's corner; absent, the display's settle
+    /// time alone says when a pattern is on screen.
+    #[serde(default)]
+    pub photodiode: Option<PhotodiodeConfig>,
 }
 
 /// Geometry: a hemicube file, or the default one, with overrides.
@@ -280,12 +284,28 @@ impl Default for CameraConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisplayConfig {
-    /// Backend name (`sim`; `x11` once registered).
+    /// Backend name: `sim` (the simulated monitor) or `x11` (a full-screen
+    /// window on an X server's output, `display_x11`).
     #[serde(default = "default_sim")]
     pub backend: String,
-    /// Output name (backend specific).
+    /// `x11`: the output, by RandR name (`DVI-0`) or index (`0`, the
+    /// default: the first active output).
     #[serde(default)]
     pub output: Option<String>,
+    /// `x11`: the X display (`:0`); absent, `$DISPLAY`.
+    #[serde(default)]
+    pub x_display: Option<String>,
+    /// `x11`: frames of black shown before each new pattern (0: none).
+    #[serde(default)]
+    pub black_between_frames: u32,
+    /// `x11`: how a flip is confirmed: `auto` (Present where the server
+    /// has it), `present` or `round-trip`.
+    #[serde(default = "default_sync")]
+    pub sync: String,
+    /// `x11`: `override-redirect` (no window manager touches the window)
+    /// or `fullscreen` (a managed window asking for full screen).
+    #[serde(default = "default_window")]
+    pub window: String,
     /// Refresh rate in Hz.
     #[serde(default = "default_refresh")]
     pub refresh_hz: f64,
@@ -293,9 +313,68 @@ pub struct DisplayConfig {
     #[serde(default = "default_settle")]
     pub settle_frames: u32,
     /// Shortest exposure in refresh frames: a CRT is a scanned flash, and
-    /// exposures of only a few frames catch a partial picture.
+    /// exposures of only a few frames catch a partial picture. A fraction
+    /// counts as the next whole frame; 0 turns the rule off.
     #[serde(default = "default_min_frames")]
     pub min_exposure_frames: f64,
+    /// What the plan does with shorter exposures: `refuse` (the
+    /// configuration is an error) or `round-up` (the fastest camera speed
+    /// spanning the minimum is used instead, and the plan says so).
+    #[serde(default = "default_short_exposures")]
+    pub short_exposures: String,
+}
+
+impl DisplayConfig {
+    /// The CRT exposure rule of this display (`None` when
+    /// `min_exposure_frames` is 0).
+    pub fn crt_timing(&self) -> Option<aux_serial::CrtTiming> {
+        let frames = (self.min_exposure_frames - 1e-9).ceil();
+        (frames >= 1.0).then(|| aux_serial::CrtTiming {
+            refresh_hz: self.refresh_hz,
+            min_frames: frames.min(u32::MAX as f64) as u32,
+            policy: if self.short_exposures == "round-up" {
+                aux_serial::ShortExposurePolicy::RoundUp
+            } else {
+                aux_serial::ShortExposurePolicy::Refuse
+            },
+        })
+    }
+}
+
+/// The photodiode box on a corner of the monitor (`aux_serial`'s line
+/// protocol): before each shot the display waits until it reads the new
+/// pattern, and the display's lag is measured with it once per session.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhotodiodeConfig {
+    /// Serial port (give a stable path, `/dev/serial/by-id/...`).
+    pub port: String,
+    /// Baud rate.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+    /// Milliseconds to wait for an answer before asking again.
+    #[serde(default = "default_answer_ms")]
+    pub answer_timeout_ms: u64,
+    /// Monitor pixels under the box, `[x0, y0, x1, y1]` (end exclusive).
+    #[serde(default = "default_region")]
+    pub region: [u32; 4],
+    /// Power law from drive level to light, for the level a picture should
+    /// give under the box.
+    #[serde(default = "default_diode_gamma")]
+    pub gamma: f64,
+    /// Seconds to wait for a pattern to be confirmed before the show fails.
+    #[serde(default = "default_confirm_timeout")]
+    pub confirm_timeout_s: f64,
+    /// Milliseconds to wait after the display's steady time when the corner
+    /// under the box does not change (the photodiode cannot tell).
+    #[serde(default = "default_diode_settle")]
+    pub settle_ms: f64,
+    /// Milliseconds between reads.
+    #[serde(default = "default_poll")]
+    pub poll_ms: f64,
+    /// Black-white cycles of the lag measurement.
+    #[serde(default = "default_lag_trials")]
+    pub lag_trials: u32,
 }
 
 impl Default for DisplayConfig {
@@ -306,6 +385,11 @@ impl Default for DisplayConfig {
             refresh_hz: default_refresh(),
             settle_frames: default_settle(),
             min_exposure_frames: default_min_frames(),
+            x_display: None,
+            black_between_frames: 0,
+            sync: default_sync(),
+            window: default_window(),
+            short_exposures: default_short_exposures(),
         }
     }
 }
@@ -489,6 +573,46 @@ fn default_settle() -> u32 {
 fn default_min_frames() -> f64 {
     8.0
 }
+fn default_sync() -> String {
+    "auto".into()
+}
+fn default_window() -> String {
+    "override-redirect".into()
+}
+fn default_short_exposures() -> String {
+    "refuse".into()
+}
+fn default_baud() -> u32 {
+    115_200
+}
+fn default_answer_ms() -> u64 {
+    500
+}
+fn default_region() -> [u32; 4] {
+    [0, 0, 32, 32]
+}
+fn default_diode_gamma() -> f64 {
+    2.2
+}
+fn default_confirm_timeout() -> f64 {
+    2.0
+}
+fn default_diode_settle() -> f64 {
+    100.0
+}
+fn default_poll() -> f64 {
+    2.0
+}
+fn default_lag_trials() -> u32 {
+    3
+}
+
+/// Values of `display.sync`.
+pub const DISPLAY_SYNCS: [&str; 3] = ["auto", "present", "round-trip"];
+/// Values of `display.window`.
+pub const DISPLAY_WINDOWS: [&str; 2] = ["override-redirect", "fullscreen"];
+/// Values of `display.short_exposures`.
+pub const SHORT_EXPOSURE_POLICIES: [&str; 2] = ["refuse", "round-up"];
 fn default_busy_retries() -> u32 {
     5
 }
@@ -715,22 +839,95 @@ impl RigConfig {
                 format!("{} is not a frame count", self.display.min_exposure_frames),
             ));
         }
-        let shortest = self.display.min_exposure_frames / self.display.refresh_hz;
-        let brackets = [
-            ("capture.bracket", Some(&c.bracket)),
-            ("calibration.bracket", self.calibration.bracket.as_ref()),
-        ];
-        for (name, b) in brackets {
-            for (i, s) in b.into_iter().flatten().enumerate() {
-                if s.seconds() < shortest {
-                    return Err(bad(
-                        &format!("{name}[{i}]"),
-                        format!(
-                            "`{s}` is shorter than {} frames at {} Hz ({shortest:.3} s): the CRT would show a partial picture",
-                            self.display.min_exposure_frames, self.display.refresh_hz
-                        ),
-                    ));
+        let d = &self.display;
+        let one_of = |field: &str, value: &str, known: &[&str]| {
+            if known.contains(&value) {
+                Ok(())
+            } else {
+                Err(bad(
+                    field,
+                    format!("`{value}` is not one of {}", known.join(", ")),
+                ))
+            }
+        };
+        one_of(
+            "display.short_exposures",
+            &d.short_exposures,
+            &SHORT_EXPOSURE_POLICIES,
+        )?;
+        one_of("display.sync", &d.sync, &DISPLAY_SYNCS)?;
+        one_of("display.window", &d.window, &DISPLAY_WINDOWS)?;
+        if let Some(x) = &d.x_display {
+            // `[host]:number[.screen]`; X11 TCP ports are 6000 + number.
+            let number = x
+                .rsplit_once(':')
+                .map(|(_, n)| n.split('.').next().unwrap_or(""))
+                .and_then(|n| n.parse::<u32>().ok());
+            if !matches!(number, Some(n) if n <= 59_535) {
+                return Err(bad(
+                    "display.x_display",
+                    format!("`{x}` is not an X display name such as `:0` or `host:1.0`"),
+                ));
+            }
+        }
+        if d.black_between_frames > 1000 {
+            return Err(bad(
+                "display.black_between_frames",
+                format!("{} is not between 0 and 1000", d.black_between_frames),
+            ));
+        }
+        // The CRT rule: refused speeds are errors here; rounded ones are
+        // listed by the plan.
+        if let Some(crt) = d.crt_timing() {
+            let brackets = [
+                ("capture.bracket", Some(&c.bracket)),
+                ("calibration.bracket", self.calibration.bracket.as_ref()),
+            ];
+            for (name, b) in brackets {
+                for (i, s) in b.into_iter().flatten().enumerate() {
+                    if let Err(e) = crt.check(*s) {
+                        return Err(bad(&format!("{name}[{i}]"), e.to_string()));
+                    }
                 }
+            }
+        }
+        if let Some(p) = &self.photodiode {
+            if p.port.trim().is_empty() {
+                return Err(bad("photodiode.port", "name the serial port".into()));
+            }
+            if !(300..=4_000_000).contains(&p.baud) {
+                return Err(bad(
+                    "photodiode.baud",
+                    format!("{} is not between 300 and 4000000", p.baud),
+                ));
+            }
+            if !(1..=60_000).contains(&p.answer_timeout_ms) {
+                return Err(bad(
+                    "photodiode.answer_timeout_ms",
+                    format!("{} is not between 1 and 60000", p.answer_timeout_ms),
+                ));
+            }
+            let [x0, y0, x1, y1] = p.region;
+            if x1 <= x0 || y1 <= y0 {
+                return Err(bad(
+                    "photodiode.region",
+                    format!("[{x0}, {y0}, {x1}, {y1}] is empty: give [x0, y0, x1, y1] with x1 > x0 and y1 > y0"),
+                ));
+            }
+            positive("photodiode.gamma", p.gamma, 10.0)?;
+            positive("photodiode.confirm_timeout_s", p.confirm_timeout_s, 600.0)?;
+            positive("photodiode.poll_ms", p.poll_ms, 10_000.0)?;
+            if !(p.settle_ms.is_finite() && (0.0..=60_000.0).contains(&p.settle_ms)) {
+                return Err(bad(
+                    "photodiode.settle_ms",
+                    format!("{} is not between 0 and 60000", p.settle_ms),
+                ));
+            }
+            if !(1..=100).contains(&p.lag_trials) {
+                return Err(bad(
+                    "photodiode.lag_trials",
+                    format!("{} is not between 1 and 100", p.lag_trials),
+                ));
             }
         }
         positive("display.refresh_hz", self.display.refresh_hz, 500.0)?;
@@ -779,12 +976,15 @@ impl RigConfig {
             ));
         }
         // The simulated display alone is fine: a camera simulator outside the
-        // process (PTP/IP) can watch the screen it publishes.
-        if self.camera.backend == "sim" && self.display.backend != "sim" {
+        // process (PTP/IP) can watch the screen it publishes. The simulated
+        // camera watches the simulated display, or the X server's
+        // framebuffer under the `x11` window (the display path in the loop).
+        if self.camera.backend == "sim" && !["sim", "x11"].contains(&self.display.backend.as_str())
+        {
             return Err(bad(
                 "display.backend",
                 format!(
-                    "the simulated camera needs the simulated display (camera `{}`, display `{}`)",
+                    "the simulated camera needs a display it can watch, `sim` or `x11` (camera `{}`, display `{}`)",
                     self.camera.backend, self.display.backend
                 ),
             ));

@@ -10,6 +10,10 @@
 //!   through which every pattern picture is drawn.
 //! - [`backends`]: the registry from configuration names (`sim`, later
 //!   `gphoto2`, `x11`) to devices.
+//! - [`x11_backend`]: the `x11` display (the pattern window of
+//!   `display_x11`), and the X framebuffer as the simulated camera's screen.
+//! - [`photodiode`]: `[photodiode]` wraps every display so that a pattern
+//!   counts as shown once the photodiode confirms it (lag measured once).
 //! - [`supervise`]: camera calls with timeouts on a worker that is abandoned
 //!   and replaced when it hangs or dies.
 //! - [`recovery`]: the recovery ladder.
@@ -51,12 +55,14 @@ pub mod gphoto2_backend;
 pub mod journal;
 pub mod lab_model;
 pub mod merge;
+pub mod photodiode;
 pub mod plan;
 pub mod recovery;
 pub mod session;
 pub mod side_check;
 pub mod stored;
 pub mod supervise;
+pub mod x11_backend;
 
 pub use config::{ConfigError, RigConfig};
 pub use engine::{

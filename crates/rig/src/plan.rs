@@ -172,6 +172,61 @@ pub struct Plan {
     pub adaptive: bool,
     /// Hash of everything that decides the photographs.
     pub hash: String,
+    /// Exposures the CRT rule changed (`display.short_exposures =
+    /// "round-up"`): each bracket above holds the speeds actually used.
+    pub crt_rounded: Vec<RoundedExposure>,
+}
+
+/// A bracket speed too short for the CRT, replaced by the fastest camera
+/// speed spanning `display.min_exposure_frames` refresh periods
+/// ([`aux_serial::CrtTiming::check`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoundedExposure {
+    /// `capture.bracket` or `calibration.bracket`.
+    pub bracket: &'static str,
+    /// The speed configured.
+    pub requested: ShutterSpeed,
+    /// The speed photographed with.
+    pub used: ShutterSpeed,
+    /// Refresh periods the used speed spans.
+    pub frames: f64,
+    /// Largest relative error of the partial period left over.
+    pub partial_frame_error: f64,
+}
+
+/// Applies the CRT rule to one bracket: every speed checked, rounded ones
+/// recorded, the result sorted and without repeats (two short speeds can
+/// round to the same one).
+fn crt_bracket(
+    cfg: &RigConfig,
+    name: &'static str,
+    speeds: &[ShutterSpeed],
+    rounded: &mut Vec<RoundedExposure>,
+) -> Result<Vec<ShutterSpeed>, PlanError> {
+    let Some(crt) = cfg.display.crt_timing() else {
+        return Ok(speeds.to_vec());
+    };
+    let mut used = Vec::with_capacity(speeds.len());
+    for (i, &s) in speeds.iter().enumerate() {
+        let check = crt.check(s).map_err(|e| ConfigError::Invalid {
+            path: PathBuf::from("<configuration>"),
+            field: format!("{name}[{i}]"),
+            reason: e.to_string(),
+        })?;
+        if check.rounded() {
+            rounded.push(RoundedExposure {
+                bracket: name,
+                requested: s,
+                used: check.used,
+                frames: check.frames,
+                partial_frame_error: check.partial_frame_error,
+            });
+        }
+        used.push(check.used);
+    }
+    used.sort();
+    used.dedup();
+    Ok(used)
 }
 
 impl Plan {
@@ -186,7 +241,7 @@ impl Plan {
         };
         // What decides the photographs; recovery, timeouts and injected
         // faults may change between runs of one session.
-        let decisive = serde_json::json!({
+        let mut decisive = serde_json::json!({
             "geometry": cube,
             "capture": cfg.capture,
             "calibration": cfg.calibration,
@@ -195,16 +250,35 @@ impl Plan {
             "display": [cfg.display.backend.clone(), cfg.display.refresh_hz.to_string(), cfg.display.settle_frames.to_string()],
             "sim_model": cfg.sim.model,
         });
+        let mut crt_rounded = Vec::new();
+        let bracket = crt_bracket(
+            cfg,
+            "capture.bracket",
+            &cfg.capture.bracket,
+            &mut crt_rounded,
+        )?;
+        let calibration_bracket = match &cfg.calibration.bracket {
+            Some(b) => crt_bracket(cfg, "calibration.bracket", b, &mut crt_rounded)?,
+            None => bracket.clone(),
+        };
+        if !crt_rounded.is_empty() {
+            // The speeds used decide the photographs; plans without rounding
+            // keep their hash.
+            decisive["crt_brackets"] = serde_json::json!([
+                bracket.iter().map(|s| s.label()).collect::<Vec<_>>(),
+                calibration_bracket
+                    .iter()
+                    .map(|s| s.label())
+                    .collect::<Vec<_>>(),
+            ]);
+        }
         let hash = blake3::hash(decisive.to_string().as_bytes()).to_hex()[..32].to_string();
         Ok(Plan {
             sides: cfg.capture.sides.clone(),
             pattern_set: cfg.capture.pattern_set,
-            bracket: cfg.capture.bracket.clone(),
-            calibration_bracket: cfg
-                .calibration
-                .bracket
-                .clone()
-                .unwrap_or_else(|| cfg.capture.bracket.clone()),
+            bracket,
+            calibration_bracket,
+            crt_rounded,
             places: cfg.calibration.places,
             tiles: cfg.calibration_tiles(&cube),
             overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
@@ -313,6 +387,16 @@ impl Plan {
                 "full"
             },
         ));
+        for r in &self.crt_rounded {
+            out.push_str(&format!(
+                "  CRT: {} {} rounded up to {} ({:.1} refresh periods, partial period up to {:.1}%)\n",
+                r.bracket,
+                r.requested,
+                r.used,
+                r.frames,
+                100.0 * r.partial_frame_error
+            ));
+        }
         for &s in &self.sides {
             let se = self.side_estimate(s);
             out.push_str(&format!(
@@ -423,6 +507,85 @@ places = 2
             shutter: plan.bracket[0],
         };
         assert_eq!(key.id(), "back/p003/grad045/1-8");
+    }
+
+    #[test]
+    fn crt_short_exposures_are_refused_or_rounded_and_the_summary_says_which() {
+        let text = |policy: &str, frames: &str| {
+            format!(
+                r#"
+[geometry]
+camera = [48, 36]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = ["back"]
+pattern_set = "report9"
+bracket = ["1/250", "1/125", "1/8", "0.5"]
+[calibration]
+bracket = ["1/60", "0.5"]
+[display]
+refresh_hz = 85.0
+min_exposure_frames = {frames}
+short_exposures = "{policy}"
+"#
+            )
+        };
+        let refused = RigConfig::from_toml_str(&text("refuse", "4"), Path::new("crt.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            refused.contains("crt.toml")
+                && refused.contains("capture.bracket[0]")
+                && refused.contains("1/250")
+                && refused.contains("4 refresh periods"),
+            "{refused}"
+        );
+        let cfg = RigConfig::from_toml_str(&text("round-up", "4"), Path::new("crt.toml")).unwrap();
+        let plan = Plan::from_config(&cfg).unwrap();
+        let labels = |b: &[ShutterSpeed]| b.iter().map(|s| s.label()).collect::<Vec<_>>();
+        // 4 frames at 85 Hz = 47 ms: 1/20 is the fastest speed spanning them;
+        // both short speeds round to it and the bracket keeps it once.
+        assert_eq!(labels(&plan.bracket), ["1/20", "1/8", "0.5"]);
+        assert_eq!(labels(&plan.calibration_bracket), ["1/20", "0.5"]);
+        assert_eq!(plan.crt_rounded.len(), 3);
+        for r in &plan.crt_rounded {
+            assert_eq!(r.used.label(), "1/20");
+            assert!(r.frames >= 4.0 && r.partial_frame_error < 0.25, "{r:?}");
+        }
+        let summary = plan.summary();
+        for line in [
+            "CRT: capture.bracket 1/250 rounded up to 1/20",
+            "CRT: capture.bracket 1/125 rounded up to 1/20",
+            "CRT: calibration.bracket 1/60 rounded up to 1/20",
+        ] {
+            assert!(summary.contains(line), "{summary}");
+        }
+        // The speeds used decide the photographs, so the plan's hash: a
+        // longer minimum rounds to another speed.
+        let longer =
+            RigConfig::from_toml_str(&text("round-up", "6"), Path::new("crt.toml")).unwrap();
+        let longer = Plan::from_config(&longer).unwrap();
+        assert_ne!(longer.bracket, plan.bracket);
+        assert!(longer.bracket[0].seconds() >= 6.0 / 85.0);
+        assert_ne!(longer.hash, plan.hash);
+        // No rule: every speed as configured.
+        let off = RigConfig::from_toml_str(&text("refuse", "0"), Path::new("crt.toml")).unwrap();
+        let plan = Plan::from_config(&off).unwrap();
+        assert!(plan.crt_rounded.is_empty() && !plan.summary().contains("CRT:"));
+        assert_eq!(labels(&plan.bracket), ["1/250", "1/125", "1/8", "0.5"]);
+        // A fraction of a frame counts as a whole one.
+        let e = RigConfig::from_toml_str(
+            &text("refuse", "4.2").replace("\"1/60\"", "\"1/20\""),
+            Path::new("crt.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("5 refresh periods"), "{e}");
+        let e = RigConfig::from_toml_str(&text("drop", "4"), Path::new("crt.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("display.short_exposures"), "{e}");
     }
 
     #[test]

@@ -1,58 +1,34 @@
-//! One side captured through the whole display path (the pattern window on
-//! Xvfb, the simulated camera watching the X framebuffer, every picture
-//! confirmed by the photodiode simulator on a pseudo-terminal) gives the
-//! same dataset, within noise, as the all-in-process simulation.
+//! One side captured through the whole display path gives the same dataset,
+//! within noise, as the all-in-process simulation.
+//!
+//! Both runs photograph through the virtual lab (`sim.model = "lab"`: the
+//! scene's light transport, the CRT, the DSLR) and come from configuration
+//! files through the rig's registry. The full-stack run differs only in
+//! its `[display]` and `[photodiode]` sections: the pattern window (`x11`)
+//! on an X server at the monitor's resolution, the simulated camera reading
+//! that server's framebuffer back, and every picture confirmed by the
+//! photodiode simulator on a pseudo-terminal, watching the same framebuffer.
 
-use aux_serial::{
-    ConfirmedDisplay, PatternWaiter, PortSettings, SensorRegion, SerialPhotodiode, WaitConfig,
-};
-use devices::sim::toy::ToyModel;
-use devices::sim::{CameraView, NoFaults, SimCamera, SimTiming, SimWorld};
-use devices::Camera;
+use devices::VirtualClock;
 use display_x11::xvfb::screen_lock;
-use display_x11::{test_display, OutputSelector, X11Display, X11DisplayConfig, XScreen};
-use hemi::{DatasetManifest, Pattern, PixelRect, RgbImage, Side};
-use rig::engine::{Operator, OperatorReply, OperatorRequest};
+use display_x11::{test_display, OutputSelector, XScreen};
+use hemi::{DatasetManifest, RgbImage, Side};
 use rig::{Engine, Outcome, RigConfig, Session};
 use serial_sims::{spawn_photodiode, PhotodiodeSimConfig};
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Duration;
 use vlab::{Crt, CrtParams};
 
-fn one_side_config() -> RigConfig {
+/// `config/rig.sim.toml` on one side: the virtual lab's model.
+fn one_side_text() -> String {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../config/rig.sim.toml"
     ))
     .unwrap();
-    // Both runs must photograph with the same model: the full-stack world
-    // below is built on the toy model, so the in-process run uses it too.
-    let text = text
-        .replace("sides = [\"back\", \"left\"]", "sides = [\"back\"]")
-        .replace("model = \"lab\"", "model = \"toy\"");
-    RigConfig::from_toml_str(&text, Path::new("rig.sim.toml")).unwrap()
-}
-
-struct AimOperator {
-    world: Arc<SimWorld>,
-}
-
-impl Operator for AimOperator {
-    fn request(&mut self, request: &OperatorRequest) -> OperatorReply {
-        match request {
-            OperatorRequest::MoveMonitor { .. } => OperatorReply::Done,
-            OperatorRequest::AimAtMonitor { .. } => {
-                self.world.set_view(CameraView::Monitor);
-                OperatorReply::Done
-            }
-            OperatorRequest::AimAtObject { .. } => {
-                self.world.set_view(CameraView::Scene);
-                OperatorReply::Done
-            }
-            _ => OperatorReply::Pending,
-        }
-    }
+    let text = text.replace("sides = [\"back\", \"left\"]", "sides = [\"back\"]");
+    assert!(text.contains("sides = [\"back\"]") && text.contains("model = \"lab\""));
+    text
 }
 
 fn capture(dir: &Path, cfg: &RigConfig, devices: rig::backends::Devices) {
@@ -64,101 +40,79 @@ fn capture(dir: &Path, cfg: &RigConfig, devices: rig::backends::Devices) {
 
 #[test]
 fn a_side_through_xvfb_and_the_photodiode_matches_the_in_process_run() {
-    let cfg = one_side_config();
+    let text = one_side_text();
+    let cfg = RigConfig::from_toml_str(&text, Path::new("rig.sim.toml")).unwrap();
+    assert_eq!(
+        (cfg.sim.model.as_str(), cfg.display.backend.as_str()),
+        ("lab", "sim")
+    );
     let cube = cfg.hemicube().unwrap();
     let (w, h) = (cube.sides[0].monitor.px_w, cube.sides[0].monitor.px_h);
 
     let in_process = tempfile::tempdir().unwrap();
     capture(in_process.path(), &cfg, rig::backends::build(&cfg).unwrap());
 
+    // An X server at the monitor's resolution (the lab's transport is per
+    // monitor pixel): `$DISPLAY` if it has that size, else a private one.
     let display = test_display(w, h).unwrap_or_else(|e| panic!("no X server: {e}"));
     let _lock = screen_lock();
-    let mut devices = rig::backends::build(&cfg).unwrap();
-    let clock = devices.clock.clone();
-    let screen =
-        Arc::new(XScreen::open(Some(&display), &OutputSelector::default(), Side::Back).unwrap());
-    let world = SimWorld::new(
-        clock.clone(),
-        screen.clone(),
-        Arc::new(ToyModel {
-            camera: (cube.camera.width, cube.camera.height),
-            refresh_hz: cfg.display.refresh_hz,
-            ..ToyModel::default()
-        }),
-        Arc::new(SimTiming {
-            overhead: Duration::from_secs_f64(cfg.camera.overhead_s),
-            ..SimTiming::default()
-        }),
-        Box::new(NoFaults),
-        cfg.camera.format,
-        cfg.sim.card_bytes,
-    );
-    let camera_world = world.clone();
-    devices.camera = Arc::new(move || {
-        SimCamera::open(camera_world.clone()).map(|c| Box::new(c) as Box<dyn Camera>)
-    });
-    devices.operator = Box::new(AimOperator { world });
-    devices.sim = None;
-    let window = X11Display::open(
-        X11DisplayConfig {
-            display: Some(display.clone()),
-            settle_frames: cfg.display.settle_frames,
-            fallback_refresh_hz: cfg.display.refresh_hz,
-            ..X11DisplayConfig::default()
-        },
-        clock.clone(),
-    )
-    .unwrap();
-    let corner = PixelRect {
-        x0: 0,
-        y0: 0,
-        x1: 4,
-        y1: 4,
-    };
-    let sim = spawn_photodiode(
+    let clock = VirtualClock::new();
+    let screen = XScreen::open(Some(&display), &OutputSelector::default(), Side::Back).unwrap();
+    let diode = spawn_photodiode(
         PhotodiodeSimConfig {
-            region: corner,
+            region: hemi::PixelRect {
+                x0: 0,
+                y0: 0,
+                x1: 4,
+                y1: 4,
+            },
             ..PhotodiodeSimConfig::default()
         },
-        screen,
+        Arc::new(screen),
         Arc::new(Crt::new(CrtParams::default()).unwrap()),
-        clock.clone(),
+        Arc::new(clock.clone()),
         None,
     )
     .unwrap();
-    let diode = SerialPhotodiode::open(PortSettings::new(sim.path().to_str().unwrap())).unwrap();
-    let waiter = PatternWaiter::new(
-        Some(Box::new(diode)),
-        clock.clone(),
-        SensorRegion::with_gamma(corner, 2.4),
-        WaitConfig::default(),
+    let full_text = text.replace(
+        "[display]\nbackend = \"sim\"\n",
+        &format!("[display]\nbackend = \"x11\"\nx_display = \"{display}\"\noutput = \"0\"\n"),
+    ) + &format!(
+        "\n[photodiode]\nport = \"{}\"\nregion = [0, 0, 4, 4]\ngamma = 2.4\n",
+        diode.path().display()
     );
-    let mut confirmed = ConfirmedDisplay::new(window, waiter);
-    let lag = confirmed.measure_lag().unwrap().unwrap();
-    assert!(lag.lag >= Duration::from_millis(15), "{lag:?}");
-    devices.display = Box::new(confirmed);
-    let full_stack = tempfile::tempdir().unwrap();
-    capture(full_stack.path(), &cfg, devices);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg_path = dir.path().join("rig.fullstack.toml");
+    std::fs::write(&cfg_path, full_text).unwrap();
+    let full_cfg = RigConfig::load(&cfg_path).unwrap();
+    assert_eq!(full_cfg.display.backend, "x11");
+    assert!(full_cfg.photodiode.is_some());
+    let devices = rig::backends::build_with_clock(&full_cfg, clock.clone()).unwrap();
+    // The lag was measured once, at build: three trials of black (five
+    // reads) then white (read until it holds still, four reads at least).
+    let after_lag = diode.commands_received();
+    assert!(after_lag >= 3 * 9, "lag measurement read {after_lag} times");
+    assert_eq!(devices.display.info().width, w);
+    let full_stack = dir.path().join("session");
+    capture(&full_stack, &full_cfg, devices);
 
     let (a, b) = (
         in_process.path().join("dataset"),
-        full_stack.path().join("dataset"),
+        full_stack.join("dataset"),
     );
     let manifest = DatasetManifest::load(&a).unwrap();
+    assert!(!manifest.sides.is_empty());
     let (mut err, mut norm, mut n_images) = (0.0f64, 0.0f64, 0);
     for patch_idx in 0..cube.sides[0].grid.n_patches() {
-        for pattern in [
-            Pattern::Solid,
-            Pattern::Gradient { angle_deg: 45 },
-            Pattern::InverseGradient { angle_deg: 225 },
-        ] {
+        for pattern in cfg.capture.pattern_set.patterns() {
             let rel = DatasetManifest::image_relpath(Side::Back, patch_idx, pattern);
-            let (Ok(x), Ok(y)) = (
+            let (x, y) = (
                 RgbImage::read_exr(&a.join(&rel)),
                 RgbImage::read_exr(&b.join(&rel)),
-            ) else {
-                continue;
-            };
+            );
+            // Adaptive capture skips the same images in both runs.
+            assert_eq!(x.is_ok(), y.is_ok(), "{}", rel.display());
+            let (Ok(x), Ok(y)) = (x, y) else { continue };
             n_images += 1;
             for (p, q) in x.data.iter().zip(&y.data) {
                 for k in 0..3 {
@@ -168,19 +122,20 @@ fn a_side_through_xvfb_and_the_photodiode_matches_the_in_process_run() {
             }
         }
     }
-    assert!(!manifest.sides.is_empty());
-    assert!(n_images > 0, "no images to compare");
+    assert!(n_images >= 4, "only {n_images} images to compare");
     assert!(norm > 0.0);
     eprintln!(
-        "full stack vs in-process: mean relative difference {:.4} over {n_images} images",
+        "full stack vs in-process (lab model): mean relative difference {:.2e} over {n_images} images",
         err / norm
     );
-    // The simulated camera's noise is seeded per shot, so equal pictures give
-    // equal photographs: anything above rounding is the display path's doing
-    // (a 12% dimmer table on the window gives 0.02 even after calibration).
-    assert!(err / norm < 0.005, "datasets differ by {:.4}", err / norm);
-    // Every picture went past the photodiode.
-    let reads = sim.commands_received();
-    assert!(reads > 50, "the photodiode was asked only {reads} times");
-    eprintln!("photodiode commands: {reads}");
+    // The lab camera's noise is seeded from what it sees, so equal pictures
+    // give equal photographs (the two runs agree exactly): any difference
+    // is the display path's doing, a picture that did not reach the
+    // framebuffer pixel for pixel.
+    assert!(err / norm < 1e-4, "datasets differ by {:.2e}", err / norm);
+    // Pictures went past the photodiode: those whose corner changes were
+    // confirmed by it.
+    let reads = diode.commands_received() - after_lag;
+    assert!(reads > 20, "the photodiode was asked only {reads} times");
+    eprintln!("photodiode commands: lag {after_lag}, capture {reads}");
 }

@@ -8,11 +8,9 @@ use aux_serial::{
 };
 use devices::{Display, VirtualClock};
 use display_x11::xvfb::screen_lock;
-use display_x11::{
-    pattern_picture, test_display, CalibrationLut, OutputSelector, X11Display, X11DisplayConfig,
-    XScreen,
-};
+use display_x11::{test_display, OutputSelector, X11Display, X11DisplayConfig, XScreen};
 use hemi::{PatchGrid, Pattern, Side};
+use rig::calibration::{Calibration, N_LEVELS};
 use serial_sims::{spawn_photodiode, spawn_photometer, PhotodiodeSimConfig, PhotometerSimConfig};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -138,7 +136,13 @@ fn the_photodiode_watching_the_x_screen_confirms_each_new_pattern() {
         "{lag:?}"
     );
     let grid = PatchGrid::default();
-    let lut = CalibrationLut::identity();
+    // The rig's pattern pictures, through a linear calibration.
+    let calibration = Calibration {
+        side: Side::Back,
+        response: (0..N_LEVELS).map(|l| [l as f64 / 255.0; 3]).collect(),
+        white: [1.0; 3],
+        places: 1,
+    };
     for (i, pattern) in [
         Pattern::Solid,
         Pattern::Gradient { angle_deg: 45 },
@@ -147,7 +151,7 @@ fn the_photodiode_watching_the_x_screen_confirms_each_new_pattern() {
     .into_iter()
     .enumerate()
     {
-        let mut picture = pattern_picture(1024, 768, grid.patch_rect(5, 1024, 768), pattern, &lut);
+        let mut picture = calibration.pattern_picture(&grid, 5, pattern, (1024, 768), false);
         // The sync marker under the box alternates, so every picture is a change.
         region.mark(&mut picture, i % 2 == 1);
         let on = window.show(&picture).unwrap();
