@@ -5,7 +5,8 @@
 //! After one scale per channel (the median ratio), reports the median
 //! relative error and the median signed error (bias) per radiance decile,
 //! over pixels that at least one shot saw unsaturated and above the noise
-//! floor. `cargo bench -p hdr --bench accuracy`.
+//! floor. `cargo bench -p hdr --bench accuracy`. With `HDR_BIAS_PNG=FILE`
+//! it also draws the per-decile bias of each case (docs/img/hdr-bias-deciles.png).
 
 mod common;
 
@@ -96,6 +97,7 @@ fn main() {
     );
     // Curve: none (raw), recovered from the JPEGs alone, or recovered with
     // the times measured from the raw bracket of the same scene (RAW+JPEG).
+    let mut curves: Vec<(&str, Vec<f64>)> = Vec::new();
     for (name, shots, method, reference, weighting) in [
         (
             "raw, noise weights",
@@ -159,8 +161,63 @@ fn main() {
             ..Default::default()
         };
         let merged = merge_bracket(shots, curve.as_ref(), &options).expect("merge");
-        report(name, &merged, &scene, &seen, &p, &labels);
+        curves.push((name, report(name, &merged, &scene, &seen, &p, &labels)));
     }
+    if let Some(path) = std::env::var_os("HDR_BIAS_PNG") {
+        plot(&curves, std::path::Path::new(&path));
+        println!("\nbias plot written to {}", path.to_string_lossy());
+    }
+}
+
+/// Per-decile bias, one line per case: x the decile (1..10), y the bias
+/// from -1.5 % (bottom) to +1.5 % (top), grid every 0.5 %, zero darker.
+/// Colours: raw noise black, raw hat grey, Robertson red (hat: pink),
+/// Debevec orange, raw-timed Debevec blue, raw-timed Robertson cyan.
+fn plot(curves: &[(&str, Vec<f64>)], path: &std::path::Path) {
+    let (w, h) = (640u32, 360u32);
+    let (x0, x1, y0, y1) = (30.0, w as f64 - 30.0, 20.0, h as f64 - 20.0);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let ys = |b: f64| y0 + (1.5 - 100.0 * b).clamp(0.0, 3.0) / 3.0 * (y1 - y0);
+    let xs = |d: usize| x0 + d as f64 / 9.0 * (x1 - x0);
+    for k in 0..=6 {
+        let y = ys((k as f64 * 0.5 - 1.5) / 100.0) as u32;
+        let shade = if k == 3 { 120 } else { 220 };
+        for x in x0 as u32..=x1 as u32 {
+            img.put_pixel(x, y.min(h - 1), image::Rgb([shade; 3]));
+        }
+    }
+    for d in 0..10 {
+        let x = xs(d) as u32;
+        for y in y0 as u32..=y1 as u32 {
+            img.put_pixel(x, y, image::Rgb([235; 3]));
+        }
+    }
+    let colour = |name: &str| -> [u8; 3] {
+        match name {
+            n if n.starts_with("raw, noise") => [0, 0, 0],
+            n if n.starts_with("raw, hat") => [150, 150, 150],
+            n if n.contains("raw times") && n.contains("debevec") => [30, 80, 230],
+            n if n.contains("raw times") => [0, 190, 210],
+            n if n.contains("robertson, hat") => [240, 140, 190],
+            n if n.contains("robertson") => [220, 30, 30],
+            _ => [240, 150, 20],
+        }
+    };
+    for (name, bias) in curves {
+        let c = image::Rgb(colour(name));
+        for d in 0..bias.len().saturating_sub(1) {
+            let (xa, ya, xb, yb) = (xs(d), ys(bias[d]), xs(d + 1), ys(bias[d + 1]));
+            for k in 0..=200 {
+                let t = k as f64 / 200.0;
+                let (x, y) = (xa + t * (xb - xa), ya + t * (yb - ya));
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (px, py) = ((x as u32 + dx).min(w - 1), (y as u32 + dy).min(h - 1));
+                    img.put_pixel(px, py, c);
+                }
+            }
+        }
+    }
+    img.save(path).expect("write bias plot");
 }
 
 fn report(
@@ -170,7 +227,7 @@ fn report(
     seen: &[bool],
     p: &vlab::DslrParams,
     labels: &[&str],
-) {
+) -> Vec<f64> {
     let mut rows: Vec<(f64, f64)> = Vec::new(); // (truth, signed relative error)
     for c in 0..3 {
         let mut ratios: Vec<f64> = (0..truth.data.len())
@@ -239,4 +296,5 @@ fn report(
             * (biases.iter().cloned().fold(f64::MIN, f64::max)
                 - biases.iter().cloned().fold(f64::MAX, f64::min))
     );
+    biases
 }
