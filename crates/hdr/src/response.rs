@@ -119,6 +119,17 @@ impl ResponseCurve {
 
     /// Recovers the response from a bracket of 8-bit shots of a static scene.
     pub fn recover(shots: &[Shot], options: &CalibrateOptions) -> Result<ResponseCurve> {
+        let seconds: Vec<f64> = shots.iter().map(|s| s.exposure.seconds).collect();
+        Self::recover_timed(shots, &seconds, options)
+    }
+
+    /// [`ResponseCurve::recover`] with the shots' times given apart (so the
+    /// shots need not be copied to change them).
+    fn recover_timed(
+        shots: &[Shot],
+        seconds: &[f64],
+        options: &CalibrateOptions,
+    ) -> Result<ResponseCurve> {
         crate::shot::check_bracket(shots)?;
         let planes: Vec<&[u8]> = shots
             .iter()
@@ -133,7 +144,7 @@ impl ResponseCurve {
         if shots.len() < 2 {
             return Err(Error::Curve("at least two exposures are needed".into()));
         }
-        let log_t: Vec<f64> = shots.iter().map(|s| s.exposure.seconds.ln()).collect();
+        let log_t: Vec<f64> = seconds.iter().map(|t| t.ln()).collect();
         let distinct = log_t.iter().any(|t| (t - log_t[0]).abs() > 1e-3);
         if !distinct {
             return Err(Error::Curve(
@@ -160,7 +171,12 @@ impl ResponseCurve {
             // curve and times (g -> a g, ln t -> a ln t) is pinned by taking
             // out the part of the correction that is linear in ln t.
             let merge_options = crate::merge::MergeOptions::default();
-            let prepared = crate::merge::prepare(shots, Some(&curve), &merge_options)?;
+            let mut prepared = crate::merge::prepare(shots, Some(&curve), &merge_options)?;
+            for ((p, s), &t) in prepared.iter_mut().zip(shots).zip(seconds) {
+                if t != s.exposure.seconds {
+                    p.set_tau(p.tau / s.exposure.seconds * t);
+                }
+            }
             let base: Vec<f64> = prepared.iter().map(|p| p.tau.ln()).collect();
             let taus = crate::ratio::estimate_exposures(&prepared, n_pixels);
             let d: Vec<f64> = taus.iter().zip(&base).map(|(t, b)| t.ln() - b).collect();
@@ -212,8 +228,8 @@ impl ResponseCurve {
             None,
             &crate::merge::MergeOptions::default(),
         )?;
-        let mut timed = shots.to_vec();
-        for s in &mut timed {
+        let mut timed = Vec::with_capacity(shots.len());
+        for s in shots {
             let nominal = s.exposure.seconds;
             let k = reference
                 .iter()
@@ -225,13 +241,13 @@ impl ResponseCurve {
                         format!("no reference (raw) shot has its nominal time {nominal} s"),
                     )
                 })?;
-            s.exposure.seconds = measured[k];
+            timed.push(measured[k]);
         }
         tracing::info!(
-            times = ?timed.iter().map(|s| s.exposure.seconds).collect::<Vec<_>>(),
+            times = ?timed,
             "exposure times measured from the linear reference"
         );
-        ResponseCurve::recover(&timed, options)
+        ResponseCurve::recover_timed(shots, &timed, options)
     }
 
     fn derived_id(&self) -> String {
