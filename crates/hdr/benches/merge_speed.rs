@@ -3,7 +3,11 @@
 //!
 //! `cargo bench -p hdr --bench merge_speed` (set `HDR_BENCH_THREADS` to
 //! change the pool size). Run on a quiet machine: other processes on the
-//! same cores slow it down.
+//! same cores slow it down. Prints wall and CPU seconds (from
+//! `/proc/self/stat`, decode and merge apart: CPU / threads is what idle
+//! cores would take), a single-thread run, the merge with and without ratio
+//! estimation, peak resident memory over the runs, and a textured bracket
+//! whose JPEGs have a photograph's size.
 
 mod common;
 

@@ -321,6 +321,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             let start = std::time::Instant::now();
             let merged = hdr::merge_bracket(&shots, curve.as_ref(), &options)?;
+            // The samples are no longer needed: free them before the EXR
+            // writer makes its channel copies.
+            let n_shots = shots.len();
+            drop(shots);
             let precision = if half {
                 ExrPrecision::F16
             } else {
@@ -350,7 +354,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             say!(
                 "merged {} shots into {} ({}x{}, {:?}) in {:.2} s; {} saturated and {} dark pixels flagged; preview {}",
-                shots.len(),
+                n_shots,
                 out.display(),
                 merged.image.width,
                 merged.image.height,

@@ -76,6 +76,24 @@ fn calibrate_takes_times_from_a_raw_bracket() {
     let stderr = String::from_utf8_lossy(&ok.stderr);
     assert!(ok.status.success(), "stderr: {stderr}");
     assert!(hdr::ResponseCurve::load(&out).is_ok());
+    // The curve merges the JPEGs.
+    let exr = dir.path().join("merged.exr");
+    let merged = Command::new(env!("CARGO_BIN_EXE_hdr"))
+        .arg("merge")
+        .arg("--out")
+        .arg(&exr)
+        .arg("--curve")
+        .arg(&out)
+        .args(&jpegs)
+        .output()
+        .expect("run hdr");
+    let stderr = String::from_utf8_lossy(&merged.stderr);
+    assert!(merged.status.success(), "stderr: {stderr}");
+    let stdout = String::from_utf8_lossy(&merged.stdout);
+    assert!(stdout.contains("merged 4 shots"), "stdout: {stdout}");
+    let image = hemi::RgbImage::read_exr(&exr).expect("merged EXR");
+    assert_eq!((image.width, image.height), (w, h));
+    assert!(image.all_finite());
     // A folder without raw files is refused, naming it.
     let empty = dir.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
