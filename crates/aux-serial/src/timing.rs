@@ -402,6 +402,9 @@ impl PatternWaiter {
     /// pictures in turn and times the photodiode's half-way crossing after
     /// each reported flip. Also records the dark and white readings that
     /// [`Self::wait_for`] needs. Without a sensor it returns `Ok(None)`.
+    /// Reads begin when the display's `show` returns (after its settle
+    /// frames), so a lag shorter than the settle time reads as the settle
+    /// time (logged as a warning): an upper bound.
     pub fn measure_lag(
         &mut self,
         display: &mut dyn Display,
@@ -463,6 +466,15 @@ impl PatternWaiter {
                 .find(|(_, l)| *l >= half)
                 .map(|(t, _)| *t)
                 .unwrap_or(start);
+            if samples[0].1 >= half {
+                // Reads start when `show` returns, after the display's
+                // settle frames: a lag shorter than those is not seen.
+                tracing::warn!(
+                    upper_bound = ?start.saturating_sub(on.flipped_at),
+                    "the photodiode already read white when the display returned: the lag is at \
+                     most the display's settle time (fewer settle frames would measure it)"
+                );
+            }
             lags.push(crossed.saturating_sub(on.flipped_at));
             dark_sum += dark;
             bright_sum += bright;

@@ -17,6 +17,7 @@ use rig::{Engine, Outcome, RigConfig, Session};
 use serial_sims::{spawn_photodiode, PhotodiodeSimConfig};
 use std::path::Path;
 use std::sync::Arc;
+use std::time::Duration;
 use vlab::{Crt, CrtParams};
 
 /// `config/rig.sim.toml` on one side: the virtual lab's model.
@@ -92,6 +93,21 @@ fn a_side_through_xvfb_and_the_photodiode_matches_the_in_process_run() {
     // reads) then white (read until it holds still, four reads at least).
     let after_lag = diode.commands_received();
     assert!(after_lag >= 3 * 9, "lag measurement read {after_lag} times");
+    // The simulator's 25 ms show up behind the window's 3 settle frames
+    // (35 ms at 85 Hz): reads start when `show` returns, so the lag reads
+    // as the longer of the two, to within a poll.
+    let lag = devices
+        .display_lag
+        .expect("the photodiode measured the lag");
+    let sim_lag = PhotodiodeSimConfig::default().lag;
+    let settle = Duration::from_secs_f64(full_cfg.display.settle_frames as f64 / 85.0);
+    let expected = sim_lag.max(settle);
+    assert!(
+        lag.lag + Duration::from_millis(5) >= expected
+            && lag.lag <= expected + Duration::from_millis(5),
+        "{lag:?}"
+    );
+    assert!(lag.bright > 10.0 * lag.dark, "{lag:?}");
     assert_eq!(devices.display.info().width, w);
     let full_stack = dir.path().join("session");
     capture(&full_stack, &full_cfg, devices);

@@ -103,6 +103,12 @@ fn with_a_photodiode_show_returns_once_the_new_pattern_is_confirmed() {
     let mut devices = build_with_clock(&cfg, clock.clone()).unwrap();
     let lag_reads = sim.commands_received();
     assert!(lag_reads > 0, "the lag was not measured at build");
+    let measured = devices.display_lag.expect("a lag report");
+    assert!(
+        measured.lag + Duration::from_millis(5) >= lag
+            && measured.lag <= lag + Duration::from_millis(5),
+        "{measured:?}"
+    );
     let frame = Duration::from_secs_f64(1.0 / 85.0);
     // The corner changes: confirmed by the photodiode, one lag after the
     // flip, later than the display's own settle frames.
@@ -143,6 +149,7 @@ fn without_a_photodiode_the_settle_frames_alone_count() {
         "settle_frames = 5\nblack_between_frames = 2\n",
     ));
     let mut devices = build_with_clock(&cfg, clock.clone()).unwrap();
+    assert!(devices.display_lag.is_none());
     let info = devices.display.info();
     assert_eq!(
         (info.width, info.height, info.output.as_str()),
