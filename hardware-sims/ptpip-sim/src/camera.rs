@@ -552,6 +552,7 @@ impl SimCamera {
                 op::GET_PARTIAL_OBJECT,
                 eos::op::GET_STORAGE_IDS,
                 eos::op::GET_STORAGE_INFO,
+                eos::op::GET_OBJECT_INFO_EX,
                 eos::op::SET_DEVICE_PROP_VALUE_EX,
                 eos::op::SET_REMOTE_MODE,
                 eos::op::SET_EVENT_MODE,
@@ -830,6 +831,58 @@ impl SimCamera {
                 Answer::data(w.into_bytes())
             }
             eos::op::GET_STORAGE_INFO => Answer::data(self.storage_info()),
+            // Answered, but not listed among the operations: libgphoto2
+            // 2.5.30, told of it, no longer sets its default capture target
+            // (internal RAM) on the body, which the drift handling relies on.
+            eos::op::GET_DEVICE_INFO_EX => Answer::data(eos::device_info_ex(
+                &[
+                    eos::rec::OBJECT_ADDED_EX,
+                    eos::rec::REQUEST_OBJECT_TRANSFER,
+                    eos::rec::PROP_VALUE_CHANGED,
+                    eos::rec::AVAIL_LIST_CHANGED,
+                ],
+                &[
+                    eos::prop::APERTURE,
+                    eos::prop::SHUTTER_SPEED,
+                    eos::prop::ISO,
+                    eos::prop::FOCUS_MODE,
+                    eos::prop::BATTERY_POWER,
+                    eos::prop::AVAILABLE_SHOTS,
+                    eos::prop::CAPTURE_DESTINATION,
+                    eos::prop::EVF_OUTPUT_DEVICE,
+                ],
+            )),
+            eos::op::GET_OBJECT_INFO_EX => {
+                if p(0) != STORAGE_ID {
+                    return Some(Answer::code(rc::INVALID_STORAGE_ID));
+                }
+                // The folder's children; 0xFFFFFFFF (or 0) is the card's root.
+                let parent = match p(1) {
+                    0xFFFF_FFFF => 0,
+                    h => h,
+                };
+                let s = lock(&self.state);
+                if parent != 0
+                    && s.objects.get(&parent).map(|o| o.format) != Some(FORMAT_ASSOCIATION)
+                {
+                    return Some(Answer::code(rc::INVALID_OBJECT_HANDLE));
+                }
+                let entries: Vec<eos::FolderEntry> = s
+                    .objects
+                    .values()
+                    .filter(|o| o.parent == parent)
+                    .map(|o| eos::FolderEntry {
+                        handle: o.handle,
+                        storage: STORAGE_ID,
+                        format: o.format,
+                        size: o.data.len() as u32,
+                        parent: o.parent,
+                        name: o.name.clone(),
+                        time: unix_of_ptp_date(&o.date),
+                    })
+                    .collect();
+                Answer::data(eos::folder_entries(&entries))
+            }
             eos::op::SET_DEVICE_PROP_VALUE_EX => Answer::code(self.set_eos_prop(data_in)),
             eos::op::TRANSFER_COMPLETE => {
                 lock(&self.state).ram.remove(&p(0));
@@ -1124,6 +1177,30 @@ fn unix_now() -> u64 {
         .unwrap_or(0)
 }
 
+/// Unix seconds of a `YYYYMMDDThhmmss` date (0 if it is not one).
+fn unix_of_ptp_date(date: &str) -> u32 {
+    let num = |r: std::ops::Range<usize>| date.get(r).and_then(|t| t.parse::<i64>().ok());
+    let (Some(y), Some(mo), Some(d), Some(h), Some(mi), Some(s)) = (
+        num(0..4),
+        num(4..6),
+        num(6..8),
+        num(9..11),
+        num(11..13),
+        num(13..15),
+    ) else {
+        return 0;
+    };
+    // Civil-to-days on the proleptic Gregorian calendar (inverse of `civil`).
+    let y = if mo <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y.rem_euclid(400);
+    let mp = if mo > 2 { mo - 3 } else { mo + 9 };
+    let doy = (153 * mp + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    (days * 86_400 + h * 3600 + mi * 60 + s).clamp(0, u32::MAX as i64) as u32
+}
+
 fn now_ptp_date() -> String {
     let (y, mo, d, h, mi, s) = civil(unix_now());
     format!("{y:04}{mo:02}{d:02}T{h:02}{mi:02}{s:02}")
@@ -1313,5 +1390,63 @@ mod tests {
     fn civil_dates() {
         assert_eq!(civil(0), (1970, 1, 1, 0, 0, 0));
         assert_eq!(civil(951_782_400 + 3661), (2000, 2, 29, 1, 1, 1));
+        assert_eq!(unix_of_ptp_date("20000229T010101"), 951_782_400 + 3661);
+        assert_eq!(unix_of_ptp_date("19700101T000000"), 0);
+        assert_eq!(unix_of_ptp_date("garbage"), 0);
+    }
+
+    #[test]
+    fn eos_lists_folders_in_one_block_and_describes_itself() {
+        let cam = camera(SimConfig::canon_eos());
+        let le = |b: &[u8], at: usize| u32::from_le_bytes(b[at..at + 4].try_into().unwrap());
+        let name = |b: &[u8], at: usize| {
+            let raw = &b[at..at + 16];
+            String::from_utf8(raw.iter().take_while(|&&c| c != 0).copied().collect()).unwrap()
+        };
+        // The root holds DCIM, DCIM holds 100CANON.
+        let root = data(cam.handle(
+            eos::op::GET_OBJECT_INFO_EX,
+            &[STORAGE_ID, 0xFFFF_FFFF, 0x10_0000],
+            &[],
+            1,
+        ));
+        assert_eq!(le(&root, 0), 1);
+        assert_eq!(le(&root, 4), eos::FOLDER_ENTRY_LEN);
+        assert_eq!(root.len(), 4 + eos::FOLDER_ENTRY_LEN as usize);
+        let dcim = le(&root, 8);
+        assert_eq!(le(&root, 16) as u16, FORMAT_ASSOCIATION);
+        assert_eq!(name(&root, 8 + 32), "DCIM");
+        assert!(le(&root, 8 + 48) > 1_700_000_000, "a current time");
+        let sub = data(cam.handle(
+            eos::op::GET_OBJECT_INFO_EX,
+            &[STORAGE_ID, dcim, 0x10_0000],
+            &[],
+            2,
+        ));
+        assert_eq!(le(&sub, 0), 1);
+        assert_eq!(name(&sub, 8 + 32), "100CANON");
+        assert_eq!(le(&sub, 8 + 24), dcim, "parent");
+        // Bad storage or a file as folder are refused.
+        assert!(matches!(
+            cam.handle(eos::op::GET_OBJECT_INFO_EX, &[7, 0xFFFF_FFFF, 0], &[], 3),
+            Answer::Reply {
+                code: rc::INVALID_STORAGE_ID,
+                ..
+            }
+        ));
+        // Device info: length, then events, properties, an empty list.
+        let di = data(cam.handle(eos::op::GET_DEVICE_INFO_EX, &[], &[], 4));
+        assert_eq!(le(&di, 0) as usize, di.len());
+        let n_events = le(&di, 4) as usize;
+        assert!(n_events >= 4);
+        let props_at = 8 + 4 * n_events;
+        let n_props = le(&di, props_at) as usize;
+        let props: Vec<u32> = (0..n_props)
+            .map(|i| le(&di, props_at + 4 + 4 * i))
+            .collect();
+        assert!(
+            props.contains(&eos::prop::SHUTTER_SPEED) && props.contains(&eos::prop::FOCUS_MODE)
+        );
+        assert_eq!(le(&di, props_at + 4 + 4 * n_props), 0);
     }
 }

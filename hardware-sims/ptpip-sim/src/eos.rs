@@ -19,6 +19,10 @@ pub mod op {
     pub const GET_STORAGE_IDS: u16 = 0x9101;
     /// GetStorageInfo (EOS).
     pub const GET_STORAGE_INFO: u16 = 0x9102;
+    /// GetDeviceInfoEx: the events and properties the body reports.
+    pub const GET_DEVICE_INFO_EX: u16 = 0x9108;
+    /// GetObjectInfoEx: a folder's entries in one data block.
+    pub const GET_OBJECT_INFO_EX: u16 = 0x9109;
     /// SetDevicePropValueEx: data `u32 size, u32 property, value`.
     pub const SET_DEVICE_PROP_VALUE_EX: u16 = 0x9110;
     /// SetRemoteMode.
@@ -130,6 +134,69 @@ pub fn prop_value(w: &mut Writer, code: u32, value: u32) {
     w.u32(rec::PROP_VALUE_CHANGED);
     w.u32(code);
     w.u32(value);
+}
+
+/// The GetDeviceInfoEx data: its length, then the event codes, the
+/// property codes and an (empty) third list, each a `u32` count and values.
+pub fn device_info_ex(events: &[u32], props: &[u32]) -> Vec<u8> {
+    let mut lists = Writer::default();
+    lists.array_u32(events);
+    lists.array_u32(props);
+    lists.array_u32(&[]);
+    let lists = lists.into_bytes();
+    let mut w = Writer::default();
+    w.u32(4 + lists.len() as u32);
+    w.bytes(&lists);
+    w.into_bytes()
+}
+
+/// One folder entry of GetObjectInfoEx.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FolderEntry {
+    /// Object handle.
+    pub handle: u32,
+    /// Storage id.
+    pub storage: u32,
+    /// PTP object format code.
+    pub format: u16,
+    /// Size in bytes.
+    pub size: u32,
+    /// Parent folder's handle.
+    pub parent: u32,
+    /// File name (8.3; longer names are cut to 12 characters).
+    pub name: String,
+    /// Modification time, Unix seconds.
+    pub time: u32,
+}
+
+/// Bytes of one folder entry, its own size word included.
+pub const FOLDER_ENTRY_LEN: u32 = 56;
+
+/// The GetObjectInfoEx data: a `u32` count, then per entry `u32 size` and
+/// 52 bytes: handle at 0, storage at 4, format at 8, flags at 16 (bit 0:
+/// read-only; none set), size at 20, parent at 24, the NUL-padded name at
+/// 32 and the time at 48.
+pub fn folder_entries(entries: &[FolderEntry]) -> Vec<u8> {
+    let mut w = Writer::default();
+    w.u32(entries.len() as u32);
+    for e in entries {
+        w.u32(FOLDER_ENTRY_LEN);
+        w.u32(e.handle);
+        w.u32(e.storage);
+        w.u32(e.format as u32);
+        w.u32(0);
+        w.u32(0); // flags: writable, so the host may delete it
+        w.u32(e.size);
+        w.u32(e.parent);
+        w.u32(0);
+        let mut name = [0u8; 16];
+        for (b, c) in name.iter_mut().zip(e.name.bytes().take(12)) {
+            *b = c;
+        }
+        w.bytes(&name);
+        w.u32(e.time);
+    }
+    w.into_bytes()
 }
 
 /// An AvailListChanged record (enumeration, 32 bits per value).
