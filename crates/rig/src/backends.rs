@@ -18,10 +18,11 @@
 use crate::config::RigConfig;
 use crate::engine::{Operator, OperatorReply, OperatorRequest};
 use crate::lab_model::{shared_lab, LabModel, LabSpec, LabTiming};
+use devices::sim::faults::CameraCall;
 use devices::sim::toy::ToyModel;
 use devices::sim::{
-    CameraView, FaultSource, MonitorPlacement, NoFaults, RandomFaults, ShotTiming, SimCamera,
-    SimDisplay, SimFault, SimTiming, SimWorld,
+    CameraView, FaultSource, MonitorPlacement, NoFaults, ShotTiming, SimCamera, SimDisplay,
+    SimFault, SimTiming, SimWorld,
 };
 use devices::{Camera, CameraError, Clock, Display, SharedScreen, SystemClock, VirtualClock};
 use std::sync::Arc;
@@ -321,16 +322,16 @@ impl BuildContext {
                 }
             };
         let f = &cfg.sim.faults;
-        let faults: Box<dyn FaultSource> = if f.rate > 0.0 || !f.crash_at.is_empty() {
-            Box::new(RandomFaults {
-                rate: f.rate,
-                kinds: f.kinds.iter().filter_map(|k| fault_kind(k)).collect(),
-                seed: f.seed,
-                crash_at: f.crash_at.clone(),
-            })
-        } else {
-            Box::new(NoFaults)
-        };
+        let faults: Box<dyn FaultSource> =
+            if f.rate > 0.0 || !f.crash_at.is_empty() || !f.scripted.is_empty() {
+                Box::new(LabFaults::new(f).map_err(|reason| BackendError {
+                    device: "camera",
+                    backend: "sim".into(),
+                    reason,
+                })?)
+            } else {
+                Box::new(NoFaults)
+            };
         let world = SimWorld::new(
             self.clock.clone(),
             source,
@@ -381,16 +382,80 @@ pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, 
     shared_lab(&spec).map_err(err)
 }
 
-fn fault_kind(name: &str) -> Option<SimFault> {
-    Some(match name {
-        "busy" => SimFault::Busy,
-        "io" => SimFault::Io,
-        "hang" => SimFault::Hang,
-        "disconnect" => SimFault::Disconnect { reopen_failures: 2 },
-        "stale" => SimFault::StaleFile,
-        "card-full" => SimFault::CardFull,
-        _ => return None,
-    })
+/// The virtual lab's fault plan ([`vlab::FaultPlan`]) as the simulated
+/// camera's fault source: the plan decides, call by call, which fault of the
+/// lab's modes (busy, I/O error, hang, disconnect with a new USB address,
+/// stale file, crash; card-full when scripted) the call acts out, from its
+/// script and its seeded rates; `sim.faults.crash_at` adds camera process
+/// crashes at chosen call numbers (counted over every call).
+pub struct LabFaults {
+    plan: vlab::FaultPlan,
+    rng: vlab::Rng,
+    crash_at: Vec<u64>,
+}
+
+impl LabFaults {
+    /// The plan of `sim.faults`: `rate` shared evenly among `kinds` (each
+    /// drawn independently per call where it applies), the scripted faults
+    /// as they are, the draw seeded by `seed`.
+    pub fn new(cfg: &crate::config::SimFaultsConfig) -> Result<LabFaults, String> {
+        Ok(LabFaults {
+            plan: vlab::FaultPlan::new(lab_fault_config(cfg)).map_err(|e| e.to_string())?,
+            rng: vlab::Rng::new(cfg.seed),
+            crash_at: cfg.crash_at.clone(),
+        })
+    }
+
+    /// The plan (faults fired so far, calls counted per operation).
+    pub fn plan(&self) -> &vlab::FaultPlan {
+        &self.plan
+    }
+}
+
+/// The virtual lab's fault configuration of `sim.faults`.
+pub fn lab_fault_config(cfg: &crate::config::SimFaultsConfig) -> vlab::faults::FaultConfig {
+    let mut rates = vlab::faults::FaultRates::default();
+    let each = cfg.rate / cfg.kinds.len().max(1) as f64;
+    for k in &cfg.kinds {
+        match k.as_str() {
+            "busy" => rates.busy = each,
+            "io" => rates.io_error = each,
+            "hang" => rates.hang = each,
+            "disconnect" => rates.disconnect = each,
+            "stale" => rates.stale_file = each,
+            "crash" => rates.crash = each,
+            _ => {}
+        }
+    }
+    vlab::faults::FaultConfig {
+        scripted: cfg.scripted.clone(),
+        rates,
+        disconnect_downtime_s: 0.0,
+    }
+}
+
+impl FaultSource for LabFaults {
+    fn next(&mut self, call_idx: u64, call: CameraCall) -> Option<SimFault> {
+        if self.crash_at.contains(&call_idx) {
+            return Some(SimFault::Crash);
+        }
+        let op = match call {
+            CameraCall::SetExposure => vlab::CameraOp::SetExposure,
+            CameraCall::Capture => vlab::CameraOp::Capture,
+            CameraCall::Health => vlab::CameraOp::Health,
+        };
+        Some(match self.plan.next_fault(op, &mut self.rng)? {
+            vlab::FaultKind::Busy => SimFault::Busy,
+            vlab::FaultKind::IoError => SimFault::Io,
+            vlab::FaultKind::Hang => SimFault::Hang,
+            // Two reopen attempts fail before the camera is back on the bus,
+            // at a new address.
+            vlab::FaultKind::Disconnect => SimFault::Disconnect { reopen_failures: 2 },
+            vlab::FaultKind::CardFull => SimFault::CardFull,
+            vlab::FaultKind::StaleFile => SimFault::StaleFile,
+            vlab::FaultKind::Crash => SimFault::Crash,
+        })
+    }
 }
 
 fn sim_camera(cfg: &RigConfig, ctx: &mut BuildContext) -> Result<CameraFactory, BackendError> {
@@ -473,9 +538,6 @@ pub struct Devices {
     pub operator: Box<dyn Operator>,
     /// The simulated lab, for `sim` backends (tests look inside).
     pub sim: Option<SimLab>,
-    /// The display's lag as the photodiode measured it while the devices
-    /// were built (`[photodiode]`; `None` without one).
-    pub display_lag: Option<aux_serial::LagReport>,
 }
 
 /// Builds the devices named by the configuration.
@@ -517,8 +579,7 @@ fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devi
         .find(|b| b.name == cfg.display.backend)
         .ok_or_else(|| unknown("display", &cfg.display.backend))?;
     let display = (disp.build)(cfg, &mut ctx)?;
-    let (display, display_lag) =
-        crate::photodiode::confirm_display(cfg, display, ctx.clock.clone())?;
+    let (display, _lag) = crate::photodiode::confirm_display(cfg, display, ctx.clock.clone())?;
     let operator: Box<dyn Operator> = match &ctx.sim {
         Some(lab) => Box::new(SimOperator { lab: lab.clone() }),
         None => Box::new(RemoteOperator),
@@ -530,6 +591,5 @@ fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devi
         display,
         operator,
         sim: ctx.sim,
-        display_lag,
     })
 }

@@ -524,7 +524,9 @@ pub struct SimFaultsConfig {
     /// Fraction of camera calls that fail.
     #[serde(default)]
     pub rate: f64,
-    /// Kinds drawn from: `busy`, `io`, `hang`, `disconnect`, `stale`, `card-full`.
+    /// Kinds the rate is shared among (the virtual lab's fault modes):
+    /// `busy`, `io`, `hang`, `disconnect`, `stale`, `crash`. A full card
+    /// comes from `sim.card_bytes`, or from `scripted`.
     #[serde(default)]
     pub kinds: Vec<String>,
     /// Seed of the draw.
@@ -533,6 +535,12 @@ pub struct SimFaultsConfig {
     /// Camera call numbers at which the camera process crashes.
     #[serde(default)]
     pub crash_at: Vec<u64>,
+    /// Faults at fixed calls, as the virtual lab scripts them: `{ op =
+    /// "capture", nth = 3, kind = "io-error" }` (ops `set-exposure`,
+    /// `capture`, `health`; kinds `busy`, `io-error`, `hang`, `disconnect`,
+    /// `card-full`, `stale-file`, `crash`).
+    #[serde(default)]
+    pub scripted: Vec<vlab::faults::ScheduledFault>,
 }
 
 fn yes() -> bool {
@@ -667,7 +675,7 @@ pub const MIN_TILE_MONITOR_PX: u32 = 4;
 pub const MIN_TILE_CAMERA_PX: u32 = 4;
 
 /// Fault kind names accepted in `sim.faults.kinds`.
-pub const FAULT_KINDS: [&str; 6] = ["busy", "io", "hang", "disconnect", "stale", "card-full"];
+pub const FAULT_KINDS: [&str; 6] = ["busy", "io", "hang", "disconnect", "stale", "crash"];
 
 impl RigConfig {
     /// Reads, parses and validates a configuration file.
@@ -1019,6 +1027,12 @@ impl RigConfig {
             ));
         }
         for (i, k) in s.faults.kinds.iter().enumerate() {
+            if k == "card-full" {
+                return Err(bad(
+                    &format!("sim.faults.kinds[{i}]"),
+                    "the virtual lab's card fills by itself: set sim.card_bytes, or script it in sim.faults.scripted".into(),
+                ));
+            }
             if !FAULT_KINDS.contains(&k.as_str()) {
                 return Err(bad(
                     &format!("sim.faults.kinds[{i}]"),
@@ -1035,6 +1049,8 @@ impl RigConfig {
                 "a fault rate needs at least one kind".into(),
             ));
         }
+        vlab::FaultPlan::new(crate::backends::lab_fault_config(&s.faults))
+            .map_err(|e| bad("sim.faults", e.to_string()))?;
         if self.camera.backend == "sim"
             && s.model == "toy"
             && self.camera.format != devices::ImageFormat::Raw
@@ -1292,6 +1308,18 @@ aperture = 22.0
             .unwrap_err()
             .to_string();
         assert!(e.contains("/nonexistent/rig.toml"), "{e}");
+        check(
+            &format!("{SMALL}[sim.faults]\nrate = 0.05\nkinds = [\"card-full\"]\n"),
+            "sim.faults.kinds[0]",
+            "fills by itself",
+        );
+        check(
+            &format!(
+                "{SMALL}[[sim.faults.scripted]]\nop = \"health\"\nnth = 1\nkind = \"io-error\"\n"
+            ),
+            "sim.faults",
+            "cannot happen during",
+        );
         check(
             &format!("{SMALL}[camera]\nmin_battery_percent = 100\n"),
             "camera.min_battery_percent",
