@@ -24,21 +24,24 @@ fn main() {
     let labels = ["1/1000", "1/250", "1/60", "1/15", "1/4", "1", "4"];
     // Seen: some shot's expected signal is above 3 read-noise sigmas and
     // below saturation, in every channel.
-    let e_per_l: Vec<f64> = labels
-        .iter()
-        .map(|l| p.electrons_per_unit * p.actual_seconds(ShutterSpeed::from_label(l).unwrap()))
-        .collect();
-    let seen: Vec<bool> = scene
-        .data
-        .iter()
-        .map(|px| {
-            e_per_l.iter().any(|k| {
-                px.iter().all(|&l| {
-                    l as f64 * k > 3.0 * p.read_noise_e && l as f64 * k < 0.98 * p.full_well_e
+    let seen_for = |labels: &[&str]| -> Vec<bool> {
+        let e_per_l: Vec<f64> = labels
+            .iter()
+            .map(|l| p.electrons_per_unit * p.actual_seconds(ShutterSpeed::from_label(l).unwrap()))
+            .collect();
+        scene
+            .data
+            .iter()
+            .map(|px| {
+                e_per_l.iter().any(|k| {
+                    px.iter().all(|&l| {
+                        l as f64 * k > 3.0 * p.read_noise_e && l as f64 * k < 0.98 * p.full_well_e
+                    })
                 })
             })
-        })
-        .collect();
+            .collect()
+    };
+    let seen = seen_for(&labels);
     let dir = tempfile::tempdir().expect("temp dir");
     let jpeg_dir = dir.path().join("jpeg");
     let raw_dir = dir.path().join("raw");
@@ -162,6 +165,42 @@ fn main() {
         };
         let merged = merge_bracket(shots, curve.as_ref(), &options).expect("merge");
         curves.push((name, report(name, &merged, &scene, &seen, &p, &labels)));
+    }
+    // Calibrate once, merge later: a second bracket at other speeds (other
+    // shutter errors, new noise), merged with curves from the first.
+    let other = ["1/2000", "1/500", "1/125", "1/30", "1/8", "0.5", "2"];
+    let other_dir = dir.path().join("other");
+    std::fs::create_dir_all(&other_dir).unwrap();
+    let other_paths = common::bracket(&dslr, &scene, &other, &other_dir, true, 11);
+    let other_shots = read_bracket(&other_paths, None, &ReadOptions::default()).expect("read");
+    let other_seen = seen_for(&other);
+    println!(
+        "\nsecond bracket {}, merged with curves from the first:",
+        other.join(" ")
+    );
+    for (name, reference) in [
+        (
+            "second bracket, jpeg debevec, curve from the first bracket's JPEGs",
+            false,
+        ),
+        (
+            "second bracket, jpeg debevec, curve from the first bracket with raw times",
+            true,
+        ),
+    ] {
+        let options = CalibrateOptions::default();
+        let curve = if reference {
+            ResponseCurve::recover_with_linear_reference(&jpeg_shots, &raw_shots, &options)
+        } else {
+            ResponseCurve::recover(&jpeg_shots, &options)
+        }
+        .expect("curve");
+        let merge_options = MergeOptions {
+            noise,
+            ..Default::default()
+        };
+        let merged = merge_bracket(&other_shots, Some(&curve), &merge_options).expect("merge");
+        report(name, &merged, &scene, &other_seen, &p, &other);
     }
     if let Some(path) = std::env::var_os("HDR_BIAS_PNG") {
         plot(&curves, std::path::Path::new(&path));
