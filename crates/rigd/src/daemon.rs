@@ -10,7 +10,7 @@
 
 use crate::control::{self, AccessPolicy, Envelope};
 use crate::engine::{CaptureEngine, EngineEvent, EngineState};
-use crate::health::{self, HealthThresholds};
+use crate::health::{HealthThresholds, HealthWatch};
 use crate::logs::LogRing;
 use crate::notify::Notifier;
 use crate::protocol::{Request, Response};
@@ -140,7 +140,7 @@ struct Daemon {
     logs: LogRing,
     started_at: Instant,
     persisted: PersistedState,
-    health_alarm: Option<String>,
+    health: HealthWatch,
     last_state: Option<String>,
 }
 
@@ -164,6 +164,10 @@ pub async fn run(
     let (tx, mut rx) = mpsc::channel::<Envelope>(16);
     let server = tokio::spawn(control::serve(listener, opts.policy.clone(), tx));
 
+    let health = HealthWatch::new(opts.health.clone());
+    if engine.watch_health(health.clone()) {
+        tracing::debug!("the engine checks camera health before every photograph");
+    }
     let mut d = Daemon {
         engine,
         opts,
@@ -172,7 +176,7 @@ pub async fn run(
         logs,
         started_at: Instant::now(),
         persisted,
-        health_alarm: None,
+        health,
         last_state: None,
     };
     d.recover_workers();
@@ -307,7 +311,7 @@ impl Daemon {
         build_status(
             self.engine.as_ref(),
             &self.supervisor,
-            self.health_alarm.clone(),
+            self.health.alarm().map(|a| a.reason),
             self.started_at,
         )
     }
@@ -381,21 +385,21 @@ impl Daemon {
             }
             self.last_state = Some(name);
         }
+        // Engines that watch health themselves pause before the photograph;
+        // this catches the others (a real camera takes seconds per shot, far
+        // more than a tick).
         if snapshot.state == EngineState::Running {
             if let Some(h) = &snapshot.health {
                 let remaining = snapshot
                     .photographs_total
                     .saturating_sub(snapshot.photographs_done);
-                if let Some(alarm) = health::check(
-                    h,
-                    remaining,
-                    snapshot.bytes_per_photograph,
-                    &self.opts.health,
-                ) {
+                if let Some(alarm) = self
+                    .health
+                    .check(h, remaining, snapshot.bytes_per_photograph)
+                {
                     tracing::warn!(reason = %alarm.reason, "camera health: pausing the capture");
-                    match self.engine.pause() {
-                        Ok(()) => self.health_alarm = Some(alarm.reason),
-                        Err(e) => tracing::error!("health watch could not pause: {e}"),
+                    if let Err(e) = self.engine.pause() {
+                        tracing::error!("health watch could not pause: {e}");
                     }
                 }
             }
@@ -484,21 +488,17 @@ impl Daemon {
             let remaining = snapshot
                 .photographs_total
                 .saturating_sub(snapshot.photographs_done);
-            if let Some(alarm) = health::check(
-                h,
-                remaining,
-                snapshot.bytes_per_photograph,
-                &self.opts.health,
-            ) {
-                self.health_alarm = Some(alarm.reason.clone());
+            if let Some(alarm) = self
+                .health
+                .check(h, remaining, snapshot.bytes_per_photograph)
+            {
                 return Response::refused(format!("not resuming: {}", alarm.reason));
             }
         }
+        // Cleared first: an alarm the engine raises once resumed must stay.
+        self.health.clear();
         match self.engine.resume() {
-            Ok(()) => {
-                self.health_alarm = None;
-                Response::ok("capture resumed")
-            }
+            Ok(()) => Response::ok("capture resumed"),
             Err(e) => Response::refused(format!("cannot resume: {e}")),
         }
     }
@@ -506,7 +506,7 @@ impl Daemon {
     fn confirm_side(&self, side: Side, reply: tokio::sync::oneshot::Sender<Response>) {
         let engine = self.engine.clone();
         let supervisor = self.supervisor.clone();
-        let (alarm, started_at) = (self.health_alarm.clone(), self.started_at);
+        let (health, started_at) = (self.health.clone(), self.started_at);
         // The test photograph takes camera time: off the event loop.
         tokio::spawn(async move {
             let confirming = engine.clone();
@@ -528,6 +528,7 @@ impl Daemon {
                 }
                 Err(e) => Response::refused(format!("confirm-side {} failed: {e}", side.name())),
             };
+            let alarm = health.alarm().map(|a| a.reason);
             let status = build_status(engine.as_ref(), &supervisor, alarm, started_at);
             let _ = reply.send(resp.with_status(status));
         });

@@ -12,6 +12,7 @@
 //! photograph of [`CaptureEngine::confirm_side`] compares against it.
 
 use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};
+use crate::health::HealthWatch;
 use devices::CameraHealth;
 use hemi::Side;
 use serde::{Deserialize, Serialize};
@@ -91,6 +92,25 @@ impl DryRunPlan {
         }
         Ok(())
     }
+
+    /// The simulated camera's health after `done` photographs: the battery
+    /// and the card run down by a fixed amount per photograph.
+    pub fn health_after(&self, done: u64) -> CameraHealth {
+        let battery = (self.battery_start_percent
+            - self.battery_per_photograph_percent * done as f64)
+            .clamp(0.0, 100.0);
+        let free = self
+            .card_free_bytes
+            .saturating_sub(self.bytes_per_photograph.saturating_mul(done));
+        let shots = free
+            .checked_div(self.bytes_per_photograph)
+            .unwrap_or(u64::MAX);
+        CameraHealth {
+            battery_percent: Some(battery.floor() as u8),
+            free_bytes: Some(free),
+            available_shots: Some(shots.min(u64::from(u32::MAX)) as u32),
+        }
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -108,6 +128,8 @@ struct Inner {
     pause_requested: bool,
     last_error: Option<String>,
     events: VecDeque<EngineEvent>,
+    /// The daemon's health watch, run before every photograph.
+    health_watch: Option<HealthWatch>,
 }
 
 /// The rehearsal engine. Its thread starts on [`CaptureEngine::start`].
@@ -162,6 +184,7 @@ impl DryRunEngine {
             pause_requested: false,
             last_error: None,
             events: VecDeque::new(),
+            health_watch: None,
         };
         Ok(DryRunEngine {
             plan,
@@ -229,6 +252,20 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
                 let _unused = cvar
                     .wait_timeout(g, Duration::from_millis(50))
                     .unwrap_or_else(|e| e.into_inner());
+                continue;
+            }
+        }
+        // The health watch, before the photograph rather than after.
+        if let Some(watch) = &g.health_watch {
+            let health = plan.health_after(g.done);
+            if let Some(alarm) = watch.check(
+                &health,
+                plan.total() - g.done,
+                Some(plan.bytes_per_photograph),
+            ) {
+                tracing::warn!(reason = %alarm.reason, done = g.done, "camera health: pausing before the next photograph");
+                g.state = EngineState::Paused;
+                cvar.notify_all();
                 continue;
             }
         }
@@ -403,15 +440,6 @@ impl CaptureEngine for DryRunEngine {
             }
             None => (None, None, None),
         };
-        let battery = (plan.battery_start_percent
-            - plan.battery_per_photograph_percent * g.done as f64)
-            .clamp(0.0, 100.0);
-        let free = plan
-            .card_free_bytes
-            .saturating_sub(plan.bytes_per_photograph * g.done);
-        let shots = free
-            .checked_div(plan.bytes_per_photograph)
-            .unwrap_or(u64::MAX);
         EngineSnapshot {
             state: g.state.clone(),
             photographs_done: g.done,
@@ -422,11 +450,7 @@ impl CaptureEngine for DryRunEngine {
             patch,
             pattern,
             last_error: g.last_error.clone(),
-            health: Some(CameraHealth {
-                battery_percent: Some(battery.floor() as u8),
-                free_bytes: Some(free),
-                available_shots: Some(shots.min(u64::from(u32::MAX)) as u32),
-            }),
+            health: Some(plan.health_after(g.done)),
             bytes_per_photograph: Some(plan.bytes_per_photograph),
             sides_captured: plan.sides[..(g.done / per_side) as usize].to_vec(),
         }
@@ -438,6 +462,11 @@ impl CaptureEngine for DryRunEngine {
 
     fn paths(&self) -> SessionPaths {
         self.paths.clone()
+    }
+
+    fn watch_health(&self, watch: HealthWatch) -> bool {
+        self.lock().health_watch = Some(watch);
+        true
     }
 
     fn sim_move_monitor(&self, side: Side) -> Result<(), String> {

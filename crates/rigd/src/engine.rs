@@ -7,6 +7,7 @@
 //! engine both implement [`CaptureEngine`], so the daemon's operator flow,
 //! control socket and worker supervision are the same for either.
 
+use crate::health::HealthWatch;
 use devices::CameraHealth;
 use hemi::Side;
 use serde::{Deserialize, Serialize};
@@ -146,6 +147,15 @@ pub trait CaptureEngine: Send + Sync {
     fn next_event(&self) -> Option<EngineEvent>;
     /// The session's paths.
     fn paths(&self) -> SessionPaths;
+    /// Lets the engine run the daemon's health watch itself, between
+    /// photographs: before each one it checks the camera's health against
+    /// what remains and, when the watch fires, pauses instead of taking it.
+    /// Returns false when the engine cannot; the daemon's tick then watches
+    /// alone.
+    fn watch_health(&self, watch: HealthWatch) -> bool {
+        let _ = watch;
+        false
+    }
     /// Simulated lab only: the simulated operator's hands move the monitor
     /// to `side` (what a person does before `confirm-side` on a real rig).
     fn sim_move_monitor(&self, side: Side) -> Result<(), String> {

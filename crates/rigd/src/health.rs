@@ -3,11 +3,16 @@
 //!
 //! The check is a pure function of the camera's last report, the
 //! photographs still to take and the thresholds, so it is tested apart from
-//! any camera. The daemon runs it on every status tick and pauses the
-//! engine with the reason when it fires.
+//! any camera. [`HealthWatch`] holds the thresholds and the raised alarm:
+//! an engine that can (see [`crate::CaptureEngine::watch_health`]) runs it
+//! between photographs, before each one, so the pause never comes late
+//! however fast photographs follow each other; the daemon also runs it on
+//! every status tick, for engines that cannot, and pauses the engine with
+//! the reason when it fires.
 
 use devices::CameraHealth;
 use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex};
 
 /// When to pause. All margins are kept in hand, so that the photograph in
 /// flight and the one after it still succeed when the pause fires.
@@ -86,9 +91,77 @@ pub fn check(
     None
 }
 
+/// The health watch shared by the daemon and its engine: the thresholds
+/// and the alarm raised, if any, until the operator resumes.
+#[derive(Clone, Debug, Default)]
+pub struct HealthWatch {
+    thresholds: HealthThresholds,
+    alarm: Arc<Mutex<Option<HealthAlarm>>>,
+}
+
+impl HealthWatch {
+    /// A watch with these thresholds and no alarm raised.
+    pub fn new(thresholds: HealthThresholds) -> HealthWatch {
+        HealthWatch {
+            thresholds,
+            alarm: Arc::default(),
+        }
+    }
+
+    /// The thresholds.
+    pub fn thresholds(&self) -> &HealthThresholds {
+        &self.thresholds
+    }
+
+    /// Checks a report (see [`check`]); when it fires the alarm is raised
+    /// (and kept until [`HealthWatch::clear`]) and returned.
+    pub fn check(
+        &self,
+        health: &CameraHealth,
+        photographs_remaining: u64,
+        bytes_per_photograph: Option<u64>,
+    ) -> Option<HealthAlarm> {
+        let alarm = check(
+            health,
+            photographs_remaining,
+            bytes_per_photograph,
+            &self.thresholds,
+        )?;
+        *self.lock() = Some(alarm.clone());
+        Some(alarm)
+    }
+
+    /// The alarm raised, if any.
+    pub fn alarm(&self) -> Option<HealthAlarm> {
+        self.lock().clone()
+    }
+
+    /// Clears the alarm (the operator resumed with the condition gone).
+    pub fn clear(&self) {
+        *self.lock() = None;
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Option<HealthAlarm>> {
+        self.alarm.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_watch_keeps_its_alarm_until_cleared() {
+        let w = HealthWatch::new(HealthThresholds::default());
+        assert!(w.check(&health(Some(50), None, None), 10, None).is_none());
+        assert!(w.alarm().is_none());
+        let a = w.check(&health(Some(10), None, None), 10, None).unwrap();
+        // A later report that is fine does not lower the alarm by itself.
+        assert!(w.check(&health(Some(50), None, None), 10, None).is_none());
+        assert_eq!(w.clone().alarm(), Some(a));
+        w.clear();
+        assert!(w.alarm().is_none());
+    }
 
     fn health(b: Option<u8>, free: Option<u64>, shots: Option<u32>) -> CameraHealth {
         CameraHealth {

@@ -175,7 +175,8 @@ fn operator_flow_pause_refusals_restart_and_workers() {
 fn health_watch_pauses_before_the_battery_runs_out() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = write_config(dir.path(), "");
-    // Battery 20% at the start, 0.5% per photograph: 15% after 10 shots.
+    // Battery 20% at the start, 0.5% per photograph: after 9 photographs it
+    // holds 15.5%, which the camera reports as 15%, the pause threshold.
     let text = std::fs::read_to_string(&cfg).unwrap().replace(
         "card_free_bytes",
         "battery_start_percent = 20.0\nbattery_per_photograph_percent = 0.5\ncard_free_bytes",
@@ -191,12 +192,26 @@ fn health_watch_pauses_before_the_battery_runs_out() {
             cfg.to_str().unwrap(),
         ],
     );
-    let s = d.wait_for("the health alarm", 20.0, |s| s.health_alarm.is_some());
-    let s2 = d.wait_for("the pause", 20.0, |s| s.engine.state == EngineState::Paused);
-    assert!(s.health_alarm.unwrap().contains("battery"));
-    // Paused before it ran out, with photographs to spare.
-    let battery = s2.engine.health.unwrap().battery_percent.unwrap();
-    assert!((10..=15).contains(&battery), "battery {battery}%");
+    // The engine runs the watch before every photograph, so the pause comes
+    // exactly at the threshold however late the daemon's own tick runs on
+    // a loaded machine: photograph 10 is not taken.
+    let s = d.wait_for("the pause for the battery", 20.0, |s| {
+        s.engine.state == EngineState::Paused && s.health_alarm.is_some()
+    });
+    assert!(
+        s.health_alarm.as_ref().unwrap().contains("battery at 15%"),
+        "{s:?}"
+    );
+    assert!(
+        s.operator_action.as_ref().unwrap().contains("battery"),
+        "{s:?}"
+    );
+    assert!(s.report().contains("battery at 15%"), "{}", s.report());
+    assert_eq!(s.engine.photographs_done, 9, "paused late or early");
+    assert_eq!(s.engine.health.unwrap().battery_percent, Some(15));
+    // Nothing more is taken while paused.
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    assert_eq!(d.status().engine.photographs_done, 9);
     let r = d.request(Request::Resume);
     assert!(
         !r.ok && r.error.unwrap().contains("battery"),
