@@ -1,47 +1,54 @@
 //! End to end on the simulated lab: the daemon process drives the rig's
-//! capture engine through all four sides, driven only through the control
-//! socket, with a pause and a resume, a wrong-side confirmation and a move
-//! that did not happen (both refused), and a SIGTERM plus restart in the
-//! middle; each side's merge and fit run as worker processes, and the
-//! fields they write re-light the scene.
+//! capture engine through all four sides, photographing through the
+//! virtual lab (its light transport, CRT and DSLR), driven only through the
+//! control socket, with a pause and a resume, a wrong-side confirmation and
+//! a move that did not happen (both refused), and a SIGTERM plus restart in
+//! the middle; each side's merge and fit run as worker processes, and the
+//! fields they write re-light the scene like the lab's ground truth.
 
 mod common;
 
 use common::Daemon;
-use hemi::Side;
+use hemi::{RgbImage, Side};
 use rigd::engine::EngineState;
 use rigd::protocol::Request;
 use rigd::workers::WorkerStage;
 use std::path::Path;
 
-/// A tiny scan: 16x12 camera, 32x24 monitors, 2x2 patches, two exposures.
+/// A small scan through the virtual lab: 32x24 camera, 64x48 monitors,
+/// 2x2 patches, four exposures, the lab's quick transport.
 const RIG_TOML: &str = r#"
 name = "end-to-end"
 [geometry]
-camera = [16, 12]
-monitor = [32, 24]
+camera = [32, 24]
+monitor = [64, 48]
 grid = [2, 2]
 [capture]
 sides = ["top", "left", "back", "right"]
 pattern_set = "report9"
 adaptive = true
-bracket = ["1/8", "2"]
-aperture = 22.0
+bracket = ["0.5", "2", "8", "30"]
+iso = 100
+aperture = 45.0
 target_snr = 20.0
 noise_floor = 0.0005
+dither = true
 [calibration]
-places = 1
-tiles = [16, 16]
+places = 2
+tiles = [4, 4]
 [camera]
 backend = "sim"
 format = "raw"
 overhead_s = 1.8
 [display]
 backend = "sim"
+refresh_hz = 85.0
+settle_frames = 3
+min_exposure_frames = 40.0
 [disk]
 reserve_bytes = 10000000
 [sim]
-model = "toy"
+model = "lab"
 virtual_clock = true
 "#;
 
@@ -68,7 +75,7 @@ steps = [
 }
 
 fn await_side(d: &Daemon, side: Side) {
-    d.wait_for(&format!("the {side} side to be awaited"), 60.0, |s| {
+    d.wait_for(&format!("the {side} side to be awaited"), 300.0, |s| {
         s.engine.state == EngineState::AwaitingSide { side }
     });
 }
@@ -129,7 +136,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
     move_and_confirm(&d, Side::Left);
 
     // SIGTERM in the middle of the left side, then a restart.
-    let s = d.wait_for("some of the left side", 60.0, |s| {
+    let s = d.wait_for("some of the left side", 300.0, |s| {
         s.engine.side == Some(Side::Left)
             && s.engine.photographs_done > a.engine.photographs_done + 70
     });
@@ -150,7 +157,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
         await_side(&d, side);
         move_and_confirm(&d, side);
     }
-    let s = d.wait_for("capture and workers done", 90.0, |s| {
+    let s = d.wait_for("capture and workers done", 300.0, |s| {
         s.all_done() && s.workers.len() == 4
     });
     assert_eq!(s.engine.state, EngineState::Finished, "{}", s.report());
@@ -160,7 +167,10 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
     }
     d.terminate();
 
-    // Re-light the scene from the fields the workers wrote.
+    // Re-light the scene from the fields the workers wrote, and compare
+    // with the lab's ground truth: the same transport the daemon's camera
+    // photographed through (seeded: the same configuration gives the same
+    // transport), under the map projected onto the four monitors.
     let manifest = hemi::DatasetManifest::load(&session.join("dataset")).unwrap();
     let fields: Vec<fit::ReflectanceField> = Side::ALL
         .iter()
@@ -168,14 +178,29 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
             fit::ReflectanceField::load(&session.join("fields").join(format!("{side}.rf"))).unwrap()
         })
         .collect();
-    let env = hemi::EnvMap::new(8, 4, vec![[1.0, 0.9, 0.8]; 32]).unwrap();
-    let img = fit::relight::relight(&fields, &manifest.geometry, &env, 0.0, 1.0).unwrap();
-    assert_eq!((img.width, img.height), (16, 12));
+    let cfg = rig::RigConfig::from_toml_str(RIG_TOML, Path::new("rig.toml")).unwrap();
+    let lab = rig::backends::lab_of(&cfg, &cfg.hemicube().unwrap()).unwrap();
+    let sky = vlab::envmaps::by_name("sky", 128, 64).unwrap();
+    let img = fit::relight::relight(&fields, &manifest.geometry, &sky, 0.0, 1.0).unwrap();
+    assert_eq!((img.width, img.height), (32, 24));
     assert!(img.all_finite());
-    let lit = img
-        .data
-        .iter()
-        .filter(|p| p.iter().sum::<f32>() > 0.0)
-        .count();
-    assert!(lit > 16, "only {lit} pixels lit");
+    let truth = lab.transport.ground_truth(&sky, 0.0, 1.0).unwrap();
+    let err = relative_error(&img, &truth);
+    eprintln!(
+        "relit error against ground truth (sky): {:.1} %",
+        100.0 * err
+    );
+    assert!(err < 0.10, "relit error {:.1} %", 100.0 * err);
+    // The check can fail: another map's truth is much further off.
+    let studio = vlab::envmaps::by_name("studio", 128, 64).unwrap();
+    let other = lab.transport.ground_truth(&studio, 0.0, 1.0).unwrap();
+    let wrong = relative_error(&img, &other);
+    assert!(wrong > 2.0 * err, "sky {err:.3} vs studio truth {wrong:.3}");
+}
+
+/// Relative RMS error after the one global scale that fits best (the
+/// dataset is in calibrated-white units, the truth in monitor radiance).
+fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
+    let truth: Vec<[f64; 3]> = truth.data.iter().map(|p| p.map(f64::from)).collect();
+    rigd::demo::relative_error(img, &truth)
 }
