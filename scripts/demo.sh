@@ -2,9 +2,16 @@
 # The main job on the embedded default: a full simulated capture of all four
 # sides, HDR merge, fit and relight, ending with pictures and a report in
 # out/demo (or the directory given as the first argument).
+#
+# Built in the `demo` profile (root Cargo.toml: full optimisation only for
+# the crates the demo spends its time in), only the one program it runs
+# (`rigd` is the daemon, the operator and the merge and fit workers), and
+# without hardware backends (it runs on the simulated lab; which backend
+# runs is chosen by the configuration, the features only decide what is
+# compiled in).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 out="${1:-out/demo}"
-cargo build --release -p rigd --bins -p fit -p hdr
-exec target/release/rigd demo --out "$out"
+cargo build --profile demo -p rigd --bin rigd --no-default-features
+exec "${CARGO_TARGET_DIR:-target}/demo/rigd" demo --out "$out"

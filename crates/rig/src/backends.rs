@@ -70,6 +70,7 @@ pub const CAMERA_BACKENDS: &[CameraBackend] = &[
         name: "sim",
         build: sim_camera,
     },
+    #[cfg(feature = "gphoto2")]
     CameraBackend {
         name: "gphoto2",
         build: crate::gphoto2_backend::gphoto2_camera,
@@ -82,6 +83,7 @@ pub const DISPLAY_BACKENDS: &[DisplayBackend] = &[
         name: "sim",
         build: sim_display,
     },
+    #[cfg(feature = "x11")]
     DisplayBackend {
         name: "x11",
         build: crate::x11_backend::x11_display,
@@ -272,6 +274,7 @@ impl BuildContext {
         // Under the `x11` window the camera watches the X framebuffer (opened
         // before the lab's precomputation, so a missing server fails fast).
         let source: Arc<dyn devices::ScreenSource> = match cfg.display.backend.as_str() {
+            #[cfg(feature = "x11")]
             "x11" => crate::x11_backend::x_screen_source(cfg, placement.clone())?,
             _ => Arc::new(screen.clone()),
         };

@@ -51,6 +51,7 @@ pub mod backends;
 pub mod calibration;
 pub mod config;
 pub mod engine;
+#[cfg(feature = "gphoto2")]
 pub mod gphoto2_backend;
 pub mod journal;
 pub mod lab_model;
@@ -62,6 +63,7 @@ pub mod session;
 pub mod side_check;
 pub mod stored;
 pub mod supervise;
+#[cfg(feature = "x11")]
 pub mod x11_backend;
 
 pub use config::{ConfigError, RigConfig};
