@@ -71,7 +71,7 @@ fn random_patch_images(
         .collect()
 }
 
-fn in_memory(quick: bool) {
+fn in_memory(quick: bool, only: Option<&str>) {
     println!(
         "## Fit rate from memory (report9, 256x192-pixel patches, {} threads)",
         rayon::current_num_threads()
@@ -107,6 +107,9 @@ fn in_memory(quick: bool) {
         ),
         ("lightstage", FitOptions::with_method(Method::Lightstage), n),
     ] {
+        if only.is_some_and(|o| o != label) {
+            continue;
+        }
         let subs: Vec<Vec<RgbImage>> = patches
             .iter()
             .map(|imgs| {
@@ -123,7 +126,9 @@ fn in_memory(quick: bool) {
             .collect();
         let (t, cpu0) = (Instant::now(), cpu_seconds());
         let mut count = 0usize;
-        for sub in &subs {
+        // Profiling a single method repeats it so that it dominates.
+        let reps = if only.is_some() { 10 } else { 1 };
+        for sub in std::iter::repeat_n(&subs, reps).flatten() {
             let refs: Vec<&RgbImage> = sub.iter().collect();
             let fits = fit::worker::fit_patch_images(&basis, frame, &opts, &refs);
             std::hint::black_box(&fits);
@@ -139,12 +144,13 @@ fn in_memory(quick: bool) {
         );
         results.push((label, count as f64 / cpu));
     }
-    let fast = results[0].1;
-    let paper = results[2].1;
-    println!(
-        "fast / paper(1 px), per CPU-second, same run = {:.0}x",
-        fast / paper
-    );
+    let rate = |l: &str| results.iter().find(|r| r.0 == l).map(|r| r.1);
+    if let (Some(fast), Some(paper)) = (rate("fast"), rate("paper (1 px)")) {
+        println!(
+            "fast / paper(1 px), per CPU-second, same run = {:.0}x",
+            fast / paper
+        );
+    }
     println!();
 }
 
@@ -281,21 +287,50 @@ fn relight_bench(quick: bool) {
         sides: vec![side],
         ..Hemicube::default()
     };
+    let (t, cpu0) = (Instant::now(), cpu_seconds());
+    let layout = fit::RelightLayout::new(&field).unwrap();
+    println!(
+        "layout (once per field): {:.3} s wall, {:.2} CPU s",
+        t.elapsed().as_secs_f64(),
+        cpu_seconds() - cpu0
+    );
     let mut times = Vec::new();
+    let mut last = None;
     for _ in 0..3 {
         let (t, cpu0) = (Instant::now(), cpu_seconds());
-        let img = fit::relight(std::slice::from_ref(&field), &cube, &env, 0.2, 1.0).unwrap();
+        let img =
+            fit::relight::relight_layouts(std::slice::from_ref(&layout), &cube, &env, 0.2, 1.0)
+                .unwrap();
         times.push((t.elapsed().as_secs_f64(), cpu_seconds() - cpu0));
         assert!(img.all_finite());
+        last = Some(img);
     }
     times.sort_by(|a, b| a.0.total_cmp(&b.0));
     println!(
-        "relight: median {:.3} s wall, {:.2} CPU s (= {:.3} s on 2 uncontended cores) for {} pixel-patches",
+        "relight (laid out): median {:.3} s wall, {:.2} CPU s (= {:.3} s on 2 uncontended cores) for {} pixel-patches",
         times[1].0,
         times[1].1,
         times[1].1 / 2.0,
         64 * n
     );
+    drop(layout);
+    let (t, cpu0) = (Instant::now(), cpu_seconds());
+    let direct =
+        fit::relight::relight_entries(std::slice::from_ref(&field), &cube, &env, 0.2, 1.0).unwrap();
+    println!(
+        "relight (direct entries, the former path): {:.3} s wall, {:.2} CPU s",
+        t.elapsed().as_secs_f64(),
+        cpu_seconds() - cpu0
+    );
+    let max_rel = direct
+        .data
+        .iter()
+        .zip(&last.unwrap().data)
+        .flat_map(|(a, b)| {
+            (0..3).map(move |c| ((a[c] - b[c]) as f64).abs() / (a[c] as f64).abs().max(1e-30))
+        })
+        .fold(0.0, f64::max);
+    println!("largest relative difference laid out vs direct: {max_rel:.2e}");
     println!();
 }
 
@@ -305,7 +340,15 @@ fn main() {
     // `--relight-only` repeats just the relight timing (it is the noisiest
     // figure on a shared machine).
     if !args.iter().any(|a| a == "--relight-only") {
-        in_memory(quick);
+        // `--only <label>` times one method (for profiling).
+        let only = args
+            .iter()
+            .position(|a| a == "--only")
+            .and_then(|i| args.get(i + 1));
+        in_memory(quick, only.map(|s| s.as_str()));
+        if only.is_some() {
+            return;
+        }
     }
     relight_bench(quick);
     if args.iter().any(|a| a == "--relight-only") {

@@ -86,6 +86,8 @@ fn main() {
         }
         println!();
         println!("|---|---|{}", "---|".repeat(shown.len()));
+        // (label, map, material) -> relative RMSE, for the acceptance checks.
+        let mut per_map: BTreeMap<(String, usize, Material), f64> = BTreeMap::new();
         for opts in [
             FitOptions::with_method(Method::Lightstage),
             FitOptions::with_method(Method::Paper(Step::Pixels(1))),
@@ -140,8 +142,15 @@ fn main() {
                 })
                 .collect();
             let secs = t.elapsed().as_secs_f64();
+            let mut label = opts.method.name();
+            if opts.select {
+                label.push_str("+select");
+            }
+            if opts.polish > 0 {
+                label.push_str(&format!("+polish{}", opts.polish));
+            }
             let mut acc: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
-            for ((_, map), truth) in maps.iter().zip(&truths) {
+            for (mi, ((_, map), truth)) in maps.iter().zip(&truths).enumerate() {
                 let img = fit::relight(&fields, &cube, map, 0.0, 1.0).expect("relight");
                 assert!(img.all_finite());
                 let mut per: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
@@ -161,14 +170,8 @@ fn main() {
                     let e = acc.entry(m).or_default();
                     e.0 += rel * rel;
                     e.1 += 1.0;
+                    per_map.insert((label.clone(), mi, m), rel);
                 }
-            }
-            let mut label = opts.method.name();
-            if opts.select {
-                label.push_str("+select");
-            }
-            if opts.polish > 0 {
-                label.push_str("+polish");
             }
             print!("| {label} | {secs:.2} |");
             for m in &shown {
@@ -176,6 +179,35 @@ fn main() {
                 print!(" {:.4} |", (s / n).sqrt());
             }
             println!();
+        }
+        // The acceptance, map by map: fast (and fast + select) against paper
+        // on every class, and against the light stage on mirror and glass.
+        for cand in ["fast", "fast+select"] {
+            let mut worse = Vec::new();
+            for (mi, (name, _)) in maps.iter().enumerate() {
+                for m in &shown {
+                    let get = |l: &str| per_map.get(&(l.to_string(), mi, *m)).copied();
+                    let (Some(c), Some(p), Some(l)) = (get(cand), get("paper"), get("lightstage"))
+                    else {
+                        continue;
+                    };
+                    if c > p {
+                        worse.push(format!("{name}/{}: {c:.4} > paper {p:.4}", m.name()));
+                    }
+                    if matches!(m, Material::Mirror | Material::Glass) && c >= l {
+                        worse.push(format!("{name}/{}: {c:.4} >= lightstage {l:.4}", m.name()));
+                    }
+                }
+            }
+            if worse.is_empty() {
+                println!("\n{cand}: at least as accurate as paper on every class under every map, better than lightstage on mirror and glass");
+            } else {
+                println!(
+                    "\n{cand}: {} shortfall(s): {}",
+                    worse.len(),
+                    worse.join("; ")
+                );
+            }
         }
     }
 }

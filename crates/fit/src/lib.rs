@@ -21,7 +21,8 @@
 //! - [`worker`]: [`fit_side`] / [`fit_side_to_file`] stream a dataset side
 //!   from EXR, tile by tile (one patch per tile), resumable after a crash.
 //! - [`relight()`]: fields x environment map -> image, through
-//!   [`hemi::EnvMap::project_onto`] and per-patch f64 summed-area tables.
+//!   [`hemi::EnvMap::project_onto`] and per-patch f64 summed-area tables;
+//!   [`RelightLayout`] is a field laid out once for many maps.
 //! - [`synth`]: synthetic scenes (non-rectangular lobes) for tests and benches.
 //!
 //! Architecture invariant: this crate never touches devices or sockets; it
@@ -58,5 +59,5 @@ pub mod worker;
 pub use error::{Error, Result};
 pub use field::{FieldHeader, Histogram, ReflectanceField};
 pub use methods::{fit_patch, fit_patch_readings, FitOptions, Method, Model, PixelFit, Step};
-pub use relight::relight;
+pub use relight::{relight, RelightLayout};
 pub use worker::{fit_side, fit_side_to_file, validate_dataset, FitReport};

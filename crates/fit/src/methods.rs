@@ -34,7 +34,7 @@
 
 use crate::basis::PatternBasis;
 use crate::stats::PatchStats;
-use crate::support::{axis_moments, axis_variance, axis_width, PatchFrame, Support};
+use crate::support::{axis_variance, axis_width, PatchFrame, Support};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -125,6 +125,17 @@ pub struct FitOptions {
     pub paper_threshold: f64,
     /// Rounds of one-pixel refinement after the closed form.
     pub polish: u32,
+    /// Selection refines a support (80-move descent; diffuse + support
+    /// unless that leaves at most [`TWO_TERM_EXPLAINS`] of its error) only
+    /// where its error is more than this fraction of its gain over the
+    /// diffuse model. 0.07 is measured on the virtual lab's scene
+    /// (`vlab_acceptance`): lower lets mirror pixels take a diffuse term.
+    #[serde(default = "default_support_gain")]
+    pub support_gain: f64,
+}
+
+fn default_support_gain() -> f64 {
+    0.07
 }
 
 impl Default for FitOptions {
@@ -136,6 +147,7 @@ impl Default for FitOptions {
             z: 3.0,
             paper_threshold: 0.02,
             polish: 0,
+            support_gain: default_support_gain(),
         }
     }
 }
@@ -238,17 +250,80 @@ struct Ctx<'a> {
     recip: Vec<f64>,
     /// `1 / (2 w)`, `1 / (2 h)`.
     half_inv: [f64; 2],
+    /// Per pattern `G^+ a_k`: the least-squares moments are `sum_k Y_k G^+ a_k`,
+    /// so readings in memory go to moments without the 18 sums of `A^T L`.
+    lum_w: Vec<[f64; 6]>,
+    /// The factor `F` transposed (columns), for [`Ctx::f_of`].
+    factor_t: [[f64; 6]; 6],
 }
 
 impl Ctx<'_> {
     fn f_of(&self, x: &[f64; 6]) -> [f64; 6] {
-        let f = &self.basis.factor;
-        std::array::from_fn(|k| (0..6).map(|i| f[k][i] * x[i]).sum())
+        // Column by column: six independent lanes the compiler vectorises.
+        let mut out = [0.0f64; 6];
+        for (col, xi) in self.factor_t.iter().zip(x) {
+            for k in 0..6 {
+                out[k] += col[k] * xi;
+            }
+        }
+        out
     }
 
-    fn pixel_data(&self, stats: &PatchStats, p: usize) -> PixelData {
+    fn pixel_data(&self, stats: &PatchStats, p: usize) -> (PixelData, [f32; 3]) {
         let (by, yy, noise) = stats.luminance(p);
-        let m = self.basis.moments(&by);
+        let r_rgb: [f32; 3] = std::array::from_fn(|c| {
+            let b = stats.channel(p, c);
+            let m0: f64 = (0..6).map(|j| self.basis.gram_pinv[0][j] * b[j]).sum();
+            finite(m0.max(0.0))
+        });
+        (
+            self.pixel_data_of(self.basis.moments(&by), yy, noise),
+            r_rgb,
+        )
+    }
+
+    /// [`Ctx::pixel_data`] straight from the readings of pixel `p` (one
+    /// slice per pattern): one pass, f64 sums, no per-channel moments.
+    #[inline]
+    fn pixel_data_readings(
+        &self,
+        images: &[&[[f32; 3]]],
+        relvars: &[Option<&[f32]>],
+        p: usize,
+    ) -> (PixelData, [f32; 3]) {
+        let mut m = [0.0f64; 6];
+        let mut rgb = [0.0f64; 3];
+        let (mut yy, mut noise) = (0.0f64, 0.0f64);
+        for ((img, rv), w) in images.iter().zip(relvars).zip(&self.lum_w) {
+            let l = img[p].map(|c| if c.is_finite() { c as f64 } else { 0.0 });
+            let y = (l[0] + l[1] + l[2]) * (1.0 / 3.0);
+            for j in 0..6 {
+                m[j] += w[j] * y;
+            }
+            for c in 0..3 {
+                rgb[c] += w[0] * l[c];
+            }
+            yy += y * y;
+            if let Some(rv) = rv {
+                // As in [`PatchStats::add`]: a huge or non-finite relvar is
+                // "very noisy", not infinity.
+                let r = rv[p];
+                let r = if r.is_finite() {
+                    r.clamp(0.0, 1e6)
+                } else {
+                    1e6
+                };
+                noise += r as f64 * y * y;
+            }
+        }
+        (
+            self.pixel_data_of(m, yy, noise),
+            rgb.map(|x| finite(x.max(0.0))),
+        )
+    }
+
+    #[inline]
+    fn pixel_data_of(&self, m: [f64; 6], yy: f64, noise: f64) -> PixelData {
         let fm = self.f_of(&m);
         let explained: f64 = fm.iter().map(|x| x * x).sum();
         let k = self.basis.n_patterns() as f64;
@@ -351,9 +426,10 @@ impl Ctx<'_> {
         }
     }
 
-    /// The closed-form rectangle for normalised moments `n`, and whether
-    /// the readings determine it.
-    fn closed_form(&self, n: &[f64; 6]) -> (f64, f64, f64, f64, bool) {
+    /// The closed-form rectangle for normalised moments `n` (centre and
+    /// widths in pixels), and the length in pixels of the ridge of equally
+    /// good rectangles through it (0 where the readings determine it).
+    fn closed_form(&self, n: &[f64; 6]) -> (f64, f64, f64, f64, f64) {
         let (w, h) = (self.frame.w as f64, self.frame.h as f64);
         let (cu, cv) = (n[1] * w, n[2] * h);
         let max_var = |c: f64, len: f64| {
@@ -363,7 +439,7 @@ impl Ctx<'_> {
         if self.basis.identifies_aspect() {
             let var_u = n[3] - n[1] * n[1];
             let var_v = n[5] - n[2] * n[2];
-            (cu, cv, axis_width(var_u, w), axis_width(var_v, h), true)
+            (cu, cv, axis_width(var_u, w), axis_width(var_v, h), 0.0)
         } else {
             let s = (n[3] + n[5] - n[1] * n[1] - n[2] * n[2]).max(0.0);
             let (mu, mv) = (max_var(cu, w), max_var(cv, h));
@@ -373,20 +449,18 @@ impl Ctx<'_> {
             // Ends of the ridge var_u + var_v = s inside the patch.
             let lo = (s - mv).max(0.0);
             let hi = mu.min(s);
-            let identifiable = hi <= lo || axis_width(hi, w) - axis_width(lo, w) < 1.0;
-            (
-                cu,
-                cv,
-                axis_width(var_u, w),
-                axis_width(var_v, h),
-                identifiable,
-            )
+            let ridge = if hi <= lo {
+                0.0
+            } else {
+                axis_width(hi, w) - axis_width(lo, w)
+            };
+            (cu, cv, axis_width(var_u, w), axis_width(var_v, h), ridge)
         }
     }
 
     /// The fast method's support for normalised moments `n` with amplitude `r`.
     fn fast_support(&self, d: &PixelData, r: f64, n: &[f64; 6]) -> (Support, f64, bool) {
-        let (cu, cv, wu, wv, identifiable) = self.closed_form(n);
+        let (cu, cv, wu, wv, ridge) = self.closed_form(n);
         let (xs, nx) = Self::axis_candidates(cu, wu, self.frame.w);
         let (ys, ny) = Self::axis_candidates(cv, wv, self.frame.h);
         let mut best = (self.whole, f64::INFINITY);
@@ -434,7 +508,9 @@ impl Ctx<'_> {
         let identifiable = if self.basis.identifies_aspect() {
             true
         } else {
-            identifiable || self.ridge_is_point(&cur)
+            // Snapping moves the ridge's ends by a pixel or two at most: a
+            // long ridge stays a ridge without checking the snapped one.
+            ridge < 1.0 || (ridge < 4.0 && self.ridge_is_point(&cur))
         };
         (cur, cur_e, identifiable)
     }
@@ -446,8 +522,8 @@ impl Ctx<'_> {
             return true;
         }
         let (w, h) = (self.frame.w as f64, self.frame.h as f64);
-        let (mu, muu) = axis_moments(s.x0 as u32, s.x1 as u32, self.frame.w);
-        let (mv, mvv) = axis_moments(s.y0 as u32, s.y1 as u32, self.frame.h);
+        // Moments from the tables (no divisions): this runs for every pixel.
+        let [_, mu, mv, muu, _, mvv] = self.support_moments(*s);
         let total = (muu - mu * mu) + (mvv - mv * mv);
         let cu = mu * w;
         let cv = mv * h;
@@ -524,24 +600,20 @@ fn choose(candidates: &[(f64, f64)], sigma2: f64, z: f64) -> usize {
 
 /// Fits one pixel; `prev` is the left neighbour's normalised moments and
 /// support (the paper's warm start).
+/// `stats` (with the pixel's index in it) is needed only by selection.
 fn fit_pixel(
     ctx: &Ctx<'_>,
-    stats: &PatchStats,
-    p: usize,
+    (d, r_rgb): (PixelData, [f32; 3]),
+    stats: Option<(&PatchStats, usize)>,
     pixel: u32,
     prev: Option<&([f64; 6], Support)>,
 ) -> Option<(PixelFit, [f64; 6])> {
-    let d = ctx.pixel_data(stats, p);
     let r_y = d.m[0];
     if !(r_y > 0.0 && r_y.is_finite()) {
         return None;
     }
-    let n: [f64; 6] = d.m.map(|x| x / r_y);
-    let r_rgb: [f32; 3] = std::array::from_fn(|c| {
-        let b = stats.channel(p, c);
-        let m0: f64 = (0..6).map(|j| ctx.basis.gram_pinv[0][j] * b[j]).sum();
-        finite(m0.max(0.0))
-    });
+    let inv_r = 1.0 / r_y;
+    let n: [f64; 6] = d.m.map(|x| x * inv_r);
     let diffuse_e = || ctx.residual(&d, r_y, ctx.whole);
     let (support, support_e, identifiable) = match ctx.opts.method {
         Method::Lightstage => (ctx.whole, diffuse_e(), true),
@@ -582,9 +654,9 @@ fn fit_pixel(
         support,
         residual: finite(support_e),
     };
-    if !ctx.opts.select {
+    let Some((stats, p)) = stats.filter(|_| ctx.opts.select) else {
         return Some((fit, n));
-    }
+    };
     let k = ctx.basis.n_patterns() as f64;
     let p_support = if ctx.basis.identifies_aspect() {
         5.0
@@ -599,10 +671,15 @@ fn fit_pixel(
     // The two-term model is tried only where the support leaves more than
     // noise unexplained.
     let dof = (k - p_support).max(1.0);
-    let support_misfit = cands
-        .last()
-        .is_some_and(|&(e, _)| e > d.sigma2 * (dof + ctx.opts.z * (2.0 * dof).sqrt()));
-    if base_model == Model::Support && support_misfit && ctx.opts.method == Method::Fast {
+    let support_misfit = base_model == Model::Support
+        && cands[2].0 > d.sigma2 * (dof + ctx.opts.z * (2.0 * dof).sqrt());
+    // A support that already explains nearly everything the whole patch did
+    // not (a mirror's compact lobe) is kept as it is: the leftover is its
+    // shape error, and re-fitting it (a descent, or a diffuse term spread
+    // over the patch) carries a sun into the pixel.
+    let support_settled =
+        support_misfit && cands[2].0 <= ctx.opts.support_gain * (cands[1].0 - cands[2].0);
+    if support_misfit && !support_settled && ctx.opts.method == Method::Fast {
         // Before adding a term, let the support itself settle: the report's
         // 80-move descent from the closed form (a few steps at most).
         let (s, e) = ctx.paper_search(&d, r_y, fit.support, Step::Pixels(1));
@@ -614,15 +691,20 @@ fn fit_pixel(
             winner = choose(&cands, d.sigma2, ctx.opts.z);
         }
     }
-    if base_model == Model::Support && support_misfit {
+    if support_misfit {
         if let Some((two, e)) = diffuse_plus_support(ctx, &d, stats, p, pixel) {
-            cands.push((e, p_support + 1.0));
-            winner = choose(&cands, d.sigma2, ctx.opts.z);
-            if winner == 3 {
-                fit = PixelFit {
-                    residual: finite(e),
-                    ..two
-                };
+            // Where the support had settled, the two terms must remove most
+            // of its leftover (a true diffuse + specular pixel), not a
+            // fraction of a lobe's shape error.
+            if !support_settled || e <= TWO_TERM_EXPLAINS * cands[2].0 {
+                cands.push((e, p_support + 1.0));
+                winner = choose(&cands, d.sigma2, ctx.opts.z);
+                if winner == 3 {
+                    fit = PixelFit {
+                        residual: finite(e),
+                        ..two
+                    };
+                }
             }
         }
     }
@@ -640,6 +722,10 @@ fn fit_pixel(
         _ => Some((fit, n)),
     }
 }
+
+/// Where a support has settled (see [`FitOptions::support_gain`]), the
+/// diffuse + support model must leave at most this share of its error.
+pub const TWO_TERM_EXPLAINS: f64 = 0.1;
 
 /// Smallest diffuse share of the diffuse + support model.
 pub const MIN_DIFFUSE_SHARE: f64 = 0.25;
@@ -728,7 +814,7 @@ pub fn fit_patch(
             fit_row(&ctx, stats, start..end, start)
         })
         .collect();
-    rows.into_iter().flatten().collect()
+    concat_rows(rows)
 }
 
 /// Like [`fit_patch`], from the patch's photographs in memory (one pixel
@@ -751,11 +837,25 @@ pub fn fit_patch_readings(
         .map(|row| {
             let start = row * row_len;
             let end = (start + row_len).min(n_pixels);
-            let stats = PatchStats::from_images(basis, images, relvars, start..end);
-            fit_row(&ctx, &stats, 0..end - start, start)
+            if opts.select {
+                let stats = PatchStats::from_images(basis, images, relvars, start..end);
+                fit_row(&ctx, &stats, 0..end - start, start)
+            } else {
+                fit_row_readings(&ctx, images, relvars, start..end)
+            }
         })
         .collect();
-    rows.into_iter().flatten().collect()
+    concat_rows(rows)
+}
+
+/// The rows' entries in one vector, allocated once (growing it row by row
+/// would copy and page-fault the side's entries several times).
+fn concat_rows(rows: Vec<Vec<PixelFit>>) -> Vec<PixelFit> {
+    let mut out = Vec::with_capacity(rows.iter().map(Vec::len).sum());
+    for r in rows {
+        out.extend_from_slice(&r);
+    }
+    out
 }
 
 /// Fits stats indices `range`, whose first is camera pixel `first_pixel`.
@@ -770,7 +870,31 @@ fn fit_row(
     let base = range.start;
     for p in range {
         let pixel = (first_pixel + p - base) as u32;
-        match fit_pixel(ctx, stats, p, pixel, prev.as_ref()) {
+        let input = ctx.pixel_data(stats, p);
+        match fit_pixel(ctx, input, Some((stats, p)), pixel, prev.as_ref()) {
+            Some((fit, n)) => {
+                prev = Some((n, fit.support));
+                out.push(fit);
+            }
+            None => prev = None,
+        }
+    }
+    out
+}
+
+/// [`fit_row`] without selection, straight from the readings of camera
+/// pixels `range`.
+fn fit_row_readings(
+    ctx: &Ctx<'_>,
+    images: &[&[[f32; 3]]],
+    relvars: &[Option<&[f32]>],
+    range: std::ops::Range<usize>,
+) -> Vec<PixelFit> {
+    let mut out = Vec::with_capacity(range.len());
+    let mut prev: Option<([f64; 6], Support)> = None;
+    for p in range {
+        let input = ctx.pixel_data_readings(images, relvars, p);
+        match fit_pixel(ctx, input, None, p as u32, prev.as_ref()) {
             Some((fit, n)) => {
                 prev = Some((n, fit.support));
                 out.push(fit);
@@ -796,6 +920,8 @@ impl<'a> Ctx<'a> {
                 .map(|n| 1.0 / (n as f64).max(1.0))
                 .collect(),
             half_inv: [0.5 / frame.w.max(1) as f64, 0.5 / frame.h.max(1) as f64],
+            lum_w: basis.rows.iter().map(|a| basis.moments(a)).collect(),
+            factor_t: std::array::from_fn(|i| std::array::from_fn(|k| basis.factor[k][i])),
         }
     }
 }

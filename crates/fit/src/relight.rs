@@ -57,11 +57,358 @@ impl PatchSat {
     }
 }
 
+/// One patch's entries laid out for relighting: struct-of-arrays, bucketed
+/// by band of camera pixels, each support stored as the index of its first
+/// corner in the patch's summed-area table plus its extent. 22 bytes per
+/// entry (`rd` only in patches that have a diffuse + support entry) instead
+/// of a 44-byte [`crate::PixelFit`] and a binary search per band.
+#[derive(Clone, Debug, Default)]
+struct PatchLayout {
+    /// `n_bands + 1` offsets: the entries of band `b` are `band_start[b]..band_start[b + 1]`.
+    band_start: Vec<u32>,
+    /// Pixel minus the band's first pixel.
+    offset: Vec<u16>,
+    /// `y0 * (w + 1) + x0`: the support's top-left corner in the table.
+    corner: Vec<u32>,
+    /// Support width and height in pixels.
+    extent: Vec<[u16; 2]>,
+    /// Support coefficient divided by the support's area (the mean's
+    /// division done once per field, not per map).
+    r: Vec<[f32; 3]>,
+    /// Diffuse coefficient per entry, empty when every entry's is zero.
+    rd: Vec<[f32; 3]>,
+}
+
+/// A side's reflectance field laid out for relighting: built once per
+/// field ([`RelightLayout::new`]), reused for every environment map
+/// ([`relight_layouts`]). Supports are checked against the patch frames here,
+/// so relighting itself cannot index outside a table.
+#[derive(Clone, Debug)]
+pub struct RelightLayout {
+    side: hemi::SideSetup,
+    camera_width: usize,
+    camera_height: usize,
+    band: usize,
+    patches: Vec<PatchLayout>,
+}
+
+/// Camera pixels per band: the band's output (24 bytes per pixel) and each
+/// patch's entries for it stay in the first cache levels.
+const BAND: usize = 16384;
+
+impl RelightLayout {
+    /// Lays out `field` (its supports must lie inside their patches and its
+    /// pixels inside the camera).
+    pub fn new(field: &ReflectanceField) -> Result<RelightLayout> {
+        let hd = &field.header;
+        let (w, h) = (hd.camera_width as usize, hd.camera_height as usize);
+        let n_pixels = w * h;
+        let n_bands = n_pixels.div_ceil(BAND);
+        if field.patches.len() > hd.side.grid.n_patches() {
+            return Err(Error::Mismatch(format!(
+                "field of side {} has {} patches, its grid {}",
+                hd.side.side,
+                field.patches.len(),
+                hd.side.grid.n_patches()
+            )));
+        }
+        let patches = field
+            .patches
+            .par_iter()
+            .enumerate()
+            .map(|(p, entries)| {
+                let frame = PatchFrame::of(&hd.side.patch_rect(p));
+                let stride = frame.w + 1;
+                let mut counts = vec![0u32; n_bands + 1];
+                for e in entries {
+                    if e.pixel as usize >= n_pixels || !e.support.is_valid(frame) {
+                        return Err(Error::Mismatch(format!(
+                            "side {} patch {p}: pixel {} support {} outside the {w}x{h} camera or the {}x{} patch",
+                            hd.side.side, e.pixel, e.support, frame.w, frame.h
+                        )));
+                    }
+                    counts[e.pixel as usize / BAND + 1] += 1;
+                }
+                for b in 0..n_bands {
+                    counts[b + 1] += counts[b];
+                }
+                let n = entries.len();
+                let has_rd = entries.iter().any(|e| e.rd != [0.0; 3]);
+                let mut lay = PatchLayout {
+                    band_start: counts.clone(),
+                    offset: vec![0; n],
+                    corner: vec![0; n],
+                    extent: vec![[0; 2]; n],
+                    r: vec![[0.0; 3]; n],
+                    rd: if has_rd { vec![[0.0; 3]; n] } else { Vec::new() },
+                };
+                let mut next = counts;
+                for e in entries {
+                    let band = e.pixel as usize / BAND;
+                    let i = next[band] as usize;
+                    next[band] += 1;
+                    let s = &e.support;
+                    lay.offset[i] = (e.pixel as usize - band * BAND) as u16;
+                    lay.corner[i] = s.y0 as u32 * stride + s.x0 as u32;
+                    lay.extent[i] = [s.x1 - s.x0, s.y1 - s.y0];
+                    let inv_area = 1.0 / (s.width() as f64 * s.height() as f64).max(1.0);
+                    lay.r[i] = e.r.map(|c| (c as f64 * inv_area) as f32);
+                    if has_rd {
+                        lay.rd[i] = e.rd;
+                    }
+                }
+                Ok(lay)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(RelightLayout {
+            side: hd.side.clone(),
+            camera_width: w,
+            camera_height: h,
+            band: BAND,
+            patches,
+        })
+    }
+
+    /// Number of pixel-patch entries.
+    pub fn n_entries(&self) -> usize {
+        self.patches.iter().map(|p| p.r.len()).sum()
+    }
+}
+
+/// [`PatchSat`] for the laid-out path: RGB padded to four lanes, so each
+/// corner is one aligned 32-byte load and the four-corner sum one vector
+/// operation.
+struct PatchSat4 {
+    stride: usize,
+    sums: Vec<[f64; 4]>,
+}
+
+impl PatchSat4 {
+    /// The same sums as [`PatchSat::new`], in the same order.
+    fn new(picture: &[[f32; 3]], px_w: usize, rect: &hemi::PixelRect) -> PatchSat4 {
+        let (w, h) = (rect.width() as usize, rect.height() as usize);
+        let mut sums = vec![[0.0f64; 4]; (w + 1) * (h + 1)];
+        for y in 0..h {
+            let mut row = [0.0f64; 4];
+            let src = &picture[(rect.y0 as usize + y) * px_w + rect.x0 as usize..][..w];
+            for (x, p) in src.iter().enumerate() {
+                for c in 0..3 {
+                    row[c] += p[c] as f64;
+                }
+                let above = sums[y * (w + 1) + x + 1];
+                sums[(y + 1) * (w + 1) + x + 1] = std::array::from_fn(|c| above[c] + row[c]);
+            }
+        }
+        PatchSat4 {
+            stride: w + 1,
+            sums,
+        }
+    }
+
+    /// The sum over a support from its first corner and extent, clamped at zero.
+    #[inline(always)]
+    fn sum(&self, corner: u32, ext: [u16; 2]) -> [f64; 4] {
+        let a = corner as usize;
+        let b = a + ext[0] as usize;
+        let c = a + ext[1] as usize * self.stride;
+        let d = c + ext[0] as usize;
+        let (a, b, c, d) = (&self.sums[a], &self.sums[b], &self.sums[c], &self.sums[d]);
+        std::array::from_fn(|k| ((d[k] - b[k]) - (c[k] - a[k])).max(0.0))
+    }
+}
+
 /// Relights one or more sides' fields under `env`, turned by `rotation_rad`
 /// about the vertical axis and scaled by `exposure`. Every field must have
 /// the same camera size; `cube` gives each side's monitor, which must match
-/// the geometry the field was fitted with.
+/// the geometry the field was fitted with. For several maps, build the
+/// [`RelightLayout`]s once and call [`relight_layouts`].
 pub fn relight(
+    fields: &[ReflectanceField],
+    cube: &Hemicube,
+    env: &EnvMap,
+    rotation_rad: f64,
+    exposure: f64,
+) -> Result<RgbImage> {
+    let layouts = fields
+        .iter()
+        .map(RelightLayout::new)
+        .collect::<Result<Vec<_>>>()?;
+    relight_layouts(&layouts, cube, env, rotation_rad, exposure)
+}
+
+/// Checks the arguments and a side's geometry against the cube; returns the
+/// cube's set-up of that side.
+fn check_side<'a>(
+    cube: &'a Hemicube,
+    side: &'a hemi::SideSetup,
+    size: (usize, usize),
+    want: (usize, usize),
+) -> Result<&'a hemi::SideSetup> {
+    let (w, h) = want;
+    if size != want {
+        return Err(Error::Mismatch(format!(
+            "field of side {} is {}x{}, another is {w}x{h}",
+            side.side, size.0, size.1
+        )));
+    }
+    let setup = cube.side(side.side).unwrap_or(side);
+    if setup.grid != side.grid
+        || (setup.monitor.px_w, setup.monitor.px_h) != (side.monitor.px_w, side.monitor.px_h)
+    {
+        return Err(Error::Mismatch(format!(
+            "side {}: the geometry has a {}x{} grid on {}x{} pixels, the field was fitted on {}x{} on {}x{}",
+            side.side,
+            setup.grid.nu,
+            setup.grid.nv,
+            setup.monitor.px_w,
+            setup.monitor.px_h,
+            side.grid.nu,
+            side.grid.nv,
+            side.monitor.px_w,
+            side.monitor.px_h
+        )));
+    }
+    Ok(setup)
+}
+
+fn check_args(exposure: f64, rotation_rad: f64) -> Result<()> {
+    if !exposure.is_finite() || exposure < 0.0 || !rotation_rad.is_finite() {
+        return Err(Error::Mismatch(format!(
+            "exposure {exposure} and rotation {rotation_rad} must be finite, exposure >= 0"
+        )));
+    }
+    Ok(())
+}
+
+/// [`EnvMap::project_onto`] row by row in parallel: the same samples
+/// (`EnvMap::sample` at each pixel centre, times `exposure`).
+fn project_rows(
+    env: &EnvMap,
+    monitor: &hemi::MonitorPose,
+    rotation_rad: f64,
+    exposure: f64,
+) -> Vec<[f32; 3]> {
+    let w = monitor.px_w as usize;
+    let mut out = vec![[0.0f32; 3]; monitor.n_pixels()];
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, o) in row.iter_mut().enumerate() {
+                let v = env.sample(monitor.pixel_center(x as u32, y as u32), rotation_rad);
+                *o = v.map(|c| (c as f64 * exposure) as f32);
+            }
+        });
+    out
+}
+
+/// The summed-area tables of every patch of a side under `env`, with each
+/// patch's whole mean.
+fn side_tables(
+    setup: &hemi::SideSetup,
+    env: &EnvMap,
+    rotation_rad: f64,
+    exposure: f64,
+) -> Vec<(PatchSat, [f64; 3])> {
+    let picture = env.project_onto(&setup.monitor, rotation_rad, exposure);
+    (0..setup.grid.n_patches())
+        .into_par_iter()
+        .map(|p| {
+            let rect = setup.patch_rect(p);
+            let sat = PatchSat::new(&picture, setup.monitor.px_w as usize, &rect);
+            let whole = sat.mean(&Support::whole(PatchFrame::of(&rect)));
+            (sat, whole)
+        })
+        .collect()
+}
+
+fn to_image(acc: &[[f64; 3]], w: usize, h: usize) -> RgbImage {
+    let mut img = RgbImage::new(w, h);
+    for (o, a) in img.data.iter_mut().zip(acc) {
+        // Clamped into the f32 range: a finite output even for absurd exposures.
+        *o = a.map(|c| {
+            if c.is_finite() {
+                c.clamp(0.0, f32::MAX as f64) as f32
+            } else {
+                0.0
+            }
+        });
+    }
+    img
+}
+
+/// [`relight`] from fields laid out once ([`RelightLayout::new`]): the form
+/// to use for several environment maps or rotations of the same fields.
+/// The sums are those of [`relight_entries`], in the same order, except that
+/// each support's `r / area` is rounded to f32 once (relative 1e-7).
+pub fn relight_layouts(
+    layouts: &[RelightLayout],
+    cube: &Hemicube,
+    env: &EnvMap,
+    rotation_rad: f64,
+    exposure: f64,
+) -> Result<RgbImage> {
+    let first = layouts
+        .first()
+        .ok_or_else(|| Error::Mismatch("relight needs at least one field".into()))?;
+    let (w, h) = (first.camera_width, first.camera_height);
+    check_args(exposure, rotation_rad)?;
+    let mut acc = vec![[0.0f64; 3]; w * h];
+    for lay in layouts {
+        let setup = check_side(
+            cube,
+            &lay.side,
+            (lay.camera_width, lay.camera_height),
+            (w, h),
+        )?;
+        let picture = project_rows(env, &setup.monitor, rotation_rad, exposure);
+        let sats: Vec<(PatchSat4, [f64; 3])> = (0..setup.grid.n_patches())
+            .into_par_iter()
+            .map(|p| {
+                let rect = setup.patch_rect(p);
+                let sat = PatchSat4::new(&picture, setup.monitor.px_w as usize, &rect);
+                let whole = sat.sum(0, [rect.width() as u16, rect.height() as u16]);
+                let inv = 1.0 / (rect.width() as f64 * rect.height() as f64).max(1.0);
+                (sat, std::array::from_fn(|k| whole[k] * inv))
+            })
+            .collect();
+        let band = lay.band;
+        acc.par_chunks_mut(band).enumerate().for_each(|(bi, out)| {
+            for (pl, (sat, whole)) in lay.patches.iter().zip(&sats) {
+                let range = pl.band_start[bi] as usize..pl.band_start[bi + 1] as usize;
+                let (offset, corner, extent, r) = (
+                    &pl.offset[range.clone()],
+                    &pl.corner[range.clone()],
+                    &pl.extent[range.clone()],
+                    &pl.r[range.clone()],
+                );
+                if pl.rd.is_empty() {
+                    for i in 0..offset.len() {
+                        let m = sat.sum(corner[i], extent[i]);
+                        let o = &mut out[offset[i] as usize];
+                        for c in 0..3 {
+                            o[c] += r[i][c] as f64 * m[c];
+                        }
+                    }
+                } else {
+                    let rd = &pl.rd[range];
+                    for i in 0..offset.len() {
+                        let m = sat.sum(corner[i], extent[i]);
+                        let o = &mut out[offset[i] as usize];
+                        for c in 0..3 {
+                            o[c] += r[i][c] as f64 * m[c] + rd[i][c] as f64 * whole[c];
+                        }
+                    }
+                }
+            }
+        });
+    }
+    Ok(to_image(&acc, w, h))
+}
+
+/// The direct form of [`relight`]: walks each patch's [`crate::PixelFit`]s
+/// (sorted by pixel) band by band. Kept as the reference the laid-out path
+/// is tested against.
+pub fn relight_entries(
     fields: &[ReflectanceField],
     cube: &Hemicube,
     env: &EnvMap,
@@ -75,48 +422,13 @@ pub fn relight(
         first.header.camera_width as usize,
         first.header.camera_height as usize,
     );
-    if !exposure.is_finite() || exposure < 0.0 || !rotation_rad.is_finite() {
-        return Err(Error::Mismatch(format!(
-            "exposure {exposure} and rotation {rotation_rad} must be finite, exposure >= 0"
-        )));
-    }
+    check_args(exposure, rotation_rad)?;
     let mut acc = vec![[0.0f64; 3]; w * h];
     for field in fields {
         let hd = &field.header;
-        if (hd.camera_width as usize, hd.camera_height as usize) != (w, h) {
-            return Err(Error::Mismatch(format!(
-                "field of side {} is {}x{}, another is {w}x{h}",
-                hd.side.side, hd.camera_width, hd.camera_height
-            )));
-        }
-        let setup = cube.side(hd.side.side).unwrap_or(&hd.side);
-        if setup.grid != hd.side.grid
-            || (setup.monitor.px_w, setup.monitor.px_h)
-                != (hd.side.monitor.px_w, hd.side.monitor.px_h)
-        {
-            return Err(Error::Mismatch(format!(
-                "side {}: the geometry has a {}x{} grid on {}x{} pixels, the field was fitted on {}x{} on {}x{}",
-                hd.side.side,
-                setup.grid.nu,
-                setup.grid.nv,
-                setup.monitor.px_w,
-                setup.monitor.px_h,
-                hd.side.grid.nu,
-                hd.side.grid.nv,
-                hd.side.monitor.px_w,
-                hd.side.monitor.px_h
-            )));
-        }
-        let picture = env.project_onto(&setup.monitor, rotation_rad, exposure);
-        let sats: Vec<(PatchSat, [f64; 3])> = (0..setup.grid.n_patches())
-            .into_par_iter()
-            .map(|p| {
-                let rect = setup.patch_rect(p);
-                let sat = PatchSat::new(&picture, setup.monitor.px_w as usize, &rect);
-                let whole = sat.mean(&Support::whole(PatchFrame::of(&rect)));
-                (sat, whole)
-            })
-            .collect();
+        let size = (hd.camera_width as usize, hd.camera_height as usize);
+        let setup = check_side(cube, &hd.side, size, (w, h))?;
+        let sats = side_tables(setup, env, rotation_rad, exposure);
         // Camera pixels are split into bands; each band walks every patch's
         // (pixel-sorted) entries that fall in it, so bands never share output.
         let band = 4096usize;
@@ -135,18 +447,7 @@ pub fn relight(
             }
         });
     }
-    let mut img = RgbImage::new(w, h);
-    for (o, a) in img.data.iter_mut().zip(&acc) {
-        // Clamped into the f32 range: a finite output even for absurd exposures.
-        *o = a.map(|c| {
-            if c.is_finite() {
-                c.clamp(0.0, f32::MAX as f64) as f32
-            } else {
-                0.0
-            }
-        });
-    }
-    Ok(img)
+    Ok(to_image(&acc, w, h))
 }
 
 /// A contact sheet: the previews of several relit images side by side in a
@@ -237,5 +538,111 @@ mod tests {
         });
         let want = (1e5 + 1e-3 * (w * h - 1) as f64) / (w * h) as f64;
         assert!((all[0] - want).abs() < 1e-6 * want);
+    }
+
+    /// A field of random supports (some diffuse + support) on a 4x3 grid.
+    fn random_field(w: u32, h: u32, density: f64) -> (ReflectanceField, Hemicube) {
+        use crate::methods::{Model, PixelFit};
+        use hemi::{PatchGrid, Side, SideSetup};
+        let mut side = SideSetup::default_for(Side::Left);
+        (side.monitor.px_w, side.monitor.px_h) = (97, 61);
+        side.grid = PatchGrid { nu: 4, nv: 3 };
+        let mut rng = crate::synth::Rng::new(7);
+        let patches = (0..side.grid.n_patches())
+            .map(|p| {
+                let frame = PatchFrame::of(&side.patch_rect(p));
+                let pixels: Vec<u32> = (0..w * h).filter(|_| rng.uniform() < density).collect();
+                pixels
+                    .into_iter()
+                    .map(|pixel| {
+                        let x0 = (rng.uniform() * (frame.w - 1) as f64) as u16;
+                        let y0 = (rng.uniform() * (frame.h - 1) as f64) as u16;
+                        let x1 = x0 + 1 + (rng.uniform() * (frame.w as u16 - x0 - 1) as f64) as u16;
+                        let y1 = y0 + 1 + (rng.uniform() * (frame.h as u16 - y0 - 1) as f64) as u16;
+                        let two = p % 3 == 1 && rng.uniform() < 0.5;
+                        PixelFit {
+                            pixel,
+                            model: if two {
+                                Model::DiffuseSupport
+                            } else {
+                                Model::Support
+                            },
+                            identifiable: true,
+                            r: [rng.uniform() as f32, 0.5, 2.0 * rng.uniform() as f32],
+                            rd: if two {
+                                [0.1, rng.uniform() as f32, 0.3]
+                            } else {
+                                [0.0; 3]
+                            },
+                            support: Support { x0, y0, x1, y1 },
+                            residual: 0.0,
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let header = crate::FieldHeader {
+            side: side.clone(),
+            camera_width: w,
+            camera_height: h,
+            pattern_set: hemi::PatternSet::Report9,
+            method: "fast".into(),
+            select: false,
+            aspect_free: true,
+            histogram: crate::Histogram::default(),
+            source: "test".into(),
+        };
+        let cube = Hemicube {
+            sides: vec![side],
+            ..Hemicube::default()
+        };
+        (ReflectanceField { header, patches }, cube)
+    }
+
+    #[test]
+    fn laid_out_relight_equals_the_direct_sums() {
+        // Bands of both paths cut the 150x40 camera at different pixels.
+        let (field, cube) = random_field(150, 40, 0.7);
+        let mut env_data = vec![[0.02f32, 0.05, 0.1]; 64 * 32];
+        env_data[10 * 64 + 20] = [1e5; 3];
+        let env = EnvMap::new(64, 32, env_data).unwrap();
+        for rot in [0.0, 1.3] {
+            let a = relight_entries(std::slice::from_ref(&field), &cube, &env, rot, 2.0).unwrap();
+            let b = relight(std::slice::from_ref(&field), &cube, &env, rot, 2.0).unwrap();
+            let mut lit = 0;
+            for (x, y) in a.data.iter().zip(&b.data) {
+                for c in 0..3 {
+                    assert!((x[c] - y[c]).abs() <= 1e-6 * x[c].abs(), "{x:?} vs {y:?}");
+                    lit += (x[c] > 0.0) as usize;
+                }
+            }
+            assert!(lit > 1000, "{lit}");
+        }
+        let layout = RelightLayout::new(&field).unwrap();
+        let total: usize = field.patches.iter().map(|p| p.len()).sum();
+        assert_eq!(layout.n_entries(), total);
+    }
+
+    #[test]
+    fn parallel_projection_is_the_shared_definition() {
+        let side = hemi::SideSetup::default_for(hemi::Side::Top);
+        let data = (0..32 * 16)
+            .map(|i| [i as f32, 1.0, (i % 7) as f32])
+            .collect();
+        let env = EnvMap::new(32, 16, data).unwrap();
+        let mut monitor = side.monitor.clone();
+        (monitor.px_w, monitor.px_h) = (40, 30);
+        assert_eq!(
+            project_rows(&env, &monitor, 0.4, 1.5),
+            env.project_onto(&monitor, 0.4, 1.5)
+        );
+    }
+
+    #[test]
+    fn layout_rejects_supports_outside_their_patch() {
+        let (mut field, _) = random_field(20, 10, 0.5);
+        field.patches[2][0].support.x1 = 500;
+        let err = RelightLayout::new(&field).unwrap_err().to_string();
+        assert!(err.contains("patch 2"), "{err}");
     }
 }

@@ -268,76 +268,111 @@ fn fit_side_inner(
     bar.set_prefix(format!("fit {side}"));
     let mut report = FitReport::default();
     let mut patches = Vec::with_capacity(n_patches);
-    for patch in 0..n_patches {
-        let frame = PatchFrame::of(&setup.patch_rect(patch));
-        let tile_path = tiles.map(|t| t.join(format!("p{patch:03}.tile")));
-        let tile_fp = tile_fingerprint(fp, manifest, dir, entry, patch);
-        if let Some(tp) = tile_path.as_ref().filter(|tp| tp.exists()) {
-            let bytes = std::fs::read(tp).map_err(|e| Error::io(tp, e))?;
-            match field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, w * h, tp) {
-                Ok(entries) => {
-                    tracing::info!(patch, "kept finished tile {}", tp.display());
-                    report.resumed_patches += 1;
-                    bar.inc(patterns.len() as u64);
-                    patches.push(entries);
-                    continue;
+    let patch_bytes = (w * h * patterns.len() * 16) as u64;
+    let in_memory = patch_bytes <= opts_memory_budget();
+    // With room for two patches, the next patch's photographs are read
+    // while this one is fitted, so decoding and fitting overlap.
+    let prefetch = 2 * patch_bytes <= opts_memory_budget();
+    let read_patch = |patch: usize| -> Result<(Vec<RgbImage>, f64)> {
+        let mut images = Vec::with_capacity(patterns.len());
+        let mut secs = 0.0;
+        for &pattern in &patterns {
+            let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
+            let t_read = Instant::now();
+            let img = read_image(&path, w, h)?;
+            secs += t_read.elapsed().as_secs_f64();
+            check_relvar(&img, &path)?;
+            images.push(img);
+            bar.inc(1);
+        }
+        Ok((images, secs))
+    };
+    // A patch worth reading ahead: photographed, not dark, no tile yet.
+    let wants_prefetch = |patch: usize| {
+        prefetch
+            && patch < n_patches
+            && !entry.dark_patches.contains(&patch)
+            && tiles.is_none_or(|t| !t.join(format!("p{patch:03}.tile")).exists())
+    };
+    std::thread::scope(|scope| -> Result<()> {
+        type Pending<'s> = (
+            usize,
+            std::thread::ScopedJoinHandle<'s, Result<(Vec<RgbImage>, f64)>>,
+        );
+        let mut pending: Option<Pending<'_>> = None;
+        for patch in 0..n_patches {
+            let frame = PatchFrame::of(&setup.patch_rect(patch));
+            let tile_path = tiles.map(|t| t.join(format!("p{patch:03}.tile")));
+            let tile_fp = tile_fingerprint(fp, manifest, dir, entry, patch);
+            if let Some(tp) = tile_path.as_ref().filter(|tp| tp.exists()) {
+                let bytes = std::fs::read(tp).map_err(|e| Error::io(tp, e))?;
+                match field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, w * h, tp) {
+                    Ok(entries) => {
+                        tracing::info!(patch, "kept finished tile {}", tp.display());
+                        report.resumed_patches += 1;
+                        bar.inc(patterns.len() as u64);
+                        patches.push(entries);
+                        continue;
+                    }
+                    Err(e) => tracing::warn!("refitting patch {patch}: {e}"),
                 }
-                Err(e) => tracing::warn!("refitting patch {patch}: {e}"),
             }
-        }
-        let dark = entry.dark_patches.contains(&patch);
-        let t0 = Instant::now();
-        let entries = if dark {
-            let path = dir.join(DatasetManifest::image_relpath(side, patch, Pattern::Solid));
-            let solid = read_image(&path, w, h)?;
-            report.read_s += t0.elapsed().as_secs_f64();
-            bar.inc(patterns.len() as u64);
-            let t1 = Instant::now();
-            let e = fit_dark_patch(&solid, frame, opts);
-            report.fit_s += t1.elapsed().as_secs_f64();
-            e
-        } else if (w * h * patterns.len() * 16) as u64 <= opts_memory_budget() {
-            // The patch's photographs fit in memory: keep them and build the
-            // statistics row by row (no per-pixel statistics written out).
-            let mut images = Vec::with_capacity(patterns.len());
-            for &pattern in &patterns {
-                let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
-                let t_read = Instant::now();
-                let img = read_image(&path, w, h)?;
-                report.read_s += t_read.elapsed().as_secs_f64();
-                check_relvar(&img, &path)?;
-                images.push(img);
-                bar.inc(1);
-            }
-            let t_fit = Instant::now();
-            let refs: Vec<&RgbImage> = images.iter().collect();
-            let e = fit_patch_images(&basis, frame, opts, &refs);
-            report.fit_s += t_fit.elapsed().as_secs_f64();
-            e
-        } else {
-            let mut stats = PatchStats::new(w * h);
-            for (k, &pattern) in patterns.iter().enumerate() {
-                let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
-                let t_read = Instant::now();
-                let img = read_image(&path, w, h)?;
-                report.read_s += t_read.elapsed().as_secs_f64();
+            let dark = entry.dark_patches.contains(&patch);
+            let t0 = Instant::now();
+            let entries = if dark {
+                let path = dir.join(DatasetManifest::image_relpath(side, patch, Pattern::Solid));
+                let solid = read_image(&path, w, h)?;
+                report.read_s += t0.elapsed().as_secs_f64();
+                bar.inc(patterns.len() as u64);
+                let t1 = Instant::now();
+                let e = fit_dark_patch(&solid, frame, opts);
+                report.fit_s += t1.elapsed().as_secs_f64();
+                e
+            } else if in_memory {
+                // The patch's photographs fit in memory: keep them and build
+                // the statistics row by row (no per-pixel statistics written out).
+                let (images, read_s) = match pending.take() {
+                    Some((p, handle)) if p == patch => handle.join().map_err(|_| {
+                        Error::Mismatch(format!("reading patch {patch}'s photographs failed"))
+                    })??,
+                    _ => read_patch(patch)?,
+                };
+                report.read_s += read_s;
+                if wants_prefetch(patch + 1) {
+                    let read_patch = &read_patch;
+                    pending = Some((patch + 1, scope.spawn(move || read_patch(patch + 1))));
+                }
                 let t_fit = Instant::now();
-                check_relvar(&img, &path)?;
-                stats.add(&basis, k, &img.data, img.relvar.as_deref());
+                let refs: Vec<&RgbImage> = images.iter().collect();
+                let e = fit_patch_images(&basis, frame, opts, &refs);
                 report.fit_s += t_fit.elapsed().as_secs_f64();
-                bar.inc(1);
+                e
+            } else {
+                let mut stats = PatchStats::new(w * h);
+                for (k, &pattern) in patterns.iter().enumerate() {
+                    let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
+                    let t_read = Instant::now();
+                    let img = read_image(&path, w, h)?;
+                    report.read_s += t_read.elapsed().as_secs_f64();
+                    let t_fit = Instant::now();
+                    check_relvar(&img, &path)?;
+                    stats.add(&basis, k, &img.data, img.relvar.as_deref());
+                    report.fit_s += t_fit.elapsed().as_secs_f64();
+                    bar.inc(1);
+                }
+                let t_fit = Instant::now();
+                let e = fit_patch(&stats, &basis, frame, opts, w);
+                report.fit_s += t_fit.elapsed().as_secs_f64();
+                e
+            };
+            report.pixel_patches += (w * h) as u64;
+            if let Some(tp) = &tile_path {
+                field::write_atomic(tp, &field::tile_to_bytes(tile_fp, patch as u32, &entries))?;
             }
-            let t_fit = Instant::now();
-            let e = fit_patch(&stats, &basis, frame, opts, w);
-            report.fit_s += t_fit.elapsed().as_secs_f64();
-            e
-        };
-        report.pixel_patches += (w * h) as u64;
-        if let Some(tp) = &tile_path {
-            field::write_atomic(tp, &field::tile_to_bytes(tile_fp, patch as u32, &entries))?;
+            patches.push(entries);
         }
-        patches.push(entries);
-    }
+        Ok(())
+    })?;
     bar.finish_and_clear();
     let mut histogram = Histogram::default();
     for p in &patches {

@@ -34,6 +34,10 @@ struct FitArgs {
     /// Rounds of one-pixel refinement after the fast method's closed form.
     #[arg(long, default_value_t = 0)]
     polish: u32,
+    /// Selection refines a support only where its error exceeds this
+    /// fraction of its gain over the diffuse model.
+    #[arg(long, default_value_t = 0.07)]
+    support_gain: f64,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -117,6 +121,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         noise_floor: args.noise_floor,
         z: args.z,
         polish: args.polish,
+        support_gain: args.support_gain,
         ..FitOptions::default()
     })
 }
@@ -217,9 +222,21 @@ fn main() -> Result<()> {
                 .iter()
                 .map(|p| EnvMap::load(p))
                 .collect::<Result<_, _>>()?;
+            // Laid out once, relit under every map.
+            let layouts: Vec<fit::RelightLayout> = fields
+                .iter()
+                .map(fit::RelightLayout::new)
+                .collect::<Result<_, _>>()?;
+            drop(fields);
             let mut relit = Vec::new();
             for (path, env) in envs.iter().zip(&maps) {
-                let img = fit::relight(&fields, &cube, env, rotate_deg.to_radians(), exposure)?;
+                let img = fit::relight::relight_layouts(
+                    &layouts,
+                    &cube,
+                    env,
+                    rotate_deg.to_radians(),
+                    exposure,
+                )?;
                 let dest = if maps.len() == 1 {
                     out.clone()
                 } else {
