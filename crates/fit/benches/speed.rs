@@ -3,7 +3,8 @@
 //! relighting 1 MP with 64 patches.
 //!
 //! `cargo bench -p fit --bench speed` (add `-- --quick` for a smaller run,
-//! `-- --no-disk` to skip the 7 GB report-scale dataset).
+//! `-- --no-disk` to skip the 7 GB report-scale dataset, `-- --relight-only`,
+//! `-- --report-only`, `-- --only <method label>`).
 
 use fit::basis::PatternBasis;
 use fit::support::{PatchFrame, Support};
@@ -339,6 +340,11 @@ fn main() {
     let quick = args.iter().any(|a| a == "--quick");
     // `--relight-only` repeats just the relight timing (it is the noisiest
     // figure on a shared machine).
+    // `--report-only` runs just the report-scale side from EXR.
+    if args.iter().any(|a| a == "--report-only") {
+        report_scale(quick);
+        return;
+    }
     if !args.iter().any(|a| a == "--relight-only") {
         // `--only <label>` times one method (for profiling).
         let only = args
