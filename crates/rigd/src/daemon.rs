@@ -260,6 +260,8 @@ fn build_status(
 ) -> DaemonStatus {
     let snapshot = engine.snapshot();
     let workers = supervisor.statuses();
+    // The daemon's watch, else the engine's own.
+    let health_alarm = health_alarm.or_else(|| snapshot.health_alarm.clone());
     let operator_action = operator_action(&snapshot.state, health_alarm.as_deref(), &workers);
     DaemonStatus {
         pid: std::process::id(),

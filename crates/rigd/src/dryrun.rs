@@ -451,6 +451,8 @@ impl CaptureEngine for DryRunEngine {
             pattern,
             last_error: g.last_error.clone(),
             health: Some(plan.health_after(g.done)),
+            // Raised in the daemon's watch, which this engine runs.
+            health_alarm: None,
             bytes_per_photograph: Some(plan.bytes_per_photograph),
             sides_captured: plan.sides[..(g.done / per_side) as usize].to_vec(),
         }

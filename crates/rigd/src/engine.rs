@@ -95,6 +95,11 @@ pub struct EngineSnapshot {
     pub last_error: Option<String>,
     /// The camera's last reported health.
     pub health: Option<CameraHealth>,
+    /// The engine's own health watch: why it paused before the battery or
+    /// the card runs out, while its last reading still says so (the rig's
+    /// engine reads the camera's health after every photograph).
+    #[serde(default)]
+    pub health_alarm: Option<String>,
     /// Bytes one photograph takes on the camera's target, for the health
     /// watch's estimate of how many more fit.
     pub bytes_per_photograph: Option<u64>,

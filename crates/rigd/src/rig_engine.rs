@@ -9,6 +9,13 @@
 //! simulated operator's hands move it ([`CaptureEngine::sim_move_monitor`]),
 //! so the rig's test photograph can refuse a move that did not happen.
 //!
+//! The rig's engine reads the camera's health after every photograph and
+//! pauses by itself, before the next one, when the battery or the card is
+//! about to run out (its `[camera] min_battery_percent` and
+//! `min_shots_margin`): the operator request it waits on shows as
+//! `awaiting-operator`, its alarm as the status's health alarm, and
+//! `rigctl resume` continues once the daemon's own watch agrees.
+//!
 //! The rig engine runs on its own thread; its [`rig::Control`] handle and
 //! event stream are translated into the daemon's [`EngineSnapshot`] and
 //! [`EngineEvent`].
@@ -336,6 +343,11 @@ impl CaptureEngine for RigEngine {
             pattern: status.stage.clone(),
             last_error,
             health: status.health,
+            health_alarm: status
+                .health_reading
+                .as_ref()
+                .and_then(|r| r.alarm.as_ref())
+                .map(|a| a.to_string()),
             bytes_per_photograph: self.bytes_per_photograph,
             sides_captured: Side::ALL
                 .iter()

@@ -204,3 +204,76 @@ fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
     let truth: Vec<[f64; 3]> = truth.data.iter().map(|p| p.map(f64::from)).collect();
     rigd::demo::relative_error(img, &truth)
 }
+
+/// The rig's engine reads the camera's health after every photograph: on a
+/// simulated battery that runs down, the capture pauses before it is empty,
+/// the status says why, and a resume is refused while it is still low.
+/// (The cheap toy photo model: this checks bookkeeping, not pictures.)
+#[test]
+fn camera_health_pauses_the_rig_before_the_battery_runs_out() {
+    let dir = tempfile::tempdir().unwrap();
+    // 17 % at the start, 0.1 % per photograph: the pause threshold (15 %)
+    // comes after about 20 photographs, an empty battery after 170, and the
+    // plan holds several hundred.
+    let rig_toml = r#"
+name = "battery"
+[geometry]
+camera = [32, 24]
+monitor = [32, 24]
+grid = [2, 2]
+[capture]
+sides = ["top", "left"]
+pattern_set = "report9"
+adaptive = false
+bracket = ["1/8", "2"]
+aperture = 22.0
+[calibration]
+places = 1
+tiles = [4, 4]
+[camera]
+backend = "sim"
+format = "raw"
+overhead_s = 1.8
+min_battery_percent = 15
+[display]
+backend = "sim"
+[disk]
+reserve_bytes = 10000000
+[sim]
+model = "toy"
+virtual_clock = true
+[sim.battery]
+shots_per_charge = 1000
+start_percent = 17.0
+"#;
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(&rig, rig_toml).unwrap();
+    let session = dir.path().join("session");
+    let d = Daemon::start(&session, &["--config", rig.to_str().unwrap(), "--start"]);
+    await_side(&d, Side::Top);
+    move_and_confirm(&d, Side::Top);
+    let s = d.wait_for("the health pause", 300.0, |s| {
+        s.health_alarm.is_some()
+            && matches!(
+                s.engine.state,
+                EngineState::Paused | EngineState::AwaitingOperator { .. }
+            )
+    });
+    let alarm = s.health_alarm.clone().unwrap();
+    assert!(alarm.contains("battery"), "{alarm}");
+    let battery = s.engine.health.unwrap().battery_percent.unwrap();
+    assert!((13..=15).contains(&battery), "paused at {battery}%");
+    assert!(s.engine.photographs_done < s.engine.photographs_total);
+    assert!(s.report().contains("ALARM"), "{}", s.report());
+    assert!(s.operator_action.unwrap().contains("battery"));
+    // Still paused a moment later, and resuming on a low battery is refused.
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    assert_eq!(
+        d.status().engine.photographs_done,
+        s.engine.photographs_done
+    );
+    let r = d.request(Request::Resume);
+    assert!(!r.ok, "{r:?}");
+    assert!(r.error.unwrap().contains("battery"));
+    d.terminate();
+}
