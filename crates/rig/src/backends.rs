@@ -541,6 +541,9 @@ pub struct Devices {
     pub operator: Box<dyn Operator>,
     /// The simulated lab, for `sim` backends (tests look inside).
     pub sim: Option<SimLab>,
+    /// The display's lag as the photodiode measured it while the devices
+    /// were built (`[photodiode]`; `None` without one).
+    pub display_lag: Option<aux_serial::LagReport>,
 }
 
 /// Builds the devices named by the configuration.
@@ -582,7 +585,8 @@ fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devi
         .find(|b| b.name == cfg.display.backend)
         .ok_or_else(|| unknown("display", &cfg.display.backend))?;
     let display = (disp.build)(cfg, &mut ctx)?;
-    let (display, _lag) = crate::photodiode::confirm_display(cfg, display, ctx.clock.clone())?;
+    let (display, display_lag) =
+        crate::photodiode::confirm_display(cfg, display, ctx.clock.clone())?;
     let operator: Box<dyn Operator> = match &ctx.sim {
         Some(lab) => Box::new(SimOperator { lab: lab.clone() }),
         None => Box::new(RemoteOperator),
@@ -594,5 +598,6 @@ fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devi
         display,
         operator,
         sim: ctx.sim,
+        display_lag,
     })
 }
