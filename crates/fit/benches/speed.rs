@@ -89,6 +89,14 @@ fn in_memory(quick: bool, only: Option<&str>) {
     for (label, opts, pixels) in [
         ("fast", FitOptions::with_method(Method::Fast), n),
         (
+            "fast+refine",
+            FitOptions {
+                refine: true,
+                ..FitOptions::default()
+            },
+            n,
+        ),
+        (
             "fast+select",
             FitOptions {
                 select: true,

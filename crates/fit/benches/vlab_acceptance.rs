@@ -94,11 +94,20 @@ fn main() {
             FitOptions::with_method(Method::Paper(Step::Fraction(0.05))),
             FitOptions::with_method(Method::Fast),
             FitOptions {
+                refine: true,
+                ..FitOptions::default()
+            },
+            FitOptions {
                 polish: 1,
                 ..FitOptions::default()
             },
             FitOptions {
                 select: true,
+                ..FitOptions::default()
+            },
+            FitOptions {
+                select: true,
+                refine: true,
                 ..FitOptions::default()
             },
         ] {
@@ -146,6 +155,9 @@ fn main() {
             if opts.select {
                 label.push_str("+select");
             }
+            if opts.refine {
+                label.push_str("+refine");
+            }
             if opts.polish > 0 {
                 label.push_str(&format!("+polish{}", opts.polish));
             }
@@ -182,7 +194,7 @@ fn main() {
         }
         // The acceptance, map by map: fast (and fast + select) against paper
         // on every class, and against the light stage on mirror and glass.
-        for cand in ["fast", "fast+select"] {
+        for cand in ["fast", "fast+refine", "fast+select", "fast+select+refine"] {
             let mut worse = Vec::new();
             for (mi, (name, _)) in maps.iter().enumerate() {
                 for m in &shown {

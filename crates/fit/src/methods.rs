@@ -22,7 +22,10 @@
 //!   patch border forces; the result says whether the ridge had any length
 //!   ([`PixelFit::identifiable`]). Snapping to whole pixels and clipping at the
 //!   border evaluate the few candidates exactly, then `polish` rounds of
-//!   one-pixel single-side moves refine.
+//!   one-pixel single-side moves refine. [`FitOptions::refine`] instead
+//!   polishes to convergence only where the closed form leaves more than
+//!   noise, and keeps the result for broad supports or (on a ridge) where it
+//!   pays by [`REFINE_GAIN`].
 //!
 //! Model selection ([`FitOptions::select`]) compares, per pixel and patch,
 //! nothing / diffuse / support / diffuse + support by a nested chi-square
@@ -132,7 +135,30 @@ pub struct FitOptions {
     /// (`vlab_acceptance`): lower lets mirror pixels take a diffuse term.
     #[serde(default = "default_support_gain")]
     pub support_gain: f64,
+    /// The fast method's guarded refinement (when `polish` is 0): where the
+    /// closed form leaves more than noise, polish it to convergence and keep
+    /// the result only for a broad support (at least [`REFINE_MIN_AREA`] of
+    /// the patch) or, on a ridge (`report9`), where it removes at least
+    /// `1 - REFINE_GAIN` of the error. A compact lobe whose error polish
+    /// lowers by little keeps the closed form (a mirror's: the descent walks
+    /// it along the ridge towards a sun). Off by default: it costs about 40 %
+    /// of the fast fit's rate where most pixels are not rectangles.
+    #[serde(default)]
+    pub refine: bool,
 }
+
+/// Smallest share of the patch a support must cover for the refinement to
+/// keep its polished rectangle regardless of the gain (measured on the
+/// virtual lab's scene: 0.3 lets mirror lobes move, 0.5 leaves diffuse
+/// ones short).
+pub const REFINE_MIN_AREA: f64 = 0.4;
+
+/// On a ridge, the refinement keeps a compact support's polished rectangle
+/// only where its error is at most this share of the closed form's.
+pub const REFINE_GAIN: f64 = 0.9;
+
+/// Most rounds of the refinement (it stops when no one-pixel move helps).
+pub const REFINE_ROUNDS: u32 = 64;
 
 fn default_support_gain() -> f64 {
     0.07
@@ -148,6 +174,7 @@ impl Default for FitOptions {
             paper_threshold: 0.02,
             polish: 0,
             support_gain: default_support_gain(),
+            refine: false,
         }
     }
 }
@@ -479,7 +506,21 @@ impl Ctx<'_> {
             }
         }
         let (mut cur, mut cur_e) = best;
-        for _ in 0..self.opts.polish {
+        let refine = self.opts.refine && self.opts.polish == 0 && self.misfit(d, cur_e);
+        let broad = {
+            let area = (cur.x1 - cur.x0) as f64 * (cur.y1 - cur.y0) as f64;
+            area >= REFINE_MIN_AREA * (self.frame.w as f64 * self.frame.h as f64)
+        };
+        // With an identifiable set a compact support's polish is never kept:
+        // skip it.
+        let rounds = if !refine {
+            self.opts.polish
+        } else if broad || !self.basis.identifies_aspect() {
+            REFINE_ROUNDS
+        } else {
+            0
+        };
+        for _ in 0..rounds {
             let mut next = (cur, cur_e);
             for side in 0..4 {
                 for delta in [-1i32, 1] {
@@ -505,6 +546,9 @@ impl Ctx<'_> {
             }
             (cur, cur_e) = next;
         }
+        if refine && !broad && cur_e > REFINE_GAIN * best.1 {
+            (cur, cur_e) = best;
+        }
         let identifiable = if self.basis.identifies_aspect() {
             true
         } else {
@@ -513,6 +557,18 @@ impl Ctx<'_> {
             ridge < 1.0 || (ridge < 4.0 && self.ridge_is_point(&cur))
         };
         (cur, cur_e, identifiable)
+    }
+
+    /// Whether a support's error `e` exceeds what the noise explains (the
+    /// chi-square band of the selection test).
+    fn misfit(&self, d: &PixelData, e: f64) -> bool {
+        let p = if self.basis.identifies_aspect() {
+            5.0
+        } else {
+            4.0
+        };
+        let dof = (self.basis.n_patterns() as f64 - p).max(1.0);
+        e > d.sigma2 * (dof + self.opts.z * (2.0 * dof).sqrt())
     }
 
     /// Whether a rectangle is the only one with its readings under a set
@@ -1045,6 +1101,48 @@ mod tests {
                 assert!((f.r[0] - 0.8).abs() < 1e-5);
                 assert!(f.residual < 1e-6, "{}", f.residual);
             }
+        }
+    }
+
+    #[test]
+    fn refinement_never_raises_the_error_and_leaves_rectangles_alone() {
+        let frame = PatchFrame { w: 64, h: 48 };
+        // Lobes that are no rectangle (two overlapping ones, broad and
+        // compact) and one exact rectangle.
+        let lobe = |a: Support, b: Support| {
+            let (ma, mb) = (rect_mu(a, frame, 0.5), rect_mu(b, frame, 0.3));
+            std::array::from_fn(|j| ma[j] + mb[j])
+        };
+        let rect = |x0, x1, y0, y1| Support { x0, x1, y0, y1 };
+        let mus = vec![
+            lobe(rect(2, 60, 3, 40), rect(10, 50, 20, 46)),
+            lobe(rect(20, 26, 10, 14), rect(22, 30, 11, 13)),
+            lobe(rect(0, 8, 0, 30), rect(0, 3, 20, 48)),
+            rect_mu(rect(12, 40, 6, 30), frame, 0.7),
+        ];
+        for set in [PatternSet::Report9, PatternSet::Moments11] {
+            let (basis, stats) = stats_of(set, &mus);
+            let closed = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+            let refine = FitOptions {
+                refine: true,
+                ..FitOptions::default()
+            };
+            let refined = fit_patch(&stats, &basis, frame, &refine, 1);
+            assert_eq!(closed.len(), refined.len());
+            let mut moved = 0;
+            for (c, r) in closed.iter().zip(&refined) {
+                assert!(r.residual <= c.residual * (1.0 + 1e-6), "{set}");
+                moved += usize::from(c.support != r.support);
+            }
+            // With an identifiable set the exact rectangle is no misfit: left
+            // as the closed form gave it (with report9 snapping on the ridge
+            // leaves a misfit that a move may lower).
+            if set == PatternSet::Moments11 {
+                assert_eq!(closed[3].support, refined[3].support, "{set}");
+            }
+            // The broad two-rectangle lobe is polished.
+            assert!(moved >= 1, "{set}: nothing refined");
+            assert!(refined[0].residual < closed[0].residual, "{set}");
         }
     }
 

@@ -38,6 +38,10 @@ struct FitArgs {
     /// fraction of its gain over the diffuse model.
     #[arg(long, default_value_t = 0.07)]
     support_gain: f64,
+    /// The fast method's guarded refinement (polish where it pays; see
+    /// docs/fit.md).
+    #[arg(long)]
+    refine: bool,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -122,6 +126,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         z: args.z,
         polish: args.polish,
         support_gain: args.support_gain,
+        refine: args.refine,
         ..FitOptions::default()
     })
 }
