@@ -141,7 +141,8 @@ pub struct FitOptions {
     /// the patch) or, on a ridge (`report9`), where it removes at least
     /// `1 - REFINE_GAIN` of the error. A compact lobe whose error polish
     /// lowers by little keeps the closed form (a mirror's: the descent walks
-    /// it along the ridge towards a sun). Off by default: it costs about 40 %
+    /// it along the ridge towards a sun). With `select` and an identifiable
+    /// set it does nothing (selection's descent follows). Off by default: it costs about 40 %
     /// of the fast fit's rate where most pixels are not rectangles.
     #[serde(default)]
     pub refine: bool,
@@ -506,7 +507,13 @@ impl Ctx<'_> {
             }
         }
         let (mut cur, mut cur_e) = best;
-        let refine = self.opts.refine && self.opts.polish == 0 && self.misfit(d, cur_e);
+        // With selection and an identifiable set, selection's own descent
+        // and two-term fit follow; refining first moved broad shadowed
+        // lobes away from them (vlab moments11 shadowed 0.041 -> 0.063).
+        let refine = self.opts.refine
+            && self.opts.polish == 0
+            && !(self.opts.select && self.basis.identifies_aspect())
+            && self.misfit(d, cur_e);
         let broad = {
             let area = (cur.x1 - cur.x0) as f64 * (cur.y1 - cur.y0) as f64;
             area >= REFINE_MIN_AREA * (self.frame.w as f64 * self.frame.h as f64)
