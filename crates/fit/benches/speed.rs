@@ -344,6 +344,8 @@ fn relight_bench(quick: bool) {
 }
 
 fn main() {
+    // As the fit worker processes do (`fit`, `rigd fit-side`).
+    fit::worker::reuse_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
     // `--relight-only` repeats just the relight timing (it is the noisiest

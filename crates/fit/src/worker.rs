@@ -19,6 +19,24 @@ use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry, SideSetup};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// Lets the process keep freed blocks of up to 256 MB in its heap for reuse
+/// instead of returning them to the kernel at once.
+///
+/// A side's fit allocates and frees per-patch buffers of tens of megabytes
+/// over and over; with glibc's defaults each one is a fresh `mmap`, and the
+/// page faults of zeroing it again cost about a sixth of the fit's time
+/// (measured by `cargo bench -p fit --bench speed`). Worker processes call
+/// this once at start; it changes nothing where the C library is not glibc.
+pub fn reuse_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only adjusts the allocator's thresholds; it is called
+    // with documented parameters and valid values.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
 /// What a fit of one side did.
 #[derive(Clone, Debug, Default)]
 pub struct FitReport {

@@ -154,6 +154,7 @@ fn fit_one(
 }
 
 fn main() -> Result<()> {
+    fit::worker::reuse_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),

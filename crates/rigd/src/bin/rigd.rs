@@ -107,6 +107,7 @@ fn main() -> anyhow::Result<()> {
             out,
             method,
         } => {
+            fit::worker::reuse_freed_memory();
             let line =
                 rigd::steps::fit_side(&dataset, side, &out, &method).map_err(anyhow::Error::msg)?;
             println!("{line}");
