@@ -170,6 +170,9 @@ pub struct Plan {
     pub bytes_per_shot: u64,
     /// Adaptive capture.
     pub adaptive: bool,
+    /// Test photographs of the side check per side (at the bracket's
+    /// shortest speed), counted in the estimate.
+    pub side_check_shots: usize,
     /// Hash of everything that decides the photographs.
     pub hash: String,
     /// Exposures the CRT rule changed (`display.short_exposures =
@@ -287,6 +290,10 @@ impl Plan {
             ),
             bytes_per_shot,
             adaptive: cfg.capture.adaptive,
+            side_check_shots: match cfg.side_check() {
+                crate::config::SideCheckMode::Light => 2,
+                _ => crate::side_check::CHECK_PICTURES.len(),
+            },
             hash,
             cube,
         })
@@ -349,6 +356,11 @@ impl Plan {
             e += self.cost(&self.calibration_bracket);
         }
         e += self.cost(&self.bracket);
+        if let Some(&shortest) = self.bracket.first() {
+            for _ in 0..self.side_check_shots {
+                e += self.cost(&[shortest]);
+            }
+        }
         let n_images = self.n_patches(side) * self.pattern_set.patterns().len();
         for _ in 0..n_images {
             e += self.cost(&self.bracket);
@@ -482,11 +494,15 @@ places = 2
         let cfg = small();
         let plan = Plan::from_config(&cfg).unwrap();
         assert_eq!(plan.ramp_pictures(), 16);
-        // Calibration (2 + 2 x 16) x 3, black 3, 4 patches x 9 patterns x 3.
+        // Calibration (2 + 2 x 16) x 3, black 3, the side check's 6 test
+        // photographs at 1/8 s, 4 patches x 9 patterns x 3.
+        assert_eq!(plan.side_check_shots, 6);
         let e = plan.estimate();
-        assert_eq!(e.n_photos, 34 * 3 + 3 + 108);
+        assert_eq!(e.n_photos, 34 * 3 + 3 + 6 + 108);
         let shutter: f64 = plan.bracket.iter().map(|s| s.seconds()).sum();
-        let want = e.n_photos as f64 * 1.8 + (34.0 + 1.0 + 36.0) * (shutter + 3.0 / 85.0);
+        let want = e.n_photos as f64 * 1.8
+            + (34.0 + 1.0 + 36.0) * (shutter + 3.0 / 85.0)
+            + 6.0 * (0.125 + 3.0 / 85.0);
         assert!(
             (e.camera_time.as_secs_f64() - want).abs() < 1e-3,
             "{:?} {want}",
@@ -494,7 +510,7 @@ places = 2
         );
         assert_eq!(plan.calibration_shots(Side::Back).len(), 34 * 3);
         assert!(
-            plan.summary().contains("213 photographs"),
+            plan.summary().contains("219 photographs"),
             "{}",
             plan.summary()
         );
