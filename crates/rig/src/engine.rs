@@ -24,7 +24,6 @@ use crate::plan::{ShotKey, Stage};
 use crate::recovery::{Ladder, Step};
 use crate::session::Session;
 pub use crate::side_check::SideCheck;
-use crate::side_check::CHECK_PICTURES;
 use crate::supervise::SupervisedCamera;
 use devices::{CameraHealth, ExposureSettings, Picture};
 use hemi::{Pattern, ShutterSpeed, Side};
@@ -879,12 +878,8 @@ impl Engine {
         // The shortest speed: the whole monitor lit must not saturate.
         let shutter = plan.bracket[0];
         let dir = self.session.dir.join("checks");
-        let n_pictures = match mode {
-            SideCheckMode::Light => 2,
-            _ => CHECK_PICTURES.len(),
-        };
         let mut imgs = Vec::new();
-        for (name, level) in &CHECK_PICTURES[..n_pictures] {
+        for (name, level) in crate::side_check::pictures(mode) {
             let picture = check_picture(size, *level);
             self.show(side, &format!("check-{name}"), &picture)?;
             let files = self.photograph(

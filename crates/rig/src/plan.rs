@@ -290,10 +290,7 @@ impl Plan {
             ),
             bytes_per_shot,
             adaptive: cfg.capture.adaptive,
-            side_check_shots: match cfg.side_check() {
-                crate::config::SideCheckMode::Light => 2,
-                _ => crate::side_check::CHECK_PICTURES.len(),
-            },
+            side_check_shots: crate::side_check::pictures(cfg.side_check()).len(),
             hash,
             cube,
         })

@@ -39,6 +39,7 @@
 //! not used: where the light lands up or down the image depends on the
 //! table's height, which the geometry does not know.
 
+use crate::config::SideCheckMode;
 use hemi::{Hemicube, RgbImage, Side};
 use serde::Serialize;
 
@@ -55,6 +56,15 @@ pub const CHECK_PICTURES: [(&str, Level); 6] = [
     ("v", |_, v| v),
     ("v-inverse", |_, v| 1.0 - v),
 ];
+
+/// The test pictures a side check in `mode` photographs: the light rule
+/// needs only black and white, the direction rule all of them.
+pub fn pictures(mode: SideCheckMode) -> &'static [(&'static str, Level)] {
+    match mode {
+        SideCheckMode::Light => &CHECK_PICTURES[..2],
+        _ => &CHECK_PICTURES,
+    }
+}
 
 /// Least agreement (mean cosine) with the confirmed side's prediction.
 pub const MIN_AGREEMENT: f64 = 0.5;

@@ -5,26 +5,9 @@ mod common;
 
 use devices::sim::SimFault;
 use hemi::Side;
-use rig::journal::Record;
 use rig::{Engine, EngineEvent, Outcome, RunState, Session};
 
-fn engine(dir: &std::path::Path, cfg: &rig::RigConfig, auto: bool) -> Engine {
-    let session = Session::open(dir, cfg).unwrap();
-    let devices = rig::backends::build(cfg).unwrap();
-    Engine::new(session, devices, auto)
-}
-
-fn incidents(dir: &std::path::Path, cfg: &rig::RigConfig) -> Vec<String> {
-    let plan = rig::Plan::from_config(cfg).unwrap();
-    let j = rig::journal::Journal::open(&dir.join("journal.log"), &plan.hash, "").unwrap();
-    j.records()
-        .iter()
-        .filter_map(|r| match r {
-            Record::Incident { kind, .. } => Some(kind.clone()),
-            _ => None,
-        })
-        .collect()
-}
+use common::engine;
 
 #[test]
 fn fault_soak_completes_and_logs_every_recovery() {
@@ -37,7 +20,10 @@ fn fault_soak_completes_and_logs_every_recovery() {
     let faults_world = e.devices().sim.as_ref().unwrap().world.clone();
     assert_eq!(e.run().unwrap(), Outcome::Complete);
     let injected = faults_world.faults_injected();
-    let steps = incidents(dir.path(), &cfg);
+    let steps: Vec<String> = common::incidents(dir.path(), &cfg)
+        .into_iter()
+        .map(|(kind, _)| kind)
+        .collect();
     assert!(
         injected.len() >= 8,
         "too few faults to be a soak: {injected:?}"

@@ -8,25 +8,7 @@ use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
 use rig::{Engine, EngineEvent, HealthAlarm, Outcome, RunState, Session};
 
-fn engine(dir: &std::path::Path, cfg: &rig::RigConfig, auto: bool) -> Engine {
-    let session = Session::open(dir, cfg).unwrap();
-    let devices = rig::backends::build(cfg).unwrap();
-    Engine::new(session, devices, auto)
-}
-
-fn incidents(dir: &std::path::Path, cfg: &rig::RigConfig) -> Vec<(String, String)> {
-    let plan = rig::Plan::from_config(cfg).unwrap();
-    let j = rig::journal::Journal::open(&dir.join("journal.log"), &plan.hash, "").unwrap();
-    j.records()
-        .iter()
-        .filter_map(|r| match r {
-            rig::journal::Record::Incident { kind, detail, .. } => {
-                Some((kind.clone(), detail.clone()))
-            }
-            _ => None,
-        })
-        .collect()
-}
+use common::{engine, incidents};
 
 #[test]
 fn unattended_capture_stops_before_the_battery_is_empty_and_resumes_on_a_charged_one() {

@@ -83,3 +83,26 @@ pub fn tmp() -> tempfile::TempDir {
         tempfile::tempdir().unwrap()
     }
 }
+
+/// An engine on a new or resumed session of `cfg` in `dir`, with the
+/// devices the configuration names.
+pub fn engine(dir: &Path, cfg: &RigConfig, auto_confirm: bool) -> rig::Engine {
+    let session = rig::Session::open(dir, cfg).unwrap();
+    let devices = rig::backends::build(cfg).unwrap();
+    rig::Engine::new(session, devices, auto_confirm)
+}
+
+/// `(kind, detail)` of every incident in the session's journal.
+pub fn incidents(dir: &Path, cfg: &RigConfig) -> Vec<(String, String)> {
+    let plan = rig::Plan::from_config(cfg).unwrap();
+    let j = rig::journal::Journal::open(&dir.join("journal.log"), &plan.hash, "").unwrap();
+    j.records()
+        .iter()
+        .filter_map(|r| match r {
+            rig::journal::Record::Incident { kind, detail, .. } => {
+                Some((kind.clone(), detail.clone()))
+            }
+            _ => None,
+        })
+        .collect()
+}
