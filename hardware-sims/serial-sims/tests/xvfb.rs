@@ -20,6 +20,21 @@ fn display_name() -> String {
     test_display(1024, 768).unwrap_or_else(|e| panic!("no X server for the display tests: {e}"))
 }
 
+/// The full-screen window on `display` and the framebuffer read-back of
+/// its output, which the simulated devices watch.
+fn window_and_screen(display: &str, clock: &VirtualClock) -> (X11Display, XScreen) {
+    let window = X11Display::open(
+        X11DisplayConfig {
+            display: Some(display.to_string()),
+            ..X11DisplayConfig::default()
+        },
+        Arc::new(clock.clone()),
+    )
+    .unwrap();
+    let screen = XScreen::open(Some(display), &OutputSelector::default(), Side::Back).unwrap();
+    (window, screen)
+}
+
 fn luminance(rgb: [f32; 3]) -> f64 {
     0.2126 * rgb[0] as f64 + 0.7152 * rgb[1] as f64 + 0.0722 * rgb[2] as f64
 }
@@ -30,15 +45,7 @@ fn calibration_through_the_photometer_recovers_the_crt_response_within_one_perce
     let _lock = screen_lock();
     let clock = VirtualClock::new();
     let crt = Arc::new(Crt::new(CrtParams::default()).unwrap());
-    let mut window = X11Display::open(
-        X11DisplayConfig {
-            display: Some(display.clone()),
-            ..X11DisplayConfig::default()
-        },
-        Arc::new(clock.clone()),
-    )
-    .unwrap();
-    let screen = XScreen::open(Some(&display), &OutputSelector::default(), Side::Back).unwrap();
+    let (mut window, screen) = window_and_screen(&display, &clock);
     let sim = spawn_photometer(
         PhotometerSimConfig::default(),
         Arc::new(screen),
@@ -98,15 +105,7 @@ fn the_photodiode_watching_the_x_screen_confirms_each_new_pattern() {
     let _lock = screen_lock();
     let clock = VirtualClock::new();
     let crt = Arc::new(Crt::new(CrtParams::default()).unwrap());
-    let mut window = X11Display::open(
-        X11DisplayConfig {
-            display: Some(display.clone()),
-            ..X11DisplayConfig::default()
-        },
-        Arc::new(clock.clone()),
-    )
-    .unwrap();
-    let screen = XScreen::open(Some(&display), &OutputSelector::default(), Side::Back).unwrap();
+    let (mut window, screen) = window_and_screen(&display, &clock);
     let config = PhotodiodeSimConfig {
         lag: Duration::from_millis(30),
         ..PhotodiodeSimConfig::default()
