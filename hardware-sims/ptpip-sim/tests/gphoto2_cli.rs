@@ -10,13 +10,19 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-fn gphoto2_present() -> bool {
-    Command::new("gphoto2")
+/// These tests are the acceptance of the simulator against the stock
+/// command, so a missing command is a failure, not a skip.
+fn require_gphoto2() {
+    let found = Command::new("gphoto2")
         .arg("--version")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
-        .is_ok()
+        .is_ok();
+    assert!(
+        found,
+        "the gphoto2 command is not installed (scripts/setup.sh installs it)"
+    );
 }
 
 /// Runs gphoto2 with a hard kill timeout (its generic capture loop never
@@ -61,10 +67,7 @@ fn temp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn stock_gphoto2_sets_captures_downloads_lists_and_deletes() {
-    if !gphoto2_present() {
-        println!("SKIPPED: the gphoto2 command is not installed");
-        return;
-    }
+    require_gphoto2();
     let dir = temp_dir("cli");
     let home = dir.join("home");
     let screen = SharedScreen::new();
@@ -164,10 +167,7 @@ fn stock_gphoto2_sets_captures_downloads_lists_and_deletes() {
 
 #[test]
 fn stock_gphoto2_reports_a_full_card_and_a_busy_camera() {
-    if !gphoto2_present() {
-        println!("SKIPPED: the gphoto2 command is not installed");
-        return;
-    }
+    require_gphoto2();
     let dir = temp_dir("faults");
     let home = dir.join("home");
     let camera = SimCamera::new(
@@ -206,10 +206,7 @@ fn stock_gphoto2_reports_a_full_card_and_a_busy_camera() {
 
 #[test]
 fn stock_gphoto2_takes_its_canon_eos_path_against_the_canon_personality() {
-    if !gphoto2_present() {
-        println!("SKIPPED: the gphoto2 command is not installed");
-        return;
-    }
+    require_gphoto2();
     let dir = temp_dir("canon");
     let home = dir.join("home");
     let camera = SimCamera::new(
