@@ -1,6 +1,7 @@
 //! The stock `gphoto2` command against the simulator, in process.
 //!
-//! Skips (with a printed reason) only when the `gphoto2` binary is absent.
+//! Needs the `gphoto2` binary (scripts/setup.sh installs it); without it
+//! the tests fail with that reason.
 
 use devices::{Picture, SharedScreen};
 use hemi::Side;
