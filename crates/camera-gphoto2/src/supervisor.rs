@@ -114,10 +114,19 @@ impl Gphoto2Config {
     /// Defaults for a camera on `port`, with the host binary next to the
     /// running executable.
     pub fn new(model: &str, port: &str) -> Result<Gphoto2Config, CameraError> {
-        Ok(Gphoto2Config {
+        Ok(Gphoto2Config::with_host(
+            model,
+            port,
+            HostCommand::sibling()?,
+        ))
+    }
+
+    /// Defaults for a camera on `port`, served by `host`.
+    pub fn with_host(model: &str, port: &str, host: HostCommand) -> Gphoto2Config {
+        Gphoto2Config {
             model: model.to_string(),
             port: port.to_string(),
-            host: HostCommand::sibling()?,
+            host,
             home: None,
             open_timeout: Duration::from_secs(30),
             call_timeout: Duration::from_secs(15),
@@ -129,7 +138,7 @@ impl Gphoto2Config {
             busy_retries: 5,
             busy_pause: Duration::from_millis(500),
             recover_attempts: 2,
-        })
+        }
     }
 }
 

@@ -59,21 +59,27 @@ pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
         }
         None => default_host()?,
     };
+    // Everything the configuration leaves out is the backend's default.
+    let d = Gphoto2Config::with_host(model, port, host);
     Ok(Gphoto2Config {
-        model: model.into(),
-        port: port.into(),
-        host,
         home: c.home.clone(),
-        open_timeout: seconds("open_timeout_s", c.open_timeout_s, 30.0)?,
-        call_timeout: seconds("call_timeout_s", Some(c.call_timeout_s), 15.0)?,
-        capture_timeout: seconds("capture_timeout_s", c.capture_timeout_s, 30.0)?,
+        open_timeout: seconds(
+            "open_timeout_s",
+            c.open_timeout_s,
+            d.open_timeout.as_secs_f64(),
+        )?,
+        call_timeout: seconds(
+            "call_timeout_s",
+            Some(c.call_timeout_s),
+            d.call_timeout.as_secs_f64(),
+        )?,
+        capture_timeout: seconds(
+            "capture_timeout_s",
+            c.capture_timeout_s,
+            d.capture_timeout.as_secs_f64(),
+        )?,
         format: c.format,
-        check_exif: true,
-        delete_from_card: true,
-        clear_card_on_open: true,
-        busy_retries: 5,
-        busy_pause: Duration::from_millis(500),
-        recover_attempts: 2,
+        ..d
     })
 }
 
