@@ -9,8 +9,8 @@
 //! loop, and with it the watchdog, never stalls.
 
 use crate::control::{self, AccessPolicy, Envelope};
-use crate::engine::{CaptureEngine, EngineEvent, EngineState};
-use crate::health::{HealthThresholds, HealthWatch};
+use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState};
+use crate::health::{HealthAlarm, HealthThresholds, HealthWatch};
 use crate::logs::LogRing;
 use crate::notify::Notifier;
 use crate::protocol::{Request, Response};
@@ -391,21 +391,26 @@ impl Daemon {
         // this catches the others (a real camera takes seconds per shot, far
         // more than a tick).
         if snapshot.state == EngineState::Running {
-            if let Some(h) = &snapshot.health {
-                let remaining = snapshot
-                    .photographs_total
-                    .saturating_sub(snapshot.photographs_done);
-                if let Some(alarm) = self
-                    .health
-                    .check(h, remaining, snapshot.bytes_per_photograph)
-                {
-                    tracing::warn!(reason = %alarm.reason, "camera health: pausing the capture");
-                    if let Err(e) = self.engine.pause() {
-                        tracing::error!("health watch could not pause: {e}");
-                    }
+            if let Some(alarm) = self.health_alarm(&snapshot) {
+                tracing::warn!(reason = %alarm.reason, "camera health: pausing the capture");
+                if let Err(e) = self.engine.pause() {
+                    tracing::error!("health watch could not pause: {e}");
                 }
             }
         }
+    }
+
+    /// The health watch's verdict on the snapshot's camera health, for the
+    /// photographs still to take (raises the alarm when it fires).
+    fn health_alarm(&self, snapshot: &EngineSnapshot) -> Option<HealthAlarm> {
+        let remaining = snapshot
+            .photographs_total
+            .saturating_sub(snapshot.photographs_done);
+        self.health.check(
+            snapshot.health.as_ref()?,
+            remaining,
+            snapshot.bytes_per_photograph,
+        )
     }
 
     fn handle(&mut self, req: Request, reply: tokio::sync::oneshot::Sender<Response>) {
@@ -486,16 +491,8 @@ impl Daemon {
 
     fn resume(&mut self) -> Response {
         let snapshot = self.engine.snapshot();
-        if let Some(h) = &snapshot.health {
-            let remaining = snapshot
-                .photographs_total
-                .saturating_sub(snapshot.photographs_done);
-            if let Some(alarm) = self
-                .health
-                .check(h, remaining, snapshot.bytes_per_photograph)
-            {
-                return Response::refused(format!("not resuming: {}", alarm.reason));
-            }
+        if let Some(alarm) = self.health_alarm(&snapshot) {
+            return Response::refused(format!("not resuming: {}", alarm.reason));
         }
         // Cleared first: an alarm the engine raises once resumed must stay.
         self.health.clear();
