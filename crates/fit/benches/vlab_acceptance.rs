@@ -4,8 +4,9 @@
 //! environment maps (one with a sun) and compared with its ground truth
 //! `Transport::ground_truth`, per material class.
 //!
-//! `cargo bench -p fit --bench vlab_acceptance` (`-- --quick` for a 48x36
-//! camera).
+//! `cargo bench -p fit --bench vlab_acceptance`: 96x72 camera; `-- --quick`
+//! for 48x36, `-- --large` for 192x144; `-- --turns N` turns of each map
+//! about the vertical axis (default 16).
 
 use fit::basis::PatternBasis;
 use fit::support::PatchFrame;
@@ -16,8 +17,30 @@ use std::time::Instant;
 use vlab::transport::{Material, Transport, TransportOptions};
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
-    let (cw, ch) = if quick { (48, 36) } else { (96, 72) };
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    let large = args.iter().any(|a| a == "--large");
+    let (cw, ch) = if quick {
+        (48, 36)
+    } else if large {
+        (192, 144)
+    } else {
+        (96, 72)
+    };
+    // Each map is also turned about the vertical axis: a class's error
+    // under one placement of a sharp feature (a window edge, the sun) is
+    // decided by a handful of pixel-patches; over several turns it measures
+    // the method, not the placement.
+    let turns: usize = args
+        .iter()
+        .position(|a| a == "--turns")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(16)
+        .max(1);
+    let rotations: Vec<f64> = (0..turns)
+        .map(|i| i as f64 * std::f64::consts::TAU / turns as f64)
+        .collect();
     let mut cube = Hemicube::default().with_monitor_resolution(256, 192);
     cube.camera.width = cw;
     cube.camera.height = ch;
@@ -28,14 +51,20 @@ fn main() {
     };
     let t = Instant::now();
     let transport = Transport::precompute(&scene, &cube, &opts).expect("transport");
-    println!("# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport in {:.1} s", t.elapsed().as_secs_f64());
+    println!("# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport in {:.1} s; each map at {turns} turn(s) about the vertical axis", t.elapsed().as_secs_f64());
     let maps: Vec<(&str, hemi::EnvMap)> = ["sky_with_sun", "studio", "interior"]
         .iter()
         .map(|n| (*n, vlab::envmaps::by_name(n, 256, 128).expect("env map")))
         .collect();
-    let truths: Vec<RgbImage> = maps
+    // truths[map][turn]
+    let truths: Vec<Vec<RgbImage>> = maps
         .iter()
-        .map(|(_, m)| transport.ground_truth(m, 0.0, 1.0).expect("truth"))
+        .map(|(_, m)| {
+            rotations
+                .iter()
+                .map(|&rot| transport.ground_truth(m, rot, 1.0).expect("truth"))
+                .collect()
+        })
         .collect();
     let materials = transport.materials().to_vec();
 
@@ -162,23 +191,34 @@ fn main() {
                 label.push_str(&format!("+polish{}", opts.polish));
             }
             let mut acc: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
-            for (mi, ((_, map), truth)) in maps.iter().zip(&truths).enumerate() {
-                let img = fit::relight(&fields, &cube, map, 0.0, 1.0).expect("relight");
-                assert!(img.all_finite());
-                let mut per: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
-                for (i, (a, b)) in img.data.iter().zip(&truth.data).enumerate() {
-                    let e = per.entry(materials[i]).or_default();
-                    for c in 0..3 {
-                        e.0 += (a[c] as f64 - b[c] as f64).powi(2);
-                        e.1 += (b[c] as f64).powi(2);
+            let layouts: Vec<fit::RelightLayout> = fields
+                .iter()
+                .map(|f| fit::RelightLayout::new(f).expect("layout"))
+                .collect();
+            for (mi, ((_, map), truths)) in maps.iter().zip(&truths).enumerate() {
+                // Per class: mean over the turns of the squared relative error.
+                let mut this_map: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
+                for (&rot, truth) in rotations.iter().zip(truths) {
+                    let img = fit::relight::relight_layouts(&layouts, &cube, map, rot, 1.0)
+                        .expect("relight");
+                    assert!(img.all_finite());
+                    let mut per: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
+                    for (i, (a, b)) in img.data.iter().zip(&truth.data).enumerate() {
+                        let e = per.entry(materials[i]).or_default();
+                        for c in 0..3 {
+                            e.0 += (a[c] as f64 - b[c] as f64).powi(2);
+                            e.1 += (b[c] as f64).powi(2);
+                        }
+                    }
+                    for (m, (num, den)) in per {
+                        let rel2 = if den > 0.0 { num / den } else { num };
+                        let e = this_map.entry(m).or_default();
+                        e.0 += rel2;
+                        e.1 += 1.0;
                     }
                 }
-                for (m, (num, den)) in per {
-                    let rel = if den > 0.0 {
-                        (num / den).sqrt()
-                    } else {
-                        num.sqrt()
-                    };
+                for (m, (sum, n)) in this_map {
+                    let rel = (sum / n).sqrt();
                     let e = acc.entry(m).or_default();
                     e.0 += rel * rel;
                     e.1 += 1.0;
