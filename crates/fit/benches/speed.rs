@@ -4,7 +4,8 @@
 //!
 //! `cargo bench -p fit --bench speed` (add `-- --quick` for a smaller run,
 //! `-- --no-disk` to skip the 7 GB report-scale dataset, `-- --relight-only`,
-//! `-- --report-only`, `-- --only <method label>`).
+//! `-- --report-only`, `-- --only <method label>`, `-- --set <pattern set>`
+//! for the in-memory rates, default report9).
 
 use fit::basis::PatternBasis;
 use fit::support::{PatchFrame, Support};
@@ -72,12 +73,12 @@ fn random_patch_images(
         .collect()
 }
 
-fn in_memory(quick: bool, only: Option<&str>) {
+fn in_memory(quick: bool, only: Option<&str>, set: PatternSet) {
     println!(
-        "## Fit rate from memory (report9, 256x192-pixel patches, {} threads)",
+        "## Fit rate from memory ({set}, 256x192-pixel patches, {} threads)",
         rayon::current_num_threads()
     );
-    let basis = PatternBasis::new(PatternSet::Report9);
+    let basis = PatternBasis::new(set);
     let frame = PatchFrame { w: 256, h: 192 };
     let mut rng = Rng::new(1);
     let n = if quick { 200_000 } else { 1_000_000 };
@@ -88,6 +89,14 @@ fn in_memory(quick: bool, only: Option<&str>) {
     let mut results = Vec::new();
     for (label, opts, pixels) in [
         ("fast", FitOptions::with_method(Method::Fast), n),
+        (
+            "fast (no shear)",
+            FitOptions {
+                shear: false,
+                ..FitOptions::default()
+            },
+            n,
+        ),
         (
             "fast+refine",
             FitOptions {
@@ -266,6 +275,7 @@ fn relight_bench(quick: bool) {
                             y0: y0 as u16,
                             y1: (y0 + sw) as u16,
                         },
+                        shear: 0.0,
                         residual: 0.0,
                     }
                 })
@@ -361,7 +371,14 @@ fn main() {
             .iter()
             .position(|a| a == "--only")
             .and_then(|i| args.get(i + 1));
-        in_memory(quick, only.map(|s| s.as_str()));
+        // `--set <pattern set>` (default report9).
+        let set = args
+            .iter()
+            .position(|a| a == "--set")
+            .and_then(|i| args.get(i + 1))
+            .map(|s| PatternSet::from_name(s).expect("pattern set"))
+            .unwrap_or(PatternSet::Report9);
+        in_memory(quick, only.map(|s| s.as_str()), set);
         if only.is_some() {
             return;
         }

@@ -6,7 +6,8 @@
 //!
 //! `cargo bench -p fit --bench vlab_acceptance`: 96x72 camera; `-- --quick`
 //! for 48x36, `-- --large` for 192x144; `-- --turns N` turns of each map
-//! about the vertical axis (default 16).
+//! about the vertical axis (default 16); `-- --specular-samples N` sub-pixel
+//! samples of metal and glass pixels (default 256).
 
 use fit::basis::PatternBasis;
 use fit::support::PatchFrame;
@@ -45,13 +46,29 @@ fn main() {
     cube.camera.width = cw;
     cube.camera.height = ch;
     let scene = vlab::scene::Scene::default_scene();
+    // Specular footprints are made of sub-pixel samples: with few of them a
+    // glass or mirror pixel's lobe is a handful of isolated points (16
+    // samples: two points in a patch with a window between them), which no
+    // support of any method represents. The acceptance samples them densely.
+    let specular_samples: u32 = args
+        .iter()
+        .position(|a| a == "--specular-samples")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256);
     let opts = TransportOptions {
         progress: false,
-        ..TransportOptions::quick()
+        specular_samples,
+        ..TransportOptions::default()
     };
     let t = Instant::now();
     let transport = Transport::precompute(&scene, &cube, &opts).expect("transport");
-    println!("# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport in {:.1} s; each map at {turns} turn(s) about the vertical axis", t.elapsed().as_secs_f64());
+    println!(
+        "# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport ({} samples, {specular_samples} specular, {} bounce) in {:.1} s; each map at {turns} turn(s) about the vertical axis",
+        opts.samples,
+        opts.bounce_samples,
+        t.elapsed().as_secs_f64()
+    );
     let maps: Vec<(&str, hemi::EnvMap)> = ["sky_with_sun", "studio", "interior"]
         .iter()
         .map(|n| (*n, vlab::envmaps::by_name(n, 256, 128).expect("env map")))
@@ -139,6 +156,15 @@ fn main() {
                 refine: true,
                 ..FitOptions::default()
             },
+            FitOptions {
+                shear: false,
+                ..FitOptions::default()
+            },
+            FitOptions {
+                select: true,
+                shear: false,
+                ..FitOptions::default()
+            },
         ] {
             let t = Instant::now();
             let fields: Vec<ReflectanceField> = cube
@@ -189,6 +215,9 @@ fn main() {
             }
             if opts.polish > 0 {
                 label.push_str(&format!("+polish{}", opts.polish));
+            }
+            if !opts.shear {
+                label.push_str(" (no shear)");
             }
             let mut acc: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
             let layouts: Vec<fit::RelightLayout> = fields

@@ -7,7 +7,7 @@
 //! ```text
 //! offset  size  content
 //! 0       8     magic "HEMIRFLD"
-//! 8       4     u32 version (1)
+//! 8       4     u32 version (2; version 1 files, which have no shear, are read too)
 //! 12      4     u32 H: length of the header
 //! 16      H     header, UTF-8 TOML (FieldHeader: side set-up with monitor
 //!               pose and patch grid, camera size, pattern set, method, ...)
@@ -16,17 +16,23 @@
 //!         4     u32 n: number of entries
 //!         n x   entry: u32 camera pixel (row-major, strictly increasing)
 //!                      u8 model (1 diffuse, 2 support, 3 diffuse+support)
-//!                      u8 flags (bit 0: support identifiable)
+//!                      u8 flags (bit 0: support identifiable,
+//!                               bit 1: support sheared, version 2)
 //!                      f32 x3 r           (all models)
 //!                      f32 x3 rd          (model 3 only)
 //!                      u16 x4 x0 y0 x1 y1 (models 2 and 3; patch-local pixels)
+//!                      f32 shear          (flag bit 1 only: pixels of
+//!                                          horizontal offset per row)
 //!                      f32 residual
 //! last    4     u32 CRC-32 (IEEE) of every byte before it
 //! ```
 //!
 //! A pixel-patch with no entry sees nothing of that patch. Relighting adds
 //! `r * mean(env over support) + rd * mean(env over whole patch)`; for model
-//! 1 the support is the whole patch. Files are written to a temporary name
+//! 1 the support is the whole patch. A sheared support is the union of the
+//! strips [`crate::support::Support::strips`] cuts the rectangle into (at
+//! most 8 bands of rows, each moved by `round(shear * row offset)` pixels
+//! and clipped to the patch); its mean is over the strips' pixels. Files are written to a temporary name
 //! and renamed, so a reader never sees half a file.
 
 use crate::error::{Error, Result};
@@ -40,8 +46,13 @@ use std::path::Path;
 pub const MAGIC: &[u8; 8] = b"HEMIRFLD";
 /// Magic bytes of one finished tile (patch) of a fit in progress.
 pub const TILE_MAGIC: &[u8; 8] = b"HEMIRFTL";
-/// Current version of both formats.
-pub const VERSION: u32 = 1;
+/// Current version of both formats (version 1, without shears, is read too).
+pub const VERSION: u32 = 2;
+
+/// Entry flag: the support is determined by the readings.
+const FLAG_IDENTIFIABLE: u8 = 1;
+/// Entry flag: a shear follows the support (version 2).
+const FLAG_SHEARED: u8 = 2;
 
 /// Counts of the models chosen, and of supports on a ridge.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -56,6 +67,9 @@ pub struct Histogram {
     pub diffuse_support: u64,
     /// Pixel-patches whose support is not determined by the readings.
     pub not_identifiable: u64,
+    /// Supports that are sheared (version 2 fields).
+    #[serde(default)]
+    pub sheared: u64,
 }
 
 impl Histogram {
@@ -72,6 +86,9 @@ impl Histogram {
             if !e.identifiable {
                 self.not_identifiable += 1;
             }
+            if e.shear != 0.0 && matches!(e.model, Model::Support | Model::DiffuseSupport) {
+                self.sheared += 1;
+            }
         }
     }
 
@@ -87,7 +104,7 @@ impl std::fmt::Display for Histogram {
         let pct = |n: u64| 100.0 * n as f64 / t;
         write!(
             f,
-            "nothing {} ({:.1}%), diffuse {} ({:.1}%), support {} ({:.1}%), diffuse+support {} ({:.1}%); supports not identifiable: {} ({:.1}%)",
+            "nothing {} ({:.1}%), diffuse {} ({:.1}%), support {} ({:.1}%), diffuse+support {} ({:.1}%); supports not identifiable: {} ({:.1}%), sheared: {} ({:.1}%)",
             self.nothing,
             pct(self.nothing),
             self.diffuse,
@@ -97,7 +114,9 @@ impl std::fmt::Display for Histogram {
             self.diffuse_support,
             pct(self.diffuse_support),
             self.not_identifiable,
-            pct(self.not_identifiable)
+            pct(self.not_identifiable),
+            self.sheared,
+            pct(self.sheared)
         )
     }
 }
@@ -178,7 +197,7 @@ impl ReflectanceField {
             offset,
             reason,
         };
-        let body = check_frame(bytes, MAGIC, origin)?;
+        let (body, version) = check_frame(bytes, MAGIC, origin)?;
         let mut r = Reader {
             bytes: body,
             pos: 12,
@@ -215,7 +234,9 @@ impl ReflectanceField {
         let mut patches = Vec::with_capacity(g.n_patches());
         for i in 0..g.n_patches() {
             let frame = header.frame(i);
-            patches.push(decode_block(&mut r, i as u32, frame, n_pixels, origin)?);
+            patches.push(decode_block(
+                &mut r, i as u32, frame, n_pixels, version, origin,
+            )?);
         }
         if r.pos != body.len() {
             return Err(bad(
@@ -259,7 +280,7 @@ pub fn tile_from_bytes(
     n_pixels: usize,
     origin: &Path,
 ) -> Result<Vec<PixelFit>> {
-    let body = check_frame(bytes, TILE_MAGIC, origin)?;
+    let (body, version) = check_frame(bytes, TILE_MAGIC, origin)?;
     let mut r = Reader {
         bytes: body,
         pos: 12,
@@ -276,7 +297,7 @@ pub fn tile_from_bytes(
             reason: "tile belongs to a fit with other data or options".into(),
         });
     }
-    let entries = decode_block(&mut r, patch_idx, frame, n_pixels, origin)?;
+    let entries = decode_block(&mut r, patch_idx, frame, n_pixels, version, origin)?;
     if r.pos != body.len() {
         return Err(Error::Field {
             path: origin.into(),
@@ -301,8 +322,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
-/// Checks magic, version and CRC; returns the bytes before the CRC.
-fn check_frame<'a>(bytes: &'a [u8], magic: &[u8; 8], origin: &Path) -> Result<&'a [u8]> {
+/// Checks magic, version and CRC; returns the bytes before the CRC and the version.
+fn check_frame<'a>(bytes: &'a [u8], magic: &[u8; 8], origin: &Path) -> Result<(&'a [u8], u32)> {
     let bad = |offset: usize, reason: String| Error::Field {
         path: origin.into(),
         offset,
@@ -324,10 +345,10 @@ fn check_frame<'a>(bytes: &'a [u8], magic: &[u8; 8], origin: &Path) -> Result<&'
         ));
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version != VERSION {
+    if !(1..=VERSION).contains(&version) {
         return Err(bad(
             8,
-            format!("version {version} is not supported (expected {VERSION})"),
+            format!("version {version} is not supported (expected 1 to {VERSION})"),
         ));
     }
     let (body, tail) = bytes.split_at(bytes.len() - 4);
@@ -338,7 +359,7 @@ fn check_frame<'a>(bytes: &'a [u8], magic: &[u8; 8], origin: &Path) -> Result<&'
             "checksum mismatch: the file is damaged or truncated".into(),
         ));
     }
-    Ok(body)
+    Ok((body, version))
 }
 
 fn encode_block(out: &mut Vec<u8>, patch_idx: u32, entries: &[PixelFit]) {
@@ -346,8 +367,12 @@ fn encode_block(out: &mut Vec<u8>, patch_idx: u32, entries: &[PixelFit]) {
     out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
     for e in entries {
         out.extend_from_slice(&e.pixel.to_le_bytes());
+        let sheared = e.shear != 0.0 && matches!(e.model, Model::Support | Model::DiffuseSupport);
         out.push(e.model as u8);
-        out.push(e.identifiable as u8);
+        out.push(
+            if e.identifiable { FLAG_IDENTIFIABLE } else { 0 }
+                | if sheared { FLAG_SHEARED } else { 0 },
+        );
         for c in e.r {
             out.extend_from_slice(&c.to_le_bytes());
         }
@@ -361,6 +386,9 @@ fn encode_block(out: &mut Vec<u8>, patch_idx: u32, entries: &[PixelFit]) {
                 out.extend_from_slice(&v.to_le_bytes());
             }
         }
+        if sheared {
+            out.extend_from_slice(&e.shear.to_le_bytes());
+        }
         out.extend_from_slice(&e.residual.to_le_bytes());
     }
 }
@@ -370,6 +398,7 @@ fn decode_block(
     patch_idx: u32,
     frame: PatchFrame,
     n_pixels: usize,
+    version: u32,
     origin: &Path,
 ) -> Result<Vec<PixelFit>> {
     let bad = |offset: usize, reason: String| Error::Field {
@@ -405,6 +434,17 @@ fn decode_block(
             .and_then(|m| Model::from_u8(m).filter(|&m| m != Model::Nothing))
             .ok_or_else(|| bad(at + 4, "unknown model".into()))?;
         let flags = r.u8().ok_or_else(trunc)?;
+        let known = if version >= 2 {
+            FLAG_IDENTIFIABLE | FLAG_SHEARED
+        } else {
+            FLAG_IDENTIFIABLE
+        };
+        if flags & !known != 0 || (flags & FLAG_SHEARED != 0 && model == Model::Diffuse) {
+            return Err(bad(
+                at + 5,
+                format!("flags {flags:#04x} not valid for a version {version} {model:?} entry"),
+            ));
+        }
         let mut f3 = || -> Option<[f32; 3]> { Some([r.f32()?, r.f32()?, r.f32()?]) };
         let rr = f3().ok_or_else(trunc)?;
         let rd = if model == Model::DiffuseSupport {
@@ -432,6 +472,18 @@ fn decode_block(
             }
             s
         };
+        let shear = if flags & FLAG_SHEARED != 0 {
+            let shear = r.f32().ok_or_else(trunc)?;
+            if !shear.is_finite() || shear == 0.0 || support.strips(shear, frame).n == 0 {
+                return Err(bad(
+                    at,
+                    format!("shear {shear} of support {support} leaves no pixel of the patch"),
+                ));
+            }
+            shear
+        } else {
+            0.0
+        };
         let residual = r.f32().ok_or_else(trunc)?;
         if !rr
             .iter()
@@ -444,10 +496,11 @@ fn decode_block(
         out.push(PixelFit {
             pixel,
             model,
-            identifiable: flags & 1 != 0,
+            identifiable: flags & FLAG_IDENTIFIABLE != 0,
             r: rr,
             rd,
             support,
+            shear,
             residual,
         });
     }
@@ -542,6 +595,12 @@ mod tests {
                 [0.0; 3]
             },
             support: s,
+            // Every third support entry sheared: both entry forms round-trip.
+            shear: if model != Model::Diffuse && pixel % 3 == 0 {
+                0.75
+            } else {
+                0.0
+            },
             residual: 1e-3,
         };
         let spot = Support {
@@ -561,6 +620,52 @@ mod tests {
             vec![],
         ];
         ReflectanceField { header, patches }
+    }
+
+    /// `bytes` re-labelled as `version`, with the checksum redone.
+    fn as_version(mut bytes: Vec<u8>, version: u32) -> Vec<u8> {
+        bytes[8..12].copy_from_slice(&version.to_le_bytes());
+        let n = bytes.len() - 4;
+        let crc = crc32(&bytes[..n]);
+        bytes[n..].copy_from_slice(&crc.to_le_bytes());
+        bytes
+    }
+
+    #[test]
+    fn version_1_files_are_read_and_shears_need_version_2() {
+        let path = Path::new("old.rf");
+        let sheared = small_field();
+        assert!(sheared.patches.iter().flatten().any(|e| e.shear != 0.0));
+        let mut plain = sheared.clone();
+        for e in plain.patches.iter_mut().flatten() {
+            e.shear = 0.0;
+        }
+        // A version 1 file (no shears) reads as it did.
+        let old = as_version(plain.to_bytes(), 1);
+        assert_eq!(ReflectanceField::from_bytes(&old, path).unwrap(), plain);
+        // A shear in a file calling itself version 1 is refused by name.
+        let e = ReflectanceField::from_bytes(&as_version(sheared.to_bytes(), 1), path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("old.rf") && e.contains("flags"), "{e}");
+        assert!(ReflectanceField::from_bytes(&as_version(plain.to_bytes(), 3), path).is_err());
+        // A shear that moves every strip out of the patch is refused.
+        let mut out = sheared.clone();
+        let e0 = out.patches[0]
+            .iter_mut()
+            .find(|e| e.model == Model::Support)
+            .unwrap();
+        e0.support = Support {
+            x0: 0,
+            y0: 0,
+            x1: 1,
+            y1: 4,
+        };
+        e0.shear = 1e9;
+        let e = ReflectanceField::from_bytes(&out.to_bytes(), path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("shear"), "{e}");
     }
 
     #[test]

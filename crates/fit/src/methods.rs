@@ -37,7 +37,7 @@
 
 use crate::basis::PatternBasis;
 use crate::stats::PatchStats;
-use crate::support::{axis_variance, axis_width, PatchFrame, Support};
+use crate::support::{axis_variance, axis_width, PatchFrame, Strips, Support};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -146,6 +146,16 @@ pub struct FitOptions {
     /// of the fast fit's rate where most pixels are not rectangles.
     #[serde(default)]
     pub refine: bool,
+    /// With an identifiable set, the fast method's support may be sheared
+    /// ([`Support::strips`]) to match the `uv` moment an axis-aligned
+    /// rectangle leaves out; kept only where it lowers the error by more
+    /// than the noise explains.
+    #[serde(default = "default_shear")]
+    pub shear: bool,
+}
+
+fn default_shear() -> bool {
+    true
 }
 
 /// Smallest share of the patch a support must cover for the refinement to
@@ -160,6 +170,15 @@ pub const REFINE_GAIN: f64 = 0.9;
 
 /// Most rounds of the refinement (it stops when no one-pixel move helps).
 pub const REFINE_ROUNDS: u32 = 64;
+
+/// A sheared support replaces the rectangle only where it leaves at most
+/// this share of the rectangle's error: where the tilt is the main misfit
+/// (a tilted specular lobe), not one part of a smooth diffuse one's.
+/// Measured on the virtual lab (`vlab_acceptance`, moments11): without
+/// it the shear also takes diffuse and shadowed pixels and relights them
+/// 1-2 % worse; at 0.5 every class is at least as good as without shear
+/// at 192x144; 0.25 keeps too few.
+pub const SHEAR_GAIN: f64 = 0.5;
 
 fn default_support_gain() -> f64 {
     0.07
@@ -176,6 +195,7 @@ impl Default for FitOptions {
             polish: 0,
             support_gain: default_support_gain(),
             refine: false,
+            shear: default_shear(),
         }
     }
 }
@@ -246,6 +266,9 @@ pub struct PixelFit {
     pub rd: [f32; 3],
     /// The support (the whole patch for [`Model::Diffuse`]).
     pub support: Support,
+    /// Horizontal offset per row (pixels) of the support's strips
+    /// ([`Support::strips`]); 0 for an axis-aligned rectangle.
+    pub shear: f32,
     /// Squared luminance residual over the patterns.
     pub residual: f32,
 }
@@ -486,8 +509,77 @@ impl Ctx<'_> {
         }
     }
 
-    /// The fast method's support for normalised moments `n` with amplitude `r`.
-    fn fast_support(&self, d: &PixelData, r: f64, n: &[f64; 6]) -> (Support, f64, bool) {
+    /// Residual of `r` times a sheared support's moments (exact strip sums,
+    /// from the tables).
+    fn residual_strips(&self, d: &PixelData, r: f64, strips: &Strips) -> f64 {
+        let mut m = [0.0f64; 6];
+        let inv_total = 1.0 / strips.area().max(1.0);
+        for st in strips.as_slice() {
+            let a = st.width() as f64 * st.height() as f64 * inv_total;
+            for (acc, v) in m.iter_mut().zip(self.support_moments(*st)) {
+                *acc += a * v;
+            }
+        }
+        let fs = self.f_of(&m);
+        let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
+        d.pure + e
+    }
+
+    /// The sheared closed form for an identifiable set: rows from the
+    /// rectangle `rect` already chosen, shear `cov(u,v) / var v` (in
+    /// pixels per row), strip width from the variance left across the
+    /// shear, `var u - cov^2 / var v` (never negative). Returns the support,
+    /// its shear and error where the shear moves strips at all.
+    fn sheared_support(
+        &self,
+        d: &PixelData,
+        r: f64,
+        n: &[f64; 6],
+        (rect, rect_e): (Support, f64),
+    ) -> Option<(Support, f32, f64)> {
+        let (w, h) = (self.frame.w as f64, self.frame.h as f64);
+        let var_u = n[3] - n[1] * n[1];
+        let var_v = n[5] - n[2] * n[2];
+        let cov = n[4] - n[1] * n[2];
+        if !(var_v > 0.0 && var_u > 0.0 && cov.is_finite()) {
+            return None;
+        }
+        // The shear can at most remove the error of the uv moment the
+        // rectangle leaves unmatched: where that is a small part of the
+        // error it cannot pass the gate (skip the strips).
+        let uv_part = (r * cov).powi(2) * self.basis.gram[4][4];
+        if uv_part < (1.0 - SHEAR_GAIN) * 0.6 * rect_e {
+            return None;
+        }
+        let shear = cov / var_v * (w / h);
+        // Offset of the outermost strips from the middle one.
+        if !shear.is_finite() || shear.abs() * (rect.height() as f64) < 1.0 {
+            return None;
+        }
+        let across = (var_u - cov * cov / var_v).max(0.0);
+        let (xs, nx) = Self::axis_candidates(n[1] * w, axis_width(across, w), self.frame.w);
+        let mut best: Option<(Support, f32, f64)> = None;
+        for &(x0, x1) in &xs[..nx] {
+            let s = Support {
+                x0: x0 as u16,
+                x1: x1 as u16,
+                ..rect
+            };
+            let strips = s.strips(shear as f32, self.frame);
+            if strips.n == 0 {
+                continue;
+            }
+            let e = self.residual_strips(d, r, &strips);
+            if best.is_none_or(|b| e < b.2) {
+                best = Some((s, shear as f32, e));
+            }
+        }
+        best
+    }
+
+    /// The fast method's support for normalised moments `n` with amplitude
+    /// `r`: the support, its shear, its error and whether it is identifiable.
+    fn fast_support(&self, d: &PixelData, r: f64, n: &[f64; 6]) -> (Support, f32, f64, bool) {
         let (cu, cv, wu, wv, ridge) = self.closed_form(n);
         let (xs, nx) = Self::axis_candidates(cu, wu, self.frame.w);
         let (ys, ny) = Self::axis_candidates(cv, wv, self.frame.h);
@@ -563,7 +655,20 @@ impl Ctx<'_> {
             // long ridge stays a ridge without checking the snapped one.
             ridge < 1.0 || (ridge < 4.0 && self.ridge_is_point(&cur))
         };
-        (cur, cur_e, identifiable)
+        // A tilted lobe: the shear adds one parameter, so it must remove
+        // more error than noise would (the selection test's band, dp = 1),
+        // and the tilt must be the main part of the rectangle's misfit
+        // ([`SHEAR_GAIN`]).
+        if self.opts.shear && self.basis.identifies_aspect() && self.misfit(d, cur_e) {
+            if let Some((s, shear, e)) = self.sheared_support(d, r, n, (cur, cur_e)) {
+                if cur_e - e > d.sigma2 * (1.0 + self.opts.z * std::f64::consts::SQRT_2)
+                    && e <= SHEAR_GAIN * cur_e
+                {
+                    return (s, shear, e, true);
+                }
+            }
+        }
+        (cur, 0.0, cur_e, identifiable)
     }
 
     /// Whether a support's error `e` exceeds what the noise explains (the
@@ -599,8 +704,8 @@ impl Ctx<'_> {
 
     /// Per-channel coefficients of `r_support * m_s + r_diffuse * m_whole`
     /// by least squares in reading space, clamped at zero.
-    fn two_term(&self, mc: &[[f64; 6]; 3], s: Support) -> ([f32; 3], [f32; 3]) {
-        let fs = self.f_of(&s.moments(self.frame));
+    fn two_term(&self, mc: &[[f64; 6]; 3], ms: &[f64; 6]) -> ([f32; 3], [f32; 3]) {
+        let fs = self.f_of(ms);
         let fw = self.f_of(&self.whole_m);
         let dot = |a: &[f64; 6], b: &[f64; 6]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let (ss, sw, ww) = (dot(&fs, &fs), dot(&fs, &fw), dot(&fw, &fw));
@@ -678,8 +783,8 @@ fn fit_pixel(
     let inv_r = 1.0 / r_y;
     let n: [f64; 6] = d.m.map(|x| x * inv_r);
     let diffuse_e = || ctx.residual(&d, r_y, ctx.whole);
-    let (support, support_e, identifiable) = match ctx.opts.method {
-        Method::Lightstage => (ctx.whole, diffuse_e(), true),
+    let (support, shear, support_e, identifiable) = match ctx.opts.method {
+        Method::Lightstage => (ctx.whole, 0.0, diffuse_e(), true),
         Method::Fast => ctx.fast_support(&d, r_y, &n),
         Method::Paper(step) => {
             let start = match prev {
@@ -700,7 +805,7 @@ fn fit_pixel(
                 None => ctx.whole,
             };
             let (s, e) = ctx.paper_search(&d, r_y, start, step);
-            (s, e, ctx.ridge_is_point(&s))
+            (s, 0.0, e, ctx.ridge_is_point(&s))
         }
     };
     let base_model = if ctx.opts.method == Method::Lightstage {
@@ -715,6 +820,7 @@ fn fit_pixel(
         r: r_rgb,
         rd: [0.0; 3],
         support,
+        shear,
         residual: finite(support_e),
     };
     let Some((stats, p)) = stats.filter(|_| ctx.opts.select) else {
@@ -742,7 +848,9 @@ fn fit_pixel(
     // over the patch) carries a sun into the pixel.
     let support_settled =
         support_misfit && cands[2].0 <= ctx.opts.support_gain * (cands[1].0 - cands[2].0);
-    if support_misfit && !support_settled && ctx.opts.method == Method::Fast {
+    // (The descent moves rectangle sides; a sheared support is left as the
+    // closed form gave it.)
+    if support_misfit && !support_settled && ctx.opts.method == Method::Fast && fit.shear == 0.0 {
         // Before adding a term, let the support itself settle: the report's
         // 80-move descent from the closed form (a few steps at most).
         let (s, e) = ctx.paper_search(&d, r_y, fit.support, Step::Pixels(1));
@@ -776,6 +884,7 @@ fn fit_pixel(
         1 => {
             fit.model = Model::Diffuse;
             fit.support = ctx.whole;
+            fit.shear = 0.0;
             fit.identifiable = true;
             fit.rd = [0.0; 3];
             fit.r = r_rgb;
@@ -804,7 +913,7 @@ fn diffuse_plus_support(
     pixel: u32,
 ) -> Option<(PixelFit, f64)> {
     let r_y = d.m[0];
-    let mut best: Option<(Support, f64, bool)> = None;
+    let mut best: Option<(Support, f32, f64, bool)> = None;
     for share in [0.25, 0.35, 0.5, 0.65, 0.8, 0.9] {
         let diffuse: [f64; 6] = ctx.whole_m.map(|x| x * share * r_y);
         let rest: [f64; 6] = std::array::from_fn(|i| d.m[i] - diffuse[i]);
@@ -820,16 +929,17 @@ fn diffuse_plus_support(
             yy: d.yy,
             sigma2: d.sigma2,
         };
-        let (s, e, ident) = ctx.fast_support(&d_rest, r_rest, &n_rest);
-        if best.is_none_or(|b| e < b.1) {
-            best = Some((s, e, ident));
+        let (s, shear, e, ident) = ctx.fast_support(&d_rest, r_rest, &n_rest);
+        if best.is_none_or(|b| e < b.2) {
+            best = Some((s, shear, e, ident));
         }
     }
-    let (s, _, identifiable) = best?;
+    let (s, shear, _, identifiable) = best?;
+    let ms = s.strips(shear, ctx.frame).moments(ctx.frame);
     let mc = ctx.channel_moments(stats, p);
-    let (rs, rd) = ctx.two_term(&mc, s);
+    let (rs, rd) = ctx.two_term(&mc, &ms);
     let mean = |v: [f32; 3]| (v[0] as f64 + v[1] as f64 + v[2] as f64) / 3.0;
-    let fs = ctx.f_of(&s.moments(ctx.frame));
+    let fs = ctx.f_of(&ms);
     let fw = ctx.f_of(&ctx.whole_m);
     let (a, b) = (mean(rs), mean(rd));
     // A diffuse term of a few percent is the rectangle's shape error, not a
@@ -850,6 +960,7 @@ fn diffuse_plus_support(
             r: rs,
             rd,
             support: s,
+            shear,
             residual: finite(e),
         },
         e,
@@ -1108,6 +1219,100 @@ mod tests {
                 assert!((f.r[0] - 0.8).abs() < 1e-5);
                 assert!(f.residual < 1e-6, "{}", f.residual);
             }
+        }
+    }
+
+    #[test]
+    fn fast_shears_tilted_lobes_and_leaves_rectangles_axis_aligned() {
+        let frame = PatchFrame { w: 64, h: 48 };
+        // Tilted lobes built as sheared supports (leaning right and left,
+        // one reaching the bottom row) and one plain rectangle.
+        let cases = [
+            (
+                Support {
+                    x0: 20,
+                    x1: 26,
+                    y0: 8,
+                    y1: 40,
+                },
+                1.0f32,
+            ),
+            (
+                Support {
+                    x0: 30,
+                    x1: 34,
+                    y0: 4,
+                    y1: 28,
+                },
+                -0.75,
+            ),
+            (
+                Support {
+                    x0: 40,
+                    x1: 48,
+                    y0: 16,
+                    y1: 48,
+                },
+                0.5,
+            ),
+            (
+                Support {
+                    x0: 10,
+                    x1: 30,
+                    y0: 5,
+                    y1: 9,
+                },
+                0.0,
+            ),
+        ];
+        let mus: Vec<_> = cases
+            .iter()
+            .map(|(s, shear)| s.strips(*shear, frame).moments(frame).map(|x| x * 0.6))
+            .collect();
+        for set in [PatternSet::Moments6, PatternSet::Moments11] {
+            let (basis, stats) = stats_of(set, &mus);
+            let sheared = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+            let plain = fit_patch(
+                &stats,
+                &basis,
+                frame,
+                &FitOptions {
+                    shear: false,
+                    ..FitOptions::default()
+                },
+                1,
+            );
+            assert_eq!(sheared.len(), cases.len());
+            for ((f, p), (truth, shear)) in sheared.iter().zip(&plain).zip(&cases) {
+                assert_eq!(p.shear, 0.0, "{set}: shear off");
+                assert!(f.residual <= p.residual, "{set}: {f:?} vs {p:?}");
+                if *shear == 0.0 {
+                    assert_eq!((f.support, f.shear), (*truth, 0.0), "{set}");
+                    continue;
+                }
+                // The sheared closed form matches every moment, the
+                // rectangle cannot match the uv one.
+                assert_eq!(f.shear.signum(), shear.signum(), "{set}: {f:?}");
+                assert!(
+                    f.residual <= SHEAR_GAIN as f32 * p.residual,
+                    "{set}: {f:?} vs {p:?}"
+                );
+                let got = f.support.strips(f.shear, frame).moments(frame);
+                let want = truth.strips(*shear, frame).moments(frame);
+                // Within a pixel: the strips' rounding makes the across
+                // width a whole number of pixels.
+                for k in 1..6 {
+                    assert!(
+                        (got[k] - want[k]).abs() < 1.0 / 48.0,
+                        "{set} moment {k}: {got:?} vs {want:?}"
+                    );
+                }
+            }
+        }
+        // The report set cannot tell var u from var v: no shear there.
+        let (basis, stats) = stats_of(PatternSet::Report9, &mus);
+        for f in fit_patch(&stats, &basis, frame, &FitOptions::default(), 1) {
+            assert_eq!(f.shear, 0.0);
         }
     }
 

@@ -55,6 +55,29 @@ impl PatchSat {
         let inv = 1.0 / (s.width() as f64 * s.height() as f64).max(1.0);
         std::array::from_fn(|k| ((d[k] - b[k] - c[k] + a[k]) * inv).max(0.0))
     }
+
+    /// Mean over a support sheared by `shear` ([`Support::strips`]): the
+    /// strips' sums over their total area.
+    pub fn mean_sheared(&self, s: &Support, shear: f32) -> [f64; 3] {
+        if shear == 0.0 {
+            return self.mean(s);
+        }
+        let h = (self.sums.len() / (self.w + 1)).saturating_sub(1);
+        let frame = PatchFrame {
+            w: self.w as u32,
+            h: h as u32,
+        };
+        let strips = s.strips(shear, frame);
+        let mut sum = [0.0f64; 3];
+        for st in strips.as_slice() {
+            let area = st.width() as f64 * st.height() as f64;
+            for (acc, m) in sum.iter_mut().zip(self.mean(st)) {
+                *acc += m * area;
+            }
+        }
+        let inv = 1.0 / strips.area().max(1.0);
+        sum.map(|x| x * inv)
+    }
 }
 
 /// One patch's entries laid out for relighting: struct-of-arrays, bucketed
@@ -120,19 +143,24 @@ impl RelightLayout {
                 let frame = PatchFrame::of(&hd.side.patch_rect(p));
                 let stride = frame.w + 1;
                 let mut counts = vec![0u32; n_bands + 1];
+                // A sheared support is laid out as one entry per strip, all
+                // with the strips' common `r / area` (and `rd` on the first).
+                let mut strips = Vec::with_capacity(entries.len());
                 for e in entries {
-                    if e.pixel as usize >= n_pixels || !e.support.is_valid(frame) {
+                    let st = e.support.strips(e.shear, frame);
+                    if e.pixel as usize >= n_pixels || !e.support.is_valid(frame) || st.n == 0 {
                         return Err(Error::Mismatch(format!(
-                            "side {} patch {p}: pixel {} support {} outside the {w}x{h} camera or the {}x{} patch",
-                            hd.side.side, e.pixel, e.support, frame.w, frame.h
+                            "side {} patch {p}: pixel {} support {} (shear {}) outside the {w}x{h} camera or the {}x{} patch",
+                            hd.side.side, e.pixel, e.support, e.shear, frame.w, frame.h
                         )));
                     }
-                    counts[e.pixel as usize / BAND + 1] += 1;
+                    counts[e.pixel as usize / BAND + 1] += st.n as u32;
+                    strips.push(st);
                 }
                 for b in 0..n_bands {
                     counts[b + 1] += counts[b];
                 }
-                let n = entries.len();
+                let n = strips.iter().map(|s| s.n).sum::<usize>();
                 let has_rd = entries.iter().any(|e| e.rd != [0.0; 3]);
                 let mut lay = PatchLayout {
                     band_start: counts.clone(),
@@ -143,18 +171,20 @@ impl RelightLayout {
                     rd: if has_rd { vec![[0.0; 3]; n] } else { Vec::new() },
                 };
                 let mut next = counts;
-                for e in entries {
+                for (e, st) in entries.iter().zip(&strips) {
                     let band = e.pixel as usize / BAND;
-                    let i = next[band] as usize;
-                    next[band] += 1;
-                    let s = &e.support;
-                    lay.offset[i] = (e.pixel as usize - band * BAND) as u16;
-                    lay.corner[i] = s.y0 as u32 * stride + s.x0 as u32;
-                    lay.extent[i] = [s.x1 - s.x0, s.y1 - s.y0];
-                    let inv_area = 1.0 / (s.width() as f64 * s.height() as f64).max(1.0);
-                    lay.r[i] = e.r.map(|c| (c as f64 * inv_area) as f32);
-                    if has_rd {
-                        lay.rd[i] = e.rd;
+                    let inv_area = 1.0 / st.area().max(1.0);
+                    let r = e.r.map(|c| (c as f64 * inv_area) as f32);
+                    for (k, s) in st.as_slice().iter().enumerate() {
+                        let i = next[band] as usize;
+                        next[band] += 1;
+                        lay.offset[i] = (e.pixel as usize - band * BAND) as u16;
+                        lay.corner[i] = s.y0 as u32 * stride + s.x0 as u32;
+                        lay.extent[i] = [s.x1 - s.x0, s.y1 - s.y0];
+                        lay.r[i] = r;
+                        if has_rd && k == 0 {
+                            lay.rd[i] = e.rd;
+                        }
                     }
                 }
                 Ok(lay)
@@ -169,7 +199,8 @@ impl RelightLayout {
         })
     }
 
-    /// Number of pixel-patch entries.
+    /// Number of laid-out entries: one per support, one per strip of a
+    /// sheared support.
     pub fn n_entries(&self) -> usize {
         self.patches.iter().map(|p| p.r.len()).sum()
     }
@@ -438,7 +469,7 @@ pub fn relight_entries(
             for (entries, (sat, whole)) in field.patches.iter().zip(&sats) {
                 let start = entries.partition_point(|e| e.pixel < lo);
                 for e in entries[start..].iter().take_while(|e| e.pixel < hi) {
-                    let m = sat.mean(&e.support);
+                    let m = sat.mean_sheared(&e.support, e.shear);
                     let o = &mut out[(e.pixel - lo) as usize];
                     for c in 0..3 {
                         o[c] += e.r[c] as f64 * m[c] + e.rd[c] as f64 * whole[c];
@@ -560,6 +591,19 @@ mod tests {
                         let x1 = x0 + 1 + (rng.uniform() * (frame.w as u16 - x0 - 1) as f64) as u16;
                         let y1 = y0 + 1 + (rng.uniform() * (frame.h as u16 - y0 - 1) as f64) as u16;
                         let two = p % 3 == 1 && rng.uniform() < 0.5;
+                        let support = Support { x0, y0, x1, y1 };
+                        // A third of the supports sheared (up to 3 pixels
+                        // per row either way).
+                        let shear = if rng.uniform() < 0.3 {
+                            (6.0 * rng.uniform() - 3.0) as f32
+                        } else {
+                            0.0
+                        };
+                        let shear = if support.strips(shear, frame).n > 0 {
+                            shear
+                        } else {
+                            0.0
+                        };
                         PixelFit {
                             pixel,
                             model: if two {
@@ -574,7 +618,8 @@ mod tests {
                             } else {
                                 [0.0; 3]
                             },
-                            support: Support { x0, y0, x1, y1 },
+                            support,
+                            shear,
                             residual: 0.0,
                         }
                     })
@@ -619,7 +664,20 @@ mod tests {
             assert!(lit > 1000, "{lit}");
         }
         let layout = RelightLayout::new(&field).unwrap();
-        let total: usize = field.patches.iter().map(|p| p.len()).sum();
+        // One laid-out entry per strip: a sheared support has several.
+        let total: usize = field
+            .patches
+            .iter()
+            .enumerate()
+            .map(|(p, entries)| {
+                let frame = PatchFrame::of(&field.header.side.patch_rect(p));
+                entries
+                    .iter()
+                    .map(|e| e.support.strips(e.shear, frame).n)
+                    .sum::<usize>()
+            })
+            .sum();
+        assert!(total > field.n_entries());
         assert_eq!(layout.n_entries(), total);
     }
 

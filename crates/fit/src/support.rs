@@ -61,6 +61,90 @@ impl Support {
     }
 }
 
+/// Most strips a sheared support is cut into (relighting costs one
+/// summed-area lookup per strip).
+pub const MAX_STRIPS: usize = 8;
+
+/// The strips of a sheared support: `n` rectangles, the first `n` of `rects`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Strips {
+    /// Number of non-empty strips.
+    pub n: usize,
+    /// The strips (patch-local), rows in increasing order.
+    pub rects: [Support; MAX_STRIPS],
+}
+
+impl Strips {
+    /// The non-empty strips.
+    pub fn as_slice(&self) -> &[Support] {
+        &self.rects[..self.n]
+    }
+
+    /// Total number of pixels.
+    pub fn area(&self) -> f64 {
+        self.as_slice()
+            .iter()
+            .map(|s| s.width() as f64 * s.height() as f64)
+            .sum()
+    }
+
+    /// The normalised moments of the uniform distribution over the strips'
+    /// pixel centres (exact sums, like [`Support::moments`]).
+    pub fn moments(&self, frame: PatchFrame) -> [f64; 6] {
+        let total = self.area().max(1.0);
+        let mut m = [0.0; 6];
+        for s in self.as_slice() {
+            let a = s.width() as f64 * s.height() as f64 / total;
+            for (acc, v) in m.iter_mut().zip(s.moments(frame)) {
+                *acc += a * v;
+            }
+        }
+        m
+    }
+}
+
+impl Support {
+    /// The support sheared by `shear` (pixels of horizontal offset per row):
+    /// its rows are cut into `min(height, MAX_STRIPS)` bands of (nearly)
+    /// equal height; band `b` is moved right by `round(shear * (c_b - c))`
+    /// pixels, `c_b` and `c` being the band's and the support's middle row,
+    /// and clipped to the patch. `shear = 0` gives the rectangle itself as
+    /// one strip. A band moved wholly outside the patch is dropped.
+    pub fn strips(&self, shear: f32, frame: PatchFrame) -> Strips {
+        let mut out = Strips {
+            n: 0,
+            rects: [*self; MAX_STRIPS],
+        };
+        if shear == 0.0 || !shear.is_finite() {
+            out.n = 1;
+            return out;
+        }
+        let h = self.height() as usize;
+        let k = h.clamp(1, MAX_STRIPS);
+        let mid = (self.y0 as f64 + self.y1 as f64) / 2.0;
+        let w = frame.w as i64;
+        for b in 0..k {
+            let ya = self.y0 as usize + b * h / k;
+            let yb = self.y0 as usize + (b + 1) * h / k;
+            let shift = (shear as f64 * ((ya + yb) as f64 / 2.0 - mid))
+                .round()
+                .clamp(-(w as f64), w as f64) as i64;
+            let x0 = (self.x0 as i64 + shift).clamp(0, w);
+            let x1 = (self.x1 as i64 + shift).clamp(0, w);
+            if x1 > x0 && yb > ya {
+                out.rects[out.n] = Support {
+                    x0: x0 as u16,
+                    x1: x1 as u16,
+                    y0: ya as u16,
+                    y1: yb as u16,
+                };
+                out.n += 1;
+            }
+        }
+        out
+    }
+}
+
 impl std::fmt::Display for Support {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "[{}..{}) x [{}..{})", self.x0, self.x1, self.y0, self.y1)
@@ -145,5 +229,86 @@ mod tests {
         assert!((axis_width(axis_variance(17.0, 37.0), 37.0) - 17.0).abs() < 1e-9);
         assert!(Support::whole(frame).is_valid(frame));
         assert!(!Support { x1: 38, ..s }.is_valid(frame));
+    }
+
+    /// Pixels of a support's strips, enumerated.
+    fn strip_pixels(s: &Support, shear: f32, frame: PatchFrame) -> Vec<(u32, u32)> {
+        let mut px = Vec::new();
+        for st in s.strips(shear, frame).as_slice() {
+            for y in st.y0 as u32..st.y1 as u32 {
+                for x in st.x0 as u32..st.x1 as u32 {
+                    px.push((x, y));
+                }
+            }
+        }
+        px
+    }
+
+    #[test]
+    fn strips_shear_the_rows_and_their_moments_are_exact() {
+        let frame = PatchFrame { w: 64, h: 48 };
+        let s = Support {
+            x0: 20,
+            y0: 4,
+            x1: 30,
+            y1: 40,
+        };
+        // No shear: the rectangle itself.
+        let st = s.strips(0.0, frame);
+        assert_eq!(st.as_slice(), &[s]);
+        assert_eq!(st.moments(frame), s.moments(frame));
+        for shear in [0.6f32, -1.0, 0.25] {
+            let st = s.strips(shear, frame);
+            assert_eq!(st.n, MAX_STRIPS);
+            // Every row once, each strip as wide as the rectangle (nothing
+            // clipped here), offsets growing with the row.
+            let px = strip_pixels(&s, shear, frame);
+            assert_eq!(px.len() as f64, st.area());
+            assert_eq!(st.area(), (s.width() * s.height()) as f64);
+            let mut rows: Vec<u32> = px.iter().map(|p| p.1).collect();
+            rows.dedup();
+            assert_eq!(rows, (4..40).collect::<Vec<_>>());
+            let first = st.as_slice()[0].x0 as f64;
+            let last = st.as_slice()[st.n - 1].x0 as f64;
+            assert_eq!((last - first).signum(), shear.signum() as f64);
+            // Moments are exact sums over the pixels, and the covariance
+            // has the shear's sign.
+            let n = px.len() as f64;
+            let mut direct = [0.0; 6];
+            for &(x, y) in &px {
+                let u = (x as f64 + 0.5) / 64.0;
+                let v = (y as f64 + 0.5) / 48.0;
+                for (d, val) in direct.iter_mut().zip([1.0, u, v, u * u, u * v, v * v]) {
+                    *d += val / n;
+                }
+            }
+            let m = st.moments(frame);
+            for k in 0..6 {
+                assert!((m[k] - direct[k]).abs() < 1e-12, "{shear} {k}");
+            }
+            assert_eq!((m[4] - m[1] * m[2]).signum(), shear.signum() as f64);
+        }
+        // Against the border strips are clipped; a shear that moves every
+        // strip out of the patch leaves none, and nothing panics.
+        let edge = Support {
+            x0: 60,
+            y0: 0,
+            x1: 64,
+            y1: 48,
+        };
+        let st = edge.strips(1.0, frame);
+        assert!(st.n > 0 && st.n <= MAX_STRIPS);
+        assert!(st.as_slice().iter().all(|r| r.is_valid(frame)));
+        assert!(st.area() < (edge.width() * edge.height()) as f64);
+        let thin = Support {
+            x0: 0,
+            y0: 0,
+            x1: 1,
+            y1: 48,
+        };
+        for shear in [1e30f32, -1e30, f32::NAN] {
+            let st = thin.strips(shear, frame);
+            assert!(st.as_slice().iter().all(|r| r.is_valid(frame)), "{shear}");
+        }
     }
 }

@@ -140,6 +140,7 @@ fn fit_dark_patch(solid: &RgbImage, frame: PatchFrame, opts: &FitOptions) -> Vec
                 r: l.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 }),
                 rd: [0.0; 3],
                 support: whole,
+                shear: 0.0,
                 residual: 0.0,
             })
         })

@@ -244,6 +244,8 @@ fn relight_with_a_sun_matches_exact_sums() {
                             y0: y0 as u16,
                             y1: (y0 + h) as u16,
                         },
+                        // Some supports sheared: strips near the sun too.
+                        shear: if pixel % 4 == 1 { 1.5 } else { 0.0 },
                         residual: 0.0,
                     }
                 })
@@ -272,22 +274,28 @@ fn relight_with_a_sun_matches_exact_sums() {
     let mut want = vec![[0.0f64; 3]; n as usize];
     for (p, entries) in field.patches.iter().enumerate() {
         let rect = side.patch_rect(p);
-        let mean = |s: &Support| {
+        let frame = PatchFrame::of(&rect);
+        // Over the pixels of the support's strips (one strip unless sheared).
+        let mean = |s: &Support, shear: f32| {
             let mut acc = [0.0f64; 3];
-            for y in s.y0 as u32..s.y1 as u32 {
-                for x in s.x0 as u32..s.x1 as u32 {
-                    let px = picture[((rect.y0 + y) * side.monitor.px_w + rect.x0 + x) as usize];
-                    for c in 0..3 {
-                        acc[c] += px[c] as f64;
+            let mut a = 0.0;
+            for st in s.strips(shear, frame).as_slice() {
+                for y in st.y0 as u32..st.y1 as u32 {
+                    for x in st.x0 as u32..st.x1 as u32 {
+                        let px =
+                            picture[((rect.y0 + y) * side.monitor.px_w + rect.x0 + x) as usize];
+                        for c in 0..3 {
+                            acc[c] += px[c] as f64;
+                        }
+                        a += 1.0;
                     }
                 }
             }
-            let a = (s.width() * s.height()) as f64;
             acc.map(|v| v / a)
         };
-        let whole = mean(&Support::whole(PatchFrame::of(&rect)));
+        let whole = mean(&Support::whole(frame), 0.0);
         for e in entries {
-            let m = mean(&e.support);
+            let m = mean(&e.support, e.shear);
             for c in 0..3 {
                 want[e.pixel as usize][c] += e.r[c] as f64 * m[c] + e.rd[c] as f64 * whole[c];
             }

@@ -42,6 +42,10 @@ struct FitArgs {
     /// docs/fit.md).
     #[arg(long)]
     refine: bool,
+    /// Keep the fast method's supports axis-aligned with identifiable
+    /// pattern sets (no sheared supports for tilted lobes).
+    #[arg(long)]
+    no_shear: bool,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -127,6 +131,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         polish: args.polish,
         support_gain: args.support_gain,
         refine: args.refine,
+        shear: !args.no_shear,
         ..FitOptions::default()
     })
 }
