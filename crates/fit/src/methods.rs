@@ -306,6 +306,12 @@ struct Ctx<'a> {
     lum_w: Vec<[f64; 6]>,
     /// The factor `F` transposed (columns), for [`Ctx::f_of`].
     factor_t: [[f64; 6]; 6],
+    /// The chi-square band of a support's error, in noise variances
+    /// ([`Ctx::misfit`]).
+    misfit_band: f64,
+    /// Whether the fast method tries sheared supports (option on and an
+    /// identifiable set).
+    shear: bool,
 }
 
 impl Ctx<'_> {
@@ -530,6 +536,8 @@ impl Ctx<'_> {
     /// pixels per row), strip width from the variance left across the
     /// shear, `var u - cov^2 / var v` (never negative). Returns the support,
     /// its shear and error where the shear moves strips at all.
+    // Out of line: the closed form's hot path stays small.
+    #[inline(never)]
     fn sheared_support(
         &self,
         d: &PixelData,
@@ -544,11 +552,15 @@ impl Ctx<'_> {
         if !(var_v > 0.0 && var_u > 0.0 && cov.is_finite()) {
             return None;
         }
-        // The shear can at most remove the error of the uv moment the
-        // rectangle leaves unmatched: where that is a small part of the
-        // error it cannot pass the gate (skip the strips).
-        let uv_part = (r * cov).powi(2) * self.basis.gram[4][4];
-        if uv_part < (1.0 - SHEAR_GAIN) * 0.6 * rect_e {
+        // The shear keeps the rectangle's other moments and matches the uv
+        // one; the best any change of the uv moment alone can do is the
+        // error less its projection on that direction, `(e_uv^T G dm)^2 /
+        // G_uv,uv` with `dm` the moments left unexplained. Where that cannot
+        // pass the gate, skip the strips.
+        let ms = self.support_moments(rect);
+        let g = &self.basis.gram[4];
+        let along: f64 = (0..6).map(|j| g[j] * (d.m[j] - r * ms[j])).sum();
+        if g[4] <= 0.0 || rect_e - along * along / g[4] > SHEAR_GAIN * rect_e {
             return None;
         }
         let shear = cov / var_v * (w / h);
@@ -659,7 +671,7 @@ impl Ctx<'_> {
         // more error than noise would (the selection test's band, dp = 1),
         // and the tilt must be the main part of the rectangle's misfit
         // ([`SHEAR_GAIN`]).
-        if self.opts.shear && self.basis.identifies_aspect() && self.misfit(d, cur_e) {
+        if self.shear && self.misfit(d, cur_e) {
             if let Some((s, shear, e)) = self.sheared_support(d, r, n, (cur, cur_e)) {
                 if cur_e - e > d.sigma2 * (1.0 + self.opts.z * std::f64::consts::SQRT_2)
                     && e <= SHEAR_GAIN * cur_e
@@ -674,13 +686,7 @@ impl Ctx<'_> {
     /// Whether a support's error `e` exceeds what the noise explains (the
     /// chi-square band of the selection test).
     fn misfit(&self, d: &PixelData, e: f64) -> bool {
-        let p = if self.basis.identifies_aspect() {
-            5.0
-        } else {
-            4.0
-        };
-        let dof = (self.basis.n_patterns() as f64 - p).max(1.0);
-        e > d.sigma2 * (dof + self.opts.z * (2.0 * dof).sqrt())
+        e > d.sigma2 * self.misfit_band
     }
 
     /// Whether a rectangle is the only one with its readings under a set
@@ -1096,6 +1102,12 @@ impl<'a> Ctx<'a> {
             half_inv: [0.5 / frame.w.max(1) as f64, 0.5 / frame.h.max(1) as f64],
             lum_w: basis.rows.iter().map(|a| basis.moments(a)).collect(),
             factor_t: std::array::from_fn(|i| std::array::from_fn(|k| basis.factor[k][i])),
+            misfit_band: {
+                let p = if basis.identifies_aspect() { 5.0 } else { 4.0 };
+                let dof = (basis.n_patterns() as f64 - p).max(1.0);
+                dof + opts.z * (2.0 * dof).sqrt()
+            },
+            shear: opts.shear && basis.identifies_aspect(),
         }
     }
 }

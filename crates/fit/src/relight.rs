@@ -145,7 +145,9 @@ impl RelightLayout {
                 let mut counts = vec![0u32; n_bands + 1];
                 // A sheared support is laid out as one entry per strip, all
                 // with the strips' common `r / area` (and `rd` on the first).
-                let mut strips = Vec::with_capacity(entries.len());
+                // Strips are cut again in the second pass rather than kept
+                // (72 bytes per entry).
+                let mut n = 0usize;
                 for e in entries {
                     let st = e.support.strips(e.shear, frame);
                     if e.pixel as usize >= n_pixels || !e.support.is_valid(frame) || st.n == 0 {
@@ -155,12 +157,11 @@ impl RelightLayout {
                         )));
                     }
                     counts[e.pixel as usize / BAND + 1] += st.n as u32;
-                    strips.push(st);
+                    n += st.n;
                 }
                 for b in 0..n_bands {
                     counts[b + 1] += counts[b];
                 }
-                let n = strips.iter().map(|s| s.n).sum::<usize>();
                 let has_rd = entries.iter().any(|e| e.rd != [0.0; 3]);
                 let mut lay = PatchLayout {
                     band_start: counts.clone(),
@@ -171,7 +172,8 @@ impl RelightLayout {
                     rd: if has_rd { vec![[0.0; 3]; n] } else { Vec::new() },
                 };
                 let mut next = counts;
-                for (e, st) in entries.iter().zip(&strips) {
+                for e in entries {
+                    let st = e.support.strips(e.shear, frame);
                     let band = e.pixel as usize / BAND;
                     let inv_area = 1.0 / st.area().max(1.0);
                     let r = e.r.map(|c| (c as f64 * inv_area) as f32);
