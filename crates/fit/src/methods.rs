@@ -536,6 +536,18 @@ impl Ctx<'_> {
     /// pixels per row), strip width from the variance left across the
     /// shear, `var u - cov^2 / var v` (never negative). Returns the support,
     /// its shear and error where the shear moves strips at all.
+    /// [`Ctx::residual`] and the projection of the unexplained moments
+    /// `dm` on the uv direction, `e_uv^T G dm`.
+    #[inline]
+    fn residual_uv(&self, d: &PixelData, r: f64, s: Support) -> (f64, f64) {
+        let ms = self.support_moments(s);
+        let fs = self.f_of(&ms);
+        let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
+        let g = &self.basis.gram[4];
+        let along: f64 = (0..6).map(|j| g[j] * (d.m[j] - r * ms[j])).sum();
+        (d.pure + e, along)
+    }
+
     // Out of line: the closed form's hot path stays small.
     #[inline(never)]
     fn sheared_support(
@@ -543,24 +555,13 @@ impl Ctx<'_> {
         d: &PixelData,
         r: f64,
         n: &[f64; 6],
-        (rect, rect_e): (Support, f64),
+        rect: Support,
     ) -> Option<(Support, f32, f64)> {
         let (w, h) = (self.frame.w as f64, self.frame.h as f64);
         let var_u = n[3] - n[1] * n[1];
         let var_v = n[5] - n[2] * n[2];
         let cov = n[4] - n[1] * n[2];
         if !(var_v > 0.0 && var_u > 0.0 && cov.is_finite()) {
-            return None;
-        }
-        // The shear keeps the rectangle's other moments and matches the uv
-        // one; the best any change of the uv moment alone can do is the
-        // error less its projection on that direction, `(e_uv^T G dm)^2 /
-        // G_uv,uv` with `dm` the moments left unexplained. Where that cannot
-        // pass the gate, skip the strips.
-        let ms = self.support_moments(rect);
-        let g = &self.basis.gram[4];
-        let along: f64 = (0..6).map(|j| g[j] * (d.m[j] - r * ms[j])).sum();
-        if g[4] <= 0.0 || rect_e - along * along / g[4] > SHEAR_GAIN * rect_e {
             return None;
         }
         let shear = cov / var_v * (w / h);
@@ -596,6 +597,9 @@ impl Ctx<'_> {
         let (xs, nx) = Self::axis_candidates(cu, wu, self.frame.w);
         let (ys, ny) = Self::axis_candidates(cv, wv, self.frame.h);
         let mut best = (self.whole, f64::INFINITY);
+        // With shears on, each candidate's unexplained moments also give the
+        // projection the shear's pre-test needs (`uv_along`).
+        let mut uv_along = 0.0;
         for &(x0, x1) in &xs[..nx] {
             for &(y0, y1) in &ys[..ny] {
                 let s = Support {
@@ -604,9 +608,14 @@ impl Ctx<'_> {
                     y0: y0 as u16,
                     y1: y1 as u16,
                 };
-                let e = self.residual(d, r, s);
+                let (e, along) = if self.shear {
+                    self.residual_uv(d, r, s)
+                } else {
+                    (self.residual(d, r, s), 0.0)
+                };
                 if e < best.1 {
                     best = (s, e);
+                    uv_along = along;
                 }
             }
         }
@@ -671,8 +680,18 @@ impl Ctx<'_> {
         // more error than noise would (the selection test's band, dp = 1),
         // and the tilt must be the main part of the rectangle's misfit
         // ([`SHEAR_GAIN`]).
-        if self.shear && self.misfit(d, cur_e) {
-            if let Some((s, shear, e)) = self.sheared_support(d, r, n, (cur, cur_e)) {
+        // The shear keeps the rectangle's other moments and matches the uv
+        // one: the best any change of the uv moment alone can do is the
+        // error less its projection on that direction, `(e_uv^T G dm)^2 /
+        // G_uv,uv`. Where even that cannot pass the gate, skip the strips.
+        let uv_g = self.basis.gram[4][4];
+        if self.shear
+            && cur == best.0
+            && self.misfit(d, cur_e)
+            && uv_g > 0.0
+            && cur_e - uv_along * uv_along / uv_g <= SHEAR_GAIN * cur_e
+        {
+            if let Some((s, shear, e)) = self.sheared_support(d, r, n, cur) {
                 if cur_e - e > d.sigma2 * (1.0 + self.opts.z * std::f64::consts::SQRT_2)
                     && e <= SHEAR_GAIN * cur_e
                 {
