@@ -142,8 +142,12 @@ pub struct FitOptions {
     /// `1 - REFINE_GAIN` of the error. A compact lobe whose error polish
     /// lowers by little keeps the closed form (a mirror's: the descent walks
     /// it along the ridge towards a sun). With `select` and an identifiable
-    /// set it does nothing (selection's descent follows). Off by default: it costs about 40 %
-    /// of the fast fit's rate where most pixels are not rectangles.
+    /// set it does nothing (selection's descent follows); with `select` and
+    /// an aspect-free set (`report9`) it is always on, since selection
+    /// alone moves mirror lobes along the ridge (vlab 192x144 mirror 0.0921
+    /// against 0.0699 with it). Off by default for plain fast: it costs
+    /// about 40 % of the fast fit's rate where most pixels are not
+    /// rectangles.
     #[serde(default)]
     pub refine: bool,
     /// With an identifiable set, the fast method's support may be sheared
@@ -312,6 +316,9 @@ struct Ctx<'a> {
     /// Whether the fast method tries sheared supports (option on and an
     /// identifiable set).
     shear: bool,
+    /// Whether the fast method's guarded refinement runs: asked for, or
+    /// implied by selection on an aspect-free set ([`FitOptions::refine`]).
+    refine: bool,
 }
 
 impl Ctx<'_> {
@@ -623,7 +630,7 @@ impl Ctx<'_> {
         // With selection and an identifiable set, selection's own descent
         // and two-term fit follow; refining first moved broad shadowed
         // lobes away from them (vlab moments11 shadowed 0.041 -> 0.063).
-        let refine = self.opts.refine
+        let refine = self.refine
             && self.opts.polish == 0
             && !(self.opts.select && self.basis.identifies_aspect())
             && self.misfit(d, cur_e);
@@ -938,6 +945,9 @@ fn diffuse_plus_support(
     pixel: u32,
 ) -> Option<(PixelFit, f64)> {
     let r_y = d.m[0];
+    // Each share's support is refined where refinement is on: refining only
+    // the chosen share's (2.4x faster on the speed bench) left vlab 96x72
+    // report9 mirror behind paper (0.0680 against 0.0677; 0.0668 this way).
     let mut best: Option<(Support, f32, f64, bool)> = None;
     for share in [0.25, 0.35, 0.5, 0.65, 0.8, 0.9] {
         let diffuse: [f64; 6] = ctx.whole_m.map(|x| x * share * r_y);
@@ -1127,6 +1137,7 @@ impl<'a> Ctx<'a> {
                 dof + opts.z * (2.0 * dof).sqrt()
             },
             shear: opts.shear && basis.identifies_aspect(),
+            refine: opts.refine || (opts.select && !basis.identifies_aspect()),
         }
     }
 }

@@ -39,7 +39,7 @@ struct FitArgs {
     #[arg(long, default_value_t = 0.07)]
     support_gain: f64,
     /// The fast method's guarded refinement (polish where it pays; see
-    /// docs/fit.md).
+    /// docs/fit.md). Implied by --select with an aspect-free set (report9).
     #[arg(long)]
     refine: bool,
     /// Keep the fast method's supports axis-aligned with identifiable
