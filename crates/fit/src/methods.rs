@@ -1397,7 +1397,35 @@ mod tests {
             // The broad two-rectangle lobe is polished.
             assert!(moved >= 1, "{set}: nothing refined");
             assert!(refined[0].residual < closed[0].residual, "{set}");
+            // With selection the flag changes nothing: on report9 selection
+            // refines anyway, on moments11 never.
+            let select = FitOptions {
+                select: true,
+                ..FitOptions::default()
+            };
+            let select_refine = FitOptions {
+                refine: true,
+                ..select.clone()
+            };
+            let a = fit_patch(&stats, &basis, frame, &select, 1);
+            let b = fit_patch(&stats, &basis, frame, &select_refine, 1);
+            assert_eq!(a, b, "{set}");
         }
+        // Without selection report9's refinement stays opt-in: the closed
+        // form differs from the refined fit above.
+        let (basis, stats) = stats_of(PatternSet::Report9, &mus);
+        let plain = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        let refined = fit_patch(
+            &stats,
+            &basis,
+            frame,
+            &FitOptions {
+                refine: true,
+                ..FitOptions::default()
+            },
+            1,
+        );
+        assert_ne!(plain, refined);
     }
 
     #[test]
