@@ -25,8 +25,14 @@ use std::time::Instant;
 /// A side's fit allocates and frees per-patch buffers of tens of megabytes
 /// over and over; with glibc's defaults each one is a fresh `mmap`, and the
 /// page faults of zeroing it again cost about a sixth of the fit's time
-/// (measured by `cargo bench -p fit --bench speed`). Worker processes call
-/// this once at start; it changes nothing where the C library is not glibc.
+/// (measured by `cargo bench -p fit --bench speed`). It also keeps every
+/// thread on the one main heap: the thread that reads the next patch's
+/// photographs would otherwise allocate them in its own arena, whose heaps
+/// glibc returns to the kernel as soon as they empty, so every photograph
+/// was faulted in and zeroed again (report-scale side from EXR: end to end
+/// 2.2-2.5x the read time with per-thread arenas, 1.5-1.8x with one).
+/// Worker processes call this once at start; it changes nothing where the
+/// C library is not glibc.
 pub fn reuse_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only adjusts the allocator's thresholds; it is called
@@ -34,6 +40,7 @@ pub fn reuse_freed_memory() {
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
 }
 
