@@ -86,7 +86,7 @@ impl Histogram {
             if !e.identifiable {
                 self.not_identifiable += 1;
             }
-            if e.shear != 0.0 && matches!(e.model, Model::Support | Model::DiffuseSupport) {
+            if e.is_sheared() {
                 self.sheared += 1;
             }
         }
@@ -367,7 +367,7 @@ fn encode_block(out: &mut Vec<u8>, patch_idx: u32, entries: &[PixelFit]) {
     out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
     for e in entries {
         out.extend_from_slice(&e.pixel.to_le_bytes());
-        let sheared = e.shear != 0.0 && matches!(e.model, Model::Support | Model::DiffuseSupport);
+        let sheared = e.is_sheared();
         out.push(e.model as u8);
         out.push(
             if e.identifiable { FLAG_IDENTIFIABLE } else { 0 }

@@ -277,6 +277,14 @@ pub struct PixelFit {
     pub residual: f32,
 }
 
+impl PixelFit {
+    /// Whether the entry's support is sheared (a shear on a model with a
+    /// support).
+    pub fn is_sheared(&self) -> bool {
+        self.shear != 0.0 && matches!(self.model, Model::Support | Model::DiffuseSupport)
+    }
+}
+
 /// What one pixel's readings say, in moment space.
 struct PixelData {
     /// Luminance moments `G^+ b_Y`.
@@ -416,7 +424,13 @@ impl Ctx<'_> {
     /// Residual of `r` times the support's moments.
     #[inline]
     fn residual(&self, d: &PixelData, r: f64, s: Support) -> f64 {
-        let fs = self.f_of(&self.support_moments(s));
+        self.residual_of(d, r, &self.support_moments(s))
+    }
+
+    /// Residual of `r` times the normalised moments `ms` of any support.
+    #[inline]
+    fn residual_of(&self, d: &PixelData, r: f64, ms: &[f64; 6]) -> f64 {
+        let fs = self.f_of(ms);
         let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
         d.pure + e
     }
@@ -525,37 +539,25 @@ impl Ctx<'_> {
     /// Residual of `r` times a sheared support's moments (exact strip sums,
     /// from the tables).
     fn residual_strips(&self, d: &PixelData, r: f64, strips: &Strips) -> f64 {
-        let mut m = [0.0f64; 6];
-        let inv_total = 1.0 / strips.area().max(1.0);
-        for st in strips.as_slice() {
-            let a = st.width() as f64 * st.height() as f64 * inv_total;
-            for (acc, v) in m.iter_mut().zip(self.support_moments(*st)) {
-                *acc += a * v;
-            }
-        }
-        let fs = self.f_of(&m);
-        let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
-        d.pure + e
+        self.residual_of(d, r, &strips.area_weighted(|st| self.support_moments(st)))
+    }
+
+    /// [`Ctx::residual`] and the projection of the unexplained moments
+    /// `dm` on the uv direction, `e_uv^T G dm`.
+    #[inline]
+    fn residual_uv(&self, d: &PixelData, r: f64, s: Support) -> (f64, f64) {
+        let ms = self.support_moments(s);
+        let g = &self.basis.gram[4];
+        let along: f64 = (0..6).map(|j| g[j] * (d.m[j] - r * ms[j])).sum();
+        (self.residual_of(d, r, &ms), along)
     }
 
     /// The sheared closed form for an identifiable set: rows from the
     /// rectangle `rect` already chosen, shear `cov(u,v) / var v` (in
     /// pixels per row), strip width from the variance left across the
     /// shear, `var u - cov^2 / var v` (never negative). Returns the support,
-    /// its shear and error where the shear moves strips at all.
-    /// [`Ctx::residual`] and the projection of the unexplained moments
-    /// `dm` on the uv direction, `e_uv^T G dm`.
-    #[inline]
-    fn residual_uv(&self, d: &PixelData, r: f64, s: Support) -> (f64, f64) {
-        let ms = self.support_moments(s);
-        let fs = self.f_of(&ms);
-        let e: f64 = d.fm.iter().zip(&fs).map(|(a, b)| (a - r * b).powi(2)).sum();
-        let g = &self.basis.gram[4];
-        let along: f64 = (0..6).map(|j| g[j] * (d.m[j] - r * ms[j])).sum();
-        (d.pure + e, along)
-    }
-
-    // Out of line: the closed form's hot path stays small.
+    /// its shear and error where the shear moves strips at all. Out of
+    /// line: the closed form's hot path stays small.
     #[inline(never)]
     fn sheared_support(
         &self,
@@ -686,11 +688,10 @@ impl Ctx<'_> {
         // A tilted lobe: the shear adds one parameter, so it must remove
         // more error than noise would (the selection test's band, dp = 1),
         // and the tilt must be the main part of the rectangle's misfit
-        // ([`SHEAR_GAIN`]).
-        // The shear keeps the rectangle's other moments and matches the uv
-        // one: the best any change of the uv moment alone can do is the
-        // error less its projection on that direction, `(e_uv^T G dm)^2 /
-        // G_uv,uv`. Where even that cannot pass the gate, skip the strips.
+        // ([`SHEAR_GAIN`]). The shear keeps the rectangle's other moments
+        // and matches the uv one, so the best it can do is the error less
+        // its projection on that direction, `(e_uv^T G dm)^2 / G_uv,uv`:
+        // where even that cannot pass the gate, the strips are not cut.
         let uv_g = self.basis.gram[4][4];
         if self.shear
             && cur == best.0

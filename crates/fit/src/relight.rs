@@ -67,16 +67,7 @@ impl PatchSat {
             w: self.w as u32,
             h: h as u32,
         };
-        let strips = s.strips(shear, frame);
-        let mut sum = [0.0f64; 3];
-        for st in strips.as_slice() {
-            let area = st.width() as f64 * st.height() as f64;
-            for (acc, m) in sum.iter_mut().zip(self.mean(st)) {
-                *acc += m * area;
-            }
-        }
-        let inv = 1.0 / strips.area().max(1.0);
-        sum.map(|x| x * inv)
+        s.strips(shear, frame).area_weighted(|st| self.mean(&st))
     }
 }
 

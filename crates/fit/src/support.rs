@@ -91,15 +91,24 @@ impl Strips {
     /// The normalised moments of the uniform distribution over the strips'
     /// pixel centres (exact sums, like [`Support::moments`]).
     pub fn moments(&self, frame: PatchFrame) -> [f64; 6] {
-        let total = self.area().max(1.0);
-        let mut m = [0.0; 6];
+        self.area_weighted(|s| s.moments(frame))
+    }
+
+    /// The area-weighted mean over the strips of a per-strip quantity
+    /// (moments, or means of a picture): the quantity of their union.
+    pub fn area_weighted<const N: usize>(
+        &self,
+        per_strip: impl Fn(Support) -> [f64; N],
+    ) -> [f64; N] {
+        let inv_total = 1.0 / self.area().max(1.0);
+        let mut out = [0.0; N];
         for s in self.as_slice() {
-            let a = s.width() as f64 * s.height() as f64 / total;
-            for (acc, v) in m.iter_mut().zip(s.moments(frame)) {
+            let a = s.width() as f64 * s.height() as f64 * inv_total;
+            for (acc, v) in out.iter_mut().zip(per_strip(*s)) {
                 *acc += a * v;
             }
         }
-        m
+        out
     }
 }
 
