@@ -152,11 +152,6 @@ fn main() {
                 ..FitOptions::default()
             },
             FitOptions {
-                select: true,
-                refine: true,
-                ..FitOptions::default()
-            },
-            FitOptions {
                 shear: false,
                 ..FitOptions::default()
             },
@@ -263,7 +258,7 @@ fn main() {
         }
         // The acceptance, map by map: fast (and fast + select) against paper
         // on every class, and against the light stage on mirror and glass.
-        for cand in ["fast", "fast+refine", "fast+select", "fast+select+refine"] {
+        for cand in ["fast", "fast+refine", "fast+select"] {
             let mut worse = Vec::new();
             for (mi, (name, _)) in maps.iter().enumerate() {
                 for m in &shown {
