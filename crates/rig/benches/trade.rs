@@ -9,7 +9,7 @@
 //! `cargo bench -p rig --bench trade` (writes `target/rig-trade.png` and
 //! `target/rig-trade.csv` at the workspace root).
 
-use hemi::{EnvMap, PatternSet, RgbImage, Side};
+use hemi::{EnvMap, PatternSet, Side};
 use plotters::prelude::*;
 use rig::{Engine, Outcome, RigConfig, Session};
 use std::path::Path;
@@ -99,42 +99,20 @@ fn run(set: PatternSet, grid: u32, adaptive: bool, env: &EnvMap) -> Row {
         .collect();
     let refs: Vec<(Side, &[[f32; 3]])> = pictures.iter().map(|(s, p)| (*s, p.as_slice())).collect();
     let truth = lab.transport.render_all(&refs).unwrap();
+    let relit_err = vlab::grade::relative_error(&relit, &truth.data);
+    assert!(
+        relit_err.is_finite(),
+        "the relit picture or the truth is black"
+    );
     Row {
         set,
         grid,
         adaptive,
         photos: status.shots_done,
         hours: status.camera_clock_s / 3600.0,
-        relit_err: relative_error(&relit, &truth),
+        relit_err,
         wall_s: wall.elapsed().as_secs_f64(),
     }
-}
-
-/// Relative RMS error after the one global scale that fits best (the
-/// dataset is in calibrated-white units, the truth in monitor radiance).
-fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
-    let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
-    for (p, t) in img.data.iter().zip(&truth.data) {
-        for k in 0..3 {
-            let (x, y) = (p[k] as f64, t[k] as f64);
-            xy += x * y;
-            xx += x * x;
-            yy += y * y;
-        }
-    }
-    assert!(
-        xx > 0.0 && yy > 0.0,
-        "the relit picture or the truth is black"
-    );
-    let scale = xy / xx;
-    let mut e = 0.0;
-    for (p, t) in img.data.iter().zip(&truth.data) {
-        for k in 0..3 {
-            let d = scale * p[k] as f64 - t[k] as f64;
-            e += d * d;
-        }
-    }
-    (e / yy).sqrt()
 }
 
 fn main() {

@@ -91,7 +91,7 @@ fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
         .collect();
     let refs: Vec<(Side, &[[f32; 3]])> = pictures.iter().map(|(s, p)| (*s, p.as_slice())).collect();
     let truth = lab.transport.render_all(&refs).unwrap();
-    let err = relative_error(&relit, &truth);
+    let err = vlab::grade::relative_error(&relit, &truth.data);
     eprintln!(
         "relit error against ground truth (sky): {:.1} %",
         100.0 * err
@@ -100,29 +100,5 @@ fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
     // A wrong truth (another map) is far off: the check can fail.
     let studio = vlab::envmaps::by_name("studio", 128, 64).unwrap();
     let other = lab.transport.ground_truth(&studio, 1.0, 1.0).unwrap();
-    assert!(relative_error(&relit, &other) > err);
-}
-
-/// Relative RMS error after the one global scale that fits best (the
-/// dataset is in calibrated-white units, the truth in monitor radiance).
-fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
-    let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
-    for (p, t) in img.data.iter().zip(&truth.data) {
-        for k in 0..3 {
-            let (x, y) = (p[k] as f64, t[k] as f64);
-            xy += x * y;
-            xx += x * x;
-            yy += y * y;
-        }
-    }
-    assert!(xx > 0.0 && yy > 0.0);
-    let scale = xy / xx;
-    let mut e = 0.0;
-    for (p, t) in img.data.iter().zip(&truth.data) {
-        for k in 0..3 {
-            let d = scale * p[k] as f64 - t[k] as f64;
-            e += d * d;
-        }
-    }
-    (e / yy).sqrt()
+    assert!(vlab::grade::relative_error(&relit, &other.data) > err);
 }

@@ -364,49 +364,8 @@ pub fn material_errors(
     out
 }
 
-/// The scale `s` minimising `|s img - truth|` (0 when either is black).
-fn best_scale(img: &RgbImage, truth: &[[f64; 3]]) -> f64 {
-    let (mut xy, mut xx) = (0.0, 0.0);
-    for (p, t) in img.data.iter().zip(truth) {
-        for k in 0..3 {
-            let x = f64::from(p[k]);
-            xy += x * t[k];
-            xx += x * x;
-        }
-    }
-    if xx > 0.0 {
-        xy / xx
-    } else {
-        0.0
-    }
-}
-
-/// Relative RMS error of `img` against `truth` after the one global scale
-/// that fits best (the camera model's units differ from the dataset's
-/// calibrated-white units by a constant).
-pub fn relative_error(img: &RgbImage, truth: &[[f64; 3]]) -> f64 {
-    let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
-    for (p, t) in img.data.iter().zip(truth) {
-        for k in 0..3 {
-            let x = f64::from(p[k]);
-            xy += x * t[k];
-            xx += x * x;
-            yy += t[k] * t[k];
-        }
-    }
-    if xx <= 0.0 || yy <= 0.0 {
-        return f64::INFINITY;
-    }
-    let scale = xy / xx;
-    let mut err = 0.0;
-    for (p, t) in img.data.iter().zip(truth) {
-        for k in 0..3 {
-            let d = scale * f64::from(p[k]) - t[k];
-            err += d * d;
-        }
-    }
-    (err / yy).sqrt()
-}
+use vlab::grade::best_scale;
+pub use vlab::grade::relative_error;
 
 /// The report as markdown.
 pub fn markdown(r: &DemoReport) -> String {
@@ -468,21 +427,5 @@ mod tests {
         let cfg =
             rig::RigConfig::from_toml_str(DEMO_CONFIG, Path::new("config/demo.toml")).unwrap();
         assert_eq!(cfg.capture.sides.len(), 4);
-    }
-
-    #[test]
-    fn relative_error_ignores_a_global_scale_and_sees_shape() {
-        let mut img = RgbImage::new(2, 1);
-        img.data = vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]];
-        let truth: Vec<[f64; 3]> = img
-            .data
-            .iter()
-            .map(|p| p.map(|v| 10.0 * f64::from(v)))
-            .collect();
-        assert!(relative_error(&img, &truth) < 1e-9);
-        let mut off = truth.clone();
-        off[0][0] += 10.0;
-        assert!(relative_error(&img, &off) > 0.01);
-        assert!(relative_error(&RgbImage::new(2, 1), &truth).is_infinite());
     }
 }

@@ -9,7 +9,7 @@
 mod common;
 
 use common::Daemon;
-use hemi::{RgbImage, Side};
+use hemi::Side;
 use rigd::engine::EngineState;
 use rigd::protocol::Request;
 use rigd::workers::WorkerStage;
@@ -185,7 +185,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
     assert_eq!((img.width, img.height), (32, 24));
     assert!(img.all_finite());
     let truth = lab.transport.ground_truth(&sky, 0.0, 1.0).unwrap();
-    let err = relative_error(&img, &truth);
+    let err = vlab::grade::relative_error(&img, &truth.data);
     eprintln!(
         "relit error against ground truth (sky): {:.1} %",
         100.0 * err
@@ -194,15 +194,8 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
     // The check can fail: another map's truth is much further off.
     let studio = vlab::envmaps::by_name("studio", 128, 64).unwrap();
     let other = lab.transport.ground_truth(&studio, 0.0, 1.0).unwrap();
-    let wrong = relative_error(&img, &other);
+    let wrong = vlab::grade::relative_error(&img, &other.data);
     assert!(wrong > 2.0 * err, "sky {err:.3} vs studio truth {wrong:.3}");
-}
-
-/// Relative RMS error after the one global scale that fits best (the
-/// dataset is in calibrated-white units, the truth in monitor radiance).
-fn relative_error(img: &RgbImage, truth: &RgbImage) -> f64 {
-    let truth: Vec<[f64; 3]> = truth.data.iter().map(|p| p.map(f64::from)).collect();
-    rigd::demo::relative_error(img, &truth)
 }
 
 /// The rig's engine reads the camera's health after every photograph: on a

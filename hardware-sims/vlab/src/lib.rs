@@ -22,6 +22,8 @@
 //!   [`devices::VirtualClock`].
 //! - [`lab`]: [`Lab`] puts transport, CRT and DSLR together: show an
 //!   8-bit picture on a side, take a photograph at a clock time.
+//! - [`grade`]: relative error of a relit picture against the ground truth
+//!   after the one global scale that fits best.
 //! - [`faults`]: camera faults on demand (busy, I/O error, hang, disconnect,
 //!   card full, stale file, crash) and a memory-card model.
 //!
@@ -49,6 +51,7 @@ pub mod dslr;
 pub mod envmaps;
 pub mod error;
 pub mod faults;
+pub mod grade;
 pub mod lab;
 pub mod raw;
 pub mod rng;
