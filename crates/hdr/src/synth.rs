@@ -66,6 +66,21 @@ pub fn s_curve(y: f64) -> f64 {
     0.3 * u * u * (3.0 - 2.0 * u) + 0.7 * u
 }
 
+/// The inverse of [`s_curve`]: the linear signal whose encoded value is
+/// `level` (in [0, 1]), by bisection to full f64 precision.
+pub fn inverse_s_curve(level: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if s_curve(mid) < level {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
 /// A smooth radiance field: log-uniform from `min` to `max` left to right,
 /// with a mild colour change top to bottom (smooth, so JPEG keeps it).
 pub fn radiance_ramp(width: usize, height: usize, min: f64, max: f64) -> Vec<[f64; 3]> {
@@ -269,4 +284,19 @@ pub fn insert_exif(jpeg: &[u8], shutter: ShutterSpeed, iso: u16, f_number: f32) 
     out.extend_from_slice(&tiff);
     out.extend_from_slice(&jpeg[2..]);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inverse_s_curve_undoes_the_curve() {
+        for level in [0.0, 1e-3, 0.25, 0.5, 0.9, 1.0] {
+            let y = inverse_s_curve(level);
+            assert!((0.0..=1.0).contains(&y));
+            assert!((s_curve(y) - level).abs() < 1e-12, "{level}: {y}");
+        }
+        assert!(inverse_s_curve(0.2) < inverse_s_curve(0.3));
+    }
 }

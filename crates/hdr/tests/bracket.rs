@@ -138,18 +138,7 @@ fn jpeg_bracket_with_recovered_curve_matches_radiance() {
 }
 
 fn inverse_s_curve(z: u8) -> f64 {
-    // Bisection on the known forward curve.
-    let target = z as f64 / 255.0;
-    let (mut lo, mut hi) = (0.0f64, 1.0f64);
-    for _ in 0..60 {
-        let mid = 0.5 * (lo + hi);
-        if s_curve(mid) < target {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    0.5 * (lo + hi)
+    hdr::synth::inverse_s_curve(z as f64 / 255.0)
 }
 
 #[test]

@@ -56,17 +56,7 @@ fn brackets() -> (Vec<Shot>, Vec<Shot>) {
 
 fn curve() -> ResponseCurve {
     ResponseCurve::from_fn("s-curve", |z| {
-        let target = z as f64 / 255.0;
-        let (mut lo, mut hi) = (0.0f64, 1.0f64);
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            if s_curve(mid) < target {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        (0.5 * (lo + hi)).max(1e-6)
+        hdr::synth::inverse_s_curve(z as f64 / 255.0).max(1e-6)
     })
     .unwrap()
 }

@@ -111,18 +111,7 @@ fn merge_needs_the_output_and_no_float_copies_of_the_shots() {
         })
         .collect();
     let curve = ResponseCurve::from_fn("s-curve", |z| {
-        // Invert the synthetic S-curve by bisection.
-        let target = z as f64 / 255.0;
-        let (mut lo, mut hi) = (0.0f64, 1.0f64);
-        for _ in 0..50 {
-            let mid = 0.5 * (lo + hi);
-            if s_curve(mid) < target {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        (0.5 * (lo + hi)).max(1e-6)
+        hdr::synth::inverse_s_curve(z as f64 / 255.0).max(1e-6)
     })
     .expect("curve");
     check(&jpeg, Some(&curve), "jpeg");
