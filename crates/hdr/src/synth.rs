@@ -292,11 +292,13 @@ mod tests {
 
     #[test]
     fn inverse_s_curve_undoes_the_curve() {
-        for level in [0.0, 1e-3, 0.25, 0.5, 0.9, 1.0] {
+        for level in [1e-3, 0.25, 0.5, 0.9, 1.0] {
             let y = inverse_s_curve(level);
             assert!((0.0..=1.0).contains(&y));
             assert!((s_curve(y) - level).abs() < 1e-12, "{level}: {y}");
         }
+        // At black the curve is steep (a 1/2.2 power): the signal is 0.
+        assert!(inverse_s_curve(0.0) < 1e-15);
         assert!(inverse_s_curve(0.2) < inverse_s_curve(0.3));
     }
 }
