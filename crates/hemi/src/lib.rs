@@ -14,6 +14,8 @@
 //! - [`envmap`]: lat-long HDR environment maps and their projection onto the
 //!   monitors' pixels as seen from the object.
 //! - [`dataset`]: the on-disk layout of a captured (or rendered) scan.
+//! - [`lock`]: one owner per directory (session, dataset, field file), an
+//!   advisory lock whose refusal names the holder.
 //!
 //! Architecture invariant: this crate knows nothing about devices, sockets,
 //! fitting or merging. It holds definitions and their validation only.
@@ -33,6 +35,7 @@ pub mod error;
 pub mod exposure;
 pub mod geometry;
 pub mod image;
+pub mod lock;
 pub mod patterns;
 
 pub use dataset::{DatasetManifest, SideEntry};

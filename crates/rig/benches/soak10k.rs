@@ -55,10 +55,7 @@ fn main() {
         loop {
             let st = control.status();
             samples.push((st.shots_done, rss_kib()));
-            if matches!(
-                st.state,
-                rig::RunState::Finished | rig::RunState::Stopped(_) | rig::RunState::Failed(_)
-            ) {
+            if st.state.is_terminal() {
                 return samples;
             }
             std::thread::sleep(std::time::Duration::from_millis(200));

@@ -413,6 +413,15 @@ pub struct RecoveryConfig {
     /// Failed attempts on one photograph before the operator is asked.
     #[serde(default = "default_max_attempts")]
     pub max_attempts: u32,
+    /// Longest wait, in wall-clock seconds, for an operator (a monitor move,
+    /// a camera check) in an attended run; then the run stops resumably.
+    #[serde(default = "default_operator_timeout")]
+    pub operator_timeout_s: f64,
+}
+
+fn default_operator_timeout() -> f64 {
+    // A night: an operator who left in the evening answers in the morning.
+    12.0 * 3600.0
 }
 
 impl Default for RecoveryConfig {
@@ -423,6 +432,7 @@ impl Default for RecoveryConfig {
             backoff_max_s: default_backoff_max(),
             reopen_attempts: default_reopen(),
             max_attempts: default_max_attempts(),
+            operator_timeout_s: default_operator_timeout(),
         }
     }
 }
@@ -954,6 +964,11 @@ impl RigConfig {
                 ),
             ));
         }
+        positive(
+            "recovery.operator_timeout_s",
+            self.recovery.operator_timeout_s,
+            7.0 * 86400.0,
+        )?;
         if self.recovery.max_attempts == 0 {
             return Err(bad("recovery.max_attempts", "must be at least 1".into()));
         }

@@ -22,6 +22,7 @@ use crate::journal::{store_atomically, JournalError, Record};
 use crate::merge::{merge_files, net_of_black};
 use crate::plan::{ShotKey, Stage};
 use crate::recovery::{Ladder, Step};
+pub use crate::run_state::{Command, OperatorRequest, Refusal, RunState, RESUME_HINT};
 use crate::session::Session;
 pub use crate::side_check::SideCheck;
 use crate::supervise::SupervisedCamera;
@@ -32,33 +33,6 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
-
-/// Something only a person (or the simulated lab) can do.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
-pub enum OperatorRequest {
-    /// Put the monitor on `side`.
-    MoveMonitor {
-        /// Where.
-        side: Side,
-    },
-    /// Aim the camera at the monitor (calibration).
-    AimAtMonitor {
-        /// The monitor's side.
-        side: Side,
-    },
-    /// Aim the camera at the object again.
-    AimAtObject {
-        /// The monitor's side.
-        side: Side,
-    },
-    /// The card is full.
-    ReplaceCard,
-    /// The camera does not recover on its own.
-    CheckCamera {
-        /// What failed.
-        detail: String,
-    },
-}
 
 /// Whether the operator did it at once.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -102,26 +76,6 @@ pub enum EngineEvent {
     Stopped(String),
 }
 
-/// The engine's state.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub enum RunState {
-    /// Not started.
-    #[default]
-    Idle,
-    /// Taking photographs.
-    Running,
-    /// Paused by the control handle.
-    Paused,
-    /// Waiting for the operator.
-    WaitingForOperator(OperatorRequest),
-    /// Every side done.
-    Finished,
-    /// Stopped, resumable (card or disk full, aborted).
-    Stopped(String),
-    /// Failed with an error.
-    Failed(String),
-}
-
 /// A snapshot of the engine for a status display.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Status {
@@ -156,6 +110,9 @@ pub struct Status {
     pub recoveries: u64,
     /// The last side check's verdict.
     pub side_check: Option<SideCheck>,
+    /// Free bytes on the disk holding the session, read after every
+    /// photograph (the camera's card is in `health`).
+    pub session_free_bytes: Option<u64>,
 }
 
 /// One reading of the camera's health and what it means for the capture.
@@ -269,13 +226,25 @@ pub fn health_alarm(
 struct ControlState {
     paused: bool,
     abort: bool,
+    shutdown: bool,
     confirmed: Option<Side>,
     operator_done: bool,
     status: Status,
     subscribers: Vec<mpsc::Sender<EngineEvent>>,
 }
 
-/// A handle to steer a running engine from another thread.
+impl ControlState {
+    fn check(&self, command: Command) -> Result<(), Refusal> {
+        self.status.state.permits(command, self.paused)
+    }
+    fn stop_asked(&self) -> bool {
+        self.abort || self.shutdown
+    }
+}
+
+/// A handle to steer a running engine from another thread. Every command
+/// is checked against the run's state ([`RunState::permits`]) and either
+/// acts or is refused with the state and the next step.
 #[derive(Clone, Default)]
 pub struct Control {
     inner: Arc<(Mutex<ControlState>, Condvar)>,
@@ -288,28 +257,60 @@ impl Control {
     fn notify(&self) {
         self.inner.1.notify_all();
     }
-    /// Pauses before the next photograph.
-    pub fn pause(&self) {
-        self.lock().paused = true;
-        self.notify();
+    /// Whether `command` may act now.
+    pub fn check(&self, command: Command) -> Result<(), Refusal> {
+        self.lock().check(command)
     }
-    /// Resumes after a pause (and after an operator request).
-    pub fn resume(&self) {
+    /// Pauses before the next photograph.
+    pub fn pause(&self) -> Result<(), Refusal> {
         let mut st = self.lock();
+        st.check(Command::Pause)?;
+        st.paused = true;
+        drop(st);
+        self.notify();
+        Ok(())
+    }
+    /// Resumes after a pause (or cancels one not yet in force), or goes on
+    /// after the operator did what was asked.
+    pub fn resume(&self) -> Result<(), Refusal> {
+        let mut st = self.lock();
+        st.check(Command::Resume)?;
         st.paused = false;
         st.operator_done = true;
         drop(st);
         self.notify();
+        Ok(())
     }
-    /// Stops before the next photograph, resumable.
-    pub fn abort(&self) {
-        self.lock().abort = true;
+    /// Stops before the next photograph; the run ends `aborted`, its
+    /// photographs kept.
+    pub fn abort(&self) -> Result<(), Refusal> {
+        let mut st = self.lock();
+        st.check(Command::Abort)?;
+        st.abort = true;
+        st.status.state = RunState::Stopping;
+        drop(st);
+        self.notify();
+        Ok(())
+    }
+    /// Stops before the next photograph, resumable (SIGTERM); never refused.
+    /// A run not yet started never starts.
+    pub fn shutdown(&self) {
+        let mut st = self.lock();
+        st.shutdown = true;
+        if !st.status.state.is_terminal() && st.status.state != RunState::Idle {
+            st.status.state = RunState::Stopping;
+        }
+        drop(st);
         self.notify();
     }
     /// The operator says the monitor now stands on `side`.
-    pub fn confirm_side(&self, side: Side) {
-        self.lock().confirmed = Some(side);
+    pub fn confirm_side(&self, side: Side) -> Result<(), Refusal> {
+        let mut st = self.lock();
+        st.check(Command::ConfirmSide(side))?;
+        st.confirmed = Some(side);
+        drop(st);
         self.notify();
+        Ok(())
     }
     /// A snapshot of the engine.
     pub fn status(&self) -> Status {
@@ -328,6 +329,16 @@ impl Control {
     }
     fn update(&self, f: impl FnOnce(&mut Status)) {
         f(&mut self.lock().status);
+    }
+    /// Sets the state unless a stop was asked meanwhile (then `stopping`
+    /// stays until the run ends).
+    fn set_state(&self, state: RunState) {
+        let mut st = self.lock();
+        if st.stop_asked() && !state.is_terminal() {
+            st.status.state = RunState::Stopping;
+        } else {
+            st.status.state = state;
+        }
     }
 }
 
@@ -381,8 +392,25 @@ pub enum EngineError {
 }
 
 enum Halt {
-    Stop(String),
+    /// A resumable stop on a cause the run names.
+    Stop {
+        reason: String,
+        next_step: String,
+    },
+    /// The operator aborted.
+    Abort,
+    /// Shutdown asked (SIGTERM).
+    Shutdown,
     Error(EngineError),
+}
+
+impl Halt {
+    fn stop(reason: impl Into<String>, next_step: impl Into<String>) -> Halt {
+        Halt::Stop {
+            reason: reason.into(),
+            next_step: next_step.into(),
+        }
+    }
 }
 
 impl From<EngineError> for Halt {
@@ -393,8 +421,14 @@ impl From<EngineError> for Halt {
 impl From<JournalError> for Halt {
     fn from(e: JournalError) -> Halt {
         match &e {
-            JournalError::Io { source, .. } if source.raw_os_error() == Some(libc::ENOSPC) => {
-                Halt::Stop(format!("disk full: {e}"))
+            JournalError::Io { path, source } if source.raw_os_error() == Some(libc::ENOSPC) => {
+                Halt::stop(
+                    format!("the session disk is full: writing {} failed: {source}", path.display()),
+                    format!(
+                        "free space on the disk holding {} (the camera's card is not the cause), then {RESUME_HINT}",
+                        path.display()
+                    ),
+                )
             }
             _ => Halt::Error(e.into()),
         }
@@ -415,8 +449,12 @@ pub struct Engine {
 }
 
 impl Engine {
-    /// An engine for `session` on `devices`. With `auto_confirm` the engine
-    /// confirms every side itself (unattended simulated runs).
+    /// An engine for `session` on `devices`. With `auto_confirm` the run is
+    /// unattended: the engine confirms every side itself (the simulated
+    /// lab's operator moves the monitor), and whatever else only a person
+    /// could do stops the run resumably, with the reason and the next step.
+    /// Without it the run is attended: requests wait for the [`Control`]
+    /// handle, at most `recovery.operator_timeout_s`, then stop the same way.
     pub fn new(session: Session, devices: Devices, auto_confirm: bool) -> Engine {
         if let (Some(vc), Some(t)) = (&devices.virtual_clock, session.journal.last_clock()) {
             // The camera clock continues where the last run stopped.
@@ -467,29 +505,67 @@ impl Engine {
         self.shots_this_run
     }
 
-    /// Runs until every side is captured or the run stops.
+    /// Runs until every side is captured or the run stops. Refused unless
+    /// the run is `idle`.
     pub fn run(&mut self) -> Result<Outcome, EngineError> {
-        self.control.update(|s| s.state = RunState::Running);
+        {
+            let mut st = self.control.lock();
+            if st.shutdown {
+                st.status.state = RunState::Stopped;
+                return Ok(Outcome::Stopped("shut down before it started".into()));
+            }
+            st.check(Command::Start)
+                .map_err(|r| EngineError::Stopped(r.to_string()))?;
+            st.status.state = RunState::Running;
+        }
         let res = self.run_sides();
         let (outcome, state, event) = match res {
-            Ok(()) => (
-                Ok(Outcome::Complete),
-                RunState::Finished,
-                EngineEvent::Finished,
-            ),
-            Err(Halt::Stop(r)) => {
-                tracing::warn!(reason = %r, "capture stopped; the session can be resumed");
+            Ok(()) => {
+                self.control.update(|s| {
+                    // Adaptive capture decided the rest: nothing is left.
+                    s.shots_skipped = s.shots_planned.saturating_sub(s.shots_done);
+                    s.eta_s = 0.0;
+                });
                 (
-                    Ok(Outcome::Stopped(r.clone())),
-                    RunState::Stopped(r.clone()),
-                    EngineEvent::Stopped(r),
+                    Ok(Outcome::Complete),
+                    RunState::Finished,
+                    EngineEvent::Finished,
+                )
+            }
+            Err(Halt::Stop { reason, next_step }) => {
+                tracing::warn!(%reason, %next_step, "capture stopped; the session can be resumed");
+                let text = format!("{reason}; {next_step}");
+                (
+                    Ok(Outcome::Stopped(text.clone())),
+                    RunState::Failed { reason, next_step },
+                    EngineEvent::Stopped(text),
+                )
+            }
+            Err(Halt::Abort) => {
+                let text = "aborted by the operator".to_string();
+                (
+                    Ok(Outcome::Stopped(text.clone())),
+                    RunState::Aborted,
+                    EngineEvent::Stopped(text),
+                )
+            }
+            Err(Halt::Shutdown) => {
+                let text = "stopped on shutdown".to_string();
+                (
+                    Ok(Outcome::Stopped(text.clone())),
+                    RunState::Stopped,
+                    EngineEvent::Stopped(text),
                 )
             }
             Err(Halt::Error(e)) => {
                 let msg = e.to_string();
+                let next_step = format!("see the log for the cause, fix it, then {RESUME_HINT}");
                 (
                     Err(e),
-                    RunState::Failed(msg.clone()),
+                    RunState::Failed {
+                        reason: msg.clone(),
+                        next_step,
+                    },
                     EngineEvent::Stopped(msg),
                 )
             }
@@ -523,36 +599,85 @@ impl Engine {
         if self.devices.operator.request(&request) == OperatorReply::Done {
             return Ok(());
         }
-        tracing::warn!(?request, "waiting for the operator");
+        if self.auto_confirm {
+            return Err(Self::nobody_to_ask(&request));
+        }
+        tracing::warn!(%request, "waiting for the operator");
         self.control.lock().operator_done = false;
+        self.control.set_state(RunState::WaitingForOperator {
+            request: request.clone(),
+        });
         self.control
-            .update(|s| s.state = RunState::WaitingForOperator(request.clone()));
-        self.control.emit(EngineEvent::OperatorNeeded(request));
-        let (lock, cv) = &*self.control.inner;
-        let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
-        while !st.operator_done && !st.abort {
-            st = cv.wait(st).unwrap_or_else(|e| e.into_inner());
-        }
-        if st.abort {
-            return Err(Halt::Stop("aborted by the operator".into()));
-        }
-        st.status.state = RunState::Running;
+            .emit(EngineEvent::OperatorNeeded(request.clone()));
+        self.wait_for_operator(&request, |st| st.operator_done)?;
+        self.control.set_state(RunState::Running);
         Ok(())
     }
 
-    /// Blocks while paused; stops when aborted.
+    /// The stop of an unattended run at `request`.
+    fn nobody_to_ask(request: &OperatorRequest) -> Halt {
+        Halt::stop(
+            format!("the run is unattended and needs a person: {request}"),
+            format!("{request}, then {RESUME_HINT}"),
+        )
+    }
+
+    /// Waits until `done` holds, a stop is asked, or the operator timeout
+    /// passes (on the wall clock: people do not run on the camera's).
+    fn wait_for_operator(
+        &self,
+        request: &OperatorRequest,
+        done: impl Fn(&ControlState) -> bool,
+    ) -> Result<(), Halt> {
+        let timeout = Duration::from_secs_f64(self.session.config.recovery.operator_timeout_s);
+        let deadline = std::time::Instant::now() + timeout;
+        let (lock, cv) = &*self.control.inner;
+        let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if st.shutdown {
+                return Err(Halt::Shutdown);
+            }
+            if st.abort {
+                return Err(Halt::Abort);
+            }
+            if done(&st) {
+                return Ok(());
+            }
+            let now = std::time::Instant::now();
+            if now >= deadline {
+                return Err(Halt::stop(
+                    format!(
+                        "nobody answered within {:.0} s (recovery.operator_timeout_s): {request}",
+                        timeout.as_secs_f64()
+                    ),
+                    format!("{request}, then {RESUME_HINT}"),
+                ));
+            }
+            st = cv
+                .wait_timeout(st, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    /// Blocks while paused; stops when aborted or shut down.
     fn checkpoint(&mut self) -> Result<(), Halt> {
         let (lock, cv) = &*self.control.inner;
         let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
-        if st.paused {
+        if st.paused && !st.stop_asked() {
             st.status.state = RunState::Paused;
-            while st.paused && !st.abort {
+            while st.paused && !st.stop_asked() {
                 st = cv.wait(st).unwrap_or_else(|e| e.into_inner());
             }
-            st.status.state = RunState::Running;
+            if !st.stop_asked() {
+                st.status.state = RunState::Running;
+            }
+        }
+        if st.shutdown {
+            return Err(Halt::Shutdown);
         }
         if st.abort {
-            return Err(Halt::Stop("aborted by the operator".into()));
+            return Err(Halt::Abort);
         }
         Ok(())
     }
@@ -798,32 +923,42 @@ impl Engine {
         loop {
             if !self.auto_confirm {
                 let request = OperatorRequest::MoveMonitor { side };
+                self.control.set_state(RunState::WaitingForOperator {
+                    request: request.clone(),
+                });
                 self.control
-                    .update(|s| s.state = RunState::WaitingForOperator(request.clone()));
-                self.control.emit(EngineEvent::OperatorNeeded(request));
-                let (lock, cv) = &*self.control.inner;
-                let mut st = lock.lock().unwrap_or_else(|e| e.into_inner());
-                while st.confirmed != Some(side) && !st.abort {
-                    st = cv.wait(st).unwrap_or_else(|e| e.into_inner());
-                }
-                if st.abort {
-                    return Err(Halt::Stop("aborted by the operator".into()));
-                }
-                st.confirmed = None;
-                st.status.state = RunState::Running;
+                    .emit(EngineEvent::OperatorNeeded(request.clone()));
+                self.wait_for_operator(&request, |st| st.confirmed == Some(side))?;
+                self.control.lock().confirmed = None;
+                self.control.set_state(RunState::Running);
             } else if reply == OperatorReply::Pending {
-                return Err(EngineError::SideCheck {
-                    side,
-                    reason: "nobody can move the monitor in an unattended run".into(),
-                }
-                .into());
+                return Err(Self::nobody_to_ask(&OperatorRequest::MoveMonitor { side }));
             }
             self.ask(OperatorRequest::AimAtObject { side })?;
             match self.side_check(side)?.refusal {
-                None => return Ok(()),
+                None => {
+                    // A refusal of an earlier try is no longer the news.
+                    self.control.update(|s| {
+                        if s.last_error
+                            .as_deref()
+                            .is_some_and(|e| e.starts_with("side check: "))
+                        {
+                            s.last_error = None;
+                        }
+                    });
+                    return Ok(());
+                }
                 Some(reason) => {
                     tracing::warn!(%side, %reason, "side check refused");
-                    self.control.update(|s| s.last_error = Some(reason.clone()));
+                    self.control
+                        .update(|s| s.last_error = Some(format!("side check: {reason}")));
+                    if !self.auto_confirm {
+                        // Waiting again before the refusal is told, so that
+                        // a confirmation sent on hearing it is not refused.
+                        self.control.set_state(RunState::WaitingForOperator {
+                            request: OperatorRequest::MoveMonitor { side },
+                        });
+                    }
                     self.control.emit(EngineEvent::SideRefused {
                         side,
                         reason: reason.clone(),
@@ -846,7 +981,11 @@ impl Engine {
         match self.side_check(side) {
             Ok(c) => Ok(c),
             Err(Halt::Error(e)) => Err(e),
-            Err(Halt::Stop(reason)) => Err(EngineError::Stopped(reason)),
+            Err(Halt::Stop { reason, next_step }) => {
+                Err(EngineError::Stopped(format!("{reason}; {next_step}")))
+            }
+            Err(Halt::Abort) => Err(EngineError::Stopped("aborted by the operator".into())),
+            Err(Halt::Shutdown) => Err(EngineError::Stopped("stopped on shutdown".into())),
         }
     }
 
@@ -1010,7 +1149,9 @@ impl Engine {
         self.shots_this_run += 1;
         let plan_time = self.session.plan.estimate().camera_time.as_secs_f64();
         let done = self.session.stored.len() as u64;
+        let free = crate::plan::free_bytes(&self.session.dir).ok();
         self.control.update(|s| {
+            s.session_free_bytes = free;
             s.shots_done = done;
             s.camera_clock_s = clock_ns as f64 / 1e9;
             let frac = ((done + s.shots_skipped) as f64 / s.shots_planned.max(1) as f64).min(1.0);
@@ -1088,13 +1229,19 @@ impl Engine {
                 clock_ns,
             })?;
             self.control.update(|s| s.last_error = Some(msg.clone()));
-            if self.auto_confirm {
-                return Err(Halt::Stop(msg));
-            }
             let request = match alarm {
-                HealthAlarm::Battery { .. } => OperatorRequest::CheckCamera { detail: msg },
+                HealthAlarm::Battery { .. } => OperatorRequest::CheckCamera {
+                    detail: msg.clone(),
+                },
                 HealthAlarm::Card { .. } => OperatorRequest::ReplaceCard,
             };
+            if self.auto_confirm {
+                let action = match alarm {
+                    HealthAlarm::Battery { .. } => "charge or replace the camera's battery",
+                    HealthAlarm::Card { .. } => "free space on the camera's card",
+                };
+                return Err(Halt::stop(msg, format!("{action}, then {RESUME_HINT}")));
+            }
             self.ask(request)?;
         }
     }
@@ -1178,6 +1325,9 @@ impl Engine {
                 }
                 Err(e) => e,
             };
+            if let Some(halt) = self.session_disk_full(&err) {
+                return Err(halt);
+            }
             let step = ladder.next(&err);
             self.recover(what, &err, step)?;
         }
@@ -1204,6 +1354,34 @@ impl Engine {
             .camera
             .call("capture", expected, move |c| c.capture(&dir, "shot"))?;
         Ok(files.into_iter().map(|f| f.path).collect())
+    }
+
+    /// A camera call that failed because the session's own disk is full
+    /// (the photograph could not be written there) is not the camera's
+    /// fault: no rung of the ladder helps, and the operator must free the
+    /// right disk.
+    fn session_disk_full(&self, err: &devices::CameraError) -> Option<Halt> {
+        let dir = &self.session.dir;
+        let free = crate::plan::free_bytes(dir).ok();
+        self.control.update(|s| s.session_free_bytes = free);
+        let text = err.to_string();
+        let enospc = text.contains("No space left on device") || text.contains("os error 28");
+        let low = free.is_some_and(|f| f < 2 * self.session.plan.bytes_per_shot.max(1));
+        if !(enospc || low) {
+            return None;
+        }
+        Some(Halt::stop(
+            format!(
+                "the session disk is full ({} free in {}): the photograph could not be stored ({text})",
+                free.map(|f| format!("{:.1} MB", f as f64 / 1e6))
+                    .unwrap_or_else(|| "unknown".into()),
+                dir.display()
+            ),
+            format!(
+                "free space on the disk holding {} (the camera's card is not the cause), then {RESUME_HINT}",
+                dir.display()
+            ),
+        ))
     }
 
     fn recover(&mut self, what: &str, err: &devices::CameraError, step: Step) -> Result<(), Halt> {
@@ -1250,7 +1428,10 @@ impl Engine {
             Step::Stop(reason) => {
                 self.control
                     .emit(EngineEvent::OperatorNeeded(OperatorRequest::ReplaceCard));
-                return Err(Halt::Stop(reason));
+                return Err(Halt::stop(
+                    reason,
+                    format!("free space on the camera's card (or put in an empty one), then {RESUME_HINT}"),
+                ));
             }
         }
         // Not a step of its own: the next photograph meets the fault again

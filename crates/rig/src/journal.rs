@@ -53,6 +53,12 @@ pub enum JournalError {
         /// Plan hash of the configuration given now.
         expected: String,
     },
+    /// A journal opened for reading only (by a worker) cannot be written.
+    #[error("{path}: opened for reading only (the capture engine holding the session writes it)")]
+    ReadOnly {
+        /// The journal.
+        path: PathBuf,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> JournalError + '_ {
@@ -60,6 +66,53 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> JournalError + '_ {
         path: path.into(),
         source,
     }
+}
+
+/// The good records of `path` (none when it does not exist), the length
+/// they take, and whether a torn last record follows them. A damaged
+/// record before the last one is an error.
+fn read_records(path: &Path) -> Result<(Vec<Record>, u64, bool), JournalError> {
+    let mut records = Vec::new();
+    let mut good_len = 0u64;
+    if path.exists() {
+        let f = File::open(path).map_err(io(path))?;
+        let mut reader = BufReader::new(f);
+        let mut line_no = 0;
+        let mut buf = String::new();
+        let mut torn = false;
+        loop {
+            buf.clear();
+            let n = reader.read_line(&mut buf).map_err(io(path))?;
+            if n == 0 {
+                break;
+            }
+            line_no += 1;
+            let parsed = (|| {
+                let line = buf.strip_suffix('\n').ok_or("no end of line")?;
+                let (sum, json) = line.split_once(' ').ok_or("no checksum")?;
+                if checksum(json) != sum {
+                    return Err("checksum mismatch");
+                }
+                serde_json::from_str::<Record>(json).map_err(|_| "not a record")
+            })();
+            if torn {
+                return Err(JournalError::Damaged {
+                    path: path.into(),
+                    line: line_no - 1,
+                    reason: "damaged record followed by more records".into(),
+                });
+            }
+            match parsed {
+                Ok(r) => {
+                    records.push(r);
+                    good_len += n as u64;
+                }
+                Err(_) => torn = true,
+            }
+        }
+        return Ok((records, good_len, torn));
+    }
+    Ok((records, good_len, false))
 }
 
 /// One file of a stored photograph.
@@ -121,7 +174,8 @@ pub enum Record {
 /// The open journal.
 pub struct Journal {
     path: PathBuf,
-    file: File,
+    /// `None` when opened for reading only.
+    file: Option<File>,
     records: Vec<Record>,
     last_clock_ns: Option<u64>,
 }
@@ -139,55 +193,18 @@ fn checksum(json: &str) -> String {
 
 impl Journal {
     /// Opens `path` (creating it with a header when absent) for a session
-    /// whose plan hashes to `plan_hash`.
+    /// whose plan hashes to `plan_hash`. A torn last record (a crash in the
+    /// middle of a write) is cut off.
     pub fn open(path: &Path, plan_hash: &str, config_toml: &str) -> Result<Journal, JournalError> {
-        let mut records = Vec::new();
-        let mut good_len = 0u64;
-        if path.exists() {
-            let f = File::open(path).map_err(io(path))?;
-            let mut reader = BufReader::new(f);
-            let mut line_no = 0;
-            let mut buf = String::new();
-            let mut torn = false;
-            loop {
-                buf.clear();
-                let n = reader.read_line(&mut buf).map_err(io(path))?;
-                if n == 0 {
-                    break;
-                }
-                line_no += 1;
-                let parsed = (|| {
-                    let line = buf.strip_suffix('\n').ok_or("no end of line")?;
-                    let (sum, json) = line.split_once(' ').ok_or("no checksum")?;
-                    if checksum(json) != sum {
-                        return Err("checksum mismatch");
-                    }
-                    serde_json::from_str::<Record>(json).map_err(|_| "not a record")
-                })();
-                if torn {
-                    return Err(JournalError::Damaged {
-                        path: path.into(),
-                        line: line_no - 1,
-                        reason: "damaged record followed by more records".into(),
-                    });
-                }
-                match parsed {
-                    Ok(r) => {
-                        records.push(r);
-                        good_len += n as u64;
-                    }
-                    Err(_) => torn = true,
-                }
-            }
-            if torn {
-                tracing::warn!(path = %path.display(), "cutting a torn last journal record");
-                let f = OpenOptions::new()
-                    .write(true)
-                    .open(path)
-                    .map_err(io(path))?;
-                f.set_len(good_len).map_err(io(path))?;
-                f.sync_all().map_err(io(path))?;
-            }
+        let (records, good_len, torn) = read_records(path)?;
+        if torn {
+            tracing::warn!(path = %path.display(), "cutting a torn last journal record");
+            let f = OpenOptions::new()
+                .write(true)
+                .open(path)
+                .map_err(io(path))?;
+            f.set_len(good_len).map_err(io(path))?;
+            f.sync_all().map_err(io(path))?;
         }
         let file = OpenOptions::new()
             .create(true)
@@ -196,7 +213,7 @@ impl Journal {
             .map_err(io(path))?;
         let mut journal = Journal {
             path: path.into(),
-            file,
+            file: Some(file),
             records: Vec::new(),
             last_clock_ns: records.iter().rev().find_map(clock_of),
         };
@@ -232,14 +249,49 @@ impl Journal {
         Ok(journal)
     }
 
+    /// Opens an existing journal for reading only, as a worker does while
+    /// the capture engine holds the session: nothing is created, cut or
+    /// written (a torn last record is skipped, not removed).
+    pub fn open_read_only(path: &Path, plan_hash: &str) -> Result<Journal, JournalError> {
+        let (records, _, _) = read_records(path)?;
+        match records.first() {
+            Some(Record::Header {
+                plan_hash: found, ..
+            }) if found != plan_hash => Err(JournalError::PlanChanged {
+                path: path.into(),
+                found: found.clone(),
+                expected: plan_hash.into(),
+            }),
+            Some(Record::Header { .. }) => Ok(Journal {
+                path: path.into(),
+                file: None,
+                last_clock_ns: records.iter().rev().find_map(clock_of),
+                records,
+            }),
+            _ => Err(JournalError::Damaged {
+                path: path.into(),
+                line: 1,
+                reason: "no header: not a session journal".into(),
+            }),
+        }
+    }
+
+    /// Whether records can be appended.
+    pub fn is_writable(&self) -> bool {
+        self.file.is_some()
+    }
+
     /// Appends a record and waits until it is on disk.
     pub fn append(&mut self, record: Record) -> Result<(), JournalError> {
         let json = serde_json::to_string(&record).expect("records serialise");
         let line = format!("{} {json}\n", checksum(&json));
-        self.file
-            .write_all(line.as_bytes())
-            .map_err(io(&self.path))?;
-        self.file.sync_data().map_err(io(&self.path))?;
+        let Some(file) = self.file.as_mut() else {
+            return Err(JournalError::ReadOnly {
+                path: self.path.clone(),
+            });
+        };
+        file.write_all(line.as_bytes()).map_err(io(&self.path))?;
+        file.sync_data().map_err(io(&self.path))?;
         if let Some(t) = clock_of(&record) {
             self.last_clock_ns = Some(t);
         }

@@ -21,6 +21,8 @@
 //! - [`session`]: a session directory, opened or resumed.
 //! - [`side_check`]: the rule that judges, from test photographs, whether
 //!   the light comes from the side the operator confirmed ([`SideCheck`]).
+//! - [`run_state`]: the run's state machine ([`RunState`]) and the
+//!   commands each state allows.
 //! - [`engine`]: the [`Engine`] that captures a session, steered through
 //!   its [`Control`] handle (pause, resume, abort, confirm_side, status,
 //!   events).
@@ -59,6 +61,7 @@ pub mod merge;
 pub mod photodiode;
 pub mod plan;
 pub mod recovery;
+pub mod run_state;
 pub mod session;
 pub mod side_check;
 pub mod stored;
@@ -67,11 +70,10 @@ pub mod supervise;
 pub mod x11_backend;
 
 pub use config::{ConfigError, RigConfig};
-pub use engine::{
-    Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, RunState, Status,
-};
+pub use engine::{Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, Status};
 pub use merge::merge_side;
 pub use plan::{Estimate, Plan};
+pub use run_state::{Command, OperatorRequest, Refusal, RunState};
 pub use session::Session;
 pub use side_check::SideCheck;
 

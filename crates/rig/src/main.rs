@@ -27,7 +27,10 @@ enum Command {
         /// Session directory (created, or resumed).
         #[arg(long)]
         session: PathBuf,
-        /// Confirm every side without waiting (simulated runs).
+        /// Run unattended: confirm every side without waiting (the
+        /// simulated lab's operator moves the monitor) and stop, resumably,
+        /// where only a person could go on. Required: `rig capture` has no
+        /// way to reach an operator (run the capture under `rigd` for that).
         #[arg(long)]
         auto_confirm: bool,
         /// Merge every side after capture.
@@ -72,6 +75,13 @@ fn main() -> anyhow::Result<()> {
             auto_confirm,
             merge,
         } => {
+            if !auto_confirm {
+                anyhow::bail!(
+                    "rig capture cannot reach an operator, so it runs unattended only: pass --auto-confirm, or run the capture under rigd (`rigd run --config {} --session {}`), which asks through rigctl",
+                    config.display(),
+                    session.display()
+                );
+            }
             let cfg = rig::RigConfig::load(&config)?;
             std::fs::create_dir_all(&session)
                 .with_context(|| format!("creating {}", session.display()))?;
@@ -87,7 +97,11 @@ fn main() -> anyhow::Result<()> {
             }
             let devices = rig::backends::build(&cfg)?;
             let mut engine = rig::Engine::new(s, devices, auto_confirm);
+            let control = engine.control();
             let outcome = engine.run()?;
+            if let rig::RunState::Failed { reason, next_step } = control.status().state {
+                eprintln!("capture stopped: {reason}\nnext step: {next_step}");
+            }
             let status = engine.control().status();
             println!(
                 "{outcome:?}: {} photographs stored ({} this run), {} skipped, camera clock {:.2} h, {} recoveries",
@@ -113,7 +127,8 @@ fn main() -> anyhow::Result<()> {
             let text = std::fs::read_to_string(session.join("config.toml"))
                 .with_context(|| format!("{}: not a session directory", session.display()))?;
             let cfg = rig::RigConfig::from_toml_str(&text, &session.join("config.toml"))?;
-            let s = rig::Session::open(&session, &cfg)?;
+            // The capture engine may own the session meanwhile: read only.
+            let s = rig::Session::open_read_only(&session, &cfg)?;
             let entry = rig::merge_side(&s, side).map_err(anyhow::Error::msg)?;
             println!("merged {side}: dark patches {:?}", entry.dark_patches);
         }

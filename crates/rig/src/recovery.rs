@@ -151,6 +151,7 @@ mod tests {
             backoff_max_s: 0.8,
             reopen_attempts: 1,
             max_attempts: 12,
+            ..RecoveryConfig::default()
         };
         let mut l = Ladder::new(&cfg);
         let busy: Vec<Step> = (0..4)

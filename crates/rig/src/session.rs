@@ -37,7 +37,13 @@ pub enum SessionError {
     /// Journal problem (including a changed configuration).
     #[error(transparent)]
     Journal(#[from] JournalError),
+    /// Another process holds the session.
+    #[error(transparent)]
+    Locked(#[from] hemi::lock::LockError),
 }
+
+/// The lock file that makes one process the session's owner.
+pub const LOCK_FILE: &str = "session.lock";
 
 /// An open session.
 pub struct Session {
@@ -53,12 +59,17 @@ pub struct Session {
     pub stored: StoredPhotos,
     /// Photographs found damaged on opening (to be taken again).
     pub retake: Vec<String>,
+    /// The session's lock, held while the session is open for writing.
+    lock: Option<hemi::lock::DirLock>,
 }
 
 impl Session {
-    /// Opens or creates the session at `dir` for `config`.
+    /// Opens or creates the session at `dir` for `config`, as its one
+    /// owner: the session's lock is taken before anything in it is opened,
+    /// and a session another process holds is refused, naming it.
     pub fn open(dir: &Path, config: &RigConfig) -> Result<Session, SessionError> {
         let plan = Plan::from_config(config)?;
+        let lock = hemi::lock::DirLock::acquire(dir, LOCK_FILE, "session")?;
         for sub in ["photos", "incoming", "calibration", "checks", "dataset"] {
             let p = dir.join(sub);
             std::fs::create_dir_all(&p).map_err(|source| JournalError::Io {
@@ -79,6 +90,7 @@ impl Session {
             journal,
             stored: StoredPhotos::default(),
             retake: Vec::new(),
+            lock: Some(lock),
         };
         // Room for every photograph of the full plan, so the record does
         // not grow (and reallocate) during capture.
@@ -91,8 +103,35 @@ impl Session {
         Ok(session)
     }
 
+    /// Opens the session at `dir` for reading only, as a worker does while
+    /// the capture engine owns it: no lock, nothing created or written. The
+    /// stored photographs are checked like [`Session::open`] does; damaged
+    /// ones are left out and listed in [`Session::retake`].
+    pub fn open_read_only(dir: &Path, config: &RigConfig) -> Result<Session, SessionError> {
+        let plan = Plan::from_config(config)?;
+        let journal = Journal::open_read_only(&dir.join("journal.log"), &plan.hash)?;
+        let capacity = plan.estimate().n_photos as usize;
+        let mut session = Session {
+            dir: dir.into(),
+            config: config.clone(),
+            plan,
+            journal,
+            stored: StoredPhotos::with_capacity(capacity),
+            retake: Vec::new(),
+            lock: None,
+        };
+        session.verify()?;
+        session.journal.forget_photographs();
+        Ok(session)
+    }
+
+    /// Whether this process owns the session (opened for writing).
+    pub fn is_owner(&self) -> bool {
+        self.lock.is_some()
+    }
+
     /// Checks the stored photographs; damaged ones are invalidated in the
-    /// journal and listed in [`Session::retake`].
+    /// journal (when it is writable) and listed in [`Session::retake`].
     fn verify(&mut self) -> Result<(), SessionError> {
         let shots = self.journal.shots();
         let n = shots.len();
@@ -128,10 +167,12 @@ impl Session {
             match problem {
                 Some(reason) => {
                     tracing::warn!(%key, %reason, "stored photograph damaged: it will be taken again");
-                    self.journal.append(Record::Invalidate {
-                        key: key.clone(),
-                        reason,
-                    })?;
+                    if self.journal.is_writable() {
+                        self.journal.append(Record::Invalidate {
+                            key: key.clone(),
+                            reason,
+                        })?;
+                    }
                     self.retake.push(key);
                 }
                 None => {

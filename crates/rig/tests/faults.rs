@@ -70,7 +70,10 @@ fn card_full_stops_cleanly_and_resumes() {
             Outcome::Complete => break,
             Outcome::Stopped(reason) => {
                 assert!(reason.contains("camera card nearly full"), "{reason}");
-                assert!(matches!(e.control().status().state, RunState::Stopped(_)));
+                assert!(matches!(
+                    e.control().status().state,
+                    RunState::Failed { .. }
+                ));
             }
         }
         assert!(runs < 10);
@@ -102,7 +105,7 @@ fn damaged_last_file_is_retaken_and_changed_config_refused() {
     while control.status().shots_done < 20 {
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
-    control.abort();
+    control.abort().unwrap();
     let (out, e) = handle.join().unwrap();
     assert!(matches!(out, Outcome::Stopped(_)));
     let last = e.session().journal.path().to_path_buf();
@@ -205,7 +208,7 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
             })
         )
     });
-    control.confirm_side(Side::Back);
+    control.confirm_side(Side::Back).unwrap();
     wait(&|e| *e == EngineEvent::SideCaptured(Side::Back));
     wait(&|e| {
         matches!(
@@ -215,11 +218,11 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
             })
         )
     });
-    control.confirm_side(Side::Left); // the monitor is still at the back
+    control.confirm_side(Side::Left).unwrap(); // the monitor is still at the back
     let refused = wait(&|e| matches!(e, EngineEvent::SideRefused { .. }));
     assert!(format!("{refused:?}").contains("back"), "{refused:?}");
     lab.placement.move_to(Side::Left);
-    control.confirm_side(Side::Left);
+    control.confirm_side(Side::Left).unwrap();
     wait(&|e| *e == EngineEvent::SideCaptured(Side::Left));
     assert_eq!(handle.join().unwrap(), Outcome::Complete);
 }

@@ -29,7 +29,11 @@ fn unattended_capture_stops_before_the_battery_is_empty_and_resumes_on_a_charged
             Outcome::Stopped(reason) => {
                 assert!(reason.contains("camera battery at 25 %"), "{reason}");
                 let status = e.control().status();
-                assert!(matches!(status.state, RunState::Stopped(_)));
+                assert!(
+                    matches!(status.state, RunState::Failed { .. }),
+                    "{:?}",
+                    status.state
+                );
                 let reading = status.health_reading.expect("health read after each shot");
                 assert_eq!(
                     reading.alarm,
@@ -108,13 +112,13 @@ fn attended_capture_pauses_for_the_battery_and_continues_after_the_operator() {
     loop {
         match next() {
             EngineEvent::OperatorNeeded(OperatorRequest::MoveMonitor { side }) => {
-                control.confirm_side(side)
+                control.confirm_side(side).unwrap()
             }
             EngineEvent::OperatorNeeded(OperatorRequest::CheckCamera { detail }) => {
                 assert!(detail.contains("camera battery at 15 %"), "{detail}");
                 let st = control.status();
                 assert!(
-                    matches!(st.state, RunState::WaitingForOperator(_)),
+                    matches!(st.state, RunState::WaitingForOperator { .. }),
                     "{:?}",
                     st.state
                 );
@@ -122,7 +126,7 @@ fn attended_capture_pauses_for_the_battery_and_continues_after_the_operator() {
                 assert!(lab.battery.level() > 14.0, "{}", lab.battery.level());
                 paused += 1;
                 lab.battery.charge();
-                control.resume();
+                control.resume().unwrap();
             }
             EngineEvent::Finished => break,
             EngineEvent::Stopped(r) => panic!("stopped: {r}"),

@@ -12,7 +12,8 @@ pub fn merge_side(session: &Path, side: hemi::Side) -> Result<SideEntry, String>
     let text = std::fs::read_to_string(&cfg_path)
         .map_err(|e| format!("{}: not a session directory ({e})", session.display()))?;
     let cfg = rig::RigConfig::from_toml_str(&text, &cfg_path).map_err(|e| e.to_string())?;
-    let s = rig::Session::open(session, &cfg).map_err(|e| e.to_string())?;
+    // The daemon's engine owns the session while this worker runs: read only.
+    let s = rig::Session::open_read_only(session, &cfg).map_err(|e| e.to_string())?;
     rig::merge_side(&s, side)
 }
 
