@@ -174,6 +174,13 @@ impl RunState {
         )
     }
 
+    /// Waiting for the monitor to be moved to `side`.
+    pub fn awaiting_side(side: Side) -> RunState {
+        RunState::WaitingForOperator {
+            request: OperatorRequest::MoveMonitor { side },
+        }
+    }
+
     /// The side whose monitor move is awaited, if one is.
     pub fn awaited_side(&self) -> Option<Side> {
         match self {

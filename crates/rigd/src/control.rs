@@ -178,12 +178,14 @@ async fn handle_connection(
     }
     let (read, mut write) = stream.split();
     let mut reader = tokio::io::BufReader::new(read);
-    let mut line = String::new();
+    let mut bytes = Vec::new();
     loop {
-        line.clear();
+        bytes.clear();
+        // Bytes, not a String: a request that is not UTF-8 gets an answer
+        // saying so instead of a dropped connection.
         let n = (&mut reader)
             .take(MAX_REQUEST_BYTES as u64 + 1)
-            .read_line(&mut line)
+            .read_until(b'\n', &mut bytes)
             .await?;
         if n == 0 {
             return Ok(());
@@ -193,10 +195,21 @@ async fn handle_connection(
             write_response(&mut write, &resp).await?;
             return Ok(());
         }
+        let line = match std::str::from_utf8(&bytes) {
+            Ok(l) => l,
+            Err(e) => {
+                let resp = Response::refused(format!(
+                    "request is not UTF-8 text (invalid byte at offset {}): send one JSON object per line",
+                    e.valid_up_to()
+                ));
+                write_response(&mut write, &resp).await?;
+                continue;
+            }
+        };
         if line.trim().is_empty() {
             continue;
         }
-        let resp = match parse_request(&line) {
+        let resp = match parse_request(line) {
             Err(e) => Response::refused(e),
             Ok(req) => {
                 tracing::debug!(uid, request = req.name(), "control request");
@@ -325,6 +338,39 @@ mod tests {
         .unwrap();
         assert_eq!(answers.0.message.as_deref(), Some("got pause"));
         assert_eq!(answers.1.message.as_deref(), Some("got logs"));
+    }
+
+    #[tokio::test]
+    async fn a_request_that_is_not_utf8_gets_an_answer_and_the_connection_stays() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rigd.sock");
+        let listener = bind(&path, &AccessPolicy::default()).unwrap();
+        let (tx, mut rx) = mpsc::channel::<Envelope>(4);
+        tokio::spawn(serve(listener, AccessPolicy::default(), tx));
+        tokio::spawn(async move {
+            while let Some((req, reply)) = rx.recv().await {
+                let _ = reply.send(Response::ok(format!("got {}", req.name())));
+            }
+        });
+        let p = path.clone();
+        let (bad, good) = tokio::task::spawn_blocking(move || {
+            use std::io::{BufRead, BufReader, Write};
+            let mut s = std::os::unix::net::UnixStream::connect(&p).unwrap();
+            s.write_all(b"{\"cmd\":\"st\xffatus\"}\n").unwrap();
+            s.write_all(b"{\"cmd\":\"status\"}\n").unwrap();
+            let mut r = BufReader::new(s);
+            let (mut a, mut b) = (String::new(), String::new());
+            r.read_line(&mut a).unwrap();
+            r.read_line(&mut b).unwrap();
+            (a, b)
+        })
+        .await
+        .unwrap();
+        let bad: Response = serde_json::from_str(&bad).unwrap();
+        assert!(!bad.ok);
+        assert!(bad.error.unwrap().contains("not UTF-8"));
+        let good: Response = serde_json::from_str(&good).unwrap();
+        assert!(good.ok, "{good:?}");
     }
 
     #[tokio::test]

@@ -9,7 +9,7 @@
 //! loop, and with it the watchdog, never stalls.
 
 use crate::control::{self, AccessPolicy, Envelope};
-use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState};
+use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, OperatorRequest, RunState};
 use crate::health::{HealthAlarm, HealthThresholds, HealthWatch};
 use crate::logs::LogRing;
 use crate::notify::Notifier;
@@ -44,6 +44,9 @@ pub struct DaemonOptions {
     pub tick: Duration,
     /// The longest wait for the current photograph on shutdown.
     pub shutdown_grace: Duration,
+    /// How often a request nobody answered is repeated in the log and
+    /// systemd's status.
+    pub remind_every: Duration,
 }
 
 impl DaemonOptions {
@@ -59,6 +62,7 @@ impl DaemonOptions {
             exit_when_done: false,
             tick: Duration::from_millis(50),
             shutdown_grace: Duration::from_secs(60),
+            remind_every: Duration::from_secs(600),
         }
     }
 }
@@ -87,7 +91,7 @@ pub enum Outcome {
     /// Capture and workers were done (with `exit_when_done`).
     Done {
         /// The engine's final state.
-        state: EngineState,
+        state: RunState,
         /// Sides whose workers failed.
         failed_workers: Vec<Side>,
     },
@@ -142,6 +146,10 @@ struct Daemon {
     persisted: PersistedState,
     health: HealthWatch,
     last_state: Option<String>,
+    /// When the engine entered its current state.
+    waiting_since: Instant,
+    /// When the operator was last reminded of a request.
+    last_reminder: Instant,
 }
 
 /// Runs the daemon until `shutdown` resolves (a signal) or, with
@@ -178,10 +186,12 @@ pub async fn run(
         persisted,
         health,
         last_state: None,
+        waiting_since: Instant::now(),
+        last_reminder: Instant::now(),
     };
     d.recover_workers();
     if d.persisted.started || d.opts.auto_start {
-        if d.engine.snapshot().state == EngineState::Idle {
+        if d.engine.snapshot().state == RunState::Idle {
             match d.engine.start() {
                 Ok(()) => tracing::info!(
                     resumed = d.persisted.started,
@@ -276,7 +286,7 @@ fn build_status(
 
 /// What the operator has to do now, if anything.
 fn operator_action(
-    state: &EngineState,
+    state: &RunState,
     health_alarm: Option<&str>,
     workers: &[crate::workers::WorkerStatus],
 ) -> Option<String> {
@@ -284,17 +294,20 @@ fn operator_action(
         return Some(format!("{alarm} (`rigctl resume`)"));
     }
     match state {
-        EngineState::Idle => Some("check the plan, then `rigctl start`".into()),
-        EngineState::AwaitingOperator { request } => Some(format!("{request}, then `rigctl resume`")),
-        EngineState::AwaitingSide { side } => Some(format!(
+        RunState::Idle => Some("check the plan, then `rigctl start`".into()),
+        RunState::WaitingForOperator {
+            request: OperatorRequest::MoveMonitor { side },
+        } => Some(format!(
             "move the monitor to the {} side, then `rigctl confirm-side {}`",
             side.name(),
             side.name()
         )),
-        EngineState::Failed => Some(
-            "the capture stopped on an error (see `rigctl logs`); fix it and restart rigd to resume"
-                .into(),
-        ),
+        RunState::WaitingForOperator { request } => {
+            Some(format!("{request}, then `rigctl resume`"))
+        }
+        RunState::Failed { reason, next_step } => {
+            Some(format!("the capture stopped: {reason}; next: {next_step}"))
+        }
         _ => workers
             .iter()
             .find(|w| w.stage == WorkerStage::Failed)
@@ -371,26 +384,40 @@ impl Daemon {
         }
         let snapshot = self.engine.snapshot();
         let name = snapshot.state.name();
-        if self.last_state.as_deref() != Some(name.as_str()) {
+        if self.last_state.as_deref() != Some(name) {
+            self.waiting_since = Instant::now();
+            self.last_reminder = Instant::now();
             match &snapshot.state {
-                EngineState::AwaitingSide { side } => tracing::warn!(
-                    side = side.name(),
-                    "side finished: move the monitor to the {} side and confirm with `rigctl confirm-side {}`",
-                    side.name(),
-                    side.name()
+                RunState::WaitingForOperator { request } => tracing::warn!(
+                    %request,
+                    "the capture waits for the operator: {}",
+                    operator_action(&snapshot.state, None, &[]).unwrap_or_default()
                 ),
-                EngineState::Failed => tracing::error!(
-                    error = snapshot.last_error.as_deref().unwrap_or("unknown"),
-                    "capture stopped on an error"
-                ),
-                s => tracing::info!(state = %s.name(), done = snapshot.photographs_done, total = snapshot.photographs_total, "capture state"),
+                RunState::Failed { reason, next_step } => {
+                    tracing::error!(%reason, %next_step, "capture stopped on an error")
+                }
+                s => {
+                    tracing::info!(state = %s.name(), done = snapshot.photographs_done, total = snapshot.photographs_total, "capture state")
+                }
             }
-            self.last_state = Some(name);
+            self.last_state = Some(name.to_string());
+        } else if matches!(snapshot.state, RunState::WaitingForOperator { .. })
+            && self.last_reminder.elapsed() >= self.opts.remind_every
+        {
+            // Nobody answered yet: say it again, in the journal and in
+            // systemd's status line.
+            self.last_reminder = Instant::now();
+            let action = operator_action(&snapshot.state, None, &[]).unwrap_or_default();
+            let waited = crate::status::format_duration(self.waiting_since.elapsed().as_secs_f64());
+            tracing::warn!("still waiting for the operator after {waited}: {action}");
+            let _ = self
+                .notifier
+                .status(&format!("waiting {waited} for the operator: {action}"));
         }
         // Engines that watch health themselves pause before the photograph;
         // this catches the others (a real camera takes seconds per shot, far
         // more than a tick).
-        if snapshot.state == EngineState::Running {
+        if snapshot.state == RunState::Running {
             if let Some(alarm) = self.health_alarm(&snapshot) {
                 tracing::warn!(reason = %alarm.reason, "camera health: pausing the capture");
                 if let Err(e) = self.engine.pause() {
@@ -433,11 +460,11 @@ impl Daemon {
                     self.save_state();
                     Response::ok("capture started")
                 }
-                Err(e) => Response::refused(format!("cannot start: {e}")),
+                Err(e) => Response::refused(e),
             },
             Request::Pause => match self.engine.pause() {
                 Ok(()) => Response::ok("pausing after the current photograph"),
-                Err(e) => Response::refused(format!("cannot pause: {e}")),
+                Err(e) => Response::refused(e),
             },
             Request::Resume => self.resume(),
             Request::Abort => match self.engine.abort() {
@@ -448,7 +475,7 @@ impl Daemon {
                     self.save_state();
                     Response::ok("capture aborted; photographs taken stay on disk")
                 }
-                Err(e) => Response::refused(format!("cannot abort: {e}")),
+                Err(e) => Response::refused(e),
             },
             Request::ConfirmSide { side } => {
                 self.confirm_side(side, reply);
@@ -492,13 +519,17 @@ impl Daemon {
     fn resume(&mut self) -> Response {
         let snapshot = self.engine.snapshot();
         if let Some(alarm) = self.health_alarm(&snapshot) {
-            return Response::refused(format!("not resuming: {}", alarm.reason));
+            return Response::refused(format!(
+                "resume refused: {} (state {}); deal with it first, then `rigctl resume`",
+                alarm.reason,
+                snapshot.state.name()
+            ));
         }
         // Cleared first: an alarm the engine raises once resumed must stay.
         self.health.clear();
         match self.engine.resume() {
             Ok(()) => Response::ok("capture resumed"),
-            Err(e) => Response::refused(format!("cannot resume: {e}")),
+            Err(e) => Response::refused(e),
         }
     }
 
@@ -523,7 +554,7 @@ impl Daemon {
                 }
                 Ok(Err(e)) => {
                     tracing::warn!(side = side.name(), "monitor move refused: {e}");
-                    Response::refused(format!("confirm-side {} refused: {e}", side.name()))
+                    Response::refused(e)
                 }
                 Err(e) => Response::refused(format!("confirm-side {} failed: {e}", side.name())),
             };
@@ -542,7 +573,7 @@ impl Daemon {
         let deadline = Instant::now() + self.opts.shutdown_grace;
         loop {
             let state = self.engine.snapshot().state;
-            if state.is_terminal() || state == EngineState::Idle {
+            if state.is_terminal() || state == RunState::Idle {
                 break;
             }
             if Instant::now() >= deadline {

@@ -15,7 +15,7 @@
 //! ([`vlab::Transport::materials`]).
 
 use crate::control::Client;
-use crate::engine::EngineState;
+use crate::engine::RunState;
 use crate::protocol::Request;
 use crate::status::{format_duration, DaemonStatus};
 use hemi::{EnvMap, RgbImage, Side};
@@ -139,32 +139,31 @@ pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
         let status = *r.status.ok_or("the daemon sent no status")?;
         bar.set_length(status.engine.photographs_total);
         bar.set_position(status.engine.photographs_done);
-        bar.set_message(status.engine.state.name());
-        match &status.engine.state {
-            EngineState::AwaitingSide { side } => {
-                let side = *side;
-                // The simulated operator's hands, then the confirmation.
-                let r = ask(&mut client, Request::SimMoveMonitor { side })?;
-                if !r.ok {
-                    return Err(r.error.unwrap_or_default());
-                }
-                let r = ask(&mut client, Request::ConfirmSide { side })?;
-                if !r.ok {
-                    return Err(format!(
-                        "confirm-side {side}: {}",
-                        r.error.unwrap_or_default()
-                    ));
-                }
-                tracing::info!(%side, "monitor moved and confirmed");
+        bar.set_message(status.phase());
+        if let Some(side) = status.engine.state.awaited_side() {
+            // The simulated operator's hands, then the confirmation.
+            let r = ask(&mut client, Request::SimMoveMonitor { side })?;
+            if !r.ok {
+                return Err(r.error.unwrap_or_default());
             }
-            EngineState::Failed | EngineState::Stopped | EngineState::Aborted => {
+            let r = ask(&mut client, Request::ConfirmSide { side })?;
+            if !r.ok {
+                return Err(format!(
+                    "confirm-side {side}: {}",
+                    r.error.unwrap_or_default()
+                ));
+            }
+            tracing::info!(%side, "monitor moved and confirmed");
+        }
+        match &status.engine.state {
+            RunState::Failed { .. } | RunState::Stopped | RunState::Aborted => {
                 return Err(format!(
                     "capture ended {}: {}",
                     status.engine.state.name(),
                     status.engine.last_error.clone().unwrap_or_default()
                 ));
             }
-            EngineState::Finished if capture_wall_s.is_none() => {
+            RunState::Finished if capture_wall_s.is_none() => {
                 capture_wall_s = Some(t0.elapsed().as_secs_f64());
             }
             _ => {}

@@ -11,10 +11,11 @@
 //! until [`CaptureEngine::sim_move_monitor`] sets it; from then on the test
 //! photograph of [`CaptureEngine::confirm_side`] compares against it.
 
-use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};
+use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths};
 use crate::health::HealthWatch;
 use devices::CameraHealth;
 use hemi::Side;
+use rig::Command;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -121,7 +122,7 @@ struct Progress {
 }
 
 struct Inner {
-    state: EngineState,
+    state: RunState,
     done: u64,
     confirmed_through: usize,
     stop_requested: bool,
@@ -139,6 +140,8 @@ pub struct DryRunEngine {
     shared: Arc<(Mutex<Inner>, Condvar)>,
     thread: Mutex<Option<std::thread::JoinHandle<()>>>,
     monitor_at: Mutex<Option<Side>>,
+    /// One engine per session, rehearsal or not.
+    _lock: hemi::lock::DirLock,
 }
 
 const PROGRESS_FILE: &str = "dryrun-progress.json";
@@ -147,8 +150,8 @@ impl DryRunEngine {
     /// Opens (or resumes) a rehearsal in `session`.
     pub fn open(plan: DryRunPlan, session: &Path) -> Result<DryRunEngine, String> {
         plan.check()?;
-        std::fs::create_dir_all(session)
-            .map_err(|e| format!("cannot create session directory {}: {e}", session.display()))?;
+        let lock = hemi::lock::DirLock::acquire(session, rig::session::LOCK_FILE, "session")
+            .map_err(|e| e.to_string())?;
         let progress_path = session.join(PROGRESS_FILE);
         let (done, confirmed_through) = match std::fs::read_to_string(&progress_path) {
             Ok(text) => {
@@ -174,9 +177,9 @@ impl DryRunEngine {
         };
         let inner = Inner {
             state: if done == plan.total() {
-                EngineState::Finished
+                RunState::Finished
             } else {
-                EngineState::Idle
+                RunState::Idle
             },
             done,
             confirmed_through,
@@ -192,6 +195,7 @@ impl DryRunEngine {
             shared: Arc::new((Mutex::new(inner), Condvar::new())),
             thread: Mutex::new(None),
             monitor_at: Mutex::new(None),
+            _lock: lock,
         })
     }
 
@@ -200,18 +204,16 @@ impl DryRunEngine {
     }
 
     /// State to enter when (re)starting with `done` photographs taken.
-    fn resume_state(plan: &DryRunPlan, done: u64, confirmed_through: usize) -> EngineState {
+    fn resume_state(plan: &DryRunPlan, done: u64, confirmed_through: usize) -> RunState {
         let per_side = plan.per_side();
         if done == plan.total() {
-            return EngineState::Finished;
+            return RunState::Finished;
         }
         let sides_done = (done / per_side) as usize;
         if done.is_multiple_of(per_side) && sides_done > 0 && confirmed_through < sides_done {
-            EngineState::AwaitingSide {
-                side: plan.sides[sides_done],
-            }
+            RunState::awaiting_side(plan.sides[sides_done])
         } else {
-            EngineState::Running
+            RunState::Running
         }
     }
 }
@@ -237,16 +239,14 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
         let mut g = lock.lock().unwrap_or_else(|e| e.into_inner());
         // Requests take effect between photographs only.
         if g.stop_requested && !g.state.is_terminal() {
-            g.state = EngineState::Stopped;
+            g.state = RunState::Stopped;
         }
-        if g.pause_requested {
+        if g.pause_requested && g.state == RunState::Running {
             g.pause_requested = false;
-            if g.state == EngineState::Running {
-                g.state = EngineState::Paused;
-            }
+            g.state = RunState::Paused;
         }
         match g.state {
-            EngineState::Running => {}
+            RunState::Running => {}
             ref s if s.is_terminal() => return,
             _ => {
                 let _unused = cvar
@@ -264,7 +264,7 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
                 Some(plan.bytes_per_photograph),
             ) {
                 tracing::warn!(reason = %alarm.reason, done = g.done, "camera health: pausing before the next photograph");
-                g.state = EngineState::Paused;
+                g.state = RunState::Paused;
                 cvar.notify_all();
                 continue;
             }
@@ -278,11 +278,15 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
         let done = g.done;
         let side_finished = done.is_multiple_of(per_side);
         if let Err(e) = save_progress(&session, done, g.confirmed_through) {
-            g.last_error = Some(format!(
-                "cannot record progress in {}: {e}",
-                session.display()
-            ));
-            g.state = EngineState::Failed;
+            let reason = format!("cannot record progress in {}: {e}", session.display());
+            g.last_error = Some(reason.clone());
+            g.state = RunState::Failed {
+                reason,
+                next_step: format!(
+                    "free space on the disk holding {}, then restart rigd on the session",
+                    session.display()
+                ),
+            };
             return;
         }
         if side_finished {
@@ -290,11 +294,9 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
             g.events
                 .push_back(EngineEvent::SideCaptured(plan.sides[side_idx]));
             if done == plan.total() {
-                g.state = EngineState::Finished;
-            } else if !matches!(g.state, EngineState::Aborted | EngineState::Stopped) {
-                g.state = EngineState::AwaitingSide {
-                    side: plan.sides[side_idx + 1],
-                };
+                g.state = RunState::Finished;
+            } else if !matches!(g.state, RunState::Aborted | RunState::Stopped) {
+                g.state = RunState::awaiting_side(plan.sides[side_idx + 1]);
             }
         }
         cvar.notify_all();
@@ -304,11 +306,9 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
 impl CaptureEngine for DryRunEngine {
     fn start(&self) -> Result<(), String> {
         let mut g = self.lock();
-        match g.state {
-            EngineState::Idle => {}
-            EngineState::Finished => return Err("the capture is already finished".into()),
-            ref s => return Err(format!("the capture is already started ({})", s.name())),
-        }
+        g.state
+            .permits(Command::Start, g.pause_requested)
+            .map_err(|r| r.to_string())?;
         g.state = DryRunEngine::resume_state(&self.plan, g.done, g.confirmed_through);
         let (plan, session, shared) = (
             self.plan.clone(),
@@ -326,73 +326,50 @@ impl CaptureEngine for DryRunEngine {
 
     fn pause(&self) -> Result<(), String> {
         let mut g = self.lock();
-        match g.state {
-            // The photograph in flight is finished first.
-            EngineState::Running => {
-                g.pause_requested = true;
-                Ok(())
-            }
-            EngineState::Paused => Ok(()),
-            ref s => Err(format!("cannot pause while {}", s.name())),
-        }
+        g.state
+            .permits(Command::Pause, g.pause_requested)
+            .map_err(|r| r.to_string())?;
+        // The photograph in flight is finished first.
+        g.pause_requested = true;
+        self.shared.1.notify_all();
+        Ok(())
     }
 
     fn resume(&self) -> Result<(), String> {
         let mut g = self.lock();
-        match g.state {
-            EngineState::Paused => {
-                g.state = EngineState::Running;
-                self.shared.1.notify_all();
-                Ok(())
-            }
-            EngineState::Running => {
-                g.pause_requested = false;
-                Ok(())
-            }
-            EngineState::AwaitingSide { side } => Err(format!(
-                "the monitor must be moved to the {} side first; confirm with `rigctl confirm-side {}`",
-                side.name(),
-                side.name()
-            )),
-            ref s => Err(format!("cannot resume while {}", s.name())),
+        g.state
+            .permits(Command::Resume, g.pause_requested)
+            .map_err(|r| r.to_string())?;
+        g.pause_requested = false;
+        if g.state == RunState::Paused {
+            g.state = RunState::Running;
         }
+        self.shared.1.notify_all();
+        Ok(())
     }
 
     fn abort(&self) -> Result<(), String> {
         let mut g = self.lock();
-        if g.state.is_terminal() {
-            return Err(format!(
-                "nothing to abort: the capture is {}",
-                g.state.name()
-            ));
-        }
-        g.state = EngineState::Aborted;
+        g.state
+            .permits(Command::Abort, g.pause_requested)
+            .map_err(|r| r.to_string())?;
+        g.state = RunState::Aborted;
         self.shared.1.notify_all();
         Ok(())
     }
 
     fn confirm_side(&self, side: Side) -> Result<(), String> {
-        let expected = match self.lock().state {
-            EngineState::AwaitingSide { side } => side,
-            ref s => {
-                return Err(format!(
-                    "no monitor move is awaited (the capture is {})",
-                    s.name()
-                ))
-            }
-        };
-        if side != expected {
-            return Err(format!(
-                "the monitor must go to the {} side, not {}",
-                expected.name(),
-                side.name()
-            ));
+        {
+            let g = self.lock();
+            g.state
+                .permits(Command::ConfirmSide(side), g.pause_requested)
+                .map_err(|r| r.to_string())?;
         }
         // The rehearsal's test photograph: where the monitor really stands.
         let monitor_at = *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(actual) = monitor_at.filter(|&a| a != side) {
             return Err(format!(
-                "test photograph: the light comes from the {} side, not the {} side; \
+                "confirm-side refused: test photograph: the light comes from the {} side, not the {} side; \
                  move the monitor to the {} side and confirm again",
                 actual.name(),
                 side.name(),
@@ -403,7 +380,7 @@ impl CaptureEngine for DryRunEngine {
         g.confirmed_through = (g.done / self.plan.per_side()) as usize;
         save_progress(&self.paths.session, g.done, g.confirmed_through)
             .map_err(|e| format!("cannot record the confirmation: {e}"))?;
-        g.state = EngineState::Running;
+        g.state = RunState::Running;
         self.shared.1.notify_all();
         Ok(())
     }
@@ -418,7 +395,7 @@ impl CaptureEngine for DryRunEngine {
             .as_ref()
             .is_some_and(|h| !h.is_finished());
         if !thread_running && !g.state.is_terminal() {
-            g.state = EngineState::Stopped;
+            g.state = RunState::Stopped;
         }
         self.shared.1.notify_all();
     }
@@ -451,6 +428,7 @@ impl CaptureEngine for DryRunEngine {
             pattern,
             last_error: g.last_error.clone(),
             health: Some(plan.health_after(g.done)),
+            session_free_bytes: rig::plan::free_bytes(&self.paths.session).ok(),
             // Raised in the daemon's watch, which this engine runs.
             health_alarm: None,
             bytes_per_photograph: Some(plan.bytes_per_photograph),
@@ -518,8 +496,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let e = DryRunEngine::open(tiny(), dir.path()).unwrap();
         e.start().unwrap();
-        let s = wait_for(&e, |s| matches!(s.state, EngineState::AwaitingSide { .. }));
-        assert_eq!(s.state, EngineState::AwaitingSide { side: Side::Left });
+        let s = wait_for(&e, |s| s.state.awaited_side().is_some());
+        assert_eq!(s.state, RunState::awaiting_side(Side::Left));
         assert_eq!((s.photographs_done, s.camera_elapsed_s), (4, 40.0));
         assert_eq!(e.next_event(), Some(EngineEvent::SideCaptured(Side::Top)));
         assert!(e
@@ -531,7 +509,7 @@ mod tests {
         assert!(err.contains("light comes from the top side"), "{err}");
         e.sim_move_monitor(Side::Left).unwrap();
         e.confirm_side(Side::Left).unwrap();
-        let s = wait_for(&e, |s| s.state == EngineState::Finished);
+        let s = wait_for(&e, |s| s.state == RunState::Finished);
         assert_eq!(s.sides_captured, vec![Side::Top, Side::Left]);
         assert_eq!(s.camera_remaining_s, 0.0);
     }
@@ -542,17 +520,19 @@ mod tests {
         {
             let e = DryRunEngine::open(tiny(), dir.path()).unwrap();
             e.start().unwrap();
-            wait_for(&e, |s| matches!(s.state, EngineState::AwaitingSide { .. }));
+            wait_for(&e, |s| s.state.awaited_side().is_some());
             e.shutdown();
         }
         let e = DryRunEngine::open(tiny(), dir.path()).unwrap();
         assert_eq!(e.snapshot().photographs_done, 4);
         e.start().unwrap();
         // Still awaiting the move that was never confirmed.
-        assert_eq!(
-            e.snapshot().state,
-            EngineState::AwaitingSide { side: Side::Left }
-        );
+        assert_eq!(e.snapshot().state, RunState::awaiting_side(Side::Left));
+        // One engine per session: a second one is refused while it runs.
+        let err = DryRunEngine::open(tiny(), dir.path()).err().unwrap();
+        assert!(err.contains("is in use by PID"), "{err}");
+        e.shutdown();
+        drop(e);
         let mut smaller = tiny();
         smaller.sides = vec![Side::Top];
         smaller.n_patches = 1;

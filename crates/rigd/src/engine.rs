@@ -13,70 +13,17 @@ use hemi::Side;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
-/// Where the engine stands.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "name", rename_all = "kebab-case")]
-pub enum EngineState {
-    /// Opened, plan known, nothing started.
-    Idle,
-    /// Taking photographs.
-    Running,
-    /// Paused on request (or by the daemon's health watch).
-    Paused,
-    /// A side is finished; waiting for the monitor to be moved to `side`.
-    AwaitingSide {
-        /// Where the monitor must go next.
-        side: Side,
-    },
-    /// Waiting for the operator to do something other than a monitor move
-    /// (aim the camera, replace the card, check the camera), then resume.
-    AwaitingOperator {
-        /// What to do, in words.
-        request: String,
-    },
-    /// Stopped after a photograph on shutdown; resumable.
-    Stopped,
-    /// Aborted by the operator; what was taken stays on disk.
-    Aborted,
-    /// Every photograph of every side is taken.
-    Finished,
-    /// Stopped by an error the engine could not recover from; resumable.
-    Failed,
-}
-
-impl EngineState {
-    /// Whether the engine thread has nothing more to do.
-    pub fn is_terminal(&self) -> bool {
-        matches!(
-            self,
-            EngineState::Stopped
-                | EngineState::Aborted
-                | EngineState::Finished
-                | EngineState::Failed
-        )
-    }
-
-    /// Short name for logs and the status line.
-    pub fn name(&self) -> String {
-        match self {
-            EngineState::Idle => "idle".into(),
-            EngineState::Running => "running".into(),
-            EngineState::Paused => "paused".into(),
-            EngineState::AwaitingSide { side } => format!("awaiting-side {}", side.name()),
-            EngineState::AwaitingOperator { .. } => "awaiting-operator".into(),
-            EngineState::Stopped => "stopped".into(),
-            EngineState::Aborted => "aborted".into(),
-            EngineState::Finished => "finished".into(),
-            EngineState::Failed => "failed".into(),
-        }
-    }
-}
+/// What a person must do when the run waits for one.
+pub use rig::OperatorRequest;
+/// Where the engine stands: the rig's own state machine, shown as it is
+/// (see [`rig::run_state`] for the states and the commands each allows).
+pub use rig::RunState;
 
 /// One status snapshot of the engine.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EngineSnapshot {
     /// Where the engine stands.
-    pub state: EngineState,
+    pub state: RunState,
     /// Photographs taken so far (including those of earlier runs resumed).
     pub photographs_done: u64,
     /// Photographs the plan holds.
@@ -95,6 +42,10 @@ pub struct EngineSnapshot {
     pub last_error: Option<String>,
     /// The camera's last reported health.
     pub health: Option<CameraHealth>,
+    /// Free bytes on the disk holding the session (the camera's card is
+    /// in `health`).
+    #[serde(default)]
+    pub session_free_bytes: Option<u64>,
     /// The engine's own health watch: why it paused before the battery or
     /// the card runs out, while its last reading still says so (the rig's
     /// engine reads the camera's health after every photograph).

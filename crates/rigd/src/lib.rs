@@ -42,6 +42,8 @@ pub mod status;
 pub mod steps;
 pub mod workers;
 
-pub use engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};
+pub use engine::{
+    CaptureEngine, EngineEvent, EngineSnapshot, OperatorRequest, RunState, SessionPaths,
+};
 pub use protocol::{Request, Response};
 pub use status::DaemonStatus;

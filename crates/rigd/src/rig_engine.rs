@@ -20,13 +20,12 @@
 //! event stream are translated into the daemon's [`EngineSnapshot`] and
 //! [`EngineEvent`].
 
-use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, EngineState, SessionPaths};
+use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths};
 use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
-use rig::{Control, RunState};
+use rig::{Command, Control};
 use std::collections::VecDeque;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -72,7 +71,6 @@ pub struct RigEngine {
     thread: Mutex<Option<std::thread::JoinHandle<()>>>,
     receiver: Mutex<mpsc::Receiver<rig::EngineEvent>>,
     events: Mutex<Events>,
-    aborted: AtomicBool,
     confirm_timeout: Duration,
 }
 
@@ -122,7 +120,6 @@ impl RigEngine {
                 captured,
                 ..Events::default()
             }),
-            aborted: AtomicBool::new(false),
             confirm_timeout: Duration::from_secs(120),
         })
     }
@@ -154,44 +151,15 @@ impl RigEngine {
             }
         }
     }
-
-    fn state(&self, status: &rig::Status) -> EngineState {
-        match &status.state {
-            RunState::Idle => EngineState::Idle,
-            RunState::Running => EngineState::Running,
-            RunState::Paused => EngineState::Paused,
-            RunState::WaitingForOperator(OperatorRequest::MoveMonitor { side }) => {
-                EngineState::AwaitingSide { side: *side }
-            }
-            RunState::WaitingForOperator(request) => EngineState::AwaitingOperator {
-                request: describe(request),
-            },
-            RunState::Finished => EngineState::Finished,
-            RunState::Stopped(_) if self.aborted.load(Ordering::SeqCst) => EngineState::Aborted,
-            RunState::Stopped(_) => EngineState::Stopped,
-            RunState::Failed(_) => EngineState::Failed,
-        }
-    }
-}
-
-fn describe(request: &OperatorRequest) -> String {
-    match request {
-        OperatorRequest::MoveMonitor { side } => format!("move the monitor to the {side} side"),
-        OperatorRequest::AimAtMonitor { side } => {
-            format!("aim the camera at the monitor on the {side} side (calibration)")
-        }
-        OperatorRequest::AimAtObject { side } => {
-            format!("aim the camera at the object again (monitor on the {side} side)")
-        }
-        OperatorRequest::ReplaceCard => "replace the camera's card".into(),
-        OperatorRequest::CheckCamera { detail } => format!("check the camera: {detail}"),
-    }
 }
 
 impl CaptureEngine for RigEngine {
     fn start(&self) -> Result<(), String> {
+        self.control
+            .check(Command::Start)
+            .map_err(|r| r.to_string())?;
         let Some(mut engine) = self.engine.lock().unwrap_or_else(|e| e.into_inner()).take() else {
-            return Err("the capture is already started".into());
+            return Err("start refused: this daemon has run its capture already (state {}); restart rigd on the session to resume it".replace("{}", self.control.status().state.name()));
         };
         let handle = std::thread::Builder::new()
             .name("rig-engine".into())
@@ -205,71 +173,40 @@ impl CaptureEngine for RigEngine {
             })
             .map_err(|e| format!("cannot start the engine thread: {e}"))?;
         *self.thread.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
+        // The thread marks the run `running` itself; wait for it so that the
+        // next command sees the state the start led to.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while self.control.status().state == RunState::Idle && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
         Ok(())
     }
 
     fn pause(&self) -> Result<(), String> {
-        let state = self.state(&self.control.status());
-        if state.is_terminal() || state == EngineState::Idle {
-            return Err(format!("nothing to pause: the capture is {}", state.name()));
-        }
-        self.control.pause();
-        Ok(())
+        self.control.pause().map_err(|r| r.to_string())
     }
 
     fn resume(&self) -> Result<(), String> {
-        match self.state(&self.control.status()) {
-            EngineState::AwaitingSide { side } => Err(format!(
-                "the monitor must be moved to the {} side first; confirm with `rigctl confirm-side {}`",
-                side.name(),
-                side.name()
-            )),
-            s if s.is_terminal() || s == EngineState::Idle => {
-                Err(format!("cannot resume: the capture is {}", s.name()))
-            }
-            _ => {
-                self.control.resume();
-                Ok(())
-            }
-        }
+        self.control.resume().map_err(|r| r.to_string())
     }
 
     fn abort(&self) -> Result<(), String> {
-        let state = self.state(&self.control.status());
-        if state.is_terminal() {
-            return Err(format!("nothing to abort: the capture is {}", state.name()));
-        }
-        self.aborted.store(true, Ordering::SeqCst);
-        self.control.abort();
-        Ok(())
+        self.control.abort().map_err(|r| r.to_string())
     }
 
     fn confirm_side(&self, side: Side) -> Result<(), String> {
         self.pump();
         let status = self.control.status();
-        match self.state(&status) {
-            EngineState::AwaitingSide { side: expected } if expected == side => {}
-            EngineState::AwaitingSide { side: expected } => {
-                return Err(format!(
-                    "the monitor must go to the {} side, not {}",
-                    expected.name(),
-                    side.name()
-                ))
-            }
-            s => {
-                return Err(format!(
-                    "no monitor move is awaited (the capture is {})",
-                    s.name()
-                ))
-            }
-        }
+        self.control
+            .check(Command::ConfirmSide(side))
+            .map_err(|r| r.to_string())?;
         let refusals_before = self
             .events
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .refusals;
         let shots_before = status.shots_done;
-        self.control.confirm_side(side);
+        self.control.confirm_side(side).map_err(|r| r.to_string())?;
         // The engine takes its test photograph; wait for its verdict: a
         // refusal event, or the capture moving on.
         let deadline = Instant::now() + self.confirm_timeout;
@@ -292,18 +229,18 @@ impl CaptureEngine for RigEngine {
                 }
             }
             let status = self.control.status();
-            let state = self.state(&status);
-            if state != (EngineState::AwaitingSide { side }) {
+            let state = status.state.clone();
+            if state.awaited_side() != Some(side) {
                 left_waiting = true;
             }
             let moved_on = status.shots_done > shots_before
                 || state.is_terminal()
-                || matches!(
-                    state,
-                    EngineState::AwaitingOperator { .. } | EngineState::Paused
-                )
-                || (left_waiting
-                    && matches!(state, EngineState::AwaitingSide { side: s } if s != side));
+                || (state.awaited_side().is_none()
+                    && matches!(
+                        state,
+                        RunState::WaitingForOperator { .. } | RunState::Paused
+                    ))
+                || (left_waiting && state.awaited_side().is_some_and(|s| s != side));
             if moved_on {
                 return Ok(());
             }
@@ -318,22 +255,20 @@ impl CaptureEngine for RigEngine {
 
     fn shutdown(&self) {
         // The rig stops before its next photograph, resumable.
-        self.control.abort();
+        self.control.shutdown();
     }
 
     fn snapshot(&self) -> EngineSnapshot {
         self.pump();
         let status = self.control.status();
-        let state = self.state(&status);
         let last_error = match &status.state {
-            RunState::Failed(msg) => Some(msg.clone()),
-            RunState::Stopped(reason) if !reason.contains("aborted") => Some(reason.clone()),
+            RunState::Failed { reason, .. } => Some(reason.clone()),
             _ => status.last_error.clone(),
         };
         let ev = self.events.lock().unwrap_or_else(|e| e.into_inner());
         let total = status.shots_planned.saturating_sub(status.shots_skipped);
         EngineSnapshot {
-            state,
+            state: status.state.clone(),
             photographs_done: status.shots_done,
             photographs_total: total.max(status.shots_done),
             camera_elapsed_s: status.camera_clock_s,
@@ -343,6 +278,7 @@ impl CaptureEngine for RigEngine {
             pattern: status.stage.clone(),
             last_error,
             health: status.health,
+            session_free_bytes: status.session_free_bytes,
             health_alarm: status
                 .health_reading
                 .as_ref()
@@ -386,7 +322,7 @@ impl CaptureEngine for RigEngine {
 
 impl Drop for RigEngine {
     fn drop(&mut self) {
-        self.control.abort();
+        self.control.shutdown();
         if let Some(h) = self.thread.lock().unwrap_or_else(|e| e.into_inner()).take() {
             let _ = h.join();
         }

@@ -34,13 +34,41 @@ impl DaemonStatus {
         (e.photographs_done as f64 / e.photographs_total as f64).clamp(0.0, 1.0)
     }
 
-    /// Whether capture is over and every worker has finished (or failed).
+    /// Whether capture is over and every captured side's workers have
+    /// finished (or failed): a side whose workers have not started yet
+    /// counts as not done.
     pub fn all_done(&self) -> bool {
         self.engine.state.is_terminal()
+            && self.engine.sides_captured.iter().all(|side| {
+                self.workers.iter().any(|w| {
+                    w.side == *side && matches!(w.stage, WorkerStage::Done | WorkerStage::Failed)
+                })
+            })
             && self
                 .workers
                 .iter()
                 .all(|w| matches!(w.stage, WorkerStage::Done | WorkerStage::Failed))
+    }
+
+    /// The run as a whole: the engine's state, except that a finished
+    /// capture whose workers are still busy is `processing`.
+    pub fn phase(&self) -> String {
+        if self.engine.state == crate::engine::RunState::Finished && !self.all_done() {
+            let busy = self
+                .engine
+                .sides_captured
+                .iter()
+                .filter(|side| {
+                    !self.workers.iter().any(|w| {
+                        w.side == **side
+                            && matches!(w.stage, WorkerStage::Done | WorkerStage::Failed)
+                    })
+                })
+                .count();
+            format!("processing (capture finished, {busy} side(s) still merging or fitting)")
+        } else {
+            self.engine.state.name().to_string()
+        }
     }
 
     /// One line: state, progress, camera time left.
@@ -48,7 +76,7 @@ impl DaemonStatus {
         let e = &self.engine;
         let mut s = format!(
             "{} {}/{} photographs ({:.1}%), camera time {} spent, {} to go",
-            e.state.name(),
+            self.phase(),
             e.photographs_done,
             e.photographs_total,
             100.0 * self.fraction_done(),
@@ -72,7 +100,7 @@ impl DaemonStatus {
         let e = &self.engine;
         let mut out = String::new();
         out += &format!("session   {}\n", self.session);
-        out += &format!("state     {}\n", e.state.name());
+        out += &format!("state     {}\n", self.phase());
         out += &format!(
             "progress  {}/{} photographs ({:.1}%)\n",
             e.photographs_done,
@@ -143,7 +171,13 @@ impl DaemonStatus {
 
 fn format_health(e: &EngineSnapshot) -> String {
     let Some(h) = &e.health else {
-        return "not reported yet".into();
+        return match e.session_free_bytes {
+            Some(f) => format!(
+                "camera not reported yet; session disk {:.1} MB free",
+                f as f64 / 1e6
+            ),
+            None => "not reported yet".into(),
+        };
     };
     let mut parts = Vec::new();
     if let Some(b) = h.battery_percent {
@@ -155,10 +189,14 @@ fn format_health(e: &EngineSnapshot) -> String {
     if let Some(s) = h.available_shots {
         parts.push(format!("{s} shots available"));
     }
-    if parts.is_empty() {
-        "camera reports nothing".into()
+    let camera = if parts.is_empty() {
+        "camera reports nothing".to_string()
     } else {
-        parts.join(", ")
+        format!("camera {}", parts.join(", "))
+    };
+    match e.session_free_bytes {
+        Some(f) => format!("{camera}; session disk {:.1} MB free", f as f64 / 1e6),
+        None => camera,
     }
 }
 

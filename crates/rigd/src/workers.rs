@@ -43,16 +43,17 @@ pub struct WorkerStep {
 }
 
 impl Default for WorkerConfig {
+    /// The daemon's own worker steps (`rigd merge-side`, `rigd fit-side`,
+    /// the `rigd` binary found next to the running one), so that a daemon
+    /// needs nothing else installed; fields go to `{fields}/{side}.rf`.
     fn default() -> WorkerConfig {
         WorkerConfig {
             steps: vec![
                 WorkerStep {
                     name: "merge".into(),
                     command: [
-                        "rig",
-                        "merge",
-                        "--config",
-                        "{config}",
+                        "rigd",
+                        "merge-side",
                         "--session",
                         "{session}",
                         "--side",
@@ -64,8 +65,8 @@ impl Default for WorkerConfig {
                 WorkerStep {
                     name: "fit".into(),
                     command: [
-                        "fit",
-                        "side",
+                        "rigd",
+                        "fit-side",
                         "--dataset",
                         "{dataset}",
                         "--side",
@@ -73,7 +74,7 @@ impl Default for WorkerConfig {
                         "--method",
                         "fast",
                         "--out",
-                        "{fields}/{side}.field",
+                        "{fields}/{side}.rf",
                     ]
                     .map(String::from)
                     .to_vec(),
@@ -355,6 +356,9 @@ impl Supervisor {
             .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
         let mut cmd = tokio::process::Command::new(resolve_program(program));
         cmd.args(args)
+            // Plain text in logs and in the status: no colour codes.
+            .env("NO_COLOR", "1")
+            .env("CARGO_TERM_COLOR", "never")
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -383,7 +387,9 @@ impl Supervisor {
             let _ = log.write_all(line.as_bytes()).await;
             let _ = log.write_all(b"\n").await;
             // Progress bars redraw with carriage returns; keep the last frame.
-            let shown = line.rsplit('\r').next().unwrap_or("").trim().to_string();
+            let shown = strip_ansi(line.rsplit('\r').next().unwrap_or(""))
+                .trim()
+                .to_string();
             if shown.is_empty() {
                 continue;
             }
@@ -444,6 +450,45 @@ pub fn resolve_program(program: &str) -> PathBuf {
     PathBuf::from(program)
 }
 
+/// `line` without terminal escape sequences (colours, cursor moves), for
+/// the status and error messages; the log file keeps the raw output.
+pub fn strip_ansi(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c != '\u{1b}' {
+            out.push(c);
+            continue;
+        }
+        match chars.peek() {
+            // CSI: ESC [ parameters... final byte in @..~
+            Some('[') => {
+                chars.next();
+                for d in chars.by_ref() {
+                    if ('@'..='~').contains(&d) {
+                        break;
+                    }
+                }
+            }
+            // OSC: ESC ] ... BEL or ESC \
+            Some(']') => {
+                chars.next();
+                while let Some(d) = chars.next() {
+                    if d == '\u{7}' || (d == '\u{1b}' && chars.next_if_eq(&'\\').is_some()) {
+                        break;
+                    }
+                }
+            }
+            // Two-character escapes (ESC c, ESC =, ...).
+            Some(_) => {
+                chars.next();
+            }
+            None => {}
+        }
+    }
+    out
+}
+
 /// Reads a progress fraction from a line: the last `NN%` or `NN.N%` in it.
 pub fn parse_progress(line: &str) -> Option<f64> {
     let bytes = line.as_bytes();
@@ -475,6 +520,25 @@ mod tests {
         assert_eq!(parse_progress("no number here"), None);
         assert_eq!(parse_progress("weird 250%"), None);
         assert_eq!(parse_progress("%"), None);
+    }
+
+    #[test]
+    fn colour_codes_are_taken_out_of_worker_lines() {
+        let raw = "\u{1b}[2m2026-12-16T10:00:00Z\u{1b}[0m \u{1b}[31mERROR\u{1b}[0m fit: bad \u{1b}]0;title\u{7}dataset";
+        assert_eq!(
+            strip_ansi(raw),
+            "2026-12-16T10:00:00Z ERROR fit: bad dataset"
+        );
+        assert_eq!(strip_ansi("plain 50%"), "plain 50%");
+        assert_eq!(strip_ansi("cut off \u{1b}["), "cut off ");
+    }
+
+    #[test]
+    fn the_default_steps_are_commands_the_daemon_has() {
+        let steps = WorkerConfig::default().steps;
+        assert_eq!(steps[0].command[..2], ["rigd", "merge-side"]);
+        assert_eq!(steps[1].command[..2], ["rigd", "fit-side"]);
+        assert_eq!(steps[1].command.last().unwrap(), "{fields}/{side}.rf");
     }
 
     fn paths(dir: &Path) -> SessionPaths {

@@ -6,7 +6,7 @@ mod common;
 
 use common::Daemon;
 use hemi::Side;
-use rigd::engine::EngineState;
+use rigd::engine::RunState;
 use rigd::protocol::Request;
 use rigd::workers::WorkerStage;
 use std::path::Path;
@@ -56,7 +56,7 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     let d = Daemon::start(&session, &args);
 
     let s = d.status();
-    assert_eq!(s.engine.state, EngineState::Idle);
+    assert_eq!(s.engine.state, RunState::Idle);
     assert_eq!(s.engine.photographs_total, 4 * 4 * 3 * 2);
     assert!(s.operator_action.unwrap().contains("rigctl start"));
 
@@ -65,7 +65,7 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     // Pause in the middle of the first side, check nothing moves, resume.
     let paused = d.request(Request::Pause);
     assert!(paused.ok, "{paused:?}");
-    let a = d.wait_for("paused", 10.0, |s| s.engine.state == EngineState::Paused);
+    let a = d.wait_for("paused", 10.0, |s| s.engine.state == RunState::Paused);
     std::thread::sleep(std::time::Duration::from_millis(50));
     let b = d.status();
     assert_eq!(
@@ -75,7 +75,7 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     assert!(d.request(Request::Resume).ok);
 
     let s = d.wait_for("the left side to be awaited", 20.0, |s| {
-        s.engine.state == EngineState::AwaitingSide { side: Side::Left }
+        s.engine.state == RunState::awaiting_side(Side::Left)
     });
     assert_eq!(s.engine.photographs_done, 24);
     assert!(s.operator_action.unwrap().contains("confirm-side left"));
@@ -117,10 +117,10 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     let d = Daemon::start(&session, &args);
     let s = d.status();
     assert!(s.engine.photographs_done >= stopped_at);
-    assert_ne!(s.engine.state, EngineState::Idle, "restart did not resume");
+    assert_ne!(s.engine.state, RunState::Idle, "restart did not resume");
     for side in [Side::Back, Side::Right] {
         d.wait_for("the next side to be awaited", 20.0, |s| {
-            s.engine.state == EngineState::AwaitingSide { side }
+            s.engine.state == RunState::awaiting_side(side)
         });
         assert!(d.request(Request::SimMoveMonitor { side }).ok);
         assert!(d.request(Request::ConfirmSide { side }).ok);
@@ -128,7 +128,7 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     let s = d.wait_for("capture and workers done", 30.0, |s| {
         s.all_done() && s.workers.len() == 4
     });
-    assert_eq!(s.engine.state, EngineState::Finished);
+    assert_eq!(s.engine.state, RunState::Finished);
     assert_eq!(s.engine.photographs_done, 96);
     assert_eq!(s.engine.camera_elapsed_s, 960.0);
     let left = s.workers.iter().find(|w| w.side == Side::Left).unwrap();
@@ -196,7 +196,7 @@ fn health_watch_pauses_before_the_battery_runs_out() {
     // exactly at the threshold however late the daemon's own tick runs on
     // a loaded machine: photograph 10 is not taken.
     let s = d.wait_for("the pause for the battery", 20.0, |s| {
-        s.engine.state == EngineState::Paused && s.health_alarm.is_some()
+        s.engine.state == RunState::Paused && s.health_alarm.is_some()
     });
     assert!(
         s.health_alarm.as_ref().unwrap().contains("battery at 15%"),
@@ -218,7 +218,7 @@ fn health_watch_pauses_before_the_battery_runs_out() {
         "resume while still low is refused"
     );
     assert!(d.request(Request::Abort).ok);
-    d.wait_for("aborted", 10.0, |s| s.engine.state == EngineState::Aborted);
+    d.wait_for("aborted", 10.0, |s| s.engine.state == RunState::Aborted);
     d.terminate();
 }
 

@@ -10,7 +10,7 @@ mod common;
 
 use common::Daemon;
 use hemi::Side;
-use rigd::engine::EngineState;
+use rigd::engine::RunState;
 use rigd::protocol::Request;
 use rigd::workers::WorkerStage;
 use std::path::Path;
@@ -76,7 +76,7 @@ steps = [
 
 fn await_side(d: &Daemon, side: Side) {
     d.wait_for(&format!("the {side} side to be awaited"), 300.0, |s| {
-        s.engine.state == EngineState::AwaitingSide { side }
+        s.engine.state == RunState::awaiting_side(side)
     });
 }
 
@@ -99,7 +99,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
         daemon_cfg.to_str().unwrap(),
     ];
     let d = Daemon::start(&session, &args);
-    assert_eq!(d.status().engine.state, EngineState::Idle);
+    assert_eq!(d.status().engine.state, RunState::Idle);
     assert!(d.request(Request::Start).ok);
 
     // The first side is confirmed like every other.
@@ -107,7 +107,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
     move_and_confirm(&d, Side::Top);
     // Pause during the top side; nothing is taken while paused.
     assert!(d.request(Request::Pause).ok);
-    let a = d.wait_for("paused", 30.0, |s| s.engine.state == EngineState::Paused);
+    let a = d.wait_for("paused", 30.0, |s| s.engine.state == RunState::Paused);
     std::thread::sleep(std::time::Duration::from_millis(100));
     assert_eq!(
         d.status().engine.photographs_done,
@@ -129,10 +129,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
         err.contains("test photograph") && err.contains("top"),
         "{err}"
     );
-    assert_eq!(
-        d.status().engine.state,
-        EngineState::AwaitingSide { side: Side::Left }
-    );
+    assert_eq!(d.status().engine.state, RunState::awaiting_side(Side::Left));
     move_and_confirm(&d, Side::Left);
 
     // SIGTERM in the middle of the left side, then a restart.
@@ -160,7 +157,7 @@ fn capture_with_pause_refusals_and_restart_ends_in_relit_pictures() {
     let s = d.wait_for("capture and workers done", 300.0, |s| {
         s.all_done() && s.workers.len() == 4
     });
-    assert_eq!(s.engine.state, EngineState::Finished, "{}", s.report());
+    assert_eq!(s.engine.state, RunState::Finished, "{}", s.report());
     assert_eq!(s.engine.sides_captured.len(), 4);
     for w in &s.workers {
         assert_eq!(w.stage, WorkerStage::Done, "{w:?}");
@@ -249,7 +246,7 @@ start_percent = 17.0
         s.health_alarm.is_some()
             && matches!(
                 s.engine.state,
-                EngineState::Paused | EngineState::AwaitingOperator { .. }
+                RunState::Paused | RunState::WaitingForOperator { .. }
             )
     });
     let alarm = s.health_alarm.clone().unwrap();
