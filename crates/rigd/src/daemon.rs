@@ -518,7 +518,13 @@ impl Daemon {
 
     fn resume(&mut self) -> Response {
         let snapshot = self.engine.snapshot();
-        if let Some(alarm) = self.health_alarm(&snapshot) {
+        // Only a paused or waiting run is resumed; the engine refuses the
+        // rest itself, naming its state.
+        let resumable = matches!(
+            snapshot.state,
+            RunState::Paused | RunState::WaitingForOperator { .. }
+        );
+        if let Some(alarm) = self.health_alarm(&snapshot).filter(|_| resumable) {
             return Response::refused(format!(
                 "resume refused: {} (state {}); deal with it first, then `rigctl resume`",
                 alarm.reason,

@@ -217,8 +217,47 @@ fn health_watch_pauses_before_the_battery_runs_out() {
         !r.ok && r.error.unwrap().contains("battery"),
         "resume while still low is refused"
     );
+    // A pause while paused and a resume while running are refused, not
+    // answered as if they had acted.
+    let r = d.request(Request::Pause);
+    assert!(!r.ok);
+    assert!(r.error.unwrap().contains("already paused"));
     assert!(d.request(Request::Abort).ok);
     d.wait_for("aborted", 10.0, |s| s.engine.state == RunState::Aborted);
+    // After an abort every command says so, with the way back.
+    for req in [Request::Start, Request::Resume, Request::Pause, Request::Abort] {
+        let r = d.request(req);
+        assert!(!r.ok);
+        let e = r.error.unwrap();
+        assert!(e.contains("(state aborted)") && e.contains("resume the session"), "{e}");
+    }
+    assert_eq!(d.status().engine.state, RunState::Aborted);
+    d.terminate();
+}
+
+#[test]
+fn commands_an_idle_or_running_capture_cannot_take_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(dir.path(), "");
+    let session = dir.path().join("session");
+    let args = ["--dry-run", "--daemon-config", cfg.to_str().unwrap()];
+    let d = Daemon::start(&session, &args);
+    for req in [Request::Abort, Request::Pause, Request::Resume] {
+        let r = d.request(req);
+        assert!(!r.ok);
+        let e = r.error.unwrap();
+        assert!(e.contains("(state idle)") && e.contains("rigctl start"), "{e}");
+    }
+    assert_eq!(d.status().engine.state, RunState::Idle);
+    assert!(d.request(Request::Start).ok);
+    let r = d.request(Request::Start);
+    assert!(!r.ok && r.error.unwrap().contains("already started"));
+    let r = d.request(Request::ConfirmSide { side: Side::Back });
+    let e = r.error.unwrap();
+    assert!(
+        e.contains("confirm-side refused") && !e.contains("refused: confirm-side"),
+        "{e}"
+    );
     d.terminate();
 }
 
