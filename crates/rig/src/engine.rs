@@ -647,8 +647,8 @@ impl Engine {
             if now >= deadline {
                 return Err(Halt::stop(
                     format!(
-                        "nobody answered within {:.0} s (recovery.operator_timeout_s): {request}",
-                        timeout.as_secs_f64()
+                        "nobody answered within {} (recovery.operator_timeout_s): {request}",
+                        human_duration(timeout)
                     ),
                     format!("{request}, then {RESUME_HINT}"),
                 ));
@@ -1438,6 +1438,18 @@ impl Engine {
         // if it lasts; a failed reading is logged so that none is silent.
         self.read_health()?;
         Ok(())
+    }
+}
+
+/// `0.3 s`, `12 min`, `12.0 h`: a wait as people say it.
+fn human_duration(d: Duration) -> String {
+    let s = d.as_secs_f64();
+    if s < 60.0 {
+        format!("{s:.1} s")
+    } else if s < 3600.0 {
+        format!("{:.0} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
     }
 }
 
