@@ -73,7 +73,7 @@ pub use config::{ConfigError, RigConfig};
 pub use engine::{Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, Status};
 pub use merge::merge_side;
 pub use plan::{Estimate, Plan};
-pub use run_state::{Command, OperatorRequest, Refusal, RunState};
+pub use run_state::{Command, OperatorRequest, Refusal, RunState, RESUME_HINT};
 pub use session::Session;
 pub use side_check::SideCheck;
 

@@ -97,14 +97,11 @@ fn main() -> anyhow::Result<()> {
             }
             let devices = rig::backends::build(&cfg)?;
             let mut engine = rig::Engine::new(s, devices, auto_confirm);
-            let control = engine.control();
             let outcome = engine.run()?;
-            if let rig::RunState::Failed { reason, next_step } = control.status().state {
-                eprintln!("capture stopped: {reason}\nnext step: {next_step}");
-            }
             let status = engine.control().status();
             println!(
-                "{outcome:?}: {} photographs stored ({} this run), {} skipped, camera clock {:.2} h, {} recoveries",
+                "{}: {} photographs stored ({} this run), {} skipped, camera clock {:.2} h, {} recoveries",
+                status.state.name(),
                 status.shots_done,
                 engine.shots_this_run(),
                 status.shots_skipped,
@@ -116,8 +113,12 @@ fn main() -> anyhow::Result<()> {
                     rig::merge_side(engine.session(), side).map_err(anyhow::Error::msg)?;
                 }
             }
-            if let rig::Outcome::Stopped(reason) = outcome {
-                anyhow::bail!("stopped: {reason}");
+            match status.state {
+                rig::RunState::Failed { reason, next_step } => {
+                    anyhow::bail!("capture stopped: {reason}\nnext step: {next_step}")
+                }
+                rig::RunState::Finished => {}
+                other => anyhow::bail!("capture ended {}", other.name()),
             }
         }
         Command::CameraHost => {

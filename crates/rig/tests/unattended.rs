@@ -121,7 +121,10 @@ fn rig_capture_exits_non_zero_with_the_reason_and_the_next_step() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--auto-confirm") && err.contains("rigd run"), "{err}");
+    assert!(
+        err.contains("--auto-confirm") && err.contains("rigd run"),
+        "{err}"
+    );
     assert!(!other.exists());
 }
 

@@ -225,11 +225,19 @@ fn health_watch_pauses_before_the_battery_runs_out() {
     assert!(d.request(Request::Abort).ok);
     d.wait_for("aborted", 10.0, |s| s.engine.state == RunState::Aborted);
     // After an abort every command says so, with the way back.
-    for req in [Request::Start, Request::Resume, Request::Pause, Request::Abort] {
+    for req in [
+        Request::Start,
+        Request::Resume,
+        Request::Pause,
+        Request::Abort,
+    ] {
         let r = d.request(req);
         assert!(!r.ok);
         let e = r.error.unwrap();
-        assert!(e.contains("(state aborted)") && e.contains("resume the session"), "{e}");
+        assert!(
+            e.contains("(state aborted)") && e.contains("resume the session"),
+            "{e}"
+        );
     }
     assert_eq!(d.status().engine.state, RunState::Aborted);
     d.terminate();
@@ -246,7 +254,10 @@ fn commands_an_idle_or_running_capture_cannot_take_are_refused() {
         let r = d.request(req);
         assert!(!r.ok);
         let e = r.error.unwrap();
-        assert!(e.contains("(state idle)") && e.contains("rigctl start"), "{e}");
+        assert!(
+            e.contains("(state idle)") && e.contains("rigctl start"),
+            "{e}"
+        );
     }
     assert_eq!(d.status().engine.state, RunState::Idle);
     assert!(d.request(Request::Start).ok);

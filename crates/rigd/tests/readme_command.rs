@@ -7,7 +7,6 @@
 //! another socket, or `rig capture`) is refused before it opens anything,
 //! naming the first.
 
-
 use hemi::Side;
 use rigd::control::Client;
 use rigd::protocol::Request;
@@ -47,7 +46,11 @@ fn connect(socket: &Path, child: &mut Child) -> Client {
         if let Ok(c) = Client::connect(socket) {
             return c;
         }
-        assert!(Instant::now() < deadline, "no socket at {}", socket.display());
+        assert!(
+            Instant::now() < deadline,
+            "no socket at {}",
+            socket.display()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -138,7 +141,12 @@ fn the_readme_daemon_command_runs_to_fitted_fields_and_owns_its_session() {
         assert_eq!(w.stage, WorkerStage::Done, "{}", s.report());
     }
     // Commands on a finished capture are refused with the state and a next step.
-    for req in [Request::Start, Request::Pause, Request::Resume, Request::Abort] {
+    for req in [
+        Request::Start,
+        Request::Pause,
+        Request::Resume,
+        Request::Abort,
+    ] {
         let r = c.request(&req).unwrap();
         assert!(!r.ok);
         let e = r.error.unwrap();
@@ -157,8 +165,7 @@ fn the_readme_daemon_command_runs_to_fitted_fields_and_owns_its_session() {
     let fields: Vec<fit::ReflectanceField> = [Side::Back, Side::Left]
         .iter()
         .map(|side| {
-            fit::ReflectanceField::load(&session.join("fields").join(format!("{side}.rf")))
-                .unwrap()
+            fit::ReflectanceField::load(&session.join("fields").join(format!("{side}.rf"))).unwrap()
         })
         .collect();
     let sky = vlab::envmaps::by_name("sky", 64, 32).unwrap();

@@ -173,6 +173,15 @@ fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
             state,
             failed_workers,
         } => {
+            if let rigd::RunState::Failed { reason, next_step } = &state {
+                anyhow::bail!("capture stopped: {reason}\nnext step: {next_step}");
+            }
+            if state == rigd::RunState::Aborted {
+                anyhow::bail!(
+                    "capture aborted by the operator; to go on with it, {}",
+                    rig::RESUME_HINT
+                );
+            }
             if failed_workers.is_empty() {
                 Ok(())
             } else {
