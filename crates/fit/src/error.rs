@@ -42,6 +42,9 @@ pub enum Error {
     /// Inputs that do not belong together (field and geometry, options).
     #[error("{0}")]
     Mismatch(String),
+    /// Another process is writing the same field file.
+    #[error(transparent)]
+    Locked(#[from] hemi::lock::LockError),
 }
 
 impl Error {

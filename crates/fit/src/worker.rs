@@ -253,6 +253,17 @@ pub fn fit_side_to_file(
     out: &Path,
     progress: bool,
 ) -> Result<FitReport> {
+    // One fit per field file: a second one (a worker rerun while the first
+    // still runs) is refused, naming the first, before it touches the tiles.
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let dir_of_out = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let _lock = hemi::lock::DirLock::acquire(&dir_of_out, &format!(".{name}.lock"), "field")?;
     let mut tiles = out.as_os_str().to_owned();
     tiles.push(".tiles");
     let tiles = PathBuf::from(tiles);

@@ -53,11 +53,24 @@ pub fn net_of_black(image: &RgbImage, black: &RgbImage) -> RgbImage {
     out
 }
 
+/// How long a merge waits for another merge of the same dataset (another
+/// side's) to finish before giving up, naming it.
+pub const DATASET_LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(1800);
+
 /// Merges side `side` of the session into the dataset; returns its entry.
+/// One merge at a time writes a dataset: a second waits for the first
+/// (up to [`DATASET_LOCK_WAIT`]).
 pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
     if !session.sides_done().contains(&side) {
         return Err(format!("side {side} is not completely captured yet"));
     }
+    let _lock = hemi::lock::DirLock::acquire_waiting(
+        &session.dir.join("dataset"),
+        "dataset.lock",
+        "dataset",
+        DATASET_LOCK_WAIT,
+    )
+    .map_err(|e| e.to_string())?;
     let plan = &session.plan;
     let setup = plan
         .cube
@@ -127,24 +140,21 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
     Ok(entry)
 }
 
-/// Adds or replaces `entry` in the manifest, under a file lock so that
-/// merges of several sides running at once do not lose each other's entry.
+/// Adds or replaces `entry` in the manifest (the caller holds the
+/// dataset's lock). A manifest that cannot be read is an error: replacing
+/// it would drop the entries of the sides merged before.
 fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Result<(), String> {
-    use std::os::unix::io::AsRawFd;
-    let lock_path = dataset.join("dataset.lock");
-    let lock =
-        std::fs::File::create(&lock_path).map_err(|e| format!("{}: {e}", lock_path.display()))?;
-    // SAFETY: flock on a descriptor we own; released when `lock` is dropped.
-    if unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) } != 0 {
-        return Err(format!("{}: cannot lock", lock_path.display()));
-    }
-    let mut manifest = DatasetManifest::load(dataset).unwrap_or_else(|_| {
+    let mut manifest = if dataset.join(hemi::dataset::MANIFEST_FILE).exists() {
+        DatasetManifest::load(dataset).map_err(|e| {
+            format!("{e}: the dataset's manifest is damaged; repair or remove it (the merged images stay), then merge again")
+        })?
+    } else {
         DatasetManifest::new(
             session.plan.cube.clone(),
             session.plan.pattern_set,
             format!("rig session {}", session.dir.display()),
         )
-    });
+    };
     manifest.sides.retain(|s| s.side != entry.side);
     manifest.sides.push(entry);
     let order = &session.plan.sides;

@@ -364,14 +364,18 @@ impl Supervisor {
             .stderr(Stdio::piped())
             .kill_on_drop(true);
         let nice = self.config.nice;
-        if nice != 0 {
-            // SAFETY: nice(2) is async-signal-safe and touches only the child.
-            unsafe {
-                cmd.pre_exec(move || {
+        // SAFETY: prctl(2) and nice(2) are async-signal-safe and touch only
+        // the child. A worker dies with the daemon, however the daemon dies
+        // (kill -9 included): the restarted daemon runs the side's workers
+        // again, and two of them must never write one dataset or field.
+        unsafe {
+            cmd.pre_exec(move || {
+                nix::libc::prctl(nix::libc::PR_SET_PDEATHSIG, nix::libc::SIGKILL);
+                if nice != 0 {
                     nix::libc::nice(nice);
-                    Ok(())
-                });
-            }
+                }
+                Ok(())
+            });
         }
         let mut child = cmd
             .spawn()
