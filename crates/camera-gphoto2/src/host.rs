@@ -118,7 +118,7 @@ impl Session {
             .ok_or_else(|| fail(CameraErrorKind::Disconnected, operation, "camera not open"))
     }
 
-    fn open(&mut self, model: &str, port: &str, clear_card: bool) -> Result<HostReply, Failure> {
+    fn open(&mut self, model: &str, port: &str, list_card: bool) -> Result<HostReply, Failure> {
         self.camera = None;
         let desc = gphoto2::list::CameraDescriptor {
             model: model.to_string(),
@@ -131,40 +131,60 @@ impl Session {
             model: model.to_string(),
             port: port.to_string(),
         };
-        let cleared = if clear_card { self.clear_card()? } else { 0 };
-        Ok(HostReply::Opened { info, cleared })
+        let on_card = if list_card {
+            self.list_card()?
+        } else {
+            Vec::new()
+        };
+        Ok(HostReply::Opened { info, on_card })
     }
 
-    /// Deletes every file under the storage folders: files left by a shot
-    /// whose download was interrupted would otherwise fill the card.
-    fn clear_card(&mut self) -> Result<u32, Failure> {
-        let camera = self.camera("clear card")?;
+    /// Every file under the storage folders, as camera paths: the
+    /// supervisor decides which of them this run left behind.
+    fn list_card(&self) -> Result<Vec<String>, Failure> {
+        let camera = self.camera("list card")?;
         let fs = camera.fs();
         let mut stack = vec!["/".to_string()];
-        let mut deleted = 0;
+        let mut paths = Vec::new();
         while let Some(folder) = stack.pop() {
-            let files: Vec<String> = fs
-                .list_files(&folder)
-                .wait()
-                .map_err(gp("list files"))?
-                .collect();
-            for f in files {
-                warn!(folder, file = f, "deleting a file left on the card");
-                fs.delete_file(&folder, &f)
-                    .wait()
-                    .map_err(gp("delete file"))?;
-                deleted += 1;
-            }
-            let subs: Vec<String> = fs
+            let base = folder.trim_end_matches('/');
+            let files = fs.list_files(&folder).wait().map_err(gp("list files"))?;
+            paths.extend(files.map(|f| format!("{base}/{f}")));
+            let subs = fs
                 .list_folders(&folder)
                 .wait()
-                .map_err(gp("list folders"))?
-                .collect();
-            for s in subs {
-                stack.push(format!("{}/{s}", folder.trim_end_matches('/')));
+                .map_err(gp("list folders"))?;
+            stack.extend(subs.map(|s| format!("{base}/{s}")));
+        }
+        Ok(paths)
+    }
+
+    /// Deletes the files at `paths`; a file already gone is skipped (its
+    /// deletion may have been done by a host killed before it answered).
+    fn delete_files(&self, paths: &[String]) -> Result<HostReply, Failure> {
+        let camera = self.camera("delete files")?;
+        let fs = camera.fs();
+        let mut deleted = Vec::new();
+        for path in paths {
+            let (folder, name) = match path.rsplit_once('/') {
+                Some(("", name)) => ("/", name),
+                Some((folder, name)) => (folder, name),
+                None => ("/", path.as_str()),
+            };
+            match fs.delete_file(folder, name).wait() {
+                Ok(()) => {
+                    warn!(path, "deleted a file this run left on the card");
+                    deleted.push(path.clone());
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::FileNotFound | ErrorKind::DirectoryNotFound
+                    ) => {}
+                Err(e) => return Err(gp("delete from card")(e)),
             }
         }
-        Ok(deleted)
+        Ok(HostReply::Deleted { paths: deleted })
     }
 
     fn radio(&self, names: &[&str]) -> Option<RadioWidget> {
@@ -286,9 +306,7 @@ impl Session {
         &mut self,
         dest_dir: &Path,
         stem: &str,
-        check_exif: bool,
-        delete_from_card: bool,
-        expect_files: u32,
+        shot: &ShotAsked,
     ) -> Result<HostReply, Failure> {
         let target_fixed = self.ensure_card_target()?;
         let asked = self.asked;
@@ -317,42 +335,7 @@ impl Session {
             }
             return Err(gp("capture")(e));
         }
-        let started = std::time::Instant::now();
-        let mut added: Vec<(String, String)> = Vec::new();
-        let mut complete = false;
-        loop {
-            let ev = camera
-                .wait_event(Duration::from_millis(100))
-                .wait()
-                .map_err(gp("capture"))?;
-            match ev {
-                gphoto2::camera::CameraEvent::NewFile(p) => {
-                    added.push((p.folder().to_string(), p.name().to_string()))
-                }
-                gphoto2::camera::CameraEvent::CaptureComplete => complete = true,
-                // Canon EOS bodies send no CaptureComplete: a quiet moment
-                // once the expected files are in ends the shot there.
-                gphoto2::camera::CameraEvent::Timeout
-                    if !added.is_empty()
-                        && (complete || added.len() >= expect_files.max(1) as usize) =>
-                {
-                    break
-                }
-                _ => {}
-            }
-            if added.len() >= expect_files.max(1) as usize && complete {
-                break;
-            }
-            // The supervisor's deadline is the real limit; this one only
-            // keeps an orphaned host from spinning for ever.
-            if started.elapsed() > Duration::from_secs(600) {
-                return Err(fail(
-                    CameraErrorKind::Timeout,
-                    "capture",
-                    "no capture events in 600 s",
-                ));
-            }
-        }
+        let added = wait_for_files(camera, shot)?;
         let folder = added[0].0.clone();
         // libgphoto2 files a shot fetched from the body's RAM (a Canon whose
         // destination drifted off the card) in its virtual root, named
@@ -400,7 +383,7 @@ impl Session {
             fs.download_to(&folder, n, &dest)
                 .wait()
                 .map_err(gp("download"))?;
-            if format == ImageFormat::Jpeg && check_exif {
+            if format == ImageFormat::Jpeg && shot.check_exif {
                 if let Some(asked) = &asked {
                     let ex = exifcheck::read_exposure(&dest)
                         .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
@@ -419,7 +402,7 @@ impl Session {
             files.push(CapturedFile { path: dest, format });
             camera_paths.push(full);
         }
-        if delete_from_card && !from_ram {
+        if shot.delete_from_card && !from_ram {
             for n in &names {
                 fs.delete_file(&folder, n)
                     .wait()
@@ -513,8 +496,9 @@ impl Session {
             HostRequest::Open {
                 model,
                 port,
-                clear_card,
-            } => self.open(&model, &port, clear_card),
+                list_card,
+            } => self.open(&model, &port, list_card),
+            HostRequest::DeleteFiles { paths } => self.delete_files(&paths),
             HostRequest::SetExposure { settings } => self.set_exposure(&settings),
             HostRequest::Capture {
                 dest_dir,
@@ -522,7 +506,17 @@ impl Session {
                 check_exif,
                 delete_from_card,
                 expect_files,
-            } => self.capture(&dest_dir, &stem, check_exif, delete_from_card, expect_files),
+                complete_grace,
+            } => self.capture(
+                &dest_dir,
+                &stem,
+                &ShotAsked {
+                    check_exif,
+                    delete_from_card,
+                    expect_files: expect_files.max(1) as usize,
+                    complete_grace,
+                },
+            ),
             HostRequest::Health => self.health(),
             HostRequest::KeepAwake => {
                 // The storage info is read from the body every time (property
@@ -542,6 +536,80 @@ impl Session {
             }
         }
     }
+}
+
+/// What a capture request asks of the host.
+struct ShotAsked {
+    check_exif: bool,
+    delete_from_card: bool,
+    /// Files the shot makes (at least 1).
+    expect_files: usize,
+    complete_grace: Duration,
+}
+
+/// Collects the files a triggered shot adds, as (folder, name), from the
+/// camera's events. A camera that reports the capture complete and adds no
+/// file within the grace is misconfigured (shooting to a target the host
+/// cannot see, or to no file at all); a shot whose first files came but
+/// not all ends after the same grace with what it has, which the
+/// supervisor then finds is not the format asked.
+fn wait_for_files(camera: &Camera, shot: &ShotAsked) -> Result<Vec<(String, String)>, Failure> {
+    let started = std::time::Instant::now();
+    let mut added: Vec<(String, String)> = Vec::new();
+    let mut complete_at = None;
+    let mut last_added = started;
+    loop {
+        let ev = camera
+            .wait_event(Duration::from_millis(100))
+            .wait()
+            .map_err(gp("capture"))?;
+        let quiet = matches!(ev, gphoto2::camera::CameraEvent::Timeout);
+        match ev {
+            gphoto2::camera::CameraEvent::NewFile(p) => {
+                added.push((p.folder().to_string(), p.name().to_string()));
+                last_added = std::time::Instant::now();
+            }
+            gphoto2::camera::CameraEvent::CaptureComplete => {
+                complete_at.get_or_insert_with(std::time::Instant::now);
+            }
+            _ => {}
+        }
+        let all_in = added.len() >= shot.expect_files;
+        if all_in && complete_at.is_some() {
+            break;
+        }
+        // Canon EOS bodies send no CaptureComplete: a quiet moment once the
+        // expected files are in ends the shot there.
+        if quiet && !added.is_empty() && (all_in || complete_at.is_some()) {
+            break;
+        }
+        if !added.is_empty() && last_added.elapsed() > shot.complete_grace {
+            break;
+        }
+        if let Some(at) = complete_at.filter(|_| added.is_empty()) {
+            if at.elapsed() > shot.complete_grace {
+                return Err(fail(
+                    CameraErrorKind::Misconfigured,
+                    "capture",
+                    format!(
+                        "the camera reported the capture complete but added no file within \
+                         {:.1} s: check the capture target (card, not RAM) and the image format",
+                        shot.complete_grace.as_secs_f64()
+                    ),
+                ));
+            }
+        }
+        // The supervisor's deadline is the real limit; this one only
+        // keeps an orphaned host from spinning for ever.
+        if started.elapsed() > Duration::from_secs(600) {
+            return Err(fail(
+                CameraErrorKind::Timeout,
+                "capture",
+                "no capture events in 600 s",
+            ));
+        }
+    }
+    Ok(added)
 }
 
 /// Serves requests from `input` to `output` until `close` or end of input.

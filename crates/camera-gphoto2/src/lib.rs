@@ -23,5 +23,5 @@ pub mod protocol;
 pub mod supervisor;
 pub mod usb;
 
-pub use supervisor::{Gphoto2Camera, Gphoto2Config, HostCommand, RecoveryStats};
+pub use supervisor::{CardRecord, Gphoto2Camera, Gphoto2Config, HostCommand, RecoveryStats};
 pub use usb::{UsbCamera, UsbChange, UsbTracker, CANON_VENDOR_ID};

@@ -19,8 +19,15 @@ pub enum HostRequest {
         model: String,
         /// Port (`usb:001,007`, `ptpip:127.0.0.1:15740:15740`).
         port: String,
-        /// Delete files left on the card by an earlier session.
-        clear_card: bool,
+        /// List every file on the card in the reply (for clearing the
+        /// files this run left).
+        list_card: bool,
+    },
+    /// Deletes these files from the card (camera paths, folder and name);
+    /// files already gone are skipped.
+    DeleteFiles {
+        /// `/store_00010001/DCIM/100CANON/IMG_0001.JPG`, ...
+        paths: Vec<String>,
     },
     /// Applies shutter, ISO and aperture.
     SetExposure {
@@ -39,6 +46,10 @@ pub enum HostRequest {
         delete_from_card: bool,
         /// Files the shot makes (2 for RAW+JPEG).
         expect_files: u32,
+        /// How long to wait for a file after the camera reported the
+        /// capture complete, or for the rest of a shot's files after its
+        /// first (bodies that send no CaptureComplete).
+        complete_grace: std::time::Duration,
     },
     /// Battery, free space, shots left.
     Health,
@@ -58,8 +69,13 @@ pub enum HostReply {
     Opened {
         /// Model and port.
         info: CameraInfo,
-        /// Files deleted from the card on opening.
-        cleared: u32,
+        /// Every file on the card (camera paths), when asked.
+        on_card: Vec<String>,
+    },
+    /// Files deleted from the card.
+    Deleted {
+        /// The camera paths deleted (not those already gone).
+        paths: Vec<String>,
     },
     /// Done, nothing to report.
     Done,

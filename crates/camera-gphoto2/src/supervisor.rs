@@ -11,13 +11,15 @@
 
 use crate::protocol::{HostReply, HostRequest};
 use devices::{
-    Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile,
-    ExposureSettings, ImageFormat,
+    Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CameraOp,
+    CapturedFile, ExposureSettings, ImageFormat, Interrupter,
 };
+use std::collections::HashSet;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use tracing::{info, warn};
 
@@ -100,8 +102,16 @@ pub struct Gphoto2Config {
     pub check_exif: bool,
     /// Delete each file from the card once downloaded.
     pub delete_from_card: bool,
-    /// Delete files left on the card when opening.
+    /// On reopening, delete the files this run left on the card (shots
+    /// whose download or deletion a killed host never finished), by name;
+    /// files that were on the card when the run began are never touched.
     pub clear_card_on_open: bool,
+    /// How long a shot waits for a file once the camera reported the
+    /// capture complete, and for the rest of its files once the first came.
+    pub complete_grace: Duration,
+    /// What this run knows of the card; shared by every camera opened from
+    /// clones of this configuration.
+    pub card: CardRecord,
     /// Busy answers retried per capture.
     pub busy_retries: u32,
     /// Pause before retrying a busy camera.
@@ -135,10 +145,111 @@ impl Gphoto2Config {
             check_exif: true,
             delete_from_card: true,
             clear_card_on_open: true,
+            complete_grace: Duration::from_secs(2),
+            card: CardRecord::default(),
             busy_retries: 5,
             busy_pause: Duration::from_millis(500),
             recover_attempts: 2,
         }
+    }
+
+    /// The longest one reopening may take: start a host, open the camera,
+    /// delete what the run left on the card, apply the settings again, and
+    /// the pause after a reopening that failed.
+    pub fn reopen_budget(&self) -> Duration {
+        self.open_timeout + self.call_timeout * 2 + REOPEN_PAUSE
+    }
+
+    /// The longest a call of `op` may take in this backend, every retry of
+    /// a busy camera and every reopening included, with the shutter open
+    /// for `shutter` (captures): `(1 + busy_retries + recover_attempts)`
+    /// tries of the call's own deadline, `busy_retries` busy pauses, and
+    /// `max(recover_attempts, 1)` reopenings ([`Self::reopen_budget`]).
+    /// Whoever waits for the backend must wait longer than this.
+    pub fn call_budget(&self, op: CameraOp, shutter: Duration) -> Duration {
+        let reopen = self.reopen_budget();
+        let per_try = match op {
+            CameraOp::Open | CameraOp::Reopen => return reopen,
+            // Up to 20 reopenings while the body re-enumerates.
+            CameraOp::UsbReset => return (reopen + Duration::from_millis(500)) * 20,
+            CameraOp::Capture => shutter + self.capture_timeout,
+            CameraOp::SetExposure
+            | CameraOp::Health
+            | CameraOp::DrainEvents
+            | CameraOp::KeepAwake => self.call_timeout,
+        };
+        let tries = 1 + self.busy_retries + self.recover_attempts;
+        per_try * tries
+            + self.busy_pause * self.busy_retries
+            + reopen * self.recover_attempts.max(1)
+    }
+}
+
+/// The pause after a reopening that failed, before the next.
+const REOPEN_PAUSE: Duration = Duration::from_millis(500);
+
+/// What this run knows of the camera's card, kept outside the camera host
+/// (and outside any one [`Gphoto2Camera`]) so that it outlives both: the
+/// files that were on the card when the run first opened it, and the files
+/// the run downloaded and left there on purpose (`delete_from_card` off).
+/// Every other file on the card was left by one of the run's own shots (a
+/// host killed before its download or deletion finished, a shot whose
+/// events never came), and is what clearing the card deletes, by name.
+#[derive(Clone, Default)]
+pub struct CardRecord(Arc<Mutex<CardState>>);
+
+#[derive(Default)]
+struct CardState {
+    /// The card at the run's first opening; `None` until then.
+    before: Option<HashSet<String>>,
+    /// Files downloaded and kept on the card on purpose.
+    kept: HashSet<String>,
+}
+
+impl CardRecord {
+    fn lock(&self) -> MutexGuard<'_, CardState> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The files among `on_card` that this run left; the first time, none:
+    /// `on_card` is then the card as the run found it.
+    pub fn left_by_run(&self, on_card: &[String]) -> Vec<String> {
+        let mut st = self.lock();
+        let Some(before) = &st.before else {
+            st.before = Some(on_card.iter().cloned().collect());
+            return Vec::new();
+        };
+        on_card
+            .iter()
+            .filter(|p| !before.contains(*p) && !st.kept.contains(*p))
+            .cloned()
+            .collect()
+    }
+
+    /// Records files downloaded and left on the card on purpose.
+    pub fn keep(&self, paths: &[String]) {
+        self.lock().kept.extend(paths.iter().cloned());
+    }
+
+    /// Whether the card as the run found it is known.
+    pub fn started(&self) -> bool {
+        self.lock().before.is_some()
+    }
+}
+
+impl PartialEq for CardRecord {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl std::fmt::Debug for CardRecord {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let st = self.lock();
+        f.debug_struct("CardRecord")
+            .field("before", &st.before.as_ref().map(|b| b.len()))
+            .field("kept", &st.kept.len())
+            .finish()
     }
 }
 
@@ -165,11 +276,19 @@ struct Host {
     lines: Receiver<std::io::Result<String>>,
 }
 
-impl Host {
-    fn kill(mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// The running host's process id as the [`Interrupter`] sees it. The
+/// owner clears `pid` under the lock before it reaps the child, and the
+/// interrupter signals only under the lock while `pid` is set, so a signal
+/// never reaches a reaped (and perhaps reused) process id.
+#[derive(Default)]
+struct HostSlot {
+    pid: Option<u32>,
+    /// Set by the interrupter: no host starts again.
+    interrupted: bool,
+}
+
+fn lock_slot(slot: &Mutex<HostSlot>) -> MutexGuard<'_, HostSlot> {
+    slot.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A tethered camera driven through libgphoto2 in a supervised child.
@@ -180,6 +299,7 @@ pub struct Gphoto2Camera {
     settings: Option<ExposureSettings>,
     stats: RecoveryStats,
     usb: Option<crate::usb::UsbTracker>,
+    slot: Arc<Mutex<HostSlot>>,
 }
 
 fn err(kind: CameraErrorKind, op: &str, detail: impl Into<String>) -> CameraError {
@@ -199,6 +319,7 @@ impl Gphoto2Camera {
             settings: None,
             stats: RecoveryStats::default(),
             usb: None,
+            slot: Arc::default(),
         };
         if let Some((bus, address)) = crate::usb::parse_usb_port(&cam.config.port) {
             // Follow the body across re-enumeration; enumeration failing
@@ -220,7 +341,22 @@ impl Gphoto2Camera {
         self.host.as_ref().map(|h| h.child.id())
     }
 
+    fn interrupted(&self) -> bool {
+        lock_slot(&self.slot).interrupted
+    }
+
     fn spawn(&mut self) -> Result<(), CameraError> {
+        // Held until the pid is recorded, so an interrupt cannot fall
+        // between the start and the record.
+        let slot = self.slot.clone();
+        let mut slot = lock_slot(&slot);
+        if slot.interrupted {
+            return Err(err(
+                CameraErrorKind::Crashed,
+                "start camera host",
+                "the camera was interrupted after a deadline passed; it is being closed",
+            ));
+        }
         let mut cmd = Command::new(&self.config.host.program);
         cmd.args(&self.config.host.args)
             .stdin(Stdio::piped())
@@ -240,8 +376,16 @@ impl Gphoto2Camera {
                 format!("{}: {e}", self.config.host.program.display()),
             )
         })?;
-        let stdin = child.stdin.take().expect("piped stdin");
-        let stdout = child.stdout.take().expect("piped stdout");
+        let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(err(
+                CameraErrorKind::Crashed,
+                "start camera host",
+                "the host's standard input or output was not piped",
+            ));
+        };
+        slot.pid = Some(child.id());
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines() {
@@ -260,10 +404,14 @@ impl Gphoto2Camera {
         Ok(())
     }
 
+    /// Stops the host: forgets its pid for the interrupter, then kills
+    /// and reaps it.
     fn kill_host(&mut self) {
-        if let Some(h) = self.host.take() {
+        if let Some(mut h) = self.host.take() {
             warn!(pid = h.child.id(), "killing the camera host");
-            h.kill();
+            lock_slot(&self.slot).pid = None;
+            let _ = h.child.kill();
+            let _ = h.child.wait();
         }
     }
 
@@ -281,14 +429,16 @@ impl Gphoto2Camera {
             HostRequest::Open {
                 model: self.config.model.clone(),
                 port: self.config.port.clone(),
-                clear_card: self.config.clear_card_on_open,
+                list_card: self.config.clear_card_on_open,
             },
             self.config.open_timeout,
         )?;
         match reply {
-            HostReply::Opened { info, cleared } => {
+            HostReply::Opened { info, on_card } => {
                 self.info = info;
-                self.stats.cleared_files += cleared;
+                if self.config.clear_card_on_open {
+                    self.clear_left_files(&on_card)?;
+                }
             }
             other => return Err(unexpected("open", &other)),
         }
@@ -304,6 +454,24 @@ impl Gphoto2Camera {
             "camera ready"
         );
         Ok(())
+    }
+
+    /// Deletes the files this run left on the card (see [`CardRecord`]).
+    fn clear_left_files(&mut self, on_card: &[String]) -> Result<(), CameraError> {
+        let left = self.config.card.left_by_run(on_card);
+        if left.is_empty() {
+            return Ok(());
+        }
+        match self.call(
+            HostRequest::DeleteFiles { paths: left },
+            self.config.call_timeout,
+        )? {
+            HostReply::Deleted { paths } => {
+                self.stats.cleared_files += paths.len() as u32;
+                Ok(())
+            }
+            other => Err(unexpected("delete files", &other)),
+        }
     }
 
     /// One request with a deadline; a missed deadline kills the host.
@@ -383,6 +551,8 @@ impl Gphoto2Camera {
             }
             match self.call(make(), timeout) {
                 Ok(r) => return Ok(r),
+                // Whoever interrupted has given up on this call.
+                Err(e) if self.interrupted() => return Err(e),
                 Err(e) if e.kind == CameraErrorKind::Busy && busy < self.config.busy_retries => {
                     busy += 1;
                     self.stats.busy_retries += 1;
@@ -413,9 +583,9 @@ impl Gphoto2Camera {
             self.stats.reopens += 1;
             match self.restart() {
                 Ok(()) => return Ok(()),
-                Err(e) if *recoveries < self.config.recover_attempts => {
+                Err(e) if *recoveries < self.config.recover_attempts && !self.interrupted() => {
                     warn!("reopen failed: {e}; trying again");
-                    std::thread::sleep(Duration::from_millis(500));
+                    std::thread::sleep(REOPEN_PAUSE);
                 }
                 Err(e) => return Err(e),
             }
@@ -426,6 +596,7 @@ impl Gphoto2Camera {
 fn op_name(req: &HostRequest) -> &'static str {
     match req {
         HostRequest::Open { .. } => "open",
+        HostRequest::DeleteFiles { .. } => "delete files",
         HostRequest::SetExposure { .. } => "set exposure",
         HostRequest::Capture { .. } => "capture",
         HostRequest::Health => "health",
@@ -441,6 +612,54 @@ fn unexpected(op: &str, reply: &HostReply) -> CameraError {
         op,
         format!("unexpected reply {reply:?}"),
     )
+}
+
+fn format_label(format: ImageFormat) -> &'static str {
+    match format {
+        ImageFormat::Jpeg => "JPEG",
+        ImageFormat::Raw => "RAW",
+        ImageFormat::RawPlusJpeg => "RAW+JPEG",
+    }
+}
+
+/// Why a shot's files are not what `format` promises, if they are not: a
+/// camera set to another image format than the configuration says is
+/// `Misconfigured` (retrying cannot help); the right formats in the wrong
+/// number is `WrongFile`.
+pub fn format_error(
+    files: &[CapturedFile],
+    camera_paths: &[String],
+    format: ImageFormat,
+) -> Option<CameraError> {
+    if files_match_format(files, format) {
+        return None;
+    }
+    let has = |f: ImageFormat| files.iter().any(|x| x.format == f);
+    let delivered = match (has(ImageFormat::Raw), has(ImageFormat::Jpeg)) {
+        (true, true) => Some(ImageFormat::RawPlusJpeg),
+        (true, false) => Some(ImageFormat::Raw),
+        (false, true) => Some(ImageFormat::Jpeg),
+        (false, false) => None,
+    };
+    let paths = camera_paths.join(", ");
+    Some(match delivered {
+        Some(d) if d != format => err(
+            CameraErrorKind::Misconfigured,
+            "capture",
+            format!(
+                "the configuration asks for {} but the camera delivered {} ({paths}): set the \
+                 camera's image quality to {}, or camera.format to what it delivers",
+                format_label(format),
+                format_label(d),
+                format_label(format)
+            ),
+        ),
+        _ => err(
+            CameraErrorKind::WrongFile,
+            "capture",
+            format!("expected {}, the camera gave {paths}", format_label(format)),
+        ),
+    })
 }
 
 /// Whether a shot's files are what the configured format promises.
@@ -466,6 +685,33 @@ impl Camera for Gphoto2Camera {
         self.info.clone()
     }
 
+    fn call_budget(&self, op: CameraOp) -> Option<Duration> {
+        let shutter = self
+            .settings
+            .map(|s| Duration::from_secs_f64(s.shutter.seconds()))
+            .unwrap_or_default();
+        Some(self.config.call_budget(op, shutter))
+    }
+
+    /// Kills the camera host (SIGKILL): the blocking call sees the host's
+    /// output end and returns; no host starts again for this camera. The
+    /// call's thread reaps the host.
+    fn interrupter(&self) -> Option<Interrupter> {
+        let slot = self.slot.clone();
+        Some(Interrupter::new(move || {
+            let mut s = lock_slot(&slot);
+            s.interrupted = true;
+            if let Some(pid) = s.pid.and_then(|p| libc::pid_t::try_from(p).ok()) {
+                warn!(pid, "interrupting the camera: killing its host");
+                // SAFETY: kill(2) on our own child, not reaped yet (see
+                // `HostSlot`); it touches no memory.
+                unsafe {
+                    libc::kill(pid, libc::SIGKILL);
+                }
+            }
+        }))
+    }
+
     fn set_exposure(&mut self, settings: &ExposureSettings) -> Result<(), CameraError> {
         let s = *settings;
         let timeout = self.config.call_timeout;
@@ -482,6 +728,7 @@ impl Camera for Gphoto2Camera {
         let timeout = exposure + self.config.capture_timeout;
         let (dest, stem_s) = (dest_dir.to_path_buf(), stem.to_string());
         let (check_exif, delete) = (self.config.check_exif, self.config.delete_from_card);
+        let complete_grace = self.config.complete_grace;
         let expect_files = match self.config.format {
             ImageFormat::RawPlusJpeg => 2,
             _ => 1,
@@ -493,6 +740,7 @@ impl Camera for Gphoto2Camera {
                 check_exif,
                 delete_from_card: delete,
                 expect_files,
+                complete_grace,
             },
             timeout,
         )?;
@@ -505,18 +753,14 @@ impl Camera for Gphoto2Camera {
                 if target_fixed {
                     self.stats.target_fixes += 1;
                 }
-                if !files_match_format(&files, self.config.format) {
-                    return Err(err(
-                        CameraErrorKind::WrongFile,
-                        "capture",
-                        format!(
-                            "expected {:?}, the camera gave {}",
-                            self.config.format,
-                            camera_paths.join(", ")
-                        ),
-                    ));
+                if !delete {
+                    // Left on the card on purpose: not the run's leftovers.
+                    self.config.card.keep(&camera_paths);
                 }
-                Ok(files)
+                match format_error(&files, &camera_paths, self.config.format) {
+                    Some(e) => Err(e),
+                    None => Ok(files),
+                }
             }
             other => Err(unexpected("capture", &other)),
         }
@@ -585,6 +829,7 @@ impl Drop for Gphoto2Camera {
             let _ = self.call(HostRequest::Close, Duration::from_secs(5));
         }
         if let Some(mut h) = self.host.take() {
+            lock_slot(&self.slot).pid = None;
             // Give a clean close a moment, then make sure.
             for _ in 0..20 {
                 if matches!(h.child.try_wait(), Ok(Some(_))) {
@@ -630,6 +875,73 @@ mod tests {
     }
 
     #[test]
+    fn the_budget_covers_every_retry_and_reopening() {
+        let host = HostCommand {
+            program: "h".into(),
+            args: vec![],
+        };
+        let c = Gphoto2Config::with_host("m", "usb:001,002", host);
+        let ms = Duration::from_millis;
+        // Defaults: 1 + 5 busy retries + 2 recoveries = 8 tries, 5 busy
+        // pauses of 0.5 s, 2 reopenings of 30 + 2 x 15 + 0.5 s.
+        assert_eq!(c.reopen_budget(), ms(60_500));
+        assert_eq!(
+            c.call_budget(CameraOp::Capture, ms(100)),
+            ms(8 * 30_100 + 5 * 500 + 2 * 60_500)
+        );
+        assert_eq!(
+            c.call_budget(CameraOp::SetExposure, ms(100)),
+            ms(8 * 15_000 + 5 * 500 + 2 * 60_500)
+        );
+        assert_eq!(c.call_budget(CameraOp::Open, Duration::ZERO), ms(60_500));
+        // No recovery configured still allows the one reopening a call
+        // makes when its host is gone.
+        let c = Gphoto2Config {
+            busy_retries: 0,
+            recover_attempts: 0,
+            ..c
+        };
+        assert_eq!(
+            c.call_budget(CameraOp::Health, Duration::ZERO),
+            ms(15_000 + 60_500)
+        );
+    }
+
+    #[test]
+    fn the_card_record_names_only_what_the_run_left() {
+        let card = CardRecord::default();
+        let p = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert!(!card.started());
+        // The first opening records the card as the run found it.
+        assert!(card
+            .left_by_run(&p(&["/a/OLD1.JPG", "/a/OLD2.JPG"]))
+            .is_empty());
+        assert!(card.started());
+        card.keep(&p(&["/a/KEPT.JPG"]));
+        let left = card.left_by_run(&p(&["/a/OLD1.JPG", "/a/KEPT.JPG", "/a/NEW.JPG"]));
+        assert_eq!(left, p(&["/a/NEW.JPG"]));
+        // Clones share the record; other records are other runs.
+        assert_eq!(card.clone(), card);
+        assert_ne!(CardRecord::default(), card);
+    }
+
+    #[test]
+    fn a_format_the_camera_does_not_deliver_is_misconfigured() {
+        let j = CapturedFile {
+            path: "a.jpg".into(),
+            format: ImageFormat::Jpeg,
+        };
+        let paths = vec!["/DCIM/100CANON/IMG_0001.JPG".to_string()];
+        let e = format_error(std::slice::from_ref(&j), &paths, ImageFormat::RawPlusJpeg)
+            .expect("not the format asked");
+        assert_eq!(e.kind, CameraErrorKind::Misconfigured);
+        assert!(e.detail.contains("IMG_0001.JPG"), "{e}");
+        let e = format_error(&[j.clone(), j.clone()], &paths, ImageFormat::Jpeg).expect("two");
+        assert_eq!(e.kind, CameraErrorKind::WrongFile);
+        assert!(format_error(&[j], &paths, ImageFormat::Jpeg).is_none());
+    }
+
+    #[test]
     fn a_missing_host_is_a_clear_error() {
         let cfg = Gphoto2Config {
             model: "PTP/IP Camera".into(),
@@ -646,6 +958,8 @@ mod tests {
             check_exif: true,
             delete_from_card: true,
             clear_card_on_open: true,
+            complete_grace: Duration::from_secs(1),
+            card: CardRecord::default(),
             busy_retries: 0,
             busy_pause: Duration::ZERO,
             recover_attempts: 0,

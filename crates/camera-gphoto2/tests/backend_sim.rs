@@ -5,10 +5,10 @@
 use camera_gphoto2::{Gphoto2Camera, Gphoto2Config, HostCommand};
 use devices::{Camera, CameraErrorKind, ExposureSettings, ImageFormat, Picture, SharedScreen};
 use hemi::{ShutterSpeed, Side};
-use ptpip_sim::{DirectViewRenderer, ServerConfig, SimCamera, SimConfig, SimServer};
+use ptpip_sim::{DirectViewRenderer, ServerConfig, ShotRequest, SimCamera, SimConfig, SimServer};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 struct Rig {
     server: SimServer,
@@ -61,6 +61,8 @@ fn config(r: &Rig) -> Gphoto2Config {
         check_exif: true,
         delete_from_card: true,
         clear_card_on_open: true,
+        complete_grace: Duration::from_millis(500),
+        card: camera_gphoto2::CardRecord::default(),
         busy_retries: 3,
         busy_pause: Duration::from_millis(50),
         recover_attempts: 2,
@@ -140,12 +142,40 @@ fn raw_plus_jpeg_across_a_folder_roll_over() {
     assert!(r.server.camera().files().is_empty());
 }
 
+/// Puts a photograph on the card as if taken before the run; its path.
+fn shot_before_the_run(r: &Rig) -> String {
+    let before = r.server.camera().files();
+    r.server
+        .camera()
+        .store_shot(&ShotRequest {
+            settings: settings("1/125", 100, 8.0),
+            format: ImageFormat::Jpeg,
+            sequence: 1,
+            model: "PTP/IP Camera".into(),
+            taken_at: "2026:01:01 12:00:00".into(),
+        })
+        .unwrap();
+    let mut added: Vec<String> = r
+        .server
+        .camera()
+        .files()
+        .into_iter()
+        .filter(|f| !before.contains(f))
+        .collect();
+    assert_eq!(added.len(), 1, "{added:?}");
+    added.remove(0)
+}
+
 #[test]
 fn a_hung_capture_kills_the_host_and_the_capture_goes_on() {
     let r = rig("hang", sim_config());
+    let old = shot_before_the_run(&r);
     let mut cfg = config(&r);
     cfg.capture_timeout = Duration::from_secs(3);
     let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    // Opening deletes nothing the run did not leave.
+    assert_eq!(cam.stats().cleared_files, 0);
+    assert_eq!(r.server.camera().files(), vec![old.clone()]);
     cam.set_exposure(&settings("1/125", 400, 8.0)).unwrap();
     let first_pid = cam.host_pid().unwrap();
     r.server.set_faults(|f| f.hang_next_capture = true);
@@ -156,11 +186,14 @@ fn a_hung_capture_kills_the_host_and_the_capture_goes_on() {
     assert_eq!(st.timeouts, 1, "{st:?}");
     assert_eq!(st.host_starts, 2, "{st:?}");
     assert_ne!(cam.host_pid().unwrap(), first_pid);
-    // The hung shot's file was left on the card and cleared on reopening;
-    // the settings were applied again to the new host.
+    // The hung shot's file was left on the card and cleared on reopening,
+    // the photograph from before the run was not; the settings were applied
+    // again to the new host.
     assert_eq!(st.cleared_files, 1, "{st:?}");
     assert_eq!(r.server.camera().settings().iso, 400);
-    assert!(r.server.camera().files().is_empty());
+    assert_eq!(r.server.camera().files(), vec![old]);
+    // One PTP session at a time throughout.
+    assert_eq!(r.server.max_open_sessions(), 1);
     let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
     assert_eq!(ex.iso, Some(400));
 }
@@ -334,4 +367,100 @@ fn canon_eos_raw_plus_jpeg_rolls_folders() {
     // The second shot opened 101CANON; nothing remains on the card.
     assert_eq!(r.server.camera().shots(), 2);
     assert!(r.server.camera().files().is_empty());
+}
+
+#[test]
+fn a_file_left_by_a_killed_host_is_deleted_by_the_next_camera_and_nothing_else() {
+    let r = rig("left", sim_config());
+    let old = shot_before_the_run(&r);
+    let mut cfg = config(&r);
+    cfg.capture_timeout = Duration::from_secs(1);
+    cfg.recover_attempts = 0;
+    let mut cam = Gphoto2Camera::open(cfg.clone()).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    r.server.set_faults(|f| f.hang_next_capture = true);
+    let out = r.dir.join("session");
+    let e = cam.capture(&out, "hung").unwrap_err();
+    assert_eq!(e.kind, CameraErrorKind::Timeout, "{e}");
+    drop(cam);
+    // The hung shot stays on the card until the run opens the camera again
+    // (a new camera from the same configuration: the record outlives it).
+    assert_eq!(r.server.camera().files().len(), 2);
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    assert_eq!(cam.stats().cleared_files, 1, "{:?}", cam.stats());
+    assert_eq!(r.server.camera().files(), vec![old.clone()]);
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    assert_eq!(cam.capture(&out, "next").unwrap().len(), 1);
+    assert_eq!(r.server.camera().files(), vec![old]);
+}
+
+#[test]
+fn an_interrupt_kills_the_host_and_the_hung_call_returns() {
+    let r = rig("interrupt", sim_config());
+    let mut cfg = config(&r);
+    cfg.capture_timeout = Duration::from_secs(30);
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let pid = cam.host_pid().unwrap();
+    let interrupter = cam.interrupter().unwrap();
+    r.server.set_faults(|f| f.hang_next_capture = true);
+    let out = r.dir.join("session");
+    let call = std::thread::spawn(move || {
+        let res = cam.capture(&out, "hung");
+        (res, cam.stats())
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(!call.is_finished(), "the capture hangs");
+    let t = Instant::now();
+    interrupter.interrupt();
+    let (res, stats) = call.join().unwrap();
+    let e = res.unwrap_err();
+    assert!(t.elapsed() < Duration::from_secs(3), "{:?}", t.elapsed());
+    assert_eq!(e.kind, CameraErrorKind::Crashed, "{e}");
+    // Killed, reaped, and not started again.
+    assert!(!std::path::Path::new(&format!("/proc/{pid}")).exists());
+    assert_eq!(stats.host_starts, 1, "{stats:?}");
+    assert_eq!(r.server.max_open_sessions(), 1);
+}
+
+#[test]
+fn capture_complete_without_a_file_fails_at_once_as_misconfigured() {
+    let r = rig("nofile", sim_config());
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    r.server.set_faults(|f| f.complete_without_file = true);
+    let out = r.dir.join("session");
+    let t = Instant::now();
+    let e = cam.capture(&out, "none").unwrap_err();
+    // The grace (0.5 s here), not the 10 s capture deadline.
+    assert!(t.elapsed() < Duration::from_secs(4), "{:?}", t.elapsed());
+    assert_eq!(e.kind, CameraErrorKind::Misconfigured, "{e}");
+    assert!(
+        e.detail.contains("added no file") && e.detail.contains("capture target"),
+        "{e}"
+    );
+    // Not retried: the same host, no reopening; the camera still works.
+    assert_eq!((cam.stats().reopens, cam.stats().host_starts), (0, 1));
+    assert_eq!(cam.capture(&out, "next").unwrap().len(), 1);
+}
+
+#[test]
+fn a_format_the_camera_does_not_deliver_is_misconfigured() {
+    // The rig asks RAW+JPEG of a body set to JPEG.
+    let r = rig("format", sim_config());
+    let mut cfg = config(&r);
+    cfg.format = ImageFormat::RawPlusJpeg;
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    let t = Instant::now();
+    let e = cam.capture(&out, "x").unwrap_err();
+    assert!(t.elapsed() < Duration::from_secs(4), "{:?}", t.elapsed());
+    assert_eq!(e.kind, CameraErrorKind::Misconfigured, "{e}");
+    assert!(
+        e.detail.contains("asks for RAW+JPEG") && e.detail.contains("delivered JPEG"),
+        "{e}"
+    );
+    assert_eq!(r.server.camera().shots(), 1, "tried once");
+    assert_eq!(cam.stats().reopens, 0);
 }

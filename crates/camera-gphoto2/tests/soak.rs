@@ -67,6 +67,8 @@ fn soak_captures_keep_memory_flat() {
         check_exif: true,
         delete_from_card: true,
         clear_card_on_open: true,
+        complete_grace: Duration::from_secs(2),
+        card: camera_gphoto2::CardRecord::default(),
         busy_retries: 3,
         busy_pause: Duration::from_millis(100),
         recover_attempts: 2,

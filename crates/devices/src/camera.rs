@@ -3,6 +3,7 @@
 use hemi::ShutterSpeed;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// What the shutter, sensor and lens are set to for one photograph.
@@ -97,6 +98,73 @@ pub enum CameraErrorKind {
     Unsupported,
     /// The camera refused a setting or answered something unexpected.
     Protocol,
+    /// The camera is set up so that it cannot deliver what the run asks
+    /// (its capture target is not the card, or its image format is not the
+    /// configured one): trying again cannot help, the camera's settings or
+    /// the configuration must change.
+    Misconfigured,
+}
+
+/// A camera call, as far as its deadline is concerned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum CameraOp {
+    /// Opening the camera (the backend's factory).
+    Open,
+    /// [`Camera::set_exposure`].
+    SetExposure,
+    /// [`Camera::capture`] at the settings last applied.
+    Capture,
+    /// [`Camera::health`].
+    Health,
+    /// [`Camera::drain_events`].
+    DrainEvents,
+    /// [`Camera::reopen`].
+    Reopen,
+    /// [`Camera::keep_awake`].
+    KeepAwake,
+    /// [`Camera::usb_reset`].
+    UsbReset,
+}
+
+impl CameraOp {
+    /// The name used in errors and logs (`capture`, `set exposure`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraOp::Open => "open",
+            CameraOp::SetExposure => "set exposure",
+            CameraOp::Capture => "capture",
+            CameraOp::Health => "health",
+            CameraOp::DrainEvents => "drain events",
+            CameraOp::Reopen => "reopen",
+            CameraOp::KeepAwake => "keep awake",
+            CameraOp::UsbReset => "usb reset",
+        }
+    }
+}
+
+/// Stops a camera's blocking call from another thread: whoever gives up
+/// waiting for a call (after its deadline) interrupts it, so that the call
+/// returns and the camera lets go of the body before another session opens.
+/// After an interrupt the camera only fails; it is to be dropped.
+#[derive(Clone)]
+pub struct Interrupter(Arc<dyn Fn() + Send + Sync>);
+
+impl Interrupter {
+    /// An interrupter that runs `f` (kill a child process, set a flag).
+    pub fn new(f: impl Fn() + Send + Sync + 'static) -> Interrupter {
+        Interrupter(Arc::new(f))
+    }
+
+    /// Interrupts the camera; harmless when repeated.
+    pub fn interrupt(&self) {
+        (self.0)()
+    }
+}
+
+impl std::fmt::Debug for Interrupter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Interrupter")
+    }
 }
 
 /// A camera failure: its kind, what was being done, and details.
@@ -161,6 +229,18 @@ pub trait Camera: Send {
     /// Expected duration of one capture at `settings` beyond the shutter
     /// time (mirror, processing, download), if the backend knows it.
     fn overhead_hint(&self, _settings: &ExposureSettings) -> Option<Duration> {
+        None
+    }
+    /// The longest the backend itself may spend on `op` (at the settings
+    /// last applied), all its own retries and reopens included, if it
+    /// bounds its calls. A caller's deadline must exceed it, or the caller
+    /// gives up on a call the backend is still recovering.
+    fn call_budget(&self, _op: CameraOp) -> Option<Duration> {
+        None
+    }
+    /// A handle that makes a blocking call of this camera return from
+    /// another thread, if the backend has one.
+    fn interrupter(&self) -> Option<Interrupter> {
         None
     }
 }

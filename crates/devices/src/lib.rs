@@ -24,8 +24,8 @@ pub mod sensor;
 pub mod sim;
 
 pub use camera::{
-    Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile,
-    ExposureSettings, ImageFormat,
+    Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CameraOp,
+    CapturedFile, ExposureSettings, ImageFormat, Interrupter,
 };
 pub use clock::{Clock, SystemClock, VirtualClock};
 pub use display::{Display, DisplayError, DisplayInfo, OnScreen, Picture};

@@ -240,6 +240,11 @@ pub struct CameraConfig {
     /// (default 30).
     #[serde(default)]
     pub capture_timeout_s: Option<f64>,
+    /// `gphoto2`: seconds a shot waits for its file once the camera reported
+    /// the capture complete, and for the rest of its files once the first
+    /// came (default 2); then the camera is reported misconfigured.
+    #[serde(default)]
+    pub complete_grace_s: Option<f64>,
     /// `gphoto2`: HOME of the camera host, where libgphoto2 keeps its
     /// settings (`rig capture` puts it inside the session directory).
     #[serde(default)]
@@ -272,6 +277,7 @@ impl Default for CameraConfig {
             model: None,
             open_timeout_s: None,
             capture_timeout_s: None,
+            complete_grace_s: None,
             home: None,
             host: None,
             min_battery_percent: default_min_battery(),

@@ -25,7 +25,7 @@ use crate::recovery::{Ladder, Step};
 use crate::session::Session;
 pub use crate::side_check::SideCheck;
 use crate::supervise::SupervisedCamera;
-use devices::{CameraHealth, ExposureSettings, Picture};
+use devices::{CameraHealth, CameraOp, ExposureSettings, Picture};
 use hemi::{Pattern, ShutterSpeed, Side};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -1026,7 +1026,7 @@ impl Engine {
     fn read_health(&mut self) -> Result<Option<HealthReading>, Halt> {
         match self
             .camera
-            .call("health", Duration::from_secs(1), |c| c.health())
+            .call(CameraOp::Health, Duration::from_secs(1), |c| c.health())
         {
             Ok(health) => {
                 let cfg = &self.session.config.camera;
@@ -1193,16 +1193,16 @@ impl Engine {
         if self.settings != Some((*settings, worker)) || self.camera.n_started == 0 {
             let s = *settings;
             self.camera
-                .call("set exposure", Duration::from_secs(2), move |c| {
+                .call(CameraOp::SetExposure, Duration::from_secs(2), move |c| {
                     c.set_exposure(&s)
                 })?;
             self.settings = Some((*settings, self.camera.n_started));
         }
         let dir = incoming.to_path_buf();
         let expected = overhead + Duration::from_secs_f64(settings.shutter.seconds());
-        let files = self
-            .camera
-            .call("capture", expected, move |c| c.capture(&dir, "shot"))?;
+        let files = self.camera.call(CameraOp::Capture, expected, move |c| {
+            c.capture(&dir, "shot")
+        })?;
         Ok(files.into_iter().map(|f| f.path).collect())
     }
 
@@ -1229,7 +1229,9 @@ impl Engine {
             Step::DrainEvents => {
                 let _ = self
                     .camera
-                    .call("drain events", Duration::from_secs(1), |c| c.drain_events());
+                    .call(CameraOp::DrainEvents, Duration::from_secs(1), |c| {
+                        c.drain_events()
+                    });
             }
             Step::Reopen | Step::RestartWorker => {
                 self.devices.clock.sleep(Duration::from_secs(1));
@@ -1240,7 +1242,9 @@ impl Engine {
             Step::UsbReset => {
                 let _ = self
                     .camera
-                    .call("usb reset", Duration::from_secs(5), |c| c.usb_reset());
+                    .call(CameraOp::UsbReset, Duration::from_secs(5), |c| {
+                        c.usb_reset()
+                    });
                 self.camera.abandon();
             }
             Step::AskOperator(detail) => {

@@ -5,11 +5,17 @@
 //! Configuration (`[camera]`): `backend = "gphoto2"`, `model` (as
 //! libgphoto2 names it), `port` (`usb:BUS,ADDR` or
 //! `ptpip:HOST:PORT[:EVENTPORT]`), `format`, `call_timeout_s`,
-//! `open_timeout_s`, `capture_timeout_s`, `home` (HOME of the host, where
-//! libgphoto2 keeps its settings; `rig capture` puts it inside the session
-//! directory). The host is the `gphoto2-camera-host` binary next to the
-//! running program, or else the `rig` binary itself in its `camera-host`
-//! mode.
+//! `open_timeout_s`, `capture_timeout_s`, `complete_grace_s`, `home` (HOME
+//! of the host, where libgphoto2 keeps its settings; `rig capture` puts it
+//! inside the session directory). The host is the `gphoto2-camera-host`
+//! binary next to the running program, or else the `rig` binary itself in
+//! its `camera-host` mode.
+//!
+//! Deadlines nest by construction: the camera declares its whole budget
+//! for each call (`Gphoto2Config::call_budget`: every busy retry and
+//! reopening of its own), and the engine's supervisor waits at least that
+//! long plus a margin ([`crate::supervise::call_deadline`]), whatever
+//! `call_timeout_s` says.
 
 use crate::backends::{BackendError, BuildContext, CameraFactory};
 use crate::config::RigConfig;
@@ -78,6 +84,11 @@ pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
             c.capture_timeout_s,
             d.capture_timeout.as_secs_f64(),
         )?,
+        complete_grace: seconds(
+            "complete_grace_s",
+            c.complete_grace_s,
+            d.complete_grace.as_secs_f64(),
+        )?,
         format: c.format,
         ..d
     })
@@ -101,7 +112,10 @@ fn is_rig_binary() -> bool {
         .unwrap_or(false)
 }
 
-/// Constructor registered as camera backend `gphoto2`.
+/// Constructor registered as camera backend `gphoto2`. Every camera the
+/// factory opens shares one record of the card (files there when the run
+/// began, files kept on purpose), so a worker opened after another stopped
+/// deletes only what the run left.
 pub fn gphoto2_camera(
     cfg: &RigConfig,
     _ctx: &mut BuildContext,
@@ -138,6 +152,56 @@ mod tests {
         let c: crate::config::CameraConfig = toml::from_str(camera).unwrap();
         cfg.camera = c;
         cfg
+    }
+
+    /// The engine's deadline for each call exceeds the backend's whole
+    /// budget for it, for the defaults and for configured timeouts.
+    #[test]
+    fn engine_deadlines_exceed_the_backends_whole_retry_budget() {
+        use crate::supervise::{call_deadline, NEST_MARGIN};
+        use devices::CameraOp;
+        let base = "backend = \"gphoto2\"\nmodel = \"PTP/IP Camera\"\nport = \"usb:001,002\"\nhost = [\"h\"]";
+        for extra in [
+            "",
+            "\ncall_timeout_s = 1.0\nopen_timeout_s = 60.0\ncapture_timeout_s = 5.0",
+            "\ncall_timeout_s = 120.0\ncapture_timeout_s = 1.0\ncomplete_grace_s = 0.5",
+        ] {
+            let rig = cfg(&format!("{base}{extra}"));
+            let g = gphoto2_config(&rig).unwrap();
+            let timeout = Duration::from_secs_f64(rig.camera.call_timeout_s);
+            for (op, expected) in [
+                (CameraOp::Capture, Duration::from_secs(32)),
+                (CameraOp::Capture, Duration::from_millis(100)),
+                (CameraOp::SetExposure, Duration::from_secs(2)),
+                (CameraOp::Health, Duration::from_secs(1)),
+                (CameraOp::DrainEvents, Duration::from_secs(1)),
+                (CameraOp::UsbReset, Duration::from_secs(5)),
+            ] {
+                // The engine's expected duration includes the shutter time.
+                let budget = g.call_budget(op, expected);
+                let deadline = call_deadline(expected, timeout, Some(budget));
+                assert!(
+                    deadline >= budget + NEST_MARGIN,
+                    "{extra:?} {op:?}: engine {deadline:?}, backend {budget:?}"
+                );
+            }
+        }
+        // The figures the documentation gives: with the rig's defaults
+        // (`call_timeout_s` 30 serves the backend's short calls too) a
+        // 1/10 s capture may take the backend 8 x 30.1 + 5 x 0.5 + 2 x
+        // (30 + 2 x 30 + 0.5) = 424.3 s; the engine waits 429.3 s.
+        let g = gphoto2_config(&cfg(base)).unwrap();
+        let b = g.call_budget(CameraOp::Capture, Duration::from_millis(100));
+        assert_eq!(b, Duration::from_millis(424_300));
+        assert_eq!(
+            call_deadline(
+                Duration::from_millis(1_900),
+                Duration::from_secs(30),
+                Some(b)
+            ),
+            Duration::from_millis(429_300)
+        );
+        assert_eq!(g.complete_grace, Duration::from_secs(2));
     }
 
     #[test]

@@ -127,6 +127,10 @@ impl Ladder {
                     ))
                 }
             }
+            // Retrying cannot change the camera's settings: give up at once.
+            CameraErrorKind::Misconfigured => Step::AskOperator(format!(
+                "{err}; change the camera's settings (or the configuration), then resume"
+            )),
             CameraErrorKind::CardFull => Step::Stop(format!(
                 "the camera's card is full ({}): replace or empty it, then resume",
                 err.detail
@@ -178,6 +182,12 @@ mod tests {
             l.next(&err(CameraErrorKind::CardFull)),
             Step::Stop(_)
         ));
+        // A camera set up wrongly is not retried: the first failure asks.
+        let mut fresh = Ladder::new(&cfg);
+        match fresh.next(&err(CameraErrorKind::Misconfigured)) {
+            Step::AskOperator(m) => assert!(m.contains("camera's settings"), "{m}"),
+            other => panic!("{other:?}"),
+        }
         let mut l = Ladder::new(&RecoveryConfig {
             max_attempts: 2,
             ..cfg

@@ -250,3 +250,181 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
     eprintln!("with a third of a stop more exposure: {off:?}");
     assert!(off.mean_z2 > 4.0 && off.worst_offset > 12.0, "{off:?}");
 }
+
+/// A body on 127.0.0.1 writing JPEGs, a rig configuration for it (the `rig
+/// camera-host` child, `extra` lines added), and the backend's factory.
+fn body_and_factory(
+    dir: &Path,
+    extra: &str,
+) -> (SimServer, RigConfig, rig::backends::CameraFactory) {
+    let server = SimServer::start(
+        SimCamera::new(
+            SimConfig {
+                capture_overhead: Duration::from_millis(5),
+                shutter_time_scale: 0.0,
+                ..SimConfig::default()
+            },
+            Arc::new(DirectViewRenderer::new(
+                Arc::new(devices::SharedScreen::new()),
+                24,
+                18,
+            )),
+        ),
+        ServerConfig::default(),
+    )
+    .unwrap();
+    let camera = format!(
+        "camera|backend = \"gphoto2\"\n\
+         camera|model = \"PTP/IP Camera\"\n\
+         camera|port = \"{}\"\n\
+         camera|host = [\"{}\", \"camera-host\"]\n\
+         camera|home = \"{}\"\n\
+         camera|format = \"jpeg\"\n{extra}",
+        server.gphoto_port(),
+        env!("CARGO_BIN_EXE_rig"),
+        dir.join("home").display()
+    );
+    let cfg = RigConfig::from_toml_str(
+        &common::apply(&scan_toml(), &camera),
+        Path::new("gphoto2.toml"),
+    )
+    .unwrap();
+    let mut ctx = rig::backends::BuildContext {
+        clock: Arc::new(devices::SystemClock::default()),
+        virtual_clock: None,
+        sim: None,
+    };
+    let factory = rig::gphoto2_backend::gphoto2_camera(&cfg, &mut ctx).unwrap();
+    (server, cfg, factory)
+}
+
+/// Child processes of this test process (camera hosts), zombies included.
+fn children() -> Vec<u32> {
+    let me = std::process::id();
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // `pid (comm) state ppid ...`: the command may contain spaces.
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(me) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+fn one_125() -> devices::ExposureSettings {
+    devices::ExposureSettings {
+        shutter: hemi::ShutterSpeed::from_label("1/125").unwrap(),
+        iso: 100,
+        aperture: 8.0,
+    }
+}
+
+/// The engine gives up on a capture (its deadline passes on its clock
+/// while the body withholds the shot's events, long before the backend's
+/// own 20 s): the worker is interrupted, its camera host killed and reaped
+/// before the replacement opens, and the body never sees two sessions.
+#[test]
+fn an_abandoned_camera_worker_and_its_host_are_gone_before_another_opens() {
+    use devices::{CameraOp, VirtualClock};
+    use rig::supervise::SupervisedCamera;
+    let dir = common::tmp();
+    let (server, _cfg, factory) = body_and_factory(dir.path(), "camera|capture_timeout_s = 20.0\n");
+    let clock = VirtualClock::new();
+    let mut cam = SupervisedCamera::new(factory, Arc::new(clock.clone()), Duration::from_secs(30));
+    let s = one_125();
+    cam.call(CameraOp::SetExposure, Duration::from_secs(2), move |c| {
+        c.set_exposure(&s)
+    })
+    .unwrap();
+    let hosts = children();
+    assert_eq!(hosts.len(), 1, "one camera host: {hosts:?}");
+    server.set_faults(|f| f.hang_next_capture = true);
+    let tick = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(800));
+        clock.advance(Duration::from_secs(3600));
+    });
+    let out = dir.path().join("incoming");
+    let o = out.clone();
+    let started = Instant::now();
+    let e = cam
+        .call(CameraOp::Capture, Duration::from_secs(1), move |c| {
+            c.capture(&o, "shot")
+        })
+        .unwrap_err();
+    tick.join().unwrap();
+    assert_eq!(e.kind, devices::CameraErrorKind::Timeout, "{e}");
+    assert!(
+        started.elapsed() < Duration::from_secs(10),
+        "{:?}",
+        started.elapsed()
+    );
+    // Killed and reaped: no process, not even a zombie, before any reopening.
+    assert!(
+        !Path::new(&format!("/proc/{}", hosts[0])).exists(),
+        "the abandoned host {} still exists",
+        hosts[0]
+    );
+    assert!(children().is_empty(), "{:?}", children());
+    // The replacement opens and shoots; one session at a time throughout.
+    let files = cam
+        .call(CameraOp::Capture, Duration::from_secs(1), move |c| {
+            c.set_exposure(&s)?;
+            c.capture(&out, "shot")
+        })
+        .unwrap();
+    assert_eq!(files.len(), 1);
+    assert_eq!(cam.n_started, 2);
+    assert_eq!(server.max_open_sessions(), 1);
+    // The hung shot's file was deleted on reopening: the card is empty.
+    assert!(
+        server.camera().files().is_empty(),
+        "{:?}",
+        server.camera().files()
+    );
+}
+
+/// Deadlines nest: the engine's timeout (1 s beyond the expected time)
+/// is shorter than the backend's own busy retries (4 x 0.5 s), yet the
+/// engine waits for the backend's whole budget and the capture succeeds.
+#[test]
+fn the_engine_waits_out_the_backends_own_retries() {
+    use devices::{CameraOp, SystemClock};
+    use rig::supervise::SupervisedCamera;
+    let dir = common::tmp();
+    let (server, cfg, factory) = body_and_factory(dir.path(), "camera|call_timeout_s = 1.0\n");
+    assert_eq!(cfg.camera.call_timeout_s, 1.0);
+    let mut cam = SupervisedCamera::new(
+        factory,
+        Arc::new(SystemClock::default()),
+        Duration::from_secs(1),
+    );
+    let s = one_125();
+    cam.call(CameraOp::SetExposure, Duration::from_secs(1), move |c| {
+        c.set_exposure(&s)
+    })
+    .unwrap();
+    server.set_faults(|f| f.busy_captures = 4);
+    let out = dir.path().join("incoming");
+    let started = Instant::now();
+    let files = cam
+        .call(CameraOp::Capture, Duration::from_millis(100), move |c| {
+            c.capture(&out, "shot")
+        })
+        .unwrap();
+    let took = started.elapsed();
+    assert_eq!(files.len(), 1);
+    // Longer than the engine's own timeout: only the nesting let it finish.
+    assert!(took > Duration::from_millis(1_500), "{took:?}");
+    assert_eq!(cam.n_started, 1);
+    assert_eq!(server.max_open_sessions(), 1);
+}

@@ -225,6 +225,10 @@ pub struct Faults {
     /// The next InitiateCapture is acknowledged but its events never come,
     /// so a host waiting for them hangs.
     pub hang_next_capture: bool,
+    /// The next InitiateCapture is acknowledged and followed by
+    /// CaptureComplete alone: no file is written, no ObjectAdded sent (what
+    /// a body shooting to a target the host cannot see does).
+    pub complete_without_file: bool,
     /// The card reports itself full.
     pub card_full: bool,
     /// Canon EOS: the next shot switches the capture destination to
@@ -270,6 +274,8 @@ pub enum Answer {
         delay: Duration,
         /// Whether to send events at all (no: the hang fault).
         send_events: bool,
+        /// Write no file, send CaptureComplete alone (a fault).
+        no_file: bool,
     },
     /// Close both connections without answering.
     Drop,
@@ -1008,6 +1014,7 @@ impl SimCamera {
             return Answer::code(rc::DEVICE_BUSY);
         }
         let hang = std::mem::take(&mut faults.hang_next_capture);
+        let no_file = std::mem::take(&mut faults.complete_without_file);
         let slow = faults.slow;
         drop(faults);
         let s = lock(&self.state);
@@ -1034,6 +1041,7 @@ impl SimCamera {
             ) + self.config.capture_overhead
                 + slow,
             send_events: !hang,
+            no_file,
         }
     }
 
@@ -1381,8 +1389,19 @@ mod tests {
             cam.handle(op::INITIATE_CAPTURE, &[], &[], 4),
             Answer::Capture {
                 send_events: true,
+                no_file: false,
                 ..
             }
+        ));
+        // A capture complete without a file, once.
+        cam.faults().lock().unwrap().complete_without_file = true;
+        assert!(matches!(
+            cam.handle(op::INITIATE_CAPTURE, &[], &[], 5),
+            Answer::Capture { no_file: true, .. }
+        ));
+        assert!(matches!(
+            cam.handle(op::INITIATE_CAPTURE, &[], &[], 6),
+            Answer::Capture { no_file: false, .. }
         ));
     }
 

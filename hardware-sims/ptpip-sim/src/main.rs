@@ -82,6 +82,9 @@ struct Args {
     /// Fault: the first capture never sends its events.
     #[arg(long)]
     hang_first_capture: bool,
+    /// Fault: the first capture sends CaptureComplete and no file.
+    #[arg(long)]
+    complete_without_file: bool,
     /// Fault: the card is full.
     #[arg(long)]
     card_full: bool,
@@ -172,6 +175,7 @@ fn main() -> Result<()> {
         f.slow = Duration::from_millis(args.slow_ms);
         f.drop_next_capture = args.drop_first_capture;
         f.hang_next_capture = args.hang_first_capture;
+        f.complete_without_file = args.complete_without_file;
         f.card_full = args.card_full;
     }
     let server = SimServer::start(

@@ -72,9 +72,24 @@ struct Shared {
     /// When the last operation request came (the auto-power-off timer).
     last_request: Mutex<Instant>,
     power_offs: AtomicU32,
+    /// PTP sessions open now (OpenSession without CloseSession or the end
+    /// of the connection), and the most ever open at once: a real body
+    /// takes one, so a host that opens a second beside the first is a bug.
+    open_sessions: Mutex<(u32, u32)>,
 }
 
 impl Shared {
+    /// Counts a PTP session opened (`+1`) or closed (`-1`).
+    fn session_count(&self, opened: bool) {
+        let mut g = self.open_sessions.lock().unwrap_or_else(|e| e.into_inner());
+        if opened {
+            g.0 += 1;
+            g.1 = g.1.max(g.0);
+        } else {
+            g.0 = g.0.saturating_sub(1);
+        }
+    }
+
     fn touch(&self) {
         *self.last_request.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
     }
@@ -128,6 +143,7 @@ impl SimServer {
             stop: AtomicBool::new(false),
             last_request: Mutex::new(Instant::now()),
             power_offs: AtomicU32::new(0),
+            open_sessions: Mutex::new((0, 0)),
         });
         let cmd = TcpListener::bind((Ipv4Addr::LOCALHOST, config.port))?;
         let port = cmd.local_addr()?.port();
@@ -195,6 +211,24 @@ impl SimServer {
     /// Times the body has switched itself off (auto power off).
     pub fn power_offs(&self) -> u32 {
         self.shared.power_offs.load(Ordering::SeqCst)
+    }
+
+    /// PTP sessions open now.
+    pub fn open_sessions(&self) -> u32 {
+        self.shared
+            .open_sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .0
+    }
+
+    /// The most PTP sessions that were ever open at once.
+    pub fn max_open_sessions(&self) -> u32 {
+        self.shared
+            .open_sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .1
     }
 
     /// Open host connections.
@@ -298,7 +332,11 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> i
                 payload: w.into_bytes(),
             }
             .write_to(&mut stream)?;
-            let result = command_loop(&mut stream, &session, &shared);
+            let mut open = false;
+            let result = command_loop(&mut stream, &session, &shared, &mut open);
+            if open {
+                shared.session_count(false);
+            }
             session.close();
             shared
                 .sessions
@@ -437,13 +475,15 @@ fn send_data(
     Ok(())
 }
 
+/// Serves one connection's requests; `open` says whether its PTP session
+/// is open (also when the connection ends).
 fn command_loop(
     stream: &mut TcpStream,
     session: &Arc<Session>,
     shared: &Arc<Shared>,
+    open: &mut bool,
 ) -> io::Result<()> {
     let camera = &shared.camera;
-    let mut open = false;
     while let Some(p) = Packet::read_from(stream)? {
         match p.kind {
             packet::CMD_REQUEST => {}
@@ -473,13 +513,14 @@ fn command_loop(
             std::thread::sleep(delay);
         }
         let answer = match req.code {
-            op::OPEN_SESSION if open => Answer::Reply {
+            op::OPEN_SESSION if *open => Answer::Reply {
                 code: rc::SESSION_ALREADY_OPEN,
                 params: Vec::new(),
                 data: None,
             },
             op::OPEN_SESSION => {
-                open = true;
+                *open = true;
+                shared.session_count(true);
                 Answer::Reply {
                     code: rc::OK,
                     params: Vec::new(),
@@ -487,7 +528,10 @@ fn command_loop(
                 }
             }
             op::CLOSE_SESSION => {
-                open = false;
+                if *open {
+                    shared.session_count(false);
+                }
+                *open = false;
                 Answer::Reply {
                     code: rc::OK,
                     params: Vec::new(),
@@ -495,7 +539,7 @@ fn command_loop(
                 }
             }
             op::GET_DEVICE_INFO => camera.handle(req.code, &req.params, &data_in, req.transaction),
-            _ if !open => Answer::Reply {
+            _ if !*open => Answer::Reply {
                 code: rc::SESSION_NOT_OPEN,
                 params: Vec::new(),
                 data: None,
@@ -527,6 +571,7 @@ fn command_loop(
                 shot,
                 delay,
                 send_events,
+                no_file,
             } => {
                 container(packet::CMD_RESPONSE, rc::OK, req.transaction, &[]).write_to(stream)?;
                 let camera = camera.clone();
@@ -534,6 +579,14 @@ fn command_loop(
                 let transaction = req.transaction;
                 std::thread::spawn(move || {
                     std::thread::sleep(delay);
+                    if no_file {
+                        info!(
+                            sequence = shot.sequence,
+                            "capture complete, no file (fault)"
+                        );
+                        session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
+                        return;
+                    }
                     match camera.store_shot(&shot) {
                         Ok(handles) if send_events && camera.announce_eos(&handles) => {}
                         Ok(handles) if send_events => {

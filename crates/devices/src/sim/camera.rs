@@ -4,11 +4,12 @@
 use super::faults::{CameraCall, FaultSource, SimFault};
 use crate::camera::{
     Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile,
-    ExposureSettings, ImageFormat,
+    ExposureSettings, ImageFormat, Interrupter,
 };
 use crate::clock::Clock;
 use crate::screen::{ScreenSource, ScreenState};
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
@@ -201,6 +202,8 @@ pub struct SimCamera {
     world: Arc<SimWorld>,
     settings: Option<ExposureSettings>,
     connection: u64,
+    /// Set by an [`Interrupter`]: a hung call returns at once.
+    interrupted: Arc<AtomicBool>,
 }
 
 impl SimCamera {
@@ -227,6 +230,7 @@ impl SimCamera {
             world,
             settings: None,
             connection,
+            interrupted: Arc::new(AtomicBool::new(false)),
         })
     }
 
@@ -276,7 +280,11 @@ impl SimCamera {
                 // Burn time on the clock, then block: whoever waits for this
                 // call must give up and abandon it.
                 self.world.clock.sleep(self.world.hang_clock);
-                std::thread::sleep(self.world.hang_wall);
+                let until = std::time::Instant::now() + self.world.hang_wall;
+                while std::time::Instant::now() < until && !self.interrupted.load(Ordering::SeqCst)
+                {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
                 err(CameraErrorKind::Timeout, "call hung")
             }
             Some(SimFault::Crash) => {
@@ -408,7 +416,9 @@ impl Camera for SimCamera {
     }
 
     fn reopen(&mut self) -> Result<(), CameraError> {
-        let fresh = SimCamera::open(self.world.clone())?;
+        let mut fresh = SimCamera::open(self.world.clone())?;
+        // An interrupter handed out before still reaches this connection.
+        fresh.interrupted = self.interrupted.clone();
         *self = fresh;
         Ok(())
     }
@@ -429,5 +439,10 @@ impl Camera for SimCamera {
                 .capture(settings)
                 .saturating_sub(Duration::from_secs_f64(settings.shutter.seconds())),
         )
+    }
+
+    fn interrupter(&self) -> Option<Interrupter> {
+        let flag = self.interrupted.clone();
+        Some(Interrupter::new(move || flag.store(true, Ordering::SeqCst)))
     }
 }
