@@ -464,3 +464,29 @@ fn a_format_the_camera_does_not_deliver_is_misconfigured() {
     assert_eq!(r.server.camera().shots(), 1, "tried once");
     assert_eq!(cam.stats().reopens, 0);
 }
+
+#[test]
+fn canon_eos_a_format_the_camera_does_not_deliver_is_misconfigured() {
+    // Canon EOS sends no CaptureComplete: the shot ends the grace after its
+    // first file, not at the capture deadline.
+    let r = rig(
+        "canonformat",
+        SimConfig {
+            capture_overhead: Duration::from_millis(30),
+            ..SimConfig::canon_eos()
+        },
+    );
+    let mut cfg = config(&r);
+    cfg.format = ImageFormat::RawPlusJpeg;
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    let t = Instant::now();
+    let e = cam.capture(&out, "x").unwrap_err();
+    assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+    assert_eq!(e.kind, CameraErrorKind::Misconfigured, "{e}");
+    assert!(e.detail.contains("delivered JPEG"), "{e}");
+    assert_eq!(r.server.camera().shots(), 1, "tried once");
+    // Downloaded and deleted like any shot: nothing is left on the card.
+    assert!(r.server.camera().files().is_empty());
+}

@@ -4,7 +4,9 @@
 //! camera's events (a broken transfer, a stale file), reopen the camera
 //! (disconnects, protocol errors), restart the camera's worker (hangs and
 //! crashes), reset its USB device, and finally ask the operator. A full card
-//! stops the capture in a resumable state. The [`Ladder`] only decides; the
+//! stops the capture in a resumable state; a camera set up so that it
+//! cannot deliver what is asked (`Misconfigured`, `Unsupported`) asks the
+//! operator at once, since no retry changes its settings. The [`Ladder`] only decides; the
 //! engine acts, logs every step with `tracing` and records it in the
 //! journal.
 
@@ -111,9 +113,7 @@ impl Ladder {
                 }
             }
             CameraErrorKind::Timeout | CameraErrorKind::Crashed => Step::RestartWorker,
-            CameraErrorKind::Disconnected
-            | CameraErrorKind::Protocol
-            | CameraErrorKind::Unsupported => {
+            CameraErrorKind::Disconnected | CameraErrorKind::Protocol => {
                 self.reopens += 1;
                 if self.reopens <= self.cfg.reopen_attempts {
                     Step::Reopen
@@ -127,10 +127,12 @@ impl Ladder {
                     ))
                 }
             }
-            // Retrying cannot change the camera's settings: give up at once.
-            CameraErrorKind::Misconfigured => Step::AskOperator(format!(
-                "{err}; change the camera's settings (or the configuration), then resume"
-            )),
+            // Retrying cannot change the camera's settings (its image
+            // format, capture target, mode dial, the speeds it offers):
+            // give up at once.
+            CameraErrorKind::Misconfigured | CameraErrorKind::Unsupported => Step::AskOperator(
+                format!("{err}; change the camera's settings (or the configuration), then resume"),
+            ),
             CameraErrorKind::CardFull => Step::Stop(format!(
                 "the camera's card is full ({}): replace or empty it, then resume",
                 err.detail
@@ -183,10 +185,12 @@ mod tests {
             Step::Stop(_)
         ));
         // A camera set up wrongly is not retried: the first failure asks.
-        let mut fresh = Ladder::new(&cfg);
-        match fresh.next(&err(CameraErrorKind::Misconfigured)) {
-            Step::AskOperator(m) => assert!(m.contains("camera's settings"), "{m}"),
-            other => panic!("{other:?}"),
+        for kind in [CameraErrorKind::Misconfigured, CameraErrorKind::Unsupported] {
+            let mut fresh = Ladder::new(&cfg);
+            match fresh.next(&err(kind)) {
+                Step::AskOperator(m) => assert!(m.contains("camera's settings"), "{m}"),
+                other => panic!("{kind:?}: {other:?}"),
+            }
         }
         let mut l = Ladder::new(&RecoveryConfig {
             max_attempts: 2,
