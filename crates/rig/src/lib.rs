@@ -14,8 +14,9 @@
 //!   `display_x11`), and the X framebuffer as the simulated camera's screen.
 //! - [`photodiode`]: `[photodiode]` wraps every display so that a pattern
 //!   counts as shown once the photodiode confirms it (lag measured once).
-//! - [`supervise`]: camera calls with timeouts on a worker that is abandoned
-//!   and replaced when it hangs or dies.
+//! - [`supervise`]: camera calls with deadlines that exceed the backend's own
+//!   retry budget, on a worker that is interrupted, stopped and replaced
+//!   when it hangs or dies (never two sessions on the camera at once).
 //! - [`recovery`]: the recovery ladder.
 //! - [`journal`]: the crash-safe journal and atomic photograph storage.
 //! - [`session`]: a session directory, opened or resumed.

@@ -298,9 +298,11 @@ fn body_and_factory(
     (server, cfg, factory)
 }
 
-/// Child processes of this test process (camera hosts), zombies included.
-fn children() -> Vec<u32> {
+/// Child processes of this test process whose HOME is `home` (the camera
+/// hosts of one test; other tests run beside it).
+fn hosts_in(home: &Path) -> Vec<u32> {
     let me = std::process::id();
+    let want = format!("HOME={}", home.display());
     let mut out = Vec::new();
     for e in std::fs::read_dir("/proc").unwrap().flatten() {
         let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
@@ -314,7 +316,9 @@ fn children() -> Vec<u32> {
             .rsplit_once(')')
             .and_then(|(_, rest)| rest.split_whitespace().nth(1))
             .and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(me) {
+        let env = std::fs::read(e.path().join("environ")).unwrap_or_default();
+        let mine = env.split(|&b| b == 0).any(|v| v == want.as_bytes());
+        if ppid == Some(me) && mine {
             out.push(pid);
         }
     }
@@ -346,7 +350,8 @@ fn an_abandoned_camera_worker_and_its_host_are_gone_before_another_opens() {
         c.set_exposure(&s)
     })
     .unwrap();
-    let hosts = children();
+    let home = dir.path().join("home");
+    let hosts = hosts_in(&home);
     assert_eq!(hosts.len(), 1, "one camera host: {hosts:?}");
     server.set_faults(|f| f.hang_next_capture = true);
     let tick = std::thread::spawn(move || {
@@ -374,7 +379,7 @@ fn an_abandoned_camera_worker_and_its_host_are_gone_before_another_opens() {
         "the abandoned host {} still exists",
         hosts[0]
     );
-    assert!(children().is_empty(), "{:?}", children());
+    assert!(hosts_in(&home).is_empty(), "{:?}", hosts_in(&home));
     // The replacement opens and shoots; one session at a time throughout.
     let files = cam
         .call(CameraOp::Capture, Duration::from_secs(1), move |c| {

@@ -574,39 +574,51 @@ fn command_loop(
                 no_file,
             } => {
                 container(packet::CMD_RESPONSE, rc::OK, req.transaction, &[]).write_to(stream)?;
-                let camera = camera.clone();
-                let session = session.clone();
+                let (camera, session) = (camera.clone(), session.clone());
                 let transaction = req.transaction;
                 std::thread::spawn(move || {
                     std::thread::sleep(delay);
-                    if no_file {
-                        info!(
-                            sequence = shot.sequence,
-                            "capture complete, no file (fault)"
-                        );
-                        session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
-                        return;
-                    }
-                    match camera.store_shot(&shot) {
-                        Ok(handles) if send_events && camera.announce_eos(&handles) => {}
-                        Ok(handles) if send_events => {
-                            for h in handles {
-                                session.send_event(ec::OBJECT_ADDED, transaction, &[h]);
-                            }
-                            session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
-                        }
-                        Ok(_) => info!(
-                            sequence = shot.sequence,
-                            "shot stored, events withheld (hang fault)"
-                        ),
-                        Err(e) => {
-                            warn!("{e}");
-                            session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
-                        }
-                    }
+                    take_shot(&camera, &session, &shot, transaction, send_events, no_file);
                 });
             }
         }
     }
     Ok(())
+}
+
+/// Stores a shot acknowledged earlier and announces it on the event
+/// channel, or withholds what the fault asks.
+fn take_shot(
+    camera: &SimCamera,
+    session: &Session,
+    shot: &crate::ShotRequest,
+    transaction: u32,
+    send_events: bool,
+    no_file: bool,
+) {
+    if no_file {
+        info!(
+            sequence = shot.sequence,
+            "capture complete, no file (fault)"
+        );
+        session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
+        return;
+    }
+    match camera.store_shot(shot) {
+        Ok(handles) if send_events && camera.announce_eos(&handles) => {}
+        Ok(handles) if send_events => {
+            for h in handles {
+                session.send_event(ec::OBJECT_ADDED, transaction, &[h]);
+            }
+            session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
+        }
+        Ok(_) => info!(
+            sequence = shot.sequence,
+            "shot stored, events withheld (hang fault)"
+        ),
+        Err(e) => {
+            warn!("{e}");
+            session.send_event(ec::CAPTURE_COMPLETE, transaction, &[]);
+        }
+    }
 }
