@@ -87,7 +87,7 @@ impl Ladder {
         self.attempts += 1;
         if self.attempts > self.cfg.max_attempts {
             return Step::AskOperator(format!(
-                "{} failed attempts, last: {err}; check the camera and its cable, then resume",
+                "{} failed attempts, last: {err}; check the camera and its cable",
                 self.attempts - 1
             ));
         }
@@ -123,7 +123,7 @@ impl Ladder {
                     Step::UsbReset
                 } else {
                     Step::AskOperator(format!(
-                        "the camera does not come back ({err}); check it, then resume"
+                        "the camera does not come back ({err}); check it"
                     ))
                 }
             }
@@ -131,10 +131,10 @@ impl Ladder {
             // format, capture target, mode dial, the speeds it offers):
             // give up at once.
             CameraErrorKind::Misconfigured | CameraErrorKind::Unsupported => Step::AskOperator(
-                format!("{err}; change the camera's settings (or the configuration), then resume"),
+                format!("{err}; change the camera's settings (or the configuration)"),
             ),
             CameraErrorKind::CardFull => Step::Stop(format!(
-                "the camera's card is full ({}): replace or empty it, then resume",
+                "the camera's card is full ({})",
                 err.detail
             )),
         }

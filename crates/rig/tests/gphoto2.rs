@@ -433,3 +433,125 @@ fn the_engine_waits_out_the_backends_own_retries() {
     assert_eq!(cam.n_started, 1);
     assert_eq!(server.max_open_sessions(), 1);
 }
+
+/// How an unattended one-side run through libgphoto2 ends against a body
+/// with `faults` (set before the run) and the configuration lines `extra`:
+/// its outcome, the state it stopped in, and the wall time it took. The
+/// recovery ladder is short (few attempts, short pauses) so that each case
+/// ends in seconds; the outcome is the one the defaults reach, later.
+fn unattended_against(
+    faults: impl FnOnce(&mut ptpip_sim::Faults),
+    port: Option<String>,
+    extra: &str,
+) -> (Outcome, rig::RunState, Duration) {
+    let dir = common::tmp();
+    let server = SimServer::start(
+        SimCamera::new(
+            SimConfig {
+                capture_overhead: Duration::from_millis(5),
+                shutter_time_scale: 0.0,
+                ..SimConfig::default()
+            },
+            Arc::new(DirectViewRenderer::new(
+                Arc::new(devices::SharedScreen::new()),
+                24,
+                18,
+            )),
+        ),
+        ServerConfig::default(),
+    )
+    .unwrap();
+    server.set_faults(faults);
+    let slow = server.camera().faults().lock().unwrap().slow > Duration::ZERO;
+    let camera = format!(
+        "camera|backend = \"gphoto2\"\n\
+         camera|model = \"PTP/IP Camera\"\n\
+         camera|port = \"{}\"\n\
+         camera|host = [\"{}\", \"camera-host\"]\n\
+         camera|home = \"{}\"\n\
+         camera|call_timeout_s = 2.0\n\
+         camera|open_timeout_s = 4.0\n\
+         camera|capture_timeout_s = 3.0\n\
+         recovery|busy_retries = 1\n\
+         recovery|backoff_s = 0.05\n\
+         recovery|backoff_max_s = 0.1\n\
+         recovery|reopen_attempts = 1\n\
+         recovery|max_attempts = 3\n{extra}",
+        port.unwrap_or_else(|| server.gphoto_port()),
+        env!("CARGO_BIN_EXE_rig"),
+        dir.path().join("home").display()
+    );
+    let cfg = RigConfig::from_toml_str(&common::apply(&scan_toml(), &camera), Path::new("gp.toml"))
+        .unwrap();
+    let session = Session::open(&dir.path().join("scan"), &cfg).unwrap();
+    let mut engine = Engine::new(session, rig::backends::build(&cfg).unwrap(), true);
+    let started = Instant::now();
+    let outcome = engine.run().unwrap();
+    let state = engine.control().status().state;
+    eprintln!(
+        "stopped after {:.1} s: {state:?}",
+        started.elapsed().as_secs_f64()
+    );
+    // One session at a time, whatever happened (a body that answers late
+    // is left out: its simulator counts a session until the connection's
+    // thread, asleep in the delay, sees that the host has gone).
+    if !slow {
+        assert!(
+            server.max_open_sessions() <= 1,
+            "{}",
+            server.max_open_sessions()
+        );
+    }
+    (outcome, state, started.elapsed())
+}
+
+fn stopped_because(state: &rig::RunState, words: &[&str]) {
+    let rig::RunState::Failed { reason, next_step } = state else {
+        panic!("not a resumable stop: {state:?}")
+    };
+    let r = reason.to_lowercase();
+    assert!(
+        words.iter().any(|w| r.contains(w)),
+        "{words:?} not in {reason}"
+    );
+    assert!(next_step.contains("then resume the session"), "{next_step}");
+}
+
+#[test]
+fn an_unattended_run_on_a_body_busy_forever_stops_with_the_next_step() {
+    let (outcome, state, took) = unattended_against(|f| f.busy_captures = u32::MAX, None, "");
+    assert!(matches!(outcome, Outcome::Stopped(_)), "{outcome:?}");
+    stopped_because(&state, &["busy"]);
+    assert!(took < Duration::from_secs(90), "{took:?}");
+}
+
+#[test]
+fn an_unattended_run_on_an_absent_camera_stops_with_the_next_step() {
+    // A port nobody listens on.
+    let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = free.local_addr().unwrap().port();
+    drop(free);
+    let (outcome, state, took) =
+        unattended_against(|_| {}, Some(format!("ptpip:127.0.0.1:{port}")), "");
+    assert!(matches!(outcome, Outcome::Stopped(_)), "{outcome:?}");
+    stopped_because(&state, &["open", "connect", "camera"]);
+    assert!(took < Duration::from_secs(90), "{took:?}");
+}
+
+#[test]
+fn an_unattended_run_on_a_body_that_delivers_another_format_stops_at_once() {
+    let (outcome, state, took) =
+        unattended_against(|_| {}, None, "camera|format = \"raw-plus-jpeg\"\n");
+    assert!(matches!(outcome, Outcome::Stopped(_)), "{outcome:?}");
+    stopped_because(&state, &["delivered"]);
+    assert!(took < Duration::from_secs(30), "{took:?}");
+}
+
+#[test]
+fn an_unattended_run_on_a_body_that_stops_answering_stops_with_the_next_step() {
+    // Every answer later than libgphoto2 waits for.
+    let (outcome, state, took) = unattended_against(|f| f.slow = Duration::from_secs(4), None, "");
+    assert!(matches!(outcome, Outcome::Stopped(_)), "{outcome:?}");
+    stopped_because(&state, &["camera"]);
+    assert!(took < Duration::from_secs(120), "{took:?}");
+}
