@@ -20,6 +20,7 @@
 use crate::error::{Error, Result};
 use crate::geometry::{Hemicube, Side};
 use crate::image::RgbImage;
+use crate::limits::Limits;
 use crate::patterns::{Pattern, PatternSet};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -47,6 +48,44 @@ pub struct SideEntry {
     /// skipped because the solid image lit no pixel above the noise floor).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub dark_patches: Vec<usize>,
+}
+
+impl SideEntry {
+    /// The calibration file of this side, resolved against the dataset
+    /// directory `dir` (manifests written before paths were stored
+    /// relative hold absolute paths; those are taken as they are).
+    pub fn calibration_path(&self, dir: &Path) -> Option<PathBuf> {
+        self.calibration.as_ref().map(|c| dir.join(c))
+    }
+}
+
+/// `target` relative to the directory `base`, lexically: both are made
+/// absolute against the working directory and `.` and `..` resolved by
+/// name (symbolic links are not followed).
+pub fn relative_to(base: &Path, target: &Path) -> std::io::Result<PathBuf> {
+    fn normal(p: &Path) -> std::io::Result<Vec<std::ffi::OsString>> {
+        let mut out = Vec::new();
+        for c in std::path::absolute(p)?.components() {
+            match c {
+                std::path::Component::ParentDir => {
+                    out.pop();
+                }
+                std::path::Component::Normal(n) => out.push(n.to_os_string()),
+                _ => {}
+            }
+        }
+        Ok(out)
+    }
+    let (b, t) = (normal(base)?, normal(target)?);
+    let common = b.iter().zip(&t).take_while(|(x, y)| x == y).count();
+    let mut rel = PathBuf::new();
+    for _ in common..b.len() {
+        rel.push("..");
+    }
+    for part in &t[common..] {
+        rel.push(part);
+    }
+    Ok(rel)
 }
 
 /// The manifest `dataset.toml`.
@@ -96,7 +135,7 @@ impl DatasetManifest {
     /// [`DatasetManifest::validate_images`]).
     pub fn load(dir: &Path) -> Result<DatasetManifest> {
         let path = dir.join(MANIFEST_FILE);
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let text = Limits::from_env().read_text(&path)?;
         let m: DatasetManifest = toml::from_str(&text).map_err(|e| Error::Toml {
             path: path.clone(),
             message: e.to_string(),
@@ -153,11 +192,22 @@ impl DatasetManifest {
         Ok(())
     }
 
-    /// Writes the manifest atomically to `dir/dataset.toml`.
+    /// Writes the manifest atomically to `dir/dataset.toml`. Paths are
+    /// stored relative to `dir` (an absolute calibration path is rewritten),
+    /// so that the same dataset written in two places gives the same file.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let path = dir.join(MANIFEST_FILE);
         let tmp = dir.join(format!("{MANIFEST_FILE}.tmp"));
-        let text = toml::to_string_pretty(self).expect("manifest serialises");
+        let mut stored = self.clone();
+        for entry in &mut stored.sides {
+            if let Some(c) = entry.calibration.as_mut().filter(|c| c.is_absolute()) {
+                *c = relative_to(dir, c).map_err(|e| Error::io(dir, e))?;
+            }
+        }
+        let text = toml::to_string_pretty(&stored).map_err(|e| Error::Toml {
+            path: path.clone(),
+            message: format!("cannot serialise the manifest: {e}"),
+        })?;
         std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
         std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
     }
@@ -254,5 +304,69 @@ mod tests {
         .unwrap();
         let e = DatasetManifest::load(dir.path()).unwrap_err().to_string();
         assert!(e.contains("dataset.toml"), "{e}");
+    }
+
+    fn manifest_with_calibration(calibration: PathBuf) -> DatasetManifest {
+        let mut m = DatasetManifest::new(Hemicube::default(), PatternSet::Moments6, "rig");
+        m.sides.push(SideEntry {
+            side: Side::Back,
+            complete: true,
+            calibration: Some(calibration),
+            dark_patches: vec![],
+        });
+        m
+    }
+
+    #[test]
+    fn the_same_manifest_in_two_places_is_the_same_file() {
+        let root = tempfile::tempdir().unwrap();
+        let mut files = Vec::new();
+        for session in ["one", "two"] {
+            let dir = root.path().join(session).join("dataset");
+            std::fs::create_dir_all(&dir).unwrap();
+            // What a writer that knows only absolute paths would give.
+            let cal = root.path().join(session).join("calibration/back.json");
+            manifest_with_calibration(cal.clone()).save(&dir).unwrap();
+            let back = DatasetManifest::load(&dir).unwrap();
+            assert_eq!(
+                back.sides[0].calibration.as_deref(),
+                Some(Path::new("../calibration/back.json"))
+            );
+            assert_eq!(
+                relative_to(&dir, &back.sides[0].calibration_path(&dir).unwrap()).unwrap(),
+                relative_to(&dir, &cal).unwrap()
+            );
+            files.push(std::fs::read(dir.join(MANIFEST_FILE)).unwrap());
+        }
+        assert_eq!(files[0], files[1]);
+    }
+
+    #[test]
+    fn old_manifests_with_absolute_paths_still_load() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = manifest_with_calibration(PathBuf::from("/srv/rig/session/calibration/back.json"));
+        let text = toml::to_string_pretty(&m).unwrap();
+        std::fs::write(dir.path().join(MANIFEST_FILE), text).unwrap();
+        let back = DatasetManifest::load(dir.path()).unwrap();
+        assert_eq!(
+            back.sides[0].calibration_path(dir.path()).unwrap(),
+            Path::new("/srv/rig/session/calibration/back.json")
+        );
+        assert_eq!(
+            relative_to(Path::new("/a/b/c"), Path::new("/a/x/./y/../z")).unwrap(),
+            Path::new("../../x/z")
+        );
+    }
+
+    #[test]
+    fn oversized_manifests_are_refused_before_parsing() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = std::fs::File::create(dir.path().join(MANIFEST_FILE)).unwrap();
+        f.set_len(crate::limits::MAX_TEXT_BYTES + 1).unwrap();
+        let e = DatasetManifest::load(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("dataset.toml") && e.contains("over the limit"),
+            "{e}"
+        );
     }
 }

@@ -15,6 +15,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::MonitorPose;
+use crate::limits::Limits;
 use glam::DVec3;
 use std::path::Path;
 
@@ -59,8 +60,15 @@ impl EnvMap {
         })
     }
 
-    /// Loads a lat-long map from OpenEXR (`.exr`) or Radiance (`.hdr`).
+    /// Loads a lat-long map from OpenEXR (`.exr`) or Radiance (`.hdr`),
+    /// within the [`Limits::from_env`] size limits.
     pub fn load(path: &Path) -> Result<EnvMap> {
+        EnvMap::load_with(path, &Limits::from_env())
+    }
+
+    /// [`EnvMap::load`] with explicit limits, checked against the file's
+    /// header before its pixels are decoded.
+    pub fn load_with(path: &Path, limits: &Limits) -> Result<EnvMap> {
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
@@ -72,16 +80,10 @@ impl EnvMap {
         };
         let (w, h, data) = match ext.as_str() {
             "exr" => {
-                let img = crate::image::RgbImage::read_exr(path)?;
+                let img = crate::image::RgbImage::read_exr_with(path, limits)?;
                 (img.width, img.height, img.data)
             }
-            "hdr" => {
-                let img = image::open(path)
-                    .map_err(|e| bad(format!("not a readable Radiance file: {e}")))?
-                    .into_rgb32f();
-                let (w, h) = (img.width() as usize, img.height() as usize);
-                (w, h, img.pixels().map(|p| p.0).collect())
-            }
+            "hdr" => read_radiance(path, limits)?,
             _ => return Err(bad("environment maps must be .exr or .hdr".into())),
         };
         EnvMap::new(w, h, data).map_err(|e| bad(e.to_string()))
@@ -163,6 +165,35 @@ impl EnvMap {
         }
         out
     }
+}
+
+/// Decodes a Radiance `.hdr` file: its header's size is checked against
+/// `limits` first, and the decoder gets an allocation cap of the image's
+/// own size, so a lying header cannot make it allocate more.
+fn read_radiance(path: &Path, limits: &Limits) -> Result<(usize, usize, Vec<[f32; 3]>)> {
+    let bad = |reason: String| Error::Image {
+        path: path.into(),
+        reason,
+    };
+    let bytes = Limits::read_bounded(path, limits.max_image_file_bytes(), "an image file")?;
+    let reader = || {
+        image::ImageReader::with_format(std::io::Cursor::new(&bytes[..]), image::ImageFormat::Hdr)
+    };
+    let (w, h) = reader()
+        .into_dimensions()
+        .map_err(|e| bad(format!("not a readable Radiance file: {e}")))?;
+    limits.check_pixels(path, w as u64, h as u64)?;
+    let mut decoder = reader();
+    let mut caps = image::Limits::default();
+    // Decoded as 32-bit float RGB, twice over for the conversion.
+    caps.max_alloc = Some(2 * 12 * w as u64 * h as u64 + (1 << 20));
+    decoder.limits(caps);
+    let img = decoder
+        .decode()
+        .map_err(|e| bad(format!("not a readable Radiance file: {e}")))?
+        .into_rgb32f();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    Ok((w, h, img.pixels().map(|p| p.0).collect()))
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 //! valid sample. String attributes carry metadata (`hemi.*` names).
 
 use crate::error::{Error, Result};
+use crate::limits::Limits;
 use exr::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -147,43 +148,74 @@ impl RgbImage {
             Encoding::SMALL_LOSSLESS,
             AnyChannels::sort(list.into()),
         );
-        let tmp = path.with_extension("exr.tmp");
+        let mut bytes = Vec::new();
         Image::from_layer(layer)
             .write()
-            .to_file(&tmp)
+            .to_buffered(std::io::Cursor::new(&mut bytes))
             .map_err(|e| Error::Image {
                 path: path.into(),
                 reason: format!("writing EXR: {e}"),
             })?;
+        // The encoder writes custom attributes in hash-map order, which
+        // changes from run to run; sorting them makes equal images equal
+        // files.
+        sort_header_attributes(&mut bytes).map_err(|reason| Error::Image {
+            path: path.into(),
+            reason: format!("writing EXR: {reason}"),
+        })?;
+        let tmp = path.with_extension("exr.tmp");
+        std::fs::write(&tmp, &bytes).map_err(|e| Error::io(&tmp, e))?;
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
     }
 
     /// Reads an EXR written by [`RgbImage::write_exr`] or any EXR with
-    /// `R`, `G`, `B` channels (a single `Y` channel is read as grey).
+    /// `R`, `G`, `B` channels (a single `Y` channel is read as grey), within
+    /// the [`Limits::from_env`] size limits.
     pub fn read_exr(path: &Path) -> Result<RgbImage> {
+        Self::read_exr_with(path, &Limits::from_env())
+    }
+
+    /// [`RgbImage::read_exr`] with explicit limits: the headers are read
+    /// and checked against `limits` before any pixel is allocated.
+    pub fn read_exr_with(path: &Path, limits: &Limits) -> Result<RgbImage> {
         let bad = |reason: String| Error::Image {
             path: path.into(),
             reason,
         };
+        let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let meta = exr::meta::MetaData::read_from_buffered(std::io::BufReader::new(&file), false)
+            .map_err(|e| bad(format!("not a readable OpenEXR file: {e}")))?;
+        check_exr_headers(path, &meta, limits)?;
+        std::io::Seek::rewind(&mut file).map_err(|e| Error::io(path, e))?;
         let image = read()
             .no_deep_data()
             .largest_resolution_level()
             .all_channels()
             .first_valid_layer()
             .all_attributes()
-            .from_file(path)
+            .from_buffered(std::io::BufReader::new(file))
             .map_err(|e| bad(format!("not a readable OpenEXR file: {e}")))?;
         let layer = image.layer_data;
         let (width, height) = (layer.size.width(), layer.size.height());
-        let find = |name: &str| {
-            layer
+        let find = |name: &str| -> Result<Option<Vec<f32>>> {
+            let Some(c) = layer
                 .channel_data
                 .list
                 .iter()
                 .find(|c| c.name.to_string() == name)
-                .map(|c| c.sample_data.values_as_f32().collect::<Vec<f32>>())
+            else {
+                return Ok(None);
+            };
+            let values: Vec<f32> = c.sample_data.values_as_f32().collect();
+            if values.len() != width * height {
+                return Err(bad(format!(
+                    "channel `{name}` has {} samples for {width}x{height} pixels (subsampled channels are not supported)",
+                    values.len()
+                )));
+            }
+            Ok(Some(values))
         };
-        let (r, g, b) = match (find("R"), find("G"), find("B"), find("Y")) {
+        let (r, g, b) = match (find("R")?, find("G")?, find("B")?, find("Y")?) {
             (Some(r), Some(g), Some(b), _) => (r, g, b),
             (_, _, _, Some(y)) => (y.clone(), y.clone(), y),
             _ => return Err(bad("no R, G, B (or Y) channels".into())),
@@ -206,7 +238,7 @@ impl RgbImage {
             width,
             height,
             data,
-            relvar: find("relvar"),
+            relvar: find("relvar")?,
             meta,
         })
     }
@@ -256,6 +288,65 @@ impl RgbImage {
     }
 }
 
+/// Refuses EXR headers whose layers claim more pixels, or more samples over
+/// all channels, than `limits` allow: checked before the decoder allocates.
+fn check_exr_headers(path: &Path, meta: &exr::meta::MetaData, limits: &Limits) -> Result<()> {
+    let mut samples = 0u64;
+    let mut pixels = 0u64;
+    for header in &meta.headers {
+        let (w, h) = (header.layer_size.width(), header.layer_size.height());
+        limits.check_pixels(path, w as u64, h as u64)?;
+        let n = w as u64 * h as u64;
+        pixels = pixels.saturating_add(n);
+        samples = samples.saturating_add(n.saturating_mul(header.channels.list.len() as u64));
+    }
+    limits.check_samples(path, pixels, samples)
+}
+
+/// Puts the attributes of a single-part EXR header in order of their
+/// names, in place. The header's length does not change, so the offset
+/// table after it stays valid.
+fn sort_header_attributes(bytes: &mut [u8]) -> std::result::Result<(), String> {
+    const MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];
+    const MULTIPART: u8 = 0x10;
+    if bytes.len() < 8 || bytes[..4] != MAGIC || bytes[5] & MULTIPART != 0 {
+        return Err("the encoder did not write a single-part OpenEXR file".into());
+    }
+    let start = 8;
+    let mut attributes: Vec<(usize, usize, usize)> = Vec::new();
+    let mut pos = start;
+    let field_end = |from: usize| -> std::result::Result<usize, String> {
+        bytes[from..]
+            .iter()
+            .position(|&b| b == 0)
+            .map(|i| from + i + 1)
+            .ok_or_else(|| "unterminated header attribute".to_string())
+    };
+    while *bytes.get(pos).ok_or("header runs past the end")? != 0 {
+        let name_end = field_end(pos)?;
+        let type_end = field_end(name_end)?;
+        let size_bytes: [u8; 4] = bytes
+            .get(type_end..type_end + 4)
+            .and_then(|b| b.try_into().ok())
+            .ok_or("truncated attribute size")?;
+        let size = usize::try_from(i32::from_le_bytes(size_bytes))
+            .map_err(|_| "negative attribute size".to_string())?;
+        let end = type_end + 4 + size;
+        if end > bytes.len() {
+            return Err("attribute runs past the end".into());
+        }
+        attributes.push((pos, name_end, end));
+        pos = end;
+    }
+    attributes.sort_by(|a, b| bytes[a.0..a.1].cmp(&bytes[b.0..b.1]));
+    let sorted: Vec<u8> = attributes
+        .iter()
+        .flat_map(|&(from, _, to)| bytes[from..to].iter().copied())
+        .collect();
+    bytes[start..pos].copy_from_slice(&sorted);
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -275,6 +366,86 @@ mod tests {
         assert_eq!(back.data, img.data);
         assert_eq!(back.relvar, img.relvar);
         assert_eq!(back.meta.get("hemi.pattern").unwrap(), "grad045");
+    }
+
+    /// An image with enough metadata that two hash-map orders of its
+    /// attributes almost never agree (1 in 8!).
+    fn with_metadata() -> RgbImage {
+        let mut img = RgbImage::new(4, 3);
+        for (i, p) in img.data.iter_mut().enumerate() {
+            *p = [i as f32, 0.5, -0.25];
+        }
+        img.relvar = Some(vec![0.01; 12]);
+        for k in [
+            "side",
+            "patch",
+            "pattern",
+            "shots",
+            "curve",
+            "unit",
+            "weighting",
+            "exp",
+        ] {
+            img.meta.insert(format!("hdr.{k}"), format!("value of {k}"));
+        }
+        img
+    }
+
+    #[test]
+    fn the_same_image_in_two_places_is_the_same_file() {
+        let root = tempfile::tempdir().unwrap();
+        let mut files = Vec::new();
+        for name in ["one", "two", "three"] {
+            let dir = root.path().join(name);
+            std::fs::create_dir_all(&dir).unwrap();
+            let path = dir.join("img.exr");
+            with_metadata().write_exr(&path, ExrPrecision::F32).unwrap();
+            files.push(std::fs::read(&path).unwrap());
+            assert_eq!(RgbImage::read_exr(&path).unwrap(), with_metadata());
+        }
+        assert_eq!(files[0], files[1]);
+        assert_eq!(files[0], files[2]);
+    }
+
+    /// Overwrites the `dataWindow` of an EXR file written by `write_exr`.
+    fn set_data_window(bytes: &mut [u8], max: [i32; 2]) {
+        let key = b"dataWindow\0box2i\0";
+        let at = bytes
+            .windows(key.len())
+            .position(|w| w == key)
+            .expect("dataWindow attribute")
+            + key.len()
+            + 4;
+        bytes[at + 8..at + 12].copy_from_slice(&max[0].to_le_bytes());
+        bytes[at + 12..at + 16].copy_from_slice(&max[1].to_le_bytes());
+    }
+
+    #[test]
+    fn a_header_claiming_200000_squared_pixels_is_refused_before_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("env.exr");
+        with_metadata().write_exr(&path, ExrPrecision::F32).unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        set_data_window(&mut bytes, [199_999, 199_999]);
+        std::fs::write(&path, &bytes).unwrap();
+        let e = RgbImage::read_exr(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("env.exr: header claims 200000 x 200000 pixels (4.0e10), over the limit"),
+            "{e}"
+        );
+        let e = crate::EnvMap::load(&path).unwrap_err().to_string();
+        assert!(e.contains("200000 x 200000"), "{e}");
+        // Within the default limit but over a smaller one.
+        set_data_window(&mut bytes, [99, 99]);
+        std::fs::write(&path, &bytes).unwrap();
+        let small = Limits {
+            max_pixels: 1000,
+            ..Limits::default()
+        };
+        let e = RgbImage::read_exr_with(&path, &small)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("100 x 100 pixels"), "{e}");
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //! - [`envmap`]: lat-long HDR environment maps and their projection onto the
 //!   monitors' pixels as seen from the object.
 //! - [`dataset`]: the on-disk layout of a captured (or rendered) scan.
+//! - [`limits`]: the size limits every reader checks before it allocates.
 //!
 //! Architecture invariant: this crate knows nothing about devices, sockets,
 //! fitting or merging. It holds definitions and their validation only.
@@ -33,6 +34,7 @@ pub mod error;
 pub mod exposure;
 pub mod geometry;
 pub mod image;
+pub mod limits;
 pub mod patterns;
 
 pub use dataset::{DatasetManifest, SideEntry};
@@ -41,4 +43,5 @@ pub use error::{Error, Result};
 pub use exposure::ShutterSpeed;
 pub use geometry::{CameraPose, Hemicube, MonitorPose, PatchGrid, PixelRect, Side, SideSetup};
 pub use image::RgbImage;
+pub use limits::Limits;
 pub use patterns::{Monomial, Pattern, PatternSet};
