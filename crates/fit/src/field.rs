@@ -38,7 +38,7 @@
 use crate::error::{Error, Result};
 use crate::methods::{Model, PixelFit};
 use crate::support::{PatchFrame, Support};
-use hemi::{PatternSet, SideSetup};
+use hemi::{Limits, PatternSet, SideSetup};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -192,45 +192,29 @@ impl ReflectanceField {
 
     /// Parses a field; `origin` names the file in errors.
     pub fn from_bytes(bytes: &[u8], origin: &Path) -> Result<ReflectanceField> {
+        ReflectanceField::from_bytes_with(bytes, origin, &Limits::from_env())
+    }
+
+    /// [`ReflectanceField::from_bytes`] with explicit limits on the camera
+    /// and monitor sizes the header may claim (relighting allocates both).
+    pub fn from_bytes_with(
+        bytes: &[u8],
+        origin: &Path,
+        limits: &Limits,
+    ) -> Result<ReflectanceField> {
         let bad = |offset: usize, reason: String| Error::Field {
             path: origin.into(),
             offset,
             reason,
         };
         let (body, version) = check_frame(bytes, MAGIC, origin)?;
+        let (header, h_len) = parse_header(body, origin, limits)?;
         let mut r = Reader {
             bytes: body,
-            pos: 12,
+            pos: 16 + h_len,
         };
-        let h_len = r
-            .u32()
-            .ok_or_else(|| bad(12, "truncated header length".into()))? as usize;
-        let h_bytes = r
-            .take(h_len)
-            .ok_or_else(|| bad(16, format!("header of {h_len} bytes runs past the end")))?;
-        let text =
-            std::str::from_utf8(h_bytes).map_err(|_| bad(16, "header is not UTF-8".into()))?;
-        let header: FieldHeader =
-            toml::from_str(text).map_err(|e| bad(16, format!("header: {e}")))?;
-        let setup = &header.side;
-        let g = setup.grid;
-        if !(1..=64).contains(&g.nu) || !(1..=64).contains(&g.nv) {
-            return Err(bad(
-                16,
-                format!("header: grid {}x{} out of range", g.nu, g.nv),
-            ));
-        }
-        if setup.monitor.px_w / g.nu < 1
-            || setup.monitor.px_h / g.nv < 1
-            || setup.monitor.px_w > 16384
-            || setup.monitor.px_h > 16384
-        {
-            return Err(bad(
-                16,
-                "header: monitor smaller than its grid or too large".into(),
-            ));
-        }
         let n_pixels = header.n_pixels();
+        let g = header.side.grid;
         let mut patches = Vec::with_capacity(g.n_patches());
         for i in 0..g.n_patches() {
             let frame = header.frame(i);
@@ -254,9 +238,120 @@ impl ReflectanceField {
 
     /// Reads a field file.
     pub fn load(path: &Path) -> Result<ReflectanceField> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        ReflectanceField::from_bytes(&bytes, path)
+        ReflectanceField::load_with(path, &Limits::from_env())
     }
+
+    /// [`ReflectanceField::load`] with explicit limits. The header is read
+    /// and checked first; the file is read whole only if its length is at
+    /// most what the header's sizes allow.
+    pub fn load_with(path: &Path, limits: &Limits) -> Result<ReflectanceField> {
+        use std::io::Read;
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let mut prefix = Vec::new();
+        let head = (16 + limits.max_text_bytes).min(len);
+        (&file)
+            .take(head)
+            .read_to_end(&mut prefix)
+            .map_err(|e| Error::io(path, e))?;
+        let max = match prefix.get(..12) {
+            Some(start) if start[..8] == MAGIC[..] => {
+                let (header, h_len) = parse_header(&prefix, path, limits)?;
+                max_file_len(&header, h_len)
+            }
+            // Not a field file: the frame check says what it is not.
+            _ => return ReflectanceField::from_bytes_with(&prefix, path, limits),
+        };
+        if len > max {
+            return Err(Error::Field {
+                path: path.into(),
+                offset: 0,
+                reason: format!(
+                    "{len} bytes is longer than the {max} bytes its header's sizes allow"
+                ),
+            });
+        }
+        let mut bytes = prefix;
+        (&file)
+            .take(max + 1 - bytes.len() as u64)
+            .read_to_end(&mut bytes)
+            .map_err(|e| Error::io(path, e))?;
+        ReflectanceField::from_bytes_with(&bytes, path, limits)
+    }
+}
+
+/// Most bytes an entry takes (pixel, model, flags, r, rd, support, shear,
+/// residual).
+const MAX_ENTRY_BYTES: u64 = 4 + 1 + 1 + 12 + 12 + 8 + 4 + 4;
+
+/// Longest file a header allows: magic, version, header, one block per
+/// patch with at most one entry per camera pixel, CRC.
+fn max_file_len(header: &FieldHeader, h_len: usize) -> u64 {
+    let blocks =
+        header.side.grid.n_patches() as u64 * (8 + header.n_pixels() as u64 * MAX_ENTRY_BYTES);
+    16 + h_len as u64 + blocks + 4
+}
+
+/// Reads and checks the header that follows magic and version in `bytes`
+/// (the CRC need not be checked yet); returns it and its length.
+fn parse_header(bytes: &[u8], origin: &Path, limits: &Limits) -> Result<(FieldHeader, usize)> {
+    let bad = |offset: usize, reason: String| Error::Field {
+        path: origin.into(),
+        offset,
+        reason,
+    };
+    let mut r = Reader { bytes, pos: 12 };
+    let h_len = r
+        .u32()
+        .ok_or_else(|| bad(12, "truncated header length".into()))? as usize;
+    if h_len as u64 > limits.max_text_bytes {
+        return Err(bad(
+            12,
+            format!(
+                "header of {h_len} bytes is over the limit of {} bytes",
+                limits.max_text_bytes
+            ),
+        ));
+    }
+    let h_bytes = r
+        .take(h_len)
+        .ok_or_else(|| bad(16, format!("header of {h_len} bytes runs past the end")))?;
+    let text = std::str::from_utf8(h_bytes).map_err(|_| bad(16, "header is not UTF-8".into()))?;
+    let header: FieldHeader = toml::from_str(text).map_err(|e| bad(16, format!("header: {e}")))?;
+    check_header_sizes(&header, limits).map_err(|reason| bad(16, format!("header: {reason}")))?;
+    Ok((header, h_len))
+}
+
+/// The sizes a header claims, against the limits: relighting allocates the
+/// camera image and a table per monitor patch.
+fn check_header_sizes(header: &FieldHeader, limits: &Limits) -> std::result::Result<(), String> {
+    let setup = &header.side;
+    let g = setup.grid;
+    if !(1..=64).contains(&g.nu) || !(1..=64).contains(&g.nv) {
+        return Err(format!("grid {}x{} out of range", g.nu, g.nv));
+    }
+    let (mw, mh) = (setup.monitor.px_w, setup.monitor.px_h);
+    if mw / g.nu < 1 || mh / g.nv < 1 || mw > 16384 || mh > 16384 {
+        return Err(format!(
+            "monitor of {mw}x{mh} pixels smaller than its grid or too large"
+        ));
+    }
+    let over = |what: &str, w: u64, h: u64| {
+        (w.saturating_mul(h) > limits.max_pixels).then(|| {
+            format!(
+                "{what} of {w} x {h} pixels is over the limit of {} pixels",
+                limits.max_pixels
+            )
+        })
+    };
+    let (cw, ch) = (header.camera_width as u64, header.camera_height as u64);
+    if let Some(reason) = over("camera", cw, ch).or_else(|| over("monitor", mw as u64, mh as u64)) {
+        return Err(reason);
+    }
+    if cw == 0 || ch == 0 {
+        return Err(format!("camera of {cw} x {ch} pixels"));
+    }
+    Ok(())
 }
 
 /// One finished patch of a fit in progress (the worker's resume unit).
@@ -269,6 +364,12 @@ pub fn tile_to_bytes(fingerprint: u64, patch_idx: u32, entries: &[PixelFit]) -> 
     let crc = crc32(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
+}
+
+/// Longest tile of a camera of `n_pixels`: magic, version, fingerprint, one
+/// block with at most one entry per pixel, CRC.
+pub fn max_tile_len(n_pixels: usize) -> u64 {
+    16 + 8 + 8 + n_pixels as u64 * MAX_ENTRY_BYTES + 4
 }
 
 /// Parses a tile; errors if it is damaged or belongs to another fit.
@@ -699,6 +800,86 @@ mod tests {
             field.patches[0]
         );
         assert!(tile_from_bytes(&tile, 8, 0, frame, 12, &path).is_err());
+    }
+
+    /// `field`'s bytes with its header's text edited by `edit`, the header
+    /// length and checksum redone (what a careful attacker would write).
+    fn with_header(field: &ReflectanceField, edit: impl Fn(&str) -> String) -> Vec<u8> {
+        let bytes = field.to_bytes();
+        let h_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let text = edit(std::str::from_utf8(&bytes[16..16 + h_len]).unwrap());
+        let mut out = bytes[..12].to_vec();
+        out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+        out.extend_from_slice(text.as_bytes());
+        out.extend_from_slice(&bytes[16 + h_len..bytes.len() - 4]);
+        let crc = crc32(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    #[test]
+    fn headers_claiming_huge_cameras_or_monitors_are_refused() {
+        let field = small_field();
+        let path = Path::new("huge.rf");
+        let camera = with_header(&field, |t| {
+            t.replace("camera_width = 4", "camera_width = 200000")
+                .replace("camera_height = 3", "camera_height = 200000")
+        });
+        let e = ReflectanceField::from_bytes(&camera, path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("huge.rf")
+                && e.contains("camera of 200000 x 200000 pixels is over the limit"),
+            "{e}"
+        );
+        let monitor = with_header(&field, |t| {
+            t.replace("px_w = 40", "px_w = 16384")
+                .replace("px_h = 30", "px_h = 16384")
+        });
+        let e = ReflectanceField::from_bytes(&monitor, path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("monitor of 16384 x 16384 pixels is over"), "{e}");
+        let tight = Limits {
+            max_pixels: 11,
+            ..Limits::default()
+        };
+        let e = ReflectanceField::from_bytes_with(&field.to_bytes(), path, &tight)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("camera of 4 x 3"), "{e}");
+    }
+
+    #[test]
+    fn files_longer_than_their_header_allows_are_refused_before_reading() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("long.rf");
+        let field = small_field();
+        field.save(&path).unwrap();
+        assert_eq!(ReflectanceField::load(&path).unwrap(), field);
+        let h_len = u32::from_le_bytes(field.to_bytes()[12..16].try_into().unwrap()) as usize;
+        let max = max_file_len(&field.header, h_len);
+        // Sparse: a terabyte claim costs nothing on disk, and must cost
+        // nothing in memory either.
+        let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+        f.set_len(1 << 40).unwrap();
+        let e = ReflectanceField::load(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("long.rf") && e.contains(&format!("longer than the {max} bytes")),
+            "{e}"
+        );
+        let mut huge_header = field.to_bytes();
+        huge_header[12..16].copy_from_slice(&u32::MAX.to_le_bytes());
+        std::fs::write(&path, &huge_header).unwrap();
+        let e = ReflectanceField::load(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("header of 4294967295 bytes is over the limit"),
+            "{e}"
+        );
+        std::fs::write(&path, b"\x89PNG\r\n\x1a\nnot a field at all").unwrap();
+        let e = ReflectanceField::load(&path).unwrap_err().to_string();
+        assert!(e.contains("wrong magic"), "{e}");
     }
 
     proptest! {

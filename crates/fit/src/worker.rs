@@ -331,8 +331,15 @@ fn fit_side_inner(
             let tile_path = tiles.map(|t| t.join(format!("p{patch:03}.tile")));
             let tile_fp = tile_fingerprint(fp, manifest, dir, entry, patch);
             if let Some(tp) = tile_path.as_ref().filter(|tp| tp.exists()) {
-                let bytes = std::fs::read(tp).map_err(|e| Error::io(tp, e))?;
-                match field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, w * h, tp) {
+                // A tile holds at most one entry per camera pixel; a longer
+                // one is damaged and refitted like any other.
+                let max = field::max_tile_len(w * h);
+                let tile = hemi::Limits::read_bounded(tp, max, "a tile")
+                    .map_err(Error::from)
+                    .and_then(|bytes| {
+                        field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, w * h, tp)
+                    });
+                match tile {
                     Ok(entries) => {
                         tracing::info!(patch, "kept finished tile {}", tp.display());
                         report.resumed_patches += 1;

@@ -492,6 +492,19 @@ impl Hemicube {
     /// Checks every value; the error names the field.
     pub fn validate(&self) -> Result<()> {
         self.camera.validate("camera")?;
+        // Readers allocate camera images and monitor pictures from these
+        // sizes before any image confirms them.
+        let max = crate::limits::Limits::from_env().max_pixels;
+        let cam = self.camera.width as u64 * self.camera.height as u64;
+        if cam > max {
+            return Err(Error::invalid(
+                "camera",
+                format!(
+                    "{} x {} pixels is over the limit of {max} pixels",
+                    self.camera.width, self.camera.height
+                ),
+            ));
+        }
         if self.sides.is_empty() {
             return Err(Error::invalid("sides", "at least one side is needed"));
         }
@@ -501,6 +514,15 @@ impl Hemicube {
                 return Err(Error::invalid(format!("{field}.side"), "side listed twice"));
             }
             s.monitor.validate(&format!("{field}.monitor"))?;
+            if s.monitor.px_w as u64 * s.monitor.px_h as u64 > max {
+                return Err(Error::invalid(
+                    format!("{field}.monitor"),
+                    format!(
+                        "{} x {} pixels is over the limit of {max} pixels",
+                        s.monitor.px_w, s.monitor.px_h
+                    ),
+                ));
+            }
             let g = s.grid;
             if !(1..=64).contains(&g.nu) || !(1..=64).contains(&g.nv) {
                 return Err(Error::invalid(
