@@ -552,7 +552,7 @@ impl Hemicube {
 
     /// Reads and validates a TOML file.
     pub fn load(path: &Path) -> Result<Hemicube> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::Limits::from_env().read_text(path)?;
         Hemicube::from_toml_str(&text, path)
     }
 
