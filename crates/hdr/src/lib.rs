@@ -63,6 +63,7 @@ pub mod ratio;
 pub mod response;
 pub mod shot;
 pub mod synth;
+mod tiff_check;
 
 pub use error::{Error, Result};
 pub use merge::{

@@ -110,6 +110,9 @@ pub struct ReadOptions {
     pub iso: Option<u32>,
     /// Aperture f-number, when the file does not say.
     pub aperture: Option<f32>,
+    /// Size limits checked before decoding (default:
+    /// [`hemi::Limits::from_env`]).
+    pub limits: Option<hemi::Limits>,
 }
 
 /// Parses an exposure time: a shutter label of the camera's set (`1/125`,
@@ -152,20 +155,21 @@ fn check_seconds(path: &Path, field: &str, seconds: f64) -> Result<f64> {
 
 /// Reads one shot, detecting its kind from the file's first bytes.
 pub fn read_shot(path: &Path, options: &ReadOptions) -> Result<Shot> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let limits = options.limits.unwrap_or_else(hemi::Limits::from_env);
+    let bytes = hemi::Limits::read_bounded(path, limits.max_image_file_bytes(), "an image file")?;
     if bytes.len() < 8 {
         return Err(Error::bad_shot(path, "file is empty or truncated"));
     }
     let shot = if bytes.starts_with(&[0xFF, 0xD8]) {
-        read_jpeg(path, &bytes, options)?
+        read_jpeg(path, &bytes, options, &limits)?
     } else if bytes.starts_with(b"\x89PNG") {
-        read_plain(path, &bytes, image::ImageFormat::Png, options)?
+        read_plain(path, &bytes, image::ImageFormat::Png, options, &limits)?
     } else if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
         let sidecar = path.with_extension("json");
         if sidecar.exists() {
-            read_vlab_raw(path, &bytes, &sidecar, options)?
+            read_vlab_raw(path, &bytes, &sidecar, options, &limits)?
         } else {
-            read_plain(path, &bytes, image::ImageFormat::Tiff, options)?
+            read_plain(path, &bytes, image::ImageFormat::Tiff, options, &limits)?
         }
     } else {
         return Err(Error::bad_shot(
@@ -241,9 +245,28 @@ pub fn check_bracket(shots: &[Shot]) -> Result<()> {
     Ok(())
 }
 
-fn decode(path: &Path, bytes: &[u8], format: image::ImageFormat) -> Result<image::DynamicImage> {
-    image::load_from_memory_with_format(bytes, format)
-        .map_err(|e| Error::bad_shot(path, format!("cannot decode {format:?}: {e}")))
+/// Decodes with the `image` crate: the header's size is checked against
+/// `limits` first, and the decoder may allocate no more than 16-bit RGBA of
+/// that size.
+fn decode(
+    path: &Path,
+    bytes: &[u8],
+    format: image::ImageFormat,
+    limits: &hemi::Limits,
+) -> Result<image::DynamicImage> {
+    let failed =
+        |e: image::ImageError| Error::bad_shot(path, format!("cannot decode {format:?}: {e}"));
+    if format == image::ImageFormat::Tiff {
+        crate::tiff_check::check_first_directory(path, bytes)?;
+    }
+    let reader = || image::ImageReader::with_format(std::io::Cursor::new(bytes), format);
+    let (w, h) = reader().into_dimensions().map_err(failed)?;
+    limits.check_pixels(path, w as u64, h as u64)?;
+    let mut decoder = reader();
+    let mut caps = image::Limits::default();
+    caps.max_alloc = Some(8 * w as u64 * h as u64 + (1 << 20));
+    decoder.limits(caps);
+    decoder.decode().map_err(failed)
 }
 
 /// Decodes a JPEG straight into interleaved 8-bit RGB (one allocation, the
@@ -252,6 +275,7 @@ fn decode(path: &Path, bytes: &[u8], format: image::ImageFormat) -> Result<image
 fn decode_jpeg_rgb(
     path: &Path,
     bytes: &[u8],
+    limits: &hemi::Limits,
 ) -> Result<(usize, usize, Vec<u8>, Option<exif::Exif>)> {
     use zune_core::bytestream::ZCursor;
     use zune_core::colorspace::ColorSpace;
@@ -267,6 +291,7 @@ fn decode_jpeg_rgb(
     let (width, height) = decoder
         .dimensions()
         .ok_or_else(|| Error::bad_shot(path, "cannot decode JPEG: no frame header"))?;
+    limits.check_pixels(path, width as u64, height as u64)?;
     let exif = decoder
         .exif()
         .and_then(|raw| exif::Reader::new().read_raw(raw.clone()).ok());
@@ -277,7 +302,7 @@ fn decode_jpeg_rgb(
     } else {
         // Colour spaces the decoder does not turn into RGB itself (CMYK,
         // YCCK): the general path converts.
-        decode(path, bytes, image::ImageFormat::Jpeg)?
+        decode(path, bytes, image::ImageFormat::Jpeg, limits)?
             .into_rgb8()
             .into_raw()
     };
@@ -293,7 +318,12 @@ fn decode_jpeg_rgb(
     Ok((width, height, rgb, exif))
 }
 
-fn read_jpeg(path: &Path, bytes: &[u8], options: &ReadOptions) -> Result<Shot> {
+fn read_jpeg(
+    path: &Path,
+    bytes: &[u8],
+    options: &ReadOptions,
+    limits: &hemi::Limits,
+) -> Result<Shot> {
     // Lenient decoders fill a truncated scan with grey; a missing end marker
     // is the reliable sign of a cut-off file.
     let end = bytes
@@ -307,7 +337,7 @@ fn read_jpeg(path: &Path, bytes: &[u8], options: &ReadOptions) -> Result<Shot> {
             "truncated JPEG (no end-of-image marker)",
         ));
     }
-    let (width, height, rgb, exif) = decode_jpeg_rgb(path, bytes)?;
+    let (width, height, rgb, exif) = decode_jpeg_rgb(path, bytes, limits)?;
     let field = |tag: exif::Tag| {
         exif.as_ref()
             .and_then(|e| e.get_field(tag, exif::In::PRIMARY))
@@ -378,8 +408,9 @@ fn read_plain(
     bytes: &[u8],
     format: image::ImageFormat,
     options: &ReadOptions,
+    limits: &hemi::Limits,
 ) -> Result<Shot> {
-    let img = decode(path, bytes, format)?;
+    let img = decode(path, bytes, format, limits)?;
     let seconds = options.seconds.ok_or_else(|| {
         Error::bad_field(
             path,
@@ -449,8 +480,14 @@ struct Sidecar {
     white_level: f32,
 }
 
-fn read_vlab_raw(path: &Path, bytes: &[u8], sidecar: &Path, options: &ReadOptions) -> Result<Shot> {
-    let text = std::fs::read_to_string(sidecar).map_err(|e| Error::io(sidecar, e))?;
+fn read_vlab_raw(
+    path: &Path,
+    bytes: &[u8],
+    sidecar: &Path,
+    options: &ReadOptions,
+    limits: &hemi::Limits,
+) -> Result<Shot> {
+    let text = limits.read_text(sidecar)?;
     let meta: Sidecar = serde_json::from_str(&text).map_err(|e| {
         Error::bad_field(
             sidecar,
@@ -472,7 +509,7 @@ fn read_vlab_raw(path: &Path, bytes: &[u8], sidecar: &Path, options: &ReadOption
             format!("version {} is not supported (1 is)", meta.version),
         ));
     }
-    let img = decode(path, bytes, image::ImageFormat::Tiff)?;
+    let img = decode(path, bytes, image::ImageFormat::Tiff, limits)?;
     if (img.width() as usize, img.height() as usize) != (meta.width, meta.height) {
         return Err(Error::bad_field(
             sidecar,
@@ -551,14 +588,20 @@ mod tests {
             (&grey, image::ExtendedColorType::L8),
         ] {
             let bytes = encode(pixels, w, h, color);
-            let (dw, dh, direct, _) = decode_jpeg_rgb(Path::new("t.jpg"), &bytes).unwrap();
+            let (dw, dh, direct, _) =
+                decode_jpeg_rgb(Path::new("t.jpg"), &bytes, &hemi::Limits::default()).unwrap();
             let general = image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
                 .unwrap()
                 .into_rgb8();
             assert_eq!((dw as u32, dh as u32), general.dimensions());
             assert_eq!(direct, general.into_raw(), "{color:?}");
         }
-        assert!(decode_jpeg_rgb(Path::new("bad.jpg"), &[0xFF, 0xD8, 0, 1, 2, 3]).is_err());
+        assert!(decode_jpeg_rgb(
+            Path::new("bad.jpg"),
+            &[0xFF, 0xD8, 0, 1, 2, 3],
+            &hemi::Limits::default()
+        )
+        .is_err());
     }
 
     #[test]

@@ -73,7 +73,7 @@ fn manifest_seed(dir: &Path) -> Vec<u8> {
 }
 
 fn exr_campaign(n: usize) -> fuzz::Tally {
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = fuzz::scratch();
     let seeds = exr_seeds(dir.path());
     let limits = limits();
     fuzz::campaign("exr", &seeds, n, 0xE8, "case.exr", |bytes| {
@@ -90,7 +90,7 @@ fn exr_campaign(n: usize) -> fuzz::Tally {
 }
 
 fn radiance_campaign(n: usize) -> fuzz::Tally {
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = fuzz::scratch();
     let limits = limits();
     fuzz::campaign(
         "radiance",
@@ -112,7 +112,7 @@ fn radiance_campaign(n: usize) -> fuzz::Tally {
 }
 
 fn manifest_campaign(n: usize) -> fuzz::Tally {
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = fuzz::scratch();
     let seeds = vec![manifest_seed(dir.path())];
     fuzz::campaign("manifest", &seeds, n, 0x3A, "dataset.toml", |bytes| {
         fuzz::put(dir.path(), hemi::dataset::MANIFEST_FILE, bytes);
@@ -140,19 +140,19 @@ fn check(t: fuzz::Tally, n: usize) {
 
 #[test]
 fn exr_reader_survives_mutants() {
-    let n = fuzz::iterations(10_000);
+    let n = fuzz::iterations(20_000);
     check(exr_campaign(n), n);
 }
 
 #[test]
 fn radiance_reader_survives_mutants() {
-    let n = fuzz::iterations(10_000);
+    let n = fuzz::iterations(20_000);
     check(radiance_campaign(n), n);
 }
 
 #[test]
 fn manifest_reader_survives_mutants() {
-    let n = fuzz::iterations(10_000);
+    let n = fuzz::iterations(20_000);
     check(manifest_campaign(n), n);
 }
 

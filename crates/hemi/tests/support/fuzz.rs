@@ -289,6 +289,17 @@ pub fn campaign(
     tally
 }
 
+/// A scratch directory for mutants, in memory where the system has one:
+/// a campaign writes thousands of small files.
+pub fn scratch() -> tempfile::TempDir {
+    let shm = Path::new("/dev/shm");
+    if shm.is_dir() {
+        tempfile::tempdir_in(shm).expect("tempdir")
+    } else {
+        tempfile::tempdir().expect("tempdir")
+    }
+}
+
 /// Writes `bytes` to `dir/name` (the reader under test reads files).
 pub fn put(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
     let path = dir.join(name);
