@@ -374,8 +374,8 @@ impl Calibration {
     /// Loads a saved calibration.
     pub fn load(path: &Path) -> Result<Calibration, String> {
         let limit = hemi::Limits::from_env().max_text_bytes;
-        let bytes = hemi::Limits::read_bounded(path, limit, "a calibration")
-            .map_err(|e| e.to_string())?;
+        let bytes =
+            hemi::Limits::read_bounded(path, limit, "a calibration").map_err(|e| e.to_string())?;
         let c: Calibration =
             serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
         if c.response.len() != N_LEVELS || c.white.iter().any(|w| !(w.is_finite() && *w > 0.0)) {

@@ -142,7 +142,12 @@ fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Resul
         DatasetManifest::new(
             session.plan.cube.clone(),
             session.plan.pattern_set,
-            format!("rig session {}", session.dir.display()),
+            // No path: the same capture merged in another directory must
+            // give the same manifest, byte for byte.
+            format!(
+                "rig capture \"{}\", plan {}",
+                session.config.name, session.plan.hash
+            ),
         )
     });
     manifest.sides.retain(|s| s.side != entry.side);
