@@ -40,7 +40,9 @@ impl DaemonConfig {
 
     /// Reads and parses a file.
     pub fn load(path: &Path) -> Result<DaemonConfig, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let text = hemi::Limits::from_env()
+            .read_text(path)
+            .map_err(|e| e.to_string())?;
         DaemonConfig::parse(&text, &path.display().to_string())
     }
 }
@@ -64,6 +66,24 @@ mod tests {
         assert!(err.starts_with("rigd.toml:3"), "{err}");
         let err = DaemonConfig::parse("[workers]\nmax_paralel = 2\n", "rigd.toml").unwrap_err();
         assert!(err.contains("max_paralel"), "{err}");
+    }
+
+    /// The unit (systemd/rigd.service, Group=rig) promises a socket its
+    /// group may use; the shipped settings must say so.
+    #[test]
+    fn the_shipped_config_gives_the_socket_to_the_units_group() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/rigd.toml"
+        ));
+        let c = DaemonConfig::load(path).unwrap();
+        assert_eq!(c.control_group.as_deref(), Some("rig"));
+        let unit = include_str!("../../../systemd/rigd.service");
+        assert!(
+            unit.lines().any(|l| l == "Group=rig"),
+            "the unit's group changed"
+        );
+        assert!(unit.contains("--daemon-config /etc/rig/rigd.toml"));
     }
 
     #[test]
