@@ -96,7 +96,7 @@ fn side_entry<'a>(
 
 /// Reads one image and checks it against the camera size.
 pub fn read_image(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
-    let img = RgbImage::read_exr(path)?;
+    let img = RgbImage::read_exr_sized(path, width, height)?;
     if img.width != width || img.height != height {
         return Err(Error::Dataset {
             path: path.into(),

@@ -245,7 +245,7 @@ impl DatasetManifest {
         for entry in self.sides.iter().filter(|s| s.complete) {
             for (_, _, rel) in self.expected_images(entry) {
                 let path = dir.join(&rel);
-                match RgbImage::read_exr(&path) {
+                match RgbImage::read_exr_sized(&path, w, h) {
                     Ok(img) if img.width != w || img.height != h => problems.push(Error::Image {
                         path,
                         reason: format!(

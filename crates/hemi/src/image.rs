@@ -178,6 +178,21 @@ impl RgbImage {
     /// [`RgbImage::read_exr`] with explicit limits: the headers are read
     /// and checked against `limits` before any pixel is allocated.
     pub fn read_exr_with(path: &Path, limits: &Limits) -> Result<RgbImage> {
+        Self::read_exr_checked(path, limits, None)
+    }
+
+    /// Reads an image that must be `width x height` (a dataset image of
+    /// the camera's size): a header claiming another size is refused before
+    /// decoding, naming both sizes.
+    pub fn read_exr_sized(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
+        Self::read_exr_checked(path, &Limits::from_env(), Some((width, height)))
+    }
+
+    fn read_exr_checked(
+        path: &Path,
+        limits: &Limits,
+        size: Option<(usize, usize)>,
+    ) -> Result<RgbImage> {
         let bad = |reason: String| Error::Image {
             path: path.into(),
             reason,
@@ -186,6 +201,14 @@ impl RgbImage {
         let meta = exr::meta::MetaData::read_from_buffered(std::io::BufReader::new(&file), false)
             .map_err(|e| bad(format!("not a readable OpenEXR file: {e}")))?;
         check_exr_headers(path, &meta, limits)?;
+        if let Some((w, h)) = size {
+            for header in &meta.headers {
+                let (hw, hh) = (header.layer_size.width(), header.layer_size.height());
+                if (hw, hh) != (w, h) {
+                    return Err(bad(format!("{hw}x{hh} pixels, the camera gives {w}x{h}")));
+                }
+            }
+        }
         std::io::Seek::rewind(&mut file).map_err(|e| Error::io(path, e))?;
         let image = read()
             .no_deep_data()
@@ -446,6 +469,20 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("100 x 100 pixels"), "{e}");
+        // A dataset image is refused by its header's size before decoding.
+        let e = RgbImage::read_exr_sized(&path, 4, 3)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("env.exr: 100x100 pixels, the camera gives 4x3"),
+            "{e}"
+        );
+        set_data_window(&mut bytes, [3, 2]);
+        std::fs::write(&path, &bytes).unwrap();
+        assert_eq!(
+            RgbImage::read_exr_sized(&path, 4, 3).unwrap(),
+            with_metadata()
+        );
     }
 
     #[test]
