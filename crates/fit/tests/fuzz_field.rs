@@ -202,13 +202,13 @@ fn check(t: fuzz::Tally, n: usize) {
 
 #[test]
 fn field_reader_survives_mutants() {
-    let n = fuzz::iterations(10_000);
+    let n = fuzz::iterations(20_000);
     check(field_campaign(n), n);
 }
 
 #[test]
 fn tile_reader_survives_mutants() {
-    let n = fuzz::iterations(10_000);
+    let n = fuzz::iterations(20_000);
     check(tile_campaign(n), n);
 }
 

@@ -154,19 +154,19 @@ fn check(t: fuzz::Tally, n: usize) {
 
 #[test]
 fn jpeg_reader_survives_mutants() {
-    let n = fuzz::iterations(20_000);
+    let n = fuzz::iterations(50_000);
     check(jpeg_campaign(n), n);
 }
 
 #[test]
 fn raw_reader_survives_mutants() {
-    let n = fuzz::iterations(20_000);
+    let n = fuzz::iterations(50_000);
     check(raw_campaign(n), n);
 }
 
 #[test]
 fn tiff_and_png_readers_survive_mutants() {
-    let n = fuzz::iterations(20_000);
+    let n = fuzz::iterations(50_000);
     check(plain_campaign(n), n);
 }
 

@@ -140,19 +140,19 @@ fn check(t: fuzz::Tally, n: usize) {
 
 #[test]
 fn exr_reader_survives_mutants() {
-    let n = fuzz::iterations(20_000);
+    let n = fuzz::iterations(50_000);
     check(exr_campaign(n), n);
 }
 
 #[test]
 fn radiance_reader_survives_mutants() {
-    let n = fuzz::iterations(20_000);
+    let n = fuzz::iterations(50_000);
     check(radiance_campaign(n), n);
 }
 
 #[test]
 fn manifest_reader_survives_mutants() {
-    let n = fuzz::iterations(20_000);
+    let n = fuzz::iterations(50_000);
     check(manifest_campaign(n), n);
 }
 
