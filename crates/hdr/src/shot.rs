@@ -246,8 +246,9 @@ pub fn check_bracket(shots: &[Shot]) -> Result<()> {
 }
 
 /// Decodes with the `image` crate: the header's size is checked against
-/// `limits` first, and the decoder may allocate no more than 16-bit RGBA of
-/// that size.
+/// `limits` first, and the decoder may allocate no more than twice 16-bit
+/// RGBA of that size (room for the output and for one uncompressed strip as
+/// large as the image, which TIFF writers may use).
 fn decode(
     path: &Path,
     bytes: &[u8],
@@ -264,7 +265,7 @@ fn decode(
     limits.check_pixels(path, w as u64, h as u64)?;
     let mut decoder = reader();
     let mut caps = image::Limits::default();
-    caps.max_alloc = Some(8 * w as u64 * h as u64 + (1 << 20));
+    caps.max_alloc = Some(16 * w as u64 * h as u64 + (16 << 20));
     decoder.limits(caps);
     decoder.decode().map_err(failed)
 }

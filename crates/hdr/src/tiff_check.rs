@@ -110,6 +110,61 @@ mod tests {
         out.into_inner()
     }
 
+    /// An uncompressed 16-bit RGB TIFF with the whole image in one strip
+    /// (as raw converters write them), little-endian.
+    fn single_strip_rgb16(w: u32, h: u32) -> Vec<u8> {
+        let strip = w * h * 6;
+        let entries: [(u16, u16, u32, u32); 10] = [
+            (256, 4, 1, w),
+            (257, 4, 1, h),
+            (258, 3, 3, 8 + 2 + 10 * 12 + 4), // bits per sample, stored after the directory
+            (259, 3, 1, 1),
+            (262, 3, 1, 2),
+            (273, 4, 1, 8 + 2 + 10 * 12 + 4 + 6),
+            (277, 3, 1, 3),
+            (278, 4, 1, h),
+            (279, 4, 1, strip),
+            (284, 3, 1, 1),
+        ];
+        let mut out = b"II*\0".to_vec();
+        out.extend_from_slice(&8u32.to_le_bytes());
+        out.extend_from_slice(&(entries.len() as u16).to_le_bytes());
+        for (tag, ty, count, value) in entries {
+            out.extend_from_slice(&tag.to_le_bytes());
+            out.extend_from_slice(&ty.to_le_bytes());
+            out.extend_from_slice(&count.to_le_bytes());
+            if ty == 3 && count == 1 {
+                out.extend_from_slice(&(value as u16).to_le_bytes());
+                out.extend_from_slice(&[0, 0]);
+            } else {
+                out.extend_from_slice(&value.to_le_bytes());
+            }
+        }
+        out.extend_from_slice(&0u32.to_le_bytes());
+        for _ in 0..3 {
+            out.extend_from_slice(&16u16.to_le_bytes());
+        }
+        out.extend((0..strip).map(|i| (i % 251) as u8));
+        out
+    }
+
+    #[test]
+    fn a_single_strip_as_large_as_the_image_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("one-strip.tiff");
+        std::fs::write(&path, single_strip_rgb16(1024, 768)).unwrap();
+        let options = crate::ReadOptions {
+            seconds: Some(0.01),
+            ..Default::default()
+        };
+        let shot = crate::read_shot(&path, &options).unwrap();
+        assert_eq!((shot.width, shot.height), (1024, 768));
+        match shot.pixels {
+            crate::Pixels::Linear16 { data, .. } => assert_eq!(data.len(), 3 * 1024 * 768),
+            other => panic!("read as {}", other.kind()),
+        }
+    }
+
     #[test]
     fn honest_files_pass_and_lying_counts_are_refused() {
         let mut bytes = tiff();
