@@ -22,6 +22,10 @@ pub const MAX_PIXELS: u64 = 1 << 27;
 /// Default largest decoded samples per pixel, over all channels of an EXR
 /// (R, G, B, relvar and room for a renderer's extra channels).
 pub const MAX_SAMPLES_PER_PIXEL: u64 = 16;
+/// Samples per pixel allowed at the pixel limit itself (R, G, B and
+/// relvar): all channels of one image together hold at most
+/// `max_pixels x 4` samples, 2 GiB of float32 at the default limit.
+pub const SAMPLES_AT_PIXEL_LIMIT: u64 = 4;
 /// Default largest text file (manifest, sidecar, header): 16 MiB, hundreds
 /// of times what any of them holds.
 pub const MAX_TEXT_BYTES: u64 = 16 << 20;
@@ -87,14 +91,16 @@ impl Limits {
     }
 
     /// Refuses an image whose channels together hold more than
-    /// [`Limits::max_samples_per_pixel`] samples per pixel.
+    /// [`Limits::max_samples_per_pixel`] samples per pixel, or more than
+    /// [`SAMPLES_AT_PIXEL_LIMIT`] times the pixel limit in all.
     pub fn check_samples(&self, path: &Path, pixels: u64, samples: u64) -> Result<()> {
-        let max = self.max_pixels.saturating_mul(self.max_samples_per_pixel);
-        if samples > max || samples > pixels.saturating_mul(self.max_samples_per_pixel) {
+        let total = self.max_pixels.saturating_mul(SAMPLES_AT_PIXEL_LIMIT);
+        let per_pixel = pixels.saturating_mul(self.max_samples_per_pixel);
+        if samples > total || samples > per_pixel {
             return Err(Error::Image {
                 path: path.into(),
                 reason: format!(
-                    "header claims {samples} samples for {pixels} pixels, over the limit of {} per pixel",
+                    "header claims {samples} samples (all channels) for {pixels} pixels, over the limit of {} per pixel and {total} in all",
                     self.max_samples_per_pixel
                 ),
             });
@@ -182,5 +188,14 @@ mod tests {
         let l = Limits::default();
         assert!(l.check_samples(Path::new("a"), 100, 1600).is_ok());
         assert!(l.check_samples(Path::new("a"), 100, 1601).is_err());
+        // A 16384 x 8192 map with R, G, B and relvar, not with a fifth channel.
+        assert!(l
+            .check_samples(Path::new("a"), MAX_PIXELS, 4 * MAX_PIXELS)
+            .is_ok());
+        let e = l
+            .check_samples(Path::new("big.exr"), MAX_PIXELS, 5 * MAX_PIXELS)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("big.exr") && e.contains("in all"), "{e}");
     }
 }
