@@ -16,6 +16,7 @@
 //! - [`dataset`]: the on-disk layout of a captured (or rendered) scan.
 //! - [`lock`]: one owner per directory (session, dataset, field file), an
 //!   advisory lock whose refusal names the holder.
+//! - [`limits`]: the size limits every reader checks before it allocates.
 //!
 //! Architecture invariant: this crate knows nothing about devices, sockets,
 //! fitting or merging. It holds definitions and their validation only.
@@ -35,6 +36,7 @@ pub mod error;
 pub mod exposure;
 pub mod geometry;
 pub mod image;
+pub mod limits;
 pub mod lock;
 pub mod patterns;
 
@@ -44,4 +46,5 @@ pub use error::{Error, Result};
 pub use exposure::ShutterSpeed;
 pub use geometry::{CameraPose, Hemicube, MonitorPose, PatchGrid, PixelRect, Side, SideSetup};
 pub use image::RgbImage;
+pub use limits::Limits;
 pub use patterns::{Monomial, Pattern, PatternSet};
