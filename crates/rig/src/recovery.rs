@@ -122,9 +122,7 @@ impl Ladder {
                     self.reopens = 0;
                     Step::UsbReset
                 } else {
-                    Step::AskOperator(format!(
-                        "the camera does not come back ({err}); check it"
-                    ))
+                    Step::AskOperator(format!("the camera does not come back ({err}); check it"))
                 }
             }
             // Retrying cannot change the camera's settings (its image
@@ -133,10 +131,9 @@ impl Ladder {
             CameraErrorKind::Misconfigured | CameraErrorKind::Unsupported => Step::AskOperator(
                 format!("{err}; change the camera's settings (or the configuration)"),
             ),
-            CameraErrorKind::CardFull => Step::Stop(format!(
-                "the camera's card is full ({})",
-                err.detail
-            )),
+            CameraErrorKind::CardFull => {
+                Step::Stop(format!("the camera's card is full ({})", err.detail))
+            }
         }
     }
 }

@@ -3,8 +3,8 @@
 //! it), and kill -9 of merge and fit workers in the middle of their work;
 //! every time the session is resumed the documented way (restart `rigd run`
 //! on it; `rigctl rerun-worker SIDE` after a failed worker). The end state
-//! must be that of an uninterrupted run: the same photographs, the same
-//! dataset and the same fields.
+//! must be that of an uninterrupted run: the same photographs, and the
+//! same dataset and fields byte for byte.
 //!
 //! The default set is bounded to well under a minute; `FAULT_CAMPAIGN_KILLS`
 //! (with `--ignored`) runs a longer one.
@@ -143,46 +143,18 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The same content: EXR images by value (pixels and variance), fields by
-/// value, the manifest as text.
+/// The same files, byte for byte (outputs are reproducible: no paths,
+/// no timestamps, attributes in a fixed order).
 fn assert_same_outputs(reference: &Path, other: &Path) {
     let a = outputs(reference);
     let b = outputs(other);
     let names = |v: &[(PathBuf, Vec<u8>)]| v.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
     assert_eq!(names(&a), names(&b), "different files");
-    for ((path, _), (_, _)) in a.iter().zip(&b) {
-        let (x, y) = (reference.join(path), other.join(path));
-        match path.extension().and_then(|e| e.to_str()) {
-            Some("exr") => {
-                let (x, y) = (
-                    hemi::RgbImage::read_exr(&x).unwrap(),
-                    hemi::RgbImage::read_exr(&y).unwrap(),
-                );
-                assert_eq!(x.data, y.data, "{}", path.display());
-                assert_eq!(x.relvar, y.relvar, "{}", path.display());
-            }
-            Some("rf") => {
-                let (mut x, mut y) = (
-                    fit::ReflectanceField::load(&x).unwrap(),
-                    fit::ReflectanceField::load(&y).unwrap(),
-                );
-                // Provenance names the session directory, which differs.
-                x.header.source = x
-                    .header
-                    .source
-                    .replace(&reference.display().to_string(), "S");
-                y.header.source = y.header.source.replace(&other.display().to_string(), "S");
-                assert!(x == y, "{} differs", path.display());
-            }
-            _ => {
-                let strip = |p: &Path, root: &Path| {
-                    std::fs::read_to_string(p)
-                        .unwrap()
-                        .replace(&root.display().to_string(), "SESSION")
-                };
-                assert_eq!(strip(&x, reference), strip(&y, other), "{}", path.display());
-            }
-        }
+    assert!(a
+        .iter()
+        .any(|(p, _)| p.extension().is_some_and(|e| e == "rf")));
+    for ((path, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{} differs", path.display());
     }
 }
 
