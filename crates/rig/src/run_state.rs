@@ -325,7 +325,7 @@ mod tests {
                 .into_iter()
                 .filter(|&c| allowed(&s, c))
                 .map(|c| match c {
-                    Command::ConfirmSide(side) if side == Side::Left => "confirm-left",
+                    Command::ConfirmSide(Side::Left) => "confirm-left",
                     Command::ConfirmSide(_) => "confirm-top",
                     c => c.name(),
                 })

@@ -2,7 +2,8 @@
 //! resumably, with the reason and the next step, in bounded time; an
 //! attended run waits for its operator at most `operator_timeout_s`, then
 //! stops the same way. Through the engine and through `rig capture`
-//! exactly as the README prints it.
+//! exactly as the README prints it. A resumed run ends with the dataset of
+//! an uninterrupted one, byte for byte.
 
 mod common;
 
@@ -12,6 +13,46 @@ use std::time::{Duration, Instant};
 
 /// Every capture call from the `from`-th to the `to`-th answers busy: a
 /// camera that never gets out of busy within one photograph's ladder.
+/// The merged dataset of an uninterrupted run of `config/rig.sim.toml`'s
+/// back side on the toy model, file by file.
+fn reference_dataset() -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let dir = common::tmp();
+    let cfg = common::small("[\"back\"]", "");
+    let mut e = common::engine(dir.path(), &cfg, true);
+    assert_eq!(e.run().unwrap(), Outcome::Complete);
+    rig::merge_side(e.session(), hemi::Side::Back).unwrap();
+    dataset_files(dir.path())
+}
+
+fn dataset_files(session: &std::path::Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let root = session.join("dataset");
+    let mut out = Vec::new();
+    let mut dirs = vec![root.clone()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if !p.to_string_lossy().ends_with(".lock") {
+                let bytes = std::fs::read(&p).unwrap();
+                out.push((p.strip_prefix(&root).unwrap().to_path_buf(), bytes));
+            }
+        }
+    }
+    out.sort();
+    assert!(out.len() > 10, "{} files", out.len());
+    out
+}
+
+fn assert_same_dataset(a: &[(std::path::PathBuf, Vec<u8>)], b: &[(std::path::PathBuf, Vec<u8>)]) {
+    let names =
+        |v: &[(std::path::PathBuf, Vec<u8>)]| v.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(a), names(b));
+    for (x, y) in a.iter().zip(b) {
+        assert!(x.1 == y.1, "{} differs", x.0.display());
+    }
+}
+
 fn busy_captures(from: u64, to: u64) -> String {
     let faults: Vec<String> = (from..=to)
         .map(|n| format!("{{ op = \"capture\", nth = {n}, kind = \"busy\" }}"))
@@ -51,6 +92,8 @@ fn a_camera_busy_forever_stops_an_unattended_run_with_the_next_step() {
         again.control().status().shots_done,
         before + again.shots_this_run()
     );
+    rig::merge_side(again.session(), hemi::Side::Back).unwrap();
+    assert_same_dataset(&dataset_files(dir.path()), &reference_dataset());
 }
 
 #[test]
@@ -160,6 +203,8 @@ fn a_full_session_disk_is_named_as_such_and_the_run_resumes_after_it() {
     let copy = dir.path().join("copy");
     let well = common::small("[\"back\"]", "");
     let mut e = common::engine(&copy, &well, true);
-    assert!(e.session().stored.len() > 0);
+    assert!(!e.session().stored.is_empty());
     assert_eq!(e.run().unwrap(), Outcome::Complete);
+    rig::merge_side(e.session(), hemi::Side::Back).unwrap();
+    assert_same_dataset(&dataset_files(&copy), &reference_dataset());
 }
