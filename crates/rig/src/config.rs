@@ -696,10 +696,13 @@ pub const FAULT_KINDS: [&str; 6] = ["busy", "io", "hang", "disconnect", "stale",
 impl RigConfig {
     /// Reads, parses and validates a configuration file.
     pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.into(),
-            source,
-        })?;
+        // Bounded before it is read: a configuration is a few kilobytes.
+        let text = hemi::Limits::from_env()
+            .read_text(path)
+            .map_err(|e| ConfigError::Parse {
+                path: path.into(),
+                message: e.to_string(),
+            })?;
         RigConfig::from_toml_str(&text, path)
     }
 

@@ -14,7 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
 /// Journal format version.
@@ -68,6 +68,10 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> JournalError + '_ {
     }
 }
 
+/// The longest journal record read back: records are a few hundred bytes
+/// (a configuration's text in the header, a few kilobytes).
+pub const MAX_RECORD_BYTES: u64 = 1 << 20;
+
 /// The good records of `path` (none when it does not exist), the length
 /// they take, and whether a torn last record follows them. A damaged
 /// record before the last one is an error.
@@ -82,11 +86,23 @@ fn read_records(path: &Path) -> Result<(Vec<Record>, u64, bool), JournalError> {
         let mut torn = false;
         loop {
             buf.clear();
-            let n = reader.read_line(&mut buf).map_err(io(path))?;
+            // A record is a few hundred bytes; a longer line is damage, and
+            // reading it whole could take any amount of memory.
+            let n = (&mut reader)
+                .take(MAX_RECORD_BYTES + 1)
+                .read_line(&mut buf)
+                .map_err(io(path))?;
             if n == 0 {
                 break;
             }
             line_no += 1;
+            if n as u64 > MAX_RECORD_BYTES {
+                return Err(JournalError::Damaged {
+                    path: path.into(),
+                    line: line_no,
+                    reason: format!("a record longer than {MAX_RECORD_BYTES} bytes"),
+                });
+            }
             let parsed = (|| {
                 let line = buf.strip_suffix('\n').ok_or("no end of line")?;
                 let (sum, json) = line.split_once(' ').ok_or("no checksum")?;
@@ -446,6 +462,34 @@ mod tests {
         assert!(j.shots().is_empty());
         assert_eq!(j.records().len(), 2);
         assert_eq!(j.last_clock(), Some(std::time::Duration::from_nanos(5)));
+    }
+
+    #[test]
+    fn a_reader_neither_cuts_nor_writes_and_a_giant_line_is_damage() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.log");
+        {
+            let mut j = Journal::open(&path, "plan-a", "").unwrap();
+            j.append(shot("a")).unwrap();
+        }
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"0123456789abcdef {\"type\":\"sh").unwrap();
+        drop(f);
+        let before = std::fs::read(&path).unwrap();
+        let mut r = Journal::open_read_only(&path, "plan-a").unwrap();
+        assert_eq!(r.shots().len(), 1);
+        assert!(!r.is_writable());
+        let err = r.append(shot("b")).unwrap_err();
+        assert!(matches!(err, JournalError::ReadOnly { .. }), "{err}");
+        assert_eq!(std::fs::read(&path).unwrap(), before, "a reader changed it");
+        // A line longer than any record is refused without reading it whole.
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"\n").unwrap();
+        f.write_all(&vec![b'x'; MAX_RECORD_BYTES as usize + 10]).unwrap();
+        f.write_all(b"\n").unwrap();
+        drop(f);
+        let err = Journal::open_read_only(&path, "plan-a").err().unwrap();
+        assert!(err.to_string().contains("longer than"), "{err}");
     }
 
     #[test]
