@@ -118,7 +118,7 @@ fn print_response(cmd: &Cmd, resp: &Response, json: bool) -> anyhow::Result<()> 
             if std::io::stdout().is_terminal() {
                 let bar = progress_bar(status.engine.photographs_total);
                 bar.set_position(status.engine.photographs_done);
-                bar.set_message(status.engine.state.name());
+                bar.set_message(status.phase());
                 bar.abandon();
             }
             print!("{}", status.report());
@@ -165,7 +165,7 @@ fn watch(client: &mut Client, interval: f64, json: bool) -> anyhow::Result<()> {
             bar.set_position(status.engine.photographs_done);
             let mut msg = format!(
                 "{} | ETA {} camera time",
-                status.engine.state.name(),
+                status.phase(),
                 rigd::status::format_duration(status.engine.camera_remaining_s)
             );
             if let Some(a) = &status.operator_action {
