@@ -485,7 +485,8 @@ mod tests {
         // A line longer than any record is refused without reading it whole.
         let mut f = OpenOptions::new().append(true).open(&path).unwrap();
         f.write_all(b"\n").unwrap();
-        f.write_all(&vec![b'x'; MAX_RECORD_BYTES as usize + 10]).unwrap();
+        f.write_all(&vec![b'x'; MAX_RECORD_BYTES as usize + 10])
+            .unwrap();
         f.write_all(b"\n").unwrap();
         drop(f);
         let err = Journal::open_read_only(&path, "plan-a").err().unwrap();
