@@ -159,7 +159,10 @@ impl CaptureEngine for RigEngine {
             .check(Command::Start)
             .map_err(|r| r.to_string())?;
         let Some(mut engine) = self.engine.lock().unwrap_or_else(|e| e.into_inner()).take() else {
-            return Err("start refused: this daemon has run its capture already (state {}); restart rigd on the session to resume it".replace("{}", self.control.status().state.name()));
+            return Err(format!(
+                "start refused: this daemon has run its capture already (state {}); restart rigd on the session to resume it",
+                self.control.status().state.name()
+            ));
         };
         let handle = std::thread::Builder::new()
             .name("rig-engine".into())
