@@ -33,14 +33,18 @@ enum Command {
         #[arg(long, default_value = "debevec")]
         method: String,
         /// Samples per level, channel and shot.
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, default_value_t = CalibrateOptions::default().samples_per_level)]
         samples: usize,
         /// Debevec smoothness weight.
-        #[arg(long, default_value_t = 4.0)]
+        #[arg(long, default_value_t = CalibrateOptions::default().smoothness)]
         smoothness: f64,
         /// Curve id (default: derived from the method and values).
         #[arg(long)]
         id: Option<String>,
+        /// Rounds of re-estimating the exposure times during recovery
+        /// (0 trusts the nominal times).
+        #[arg(long, default_value_t = CalibrateOptions::default().refine_rounds)]
+        refine_rounds: usize,
         /// Picture of the curve (default: OUT with .png).
         #[arg(long)]
         plot: Option<PathBuf>,
@@ -263,6 +267,7 @@ fn run(cli: Cli) -> Result<()> {
             samples,
             smoothness,
             id,
+            refine_rounds,
             plot,
             ratios_from,
             input,
@@ -273,6 +278,7 @@ fn run(cli: Cli) -> Result<()> {
                 samples_per_level: samples,
                 smoothness,
                 id,
+                refine_rounds,
                 ..Default::default()
             };
             let curve = if ratios_from.is_empty() {
@@ -337,19 +343,23 @@ fn run(cli: Cli) -> Result<()> {
                 merged.write_confidence_png(&c)?;
             }
             say!(
-                "{:<40} {:>14} {:>14} {:>10}",
+                "{:<40} {:>14} {:>14} {:>10} {:>17}  decision",
                 "shot",
                 "nominal s",
                 "used s",
-                "stops"
+                "stops",
+                "measured stops"
             );
             for r in &merged.report.shots {
                 say!(
-                    "{:<40} {:>14.6e} {:>14.6e} {:>+10.4}",
+                    "{:<40} {:>14.6e} {:>14.6e} {:>+10.4} {:>+9.4} ± {:<6.4}  {}",
                     r.path.display(),
                     r.nominal_seconds,
                     r.seconds,
-                    r.correction_stops
+                    r.correction_stops,
+                    r.estimate.measured_stops,
+                    r.estimate.sigma_stops,
+                    r.estimate.decision.name()
                 );
             }
             say!(

@@ -26,7 +26,7 @@
 
 use crate::error::{Error, Result};
 use crate::noise::SensorNoise;
-use crate::ratio;
+use crate::ratio::{self, ExposureDecision, ShotEstimate};
 use crate::response::{ResponseCurve, N_LEVELS};
 use crate::shot::{check_bracket, Pixels, Shot};
 use hemi::image::ExrPrecision;
@@ -145,6 +145,8 @@ pub struct ShotReport {
     pub seconds: f64,
     /// `log2(seconds / nominal_seconds)`.
     pub correction_stops: f64,
+    /// The measured correction, its uncertainty and the decision taken.
+    pub estimate: ShotEstimate,
 }
 
 /// Summary of a merge.
@@ -236,6 +238,11 @@ pub(crate) struct Prepared<'a> {
     pub floor: f64,
     /// Linear signal at the saturation threshold, per channel.
     pub y_sat: [f64; 3],
+    /// Per channel, `ln y` of the lowest and highest sample that ratio
+    /// estimation trusts (well exposed, at levels the curve is sure of).
+    pub reliable_range: [(f64, f64); 3],
+    /// 8-bit input: per channel and level, whether ratio estimation may use it.
+    reliable8: [[bool; N_LEVELS]; 3],
     /// 8-bit input: per channel and level, the first-pass weight and
     /// weight times radiance, `(w, w y / τ)` (weights from the measured
     /// value depend on the level alone). Refreshed by [`Prepared::set_tau`].
@@ -335,11 +342,18 @@ impl Prepared<'_> {
         }
     }
 
-    /// Linear value if the sample is usable.
+    /// Linear value if ratio estimation may use the sample: unsaturated,
+    /// well above the noise floor, and (8-bit) at a level the curve is sure of.
     #[inline]
-    pub(crate) fn valid(&self, p: usize, c: usize) -> Option<f32> {
+    pub(crate) fn reliable(&self, p: usize, c: usize) -> Option<f32> {
+        if !self.data8.is_empty() {
+            let z = self.data8[3 * p + c] as usize;
+            return self.reliable8[c][z].then_some(self.lin[c][z]);
+        }
         let (y, _, s, _) = self.sample(p, c);
-        (s == State::Valid).then_some(y)
+        let (lo, hi) = self.reliable_range[c];
+        let ln = (y.max(1e-30) as f64).ln();
+        (s == State::Valid && ln > lo && ln < hi).then_some(y)
     }
 
     #[inline]
@@ -452,6 +466,8 @@ pub(crate) fn prepare<'a>(
                 }
             };
             let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
+            let (reliable8, reliable_range) =
+                reliable_levels(curve, &lin, &steps, floor, y_sat, !data8.is_empty(), hi);
             Ok(Prepared {
                 tau,
                 data8,
@@ -468,6 +484,8 @@ pub(crate) fn prepare<'a>(
                 read_var,
                 floor,
                 y_sat,
+                reliable_range,
+                reliable8,
                 first8: Vec::new(),
                 weighting: options.weighting,
                 inv_tau: 1.0 / tau,
@@ -482,6 +500,55 @@ pub(crate) fn prepare<'a>(
         .collect()
 }
 
+/// Lowest level ratio estimation uses (JPEG noise and the toe's steep
+/// curve make darker levels poor evidence).
+const RELIABLE_LEVEL_MIN: usize = 8;
+/// Levels this far below saturation are the highest ratio estimation uses
+/// (knees and JPEG ringing next to white).
+const RELIABLE_LEVEL_MARGIN: usize = 10;
+/// A level whose quantisation step exceeds this fraction of its value is
+/// too coarse (a knee) to measure ratios with.
+const RELIABLE_STEP: f32 = 0.08;
+
+/// Which samples ratio estimation may use: per channel and level for 8-bit
+/// input (observed during curve recovery, away from black and saturation,
+/// not in a knee), and per channel the range of `ln y` in use. Linear input
+/// uses the signal range alone: 20 noise floors (or 2 %) to 80 % of
+/// saturation.
+fn reliable_levels(
+    curve: Option<&ResponseCurve>,
+    lin: &[[f32; N_LEVELS]; 3],
+    steps: &[[f32; N_LEVELS]; 3],
+    floor: f64,
+    y_sat: [f64; 3],
+    eight_bit: bool,
+    saturation_level: usize,
+) -> ([[bool; N_LEVELS]; 3], [(f64, f64); 3]) {
+    let mut ok = [[false; N_LEVELS]; 3];
+    let mut range = [(0.0, 0.0); 3];
+    let y_lo = (20.0 * floor).max(0.02);
+    for c in 0..3 {
+        let y_hi = 0.8 * y_sat[c];
+        range[c] = (y_lo.ln(), y_hi.ln());
+        let Some(curve) = curve.filter(|_| eight_bit) else {
+            continue;
+        };
+        let top = saturation_level.saturating_sub(RELIABLE_LEVEL_MARGIN);
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for z in RELIABLE_LEVEL_MIN..top.min(N_LEVELS) {
+            let y = lin[c][z] as f64;
+            let fine = steps[c][z] <= RELIABLE_STEP * lin[c][z];
+            if curve.observed[c][z] > 0 && fine && y > y_lo && y < y_hi {
+                ok[c][z] = true;
+                lo = lo.min(y.ln());
+                hi = hi.max(y.ln());
+            }
+        }
+        range[c] = if lo < hi { (lo, hi + 1e-9) } else { (0.0, 1.0) };
+    }
+    (ok, range)
+}
+
 /// Merges a bracket (any order, any number of shots, same size and
 /// encoding). 8-bit shots need `curve`.
 pub fn merge_bracket(
@@ -491,10 +558,21 @@ pub fn merge_bracket(
 ) -> Result<Merged> {
     let mut prepared = prepare(shots, curve, options)?;
     let nominal: Vec<f64> = prepared.iter().map(|p| p.tau).collect();
+    let mut estimates = vec![
+        ShotEstimate {
+            measured_stops: 0.0,
+            sigma_stops: f64::INFINITY,
+            decision: ExposureDecision::NotEstimated,
+        };
+        prepared.len()
+    ];
     if options.estimate_ratios && prepared.len() > 1 {
-        let taus = ratio::estimate_exposures(&prepared, shots[0].width * shots[0].height);
-        for (p, t) in prepared.iter_mut().zip(taus) {
-            p.set_tau(t);
+        let remove_trend =
+            curve.is_some_and(|c| !c.exponent_pinned) && !prepared[0].data8.is_empty();
+        estimates =
+            ratio::estimate_exposures(&prepared, shots[0].width * shots[0].height, remove_trend);
+        for (p, e) in prepared.iter_mut().zip(&estimates) {
+            p.set_tau(p.tau * e.applied_stops().exp2());
         }
     }
     let (width, height) = (shots[0].width, shots[0].height);
@@ -543,14 +621,15 @@ pub fn merge_bracket(
     let report = MergeReport {
         shots: shots
             .iter()
-            .zip(prepared.iter().zip(&nominal))
-            .map(|(s, (p, nom))| {
+            .zip(prepared.iter().zip(&nominal).zip(&estimates))
+            .map(|(s, ((p, nom), e))| {
                 let scale = p.tau / nom;
                 ShotReport {
                     path: s.path.clone(),
                     nominal_seconds: s.exposure.seconds,
                     seconds: s.exposure.seconds * scale,
                     correction_stops: scale.log2(),
+                    estimate: *e,
                 }
             })
             .collect(),
@@ -567,6 +646,9 @@ pub fn merge_bracket(
             nominal_s = r.nominal_seconds,
             used_s = r.seconds,
             correction_stops = format!("{:+.4}", r.correction_stops),
+            measured_stops = format!("{:+.4}", r.estimate.measured_stops),
+            sigma_stops = format!("{:.4}", r.estimate.sigma_stops),
+            decision = r.estimate.decision.name(),
             "exposure"
         );
     }
@@ -600,6 +682,24 @@ pub fn merge_bracket(
             .shots
             .iter()
             .map(|r| format!("{:+.5}", r.correction_stops))
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    // The evidence behind each correction: decision, measured correction
+    // and its standard error (stops).
+    m.insert(
+        "hdr.exposure_decision".into(),
+        report
+            .shots
+            .iter()
+            .map(|r| {
+                format!(
+                    "{}:{:+.4}+-{:.4}",
+                    r.estimate.decision.name(),
+                    r.estimate.measured_stops,
+                    r.estimate.sigma_stops
+                )
+            })
             .collect::<Vec<_>>()
             .join(","),
     );

@@ -1,33 +1,141 @@
 //! Exposure-ratio estimation: the true ratios between shots, measured from
-//! pixels that both shots of a pair saw well exposed.
+//! pixels that both shots of a pair saw well exposed, with their
+//! uncertainty, and applied only where they are significant and plausible.
 //!
-//! Shutter labels are nominal and shutters are not exact, so each pair of
-//! neighbouring exposures gives a measured ratio `Σ y_b / Σ y_a` over their
-//! well-exposed overlap. The log exposures are then the least-squares fit to
-//! all measured ratios (weighted by overlap size), with a weak pull towards
-//! the nominal times that fixes the overall scale: the corrected times keep
-//! the nominal times' geometric mean.
+//! Each pair of nearby exposures gives a measured log ratio over their
+//! overlap, taken separately per channel and per band of levels (the
+//! "cells"). Pixels saturated, near black, or at levels the curve is not
+//! sure of are left out. The cells disagree when the curve is wrong at some
+//! levels; that disagreement is the pair's systematic uncertainty, on top of
+//! the statistical one of the pixels used. A weighted least-squares fit of
+//! all pairs gives each shot's correction and its standard error, in the
+//! gauge where the median correction is zero (most shutters are right; a
+//! common factor only scales the result).
+//!
+//! A correction is applied only when it is significant (more than
+//! [`SIGNIFICANCE`] standard errors) and plausible (at most
+//! [`MAX_CORRECTION_STOPS`]): a shutter off by more than that is an error to
+//! report, not to absorb, and a measured ratio that large from an 8-bit
+//! bracket usually means the curve is wrong, not the shutter. Every decision
+//! and its evidence is kept ([`ShotEstimate`]) and written into the merge.
 
 use crate::merge::{MergeOptions, Prepared};
 use crate::response::ResponseCurve;
 use crate::shot::Shot;
 use rayon::prelude::*;
 
-/// Fewest overlapping samples for a pair's ratio to be used.
-const MIN_OVERLAP: usize = 200;
+/// Fewest overlapping samples for a cell of a pair's ratio to be used.
+const MIN_CELL: usize = 50;
 /// Most pixels looked at per pair (a regular subsample beyond that).
 const MAX_PIXELS: usize = 250_000;
+/// Level bands per channel in which a pair's ratio is measured apart.
+const BANDS: usize = 4;
+/// Neighbouring pixels are not independent (JPEG blocks, chroma
+/// subsampling, demosaicing): the statistical error counts one in this many.
+const CORRELATED_PIXELS: f64 = 16.0;
+/// Floor of a pair's uncertainty (ln units): no measurement through a
+/// curve is better than this.
+const FLOOR_LN: f64 = 0.002;
+/// Systematic uncertainty (ln units) assumed for a pair measured in fewer
+/// than [`MIN_CHECKED_CELLS`] cells: with nothing to compare against, a curve
+/// error of a few per cent at those levels cannot be ruled out.
+const UNCHECKED_LN: f64 = 0.05;
+/// Cells a pair needs for its cells' disagreement to stand for its
+/// systematic uncertainty.
+const MIN_CHECKED_CELLS: usize = 3;
+/// A sample whose log ratio is farther than this (ln units, one stop) from
+/// the nominal one is left out of its pair.
+const SAMPLE_WINDOW_LN: f64 = std::f64::consts::LN_2;
+/// A correction is applied when it exceeds this many standard errors.
+pub const SIGNIFICANCE: f64 = 3.0;
+/// Largest correction absorbed (stops); a shutter off by more is reported.
+pub const MAX_CORRECTION_STOPS: f64 = 0.4;
 
-/// A measured ratio between two shots.
+/// What was decided for one shot's exposure time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExposureDecision {
+    /// Ratio estimation was not asked for.
+    NotEstimated,
+    /// No overlap with any other shot: nothing measured, nominal kept.
+    Unmeasured,
+    /// The measured correction is within its uncertainty: nominal kept.
+    Nominal,
+    /// Significant and plausible: the measured time is used.
+    Corrected,
+    /// Significant but larger than [`MAX_CORRECTION_STOPS`]: nominal kept
+    /// and reported (a wrong label, a faulty shutter, or a wrong curve).
+    Implausible,
+}
+
+impl ExposureDecision {
+    /// Short name, as printed and stored.
+    pub fn name(self) -> &'static str {
+        match self {
+            ExposureDecision::NotEstimated => "not-estimated",
+            ExposureDecision::Unmeasured => "unmeasured",
+            ExposureDecision::Nominal => "nominal",
+            ExposureDecision::Corrected => "corrected",
+            ExposureDecision::Implausible => "implausible",
+        }
+    }
+}
+
+/// One shot's measured exposure correction and what was done with it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShotEstimate {
+    /// Measured correction, `log2(measured / nominal)` (0 if unmeasured).
+    pub measured_stops: f64,
+    /// Its standard error in stops (infinite if unmeasured).
+    pub sigma_stops: f64,
+    /// The decision.
+    pub decision: ExposureDecision,
+}
+
+impl ShotEstimate {
+    /// The correction applied (stops): the measured one if corrected, else 0.
+    pub fn applied_stops(&self) -> f64 {
+        if self.decision == ExposureDecision::Corrected {
+            self.measured_stops
+        } else {
+            0.0
+        }
+    }
+}
+
+/// A measured log ratio between two shots with its variance.
 struct PairRatio {
     a: usize,
     b: usize,
+    /// `ln(τ_b / τ_a)` measured.
     log_ratio: f64,
-    weight: f64,
+    /// Variance of `log_ratio`.
+    variance: f64,
 }
 
-/// Corrected effective exposures, in the order of `shots`.
-pub(crate) fn estimate_exposures(shots: &[Prepared], n_pixels: usize) -> Vec<f64> {
+/// Sums of one cell (channel and level band) of a pair.
+#[derive(Clone, Copy, Default)]
+struct Cell {
+    sa: f64,
+    sb: f64,
+    sl: f64,
+    sll: f64,
+    n: usize,
+}
+
+/// Measured corrections of the shots' effective exposures and the decision
+/// on each, in the order of `shots` (relative to each shot's `tau`).
+///
+/// `remove_trend` takes out the part of the corrections linear in `ln τ`:
+/// with a curve recovered from 8-bit data alone, that part measures the
+/// curve's exponent error, not the shutter (`g -> a g` and `ln t -> a ln t`
+/// fit 8-bit data equally well). Applying it would tilt the merge, while
+/// nominal times leave each pixel measured near the same output level,
+/// where an exponent error is only a constant factor.
+pub(crate) fn estimate_exposures(
+    shots: &[Prepared],
+    n_pixels: usize,
+    remove_trend: bool,
+) -> Vec<ShotEstimate> {
     let n = shots.len();
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| shots[a].tau.total_cmp(&shots[b].tau));
@@ -40,64 +148,229 @@ pub(crate) fn estimate_exposures(shots: &[Prepared], n_pixels: usize) -> Vec<f64
     let stride = n_pixels.div_ceil(MAX_PIXELS).max(1);
     let ratios: Vec<PairRatio> = pairs
         .par_iter()
-        .filter_map(|&(a, b)| {
-            pair_ratio(&shots[a], &shots[b], n_pixels, stride).map(|(r, w)| PairRatio {
-                a,
-                b,
-                log_ratio: r.ln(),
-                weight: w,
-            })
-        })
+        .filter_map(|&(a, b)| pair_ratio(&shots[a], &shots[b], n_pixels, stride, (a, b)))
         .collect();
-    let log_nominal: Vec<f64> = shots.iter().map(|s| s.tau.ln()).collect();
-    if ratios.is_empty() {
-        tracing::warn!("no well-exposed overlap between shots: nominal exposure times kept");
-        return shots.iter().map(|s| s.tau).collect();
+    let nominal_gap = |r: &PairRatio| r.log_ratio - (shots[r.b].tau / shots[r.a].tau).ln();
+    let mut fit = fit_corrections(n, &ratios, nominal_gap);
+    if remove_trend {
+        let log_tau: Vec<f64> = shots.iter().map(|s| s.tau.ln()).collect();
+        remove_linear_part(&log_tau, &mut fit);
     }
-    let w_max = ratios.iter().map(|r| r.weight).fold(0.0, f64::max);
-    let prior = 1e-4 * w_max;
-    // Normal equations of: sum w (u_b - u_a - r)^2 + prior sum (u_i - l_i)^2.
-    let mut m = vec![0f64; n * n];
-    let mut rhs = vec![0f64; n];
-    for i in 0..n {
-        m[i * n + i] += prior;
-        rhs[i] += prior * log_nominal[i];
+    let estimates = decide_all(&fit);
+    for (k, e) in estimates.iter().enumerate() {
+        if e.decision == ExposureDecision::Implausible {
+            tracing::warn!(
+                shot = k,
+                measured_stops = format!("{:+.3}", e.measured_stops),
+                sigma_stops = format!("{:.3}", e.sigma_stops),
+                "exposure differs from its label by more than {MAX_CORRECTION_STOPS} stops: \
+                 not absorbed (check the shutter and the labels, or the curve)"
+            );
+        }
     }
-    for r in &ratios {
-        let (a, b, w) = (r.a, r.b, r.weight);
-        m[a * n + a] += w;
-        m[b * n + b] += w;
-        m[a * n + b] -= w;
-        m[b * n + a] -= w;
-        rhs[b] += w * r.log_ratio;
-        rhs[a] -= w * r.log_ratio;
+    estimates
+}
+
+/// The decisions for the fitted corrections `(d, variance)` (ln units).
+///
+/// Only differences between shots are measured, so plausibility is judged
+/// in the gauge that makes the largest correction smallest (the midrange),
+/// dropping the farthest shot until the rest lie within
+/// [`MAX_CORRECTION_STOPS`]; significance is judged in the gauge where the
+/// median of the plausible shots is zero, so that right shutters are left
+/// alone.
+fn decide_all(fit: &[(f64, f64)]) -> Vec<ShotEstimate> {
+    let ln2 = std::f64::consts::LN_2;
+    let stops: Vec<f64> = fit.iter().map(|&(d, _)| d / ln2).collect();
+    let mut plausible: Vec<usize> = (0..fit.len()).filter(|&i| stops[i].is_finite()).collect();
+    let mut implausible = Vec::new();
+    while plausible.len() > 1 {
+        let (lo, hi) = plausible
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
+                (lo.min(stops[i]), hi.max(stops[i]))
+            });
+        let centre = (lo + hi) / 2.0;
+        if (hi - lo) / 2.0 <= MAX_CORRECTION_STOPS {
+            break;
+        }
+        let Some(k) = (0..plausible.len()).max_by(|&a, &b| {
+            let da = (stops[plausible[a]] - centre).abs();
+            da.total_cmp(&(stops[plausible[b]] - centre).abs())
+        }) else {
+            break;
+        };
+        implausible.push(plausible.remove(k));
     }
-    let Some(u) = solve(m, rhs, n) else {
-        return shots.iter().map(|s| s.tau).collect();
+    // More than one shutter far off is not a shutter fault but a
+    // measurement (curve) that cannot be trusted: nothing is applied.
+    let untrusted = implausible.len() > 1;
+    let mut kept: Vec<f64> = plausible.iter().map(|&i| stops[i]).collect();
+    kept.sort_by(f64::total_cmp);
+    let median = match kept.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => kept[n / 2],
+        n => (kept[n / 2 - 1] + kept[n / 2]) / 2.0,
     };
-    u.iter()
-        .zip(shots)
-        .map(|(u, s)| {
-            let t = u.exp();
-            let stops = (t / s.tau).log2();
-            if stops.abs() > 0.5 {
-                tracing::warn!(
-                    stops,
-                    "exposure differs from its label by more than half a stop"
-                );
+    (0..fit.len())
+        .map(|i| {
+            let mut e = decide(stops[i] - median, fit[i].1.sqrt() / ln2);
+            if implausible.contains(&i) && e.decision != ExposureDecision::Unmeasured {
+                e.decision = ExposureDecision::Implausible;
+            } else if e.decision == ExposureDecision::Implausible {
+                // Within range of the others: only the gauge made it large.
+                e.decision = ExposureDecision::Corrected;
             }
-            if t.is_finite() && t > 0.0 {
-                t
-            } else {
-                s.tau
+            if untrusted && e.decision == ExposureDecision::Corrected {
+                e.decision = ExposureDecision::Nominal;
             }
+            e
         })
         .collect()
 }
 
+/// The decision for a measured correction of `stops` with standard error
+/// `sigma` (stops).
+fn decide(stops: f64, sigma: f64) -> ShotEstimate {
+    let decision = if !(stops.is_finite() && sigma.is_finite()) {
+        ExposureDecision::Unmeasured
+    } else if stops.abs() <= SIGNIFICANCE * sigma {
+        ExposureDecision::Nominal
+    } else if stops.abs() > MAX_CORRECTION_STOPS {
+        ExposureDecision::Implausible
+    } else {
+        ExposureDecision::Corrected
+    };
+    let measured = decision != ExposureDecision::Unmeasured;
+    ShotEstimate {
+        measured_stops: if measured { stops } else { 0.0 },
+        sigma_stops: if measured { sigma } else { f64::INFINITY },
+        decision,
+    }
+}
+
+/// Weighted least squares of `d_b - d_a = gap` over the pairs: per shot the
+/// correction (ln) and its variance, in the gauge where each connected
+/// group of shots has median correction zero. Unmeasured shots get
+/// `(NaN, NaN)`.
+fn fit_corrections(
+    n: usize,
+    ratios: &[PairRatio],
+    gap: impl Fn(&PairRatio) -> f64,
+) -> Vec<(f64, f64)> {
+    let group = connected_groups(n, ratios);
+    let w_max = ratios.iter().map(|r| 1.0 / r.variance).fold(0.0, f64::max);
+    let mut m = vec![0f64; n * n];
+    let mut rhs = vec![0f64; n];
+    for r in ratios {
+        let (a, b, w, g) = (r.a, r.b, 1.0 / r.variance, gap(r));
+        m[a * n + a] += w;
+        m[b * n + b] += w;
+        m[a * n + b] -= w;
+        m[b * n + a] -= w;
+        rhs[b] += w * g;
+        rhs[a] -= w * g;
+    }
+    // The data fix only differences: each group's sum is set to zero by a
+    // rank-one term, which leaves every difference as the data say.
+    let lambda = w_max.max(1.0);
+    let size = |g: usize| group.iter().filter(|&&h| h == Some(g)).count() as f64;
+    for i in 0..n {
+        for j in 0..n {
+            if group[i].is_some() && group[i] == group[j] {
+                m[i * n + j] += lambda;
+            }
+        }
+        if group[i].is_none() {
+            m[i * n + i] += 1.0;
+        }
+    }
+    let (Some(d), Some(inv)) = (solve(m.clone(), rhs, n), invert(&m, n)) else {
+        return vec![(f64::NAN, f64::NAN); n];
+    };
+    let mut out = vec![(f64::NAN, f64::NAN); n];
+    for g in group
+        .iter()
+        .flatten()
+        .copied()
+        .collect::<std::collections::BTreeSet<_>>()
+    {
+        let members: Vec<usize> = (0..n).filter(|&i| group[i] == Some(g)).collect();
+        let mut sorted: Vec<f64> = members.iter().map(|&i| d[i]).collect();
+        sorted.sort_by(f64::total_cmp);
+        let median = if sorted.len() % 2 == 1 {
+            sorted[sorted.len() / 2]
+        } else {
+            (sorted[sorted.len() / 2 - 1] + sorted[sorted.len() / 2]) / 2.0
+        };
+        let common = 1.0 / (lambda * size(g) * size(g));
+        for &i in &members {
+            out[i] = (d[i] - median, (inv[i * n + i] - common).max(0.0));
+        }
+    }
+    out
+}
+
+/// Takes the weighted least-squares line in `x` out of the measured
+/// corrections (over the measured shots, weights their inverse variances,
+/// so that a poorly measured end shot does not set the slope), then sets
+/// their median back to zero.
+fn remove_linear_part(x: &[f64], fit: &mut [(f64, f64)]) {
+    let idx: Vec<usize> = (0..fit.len())
+        .filter(|&i| fit[i].0.is_finite() && fit[i].1 > 0.0)
+        .collect();
+    if idx.len() < 3 {
+        return;
+    }
+    let w = |i: usize| 1.0 / fit[i].1;
+    let k: f64 = idx.iter().map(|&i| w(i)).sum();
+    let mx = idx.iter().map(|&i| w(i) * x[i]).sum::<f64>() / k;
+    let md = idx.iter().map(|&i| w(i) * fit[i].0).sum::<f64>() / k;
+    let sxx: f64 = idx.iter().map(|&i| w(i) * (x[i] - mx).powi(2)).sum();
+    let sxd: f64 = idx
+        .iter()
+        .map(|&i| w(i) * (x[i] - mx) * (fit[i].0 - md))
+        .sum();
+    let slope = if sxx > 0.0 { sxd / sxx } else { 0.0 };
+    for &i in &idx {
+        fit[i].0 -= md + slope * (x[i] - mx);
+    }
+    let mut rest: Vec<f64> = idx.iter().map(|&i| fit[i].0).collect();
+    rest.sort_by(f64::total_cmp);
+    let median = rest[rest.len() / 2];
+    for &i in &idx {
+        fit[i].0 -= median;
+    }
+}
+
+/// Per shot, the index of its group of shots linked by measured pairs
+/// (`None` for a shot in no pair).
+fn connected_groups(n: usize, ratios: &[PairRatio]) -> Vec<Option<usize>> {
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut linked = vec![false; n];
+    for r in ratios {
+        let (a, b) = (root(&mut parent, r.a), root(&mut parent, r.b));
+        parent[a] = b;
+        linked[r.a] = true;
+        linked[r.b] = true;
+    }
+    (0..n)
+        .map(|i| linked[i].then(|| root(&mut parent, i)))
+        .collect()
+}
+
 /// The exposure times of a bracket (seconds, in the order of `shots`) as
-/// measured from the images: what the merge uses when
+/// measured from the images and decided on: what the merge uses when
 /// [`MergeOptions::estimate_ratios`] is set. 8-bit shots need `curve`.
+/// A time differs from the nominal one only where the measured correction
+/// is significant and plausible (see [`exposure_estimates`]).
 ///
 /// With linear (raw) shots the ratios are exact up to noise; this is how a
 /// RAW+JPEG calibration bracket gives the JPEG curve recovery true times
@@ -108,44 +381,108 @@ pub fn estimate_exposure_times(
     curve: Option<&ResponseCurve>,
     options: &MergeOptions,
 ) -> crate::Result<Vec<f64>> {
-    let prepared = crate::merge::prepare(shots, curve, options)?;
-    let n_pixels = shots[0].width * shots[0].height;
-    let taus = if prepared.len() > 1 {
-        estimate_exposures(&prepared, n_pixels)
-    } else {
-        prepared.iter().map(|p| p.tau).collect()
-    };
-    // Back from effective exposure (scaled to the reference ISO and
-    // aperture) to each shot's own seconds.
-    Ok(taus
+    let estimates = exposure_estimates(shots, curve, options)?;
+    Ok(shots
         .iter()
-        .zip(&prepared)
-        .zip(shots)
-        .map(|((t, p), s)| s.exposure.seconds * t / p.tau)
+        .zip(&estimates)
+        .map(|(s, e)| s.exposure.seconds * e.applied_stops().exp2())
         .collect())
 }
 
-/// `Σ y_b / Σ y_a` over samples well exposed in both, with the count.
-fn pair_ratio(a: &Prepared, b: &Prepared, n_pixels: usize, stride: usize) -> Option<(f64, f64)> {
-    let (mut sa, mut sb, mut count) = (0f64, 0f64, 0usize);
+/// Per shot, the measured exposure correction, its standard error and the
+/// decision taken (see the module documentation).
+pub fn exposure_estimates(
+    shots: &[Shot],
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+) -> crate::Result<Vec<ShotEstimate>> {
+    let prepared = crate::merge::prepare(shots, curve, options)?;
+    let n_pixels = shots[0].width * shots[0].height;
+    let remove_trend = curve.is_some_and(|c| !c.exponent_pinned)
+        && matches!(shots[0].pixels, crate::shot::Pixels::Nonlinear8(_));
+    Ok(if prepared.len() > 1 {
+        estimate_exposures(&prepared, n_pixels, remove_trend)
+    } else {
+        vec![decide(f64::NAN, f64::NAN)]
+    })
+}
+
+/// The log ratio `ln(τ_b / τ_a)` of two shots with its variance, from the
+/// samples both saw well exposed at levels the curve is sure of.
+fn pair_ratio(
+    a: &Prepared,
+    b: &Prepared,
+    n_pixels: usize,
+    stride: usize,
+    (ia, ib): (usize, usize),
+) -> Option<PairRatio> {
+    let mut cells = [[Cell::default(); BANDS]; 3];
+    let nominal = (b.tau / a.tau).ln();
     for p in (0..n_pixels).step_by(stride) {
         for c in 0..3 {
-            let (Some(ya), Some(yb)) = (a.valid(p, c), b.valid(p, c)) else {
+            let (Some(ya), Some(yb)) = (a.reliable(p, c), b.reliable(p, c)) else {
                 continue;
             };
             let (ya, yb) = (ya as f64, yb as f64);
-            let lo_a = (20.0 * a.floor).max(0.02);
-            let lo_b = (20.0 * b.floor).max(0.02);
-            if ya > lo_a && yb > lo_b && ya < 0.8 * a.y_sat[c] && yb < 0.8 * b.y_sat[c] {
-                sa += ya;
-                sb += yb;
-                count += 1;
+            let (lo, hi) = a.reliable_range[c];
+            let band = (((ya.ln() - lo) / (hi - lo)) * BANDS as f64) as usize;
+            let cell = &mut cells[c][band.min(BANDS - 1)];
+            let l = (yb / ya).ln();
+            if (l - nominal).abs() > SAMPLE_WINDOW_LN {
+                // Not a shutter's doing: a clipped or ringing sample (a
+                // lamp's halo, a sun's edge) or one of the curve's mistakes.
+                continue;
             }
+            cell.sa += ya;
+            cell.sb += yb;
+            cell.sl += l;
+            cell.sll += l * l;
+            cell.n += 1;
         }
     }
-    (count >= MIN_OVERLAP && sa > 0.0 && sb > 0.0).then(|| {
-        let r = (sb / sa) * 1.0;
-        (r, count as f64)
+    let used: Vec<&Cell> = cells
+        .iter()
+        .flatten()
+        .filter(|k| k.n >= MIN_CELL && k.sa > 0.0 && k.sb > 0.0)
+        .collect();
+    if used.is_empty() {
+        return None;
+    }
+    tracing::debug!(
+        pair = ?(ia, ib),
+        cells = ?cells
+            .iter()
+            .flatten()
+            .map(|k| (k.n, if k.sa > 0.0 { (k.sb / k.sa).ln() } else { 0.0 }))
+            .collect::<Vec<_>>(),
+        "pair ratio cells"
+    );
+    let total: f64 = used.iter().map(|k| k.n as f64).sum();
+    let cell_ratio = |k: &Cell| (k.sb / k.sa).ln();
+    let mean = used.iter().map(|k| k.n as f64 * cell_ratio(k)).sum::<f64>() / total;
+    // Disagreement between channels and level bands: the curve's error at
+    // these levels, which more pixels do not average away.
+    let scatter = used
+        .iter()
+        .map(|k| k.n as f64 * (cell_ratio(k) - mean).powi(2))
+        .sum::<f64>()
+        / total;
+    let systematic = if used.len() >= MIN_CHECKED_CELLS {
+        scatter
+    } else {
+        scatter.max(UNCHECKED_LN * UNCHECKED_LN)
+    };
+    let (sl, sll) = used
+        .iter()
+        .fold((0.0, 0.0), |(s, q), k| (s + k.sl, q + k.sll));
+    let spread = (sll / total - (sl / total).powi(2)).max(0.0);
+    let statistical = spread * CORRELATED_PIXELS / total;
+    let variance = statistical + systematic + FLOOR_LN * FLOOR_LN;
+    variance.is_finite().then_some(PairRatio {
+        a: ia,
+        b: ib,
+        log_ratio: mean,
+        variance,
     })
 }
 
@@ -180,6 +517,20 @@ fn solve(mut m: Vec<f64>, mut b: Vec<f64>, n: usize) -> Option<Vec<f64>> {
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
+/// The inverse of a small matrix, column by column.
+fn invert(m: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut inv = vec![0f64; n * n];
+    for j in 0..n {
+        let mut e = vec![0f64; n];
+        e[j] = 1.0;
+        let col = solve(m.to_vec(), e, n)?;
+        for i in 0..n {
+            inv[i * n + j] = col[i];
+        }
+    }
+    Some(inv)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -189,5 +540,62 @@ mod tests {
         let x = solve(vec![2.0, 1.0, 1.0, 3.0], vec![3.0, 5.0], 2).unwrap();
         assert!((x[0] - 0.8).abs() < 1e-12 && (x[1] - 1.4).abs() < 1e-12);
         assert!(solve(vec![0.0; 4], vec![1.0, 1.0], 2).is_none());
+    }
+
+    fn pair(a: usize, b: usize, log_ratio: f64, sigma: f64) -> PairRatio {
+        PairRatio {
+            a,
+            b,
+            log_ratio,
+            variance: sigma * sigma,
+        }
+    }
+
+    #[test]
+    fn one_long_shutter_is_found_and_the_others_left_alone() {
+        // Shot 2 of 5 runs 0.2 stops long; the ratios are exact to 0.003.
+        let off = 0.2 * std::f64::consts::LN_2;
+        let truth = [0.0, 0.0, off, 0.0, 0.0];
+        let ratios: Vec<PairRatio> = (0..4)
+            .map(|k| pair(k, k + 1, truth[k + 1] - truth[k], 0.003))
+            .collect();
+        let e = decide_all(&fit_corrections(5, &ratios, |r| r.log_ratio));
+        assert_eq!(e[2].decision, ExposureDecision::Corrected, "{e:?}");
+        assert!((e[2].applied_stops() - 0.2).abs() < 1e-9, "{e:?}");
+        for k in [0, 1, 3, 4] {
+            assert_eq!(e[k].applied_stops(), 0.0, "{e:?}");
+        }
+    }
+
+    #[test]
+    fn uncertain_or_implausible_corrections_are_not_applied() {
+        assert_eq!(decide(0.05, 0.03).decision, ExposureDecision::Nominal);
+        assert_eq!(decide(0.6, 0.01).decision, ExposureDecision::Implausible);
+        assert_eq!(decide(0.6, 0.01).applied_stops(), 0.0);
+        assert_eq!(decide(-0.1, 0.01).decision, ExposureDecision::Corrected);
+        assert_eq!(
+            decide(f64::NAN, 0.01).decision,
+            ExposureDecision::Unmeasured
+        );
+    }
+
+    #[test]
+    fn a_large_spread_is_judged_in_the_gauge_that_makes_it_smallest() {
+        // -0.3 and +0.3 stops are both plausible; -1.0 is not.
+        let l = std::f64::consts::LN_2;
+        let fit = [(0.3 * l, 1e-6), (-0.3 * l, 1e-6), (0.0, 1e-6), (-l, 1e-6)];
+        let e = decide_all(&fit);
+        let d: Vec<ExposureDecision> = e.iter().map(|e| e.decision).collect();
+        use ExposureDecision::*;
+        assert_eq!(d, [Corrected, Corrected, Nominal, Implausible], "{e:?}");
+    }
+
+    #[test]
+    fn a_shot_without_overlap_is_unmeasured() {
+        let ratios = vec![pair(0, 1, 0.1, 0.001)];
+        let fit = fit_corrections(3, &ratios, |r| r.log_ratio);
+        assert!(fit[2].0.is_nan());
+        // Two linked shots split their difference.
+        assert!((fit[1].0 - fit[0].0 - 0.1).abs() < 1e-9, "{fit:?}");
     }
 }

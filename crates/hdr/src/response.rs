@@ -65,8 +65,8 @@ impl Default for CalibrateOptions {
     fn default() -> Self {
         CalibrateOptions {
             method: CurveMethod::Debevec,
-            samples_per_level: 6,
-            smoothness: 4.0,
+            samples_per_level: 30,
+            smoothness: 100.0,
             max_iterations: 400,
             id: None,
             refine_rounds: 2,
@@ -85,6 +85,11 @@ pub struct ResponseCurve {
     pub log_exposure: [Vec<f64>; 3],
     /// How many samples saw each level during recovery (0 = filled in).
     pub observed: [Vec<u32>; 3],
+    /// Whether the curve's exponent is known: given curves, and curves
+    /// recovered with times measured from a linear bracket. 8-bit data
+    /// alone leave it free, so a merge with such a curve does not read a
+    /// trend of the measured exposure ratios as shutter errors.
+    pub exponent_pinned: bool,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -97,6 +102,10 @@ struct CurveFile {
     channels: std::collections::BTreeMap<String, Vec<f64>>,
     #[serde(default)]
     observed: std::collections::BTreeMap<String, Vec<u32>>,
+    /// Whether the exponent was pinned by known times (see
+    /// [`ResponseCurve::exponent_pinned`]); absent in older files.
+    #[serde(default)]
+    exponent_pinned: bool,
 }
 
 impl ResponseCurve {
@@ -109,6 +118,7 @@ impl ResponseCurve {
             method: CurveMethod::Given,
             log_exposure: [g.clone(), g.clone(), g],
             observed: [vec![1; N_LEVELS], vec![1; N_LEVELS], vec![1; N_LEVELS]],
+            exponent_pinned: true,
         };
         for c in 0..3 {
             curve.log_exposure[c] = make_monotone(&curve.log_exposure[c], &curve.observed[c])
@@ -177,15 +187,13 @@ impl ResponseCurve {
                     p.set_tau(p.tau / s.exposure.seconds * t);
                 }
             }
-            let base: Vec<f64> = prepared.iter().map(|p| p.tau.ln()).collect();
-            let taus = crate::ratio::estimate_exposures(&prepared, n_pixels);
-            let d: Vec<f64> = taus.iter().zip(&base).map(|(t, b)| t.ln() - b).collect();
-            log_t = nominal
+            let estimates = crate::ratio::estimate_exposures(&prepared, n_pixels, true);
+            let d: Vec<f64> = estimates
                 .iter()
-                .zip(detrend(&nominal, &d))
-                .map(|(l, c)| l + c)
+                .map(|e| e.applied_stops() * std::f64::consts::LN_2)
                 .collect();
-            tracing::debug!(?d, "curve recovery: exposure corrections");
+            log_t = nominal.iter().zip(&d).map(|(l, c)| l + c).collect();
+            tracing::debug!(?d, "curve recovery: exposure corrections (ln)");
         };
         curve.id = options.id.clone().unwrap_or_else(|| curve.derived_id());
         tracing::info!(id = %curve.id, "recovered response curve");
@@ -247,7 +255,9 @@ impl ResponseCurve {
             times = ?timed,
             "exposure times measured from the linear reference"
         );
-        ResponseCurve::recover_timed(shots, &timed, options)
+        let mut curve = ResponseCurve::recover_timed(shots, &timed, options)?;
+        curve.exponent_pinned = true;
+        Ok(curve)
     }
 
     fn derived_id(&self) -> String {
@@ -321,6 +331,7 @@ impl ResponseCurve {
             method: self.method,
             channels,
             observed,
+            exponent_pinned: self.exponent_pinned,
         };
         let text = serde_json::to_string_pretty(&file).map_err(|e| Error::Curve(e.to_string()))?;
         std::fs::write(path, text).map_err(|e| Error::io(path, e))
@@ -394,6 +405,7 @@ impl ResponseCurve {
             method: file.method,
             log_exposure,
             observed,
+            exponent_pinned: file.exponent_pinned,
         })
     }
 
@@ -436,12 +448,17 @@ fn solve_channels(
     log_t: &[f64],
     options: &CalibrateOptions,
 ) -> Result<ResponseCurve> {
+    let order = exposure_order(log_t);
     let results: Vec<Result<(Vec<f64>, Vec<u32>)>> = (0..3usize)
         .map(|c| {
             let samples = select_samples(planes, c, n_pixels, per_level.max(1));
             let z: Vec<Vec<u8>> = samples
                 .iter()
-                .map(|&p| planes.iter().map(|pl| pl[3 * p + c]).collect())
+                .map(|&p| {
+                    let mut sample: Vec<u8> = planes.iter().map(|pl| pl[3 * p + c]).collect();
+                    drop_clipped(&mut sample, &order);
+                    sample
+                })
                 .collect();
             let (g, observed) = match options.method {
                 CurveMethod::Debevec => debevec(&z, log_t, options.smoothness),
@@ -468,20 +485,57 @@ fn solve_channels(
         method: options.method,
         log_exposure,
         observed,
+        exponent_pinned: false,
     })
 }
 
-/// `d` minus its least-squares line in `x` (mean and slope removed).
-fn detrend(x: &[f64], d: &[f64]) -> Vec<f64> {
-    let n = x.len() as f64;
-    let (mx, md) = (x.iter().sum::<f64>() / n, d.iter().sum::<f64>() / n);
-    let sxx: f64 = x.iter().map(|v| (v - mx).powi(2)).sum();
-    let sxd: f64 = x.iter().zip(d).map(|(a, b)| (a - mx) * (b - md)).sum();
-    let slope = if sxx > 0.0 { sxd / sxx } else { 0.0 };
-    x.iter()
-        .zip(d)
-        .map(|(a, b)| b - md - slope * (a - mx))
-        .collect()
+/// Levels at and above this may be clipped highlights (JPEG rings a
+/// saturated region down by a few levels).
+const CLIP_TOP: u8 = 230;
+/// Levels at and below this may be clipped black (noise, black level).
+const CLIP_BOTTOM: u8 = 25;
+/// A pixel exposed at least this many times longer must rise by more than
+/// [`CLIP_RISE`] levels unless it is clipped.
+const CLIP_EXPOSURE_RATIO: f64 = 1.8;
+/// Least rise (levels) of a real response over [`CLIP_EXPOSURE_RATIO`].
+const CLIP_RISE: i32 = 6;
+
+/// The shots' indices from the shortest exposure to the longest, with
+/// their log times.
+fn exposure_order(log_t: &[f64]) -> Vec<(usize, f64)> {
+    let mut order: Vec<(usize, f64)> = log_t.iter().copied().enumerate().collect();
+    order.sort_by(|a, b| a.1.total_cmp(&b.1));
+    order
+}
+
+/// Marks the observations of one sample that are clipped, whatever their
+/// level says: a bright value that a much shorter exposure already reached
+/// (a saturated region, or the ringing JPEG leaves around a sun) becomes
+/// 255, a dark value that a much longer exposure did not rise from becomes
+/// 0. Both then carry no weight. A real response always rises when the
+/// exposure nearly doubles, even in a knee or a toe; clipped values do not,
+/// and left in they pull the curve's ends towards the clipped region.
+fn drop_clipped(sample: &mut [u8], order: &[(usize, f64)]) {
+    let original: Vec<u8> = sample.to_vec();
+    let ratio = CLIP_EXPOSURE_RATIO.ln();
+    for (k, &(i, lt)) in order.iter().enumerate() {
+        let z = original[i] as i32;
+        if z >= CLIP_TOP as i32 {
+            let shorter_as_bright = order[..k]
+                .iter()
+                .any(|&(j, lj)| lt - lj >= ratio && original[j] as i32 >= z - CLIP_RISE);
+            if shorter_as_bright {
+                sample[i] = 255;
+            }
+        } else if z <= CLIP_BOTTOM as i32 {
+            let longer_as_dark = order[k + 1..]
+                .iter()
+                .any(|&(j, lj)| lj - lt >= ratio && original[j] as i32 <= z + CLIP_RISE);
+            if longer_as_dark {
+                sample[i] = 0;
+            }
+        }
+    }
 }
 
 /// Picks pixels so that every level of channel `c` seen in any shot gets up
