@@ -460,6 +460,7 @@ fn solve_channels(
                     sample
                 })
                 .collect();
+            check_determinable(&z, planes.len(), c)?;
             let (g, observed) = match options.method {
                 CurveMethod::Debevec => debevec(&z, log_t, options.smoothness),
                 _ => robertson(&z, log_t, options.max_iterations, options.smoothness),
@@ -487,6 +488,47 @@ fn solve_channels(
         observed,
         exponent_pinned: false,
     })
+}
+
+/// Width (levels) of the ranges in which the self-check counts coverage.
+const CHECK_RANGE: usize = 8;
+/// Fewest of the 32 ranges of 8 levels that must hold levels seen well
+/// exposed in two or more exposures of the same pixels: fewer, and most of
+/// the curve would be interpolation (a flat scene gives one cluster of
+/// levels per exposure).
+const MIN_LINKED_RANGES: usize = 8;
+
+/// The self-check of a bracket before a curve is recovered from it: enough
+/// of the level range must be seen well exposed in two or more exposures
+/// of the same pixels, since only such samples say anything about the
+/// curve (with too little overlap between exposures, or too little range
+/// in the scene, there are none or few). A bracket that fails gets an
+/// error saying what is missing, not a poor curve.
+fn check_determinable(z: &[Vec<u8>], n: usize, c: usize) -> Result<()> {
+    // Above black and noise; the bright end is trusted as far as
+    // `drop_clipped` left it (shoulders and knees live there).
+    let well_exposed = |v: u8| v > CLIP_BOTTOM && v < 255;
+    let mut linked_ranges = [false; N_LEVELS / CHECK_RANGE];
+    for sample in z {
+        let valid: Vec<usize> = (0..n).filter(|&i| well_exposed(sample[i])).collect();
+        if valid.len() > 1 {
+            for &i in &valid {
+                linked_ranges[sample[i] as usize / CHECK_RANGE] = true;
+            }
+        }
+    }
+    let n_linked = linked_ranges.iter().filter(|&&l| l).count();
+    if n_linked < MIN_LINKED_RANGES {
+        return Err(Error::Curve(format!(
+            "channel {}: only {n_linked} of {} ranges of {CHECK_RANGE} levels are seen well \
+             exposed in two or more exposures of the same pixels (at least \
+             {MIN_LINKED_RANGES} are needed): this bracket cannot determine the curve; use a \
+             scene with more range of brightness or exposures closer together",
+            CHANNELS[c],
+            N_LEVELS / CHECK_RANGE
+        )));
+    }
+    Ok(())
 }
 
 /// Levels at and above this may be clipped highlights (JPEG rings a
