@@ -117,8 +117,9 @@ struct PairRatio {
 struct Cell {
     sa: f64,
     sb: f64,
-    sl: f64,
-    sll: f64,
+    saa: f64,
+    sbb: f64,
+    sab: f64,
     n: usize,
 }
 
@@ -417,7 +418,10 @@ fn pair_ratio(
     (ia, ib): (usize, usize),
 ) -> Option<PairRatio> {
     let mut cells = [[Cell::default(); BANDS]; 3];
-    let nominal = (b.tau / a.tau).ln();
+    // The window on each sample's ratio, `nominal / 2 ..= nominal * 2`.
+    let nominal = b.tau / a.tau;
+    let window = SAMPLE_WINDOW_LN.exp();
+    let (r_lo, r_hi) = (nominal / window, nominal * window);
     for p in (0..n_pixels).step_by(stride) {
         for c in 0..3 {
             let (Some(ya), Some(yb)) = (a.reliable(p, c), b.reliable(p, c)) else {
@@ -427,16 +431,16 @@ fn pair_ratio(
             let (lo, hi) = a.reliable_range[c];
             let band = (((ya.ln() - lo) / (hi - lo)) * BANDS as f64) as usize;
             let cell = &mut cells[c][band.min(BANDS - 1)];
-            let l = (yb / ya).ln();
-            if (l - nominal).abs() > SAMPLE_WINDOW_LN {
+            if yb < r_lo * ya || yb > r_hi * ya {
                 // Not a shutter's doing: a clipped or ringing sample (a
                 // lamp's halo, a sun's edge) or one of the curve's mistakes.
                 continue;
             }
             cell.sa += ya;
             cell.sb += yb;
-            cell.sl += l;
-            cell.sll += l * l;
+            cell.saa += ya * ya;
+            cell.sbb += yb * yb;
+            cell.sab += ya * yb;
             cell.n += 1;
         }
     }
@@ -472,11 +476,18 @@ fn pair_ratio(
     } else {
         scatter.max(UNCHECKED_LN * UNCHECKED_LN)
     };
-    let (sl, sll) = used
+    // Relative variance of each cell's ratio of sums r = Σb / Σa: the
+    // residuals of b ≈ r a over (Σb)², combined over the cells as their
+    // mean is.
+    let statistical = used
         .iter()
-        .fold((0.0, 0.0), |(s, q), k| (s + k.sl, q + k.sll));
-    let spread = (sll / total - (sl / total).powi(2)).max(0.0);
-    let statistical = spread * CORRELATED_PIXELS / total;
+        .map(|k| {
+            let r = k.sb / k.sa;
+            let resid = (k.sbb - 2.0 * r * k.sab + r * r * k.saa).max(0.0);
+            (k.n as f64 / total).powi(2) * resid / (k.sb * k.sb)
+        })
+        .sum::<f64>()
+        * CORRELATED_PIXELS;
     let variance = statistical + systematic + FLOOR_LN * FLOOR_LN;
     variance.is_finite().then_some(PairRatio {
         a: ia,
