@@ -35,9 +35,10 @@ enum Command {
         /// Samples per level, channel and shot.
         #[arg(long, default_value_t = CalibrateOptions::default().samples_per_level)]
         samples: usize,
-        /// Debevec smoothness weight.
-        #[arg(long, default_value_t = CalibrateOptions::default().smoothness)]
-        smoothness: f64,
+        /// Smoothness weight (default: 100 for Debevec–Malik, 4 for
+        /// Robertson's prior).
+        #[arg(long)]
+        smoothness: Option<f64>,
         /// Curve id (default: derived from the method and values).
         #[arg(long)]
         id: Option<String>,
@@ -273,13 +274,16 @@ fn run(cli: Cli) -> Result<()> {
             input,
         } => {
             let shots = read_input(&input)?;
+            let method = method.parse::<CurveMethod>()?;
+            let defaults = CalibrateOptions::default();
             let options = CalibrateOptions {
-                method: method.parse::<CurveMethod>()?,
+                method,
                 samples_per_level: samples,
-                smoothness,
+                smoothness: smoothness.unwrap_or(defaults.smoothness),
+                robertson_smoothness: smoothness.unwrap_or(defaults.robertson_smoothness),
                 id,
                 refine_rounds,
-                ..Default::default()
+                ..defaults
             };
             let curve = if ratios_from.is_empty() {
                 ResponseCurve::recover(&shots, &options)?

@@ -50,8 +50,14 @@ pub struct CalibrateOptions {
     /// Pixels taken for each level of each channel of each shot, so that the
     /// samples cover the whole 0–255 range rather than a fixed grid.
     pub samples_per_level: usize,
-    /// Debevec–Malik smoothness weight (relative to the data term).
+    /// Debevec–Malik smoothness weight (relative to the data term). Strong
+    /// (100): with exposures a constant step apart a ripple of the curve
+    /// with that period is invisible to the data, and real curves (S-shapes,
+    /// toes, shoulders) otherwise come out with ripples of 10-30 %.
     pub smoothness: f64,
+    /// Weight of Robertson's smoothness prior (its own scale: the prior is
+    /// linearised about a Debevec–Malik curve).
+    pub robertson_smoothness: f64,
     /// Robertson iteration limit.
     pub max_iterations: usize,
     /// Curve id; `None` derives one from the method and the values.
@@ -67,6 +73,7 @@ impl Default for CalibrateOptions {
             method: CurveMethod::Debevec,
             samples_per_level: 30,
             smoothness: 100.0,
+            robertson_smoothness: 4.0,
             max_iterations: 400,
             id: None,
             refine_rounds: 2,
@@ -162,10 +169,7 @@ impl ResponseCurve {
             ));
         }
         let n_pixels = shots[0].width * shots[0].height;
-        let per_level = match options.method {
-            CurveMethod::Robertson => options.samples_per_level * 4,
-            _ => options.samples_per_level,
-        };
+        let per_level = options.samples_per_level;
         let nominal = log_t.clone();
         let mut log_t = log_t;
         let rounds = 1 + options.refine_rounds;
@@ -463,7 +467,12 @@ fn solve_channels(
             check_determinable(&z, planes.len(), c)?;
             let (g, observed) = match options.method {
                 CurveMethod::Debevec => debevec(&z, log_t, options.smoothness),
-                _ => robertson(&z, log_t, options.max_iterations, options.smoothness),
+                _ => robertson(
+                    &z,
+                    log_t,
+                    options.max_iterations,
+                    options.robertson_smoothness,
+                ),
             };
             let g = make_monotone(&g, &observed).ok_or_else(|| {
                 Error::Curve(format!(
