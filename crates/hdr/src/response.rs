@@ -174,8 +174,16 @@ impl ResponseCurve {
         let mut log_t = log_t;
         let rounds = 1 + options.refine_rounds;
         let mut round = 0;
+        let mut previous: Option<ResponseCurve> = None;
         let mut curve = loop {
-            let curve = solve_channels(&planes, n_pixels, per_level, &log_t, options)?;
+            let curve = solve_channels(
+                &planes,
+                n_pixels,
+                per_level,
+                &log_t,
+                options,
+                previous.as_ref(),
+            )?;
             round += 1;
             if round == rounds {
                 break curve;
@@ -198,6 +206,7 @@ impl ResponseCurve {
                 .collect();
             log_t = nominal.iter().zip(&d).map(|(l, c)| l + c).collect();
             tracing::debug!(?d, "curve recovery: exposure corrections (ln)");
+            previous = Some(curve);
         };
         curve.id = options.id.clone().unwrap_or_else(|| curve.derived_id());
         tracing::info!(id = %curve.id, "recovered response curve");
@@ -451,6 +460,7 @@ fn solve_channels(
     per_level: usize,
     log_t: &[f64],
     options: &CalibrateOptions,
+    previous: Option<&ResponseCurve>,
 ) -> Result<ResponseCurve> {
     let order = exposure_order(log_t);
     let results: Vec<Result<(Vec<f64>, Vec<u32>)>> = (0..3usize)
@@ -461,6 +471,9 @@ fn solve_channels(
                 .map(|&p| {
                     let mut sample: Vec<u8> = planes.iter().map(|pl| pl[3 * p + c]).collect();
                     drop_clipped(&mut sample, &order);
+                    if let Some(g) = previous.map(|p| &p.log_exposure[c]) {
+                        drop_predicted_saturated(&mut sample, &order, g);
+                    }
                     sample
                 })
                 .collect();
@@ -584,6 +597,31 @@ fn drop_clipped(sample: &mut [u8], order: &[(usize, f64)]) {
                 .any(|&(j, lj)| lj - lt >= ratio && original[j] as i32 <= z + CLIP_RISE);
             if longer_as_dark {
                 sample[i] = 0;
+            }
+        }
+    }
+}
+
+/// With the curve of the previous round `g`, marks bright observations
+/// (level ≥ [`CLIP_TOP`]) saturated when the longest well-exposed shorter
+/// exposure predicts a signal at or above saturation (level 254): a pixel
+/// just beyond full scale comes out anywhere from 245 to 255 after JPEG,
+/// and a much shorter exposure need not be bright for it to be clipped.
+/// The merge drops the same samples by the same prediction.
+fn drop_predicted_saturated(sample: &mut [u8], order: &[(usize, f64)], g: &[f64]) {
+    let ratio = CLIP_EXPOSURE_RATIO.ln();
+    let saturation = g[254];
+    for (k, &(i, lt)) in order.iter().enumerate() {
+        if sample[i] < CLIP_TOP || sample[i] == 255 {
+            continue;
+        }
+        let reference = order[..k]
+            .iter()
+            .rev()
+            .find(|&&(j, lj)| lt - lj >= ratio && sample[j] > CLIP_BOTTOM && sample[j] < CLIP_TOP);
+        if let Some(&(j, lj)) = reference {
+            if g[sample[j] as usize] + lt - lj >= saturation {
+                sample[i] = 255;
             }
         }
     }
