@@ -18,8 +18,9 @@
 //!   [`ResponseCurve::recover_with_linear_reference`] pins it with times
 //!   measured from a raw bracket of the same scene.
 //! - [`ratio`]: true exposure ratios estimated from the well-exposed overlap
-//!   of shots, correcting nominal labels and inexact shutters
-//!   ([`estimate_exposure_times`]).
+//!   of shots, each correction with its standard error, applied only where
+//!   significant and plausible ([`exposure_estimates`],
+//!   [`estimate_exposure_times`]).
 //! - [`merge`]: [`merge_bracket`] averages the shots in linear radiance with
 //!   noise-aware weights (photon + read + quantisation noise of
 //!   [`SensorNoise`], evaluated at the predicted signal), or the classic hat
