@@ -33,14 +33,19 @@ enum Command {
         #[arg(long, default_value = "debevec")]
         method: String,
         /// Samples per level, channel and shot.
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, default_value_t = CalibrateOptions::default().samples_per_level)]
         samples: usize,
-        /// Debevec smoothness weight.
-        #[arg(long, default_value_t = 4.0)]
-        smoothness: f64,
+        /// Smoothness weight (default: 100 for Debevec–Malik, 4 for
+        /// Robertson's prior).
+        #[arg(long)]
+        smoothness: Option<f64>,
         /// Curve id (default: derived from the method and values).
         #[arg(long)]
         id: Option<String>,
+        /// Rounds of re-estimating the exposure times during recovery
+        /// (0 trusts the nominal times).
+        #[arg(long, default_value_t = CalibrateOptions::default().refine_rounds)]
+        refine_rounds: usize,
         /// Picture of the curve (default: OUT with .png).
         #[arg(long)]
         plot: Option<PathBuf>,
@@ -263,17 +268,22 @@ fn run(cli: Cli) -> Result<()> {
             samples,
             smoothness,
             id,
+            refine_rounds,
             plot,
             ratios_from,
             input,
         } => {
             let shots = read_input(&input)?;
+            let method = method.parse::<CurveMethod>()?;
+            let defaults = CalibrateOptions::default();
             let options = CalibrateOptions {
-                method: method.parse::<CurveMethod>()?,
+                method,
                 samples_per_level: samples,
-                smoothness,
+                smoothness: smoothness.unwrap_or(defaults.smoothness),
+                robertson_smoothness: smoothness.unwrap_or(defaults.robertson_smoothness),
                 id,
-                ..Default::default()
+                refine_rounds,
+                ..defaults
             };
             let curve = if ratios_from.is_empty() {
                 ResponseCurve::recover(&shots, &options)?
@@ -337,19 +347,23 @@ fn run(cli: Cli) -> Result<()> {
                 merged.write_confidence_png(&c)?;
             }
             say!(
-                "{:<40} {:>14} {:>14} {:>10}",
+                "{:<40} {:>14} {:>14} {:>10} {:>17}  decision",
                 "shot",
                 "nominal s",
                 "used s",
-                "stops"
+                "stops",
+                "measured stops"
             );
             for r in &merged.report.shots {
                 say!(
-                    "{:<40} {:>14.6e} {:>14.6e} {:>+10.4}",
+                    "{:<40} {:>14.6e} {:>14.6e} {:>+10.4} {:>+9.4} ± {:<6.4}  {}",
                     r.path.display(),
                     r.nominal_seconds,
                     r.seconds,
-                    r.correction_stops
+                    r.correction_stops,
+                    r.estimate.measured_stops,
+                    r.estimate.sigma_stops,
+                    r.estimate.decision.name()
                 );
             }
             say!(
