@@ -352,7 +352,8 @@ impl ResponseCurve {
 
     /// Reads a curve written by [`ResponseCurve::save`], checking every value.
     pub fn load(path: &Path) -> Result<ResponseCurve> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        // A curve is a few kilobytes: bounded before it is read.
+        let text = hemi::Limits::from_env().read_text(path)?;
         let file: CurveFile = serde_json::from_str(&text).map_err(|e| {
             Error::bad_field(
                 path,
