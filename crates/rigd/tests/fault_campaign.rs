@@ -64,13 +64,52 @@ fn kill9(pid: i32) {
     );
 }
 
+/// `req` answered by the daemon. A daemon that died says so with the tail
+/// of its log; a connection lost while it lives is tried again a few times
+/// (and reported on stderr), as an operator's `rigctl` would be.
+fn ask(d: &Daemon, req: Request) -> rigd::protocol::Response {
+    let pid = d.child.id();
+    let mut last = None;
+    for _ in 0..5 {
+        match rigd::control::Client::connect(&d.socket).and_then(|mut c| c.request(&req)) {
+            Ok(r) => return r,
+            Err(e) => {
+                let state =
+                    std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+                let exited = state.is_empty()
+                    || state
+                        .rsplit_once(')')
+                        .is_some_and(|(_, a)| a.trim_start().starts_with('Z'));
+                if exited {
+                    let log = std::fs::read_to_string(
+                        d.socket.parent().unwrap().with_extension("stderr.log"),
+                    )
+                    .unwrap_or_default();
+                    let tail: Vec<&str> = log.lines().rev().take(30).collect();
+                    panic!(
+                        "rigd {pid} died ({e}); its log ends:\n{}",
+                        tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                    );
+                }
+                eprintln!(
+                    "request {} to the living rigd {pid} failed: {e}; trying again",
+                    req.name()
+                );
+                last = Some(e);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    }
+    panic!("rigd {pid} does not answer: {last:?}");
+}
+
 /// One step of the operator's loop: moves and confirms an awaited side,
 /// reruns failed workers. Returns the status it acted on.
 fn operate(d: &Daemon) -> DaemonStatus {
-    let s = d.status();
+    let s = *ask(d, Request::Status).status.expect("a status");
     if let Some(side) = s.engine.state.awaited_side() {
-        assert!(d.request(Request::SimMoveMonitor { side }).ok);
-        let r = d.request(Request::ConfirmSide { side });
+        assert!(ask(d, Request::SimMoveMonitor { side }).ok);
+        let r = ask(d, Request::ConfirmSide { side });
         assert!(r.ok, "confirm-side {side}: {r:?}");
     }
     for w in &s.workers {
@@ -81,7 +120,7 @@ fn operate(d: &Daemon) -> DaemonStatus {
                 "{e}"
             );
             assert!(!e.contains('\u{1b}'), "colour codes in {e:?}");
-            let r = d.request(Request::RerunWorker { side: w.side });
+            let r = ask(d, Request::RerunWorker { side: w.side });
             assert!(r.ok, "{r:?}");
         }
     }
