@@ -194,22 +194,16 @@ fn tile_campaign(n: usize) -> fuzz::Tally {
     })
 }
 
-fn check(t: fuzz::Tally, n: usize) {
-    assert_eq!(t.cases, n);
-    assert!(t.refused > 0, "{t:?}");
-    assert!(t.accepted > 0, "{t:?}");
-}
-
 #[test]
 fn field_reader_survives_mutants() {
     let n = fuzz::iterations(20_000);
-    check(field_campaign(n), n);
+    fuzz::check(field_campaign(n), n);
 }
 
 #[test]
 fn tile_reader_survives_mutants() {
     let n = fuzz::iterations(20_000);
-    check(tile_campaign(n), n);
+    fuzz::check(tile_campaign(n), n);
 }
 
 #[test]

@@ -146,28 +146,22 @@ fn plain_campaign(n: usize) -> fuzz::Tally {
     })
 }
 
-fn check(t: fuzz::Tally, n: usize) {
-    assert_eq!(t.cases, n);
-    assert!(t.refused > 0, "{t:?}");
-    assert!(t.accepted > 0, "{t:?}");
-}
-
 #[test]
 fn jpeg_reader_survives_mutants() {
     let n = fuzz::iterations(50_000);
-    check(jpeg_campaign(n), n);
+    fuzz::check(jpeg_campaign(n), n);
 }
 
 #[test]
 fn raw_reader_survives_mutants() {
     let n = fuzz::iterations(50_000);
-    check(raw_campaign(n), n);
+    fuzz::check(raw_campaign(n), n);
 }
 
 #[test]
 fn tiff_and_png_readers_survive_mutants() {
     let n = fuzz::iterations(50_000);
-    check(plain_campaign(n), n);
+    fuzz::check(plain_campaign(n), n);
 }
 
 #[test]

@@ -129,31 +129,22 @@ fn manifest_campaign(n: usize) -> fuzz::Tally {
     })
 }
 
-/// Checks a default-sized campaign: every mutant read, some refused (the
-/// mutations reach the checks) and some accepted (they do not only
-/// destroy the file).
-fn check(t: fuzz::Tally, n: usize) {
-    assert_eq!(t.cases, n);
-    assert!(t.refused > 0, "{t:?}");
-    assert!(t.accepted > 0, "{t:?}");
-}
-
 #[test]
 fn exr_reader_survives_mutants() {
     let n = fuzz::iterations(50_000);
-    check(exr_campaign(n), n);
+    fuzz::check(exr_campaign(n), n);
 }
 
 #[test]
 fn radiance_reader_survives_mutants() {
     let n = fuzz::iterations(50_000);
-    check(radiance_campaign(n), n);
+    fuzz::check(radiance_campaign(n), n);
 }
 
 #[test]
 fn manifest_reader_survives_mutants() {
     let n = fuzz::iterations(50_000);
-    check(manifest_campaign(n), n);
+    fuzz::check(manifest_campaign(n), n);
 }
 
 #[test]

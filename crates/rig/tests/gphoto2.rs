@@ -48,6 +48,29 @@ fn scan_toml() -> String {
     )
 }
 
+/// A simulated body on 127.0.0.1 shooting `format`, with a stand-in
+/// renderer: photographs are exposed for their full time, only the wait is
+/// skipped (a side of 0.5-30 s brackets would take minutes).
+fn sim_body(format: devices::ImageFormat) -> SimServer {
+    SimServer::start(
+        SimCamera::new(
+            SimConfig {
+                format,
+                capture_overhead: Duration::from_millis(5),
+                shutter_time_scale: 0.0,
+                ..SimConfig::default()
+            },
+            Arc::new(DirectViewRenderer::new(
+                Arc::new(devices::SharedScreen::new()),
+                24,
+                18,
+            )),
+        ),
+        ServerConfig::default(),
+    )
+    .unwrap()
+}
+
 fn capture(dir: &Path, cfg: &RigConfig, devices: rig::backends::Devices) {
     let session = Session::open(dir, cfg).unwrap();
     let mut engine = Engine::new(session, devices, true);
@@ -155,25 +178,7 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
     // The same side through libgphoto2. The body starts with a stand-in
     // renderer; the rig's display and lab exist only once the devices of a
     // configuration naming the body's port are built.
-    let server = SimServer::start(
-        SimCamera::new(
-            SimConfig {
-                format: devices::ImageFormat::Raw,
-                capture_overhead: Duration::from_millis(5),
-                // The photographs are exposed for their full time; only the
-                // wait is skipped (a side of 0.5-30 s brackets is minutes).
-                shutter_time_scale: 0.0,
-                ..SimConfig::default()
-            },
-            Arc::new(DirectViewRenderer::new(
-                Arc::new(devices::SharedScreen::new()),
-                24,
-                18,
-            )),
-        ),
-        ServerConfig::default(),
-    )
-    .unwrap();
+    let server = sim_body(devices::ImageFormat::Raw);
     let camera = format!(
         "camera|backend = \"gphoto2\"\n\
          camera|model = \"PTP/IP Camera\"\n\
@@ -257,22 +262,7 @@ fn body_and_factory(
     dir: &Path,
     extra: &str,
 ) -> (SimServer, RigConfig, rig::backends::CameraFactory) {
-    let server = SimServer::start(
-        SimCamera::new(
-            SimConfig {
-                capture_overhead: Duration::from_millis(5),
-                shutter_time_scale: 0.0,
-                ..SimConfig::default()
-            },
-            Arc::new(DirectViewRenderer::new(
-                Arc::new(devices::SharedScreen::new()),
-                24,
-                18,
-            )),
-        ),
-        ServerConfig::default(),
-    )
-    .unwrap();
+    let server = sim_body(devices::ImageFormat::Jpeg);
     let camera = format!(
         "camera|backend = \"gphoto2\"\n\
          camera|model = \"PTP/IP Camera\"\n\
@@ -445,22 +435,7 @@ fn unattended_against(
     extra: &str,
 ) -> (Outcome, rig::RunState, Duration) {
     let dir = common::tmp();
-    let server = SimServer::start(
-        SimCamera::new(
-            SimConfig {
-                capture_overhead: Duration::from_millis(5),
-                shutter_time_scale: 0.0,
-                ..SimConfig::default()
-            },
-            Arc::new(DirectViewRenderer::new(
-                Arc::new(devices::SharedScreen::new()),
-                24,
-                18,
-            )),
-        ),
-        ServerConfig::default(),
-    )
-    .unwrap();
+    let server = sim_body(devices::ImageFormat::Jpeg);
     server.set_faults(faults);
     let slow = server.camera().faults().lock().unwrap().slow > Duration::ZERO;
     let camera = format!(

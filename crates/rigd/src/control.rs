@@ -309,6 +309,17 @@ mod tests {
         assert_eq!(g.mode(), 0o660);
     }
 
+    /// Serves `listener` with a daemon that answers `got <request>`.
+    fn serve_echo(listener: UnixListener) {
+        let (tx, mut rx) = mpsc::channel::<Envelope>(4);
+        tokio::spawn(serve(listener, AccessPolicy::default(), tx));
+        tokio::spawn(async move {
+            while let Some((req, reply)) = rx.recv().await {
+                let _ = reply.send(Response::ok(format!("got {}", req.name())));
+            }
+        });
+    }
+
     #[tokio::test]
     async fn socket_is_created_0600_and_answers_requests() {
         let dir = tempfile::tempdir().unwrap();
@@ -320,13 +331,7 @@ mod tests {
         let err = bind(&path, &AccessPolicy::default()).unwrap_err();
         assert!(matches!(err, ControlError::InUse { .. }), "{err}");
 
-        let (tx, mut rx) = mpsc::channel::<Envelope>(4);
-        tokio::spawn(serve(listener, AccessPolicy::default(), tx));
-        tokio::spawn(async move {
-            while let Some((req, reply)) = rx.recv().await {
-                let _ = reply.send(Response::ok(format!("got {}", req.name())));
-            }
-        });
+        serve_echo(listener);
         let p = path.clone();
         let answers = tokio::task::spawn_blocking(move || {
             let mut c = Client::connect(&p).unwrap();
@@ -345,13 +350,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("rigd.sock");
         let listener = bind(&path, &AccessPolicy::default()).unwrap();
-        let (tx, mut rx) = mpsc::channel::<Envelope>(4);
-        tokio::spawn(serve(listener, AccessPolicy::default(), tx));
-        tokio::spawn(async move {
-            while let Some((req, reply)) = rx.recv().await {
-                let _ = reply.send(Response::ok(format!("got {}", req.name())));
-            }
-        });
+        serve_echo(listener);
         let p = path.clone();
         let (bad, good) = tokio::task::spawn_blocking(move || {
             use std::io::{BufRead, BufReader, Write};

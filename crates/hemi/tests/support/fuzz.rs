@@ -226,6 +226,15 @@ pub struct Tally {
     pub refused: usize,
 }
 
+/// Checks a campaign of `n` mutants: every mutant read, some refused (the
+/// mutations reach the checks) and some accepted (they do not only
+/// destroy the file).
+pub fn check(t: Tally, n: usize) {
+    assert_eq!(t.cases, n);
+    assert!(t.refused > 0, "{t:?}");
+    assert!(t.accepted > 0, "{t:?}");
+}
+
 /// Mutants per campaign: `FUZZ_ITERATIONS` when set, else `default`.
 pub fn iterations(default: usize) -> usize {
     std::env::var("FUZZ_ITERATIONS")
