@@ -273,11 +273,43 @@ fn decode(
 /// Decodes a JPEG straight into interleaved 8-bit RGB (one allocation, the
 /// output; no intermediate image) and parses the EXIF segment the decoder
 /// has already found, rather than scanning the file a second time.
+/// What a JPEG's EXIF block gave: three cases that send the user to three
+/// different fixes.
+enum ExifBlock {
+    /// The file has no EXIF block (stripped by an editor or never written).
+    Absent,
+    /// There is one, but it cannot be read; the parser's reason.
+    Unreadable(String),
+    /// Read (leniently: see [`parse_exif`]).
+    Read(Box<exif::Exif>),
+}
+
+/// Parses an EXIF block the way other readers do: deviations from the
+/// layout that many writers make (a sub-IFD without its next-IFD offset,
+/// a next-IFD offset in the Exif IFD, a broken MakerNote) cost only the
+/// fields they damage; a block nothing can be read from is unreadable.
+fn parse_exif(raw: Vec<u8>) -> ExifBlock {
+    match exif::Reader::new().continue_on_error(true).read_raw(raw) {
+        Ok(e) => ExifBlock::Read(Box::new(e)),
+        Err(e) => {
+            let reason = e.to_string();
+            match e.distill_partial_result(|errors| {
+                for err in errors {
+                    tracing::debug!("EXIF layout deviation skipped: {err}");
+                }
+            }) {
+                Ok(e) => ExifBlock::Read(Box::new(e)),
+                Err(_) => ExifBlock::Unreadable(reason),
+            }
+        }
+    }
+}
+
 fn decode_jpeg_rgb(
     path: &Path,
     bytes: &[u8],
     limits: &hemi::Limits,
-) -> Result<(usize, usize, Vec<u8>, Option<exif::Exif>)> {
+) -> Result<(usize, usize, Vec<u8>, ExifBlock)> {
     use zune_core::bytestream::ZCursor;
     use zune_core::colorspace::ColorSpace;
     let options = zune_core::options::DecoderOptions::default()
@@ -293,9 +325,10 @@ fn decode_jpeg_rgb(
         .dimensions()
         .ok_or_else(|| Error::bad_shot(path, "cannot decode JPEG: no frame header"))?;
     limits.check_pixels(path, width as u64, height as u64)?;
-    let exif = decoder
-        .exif()
-        .and_then(|raw| exif::Reader::new().read_raw(raw.clone()).ok());
+    let exif = match decoder.exif() {
+        None => ExifBlock::Absent,
+        Some(raw) => parse_exif(raw.clone()),
+    };
     let rgb = if decoder.output_buffer_size() == Some(3 * width * height) {
         decoder
             .decode()
@@ -339,10 +372,11 @@ fn read_jpeg(
         ));
     }
     let (width, height, rgb, exif) = decode_jpeg_rgb(path, bytes, limits)?;
-    let field = |tag: exif::Tag| {
-        exif.as_ref()
-            .and_then(|e| e.get_field(tag, exif::In::PRIMARY))
+    let parsed = match &exif {
+        ExifBlock::Read(e) => Some(e.as_ref()),
+        _ => None,
     };
+    let field = |tag: exif::Tag| parsed.and_then(|e| e.get_field(tag, exif::In::PRIMARY));
     let rational = |tag: exif::Tag| -> Option<(u32, u32)> {
         match &field(tag)?.value {
             exif::Value::Rational(v) => v.first().map(|r| (r.num, r.denom)),
@@ -364,11 +398,19 @@ fn read_jpeg(
         )
     } else {
         let (n, d) = rational(exif::Tag::ExposureTime).ok_or_else(|| {
-            Error::bad_field(
-                path,
-                "ExposureTime",
-                "no EXIF exposure time; give the time explicitly",
-            )
+            let reason = match &exif {
+                ExifBlock::Absent => {
+                    "the file has no EXIF block (stripped or never written); give the times explicitly (--times)".to_string()
+                }
+                ExifBlock::Unreadable(why) => format!(
+                    "the EXIF block cannot be read ({why}); give the times explicitly (--times)"
+                ),
+                ExifBlock::Read(_) => {
+                    "the EXIF block has no exposure time; give the times explicitly (--times)"
+                        .to_string()
+                }
+            };
+            Error::bad_field(path, "ExposureTime", reason)
         })?;
         if d == 0 || n == 0 {
             return Err(Error::bad_field(
