@@ -1,5 +1,6 @@
 //! kill -9 at 20 random points of a simulated capture: the final dataset
-//! equals an uninterrupted run's, nothing lost, nothing duplicated.
+//! equals an uninterrupted run's byte for byte, nothing lost, nothing
+//! duplicated.
 
 mod common;
 
@@ -104,15 +105,19 @@ fn twenty_kills_leave_the_same_dataset() {
         "duplicated photographs: {:?}",
         seen.iter().filter(|(_, &n)| n != 1).collect::<Vec<_>>()
     );
-    // Same merged radiance.
+    // The same dataset, byte for byte (images and manifest).
+    let mut n = 0;
     for entry in walk(&reference.join("dataset")) {
-        if entry.extension().is_some_and(|e| e == "exr") {
-            let rel = entry.strip_prefix(&reference).unwrap();
-            let x = hemi::RgbImage::read_exr(&entry).unwrap();
-            let y = hemi::RgbImage::read_exr(&crashed.join(rel)).unwrap();
-            assert_eq!(x.data, y.data, "{}", rel.display());
+        if entry.to_string_lossy().ends_with(".lock") {
+            continue;
         }
+        let rel = entry.strip_prefix(&reference).unwrap();
+        let x = std::fs::read(&entry).unwrap();
+        let y = std::fs::read(crashed.join(rel)).unwrap();
+        assert!(x == y, "{} differs", rel.display());
+        n += 1;
     }
+    assert!(n > 10, "{n} dataset files");
     assert!(t0.elapsed() < Duration::from_secs(100));
 }
 
