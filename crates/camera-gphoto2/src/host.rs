@@ -124,7 +124,22 @@ impl Session {
             model: model.to_string(),
             port: port.to_string(),
         };
-        let camera = self.context.get_camera(&desc).wait().map_err(gp("open"))?;
+        let camera = self.context.get_camera(&desc).wait().map_err(|e| {
+            if e.kind() == ErrorKind::IoUsbClaim {
+                if let Some((bus, address)) = crate::usb::parse_usb_port(port) {
+                    // Held by another process: retrying cannot help, the
+                    // operator must free it; say by whom and how.
+                    let node = crate::usb::device_node(bus, address);
+                    let advice = crate::usb::claim_advice(&node, &crate::usb::holders_of(&node));
+                    return fail(
+                        CameraErrorKind::Misconfigured,
+                        "open",
+                        format!("{e}: {advice}"),
+                    );
+                }
+            }
+            gp("open")(e)
+        })?;
         info!(model, port, "camera open");
         self.camera = Some(camera);
         let info = CameraInfo {

@@ -41,6 +41,91 @@ pub fn parse_usb_port(port: &str) -> Option<(u8, u8)> {
     Some((b.trim().parse().ok()?, a.trim().parse().ok()?))
 }
 
+/// A process that has a file open.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Holder {
+    /// Its process id.
+    pub pid: u32,
+    /// Its command line, arguments joined by spaces.
+    pub command: String,
+}
+
+/// The device node of a USB device, `/dev/bus/usb/BBB/DDD`.
+pub fn device_node(bus: u8, address: u8) -> std::path::PathBuf {
+    std::path::PathBuf::from(format!("/dev/bus/usb/{bus:03}/{address:03}"))
+}
+
+/// The processes that have `path` open, from `/proc/*/fd` (those this
+/// process may look into: all of them as root).
+pub fn holders_of(path: &std::path::Path) -> Vec<Holder> {
+    let me = std::process::id();
+    let Ok(procs) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for p in procs.flatten() {
+        let Ok(pid) = p.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if pid == me {
+            continue;
+        }
+        let Ok(fds) = std::fs::read_dir(p.path().join("fd")) else {
+            continue;
+        };
+        let holds = fds
+            .flatten()
+            .any(|fd| std::fs::read_link(fd.path()).is_ok_and(|t| t == path));
+        if holds {
+            let raw = std::fs::read(p.path().join("cmdline")).unwrap_or_default();
+            let command = raw
+                .split(|&b| b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect::<Vec<_>>()
+                .join(" ");
+            out.push(Holder { pid, command });
+        }
+    }
+    out
+}
+
+/// What to tell the operator when the camera at `node` cannot be claimed
+/// because `holders` have it open: who, and the fix (for the desktop's
+/// gvfs gphoto2 monitor, the exact commands).
+pub fn claim_advice(node: &std::path::Path, holders: &[Holder]) -> String {
+    if holders.is_empty() {
+        return format!(
+            "another process holds the camera's USB device {} (none could be named from /proc: look with `fuser -v {}` as root); stop it, then resume",
+            node.display(),
+            node.display()
+        );
+    }
+    let named: Vec<String> = holders
+        .iter()
+        .map(|h| format!("PID {} ({})", h.pid, h.command))
+        .collect();
+    let gvfs = holders.iter().any(|h| h.command.contains("gvfs"));
+    let fix = if gvfs {
+        "it is the desktop's gphoto2 monitor (gvfs): unmount the camera with `gio mount -s gphoto2`, and keep it from coming back with `systemctl --user mask --now gvfs-gphoto2-volume-monitor.service`, then resume".to_string()
+    } else {
+        format!(
+            "stop {} (`kill {}`), then resume",
+            if holders.len() == 1 { "it" } else { "them" },
+            holders
+                .iter()
+                .map(|h| h.pid.to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        )
+    };
+    format!(
+        "the camera's USB device {} is held by {}: {fix}",
+        node.display(),
+        named.join(", ")
+    )
+}
+
 fn usb_err(op: &str, e: rusb::Error) -> CameraError {
     let kind = match e {
         rusb::Error::NoDevice | rusb::Error::NotFound => CameraErrorKind::Disconnected,
@@ -291,6 +376,55 @@ pub fn recovery_step(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_holder_of_a_device_node_is_found_and_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let node = dir.path().join("005");
+        std::fs::write(&node, b"").unwrap();
+        // A process holding the node open, as the desktop's monitor holds
+        // the camera's USB device.
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .stdin(std::fs::File::open(&node).unwrap())
+            .spawn()
+            .unwrap();
+        let holders = holders_of(&node);
+        let _ = child.kill();
+        let _ = child.wait();
+        assert_eq!(holders.len(), 1, "{holders:?}");
+        assert_eq!(holders[0].pid, child.id());
+        assert_eq!(holders[0].command, "sleep 30");
+        let advice = claim_advice(&node, &holders);
+        assert!(
+            advice.contains(&format!("PID {} (sleep 30)", child.id())),
+            "{advice}"
+        );
+        assert!(
+            advice.contains(&format!("`kill {}`", child.id())),
+            "{advice}"
+        );
+        assert!(holders_of(&dir.path().join("nothing")).is_empty());
+    }
+
+    #[test]
+    fn a_gvfs_holder_gets_the_exact_commands() {
+        let node = device_node(1, 5);
+        assert_eq!(node, std::path::Path::new("/dev/bus/usb/001/005"));
+        let gvfs = [Holder {
+            pid: 4242,
+            command: "/usr/libexec/gvfsd-gphoto2 --spawner :1.5 /org/gtk/gvfs/exec_spaw/1".into(),
+        }];
+        let advice = claim_advice(&node, &gvfs);
+        assert!(
+            advice.contains("/dev/bus/usb/001/005 is held by PID 4242"),
+            "{advice}"
+        );
+        assert!(advice.contains("`gio mount -s gphoto2`"), "{advice}");
+        assert!(advice.contains("gvfs-gphoto2-volume-monitor"), "{advice}");
+        let nobody = claim_advice(&node, &[]);
+        assert!(nobody.contains("fuser -v /dev/bus/usb/001/005"), "{nobody}");
+    }
+
     use super::*;
 
     fn cam(bus: u8, address: u8, path: &str) -> UsbCamera {
