@@ -1,12 +1,13 @@
-//! The daemon's own settings (`rigd.toml`): worker commands, health
-//! thresholds, the control group, and the rehearsal plan.
+//! The daemon's own settings (`rigd.toml`): worker commands, the control
+//! group, and the rehearsal plan. The camera health thresholds are the
+//! capture's, in the rig configuration (`[camera] min_battery_percent`,
+//! `min_shots_margin`): one rule, configured in one place.
 //!
 //! The capture itself is configured by the rig's configuration; this file
 //! holds only what the daemon adds around it. Every field has a default, so
 //! an empty file (or none) is valid.
 
 use crate::dryrun::DryRunPlan;
-use crate::health::HealthThresholds;
 use crate::workers::WorkerConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -17,8 +18,10 @@ use std::path::Path;
 pub struct DaemonConfig {
     /// Merge and fit worker commands.
     pub workers: WorkerConfig,
-    /// When the health watch pauses.
-    pub health: HealthThresholds,
+    /// Where the health thresholds once were: refused, naming where they
+    /// are now.
+    #[serde(skip_serializing)]
+    pub health: Option<toml::Value>,
     /// Group whose members may use the control socket (mode 0660).
     pub control_group: Option<String>,
     /// The plan walked by `--dry-run`.
@@ -28,14 +31,20 @@ pub struct DaemonConfig {
 impl DaemonConfig {
     /// Parses `text`, naming `origin` (a file name) and the line in errors.
     pub fn parse(text: &str, origin: &str) -> Result<DaemonConfig, String> {
-        toml::from_str(text).map_err(|e| {
+        let config: DaemonConfig = toml::from_str(text).map_err(|e| {
             let line = e
                 .span()
                 .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
                 .map(|l| format!(":{l}"))
                 .unwrap_or_default();
             format!("{origin}{line}: {}", e.message())
-        })
+        })?;
+        if config.health.is_some() {
+            return Err(format!(
+                "{origin}: [health] has moved: the daemon pauses on the capture's own thresholds, `[camera] min_battery_percent` and `min_shots_margin` of the rig configuration (for --dry-run, `[dry_run] min_battery_percent` and `min_shots_margin`)"
+            ));
+        }
+        Ok(config)
     }
 
     /// Reads and parses a file.
@@ -61,9 +70,15 @@ mod tests {
 
     #[test]
     fn errors_name_file_line_and_field() {
-        let text = "control_group = \"video\"\n[health]\nmin_battery_percent = \"low\"\n";
+        let text = "control_group = \"video\"\n[workers]\nmax_parallel = \"two\"\n";
         let err = DaemonConfig::parse(text, "rigd.toml").unwrap_err();
         assert!(err.starts_with("rigd.toml:3"), "{err}");
+        let err =
+            DaemonConfig::parse("[health]\nmin_battery_percent = 15\n", "rigd.toml").unwrap_err();
+        assert!(
+            err.contains("[health] has moved") && err.contains("[camera] min_battery_percent"),
+            "{err}"
+        );
         let err = DaemonConfig::parse("[workers]\nmax_paralel = 2\n", "rigd.toml").unwrap_err();
         assert!(err.contains("max_paralel"), "{err}");
     }

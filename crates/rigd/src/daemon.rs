@@ -10,7 +10,7 @@
 
 use crate::control::{self, AccessPolicy, Envelope};
 use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, OperatorRequest, RunState};
-use crate::health::{HealthAlarm, HealthThresholds, HealthWatch};
+use crate::health::{HealthAlarm, HealthWatch};
 use crate::logs::LogRing;
 use crate::notify::Notifier;
 use crate::protocol::{Request, Response};
@@ -32,8 +32,6 @@ pub struct DaemonOptions {
     pub policy: AccessPolicy,
     /// The merge and fit worker commands.
     pub workers: WorkerConfig,
-    /// When the health watch pauses the capture.
-    pub health: HealthThresholds,
     /// Where fit workers write reflectance fields (default `<session>/fields`).
     pub fields_dir: Option<PathBuf>,
     /// Start capturing without waiting for `rigctl start`.
@@ -56,7 +54,6 @@ impl DaemonOptions {
             socket,
             policy: AccessPolicy::default(),
             workers: WorkerConfig::default(),
-            health: HealthThresholds::default(),
             fields_dir: None,
             auto_start: false,
             exit_when_done: false,
@@ -172,7 +169,8 @@ pub async fn run(
     let (tx, mut rx) = mpsc::channel::<Envelope>(16);
     let server = tokio::spawn(control::serve(listener, opts.policy.clone(), tx));
 
-    let health = HealthWatch::new(opts.health.clone());
+    // The capture's own thresholds: one rule, configured in one place.
+    let health = HealthWatch::new(engine.health_thresholds());
     if engine.watch_health(health.clone()) {
         tracing::debug!("the engine checks camera health before every photograph");
     }

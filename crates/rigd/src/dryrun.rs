@@ -46,6 +46,12 @@ pub struct DryRunPlan {
     pub battery_per_photograph_percent: f64,
     /// Free bytes on the card at photograph zero.
     pub card_free_bytes: u64,
+    /// Pause when the battery is at or below this level, in percent (the
+    /// rig configuration's `[camera] min_battery_percent` in a real run).
+    pub min_battery_percent: u8,
+    /// Pause when fewer photographs than this fit on the card and more
+    /// remain (`[camera] min_shots_margin` in a real run).
+    pub min_shots_margin: u32,
 }
 
 impl Default for DryRunPlan {
@@ -61,6 +67,8 @@ impl Default for DryRunPlan {
             battery_start_percent: 100.0,
             battery_per_photograph_percent: 0.02,
             card_free_bytes: 128_000_000_000,
+            min_battery_percent: crate::health::HealthThresholds::default().min_battery_percent,
+            min_shots_margin: crate::health::HealthThresholds::default().min_shots_margin,
         }
     }
 }
@@ -442,6 +450,13 @@ impl CaptureEngine for DryRunEngine {
 
     fn paths(&self) -> SessionPaths {
         self.paths.clone()
+    }
+
+    fn health_thresholds(&self) -> crate::health::HealthThresholds {
+        crate::health::HealthThresholds {
+            min_battery_percent: self.plan.min_battery_percent,
+            min_shots_margin: self.plan.min_shots_margin,
+        }
     }
 
     fn watch_health(&self, watch: HealthWatch) -> bool {

@@ -103,6 +103,9 @@ pub trait CaptureEngine: Send + Sync {
     fn next_event(&self) -> Option<EngineEvent>;
     /// The session's paths.
     fn paths(&self) -> SessionPaths;
+    /// The camera health thresholds the capture runs with (the rig
+    /// configuration's `[camera]` ones): the daemon's watch uses them too.
+    fn health_thresholds(&self) -> crate::health::HealthThresholds;
     /// Lets the engine run the daemon's health watch itself, between
     /// photographs: before each one it checks the camera's health against
     /// what remains and, when the watch fires, pauses instead of taking it.

@@ -1,14 +1,16 @@
 //! Camera health watch: pause before the battery, the card or the shot
 //! counter runs out, not after.
 //!
-//! The check is a pure function of the camera's last report, the
-//! photographs still to take and the thresholds, so it is tested apart from
-//! any camera. [`HealthWatch`] holds the thresholds and the raised alarm:
-//! an engine that can (see [`crate::CaptureEngine::watch_health`]) runs it
-//! between photographs, before each one, so the pause never comes late
-//! however fast photographs follow each other; the daemon also runs it on
-//! every status tick, for engines that cannot, and pauses the engine with
-//! the reason when it fires.
+//! The rule is the capture engine's own (`rig::engine::health_alarm`),
+//! with the thresholds the engine runs with (the rig configuration's
+//! `[camera] min_battery_percent` and `min_shots_margin`; the rehearsal's
+//! `[dry_run]` ones), so the daemon and the engine never disagree on when
+//! to pause or in what words. [`HealthWatch`] holds the thresholds and the
+//! raised alarm: an engine that can (see
+//! [`crate::CaptureEngine::watch_health`]) runs it between photographs,
+//! before each one, so the pause never comes late however fast photographs
+//! follow each other; the daemon also runs it on every status tick, for
+//! engines that cannot, and pauses the engine with the reason when it fires.
 
 use devices::CameraHealth;
 use serde::{Deserialize, Serialize};
@@ -17,21 +19,32 @@ use std::sync::{Arc, Mutex};
 /// When to pause. All margins are kept in hand, so that the photograph in
 /// flight and the one after it still succeed when the pause fires.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct HealthThresholds {
     /// Pause when the battery is at or below this level, in percent.
     pub min_battery_percent: u8,
     /// Pause when fewer than this many photographs fit on the card (by free
     /// bytes or by the camera's own count of available shots) and more than
     /// that remain to be taken.
-    pub min_shots_margin: u64,
+    pub min_shots_margin: u32,
+}
+
+impl HealthThresholds {
+    /// The thresholds of a rig configuration (`[camera]`).
+    pub fn of(cfg: &rig::RigConfig) -> HealthThresholds {
+        HealthThresholds {
+            min_battery_percent: cfg.camera.min_battery_percent,
+            min_shots_margin: cfg.camera.min_shots_margin,
+        }
+    }
 }
 
 impl Default for HealthThresholds {
+    /// The rig configuration's defaults.
     fn default() -> HealthThresholds {
+        let camera = rig::config::CameraConfig::default();
         HealthThresholds {
-            min_battery_percent: 15,
-            min_shots_margin: 20,
+            min_battery_percent: camera.min_battery_percent,
+            min_shots_margin: camera.min_shots_margin,
         }
     }
 }
@@ -44,51 +57,28 @@ pub struct HealthAlarm {
 }
 
 /// Checks one health report against the thresholds, given how many
-/// photographs remain and how many bytes each takes.
+/// photographs remain and how many bytes each takes: the engine's rule.
 pub fn check(
     health: &CameraHealth,
     photographs_remaining: u64,
     bytes_per_photograph: Option<u64>,
     thresholds: &HealthThresholds,
 ) -> Option<HealthAlarm> {
-    if photographs_remaining == 0 {
-        return None;
+    let mut health = *health;
+    if bytes_per_photograph.is_none() {
+        // Free bytes say nothing in photographs without their size.
+        health.free_bytes = None;
     }
-    if let Some(battery) = health.battery_percent {
-        if battery <= thresholds.min_battery_percent {
-            return Some(HealthAlarm {
-                reason: format!(
-                    "camera battery at {battery}% (pause threshold {}%): replace or charge it, then resume",
-                    thresholds.min_battery_percent
-                ),
-            });
-        }
-    }
-    let needed = photographs_remaining.min(thresholds.min_shots_margin);
-    if let (Some(free), Some(per)) = (health.free_bytes, bytes_per_photograph) {
-        if let Some(fit) = free.checked_div(per) {
-            if fit < needed {
-                return Some(HealthAlarm {
-                    reason: format!(
-                        "camera card nearly full: {free} bytes free hold about {fit} more photographs, \
-                         {photographs_remaining} remain; free space on the card, then resume"
-                    ),
-                });
-            }
-        }
-    }
-    if let Some(shots) = health.available_shots {
-        let shots = u64::from(shots);
-        if shots < needed {
-            return Some(HealthAlarm {
-                reason: format!(
-                    "camera reports {shots} shots available, {photographs_remaining} remain; \
-                     free space on the card, then resume"
-                ),
-            });
-        }
-    }
-    None
+    let (_, alarm) = rig::engine::health_alarm(
+        &health,
+        photographs_remaining,
+        bytes_per_photograph.unwrap_or(1),
+        thresholds.min_battery_percent,
+        thresholds.min_shots_margin,
+    );
+    alarm.map(|a| HealthAlarm {
+        reason: a.to_string(),
+    })
 }
 
 /// The health watch shared by the daemon and its engine: the thresholds
@@ -150,9 +140,17 @@ impl HealthWatch {
 mod tests {
     use super::*;
 
+    /// The thresholds these tests use (the daemon's earlier defaults).
+    fn t15() -> HealthThresholds {
+        HealthThresholds {
+            min_battery_percent: 15,
+            min_shots_margin: 20,
+        }
+    }
+
     #[test]
     fn the_watch_keeps_its_alarm_until_cleared() {
-        let w = HealthWatch::new(HealthThresholds::default());
+        let w = HealthWatch::new(t15());
         assert!(w.check(&health(Some(50), None, None), 10, None).is_none());
         assert!(w.alarm().is_none());
         let a = w.check(&health(Some(10), None, None), 10, None).unwrap();
@@ -173,15 +171,18 @@ mod tests {
 
     #[test]
     fn low_battery_pauses_before_it_is_empty() {
-        let t = HealthThresholds::default();
+        let t = t15();
         assert!(check(&health(Some(16), None, None), 100, None, &t).is_none());
         let alarm = check(&health(Some(15), None, None), 100, None, &t).unwrap();
-        assert!(alarm.reason.contains("battery at 15%"), "{}", alarm.reason);
+        assert!(alarm.reason.contains("battery at 15 %"), "{}", alarm.reason);
+        // The engine's rule, in the engine's words.
+        let (_, engine) = rig::engine::health_alarm(&health(Some(15), None, None), 100, 1, 15, 20);
+        assert_eq!(alarm.reason, engine.unwrap().to_string());
     }
 
     #[test]
     fn card_space_counts_photographs_not_bytes() {
-        let t = HealthThresholds::default();
+        let t = t15();
         // 30 photographs fit, 25 remain: fine.
         assert!(check(&health(None, Some(30_000), None), 25, Some(1000), &t).is_none());
         // 19 fit (below the margin of 20), 100 remain: pause now.
@@ -193,7 +194,7 @@ mod tests {
 
     #[test]
     fn available_shots_reported_by_the_camera_are_watched() {
-        let t = HealthThresholds::default();
+        let t = t15();
         assert!(check(&health(None, None, Some(500)), 100, None, &t).is_none());
         assert!(check(&health(None, None, Some(10)), 100, None, &t).is_some());
         assert!(check(&health(None, None, Some(10)), 3, None, &t).is_none());
@@ -201,7 +202,7 @@ mod tests {
 
     #[test]
     fn nothing_fires_when_the_capture_is_done_or_unknown() {
-        let t = HealthThresholds::default();
+        let t = t15();
         assert!(check(&health(Some(1), Some(0), Some(0)), 0, Some(1000), &t).is_none());
         assert!(check(&CameraHealth::default(), 100, None, &t).is_none());
     }

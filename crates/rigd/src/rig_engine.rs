@@ -72,6 +72,7 @@ pub struct RigEngine {
     receiver: Mutex<mpsc::Receiver<rig::EngineEvent>>,
     events: Mutex<Events>,
     confirm_timeout: Duration,
+    health: crate::health::HealthThresholds,
 }
 
 impl RigEngine {
@@ -121,6 +122,7 @@ impl RigEngine {
                 ..Events::default()
             }),
             confirm_timeout: Duration::from_secs(120),
+            health: crate::health::HealthThresholds::of(cfg),
         })
     }
 
@@ -307,6 +309,10 @@ impl CaptureEngine for RigEngine {
 
     fn paths(&self) -> SessionPaths {
         self.paths.clone()
+    }
+
+    fn health_thresholds(&self) -> crate::health::HealthThresholds {
+        self.health.clone()
     }
 
     fn sim_move_monitor(&self, side: Side) -> Result<(), String> {

@@ -179,7 +179,7 @@ fn health_watch_pauses_before_the_battery_runs_out() {
     // holds 15.5%, which the camera reports as 15%, the pause threshold.
     let text = std::fs::read_to_string(&cfg).unwrap().replace(
         "card_free_bytes",
-        "battery_start_percent = 20.0\nbattery_per_photograph_percent = 0.5\ncard_free_bytes",
+        "battery_start_percent = 20.0\nbattery_per_photograph_percent = 0.5\nmin_battery_percent = 15\ncard_free_bytes",
     );
     std::fs::write(&cfg, text).unwrap();
     let session = dir.path().join("session");
@@ -199,14 +199,14 @@ fn health_watch_pauses_before_the_battery_runs_out() {
         s.engine.state == RunState::Paused && s.health_alarm.is_some()
     });
     assert!(
-        s.health_alarm.as_ref().unwrap().contains("battery at 15%"),
+        s.health_alarm.as_ref().unwrap().contains("battery at 15 %"),
         "{s:?}"
     );
     assert!(
         s.operator_action.as_ref().unwrap().contains("battery"),
         "{s:?}"
     );
-    assert!(s.report().contains("battery at 15%"), "{}", s.report());
+    assert!(s.report().contains("battery at 15 %"), "{}", s.report());
     assert_eq!(s.engine.photographs_done, 9, "paused late or early");
     assert_eq!(s.engine.health.unwrap().battery_percent, Some(15));
     // Nothing more is taken while paused.
@@ -276,7 +276,7 @@ fn commands_an_idle_or_running_capture_cannot_take_are_refused() {
 fn bad_daemon_config_names_the_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("rigd.toml");
-    std::fs::write(&cfg, "[health]\nmin_battery_percent = 15\nmin_shots = 3\n").unwrap();
+    std::fs::write(&cfg, "[workers]\nnice = 0\nmax_paralel = 3\n").unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_rigd"))
         .args(["run", "--dry-run", "--session"])
         .arg(dir.path().join("s"))
@@ -287,7 +287,7 @@ fn bad_daemon_config_names_the_file_and_line() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("rigd.toml:3") && err.contains("min_shots"),
+        err.contains("rigd.toml:3") && err.contains("max_paralel"),
         "{err}"
     );
 }

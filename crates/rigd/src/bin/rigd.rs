@@ -141,7 +141,6 @@ fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
             .unwrap_or_else(|| args.session.join("rigd.sock")),
     );
     opts.workers = config.workers.clone();
-    opts.health = config.health.clone();
     opts.auto_start = args.start;
     opts.exit_when_done = args.exit_when_done;
     if let Some(group) = &config.control_group {
