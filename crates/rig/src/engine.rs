@@ -411,6 +411,32 @@ impl Halt {
             next_step: next_step.into(),
         }
     }
+
+    /// The stop of a session's disk being full (`dir` on it), whatever
+    /// write found it: the camera's card is not the cause.
+    fn session_disk_full(reason: String, dir: &Path) -> Halt {
+        Halt::stop(
+            reason,
+            format!(
+                "free space on the disk holding {} (the camera's card is not the cause), then {RESUME_HINT}",
+                dir.display()
+            ),
+        )
+    }
+
+    /// A resumable end: the state it leaves and what to say of it; an
+    /// error stays an error.
+    fn ending(self) -> Result<(RunState, String), EngineError> {
+        match self {
+            Halt::Stop { reason, next_step } => {
+                let text = format!("{reason}; {next_step}");
+                Ok((RunState::Failed { reason, next_step }, text))
+            }
+            Halt::Abort => Ok((RunState::Aborted, "aborted by the operator".into())),
+            Halt::Shutdown => Ok((RunState::Stopped, "stopped on shutdown".into())),
+            Halt::Error(e) => Err(e),
+        }
+    }
 }
 
 impl From<EngineError> for Halt {
@@ -422,12 +448,12 @@ impl From<JournalError> for Halt {
     fn from(e: JournalError) -> Halt {
         match &e {
             JournalError::Io { path, source } if source.raw_os_error() == Some(libc::ENOSPC) => {
-                Halt::stop(
-                    format!("the session disk is full: writing {} failed: {source}", path.display()),
+                Halt::session_disk_full(
                     format!(
-                        "free space on the disk holding {} (the camera's card is not the cause), then {RESUME_HINT}",
+                        "the session disk is full: writing {} failed: {source}",
                         path.display()
                     ),
+                    path,
                 )
             }
             _ => Halt::Error(e.into()),
@@ -532,43 +558,29 @@ impl Engine {
                     EngineEvent::Finished,
                 )
             }
-            Err(Halt::Stop { reason, next_step }) => {
-                tracing::warn!(%reason, %next_step, "capture stopped; the session can be resumed");
-                let text = format!("{reason}; {next_step}");
-                (
-                    Ok(Outcome::Stopped(text.clone())),
-                    RunState::Failed { reason, next_step },
-                    EngineEvent::Stopped(text),
-                )
-            }
-            Err(Halt::Abort) => {
-                let text = "aborted by the operator".to_string();
-                (
-                    Ok(Outcome::Stopped(text.clone())),
-                    RunState::Aborted,
-                    EngineEvent::Stopped(text),
-                )
-            }
-            Err(Halt::Shutdown) => {
-                let text = "stopped on shutdown".to_string();
-                (
-                    Ok(Outcome::Stopped(text.clone())),
-                    RunState::Stopped,
-                    EngineEvent::Stopped(text),
-                )
-            }
-            Err(Halt::Error(e)) => {
-                let msg = e.to_string();
-                let next_step = format!("see the log for the cause, fix it, then {RESUME_HINT}");
-                (
-                    Err(e),
-                    RunState::Failed {
-                        reason: msg.clone(),
-                        next_step,
-                    },
-                    EngineEvent::Stopped(msg),
-                )
-            }
+            Err(halt) => match halt.ending() {
+                Ok((state, text)) => {
+                    tracing::warn!(state = state.name(), %text, "capture stopped; the session can be resumed");
+                    (
+                        Ok(Outcome::Stopped(text.clone())),
+                        state,
+                        EngineEvent::Stopped(text),
+                    )
+                }
+                Err(e) => {
+                    let msg = e.to_string();
+                    let next_step =
+                        format!("see the log for the cause, fix it, then {RESUME_HINT}");
+                    (
+                        Err(e),
+                        RunState::Failed {
+                            reason: msg.clone(),
+                            next_step,
+                        },
+                        EngineEvent::Stopped(msg),
+                    )
+                }
+            },
         };
         self.control.update(|s| s.state = state);
         self.control.emit(event);
@@ -980,12 +992,9 @@ impl Engine {
     pub fn check_side(&mut self, side: Side) -> Result<SideCheck, EngineError> {
         match self.side_check(side) {
             Ok(c) => Ok(c),
-            Err(Halt::Error(e)) => Err(e),
-            Err(Halt::Stop { reason, next_step }) => {
-                Err(EngineError::Stopped(format!("{reason}; {next_step}")))
-            }
-            Err(Halt::Abort) => Err(EngineError::Stopped("aborted by the operator".into())),
-            Err(Halt::Shutdown) => Err(EngineError::Stopped("stopped on shutdown".into())),
+            Err(halt) => Err(halt
+                .ending()
+                .map_or_else(|e| e, |(_, text)| EngineError::Stopped(text))),
         }
     }
 
@@ -1370,17 +1379,14 @@ impl Engine {
         if !(enospc || low) {
             return None;
         }
-        Some(Halt::stop(
+        Some(Halt::session_disk_full(
             format!(
                 "the session disk is full ({} free in {}): the photograph could not be stored ({text})",
                 free.map(|f| format!("{:.1} MB", f as f64 / 1e6))
                     .unwrap_or_else(|| "unknown".into()),
                 dir.display()
             ),
-            format!(
-                "free space on the disk holding {} (the camera's card is not the cause), then {RESUME_HINT}",
-                dir.display()
-            ),
+            dir,
         ))
     }
 
