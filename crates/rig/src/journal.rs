@@ -78,57 +78,57 @@ pub const MAX_RECORD_BYTES: u64 = 1 << 20;
 fn read_records(path: &Path) -> Result<(Vec<Record>, u64, bool), JournalError> {
     let mut records = Vec::new();
     let mut good_len = 0u64;
-    if path.exists() {
-        let f = File::open(path).map_err(io(path))?;
-        let mut reader = BufReader::new(f);
-        let mut line_no = 0;
-        let mut buf = String::new();
-        let mut torn = false;
-        loop {
-            buf.clear();
-            // A record is a few hundred bytes; a longer line is damage, and
-            // reading it whole could take any amount of memory.
-            let n = (&mut reader)
-                .take(MAX_RECORD_BYTES + 1)
-                .read_line(&mut buf)
-                .map_err(io(path))?;
-            if n == 0 {
-                break;
-            }
-            line_no += 1;
-            if n as u64 > MAX_RECORD_BYTES {
-                return Err(JournalError::Damaged {
-                    path: path.into(),
-                    line: line_no,
-                    reason: format!("a record longer than {MAX_RECORD_BYTES} bytes"),
-                });
-            }
-            let parsed = (|| {
-                let line = buf.strip_suffix('\n').ok_or("no end of line")?;
-                let (sum, json) = line.split_once(' ').ok_or("no checksum")?;
-                if checksum(json) != sum {
-                    return Err("checksum mismatch");
-                }
-                serde_json::from_str::<Record>(json).map_err(|_| "not a record")
-            })();
-            if torn {
-                return Err(JournalError::Damaged {
-                    path: path.into(),
-                    line: line_no - 1,
-                    reason: "damaged record followed by more records".into(),
-                });
-            }
-            match parsed {
-                Ok(r) => {
-                    records.push(r);
-                    good_len += n as u64;
-                }
-                Err(_) => torn = true,
-            }
-        }
-        return Ok((records, good_len, torn));
+    if !path.exists() {
+        return Ok((records, good_len, false));
     }
-    Ok((records, good_len, false))
+    let f = File::open(path).map_err(io(path))?;
+    let mut reader = BufReader::new(f);
+    let mut line_no = 0;
+    let mut buf = String::new();
+    let mut torn = false;
+    loop {
+        buf.clear();
+        // A record is a few hundred bytes; a longer line is damage, and
+        // reading it whole could take any amount of memory.
+        let n = (&mut reader)
+            .take(MAX_RECORD_BYTES + 1)
+            .read_line(&mut buf)
+            .map_err(io(path))?;
+        if n == 0 {
+            break;
+        }
+        line_no += 1;
+        if n as u64 > MAX_RECORD_BYTES {
+            return Err(JournalError::Damaged {
+                path: path.into(),
+                line: line_no,
+                reason: format!("a record longer than {MAX_RECORD_BYTES} bytes"),
+            });
+        }
+        let parsed = (|| {
+            let line = buf.strip_suffix('\n').ok_or("no end of line")?;
+            let (sum, json) = line.split_once(' ').ok_or("no checksum")?;
+            if checksum(json) != sum {
+                return Err("checksum mismatch");
+            }
+            serde_json::from_str::<Record>(json).map_err(|_| "not a record")
+        })();
+        if torn {
+            return Err(JournalError::Damaged {
+                path: path.into(),
+                line: line_no - 1,
+                reason: "damaged record followed by more records".into(),
+            });
+        }
+        match parsed {
+            Ok(r) => {
+                records.push(r);
+                good_len += n as u64;
+            }
+            Err(_) => torn = true,
+        }
+    }
+    Ok((records, good_len, torn))
 }
 
 /// One file of a stored photograph.
@@ -203,6 +203,26 @@ fn clock_of(r: &Record) -> Option<u64> {
     }
 }
 
+/// `first`, the first record of the journal at `path`, must be the header
+/// of the plan hashing to `plan_hash`.
+fn check_header(path: &Path, first: &Record, plan_hash: &str) -> Result<(), JournalError> {
+    match first {
+        Record::Header {
+            plan_hash: found, ..
+        } if found != plan_hash => Err(JournalError::PlanChanged {
+            path: path.into(),
+            found: found.clone(),
+            expected: plan_hash.into(),
+        }),
+        Record::Header { .. } => Ok(()),
+        _ => Err(JournalError::Damaged {
+            path: path.into(),
+            line: 1,
+            reason: "the first record is not a header".into(),
+        }),
+    }
+}
+
 fn checksum(json: &str) -> String {
     blake3::hash(json.as_bytes()).to_hex()[..16].to_string()
 }
@@ -244,22 +264,9 @@ impl Journal {
                     sync_dir(dir)?;
                 }
             }
-            Some(Record::Header {
-                plan_hash: found, ..
-            }) if found != plan_hash => {
-                return Err(JournalError::PlanChanged {
-                    path: path.into(),
-                    found: found.clone(),
-                    expected: plan_hash.into(),
-                })
-            }
-            Some(Record::Header { .. }) => journal.records = records,
-            Some(_) => {
-                return Err(JournalError::Damaged {
-                    path: path.into(),
-                    line: 1,
-                    reason: "the first record is not a header".into(),
-                })
+            Some(first) => {
+                check_header(path, first, plan_hash)?;
+                journal.records = records;
             }
         }
         Ok(journal)
@@ -270,26 +277,18 @@ impl Journal {
     /// written (a torn last record is skipped, not removed).
     pub fn open_read_only(path: &Path, plan_hash: &str) -> Result<Journal, JournalError> {
         let (records, _, _) = read_records(path)?;
-        match records.first() {
-            Some(Record::Header {
-                plan_hash: found, ..
-            }) if found != plan_hash => Err(JournalError::PlanChanged {
-                path: path.into(),
-                found: found.clone(),
-                expected: plan_hash.into(),
-            }),
-            Some(Record::Header { .. }) => Ok(Journal {
-                path: path.into(),
-                file: None,
-                last_clock_ns: records.iter().rev().find_map(clock_of),
-                records,
-            }),
-            _ => Err(JournalError::Damaged {
-                path: path.into(),
-                line: 1,
-                reason: "no header: not a session journal".into(),
-            }),
-        }
+        let first = records.first().ok_or_else(|| JournalError::Damaged {
+            path: path.into(),
+            line: 1,
+            reason: "no header: not a session journal".into(),
+        })?;
+        check_header(path, first, plan_hash)?;
+        Ok(Journal {
+            path: path.into(),
+            file: None,
+            last_clock_ns: records.iter().rev().find_map(clock_of),
+            records,
+        })
     }
 
     /// Whether records can be appended.
