@@ -144,7 +144,7 @@ struct Daemon {
     health: HealthWatch,
     last_state: Option<String>,
     /// When the engine entered its current state.
-    waiting_since: Instant,
+    state_since: Instant,
     /// When the operator was last reminded of a request.
     last_reminder: Instant,
 }
@@ -184,7 +184,7 @@ pub async fn run(
         persisted,
         health,
         last_state: None,
-        waiting_since: Instant::now(),
+        state_since: Instant::now(),
         last_reminder: Instant::now(),
     };
     d.recover_workers();
@@ -383,7 +383,7 @@ impl Daemon {
         let snapshot = self.engine.snapshot();
         let name = snapshot.state.name();
         if self.last_state.as_deref() != Some(name) {
-            self.waiting_since = Instant::now();
+            self.state_since = Instant::now();
             self.last_reminder = Instant::now();
             match &snapshot.state {
                 RunState::WaitingForOperator { request } => tracing::warn!(
@@ -406,7 +406,7 @@ impl Daemon {
             // systemd's status line.
             self.last_reminder = Instant::now();
             let action = operator_action(&snapshot.state, None, &[]).unwrap_or_default();
-            let waited = crate::status::format_duration(self.waiting_since.elapsed().as_secs_f64());
+            let waited = crate::status::format_duration(self.state_since.elapsed().as_secs_f64());
             tracing::warn!("still waiting for the operator after {waited}: {action}");
             let _ = self
                 .notifier

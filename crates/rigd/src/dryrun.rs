@@ -56,6 +56,7 @@ pub struct DryRunPlan {
 
 impl Default for DryRunPlan {
     fn default() -> DryRunPlan {
+        let health = crate::health::HealthThresholds::default();
         DryRunPlan {
             sides: Side::ALL.to_vec(),
             n_patches: 16,
@@ -67,8 +68,8 @@ impl Default for DryRunPlan {
             battery_start_percent: 100.0,
             battery_per_photograph_percent: 0.02,
             card_free_bytes: 128_000_000_000,
-            min_battery_percent: crate::health::HealthThresholds::default().min_battery_percent,
-            min_shots_margin: crate::health::HealthThresholds::default().min_shots_margin,
+            min_battery_percent: health.min_battery_percent,
+            min_shots_margin: health.min_shots_margin,
         }
     }
 }
@@ -150,6 +151,15 @@ pub struct DryRunEngine {
     monitor_at: Mutex<Option<Side>>,
     /// One engine per session, rehearsal or not.
     _lock: hemi::lock::DirLock,
+}
+
+impl Inner {
+    /// Whether `command` may act now: the rig's own rules.
+    fn check(&self, command: Command) -> Result<(), String> {
+        self.state
+            .permits(command, self.pause_requested)
+            .map_err(|r| r.to_string())
+    }
 }
 
 const PROGRESS_FILE: &str = "dryrun-progress.json";
@@ -314,9 +324,7 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
 impl CaptureEngine for DryRunEngine {
     fn start(&self) -> Result<(), String> {
         let mut g = self.lock();
-        g.state
-            .permits(Command::Start, g.pause_requested)
-            .map_err(|r| r.to_string())?;
+        g.check(Command::Start)?;
         g.state = DryRunEngine::resume_state(&self.plan, g.done, g.confirmed_through);
         let (plan, session, shared) = (
             self.plan.clone(),
@@ -334,9 +342,7 @@ impl CaptureEngine for DryRunEngine {
 
     fn pause(&self) -> Result<(), String> {
         let mut g = self.lock();
-        g.state
-            .permits(Command::Pause, g.pause_requested)
-            .map_err(|r| r.to_string())?;
+        g.check(Command::Pause)?;
         // The photograph in flight is finished first.
         g.pause_requested = true;
         self.shared.1.notify_all();
@@ -345,9 +351,7 @@ impl CaptureEngine for DryRunEngine {
 
     fn resume(&self) -> Result<(), String> {
         let mut g = self.lock();
-        g.state
-            .permits(Command::Resume, g.pause_requested)
-            .map_err(|r| r.to_string())?;
+        g.check(Command::Resume)?;
         g.pause_requested = false;
         if g.state == RunState::Paused {
             g.state = RunState::Running;
@@ -358,21 +362,14 @@ impl CaptureEngine for DryRunEngine {
 
     fn abort(&self) -> Result<(), String> {
         let mut g = self.lock();
-        g.state
-            .permits(Command::Abort, g.pause_requested)
-            .map_err(|r| r.to_string())?;
+        g.check(Command::Abort)?;
         g.state = RunState::Aborted;
         self.shared.1.notify_all();
         Ok(())
     }
 
     fn confirm_side(&self, side: Side) -> Result<(), String> {
-        {
-            let g = self.lock();
-            g.state
-                .permits(Command::ConfirmSide(side), g.pause_requested)
-                .map_err(|r| r.to_string())?;
-        }
+        self.lock().check(Command::ConfirmSide(side))?;
         // The rehearsal's test photograph: where the monitor really stands.
         let monitor_at = *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(actual) = monitor_at.filter(|&a| a != side) {

@@ -202,9 +202,6 @@ impl CaptureEngine for RigEngine {
     fn confirm_side(&self, side: Side) -> Result<(), String> {
         self.pump();
         let status = self.control.status();
-        self.control
-            .check(Command::ConfirmSide(side))
-            .map_err(|r| r.to_string())?;
         let refusals_before = self
             .events
             .lock()

@@ -34,16 +34,26 @@ impl DaemonStatus {
         (e.photographs_done as f64 / e.photographs_total as f64).clamp(0.0, 1.0)
     }
 
+    /// Captured sides whose merge and fit have not finished (or failed),
+    /// those whose workers have not started yet included.
+    fn sides_in_work(&self) -> usize {
+        self.engine
+            .sides_captured
+            .iter()
+            .filter(|side| {
+                !self.workers.iter().any(|w| {
+                    w.side == **side && matches!(w.stage, WorkerStage::Done | WorkerStage::Failed)
+                })
+            })
+            .count()
+    }
+
     /// Whether capture is over and every captured side's workers have
     /// finished (or failed): a side whose workers have not started yet
     /// counts as not done.
     pub fn all_done(&self) -> bool {
         self.engine.state.is_terminal()
-            && self.engine.sides_captured.iter().all(|side| {
-                self.workers.iter().any(|w| {
-                    w.side == *side && matches!(w.stage, WorkerStage::Done | WorkerStage::Failed)
-                })
-            })
+            && self.sides_in_work() == 0
             && self
                 .workers
                 .iter()
@@ -54,18 +64,10 @@ impl DaemonStatus {
     /// capture whose workers are still busy is `processing`.
     pub fn phase(&self) -> String {
         if self.engine.state == crate::engine::RunState::Finished && !self.all_done() {
-            let busy = self
-                .engine
-                .sides_captured
-                .iter()
-                .filter(|side| {
-                    !self.workers.iter().any(|w| {
-                        w.side == **side
-                            && matches!(w.stage, WorkerStage::Done | WorkerStage::Failed)
-                    })
-                })
-                .count();
-            format!("processing (capture finished, {busy} side(s) still merging or fitting)")
+            format!(
+                "processing (capture finished, {} side(s) still merging or fitting)",
+                self.sides_in_work()
+            )
         } else {
             self.engine.state.name().to_string()
         }
