@@ -77,13 +77,7 @@ pub fn holders_of(path: &std::path::Path) -> Vec<Holder> {
             .flatten()
             .any(|fd| std::fs::read_link(fd.path()).is_ok_and(|t| t == path));
         if holds {
-            let raw = std::fs::read(p.path().join("cmdline")).unwrap_or_default();
-            let command = raw
-                .split(|&b| b == 0)
-                .filter(|a| !a.is_empty())
-                .map(|a| String::from_utf8_lossy(a).into_owned())
-                .collect::<Vec<_>>()
-                .join(" ");
+            let command = hemi::lock::command_line(pid).unwrap_or_default();
             out.push(Holder { pid, command });
         }
     }

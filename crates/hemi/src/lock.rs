@@ -142,8 +142,9 @@ fn describe_holder(file: &mut File) -> String {
     }
 }
 
-/// A process's command line, arguments joined by spaces.
-fn command_line(pid: u32) -> Option<String> {
+/// A process's command line, arguments joined by spaces (`None` when the
+/// process is gone or cannot be looked into).
+pub fn command_line(pid: u32) -> Option<String> {
     let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
     let args: Vec<String> = raw
         .split(|&b| b == 0)
