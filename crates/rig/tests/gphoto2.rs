@@ -71,6 +71,21 @@ fn sim_body(format: devices::ImageFormat) -> SimServer {
     .unwrap()
 }
 
+/// Configuration lines (for `common::apply`) naming the `gphoto2` backend
+/// on `port`, served by the `rig camera-host` child with its HOME at
+/// `home`, then `extra`.
+fn gphoto2_camera(port: &str, home: &Path, extra: &str) -> String {
+    format!(
+        "camera|backend = \"gphoto2\"\n\
+         camera|model = \"PTP/IP Camera\"\n\
+         camera|port = \"{port}\"\n\
+         camera|host = [\"{}\", \"camera-host\"]\n\
+         camera|home = \"{}\"\n{extra}",
+        env!("CARGO_BIN_EXE_rig"),
+        home.display()
+    )
+}
+
 fn capture(dir: &Path, cfg: &RigConfig, devices: rig::backends::Devices) {
     let session = Session::open(dir, cfg).unwrap();
     let mut engine = Engine::new(session, devices, true);
@@ -179,17 +194,11 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
     // renderer; the rig's display and lab exist only once the devices of a
     // configuration naming the body's port are built.
     let server = sim_body(devices::ImageFormat::Raw);
-    let camera = format!(
-        "camera|backend = \"gphoto2\"\n\
-         camera|model = \"PTP/IP Camera\"\n\
-         camera|port = \"{}\"\n\
-         camera|host = [\"{}\", \"camera-host\"]\n\
-         camera|home = \"{}\"\n\
-         camera|open_timeout_s = 20.0\n\
+    let camera = gphoto2_camera(
+        &server.gphoto_port(),
+        &dir.path().join("home"),
+        "camera|open_timeout_s = 20.0\n\
          camera|capture_timeout_s = 20.0\n",
-        server.gphoto_port(),
-        env!("CARGO_BIN_EXE_rig"),
-        dir.path().join("home").display()
     );
     let cfg_gp =
         RigConfig::from_toml_str(&common::apply(&text, &camera), Path::new("gphoto2.toml"))
@@ -263,16 +272,10 @@ fn body_and_factory(
     extra: &str,
 ) -> (SimServer, RigConfig, rig::backends::CameraFactory) {
     let server = sim_body(devices::ImageFormat::Jpeg);
-    let camera = format!(
-        "camera|backend = \"gphoto2\"\n\
-         camera|model = \"PTP/IP Camera\"\n\
-         camera|port = \"{}\"\n\
-         camera|host = [\"{}\", \"camera-host\"]\n\
-         camera|home = \"{}\"\n\
-         camera|format = \"jpeg\"\n{extra}",
-        server.gphoto_port(),
-        env!("CARGO_BIN_EXE_rig"),
-        dir.join("home").display()
+    let camera = gphoto2_camera(
+        &server.gphoto_port(),
+        &dir.join("home"),
+        &format!("camera|format = \"jpeg\"\n{extra}"),
     );
     let cfg = RigConfig::from_toml_str(
         &common::apply(&scan_toml(), &camera),
@@ -438,23 +441,19 @@ fn unattended_against(
     let server = sim_body(devices::ImageFormat::Jpeg);
     server.set_faults(faults);
     let slow = server.camera().faults().lock().unwrap().slow > Duration::ZERO;
-    let camera = format!(
-        "camera|backend = \"gphoto2\"\n\
-         camera|model = \"PTP/IP Camera\"\n\
-         camera|port = \"{}\"\n\
-         camera|host = [\"{}\", \"camera-host\"]\n\
-         camera|home = \"{}\"\n\
-         camera|call_timeout_s = 2.0\n\
-         camera|open_timeout_s = 4.0\n\
-         camera|capture_timeout_s = 3.0\n\
-         recovery|busy_retries = 1\n\
-         recovery|backoff_s = 0.05\n\
-         recovery|backoff_max_s = 0.1\n\
-         recovery|reopen_attempts = 1\n\
-         recovery|max_attempts = 3\n{extra}",
-        port.unwrap_or_else(|| server.gphoto_port()),
-        env!("CARGO_BIN_EXE_rig"),
-        dir.path().join("home").display()
+    let camera = gphoto2_camera(
+        &port.unwrap_or_else(|| server.gphoto_port()),
+        &dir.path().join("home"),
+        &format!(
+            "camera|call_timeout_s = 2.0\n\
+             camera|open_timeout_s = 4.0\n\
+             camera|capture_timeout_s = 3.0\n\
+             recovery|busy_retries = 1\n\
+             recovery|backoff_s = 0.05\n\
+             recovery|backoff_max_s = 0.1\n\
+             recovery|reopen_attempts = 1\n\
+             recovery|max_attempts = 3\n{extra}"
+        ),
     );
     let cfg = RigConfig::from_toml_str(&common::apply(&scan_toml(), &camera), Path::new("gp.toml"))
         .unwrap();

@@ -37,6 +37,14 @@ fn journal_lines(session: &Path) -> usize {
         .map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count())
 }
 
+/// The fields of `/proc/PID/stat` after the command (`state ppid ...`),
+/// or none when the process is gone. The command may hold spaces.
+fn stat_fields(pid: impl std::fmt::Display) -> Option<Vec<String>> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let (_, after) = stat.rsplit_once(')')?;
+    Some(after.split_whitespace().map(String::from).collect())
+}
+
 /// Children of `pid` (the daemon's worker processes).
 fn children(pid: u32) -> Vec<i32> {
     let mut out = Vec::new();
@@ -44,12 +52,7 @@ fn children(pid: u32) -> Vec<i32> {
         let Ok(child) = e.file_name().to_string_lossy().parse::<i32>() else {
             continue;
         };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        // pid (comm) state ppid ...: the command may hold spaces.
-        let after = stat.rsplit_once(')').map(|(_, a)| a).unwrap_or("");
-        let ppid: Option<u32> = after.split_whitespace().nth(1).and_then(|p| p.parse().ok());
+        let ppid = stat_fields(child).and_then(|f| f.get(1)?.parse::<u32>().ok());
         if ppid == Some(pid) {
             out.push(child);
         }
@@ -74,12 +77,8 @@ fn ask(d: &Daemon, req: Request) -> rigd::protocol::Response {
         match rigd::control::Client::connect(&d.socket).and_then(|mut c| c.request(&req)) {
             Ok(r) => return r,
             Err(e) => {
-                let state =
-                    std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-                let exited = state.is_empty()
-                    || state
-                        .rsplit_once(')')
-                        .is_some_and(|(_, a)| a.trim_start().starts_with('Z'));
+                // Gone, or a zombie nobody has reaped yet.
+                let exited = stat_fields(pid).is_none_or(|f| f.first().is_some_and(|s| s == "Z"));
                 if exited {
                     let log = std::fs::read_to_string(
                         d.socket.parent().unwrap().with_extension("stderr.log"),
