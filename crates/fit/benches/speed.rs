@@ -53,9 +53,9 @@ fn random_patch_images(
         };
         let m = s.moments(frame);
         let (r, d) = (rng.uniform(), 0.2 * rng.uniform());
-        mus.push(std::array::from_fn::<f64, 6, _>(|i| {
+        mus.push(fit::Moments(std::array::from_fn(|i| {
             r * m[i] + d * whole[i]
-        }));
+        })));
     }
     (0..basis.n_patterns())
         .map(|k| {

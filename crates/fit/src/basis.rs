@@ -12,6 +12,7 @@
 // Index loops read as the matrix formulas they implement.
 #![allow(clippy::needless_range_loop)]
 
+use crate::moments::Moments;
 use hemi::PatternSet;
 
 /// Design matrix and derived factors of one pattern set.
@@ -83,25 +84,25 @@ impl PatternBasis {
     }
 
     /// `G^+ b`.
-    pub fn moments(&self, b: &[f64; 6]) -> [f64; 6] {
-        mat_vec(&self.gram_pinv, b)
+    pub fn moments(&self, b: &[f64; 6]) -> Moments {
+        Moments(mat_vec(&self.gram_pinv, b))
     }
 
     /// `x^T G x`, the squared reading-space length of a moment difference.
-    pub fn gram_norm2(&self, x: &[f64; 6]) -> f64 {
+    pub fn gram_norm2(&self, x: &Moments) -> f64 {
         let mut s = 0.0;
         for row in &self.factor[..] {
-            let d: f64 = row.iter().zip(x).map(|(a, b)| a * b).sum();
+            let d: f64 = row.iter().zip(x.as_array()).map(|(a, b)| a * b).sum();
             s += d * d;
         }
         s
     }
 
     /// The readings `A mu` a moment vector would give.
-    pub fn readings(&self, mu: &[f64; 6]) -> Vec<f64> {
+    pub fn readings(&self, mu: &Moments) -> Vec<f64> {
         self.rows
             .iter()
-            .map(|r| r.iter().zip(mu).map(|(a, b)| a * b).sum())
+            .map(|r| r.iter().zip(mu.as_array()).map(|(a, b)| a * b).sum())
             .collect()
     }
 }
@@ -179,7 +180,7 @@ mod tests {
     fn pseudo_inverse_recovers_visible_moments() {
         for set in PatternSet::ALL {
             let basis = PatternBasis::new(set);
-            let mu = [0.7, 0.3, 0.4, 0.12, 0.11, 0.2];
+            let mu = Moments([0.7, 0.3, 0.4, 0.12, 0.11, 0.2]);
             let l = basis.readings(&mu);
             let mut b = [0.0; 6];
             for (row, lk) in basis.rows.iter().zip(&l) {
@@ -202,7 +203,7 @@ mod tests {
                 assert!((m[0] - 0.7).abs() < 1e-9 && (m[4] - 0.11).abs() < 1e-9);
             }
             // |F x|^2 = x^T G x.
-            let x = [0.1, -0.2, 0.3, 0.05, -0.4, 0.25];
+            let x = Moments([0.1, -0.2, 0.3, 0.05, -0.4, 0.25]);
             let direct: f64 = (0..6)
                 .map(|i| (0..6).map(|j| x[i] * basis.gram[i][j] * x[j]).sum::<f64>())
                 .sum();

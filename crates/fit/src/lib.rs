@@ -50,14 +50,17 @@ pub mod basis;
 pub mod error;
 pub mod field;
 pub mod methods;
+pub mod moments;
 pub mod relight;
 pub mod stats;
 pub mod support;
 pub mod synth;
+pub mod tuning;
 pub mod worker;
 
 pub use error::{Error, Result};
 pub use field::{FieldHeader, Histogram, ReflectanceField};
 pub use methods::{fit_patch, fit_patch_readings, FitOptions, Method, Model, PixelFit, Step};
+pub use moments::Moments;
 pub use relight::{relight, RelightLayout};
 pub use worker::{fit_side, fit_side_to_file, validate_dataset, FitReport};

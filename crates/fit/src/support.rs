@@ -8,6 +8,7 @@
 //! closed-form sum of powers, so [`Support::moments`] is exact on the
 //! discrete monitor, not an approximation by the continuous integral.
 
+use crate::moments::Moments;
 use serde::{Deserialize, Serialize};
 
 /// A rectangle of patch pixels (patch-local, half-open).
@@ -54,10 +55,10 @@ impl Support {
 
     /// The normalised moments `[1, E u, E v, E u^2, E uv, E v^2]` of the
     /// uniform distribution over the support's pixel centres.
-    pub fn moments(&self, frame: PatchFrame) -> [f64; 6] {
+    pub fn moments(&self, frame: PatchFrame) -> Moments {
         let (mu, muu) = axis_moments(self.x0 as u32, self.x1 as u32, frame.w);
         let (mv, mvv) = axis_moments(self.y0 as u32, self.y1 as u32, frame.h);
-        [1.0, mu, mv, muu, mu * mv, mvv]
+        Moments([1.0, mu, mv, muu, mu * mv, mvv])
     }
 }
 
@@ -90,8 +91,8 @@ impl Strips {
 
     /// The normalised moments of the uniform distribution over the strips'
     /// pixel centres (exact sums, like [`Support::moments`]).
-    pub fn moments(&self, frame: PatchFrame) -> [f64; 6] {
-        self.area_weighted(|s| s.moments(frame))
+    pub fn moments(&self, frame: PatchFrame) -> Moments {
+        Moments(self.area_weighted(|s| s.moments(frame).0))
     }
 
     /// The area-weighted mean over the strips of a per-strip quantity

@@ -39,6 +39,7 @@ pub mod image;
 pub mod limits;
 pub mod lock;
 pub mod patterns;
+pub mod rng;
 
 pub use dataset::{DatasetManifest, SideEntry};
 pub use envmap::EnvMap;

@@ -8,12 +8,11 @@ pub struct Rng {
     s: [u64; 4],
 }
 
+/// One SplitMix64 step on `x` ([`hemi::rng::splitmix64`]).
 fn splitmix(x: &mut u64) -> u64 {
-    *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *x;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    let out = hemi::rng::splitmix64(*x);
+    *x = x.wrapping_add(hemi::rng::GAMMA);
+    out
 }
 
 impl Rng {

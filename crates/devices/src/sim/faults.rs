@@ -5,6 +5,8 @@
 //! optional process crashes at chosen call numbers; the virtual lab's fault
 //! plans plug in through the same trait.
 
+use hemi::rng::{splitmix64, GAMMA};
+
 /// One way a simulated camera call can fail.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum SimFault {
@@ -78,18 +80,10 @@ impl FaultSource for RandomFaults {
         if self.kinds.is_empty() {
             return None;
         }
-        let h = splitmix64(self.seed ^ call_idx.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let h = splitmix64(self.seed ^ call_idx.wrapping_mul(GAMMA));
         let x = (h >> 11) as f64 / (1u64 << 53) as f64;
         (x < self.rate).then(|| self.kinds[(splitmix64(h) % self.kinds.len() as u64) as usize])
     }
-}
-
-/// SplitMix64: a small, good 64-bit mixer for seeded draws.
-pub fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 #[cfg(test)]

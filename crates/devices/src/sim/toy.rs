@@ -18,9 +18,9 @@
 #![allow(clippy::needless_range_loop)] // per-channel arithmetic reads best indexed
 
 use super::camera::{CameraView, PhotoModel, ShotRequest};
-use super::faults::splitmix64;
 use crate::camera::{CapturedFile, ImageFormat};
 use crate::display::Picture;
+use hemi::rng::splitmix64;
 use hemi::Side;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -26,17 +26,17 @@ struct FitArgs {
     #[arg(long)]
     select: bool,
     /// Noise floor added to every reading (monitor full white = 1).
-    #[arg(long, default_value_t = 1e-5)]
+    #[arg(long, default_value_t = fit::tuning::NOISE_FLOOR)]
     noise_floor: f64,
     /// Acceptance band of the selection test, in standard deviations.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = fit::tuning::SELECTION_Z)]
     z: f64,
     /// Rounds of one-pixel refinement after the fast method's closed form.
     #[arg(long, default_value_t = 0)]
     polish: u32,
     /// Selection refines a support only where its error exceeds this
     /// fraction of its gain over the diffuse model.
-    #[arg(long, default_value_t = 0.07)]
+    #[arg(long, default_value_t = fit::tuning::SUPPORT_GAIN)]
     support_gain: f64,
     /// The fast method's guarded refinement (polish where it pays; see
     /// docs/fit.md). Implied by --select with an aspect-free set (report9).

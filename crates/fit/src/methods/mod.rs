@@ -1,0 +1,221 @@
+//! The fitting methods and the model selection, per pixel and patch.
+//!
+//! All methods work on the same [`PatchStats`] and share one error measure:
+//! the squared distance, in reading space, between the pixel's luminance
+//! readings and those a model predicts (see [`crate::basis`]). What differs is
+//! how the support is found:
+//!
+//! - [`Method::Paper`]: the report's Algorithm 1. `R` is the least-squares
+//!   estimate of the solid reading; the initial rectangle is the previous
+//!   pixel's (left neighbour in the row) when their normalised readings
+//!   differ by less than `paper_threshold`, else the whole patch; each
+//!   iteration tries the 80 moves that push each side of the rectangle one
+//!   step in, out or not at all (`3^4 - 1`), keeps the best, and stops when
+//!   none improves.
+//! - [`Method::Lightstage`]: `R` only, the support is the whole patch.
+//! - [`Method::Fast`]: closed form. The least-squares moments `M = G^+ b`
+//!   give the centre (first moments) and, where the set identifies them, the
+//!   two variances; the pixel widths follow from the exact discrete variance
+//!   `(n^2 - 1) / (12 len^2)`. With `report9` only `var_u + var_v` is known:
+//!   the canonical rectangle on that ridge is the squarest in patch
+//!   coordinates (`var_u = var_v`), moved along the ridge only as far as the
+//!   patch border forces; the result says whether the ridge had any length
+//!   ([`PixelFit::identifiable`]). Snapping to whole pixels and clipping at the
+//!   border evaluate the few candidates exactly, then `polish` rounds of
+//!   one-pixel single-side moves refine. [`FitOptions::refine`] instead
+//!   polishes to convergence only where the closed form leaves more than
+//!   noise, and keeps the result for broad supports or (on a ridge) where it
+//!   pays by [`REFINE_GAIN`].
+//!
+//! Model selection ([`FitOptions::select`]) compares, per pixel and patch,
+//! nothing / diffuse / support / diffuse + support by a nested chi-square
+//! test on the readings' noise (`relvar` from the HDR merge plus a floor):
+//! the simplest model whose residual exceeds the best model's by no more
+//! than `dp + z sqrt(2 dp)` noise variances (for `dp` extra parameters)
+//! wins. Diffuse + support is fitted only where the support alone leaves
+//! more than `dof + z sqrt(2 dof)` noise variances unexplained.
+//!
+//! Files: `options` (what a fit is asked), `model` (what it gives),
+//! `ctx` (the per-patch tables every method shares), `search` (the
+//! report's descent), `closed_form` (the fast method), `selection`; every
+//! measured constant is in [`crate::tuning`].
+
+mod closed_form;
+mod ctx;
+mod model;
+mod options;
+mod search;
+mod selection;
+
+pub use model::{Model, PixelFit};
+pub use options::{FitOptions, Method, Step};
+
+use crate::basis::PatternBasis;
+use crate::moments::Moments;
+use crate::stats::PatchStats;
+use crate::support::{PatchFrame, Support};
+use ctx::{finite, Ctx, PixelData};
+use rayon::prelude::*;
+use selection::select;
+
+/// Fits one pixel; `prev` is the left neighbour's normalised moments and
+/// support (the paper's warm start).
+/// `stats` (with the pixel's index in it) is needed only by selection.
+fn fit_pixel(
+    ctx: &Ctx<'_>,
+    (d, r_rgb): (PixelData, [f32; 3]),
+    stats: Option<(&PatchStats, usize)>,
+    pixel: u32,
+    prev: Option<&(Moments, Support)>,
+) -> Option<(PixelFit, Moments)> {
+    let r_y = d.m[0];
+    if !(r_y > 0.0 && r_y.is_finite()) {
+        return None;
+    }
+    let inv_r = 1.0 / r_y;
+    let n = d.m.map(|x| x * inv_r);
+    let diffuse_e = || ctx.residual(&d, r_y, ctx.whole);
+    let (support, shear, support_e, identifiable) = match ctx.opts.method {
+        Method::Lightstage => (ctx.whole, 0.0, diffuse_e(), true),
+        Method::Fast => ctx.fast_support(&d, r_y, &n),
+        Method::Paper(step) => {
+            let start = ctx.paper_start(&n, prev);
+            let (s, e) = ctx.paper_search(&d, r_y, start, step);
+            (s, 0.0, e, ctx.ridge_is_point(&s))
+        }
+    };
+    let base_model = if ctx.opts.method == Method::Lightstage {
+        Model::Diffuse
+    } else {
+        Model::Support
+    };
+    let fit = PixelFit {
+        pixel,
+        model: base_model,
+        identifiable,
+        r: r_rgb,
+        rd: [0.0; 3],
+        support,
+        shear,
+        residual: finite(support_e),
+    };
+    let Some((stats, p)) = stats.filter(|_| ctx.opts.select) else {
+        return Some((fit, n));
+    };
+    select(ctx, &d, r_rgb, fit, support_e, (stats, p), pixel).map(|fit| (fit, n))
+}
+
+/// Fits every camera pixel of an image `camera_width` wide for one patch
+/// of size `frame`. Returns the pixel-patches whose model is not
+/// [`Model::Nothing`], sorted by pixel.
+pub fn fit_patch(
+    stats: &PatchStats,
+    basis: &PatternBasis,
+    frame: PatchFrame,
+    opts: &FitOptions,
+    camera_width: usize,
+) -> Vec<PixelFit> {
+    let ctx = Ctx::new(basis, frame, opts);
+    let row_len = camera_width.max(1);
+    let n_rows = stats.n_pixels.div_ceil(row_len);
+    let rows: Vec<Vec<PixelFit>> = (0..n_rows)
+        .into_par_iter()
+        .map(|row| {
+            let start = row * row_len;
+            let end = (start + row_len).min(stats.n_pixels);
+            fit_row(&ctx, stats, start..end, start)
+        })
+        .collect();
+    concat_rows(rows)
+}
+
+/// Like [`fit_patch`], from the patch's photographs in memory (one pixel
+/// slice per pattern, optional `relvar` each): statistics are built row by
+/// row and never stored for the whole image.
+pub fn fit_patch_readings(
+    images: &[&[[f32; 3]]],
+    relvars: &[Option<&[f32]>],
+    basis: &PatternBasis,
+    frame: PatchFrame,
+    opts: &FitOptions,
+    camera_width: usize,
+) -> Vec<PixelFit> {
+    let ctx = Ctx::new(basis, frame, opts);
+    let n_pixels = images.first().map_or(0, |i| i.len());
+    let row_len = camera_width.max(1);
+    let n_rows = n_pixels.div_ceil(row_len);
+    let rows: Vec<Vec<PixelFit>> = (0..n_rows)
+        .into_par_iter()
+        .map(|row| {
+            let start = row * row_len;
+            let end = (start + row_len).min(n_pixels);
+            if opts.select {
+                let stats = PatchStats::from_images(basis, images, relvars, start..end);
+                fit_row(&ctx, &stats, 0..end - start, start)
+            } else {
+                fit_row_readings(&ctx, images, relvars, start..end)
+            }
+        })
+        .collect();
+    concat_rows(rows)
+}
+
+/// The rows' entries in one vector, allocated once (growing it row by row
+/// would copy and page-fault the side's entries several times).
+fn concat_rows(rows: Vec<Vec<PixelFit>>) -> Vec<PixelFit> {
+    let mut out = Vec::with_capacity(rows.iter().map(Vec::len).sum());
+    for r in rows {
+        out.extend_from_slice(&r);
+    }
+    out
+}
+
+/// Fits stats indices `range`, whose first is camera pixel `first_pixel`.
+fn fit_row(
+    ctx: &Ctx<'_>,
+    stats: &PatchStats,
+    range: std::ops::Range<usize>,
+    first_pixel: usize,
+) -> Vec<PixelFit> {
+    let mut out = Vec::new();
+    let mut prev: Option<(Moments, Support)> = None;
+    let base = range.start;
+    for p in range {
+        let pixel = (first_pixel + p - base) as u32;
+        let input = ctx.pixel_data(stats, p);
+        match fit_pixel(ctx, input, Some((stats, p)), pixel, prev.as_ref()) {
+            Some((fit, n)) => {
+                prev = Some((n, fit.support));
+                out.push(fit);
+            }
+            None => prev = None,
+        }
+    }
+    out
+}
+
+/// [`fit_row`] without selection, straight from the readings of camera
+/// pixels `range`.
+fn fit_row_readings(
+    ctx: &Ctx<'_>,
+    images: &[&[[f32; 3]]],
+    relvars: &[Option<&[f32]>],
+    range: std::ops::Range<usize>,
+) -> Vec<PixelFit> {
+    let mut out = Vec::with_capacity(range.len());
+    let mut prev: Option<(Moments, Support)> = None;
+    for p in range {
+        let input = ctx.pixel_data_readings(images, relvars, p);
+        match fit_pixel(ctx, input, None, p as u32, prev.as_ref()) {
+            Some((fit, n)) => {
+                prev = Some((n, fit.support));
+                out.push(fit);
+            }
+            None => prev = None,
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,75 @@
+//! What a fit produces per pixel and patch.
+
+use crate::support::Support;
+use serde::{Deserialize, Serialize};
+
+/// Which model a pixel-patch got.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Model {
+    /// Sees nothing of the patch (no parameters stored).
+    Nothing = 0,
+    /// `R` times the patch average.
+    Diffuse = 1,
+    /// `R` times the support average.
+    Support = 2,
+    /// A diffuse term plus a support.
+    DiffuseSupport = 3,
+}
+
+impl Model {
+    /// All models, simplest first.
+    pub const ALL: [Model; 4] = [
+        Model::Nothing,
+        Model::Diffuse,
+        Model::Support,
+        Model::DiffuseSupport,
+    ];
+
+    /// Decodes the stored byte.
+    pub fn from_u8(v: u8) -> Option<Model> {
+        Model::ALL.get(v as usize).copied()
+    }
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Nothing => "nothing",
+            Model::Diffuse => "diffuse",
+            Model::Support => "support",
+            Model::DiffuseSupport => "diffuse+support",
+        }
+    }
+}
+
+/// The fit of one pixel for one patch. Relighting adds
+/// `r * mean(env over support) + rd * mean(env over patch)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PixelFit {
+    /// Camera pixel index (row-major).
+    pub pixel: u32,
+    /// The model.
+    pub model: Model,
+    /// Whether the support is determined by the readings (false on the
+    /// report set's ridge of equally good rectangles).
+    pub identifiable: bool,
+    /// Coefficient of the support (for [`Model::Diffuse`], of the whole patch).
+    pub r: [f32; 3],
+    /// Diffuse coefficient of [`Model::DiffuseSupport`], else zero.
+    pub rd: [f32; 3],
+    /// The support (the whole patch for [`Model::Diffuse`]).
+    pub support: Support,
+    /// Horizontal offset per row (pixels) of the support's strips
+    /// ([`Support::strips`]); 0 for an axis-aligned rectangle.
+    pub shear: f32,
+    /// Squared luminance residual over the patterns.
+    pub residual: f32,
+}
+
+impl PixelFit {
+    /// Whether the entry's support is sheared (a shear on a model with a
+    /// support).
+    pub fn is_sheared(&self) -> bool {
+        self.shear != 0.0 && matches!(self.model, Model::Support | Model::DiffuseSupport)
+    }
+}

@@ -1,0 +1,385 @@
+use super::*;
+use crate::tuning::SHEAR_GAIN;
+use hemi::PatternSet;
+
+#[test]
+fn table_moments_match_the_closed_form() {
+    let frame = PatchFrame { w: 37, h: 23 };
+    let basis = PatternBasis::new(PatternSet::Report9);
+    let opts = FitOptions::default();
+    let ctx = Ctx::new(&basis, frame, &opts);
+    for s in [
+        Support {
+            x0: 0,
+            x1: 37,
+            y0: 0,
+            y1: 23,
+        },
+        Support {
+            x0: 3,
+            x1: 4,
+            y0: 22,
+            y1: 23,
+        },
+        Support {
+            x0: 10,
+            x1: 30,
+            y0: 5,
+            y1: 6,
+        },
+    ] {
+        let (a, b) = (ctx.support_moments(s), s.moments(frame));
+        for i in 0..6 {
+            assert!((a[i] - b[i]).abs() < 1e-12, "{s} {i}: {} vs {}", a[i], b[i]);
+        }
+    }
+}
+
+fn stats_of(set: PatternSet, mus: &[Moments]) -> (PatternBasis, PatchStats) {
+    let basis = PatternBasis::new(set);
+    let mut stats = PatchStats::new(mus.len());
+    for k in 0..basis.n_patterns() {
+        let data: Vec<[f32; 3]> = mus
+            .iter()
+            .map(|mu| {
+                let l = basis.readings(mu)[k] as f32;
+                [l, l, l]
+            })
+            .collect();
+        stats.add(&basis, k, &data, None);
+    }
+    (basis, stats)
+}
+
+fn rect_mu(s: Support, frame: PatchFrame, r: f64) -> Moments {
+    s.moments(frame).map(|x| x * r)
+}
+
+#[test]
+fn method_names_roundtrip() {
+    for m in [
+        Method::Fast,
+        Method::Lightstage,
+        Method::Paper(Step::Pixels(1)),
+        Method::Paper(Step::Pixels(4)),
+        Method::Paper(Step::Fraction(0.05)),
+    ] {
+        assert_eq!(Method::from_name(&m.name()), Some(m), "{}", m.name());
+    }
+    assert_eq!(Method::from_name("paper-0px"), None);
+    assert_eq!(Method::from_name("quick"), None);
+}
+
+#[test]
+fn fast_recovers_rectangles_exactly_with_moment_sets() {
+    let frame = PatchFrame { w: 64, h: 48 };
+    let truth = [
+        Support {
+            x0: 10,
+            x1: 30,
+            y0: 5,
+            y1: 9,
+        },
+        Support {
+            x0: 0,
+            x1: 1,
+            y0: 0,
+            y1: 1,
+        },
+        Support {
+            x0: 63,
+            x1: 64,
+            y0: 20,
+            y1: 48,
+        },
+        Support::whole(frame),
+    ];
+    let mus: Vec<_> = truth.iter().map(|&s| rect_mu(s, frame, 0.8)).collect();
+    for set in [PatternSet::Moments6, PatternSet::Moments11] {
+        let (basis, stats) = stats_of(set, &mus);
+        let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        assert_eq!(fits.len(), truth.len());
+        for (f, t) in fits.iter().zip(&truth) {
+            assert_eq!(f.support, *t, "{set}");
+            assert!(f.identifiable);
+            assert!((f.r[0] - 0.8).abs() < 1e-5);
+            assert!(f.residual < 1e-6, "{}", f.residual);
+        }
+    }
+}
+
+#[test]
+fn fast_shears_tilted_lobes_and_leaves_rectangles_axis_aligned() {
+    let frame = PatchFrame { w: 64, h: 48 };
+    // Tilted lobes built as sheared supports (leaning right and left,
+    // one reaching the bottom row) and one plain rectangle.
+    let cases = [
+        (
+            Support {
+                x0: 20,
+                x1: 26,
+                y0: 8,
+                y1: 40,
+            },
+            1.0f32,
+        ),
+        (
+            Support {
+                x0: 30,
+                x1: 34,
+                y0: 4,
+                y1: 28,
+            },
+            -0.75,
+        ),
+        (
+            Support {
+                x0: 40,
+                x1: 48,
+                y0: 16,
+                y1: 48,
+            },
+            0.5,
+        ),
+        (
+            Support {
+                x0: 10,
+                x1: 30,
+                y0: 5,
+                y1: 9,
+            },
+            0.0,
+        ),
+    ];
+    let mus: Vec<_> = cases
+        .iter()
+        .map(|(s, shear)| s.strips(*shear, frame).moments(frame).map(|x| x * 0.6))
+        .collect();
+    for set in [PatternSet::Moments6, PatternSet::Moments11] {
+        let (basis, stats) = stats_of(set, &mus);
+        let sheared = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        let plain = fit_patch(
+            &stats,
+            &basis,
+            frame,
+            &FitOptions {
+                shear: false,
+                ..FitOptions::default()
+            },
+            1,
+        );
+        assert_eq!(sheared.len(), cases.len());
+        for ((f, p), (truth, shear)) in sheared.iter().zip(&plain).zip(&cases) {
+            assert_eq!(p.shear, 0.0, "{set}: shear off");
+            assert!(f.residual <= p.residual, "{set}: {f:?} vs {p:?}");
+            if *shear == 0.0 {
+                assert_eq!((f.support, f.shear), (*truth, 0.0), "{set}");
+                continue;
+            }
+            // The sheared closed form matches every moment, the
+            // rectangle cannot match the uv one.
+            assert_eq!(f.shear.signum(), shear.signum(), "{set}: {f:?}");
+            assert!(
+                f.residual <= SHEAR_GAIN as f32 * p.residual,
+                "{set}: {f:?} vs {p:?}"
+            );
+            let got = f.support.strips(f.shear, frame).moments(frame);
+            let want = truth.strips(*shear, frame).moments(frame);
+            // Within a pixel: the strips' rounding makes the across
+            // width a whole number of pixels.
+            for k in 1..6 {
+                assert!(
+                    (got[k] - want[k]).abs() < 1.0 / 48.0,
+                    "{set} moment {k}: {got:?} vs {want:?}"
+                );
+            }
+        }
+    }
+    // The report set cannot tell var u from var v: no shear there.
+    let (basis, stats) = stats_of(PatternSet::Report9, &mus);
+    for f in fit_patch(&stats, &basis, frame, &FitOptions::default(), 1) {
+        assert_eq!(f.shear, 0.0);
+    }
+}
+
+#[test]
+fn refinement_never_raises_the_error_and_leaves_rectangles_alone() {
+    let frame = PatchFrame { w: 64, h: 48 };
+    // Lobes that are no rectangle (two overlapping ones, broad and
+    // compact) and one exact rectangle.
+    let lobe = |a: Support, b: Support| {
+        let (ma, mb) = (rect_mu(a, frame, 0.5), rect_mu(b, frame, 0.3));
+        Moments(std::array::from_fn(|j| ma[j] + mb[j]))
+    };
+    let rect = |x0, x1, y0, y1| Support { x0, x1, y0, y1 };
+    let mus = vec![
+        lobe(rect(2, 60, 3, 40), rect(10, 50, 20, 46)),
+        lobe(rect(20, 26, 10, 14), rect(22, 30, 11, 13)),
+        lobe(rect(0, 8, 0, 30), rect(0, 3, 20, 48)),
+        rect_mu(rect(12, 40, 6, 30), frame, 0.7),
+    ];
+    for set in [PatternSet::Report9, PatternSet::Moments11] {
+        let (basis, stats) = stats_of(set, &mus);
+        let closed = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        let refine = FitOptions {
+            refine: true,
+            ..FitOptions::default()
+        };
+        let refined = fit_patch(&stats, &basis, frame, &refine, 1);
+        assert_eq!(closed.len(), refined.len());
+        let mut moved = 0;
+        for (c, r) in closed.iter().zip(&refined) {
+            assert!(r.residual <= c.residual * (1.0 + 1e-6), "{set}");
+            moved += usize::from(c.support != r.support);
+        }
+        // With an identifiable set the exact rectangle is no misfit: left
+        // as the closed form gave it (with report9 snapping on the ridge
+        // leaves a misfit that a move may lower).
+        if set == PatternSet::Moments11 {
+            assert_eq!(closed[3].support, refined[3].support, "{set}");
+        }
+        // The broad two-rectangle lobe is polished.
+        assert!(moved >= 1, "{set}: nothing refined");
+        assert!(refined[0].residual < closed[0].residual, "{set}");
+        // With selection the flag changes nothing: on report9 selection
+        // refines anyway, on moments11 never.
+        let select = FitOptions {
+            select: true,
+            ..FitOptions::default()
+        };
+        let select_refine = FitOptions {
+            refine: true,
+            ..select.clone()
+        };
+        let a = fit_patch(&stats, &basis, frame, &select, 1);
+        let b = fit_patch(&stats, &basis, frame, &select_refine, 1);
+        assert_eq!(a, b, "{set}");
+    }
+    // Without selection report9's refinement stays opt-in: the closed
+    // form differs from the refined fit above.
+    let (basis, stats) = stats_of(PatternSet::Report9, &mus);
+    let plain = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+    let refined = fit_patch(
+        &stats,
+        &basis,
+        frame,
+        &FitOptions {
+            refine: true,
+            ..FitOptions::default()
+        },
+        1,
+    );
+    assert_ne!(plain, refined);
+}
+
+#[test]
+fn report_set_lands_on_the_ridge_and_says_so() {
+    // A square and a sliver with the same centre and w^2 + h^2 give the
+    // same readings; the canonical answer is the squarest.
+    let frame = PatchFrame { w: 100, h: 100 };
+    let square = Support {
+        x0: 40,
+        x1: 60,
+        y0: 40,
+        y1: 60,
+    };
+    let sliver = Support {
+        x0: 36,
+        x1: 64,
+        y0: 49,
+        y1: 51,
+    };
+    let (basis, _) = stats_of(PatternSet::Report9, &[]);
+    let ra = basis.readings(&rect_mu(square, frame, 1.0));
+    let rb = basis.readings(&rect_mu(sliver, frame, 1.0));
+    let max_diff = ra
+        .iter()
+        .zip(&rb)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(max_diff < 1e-3, "{max_diff}");
+    let (basis, stats) = stats_of(
+        PatternSet::Report9,
+        &[rect_mu(sliver, frame, 1.0), rect_mu(square, frame, 1.0)],
+    );
+    let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+    for f in &fits {
+        assert!(!f.identifiable);
+        let (w, h) = (f.support.width() as i32, f.support.height() as i32);
+        assert!((w - h).abs() <= 2, "{}", f.support);
+    }
+    // A single-pixel support has no ridge.
+    let dot = Support {
+        x0: 10,
+        x1: 11,
+        y0: 70,
+        y1: 71,
+    };
+    let (basis, stats) = stats_of(PatternSet::Report9, &[rect_mu(dot, frame, 2.0)]);
+    let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+    assert_eq!(fits[0].support, dot);
+    assert!(fits[0].identifiable);
+}
+
+#[test]
+fn paper_search_finds_a_rectangle_from_the_whole_patch() {
+    let frame = PatchFrame { w: 40, h: 30 };
+    let truth = Support {
+        x0: 5,
+        x1: 17,
+        y0: 20,
+        y1: 26,
+    };
+    let (basis, stats) = stats_of(PatternSet::Moments6, &[rect_mu(truth, frame, 1.5)]);
+    let opts = FitOptions::with_method(Method::Paper(Step::Pixels(1)));
+    let fits = fit_patch(&stats, &basis, frame, &opts, 1);
+    assert_eq!(fits[0].support, truth);
+    let lightstage = fit_patch(
+        &stats,
+        &basis,
+        frame,
+        &FitOptions::with_method(Method::Lightstage),
+        1,
+    );
+    assert_eq!(lightstage[0].support, Support::whole(frame));
+    assert_eq!(lightstage[0].model, Model::Diffuse);
+    assert!(lightstage[0].residual > fits[0].residual);
+}
+
+#[test]
+fn selection_picks_the_simplest_adequate_model() {
+    let frame = PatchFrame { w: 32, h: 32 };
+    let whole = Support::whole(frame);
+    let spot = Support {
+        x0: 4,
+        x1: 8,
+        y0: 20,
+        y1: 23,
+    };
+    let diffuse = rect_mu(whole, frame, 1.0);
+    let specular = rect_mu(spot, frame, 1.0);
+    let both = Moments(std::array::from_fn(|i| {
+        diffuse[i] * 0.5 + specular[i] * 0.5
+    }));
+    let mus = [Moments::ZERO, diffuse, specular, both];
+    let (basis, stats) = stats_of(PatternSet::Moments11, &mus);
+    let opts = FitOptions {
+        select: true,
+        ..FitOptions::default()
+    };
+    let fits = fit_patch(&stats, &basis, frame, &opts, 4);
+    let models: Vec<_> = fits.iter().map(|f| (f.pixel, f.model)).collect();
+    assert_eq!(
+        models,
+        vec![
+            (1, Model::Diffuse),
+            (2, Model::Support),
+            (3, Model::DiffuseSupport)
+        ]
+    );
+    let ds = fits[2];
+    assert!(
+        (ds.rd[0] - 0.5).abs() < 0.1 && (ds.r[0] - 0.5).abs() < 0.1,
+        "{ds:?}"
+    );
+}
