@@ -88,6 +88,27 @@ pub enum Reply {
     Err(String),
 }
 
+/// A line that is neither a valid command nor a valid reply; the reason is
+/// what a device answers with `ERR`.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{reason}")]
+pub struct LineError {
+    /// Why the line is refused.
+    pub reason: String,
+}
+
+impl From<String> for LineError {
+    fn from(reason: String) -> Self {
+        LineError { reason }
+    }
+}
+
+impl From<LineError> for String {
+    fn from(e: LineError) -> Self {
+        e.reason
+    }
+}
+
 fn finite(word: &str, what: &str) -> Result<f64, String> {
     let v: f64 = word
         .parse()
@@ -116,7 +137,11 @@ impl PhotodiodeCommand {
     }
 
     /// Parses a line the host sent; the error is the `ERR` reason.
-    pub fn parse(line: &str) -> Result<PhotodiodeCommand, String> {
+    pub fn parse(line: &str) -> Result<PhotodiodeCommand, LineError> {
+        Self::parse_words(line).map_err(LineError::from)
+    }
+
+    fn parse_words(line: &str) -> Result<PhotodiodeCommand, String> {
         match words(line).as_slice() {
             ["ID?"] => Ok(PhotodiodeCommand::Identify),
             ["READ"] => Ok(PhotodiodeCommand::Read),
@@ -146,7 +171,11 @@ impl PhotometerCommand {
     }
 
     /// Parses a line the host sent; the error is the `ERR` reason.
-    pub fn parse(line: &str) -> Result<PhotometerCommand, String> {
+    pub fn parse(line: &str) -> Result<PhotometerCommand, LineError> {
+        Self::parse_words(line).map_err(LineError::from)
+    }
+
+    fn parse_words(line: &str) -> Result<PhotometerCommand, String> {
         match words(line).as_slice() {
             ["ID?"] => Ok(PhotometerCommand::Identify),
             ["MEAS"] => Ok(PhotometerCommand::Measure),
@@ -167,7 +196,11 @@ impl PhotometerCommand {
 
 impl Reply {
     /// Parses a device line.
-    pub fn parse(line: &str) -> Result<Reply, String> {
+    pub fn parse(line: &str) -> Result<Reply, LineError> {
+        Self::parse_words(line).map_err(LineError::from)
+    }
+
+    fn parse_words(line: &str) -> Result<Reply, String> {
         let trimmed = line.trim_end_matches(['\r', '\n']);
         if let Some(reason) = trimmed.strip_prefix("ERR") {
             return Ok(Reply::Err(reason.trim().to_string()));
@@ -248,17 +281,24 @@ mod tests {
     fn bad_commands_say_why() {
         assert!(PhotodiodeCommand::parse("STREAM 5000")
             .unwrap_err()
+            .reason
             .contains("5000"));
         assert!(PhotodiodeCommand::parse("STREAM nan")
             .unwrap_err()
+            .reason
             .contains("not finite"));
         assert!(PhotodiodeCommand::parse("JUMP")
             .unwrap_err()
+            .reason
             .contains("unknown command"));
         assert!(PhotometerCommand::parse("INT 0")
             .unwrap_err()
+            .reason
             .contains("1..=10000"));
-        assert!(PhotometerCommand::parse("").unwrap_err().contains("empty"));
+        assert!(PhotometerCommand::parse("")
+            .unwrap_err()
+            .reason
+            .contains("empty"));
     }
 
     #[test]
@@ -277,8 +317,17 @@ mod tests {
         ] {
             assert_eq!(Reply::parse(&format!("{r}\r\n")).unwrap(), r);
         }
-        assert!(Reply::parse("L inf").unwrap_err().contains("not finite"));
-        assert!(Reply::parse("Y -1").unwrap_err().contains("negative"));
-        assert!(Reply::parse("HELLO").unwrap_err().contains("unexpected"));
+        assert!(Reply::parse("L inf")
+            .unwrap_err()
+            .reason
+            .contains("not finite"));
+        assert!(Reply::parse("Y -1")
+            .unwrap_err()
+            .reason
+            .contains("negative"));
+        assert!(Reply::parse("HELLO")
+            .unwrap_err()
+            .reason
+            .contains("unexpected"));
     }
 }

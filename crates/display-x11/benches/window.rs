@@ -4,12 +4,12 @@
 //! `cargo bench -p display-x11 --bench window` (starts its own Xvfb when
 //! `$DISPLAY` has no 1024x768 output).
 
+use calibration::{Calibration, N_LEVELS};
 use devices::{Display, ScreenSource, SystemClock};
 use display_x11::{
     test_display, OutputSelector, SyncMethod, X11Display, X11DisplayConfig, XScreen,
 };
 use hemi::{PatchGrid, Pattern, Side};
-use rig::calibration::{Calibration, N_LEVELS};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 

@@ -15,7 +15,7 @@
 //!   pixels back from the root window, so simulated cameras and serial
 //!   devices see what the window really put on the framebuffer.
 //! - Pattern pictures are not drawn here: the rig draws them through its
-//!   monitor calibration (`rig::calibration::Calibration::pattern_picture`,
+//!   monitor calibration (`calibration::Calibration::pattern_picture`,
 //!   the one definition, also used by this crate's tests and bench) and the
 //!   window shows them as they are.
 //! - [`xvfb`] starts private Xvfb servers for tests and simulations.
@@ -44,7 +44,7 @@ pub mod screen;
 pub mod window;
 pub mod xvfb;
 
-pub use lut::CalibrationLut;
+pub use lut::{CalibrationLut, LutLengthError};
 pub use output::{ExpectedMode, OutputInfo, OutputSelector};
 pub use screen::XScreen;
 pub use window::{

@@ -4,9 +4,19 @@
 //! result maps a wanted linear level `k / 255` to the drive level that gives
 //! it. The table is applied in exactly one place: either when a pattern is
 //! drawn (the rig draws through its own calibration,
-//! `rig::calibration::Calibration::pattern_picture`, and leaves this table
+//! `calibration::Calibration::pattern_picture`, and leaves this table
 //! at identity) or by the window ([`crate::X11DisplayConfig::lut`]), never
 //! both.
+
+/// A calibration table whose channel does not hold one entry per level.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("calibration table `{channel}` has {entries} entries, expected 256")]
+pub struct LutLengthError {
+    /// The channel (`red`, `green` or `blue`).
+    pub channel: &'static str,
+    /// Entries it has.
+    pub entries: usize,
+}
 
 /// A drive-level table per channel; entry `k` is the level sent for input `k`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -45,13 +55,15 @@ impl CalibrationLut {
     }
 
     /// Builds a table from three slices, which must hold 256 entries each.
-    pub fn from_slices(red: &[u8], green: &[u8], blue: &[u8]) -> Result<CalibrationLut, String> {
-        let take = |name: &str, s: &[u8]| -> Result<[u8; 256], String> {
-            s.try_into().map_err(|_| {
-                format!(
-                    "calibration table `{name}` has {} entries, expected 256",
-                    s.len()
-                )
+    pub fn from_slices(
+        red: &[u8],
+        green: &[u8],
+        blue: &[u8],
+    ) -> Result<CalibrationLut, LutLengthError> {
+        let take = |channel: &'static str, s: &[u8]| -> Result<[u8; 256], LutLengthError> {
+            s.try_into().map_err(|_| LutLengthError {
+                channel,
+                entries: s.len(),
             })
         };
         Ok(CalibrationLut {
@@ -95,7 +107,9 @@ mod tests {
     #[test]
     fn wrong_length_names_the_channel() {
         let id = CalibrationLut::identity();
-        let e = CalibrationLut::from_slices(&id.red, &id.green[..255], &id.blue).unwrap_err();
+        let e = CalibrationLut::from_slices(&id.red, &id.green[..255], &id.blue)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("green") && e.contains("255"), "{e}");
     }
 }

@@ -143,7 +143,7 @@ pub fn mode_refresh_hz(mode: &randr::ModeInfo) -> Option<f64> {
 }
 
 /// The active outputs of `screen`.
-pub fn list_outputs(conn: &impl Connection, screen: &Screen) -> Result<Vec<OutputInfo>, String> {
+pub fn list_outputs(conn: &impl Connection, screen: &Screen) -> Vec<OutputInfo> {
     let mut outputs = randr_outputs(conn, screen).unwrap_or_else(|why| {
         tracing::debug!("no RandR outputs ({why}); using the core screen");
         Vec::new()
@@ -160,7 +160,7 @@ pub fn list_outputs(conn: &impl Connection, screen: &Screen) -> Result<Vec<Outpu
             crtc: None,
         });
     }
-    Ok(outputs)
+    outputs
 }
 
 fn randr_outputs(conn: &impl Connection, screen: &Screen) -> Result<Vec<OutputInfo>, String> {

@@ -6,6 +6,48 @@
 use devices::Picture;
 use x11rb::protocol::xproto::{ImageOrder, Screen, Setup, VisualClass, Visualid};
 
+/// Why the server's pixel format cannot carry drive levels unchanged, or an
+/// image read back does not decode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PixelFormatError {
+    /// No 24-bit TrueColor visual on the screen.
+    #[error("the X screen has no 24-bit TrueColor visual (start the server with depth 24)")]
+    NoTrueColorVisual,
+    /// A channel of the visual is not 8 bits wide.
+    #[error("visual {visual:#x} has channel mask {mask:#x}, not 8 bits per channel")]
+    ChannelMask {
+        /// The visual.
+        visual: Visualid,
+        /// The channel's mask.
+        mask: u32,
+    },
+    /// The server lists no image format for depth 24.
+    #[error("the X server lists no image format for depth 24")]
+    NoDepth24Format,
+    /// Depth-24 images use an unsupported pixel size.
+    #[error("depth-24 images use {0} bits per pixel; only 24 and 32 are supported")]
+    BitsPerPixel(u8),
+    /// An image read back is shorter than its size needs.
+    #[error("image of {width}x{height} came back with {got} bytes, expected {expected}")]
+    ShortImage {
+        /// Width asked for.
+        width: u32,
+        /// Height asked for.
+        height: u32,
+        /// Bytes received.
+        got: usize,
+        /// Bytes needed.
+        expected: usize,
+    },
+}
+
+impl From<PixelFormatError> for devices::DisplayError {
+    fn from(e: PixelFormatError) -> Self {
+        devices::DisplayError::Backend(e.to_string())
+    }
+}
+
 /// How the server lays out one pixel of a depth-24 TrueColor image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PixelFormat {
@@ -26,7 +68,7 @@ pub struct PixelFormat {
 impl PixelFormat {
     /// Finds a 24-bit TrueColor visual on `screen` (the root visual if it is one)
     /// and the image format that goes with it.
-    pub fn for_screen(setup: &Setup, screen: &Screen) -> Result<PixelFormat, String> {
+    pub fn for_screen(setup: &Setup, screen: &Screen) -> Result<PixelFormat, PixelFormatError> {
         let mut candidates = Vec::new();
         for depth in screen.allowed_depths.iter().filter(|d| d.depth == 24) {
             for vt in &depth.visuals {
@@ -40,10 +82,7 @@ impl PixelFormat {
             .find(|v| v.visual_id == screen.root_visual)
             .or_else(|| candidates.first())
             .copied()
-            .ok_or_else(|| {
-                "the X screen has no 24-bit TrueColor visual (start the server with depth 24)"
-                    .to_string()
-            })?;
+            .ok_or(PixelFormatError::NoTrueColorVisual)?;
         let mut shifts = [0u32; 3];
         for (i, mask) in [vt.red_mask, vt.green_mask, vt.blue_mask]
             .iter()
@@ -51,10 +90,10 @@ impl PixelFormat {
         {
             let shift = mask.trailing_zeros();
             if mask >> shift != 0xff {
-                return Err(format!(
-                    "visual {:#x} has channel mask {mask:#x}, not 8 bits per channel",
-                    vt.visual_id
-                ));
+                return Err(PixelFormatError::ChannelMask {
+                    visual: vt.visual_id,
+                    mask: *mask,
+                });
             }
             shifts[i] = shift;
         }
@@ -62,12 +101,9 @@ impl PixelFormat {
             .pixmap_formats
             .iter()
             .find(|f| f.depth == 24)
-            .ok_or_else(|| "the X server lists no image format for depth 24".to_string())?;
+            .ok_or(PixelFormatError::NoDepth24Format)?;
         if format.bits_per_pixel != 24 && format.bits_per_pixel != 32 {
-            return Err(format!(
-                "depth-24 images use {} bits per pixel; only 24 and 32 are supported",
-                format.bits_per_pixel
-            ));
+            return Err(PixelFormatError::BitsPerPixel(format.bits_per_pixel));
         }
         Ok(PixelFormat {
             visual: vt.visual_id,
@@ -138,15 +174,21 @@ impl PixelFormat {
     }
 
     /// Decodes a `width x height` image read back from the server.
-    pub fn decode(&self, width: u32, height: u32, data: &[u8]) -> Result<Picture, String> {
+    pub fn decode(
+        &self,
+        width: u32,
+        height: u32,
+        data: &[u8],
+    ) -> Result<Picture, PixelFormatError> {
         let stride = self.stride(width);
         let bpp = self.bytes_per_pixel();
         if data.len() < stride * height as usize {
-            return Err(format!(
-                "image of {width}x{height} came back with {} bytes, expected {}",
-                data.len(),
-                stride * height as usize
-            ));
+            return Err(PixelFormatError::ShortImage {
+                width,
+                height,
+                got: data.len(),
+                expected: stride * height as usize,
+            });
         }
         let mut pixels = Vec::with_capacity((width * height) as usize);
         for y in 0..height as usize {
@@ -217,7 +259,7 @@ mod tests {
         let f = formats()[0];
         // 5 pixels x 24 bits = 120 bits, padded to 128.
         assert_eq!(f.stride(5), 16);
-        let e = f.decode(5, 3, &[0; 10]).unwrap_err();
+        let e = f.decode(5, 3, &[0; 10]).unwrap_err().to_string();
         assert!(e.contains("expected 48"), "{e}");
     }
 

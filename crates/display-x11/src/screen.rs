@@ -50,15 +50,14 @@ impl XScreen {
             ))
         })?;
         let screen = conn.setup().roots[screen_num].clone();
-        let format =
-            PixelFormat::for_screen(conn.setup(), &screen).map_err(DisplayError::Backend)?;
+        let format = PixelFormat::for_screen(conn.setup(), &screen)?;
         if format.visual != screen.root_visual {
             return Err(DisplayError::Backend(
                 "the root window is not 24-bit TrueColor; its framebuffer cannot be read as RGB"
                     .into(),
             ));
         }
-        let outputs = list_outputs(&conn, &screen).map_err(DisplayError::Backend)?;
+        let outputs = list_outputs(&conn, &screen);
         let output = select_output(&outputs, output)?;
         Ok(XScreen {
             inner: Mutex::new(Inner {
@@ -103,7 +102,7 @@ impl XScreen {
     fn decode(&self, raw: &[u8]) -> Result<Picture, DisplayError> {
         self.format
             .decode(self.output.width, self.output.height, raw)
-            .map_err(DisplayError::Backend)
+            .map_err(DisplayError::from)
     }
 
     fn grab_raw(&self, inner: &Inner) -> Result<Vec<u8>, DisplayError> {

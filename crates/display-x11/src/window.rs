@@ -21,7 +21,7 @@ use x11rb::protocol::present::{self, ConnectionExt as _};
 use x11rb::protocol::randr::ConnectionExt as _;
 use x11rb::protocol::xproto::{
     AtomEnum, ColormapAlloc, ConfigureWindowAux, ConnectionExt as _, CreateGCAux, CreateWindowAux,
-    EventMask, ImageFormat, PropMode, Rectangle, StackMode, WindowClass,
+    EventMask, ImageFormat, PropMode, Rectangle, Screen, StackMode, WindowClass,
 };
 use x11rb::protocol::Event;
 use x11rb::rust_connection::RustConnection;
@@ -163,9 +163,8 @@ impl X11Display {
             ))
         })?;
         let screen = conn.setup().roots[screen_num].clone();
-        let format =
-            PixelFormat::for_screen(conn.setup(), &screen).map_err(DisplayError::Backend)?;
-        let outputs = list_outputs(&conn, &screen).map_err(DisplayError::Backend)?;
+        let format = PixelFormat::for_screen(conn.setup(), &screen)?;
+        let outputs = list_outputs(&conn, &screen);
         let output = select_output(&outputs, &config.output)?;
         if let Some(expected) = &config.expected_mode {
             output.check_mode(expected)?;
@@ -182,71 +181,8 @@ impl X11Display {
             .unwrap_or(config.fallback_refresh_hz);
         check_gamma(&conn, &output, config.reset_crtc_gamma)?;
 
-        // An all-zero 1x1 bitmap as both source and mask: an invisible cursor.
-        let bitmap = conn.generate_id().map_err(|e| backend("id", e))?;
-        conn.create_pixmap(1, bitmap, screen.root, 1, 1)
-            .map_err(|e| backend("pixmap", e))?;
-        let bitmap_gc = conn.generate_id().map_err(|e| backend("id", e))?;
-        conn.create_gc(bitmap_gc, bitmap, &CreateGCAux::new().foreground(0))
-            .map_err(|e| backend("gc", e))?;
-        conn.poly_fill_rectangle(
-            bitmap,
-            bitmap_gc,
-            &[Rectangle {
-                x: 0,
-                y: 0,
-                width: 1,
-                height: 1,
-            }],
-        )
-        .map_err(|e| backend("fill", e))?;
-        let cursor = conn.generate_id().map_err(|e| backend("id", e))?;
-        conn.create_cursor(cursor, bitmap, bitmap, 0, 0, 0, 0, 0, 0, 0, 0)
-            .map_err(|e| backend("cursor", e))?;
-        conn.free_gc(bitmap_gc).map_err(|e| backend("gc", e))?;
-        conn.free_pixmap(bitmap).map_err(|e| backend("pixmap", e))?;
-
-        let window = conn.generate_id().map_err(|e| backend("id", e))?;
-        let mut aux = CreateWindowAux::new()
-            .background_pixel(0)
-            .border_pixel(0)
-            .cursor(cursor)
-            .event_mask(EventMask::EXPOSURE | EventMask::STRUCTURE_NOTIFY);
-        if config.window_mode == WindowMode::OverrideRedirect {
-            aux = aux.override_redirect(1);
-        }
-        if format.visual != screen.root_visual {
-            let colormap = conn.generate_id().map_err(|e| backend("id", e))?;
-            conn.create_colormap(ColormapAlloc::NONE, colormap, screen.root, format.visual)
-                .map_err(|e| backend("colormap", e))?;
-            aux = aux.colormap(colormap);
-        }
-        conn.create_window(
-            format.depth,
-            window,
-            screen.root,
-            output.x,
-            output.y,
-            output.width as u16,
-            output.height as u16,
-            0,
-            WindowClass::INPUT_OUTPUT,
-            format.visual,
-            &aux,
-        )
-        .map_err(|e| backend("create window", e))?;
-        conn.free_cursor(cursor).map_err(|e| backend("cursor", e))?;
-        conn.change_property8(
-            PropMode::REPLACE,
-            window,
-            AtomEnum::WM_NAME,
-            AtomEnum::STRING,
-            b"hemi pattern display",
-        )
-        .map_err(|e| backend("property", e))?;
-        if config.window_mode == WindowMode::ManagedFullscreen {
-            set_fullscreen_hints(&conn, window)?;
-        }
+        let cursor = invisible_cursor(&conn, screen.root)?;
+        let window = create_window(&conn, &screen, &output, &format, cursor, config.window_mode)?;
         let gc = conn.generate_id().map_err(|e| backend("id", e))?;
         conn.create_gc(gc, window, &CreateGCAux::new().graphics_exposures(0))
             .map_err(|e| backend("gc", e))?;
@@ -526,6 +462,86 @@ fn setup_present(
         next: 0,
         serial: 0,
     })
+}
+
+/// An invisible cursor: an all-zero 1x1 bitmap as both source and mask.
+fn invisible_cursor(conn: &RustConnection, root: u32) -> Result<u32, DisplayError> {
+    let bitmap = conn.generate_id().map_err(|e| backend("id", e))?;
+    conn.create_pixmap(1, bitmap, root, 1, 1)
+        .map_err(|e| backend("pixmap", e))?;
+    let bitmap_gc = conn.generate_id().map_err(|e| backend("id", e))?;
+    conn.create_gc(bitmap_gc, bitmap, &CreateGCAux::new().foreground(0))
+        .map_err(|e| backend("gc", e))?;
+    conn.poly_fill_rectangle(
+        bitmap,
+        bitmap_gc,
+        &[Rectangle {
+            x: 0,
+            y: 0,
+            width: 1,
+            height: 1,
+        }],
+    )
+    .map_err(|e| backend("fill", e))?;
+    let cursor = conn.generate_id().map_err(|e| backend("id", e))?;
+    conn.create_cursor(cursor, bitmap, bitmap, 0, 0, 0, 0, 0, 0, 0, 0)
+        .map_err(|e| backend("cursor", e))?;
+    conn.free_gc(bitmap_gc).map_err(|e| backend("gc", e))?;
+    conn.free_pixmap(bitmap).map_err(|e| backend("pixmap", e))?;
+    Ok(cursor)
+}
+
+/// The borderless pattern window over `output` (not yet mapped).
+fn create_window(
+    conn: &RustConnection,
+    screen: &Screen,
+    output: &OutputInfo,
+    format: &PixelFormat,
+    cursor: u32,
+    mode: WindowMode,
+) -> Result<u32, DisplayError> {
+    let window = conn.generate_id().map_err(|e| backend("id", e))?;
+    let mut aux = CreateWindowAux::new()
+        .background_pixel(0)
+        .border_pixel(0)
+        .cursor(cursor)
+        .event_mask(EventMask::EXPOSURE | EventMask::STRUCTURE_NOTIFY);
+    if mode == WindowMode::OverrideRedirect {
+        aux = aux.override_redirect(1);
+    }
+    if format.visual != screen.root_visual {
+        let colormap = conn.generate_id().map_err(|e| backend("id", e))?;
+        conn.create_colormap(ColormapAlloc::NONE, colormap, screen.root, format.visual)
+            .map_err(|e| backend("colormap", e))?;
+        aux = aux.colormap(colormap);
+    }
+    conn.create_window(
+        format.depth,
+        window,
+        screen.root,
+        output.x,
+        output.y,
+        output.width as u16,
+        output.height as u16,
+        0,
+        WindowClass::INPUT_OUTPUT,
+        format.visual,
+        &aux,
+    )
+    .map_err(|e| backend("create window", e))?;
+    conn.free_cursor(cursor).map_err(|e| backend("cursor", e))?;
+    conn.change_property8(
+        PropMode::REPLACE,
+        window,
+        AtomEnum::WM_NAME,
+        AtomEnum::STRING,
+        b"hemi pattern display",
+    )
+    .map_err(|e| backend("property", e))?;
+    if mode == WindowMode::ManagedFullscreen {
+        set_fullscreen_hints(conn, window)?;
+    }
+    Ok(window)
 }
 
 fn set_fullscreen_hints(conn: &RustConnection, window: u32) -> Result<(), DisplayError> {

@@ -154,12 +154,9 @@ pub fn display_has_output(display: &str, width: u32, height: u32) -> bool {
         return false;
     };
     let screen = conn.setup().roots[screen_num].clone();
-    match crate::output::list_outputs(&conn, &screen) {
-        Ok(outputs) => outputs
-            .first()
-            .is_some_and(|o| (o.width, o.height) == (width, height)),
-        Err(_) => false,
-    }
+    crate::output::list_outputs(&conn, &screen)
+        .first()
+        .is_some_and(|o| (o.width, o.height) == (width, height))
 }
 
 /// A display for tests with a `width x height` depth-24 output: `$DISPLAY`

@@ -2,10 +2,11 @@
 //! of every pattern, mode and output errors, cursor, timing.
 //!
 //! Pattern pictures come from the rig's one definition
-//! (`rig::calibration::Calibration::pattern_picture`), drawn through a
+//! (`calibration::Calibration::pattern_picture`), drawn through a
 //! CRT-like calibration with dithering on: the drive levels the rig really
 //! sends.
 
+use calibration::{Calibration, N_LEVELS};
 use devices::{Clock, Display, DisplayError, Picture, ScreenSource, VirtualClock};
 use display_x11::xvfb::screen_lock;
 use display_x11::{
@@ -13,7 +14,6 @@ use display_x11::{
     WindowMode, X11Display, X11DisplayConfig, XScreen,
 };
 use hemi::{PatchGrid, Pattern, PatternSet, Side};
-use rig::calibration::{Calibration, N_LEVELS};
 use std::sync::Arc;
 use std::time::Duration;
 use x11rb::protocol::xfixes::ConnectionExt as _;

@@ -73,6 +73,15 @@ pub struct Histogram {
 }
 
 impl Histogram {
+    /// Counts the entries of every patch, each out of `n_pixels` camera pixels.
+    pub fn of_patches(patches: &[Vec<PixelFit>], n_pixels: usize) -> Histogram {
+        let mut h = Histogram::default();
+        for p in patches {
+            h.add_patch(p, n_pixels);
+        }
+        h
+    }
+
     /// Counts one patch's entries out of `n_pixels` camera pixels.
     pub fn add_patch(&mut self, entries: &[PixelFit], n_pixels: usize) {
         self.nothing += (n_pixels - entries.len()) as u64;
@@ -409,18 +418,9 @@ pub fn tile_from_bytes(
     Ok(entries)
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory.
+/// Writes `bytes` to `path` atomically ([`hemi::files::write_atomically`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    {
-        use std::io::Write;
-        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
-        f.sync_all().map_err(|e| Error::io(&tmp, e))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    Ok(hemi::files::write_atomically(path, bytes)?)
 }
 
 /// Checks magic, version and CRC; returns the bytes before the CRC and the version.

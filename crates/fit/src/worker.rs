@@ -291,18 +291,7 @@ fn fit_side_inner(
     );
     let n_patches = setup.grid.n_patches();
     let fp = fingerprint(manifest, entry, opts);
-    let bar = if progress {
-        indicatif::ProgressBar::new((n_patches * patterns.len()) as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} images, eta {eta}",
-        )
-        .expect("progress template is valid"),
-    );
-    bar.set_prefix(format!("fit {side}"));
+    let bar = progress_bar(progress, (n_patches * patterns.len()) as u64, side);
     let mut report = FitReport::default();
     let mut patches = Vec::with_capacity(n_patches);
     let patch_bytes = (w * h * patterns.len() * 16) as u64;
@@ -341,25 +330,14 @@ fn fit_side_inner(
             let frame = PatchFrame::of(&setup.patch_rect(patch));
             let tile_path = tiles.map(|t| t.join(format!("p{patch:03}.tile")));
             let tile_fp = tile_fingerprint(fp, manifest, dir, entry, patch);
-            if let Some(tp) = tile_path.as_ref().filter(|tp| tp.exists()) {
-                // A tile holds at most one entry per camera pixel; a longer
-                // one is damaged and refitted like any other.
-                let max = field::max_tile_len(w * h);
-                let tile = hemi::Limits::read_bounded(tp, max, "a tile")
-                    .map_err(Error::from)
-                    .and_then(|bytes| {
-                        field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, w * h, tp)
-                    });
-                match tile {
-                    Ok(entries) => {
-                        tracing::info!(patch, "kept finished tile {}", tp.display());
-                        report.resumed_patches += 1;
-                        bar.inc(patterns.len() as u64);
-                        patches.push(entries);
-                        continue;
-                    }
-                    Err(e) => tracing::warn!("refitting patch {patch}: {e}"),
-                }
+            let kept = tile_path
+                .as_deref()
+                .and_then(|tp| kept_tile(tp, tile_fp, patch, frame, w * h));
+            if let Some(entries) = kept {
+                report.resumed_patches += 1;
+                bar.inc(patterns.len() as u64);
+                patches.push(entries);
+                continue;
             }
             let dark = entry.dark_patches.contains(&patch);
             let t0 = Instant::now();
@@ -392,22 +370,13 @@ fn fit_side_inner(
                 report.fit_s += t_fit.elapsed().as_secs_f64();
                 e
             } else {
-                let mut stats = PatchStats::new(w * h);
-                for (k, &pattern) in patterns.iter().enumerate() {
-                    let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
-                    let t_read = Instant::now();
-                    let img = read_image(&path, w, h)?;
-                    report.read_s += t_read.elapsed().as_secs_f64();
-                    let t_fit = Instant::now();
-                    check_relvar(&img, &path)?;
-                    stats.add(&basis, k, &img.data, img.relvar.as_deref());
-                    report.fit_s += t_fit.elapsed().as_secs_f64();
-                    bar.inc(1);
-                }
-                let t_fit = Instant::now();
-                let e = fit_patch(&stats, &basis, frame, opts, w);
-                report.fit_s += t_fit.elapsed().as_secs_f64();
-                e
+                let source = PatchSource {
+                    dir,
+                    side,
+                    patch,
+                    size: (w, h),
+                };
+                fit_streamed_patch(&source, &basis, frame, opts, &mut report, &bar)?
             };
             report.pixel_patches += (w * h) as u64;
             if let Some(tp) = &tile_path {
@@ -418,14 +387,99 @@ fn fit_side_inner(
         Ok(())
     })?;
     bar.finish_and_clear();
-    let mut histogram = Histogram::default();
-    for p in &patches {
-        histogram.add_patch(p, w * h);
-    }
+    let histogram = Histogram::of_patches(&patches, w * h);
     report.histogram = histogram;
     tracing::info!(%side, "models: {histogram}");
     let header = header_for(manifest, setup, opts, histogram);
     Ok((ReflectanceField { header, patches }, report))
+}
+
+/// The side's progress bar (hidden unless `progress`), counting images.
+fn progress_bar(progress: bool, images: u64, side: Side) -> indicatif::ProgressBar {
+    let bar = if progress {
+        indicatif::ProgressBar::new(images)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} images, eta {eta}",
+        )
+        .expect("progress template is valid"),
+    );
+    bar.set_prefix(format!("fit {side}"));
+    bar
+}
+
+/// The entries of a finished tile of an interrupted run, if `tp` holds one
+/// that belongs to this fit; a damaged or foreign tile is refitted.
+fn kept_tile(
+    tp: &Path,
+    tile_fp: u64,
+    patch: usize,
+    frame: PatchFrame,
+    n_pixels: usize,
+) -> Option<Vec<PixelFit>> {
+    if !tp.exists() {
+        return None;
+    }
+    // A tile holds at most one entry per camera pixel; a longer one is
+    // damaged and refitted like any other.
+    let max = field::max_tile_len(n_pixels);
+    let tile = hemi::Limits::read_bounded(tp, max, "a tile")
+        .map_err(Error::from)
+        .and_then(|bytes| {
+            field::tile_from_bytes(&bytes, tile_fp, patch as u32, frame, n_pixels, tp)
+        });
+    match tile {
+        Ok(entries) => {
+            tracing::info!(patch, "kept finished tile {}", tp.display());
+            Some(entries)
+        }
+        Err(e) => {
+            tracing::warn!("refitting patch {patch}: {e}");
+            None
+        }
+    }
+}
+
+/// Where one patch's photographs are: the dataset, side, patch and camera size.
+struct PatchSource<'a> {
+    dir: &'a Path,
+    side: Side,
+    patch: usize,
+    size: (usize, usize),
+}
+
+/// A patch too large to hold in memory: its photographs are read one at a
+/// time into per-pixel statistics, then fitted.
+fn fit_streamed_patch(
+    src: &PatchSource<'_>,
+    basis: &PatternBasis,
+    frame: PatchFrame,
+    opts: &FitOptions,
+    report: &mut FitReport,
+    bar: &indicatif::ProgressBar,
+) -> Result<Vec<PixelFit>> {
+    let (w, h) = src.size;
+    let mut stats = PatchStats::new(w * h);
+    for (k, &pattern) in basis.set.patterns().iter().enumerate() {
+        let path = src
+            .dir
+            .join(DatasetManifest::image_relpath(src.side, src.patch, pattern));
+        let t_read = Instant::now();
+        let img = read_image(&path, w, h)?;
+        report.read_s += t_read.elapsed().as_secs_f64();
+        let t_fit = Instant::now();
+        check_relvar(&img, &path)?;
+        stats.add(basis, k, &img.data, img.relvar.as_deref());
+        report.fit_s += t_fit.elapsed().as_secs_f64();
+        bar.inc(1);
+    }
+    let t_fit = Instant::now();
+    let e = fit_patch(&stats, basis, frame, opts, w);
+    report.fit_s += t_fit.elapsed().as_secs_f64();
+    Ok(e)
 }
 
 /// Checks a dataset: the manifest, every image of every complete side, and

@@ -34,6 +34,7 @@ pub mod dataset;
 pub mod envmap;
 pub mod error;
 pub mod exposure;
+pub mod files;
 pub mod geometry;
 pub mod image;
 pub mod limits;

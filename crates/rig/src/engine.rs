@@ -756,7 +756,15 @@ impl Engine {
                     &ramps,
                 )
                 .map_err(|reason| EngineError::Calibration { side, reason })?;
-                cal.save(&cal_path)?;
+                cal.save(&cal_path).map_err(|e| match e {
+                    calibration::CalibrationError::File(f) => {
+                        Halt::from(JournalError::from_file_error(f))
+                    }
+                    other => Halt::Error(EngineError::Calibration {
+                        side,
+                        reason: other.to_string(),
+                    }),
+                })?;
                 tracing::info!(%side, white = ?cal.white, "monitor calibrated");
                 cal
             }

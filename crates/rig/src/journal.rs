@@ -61,6 +61,19 @@ pub enum JournalError {
     },
 }
 
+impl JournalError {
+    /// A durable-write failure of `hemi::files` as the journal's own.
+    pub(crate) fn from_file_error(e: hemi::Error) -> JournalError {
+        match e {
+            hemi::Error::Io { path, source } => JournalError::Io { path, source },
+            other => JournalError::Io {
+                path: PathBuf::new(),
+                source: std::io::Error::other(other.to_string()),
+            },
+        }
+    }
+}
+
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> JournalError + '_ {
     move |source| JournalError::Io {
         path: path.into(),
@@ -379,7 +392,7 @@ impl Journal {
 
 /// `fsync` of a directory, so a rename inside it is durable.
 pub fn sync_dir(dir: &Path) -> Result<(), JournalError> {
-    File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
+    hemi::files::sync_dir(dir).map_err(JournalError::from_file_error)
 }
 
 /// BLAKE3 of a file, hex.
@@ -413,19 +426,9 @@ pub fn store_atomically(
     })
 }
 
-/// Writes `bytes` to `dest` atomically (temporary file, fsync, rename,
-/// fsync of the directory).
+/// Writes `bytes` to `dest` atomically ([`hemi::files::write_atomically`]).
 pub fn write_atomically(dest: &Path, bytes: &[u8]) -> Result<(), JournalError> {
-    let dir = dest.parent().expect("paths have a directory");
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let tmp = dest.with_extension("tmp");
-    {
-        let mut f = File::create(&tmp).map_err(io(&tmp))?;
-        f.write_all(bytes).map_err(io(&tmp))?;
-        f.sync_all().map_err(io(&tmp))?;
-    }
-    std::fs::rename(&tmp, dest).map_err(io(dest))?;
-    sync_dir(dir)
+    hemi::files::write_atomically(dest, bytes).map_err(JournalError::from_file_error)
 }
 
 #[cfg(test)]

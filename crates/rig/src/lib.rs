@@ -51,7 +51,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod backends;
-pub mod calibration;
+pub use ::calibration;
 pub mod config;
 pub mod engine;
 #[cfg(feature = "gphoto2")]

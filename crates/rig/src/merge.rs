@@ -77,7 +77,8 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
         .side(side)
         .ok_or_else(|| format!("side {side} has no geometry"))?;
     let cal_rel = PathBuf::from("calibration").join(format!("{side}.json"));
-    let cal = crate::calibration::Calibration::load(&session.dir.join(&cal_rel))?;
+    let cal = crate::calibration::Calibration::load(&session.dir.join(&cal_rel))
+        .map_err(|e| e.to_string())?;
     let files_of = |stage: Stage| -> Vec<PathBuf> {
         crate::config_speeds(plan)
             .iter()

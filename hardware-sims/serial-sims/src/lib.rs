@@ -27,5 +27,5 @@ pub mod pty;
 pub mod sensors;
 
 pub use device::{LineDevice, SimHandle};
-pub use light::{region_luminance, Region, ScreenLight};
+pub use light::{region_luminance, LightError, Region, ScreenLight};
 pub use sensors::{spawn_photodiode, spawn_photometer, PhotodiodeSimConfig, PhotometerSimConfig};

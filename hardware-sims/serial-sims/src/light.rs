@@ -53,19 +53,39 @@ impl Region {
     }
 }
 
+/// Why a sensor cannot see the screen.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LightError {
+    /// The sensor's region lies outside the screen.
+    #[error("sensor region {rect:?} lies outside the {width}x{height} screen")]
+    RegionOutside {
+        /// The region, clipped to the screen.
+        rect: PixelRect,
+        /// Screen width.
+        width: u32,
+        /// Screen height.
+        height: u32,
+    },
+    /// The CRT model refused the picture.
+    #[error("the CRT cannot show the picture: {0}")]
+    Crt(#[from] vlab::Error),
+}
+
 /// Mean luminance of `crt`'s emission of `picture` over `region`, in the
 /// CRT's units (level 255 at the centre = 1).
-pub fn region_luminance(crt: &Crt, picture: &Picture, region: Region) -> Result<f64, String> {
+pub fn region_luminance(crt: &Crt, picture: &Picture, region: Region) -> Result<f64, LightError> {
     let rect = region.rect(picture.width, picture.height);
     if rect.area() == 0 {
-        return Err(format!(
-            "sensor region {rect:?} lies outside the {}x{} screen",
-            picture.width, picture.height
-        ));
+        return Err(LightError::RegionOutside {
+            rect,
+            width: picture.width,
+            height: picture.height,
+        });
     }
     // The whole picture is emitted, not a crop: the CRT's falloff depends on
     // each pixel's place on the whole screen.
-    let radiance = crt.emit(picture).map_err(|e| e.to_string())?;
+    let radiance = crt.emit(picture)?;
     let mut sum = 0.0;
     for y in rect.y0..rect.y1 {
         for x in rect.x0..rect.x1 {
@@ -99,7 +119,7 @@ impl ScreenLight {
 
     /// The screen's generation and the region's luminance now; `None`
     /// while nothing is shown (the sensor sees a dark screen).
-    pub fn now(&mut self) -> Result<Option<(u64, f64)>, String> {
+    pub fn now(&mut self) -> Result<Option<(u64, f64)>, LightError> {
         let Some(ScreenState {
             picture,
             generation,

@@ -72,7 +72,7 @@ impl PhotodiodeDevice {
     fn level(&mut self) -> Result<f64, String> {
         let now = self.clock.now();
         let last_look = std::mem::replace(&mut self.last_look, now);
-        let visible = match self.light.now()? {
+        let visible = match self.light.now().map_err(|e| e.to_string())? {
             None => 0.0,
             Some((generation, luminance)) => {
                 match self.current {
@@ -126,7 +126,7 @@ impl LineDevice for PhotodiodeDevice {
                 });
                 Reply::Ok.to_string()
             }
-            Err(reason) => Reply::Err(reason).to_string(),
+            Err(reason) => Reply::Err(reason.reason).to_string(),
         })
     }
 
@@ -226,7 +226,7 @@ impl LineDevice for PhotometerDevice {
                 self.clock
                     .sleep(Duration::from_millis(self.integration_ms as u64));
                 match self.light.now() {
-                    Err(e) => Reply::Err(e).to_string(),
+                    Err(e) => Reply::Err(e.to_string()).to_string(),
                     Ok(light) => {
                         let y = self.config.cd_m2_per_unit * light.map_or(0.0, |(_, l)| l);
                         let sd = (self.config.noise_rel * y).hypot(self.config.noise_abs);
@@ -239,7 +239,7 @@ impl LineDevice for PhotometerDevice {
                     }
                 }
             }
-            Err(reason) => Reply::Err(reason).to_string(),
+            Err(reason) => Reply::Err(reason.reason).to_string(),
         })
     }
 }

@@ -6,11 +6,11 @@ use aux_serial::{
     calibrate_monitor, CalibrationOptions, Confirmation, PatternWaiter, PortSettings, SensorRegion,
     SerialPhotodiode, SerialPhotometer, WaitConfig,
 };
+use calibration::{Calibration, N_LEVELS};
 use devices::{Display, VirtualClock};
 use display_x11::xvfb::screen_lock;
 use display_x11::{test_display, OutputSelector, X11Display, X11DisplayConfig, XScreen};
 use hemi::{PatchGrid, Pattern, Side};
-use rig::calibration::{Calibration, N_LEVELS};
 use serial_sims::{spawn_photodiode, spawn_photometer, PhotodiodeSimConfig, PhotometerSimConfig};
 use std::sync::Arc;
 use std::time::{Duration, Instant};

@@ -1,3 +1,5 @@
+//! Tests of the fitting methods and the selection on readings made from known moments.
+
 use super::*;
 use crate::tuning::SHEAR_GAIN;
 use hemi::PatternSet;

@@ -12,10 +12,29 @@
 //! whose response is `P`, dithering between the two nearest levels where
 //! the 8-bit steps are coarse.
 
+#![deny(missing_docs)]
+
 use devices::Picture;
 use hemi::{PatchGrid, Pattern, PixelRect, RgbImage, Side};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// A calibration file that cannot be written or read back.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CalibrationError {
+    /// Writing or reading the file failed (the path is in the message).
+    #[error(transparent)]
+    File(#[from] hemi::Error),
+    /// The file is not a calibration, or not a complete one.
+    #[error("{path}: {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
 
 /// Levels of the 8-bit input.
 pub const N_LEVELS: usize = 256;
@@ -364,22 +383,25 @@ impl Calibration {
     }
 
     /// Saves as JSON (atomically).
-    pub fn save(&self, path: &Path) -> Result<(), crate::journal::JournalError> {
-        crate::journal::write_atomically(
-            path,
-            &serde_json::to_vec_pretty(self).expect("calibration serialises"),
-        )
+    pub fn save(&self, path: &Path) -> Result<(), CalibrationError> {
+        let json = serde_json::to_vec_pretty(self).map_err(|e| CalibrationError::Invalid {
+            path: path.to_path_buf(),
+            reason: format!("cannot be written as JSON: {e}"),
+        })?;
+        Ok(hemi::files::write_atomically(path, &json)?)
     }
 
     /// Loads a saved calibration.
-    pub fn load(path: &Path) -> Result<Calibration, String> {
+    pub fn load(path: &Path) -> Result<Calibration, CalibrationError> {
+        let invalid = |reason: String| CalibrationError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        };
         let limit = hemi::Limits::from_env().max_text_bytes;
-        let bytes =
-            hemi::Limits::read_bounded(path, limit, "a calibration").map_err(|e| e.to_string())?;
-        let c: Calibration =
-            serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        let bytes = hemi::Limits::read_bounded(path, limit, "a calibration")?;
+        let c: Calibration = serde_json::from_slice(&bytes).map_err(|e| invalid(e.to_string()))?;
         if c.response.len() != N_LEVELS || c.white.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
-            return Err(format!("{}: not a complete calibration", path.display()));
+            return Err(invalid("not a complete calibration".into()));
         }
         Ok(c)
     }
