@@ -13,6 +13,8 @@
 //! the 8-bit steps are coarse.
 
 #![deny(missing_docs)]
+// Per-channel loops index several arrays at once.
+#![allow(clippy::needless_range_loop)]
 
 use devices::Picture;
 use hemi::{PatchGrid, Pattern, PixelRect, RgbImage, Side};

@@ -30,6 +30,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod crt;
 pub mod dataset;
 pub mod envmap;
 pub mod error;

@@ -333,15 +333,15 @@ pub struct DisplayConfig {
 impl DisplayConfig {
     /// The CRT exposure rule of this display (`None` when
     /// `min_exposure_frames` is 0).
-    pub fn crt_timing(&self) -> Option<aux_serial::CrtTiming> {
+    pub fn crt_timing(&self) -> Option<hemi::crt::CrtTiming> {
         let frames = (self.min_exposure_frames - 1e-9).ceil();
-        (frames >= 1.0).then(|| aux_serial::CrtTiming {
+        (frames >= 1.0).then(|| hemi::crt::CrtTiming {
             refresh_hz: self.refresh_hz,
             min_frames: frames.min(u32::MAX as f64) as u32,
             policy: if self.short_exposures == "round-up" {
-                aux_serial::ShortExposurePolicy::RoundUp
+                hemi::crt::ShortExposurePolicy::RoundUp
             } else {
-                aux_serial::ShortExposurePolicy::Refuse
+                hemi::crt::ShortExposurePolicy::Refuse
             },
         })
     }

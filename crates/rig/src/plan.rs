@@ -182,7 +182,7 @@ pub struct Plan {
 
 /// A bracket speed too short for the CRT, replaced by the fastest camera
 /// speed spanning `display.min_exposure_frames` refresh periods
-/// ([`aux_serial::CrtTiming::check`]).
+/// ([`hemi::crt::CrtTiming::check`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RoundedExposure {
     /// `capture.bracket` or `calibration.bracket`.
