@@ -45,6 +45,8 @@ pub struct DaemonOptions {
     /// How often a request nobody answered is repeated in the log and
     /// systemd's status.
     pub remind_every: Duration,
+    /// The web dashboard, if it is served.
+    pub web: Option<crate::web::WebOptions>,
 }
 
 impl DaemonOptions {
@@ -60,6 +62,7 @@ impl DaemonOptions {
             tick: Duration::from_millis(50),
             shutdown_grace: Duration::from_secs(60),
             remind_every: Duration::from_secs(600),
+            web: None,
         }
     }
 }
@@ -70,6 +73,9 @@ pub enum DaemonError {
     /// The control socket could not be set up.
     #[error(transparent)]
     Control(#[from] control::ControlError),
+    /// The web dashboard could not be set up.
+    #[error(transparent)]
+    Web(#[from] crate::web::WebError),
     /// The daemon's state file could not be read or written.
     #[error("daemon state {path}: {reason}")]
     State {
@@ -164,9 +170,13 @@ pub async fn run(
         .fields_dir
         .clone()
         .unwrap_or_else(|| paths.session.join("fields"));
-    let supervisor = Supervisor::new(opts.workers.clone(), paths.clone(), fields_dir);
+    let supervisor = Supervisor::new(opts.workers.clone(), paths.clone(), fields_dir.clone());
     let listener = control::bind(&opts.socket, &opts.policy)?;
     let (tx, mut rx) = mpsc::channel::<Envelope>(16);
+    let web = match &opts.web {
+        Some(web) => Some(start_web(web, &paths.session, &fields_dir, tx.clone()).await?),
+        None => None,
+    };
     let server = tokio::spawn(control::serve(listener, opts.policy.clone(), tx));
 
     // The capture's own thresholds: one rule, configured in one place.
@@ -249,6 +259,10 @@ pub async fn run(
         d.stop_engine(&mut rx).await;
     }
     server.abort();
+    if let Some(web) = web {
+        web.abort();
+        let _ = std::fs::remove_file(paths.session.join(WEB_URL_FILE));
+    }
     d.supervisor.kill_all();
     d.save_state();
     let _ = std::fs::remove_file(&d.opts.socket);
@@ -256,6 +270,37 @@ pub async fn run(
     tracing::info!("rigd stopping: {summary}");
     let _ = d.notifier.stopping(&summary);
     Ok(outcome)
+}
+
+/// The file holding the dashboard's URL with its token (mode 0600).
+pub const WEB_URL_FILE: &str = "rigd-web.url";
+
+/// Binds the dashboard, writes its URL to the session and serves it with
+/// the control socket's request channel.
+async fn start_web(
+    web: &crate::web::WebOptions,
+    session: &Path,
+    fields_dir: &Path,
+    requests: mpsc::Sender<Envelope>,
+) -> Result<tokio::task::JoinHandle<()>, DaemonError> {
+    let listener = crate::web::bind(web).await?;
+    let local = listener
+        .local_addr()
+        .map_err(|source| crate::web::WebError::Bind {
+            addr: web.addr,
+            source,
+        })?;
+    let url = crate::web::url(local, &web.token);
+    crate::web::write_private(&session.join(WEB_URL_FILE), &format!("{url}\n"))?;
+    tracing::info!(address = %local, "dashboard at http://{local}/ (control URL with token in {})", session.join(WEB_URL_FILE).display());
+    let ctx = crate::web::dashboard::DashboardContext {
+        requests,
+        session: session.to_path_buf(),
+        fields_dir: fields_dir.to_path_buf(),
+        token: web.token.clone(),
+        allow_remote: web.allow_remote,
+    };
+    Ok(tokio::spawn(crate::web::dashboard::serve(listener, ctx)))
 }
 
 /// Builds the status from its parts (shared by the loop and by tasks that

@@ -21,6 +21,8 @@
 //!   `Type=notify` units; [`logs`]: tracing to stderr (text or JSON) and a
 //!   ring of recent lines for `rigctl logs`.
 //! - [`status`]: the [`DaemonStatus`] snapshot and its terminal rendering.
+//! - [`web`]: the live dashboard (`rigd run --web`) and the relighting
+//!   viewer (`rigd view`), over HTTP on loopback.
 //!
 //! Architecture invariant: only this crate knows about the control socket,
 //! systemd and worker processes. It never takes photographs, merges or fits
@@ -40,6 +42,7 @@ pub mod protocol;
 pub mod rig_engine;
 pub mod status;
 pub mod steps;
+pub mod web;
 pub mod workers;
 
 pub use engine::{

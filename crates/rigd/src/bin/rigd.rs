@@ -31,6 +31,9 @@ enum Cmd {
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
     },
+    /// The relighting viewer: a session's fields under environment maps,
+    /// in the browser.
+    View(ViewArgs),
     /// Worker step: HDR-merge one captured side of a session into its dataset.
     MergeSide {
         /// Session directory.
@@ -81,6 +84,53 @@ struct RunArgs {
     /// Exit once the capture and its workers are done.
     #[arg(long)]
     exit_when_done: bool,
+    /// Serve the web dashboard at this address (e.g. 127.0.0.1:8080; port
+    /// 0 picks a free one; the URL with its token goes to
+    /// <session>/rigd-web.url).
+    #[arg(long)]
+    web: Option<std::net::SocketAddr>,
+    #[command(flatten)]
+    web_access: WebAccessArgs,
+}
+
+#[derive(clap::Args)]
+struct WebAccessArgs {
+    /// Allow a non-loopback web address; every request then needs the token.
+    #[arg(long)]
+    web_allow_remote: bool,
+    /// The web token (at least 16 letters, digits, '-' or '_'); default: a
+    /// fresh random one.
+    #[arg(long, env = "RIGD_WEB_TOKEN", hide_env_values = true)]
+    web_token: Option<String>,
+}
+
+impl WebAccessArgs {
+    fn token(&self) -> anyhow::Result<rigd::web::Token> {
+        match &self.web_token {
+            Some(t) => rigd::web::Token::from_operator(t).map_err(anyhow::Error::msg),
+            None => rigd::web::Token::generate().context("generating the web token"),
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// The session directory (fields from <session>/fields, ground truth
+    /// from its config.toml when it is a virtual-lab session).
+    #[arg(long)]
+    session: PathBuf,
+    /// Field files to show instead of every <session>/fields/*.rf.
+    #[arg(long = "field")]
+    fields: Vec<PathBuf>,
+    /// A directory of environment maps (.exr, .hdr) besides the virtual
+    /// lab's procedural ones.
+    #[arg(long)]
+    env_dir: Option<PathBuf>,
+    /// The address to serve at (port 0 picks a free one).
+    #[arg(long, default_value = "127.0.0.1:8090")]
+    listen: std::net::SocketAddr,
+    #[command(flatten)]
+    web_access: WebAccessArgs,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -96,6 +146,7 @@ fn main() -> anyhow::Result<()> {
             println!("\nreport: {}", report.report_path.display());
             Ok(())
         }
+        Cmd::View(view) => run_viewer(view),
         Cmd::MergeSide { session, side } => {
             let entry = rigd::steps::merge_side(&session, side).map_err(anyhow::Error::msg)?;
             println!("merged {side}: dark patches {:?}", entry.dark_patches);
@@ -114,6 +165,43 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
+    use rigd::web::{access::Gate, viewer, WebOptions};
+    let web = WebOptions {
+        addr: args.listen,
+        allow_remote: args.web_access.web_allow_remote,
+        token: args.web_access.token()?,
+    };
+    let opts = viewer::ViewerOptions {
+        session: args.session.clone(),
+        fields: args.fields.clone(),
+        env_dir: args.env_dir.clone(),
+        token: web.token.clone(),
+        allow_remote: web.allow_remote,
+    };
+    let v = std::sync::Arc::new(viewer::Viewer::open(&opts)?);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let listener = rigd::web::bind(&web).await?;
+        let local = listener.local_addr()?;
+        println!("viewer: {}", rigd::web::url(local, &web.token));
+        use std::io::Write;
+        std::io::stdout().flush()?;
+        let gate = Gate {
+            token: web.token.clone(),
+            allow_remote: web.allow_remote,
+        };
+        tokio::select! {
+            _ = viewer::serve(listener, v, gate) => {}
+            _ = tokio::signal::ctrl_c() => tracing::info!("viewer stopping"),
+        }
+        Ok(())
+    })
 }
 
 fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
@@ -143,6 +231,13 @@ fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
     opts.workers = config.workers.clone();
     opts.auto_start = args.start;
     opts.exit_when_done = args.exit_when_done;
+    if let Some(addr) = args.web {
+        opts.web = Some(rigd::web::WebOptions {
+            addr,
+            allow_remote: args.web_access.web_allow_remote,
+            token: args.web_access.token()?,
+        });
+    }
     if let Some(group) = &config.control_group {
         let g = nix::unistd::Group::from_name(group)
             .with_context(|| format!("looking up control group {group:?}"))?

@@ -1,0 +1,141 @@
+//! The daemon's web pages: the live dashboard of a running capture
+//! ([`dashboard`]) and the relighting viewer of a finished session
+//! ([`viewer`]), both served over HTTP by axum on loopback.
+//!
+//! Who may do what is decided here, once ([`access`]): the server binds
+//! 127.0.0.1 unless [`WebOptions::allow_remote`] is set; requests from a
+//! non-loopback peer are refused unless it is, and then need the token for
+//! every page. Control actions (start, pause, resume, abort, confirm a
+//! side) always need the token, which `rigd` writes to a file only its
+//! user can read (the counterpart of the control socket's peer check).
+//! The dashboard sends control actions through the same channel as the
+//! control socket, so the engine accepts or refuses them exactly as it
+//! does for `rigctl`.
+//!
+//! Pages are rendered on the server and are useful without JavaScript; with
+//! it, the dashboard follows the run through server-sent events and the
+//! viewer sends one relight request at a time, dropping the stale ones.
+
+pub mod access;
+pub mod dashboard;
+pub mod pictures;
+pub mod viewer;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+pub use access::Token;
+
+/// Where and how the web server listens.
+#[derive(Clone, Debug)]
+pub struct WebOptions {
+    /// The address to bind (default 127.0.0.1, port 0 picks a free one).
+    pub addr: SocketAddr,
+    /// Whether a non-loopback address may be bound and non-loopback peers
+    /// served (every request then needs the token).
+    pub allow_remote: bool,
+    /// The token control actions (and remote peers) must present.
+    pub token: Token,
+}
+
+/// Errors of the web server's set-up.
+#[derive(Debug, thiserror::Error)]
+pub enum WebError {
+    /// A non-loopback address without the explicit setting.
+    #[error("web address {addr} is not loopback; pass --web-allow-remote to serve other hosts (every request then needs the token)")]
+    RemoteNotAllowed {
+        /// The address asked for.
+        addr: SocketAddr,
+    },
+    /// The address could not be bound.
+    #[error("web address {addr}: {source}")]
+    Bind {
+        /// The address asked for.
+        addr: SocketAddr,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// A file of the web server (token, URL) could not be written.
+    #[error("{path}: {source}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The viewer has nothing to show.
+    #[error("{0}")]
+    Viewer(String),
+}
+
+/// Binds the server's address, refusing a non-loopback one unless allowed.
+pub async fn bind(opts: &WebOptions) -> Result<tokio::net::TcpListener, WebError> {
+    if !opts.addr.ip().is_loopback() && !opts.allow_remote {
+        return Err(WebError::RemoteNotAllowed { addr: opts.addr });
+    }
+    tokio::net::TcpListener::bind(opts.addr)
+        .await
+        .map_err(|source| WebError::Bind {
+            addr: opts.addr,
+            source,
+        })
+}
+
+/// Writes `text` to `path` readable by this user alone (the token's file).
+pub fn write_private(path: &Path, text: &str) -> Result<(), WebError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let err = |source| WebError::File {
+        path: path.to_path_buf(),
+        source,
+    };
+    let _ = std::fs::remove_file(path);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .map_err(err)?;
+    f.write_all(text.as_bytes()).map_err(err)?;
+    Ok(())
+}
+
+/// The URL an operator opens, with the token for control actions.
+pub fn url(local: SocketAddr, token: &Token) -> String {
+    format!("http://{local}/?token={}", token.as_str())
+}
+
+/// Escapes text for HTML element content and attribute values.
+pub fn esc(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&#39;"),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// The pages' shared style sheet.
+pub const STYLE: &str = r#"
+body { font-family: sans-serif; margin: 1em 2em; background: #fafafa; color: #222; }
+h1 { font-size: 1.4em; margin: 0.2em 0; }
+h2 { font-size: 1.1em; margin: 1em 0 0.3em; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; }
+td, th { padding: 2px 10px 2px 0; text-align: left; vertical-align: top; }
+.state { font-size: 1.6em; font-weight: bold; }
+.action { font-size: 2.2em; font-weight: bold; background: #ffe9a8; border: 3px solid #c90; padding: 0.4em; margin: 0.5em 0; }
+.action button { font-size: 0.8em; padding: 0.2em 1em; }
+.bar { width: 30em; height: 1em; background: #ddd; display: inline-block; }
+.bar > span { display: block; height: 100%; background: #4a4; }
+.msg { padding: 0.3em; background: #def; }
+.error { padding: 0.3em; background: #fdd; color: #800; }
+pre.log { font-size: 0.8em; background: #fff; border: 1px solid #ddd; padding: 0.4em; max-height: 20em; overflow: auto; }
+img.pic { image-rendering: pixelated; border: 1px solid #999; }
+form.inline { display: inline; }
+"#;

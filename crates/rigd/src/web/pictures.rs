@@ -1,0 +1,247 @@
+//! Pictures for the pages: PNG encoding, downscaled photographs with their
+//! histogram and saturated fraction, tone-mapped HDR previews, the fit's
+//! model histogram and residual map.
+
+use hemi::RgbImage;
+use std::path::{Path, PathBuf};
+
+/// The longest side of a picture sent to a page, in pixels.
+pub const PREVIEW_MAX_PX: u32 = 320;
+
+/// Encodes an 8-bit RGB picture as PNG.
+pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, String> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| format!("encoding PNG: {e}"))?;
+    Ok(out.into_inner())
+}
+
+/// A photograph seen by the dashboard: downscaled, with its histogram.
+#[derive(Clone, Debug)]
+pub struct PhotoView {
+    /// The file.
+    pub path: PathBuf,
+    /// A downscaled 8-bit copy (linear raw values shown with a gamma).
+    pub preview: image::RgbImage,
+    /// Luminance histogram of the full photograph, 64 bins over its range.
+    pub histogram: Vec<u64>,
+    /// Fraction of pixels with a channel at the top of the range.
+    pub saturated_fraction: f64,
+}
+
+/// Reads a photograph (JPEG, TIFF or PNG; 8 or 16 bits) and summarises it.
+pub fn photo_view(path: &Path) -> Result<PhotoView, String> {
+    let limits = hemi::Limits::from_env();
+    let bytes = hemi::Limits::read_bounded(path, limits.max_image_file_bytes(), "photograph")
+        .map_err(|e| e.to_string())?;
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    limits
+        .check_pixels(path, w as u64, h as u64)
+        .map_err(|e| e.to_string())?;
+    let img = image::load_from_memory(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+    let rgb = img.to_rgb16();
+    let mut histogram = vec![0u64; 64];
+    let mut saturated = 0u64;
+    let top = rgb.pixels().flat_map(|p| p.0).max().unwrap_or(0).max(1);
+    // A raw photograph's white level sits below 65535; the top of what
+    // the file holds is where its channels clip.
+    let clip = (top as f64 * 0.999) as u16;
+    for p in rgb.pixels() {
+        let [r, g, b] = p.0;
+        let lum = 0.2126 * r as f64 + 0.7152 * g as f64 + 0.0722 * b as f64;
+        let bin = ((lum / top as f64) * 63.0).round().clamp(0.0, 63.0) as usize;
+        histogram[bin] += 1;
+        if r.max(g).max(b) >= clip && top > 255 {
+            saturated += 1;
+        } else if top <= 255 && r.max(g).max(b) >= 255 {
+            saturated += 1;
+        }
+    }
+    let n = (w as u64 * h as u64).max(1);
+    let scale = (PREVIEW_MAX_PX as f64 / w.max(h) as f64).min(1.0);
+    let (pw, ph) = (
+        ((w as f64 * scale).round() as u32).max(1),
+        ((h as f64 * scale).round() as u32).max(1),
+    );
+    let small = image::imageops::resize(&rgb, pw, ph, image::imageops::FilterType::Triangle);
+    let preview = image::RgbImage::from_fn(pw, ph, |x, y| {
+        let p = small.get_pixel(x, y).0;
+        image::Rgb(p.map(|c| ((c as f64 / top as f64).powf(1.0 / 2.2) * 255.0).round() as u8))
+    });
+    Ok(PhotoView {
+        path: path.to_path_buf(),
+        preview,
+        histogram,
+        saturated_fraction: saturated as f64 / n as f64,
+    })
+}
+
+/// A bar chart of `counts` as inline SVG, `labels` under the bars when given.
+pub fn bars_svg(counts: &[u64], labels: &[String], width: u32, height: u32) -> String {
+    let max = counts.iter().copied().max().unwrap_or(0).max(1) as f64;
+    let n = counts.len().max(1) as f64;
+    let label_h = if labels.is_empty() { 0.0 } else { 14.0 };
+    let plot_h = height as f64 - label_h;
+    let bw = width as f64 / n;
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width}\" height=\"{height}\" role=\"img\">"
+    );
+    for (i, c) in counts.iter().enumerate() {
+        let bh = plot_h * (*c as f64 / max);
+        s += &format!(
+            "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"#47a\"><title>{c}</title></rect>",
+            i as f64 * bw,
+            plot_h - bh,
+            (bw - 1.0).max(0.5),
+            bh
+        );
+        if let Some(l) = labels.get(i) {
+            s += &format!(
+                "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\">{}</text>",
+                i as f64 * bw + 2.0,
+                height as f64 - 2.0,
+                super::esc(l)
+            );
+        }
+    }
+    s += "</svg>";
+    s
+}
+
+/// A tone-mapped preview of a merged HDR image (99th percentile to white).
+pub fn hdr_preview(path: &Path) -> Result<image::RgbImage, String> {
+    let limits = hemi::Limits::from_env();
+    let img = RgbImage::read_exr_with(path, &limits).map_err(|e| e.to_string())?;
+    Ok(img.to_preview(0.99))
+}
+
+/// The fit of one side, summarised for the dashboard.
+#[derive(Clone, Debug)]
+pub struct FieldSummary {
+    /// Entries per model, in [`fit::Model::ALL`] order.
+    pub models: Vec<(String, u64)>,
+    /// Per camera pixel, the root of the summed squared residual over
+    /// patches, as a grey picture (brightest = largest).
+    pub residual_map: image::RgbImage,
+    /// The largest per-pixel residual (its root), for the legend.
+    pub residual_max: f64,
+}
+
+/// Reads a side's field file and summarises its models and residuals.
+pub fn field_summary(path: &Path) -> Result<FieldSummary, String> {
+    let field = fit::ReflectanceField::load(path).map_err(|e| e.to_string())?;
+    let (w, h) = (
+        field.header.camera_width as usize,
+        field.header.camera_height as usize,
+    );
+    let mut counts = [0u64; 4];
+    let mut residual = vec![0f64; w * h];
+    for entries in &field.patches {
+        for e in entries {
+            counts[e.model as usize] += 1;
+            if let Some(r) = residual.get_mut(e.pixel as usize) {
+                *r += e.residual.max(0.0) as f64;
+            }
+        }
+    }
+    let max = residual.iter().copied().fold(0.0f64, f64::max).sqrt();
+    let residual_map = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        let v = residual[y as usize * w + x as usize].sqrt();
+        let g = if max > 0.0 {
+            ((v / max).powf(0.5) * 255.0).round() as u8
+        } else {
+            0
+        };
+        image::Rgb([g, g, g])
+    });
+    Ok(FieldSummary {
+        models: fit::Model::ALL
+            .iter()
+            .map(|m| (m.name().to_string(), counts[*m as usize]))
+            .collect(),
+        residual_map,
+        residual_max: max,
+    })
+}
+
+/// Displays a linear relit image: times `2^stops` over `white`, sRGB.
+pub fn display_linear(img: &RgbImage, white: f32, stops: f64) -> image::RgbImage {
+    let scale = (2f64.powf(stops) / white.max(f32::MIN_POSITIVE) as f64) as f32;
+    let encode = |c: f32| -> u8 {
+        let x = if c.is_finite() {
+            (c * scale).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let s = if x <= 0.003_130_8 {
+            12.92 * x
+        } else {
+            1.055 * x.powf(1.0 / 2.4) - 0.055
+        };
+        (s * 255.0 + 0.5) as u8
+    };
+    image::RgbImage::from_fn(img.width as u32, img.height as u32, |x, y| {
+        let p = img.get(x as usize, y as usize);
+        image::Rgb([encode(p[0]), encode(p[1]), encode(p[2])])
+    })
+}
+
+/// The value at the `percentile` of a linear image's brightest channel:
+/// the white a viewer scales to at exposure 0.
+pub fn white_level(img: &RgbImage, percentile: f64) -> f32 {
+    let mut v: Vec<f32> = img
+        .data
+        .iter()
+        .map(|p| p.iter().copied().fold(0.0f32, f32::max))
+        .filter(|x| x.is_finite() && *x > 0.0)
+        .collect();
+    if v.is_empty() {
+        return 1.0;
+    }
+    let k = ((v.len() - 1) as f64 * percentile.clamp(0.0, 1.0)) as usize;
+    *v.select_nth_unstable_by(k, f32::total_cmp).1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_photograph_is_summarised_with_its_saturated_fraction() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("shot.png");
+        // A 100x50 picture: left fifth at the top of the range.
+        let img = image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(100, 50, |x, _| {
+            if x < 20 {
+                image::Rgb([60000, 60000, 60000])
+            } else {
+                image::Rgb([(x * 300) as u16, 1000, 1000])
+            }
+        });
+        img.save(&path).unwrap();
+        let v = photo_view(&path).unwrap();
+        assert!(
+            (v.saturated_fraction - 0.2).abs() < 1e-9,
+            "{}",
+            v.saturated_fraction
+        );
+        assert_eq!(v.histogram.iter().sum::<u64>(), 5000);
+        assert_eq!(v.histogram[63], 1000);
+        assert_eq!(v.preview.dimensions(), (100, 50));
+        let bad = dir.path().join("bad.png");
+        std::fs::write(&bad, b"not a picture").unwrap();
+        assert!(photo_view(&bad).unwrap_err().contains("bad.png"));
+    }
+
+    #[test]
+    fn bars_scale_to_the_tallest() {
+        let s = bars_svg(&[1, 4, 2], &["a".into(), "b<".into()], 90, 50);
+        assert!(s.contains("height=\"36.0\""), "{s}");
+        assert!(s.contains("b&lt;"), "{s}");
+    }
+}
