@@ -253,7 +253,7 @@ async fn page(
     };
     let body = format!(
         r#"<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>rigd: {session}</title>
+<html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,"><title>rigd: {session}</title>
 <noscript><meta http-equiv="refresh" content="5"></noscript>
 <style>{STYLE}</style></head>
 <body>
@@ -350,13 +350,15 @@ async fn control(
         ("confirm-side", None) => {
             return (StatusCode::BAD_REQUEST, "confirm-side needs a side").into_response()
         }
-        (other, _) => return (
-            StatusCode::NOT_FOUND,
-            format!(
+        (other, _) => {
+            return (
+                StatusCode::NOT_FOUND,
+                format!(
                 "no control action {other:?}; actions: start, pause, resume, abort, confirm-side"
             ),
-        )
-            .into_response(),
+            )
+                .into_response()
+        }
     };
     tracing::info!(request = req.name(), "dashboard control request");
     let resp = ask(&shared.ctx, req).await;
@@ -706,6 +708,10 @@ fn side_results(shared: &Shared, side: Side) -> String {
         if manifest.sides.iter().any(|e| e.side == side) {
             h += "<p>merged HDR, patch 0, per pattern (tone-mapped):<br>";
             for pattern in manifest.pattern_set.patterns() {
+                let file = dataset.join(hemi::DatasetManifest::image_relpath(side, 0, pattern));
+                if !file.exists() {
+                    continue;
+                }
                 let _ = write!(
                     h,
                     "<img class=\"pic\" src=\"/img/hdr/{}/0/{}.png\" alt=\"{}\" title=\"{}\" width=\"96\"> ",

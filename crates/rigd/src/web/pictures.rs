@@ -47,18 +47,17 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, String> {
     let rgb = img.to_rgb16();
     let mut histogram = vec![0u64; 64];
     let mut saturated = 0u64;
-    let top = rgb.pixels().flat_map(|p| p.0).max().unwrap_or(0).max(1);
-    // A raw photograph's white level sits below 65535; the top of what
-    // the file holds is where its channels clip.
-    let clip = (top as f64 * 0.999) as u16;
+    // A virtual-lab raw photograph names its white level in its JSON
+    // sidecar; other files clip at the top of their range.
+    let white = sidecar_white_level(path).unwrap_or(65535.0);
+    let clip = (white * 0.999) as u16;
+    let top = white.max(1.0);
     for p in rgb.pixels() {
         let [r, g, b] = p.0;
         let lum = 0.2126 * r as f64 + 0.7152 * g as f64 + 0.0722 * b as f64;
-        let bin = ((lum / top as f64) * 63.0).round().clamp(0.0, 63.0) as usize;
+        let bin = ((lum / top) * 63.0).round().clamp(0.0, 63.0) as usize;
         histogram[bin] += 1;
-        if r.max(g).max(b) >= clip && top > 255 {
-            saturated += 1;
-        } else if top <= 255 && r.max(g).max(b) >= 255 {
+        if r.max(g).max(b) >= clip {
             saturated += 1;
         }
     }
@@ -71,7 +70,7 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, String> {
     let small = image::imageops::resize(&rgb, pw, ph, image::imageops::FilterType::Triangle);
     let preview = image::RgbImage::from_fn(pw, ph, |x, y| {
         let p = small.get_pixel(x, y).0;
-        image::Rgb(p.map(|c| ((c as f64 / top as f64).powf(1.0 / 2.2) * 255.0).round() as u8))
+        image::Rgb(p.map(|c| ((c as f64 / top).min(1.0).powf(1.0 / 2.2) * 255.0).round() as u8))
     });
     Ok(PhotoView {
         path: path.to_path_buf(),
@@ -79,6 +78,17 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, String> {
         histogram,
         saturated_fraction: saturated as f64 / n as f64,
     })
+}
+
+/// The `white_level` of a raw photograph's JSON sidecar, when it has one.
+fn sidecar_white_level(path: &Path) -> Option<f64> {
+    let text = hemi::Limits::from_env()
+        .read_text(&path.with_extension("json"))
+        .ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("white_level")?
+        .as_f64()
+        .filter(|w| *w > 0.0 && *w <= 65535.0)
 }
 
 /// A bar chart of `counts` as inline SVG, `labels` under the bars when given.
@@ -218,7 +228,7 @@ mod tests {
         // A 100x50 picture: left fifth at the top of the range.
         let img = image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(100, 50, |x, _| {
             if x < 20 {
-                image::Rgb([60000, 60000, 60000])
+                image::Rgb([65535, 65535, 65535])
             } else {
                 image::Rgb([(x * 300) as u16, 1000, 1000])
             }
@@ -233,6 +243,20 @@ mod tests {
         assert_eq!(v.histogram.iter().sum::<u64>(), 5000);
         assert_eq!(v.histogram[63], 1000);
         assert_eq!(v.preview.dimensions(), (100, 50));
+        // With a raw sidecar's white level, 16000 is saturated too.
+        let raw = dir.path().join("raw.png");
+        image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(10, 10, |x, _| {
+            image::Rgb([if x < 3 { 16000 } else { 8000 }, 100, 100])
+        })
+        .save(&raw)
+        .unwrap();
+        std::fs::write(dir.path().join("raw.json"), r#"{"white_level": 16000}"#).unwrap();
+        let v = photo_view(&raw).unwrap();
+        assert!(
+            (v.saturated_fraction - 0.3).abs() < 1e-9,
+            "{}",
+            v.saturated_fraction
+        );
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"not a picture").unwrap();
         assert!(photo_view(&bad).unwrap_err().contains("bad.png"));

@@ -5,7 +5,7 @@
 //! session was captured there.
 //!
 //! One relight runs at a time. A request that finds a newer one of its
-//! kind arrived while it waited is answered `409 superseded` without being
+//! kind arrived while it waited is answered `204 No Content` (header `x-superseded`) without being
 //! computed, so a slider dragged faster than the server relights never
 //! builds a queue; the page itself keeps at most one request in flight and
 //! sends only the latest position when it returns.
@@ -458,6 +458,19 @@ pub async fn serve(listener: tokio::net::TcpListener, viewer: Arc<Viewer>, gate:
     }
 }
 
+/// The answer to a request a newer one replaced before it was computed:
+/// no content (not an error: the page simply waits for the newer one).
+fn superseded() -> HttpResponse {
+    (
+        StatusCode::NO_CONTENT,
+        [(
+            header::HeaderName::from_static("x-superseded"),
+            "a newer request replaced this one",
+        )],
+    )
+        .into_response()
+}
+
 fn error(status: StatusCode, message: String) -> HttpResponse {
     (
         status,
@@ -572,9 +585,7 @@ async fn picture(viewer: Arc<Viewer>, q: HashMap<String, String>, kind: usize) -
                 Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e),
             }
         }
-        Ok(Relit::Superseded) => {
-            error(StatusCode::CONFLICT, "superseded by a newer request".into())
-        }
+        Ok(Relit::Superseded) => superseded(),
         Err((status, e)) => error(status, e),
     }
 }
@@ -602,9 +613,7 @@ async fn relit_exr(
                 Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e),
             }
         }
-        Ok(Relit::Superseded) => {
-            error(StatusCode::CONFLICT, "superseded by a newer request".into())
-        }
+        Ok(Relit::Superseded) => superseded(),
         Err((status, e)) => error(status, e),
     }
 }
@@ -691,12 +700,16 @@ async fn page(
             side.name()
         );
     }
-    let truth = match &*viewer.truth.read().unwrap_or_else(|e| e.into_inner()) {
-        TruthState::Ready(_) => {
-            "ground truth: the virtual lab's transport under the same map".to_string()
-        }
-        TruthState::Computing => "ground truth: being precomputed (reload in a moment)".to_string(),
-        TruthState::None(why) => format!("no ground truth: {why}"),
+    let (truth, has_truth) = match &*viewer.truth.read().unwrap_or_else(|e| e.into_inner()) {
+        TruthState::Ready(_) => (
+            "ground truth: the virtual lab's transport under the same map".to_string(),
+            true,
+        ),
+        TruthState::Computing => (
+            "ground truth: being precomputed (reload in a moment)".to_string(),
+            false,
+        ),
+        TruthState::None(why) => (format!("no ground truth: {why}"), false),
     };
     let query = format!(
         "env={}&rot={}&stops={}",
@@ -706,7 +719,7 @@ async fn page(
     );
     let body = format!(
         r#"<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>rigd view: {session}</title>
+<html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,"><title>rigd view: {session}</title>
 <style>{STYLE}</style></head>
 <body>
 <h1>Relighting <code>{session}</code></h1>
@@ -722,7 +735,7 @@ async fn page(
 <p id="message" class="msg">{truth}</p>
 <table><tr><th>relit</th><th>truth</th></tr>
 <tr><td><img class="pic" id="relit" src="/relight.png?{query}" alt="relit" width="{w2}"></td>
-<td><img class="pic" id="truth" src="/truth.png?{query}" alt="ground truth" width="{w2}"></td></tr></table>
+<td>{truth_cell}</td></tr></table>
 <p id="timing"></p>
 <script>
 "use strict";
@@ -737,7 +750,7 @@ async fn page(
   }}
   async function show(img, url) {{
     const r = await fetch(url);
-    if (r.status === 409) return null;
+    if (r.status === 204) return null;
     if (!r.ok) {{ img.removeAttribute("src"); img.alt = await r.text(); return null; }}
     const b = await r.blob();
     const old = img.src;
@@ -753,7 +766,7 @@ async fn page(
     const q = query();
     try {{
       const ms = await show($("relit"), "/relight.png?" + q);
-      await show($("truth"), "/truth.png?" + q);
+      if ($("truth")) await show($("truth"), "/truth.png?" + q);
       done += 1;
       document.body.dataset.updates = String(done);
       document.body.dataset.query = q;
@@ -769,13 +782,23 @@ async fn page(
   $("upload").addEventListener("change", async () => {{
     const f = $("upload").files[0];
     if (!f) return;
-    const r = await fetch("/upload?token=" + token + "&name=" + encodeURIComponent(f.name), {{ method: "POST", body: f }});
-    let text;
-    try {{ const j = await r.json(); text = j.ok ? "loaded " + j.env : j.error; if (j.ok) {{
-      const o = document.createElement("option"); o.value = j.env; o.textContent = j.env; $("env").appendChild(o); $("env").value = j.env; window.viewerUpdate(); }}
-    }} catch (e) {{ text = "upload refused (" + r.status + ")"; }}
+    let text, ok = false;
+    if (f.size > {max_bytes}) {{
+      text = "upload " + JSON.stringify(f.name) + " refused: larger than {max_mib} MiB";
+    }} else {{
+      try {{
+        const r = await fetch("/upload?token=" + token + "&name=" + encodeURIComponent(f.name), {{ method: "POST", body: f }});
+        const j = await r.json();
+        ok = j.ok;
+        text = j.ok ? "loaded " + j.env : j.error;
+        if (j.ok) {{
+          const o = document.createElement("option"); o.value = j.env; o.textContent = j.env;
+          $("env").appendChild(o); $("env").value = j.env; window.viewerUpdate();
+        }}
+      }} catch (e) {{ text = "upload refused: " + e; }}
+    }}
     $("message").textContent = text;
-    $("message").className = r.ok ? "msg" : "error";
+    $("message").className = ok ? "msg" : "error";
     document.body.dataset.uploaded = String(Number(document.body.dataset.uploaded || 0) + 1);
   }});
   document.body.dataset.idle = "1";
@@ -788,7 +811,16 @@ async fn page(
         rot = view.rotation_deg,
         stops = view.stops,
         max_mib = UPLOAD_MAX_BYTES >> 20,
-        w2 = (viewer.fields.camera.0 * 2).min(640),
+        max_bytes = UPLOAD_MAX_BYTES,
+        w2 = (viewer.fields.camera.0 * 4).clamp(320, 640),
+        truth_cell = if has_truth {
+            format!(
+                "<img class=\"pic\" id=\"truth\" src=\"/truth.png?{query}\" alt=\"ground truth\" width=\"{}\">",
+                (viewer.fields.camera.0 * 4).clamp(320, 640)
+            )
+        } else {
+            "-".to_string()
+        },
     );
     Html(body).into_response()
 }

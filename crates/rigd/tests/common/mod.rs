@@ -2,6 +2,8 @@
 //! session directory, and a control client that waits for it.
 #![allow(dead_code)]
 
+pub mod browser;
+
 use rigd::control::Client;
 use rigd::protocol::{Request, Response};
 use rigd::status::DaemonStatus;
