@@ -8,10 +8,15 @@
 # (`rigd` is the daemon, the operator and the merge and fit workers), and
 # without hardware backends (it runs on the simulated lab; which backend
 # runs is chosen by the configuration, the features only decide what is
-# compiled in).
+# compiled in). It ends with an HTML report ($out/index.html) and the
+# command that starts the live relighting viewer on the result.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 out="${1:-out/demo}"
 cargo build --profile demo -p rigd --bin rigd --no-default-features
-exec "${CARGO_TARGET_DIR:-target}/demo/rigd" demo --out "$out"
+rigd="${CARGO_TARGET_DIR:-target}/demo/rigd"
+"$rigd" demo --out "$out"
+echo
+echo "HTML report (opens from the file system): $out/index.html"
+echo "Live relighting viewer on the result:      $rigd view --session $out/session"

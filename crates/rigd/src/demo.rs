@@ -56,6 +56,8 @@ pub struct DemoReport {
     pub total_wall_s: f64,
     /// The markdown report's path.
     pub report_path: PathBuf,
+    /// The HTML report's path (`index.html`, opens from the file system).
+    pub html_path: PathBuf,
 }
 
 struct DaemonChild(Child);
@@ -237,10 +239,14 @@ pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
         phases,
         total_wall_s: t0.elapsed().as_secs_f64(),
         report_path: out.join("report.md"),
+        html_path: out.join("index.html"),
     };
     report.total_wall_s = t0.elapsed().as_secs_f64();
     std::fs::write(&report.report_path, markdown(&report))
         .map_err(|e| format!("{}: {e}", report.report_path.display()))?;
+    let side_html = side_pictures(out, &session)?;
+    std::fs::write(&report.html_path, html(&report, &side_html))
+        .map_err(|e| format!("{}: {e}", report.html_path.display()))?;
     Ok(report)
 }
 
@@ -414,6 +420,131 @@ pub fn markdown(r: &DemoReport) -> String {
          transport of its default scene, CRT, DSLR); the ground truth is the same transport under \
          each map projected onto the monitors."
     );
+    s
+}
+
+/// Per side: the merged HDR previews of patch 0 (tone-mapped), the fit's
+/// model histogram and residual map, written under `<out>/html/`; returns
+/// their HTML.
+fn side_pictures(out: &Path, session: &Path) -> Result<String, String> {
+    use crate::web::{esc, pictures};
+    let dir = out.join("html");
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let dataset = session.join("dataset");
+    let manifest = hemi::DatasetManifest::load(&dataset).map_err(|e| e.to_string())?;
+    let mut h = String::new();
+    for entry in &manifest.sides {
+        let side = entry.side;
+        let _ = write!(h, "<h3>Side {}</h3><p>merged HDR, patch 0 (tone-mapped): ", side.name());
+        for pattern in manifest.pattern_set.patterns() {
+            let src = dataset.join(hemi::DatasetManifest::image_relpath(side, 0, pattern));
+            if !src.exists() {
+                continue;
+            }
+            let name = format!("{}-{}.png", side.name(), pattern.name());
+            pictures::hdr_preview(&src)?
+                .save(dir.join(&name))
+                .map_err(|e| format!("{name}: {e}"))?;
+            let _ = write!(
+                h,
+                "<img src=\"html/{name}\" title=\"{p}\" alt=\"{p}\" width=\"120\"> ",
+                p = esc(&pattern.name())
+            );
+        }
+        h += "</p>";
+        let field = session.join("fields").join(format!("{}.rf", side.name()));
+        let f = pictures::field_summary(&field)?;
+        let name = format!("{}-residual.png", side.name());
+        f.residual_map
+            .save(dir.join(&name))
+            .map_err(|e| format!("{name}: {e}"))?;
+        let counts: Vec<u64> = f.models.iter().map(|(_, c)| *c).collect();
+        let labels: Vec<String> = f.models.iter().map(|(n, _)| n.clone()).collect();
+        let _ = write!(
+            h,
+            "<p>fit models (entries): {}<br>residual map (max {:.3e}): <img src=\"html/{name}\" alt=\"residual map\" width=\"240\"></p>",
+            pictures::bars_svg(&counts, &labels, 280, 80),
+            f.residual_max
+        );
+    }
+    Ok(h)
+}
+
+/// The report as one HTML page that opens from the file system (pictures
+/// by relative path, plots as inline SVG).
+pub fn html(r: &DemoReport, side_html: &str) -> String {
+    use crate::web::{esc, pictures, STYLE};
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>Demo: a simulated four-side scan</title><style>{STYLE} img {{ image-rendering: pixelated; }}</style></head><body><h1>Demo: a simulated four-side scan</h1>"
+    );
+    s += "<h2>Run</h2><table>";
+    let row = |s: &mut String, k: &str, v: String| {
+        let _ = write!(s, "<tr><th>{}</th><td>{}</td></tr>", esc(k), esc(&v));
+    };
+    row(&mut s, "photographs", r.photographs.to_string());
+    row(
+        &mut s,
+        "camera time (virtual clock)",
+        format!(
+            "{} ({:.2} camera hours)",
+            format_duration(r.camera_s),
+            r.camera_s / 3600.0
+        ),
+    );
+    row(&mut s, "capture wall time", format!("{:.1} s", r.capture_wall_s));
+    for (side, t) in &r.worker_s {
+        row(&mut s, &format!("merge + fit of {side} (wall)"), format!("{t:.2} s"));
+    }
+    for (name, t) in &r.phases {
+        row(&mut s, &format!("phase: {name}"), format!("{t:.1} s"));
+    }
+    row(&mut s, "whole demo (wall)", format!("{:.1} s", r.total_wall_s));
+    s += "</table>";
+    s += "<h2>Relit beside the ground truth</h2><p>Relative RMS error after one global scale. The ground truth is the virtual lab's light transport under the same map projected onto the monitors.</p><table><tr><th>map</th><th>relit</th><th>truth</th><th>error</th></tr>";
+    for (name, e) in &r.relit_error {
+        let _ = write!(
+            s,
+            "<tr><td>{n}</td><td><img src=\"relit/{n}.png\" alt=\"{n} relit\" width=\"320\"></td><td><img src=\"relit/{n}-truth.png\" alt=\"{n} truth\" width=\"320\"></td><td>{:.1} %</td></tr>",
+            100.0 * e,
+            n = esc(name)
+        );
+    }
+    s += "</table>";
+    let per_map: Vec<u64> = r
+        .relit_error
+        .iter()
+        .map(|(_, e)| (1000.0 * e).round() as u64)
+        .collect();
+    let labels: Vec<String> = r
+        .relit_error
+        .iter()
+        .map(|(n, e)| format!("{n} {:.1}%", 100.0 * e))
+        .collect();
+    let _ = write!(
+        s,
+        "<p>error per map:<br>{}</p>",
+        pictures::bars_svg(&per_map, &labels, 360, 120)
+    );
+    s += "<h2>Per material class</h2><table><tr><th>map</th><th>material</th><th>pixels</th><th>error</th><th></th></tr>";
+    for (name, list) in &r.material_error {
+        for (m, n, e) in list {
+            let width = (300.0 * e.min(1.0)).round();
+            let _ = write!(
+                s,
+                "<tr><td>{}</td><td>{}</td><td>{n}</td><td>{:.1} %</td><td><svg width=\"300\" height=\"10\"><rect width=\"{width}\" height=\"10\" fill=\"#47a\"/></svg></td></tr>",
+                esc(name),
+                esc(&m.to_string()),
+                100.0 * e
+            );
+        }
+    }
+    s += "</table><p><img src=\"materials.png\" alt=\"material classes\" width=\"320\"> material classes</p>";
+    s += "<h2>Contact sheet</h2><p><img src=\"contact-sheet.png\" alt=\"contact sheet\"></p>";
+    s += "<h2>Per side</h2>";
+    s += side_html;
+    s += "<h2>Live</h2><p>Turn the maps and compare with the truth in the browser: <code>rigd view --session session</code> (run from this directory; it prints the URL). The markdown form of this report is <a href=\"report.md\">report.md</a>.</p></body></html>";
     s
 }
 

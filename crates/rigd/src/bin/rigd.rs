@@ -144,6 +144,12 @@ fn main() -> anyhow::Result<()> {
             let report = rigd::demo::run(&out, &exe).map_err(anyhow::Error::msg)?;
             print!("{}", rigd::demo::markdown(&report));
             println!("\nreport: {}", report.report_path.display());
+            println!("html report: {}", report.html_path.display());
+            println!(
+                "live viewer: {} view --session {} (prints the URL to open)",
+                exe.display(),
+                out.join("session").display()
+            );
             Ok(())
         }
         Cmd::View(view) => run_viewer(view),

@@ -72,19 +72,31 @@ pub struct Fields {
 impl Fields {
     /// Loads and lays out field files.
     pub fn load(paths: &[PathBuf]) -> Result<Fields, WebError> {
+        let fields = paths
+            .iter()
+            .map(|p| {
+                ReflectanceField::load(p)
+                    .map(|f| (f, p.clone()))
+                    .map_err(|e| WebError::Viewer(e.to_string()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Fields::lay_out(fields)
+    }
+
+    /// Lays out fields (each with the file it came from, for the page).
+    pub fn lay_out(fields: Vec<(ReflectanceField, PathBuf)>) -> Result<Fields, WebError> {
         let mut sides = Vec::new();
         let mut layouts = Vec::new();
         let mut setups = Vec::new();
         let mut camera = (0, 0);
-        for p in paths {
-            let field = ReflectanceField::load(p).map_err(|e| WebError::Viewer(e.to_string()))?;
+        for (field, p) in fields {
             let layout = RelightLayout::new(&field).map_err(|e| WebError::Viewer(e.to_string()))?;
             setups.push(field.header.side.clone());
             camera = (
                 field.header.camera_width as usize,
                 field.header.camera_height as usize,
             );
-            sides.push((field.header.side.side, p.clone()));
+            sides.push((field.header.side.side, p));
             layouts.push(layout);
         }
         if sides.is_empty() {
@@ -192,7 +204,11 @@ impl Viewer {
         } else {
             opts.fields.clone()
         };
-        let fields = Fields::load(&paths)?;
+        Viewer::new(Fields::load(&paths)?, opts)
+    }
+
+    /// The viewer of fields already laid out.
+    pub fn new(fields: Fields, opts: &ViewerOptions) -> Result<Viewer, WebError> {
         let mut envs = Vec::new();
         for name in vlab::envmaps::NAMES {
             let env = vlab::envmaps::by_name(name, LAB_MAP_SIZE.0, LAB_MAP_SIZE.1)
