@@ -91,7 +91,11 @@ fn side(side: Side, px: (u32, u32), grid: u32) -> SideSetup {
 
 fn get(addr: &str, path: &str) -> (u16, usize) {
     let mut s = std::net::TcpStream::connect(addr).expect("viewer");
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).unwrap();
     let head = String::from_utf8_lossy(&raw[..raw.len().min(64)]).to_string();
@@ -153,7 +157,10 @@ fn measure(scene: &str, fields: Fields, n: usize) -> Row {
     let (t0, c0) = (Instant::now(), cpu_seconds());
     for i in 0..n {
         let t = Instant::now();
-        let (status, len) = get(&addr, &format!("/relight.png?env=sky&rot={}", (i * 7) % 360));
+        let (status, len) = get(
+            &addr,
+            &format!("/relight.png?env=sky&rot={}", (i * 7) % 360),
+        );
         assert_eq!(status, 200);
         assert!(len > 100);
         ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -207,12 +214,20 @@ fn main() {
         let fields = Side::ALL
             .iter()
             .enumerate()
-            .map(|(i, s)| (field(side(*s, (64, 48), 2), 160, 120, i as u64), PathBuf::new()))
+            .map(|(i, s)| {
+                (
+                    field(side(*s, (64, 48), 2), 160, 120, i as u64),
+                    PathBuf::new(),
+                )
+            })
             .collect();
         rows.push(measure("demo-sized", Fields::lay_out(fields).unwrap(), 60));
     }
     let (w, h) = if quick { (512, 512) } else { (1024, 1024) };
-    let big = vec![(field(side(Side::Back, (1024, 768), 8), w, h, 7), PathBuf::new())];
+    let big = vec![(
+        field(side(Side::Back, (1024, 768), 8), w, h, 7),
+        PathBuf::new(),
+    )];
     rows.push(measure(
         if quick { "quarter MP" } else { "1 MP" },
         Fields::lay_out(big).unwrap(),

@@ -435,7 +435,11 @@ fn side_pictures(out: &Path, session: &Path) -> Result<String, String> {
     let mut h = String::new();
     for entry in &manifest.sides {
         let side = entry.side;
-        let _ = write!(h, "<h3>Side {}</h3><p>merged HDR, patch 0 (tone-mapped): ", side.name());
+        let _ = write!(
+            h,
+            "<h3>Side {}</h3><p>merged HDR, patch 0 (tone-mapped): ",
+            side.name()
+        );
         for pattern in manifest.pattern_set.patterns() {
             let src = dataset.join(hemi::DatasetManifest::image_relpath(side, 0, pattern));
             if !src.exists() {
@@ -493,14 +497,26 @@ pub fn html(r: &DemoReport, side_html: &str) -> String {
             r.camera_s / 3600.0
         ),
     );
-    row(&mut s, "capture wall time", format!("{:.1} s", r.capture_wall_s));
+    row(
+        &mut s,
+        "capture wall time",
+        format!("{:.1} s", r.capture_wall_s),
+    );
     for (side, t) in &r.worker_s {
-        row(&mut s, &format!("merge + fit of {side} (wall)"), format!("{t:.2} s"));
+        row(
+            &mut s,
+            &format!("merge + fit of {side} (wall)"),
+            format!("{t:.2} s"),
+        );
     }
     for (name, t) in &r.phases {
         row(&mut s, &format!("phase: {name}"), format!("{t:.1} s"));
     }
-    row(&mut s, "whole demo (wall)", format!("{:.1} s", r.total_wall_s));
+    row(
+        &mut s,
+        "whole demo (wall)",
+        format!("{:.1} s", r.total_wall_s),
+    );
     s += "</table>";
     s += "<h2>Relit beside the ground truth</h2><p>Relative RMS error after one global scale. The ground truth is the virtual lab's light transport under the same map projected onto the monitors.</p><table><tr><th>map</th><th>relit</th><th>truth</th><th>error</th></tr>";
     for (name, e) in &r.relit_error {
@@ -551,6 +567,31 @@ pub fn html(r: &DemoReport, side_html: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_html_report_shows_every_map_beside_its_truth() {
+        let r = DemoReport {
+            photographs: 888,
+            camera_s: 3.5 * 3600.0,
+            capture_wall_s: 8.0,
+            worker_s: vec![(Side::Top, 1.5)],
+            relit_error: vec![("sky".into(), 0.045), ("studio<x>".into(), 0.18)],
+            material_error: vec![("sky".into(), vec![(vlab::Material::ALL[0], 10, 0.5)])],
+            phases: vec![("capture".into(), 8.0)],
+            total_wall_s: 11.0,
+            report_path: PathBuf::from("report.md"),
+            html_path: PathBuf::from("index.html"),
+        };
+        let page = html(&r, "<h3>Side top</h3>");
+        assert!(page.contains("<img src=\"relit/sky.png\""), "{page}");
+        assert!(page.contains("<img src=\"relit/sky-truth.png\""), "{page}");
+        assert!(page.contains("4.5 %"), "{page}");
+        assert!(page.contains("studio&lt;x&gt;"), "names are escaped");
+        assert!(page.contains("contact-sheet.png") && page.contains("<svg"));
+        assert!(page.contains("3h 30m 00s (3.50 camera hours)"), "{page}");
+        assert!(page.contains("rigd view --session session"));
+        assert!(page.contains("<h3>Side top</h3>"));
+    }
 
     #[test]
     fn embedded_config_is_a_valid_rig_configuration() {

@@ -599,3 +599,150 @@ fn non_loopback_peers_are_refused_unless_allowed_and_then_need_the_token() {
     let (status, _, _) = http(&format!("127.0.0.1:{port}"), "GET", "/", &[], b"");
     assert_eq!(status, 200);
 }
+
+/// One side of a small scan through the virtual lab (the end-to-end test's
+/// scene), photographed by the rig's engine.
+const LAB_RIG_TOML: &str = r#"
+name = "dashboard"
+[geometry]
+camera = [32, 24]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = ["top"]
+pattern_set = "report9"
+adaptive = true
+bracket = ["0.5", "2", "8", "30"]
+iso = 100
+aperture = 45.0
+target_snr = 20.0
+noise_floor = 0.0005
+dither = true
+[calibration]
+places = 2
+tiles = [4, 4]
+[camera]
+backend = "sim"
+format = "raw"
+overhead_s = 1.8
+[display]
+backend = "sim"
+refresh_hz = 85.0
+settle_frames = 3
+min_exposure_frames = 40.0
+[disk]
+reserve_bytes = 10000000
+[sim]
+model = "lab"
+virtual_clock = true
+"#;
+
+#[test]
+fn dashboard_of_a_lab_capture_shows_its_photographs_and_the_side_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(&rig, LAB_RIG_TOML).unwrap();
+    let exe = env!("CARGO_BIN_EXE_rigd");
+    let daemon = dir.path().join("rigd.toml");
+    std::fs::write(
+        &daemon,
+        format!(
+            r#"
+[workers]
+nice = 0
+steps = [
+  {{ name = "merge", command = ["{exe}", "merge-side", "--session", "{{session}}", "--side", "{{side}}"] }},
+  {{ name = "fit", command = ["{exe}", "fit-side", "--dataset", "{{dataset}}", "--side", "{{side}}", "--out", "{{fields}}/{{side}}.rf"] }},
+]
+"#
+        ),
+    )
+    .unwrap();
+    let session = dir.path().join("session");
+    let d = Daemon::start(
+        &session,
+        &[
+            "--config",
+            rig.to_str().unwrap(),
+            "--daemon-config",
+            daemon.to_str().unwrap(),
+            "--web",
+            "127.0.0.1:0",
+            "--start",
+        ],
+    );
+    let (addr, _) = addr_and_token(&web_url(&session));
+    d.wait_for("the top side to be awaited", 60.0, |s| {
+        s.engine.state == RunState::awaiting_side(Side::Top)
+    });
+    assert!(d.request(Request::SimMoveMonitor { side: Side::Top }).ok);
+    let r = d.request(Request::ConfirmSide { side: Side::Top });
+    assert!(r.ok, "{:?}", r.error);
+    // While it photographs patterns: the monitor's picture and the last
+    // photograph with its histogram.
+    let mut saw_monitor = false;
+    let mut saw_photo = false;
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !(saw_monitor && saw_photo) && Instant::now() < deadline {
+        let s = d.status();
+        if s.engine.state.is_terminal() {
+            break;
+        }
+        let (status, _, body) = http(&addr, "GET", "/live", &[], b"");
+        assert_eq!(status, 200);
+        let live = String::from_utf8_lossy(&body).to_string();
+        if live.contains("id=\"monitor\"") {
+            let (st, head, png) = http(&addr, "GET", "/img/monitor.png", &[], b"");
+            if st == 200 {
+                assert!(head.contains("image/png"));
+                let img = image::load_from_memory(&png).unwrap().to_rgb8();
+                assert_eq!(img.dimensions(), (64, 48));
+                // One patch lit, the others black.
+                let lit = img.pixels().filter(|p| p.0[0] > 0).count();
+                assert!(lit > 0 && lit <= 64 * 48 / 4 + 64, "{lit} lit pixels");
+                saw_monitor = true;
+            }
+        }
+        if live.contains("saturated</p>") && live.contains("<svg") {
+            let (st, _, png) = http(&addr, "GET", "/img/last-photo.png", &[], b"");
+            if st == 200 {
+                let img = image::load_from_memory(&png).unwrap();
+                assert_eq!((img.width(), img.height()), (32, 24));
+                saw_photo = true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    assert!(
+        saw_monitor,
+        "the dashboard never showed the monitor's picture"
+    );
+    assert!(saw_photo, "the dashboard never showed the last photograph");
+    let s = d.wait_for("capture and workers", 180.0, |s| s.all_done());
+    assert_eq!(
+        s.engine.state,
+        RunState::Finished,
+        "{:?}",
+        s.engine.last_error
+    );
+    // The finished side: merged previews, the fit's models and residuals.
+    let (_, _, body) = http(&addr, "GET", "/live", &[], b"");
+    let live = String::from_utf8_lossy(&body).to_string();
+    assert!(live.contains("<h2>Side top</h2>"), "{live}");
+    assert!(live.contains("fit: models"), "{live}");
+    let hdr = live
+        .split("src=\"/img/hdr/")
+        .nth(1)
+        .and_then(|rest| rest.split('"').next())
+        .unwrap_or_else(|| panic!("no merged preview in {live}"));
+    let (st, _, png) = http(&addr, "GET", &format!("/img/hdr/{hdr}"), &[], b"");
+    assert_eq!(st, 200);
+    image::load_from_memory(&png).unwrap();
+    let (st, _, png) = http(&addr, "GET", "/img/residual/top.png", &[], b"");
+    assert_eq!(st, 200);
+    assert_eq!(image::load_from_memory(&png).unwrap().width(), 32);
+    // A side that has no field yet is named.
+    let (st, _, body) = http(&addr, "GET", "/img/residual/left.png", &[], b"");
+    assert_eq!(st, 404);
+    assert!(String::from_utf8_lossy(&body).contains("left"));
+}

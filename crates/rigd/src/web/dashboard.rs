@@ -56,6 +56,8 @@ struct Shared {
     progress: Mutex<VecDeque<(Instant, u64)>>,
     photos: Mutex<Option<(PathBuf, SystemTime, Arc<PhotoView>)>>,
     fields: Mutex<HashMap<PathBuf, (SystemTime, Arc<FieldSummary>)>>,
+    /// The session's geometry (from its `config.toml`), once read.
+    cube: std::sync::OnceLock<Option<hemi::Hemicube>>,
 }
 
 /// The dashboard's routes.
@@ -65,6 +67,7 @@ pub fn router(ctx: DashboardContext) -> Router {
         progress: Mutex::new(VecDeque::new()),
         photos: Mutex::new(None),
         fields: Mutex::new(HashMap::new()),
+        cube: std::sync::OnceLock::new(),
     });
     Router::new()
         .route("/", get(page))
@@ -73,6 +76,7 @@ pub fn router(ctx: DashboardContext) -> Router {
         .route("/status.json", get(status_json))
         .route("/control/{action}", post(control))
         .route("/img/last-photo.png", get(last_photo))
+        .route("/img/monitor.png", get(monitor_image))
         .route("/img/hdr/{side}/{patch}/{pattern}", get(hdr_image))
         .route("/img/residual/{side}", get(residual_image))
         .with_state(shared.clone())
@@ -197,6 +201,38 @@ impl Shared {
                 None
             }
         }
+    }
+
+    /// The pattern the monitor shows now, as the plan draws it (linear
+    /// levels, before the monitor's calibration), when the stage is a
+    /// pattern photograph and the session's geometry is known.
+    fn monitor_picture(&self, s: &DaemonStatus) -> Option<image::RgbImage> {
+        let side = s.engine.side?;
+        let (patch, pattern) = s.engine.pattern.as_ref()?.split_once('/')?;
+        let patch: usize = patch.strip_prefix('p')?.parse().ok()?;
+        let pattern = hemi::Pattern::from_name(pattern).ok()?;
+        let cube = self
+            .cube
+            .get_or_init(|| {
+                let cfg = rig::RigConfig::load(&self.ctx.session.join("config.toml")).ok()?;
+                cfg.hemicube().ok()
+            })
+            .as_ref()?;
+        let setup = cube.side(side)?;
+        let (w, h) = (setup.monitor.px_w, setup.monitor.px_h);
+        if patch >= setup.grid.n_patches() || w == 0 || h == 0 {
+            return None;
+        }
+        let r = setup.grid.patch_rect(patch, w, h);
+        let mut img = image::RgbImage::new(w, h);
+        for y in r.y0..r.y1 {
+            for x in r.x0..r.x1 {
+                let (u, v) = r.uv_of_pixel(x, y);
+                let level = (pattern.value(u, v).clamp(0.0, 1.0) * 255.0).round() as u8;
+                img.put_pixel(x, y, image::Rgb([level; 3]));
+            }
+        }
+        Some(downscale(&img))
     }
 
     fn field_summary(&self, side: Side) -> Option<Arc<FieldSummary>> {
@@ -430,6 +466,19 @@ async fn last_photo(State(shared): State<Arc<Shared>>) -> HttpResponse {
     )
 }
 
+async fn monitor_image(State(shared): State<Arc<Shared>>) -> HttpResponse {
+    let look = match shared.look().await {
+        Ok(l) => l,
+        Err(e) => return (StatusCode::SERVICE_UNAVAILABLE, e).into_response(),
+    };
+    png_response(
+        shared
+            .monitor_picture(&look.status)
+            .ok_or_else(|| "no pattern on the monitor now".to_string())
+            .and_then(|img| pictures::png(&img)),
+    )
+}
+
 async fn hdr_image(
     State(shared): State<Arc<Shared>>,
     UrlPath((side, patch, pattern)): UrlPath<(String, usize, String)>,
@@ -639,6 +688,14 @@ fn render_live(shared: &Shared, look: &Look, token: Option<&str>) -> String {
 
     // What is happening now.
     h += "<h2>Now</h2>";
+    if shared.monitor_picture(s).is_some() {
+        let _ = write!(
+            h,
+            "<p>on the monitor ({}, linear levels before calibration):<br><img class=\"pic\" id=\"monitor\" src=\"/img/monitor.png?t={}\" alt=\"monitor picture\" width=\"256\"></p>",
+            esc(e.pattern.as_deref().unwrap_or("")),
+            e.photographs_done
+        );
+    }
     match shared.last_photo(s) {
         Some(v) => {
             let labels: Vec<String> = Vec::new();
