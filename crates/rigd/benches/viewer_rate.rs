@@ -4,7 +4,7 @@
 //! stale requests are dropped rather than queued.
 //!
 //!     cargo bench -p rigd --bench viewer_rate                       # demo-sized scene, 1 MP x 64 patches
-//!     cargo bench -p rigd --bench viewer_rate -- --session out/demo/session   # the demo's own fields
+//!     cargo bench -p rigd --bench viewer_rate -- --session $PWD/out/demo/session   # the demo's own fields (absolute: benches run in the crate directory)
 //!     cargo bench -p rigd --bench viewer_rate -- --quick            # 512x512 instead of 1 MP
 //!
 //! Scenes without a session are built in memory: every pixel-patch a

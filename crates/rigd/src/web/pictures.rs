@@ -8,12 +8,21 @@ use std::path::{Path, PathBuf};
 /// The longest side of a picture sent to a page, in pixels.
 pub const PREVIEW_MAX_PX: u32 = 320;
 
-/// Encodes an 8-bit RGB picture as PNG.
+/// Encodes an 8-bit RGB picture as PNG, with fast compression: pictures
+/// go to a browser on the same machine, where time matters, not bytes.
 pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, String> {
-    let mut out = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut out, image::ImageFormat::Png)
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+        .write_image(
+            img.as_raw(),
+            img.width(),
+            img.height(),
+            image::ExtendedColorType::Rgb8,
+        )
         .map_err(|e| format!("encoding PNG: {e}"))?;
-    Ok(out.into_inner())
+    Ok(out)
 }
 
 /// A photograph seen by the dashboard: downscaled, with its histogram.
