@@ -828,11 +828,11 @@ async fn page(
         stops = view.stops,
         max_mib = UPLOAD_MAX_BYTES >> 20,
         max_bytes = UPLOAD_MAX_BYTES,
-        w2 = (viewer.fields.camera.0 * 4).clamp(320, 640),
+        w2 = (viewer.fields.camera.0 * 3).clamp(320, 480),
         truth_cell = if has_truth {
             format!(
                 "<img class=\"pic\" id=\"truth\" src=\"/truth.png?{query}\" alt=\"ground truth\" width=\"{}\">",
-                (viewer.fields.camera.0 * 4).clamp(320, 640)
+                (viewer.fields.camera.0 * 3).clamp(320, 480)
             )
         } else {
             "-".to_string()
