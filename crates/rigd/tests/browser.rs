@@ -729,6 +729,10 @@ steps = [
     let (_, _, body) = http(&addr, "GET", "/live", &[], b"");
     let live = String::from_utf8_lossy(&body).to_string();
     assert!(live.contains("<h2>Side top</h2>"), "{live}");
+    assert!(
+        live.contains("id=\"check-top\"") && live.contains("monitor move confirmed"),
+        "the side check's verdict: {live}"
+    );
     assert!(live.contains("fit: models"), "{live}");
     let hdr = live
         .split("src=\"/img/hdr/")
