@@ -581,7 +581,7 @@ fn no_public_function_returns_a_string_error() {
     let mut offenders = Vec::new();
     for (name, f) in product_files() {
         let text = std::fs::read_to_string(&f).unwrap_or_default();
-        for (line, sig, _) in functions(&text) {
+        for (_, sig, _) in functions(&text) {
             if sig.starts_with("pub fn") && returns_string_error(&sig) {
                 offenders.push(format!("{name}: {} {}", relative(&f), fn_name(&sig)));
             }
