@@ -8,6 +8,7 @@ packages=(
   libgphoto2-dev gphoto2 libexif-dev
   libusb-1.0-0-dev libudev-dev
   xvfb x11-utils
+  libraw-bin libimage-exiftool-perl
 )
 
 missing=()
