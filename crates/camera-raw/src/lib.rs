@@ -281,6 +281,21 @@ pub fn detect_format(bytes: &[u8]) -> Option<&'static str> {
     }
 }
 
+/// Whether `bytes` look like a camera raw rather than an ordinary image:
+/// CR2, CR3 or RAF by their signatures, a TIFF by a `DNGVersion` tag or a
+/// colour filter array image in one of its directories (NEF, ARW, PEF...).
+/// A plain 16-bit TIFF is not a raw.
+pub fn is_raw(bytes: &[u8]) -> bool {
+    match detect_format(bytes) {
+        Some("TIFF") => {
+            let layout = tiff_layout(bytes);
+            layout.is_dng || layout.has_cfa
+        }
+        Some(_) => true,
+        None => false,
+    }
+}
+
 /// Decodes a raw file held in memory (`path` names it in errors).
 pub fn decode_raw(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<RawFrame> {
     if bytes.len() < 16 {
@@ -295,11 +310,27 @@ pub fn decode_raw(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<
         })?
         .to_string();
     if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
-        let (is_dng, claims) = tiff_sizes(&bytes);
-        if is_dng {
+        let layout = tiff_layout(&bytes);
+        if layout.is_dng {
             format = "DNG".into();
         }
-        for (w, h) in claims {
+        if layout.too_many_directories {
+            return Err(Error::decode(
+                path,
+                format!("more than {MAX_DIRECTORIES} TIFF directories; not a camera raw"),
+            ));
+        }
+        if let Some((tag, claimed)) = layout.oversized {
+            return Err(Error::field(
+                path,
+                &format!("TIFF tag {tag}"),
+                format!(
+                    "its values would take {claimed} bytes, more than the file's {}",
+                    bytes.len()
+                ),
+            ));
+        }
+        for (w, h) in layout.sizes {
             limits.check_pixels(path, w, h)?;
         }
     }
@@ -495,9 +526,38 @@ fn frame_of(
     })
 }
 
-/// Walks a TIFF's directories (IFD chain and `SubIFDs`, a bounded number)
-/// and returns whether it is a DNG and every width x height it claims.
-fn tiff_sizes(bytes: &[u8]) -> (bool, Vec<(u64, u64)>) {
+/// What a TIFF's directories say before any decoder reads them.
+struct TiffLayout {
+    /// A `DNGVersion` tag is present.
+    is_dng: bool,
+    /// Some directory holds a CFA image (photometric 32803).
+    has_cfa: bool,
+    /// Every width x (height x samples per pixel) a directory claims.
+    sizes: Vec<(u64, u64)>,
+    /// The first entry whose values would take more bytes than the file
+    /// has: `(tag, bytes)`. Decoders reserve room from the count before
+    /// reading, so such an entry is refused first.
+    oversized: Option<(u16, u64)>,
+    /// More than [`MAX_DIRECTORIES`] directories: no camera writes that
+    /// many, and each costs the decoder time and memory.
+    too_many_directories: bool,
+}
+
+/// Most directories (IFDs, sub-IFDs) a TIFF-based raw may have.
+const MAX_DIRECTORIES: usize = 256;
+
+/// Bytes per value of a TIFF field type; unknown types count as one byte.
+fn type_size(kind: u16) -> u64 {
+    match kind {
+        3 | 8 => 2,
+        4 | 9 | 11 | 13 => 4,
+        5 | 10 | 12 | 16 | 17 | 18 => 8,
+        _ => 1,
+    }
+}
+
+/// Walks a TIFF's directories (IFD chain and `SubIFDs`, a bounded number).
+fn tiff_layout(bytes: &[u8]) -> TiffLayout {
     let little = bytes.starts_with(b"II");
     let rd16 = |at: usize| -> Option<u16> {
         let b: [u8; 2] = bytes.get(at..at.checked_add(2)?)?.try_into().ok()?;
@@ -516,36 +576,74 @@ fn tiff_sizes(bytes: &[u8]) -> (bool, Vec<(u64, u64)>) {
         })
     };
     let mut is_dng = false;
+    let mut has_cfa = false;
     let mut claims = Vec::new();
-    let mut queue: Vec<usize> = rd32(4).map(|o| o as usize).into_iter().collect();
-    let mut seen = 0;
+    let mut oversized = None;
+    let mut queue: Vec<usize> = rd32(4)
+        .filter(|&o| o != 0)
+        .map(|o| o as usize)
+        .into_iter()
+        .collect();
+    let mut seen = std::collections::HashSet::new();
+    let mut too_many_directories = false;
     while let Some(ifd) = queue.pop() {
-        seen += 1;
-        if seen > 64 || ifd == 0 {
+        // Offset 0 ends the chain of top-level directories (never pushed),
+        // but a sub-IFD list may point there, and decoders follow it.
+        if !seen.insert(ifd) {
             continue;
         }
+        if seen.len() > MAX_DIRECTORIES {
+            too_many_directories = true;
+            break;
+        }
         let Some(n) = rd16(ifd) else { continue };
-        let (mut w, mut h) = (None, None);
-        for i in 0..n.min(1024) as usize {
+        let (mut w, mut h, mut samples) = (None, None, 1u32);
+        for i in 0..n as usize {
             let e = ifd + 2 + 12 * i;
             let (Some(tag), Some(kind), Some(count)) = (rd16(e), rd16(e + 2), rd32(e + 4)) else {
                 break;
             };
-            let value = if kind == 3 {
-                rd16(e + 8).map(u32::from)
+            let bytes_claimed = count as u64 * type_size(kind);
+            if bytes_claimed > bytes.len() as u64 && oversized.is_none() {
+                oversized = Some((tag, bytes_claimed));
+            }
+            // The first value as a decoder reads it: inline when it fits
+            // in four bytes, else at the offset the entry holds.
+            let at = if bytes_claimed <= 4 {
+                Some(e + 8)
             } else {
-                rd32(e + 8)
+                rd32(e + 8).map(|o| o as usize)
             };
+            let value = at.and_then(|at| match kind {
+                1 | 2 | 6 | 7 => bytes.get(at).map(|&v| u32::from(v)),
+                3 | 8 => rd16(at).map(u32::from),
+                5 | 10 => match (rd32(at), rd32(at + 4)) {
+                    (Some(n), Some(d)) if d != 0 => Some(n / d),
+                    (Some(n), _) => Some(n),
+                    _ => None,
+                },
+                _ => rd32(at),
+            });
             match tag {
                 256 => w = value,
                 257 => h = value,
+                277 => samples = value.unwrap_or(1).max(1),
+                262 => has_cfa |= value == Some(32803),
                 50706 => is_dng = true,
-                // SubIFDs: a list of offsets, inline when there is one.
-                330 => {
-                    if count == 1 {
+                // SubIFDs, Exif, GPS and interoperability directories: a
+                // list of offsets, inline when there is one. Of another
+                // type than LONG or IFD, decoders differ in where they
+                // take the offset from (rawler: the first byte of the
+                // value), so every reading is checked.
+                330 | 34665 | 34853 | 40965 => {
+                    if !matches!(kind, 4 | 13) {
+                        queue.extend(bytes.get(e + 8).map(|&v| v as usize));
+                        queue.extend(rd16(e + 8).map(usize::from));
+                        queue.extend(rd32(e + 8).map(|v| v as usize));
+                    } else if count == 1 {
                         queue.extend(value.map(|v| v as usize));
                     } else if let Some(at) = rd32(e + 8) {
-                        for j in 0..count.min(16) as usize {
+                        for j in 0..count.min(MAX_DIRECTORIES as u32 + 1) as usize {
                             queue.extend(rd32(at as usize + 4 * j).map(|v| v as usize));
                         }
                     }
@@ -554,13 +652,20 @@ fn tiff_sizes(bytes: &[u8]) -> (bool, Vec<(u64, u64)>) {
             }
         }
         if let (Some(w), Some(h)) = (w, h) {
-            claims.push((w as u64, h as u64));
+            // Decoders size their buffer by all samples of a photosite.
+            claims.push((w as u64, h as u64 * samples as u64));
         }
-        if let Some(next) = rd32(ifd + 2 + 12 * n as usize) {
+        if let Some(next) = rd32(ifd + 2 + 12 * n as usize).filter(|&o| o != 0) {
             queue.push(next as usize);
         }
     }
-    (is_dng, claims)
+    TiffLayout {
+        is_dng,
+        has_cfa,
+        sizes: claims,
+        oversized,
+        too_many_directories,
+    }
 }
 
 /// What a simulated camera writes as a DNG.

@@ -48,7 +48,6 @@ pub fn bracket(
             } else {
                 dslr.write_raw(&shot, &dir.join(format!("shot{k}")))
                     .expect("write raw")
-                    .0
             }
         })
         .collect()

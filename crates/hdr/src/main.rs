@@ -180,7 +180,11 @@ fn read_input(input: &InputArgs) -> Result<Vec<hdr::Shot>> {
     Ok(shots?)
 }
 
-/// `--ratios-from`: files as given, a folder stands for its `.tiff` files.
+/// Extensions of the files a folder given to `--ratios-from` stands for:
+/// camera raws and plain 16-bit TIFF.
+const RAW_EXTENSIONS: [&str; 7] = ["dng", "cr2", "cr3", "nef", "arw", "tiff", "tif"];
+
+/// `--ratios-from`: files as given, a folder stands for its raw files.
 fn expand_reference(given: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut paths = Vec::new();
     for p in given {
@@ -188,10 +192,18 @@ fn expand_reference(given: &[PathBuf]) -> Result<Vec<PathBuf>> {
             let mut found: Vec<PathBuf> = std::fs::read_dir(p)
                 .with_context(|| format!("--ratios-from: reading {}", p.display()))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|e| e == "tiff" || e == "tif"))
+                .filter(|f| {
+                    f.extension()
+                        .and_then(|e| e.to_str())
+                        .is_some_and(|e| RAW_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+                })
                 .collect();
             if found.is_empty() {
-                bail!("--ratios-from: {} holds no .tiff files", p.display());
+                bail!(
+                    "--ratios-from: {} holds no raw files ({})",
+                    p.display(),
+                    RAW_EXTENSIONS.map(|e| format!(".{e}")).join(", ")
+                );
             }
             found.sort();
             paths.extend(found);

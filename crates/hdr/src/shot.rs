@@ -1,6 +1,8 @@
 //! Shots: one photograph of a bracket, its pixels and its exposure, read from
-//! JPEG (with EXIF), the virtual lab's raw format (16-bit TIFF plus JSON
-//! sidecar), or plain 16-bit TIFF/PNG with an explicit exposure time.
+//! JPEG (with EXIF), a camera raw (CR2, CR3, DNG and the other formats
+//! [`camera_raw`] decodes: each 2x2 CFA cell one RGB sample, times, ISO and
+//! aperture from the file's own metadata), or plain 16-bit TIFF/PNG with an
+//! explicit exposure time.
 //!
 //! Exposure times written as labels (`1/125`, EXIF `ExposureTime = 1/125`)
 //! are read as the nominal time the shutter aims for ([`ShutterSpeed::seconds`],
@@ -10,7 +12,6 @@
 use crate::error::{Error, Result};
 use hemi::ShutterSpeed;
 use rayon::prelude::*;
-use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// Where a shot's exposure time came from.
@@ -18,8 +19,8 @@ use std::path::{Path, PathBuf};
 pub enum TimeSource {
     /// EXIF `ExposureTime` of a JPEG.
     Exif,
-    /// The raw file's JSON sidecar.
-    Sidecar,
+    /// The raw file's own metadata (EXIF `ExposureTime` of a CR2, CR3, DNG).
+    Raw,
     /// Given by the caller.
     Explicit,
 }
@@ -101,10 +102,11 @@ pub struct Shot {
 pub struct ReadOptions {
     /// Exposure time in seconds (required for files without metadata).
     pub seconds: Option<f64>,
-    /// Black level in DN for linear input (default: sidecar, else 0).
+    /// Black level in DN for linear input (default: the raw file's own,
+    /// else 0).
     pub black_level: Option<f32>,
-    /// White (saturation) level in DN for linear input (default: sidecar,
-    /// else 65535).
+    /// White (saturation) level in DN for linear input (default: the raw
+    /// file's own, else 65535).
     pub white_level: Option<f32>,
     /// ISO, when the file does not say.
     pub iso: Option<u32>,
@@ -164,17 +166,14 @@ pub fn read_shot(path: &Path, options: &ReadOptions) -> Result<Shot> {
         read_jpeg(path, &bytes, options, &limits)?
     } else if bytes.starts_with(b"\x89PNG") {
         read_plain(path, &bytes, image::ImageFormat::Png, options, &limits)?
+    } else if camera_raw::is_raw(&bytes) {
+        read_camera_raw(path, bytes, options, &limits)?
     } else if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
-        let sidecar = path.with_extension("json");
-        if sidecar.exists() {
-            read_vlab_raw(path, &bytes, &sidecar, options, &limits)?
-        } else {
-            read_plain(path, &bytes, image::ImageFormat::Tiff, options, &limits)?
-        }
+        read_plain(path, &bytes, image::ImageFormat::Tiff, options, &limits)?
     } else {
         return Err(Error::bad_shot(
             path,
-            "not a JPEG, PNG or TIFF file (unrecognised first bytes)",
+            "not a JPEG, PNG, TIFF or camera raw file (unrecognised first bytes)",
         ));
     };
     tracing::debug!(path = %path.display(), seconds = shot.exposure.seconds, kind = shot.pixels.kind(), "read shot");
@@ -508,100 +507,79 @@ fn check_levels(path: &Path, black: f32, white: f32) -> Result<()> {
     Ok(())
 }
 
-/// The virtual lab's raw sidecar (`<stem>.json` beside `<stem>.tiff`).
-#[derive(Deserialize)]
-struct Sidecar {
-    format: String,
-    version: u32,
-    width: usize,
-    height: usize,
-    shutter: Option<String>,
-    exposure_s: Option<f64>,
-    iso: Option<u32>,
-    aperture: Option<f32>,
-    black_level: f32,
-    white_level: f32,
-}
-
-fn read_vlab_raw(
+/// A camera raw through [`camera_raw`]: levels and exposure from the file
+/// (options override them), each 2x2 cell one RGB sample.
+fn read_camera_raw(
     path: &Path,
-    bytes: &[u8],
-    sidecar: &Path,
+    bytes: Vec<u8>,
     options: &ReadOptions,
     limits: &hemi::Limits,
 ) -> Result<Shot> {
-    let text = limits.read_text(sidecar)?;
-    let meta: Sidecar = serde_json::from_str(&text).map_err(|e| {
-        Error::bad_field(
-            sidecar,
-            "json",
-            format!("line {}, column {}: {e}", e.line(), e.column()),
-        )
+    let frame = camera_raw::decode_raw(path, bytes, limits).map_err(|e| match e {
+        camera_raw::Error::BadField {
+            path,
+            field,
+            reason,
+        } => Error::BadField {
+            path,
+            field,
+            reason,
+        },
+        camera_raw::Error::Limits(e) => Error::Hemi(e),
+        other => Error::bad_shot(path, other.to_string()),
     })?;
-    if meta.format != "vlab-raw" {
-        return Err(Error::bad_field(
-            sidecar,
-            "format",
-            format!("`{}` is not `vlab-raw`", meta.format),
-        ));
-    }
-    if meta.version != 1 {
-        return Err(Error::bad_field(
-            sidecar,
-            "version",
-            format!("version {} is not supported (1 is)", meta.version),
-        ));
-    }
-    let img = decode(path, bytes, image::ImageFormat::Tiff, limits)?;
-    if (img.width() as usize, img.height() as usize) != (meta.width, meta.height) {
-        return Err(Error::bad_field(
-            sidecar,
-            "width/height",
-            format!(
-                "sidecar says {}x{} but {} is {}x{}",
-                meta.width,
-                meta.height,
-                path.display(),
-                img.width(),
-                img.height()
-            ),
-        ));
-    }
-    let black = options.black_level.unwrap_or(meta.black_level);
-    let white = options.white_level.unwrap_or(meta.white_level);
-    check_levels(sidecar, black, white)?;
-    let (seconds, source) = if let Some(t) = options.seconds {
-        (check_seconds(path, "seconds", t)?, TimeSource::Explicit)
-    } else if let Some(t) = meta.exposure_s {
+    let half = frame.half_rgb();
+    let black = options.black_level.unwrap_or(half.black);
+    let white = options.white_level.unwrap_or(half.white);
+    check_levels(path, black, white)?;
+    let (seconds, label, source) = if let Some(t) = options.seconds {
         (
-            check_seconds(sidecar, "exposure_s", t)?,
-            TimeSource::Sidecar,
+            check_seconds(path, "seconds", t)?,
+            None,
+            TimeSource::Explicit,
         )
-    } else if let Some(label) = &meta.shutter {
-        let t = parse_seconds(label).ok_or_else(|| {
-            Error::bad_field(sidecar, "shutter", format!("`{label}` is not a time"))
-        })?;
-        (t, TimeSource::Sidecar)
     } else {
-        return Err(Error::bad_field(
-            sidecar,
-            "exposure_s",
-            "neither `exposure_s` nor `shutter` given",
-        ));
+        let time = frame.exposure_time.ok_or_else(|| {
+            Error::bad_field(
+                path,
+                "ExposureTime",
+                format!(
+                    "the {} file's metadata has no exposure time; give the times explicitly (--times)",
+                    frame.format
+                ),
+            )
+        })?;
+        let raw = time.seconds().filter(|t| *t > 0.0).ok_or_else(|| {
+            Error::bad_field(
+                path,
+                "ExposureTime",
+                format!("{}/{} is not a time", time.num, time.denom),
+            )
+        })?;
+        let label = if time.num == 1 {
+            format!("1/{}", time.denom)
+        } else {
+            format!("{raw}")
+        };
+        (
+            check_seconds(path, "ExposureTime", nominal_seconds(raw))?,
+            Some(label),
+            TimeSource::Raw,
+        )
     };
     Ok(Shot {
         path: path.into(),
-        width: meta.width,
-        height: meta.height,
+        width: half.width,
+        height: half.height,
         exposure: Exposure {
             seconds,
-            label: meta.shutter.clone(),
-            iso: meta.iso.or(options.iso),
-            aperture: meta.aperture.or(options.aperture),
+            label,
+            iso: frame.iso.or(options.iso),
+            aperture: frame.f_number.or(options.aperture),
             source,
         },
         pixels: Pixels::Linear16 {
-            data: img.into_rgb16().into_raw(),
+            data: half.data,
             black,
             white,
         },

@@ -1,7 +1,7 @@
 //! A small synthetic camera for tests and benchmarks: a known radiance
 //! field, a known S-shaped response, photon (Poisson) and read (Gaussian)
-//! noise, saturation, 8-bit quantisation and JPEG with EXIF, or 14-bit raw in
-//! the virtual lab's format (16-bit TIFF plus JSON sidecar).
+//! noise, saturation, 8-bit quantisation and JPEG with EXIF, or 14-bit raw as
+//! a DNG (each pixel one 2x2 Bayer cell, written by [`camera_raw`]).
 //!
 //! It exists so that the merge can be checked against ground truth without
 //! any device or simulator; it is deterministic for a given seed.
@@ -198,7 +198,9 @@ impl SynthCamera {
             .collect()
     }
 
-    /// Writes a raw shot as `<dir>/<stem>.tiff` plus `<stem>.json`.
+    /// Writes a raw shot as the DNG `<dir>/<stem>.dng`: each pixel one
+    /// RGGB cell, black and white levels, exposure time as the label's
+    /// fraction, ISO 100, f/8.
     pub fn write_raw(
         &self,
         radiance: &[[f64; 3]],
@@ -209,29 +211,25 @@ impl SynthCamera {
         stem: &str,
     ) -> Result<PathBuf> {
         let data = self.raw(radiance, true_seconds, shot_seed);
-        let path = dir.join(format!("{stem}.tiff"));
-        image::save_buffer(
-            &path,
-            bytemuck_u16(&data).as_slice(),
-            self.width as u32,
-            self.height as u32,
-            image::ExtendedColorType::Rgb16,
-        )
-        .map_err(|e| Error::bad_shot(&path, e.to_string()))?;
-        let sidecar = serde_json::json!({
-            "format": "vlab-raw", "version": 1, "width": self.width, "height": self.height,
-            "shutter": shutter.label(), "exposure_s": shutter.seconds(), "iso": 100, "aperture": 8.0,
-            "black_level": self.black_level, "white_level": self.white_level, "bits": 14, "model": "hdr-synth"
-        });
-        let side = dir.join(format!("{stem}.json"));
-        std::fs::write(&side, sidecar.to_string()).map_err(|e| Error::io(&side, e))?;
+        let rgb: Vec<[u16; 3]> = data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let cfa = camera_raw::mosaic(self.width, self.height, &rgb, camera_raw::RGGB);
+        let path = dir.join(format!("{stem}.dng"));
+        let image = camera_raw::DngImage {
+            width: 2 * self.width as u32,
+            height: 2 * self.height as u32,
+            cfa: camera_raw::RGGB,
+            data: &cfa,
+            black: [self.black_level; 4],
+            white: self.white_level,
+            exposure_time: camera_raw::Fraction::of_label(shutter.label()),
+            f_number: 8.0,
+            iso: 100,
+            make: "hdr",
+            model: "hdr-synth",
+        };
+        camera_raw::write_dng(&path, &image).map_err(|e| Error::bad_shot(&path, e.to_string()))?;
         Ok(path)
     }
-}
-
-/// `save_buffer` takes bytes in native order for 16-bit images.
-fn bytemuck_u16(data: &[u16]) -> Vec<u8> {
-    data.iter().flat_map(|v| v.to_ne_bytes()).collect()
 }
 
 /// Inserts an EXIF block (exposure time as the label's rational, ISO,

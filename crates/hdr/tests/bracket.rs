@@ -166,7 +166,7 @@ fn raw_bracket_from_files_matches_radiance() {
     let back = RgbImage::read_exr(&out).unwrap();
     assert_eq!(back.data, merged.image.data);
     assert!(back.relvar.is_some());
-    assert!(back.meta.get("hdr.shots").unwrap().contains("raw0.tiff"));
+    assert!(back.meta.get("hdr.shots").unwrap().contains("raw0.dng"));
 }
 
 /// In-memory linear shot of a constant-radiance frame.
@@ -408,7 +408,7 @@ fn mixed_sizes_and_formats_are_clear_errors() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("mixed image sizes") && e.contains("small.tiff"),
+        e.contains("mixed image sizes") && e.contains("small.dng"),
         "{e}"
     );
     let pc = a
@@ -455,20 +455,28 @@ fn truncated_or_corrupt_files_name_the_file() {
     let raw = cam
         .write_raw(&truth, speed("1/60"), 1.0 / 64.0, 1, dir.path(), "r")
         .unwrap();
-    let tiff = std::fs::read(&raw).unwrap();
-    std::fs::write(&raw, &tiff[..tiff.len() / 2]).unwrap();
+    let dng = std::fs::read(&raw).unwrap();
+    std::fs::write(&raw, &dng[..dng.len() / 2]).unwrap();
     let e = read_shot(&raw, &ReadOptions::default())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("r.tiff"), "{e}");
+    assert!(e.contains("r.dng") && e.contains("cannot decode"), "{e}");
     let raw2 = cam
         .write_raw(&truth, speed("1/60"), 1.0 / 64.0, 1, dir.path(), "s")
         .unwrap();
-    std::fs::write(raw2.with_extension("json"), r#"{"format":"vlab-raw","version":1,"width":64,"height":32,"black_level":"x","white_level":1}"#).unwrap();
+    // A white level below the black level: refused, naming the file and
+    // the field. (WhiteLevel is tag 50717, one LONG, its value inline.)
+    let mut dng = std::fs::read(&raw2).unwrap();
+    let at = dng
+        .windows(8)
+        .position(|w| w == [0x1D, 0xC6, 4, 0, 1, 0, 0, 0])
+        .expect("WhiteLevel entry");
+    dng[at + 8..at + 12].copy_from_slice(&100u32.to_le_bytes());
+    std::fs::write(&raw2, &dng).unwrap();
     let e = read_shot(&raw2, &ReadOptions::default())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("s.json") && e.contains("line 1"), "{e}");
+    assert!(e.contains("s.dng") && e.contains("WhiteLevel"), "{e}");
     let nojpeg = dir.path().join("plain.png");
     image::RgbImage::new(4, 4).save(&nojpeg).unwrap();
     let e = read_shot(&nojpeg, &ReadOptions::default())

@@ -101,7 +101,7 @@ fn calibrate_takes_times_from_a_raw_bracket() {
     assert!(!bad.status.success());
     let stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(
-        stderr.contains("empty") && stderr.contains("no .tiff"),
+        stderr.contains("empty") && stderr.contains("no raw files"),
         "stderr: {stderr}"
     );
 }

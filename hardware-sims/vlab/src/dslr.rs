@@ -1,7 +1,9 @@
 //! The DSLR: radiance on the sensor to electrons, noise, 14-bit raw, and an
 //! 8-bit JPEG through an S-shaped response, written as real files.
 //!
-//! Per pixel and channel (the sensor has no colour mosaic):
+//! Per pixel and channel (each pixel is one 2x2 Bayer cell, RGGB, both
+//! greens the pixel's green: the lab models no demosaicing, and the merge
+//! turns each cell back into one pixel):
 //!
 //! 1. mean electrons `mu = L x electrons_per_unit x (8 / N)^2 x t_real x f`,
 //!    with `L` the radiance from [`crate::Transport`], `N` the f-number,
@@ -19,10 +21,10 @@
 //! clipping. The JPEG maps `x = s / (white - black)` through
 //! [`Dslr::response`]: `y = S_c(x^(1 / gamma_c))`, `S_c(u) = (1 - c) u +
 //! c (3u^2 - 2u^3)`, slightly different per channel, then 8 bits and JPEG
-//! compression.
+//! compression. The raw is a DNG ([`camera_raw::write_dng`]) with the
+//! black and white levels, CFA pattern and EXIF exposure a camera writes.
 
 use crate::error::{Error, Result};
-use crate::raw::{write_raw, RawMeta, RAW_FORMAT, RAW_VERSION};
 use crate::rng::Rng;
 use devices::{CapturedFile, ExposureSettings, ImageFormat};
 use hemi::{RgbImage, ShutterSpeed};
@@ -35,7 +37,7 @@ use std::path::Path;
 pub struct DslrParams {
     /// Make written to EXIF.
     pub make: String,
-    /// Model written to EXIF and the raw sidecar.
+    /// Model written to EXIF and the DNG.
     pub model: String,
     /// Electrons per unit radiance per second at f/8. The default 4e6 puts
     /// a mirror reflection of a white monitor (radiance ~0.9) at full well
@@ -324,31 +326,29 @@ impl Dslr {
         })
     }
 
-    /// The raw sidecar metadata of a shot.
-    pub fn raw_meta(&self, shot: &Shot) -> RawMeta {
-        RawMeta {
-            format: RAW_FORMAT.into(),
-            version: RAW_VERSION,
-            width: shot.width as u32,
-            height: shot.height as u32,
-            shutter: shot.settings.shutter.label().into(),
-            exposure_s: shot.settings.shutter.seconds(),
-            iso: shot.settings.iso,
-            aperture: shot.settings.aperture as f64,
-            black_level: self.params.black_level,
-            white_level: self.params.white_level,
-            bits: 14,
-            model: self.params.model.clone(),
-        }
-    }
-
-    /// Writes the shot's raw as `<stem_path>.tiff` + `<stem_path>.json`.
-    pub fn write_raw(
-        &self,
-        shot: &Shot,
-        stem_path: &Path,
-    ) -> Result<(std::path::PathBuf, std::path::PathBuf)> {
-        write_raw(stem_path, &self.raw_meta(shot), &shot.raw)
+    /// Writes the shot's raw as the DNG `<stem_path>.dng` and returns its
+    /// path.
+    pub fn write_raw(&self, shot: &Shot, stem_path: &Path) -> Result<std::path::PathBuf> {
+        let mut path = stem_path.as_os_str().to_os_string();
+        path.push(".dng");
+        let path = std::path::PathBuf::from(path);
+        let cfa = camera_raw::mosaic(shot.width, shot.height, &shot.raw, camera_raw::RGGB);
+        let p = &self.params;
+        let image = camera_raw::DngImage {
+            width: 2 * shot.width as u32,
+            height: 2 * shot.height as u32,
+            cfa: camera_raw::RGGB,
+            data: &cfa,
+            black: [p.black_level; 4],
+            white: p.white_level,
+            exposure_time: camera_raw::Fraction::of_label(shot.settings.shutter.label()),
+            f_number: shot.settings.aperture,
+            iso: shot.settings.iso.min(65535) as u16,
+            make: &p.make,
+            model: &p.model,
+        };
+        camera_raw::write_dng(&path, &image).map_err(|e| Error::file(&path, e.to_string()))?;
+        Ok(path)
     }
 
     /// Writes the shot as a JPEG with EXIF (Make, Model, ExposureTime as
@@ -417,7 +417,7 @@ impl Dslr {
     }
 
     /// Writes the files a camera set to `format` would write for `shot`,
-    /// named `<stem>.jpg` and/or `<stem>.tiff` + `<stem>.json` in `dir`.
+    /// named `<stem>.jpg` and/or `<stem>.dng` in `dir`.
     pub fn write_files(
         &self,
         shot: &Shot,
@@ -427,9 +427,9 @@ impl Dslr {
     ) -> Result<Vec<CapturedFile>> {
         let mut out = Vec::new();
         if matches!(format, ImageFormat::Raw | ImageFormat::RawPlusJpeg) {
-            let (tiff, _) = self.write_raw(shot, &dir.join(stem))?;
+            let dng = self.write_raw(shot, &dir.join(stem))?;
             out.push(CapturedFile {
-                path: tiff,
+                path: dng,
                 format: ImageFormat::Raw,
             });
         }
@@ -582,9 +582,21 @@ mod tests {
             assert!((f - 5.6).abs() < 1e-9);
             let decoded = image::open(&files[1].path).unwrap().into_rgb8();
             assert_eq!(decoded.dimensions(), (32, 24));
-            let (meta, raw) = crate::raw::read_raw(&files[0].path).unwrap();
-            assert_eq!(meta.shutter, label);
-            assert_eq!(raw, shot.raw);
+            let frame = camera_raw::read_raw(&files[0].path, &hemi::Limits::default()).unwrap();
+            assert_eq!(
+                frame.exposure_time,
+                Some(camera_raw::Fraction::of_label(label))
+            );
+            assert_eq!((frame.iso, frame.f_number), (Some(400), Some(5.6)));
+            let half = frame.half_rgb();
+            assert_eq!(half.black, 2048.0);
+            let back: Vec<[u16; 3]> = half
+                .data
+                .chunks_exact(3)
+                .map(|c| c.try_into().unwrap())
+                .map(|c: [u16; 3]| c.map(|v| if v == u16::MAX { 15800 } else { v }))
+                .collect();
+            assert_eq!(back, shot.raw);
         }
         for c in 0..3 {
             let mut last = -1.0;

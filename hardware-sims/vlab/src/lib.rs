@@ -17,7 +17,8 @@
 //!   edge falloff, and refresh flashes that short exposures catch partly.
 //! - [`dslr`]: the camera: exposure times from the 1/3-stop set, shot and
 //!   read noise, full well, 14-bit raw, an S-shaped JPEG response, files with
-//!   EXIF. [`raw`] holds the linear raw format (TIFF plus JSON sidecar).
+//!   EXIF. The raw is a DNG written through
+//!   `camera_raw`, the reader's own crate.
 //! - [`timing`]: how long a slow DSLR takes per shot, on a
 //!   [`devices::VirtualClock`].
 //! - [`lab`]: [`Lab`] puts transport, CRT and DSLR together: show an
@@ -53,7 +54,6 @@ pub mod error;
 pub mod faults;
 pub mod grade;
 pub mod lab;
-pub mod raw;
 pub mod rng;
 pub mod scene;
 pub mod timing;
@@ -64,7 +64,6 @@ pub use dslr::{Dslr, DslrParams, Shot};
 pub use error::{Error, Result};
 pub use faults::{CameraOp, Card, FaultKind, FaultPlan};
 pub use lab::Lab;
-pub use raw::RawMeta;
 pub use rng::Rng;
 pub use scene::{Bsdf, Scene, Shape};
 pub use timing::DslrTiming;
