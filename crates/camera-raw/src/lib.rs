@@ -693,6 +693,9 @@ pub struct DngImage<'a> {
     pub make: &'a str,
     /// Camera model.
     pub model: &'a str,
+    /// EXIF `ImageUniqueID`: 32 hex digits that tell this photograph from
+    /// every other, as cameras write it (`None` leaves the tag out).
+    pub unique_id: Option<u128>,
 }
 
 /// Builds CFA samples from per-pixel RGB: each pixel becomes one 2x2 cell
@@ -922,6 +925,10 @@ pub fn encode_dng(path: &Path, image: &DngImage) -> Result<Vec<u8>> {
         // SensitivityType 3: ISO speed, the value above.
         shorts(34864, &[3]),
     ];
+    let mut exif = exif;
+    if let Some(id) = image.unique_id {
+        exif.push(ascii(42016, &format!("{id:032x}")));
+    }
     entries.push(longs(34665, &[0]));
     entries.sort_by_key(|e| e.tag);
     let ifd0_at = 8usize;
@@ -964,6 +971,7 @@ mod tests {
             iso: 200,
             make: "Canon",
             model: "EOS Test",
+            unique_id: Some(7),
         };
         (data, image)
     }

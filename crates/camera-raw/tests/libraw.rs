@@ -105,6 +105,7 @@ fn dng_reads_agree_with_libraw_and_exiftool() {
             iso,
             make: "Canon",
             model: "EOS Test",
+            unique_id: Some(case as u128),
         };
         let file = format!("case{case}.dng");
         let path = dir.path().join(&file);

@@ -226,6 +226,7 @@ impl SynthCamera {
             iso: 100,
             make: "hdr",
             model: "hdr-synth",
+            unique_id: None,
         };
         camera_raw::write_dng(&path, &image).map_err(|e| Error::bad_shot(&path, e.to_string()))?;
         Ok(path)

@@ -5,8 +5,8 @@
 //! `lab`, the default): the camera sees what the simulated display shows
 //! through the virtual scene ([`vlab::Lab::photograph`]), or the monitor
 //! itself when aimed at it for calibration ([`vlab::Lab::photograph_monitor`]),
-//! and writes the DSLR's files ([`vlab::Dslr::write_files`]: raw TIFF plus
-//! JSON sidecar, and/or a JPEG with EXIF). [`LabTiming`] is the camera's
+//! and writes the DSLR's files ([`vlab::Dslr::write_files`]: a DNG raw
+//! and/or a JPEG with EXIF). [`LabTiming`] is the camera's
 //! [`ShotTiming`] from [`vlab::DslrTiming`].
 //!
 //! The precomputed transport is the expensive part (seconds to minutes), so
@@ -120,31 +120,18 @@ impl PhotoModel for LabModel {
             }
         }
         .map_err(|e| e.to_string())?;
-        let mut files = self
-            .lab
+        self.lab
             .dslr
             .write_files(&shot, dest_dir, stem, request.format)
-            .map_err(|e| e.to_string())?;
-        // The raw sidecar travels with the photograph (stored, checksummed
-        // and journalled like the image).
-        let sidecars: Vec<CapturedFile> = files
-            .iter()
-            .filter(|f| f.format == ImageFormat::Raw)
-            .map(|f| CapturedFile {
-                path: f.path.with_extension("json"),
-                format: ImageFormat::Raw,
-            })
-            .collect();
-        files.extend(sidecars);
-        Ok(files)
+            .map_err(|e| e.to_string())
     }
 
     fn bytes_per_shot(&self, format: ImageFormat) -> u64 {
         let (w, h) = self.size();
         let pixels = w as u64 * h as u64;
-        // 16-bit RGB TIFF plus its sidecar; a JPEG at quality 92 stays under
-        // one byte per pixel (plus headers and EXIF).
-        let raw = pixels * 6 + 2048;
+        // A DNG of one 2x2 cell of 16-bit photosites per pixel; a JPEG at
+        // quality 92 stays under one byte per pixel (plus headers and EXIF).
+        let raw = pixels * 8 + 2048;
         let jpeg = pixels + 8192;
         match format {
             ImageFormat::Raw => raw,
@@ -284,7 +271,7 @@ mod tests {
     fn raw_of(files: &[CapturedFile]) -> Vec<u8> {
         let tiff = files
             .iter()
-            .find(|f| f.path.extension().is_some_and(|e| e == "tiff"))
+            .find(|f| f.path.extension().is_some_and(|e| e == "dng"))
             .expect("a raw file");
         std::fs::read(&tiff.path).unwrap()
     }
@@ -303,8 +290,8 @@ mod tests {
             .photograph(&request(255, "1/4", CameraView::Scene), dir.path(), "b")
             .unwrap();
         assert_eq!(raw_of(&a), raw_of(&b));
-        // Raw, its sidecar and the JPEG.
-        assert_eq!(a.len(), 3, "{a:?}");
+        // Raw and JPEG.
+        assert_eq!(a.len(), 2, "{a:?}");
         assert!(a.iter().all(|f| f.path.exists()));
         assert!(a.iter().any(|f| f.format == ImageFormat::Jpeg));
         // The files hold the transport's image: brighter screen, more signal.
@@ -324,18 +311,17 @@ mod tests {
         assert!(hdr_mean(&mon) > bright);
     }
 
-    /// Mean raw DN above black of a shot's TIFF.
+    /// Mean raw DN above black of a shot's DNG, read as the merge reads it.
     fn hdr_mean(files: &[CapturedFile]) -> f64 {
-        let tiff = files
+        let dng = files
             .iter()
-            .find(|f| f.path.extension().is_some_and(|e| e == "tiff"))
+            .find(|f| f.path.extension().is_some_and(|e| e == "dng"))
             .unwrap();
-        let (meta, raw) = vlab::raw::read_raw(&tiff.path).unwrap();
-        raw.iter()
-            .flatten()
-            .map(|&v| v as f64 - meta.black_level as f64)
-            .sum::<f64>()
-            / (raw.len() * 3) as f64
+        let shot = hdr::read_shot(&dng.path, &hdr::ReadOptions::default()).unwrap();
+        let hdr::Pixels::Linear16 { data, black, .. } = &shot.pixels else {
+            panic!("a raw reads as linear")
+        };
+        data.iter().map(|&v| v as f64 - *black as f64).sum::<f64>() / data.len() as f64
     }
 
     #[test]

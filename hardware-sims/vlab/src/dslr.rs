@@ -346,6 +346,7 @@ impl Dslr {
             iso: shot.settings.iso.min(65535) as u16,
             make: &p.make,
             model: &p.model,
+            unique_id: None,
         };
         camera_raw::write_dng(&path, &image).map_err(|e| Error::file(&path, e.to_string()))?;
         Ok(path)

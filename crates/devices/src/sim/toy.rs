@@ -6,8 +6,9 @@
 //! region that sees nothing), behind a CRT with a power-law response, black
 //! level, non-uniformity and a refresh scan, and a sensor with photon and
 //! read noise, saturation and 14-bit quantisation. It writes raw
-//! photographs in the virtual lab's layout: a 16-bit RGB TIFF plus a JSON
-//! sidecar ([`RawSidecar`]).
+//! photographs as DNG through `camera_raw`, like the virtual lab: each
+//! pixel one RGGB cell, the hash of what the camera saw as the EXIF
+//! `ImageUniqueID`.
 //! Everything is linear in the picture's radiance and deterministic in the
 //! request, which is what the engine's tests need; the physics lives in the
 //! virtual lab. It is only for tests of the engine's bookkeeping (journal,
@@ -22,35 +23,7 @@ use super::faults::splitmix64;
 use crate::camera::{CapturedFile, ImageFormat};
 use crate::display::Picture;
 use hemi::Side;
-use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// The sidecar of a raw photograph: how to turn its numbers into radiance.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct RawSidecar {
-    /// Always `vlab-raw` (the virtual lab's raw layout, read by `hdr`).
-    pub format: String,
-    /// Layout version, 1.
-    pub version: u32,
-    /// Image width.
-    pub width: u32,
-    /// Image height.
-    pub height: u32,
-    /// Shutter label.
-    pub shutter: String,
-    /// Nominal exposure time in seconds.
-    pub exposure_s: f64,
-    /// ISO.
-    pub iso: u32,
-    /// Aperture f-number.
-    pub aperture: f32,
-    /// Value of zero light.
-    pub black_level: u16,
-    /// Saturation value.
-    pub white_level: u16,
-    /// Hash of what the camera saw (differs for every distinct shot).
-    pub scene_hash: String,
-}
 
 /// Parameters of the stand-in model.
 #[derive(Clone, Debug, PartialEq)]
@@ -284,81 +257,63 @@ impl PhotoModel for ToyModel {
             * self.gain
             * self.full_well;
         let span = (WHITE_LEVEL - BLACK_LEVEL) as f64;
-        let mut buf: image::ImageBuffer<image::Rgb<u16>, Vec<u16>> =
-            image::ImageBuffer::new(cw, ch);
-        for (idx, (p, px)) in radiance.iter().zip(buf.pixels_mut()).enumerate() {
+        let mut rgb = vec![[0u16; 3]; radiance.len()];
+        for (idx, (p, px)) in radiance.iter().zip(rgb.iter_mut()).enumerate() {
             for k in 0..3 {
                 let e = (p[k] * scale).max(0.0);
                 let n = seed ^ (idx as u64 * 3 + k as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93);
                 let noisy = e + (e + self.read_noise * self.read_noise).sqrt() * gaussian(n);
                 let dn = BLACK_LEVEL as f64 + noisy / self.full_well * span;
-                px.0[k] = dn.round().clamp(0.0, WHITE_LEVEL as f64) as u16;
+                px[k] = dn.round().clamp(0.0, WHITE_LEVEL as f64) as u16;
             }
         }
-        let tiff = dest_dir.join(format!("{stem}.tif"));
-        buf.save_with_format(&tiff, image::ImageFormat::Tiff)
-            .map_err(|e| format!("{}: {e}", tiff.display()))?;
-        let sidecar = RawSidecar {
-            format: "vlab-raw".into(),
-            version: 1,
-            width: cw,
-            height: ch,
-            shutter: request.settings.shutter.label().into(),
-            exposure_s: t,
-            iso: request.settings.iso,
-            aperture: request.settings.aperture,
-            black_level: BLACK_LEVEL,
-            white_level: WHITE_LEVEL,
-            scene_hash: format!("{seed:016x}"),
+        let cfa = camera_raw::mosaic(cw as usize, ch as usize, &rgb, camera_raw::RGGB);
+        let path = dest_dir.join(format!("{stem}.dng"));
+        let image = camera_raw::DngImage {
+            width: 2 * cw,
+            height: 2 * ch,
+            cfa: camera_raw::RGGB,
+            data: &cfa,
+            black: [BLACK_LEVEL; 4],
+            white: WHITE_LEVEL,
+            exposure_time: camera_raw::Fraction::of_label(request.settings.shutter.label()),
+            f_number: request.settings.aperture,
+            iso: request.settings.iso.min(65535) as u16,
+            make: "devices",
+            model: "toy",
+            // Two saturated photographs can be equal; what the camera saw
+            // tells them apart.
+            unique_id: Some(seed as u128),
         };
-        let json = dest_dir.join(format!("{stem}.json"));
-        std::fs::write(
-            &json,
-            serde_json::to_vec_pretty(&sidecar).map_err(|e| e.to_string())?,
-        )
-        .map_err(|e| format!("{}: {e}", json.display()))?;
-        Ok(vec![
-            CapturedFile {
-                path: tiff,
-                format: ImageFormat::Raw,
-            },
-            CapturedFile {
-                path: json,
-                format: ImageFormat::Raw,
-            },
-        ])
+        camera_raw::write_dng(&path, &image).map_err(|e| e.to_string())?;
+        Ok(vec![CapturedFile {
+            path,
+            format: ImageFormat::Raw,
+        }])
     }
 
     fn bytes_per_shot(&self, _format: ImageFormat) -> u64 {
-        self.camera.0 as u64 * self.camera.1 as u64 * 6 + 1024
+        self.camera.0 as u64 * self.camera.1 as u64 * 8 + 1024
     }
 }
 
-/// A raw photograph read back: linear values, saturation flags, sidecar.
-pub type RawPhoto = (Vec<[f32; 3]>, Vec<bool>, RawSidecar);
+/// A raw photograph read back: linear values and saturation flags.
+pub type RawPhoto = (Vec<[f32; 3]>, Vec<bool>);
 
-/// Reads a raw photograph written by [`ToyModel`]: linear values in units
-/// of "radiance x seconds x ISO/100 x (8/f)^2 x gain", with saturated
-/// pixels flagged, as `(values, saturated, sidecar)`.
-pub fn read_raw(tiff: &Path) -> Result<RawPhoto, String> {
-    let json = tiff.with_extension("json");
-    let text = std::fs::read(&json).map_err(|e| format!("{}: {e}", json.display()))?;
-    let side: RawSidecar =
-        serde_json::from_slice(&text).map_err(|e| format!("{}: {e}", json.display()))?;
-    let img = image::open(tiff)
-        .map_err(|e| format!("{}: {e}", tiff.display()))?
-        .into_rgb16();
-    if (img.width(), img.height()) != (side.width, side.height) {
-        return Err(format!("{}: size differs from its sidecar", tiff.display()));
+/// Reads a raw photograph written by [`ToyModel`] through `camera_raw`:
+/// linear values in units of "radiance x seconds x ISO/100 x (8/f)^2 x
+/// gain", with saturated pixels flagged, as `(values, saturated)`.
+pub fn read_raw(dng: &Path) -> Result<RawPhoto, String> {
+    let frame = camera_raw::read_raw(dng, &hemi::Limits::default()).map_err(|e| e.to_string())?;
+    let half = frame.half_rgb();
+    let span = half.white - half.black;
+    let mut values = Vec::with_capacity(half.width * half.height);
+    let mut saturated = Vec::with_capacity(half.width * half.height);
+    for p in half.data.chunks_exact(3) {
+        saturated.push(p.iter().any(|&c| c as f32 >= half.white));
+        values.push([0, 1, 2].map(|k| (p[k] as f32 - half.black) / span));
     }
-    let span = (side.white_level - side.black_level) as f32;
-    let mut values = Vec::with_capacity(img.pixels().len());
-    let mut saturated = Vec::with_capacity(img.pixels().len());
-    for p in img.pixels() {
-        saturated.push(p.0.iter().any(|&c| c >= side.white_level));
-        values.push(p.0.map(|c| (c as f32 - side.black_level as f32) / span));
-    }
-    Ok((values, saturated, side))
+    Ok((values, saturated))
 }
 
 #[cfg(test)]
@@ -398,14 +353,15 @@ mod tests {
         m.photograph(&shot(255, "1/8"), &dir, "a").unwrap();
         m.photograph(&shot(255, "1/8"), &dir, "b").unwrap();
         assert_eq!(
-            std::fs::read(dir.join("a.tif")).unwrap(),
-            std::fs::read(dir.join("b.tif")).unwrap()
+            std::fs::read(dir.join("a.dng")).unwrap(),
+            std::fs::read(dir.join("b.dng")).unwrap()
         );
         m.photograph(&shot(255, "1/8"), &dir, "c").unwrap();
         m.photograph(&shot(255, "4"), &dir, "d").unwrap();
-        let (c, sat_c, side) = read_raw(&dir.join("c.tif")).unwrap();
-        let (_, sat_d, _) = read_raw(&dir.join("d.tif")).unwrap();
-        assert_eq!(side.shutter, "1/8");
+        let (c, sat_c) = read_raw(&dir.join("c.dng")).unwrap();
+        let (_, sat_d) = read_raw(&dir.join("d.dng")).unwrap();
+        let frame = camera_raw::read_raw(&dir.join("c.dng"), &hemi::Limits::default()).unwrap();
+        assert_eq!(frame.exposure_time.and_then(|t| t.seconds()), Some(0.125));
         assert!(sat_d.iter().filter(|&&s| s).count() > sat_c.iter().filter(|&&s| s).count());
         // The dark region (bottom right) reads zero light, up to noise.
         let (w, h) = (48usize, 36usize);
