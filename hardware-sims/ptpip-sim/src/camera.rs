@@ -448,6 +448,19 @@ impl SimCamera {
         self.config.vendor == Vendor::CanonEos
     }
 
+    /// The extension a raw object is named with: a DNG payload (the
+    /// virtual lab's raw) is named `.CR3` by the Canon personality, as an
+    /// EOS body names its raws (no CR3 encoder exists, so the payload stays
+    /// DNG, which the product reads by its content), and `.DNG` otherwise;
+    /// any other payload (the direct renderer's linear TIFF) `.TIF`.
+    fn raw_extension(&self, raw: Option<&[u8]>) -> &'static str {
+        match raw {
+            Some(bytes) if camera_raw::is_raw(bytes) && self.is_eos() => "CR3",
+            Some(bytes) if camera_raw::is_raw(bytes) => "DNG",
+            _ => "TIF",
+        }
+    }
+
     /// EOS capture destination ([`eos::DEST_CARD`] or [`eos::DEST_RAM`]).
     pub fn capture_destination(&self) -> u32 {
         lock(&self.state).capture_dest
@@ -1051,6 +1064,7 @@ impl SimCamera {
         // Cloned out of the lock: rendering takes long, swapping must not wait.
         let renderer = lock(&self.renderer).clone();
         let files = renderer.render(shot)?;
+        let raw_ext = self.raw_extension(files.raw.as_deref());
         let mut s = lock(&self.state);
         let mut added = Vec::new();
         s.shots += 1;
@@ -1058,7 +1072,7 @@ impl SimCamera {
             // Held in RAM for the host: no folder, no file number.
             let mut bytes = 0;
             for (data, ext, format) in [
-                (files.raw, "TIF", FORMAT_RAW),
+                (files.raw, raw_ext, FORMAT_RAW),
                 (files.raw_sidecar, "JSON", FORMAT_TEXT),
                 (files.jpeg, "JPG", FORMAT_JPEG),
             ] {
@@ -1113,7 +1127,7 @@ impl SimCamera {
         let mut bytes = 0;
         // Raw first, so the JPEG is the last object announced.
         for (data, ext, format) in [
-            (files.raw, "TIF", FORMAT_RAW),
+            (files.raw, raw_ext, FORMAT_RAW),
             (files.raw_sidecar, "JSON", FORMAT_TEXT),
             (files.jpeg, "JPG", FORMAT_JPEG),
         ] {

@@ -197,7 +197,7 @@ mod tests {
         screen.publish(Side::Left, Picture::black(4, 4));
         *aim.0.lock().unwrap() = CameraView::Scene;
         let second = r.render(&shot("1/30", ImageFormat::Raw, 2)).unwrap();
-        assert!(second.raw.is_some() && second.raw_sidecar.is_some());
+        assert!(second.raw.is_some() && second.raw_sidecar.is_none());
         assert_ne!(first.raw, second.raw);
         // A format the model cannot write is an error, not an empty shot.
         assert!(r.render(&shot("1/30", ImageFormat::Jpeg, 3)).is_err());

@@ -98,15 +98,8 @@ impl ShotRenderer for VlabRenderer {
             let _ = std::fs::remove_file(&f.path);
             match f.format {
                 devices::ImageFormat::Jpeg => out.jpeg = Some(bytes),
-                _ => {
-                    // The lab's raw is a TIFF with a JSON sidecar beside it.
-                    let sidecar = f.path.with_extension("json");
-                    if let Ok(meta) = std::fs::read(&sidecar) {
-                        out.raw_sidecar = Some(meta);
-                        let _ = std::fs::remove_file(&sidecar);
-                    }
-                    out.raw = Some(bytes);
-                }
+                // The lab's raw is one DNG, nothing beside it.
+                _ => out.raw = Some(bytes),
             }
         }
         Ok(out)
@@ -199,7 +192,8 @@ mod tests {
         );
         assert!(l > d + 5.0, "lit {l} vs dark {d}");
         assert!(l > s, "1/4 s {l} vs 1/250 s {s}");
-        assert!(lit.raw.is_some() && lit.raw_sidecar.is_some());
+        assert!(lit.raw.is_some() && lit.raw_sidecar.is_none());
+        assert!(camera_raw::is_raw(lit.raw.as_deref().unwrap()));
         let _ = std::fs::remove_dir_all(&scratch);
     }
 
