@@ -264,6 +264,12 @@ pub struct CameraConfig {
     /// camera's count of available shots) and more than that remain.
     #[serde(default = "default_min_shots")]
     pub min_shots_margin: u32,
+    /// The camera's response curve (an `hdr calibrate` file) for merging
+    /// JPEG brackets (`format = "jpeg"`); an absolute path, or relative to
+    /// the working directory of the engine and of the merge workers. Raw
+    /// brackets need none; a RAW+JPEG body is merged from its raws.
+    #[serde(default)]
+    pub response_curve: Option<PathBuf>,
 }
 
 impl Default for CameraConfig {
@@ -282,6 +288,7 @@ impl Default for CameraConfig {
             host: None,
             min_battery_percent: default_min_battery(),
             min_shots_margin: default_min_shots(),
+            response_curve: None,
         }
     }
 }

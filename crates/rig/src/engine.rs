@@ -916,7 +916,8 @@ impl Engine {
                 }
             }
         }
-        merge_files(&files).map_err(|reason| {
+        let curve = self.session.config.camera.response_curve.as_deref();
+        merge_files(&files, curve).map_err(|reason| {
             EngineError::Merge {
                 what: what(),
                 reason,
@@ -1039,10 +1040,13 @@ impl Engine {
                 .into_iter()
                 .filter(|p| p.extension().is_none_or(|e| e != "json"))
                 .collect();
-            imgs.push(merge_files(&image).map_err(|reason| EngineError::Merge {
-                what: format!("check {side}"),
-                reason,
-            })?);
+            let curve = self.session.config.camera.response_curve.as_deref();
+            imgs.push(
+                merge_files(&image, curve).map_err(|reason| EngineError::Merge {
+                    what: format!("check {side}"),
+                    reason,
+                })?,
+            );
         }
         let light_only = |refusal: Option<String>| SideCheck {
             expected: side,

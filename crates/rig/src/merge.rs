@@ -11,11 +11,42 @@ use crate::session::Session;
 use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry};
 use std::path::{Path, PathBuf};
 
-/// Reads and merges one bracket's image files.
-pub fn merge_files(files: &[PathBuf]) -> Result<RgbImage, String> {
+/// Reads and merges one bracket's image files. A body that delivers RAW and
+/// JPEG is merged from its raws alone (linear, nothing to calibrate); a
+/// JPEG-only bracket needs the camera's response curve, `curve`
+/// (`[camera] response_curve`), and is refused with what to do without one.
+pub fn merge_files(files: &[PathBuf], curve: Option<&Path>) -> Result<RgbImage, String> {
+    let is_jpeg = |p: &PathBuf| {
+        p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+    };
+    let raws: Vec<PathBuf> = files.iter().filter(|p| !is_jpeg(p)).cloned().collect();
+    let files = if raws.is_empty() { files } else { &raws[..] };
     let shots =
         hdr::read_bracket(files, None, &hdr::ReadOptions::default()).map_err(|e| e.to_string())?;
-    let merged = hdr::merge_bracket(&shots, None, &hdr::MergeOptions::default())
+    let nonlinear = shots
+        .iter()
+        .find(|s| matches!(s.pixels, hdr::Pixels::Nonlinear8(_)));
+    let loaded = match (nonlinear, curve) {
+        (None, _) => None,
+        (Some(_), Some(path)) => Some(hdr::ResponseCurve::load(path).map_err(|e| {
+            format!(
+                "[camera] response_curve = {:?}: {e}",
+                path.display().to_string()
+            )
+        })?),
+        (Some(shot), None) => {
+            return Err(format!(
+                "{} is 8-bit non-linear (JPEG): merging it needs the camera's response curve; \
+                 set `response_curve = \"cam.json\"` in the rig configuration's [camera] table \
+                 (make one with `hdr calibrate --out cam.json` from a bracket of a static, \
+                 wide-range scene shot with this camera), or shoot raw (`format = \"raw\"`)",
+                shot.path.display()
+            ))
+        }
+    };
+    let merged = hdr::merge_bracket(&shots, loaded.as_ref(), &hdr::MergeOptions::default())
         .map_err(|e| e.to_string())?;
     Ok(merged.image)
 }
@@ -94,7 +125,8 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
             .flatten()
             .collect()
     };
-    let black = merge_files(&files_of(Stage::Black))?;
+    let curve = session.config.camera.response_curve.as_deref();
+    let black = merge_files(&files_of(Stage::Black), curve)?;
     let dataset = session.dir.join("dataset");
     let mut dark = Vec::new();
     for patch in 0..setup.grid.n_patches() {
@@ -111,7 +143,7 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
                 }
                 continue;
             }
-            let mut img = net_of_black(&merge_files(&files)?, &black);
+            let mut img = net_of_black(&merge_files(&files, curve)?, &black);
             for p in &mut img.data {
                 for k in 0..3 {
                     p[k] = (p[k] as f64 / cal.white[k]) as f32;
@@ -168,4 +200,69 @@ fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Resul
         .sort_by_key(|s| order.iter().position(|o| *o == s.side));
     manifest.validate().map_err(|e| e.to_string())?;
     manifest.save(dataset).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hdr::synth::{radiance_ramp, SynthCamera};
+
+    /// A JPEG bracket merges with the camera's curve, is refused without
+    /// one (naming the file, the setting and what to do), and a RAW+JPEG
+    /// bracket is merged from its raws.
+    #[test]
+    fn jpeg_brackets_need_the_configured_curve_and_raw_plus_jpeg_merges_the_raws() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (48, 24);
+        let cam = SynthCamera::new(w, h);
+        let truth = radiance_ramp(w, h, 0.5, 1000.0);
+        let mut jpegs = Vec::new();
+        let mut raws = Vec::new();
+        for (k, label) in ["1/250", "1/60", "1/15", "1/4"].iter().enumerate() {
+            let s = hemi::ShutterSpeed::from_label(label).unwrap();
+            let p = dir.path().join(format!("shot{k}.jpg"));
+            std::fs::write(&p, cam.jpeg(&truth, s, s.seconds(), k as u64).unwrap()).unwrap();
+            jpegs.push(p);
+            raws.push(
+                cam.write_raw(
+                    &truth,
+                    s,
+                    s.seconds(),
+                    k as u64,
+                    dir.path(),
+                    &format!("shot{k}"),
+                )
+                .unwrap(),
+            );
+        }
+        let e = merge_files(&jpegs, None).unwrap_err();
+        assert!(
+            e.contains("shot0.jpg") && e.contains("response_curve") && e.contains("hdr calibrate"),
+            "{e}"
+        );
+        let shots = hdr::read_bracket(&jpegs, None, &hdr::ReadOptions::default()).unwrap();
+        let curve = hdr::ResponseCurve::recover(&shots, &hdr::CalibrateOptions::default()).unwrap();
+        let curve_path = dir.path().join("cam.json");
+        curve.save(&curve_path).unwrap();
+        let from_jpeg = merge_files(&jpegs, Some(&curve_path)).unwrap();
+        assert_eq!((from_jpeg.width, from_jpeg.height), (w, h));
+        assert!(from_jpeg.all_finite());
+        let missing = merge_files(&jpegs, Some(&dir.path().join("nope.json"))).unwrap_err();
+        assert!(
+            missing.contains("response_curve") && missing.contains("nope.json"),
+            "{missing}"
+        );
+        // RAW+JPEG: the raws alone, so no curve is needed.
+        let both: Vec<PathBuf> = raws.iter().chain(&jpegs).cloned().collect();
+        let from_raw = merge_files(&both, None).unwrap();
+        let raw_only = merge_files(&raws, None).unwrap();
+        assert_eq!(from_raw.data, raw_only.data);
+        // The JPEG merge agrees with the raw merge up to a scale (the
+        // curve's units) within a few percent in the well-exposed middle.
+        let i = (h / 2) * w + w / 2;
+        let ratio = from_jpeg.data[i][1] / raw_only.data[i][1];
+        let j = (h / 2) * w + w / 3;
+        let ratio2 = from_jpeg.data[j][1] / raw_only.data[j][1];
+        assert!((ratio / ratio2 - 1.0).abs() < 0.1, "{ratio} vs {ratio2}");
+    }
 }
