@@ -26,7 +26,7 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
-    /// A metadata field (EXIF tag, sidecar key, curve entry) is missing or invalid.
+    /// A metadata field (EXIF or raw tag, curve entry) is missing or invalid.
     #[error("{path}: field `{field}`: {reason}")]
     BadField {
         /// The file holding the field.

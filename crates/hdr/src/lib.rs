@@ -5,9 +5,9 @@
 //! pixel carries its uncertainty. The pieces, in the order a rig uses them:
 //!
 //! - [`shot`]: a [`Shot`] is one photograph — pixels plus [`Exposure`] (time,
-//!   ISO, aperture). [`read_shot`] / [`read_bracket`] read JPEG (EXIF), the
-//!   virtual lab's raw (16-bit TIFF with a JSON sidecar), or plain 16-bit
-//!   TIFF/PNG with explicit times. Shutter labels become nominal times
+//!   ISO, aperture). [`read_shot`] / [`read_bracket`] read JPEG (EXIF),
+//!   camera raws (CR2, CR3, DNG... through `camera_raw`, each 2x2 CFA cell
+//!   one RGB sample), or plain 16-bit TIFF/PNG with explicit times. Shutter labels become nominal times
 //!   (`1/125` is 2^-7 s, see [`hemi::ShutterSpeed`]).
 //! - [`response`]: for 8-bit shots, a [`ResponseCurve`] per channel, recovered
 //!   by Debevec–Malik or Robertson ([`ResponseCurve::recover`]) from samples
