@@ -9,6 +9,7 @@ packages=(
   libusb-1.0-0-dev libudev-dev
   xvfb x11-utils
   chromium fonts-dejavu-core
+  libraw-bin libimage-exiftool-perl
 )
 
 missing=()
