@@ -182,6 +182,18 @@ pub struct SimConfig {
     /// body switches itself off, dropping its connections (a host must
     /// reconnect). `None`: never.
     pub auto_power_off: Option<Duration>,
+    /// Canon EOS: the lens's AF/MF switch is on AF, so the body reports an
+    /// autofocus mode (One Shot) and focuses at each half press.
+    pub lens_af: bool,
+    /// Canon EOS: the host may change the focus mode (bodies whose lens
+    /// switch owns it refuse).
+    pub focus_mode_settable: bool,
+    /// The power switch: once the body has dropped off (the vanish fault),
+    /// it comes back only when this file appears (a power-cycle command
+    /// touches it); the body deletes it on switching on.
+    pub power_switch: Option<std::path::PathBuf>,
+    /// Seed of the fault draws (rates), so a run's faults repeat.
+    pub fault_seed: u64,
 }
 
 impl SimConfig {
@@ -209,6 +221,10 @@ impl Default for SimConfig {
             data_chunk: 32 * 1024,
             vendor: Vendor::Generic,
             auto_power_off: None,
+            lens_af: false,
+            focus_mode_settable: false,
+            power_switch: None,
+            fault_seed: 1,
         }
     }
 }
@@ -235,6 +251,46 @@ pub struct Faults {
     /// internal RAM (as bodies do after some menu visits), so it is held
     /// for the host instead of written to the card.
     pub target_to_ram: bool,
+    /// Canon EOS: the chance that a release switches the capture
+    /// destination to internal RAM (field reports: a third of runs).
+    pub target_to_ram_rate: f64,
+    /// Canon EOS: for this long after a release, another full press
+    /// answers Device Busy (the body still writes the last shot; worse on
+    /// slow hosts).
+    pub busy_after_release: Duration,
+    /// Canon EOS: the chance that a release drops the body off the bus: its
+    /// connections close and it answers no host until it is power-cycled
+    /// (see [`SimConfig::power_switch`]).
+    pub vanish_rate: f64,
+    /// Canon EOS with the lens on AF: the chance that a full press finds
+    /// no focus (a dark pattern is a low-contrast scene), which the body
+    /// answers with Device Busy, as real bodies do.
+    pub focus_fail_rate: f64,
+    /// Canon EOS: the chance that a setting changes after a shot (a dial
+    /// or button bumped, a body that resets its drive mode): the ISO or the
+    /// drive mode moves to another value, reported in the next events.
+    pub drift_rate: f64,
+    /// One host at a time: while one is connected, another is refused at
+    /// its first packet, as a body held by another program (the desktop's
+    /// gphoto2 monitor, a second capture tool) refuses it.
+    pub exclusive: bool,
+}
+
+/// What the fault modes did so far (for tests and the acceptance run).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FaultCounts {
+    /// Releases that switched the destination to RAM.
+    pub to_ram: u32,
+    /// Full presses answered busy inside the window after a release.
+    pub busy: u32,
+    /// Times the body dropped off.
+    pub vanished: u32,
+    /// Times it was switched on again by its power switch.
+    pub power_cycles: u32,
+    /// Full presses that found no focus.
+    pub focus_failures: u32,
+    /// Settings that drifted after a shot.
+    pub drifts: u32,
 }
 
 /// A file or folder on the card.
@@ -318,6 +374,34 @@ struct State {
     capture_dest: u32,
     /// Shots held in RAM (EOS destination RAM), by handle.
     ram: BTreeMap<u32, Object>,
+    /// EOS focus mode.
+    focus_mode: u32,
+    /// EOS drive mode.
+    drive_mode: u32,
+    /// When the last full press released the shutter.
+    last_release: Option<std::time::Instant>,
+    /// The body dropped off and waits for its power switch.
+    off: bool,
+    /// State of the fault draws (xorshift64*).
+    rng: u64,
+    counts: FaultCounts,
+}
+
+impl State {
+    /// A uniform draw in [0, 1).
+    fn draw(&mut self) -> f64 {
+        let mut x = self.rng;
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        self.rng = x;
+        (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// True with probability `rate` (0 or a NaN: never).
+    fn chance(&mut self, rate: f64) -> bool {
+        rate > 0.0 && self.draw() < rate
+    }
 }
 
 /// The simulated camera: configuration, state, faults and renderer.
@@ -362,6 +446,7 @@ impl SimCamera {
                 date,
             },
         );
+        let (lens_af, seed) = (config.lens_af, config.fault_seed);
         SimCamera {
             config,
             state: Mutex::new(State {
@@ -379,6 +464,17 @@ impl SimCamera {
                 eos_events: Writer::default(),
                 capture_dest: eos::DEST_CARD,
                 ram: BTreeMap::new(),
+                focus_mode: if lens_af {
+                    eos::FOCUS_ONE_SHOT
+                } else {
+                    eos::FOCUS_MANUAL
+                },
+                drive_mode: eos::DRIVE_SINGLE,
+                last_release: None,
+                off: false,
+                // Never zero: xorshift would stay there.
+                rng: (seed ^ 0x9E37_79B9_7F4A_7C15) | 1,
+                counts: FaultCounts::default(),
             }),
             faults: Arc::new(Mutex::new(Faults::default())),
             renderer: Mutex::new(renderer),
@@ -451,6 +547,51 @@ impl SimCamera {
     /// EOS capture destination ([`eos::DEST_CARD`] or [`eos::DEST_RAM`]).
     pub fn capture_destination(&self) -> u32 {
         lock(&self.state).capture_dest
+    }
+
+    /// EOS focus mode ([`eos::FOCUS_MANUAL`] when on MF).
+    pub fn focus_mode(&self) -> u32 {
+        lock(&self.state).focus_mode
+    }
+
+    /// EOS drive mode.
+    pub fn drive_mode(&self) -> u32 {
+        lock(&self.state).drive_mode
+    }
+
+    /// Shots held in the body's RAM and not yet fetched.
+    pub fn shots_in_ram(&self) -> usize {
+        lock(&self.state).ram.len()
+    }
+
+    /// What the fault modes did so far.
+    pub fn fault_counts(&self) -> FaultCounts {
+        lock(&self.state).counts
+    }
+
+    /// Whether the body has dropped off and waits for its power switch.
+    pub fn is_off(&self) -> bool {
+        lock(&self.state).off
+    }
+
+    /// Switches the body on again if it is off and its power switch file
+    /// appeared (deleting it); true when it came back.
+    pub fn poll_power_switch(&self) -> bool {
+        let Some(switch) = &self.config.power_switch else {
+            return false;
+        };
+        let mut s = lock(&self.state);
+        if !s.off || !switch.exists() {
+            return false;
+        }
+        let _ = std::fs::remove_file(switch);
+        s.off = false;
+        s.counts.power_cycles += 1;
+        s.last_release = None;
+        // A body switched on again starts with its own settings: the
+        // destination is the card it was set to, RAM shots are gone.
+        s.ram.clear();
+        true
     }
 
     /// Answers one request; `data_in` is what the host sent in a data phase.
@@ -781,12 +922,14 @@ impl SimCamera {
         // Values first: libgphoto2 files an allowed-values list only under
         // a property it has already seen.
         let (shutter, aperture, iso, dest) = (s.shutter, s.aperture, s.iso, s.capture_dest);
+        let (focus, drive) = (s.focus_mode, s.drive_mode);
         let w = &mut s.eos_events;
         eos::prop_value(w, eos::prop::SHUTTER_SPEED, eos::tv_code(shutter));
         eos::prop_value(w, eos::prop::APERTURE, eos::av_code(aperture));
         eos::prop_value(w, eos::prop::ISO, eos::iso_code(iso));
         eos::prop_value(w, eos::prop::CAPTURE_DESTINATION, dest);
-        eos::prop_value(w, eos::prop::FOCUS_MODE, eos::FOCUS_MANUAL);
+        eos::prop_value(w, eos::prop::FOCUS_MODE, focus);
+        eos::prop_value(w, eos::prop::DRIVE_MODE, drive);
         eos::prop_value(
             w,
             eos::prop::BATTERY_POWER,
@@ -804,6 +947,17 @@ impl SimCamera {
             w,
             eos::prop::CAPTURE_DESTINATION,
             &[eos::DEST_CARD, eos::DEST_RAM],
+        );
+        // A lens switch that owns the focus mode leaves one choice: its own.
+        if self.config.focus_mode_settable {
+            eos::avail_list(w, eos::prop::FOCUS_MODE, &eos::FOCUS_MODES);
+        } else {
+            eos::avail_list(w, eos::prop::FOCUS_MODE, &[focus]);
+        }
+        eos::avail_list(
+            w,
+            eos::prop::DRIVE_MODE,
+            &[eos::DRIVE_SINGLE, eos::DRIVE_CONTINUOUS],
         );
     }
 
@@ -852,6 +1006,7 @@ impl SimCamera {
                     eos::prop::SHUTTER_SPEED,
                     eos::prop::ISO,
                     eos::prop::FOCUS_MODE,
+                    eos::prop::DRIVE_MODE,
                     eos::prop::BATTERY_POWER,
                     eos::prop::AVAILABLE_SHOTS,
                     eos::prop::CAPTURE_DESTINATION,
@@ -912,20 +1067,77 @@ impl SimCamera {
             // Half press (1) focuses; full press (2, or 3 on EOS M) shoots.
             eos::op::REMOTE_RELEASE_ON if p(0) == 1 => Answer::code(rc::OK),
             eos::op::REMOTE_RELEASE_ON => {
-                if std::mem::take(&mut lock(&self.faults).target_to_ram) {
-                    let mut s = lock(&self.state);
-                    s.capture_dest = eos::DEST_RAM;
-                    eos::prop_value(
-                        &mut s.eos_events,
-                        eos::prop::CAPTURE_DESTINATION,
-                        eos::DEST_RAM,
-                    );
+                if let Some(refused) = self.eos_release_faults() {
+                    return Some(refused);
                 }
                 self.initiate_capture(transaction)
             }
             op::INITIATE_CAPTURE => Answer::code(rc::OPERATION_NOT_SUPPORTED),
             _ => return None,
         })
+    }
+
+    /// The faults a full press meets before the shot: the body drops off,
+    /// is still busy with the last shot, finds no focus, or switches its
+    /// destination to RAM (the shot then goes on). `Some`: the answer
+    /// instead of a shot.
+    fn eos_release_faults(&self) -> Option<Answer> {
+        let faults = lock(&self.faults).clone();
+        let mut s = lock(&self.state);
+        if s.chance(faults.vanish_rate) {
+            s.off = true;
+            s.counts.vanished += 1;
+            tracing::info!("the body drops off until it is power-cycled (fault)");
+            return Some(Answer::Drop);
+        }
+        let now = std::time::Instant::now();
+        if let Some(at) = s.last_release {
+            if now.duration_since(at) < faults.busy_after_release {
+                s.counts.busy += 1;
+                return Some(Answer::code(rc::DEVICE_BUSY));
+            }
+        }
+        if s.focus_mode != eos::FOCUS_MANUAL && s.chance(faults.focus_fail_rate) {
+            s.counts.focus_failures += 1;
+            return Some(Answer::code(rc::DEVICE_BUSY));
+        }
+        let to_ram = std::mem::take(&mut lock(&self.faults).target_to_ram)
+            || s.chance(faults.target_to_ram_rate);
+        if to_ram && s.capture_dest != eos::DEST_RAM {
+            s.capture_dest = eos::DEST_RAM;
+            s.counts.to_ram += 1;
+            eos::prop_value(
+                &mut s.eos_events,
+                eos::prop::CAPTURE_DESTINATION,
+                eos::DEST_RAM,
+            );
+        }
+        s.last_release = Some(now);
+        None
+    }
+
+    /// After a shot, with the drift fault's chance, the ISO or the drive
+    /// mode moves to another value (reported in the next events).
+    fn drift_after_shot(&self, s: &mut State) {
+        let rate = lock(&self.faults).drift_rate;
+        if !self.is_eos() || !s.chance(rate) {
+            return;
+        }
+        s.counts.drifts += 1;
+        if s.draw() < 0.5 {
+            let i = ISOS.iter().position(|&v| v == s.iso).unwrap_or(0);
+            s.iso = ISOS[(i + 1 + (s.draw() * (ISOS.len() - 1) as f64) as usize) % ISOS.len()];
+            let code = eos::iso_code(s.iso);
+            eos::prop_value(&mut s.eos_events, eos::prop::ISO, code);
+        } else {
+            s.drive_mode = if s.drive_mode == eos::DRIVE_SINGLE {
+                eos::DRIVE_CONTINUOUS
+            } else {
+                eos::DRIVE_SINGLE
+            };
+            let mode = s.drive_mode;
+            eos::prop_value(&mut s.eos_events, eos::prop::DRIVE_MODE, mode);
+        }
     }
 
     fn set_eos_prop(&self, data: &[u8]) -> u16 {
@@ -954,6 +1166,16 @@ impl SimCamera {
                 s.capture_dest = value
             }
             eos::prop::CAPTURE_DESTINATION => return rc::INVALID_DEVICE_PROP_VALUE,
+            eos::prop::FOCUS_MODE if !self.config.focus_mode_settable => {
+                return eos::RC_OPERATION_REFUSED
+            }
+            eos::prop::FOCUS_MODE if eos::FOCUS_MODES.contains(&value) => s.focus_mode = value,
+            eos::prop::DRIVE_MODE
+                if value == eos::DRIVE_SINGLE || value == eos::DRIVE_CONTINUOUS =>
+            {
+                s.drive_mode = value
+            }
+            eos::prop::FOCUS_MODE | eos::prop::DRIVE_MODE => return rc::INVALID_DEVICE_PROP_VALUE,
             _ => return rc::DEVICE_PROP_NOT_SUPPORTED,
         }
         // The body confirms the new value in its next event block.
@@ -1082,6 +1304,7 @@ impl SimCamera {
             }
             s.file_number += 1;
             s.last_shot_bytes = bytes.max(1);
+            self.drift_after_shot(&mut s);
             return Ok(added);
         }
         if s.files_in_folder >= self.config.files_per_folder || s.file_number > 9999 {
@@ -1136,6 +1359,7 @@ impl SimCamera {
             added.push(handle);
         }
         s.last_shot_bytes = bytes.max(1);
+        self.drift_after_shot(&mut s);
         Ok(added)
     }
 }
@@ -1467,5 +1691,98 @@ mod tests {
             props.contains(&eos::prop::SHUTTER_SPEED) && props.contains(&eos::prop::FOCUS_MODE)
         );
         assert_eq!(le(&di, props_at + 4 + 4 * n_props), 0);
+    }
+
+    #[test]
+    fn eos_field_faults_at_their_rates_and_the_power_switch() {
+        let full_press =
+            |cam: &SimCamera, t: u32| cam.handle(eos::op::REMOTE_RELEASE_ON, &[2], &[], t);
+        // Target flips at about the rate asked, each counted once.
+        let cam = camera(SimConfig {
+            fault_seed: 7,
+            ..SimConfig::canon_eos()
+        });
+        cam.faults().lock().unwrap().target_to_ram_rate = 0.3;
+        let mut flips = 0;
+        for t in 0..1000 {
+            assert!(matches!(full_press(&cam, t), Answer::Capture { .. }));
+            if cam.capture_destination() == eos::DEST_RAM {
+                flips += 1;
+                lock(&cam.state).capture_dest = eos::DEST_CARD;
+            }
+        }
+        assert!((250..350).contains(&flips), "{flips} flips of 1000");
+        assert_eq!(cam.fault_counts().to_ram, flips);
+
+        // Busy inside the window after a release, free after it.
+        let cam = camera(SimConfig::canon_eos());
+        cam.faults().lock().unwrap().busy_after_release = Duration::from_millis(150);
+        assert!(matches!(full_press(&cam, 1), Answer::Capture { .. }));
+        assert_eq!(full_press(&cam, 2), Answer::code(rc::DEVICE_BUSY));
+        std::thread::sleep(Duration::from_millis(200));
+        assert!(matches!(full_press(&cam, 3), Answer::Capture { .. }));
+
+        // AF on: focus failures answer busy; on MF none happen.
+        let cam = camera(SimConfig {
+            lens_af: true,
+            ..SimConfig::canon_eos()
+        });
+        cam.faults().lock().unwrap().focus_fail_rate = 1.0;
+        assert_eq!(full_press(&cam, 1), Answer::code(rc::DEVICE_BUSY));
+        assert_eq!(cam.fault_counts().focus_failures, 1);
+        // The lens switch owns the focus mode: the host cannot change it.
+        let mut set = Writer::default();
+        set.u32(12);
+        set.u32(eos::prop::FOCUS_MODE);
+        set.u32(eos::FOCUS_MANUAL);
+        let set = set.into_bytes();
+        assert_eq!(
+            cam.handle(eos::op::SET_DEVICE_PROP_VALUE_EX, &[], &set, 2),
+            Answer::code(eos::RC_OPERATION_REFUSED)
+        );
+        let cam = camera(SimConfig {
+            lens_af: true,
+            focus_mode_settable: true,
+            ..SimConfig::canon_eos()
+        });
+        cam.faults().lock().unwrap().focus_fail_rate = 1.0;
+        assert_eq!(
+            cam.handle(eos::op::SET_DEVICE_PROP_VALUE_EX, &[], &set, 1),
+            Answer::code(rc::OK)
+        );
+        assert_eq!(cam.focus_mode(), eos::FOCUS_MANUAL);
+        assert!(matches!(full_press(&cam, 2), Answer::Capture { .. }));
+
+        // A body that drops off stays off until its power switch file appears.
+        let switch = std::env::temp_dir().join(format!("ptpip-sim-switch-{}", std::process::id()));
+        let _ = std::fs::remove_file(&switch);
+        let cam = camera(SimConfig {
+            power_switch: Some(switch.clone()),
+            ..SimConfig::canon_eos()
+        });
+        cam.faults().lock().unwrap().vanish_rate = 1.0;
+        assert_eq!(full_press(&cam, 1), Answer::Drop);
+        assert!(cam.is_off());
+        assert!(!cam.poll_power_switch());
+        std::fs::write(&switch, b"").unwrap();
+        assert!(cam.poll_power_switch());
+        assert!(!cam.is_off() && !switch.exists());
+        assert_eq!(cam.fault_counts().power_cycles, 1);
+    }
+
+    #[test]
+    fn eos_settings_drift_after_a_shot_and_are_reported() {
+        let cam = camera(SimConfig::canon_eos());
+        cam.faults().lock().unwrap().drift_rate = 1.0;
+        let before = (cam.settings().iso, cam.drive_mode());
+        let Answer::Capture { shot, .. } = cam.handle(eos::op::REMOTE_RELEASE_ON, &[2], &[], 1)
+        else {
+            panic!("no shot");
+        };
+        // The shot is taken at the settings asked; they move afterwards.
+        assert_eq!(shot.settings.iso, before.0);
+        cam.store_shot(&shot).unwrap();
+        assert_ne!((cam.settings().iso, cam.drive_mode()), before);
+        assert_eq!(cam.fault_counts().drifts, 1);
     }
 }

@@ -63,6 +63,8 @@ pub mod prop {
     pub const SHUTTER_SPEED: u32 = 0xD102;
     /// ISO (Canon ISO code).
     pub const ISO: u32 = 0xD103;
+    /// Drive mode ([`DRIVE_SINGLE`], [`DRIVE_CONTINUOUS`]).
+    pub const DRIVE_MODE: u32 = 0xD106;
     /// Focus mode ([`FOCUS_MANUAL`]: the lens switched to MF).
     pub const FOCUS_MODE: u32 = 0xD108;
     /// Battery (0 low, 1 half, 2 full, 4 three quarters, 5 quarter).
@@ -79,6 +81,19 @@ pub mod prop {
 /// focuses once by hand on a still object; libgphoto2 then skips its wait
 /// for autofocus results on each half press.
 pub const FOCUS_MANUAL: u32 = 3;
+
+/// Focus mode of a body that focuses by itself at each half press (One Shot AF).
+pub const FOCUS_ONE_SHOT: u32 = 0;
+/// Focus modes an AF lens offers: One Shot, AI Servo, AI Focus, Manual.
+pub const FOCUS_MODES: [u32; 4] = [0, 1, 2, FOCUS_MANUAL];
+
+/// Drive mode: one photograph per release.
+pub const DRIVE_SINGLE: u32 = 0;
+/// Drive mode: a burst for as long as the release is held.
+pub const DRIVE_CONTINUOUS: u32 = 1;
+
+/// Canon's "operation refused" response (a setting the body's switches own).
+pub const RC_OPERATION_REFUSED: u16 = 0xA005;
 
 /// Capture destination: the card.
 pub const DEST_CARD: u32 = 2;

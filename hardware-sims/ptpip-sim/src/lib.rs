@@ -8,7 +8,11 @@
 //! - [`camera::SimCamera`]: the body — ExposureTime, FNumber,
 //!   ExposureIndex and BatteryLevel properties, a card with DCIM folders
 //!   that roll over, captures, and [`camera::Faults`] on demand (busy,
-//!   slow, dropped connection, hang, card full).
+//!   slow, dropped connection, hang, card full) and, for the Canon EOS
+//!   personality, the failures bodies have in the field, each at a rate
+//!   or in a window: capture target flipping to RAM, busy after release,
+//!   dropping off until power-cycled, autofocus not finding focus,
+//!   settings drifting between shots, and a second host holding the body.
 //! - [`server::SimServer`]: command and event channels on 127.0.0.1,
 //!   sessions, multi-packet data phases, and capture events sent after the
 //!   reply (libgphoto2 gives every socket read only about 2.5 s).
@@ -36,7 +40,7 @@ pub mod server;
 pub mod vlab_render;
 pub mod wire;
 
-pub use camera::{Faults, SimCamera, SimConfig, Vendor};
+pub use camera::{FaultCounts, Faults, SimCamera, SimConfig, Vendor};
 pub use model_render::{PhotoModelRenderer, ViewSource};
 pub use render::{DirectViewRenderer, RenderError, RenderedShot, ShotRenderer, ShotRequest};
 pub use server::{ServerConfig, SimServer};

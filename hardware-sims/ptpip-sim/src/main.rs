@@ -88,6 +88,39 @@ struct Args {
     /// Fault: the card is full.
     #[arg(long)]
     card_full: bool,
+    /// Canon EOS fault: the chance per release that the capture target
+    /// flips to internal RAM.
+    #[arg(long, default_value_t = 0.0)]
+    target_to_ram_rate: f64,
+    /// Canon EOS fault: milliseconds after a release during which a full
+    /// press answers Device Busy.
+    #[arg(long, default_value_t = 0)]
+    busy_after_release_ms: u64,
+    /// Canon EOS fault: the chance per release that the body drops off
+    /// until power-cycled (give --power-switch).
+    #[arg(long, default_value_t = 0.0)]
+    vanish_rate: f64,
+    /// The file whose appearance switches a dropped-off body on again.
+    #[arg(long)]
+    power_switch: Option<PathBuf>,
+    /// Canon EOS: the lens is on AF (the body focuses at each half press).
+    #[arg(long)]
+    lens_af: bool,
+    /// Canon EOS: the host may change the focus mode (else the lens switch owns it).
+    #[arg(long)]
+    focus_mode_settable: bool,
+    /// Canon EOS fault (lens on AF): the chance per full press that no focus is found.
+    #[arg(long, default_value_t = 0.0)]
+    focus_fail_rate: f64,
+    /// Canon EOS fault: the chance per shot that the ISO or drive mode drifts.
+    #[arg(long, default_value_t = 0.0)]
+    drift_rate: f64,
+    /// Fault: one host at a time; a second is refused while one is connected.
+    #[arg(long)]
+    exclusive: bool,
+    /// Seed of the fault draws.
+    #[arg(long, default_value_t = 1)]
+    fault_seed: u64,
 }
 
 fn main() -> Result<()> {
@@ -109,6 +142,21 @@ fn main() -> Result<()> {
         bail!(
             "--slow-ms {}: libgphoto2 gives up on a reply after about 2500 ms; use < 2000",
             args.slow_ms
+        );
+    }
+    for (flag, rate) in [
+        ("--target-to-ram-rate", args.target_to_ram_rate),
+        ("--vanish-rate", args.vanish_rate),
+        ("--focus-fail-rate", args.focus_fail_rate),
+        ("--drift-rate", args.drift_rate),
+    ] {
+        if !(0.0..=1.0).contains(&rate) {
+            bail!("{flag} {rate}: a chance, 0..=1");
+        }
+    }
+    if args.vanish_rate > 0.0 && args.power_switch.is_none() {
+        bail!(
+            "--vanish-rate needs --power-switch FILE: the body comes back only when FILE appears"
         );
     }
     if args.battery > 100 {
@@ -164,6 +212,10 @@ fn main() -> Result<()> {
             battery_percent: args.battery,
             auto_power_off: (args.auto_power_off_s.is_finite() && args.auto_power_off_s > 0.0)
                 .then(|| Duration::from_secs_f64(args.auto_power_off_s)),
+            lens_af: args.lens_af,
+            focus_mode_settable: args.focus_mode_settable,
+            power_switch: args.power_switch.clone(),
+            fault_seed: args.fault_seed,
             ..base
         },
         renderer,
@@ -177,6 +229,12 @@ fn main() -> Result<()> {
         f.hang_next_capture = args.hang_first_capture;
         f.complete_without_file = args.complete_without_file;
         f.card_full = args.card_full;
+        f.target_to_ram_rate = args.target_to_ram_rate;
+        f.busy_after_release = Duration::from_millis(args.busy_after_release_ms);
+        f.vanish_rate = args.vanish_rate;
+        f.focus_fail_rate = args.focus_fail_rate;
+        f.drift_rate = args.drift_rate;
+        f.exclusive = args.exclusive;
     }
     let server = SimServer::start(
         camera,

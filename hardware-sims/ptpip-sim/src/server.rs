@@ -163,6 +163,17 @@ impl SimServer {
             let shared = shared.clone();
             threads.push(std::thread::spawn(move || accept_loop(l, shared)));
         }
+        if shared.camera.config().power_switch.is_some() {
+            let shared = shared.clone();
+            threads.push(std::thread::spawn(move || {
+                while !shared.stop.load(Ordering::SeqCst) {
+                    if shared.camera.poll_power_switch() {
+                        info!("power switch: the body is on again");
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }));
+        }
         if let Some(after) = shared.camera.config().auto_power_off {
             let shared = shared.clone();
             threads.push(std::thread::spawn(move || power_watch(shared, after)));
@@ -302,6 +313,33 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> i
     };
     stream.set_read_timeout(None)?;
     match first.kind {
+        // A body that dropped off answers nothing until power-cycled.
+        _ if shared.camera.is_off() => {
+            info!(%peer, "the body is off: connection closed");
+            Ok(())
+        }
+        packet::INIT_COMMAND_REQUEST
+            if shared
+                .camera
+                .faults()
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .exclusive
+                && !shared
+                    .sessions
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .is_empty() =>
+        {
+            warn!(%peer, "held by another host: refused");
+            let mut w = Writer::default();
+            w.u32(1);
+            Packet {
+                kind: packet::INIT_FAIL,
+                payload: w.into_bytes(),
+            }
+            .write_to(&mut stream)
+        }
         packet::INIT_COMMAND_REQUEST => {
             let mut r = Reader::new(&first.payload);
             for _ in 0..16 {
