@@ -7,11 +7,13 @@
 //! line, until `close` or end of input.
 
 use crate::exifcheck;
-use crate::matching::{is_card_target, pick_aperture, pick_iso, pick_shutter};
-use crate::protocol::{HostReply, HostRequest};
+use crate::matching::{
+    is_card_target, is_manual_focus, is_single_drive, pick_aperture, pick_iso, pick_shutter,
+};
+use crate::protocol::{AutofocusPolicy, HostReply, HostRequest};
 use devices::{
     CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile, ExposureSettings,
-    ImageFormat,
+    ImageFormat, SettingCorrection,
 };
 use gphoto2::error::ErrorKind;
 use gphoto2::widget::{RadioWidget, Widget};
@@ -73,6 +75,53 @@ struct Session {
     camera: Option<Camera>,
     asked: Option<ExposureSettings>,
     seen: RecentFiles,
+    /// What each setting that matters must read back as after a shot:
+    /// widget names and the choice (shutter, ISO, aperture as set; focus
+    /// mode and drive mode as made at opening).
+    keep: Vec<(&'static [&'static str], String)>,
+    /// Corrections made since the last shot's reply.
+    pending: Vec<SettingCorrection>,
+    /// The body stays on autofocus (the policy allows it).
+    autofocus: bool,
+    /// Shots may go to the body's RAM (it offers no card).
+    allow_ram: bool,
+}
+
+const SHUTTER: &[&str] = &["shutterspeed", "shutterspeed2"];
+const ISO: &[&str] = &["iso", "isospeed"];
+const APERTURE: &[&str] = &["aperture", "f-number"];
+const FOCUS_MODE: &[&str] = &["focusmode"];
+const DRIVE_MODE: &[&str] = &["drivemode"];
+const CAPTURE_TARGET: &[&str] = &["capturetarget"];
+
+/// Tells libgphoto2's ptp2 driver to capture to the card (its
+/// `capturetarget` setting, kept in `~/.gphoto/settings`): the driver
+/// reads it when it opens a Canon and sets the body's destination from it,
+/// so the card survives every reopening (the widget alone does not).
+fn set_ptp2_capture_target_card() {
+    use std::ffi::CString;
+    let (Ok(mut id), Ok(mut key), Ok(mut value)) = (
+        CString::new("ptp2").map(CString::into_bytes_with_nul),
+        CString::new("capturetarget").map(CString::into_bytes_with_nul),
+        CString::new("card").map(CString::into_bytes_with_nul),
+    ) else {
+        return;
+    };
+    // SAFETY: three NUL-terminated buffers owned here and alive for the
+    // call; libgphoto2 copies them (its prototype lacks `const` only).
+    let r = unsafe {
+        gphoto2::libgphoto2_sys::gp_setting_set(
+            id.as_mut_ptr().cast(),
+            key.as_mut_ptr().cast(),
+            value.as_mut_ptr().cast(),
+        )
+    };
+    if r < 0 {
+        warn!(
+            code = r,
+            "could not store libgphoto2's ptp2 capturetarget setting"
+        );
+    }
 }
 
 /// Camera paths downloaded lately: a name seen again means the camera handed
@@ -118,40 +167,251 @@ impl Session {
             .ok_or_else(|| fail(CameraErrorKind::Disconnected, operation, "camera not open"))
     }
 
-    fn open(&mut self, model: &str, port: &str, list_card: bool) -> Result<HostReply, Failure> {
+    /// The processes holding the camera at `port` when opening failed
+    /// with `e`, and what to tell the operator; `None` when nobody holds it.
+    fn holders(port: &str, e: &gphoto2::Error) -> Option<(Vec<crate::usb::Holder>, String)> {
+        if let Some((bus, address)) = crate::usb::parse_usb_port(port) {
+            if e.kind() != ErrorKind::IoUsbClaim {
+                return None;
+            }
+            let node = crate::usb::device_node(bus, address);
+            let holders = crate::usb::holders_of(&node);
+            let advice = crate::usb::claim_advice(&node, &holders);
+            return Some((holders, advice));
+        }
+        let (ip, p) = crate::usb::parse_ptpip_port(port)?;
+        let holders = crate::usb::socket_holders(ip, p);
+        if holders.is_empty() {
+            return None;
+        }
+        let advice = crate::usb::socket_advice(port, &holders);
+        Some((holders, advice))
+    }
+
+    fn open(&mut self, model: &str, port: &str, opts: &OpenOptions) -> Result<HostReply, Failure> {
         self.camera = None;
+        self.keep.clear();
+        self.pending.clear();
+        self.autofocus = false;
+        self.allow_ram = opts.allow_ram_target;
+        if !opts.allow_ram_target {
+            set_ptp2_capture_target_card();
+        }
         let desc = gphoto2::list::CameraDescriptor {
             model: model.to_string(),
             port: port.to_string(),
         };
-        let camera = self.context.get_camera(&desc).wait().map_err(|e| {
-            if e.kind() == ErrorKind::IoUsbClaim {
-                if let Some((bus, address)) = crate::usb::parse_usb_port(port) {
+        let mut tried_stopping = false;
+        let camera = loop {
+            // libgphoto2 connects at the first call after the camera is
+            // made: the storage list makes that happen here, where a
+            // refused connection is an opening that failed.
+            let opened = self
+                .context
+                .get_camera(&desc)
+                .wait()
+                .and_then(|c| c.storages().wait().map(|_| c));
+            match opened {
+                Ok(c) => break c,
+                Err(e) => {
+                    let Some((holders, advice)) = Self::holders(port, &e) else {
+                        return Err(gp("open")(e));
+                    };
+                    if opts.stop_holders && !holders.is_empty() && !tried_stopping {
+                        tried_stopping = true;
+                        let left = crate::usb::stop_holders(&holders, Duration::from_secs(3));
+                        if left.is_empty() {
+                            warn!("{advice}: stopped them (camera.stop_holders); opening again");
+                            continue;
+                        }
+                    }
                     // Held by another process: retrying cannot help, the
                     // operator must free it; say by whom and how.
-                    let node = crate::usb::device_node(bus, address);
-                    let advice = crate::usb::claim_advice(&node, &crate::usb::holders_of(&node));
-                    return fail(
+                    return Err(fail(
                         CameraErrorKind::Misconfigured,
                         "open",
                         format!("{e}: {advice}"),
-                    );
+                    ));
                 }
             }
-            gp("open")(e)
-        })?;
+        };
         info!(model, port, "camera open");
         self.camera = Some(camera);
+        self.card_target_at_open()?;
+        self.autofocus = self.focus_at_open(opts.autofocus)?;
+        self.drive_at_open()?;
         let info = CameraInfo {
             model: model.to_string(),
             port: port.to_string(),
         };
-        let on_card = if list_card {
+        let on_card = if opts.list_card {
             self.list_card()?
         } else {
             Vec::new()
         };
-        Ok(HostReply::Opened { info, on_card })
+        Ok(HostReply::Opened {
+            info,
+            on_card,
+            autofocus: self.autofocus,
+        })
+    }
+
+    /// Puts the capture target on the card, or refuses a body that offers
+    /// none (no card in it) unless shots to RAM are allowed.
+    fn card_target_at_open(&mut self) -> Result<(), Failure> {
+        let Some(widget) = self.radio(CAPTURE_TARGET) else {
+            // Generic PTP bodies always write to the card.
+            return Ok(());
+        };
+        let choices: Vec<String> = widget.choices_iter().collect();
+        if !choices.iter().any(|c| is_card_target(c)) {
+            if self.allow_ram {
+                warn!("the body offers no card as capture target: shooting to its RAM");
+                return Ok(());
+            }
+            return Err(fail(
+                CameraErrorKind::Misconfigured,
+                "open",
+                format!(
+                    "the body offers no memory card as capture target (choices: {}): is a card in it? \
+                     Shots held in its RAM are lost when their download fails; put a card in, or set \
+                     camera.allow_ram_target = true",
+                    choices.join(", ")
+                ),
+            ));
+        }
+        self.ensure_card_target()?;
+        Ok(())
+    }
+
+    /// A body on autofocus: switched to manual focus, refused, or allowed
+    /// (true: it stays on AF).
+    fn focus_at_open(&mut self, policy: AutofocusPolicy) -> Result<bool, Failure> {
+        let Some(widget) = self.radio(FOCUS_MODE) else {
+            return Ok(false);
+        };
+        let mode = widget.choice();
+        if is_manual_focus(&mode) {
+            self.keep.push((FOCUS_MODE, mode));
+            return Ok(false);
+        }
+        let choices: Vec<String> = widget.choices_iter().collect();
+        match policy {
+            AutofocusPolicy::Allow => {
+                warn!(mode, "the body is on autofocus (allowed): each release waits for focus");
+                Ok(true)
+            }
+            AutofocusPolicy::Refuse => Err(fail(
+                CameraErrorKind::Misconfigured,
+                "open",
+                format!(
+                    "the body is on autofocus ({mode}): set the lens's AF/MF switch to MF and focus \
+                     once by hand (a dark pattern gives autofocus nothing to find), or set \
+                     camera.autofocus = \"allow\""
+                ),
+            )),
+            AutofocusPolicy::SwitchToManual => {
+                let manual = choices.iter().find(|c| is_manual_focus(c)).cloned();
+                let switched = manual.as_ref().is_some_and(|m| {
+                    self.set_choice(FOCUS_MODE, "set focusmode", m).is_ok()
+                });
+                match manual {
+                    Some(m) if switched => {
+                        warn!(was = mode, "the body was on autofocus: switched to {m}");
+                        self.keep.push((FOCUS_MODE, m));
+                        Ok(false)
+                    }
+                    _ => Err(fail(
+                        CameraErrorKind::Misconfigured,
+                        "open",
+                        format!(
+                            "the body is on autofocus ({mode}) and does not let the host switch it \
+                             to manual focus (choices: {}; its lens switch owns it): set the lens's \
+                             AF/MF switch to MF and focus once by hand, or set camera.autofocus = \
+                             \"allow\" to shoot with autofocus (a dark pattern may find no focus)",
+                            choices.join(", ")
+                        ),
+                    )),
+                }
+            }
+        }
+    }
+
+    /// One photograph per release: a body in another drive mode (a burst,
+    /// a self-timer) is set to single shots.
+    fn drive_at_open(&mut self) -> Result<(), Failure> {
+        let Some(widget) = self.radio(DRIVE_MODE) else {
+            return Ok(());
+        };
+        let mode = widget.choice();
+        if is_single_drive(&mode) {
+            self.keep.push((DRIVE_MODE, mode));
+            return Ok(());
+        }
+        let single = widget.choices_iter().find(|c| is_single_drive(c));
+        let Some(single) = single else {
+            return Err(fail(
+                CameraErrorKind::Misconfigured,
+                "open",
+                format!("the body's drive mode is {mode} and it offers no single-shot mode: set it to single shots"),
+            ));
+        };
+        self.set_choice(DRIVE_MODE, "set drivemode", &single)?;
+        self.pending.push(SettingCorrection {
+            setting: "drivemode".into(),
+            found: mode,
+            restored: single.clone(),
+        });
+        self.keep.push((DRIVE_MODE, single));
+        Ok(())
+    }
+
+    /// Sets the widget found under `names` to `choice` and reads it back.
+    fn set_choice(&self, names: &[&str], op: &str, choice: &str) -> Result<(), Failure> {
+        let camera = self.camera(op)?;
+        let widget = self.radio(names).ok_or_else(|| {
+            fail(
+                CameraErrorKind::Unsupported,
+                op,
+                format!("no {} widget", names.join("/")),
+            )
+        })?;
+        widget.set_choice(choice).map_err(gp(op))?;
+        camera.set_config(&widget).wait().map_err(gp(op))?;
+        let back = self.radio(names).map(|w| w.choice()).unwrap_or_default();
+        if back != choice {
+            return Err(fail(
+                CameraErrorKind::Protocol,
+                op,
+                format!("set {choice}, camera reports {back}"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Reads back every setting that matters and sets back what drifted,
+    /// recording each correction.
+    fn reassert_settings(&mut self) -> Result<(), Failure> {
+        for (names, want) in self.keep.clone() {
+            let Some(widget) = self.radio(names) else {
+                continue;
+            };
+            let found = widget.choice();
+            if found == want {
+                continue;
+            }
+            warn!(
+                setting = names[0],
+                found, want, "setting drifted; setting it back"
+            );
+            self.set_choice(names, &format!("set {}", names[0]), &want)?;
+            self.pending.push(SettingCorrection {
+                setting: names[0].to_string(),
+                found,
+                restored: want,
+            });
+        }
+        Ok(())
     }
 
     /// Every file under the storage folders, as camera paths: the
@@ -214,7 +474,7 @@ impl Session {
         names: &[&str],
         what: &str,
         pick: impl Fn(&[String]) -> Option<String>,
-    ) -> Result<(), Failure> {
+    ) -> Result<String, Failure> {
         let op = format!("set {what}");
         let camera = self.camera(&op)?;
         let widget = self.radio(names).ok_or_else(|| {
@@ -245,30 +505,33 @@ impl Session {
                 ));
             }
         }
-        Ok(())
+        Ok(choice)
     }
 
     fn set_exposure(&mut self, s: &ExposureSettings) -> Result<HostReply, Failure> {
-        self.set_radio(&["shutterspeed", "shutterspeed2"], "shutterspeed", |c| {
-            pick_shutter(c, s.shutter)
-        })?;
-        self.set_radio(&["iso", "isospeed"], "iso", |c| pick_iso(c, s.iso))?;
-        self.set_radio(&["aperture", "f-number"], "aperture", |c| {
+        let shutter = self.set_radio(SHUTTER, "shutterspeed", |c| pick_shutter(c, s.shutter))?;
+        let iso = self.set_radio(ISO, "iso", |c| pick_iso(c, s.iso))?;
+        let aperture = self.set_radio(APERTURE, "aperture", |c| {
             pick_aperture(c, s.aperture as f64)
         })?;
+        self.keep
+            .retain(|(n, _)| ![SHUTTER, ISO, APERTURE].contains(n));
+        self.keep
+            .extend([(SHUTTER, shutter), (ISO, iso), (APERTURE, aperture)]);
         self.asked = Some(*s);
         Ok(HostReply::Done)
     }
 
     /// Sets the capture target back to the card if it drifted to internal
     /// RAM (where shots vanish once downloaded or lost); true when fixed.
-    fn ensure_card_target(&self) -> Result<bool, Failure> {
-        let Some(widget) = self.radio(&["capturetarget"]) else {
+    fn ensure_card_target(&self) -> Result<Option<(String, String)>, Failure> {
+        let Some(widget) = self.radio(CAPTURE_TARGET) else {
             // Generic PTP bodies always write to the card.
-            return Ok(false);
+            return Ok(None);
         };
-        if is_card_target(&widget.choice()) {
-            return Ok(false);
+        let was = widget.choice();
+        if is_card_target(&was) || self.allow_ram {
+            return Ok(None);
         }
         let camera = self.camera("set capturetarget")?;
         let card = widget
@@ -290,7 +553,7 @@ impl Session {
             .set_config(&widget)
             .wait()
             .map_err(gp("set capturetarget"))?;
-        Ok(true)
+        Ok(Some((was, card)))
     }
 
     /// Puts the capture target on the card again even though the widget
@@ -298,7 +561,7 @@ impl Session {
     /// the body's destination (0xD11C), so a body that drifted to RAM is only
     /// seen when a shot arrives from RAM. Choosing another value first marks
     /// the widget changed, so libgphoto2 writes the card target to the body.
-    fn force_card_target(&self) -> Result<(), Failure> {
+    fn force_card_target(&self) -> Result<String, Failure> {
         let op = "set capturetarget";
         let camera = self.camera(op)?;
         let widget = self
@@ -314,7 +577,7 @@ impl Session {
         }
         widget.set_choice(card).map_err(gp(op))?;
         camera.set_config(&widget).wait().map_err(gp(op))?;
-        Ok(())
+        Ok(card.clone())
     }
 
     fn capture(
@@ -323,8 +586,17 @@ impl Session {
         stem: &str,
         shot: &ShotAsked,
     ) -> Result<HostReply, Failure> {
-        let target_fixed = self.ensure_card_target()?;
+        if let Some((found, restored)) = self.ensure_card_target()? {
+            self.pending.push(SettingCorrection {
+                setting: "capturetarget".into(),
+                found,
+                restored,
+            });
+        }
+        let target_fixed =
+            !self.pending.is_empty() && self.pending.iter().any(|c| c.setting == "capturetarget");
         let asked = self.asked;
+        let autofocus = self.autofocus;
         let camera = self
             .camera
             .as_ref()
@@ -348,7 +620,14 @@ impl Session {
                     format!("card full ({e})"),
                 ));
             }
-            return Err(gp("capture")(e));
+            let mut f = gp("capture")(e);
+            if autofocus && f.kind == CameraErrorKind::Busy {
+                // An EOS on AF that finds no focus refuses the full press
+                // with Device Busy, as it does while still writing a shot.
+                f.detail
+                    .push_str(" (the lens is on autofocus: focus may not have been found)");
+            }
+            return Err(f);
         }
         let added = wait_for_files(camera, shot)?;
         let folder = added[0].0.clone();
@@ -425,15 +704,22 @@ impl Session {
             }
         }
         let mut target_fixed = target_fixed;
-        if from_ram {
+        if from_ram && !self.allow_ram {
             warn!("shot came from the camera's RAM: capture target drifted off the card");
-            self.force_card_target()?;
+            let card = self.force_card_target()?;
+            self.pending.push(SettingCorrection {
+                setting: "capturetarget".into(),
+                found: "Internal RAM (the shot came from the body's RAM; downloaded)".into(),
+                restored: card,
+            });
             target_fixed = true;
         }
+        self.reassert_settings()?;
         Ok(HostReply::Captured {
             files,
             camera_paths,
             target_fixed,
+            corrections: std::mem::take(&mut self.pending),
         })
     }
 
@@ -512,7 +798,19 @@ impl Session {
                 model,
                 port,
                 list_card,
-            } => self.open(&model, &port, list_card),
+                autofocus,
+                allow_ram_target,
+                stop_holders,
+            } => self.open(
+                &model,
+                &port,
+                &OpenOptions {
+                    list_card,
+                    autofocus,
+                    allow_ram_target,
+                    stop_holders,
+                },
+            ),
             HostRequest::DeleteFiles { paths } => self.delete_files(&paths),
             HostRequest::SetExposure { settings } => self.set_exposure(&settings),
             HostRequest::Capture {
@@ -551,6 +849,14 @@ impl Session {
             }
         }
     }
+}
+
+/// What an open request asks of the host.
+struct OpenOptions {
+    list_card: bool,
+    autofocus: AutofocusPolicy,
+    allow_ram_target: bool,
+    stop_holders: bool,
 }
 
 /// What a capture request asks of the host.
@@ -636,6 +942,10 @@ pub fn serve(input: impl BufRead, mut output: impl Write) -> io::Result<()> {
         camera: None,
         asked: None,
         seen: RecentFiles::default(),
+        keep: Vec::new(),
+        pending: Vec::new(),
+        autofocus: false,
+        allow_ram: false,
     };
     for line in input.lines() {
         let line = line?;

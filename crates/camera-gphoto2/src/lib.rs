@@ -23,5 +23,6 @@ pub mod protocol;
 pub mod supervisor;
 pub mod usb;
 
+pub use protocol::AutofocusPolicy;
 pub use supervisor::{CardRecord, Gphoto2Camera, Gphoto2Config, HostCommand, RecoveryStats};
 pub use usb::{UsbCamera, UsbChange, UsbTracker, CANON_VENDOR_ID};

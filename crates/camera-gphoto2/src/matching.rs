@@ -116,6 +116,19 @@ pub fn is_card_target(choice: &str) -> bool {
     choice.to_ascii_lowercase().contains("card")
 }
 
+/// Whether a focus-mode choice is manual focus (`Manual`, `MF`).
+pub fn is_manual_focus(choice: &str) -> bool {
+    let c = choice.trim().to_ascii_lowercase();
+    c.contains("manual") || c == "mf"
+}
+
+/// Whether a drive-mode choice takes one photograph per release (`Single`;
+/// not `Continuous`, a self-timer or a burst).
+pub fn is_single_drive(choice: &str) -> bool {
+    let c = choice.trim().to_ascii_lowercase();
+    c.starts_with("single") && !c.contains("timer") && !c.contains("continuous")
+}
+
 /// A shutter value read back (EXIF or widget) matches what was asked when
 /// within 1/6 stop of the label's time.
 pub fn shutter_matches(seconds: f64, wanted: ShutterSpeed) -> bool {
@@ -187,6 +200,10 @@ mod tests {
         assert_eq!(pick_iso(&iso, 200), None);
         assert!(is_card_target("Memory card"));
         assert!(!is_card_target("Internal RAM"));
+        assert!(is_manual_focus("Manual") && is_manual_focus("MF"));
+        assert!(!is_manual_focus("One Shot") && !is_manual_focus("AI Servo"));
+        assert!(is_single_drive("Single") && is_single_drive("Single: Silent"));
+        assert!(!is_single_drive("Continuous") && !is_single_drive("Single: Self-timer 2 s"));
         assert!(shutter_matches(
             0.008,
             ShutterSpeed::from_label("1/125").unwrap()

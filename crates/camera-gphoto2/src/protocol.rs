@@ -5,9 +5,25 @@
 
 use devices::{
     CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CapturedFile, ExposureSettings,
+    SettingCorrection,
 };
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
+
+/// What to do with a body found on autofocus when it is opened.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AutofocusPolicy {
+    /// Switch it to manual focus; refuse it when the body does not let the
+    /// host (its lens switch owns the focus mode).
+    #[default]
+    SwitchToManual,
+    /// Refuse it: the operator sets the lens to MF.
+    Refuse,
+    /// Shoot with autofocus: each release waits for focus, and a shot whose
+    /// focus is not found fails as such.
+    Allow,
+}
 
 /// What the supervisor asks the host to do.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -22,6 +38,18 @@ pub enum HostRequest {
         /// List every file on the card in the reply (for clearing the
         /// files this run left).
         list_card: bool,
+        /// A body on autofocus: switch, refuse or allow.
+        #[serde(default)]
+        autofocus: AutofocusPolicy,
+        /// Let a body that offers no card as capture target shoot to its
+        /// RAM (every shot is then downloaded from there); otherwise
+        /// opening it fails.
+        #[serde(default)]
+        allow_ram_target: bool,
+        /// Stop (SIGTERM) the processes that hold the camera (the USB
+        /// device, or the PTP/IP body's one connection), then try once more.
+        #[serde(default)]
+        stop_holders: bool,
     },
     /// Deletes these files from the card (camera paths, folder and name);
     /// files already gone are skipped.
@@ -71,6 +99,9 @@ pub enum HostReply {
         info: CameraInfo,
         /// Every file on the card (camera paths), when asked.
         on_card: Vec<String>,
+        /// The body stays on autofocus (allowed by the policy).
+        #[serde(default)]
+        autofocus: bool,
     },
     /// Files deleted from the card.
     Deleted {
@@ -87,6 +118,10 @@ pub enum HostReply {
         camera_paths: Vec<String>,
         /// Whether the capture target had drifted off the card and was set back.
         target_fixed: bool,
+        /// Settings read back after the shot (and at opening) that had
+        /// drifted and were set back.
+        #[serde(default)]
+        corrections: Vec<SettingCorrection>,
     },
     /// Health figures.
     Health {

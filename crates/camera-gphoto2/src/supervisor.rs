@@ -9,10 +9,10 @@
 //! connections, and retry a busy camera after a pause; a full card stops
 //! with [`CameraErrorKind::CardFull`].
 
-use crate::protocol::{HostReply, HostRequest};
+use crate::protocol::{AutofocusPolicy, HostReply, HostRequest};
 use devices::{
     Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CameraOp,
-    CapturedFile, ExposureSettings, ImageFormat, Interrupter,
+    CapturedFile, ExposureSettings, ImageFormat, Interrupter, SettingCorrection,
 };
 use std::collections::HashSet;
 use std::io::{BufRead, BufReader, Write};
@@ -114,10 +114,25 @@ pub struct Gphoto2Config {
     pub card: CardRecord,
     /// Busy answers retried per capture.
     pub busy_retries: u32,
-    /// Pause before retrying a busy camera.
+    /// Pause before the first retry of a busy camera; each later pause
+    /// doubles, up to `busy_pause_max` (an EOS body stays busy for a while
+    /// after a release, longer on a slow host).
     pub busy_pause: Duration,
+    /// The longest pause between busy retries.
+    pub busy_pause_max: Duration,
     /// Restarts of the host (and reopen) tried per call.
     pub recover_attempts: u32,
+    /// A body on autofocus: switch it to manual focus, refuse it, or shoot
+    /// with autofocus.
+    pub autofocus: AutofocusPolicy,
+    /// Let a body that offers no card shoot to its RAM.
+    pub allow_ram_target: bool,
+    /// Stop the processes that hold the camera when opening finds it held.
+    pub stop_holders: bool,
+    /// Restart the camera host between photographs once its resident
+    /// memory passes this many bytes (measured after every capture):
+    /// libgphoto2 leaks in long event loops. `None`: never.
+    pub host_rss_limit: Option<u64>,
 }
 
 impl Gphoto2Config {
@@ -147,10 +162,30 @@ impl Gphoto2Config {
             clear_card_on_open: true,
             complete_grace: Duration::from_secs(2),
             card: CardRecord::default(),
-            busy_retries: 5,
-            busy_pause: Duration::from_millis(500),
+            busy_retries: 6,
+            busy_pause: Duration::from_millis(250),
+            busy_pause_max: Duration::from_secs(2),
             recover_attempts: 2,
+            autofocus: AutofocusPolicy::default(),
+            allow_ram_target: false,
+            stop_holders: false,
+            host_rss_limit: None,
         }
+    }
+
+    /// The pause before busy retry `n` (1, 2, ...).
+    pub fn busy_pause_before(&self, n: u32) -> Duration {
+        let doubled = self
+            .busy_pause
+            .saturating_mul(1u32 << n.saturating_sub(1).min(20));
+        doubled.min(self.busy_pause_max.max(self.busy_pause))
+    }
+
+    /// Every busy pause of one call together.
+    pub fn busy_pauses_total(&self) -> Duration {
+        (1..=self.busy_retries)
+            .map(|n| self.busy_pause_before(n))
+            .sum()
     }
 
     /// The longest one reopening may take: start a host, open the camera,
@@ -163,7 +198,8 @@ impl Gphoto2Config {
     /// The longest a call of `op` may take in this backend, every retry of
     /// a busy camera and every reopening included, with the shutter open
     /// for `shutter` (captures): `(1 + busy_retries + recover_attempts)`
-    /// tries of the call's own deadline, `busy_retries` busy pauses, and
+    /// tries of the call's own deadline, the busy pauses
+    /// ([`Self::busy_pauses_total`]), and
     /// `max(recover_attempts, 1)` reopenings ([`Self::reopen_budget`]).
     /// Whoever waits for the backend must wait longer than this.
     pub fn call_budget(&self, op: CameraOp, shutter: Duration) -> Duration {
@@ -179,9 +215,7 @@ impl Gphoto2Config {
             | CameraOp::KeepAwake => self.call_timeout,
         };
         let tries = 1 + self.busy_retries + self.recover_attempts;
-        per_try * tries
-            + self.busy_pause * self.busy_retries
-            + reopen * self.recover_attempts.max(1)
+        per_try * tries + self.busy_pauses_total() + reopen * self.recover_attempts.max(1)
     }
 }
 
@@ -268,6 +302,11 @@ pub struct RecoveryStats {
     pub target_fixes: u32,
     /// Files deleted from the card on opening.
     pub cleared_files: u32,
+    /// Hosts restarted between photographs because their memory passed
+    /// the bound.
+    pub memory_restarts: u32,
+    /// The host's resident memory after the last capture, KiB.
+    pub host_rss_kib: u64,
 }
 
 struct Host {
@@ -300,6 +339,10 @@ pub struct Gphoto2Camera {
     stats: RecoveryStats,
     usb: Option<crate::usb::UsbTracker>,
     slot: Arc<Mutex<HostSlot>>,
+    /// The body stays on autofocus (as the host reported at opening).
+    autofocus: bool,
+    /// Settings found drifted and set back, not yet taken.
+    corrections: Vec<SettingCorrection>,
 }
 
 fn err(kind: CameraErrorKind, op: &str, detail: impl Into<String>) -> CameraError {
@@ -320,6 +363,8 @@ impl Gphoto2Camera {
             stats: RecoveryStats::default(),
             usb: None,
             slot: Arc::default(),
+            autofocus: false,
+            corrections: Vec::new(),
         };
         if let Some((bus, address)) = crate::usb::parse_usb_port(&cam.config.port) {
             // Follow the body across re-enumeration; enumeration failing
@@ -430,12 +475,20 @@ impl Gphoto2Camera {
                 model: self.config.model.clone(),
                 port: self.config.port.clone(),
                 list_card: self.config.clear_card_on_open,
+                autofocus: self.config.autofocus,
+                allow_ram_target: self.config.allow_ram_target,
+                stop_holders: self.config.stop_holders,
             },
             self.config.open_timeout,
         )?;
         match reply {
-            HostReply::Opened { info, on_card } => {
+            HostReply::Opened {
+                info,
+                on_card,
+                autofocus,
+            } => {
                 self.info = info;
+                self.autofocus = autofocus;
                 if self.config.clear_card_on_open {
                     self.clear_left_files(&on_card)?;
                 }
@@ -545,6 +598,8 @@ impl Gphoto2Camera {
     ) -> Result<HostReply, CameraError> {
         let mut recoveries = 0;
         let mut busy = 0;
+        let mut busy_waited = Duration::ZERO;
+        let capture = matches!(make(), HostRequest::Capture { .. });
         loop {
             if self.host.is_none() {
                 self.restart_counted(&mut recoveries)?;
@@ -556,8 +611,13 @@ impl Gphoto2Camera {
                 Err(e) if e.kind == CameraErrorKind::Busy && busy < self.config.busy_retries => {
                     busy += 1;
                     self.stats.busy_retries += 1;
-                    warn!("{e}; retrying after {:?}", self.config.busy_pause);
-                    std::thread::sleep(self.config.busy_pause);
+                    let pause = self.config.busy_pause_before(busy);
+                    warn!("{e}; retrying after {pause:?}");
+                    std::thread::sleep(pause);
+                    busy_waited += pause;
+                }
+                Err(e) if e.kind == CameraErrorKind::Busy && capture => {
+                    return Err(self.stayed_busy(&e, busy, busy_waited))
                 }
                 Err(e)
                     if matches!(
@@ -577,6 +637,65 @@ impl Gphoto2Camera {
         }
     }
 
+    /// A body still busy after every retry: with the lens on autofocus,
+    /// focus not found (an EOS refuses the release with Device Busy when it
+    /// finds none); otherwise a body that stays busy, for the recovery
+    /// ladder.
+    fn stayed_busy(&self, e: &CameraError, tries: u32, waited: Duration) -> CameraError {
+        let over = format!(
+            "{} retries over {:.1} s ({})",
+            tries,
+            waited.as_secs_f64(),
+            e.detail
+        );
+        if self.autofocus {
+            return err(
+                CameraErrorKind::FocusNotFound,
+                "capture",
+                format!(
+                    "focus not found: the body is on autofocus and refused the release through {over}; \
+                     set the lens's AF/MF switch to MF and focus once by hand (a dark pattern gives \
+                     autofocus no contrast), or set camera.autofocus = \"switch-to-manual\""
+                ),
+            );
+        }
+        err(
+            CameraErrorKind::Busy,
+            "capture",
+            format!("the camera stayed busy after the release through {over}"),
+        )
+    }
+
+    /// Restarts the host between photographs when its resident memory
+    /// passed the configured bound (never during a transfer: the capture
+    /// that measured it has returned).
+    fn check_host_memory(&mut self) {
+        let Some(pid) = self.host_pid() else {
+            return;
+        };
+        let Some(kib) = rss_kib(pid) else {
+            return;
+        };
+        self.stats.host_rss_kib = kib;
+        let Some(limit) = self.config.host_rss_limit else {
+            return;
+        };
+        if kib * 1024 <= limit {
+            return;
+        }
+        warn!(
+            rss_mib = kib as f64 / 1024.0,
+            limit_mib = limit as f64 / (1 << 20) as f64,
+            "camera host memory past its bound: restarting it between photographs"
+        );
+        self.stats.memory_restarts += 1;
+        // A failed restart leaves no host; the next call starts one.
+        if let Err(e) = self.restart() {
+            warn!("restarting the camera host failed: {e}; the next call tries again");
+            self.kill_host();
+        }
+    }
+
     fn restart_counted(&mut self, recoveries: &mut u32) -> Result<(), CameraError> {
         loop {
             *recoveries += 1;
@@ -591,6 +710,18 @@ impl Gphoto2Camera {
             }
         }
     }
+}
+
+/// Resident memory of process `pid` in KiB (`VmRSS` of `/proc/PID/status`).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find(|l| l.starts_with("VmRSS:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 fn op_name(req: &HostRequest) -> &'static str {
@@ -749,10 +880,13 @@ impl Camera for Gphoto2Camera {
                 files,
                 target_fixed,
                 camera_paths,
+                corrections,
             } => {
                 if target_fixed {
                     self.stats.target_fixes += 1;
                 }
+                self.corrections.extend(corrections);
+                self.check_host_memory();
                 if !delete {
                     // Left on the card on purpose: not the run's leftovers.
                     self.config.card.keep(&camera_paths);
@@ -785,6 +919,10 @@ impl Camera for Gphoto2Camera {
     fn reopen(&mut self) -> Result<(), CameraError> {
         self.stats.reopens += 1;
         self.restart()
+    }
+
+    fn take_corrections(&mut self) -> Vec<SettingCorrection> {
+        std::mem::take(&mut self.corrections)
     }
 
     fn keep_awake(&mut self) -> Result<(), CameraError> {
@@ -882,16 +1020,20 @@ mod tests {
         };
         let c = Gphoto2Config::with_host("m", "usb:001,002", host);
         let ms = Duration::from_millis;
-        // Defaults: 1 + 5 busy retries + 2 recoveries = 8 tries, 5 busy
-        // pauses of 0.5 s, 2 reopenings of 30 + 2 x 15 + 0.5 s.
+        // Defaults: 1 + 6 busy retries + 2 recoveries = 9 tries, busy
+        // pauses of 0.25, 0.5, 1, 2, 2, 2 s, 2 reopenings of 30 + 2 x 15 + 0.5 s.
+        assert_eq!(c.busy_pause_before(1), ms(250));
+        assert_eq!(c.busy_pause_before(3), ms(1000));
+        assert_eq!(c.busy_pause_before(30), ms(2000));
+        assert_eq!(c.busy_pauses_total(), ms(7_750));
         assert_eq!(c.reopen_budget(), ms(60_500));
         assert_eq!(
             c.call_budget(CameraOp::Capture, ms(100)),
-            ms(8 * 30_100 + 5 * 500 + 2 * 60_500)
+            ms(9 * 30_100 + 7_750 + 2 * 60_500)
         );
         assert_eq!(
             c.call_budget(CameraOp::SetExposure, ms(100)),
-            ms(8 * 15_000 + 5 * 500 + 2 * 60_500)
+            ms(9 * 15_000 + 7_750 + 2 * 60_500)
         );
         assert_eq!(c.call_budget(CameraOp::Open, Duration::ZERO), ms(60_500));
         // No recovery configured still allows the one reopening a call
@@ -962,7 +1104,12 @@ mod tests {
             card: CardRecord::default(),
             busy_retries: 0,
             busy_pause: Duration::ZERO,
+            busy_pause_max: Duration::ZERO,
             recover_attempts: 0,
+            autofocus: AutofocusPolicy::default(),
+            allow_ram_target: false,
+            stop_holders: false,
+            host_rss_limit: None,
         };
         let e = Gphoto2Camera::open(cfg).err().expect("cannot start");
         assert_eq!(e.kind, CameraErrorKind::Crashed);

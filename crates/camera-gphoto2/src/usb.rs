@@ -58,6 +58,12 @@ pub fn device_node(bus: u8, address: u8) -> std::path::PathBuf {
 /// The processes that have `path` open, from `/proc/*/fd` (those this
 /// process may look into: all of them as root).
 pub fn holders_of(path: &std::path::Path) -> Vec<Holder> {
+    holders_where(|target| target == path)
+}
+
+/// The processes other than this one with an open file whose link target
+/// `matches`.
+fn holders_where(matches: impl Fn(&std::path::Path) -> bool) -> Vec<Holder> {
     let me = std::process::id();
     let Ok(procs) = std::fs::read_dir("/proc") else {
         return Vec::new();
@@ -75,7 +81,7 @@ pub fn holders_of(path: &std::path::Path) -> Vec<Holder> {
         };
         let holds = fds
             .flatten()
-            .any(|fd| std::fs::read_link(fd.path()).is_ok_and(|t| t == path));
+            .any(|fd| std::fs::read_link(fd.path()).is_ok_and(|t| matches(&t)));
         if holds {
             let command = hemi::lock::command_line(pid).unwrap_or_default();
             out.push(Holder { pid, command });
@@ -118,6 +124,101 @@ pub fn claim_advice(node: &std::path::Path, holders: &[Holder]) -> String {
         node.display(),
         named.join(", ")
     )
+}
+
+/// The parts of a `ptpip:HOST:PORT[:EVENTPORT]` port: an IPv4 address
+/// and the command port.
+pub fn parse_ptpip_port(port: &str) -> Option<(std::net::Ipv4Addr, u16)> {
+    let rest = port.strip_prefix("ptpip:")?;
+    let mut parts = rest.split(':');
+    let ip = parts.next()?.trim().parse().ok()?;
+    let p = parts
+        .next()
+        .map_or(Some(15740), |p| p.trim().parse().ok())?;
+    Some((ip, p))
+}
+
+/// The processes other than this one with a TCP connection established to
+/// `ip:port` (a PTP/IP body takes one host; whoever holds it keeps every
+/// other out), from `/proc/net/tcp` and the sockets in `/proc/*/fd`.
+pub fn socket_holders(ip: std::net::Ipv4Addr, port: u16) -> Vec<Holder> {
+    let Ok(table) = std::fs::read_to_string("/proc/net/tcp") else {
+        return Vec::new();
+    };
+    // /proc/net/tcp writes an IPv4 address as the hex of its
+    // native-endian word (127.0.0.1 is 0100007F on little-endian hosts).
+    let want = format!("{:08X}:{port:04X}", u32::from_ne_bytes(ip.octets()));
+    let inodes: std::collections::HashSet<String> = table
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            // sl, local, remote, state (01: established), ..., inode at 9
+            (f.len() > 9 && f[2] == want && f[3] == "01").then(|| f[9].to_string())
+        })
+        .collect();
+    if inodes.is_empty() {
+        return Vec::new();
+    }
+    let sockets: std::collections::HashSet<std::path::PathBuf> = inodes
+        .iter()
+        .map(|i| std::path::PathBuf::from(format!("socket:[{i}]")))
+        .collect();
+    holders_where(|target| sockets.contains(target))
+}
+
+/// What to tell the operator when the PTP/IP body at `port` refuses this
+/// host because `holders` are connected to it.
+pub fn socket_advice(port: &str, holders: &[Holder]) -> String {
+    let named: Vec<String> = holders
+        .iter()
+        .map(|h| format!("PID {} ({})", h.pid, h.command))
+        .collect();
+    format!(
+        "the camera at {port} takes one host and is held by {}: stop {} (`kill {}`, or set camera.stop_holders = true), then resume",
+        named.join(", "),
+        if holders.len() == 1 { "it" } else { "them" },
+        holders
+            .iter()
+            .map(|h| h.pid.to_string())
+            .collect::<Vec<_>>()
+            .join(" ")
+    )
+}
+
+/// Asks `holders` to end (SIGTERM) and waits up to `wait` for them to be
+/// gone (or dead and not yet reaped by their parent); returns those that
+/// still run.
+pub fn stop_holders(holders: &[Holder], wait: std::time::Duration) -> Vec<Holder> {
+    for h in holders {
+        if let Ok(pid) = libc::pid_t::try_from(h.pid) {
+            tracing::warn!(
+                pid = h.pid,
+                command = h.command,
+                "stopping the process that holds the camera"
+            );
+            // SAFETY: kill(2) with a pid read from /proc; it touches no memory.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+        }
+    }
+    let running = |h: &&Holder| {
+        std::fs::read_to_string(format!("/proc/{}/stat", h.pid)).is_ok_and(|st| {
+            let state = st
+                .rsplit_once(')')
+                .and_then(|(_, r)| r.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X"))
+        })
+    };
+    let started = std::time::Instant::now();
+    loop {
+        let left: Vec<Holder> = holders.iter().filter(running).cloned().collect();
+        if left.is_empty() || started.elapsed() >= wait {
+            return left;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
 }
 
 fn usb_err(op: &str, e: rusb::Error) -> CameraError {

@@ -65,7 +65,12 @@ fn config(r: &Rig) -> Gphoto2Config {
         card: camera_gphoto2::CardRecord::default(),
         busy_retries: 3,
         busy_pause: Duration::from_millis(50),
+        busy_pause_max: Duration::from_millis(50),
         recover_attempts: 2,
+        autofocus: camera_gphoto2::AutofocusPolicy::default(),
+        allow_ram_target: false,
+        stop_holders: false,
+        host_rss_limit: None,
     }
 }
 
@@ -489,4 +494,213 @@ fn canon_eos_a_format_the_camera_does_not_deliver_is_misconfigured() {
     assert_eq!(r.server.camera().shots(), 1, "tried once");
     // Downloaded and deleted like any shot: nothing is left on the card.
     assert!(r.server.camera().files().is_empty());
+}
+
+fn canon(lens_af: bool, focus_mode_settable: bool) -> SimConfig {
+    SimConfig {
+        capture_overhead: Duration::from_millis(30),
+        data_chunk: 4096,
+        lens_af,
+        focus_mode_settable,
+        ..SimConfig::canon_eos()
+    }
+}
+
+/// Settings that drift after a shot (ISO, drive mode) and a capture
+/// target that flips to RAM are read back after every photograph, set
+/// back, and reported one by one; no shot is lost.
+#[test]
+fn canon_eos_drifted_settings_are_read_back_set_back_and_reported() {
+    let r = rig("drift", canon(false, false));
+    let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+    let s = settings("1/125", 200, 8.0);
+    cam.set_exposure(&s).unwrap();
+    r.server.set_faults(|f| {
+        f.drift_rate = 1.0;
+        f.target_to_ram_rate = 0.5;
+    });
+    let out = r.dir.join("session");
+    let mut corrections = Vec::new();
+    for i in 0..6 {
+        let files = cam.capture(&out, &format!("shot{i}")).unwrap();
+        assert_eq!(files.len(), 1);
+        assert!(files[0].path.is_file());
+        let ex = camera_gphoto2::exifcheck::read_exposure(&files[0].path).unwrap();
+        assert_eq!(ex.iso, Some(200), "shot {i} taken at a drifted ISO");
+        // Set back before the next photograph.
+        assert_eq!(r.server.camera().settings(), s);
+        assert_eq!(r.server.camera().drive_mode(), ptpip_sim::eos::DRIVE_SINGLE);
+        corrections.extend(cam.take_corrections());
+    }
+    let counts = r.server.camera().fault_counts();
+    assert_eq!(counts.drifts, 6);
+    let named = |what: &str| corrections.iter().filter(|c| c.setting == what).count() as u32;
+    assert_eq!(
+        named("iso") + named("drivemode"),
+        counts.drifts,
+        "{corrections:?}"
+    );
+    assert!(counts.to_ram > 0, "the seed flips the target at least once");
+    assert_eq!(named("capturetarget"), counts.to_ram, "{corrections:?}");
+    for c in &corrections {
+        assert!(c.to_string().contains("set back to"), "{c}");
+    }
+    assert_eq!(r.server.camera().shots_in_ram(), 0, "a shot left in RAM");
+    assert!(r.server.camera().files().is_empty());
+}
+
+/// An EOS busy for a while after each release is retried with a growing
+/// pause until it takes the shot; one that stays busy is reported so.
+#[test]
+fn canon_eos_busy_after_release_is_waited_out_and_a_body_that_stays_busy_is_named() {
+    let r = rig("busywindow", canon(false, false));
+    let mut cfg = config(&r);
+    cfg.busy_retries = 6;
+    cfg.busy_pause = Duration::from_millis(40);
+    cfg.busy_pause_max = Duration::from_millis(400);
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    r.server
+        .set_faults(|f| f.busy_after_release = Duration::from_millis(700));
+    let out = r.dir.join("session");
+    for i in 0..3 {
+        cam.capture(&out, &format!("shot{i}")).unwrap();
+    }
+    assert!(r.server.camera().fault_counts().busy > 0);
+    assert!(cam.stats().busy_retries > 0);
+    r.server.set_faults(|f| f.busy_captures = u32::MAX);
+    let e = cam.capture(&out, "never").unwrap_err();
+    assert_eq!(e.kind, CameraErrorKind::Busy, "{e}");
+    assert!(
+        e.detail
+            .contains("stayed busy after the release through 6 retries"),
+        "{e}"
+    );
+}
+
+/// A body on autofocus: switched to MF where it lets the host; refused
+/// with the fix where its lens switch owns the mode; allowed, a release
+/// whose focus is not found is reported as such.
+#[test]
+fn canon_eos_on_autofocus_is_switched_refused_or_reports_focus_not_found() {
+    let out;
+    {
+        let r = rig("af-switch", canon(true, true));
+        let mut cam = Gphoto2Camera::open(config(&r)).unwrap();
+        assert_eq!(r.server.camera().focus_mode(), ptpip_sim::eos::FOCUS_MANUAL);
+        r.server.set_faults(|f| f.focus_fail_rate = 1.0);
+        cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+        out = r.dir.join("session");
+        cam.capture(&out, "mf").unwrap();
+    }
+    let r = rig("af-refuse", canon(true, false));
+    let e = Gphoto2Camera::open(config(&r)).err().expect("refused");
+    assert_eq!(e.kind, CameraErrorKind::Misconfigured, "{e}");
+    assert!(e.detail.contains("AF/MF switch to MF"), "{e}");
+    assert!(e.detail.contains("camera.autofocus"), "{e}");
+
+    let mut cfg = config(&r);
+    cfg.autofocus = camera_gphoto2::AutofocusPolicy::Allow;
+    cfg.busy_retries = 1;
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    // libgphoto2 waits up to 2 s for focus at each half press of a body on AF.
+    cam.capture(&out, "af").unwrap();
+    r.server.set_faults(|f| f.focus_fail_rate = 1.0);
+    let started = Instant::now();
+    let e = cam.capture(&out, "dark").unwrap_err();
+    assert_eq!(e.kind, CameraErrorKind::FocusNotFound, "{e}");
+    assert!(e.detail.starts_with("focus not found"), "{e}");
+    assert!(e.detail.contains("AF/MF switch to MF"), "{e}");
+    assert_eq!(r.server.camera().fault_counts().focus_failures, 2);
+    // The release wait is bounded: two tries of libgphoto2's 2 s focus wait.
+    assert!(
+        started.elapsed() < Duration::from_secs(8),
+        "{:?}",
+        started.elapsed()
+    );
+}
+
+/// A second program holding the PTP/IP body (which takes one host) is
+/// named with its PID and command line, and stopped when so configured.
+#[test]
+fn a_second_program_holding_the_body_is_named_and_stopped_when_configured() {
+    let r = rig("held", canon(false, false));
+    r.server.set_faults(|f| f.exclusive = true);
+    let holder = std::process::Command::new("gphoto2")
+        .args([
+            "--camera",
+            "PTP/IP Camera",
+            "--port",
+            &r.server.gphoto_port(),
+            "--wait-event=60s",
+        ])
+        .env("HOME", r.dir.join("home"))
+        .env("LC_ALL", "C")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the gphoto2 command");
+    let mut holder = ChildGuard(holder);
+    let started = Instant::now();
+    while r.server.sessions() == 0 {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "gphoto2 never connected"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut cfg = config(&r);
+    cfg.recover_attempts = 0;
+    let e = Gphoto2Camera::open(cfg.clone()).err().expect("held");
+    assert_eq!(e.kind, CameraErrorKind::Misconfigured, "{e}");
+    let pid = holder.0.id();
+    assert!(e.detail.contains(&format!("PID {pid}")), "{e}");
+    assert!(e.detail.contains("gphoto2"), "{e}");
+    assert!(e.detail.contains("camera.stop_holders"), "{e}");
+    cfg.stop_holders = true;
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    assert!(
+        holder.0.try_wait().unwrap().is_some(),
+        "the holder still runs"
+    );
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    cam.capture(&r.dir.join("session"), "freed").unwrap();
+    holder.0.kill().ok();
+}
+
+/// Kills a child on drop (a test that fails midway leaves no holder).
+struct ChildGuard(std::process::Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The camera host is restarted between photographs once its memory
+/// passes the bound; the photographs go on.
+#[test]
+fn the_camera_host_is_restarted_between_photographs_past_its_memory_bound() {
+    let r = rig("rss", sim_config());
+    let mut cfg = config(&r);
+    // Any host is past 1 MiB: every photograph restarts it.
+    cfg.host_rss_limit = Some(1 << 20);
+    let mut cam = Gphoto2Camera::open(cfg).unwrap();
+    cam.set_exposure(&settings("1/125", 100, 8.0)).unwrap();
+    let out = r.dir.join("session");
+    let first = cam.host_pid().unwrap();
+    for i in 0..3 {
+        let files = cam.capture(&out, &format!("shot{i}")).unwrap();
+        assert!(files[0].path.is_file());
+    }
+    let st = cam.stats();
+    assert_eq!(st.memory_restarts, 3, "{st:?}");
+    assert_eq!(st.host_starts, 4, "{st:?}");
+    assert!(st.host_rss_kib > 1024, "{st:?}");
+    assert_ne!(cam.host_pid(), Some(first));
+    // The settings were applied again to each new host.
+    assert_eq!(r.server.camera().settings(), settings("1/125", 100, 8.0));
 }

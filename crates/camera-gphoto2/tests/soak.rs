@@ -71,7 +71,12 @@ fn soak_captures_keep_memory_flat() {
         card: camera_gphoto2::CardRecord::default(),
         busy_retries: 3,
         busy_pause: Duration::from_millis(100),
+        busy_pause_max: Duration::from_millis(100),
         recover_attempts: 2,
+        autofocus: camera_gphoto2::AutofocusPolicy::default(),
+        allow_ram_target: false,
+        stop_holders: false,
+        host_rss_limit: None,
     };
     let mut cam = Gphoto2Camera::open(cfg).expect("open");
     cam.set_exposure(&ExposureSettings {

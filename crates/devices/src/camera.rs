@@ -103,6 +103,32 @@ pub enum CameraErrorKind {
     /// configured one): trying again cannot help, the camera's settings or
     /// the configuration must change.
     Misconfigured,
+    /// The body is on autofocus and found no focus (it refuses the release:
+    /// a dark pattern is a low-contrast scene); the lens must go to manual
+    /// focus, or the scene must give the autofocus something to see.
+    FocusNotFound,
+}
+
+/// A setting the camera was found to have changed on its own after a
+/// photograph (read back after every one), and set back before the next.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SettingCorrection {
+    /// The setting as the backend names it (`iso`, `capturetarget`, `drivemode`).
+    pub setting: String,
+    /// What the camera had.
+    pub found: String,
+    /// What it was set back to.
+    pub restored: String,
+}
+
+impl std::fmt::Display for SettingCorrection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} had drifted to {}; set back to {}",
+            self.setting, self.found, self.restored
+        )
+    }
 }
 
 /// A camera call, as far as its deadline is concerned.
@@ -217,6 +243,11 @@ pub trait Camera: Send {
     /// Keeps the camera from powering itself off during a long pause.
     fn keep_awake(&mut self) -> Result<(), CameraError> {
         Ok(())
+    }
+    /// The settings found drifted and set back since the last call (read
+    /// back after every photograph), for the journal; none by default.
+    fn take_corrections(&mut self) -> Vec<SettingCorrection> {
+        Vec::new()
     }
     /// Resets the camera's USB device, if the backend can.
     fn usb_reset(&mut self) -> Result<(), CameraError> {

@@ -25,7 +25,7 @@ pub mod sim;
 
 pub use camera::{
     Camera, CameraError, CameraErrorKind, CameraEvent, CameraHealth, CameraInfo, CameraOp,
-    CapturedFile, ExposureSettings, ImageFormat, Interrupter,
+    CapturedFile, ExposureSettings, ImageFormat, Interrupter, SettingCorrection,
 };
 pub use clock::{Clock, SystemClock, VirtualClock};
 pub use display::{Display, DisplayError, DisplayInfo, OnScreen, Picture};

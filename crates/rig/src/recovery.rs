@@ -131,6 +131,11 @@ impl Ladder {
             CameraErrorKind::Misconfigured | CameraErrorKind::Unsupported => Step::AskOperator(
                 format!("{err}; change the camera's settings (or the configuration)"),
             ),
+            // A dark pattern gives autofocus nothing to find: retrying the
+            // same scene fails the same way; the lens must go to MF.
+            CameraErrorKind::FocusNotFound => Step::AskOperator(format!(
+                "{err}; the camera cannot focus: switch the lens to MF and focus once by hand"
+            )),
             CameraErrorKind::CardFull => {
                 Step::Stop(format!("the camera's card is full ({})", err.detail))
             }
