@@ -264,6 +264,71 @@ pub struct CameraConfig {
     /// camera's count of available shots) and more than that remain.
     #[serde(default = "default_min_shots")]
     pub min_shots_margin: u32,
+    /// `gphoto2`: a body found on autofocus: `switch-to-manual` (default;
+    /// refused when its lens switch owns the focus mode), `refuse`, or
+    /// `allow` (each release waits for focus; a shot whose focus is not
+    /// found fails as such).
+    #[serde(default)]
+    pub autofocus: AutofocusMode,
+    /// `gphoto2`: let a body that offers no memory card shoot to its RAM
+    /// (each shot is downloaded from there; one whose download fails is
+    /// lost on the body and taken again). Off: such a body is refused.
+    #[serde(default)]
+    pub allow_ram_target: bool,
+    /// `gphoto2`: stop (SIGTERM) the processes found holding the camera
+    /// (the desktop's gphoto2 monitor, another capture program) and open it
+    /// again. Off: the run stops naming them and the fix.
+    #[serde(default)]
+    pub stop_holders: bool,
+    /// `gphoto2`: restart the camera host between photographs once its
+    /// resident memory passes this many MiB (measured after every capture;
+    /// libgphoto2 leaks in long event loops). Unset: never.
+    #[serde(default)]
+    pub host_rss_limit_mb: Option<f64>,
+    /// The last rung of the recovery ladder: a command that switches the
+    /// camera's power off and on (`["uhubctl", "-a", "cycle", "-l", "1-1",
+    /// "-p", "2"]`, a smart-plug script), run only after reopening and a
+    /// USB reset have failed. Unset: the operator is asked instead.
+    #[serde(default)]
+    pub power_cycle: Option<Vec<String>>,
+    /// Seconds to wait after the power-cycle command before looking for the
+    /// body (it boots, then enumerates).
+    #[serde(default = "default_power_cycle_settle")]
+    pub power_cycle_settle_s: f64,
+    /// Seconds to keep reopening the body after the settle wait, until it
+    /// is back (at its new USB address, followed by its port path).
+    #[serde(default = "default_power_cycle_wait")]
+    pub power_cycle_wait_s: f64,
+    /// The shortest time between two power cycles, in seconds: a body that
+    /// drops off again sooner is failing, and the operator is asked.
+    #[serde(default = "default_power_cycle_interval")]
+    pub power_cycle_min_interval_s: f64,
+}
+
+/// What to do with a camera found on autofocus (`[camera] autofocus`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AutofocusMode {
+    /// Switch it to manual focus; refuse it where the body does not let
+    /// the host (its lens switch owns the focus mode).
+    #[default]
+    SwitchToManual,
+    /// Refuse it: the operator sets the lens to MF.
+    Refuse,
+    /// Shoot with autofocus.
+    Allow,
+}
+
+fn default_power_cycle_settle() -> f64 {
+    10.0
+}
+
+fn default_power_cycle_wait() -> f64 {
+    60.0
+}
+
+fn default_power_cycle_interval() -> f64 {
+    600.0
 }
 
 impl Default for CameraConfig {
@@ -282,6 +347,14 @@ impl Default for CameraConfig {
             host: None,
             min_battery_percent: default_min_battery(),
             min_shots_margin: default_min_shots(),
+            autofocus: AutofocusMode::default(),
+            allow_ram_target: false,
+            stop_holders: false,
+            host_rss_limit_mb: None,
+            power_cycle: None,
+            power_cycle_settle_s: default_power_cycle_settle(),
+            power_cycle_wait_s: default_power_cycle_wait(),
+            power_cycle_min_interval_s: default_power_cycle_interval(),
         }
     }
 }
@@ -1100,6 +1173,37 @@ impl RigConfig {
                 ),
             ));
         }
+        if let Some(cmd) = &self.camera.power_cycle {
+            if cmd.first().is_none_or(|p| p.trim().is_empty()) {
+                return Err(bad(
+                    "camera.power_cycle",
+                    "empty: give the program, then its arguments (e.g. [\"uhubctl\", \"-a\", \"cycle\", \"-l\", \"1-1\", \"-p\", \"2\"])".into(),
+                ));
+            }
+        }
+        for (field, v) in [
+            (
+                "camera.power_cycle_settle_s",
+                self.camera.power_cycle_settle_s,
+            ),
+            ("camera.power_cycle_wait_s", self.camera.power_cycle_wait_s),
+            (
+                "camera.power_cycle_min_interval_s",
+                self.camera.power_cycle_min_interval_s,
+            ),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(field, format!("{v} is not a number of seconds >= 0")));
+            }
+        }
+        if let Some(mb) = self.camera.host_rss_limit_mb {
+            if !(mb.is_finite() && mb >= 16.0) {
+                return Err(bad(
+                    "camera.host_rss_limit_mb",
+                    format!("{mb} MiB: a camera host needs more than that to run at all; give at least 16"),
+                ));
+            }
+        }
         if self.camera.min_shots_margin == 0 {
             return Err(bad(
                 "camera.min_shots_margin",
@@ -1348,6 +1452,21 @@ aperture = 22.0
             &format!("{SMALL}[camera]\nmin_battery_percent = 100\n"),
             "camera.min_battery_percent",
             "below 100",
+        );
+        check(
+            &format!("{SMALL}[camera]\npower_cycle = []\n"),
+            "camera.power_cycle",
+            "give the program",
+        );
+        check(
+            &format!("{SMALL}[camera]\npower_cycle_settle_s = -1.0\n"),
+            "camera.power_cycle_settle_s",
+            "number of seconds",
+        );
+        check(
+            &format!("{SMALL}[camera]\nhost_rss_limit_mb = 2.0\n"),
+            "camera.host_rss_limit_mb",
+            "at least 16",
         );
         check(
             &format!("{SMALL}[camera]\nmin_shots_margin = 0\n"),

@@ -472,6 +472,8 @@ pub struct Engine {
     settings: Option<(ExposureSettings, u64)>,
     last_hash: Option<String>,
     shots_this_run: u64,
+    /// When the body was last power-cycled (the engine's clock).
+    last_power_cycle: Option<Duration>,
 }
 
 impl Engine {
@@ -507,6 +509,7 @@ impl Engine {
             shown: None,
             settings: None,
             last_hash: None,
+            last_power_cycle: None,
             shots_this_run: 0,
         }
     }
@@ -1271,12 +1274,14 @@ impl Engine {
         };
         let incoming = self.session.dir.join("incoming");
         let overhead = Duration::from_secs_f64(cfg.camera.overhead_s);
-        let mut ladder = Ladder::new(&cfg.recovery);
+        let mut ladder =
+            Ladder::new(&cfg.recovery).with_power_cycle(cfg.camera.power_cycle.is_some());
         loop {
             clear_dir(&incoming)?;
             let res = self.try_photograph(&settings, &incoming, overhead);
             let err = match res {
-                Ok(files) => {
+                Ok((files, corrections)) => {
+                    self.journal_corrections(what, &corrections)?;
                     let main = files
                         .iter()
                         .find(|p| p.extension().is_none_or(|e| e != "json"))
@@ -1342,12 +1347,113 @@ impl Engine {
         }
     }
 
+    /// Records each setting the camera was found to have changed (and was
+    /// set back) in the journal, as it came with the photograph `what`.
+    fn journal_corrections(
+        &mut self,
+        what: &str,
+        corrections: &[devices::SettingCorrection],
+    ) -> Result<(), Halt> {
+        for c in corrections {
+            tracing::warn!(
+                shot = what,
+                setting = c.setting,
+                found = c.found,
+                restored = c.restored,
+                "camera setting drifted; set back"
+            );
+            let clock_ns = self.devices.clock.now().as_nanos() as u64;
+            self.session.journal.append(Record::Incident {
+                kind: "setting-corrected".into(),
+                detail: format!("{what}: {c}"),
+                clock_ns,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// The last rung: runs `camera.power_cycle`, waits for the body to boot
+    /// (`power_cycle_settle_s`), then reopens it until it answers
+    /// (`power_cycle_wait_s`). At most once per
+    /// `power_cycle_min_interval_s`: a body that drops off again sooner is
+    /// failing, and the operator is asked.
+    fn power_cycle(&mut self, what: &str) -> Result<(), Halt> {
+        let cam = self.session.config.camera.clone();
+        let Some(cmd) = cam.power_cycle.clone() else {
+            return self.ask(OperatorRequest::CheckCamera {
+                detail: "the camera does not come back; switch it off and on".into(),
+            });
+        };
+        let now = self.devices.clock.now();
+        let interval = Duration::from_secs_f64(cam.power_cycle_min_interval_s);
+        if let Some(last) = self.last_power_cycle {
+            let since = now.saturating_sub(last);
+            if since < interval {
+                self.camera.abandon();
+                return self.ask(OperatorRequest::CheckCamera {
+                    detail: format!(
+                        "the camera dropped off again {} after its last power cycle (camera.power_cycle_min_interval_s = {}): check its power supply, battery and cable",
+                        human_duration(since),
+                        cam.power_cycle_min_interval_s
+                    ),
+                });
+            }
+        }
+        self.last_power_cycle = Some(now);
+        // The body is switched off under the camera host: let go of it first.
+        self.camera.abandon();
+        let line = cmd.join(" ");
+        let status = run_power_cycle(&cmd);
+        let clock_ns = self.devices.clock.now().as_nanos() as u64;
+        self.session.journal.append(Record::Incident {
+            kind: "power-cycle-command".into(),
+            detail: format!("{what}: `{line}`: {status}"),
+            clock_ns,
+        })?;
+        tracing::warn!(command = line, status, "camera power-cycled");
+        self.devices
+            .clock
+            .sleep(Duration::from_secs_f64(cam.power_cycle_settle_s));
+        let wait = Duration::from_secs_f64(cam.power_cycle_wait_s);
+        let started = self.devices.clock.now();
+        let mut last_err;
+        loop {
+            match self.camera.restart() {
+                Ok(()) => {
+                    let took = self.devices.clock.now().saturating_sub(now);
+                    let clock_ns = self.devices.clock.now().as_nanos() as u64;
+                    self.session.journal.append(Record::Incident {
+                        kind: "camera-back".into(),
+                        detail: format!(
+                            "{what}: the camera answers again {} after `{line}`",
+                            human_duration(took)
+                        ),
+                        clock_ns,
+                    })?;
+                    return Ok(());
+                }
+                Err(e) => last_err = e,
+            }
+            if self.devices.clock.now().saturating_sub(started) >= wait {
+                break;
+            }
+            self.devices.clock.sleep(Duration::from_secs(1));
+        }
+        self.camera.abandon();
+        self.ask(OperatorRequest::CheckCamera {
+            detail: format!(
+                "the camera did not come back within {} after power-cycling it with `{line}` ({status}; last: {last_err}): check the command, the camera's power and its cable",
+                human_duration(wait + Duration::from_secs_f64(cam.power_cycle_settle_s))
+            ),
+        })
+    }
+
     fn try_photograph(
         &mut self,
         settings: &ExposureSettings,
         incoming: &Path,
         overhead: Duration,
-    ) -> Result<Vec<PathBuf>, devices::CameraError> {
+    ) -> Result<(Vec<PathBuf>, Vec<devices::SettingCorrection>), devices::CameraError> {
         let worker = self.camera.n_started;
         if self.settings != Some((*settings, worker)) || self.camera.n_started == 0 {
             let s = *settings;
@@ -1359,10 +1465,11 @@ impl Engine {
         }
         let dir = incoming.to_path_buf();
         let expected = overhead + Duration::from_secs_f64(settings.shutter.seconds());
-        let files = self.camera.call(CameraOp::Capture, expected, move |c| {
-            c.capture(&dir, "shot")
+        let (files, corrections) = self.camera.call(CameraOp::Capture, expected, move |c| {
+            let files = c.capture(&dir, "shot")?;
+            Ok((files, c.take_corrections()))
         })?;
-        Ok(files.into_iter().map(|f| f.path).collect())
+        Ok((files.into_iter().map(|f| f.path).collect(), corrections))
     }
 
     /// A camera call that failed because the session's own disk is full
@@ -1431,6 +1538,7 @@ impl Engine {
                     });
                 self.camera.abandon();
             }
+            Step::PowerCycle => self.power_cycle(what)?,
             Step::AskOperator(detail) => {
                 self.ask(OperatorRequest::CheckCamera { detail })?;
                 self.camera.abandon();
@@ -1448,6 +1556,35 @@ impl Engine {
         // if it lasts; a failed reading is logged so that none is silent.
         self.read_health()?;
         Ok(())
+    }
+}
+
+/// Runs the power-cycle command, at most two minutes; what became of it.
+fn run_power_cycle(cmd: &[String]) -> String {
+    let Some((program, args)) = cmd.split_first() else {
+        return "no command".into();
+    };
+    let mut child = match std::process::Command::new(program)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .spawn()
+    {
+        Ok(c) => c,
+        Err(e) => return format!("could not start {program}: {e}"),
+    };
+    let started = std::time::Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(st)) if st.success() => return "done".into(),
+            Ok(Some(st)) => return format!("failed ({st})"),
+            Ok(None) if started.elapsed() > Duration::from_secs(120) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return "killed after 120 s".into();
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => return format!("lost: {e}"),
+        }
     }
 }
 

@@ -7,7 +7,9 @@
 //! `ptpip:HOST:PORT[:EVENTPORT]`), `format`, `call_timeout_s`,
 //! `open_timeout_s`, `capture_timeout_s`, `complete_grace_s`, `home` (HOME
 //! of the host, where libgphoto2 keeps its settings; `rig capture` puts it
-//! inside the session directory). The host is the `gphoto2-camera-host`
+//! inside the session directory), `autofocus`, `allow_ram_target`,
+//! `stop_holders`, `host_rss_limit_mb` (see `docs/camera.md`, "Field
+//! failures"). The host is the `gphoto2-camera-host`
 //! binary next to the running program, or else the `rig` binary itself in
 //! its `camera-host` mode.
 //!
@@ -18,8 +20,8 @@
 //! `call_timeout_s` says.
 
 use crate::backends::{BackendError, BuildContext, CameraFactory};
-use crate::config::RigConfig;
-use camera_gphoto2::{Gphoto2Camera, Gphoto2Config, HostCommand};
+use crate::config::{AutofocusMode, RigConfig};
+use camera_gphoto2::{AutofocusPolicy, Gphoto2Camera, Gphoto2Config, HostCommand};
 use devices::Camera;
 use std::sync::Arc;
 use std::time::Duration;
@@ -90,6 +92,16 @@ pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
             d.complete_grace.as_secs_f64(),
         )?,
         format: c.format,
+        autofocus: match c.autofocus {
+            AutofocusMode::SwitchToManual => AutofocusPolicy::SwitchToManual,
+            AutofocusMode::Refuse => AutofocusPolicy::Refuse,
+            AutofocusMode::Allow => AutofocusPolicy::Allow,
+        },
+        allow_ram_target: c.allow_ram_target,
+        stop_holders: c.stop_holders,
+        host_rss_limit: c
+            .host_rss_limit_mb
+            .map(|mb| (mb * (1u64 << 20) as f64) as u64),
         ..d
     })
 }
@@ -188,18 +200,19 @@ mod tests {
         }
         // The figures the documentation gives: with the rig's defaults
         // (`call_timeout_s` 30 serves the backend's short calls too) a
-        // 1/10 s capture may take the backend 8 x 30.1 + 5 x 0.5 + 2 x
-        // (30 + 2 x 30 + 0.5) = 424.3 s; the engine waits 429.3 s.
+        // 1/10 s capture may take the backend 9 x 30.1 + 7.75 (busy
+        // pauses 0.25 .. 2 s) + 2 x (30 + 2 x 30 + 0.5) = 459.65 s; the
+        // engine waits 464.65 s.
         let g = gphoto2_config(&cfg(base)).unwrap();
         let b = g.call_budget(CameraOp::Capture, Duration::from_millis(100));
-        assert_eq!(b, Duration::from_millis(424_300));
+        assert_eq!(b, Duration::from_millis(459_650));
         assert_eq!(
             call_deadline(
                 Duration::from_millis(1_900),
                 Duration::from_secs(30),
                 Some(b)
             ),
-            Duration::from_millis(429_300)
+            Duration::from_millis(464_650)
         );
         assert_eq!(g.complete_grace, Duration::from_secs(2));
     }

@@ -3,7 +3,9 @@
 //! Rungs, lowest first: retry after a back-off pause (busy camera), drain the
 //! camera's events (a broken transfer, a stale file), reopen the camera
 //! (disconnects, protocol errors), restart the camera's worker (hangs and
-//! crashes), reset its USB device, and finally ask the operator. A full card
+//! crashes), reset its USB device, power-cycle the body (where a command
+//! for it is configured: bodies that drop off come back only so), and
+//! finally ask the operator. A full card
 //! stops the capture in a resumable state; a camera set up so that it
 //! cannot deliver what is asked (`Misconfigured`, `Unsupported`) asks the
 //! operator at once, since no retry changes its settings. The [`Ladder`] only decides; the
@@ -27,6 +29,9 @@ pub enum Step {
     RestartWorker,
     /// Reset the camera's USB device, then reopen.
     UsbReset,
+    /// Run the configured power-cycle command, wait for the body to come
+    /// back, reopen.
+    PowerCycle,
     /// Nothing more to try: the operator must look at the camera.
     AskOperator(String),
     /// Stop cleanly; the session can be resumed.
@@ -42,6 +47,7 @@ impl Step {
             Step::Reopen => "reopen",
             Step::RestartWorker => "restart-worker",
             Step::UsbReset => "usb-reset",
+            Step::PowerCycle => "power-cycle",
             Step::AskOperator(_) => "ask-operator",
             Step::Stop(_) => "stop",
         }
@@ -57,6 +63,9 @@ pub struct Ladder {
     io: u32,
     reopens: u32,
     reset_done: bool,
+    /// A power-cycle command is configured.
+    can_power_cycle: bool,
+    cycle_done: bool,
 }
 
 impl Ladder {
@@ -69,12 +78,45 @@ impl Ladder {
             io: 0,
             reopens: 0,
             reset_done: false,
+            can_power_cycle: false,
+            cycle_done: false,
         }
+    }
+
+    /// A ladder whose last rung before the operator power-cycles the body.
+    pub fn with_power_cycle(mut self, configured: bool) -> Ladder {
+        self.can_power_cycle = configured;
+        self
     }
 
     /// Back to the bottom rung (after a success, or after the operator).
     pub fn reset(&mut self) {
-        *self = Ladder::new(&self.cfg);
+        *self = Ladder::new(&self.cfg).with_power_cycle(self.can_power_cycle);
+    }
+
+    /// The rungs for a body that does not answer: reopen, reset its USB
+    /// device, power-cycle it, then the operator.
+    fn reconnect(&mut self, err: &CameraError) -> Step {
+        self.reopens += 1;
+        if self.reopens <= self.cfg.reopen_attempts {
+            Step::Reopen
+        } else if !self.reset_done {
+            self.reset_done = true;
+            self.reopens = 0;
+            Step::UsbReset
+        } else if self.can_power_cycle && !self.cycle_done {
+            self.cycle_done = true;
+            self.reopens = 0;
+            Step::PowerCycle
+        } else if self.can_power_cycle {
+            Step::AskOperator(format!(
+                "the camera does not come back even after a power cycle ({err}); check its power, battery and cable"
+            ))
+        } else {
+            Step::AskOperator(format!(
+                "the camera does not come back ({err}); check it (switch it off and on; camera.power_cycle can do that by itself)"
+            ))
+        }
     }
 
     fn backoff(&self, n: u32) -> Duration {
@@ -108,23 +150,13 @@ impl Ladder {
                 if self.io == 1 {
                     Step::DrainEvents
                 } else {
-                    self.io = 0;
-                    Step::Reopen
+                    // Transfers failing after a drain: the link itself,
+                    // climbed as a body that does not answer.
+                    self.reconnect(err)
                 }
             }
             CameraErrorKind::Timeout | CameraErrorKind::Crashed => Step::RestartWorker,
-            CameraErrorKind::Disconnected | CameraErrorKind::Protocol => {
-                self.reopens += 1;
-                if self.reopens <= self.cfg.reopen_attempts {
-                    Step::Reopen
-                } else if !self.reset_done {
-                    self.reset_done = true;
-                    self.reopens = 0;
-                    Step::UsbReset
-                } else {
-                    Step::AskOperator(format!("the camera does not come back ({err}); check it"))
-                }
-            }
+            CameraErrorKind::Disconnected | CameraErrorKind::Protocol => self.reconnect(err),
             // Retrying cannot change the camera's settings (its image
             // format, capture target, mode dial, the speeds it offers):
             // give up at once.
@@ -194,6 +226,37 @@ mod tests {
                 Step::AskOperator(m) => assert!(m.contains("camera's settings"), "{m}"),
                 other => panic!("{kind:?}: {other:?}"),
             }
+        }
+        // With a power-cycle command: the last rung before the operator,
+        // reached from transfers that keep failing too.
+        let mut l = Ladder::new(&cfg).with_power_cycle(true);
+        let steps: Vec<String> = (0..6)
+            .map(|_| l.next(&err(CameraErrorKind::Io)).name().to_string())
+            .collect();
+        assert_eq!(
+            steps,
+            [
+                "drain-events",
+                "reopen",
+                "usb-reset",
+                "reopen",
+                "power-cycle",
+                "reopen"
+            ]
+        );
+        match l.next(&err(CameraErrorKind::Disconnected)) {
+            Step::AskOperator(m) => assert!(m.contains("even after a power cycle"), "{m}"),
+            other => panic!("{other:?}"),
+        }
+        l.reset();
+        assert_eq!(l.next(&err(CameraErrorKind::Disconnected)), Step::Reopen);
+        let mut l = Ladder::new(&cfg);
+        for _ in 0..3 {
+            l.next(&err(CameraErrorKind::Disconnected));
+        }
+        match l.next(&err(CameraErrorKind::Disconnected)) {
+            Step::AskOperator(m) => assert!(m.contains("camera.power_cycle"), "{m}"),
+            other => panic!("{other:?}"),
         }
         let mut l = Ladder::new(&RecoveryConfig {
             max_attempts: 2,

@@ -529,3 +529,260 @@ fn an_unattended_run_on_a_body_that_stops_answering_stops_with_the_next_step() {
     stopped_because(&state, &["camera"]);
     assert!(took < Duration::from_secs(120), "{took:?}");
 }
+
+/// A body on 127.0.0.1 (`base`: a personality), its power switch a file
+/// in `dir`, shooting raws at once; [`canon_run`] aims it through the
+/// rig's lab model.
+fn canon_body(dir: &Path, base: SimConfig, body: impl FnOnce(SimConfig) -> SimConfig) -> SimServer {
+    SimServer::start(
+        SimCamera::new(
+            body(SimConfig {
+                format: devices::ImageFormat::Raw,
+                capture_overhead: Duration::from_millis(5),
+                shutter_time_scale: 0.0,
+                power_switch: Some(dir.join("power-switch")),
+                ..base
+            }),
+            Arc::new(DirectViewRenderer::new(
+                Arc::new(devices::SharedScreen::new()),
+                24,
+                18,
+            )),
+        ),
+        ServerConfig::default(),
+    )
+    .unwrap()
+}
+
+/// What an unattended run against a Canon body left: its outcome, the
+/// state it ended in, its journal, and how long it took.
+struct CanonRun {
+    outcome: Outcome,
+    state: rig::RunState,
+    records: Vec<rig::journal::Record>,
+    shots: usize,
+    took: Duration,
+}
+
+impl CanonRun {
+    fn incidents(&self, kind: &str) -> Vec<String> {
+        self.records
+            .iter()
+            .filter_map(|r| match r {
+                rig::journal::Record::Incident {
+                    kind: k, detail, ..
+                } if k == kind => Some(detail.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+/// An unattended one-side run (`scan` lines over [`scan_toml`]) through
+/// libgphoto2 against `server`, with the power-cycle command touching
+/// the body's power switch, and `extra` configuration lines.
+fn canon_run(dir: &Path, server: &SimServer, scan: &str, extra: &str) -> CanonRun {
+    let switch = dir.join("power-switch");
+    let camera = gphoto2_camera(
+        &server.gphoto_port(),
+        &dir.join("home"),
+        &format!(
+            "camera|format = \"raw\"\n\
+             camera|call_timeout_s = 3.0\n\
+             camera|open_timeout_s = 4.0\n\
+             camera|capture_timeout_s = 4.0\n\
+             camera|power_cycle = [\"touch\", \"{}\"]\n\
+             camera|power_cycle_settle_s = 0.2\n\
+             camera|power_cycle_wait_s = 10.0\n\
+             camera|power_cycle_min_interval_s = 0.0\n\
+             recovery|busy_retries = 1\n\
+             recovery|backoff_s = 0.05\n\
+             recovery|backoff_max_s = 0.1\n\
+             recovery|reopen_attempts = 1\n\
+             recovery|max_attempts = 8\n{extra}",
+            switch.display()
+        ),
+    );
+    let text = common::apply(&common::apply(&scan_toml(), scan), &camera);
+    let cfg = RigConfig::from_toml_str(&text, Path::new("canon.toml")).unwrap();
+    let session = Session::open(&dir.join("scan"), &cfg).unwrap();
+    let devices = rig::backends::build(&cfg).unwrap();
+    let lab = devices.sim.clone().expect("the simulated display's lab");
+    let model = rig::lab_model::LabModel::new(lab.lab.clone().expect("the lab model"), 0x5eed);
+    server.set_renderer(Arc::new(PhotoModelRenderer::new(
+        Arc::new(model),
+        Arc::new(lab.screen.clone()),
+        lab.world.clone(),
+        dir.join("sim-scratch"),
+    )));
+    let mut engine = Engine::new(session, devices, true);
+    let started = Instant::now();
+    let outcome = engine.run().unwrap();
+    let took = started.elapsed();
+    let state = engine.control().status().state;
+    let session_dir = engine.session().dir.clone();
+    let path = engine.session().journal.path().to_path_buf();
+    drop(engine);
+    // The journal as written (photographs and incidents are kept only in
+    // the file): `checksum json` per line.
+    let records: Vec<rig::journal::Record> = std::fs::read_to_string(&path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l.split_once(' ').unwrap().1).unwrap())
+        .collect();
+    let mut shots = 0;
+    // Every photograph the journal lists is on disk.
+    for r in &records {
+        if let rig::journal::Record::Shot { key, files, .. } = r {
+            shots += 1;
+            for f in files {
+                let p = session_dir.join(&f.path);
+                assert!(p.is_file(), "{key}: {} missing", p.display());
+            }
+        }
+    }
+    CanonRun {
+        outcome,
+        state,
+        records,
+        shots,
+        took,
+    }
+}
+
+/// A short side for the fault runs: six patterns, two fixed brackets.
+const SHORT_SIDE: &str = "capture|pattern_set = \"moments6\"\n\
+                          capture|bracket = [\"0.5\", \"2\"]\n\
+                          capture|adaptive = false\n";
+
+/// A body that drops off the bus comes back only when power-cycled: the
+/// engine climbs reopen and USB reset, runs `camera.power_cycle`, waits
+/// for the body, and completes the side; the journal tells each step.
+#[test]
+fn a_body_that_drops_off_is_power_cycled_and_the_side_completes() {
+    let dir = common::tmp();
+    let server = canon_body(dir.path(), SimConfig::default(), |c| c);
+    server.set_faults(|f| f.vanish_next = true);
+    let run = canon_run(dir.path(), &server, SHORT_SIDE, "");
+    eprintln!("{} shots in {:.1} s", run.shots, run.took.as_secs_f64());
+    assert_eq!(run.outcome, Outcome::Complete, "{:?}", run.state);
+    let counts = server.camera().fault_counts();
+    assert_eq!((counts.vanished, counts.power_cycles), (1, 1), "{counts:?}");
+    assert_eq!(run.incidents("power-cycle").len(), 1);
+    let cmd = run.incidents("power-cycle-command");
+    assert!(
+        cmd.len() == 1 && cmd[0].contains("touch") && cmd[0].contains("done"),
+        "{cmd:?}"
+    );
+    assert_eq!(run.incidents("camera-back").len(), 1);
+    // The lower rungs came first.
+    let kinds: Vec<&str> = run
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            rig::journal::Record::Incident { kind, .. } => Some(kind.as_str()),
+            _ => None,
+        })
+        .collect();
+    let at = |k: &str| kinds.iter().position(|x| *x == k).unwrap_or(usize::MAX);
+    assert!(at("usb-reset") < at("power-cycle"), "{kinds:?}");
+    assert!(run.took < Duration::from_secs(60), "{:?}", run.took);
+}
+
+/// Without a power-cycle command the same body stops the run naming the
+/// fix; a power cycle that does not bring it back says so too.
+#[test]
+fn a_body_that_stays_off_stops_the_run_naming_the_power_cycle() {
+    let dir = common::tmp();
+    let server = canon_body(dir.path(), SimConfig::default(), |c| SimConfig {
+        power_switch: Some(dir.path().join("elsewhere")),
+        ..c
+    });
+    server.set_faults(|f| f.vanish_next = true);
+    let run = canon_run(
+        dir.path(),
+        &server,
+        SHORT_SIDE,
+        "camera|power_cycle_wait_s = 1.0\n",
+    );
+    assert!(
+        matches!(run.outcome, Outcome::Stopped(_)),
+        "{:?}",
+        run.outcome
+    );
+    stopped_because(&run.state, &["did not come back within"]);
+    let rig::RunState::Failed { reason, .. } = &run.state else {
+        unreachable!()
+    };
+    assert!(reason.contains("power-cycling it with `touch"), "{reason}");
+}
+
+/// Every fault of the field at once, at rates well above the field's,
+/// through a whole side: capture target flipping to RAM, busy windows
+/// after release, settings drifting, the AF lens switched to MF at every
+/// opening, and a body dropping off that is power-cycled. Every
+/// photograph is on disk, every correction is in the journal, no shot
+/// is left in the body's RAM.
+fn every_field_fault(scan: &str, seed: u64) -> (CanonRun, ptpip_sim::FaultCounts) {
+    let dir = common::tmp();
+    let server = canon_body(dir.path(), SimConfig::canon_eos(), |c| SimConfig {
+        lens_af: true,
+        focus_mode_settable: true,
+        fault_seed: seed,
+        ..c
+    });
+    server.set_faults(|f| {
+        f.target_to_ram_rate = 0.05;
+        f.busy_after_release = Duration::from_millis(150);
+        f.drift_rate = 0.05;
+        f.vanish_rate = 0.005;
+        f.focus_fail_rate = 0.5;
+    });
+    let run = canon_run(
+        dir.path(),
+        &server,
+        scan,
+        "camera|host_rss_limit_mb = 400.0\n",
+    );
+    let counts = server.camera().fault_counts();
+    eprintln!(
+        "{} photographs in {:.1} s, faults {counts:?}",
+        run.shots,
+        run.took.as_secs_f64()
+    );
+    assert_eq!(run.outcome, Outcome::Complete, "{:?}", run.state);
+    let corrected = run.incidents("setting-corrected");
+    let to_ram = corrected
+        .iter()
+        .filter(|d| d.contains("capturetarget"))
+        .count() as u32;
+    // A flip found by a shot from RAM is corrected once; a body that
+    // dropped off right after a flip comes back on the card.
+    assert!(
+        to_ram <= counts.to_ram && to_ram + counts.vanished >= counts.to_ram,
+        "{counts:?}: {to_ram} target corrections"
+    );
+    let drifts = corrected.len() as u32 - to_ram;
+    // Each drift is set back once (a drift lost to a power cycle is reset
+    // by the body itself, and the focus mode set at opening).
+    assert!(
+        drifts <= counts.drifts && drifts + counts.vanished >= counts.drifts,
+        "{counts:?}: {corrected:?}"
+    );
+    assert_eq!(
+        run.incidents("power-cycle-command").len() as u32,
+        counts.power_cycles
+    );
+    assert_eq!(counts.vanished, counts.power_cycles, "{counts:?}");
+    assert_eq!(server.camera().shots_in_ram(), 0);
+    assert_eq!(counts.focus_failures, 0, "a shot was released on AF");
+    (run, counts)
+}
+
+#[test]
+#[ignore = "minutes long: the Canon personality through the lab renderer; run with --ignored"]
+fn a_side_with_every_field_fault_completes_with_every_correction_journaled() {
+    let (run, counts) = every_field_fault(SHORT_SIDE, 3);
+    assert!(counts.to_ram + counts.drifts > 0, "{counts:?}");
+    assert!(run.took < Duration::from_secs(90), "{:?}", run.took);
+}

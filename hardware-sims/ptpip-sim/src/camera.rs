@@ -258,17 +258,22 @@ pub struct Faults {
     /// answers Device Busy (the body still writes the last shot; worse on
     /// slow hosts).
     pub busy_after_release: Duration,
-    /// Canon EOS: the chance that a release drops the body off the bus: its
+    /// The chance that a release drops the body off the bus (either
+    /// personality): its
     /// connections close and it answers no host until it is power-cycled
     /// (see [`SimConfig::power_switch`]).
     pub vanish_rate: f64,
+    /// The next release drops the body off (once; either personality, as
+    /// `vanish_rate`).
+    pub vanish_next: bool,
     /// Canon EOS with the lens on AF: the chance that a full press finds
     /// no focus (a dark pattern is a low-contrast scene), which the body
     /// answers with Device Busy, as real bodies do.
     pub focus_fail_rate: f64,
     /// Canon EOS: the chance that a setting changes after a shot (a dial
-    /// or button bumped, a body that resets its drive mode): the ISO or the
-    /// drive mode moves to another value, reported in the next events.
+    /// or button bumped, a body that resets its drive mode): the ISO, the
+    /// drive mode or (an AF lens the host may switch) the focus mode moves
+    /// to another value, reported in the next events.
     pub drift_rate: f64,
     /// One host at a time: while one is connected, another is refused at
     /// its first packet, as a body held by another program (the desktop's
@@ -589,8 +594,12 @@ impl SimCamera {
         s.counts.power_cycles += 1;
         s.last_release = None;
         // A body switched on again starts with its own settings: the
-        // destination is the card it was set to, RAM shots are gone.
+        // destination is the card it was set to, RAM shots are gone, and
+        // an AF lens focuses by itself again until the host switches it.
         s.ram.clear();
+        if self.config.lens_af {
+            s.focus_mode = eos::FOCUS_ONE_SHOT;
+        }
         true
     }
 
@@ -656,7 +665,10 @@ impl SimCamera {
                 None => Answer::code(rc::DEVICE_PROP_NOT_SUPPORTED),
             },
             op::SET_DEVICE_PROP_VALUE => Answer::code(self.set_prop(p(0) as u16, data_in)),
-            op::INITIATE_CAPTURE => self.initiate_capture(transaction),
+            op::INITIATE_CAPTURE => match self.vanish_fault() {
+                Some(off) => off,
+                None => self.initiate_capture(transaction),
+            },
             _ => Answer::code(rc::OPERATION_NOT_SUPPORTED),
         }
     }
@@ -1081,15 +1093,29 @@ impl SimCamera {
     /// is still busy with the last shot, finds no focus, or switches its
     /// destination to RAM (the shot then goes on). `Some`: the answer
     /// instead of a shot.
-    fn eos_release_faults(&self) -> Option<Answer> {
-        let faults = lock(&self.faults).clone();
+    /// The vanish fault at a release (either personality): the body drops
+    /// off until power-cycled.
+    fn vanish_fault(&self) -> Option<Answer> {
+        let (next, rate) = {
+            let mut f = lock(&self.faults);
+            (std::mem::take(&mut f.vanish_next), f.vanish_rate)
+        };
         let mut s = lock(&self.state);
-        if s.chance(faults.vanish_rate) {
+        if next || s.chance(rate) {
             s.off = true;
             s.counts.vanished += 1;
             tracing::info!("the body drops off until it is power-cycled (fault)");
             return Some(Answer::Drop);
         }
+        None
+    }
+
+    fn eos_release_faults(&self) -> Option<Answer> {
+        if let Some(off) = self.vanish_fault() {
+            return Some(off);
+        }
+        let faults = lock(&self.faults).clone();
+        let mut s = lock(&self.state);
         let now = std::time::Instant::now();
         if let Some(at) = s.last_release {
             if now.duration_since(at) < faults.busy_after_release {
@@ -1124,7 +1150,16 @@ impl SimCamera {
             return;
         }
         s.counts.drifts += 1;
-        if s.draw() < 0.5 {
+        let which = s.draw();
+        if self.config.lens_af && self.config.focus_mode_settable && which > 0.67 {
+            s.focus_mode = if s.focus_mode == eos::FOCUS_MANUAL {
+                eos::FOCUS_ONE_SHOT
+            } else {
+                eos::FOCUS_MANUAL
+            };
+            let mode = s.focus_mode;
+            eos::prop_value(&mut s.eos_events, eos::prop::FOCUS_MODE, mode);
+        } else if which < 0.5 {
             let i = ISOS.iter().position(|&v| v == s.iso).unwrap_or(0);
             s.iso = ISOS[(i + 1 + (s.draw() * (ISOS.len() - 1) as f64) as usize) % ISOS.len()];
             let code = eos::iso_code(s.iso);
