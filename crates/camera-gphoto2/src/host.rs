@@ -601,7 +601,6 @@ impl Session {
             .camera
             .as_ref()
             .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
-        let seen = &mut self.seen;
         // Trigger and collect the file-added events rather than
         // capture_image(): libgphoto2 reports only the last file of a
         // RAW+JPEG shot there, and its folder cache hides the other.
@@ -636,6 +635,24 @@ impl Session {
         // `captNNNN`: it is downloaded like any other, is not on the card,
         // and the target is put back on the card for the next shot.
         let from_ram = folder == "/";
+        let mut target_fixed = target_fixed;
+        if from_ram && !self.allow_ram {
+            // Put back at once, before anything of this shot can fail: the
+            // next shot must go to the card whatever becomes of this one.
+            warn!("shot came from the camera's RAM: capture target drifted off the card");
+            let card = self.force_card_target()?;
+            self.pending.push(SettingCorrection {
+                setting: "capturetarget".into(),
+                found: "Internal RAM (the shot came from the body's RAM; downloaded)".into(),
+                restored: card,
+            });
+            target_fixed = true;
+        }
+        let camera = self
+            .camera
+            .as_ref()
+            .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
+        let seen = &mut self.seen;
         let mut names: Vec<String> = added
             .iter()
             .filter(|(f, _)| *f == folder)
@@ -664,19 +681,40 @@ impl Session {
                     format!("{full} was already downloaded in this session"),
                 ));
             }
-            let ext = n
+            let named = n
                 .rsplit_once('.')
                 .map_or("", |(_, e)| e)
                 .to_ascii_lowercase();
+            let ext = if from_ram {
+                // libgphoto2 names every shot fetched from RAM `captNNNN.jpg`
+                // whatever it is: the bytes say what it is.
+                let tmp = dest_dir.join(format!("{stem}.ram-{}", files.len()));
+                fs.download_to(&folder, n, &tmp)
+                    .wait()
+                    .map_err(gp("download"))?;
+                let ext = sniff_extension(&tmp).unwrap_or(named);
+                let dest = dest_dir.join(format!("{stem}.{ext}"));
+                std::fs::rename(&tmp, &dest).map_err(|e| {
+                    fail(
+                        CameraErrorKind::Io,
+                        "download",
+                        format!("{}: {e}", dest.display()),
+                    )
+                })?;
+                ext
+            } else {
+                let dest = dest_dir.join(format!("{stem}.{named}"));
+                fs.download_to(&folder, n, &dest)
+                    .wait()
+                    .map_err(gp("download"))?;
+                named
+            };
             let format = if ext == "jpg" || ext == "jpeg" {
                 ImageFormat::Jpeg
             } else {
                 ImageFormat::Raw
             };
             let dest = dest_dir.join(format!("{stem}.{ext}"));
-            fs.download_to(&folder, n, &dest)
-                .wait()
-                .map_err(gp("download"))?;
             if format == ImageFormat::Jpeg && shot.check_exif {
                 if let Some(asked) = &asked {
                     let ex = exifcheck::read_exposure(&dest)
@@ -702,17 +740,6 @@ impl Session {
                     .wait()
                     .map_err(gp("delete from card"))?;
             }
-        }
-        let mut target_fixed = target_fixed;
-        if from_ram && !self.allow_ram {
-            warn!("shot came from the camera's RAM: capture target drifted off the card");
-            let card = self.force_card_target()?;
-            self.pending.push(SettingCorrection {
-                setting: "capturetarget".into(),
-                found: "Internal RAM (the shot came from the body's RAM; downloaded)".into(),
-                restored: card,
-            });
-            target_fixed = true;
         }
         self.reassert_settings()?;
         Ok(HostReply::Captured {
@@ -851,6 +878,27 @@ impl Session {
     }
 }
 
+/// The extension of a downloaded file by its first bytes (JPEG, TIFF, a
+/// JSON sidecar), when the camera's name for it cannot be trusted.
+fn sniff_extension(path: &Path) -> Option<String> {
+    use std::io::Read;
+    let mut head = [0u8; 4];
+    let n = std::fs::File::open(path).ok()?.read(&mut head).ok()?;
+    let head = &head[..n];
+    Some(
+        if head.starts_with(&[0xFF, 0xD8]) {
+            "jpg"
+        } else if head.starts_with(b"II*\0") || head.starts_with(b"MM\0*") {
+            "tif"
+        } else if head.first().is_some_and(|&b| b == b'{' || b == b'[') {
+            "json"
+        } else {
+            return None;
+        }
+        .to_string(),
+    )
+}
+
 /// What an open request asks of the host.
 struct OpenOptions {
     list_card: bool,
@@ -967,6 +1015,7 @@ pub fn serve(input: impl BufRead, mut output: impl Write) -> io::Result<()> {
                             kind: f.kind,
                             operation: f.operation,
                             detail: f.detail,
+                            corrections: std::mem::take(&mut session.pending),
                         }
                     }
                 };
@@ -977,6 +1026,7 @@ pub fn serve(input: impl BufRead, mut output: impl Write) -> io::Result<()> {
                     kind: CameraErrorKind::Protocol,
                     operation: "parse request".into(),
                     detail: format!("{e}: {line}"),
+                    corrections: Vec::new(),
                 },
                 false,
             ),

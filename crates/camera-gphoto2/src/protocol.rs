@@ -141,6 +141,10 @@ pub enum HostReply {
         operation: String,
         /// Details.
         detail: String,
+        /// Settings set back before the call failed (a shot from RAM puts
+        /// the target back on the card at once).
+        #[serde(default)]
+        corrections: Vec<SettingCorrection>,
     },
 }
 

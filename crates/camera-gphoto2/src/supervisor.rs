@@ -556,8 +556,10 @@ impl Gphoto2Camera {
                     kind,
                     operation,
                     detail,
+                    corrections,
                 } = reply
                 {
+                    self.corrections.extend(corrections);
                     return Err(CameraError::new(kind, operation, detail));
                 }
                 Ok(reply)

@@ -1278,10 +1278,15 @@ impl Engine {
             Ladder::new(&cfg.recovery).with_power_cycle(cfg.camera.power_cycle.is_some());
         loop {
             clear_dir(&incoming)?;
-            let res = self.try_photograph(&settings, &incoming, overhead);
-            let err = match res {
-                Ok((files, corrections)) => {
+            let res = match self.try_photograph(&settings, &incoming, overhead) {
+                Ok((shot, corrections)) => {
                     self.journal_corrections(what, &corrections)?;
+                    shot.map(|files| files.into_iter().map(|f| f.path).collect::<Vec<_>>())
+                }
+                Err(e) => Err(e),
+            };
+            let err = match res {
+                Ok(files) => {
                     let main = files
                         .iter()
                         .find(|p| p.extension().is_none_or(|e| e != "json"))
@@ -1453,7 +1458,7 @@ impl Engine {
         settings: &ExposureSettings,
         incoming: &Path,
         overhead: Duration,
-    ) -> Result<(Vec<PathBuf>, Vec<devices::SettingCorrection>), devices::CameraError> {
+    ) -> Result<ShotWithCorrections, devices::CameraError> {
         let worker = self.camera.n_started;
         if self.settings != Some((*settings, worker)) || self.camera.n_started == 0 {
             let s = *settings;
@@ -1465,11 +1470,13 @@ impl Engine {
         }
         let dir = incoming.to_path_buf();
         let expected = overhead + Duration::from_secs_f64(settings.shutter.seconds());
+        // The corrections come back with a shot that failed too: the
+        // camera was set back either way.
         let (files, corrections) = self.camera.call(CameraOp::Capture, expected, move |c| {
-            let files = c.capture(&dir, "shot")?;
+            let files = c.capture(&dir, "shot");
             Ok((files, c.take_corrections()))
         })?;
-        Ok((files.into_iter().map(|f| f.path).collect(), corrections))
+        Ok((files, corrections))
     }
 
     /// A camera call that failed because the session's own disk is full
@@ -1558,6 +1565,12 @@ impl Engine {
         Ok(())
     }
 }
+
+/// A capture's outcome and the settings the camera set back during it.
+type ShotWithCorrections = (
+    Result<Vec<devices::CapturedFile>, devices::CameraError>,
+    Vec<devices::SettingCorrection>,
+);
 
 /// Runs the power-cycle command, at most two minutes; what became of it.
 fn run_power_cycle(cmd: &[String]) -> String {

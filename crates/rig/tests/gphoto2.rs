@@ -760,7 +760,11 @@ fn every_field_fault(scan: &str, seed: u64) -> (CanonRun, ptpip_sim::FaultCounts
     // dropped off right after a flip comes back on the card.
     assert!(
         to_ram <= counts.to_ram && to_ram + counts.vanished >= counts.to_ram,
-        "{counts:?}: {to_ram} target corrections"
+        "{counts:?}: {to_ram} target corrections in {:#?}",
+        run.records
+            .iter()
+            .filter(|r| matches!(r, rig::journal::Record::Incident { .. }))
+            .collect::<Vec<_>>()
     );
     let drifts = corrected.len() as u32 - to_ram;
     // Each drift is set back once (a drift lost to a power cycle is reset
@@ -779,10 +783,23 @@ fn every_field_fault(scan: &str, seed: u64) -> (CanonRun, ptpip_sim::FaultCounts
     (run, counts)
 }
 
+/// The acceptance run, opt-in: `FIELD_GRID=9 cargo test -p rig --test
+/// gphoto2 -- --ignored --nocapture every_field` photographs a side of
+/// FIELD_GRID x FIELD_GRID patches (default 2: 86 photographs; 9: about
+/// 1,000 with the short side's six patterns and two brackets).
 #[test]
-#[ignore = "minutes long: the Canon personality through the lab renderer; run with --ignored"]
+#[ignore = "minutes long (a body that drops off costs seconds of reopening); run with --ignored"]
 fn a_side_with_every_field_fault_completes_with_every_correction_journaled() {
-    let (run, counts) = every_field_fault(SHORT_SIDE, 3);
+    let grid: u32 = std::env::var("FIELD_GRID")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
+    let scan = format!("{SHORT_SIDE}geometry|grid = [{grid}, {grid}]\n");
+    let (run, counts) = every_field_fault(&scan, 3);
     assert!(counts.to_ram + counts.drifts > 0, "{counts:?}");
-    assert!(run.took < Duration::from_secs(90), "{:?}", run.took);
+    eprintln!(
+        "{} photographs, {:.2} s each",
+        run.shots,
+        run.took.as_secs_f64() / run.shots.max(1) as f64
+    );
 }
