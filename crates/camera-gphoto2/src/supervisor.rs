@@ -238,6 +238,9 @@ struct CardState {
     before: Option<HashSet<String>>,
     /// Files downloaded and kept on the card on purpose.
     kept: HashSet<String>,
+    /// Where the body was last seen on USB: a camera opened after a power
+    /// cycle or a reset finds it again by its port path at a new address.
+    usb: Option<crate::usb::UsbCamera>,
 }
 
 impl CardRecord {
@@ -268,6 +271,17 @@ impl CardRecord {
     /// Whether the card as the run found it is known.
     pub fn started(&self) -> bool {
         self.lock().before.is_some()
+    }
+
+    /// Where the body was last seen on USB by a camera of this run.
+    pub fn usb_last(&self) -> Option<crate::usb::UsbCamera> {
+        self.lock().usb.clone()
+    }
+
+    fn set_usb_last(&self, cam: Option<crate::usb::UsbCamera>) {
+        if cam.is_some() {
+            self.lock().usb = cam;
+        }
     }
 }
 
@@ -370,7 +384,12 @@ impl Gphoto2Camera {
             // Follow the body across re-enumeration; enumeration failing
             // here only means the port cannot be followed.
             let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID).unwrap_or_default();
-            cam.usb = crate::usb::UsbTracker::at(&found, bus, address);
+            // Where an earlier camera of the run last saw the body (its
+            // address changes when it re-enumerates), else the port given.
+            cam.usb = match cam.config.card.usb_last() {
+                Some(last) => Some(crate::usb::UsbTracker::following(last)),
+                None => crate::usb::UsbTracker::at(&found, bus, address),
+            };
         }
         cam.restart()?;
         Ok(cam)
@@ -468,6 +487,7 @@ impl Gphoto2Camera {
             let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID)?;
             let port = tracker.port_after(&found, &self.config.port)?;
             self.config.port = port;
+            self.config.card.set_usb_last(tracker.last().cloned());
         }
         self.spawn()?;
         let reply = self.call(

@@ -319,6 +319,14 @@ impl UsbTracker {
         }
     }
 
+    /// Tracks the camera last seen as `last` (its product, its port path).
+    pub fn following(last: UsbCamera) -> UsbTracker {
+        UsbTracker {
+            product_id: Some(last.product_id),
+            last: Some(last),
+        }
+    }
+
     /// Tracks the camera found at `bus`/`address` in `found`; `None` when
     /// nothing is there.
     pub fn at(found: &[UsbCamera], bus: u8, address: u8) -> Option<UsbTracker> {
@@ -584,7 +592,14 @@ mod tests {
         let moved = [cam(1, 3, "1-4"), cam(1, 12, "1-2")];
         assert_eq!(t.port_after(&moved, "usb:001,007").unwrap(), "usb:001,012");
         let e = t.port_after(&[], "usb:001,012").unwrap_err();
-        assert_eq!(e.kind, CameraErrorKind::Disconnected);
+        assert_eq!(e.kind, CameraErrorKind::Disconnected); // A camera opened later (after a power cycle) follows the body
+                                                           // from where the run last saw it, not from the configured port.
+        let mut later = UsbTracker::following(cam(1, 12, "1-2"));
+        let again = [cam(1, 3, "1-4"), cam(1, 20, "1-2")];
+        assert_eq!(
+            later.port_after(&again, "usb:001,007").unwrap(),
+            "usb:001,020"
+        );
     }
 
     #[test]
