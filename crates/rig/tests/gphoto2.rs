@@ -796,9 +796,8 @@ fn a_side_with_every_field_fault_completes_with_every_correction_journaled() {
         .unwrap_or(2);
     // Patches of at least 2x2 monitor pixels.
     let (mw, mh) = ((4 * grid).max(32), (3 * grid).max(24));
-    let scan = format!(
-        "{SHORT_SIDE}geometry|grid = [{grid}, {grid}]\ngeometry|monitor = [{mw}, {mh}]\n"
-    );
+    let scan =
+        format!("{SHORT_SIDE}geometry|grid = [{grid}, {grid}]\ngeometry|monitor = [{mw}, {mh}]\n");
     let (run, counts) = every_field_fault(&scan, 3);
     assert!(counts.to_ram + counts.drifts > 0, "{counts:?}");
     eprintln!(
