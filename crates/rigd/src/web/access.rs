@@ -1,7 +1,7 @@
 //! Who may see and who may act: loopback peers read freely, everything
 //! else needs the token.
 
-use super::esc;
+use super::{esc, WebError};
 use axum::extract::{ConnectInfo, State};
 use axum::http::{header, HeaderMap, Request as HttpRequest, StatusCode};
 use axum::middleware::Next;
@@ -33,19 +33,21 @@ impl Token {
 
     /// The operator's own token, refused when too short to be a secret or
     /// when it holds characters a URL would have to escape.
-    pub fn from_operator(text: &str) -> Result<Token, String> {
+    pub fn from_operator(text: &str) -> Result<Token, WebError> {
         let text = text.trim();
         if text.len() < MIN_TOKEN_LEN {
-            return Err(format!(
+            return Err(WebError::Refused(format!(
                 "the web token must have at least {MIN_TOKEN_LEN} characters, this one has {}",
                 text.len()
-            ));
+            )));
         }
         if !text
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
         {
-            return Err("the web token may hold letters, digits, '-' and '_' only".into());
+            return Err(WebError::Refused(
+                "the web token may hold letters, digits, '-' and '_' only".into(),
+            ));
         }
         Ok(Token(text.to_string()))
     }

@@ -9,7 +9,7 @@
 
 use super::access::{self, query_token};
 use super::pictures::{self, FieldSummary, PhotoView};
-use super::{esc, Token, STYLE};
+use super::{esc, Token, WebError, STYLE};
 use crate::control::Envelope;
 use crate::engine::{OperatorRequest, RunState};
 use crate::protocol::{Request, Response};
@@ -440,7 +440,7 @@ pub fn url_encode(text: &str) -> String {
     out
 }
 
-fn png_response(bytes: Result<Vec<u8>, String>) -> HttpResponse {
+fn png_response(bytes: Result<Vec<u8>, WebError>) -> HttpResponse {
     match bytes {
         Ok(b) => (
             [
@@ -450,7 +450,7 @@ fn png_response(bytes: Result<Vec<u8>, String>) -> HttpResponse {
             b,
         )
             .into_response(),
-        Err(e) => (StatusCode::NOT_FOUND, e).into_response(),
+        Err(e) => (StatusCode::NOT_FOUND, e.to_string()).into_response(),
     }
 }
 
@@ -461,7 +461,7 @@ async fn last_photo(State(shared): State<Arc<Shared>>) -> HttpResponse {
     };
     let view = shared.last_photo(&look.status);
     png_response(
-        view.ok_or_else(|| "no photograph on disk yet".to_string())
+        view.ok_or_else(|| WebError::Unreadable("no photograph on disk yet".into()))
             .and_then(|v| pictures::png(&v.preview)),
     )
 }
@@ -474,7 +474,7 @@ async fn monitor_image(State(shared): State<Arc<Shared>>) -> HttpResponse {
     png_response(
         shared
             .monitor_picture(&look.status)
-            .ok_or_else(|| "no pattern on the monitor now".to_string())
+            .ok_or_else(|| WebError::Unreadable("no pattern on the monitor now".into()))
             .and_then(|img| pictures::png(&img)),
     )
 }
@@ -500,7 +500,7 @@ async fn hdr_image(
         })
     })
     .await
-    .unwrap_or_else(|e| Err(e.to_string()));
+    .unwrap_or_else(|e| Err(WebError::Picture(e.to_string())));
     png_response(bytes)
 }
 
@@ -515,7 +515,9 @@ async fn residual_image(
     let summary = shared.field_summary(side);
     png_response(
         summary
-            .ok_or_else(|| format!("no field for the {} side yet", side.name()))
+            .ok_or_else(|| {
+                WebError::Unreadable(format!("no field for the {} side yet", side.name()))
+            })
             .and_then(|s| pictures::png(&s.residual_map)),
     )
 }
@@ -548,8 +550,9 @@ fn form(action: &str, label: &str, token: &str, side: Option<Side>, id: &str) ->
     )
 }
 
-/// The part of the page that follows the run (sent again by the events).
-fn render_live(shared: &Shared, look: &Look, token: Option<&str>) -> String {
+/// The engine's state, what the operator must do (with its button) and the
+/// control buttons.
+fn state_and_controls(look: &Look, token: Option<&str>) -> String {
     let s = &look.status;
     let e = &s.engine;
     let mut h = String::new();
@@ -595,6 +598,14 @@ fn render_live(shared: &Shared, look: &Look, token: Option<&str>) -> String {
         h += &form("abort", "abort", t, None, "abort");
         h += "</p>";
     }
+    h
+}
+
+/// Progress, clocks, camera health and session disk, as a table.
+fn progress_table(look: &Look) -> String {
+    let s = &look.status;
+    let e = &s.engine;
+    let mut h = String::new();
     let pct = 100.0 * s.fraction_done();
     let _ = write!(
         h,
@@ -685,6 +696,16 @@ fn render_live(shared: &Shared, look: &Look, token: Option<&str>) -> String {
         row(&mut h, "last error", "last-error", err.clone());
     }
     h += "</table>";
+    h
+}
+
+/// The part of the page that follows the run (sent again by the events).
+fn render_live(shared: &Shared, look: &Look, token: Option<&str>) -> String {
+    let s = &look.status;
+    let e = &s.engine;
+    let mut h = String::new();
+    h += &state_and_controls(look, token);
+    h += &progress_table(look);
 
     // What is happening now.
     h += "<h2>Now</h2>";

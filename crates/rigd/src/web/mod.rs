@@ -66,6 +66,24 @@ pub enum WebError {
     /// The viewer has nothing to show.
     #[error("{0}")]
     Viewer(String),
+    /// The operator's input (a token, an upload) is refused; the reason is
+    /// what the page shows.
+    #[error("{0}")]
+    Refused(String),
+    /// A session file (photograph, merged image, field) cannot be read or
+    /// shown; the message names it.
+    #[error("{0}")]
+    Unreadable(String),
+    /// A picture cannot be relit or encoded.
+    #[error("{0}")]
+    Picture(String),
+}
+
+impl From<WebError> for String {
+    /// The message, for callers that report errors as text (the demo).
+    fn from(e: WebError) -> String {
+        e.to_string()
+    }
 }
 
 /// Binds the server's address, refusing a non-loopback one unless allowed.

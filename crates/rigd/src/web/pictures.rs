@@ -2,6 +2,7 @@
 //! histogram and saturated fraction, tone-mapped HDR previews, the fit's
 //! model histogram and residual map.
 
+use super::WebError;
 use hemi::RgbImage;
 use std::path::{Path, PathBuf};
 
@@ -10,7 +11,7 @@ pub const PREVIEW_MAX_PX: u32 = 320;
 
 /// Encodes an 8-bit RGB picture as PNG, with fast compression: pictures
 /// go to a browser on the same machine, where time matters, not bytes.
-pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, String> {
+pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, WebError> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
     let mut out = Vec::new();
@@ -21,7 +22,7 @@ pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, String> {
             img.height(),
             image::ExtendedColorType::Rgb8,
         )
-        .map_err(|e| format!("encoding PNG: {e}"))?;
+        .map_err(|e| WebError::Picture(format!("encoding PNG: {e}")))?;
     Ok(out)
 }
 
@@ -39,20 +40,21 @@ pub struct PhotoView {
 }
 
 /// Reads a photograph (JPEG, TIFF or PNG; 8 or 16 bits) and summarises it.
-pub fn photo_view(path: &Path) -> Result<PhotoView, String> {
+pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
     let limits = hemi::Limits::from_env();
     let bytes = hemi::Limits::read_bounded(path, limits.max_image_file_bytes(), "photograph")
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| WebError::Unreadable(e.to_string()))?;
     let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
     let (w, h) = reader
         .into_dimensions()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
     limits
         .check_pixels(path, w as u64, h as u64)
-        .map_err(|e| e.to_string())?;
-    let img = image::load_from_memory(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| WebError::Unreadable(e.to_string()))?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
     let rgb = img.to_rgb16();
     let mut histogram = vec![0u64; 64];
     let mut saturated = 0u64;
@@ -133,9 +135,10 @@ pub fn bars_svg(counts: &[u64], labels: &[String], width: u32, height: u32) -> S
 }
 
 /// A tone-mapped preview of a merged HDR image (99th percentile to white).
-pub fn hdr_preview(path: &Path) -> Result<image::RgbImage, String> {
+pub fn hdr_preview(path: &Path) -> Result<image::RgbImage, WebError> {
     let limits = hemi::Limits::from_env();
-    let img = RgbImage::read_exr_with(path, &limits).map_err(|e| e.to_string())?;
+    let img =
+        RgbImage::read_exr_with(path, &limits).map_err(|e| WebError::Unreadable(e.to_string()))?;
     Ok(img.to_preview(0.99))
 }
 
@@ -152,8 +155,9 @@ pub struct FieldSummary {
 }
 
 /// Reads a side's field file and summarises its models and residuals.
-pub fn field_summary(path: &Path) -> Result<FieldSummary, String> {
-    let field = fit::ReflectanceField::load(path).map_err(|e| e.to_string())?;
+pub fn field_summary(path: &Path) -> Result<FieldSummary, WebError> {
+    let field =
+        fit::ReflectanceField::load(path).map_err(|e| WebError::Unreadable(e.to_string()))?;
     let (w, h) = (
         field.header.camera_width as usize,
         field.header.camera_height as usize,
@@ -268,7 +272,10 @@ mod tests {
         );
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"not a picture").unwrap();
-        assert!(photo_view(&bad).unwrap_err().contains("bad.png"));
+        assert!(photo_view(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("bad.png"));
     }
 
     #[test]

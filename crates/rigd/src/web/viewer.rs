@@ -122,12 +122,12 @@ impl Fields {
         env: &EnvMap,
         rotation_deg: f64,
         exposure: f64,
-    ) -> Result<RgbImage, String> {
+    ) -> Result<RgbImage, WebError> {
         let rot = rotation_deg.to_radians();
         let all = chosen.is_empty() || self.sides.iter().all(|(s, _)| chosen.contains(s));
         if all {
             return fit::relight::relight_layouts(&self.layouts, &self.cube, env, rot, exposure)
-                .map_err(|e| e.to_string());
+                .map_err(|e| WebError::Picture(e.to_string()));
         }
         let mut sum = RgbImage::new(self.camera.0, self.camera.1);
         for ((side, _), layout) in self.sides.iter().zip(&self.layouts) {
@@ -141,7 +141,7 @@ impl Fields {
                 rot,
                 exposure,
             )
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| WebError::Picture(e.to_string()))?;
             for (o, p) in sum.data.iter_mut().zip(&one.data) {
                 for c in 0..3 {
                     o[c] += p[c];
@@ -321,21 +321,26 @@ impl Viewer {
 
     /// Validates an uploaded map and adds it under a name derived from
     /// `name`; returns that name.
-    pub fn add_upload(&self, name: &str, bytes: &[u8]) -> Result<String, String> {
+    pub fn add_upload(&self, name: &str, bytes: &[u8]) -> Result<String, WebError> {
         let ext = Path::new(name)
             .extension()
             .and_then(|x| x.to_str())
             .map(|x| x.to_ascii_lowercase())
             .filter(|x| x == "exr" || x == "hdr")
             .ok_or_else(|| {
-                format!("upload {name:?} refused: environment maps must be .exr or .hdr files")
+                WebError::Refused(format!(
+                    "upload {name:?} refused: environment maps must be .exr or .hdr files"
+                ))
             })?;
         if bytes.is_empty() {
-            return Err(format!("upload {name:?} refused: the file is empty"));
+            return Err(WebError::Refused(format!(
+                "upload {name:?} refused: the file is empty"
+            )));
         }
         let n = self.n_uploads.fetch_add(1, Ordering::Relaxed);
         let path = self.uploads.join(format!("upload-{n}.{ext}"));
-        std::fs::write(&path, bytes).map_err(|e| format!("storing the upload: {e}"))?;
+        std::fs::write(&path, bytes)
+            .map_err(|e| WebError::Refused(format!("storing the upload: {e}")))?;
         let limits = hemi::Limits {
             max_pixels: UPLOAD_MAX_PIXELS,
             ..hemi::Limits::from_env()
@@ -346,7 +351,7 @@ impl Viewer {
             // The message names the temporary file; the operator knows it
             // by the name they uploaded.
             let text = e.to_string().replace(&path.display().to_string(), name);
-            format!("upload {name:?} refused: {text}")
+            WebError::Refused(format!("upload {name:?} refused: {text}"))
         })?;
         let stem = Path::new(name)
             .file_name()
@@ -528,7 +533,7 @@ async fn render(
         let img = if kind == KIND_RELIGHT {
             v.fields
                 .relight(&view.sides, &env, view.rotation_deg, exposure)
-                .map_err(|e| (StatusCode::BAD_REQUEST, e))?
+                .map_err(|e| (StatusCode::BAD_REQUEST, e.to_string()))?
         } else {
             let lab = match &*v.truth.read().unwrap_or_else(|e| e.into_inner()) {
                 TruthState::Ready(lab) => lab.clone(),
@@ -598,7 +603,7 @@ async fn picture(viewer: Arc<Viewer>, q: HashMap<String, String>, kind: usize) -
                     bytes,
                 )
                     .into_response(),
-                Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e),
+                Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
             }
         }
         Ok(Relit::Superseded) => superseded(),
@@ -662,10 +667,11 @@ async fn upload(
     let v = viewer.clone();
     let result = tokio::task::spawn_blocking(move || v.add_upload(&name, &bytes))
         .await
-        .unwrap_or_else(|e| Err(e.to_string()));
+        .unwrap_or_else(|e| Err(WebError::Refused(e.to_string())));
     match result {
         Ok(label) => axum::Json(serde_json::json!({ "ok": true, "env": label })).into_response(),
-        Err(message) => {
+        Err(e) => {
+            let message = e.to_string();
             tracing::warn!("{message}");
             (
                 StatusCode::BAD_REQUEST,
@@ -675,6 +681,78 @@ async fn upload(
         }
     }
 }
+
+/// The viewer page's script: one relight request in flight, the newest
+/// settings sent when it returns (stale ones are never sent), uploads
+/// validated by size before they are sent. Reads the token and the upload
+/// limit from the page's `data-` attributes.
+const VIEWER_SCRIPT: &str = r#"
+"use strict";
+(function () {
+  const $ = (id) => document.getElementById(id);
+  const token = document.body.dataset.token;
+  let inFlight = false, pending = false, done = 0;
+  function query() {
+    const sides = Array.from(document.querySelectorAll("input.side:checked")).map((c) => c.value);
+    return "env=" + encodeURIComponent($("env").value) + "&rot=" + $("rot").value +
+      "&stops=" + $("stops").value + "&sides=" + sides.join(",");
+  }
+  async function show(img, url) {
+    const r = await fetch(url);
+    if (r.status === 204) return null;
+    if (!r.ok) { img.removeAttribute("src"); img.alt = await r.text(); return null; }
+    const b = await r.blob();
+    const old = img.src;
+    img.src = URL.createObjectURL(b);
+    if (old.startsWith("blob:")) URL.revokeObjectURL(old);
+    return r.headers.get("x-relight-ms");
+  }
+  async function update() {
+    if (inFlight) { pending = true; return; }
+    inFlight = true; pending = false;
+    $("rot-out").textContent = $("rot").value;
+    $("stops-out").textContent = $("stops").value;
+    const q = query();
+    try {
+      const ms = await show($("relit"), "/relight.png?" + q);
+      if ($("truth")) await show($("truth"), "/truth.png?" + q);
+      done += 1;
+      document.body.dataset.updates = String(done);
+      document.body.dataset.query = q;
+      if (ms) $("timing").textContent = "relit in " + ms + " ms";
+    } finally {
+      inFlight = false;
+      if (pending) update(); else document.body.dataset.idle = "1";
+    }
+  }
+  window.viewerUpdate = () => { document.body.dataset.idle = ""; update(); };
+  for (const id of ["rot", "stops", "env"]) $(id).addEventListener("input", window.viewerUpdate);
+  for (const c of document.querySelectorAll("input.side")) c.addEventListener("change", window.viewerUpdate);
+  $("upload").addEventListener("change", async () => {
+    const f = $("upload").files[0];
+    if (!f) return;
+    let text, ok = false;
+    if (f.size > Number(document.body.dataset.maxBytes)) {
+      text = "upload " + JSON.stringify(f.name) + " refused: larger than " + document.body.dataset.maxMib + " MiB";
+    } else {
+      try {
+        const r = await fetch("/upload?token=" + token + "&name=" + encodeURIComponent(f.name), { method: "POST", body: f });
+        const j = await r.json();
+        ok = j.ok;
+        text = j.ok ? "loaded " + j.env : j.error;
+        if (j.ok) {
+          const o = document.createElement("option"); o.value = j.env; o.textContent = j.env;
+          $("env").appendChild(o); $("env").value = j.env; window.viewerUpdate();
+        }
+      } catch (e) { text = "upload refused: " + e; }
+    }
+    $("message").textContent = text;
+    $("message").className = ok ? "msg" : "error";
+    document.body.dataset.uploaded = String(Number(document.body.dataset.uploaded || 0) + 1);
+  });
+  document.body.dataset.idle = "1";
+})();
+"#;
 
 async fn page(
     State(viewer): State<Arc<Viewer>>,
@@ -737,7 +815,7 @@ async fn page(
         r#"<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,"><title>rigd view: {session}</title>
 <style>{STYLE}</style></head>
-<body>
+<body data-token="{token}" data-max-bytes="{max_bytes}" data-max-mib="{max_mib}">
 <h1>Relighting <code>{session}</code></h1>
 <form id="view" method="get" action="/">
 <input type="hidden" name="token" value="{token}">
@@ -753,77 +831,10 @@ async fn page(
 <tr><td><img class="pic" id="relit" src="/relight.png?{query}" alt="relit" width="{w2}"></td>
 <td>{truth_cell}</td></tr></table>
 <p id="timing"></p>
-<script>
-"use strict";
-(function () {{
-  const $ = (id) => document.getElementById(id);
-  const token = {token_js:?};
-  let inFlight = false, pending = false, done = 0;
-  function query() {{
-    const sides = Array.from(document.querySelectorAll("input.side:checked")).map((c) => c.value);
-    return "env=" + encodeURIComponent($("env").value) + "&rot=" + $("rot").value +
-      "&stops=" + $("stops").value + "&sides=" + sides.join(",");
-  }}
-  async function show(img, url) {{
-    const r = await fetch(url);
-    if (r.status === 204) return null;
-    if (!r.ok) {{ img.removeAttribute("src"); img.alt = await r.text(); return null; }}
-    const b = await r.blob();
-    const old = img.src;
-    img.src = URL.createObjectURL(b);
-    if (old.startsWith("blob:")) URL.revokeObjectURL(old);
-    return r.headers.get("x-relight-ms");
-  }}
-  async function update() {{
-    if (inFlight) {{ pending = true; return; }}
-    inFlight = true; pending = false;
-    $("rot-out").textContent = $("rot").value;
-    $("stops-out").textContent = $("stops").value;
-    const q = query();
-    try {{
-      const ms = await show($("relit"), "/relight.png?" + q);
-      if ($("truth")) await show($("truth"), "/truth.png?" + q);
-      done += 1;
-      document.body.dataset.updates = String(done);
-      document.body.dataset.query = q;
-      if (ms) $("timing").textContent = "relit in " + ms + " ms";
-    }} finally {{
-      inFlight = false;
-      if (pending) update(); else document.body.dataset.idle = "1";
-    }}
-  }}
-  window.viewerUpdate = () => {{ document.body.dataset.idle = ""; update(); }};
-  for (const id of ["rot", "stops", "env"]) $(id).addEventListener("input", window.viewerUpdate);
-  for (const c of document.querySelectorAll("input.side")) c.addEventListener("change", window.viewerUpdate);
-  $("upload").addEventListener("change", async () => {{
-    const f = $("upload").files[0];
-    if (!f) return;
-    let text, ok = false;
-    if (f.size > {max_bytes}) {{
-      text = "upload " + JSON.stringify(f.name) + " refused: larger than {max_mib} MiB";
-    }} else {{
-      try {{
-        const r = await fetch("/upload?token=" + token + "&name=" + encodeURIComponent(f.name), {{ method: "POST", body: f }});
-        const j = await r.json();
-        ok = j.ok;
-        text = j.ok ? "loaded " + j.env : j.error;
-        if (j.ok) {{
-          const o = document.createElement("option"); o.value = j.env; o.textContent = j.env;
-          $("env").appendChild(o); $("env").value = j.env; window.viewerUpdate();
-        }}
-      }} catch (e) {{ text = "upload refused: " + e; }}
-    }}
-    $("message").textContent = text;
-    $("message").className = ok ? "msg" : "error";
-    document.body.dataset.uploaded = String(Number(document.body.dataset.uploaded || 0) + 1);
-  }});
-  document.body.dataset.idle = "1";
-}})();
-</script>
+<script>{VIEWER_SCRIPT}</script>
 </body></html>"#,
         session = esc(&viewer.session.display().to_string()),
         token = esc(&token),
-        token_js = token,
         rot = view.rotation_deg,
         stops = view.stops,
         max_mib = UPLOAD_MAX_BYTES >> 20,
