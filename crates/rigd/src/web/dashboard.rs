@@ -178,9 +178,12 @@ impl Shared {
             .filter(|e| {
                 let name = e.file_name();
                 let name = name.to_string_lossy();
-                [".jpg", ".jpeg", ".tiff", ".tif", ".png"]
-                    .iter()
-                    .any(|x| name.to_ascii_lowercase().ends_with(x))
+                [
+                    ".dng", ".cr2", ".cr3", ".nef", ".arw", ".jpg", ".jpeg", ".tiff", ".tif",
+                    ".png",
+                ]
+                .iter()
+                .any(|x| name.to_ascii_lowercase().ends_with(x))
             })
             .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
             .max()?;

@@ -39,67 +39,131 @@ pub struct PhotoView {
     pub saturated_fraction: f64,
 }
 
-/// Reads a photograph (JPEG, TIFF or PNG; 8 or 16 bits) and summarises it.
+/// Reads a photograph (a camera raw file: DNG, CR2, CR3, ...; or JPEG, TIFF
+/// or PNG, 8 or 16 bits) and summarises it.
 pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
     let limits = hemi::Limits::from_env();
     let bytes = hemi::Limits::read_bounded(path, limits.max_image_file_bytes(), "photograph")
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
-    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+    let linear = if camera_raw::is_raw(&bytes) {
+        raw_linear(path, bytes, &limits)?
+    } else {
+        picture_linear(path, &bytes, &limits)?
+    };
+    Ok(summarise(path, &linear))
+}
+
+/// A photograph's values on a linear 16-bit scale: `top` is its white
+/// level, `saturated` the pixels with a channel at or above it.
+struct LinearPhoto {
+    rgb: image::ImageBuffer<image::Rgb<u16>, Vec<u16>>,
+    top: f64,
+    saturated: Vec<bool>,
+}
+
+/// A raw file's 2x2 cells as RGB above black; saturated cells are those the
+/// decoder flagged.
+fn raw_linear(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<LinearPhoto, WebError> {
+    let frame = camera_raw::decode_raw(path, bytes, limits)
+        .map_err(|e| WebError::Unreadable(e.to_string()))?;
+    let half = frame.half_rgb();
+    let (w, h) = (half.width as u32, half.height as u32);
+    if w == 0 || h == 0 {
+        return Err(WebError::Unreadable(format!(
+            "{}: a raw photograph without a whole 2x2 cell",
+            path.display()
+        )));
+    }
+    let black = half.black;
+    let span = (half.white - black).max(1.0);
+    let saturated = half
+        .data
+        .chunks_exact(3)
+        .map(|p| p.contains(&u16::MAX))
+        .collect();
+    let values = half
+        .data
+        .iter()
+        .map(|&v| {
+            if v == u16::MAX {
+                u16::MAX
+            } else {
+                ((v as f32 - black).max(0.0) / span * 65535.0).min(65535.0) as u16
+            }
+        })
+        .collect();
+    let rgb = image::ImageBuffer::from_raw(w, h, values).ok_or_else(|| {
+        WebError::Unreadable(format!(
+            "{}: raw cells do not fill the picture",
+            path.display()
+        ))
+    })?;
+    Ok(LinearPhoto {
+        rgb,
+        top: 65535.0,
+        saturated,
+    })
+}
+
+/// A picture file's values; it clips at the top of its range.
+fn picture_linear(
+    path: &Path,
+    bytes: &[u8],
+    limits: &hemi::Limits,
+) -> Result<LinearPhoto, WebError> {
+    let unreadable =
+        |e: image::ImageError| WebError::Unreadable(format!("{}: {e}", path.display()));
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
+    let (w, h) = reader.into_dimensions().map_err(unreadable)?;
     limits
         .check_pixels(path, w as u64, h as u64)
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
-    let img = image::load_from_memory(&bytes)
-        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
-    let rgb = img.to_rgb16();
+    let rgb = image::load_from_memory(bytes)
+        .map_err(unreadable)?
+        .to_rgb16();
+    let clip = (65535.0 * 0.999) as u16;
+    let saturated = rgb
+        .pixels()
+        .map(|p| p.0.iter().any(|&c| c >= clip))
+        .collect();
+    Ok(LinearPhoto {
+        rgb,
+        top: 65535.0,
+        saturated,
+    })
+}
+
+/// The histogram, saturated fraction and downscaled preview of a photograph.
+fn summarise(path: &Path, photo: &LinearPhoto) -> PhotoView {
+    let (w, h) = photo.rgb.dimensions();
+    let top = photo.top;
     let mut histogram = vec![0u64; 64];
-    let mut saturated = 0u64;
-    // A virtual-lab raw photograph names its white level in its JSON
-    // sidecar; other files clip at the top of their range.
-    let white = sidecar_white_level(path).unwrap_or(65535.0);
-    let clip = (white * 0.999) as u16;
-    let top = white.max(1.0);
-    for p in rgb.pixels() {
-        let [r, g, b] = p.0;
-        let lum = 0.2126 * r as f64 + 0.7152 * g as f64 + 0.0722 * b as f64;
+    for p in photo.rgb.pixels() {
+        let [r, g, b] = p.0.map(|c| c as f64);
+        let lum = 0.2126 * r + 0.7152 * g + 0.0722 * b;
         let bin = ((lum / top) * 63.0).round().clamp(0.0, 63.0) as usize;
         histogram[bin] += 1;
-        if r.max(g).max(b) >= clip {
-            saturated += 1;
-        }
     }
+    let saturated = photo.saturated.iter().filter(|s| **s).count();
     let n = (w as u64 * h as u64).max(1);
     let scale = (PREVIEW_MAX_PX as f64 / w.max(h) as f64).min(1.0);
     let (pw, ph) = (
         ((w as f64 * scale).round() as u32).max(1),
         ((h as f64 * scale).round() as u32).max(1),
     );
-    let small = image::imageops::resize(&rgb, pw, ph, image::imageops::FilterType::Triangle);
+    let small = image::imageops::resize(&photo.rgb, pw, ph, image::imageops::FilterType::Triangle);
     let preview = image::RgbImage::from_fn(pw, ph, |x, y| {
         let p = small.get_pixel(x, y).0;
         image::Rgb(p.map(|c| ((c as f64 / top).min(1.0).powf(1.0 / 2.2) * 255.0).round() as u8))
     });
-    Ok(PhotoView {
+    PhotoView {
         path: path.to_path_buf(),
         preview,
         histogram,
         saturated_fraction: saturated as f64 / n as f64,
-    })
-}
-
-/// The `white_level` of a raw photograph's JSON sidecar, when it has one.
-fn sidecar_white_level(path: &Path) -> Option<f64> {
-    let text = hemi::Limits::from_env()
-        .read_text(&path.with_extension("json"))
-        .ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    v.get("white_level")?
-        .as_f64()
-        .filter(|w| *w > 0.0 && *w <= 65535.0)
+    }
 }
 
 /// A bar chart of `counts` as inline SVG, `labels` under the bars when given.
@@ -256,20 +320,47 @@ mod tests {
         assert_eq!(v.histogram.iter().sum::<u64>(), 5000);
         assert_eq!(v.histogram[63], 1000);
         assert_eq!(v.preview.dimensions(), (100, 50));
-        // With a raw sidecar's white level, 16000 is saturated too.
-        let raw = dir.path().join("raw.png");
-        image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(10, 10, |x, _| {
-            image::Rgb([if x < 3 { 16000 } else { 8000 }, 100, 100])
-        })
-        .save(&raw)
+        // A raw photograph: its own white level (16000 above a black of
+        // 512) marks saturation, flagged by the decoder.
+        let raw = dir.path().join("raw.dng");
+        // 10x5 cells, the first three columns at the white level.
+        let (cw, ch) = (10usize, 5usize);
+        let rgb: Vec<[u16; 3]> = (0..cw * ch)
+            .map(|i| {
+                if i % cw < 3 {
+                    [16000, 16000, 16000]
+                } else {
+                    [8000, 2000, 2000]
+                }
+            })
+            .collect();
+        let data = camera_raw::mosaic(cw, ch, &rgb, [0, 1, 1, 2]);
+        camera_raw::write_dng(
+            &raw,
+            &camera_raw::DngImage {
+                width: 2 * cw as u32,
+                height: 2 * ch as u32,
+                cfa: [0, 1, 1, 2],
+                data: &data,
+                black: [512; 4],
+                white: 16000,
+                exposure_time: camera_raw::Fraction::of_label("1/125"),
+                f_number: 8.0,
+                iso: 100,
+                make: "Canon",
+                model: "Canon EOS 5D Mark II",
+                unique_id: None,
+            },
+        )
         .unwrap();
-        std::fs::write(dir.path().join("raw.json"), r#"{"white_level": 16000}"#).unwrap();
         let v = photo_view(&raw).unwrap();
+        assert_eq!(v.preview.dimensions(), (10, 5));
         assert!(
             (v.saturated_fraction - 0.3).abs() < 1e-9,
             "{}",
             v.saturated_fraction
         );
+        assert_eq!(v.histogram[63], 15, "{:?}", v.histogram);
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"not a picture").unwrap();
         assert!(photo_view(&bad)
