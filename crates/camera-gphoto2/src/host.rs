@@ -20,7 +20,7 @@ use gphoto2::widget::{RadioWidget, Widget};
 use gphoto2::{Camera, Context};
 use std::collections::{HashSet, VecDeque};
 use std::io::{self, BufRead, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tracing::{info, warn};
 
@@ -593,17 +593,63 @@ impl Session {
                 restored,
             });
         }
-        let target_fixed =
-            !self.pending.is_empty() && self.pending.iter().any(|c| c.setting == "capturetarget");
-        let asked = self.asked;
-        let autofocus = self.autofocus;
-        let camera = self
-            .camera
-            .as_ref()
-            .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
-        // Trigger and collect the file-added events rather than
-        // capture_image(): libgphoto2 reports only the last file of a
-        // RAW+JPEG shot there, and its folder cache hides the other.
+        let mut target_fixed = self.pending.iter().any(|c| c.setting == "capturetarget");
+        let added = self.release(shot)?;
+        let folder = added[0].0.clone();
+        // libgphoto2 files a shot fetched from the body's RAM (a Canon whose
+        // destination drifted off the card) in its virtual root, named
+        // `captNNNN`: it is downloaded like any other, is not on the card,
+        // and the target is put back on the card for the next shot.
+        let from_ram = folder == "/";
+        if from_ram && !self.allow_ram {
+            // Put back at once, before anything of this shot can fail: the
+            // next shot must go to the card whatever becomes of this one.
+            warn!("shot came from the camera's RAM: capture target drifted off the card");
+            let card = self.force_card_target()?;
+            self.pending.push(SettingCorrection {
+                setting: "capturetarget".into(),
+                found: "Internal RAM (the shot came from the body's RAM; downloaded)".into(),
+                restored: card,
+            });
+            target_fixed = true;
+        }
+        let mut names: Vec<String> = added
+            .iter()
+            .filter(|(f, _)| *f == folder)
+            .map(|(_, n)| n.clone())
+            .collect();
+        names.sort();
+        names.dedup();
+        let shot_files = ShotFiles {
+            folder: &folder,
+            names: &names,
+            from_ram,
+        };
+        let (files, camera_paths) = self.download_shot(&shot_files, dest_dir, stem, shot)?;
+        if shot.delete_from_card && !from_ram {
+            let camera = self.camera("delete from card")?;
+            let fs = camera.fs();
+            for n in &names {
+                fs.delete_file(&folder, n)
+                    .wait()
+                    .map_err(gp("delete from card"))?;
+            }
+        }
+        self.reassert_settings()?;
+        Ok(HostReply::Captured {
+            files,
+            camera_paths,
+            target_fixed,
+            corrections: std::mem::take(&mut self.pending),
+        })
+    }
+
+    /// Releases the shutter and waits for the shot's files to be added.
+    /// Triggers and collects the file-added events rather than calling
+    /// capture_image(): libgphoto2 reports only the last file of a
+    /// RAW+JPEG shot there, and its folder cache hides the other.
+    fn release(&self, shot: &ShotAsked) -> Result<Vec<(String, String)>, Failure> {
+        let camera = self.camera("capture")?;
         if let Err(e) = camera.trigger_capture().wait() {
             // libgphoto2 reports PTP Store Full as an unspecified error;
             // the storage info tells a full card from a broken link.
@@ -620,7 +666,7 @@ impl Session {
                 ));
             }
             let mut f = gp("capture")(e);
-            if autofocus && f.kind == CameraErrorKind::Busy {
+            if self.autofocus && f.kind == CameraErrorKind::Busy {
                 // An EOS on AF that finds no focus refuses the full press
                 // with Device Busy, as it does while still writing a shot.
                 f.detail
@@ -628,39 +674,19 @@ impl Session {
             }
             return Err(f);
         }
-        let added = wait_for_files(camera, shot)?;
-        let folder = added[0].0.clone();
-        // libgphoto2 files a shot fetched from the body's RAM (a Canon whose
-        // destination drifted off the card) in its virtual root, named
-        // `captNNNN`: it is downloaded like any other, is not on the card,
-        // and the target is put back on the card for the next shot.
-        let from_ram = folder == "/";
-        let mut target_fixed = target_fixed;
-        if from_ram && !self.allow_ram {
-            // Put back at once, before anything of this shot can fail: the
-            // next shot must go to the card whatever becomes of this one.
-            warn!("shot came from the camera's RAM: capture target drifted off the card");
-            let card = self.force_card_target()?;
-            self.pending.push(SettingCorrection {
-                setting: "capturetarget".into(),
-                found: "Internal RAM (the shot came from the body's RAM; downloaded)".into(),
-                restored: card,
-            });
-            target_fixed = true;
-        }
-        let camera = self
-            .camera
-            .as_ref()
-            .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
-        let seen = &mut self.seen;
-        let mut names: Vec<String> = added
-            .iter()
-            .filter(|(f, _)| *f == folder)
-            .map(|(_, n)| n.clone())
-            .collect();
-        names.sort();
-        names.dedup();
-        let fs = camera.fs();
+        wait_for_files(camera, shot)
+    }
+
+    /// Downloads each file of a shot to `dest_dir/stem.EXT` and checks a
+    /// JPEG's EXIF against the settings asked; returns the files and their
+    /// paths on the camera.
+    fn download_shot(
+        &mut self,
+        shot_files: &ShotFiles<'_>,
+        dest_dir: &Path,
+        stem: &str,
+        shot: &ShotAsked,
+    ) -> Result<(Vec<CapturedFile>, Vec<String>), Failure> {
         std::fs::create_dir_all(dest_dir).map_err(|e| {
             fail(
                 CameraErrorKind::Io,
@@ -668,85 +694,49 @@ impl Session {
                 format!("{}: {e}", dest_dir.display()),
             )
         })?;
+        let folder = shot_files.folder;
         let mut files = Vec::new();
         let mut camera_paths = Vec::new();
-        for n in &names {
+        for (index, n) in shot_files.names.iter().enumerate() {
             let full = format!("{folder}/{n}");
             // RAM shots are fresh transfers whose names restart with each
             // connection, so they are not checked against earlier names.
-            if !from_ram && !seen.insert(&full) {
+            if !shot_files.from_ram && !self.seen.insert(&full) {
                 return Err(fail(
                     CameraErrorKind::WrongFile,
                     "capture",
                     format!("{full} was already downloaded in this session"),
                 ));
             }
-            let named = n
-                .rsplit_once('.')
-                .map_or("", |(_, e)| e)
-                .to_ascii_lowercase();
-            let ext = if from_ram {
-                // libgphoto2 names every shot fetched from RAM `captNNNN.jpg`
-                // whatever it is: the bytes say what it is.
-                let tmp = dest_dir.join(format!("{stem}.ram-{}", files.len()));
-                fs.download_to(&folder, n, &tmp)
-                    .wait()
-                    .map_err(gp("download"))?;
-                let ext = sniff_extension(&tmp).unwrap_or(named);
-                let dest = dest_dir.join(format!("{stem}.{ext}"));
-                std::fs::rename(&tmp, &dest).map_err(|e| {
-                    fail(
-                        CameraErrorKind::Io,
-                        "download",
-                        format!("{}: {e}", dest.display()),
-                    )
-                })?;
-                ext
-            } else {
-                let dest = dest_dir.join(format!("{stem}.{named}"));
-                fs.download_to(&folder, n, &dest)
-                    .wait()
-                    .map_err(gp("download"))?;
-                named
-            };
+            let camera = self.camera("download")?;
+            let (dest, ext) = download_file(&camera.fs(), shot_files, n, dest_dir, stem, index)?;
             let format = if ext == "jpg" || ext == "jpeg" {
                 ImageFormat::Jpeg
             } else {
                 ImageFormat::Raw
             };
-            let dest = dest_dir.join(format!("{stem}.{ext}"));
             if format == ImageFormat::Jpeg && shot.check_exif {
-                if let Some(asked) = &asked {
-                    let ex = exifcheck::read_exposure(&dest)
-                        .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
-                    exifcheck::check(&ex, asked).map_err(|e| {
-                        fail(
-                            CameraErrorKind::WrongFile,
-                            "check exif",
-                            format!("{}: {e}", dest.display()),
-                        )
-                    })?;
-                }
+                self.check_exif(&dest)?;
             }
-            // A raw's metadata sidecar (the lab's `.json`) is handed back with
-            // it, as the in-process simulated camera does: the raw cannot be
-            // read without it, so it must be stored with the photograph.
             files.push(CapturedFile { path: dest, format });
             camera_paths.push(full);
         }
-        if shot.delete_from_card && !from_ram {
-            for n in &names {
-                fs.delete_file(&folder, n)
-                    .wait()
-                    .map_err(gp("delete from card"))?;
-            }
-        }
-        self.reassert_settings()?;
-        Ok(HostReply::Captured {
-            files,
-            camera_paths,
-            target_fixed,
-            corrections: std::mem::take(&mut self.pending),
+        Ok((files, camera_paths))
+    }
+
+    /// A downloaded JPEG's EXIF exposure against the settings asked.
+    fn check_exif(&self, path: &Path) -> Result<(), Failure> {
+        let Some(asked) = &self.asked else {
+            return Ok(());
+        };
+        let ex = exifcheck::read_exposure(path)
+            .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
+        exifcheck::check(&ex, asked).map_err(|e| {
+            fail(
+                CameraErrorKind::WrongFile,
+                "check exif",
+                format!("{}: {e}", path.display()),
+            )
         })
     }
 
@@ -914,6 +904,53 @@ struct ShotAsked {
     /// Files the shot makes (at least 1).
     expect_files: usize,
     complete_grace: Duration,
+}
+
+/// The files one release added on the camera.
+struct ShotFiles<'a> {
+    /// Their folder (`/` for a shot fetched from the body's RAM).
+    folder: &'a str,
+    /// Their names in it.
+    names: &'a [String],
+    /// Fetched from the body's RAM, not from the card.
+    from_ram: bool,
+}
+
+/// Downloads `name` (the `index`-th file of the shot) to
+/// `dest_dir/stem.EXT` and returns that path and EXT: the camera's own, or
+/// for a RAM shot the one its bytes say (libgphoto2 names every shot
+/// fetched from RAM `captNNNN.jpg`, whatever it is). The file takes its
+/// name only once whole.
+fn download_file(
+    fs: &gphoto2::filesys::CameraFS<'_>,
+    shot_files: &ShotFiles<'_>,
+    name: &str,
+    dest_dir: &Path,
+    stem: &str,
+    index: usize,
+) -> Result<(PathBuf, String), Failure> {
+    let named = name
+        .rsplit_once('.')
+        .map_or("", |(_, e)| e)
+        .to_ascii_lowercase();
+    let tmp = dest_dir.join(format!("{stem}.download-{index}"));
+    fs.download_to(shot_files.folder, name, &tmp)
+        .wait()
+        .map_err(gp("download"))?;
+    let ext = if shot_files.from_ram {
+        sniff_extension(&tmp).unwrap_or(named)
+    } else {
+        named
+    };
+    let dest = dest_dir.join(format!("{stem}.{ext}"));
+    std::fs::rename(&tmp, &dest).map_err(|e| {
+        fail(
+            CameraErrorKind::Io,
+            "download",
+            format!("{}: {e}", dest.display()),
+        )
+    })?;
+    Ok((dest, ext))
 }
 
 /// Collects the files a triggered shot adds, as (folder, name), from the

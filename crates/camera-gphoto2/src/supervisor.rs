@@ -129,6 +129,9 @@ pub struct Gphoto2Config {
     pub allow_ram_target: bool,
     /// Stop the processes that hold the camera when opening finds it held.
     pub stop_holders: bool,
+    /// The USB body's serial number: opens that body among several (the
+    /// port may then be just `usb:`) and follows it by it.
+    pub serial: Option<String>,
     /// Restart the camera host between photographs once its resident
     /// memory passes this many bytes (measured after every capture):
     /// libgphoto2 leaks in long event loops. `None`: never.
@@ -169,6 +172,7 @@ impl Gphoto2Config {
             autofocus: AutofocusPolicy::default(),
             allow_ram_target: false,
             stop_holders: false,
+            serial: None,
             host_rss_limit: None,
         }
     }
@@ -380,19 +384,34 @@ impl Gphoto2Camera {
             autofocus: false,
             corrections: Vec::new(),
         };
-        if let Some((bus, address)) = crate::usb::parse_usb_port(&cam.config.port) {
-            // Follow the body across re-enumeration; enumeration failing
-            // here only means the port cannot be followed.
-            let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID).unwrap_or_default();
-            // Where an earlier camera of the run last saw the body (its
-            // address changes when it re-enumerates), else the port given.
-            cam.usb = match cam.config.card.usb_last() {
-                Some(last) => Some(crate::usb::UsbTracker::following(last)),
-                None => crate::usb::UsbTracker::at(&found, bus, address),
-            };
-        }
+        cam.usb = cam.usb_tracker()?;
         cam.restart()?;
         Ok(cam)
+    }
+
+    /// How the USB body is followed across re-enumeration: from where an
+    /// earlier camera of the run last saw it (its address changes when it
+    /// re-enumerates), else by the configured serial number, else from the
+    /// port given. `None` for a network camera, or when the bus cannot be
+    /// enumerated (the port is then only not followed).
+    fn usb_tracker(&mut self) -> Result<Option<crate::usb::UsbTracker>, CameraError> {
+        if !self.config.port.starts_with("usb:") {
+            return Ok(None);
+        }
+        if let Some(last) = self.config.card.usb_last() {
+            return Ok(Some(crate::usb::UsbTracker::following(last)));
+        }
+        if let Some(serial) = self.config.serial.clone() {
+            let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID)?;
+            let body = crate::usb::find_by_serial(&found, &serial)?.clone();
+            self.config.port = body.gphoto_port();
+            return Ok(Some(crate::usb::UsbTracker::following(body)));
+        }
+        let Some((bus, address)) = crate::usb::parse_usb_port(&self.config.port) else {
+            return Ok(None);
+        };
+        let found = crate::usb::find_cameras(crate::usb::CANON_VENDOR_ID).unwrap_or_default();
+        Ok(crate::usb::UsbTracker::at(&found, bus, address))
     }
 
     /// What recovery was needed so far.
@@ -1131,6 +1150,7 @@ mod tests {
             autofocus: AutofocusPolicy::default(),
             allow_ram_target: false,
             stop_holders: false,
+            serial: None,
             host_rss_limit: None,
         };
         let e = Gphoto2Camera::open(cfg).err().expect("cannot start");

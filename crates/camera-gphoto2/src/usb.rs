@@ -25,6 +25,9 @@ pub struct UsbCamera {
     pub product_id: u16,
     /// Physical port path (`1-2.3`): stays when the address changes.
     pub port_path: String,
+    /// The body's USB serial number where the bus tells it (sysfs): stays
+    /// when the body is power-cycled, reset or plugged into another port.
+    pub serial: Option<String>,
 }
 
 impl UsbCamera {
@@ -255,10 +258,56 @@ pub fn find_cameras(vendor_id: u16) -> Result<Vec<UsbCamera>, CameraError> {
             vendor_id: desc.vendor_id(),
             product_id: desc.product_id(),
             port_path: format!("{}-{path}", d.bus_number()),
+            serial: sysfs_serial(&format!("{}-{path}", d.bus_number())),
         });
     }
     out.sort_by_key(|c| (c.bus, c.address));
     Ok(out)
+}
+
+/// The serial number the kernel read from a device's descriptor, from
+/// `/sys/bus/usb/devices/PORT_PATH/serial`; read without opening the
+/// device, so it works while another process holds it.
+fn sysfs_serial(port_path: &str) -> Option<String> {
+    let text = std::fs::read_to_string(format!("/sys/bus/usb/devices/{port_path}/serial")).ok()?;
+    let text = text.trim();
+    (!text.is_empty()).then(|| text.to_string())
+}
+
+/// The one body with serial number `serial` among `found`, named in the
+/// error with what the bus does show when it is not there.
+pub fn find_by_serial<'a>(
+    found: &'a [UsbCamera],
+    serial: &str,
+) -> Result<&'a UsbCamera, CameraError> {
+    found
+        .iter()
+        .find(|c| c.serial.as_deref() == Some(serial))
+        .ok_or_else(|| {
+            let seen: Vec<String> = found
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{} (serial {})",
+                        c.gphoto_port(),
+                        c.serial.as_deref().unwrap_or("unknown")
+                    )
+                })
+                .collect();
+            CameraError::new(
+                CameraErrorKind::Disconnected,
+                "usb",
+                format!(
+                    "no camera with serial number {serial} on the USB bus (seen: {}); \
+                     check camera.serial and that the body is switched on",
+                    if seen.is_empty() {
+                        "none".to_string()
+                    } else {
+                        seen.join(", ")
+                    }
+                ),
+            )
+        })
 }
 
 /// Resets the device at `bus`/`address` (a port reset: the camera
@@ -396,6 +445,9 @@ impl UsbTracker {
                 many => UsbChange::Ambiguous(many.iter().map(|c| (*c).clone()).collect()),
             };
         };
+        if let Some(serial) = last.serial.as_deref() {
+            return self.observe_serial(&candidates, last.clone(), serial);
+        }
         if let Some(same) = candidates
             .iter()
             .find(|c| c.bus == last.bus && c.address == last.address)
@@ -420,6 +472,31 @@ impl UsbTracker {
             None if candidates.is_empty() => UsbChange::Gone,
             None => UsbChange::Ambiguous(candidates.iter().map(|c| (*c).clone()).collect()),
         }
+    }
+}
+
+impl UsbTracker {
+    /// A body whose serial number is known is the body with that number,
+    /// wherever it now is; another body of the same model, even alone on
+    /// the bus or on the same port, is not it.
+    fn observe_serial(
+        &mut self,
+        candidates: &[&UsbCamera],
+        last: UsbCamera,
+        serial: &str,
+    ) -> UsbChange {
+        let Some(to) = candidates
+            .iter()
+            .find(|c| c.serial.as_deref() == Some(serial))
+        else {
+            return UsbChange::Gone;
+        };
+        let to = (*to).clone();
+        if to.bus == last.bus && to.address == last.address {
+            return UsbChange::Same(to);
+        }
+        self.last = Some(to.clone());
+        UsbChange::Moved { from: last, to }
     }
 }
 
@@ -537,7 +614,56 @@ mod tests {
             vendor_id: CANON_VENDOR_ID,
             product_id: 0x3199,
             port_path: path.into(),
+            serial: None,
         }
+    }
+
+    fn body(bus: u8, address: u8, path: &str, serial: &str) -> UsbCamera {
+        UsbCamera {
+            serial: Some(serial.into()),
+            ..cam(bus, address, path)
+        }
+    }
+
+    #[test]
+    fn a_body_with_a_serial_number_is_followed_by_it_and_never_taken_for_another() {
+        let mut t = UsbTracker::following(body(1, 7, "1-2", "0231"));
+        // Plugged into another port after a power cycle, another body of
+        // the same model now on the old port.
+        let bus = [body(1, 8, "1-2", "0999"), body(2, 3, "2-1", "0231")];
+        assert_eq!(
+            t.observe(&bus),
+            UsbChange::Moved {
+                from: body(1, 7, "1-2", "0231"),
+                to: body(2, 3, "2-1", "0231")
+            }
+        );
+        assert_eq!(t.observe(&bus), UsbChange::Same(body(2, 3, "2-1", "0231")));
+        // Only the other body is left: it is not the camera of this run.
+        assert_eq!(t.observe(&[body(2, 3, "2-1", "0999")]), UsbChange::Gone);
+        // Without serial numbers the lone candidate would have been taken.
+        let mut blind = UsbTracker::following(cam(1, 7, "1-2"));
+        assert!(matches!(
+            blind.observe(&[cam(2, 3, "2-1")]),
+            UsbChange::Moved { .. }
+        ));
+    }
+
+    #[test]
+    fn a_serial_number_picks_the_body_and_names_what_the_bus_shows() {
+        let bus = [body(1, 8, "1-2", "0999"), body(2, 3, "2-1", "0231")];
+        assert_eq!(
+            find_by_serial(&bus, "0231").unwrap().gphoto_port(),
+            "usb:002,003"
+        );
+        let e = find_by_serial(&bus, "4444").unwrap_err();
+        assert_eq!(e.kind, CameraErrorKind::Disconnected);
+        assert!(e.detail.contains("serial number 4444"), "{e}");
+        assert!(e.detail.contains("usb:001,008 (serial 0999)"), "{e}");
+        assert!(find_by_serial(&[], "1")
+            .unwrap_err()
+            .detail
+            .contains("seen: none"));
     }
 
     #[test]

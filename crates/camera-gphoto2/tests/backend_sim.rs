@@ -70,6 +70,7 @@ fn config(r: &Rig) -> Gphoto2Config {
         autofocus: camera_gphoto2::AutofocusPolicy::default(),
         allow_ram_target: false,
         stop_holders: false,
+        serial: None,
         host_rss_limit: None,
     }
 }

@@ -76,6 +76,7 @@ fn soak_captures_keep_memory_flat() {
         autofocus: camera_gphoto2::AutofocusPolicy::default(),
         allow_ram_target: false,
         stop_holders: false,
+        serial: None,
         host_rss_limit: None,
     };
     let mut cam = Gphoto2Camera::open(cfg).expect("open");

@@ -286,6 +286,14 @@ pub struct CameraConfig {
     /// again. Off: the run stops naming them and the fix.
     #[serde(default)]
     pub stop_holders: bool,
+    /// `gphoto2`, USB: the body's serial number (`gphoto2 --summary`
+    /// prints it; `lsusb -v` as iSerial). With it the run opens that body
+    /// among several of one model (`port = "usb:"` is then enough) and
+    /// follows it by it after a power cycle or a move to another port,
+    /// never taking another body for it. Unset: the body is followed by
+    /// its physical port path.
+    #[serde(default)]
+    pub serial: Option<String>,
     /// `gphoto2`: restart the camera host between photographs once its
     /// resident memory passes this many MiB (measured after every capture;
     /// libgphoto2 leaks in long event loops). Unset: never.
@@ -357,6 +365,7 @@ impl Default for CameraConfig {
             autofocus: AutofocusMode::default(),
             allow_ram_target: false,
             stop_holders: false,
+            serial: None,
             host_rss_limit_mb: None,
             power_cycle: None,
             power_cycle_settle_s: default_power_cycle_settle(),

@@ -99,6 +99,7 @@ pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
         },
         allow_ram_target: c.allow_ram_target,
         stop_holders: c.stop_holders,
+        serial: c.serial.clone(),
         host_rss_limit: c
             .host_rss_limit_mb
             .map(|mb| (mb * (1u64 << 20) as f64) as u64),

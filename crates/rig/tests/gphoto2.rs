@@ -733,7 +733,9 @@ fn every_field_fault(scan: &str, seed: u64) -> (CanonRun, ptpip_sim::FaultCounts
     });
     server.set_faults(|f| {
         f.target_to_ram_rate = 0.05;
-        f.busy_after_release = Duration::from_millis(150);
+        // Shorter than most intervals between releases here (about 0.4 s),
+        // so that some presses, not all, find the body still busy.
+        f.busy_after_release = Duration::from_millis(450);
         f.drift_rate = 0.05;
         f.vanish_rate = 0.005;
         f.focus_fail_rate = 0.5;
@@ -800,6 +802,7 @@ fn a_side_with_every_field_fault_completes_with_every_correction_journaled() {
         format!("{SHORT_SIDE}geometry|grid = [{grid}, {grid}]\ngeometry|monitor = [{mw}, {mh}]\n");
     let (run, counts) = every_field_fault(&scan, 3);
     assert!(counts.to_ram + counts.drifts > 0, "{counts:?}");
+    assert!(counts.busy > 0, "no press found the body busy: {counts:?}");
     eprintln!(
         "{} photographs, {:.2} s each",
         run.shots,
