@@ -733,9 +733,9 @@ fn every_field_fault(scan: &str, seed: u64) -> (CanonRun, ptpip_sim::FaultCounts
     });
     server.set_faults(|f| {
         f.target_to_ram_rate = 0.05;
-        // Shorter than most intervals between releases here (about 0.4 s),
-        // so that some presses, not all, find the body still busy.
-        f.busy_after_release = Duration::from_millis(450);
+        // Busy for up to twice the usual interval between releases here
+        // (about 0.4 s), so that some presses find the body still busy.
+        f.busy_spread = Duration::from_millis(800);
         f.drift_rate = 0.05;
         f.vanish_rate = 0.005;
         f.focus_fail_rate = 0.5;

@@ -258,6 +258,10 @@ pub struct Faults {
     /// answers Device Busy (the body still writes the last shot; worse on
     /// slow hosts).
     pub busy_after_release: Duration,
+    /// Canon EOS: each release's busy window is `busy_after_release` plus a
+    /// uniform draw from zero to this (a body takes longer on some shots),
+    /// so a run at a steady pace sees some presses busy, not all or none.
+    pub busy_spread: Duration,
     /// The chance that a release drops the body off the bus (either
     /// personality): its
     /// connections close and it answers no host until it is power-cycled
@@ -385,6 +389,8 @@ struct State {
     drive_mode: u32,
     /// When the last full press released the shutter.
     last_release: Option<std::time::Instant>,
+    /// How long the body stays busy after that release.
+    busy_window: Duration,
     /// The body dropped off and waits for its power switch.
     off: bool,
     /// State of the fault draws (xorshift64*).
@@ -476,6 +482,7 @@ impl SimCamera {
                 },
                 drive_mode: eos::DRIVE_SINGLE,
                 last_release: None,
+                busy_window: Duration::ZERO,
                 off: false,
                 // Never zero: xorshift would stay there.
                 rng: (seed ^ 0x9E37_79B9_7F4A_7C15) | 1,
@@ -1131,7 +1138,7 @@ impl SimCamera {
         let mut s = lock(&self.state);
         let now = std::time::Instant::now();
         if let Some(at) = s.last_release {
-            if now.duration_since(at) < faults.busy_after_release {
+            if now.duration_since(at) < s.busy_window {
                 s.counts.busy += 1;
                 return Some(Answer::code(rc::DEVICE_BUSY));
             }
@@ -1152,6 +1159,12 @@ impl SimCamera {
             );
         }
         s.last_release = Some(now);
+        s.busy_window = faults.busy_after_release
+            + if faults.busy_spread.is_zero() {
+                Duration::ZERO
+            } else {
+                faults.busy_spread.mul_f64(s.draw())
+            };
         None
     }
 
