@@ -97,6 +97,8 @@ pub struct Status {
     pub patch: Option<usize>,
     /// Current pattern (or calibration stage).
     pub stage: Option<String>,
+    /// The photograph of the stage's exposure bracket being taken.
+    pub bracket: Option<BracketShot>,
     /// Last error seen.
     pub last_error: Option<String>,
     /// Last camera health reading (the camera's own answer; see
@@ -113,6 +115,18 @@ pub struct Status {
     /// Free bytes on the disk holding the session, read after every
     /// photograph (the camera's card is in `health`).
     pub session_free_bytes: Option<u64>,
+}
+
+/// Where a photograph stands in its stage's exposure bracket.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct BracketShot {
+    /// Position in the bracket, 0 = the first (shortest) exposure.
+    pub index: usize,
+    /// Exposures in the bracket (adaptive capture's may be shorter than the
+    /// plan's).
+    pub count: usize,
+    /// This photograph's shutter speed.
+    pub shutter: ShutterSpeed,
 }
 
 /// One reading of the camera's health and what it means for the capture.
@@ -734,7 +748,17 @@ impl Engine {
                         }
                         _ => unreachable_stage(),
                     };
-                    self.shoot(key, &picture)?;
+                    let index = plan
+                        .calibration_bracket
+                        .iter()
+                        .position(|&s| s == key.shutter)
+                        .unwrap_or(0);
+                    let at = BracketShot {
+                        index,
+                        count: plan.calibration_bracket.len(),
+                        shutter: key.shutter,
+                    };
+                    self.shoot(key, &picture, at)?;
                 }
                 let merge =
                     |s: &Self, stage: Stage| s.merge_stage(side, stage, &plan.calibration_bracket);
@@ -776,16 +800,7 @@ impl Engine {
 
         // The object's black level.
         let black_picture = Picture::black(size.0, size.1);
-        for &shutter in &plan.bracket {
-            self.shoot(
-                &ShotKey {
-                    side,
-                    stage: Stage::Black,
-                    shutter,
-                },
-                &black_picture,
-            )?;
-        }
+        self.shoot_bracket(side, Stage::Black, &plan.bracket, &black_picture)?;
         let black = if plan.adaptive {
             Some(self.merge_stage(side, Stage::Black, &plan.bracket)?)
         } else {
@@ -802,16 +817,7 @@ impl Engine {
             };
             let picture =
                 calibration.pattern_picture(&setup.grid, patch, Pattern::Solid, size, dither);
-            for &shutter in &plan.bracket {
-                self.shoot(
-                    &ShotKey {
-                        side,
-                        stage: solid,
-                        shutter,
-                    },
-                    &picture,
-                )?;
-            }
+            self.shoot_bracket(side, solid, &plan.bracket, &picture)?;
             let bracket = match &black {
                 Some(black) => {
                     let solid_img = self.merge_stage(side, solid, &plan.bracket)?;
@@ -834,16 +840,8 @@ impl Engine {
             for &pattern in &patterns[1..] {
                 let picture =
                     calibration.pattern_picture(&setup.grid, patch, pattern, size, dither);
-                for &shutter in &bracket {
-                    self.shoot(
-                        &ShotKey {
-                            side,
-                            stage: Stage::Pattern { patch, pattern },
-                            shutter,
-                        },
-                        &picture,
-                    )?;
-                }
+                let stage = Stage::Pattern { patch, pattern };
+                self.shoot_bracket(side, stage, &bracket, &picture)?;
             }
         }
         Ok(())
@@ -1141,15 +1139,43 @@ impl Engine {
         Ok(())
     }
 
+    /// Takes a stage's bracket, one photograph per shutter speed.
+    fn shoot_bracket(
+        &mut self,
+        side: Side,
+        stage: Stage,
+        bracket: &[ShutterSpeed],
+        picture: &Picture,
+    ) -> Result<(), Halt> {
+        for (index, &shutter) in bracket.iter().enumerate() {
+            let key = ShotKey {
+                side,
+                stage,
+                shutter,
+            };
+            let at = BracketShot {
+                index,
+                count: bracket.len(),
+                shutter,
+            };
+            self.shoot(&key, picture, at)?;
+        }
+        Ok(())
+    }
+
     /// Takes one photograph and stores it, unless the journal has it.
-    fn shoot(&mut self, key: &ShotKey, picture: &Picture) -> Result<(), Halt> {
+    fn shoot(&mut self, key: &ShotKey, picture: &Picture, at: BracketShot) -> Result<(), Halt> {
         let id = key.id();
         if self.session.stored.contains_shot(key) {
             return Ok(());
         }
         self.checkpoint()?;
         let stage = key.stage.dir_name();
-        self.control.update(|s| s.stage = Some(stage.clone()));
+        // One lock for the stage and the bracket position, as before.
+        self.control.update(|s| {
+            s.stage = Some(stage.clone());
+            s.bracket = Some(at);
+        });
         self.show(key.side, &stage, picture)?;
         let (rel_dir, stem) = key.location();
         let dest = self.session.dir.join(&rel_dir);

@@ -71,7 +71,9 @@ pub mod supervise;
 pub mod x11_backend;
 
 pub use config::{ConfigError, RigConfig};
-pub use engine::{Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, Status};
+pub use engine::{
+    BracketShot, Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, Status,
+};
 pub use merge::merge_side;
 pub use plan::{Estimate, Plan};
 pub use run_state::{Command, OperatorRequest, Refusal, RunState, RESUME_HINT};

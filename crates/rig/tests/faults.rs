@@ -226,3 +226,60 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
     wait(&|e| *e == EngineEvent::SideCaptured(Side::Left));
     assert_eq!(handle.join().unwrap(), Outcome::Complete);
 }
+
+/// The key (`side/stage/shutter`) of the last photograph in the journal.
+fn last_journalled_shot(journal: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(journal).unwrap();
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.contains("\"type\":\"shot\""))
+        .expect("a photograph in the journal");
+    let json: serde_json::Value = serde_json::from_str(line.split_once(' ').unwrap().1).unwrap();
+    json["key"].as_str().unwrap().to_string()
+}
+
+#[test]
+fn status_names_the_exposure_of_the_bracket_of_the_last_photograph() {
+    let dir = common::tmp();
+    let cfg = common::small("[\"back\"]", "");
+    let plan = rig::Plan::from_config(&cfg).unwrap();
+    let mut e = engine(dir.path(), &cfg, true);
+    let control = e.control();
+    assert_eq!(control.status().bracket, None, "nothing taken yet");
+    let journal = e.session().journal.path().to_path_buf();
+    let handle = std::thread::spawn(move || e.run().unwrap());
+    // Past the calibration, into the object's brackets.
+    while control.status().shots_done < 40 {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    control.abort().unwrap();
+    assert!(matches!(handle.join().unwrap(), Outcome::Stopped(_)));
+    let check = |status: rig::Status| {
+        let b = status.bracket.expect("the bracket position");
+        let key = last_journalled_shot(&journal);
+        let (stage_dir, stem) = key.rsplit_once('/').unwrap();
+        assert_eq!(rig::plan::shutter_stem(b.shutter), stem, "{key}: {b:?}");
+        assert_eq!(
+            Some(stage_dir.split_once('/').unwrap().1),
+            status.stage.as_deref()
+        );
+        assert!(b.index < b.count, "{b:?}");
+        if stage_dir.contains("/cal/") {
+            let cal = &plan.calibration_bracket;
+            assert_eq!((b.count, cal[b.index]), (cal.len(), b.shutter), "{key}");
+        } else {
+            // Adaptive capture's brackets are subsets of the plan's.
+            assert!(b.count <= plan.bracket.len(), "{key}: {b:?}");
+            assert!(plan.bracket.contains(&b.shutter), "{key}: {b:?}");
+        }
+        b
+    };
+    check(control.status());
+    // The resumed run ends on the last exposure of the last bracket.
+    let mut e = engine(dir.path(), &cfg, true);
+    let control = e.control();
+    assert_eq!(e.run().unwrap(), Outcome::Complete);
+    let end = check(control.status());
+    assert_eq!(end.index + 1, end.count, "{end:?}");
+}

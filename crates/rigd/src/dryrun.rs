@@ -11,7 +11,9 @@
 //! until [`CaptureEngine::sim_move_monitor`] sets it; from then on the test
 //! photograph of [`CaptureEngine::confirm_side`] compares against it.
 
-use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths};
+use crate::engine::{
+    BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
+};
 use crate::health::HealthWatch;
 use devices::CameraHealth;
 use hemi::Side;
@@ -74,6 +76,22 @@ impl Default for DryRunPlan {
     }
 }
 
+/// Where one photograph of a dry run is taken.
+struct DryRunPosition {
+    side: Side,
+    patch: usize,
+    pattern: String,
+    bracket: BracketPosition,
+}
+
+/// The rehearsal's bracket: from 1/1000 s, two stops apart, held at the
+/// longest speed the camera has.
+fn dry_run_shutter(index: usize) -> hemi::ShutterSpeed {
+    let fastest = hemi::ShutterSpeed::from_label("1/1000").expect("1/1000 is a shutter speed");
+    let at = (fastest.index() + 6 * index).min(hemi::exposure::N_SHUTTER_SPEEDS - 1);
+    hemi::ShutterSpeed::from_index(at).expect("index clamped to the set")
+}
+
 impl DryRunPlan {
     /// Photographs per side.
     pub fn per_side(&self) -> u64 {
@@ -83,6 +101,25 @@ impl DryRunPlan {
     /// Photographs in the whole plan.
     pub fn total(&self) -> u64 {
         self.per_side() * self.sides.len() as u64
+    }
+
+    /// Where photograph `i` of the plan (counted from 0) is taken.
+    fn position(&self, i: u64) -> DryRunPosition {
+        let per_side = self.per_side();
+        let exposures = self.exposures_per_pattern as u64;
+        let in_side = i % per_side;
+        let per_patch = self.n_patterns as u64 * exposures;
+        let index = (in_side % exposures) as usize;
+        DryRunPosition {
+            side: self.sides[(i / per_side) as usize],
+            patch: (in_side / per_patch) as usize,
+            pattern: format!("pattern-{}", (in_side % per_patch) / exposures),
+            bracket: BracketPosition {
+                index,
+                count: self.exposures_per_pattern,
+                shutter: dry_run_shutter(index).label().to_string(),
+            },
+        }
     }
 
     fn check(&self) -> Result<(), String> {
@@ -411,16 +448,14 @@ impl CaptureEngine for DryRunEngine {
         let per_side = plan.per_side();
         let total = plan.total();
         let at = if g.done < total { Some(g.done) } else { None };
-        let (side, patch, pattern) = match at {
-            Some(i) => {
-                let side = plan.sides[(i / per_side) as usize];
-                let in_side = i % per_side;
-                let per_patch = (plan.n_patterns * plan.exposures_per_pattern) as u64;
-                let patch = (in_side / per_patch) as usize;
-                let pattern = ((in_side % per_patch) / plan.exposures_per_pattern as u64) as usize;
-                (Some(side), Some(patch), Some(format!("pattern-{pattern}")))
-            }
-            None => (None, None, None),
+        let (side, patch, pattern, bracket) = match at.map(|i| plan.position(i)) {
+            Some(p) => (
+                Some(p.side),
+                Some(p.patch),
+                Some(p.pattern),
+                Some(p.bracket),
+            ),
+            None => (None, None, None, None),
         };
         EngineSnapshot {
             state: g.state.clone(),
@@ -431,6 +466,7 @@ impl CaptureEngine for DryRunEngine {
             side,
             patch,
             pattern,
+            bracket,
             last_error: g.last_error.clone(),
             health: Some(plan.health_after(g.done)),
             session_free_bytes: rig::plan::free_bytes(&self.paths.session).ok(),

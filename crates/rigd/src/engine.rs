@@ -38,6 +38,9 @@ pub struct EngineSnapshot {
     pub patch: Option<usize>,
     /// The pattern being shown.
     pub pattern: Option<String>,
+    /// The photograph of that pattern's exposure bracket being taken.
+    #[serde(default)]
+    pub bracket: Option<BracketPosition>,
     /// The last error, recovered from or not.
     pub last_error: Option<String>,
     /// The camera's last reported health.
@@ -56,6 +59,24 @@ pub struct EngineSnapshot {
     pub bytes_per_photograph: Option<u64>,
     /// Sides whose photographs are complete.
     pub sides_captured: Vec<Side>,
+}
+
+/// Where a photograph stands in its stage's exposure bracket.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BracketPosition {
+    /// Position in the bracket, 0 = the first (shortest) exposure.
+    pub index: usize,
+    /// Exposures in the bracket.
+    pub count: usize,
+    /// The shutter speed's label, e.g. `1/125`.
+    pub shutter: String,
+}
+
+impl BracketPosition {
+    /// `2/4 at 1/125`: the photograph counted from 1, and its shutter speed.
+    pub fn describe(&self) -> String {
+        format!("{}/{} at {}", self.index + 1, self.count, self.shutter)
+    }
 }
 
 /// Something the engine reports once.

@@ -20,7 +20,9 @@
 //! event stream are translated into the daemon's [`EngineSnapshot`] and
 //! [`EngineEvent`].
 
-use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths};
+use crate::engine::{
+    BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
+};
 use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
 use rig::{Command, Control};
@@ -278,6 +280,11 @@ impl CaptureEngine for RigEngine {
             side: status.side,
             patch: status.patch,
             pattern: status.stage.clone(),
+            bracket: status.bracket.map(|b| BracketPosition {
+                index: b.index,
+                count: b.count,
+                shutter: b.shutter.label().to_string(),
+            }),
             last_error,
             health: status.health,
             session_free_bytes: status.session_free_bytes,

@@ -93,6 +93,9 @@ impl DaemonStatus {
             if let Some(p) = &e.pattern {
                 s += &format!(" pattern {p}");
             }
+            if let Some(b) = &e.bracket {
+                s += &format!(" exposure {}", b.describe());
+            }
         }
         s
     }
@@ -126,6 +129,10 @@ impl DaemonStatus {
             _ => "-".into(),
         };
         out += &format!("at        {at}\n");
+        out += &format!(
+            "bracket   {}\n",
+            e.bracket.as_ref().map_or("-".into(), |b| b.describe())
+        );
         let captured: Vec<&str> = e.sides_captured.iter().map(|s| s.name()).collect();
         out += &format!(
             "captured  {}\n",

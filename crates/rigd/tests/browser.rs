@@ -27,8 +27,9 @@ fn screenshot_path(name: &str) -> PathBuf {
     }
 }
 
-/// `progress  N/M photographs` and the state, as `rigctl status` prints them.
-fn rigctl_progress(socket: &Path) -> (String, String) {
+/// `progress  N/M photographs`, the state and the position in the
+/// bracket, as `rigctl status` prints them.
+fn rigctl_progress(socket: &Path) -> (String, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_rigctl"))
         .arg("--socket")
         .arg(socket)
@@ -48,22 +49,22 @@ fn rigctl_progress(socket: &Path) -> (String, String) {
         .next()
         .unwrap()
         .to_string();
-    (progress, line("state"))
+    (progress, line("state"), line("bracket"))
 }
 
-/// The page's progress (`N/M`) and state text, once the events have
-/// brought it to `expect`.
-fn page_progress(b: &mut Browser, expect: &str) -> (String, String) {
+/// The page's progress (`N/M`), state and bracket text, once the events
+/// have brought it to `expect`.
+fn page_progress(b: &mut Browser, expect: &str) -> (String, String, String) {
     b.wait_for(
         &format!("the page to show progress {expect}"),
         15.0,
         &format!("document.getElementById('progress') && document.getElementById('progress').textContent === {expect:?}"),
     );
-    let v = b.eval("[document.getElementById('progress').textContent, document.getElementById('state').textContent]");
-    (
-        v[0].as_str().unwrap().to_string(),
-        v[1].as_str().unwrap().to_string(),
-    )
+    let v = b.eval(
+        "['progress', 'state', 'bracket'].map(id => document.getElementById(id).textContent)",
+    );
+    let text = |i: usize| v[i].as_str().unwrap().to_string();
+    (text(0), text(1), text(2))
 }
 
 fn web_url(session: &Path) -> String {
@@ -164,11 +165,11 @@ steps = [ { name = "merge", command = ["true"] } ]
         json!(false)
     );
 
-    // Moment 1: idle.
+    // Moment 1: idle, at the first exposure of the first bracket.
     b.goto(&url);
-    let (p, state) = rigctl_progress(&d.socket);
-    assert_eq!(p, "0/48");
-    assert_eq!(page_progress(&mut b, &p), (p.clone(), state));
+    let (p, state, bracket) = rigctl_progress(&d.socket);
+    assert_eq!((p.as_str(), bracket.as_str()), ("0/48", "1/2 at 1/1000"));
+    assert_eq!(page_progress(&mut b, &p), (p.clone(), state, bracket));
 
     // The start button.
     b.eval("document.querySelector('#start button').click(), true");
@@ -180,8 +181,9 @@ steps = [ { name = "merge", command = ["true"] } ]
         matches!(s.engine.state, RunState::WaitingForOperator { .. })
     });
     assert_eq!(s.engine.photographs_done, 24);
-    let (p, state) = rigctl_progress(&d.socket);
-    assert_eq!(page_progress(&mut b, &p), (p.clone(), state));
+    let (p, state, bracket) = rigctl_progress(&d.socket);
+    assert_eq!(bracket, "1/2 at 1/1000", "the left side's first photograph");
+    assert_eq!(page_progress(&mut b, &p), (p.clone(), state, bracket));
     b.wait_for(
         "the confirm button",
         10.0,
@@ -215,14 +217,14 @@ steps = [ { name = "merge", command = ["true"] } ]
     d.wait_for("the end of capture", 30.0, |s| {
         s.engine.state == RunState::Finished
     });
-    let (p, state) = rigctl_progress(&d.socket);
-    assert_eq!(p, "48/48");
+    let (p, state, bracket) = rigctl_progress(&d.socket);
+    assert_eq!((p.as_str(), bracket.as_str()), ("48/48", "-"));
     let shown = page_progress(&mut b, &p);
-    assert_eq!(shown.0, p);
+    assert_eq!((&shown.0, &shown.2), (&p, &bracket));
     // The state line follows the daemon's phase (processing, then finished).
     d.wait_for("the workers", 30.0, |s| s.all_done());
     b.wait_for("the finished state", 15.0, "document.getElementById('state').dataset.state === 'finished' && document.getElementById('state').textContent === 'finished'");
-    let (_, state_now) = rigctl_progress(&d.socket);
+    let (_, state_now, _) = rigctl_progress(&d.socket);
     assert_eq!(state_now, "finished", "{state}");
     assert!(
         b.console_errors.is_empty(),
