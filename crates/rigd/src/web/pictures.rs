@@ -39,12 +39,46 @@ pub struct PhotoView {
     pub saturated_fraction: f64,
 }
 
-/// Reads a photograph (JPEG, TIFF or PNG; 8 or 16 bits) and summarises it.
+/// Reads a photograph (a camera raw file such as the simulators' DNG, or
+/// JPEG, TIFF, PNG of 8 or 16 bits) and summarises it.
 pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
     let limits = hemi::Limits::from_env();
     let bytes = hemi::Limits::read_bounded(path, limits.max_image_file_bytes(), "photograph")
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
-    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+    let (rgb, white) = if camera_raw::is_raw(&bytes) {
+        raw_photo(path, bytes, &limits)?
+    } else {
+        // A virtual-lab raw photograph names its white level in its JSON
+        // sidecar; other files clip at the top of their range.
+        let white = sidecar_white_level(path).unwrap_or(65535.0);
+        (picture_photo(path, &bytes, &limits)?, white)
+    };
+    summarise_photo(path, &rgb, white)
+}
+
+/// A raw file's 2x2 cells as RGB, and its white level.
+fn raw_photo(
+    path: &Path,
+    bytes: Vec<u8>,
+    limits: &hemi::Limits,
+) -> Result<(image::ImageBuffer<image::Rgb<u16>, Vec<u16>>, f64), WebError> {
+    let frame = camera_raw::decode_raw(path, bytes, limits)
+        .map_err(|e| WebError::Unreadable(e.to_string()))?;
+    let half = frame.half_rgb();
+    let (w, h) = (half.width as u32, half.height as u32);
+    let rgb = image::ImageBuffer::from_raw(w, h, half.data).ok_or_else(|| {
+        WebError::Unreadable(format!("{}: raw cells do not fill {w}x{h}", path.display()))
+    })?;
+    Ok((rgb, (half.white as f64).clamp(1.0, 65535.0)))
+}
+
+/// A JPEG, TIFF or PNG photograph as 16-bit RGB, its size checked first.
+fn picture_photo(
+    path: &Path,
+    bytes: &[u8],
+    limits: &hemi::Limits,
+) -> Result<image::ImageBuffer<image::Rgb<u16>, Vec<u16>>, WebError> {
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
     let (w, h) = reader
@@ -53,14 +87,21 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
     limits
         .check_pixels(path, w as u64, h as u64)
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
-    let img = image::load_from_memory(&bytes)
+    let img = image::load_from_memory(bytes)
         .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
-    let rgb = img.to_rgb16();
+    Ok(img.to_rgb16())
+}
+
+/// Histogram, saturated fraction and preview of a photograph whose values
+/// saturate at `white`.
+fn summarise_photo(
+    path: &Path,
+    rgb: &image::ImageBuffer<image::Rgb<u16>, Vec<u16>>,
+    white: f64,
+) -> Result<PhotoView, WebError> {
+    let (w, h) = rgb.dimensions();
     let mut histogram = vec![0u64; 64];
     let mut saturated = 0u64;
-    // A virtual-lab raw photograph names its white level in its JSON
-    // sidecar; other files clip at the top of their range.
-    let white = sidecar_white_level(path).unwrap_or(65535.0);
     let clip = (white * 0.999) as u16;
     let top = white.max(1.0);
     for p in rgb.pixels() {
@@ -78,7 +119,7 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
         ((w as f64 * scale).round() as u32).max(1),
         ((h as f64 * scale).round() as u32).max(1),
     );
-    let small = image::imageops::resize(&rgb, pw, ph, image::imageops::FilterType::Triangle);
+    let small = image::imageops::resize(rgb, pw, ph, image::imageops::FilterType::Triangle);
     let preview = image::RgbImage::from_fn(pw, ph, |x, y| {
         let p = small.get_pixel(x, y).0;
         image::Rgb(p.map(|c| ((c as f64 / top).min(1.0).powf(1.0 / 2.2) * 255.0).round() as u8))
