@@ -104,33 +104,50 @@ pub type Envelope = (Request, oneshot::Sender<Response>);
 /// Binds the control socket at `path` with the policy's mode, replacing a
 /// stale file but refusing when a daemon still answers there.
 pub fn bind(path: &Path, policy: &AccessPolicy) -> Result<UnixListener, ControlError> {
-    let sock_err = |source| ControlError::Socket {
-        path: path.to_path_buf(),
-        source,
-    };
+    bind_socket(path, policy).map_err(|e| match e {
+        SocketBindError::InUse => ControlError::InUse {
+            path: path.to_path_buf(),
+        },
+        SocketBindError::Io(source) => ControlError::Socket {
+            path: path.to_path_buf(),
+            source,
+        },
+    })
+}
+
+/// Why a Unix socket of the daemon (control or web) could not be bound.
+#[derive(Debug)]
+pub enum SocketBindError {
+    /// A live server answers at the path.
+    InUse,
+    /// Creating the socket, or setting its group or mode, failed.
+    Io(std::io::Error),
+}
+
+/// Binds a Unix socket at `path` with the policy's mode and group,
+/// replacing a stale file but refusing when a server still answers there.
+pub fn bind_socket(path: &Path, policy: &AccessPolicy) -> Result<UnixListener, SocketBindError> {
+    let io = SocketBindError::Io;
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(sock_err)?;
+        std::fs::create_dir_all(dir).map_err(io)?;
     }
     if path.exists() {
         if std::os::unix::net::UnixStream::connect(path).is_ok() {
-            return Err(ControlError::InUse {
-                path: path.to_path_buf(),
-            });
+            return Err(SocketBindError::InUse);
         }
-        std::fs::remove_file(path).map_err(sock_err)?;
+        std::fs::remove_file(path).map_err(io)?;
     }
     // Create the socket without group or other access so no one can connect
     // between bind and chmod; the umask is restored at once.
     let old = nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o177));
     let listener = UnixListener::bind(path);
     nix::sys::stat::umask(old);
-    let listener = listener.map_err(sock_err)?;
+    let listener = listener.map_err(io)?;
     if let Some(group) = policy.group {
         nix::unistd::chown(path, None, Some(group))
-            .map_err(|e| sock_err(std::io::Error::from_raw_os_error(e as i32)))?;
+            .map_err(|e| io(std::io::Error::from_raw_os_error(e as i32)))?;
     }
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(policy.mode()))
-        .map_err(sock_err)?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(policy.mode())).map_err(io)?;
     Ok(listener)
 }
 

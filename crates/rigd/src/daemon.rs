@@ -174,7 +174,9 @@ pub async fn run(
     let listener = control::bind(&opts.socket, &opts.policy)?;
     let (tx, mut rx) = mpsc::channel::<Envelope>(16);
     let web = match &opts.web {
-        Some(web) => Some(start_web(web, &paths.session, &fields_dir, tx.clone()).await?),
+        Some(web) => {
+            Some(start_web(web, &opts.policy, &paths.session, &fields_dir, tx.clone()).await?)
+        }
         None => None,
     };
     let server = tokio::spawn(control::serve(listener, opts.policy.clone(), tx));
@@ -262,6 +264,9 @@ pub async fn run(
     if let Some(web) = web {
         web.abort();
         let _ = std::fs::remove_file(paths.session.join(WEB_URL_FILE));
+        if let Some(crate::web::WebAddress::Unix(path)) = d.opts.web.as_ref().map(|w| &w.addr) {
+            let _ = std::fs::remove_file(path);
+        }
     }
     d.supervisor.kill_all();
     d.save_state();
@@ -275,32 +280,51 @@ pub async fn run(
 /// The file holding the dashboard's URL with its token (mode 0600).
 pub const WEB_URL_FILE: &str = "rigd-web.url";
 
-/// Binds the dashboard, writes its URL to the session and serves it with
-/// the control socket's request channel.
+/// Binds the dashboard (TCP, or a Unix socket under the control socket's
+/// policy), writes its URL to the session and serves it with the control
+/// socket's request channel.
 async fn start_web(
     web: &crate::web::WebOptions,
+    policy: &AccessPolicy,
     session: &Path,
     fields_dir: &Path,
     requests: mpsc::Sender<Envelope>,
 ) -> Result<tokio::task::JoinHandle<()>, DaemonError> {
-    let listener = crate::web::bind(web).await?;
-    let local = listener
-        .local_addr()
-        .map_err(|source| crate::web::WebError::Bind {
-            addr: web.addr,
-            source,
-        })?;
-    let url = crate::web::url(local, &web.token);
-    crate::web::write_private(&session.join(WEB_URL_FILE), &format!("{url}\n"))?;
-    tracing::info!(address = %local, "dashboard at http://{local}/ (control URL with token in {})", session.join(WEB_URL_FILE).display());
-    let ctx = crate::web::dashboard::DashboardContext {
+    use crate::web::{dashboard, WebAddress};
+    let ctx = dashboard::DashboardContext {
         requests,
         session: session.to_path_buf(),
         fields_dir: fields_dir.to_path_buf(),
         token: web.token.clone(),
         allow_remote: web.allow_remote,
     };
-    Ok(tokio::spawn(crate::web::dashboard::serve(listener, ctx)))
+    let url_file = session.join(WEB_URL_FILE);
+    match &web.addr {
+        WebAddress::Tcp(addr) => {
+            let listener = crate::web::bind(*addr, web.allow_remote).await?;
+            let local = listener
+                .local_addr()
+                .map_err(|source| crate::web::WebError::Bind {
+                    addr: *addr,
+                    source,
+                })?;
+            let url = crate::web::url(local, &web.token);
+            crate::web::write_private(&url_file, &format!("{url}\n"))?;
+            tracing::info!(address = %local, "dashboard at http://{local}/ (control URL with token in {})", url_file.display());
+            Ok(tokio::spawn(dashboard::serve(listener, ctx)))
+        }
+        WebAddress::Unix(path) => {
+            let listener = crate::web::local::bind(path, policy)?;
+            let url = crate::web::unix_url(path, &web.token);
+            crate::web::write_private(&url_file, &format!("{url}\n"))?;
+            tracing::info!(socket = %path.display(), "dashboard on unix:{} (control URL with token in {})", path.display(), url_file.display());
+            Ok(tokio::spawn(dashboard::serve_local(
+                listener,
+                ctx,
+                policy.clone(),
+            )))
+        }
+    }
 }
 
 /// Builds the status from its parts (shared by the loop and by tasks that

@@ -109,3 +109,81 @@ fn another_user_is_refused_by_the_peer_check_even_on_a_widened_socket() {
     assert!(logs.iter().any(|l| l.contains("refused")), "{logs:?}");
     d.terminate();
 }
+
+/// Waits for the dashboard's socket and its URL file.
+fn web_socket_url(session: &std::path::Path, socket: &std::path::Path) -> String {
+    let file = session.join(rigd::daemon::WEB_URL_FILE);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        if let Ok(t) = std::fs::read_to_string(&file) {
+            if socket.exists() && !t.trim().is_empty() {
+                return t.trim().to_string();
+            }
+        }
+        assert!(std::time::Instant::now() < deadline, "no web socket");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn dashboard_on_a_unix_socket_reads_freely_and_lets_its_owner_act() {
+    use common::browser::http_unix;
+    let dir = session_dir();
+    let session = dir.path().join("session");
+    let web = dir.path().join("web.sock");
+    // A stale socket file (no server behind it) is replaced.
+    drop(std::os::unix::net::UnixListener::bind(&web).unwrap());
+    let arg = format!("unix:{}", web.display());
+    let d = Daemon::start(&session, &["--dry-run", "--web", &arg]);
+    let url = web_socket_url(&session, &web);
+    assert!(url.starts_with("http+unix://"), "{url}");
+    let mode = std::fs::metadata(&web).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+
+    let (status, _, body) = http_unix(&web, "GET", "/", &[], b"");
+    let page = String::from_utf8_lossy(&body);
+    assert_eq!(status, 200, "{page}");
+    // This user passes the control socket's check: the page has the
+    // buttons without the token.
+    assert!(page.contains("id=\"start\""), "{page}");
+    assert!(!page.contains("id=\"read-only\""), "{page}");
+    let (status, _, json) = http_unix(&web, "GET", "/status.json", &[], b"");
+    assert_eq!(status, 200);
+    let st: rigd::status::DaemonStatus = serde_json::from_slice(&json).unwrap();
+    assert_eq!(st.engine.state, rigd::engine::RunState::Idle);
+
+    // A cross-site page reaching a forwarded socket may not act as its
+    // forwarder; a foreign Host is refused.
+    let foreign = [
+        ("Origin", "https://evil.example"),
+        ("Accept", "application/json"),
+    ];
+    let (status, _, body) = http_unix(&web, "POST", "/control/start", &foreign, b"");
+    assert_eq!(status, 403, "{}", String::from_utf8_lossy(&body));
+    let (status, _, _) = http_unix(&web, "GET", "/", &[("Host", "evil.example")], b"");
+    assert_eq!(status, 403);
+    assert_eq!(d.status().engine.state, rigd::engine::RunState::Idle);
+
+    // The owner starts the capture with no token.
+    let json = [("Accept", "application/json")];
+    let (status, _, body) = http_unix(&web, "POST", "/control/start", &json, b"");
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    d.wait_for("the capture to start", 20.0, |s| {
+        s.engine.state != rigd::engine::RunState::Idle
+    });
+
+    // A second daemon may not take the live socket.
+    let other = dir.path().join("other");
+    let out = Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .args(["run", "--dry-run", "--web", &arg, "--session"])
+        .arg(&other)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("in use"), "{err}");
+    assert!(web.exists(), "the live socket stays");
+
+    d.terminate();
+    assert!(!web.exists(), "the socket is removed on exit");
+}

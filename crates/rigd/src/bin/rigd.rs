@@ -85,10 +85,11 @@ struct RunArgs {
     #[arg(long)]
     exit_when_done: bool,
     /// Serve the web dashboard at this address (e.g. 127.0.0.1:8080; port
-    /// 0 picks a free one; the URL with its token goes to
-    /// <session>/rigd-web.url).
+    /// 0 picks a free one), or on a Unix socket (unix:/run/rigd/web.sock,
+    /// where the control socket's users act without the token); the URL
+    /// with its token goes to <session>/rigd-web.url.
     #[arg(long)]
-    web: Option<std::net::SocketAddr>,
+    web: Option<rigd::web::WebAddress>,
     #[command(flatten)]
     web_access: WebAccessArgs,
 }
@@ -174,9 +175,8 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
-    use rigd::web::{access::Gate, viewer, WebOptions};
-    let web = WebOptions {
-        addr: args.listen,
+    use rigd::web::{access::Gate, viewer};
+    let gate = Gate {
         allow_remote: args.web_access.web_allow_remote,
         token: args.web_access.token()?,
     };
@@ -184,8 +184,8 @@ fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
         session: args.session.clone(),
         fields: args.fields.clone(),
         env_dir: args.env_dir.clone(),
-        token: web.token.clone(),
-        allow_remote: web.allow_remote,
+        token: gate.token.clone(),
+        allow_remote: gate.allow_remote,
     };
     let v = std::sync::Arc::new(viewer::Viewer::open(&opts)?);
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -193,15 +193,11 @@ fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()?;
     runtime.block_on(async move {
-        let listener = rigd::web::bind(&web).await?;
+        let listener = rigd::web::bind(args.listen, gate.allow_remote).await?;
         let local = listener.local_addr()?;
-        println!("viewer: {}", rigd::web::url(local, &web.token));
+        println!("viewer: {}", rigd::web::url(local, &gate.token));
         use std::io::Write;
         std::io::stdout().flush()?;
-        let gate = Gate {
-            token: web.token.clone(),
-            allow_remote: web.allow_remote,
-        };
         tokio::select! {
             _ = viewer::serve(listener, v, gate) => {}
             _ = tokio::signal::ctrl_c() => tracing::info!("viewer stopping"),

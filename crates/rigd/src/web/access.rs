@@ -146,7 +146,8 @@ pub fn check(
     Ok(())
 }
 
-fn host_is_loopback(host: &str) -> bool {
+/// Whether a `Host` header names this machine (`localhost`, a loopback IP).
+pub fn host_is_loopback(host: &str) -> bool {
     let name = if let Some(rest) = host.strip_prefix('[') {
         rest.split(']').next().unwrap_or("")
     } else {

@@ -8,8 +8,10 @@
 //! pictures read from the session directory.
 
 use super::access::{self, query_token};
+use super::local;
 use super::pictures::{self, FieldSummary, PhotoView};
 use super::{esc, Token, WebError, STYLE};
+use crate::control::AccessPolicy;
 use crate::control::Envelope;
 use crate::engine::{OperatorRequest, RunState};
 use crate::protocol::{Request, Response};
@@ -19,6 +21,7 @@ use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{Html, IntoResponse, Redirect, Response as HttpResponse};
 use axum::routing::{get, post};
+use axum::Extension;
 use axum::Router;
 use hemi::Side;
 use std::collections::{HashMap, VecDeque};
@@ -60,8 +63,8 @@ struct Shared {
     cube: std::sync::OnceLock<Option<hemi::Hemicube>>,
 }
 
-/// The dashboard's routes.
-pub fn router(ctx: DashboardContext) -> Router {
+/// The dashboard's routes, without an access layer.
+fn routes(ctx: DashboardContext) -> Router {
     let shared = Arc::new(Shared {
         ctx,
         progress: Mutex::new(VecDeque::new()),
@@ -79,19 +82,43 @@ pub fn router(ctx: DashboardContext) -> Router {
         .route("/img/monitor.png", get(monitor_image))
         .route("/img/hdr/{side}/{patch}/{pattern}", get(hdr_image))
         .route("/img/residual/{side}", get(residual_image))
-        .with_state(shared.clone())
-        .layer(axum::middleware::from_fn_with_state(
-            Arc::new(access::Gate {
-                token: shared.ctx.token.clone(),
-                allow_remote: shared.ctx.allow_remote,
-            }),
-            access::guard,
-        ))
+        .with_state(shared)
+}
+
+/// The dashboard's routes behind the TCP server's access rules.
+pub fn router(ctx: DashboardContext) -> Router {
+    let gate = Arc::new(access::Gate {
+        token: ctx.token.clone(),
+        allow_remote: ctx.allow_remote,
+    });
+    routes(ctx).layer(axum::middleware::from_fn_with_state(gate, access::guard))
+}
+
+/// The dashboard's routes behind the Unix socket's access rules, where
+/// the peers `policy` admits act without the token.
+pub fn local_router(ctx: DashboardContext, policy: AccessPolicy) -> Router {
+    let gate = Arc::new(local::LocalGate {
+        token: ctx.token.clone(),
+        policy,
+    });
+    routes(ctx).layer(axum::middleware::from_fn_with_state(gate, local::guard))
 }
 
 /// Serves the dashboard on `listener` until the task is dropped.
 pub async fn serve(listener: tokio::net::TcpListener, ctx: DashboardContext) {
     let app = router(ctx).into_make_service_with_connect_info::<SocketAddr>();
+    if let Err(e) = axum::serve(listener, app).await {
+        tracing::error!("dashboard server stopped: {e}");
+    }
+}
+
+/// Serves the dashboard on a Unix socket until the task is dropped.
+pub async fn serve_local(
+    listener: tokio::net::UnixListener,
+    ctx: DashboardContext,
+    policy: AccessPolicy,
+) {
+    let app = local_router(ctx, policy).into_make_service_with_connect_info::<local::LocalPeer>();
     if let Err(e) = axum::serve(listener, app).await {
         tracing::error!("dashboard server stopped: {e}");
     }
@@ -178,9 +205,12 @@ impl Shared {
             .filter(|e| {
                 let name = e.file_name();
                 let name = name.to_string_lossy();
-                [".jpg", ".jpeg", ".tiff", ".tif", ".png"]
-                    .iter()
-                    .any(|x| name.to_ascii_lowercase().ends_with(x))
+                [
+                    ".dng", ".cr2", ".cr3", ".nef", ".arw", ".jpg", ".jpeg", ".tiff", ".tif",
+                    ".png",
+                ]
+                .iter()
+                .any(|x| name.to_ascii_lowercase().ends_with(x))
             })
             .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
             .max()?;
@@ -258,17 +288,26 @@ impl Shared {
     }
 }
 
-fn token_of(shared: &Shared, q: &HashMap<String, String>) -> Option<String> {
+/// The token the page puts in its control URLs, when the viewer may act:
+/// the one presented, or none (an empty one) for a Unix-socket peer whose
+/// credentials let it act.
+fn token_of(
+    shared: &Shared,
+    q: &HashMap<String, String>,
+    peer: Option<Extension<local::PeerMayAct>>,
+) -> Option<String> {
     q.get("token")
         .filter(|t| shared.ctx.token.matches(Some(t)))
         .cloned()
+        .or_else(|| peer.map(|_| String::new()))
 }
 
 async fn page(
     State(shared): State<Arc<Shared>>,
     Query(q): Query<HashMap<String, String>>,
+    peer: Option<Extension<local::PeerMayAct>>,
 ) -> HttpResponse {
-    let token = token_of(&shared, &q);
+    let token = token_of(&shared, &q, peer);
     let live = match shared.look().await {
         Ok(look) => render_live(&shared, &look, token.as_deref()),
         Err(e) => format!("<p class=\"error\">{}</p>", esc(&e)),
@@ -316,8 +355,9 @@ async fn page(
 async fn live(
     State(shared): State<Arc<Shared>>,
     Query(q): Query<HashMap<String, String>>,
+    peer: Option<Extension<local::PeerMayAct>>,
 ) -> HttpResponse {
-    let token = token_of(&shared, &q);
+    let token = token_of(&shared, &q, peer);
     match shared.look().await {
         Ok(look) => Html(render_live(&shared, &look, token.as_deref())).into_response(),
         Err(e) => (StatusCode::SERVICE_UNAVAILABLE, e).into_response(),
@@ -327,8 +367,9 @@ async fn live(
 async fn events(
     State(shared): State<Arc<Shared>>,
     Query(q): Query<HashMap<String, String>>,
+    peer: Option<Extension<local::PeerMayAct>>,
 ) -> impl IntoResponse {
-    let token = token_of(&shared, &q);
+    let token = token_of(&shared, &q, peer);
     let stream = futures_util::stream::unfold(
         (shared, token, String::new()),
         |(shared, token, last)| async move {
@@ -633,6 +674,12 @@ fn progress_table(look: &Look) -> String {
         "pattern / stage",
         "pattern",
         e.pattern.clone().unwrap_or_else(|| "-".into()),
+    );
+    row(
+        &mut h,
+        "exposure of the bracket",
+        "bracket",
+        e.bracket.as_ref().map_or("-".into(), |b| b.describe()),
     );
     row(
         &mut h,

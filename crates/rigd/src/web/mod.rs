@@ -18,6 +18,7 @@
 
 pub mod access;
 pub mod dashboard;
+pub mod local;
 pub mod pictures;
 pub mod viewer;
 
@@ -26,11 +27,43 @@ use std::path::{Path, PathBuf};
 
 pub use access::Token;
 
+/// Where the dashboard listens: a TCP address, or a Unix socket
+/// (`unix:PATH`) whose peers the kernel names.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WebAddress {
+    /// An IP address and port (port 0 picks a free one).
+    Tcp(SocketAddr),
+    /// A Unix socket's path.
+    Unix(PathBuf),
+}
+
+impl std::str::FromStr for WebAddress {
+    type Err = WebError;
+
+    /// `127.0.0.1:8080`, `[::1]:0` or `unix:/run/rigd/web.sock`.
+    fn from_str(text: &str) -> Result<WebAddress, WebError> {
+        if let Some(path) = text.strip_prefix("unix:") {
+            if path.is_empty() {
+                return Err(WebError::Refused(
+                    "web address unix: needs a path, e.g. unix:/run/rigd/web.sock".into(),
+                ));
+            }
+            return Ok(WebAddress::Unix(PathBuf::from(path)));
+        }
+        text.parse().map(WebAddress::Tcp).map_err(|_| {
+            WebError::Refused(format!(
+                "web address {text:?} is neither IP:PORT (127.0.0.1:8080) nor unix:PATH"
+            ))
+        })
+    }
+}
+
 /// Where and how the web server listens.
 #[derive(Clone, Debug)]
 pub struct WebOptions {
-    /// The address to bind (default 127.0.0.1, port 0 picks a free one).
-    pub addr: SocketAddr,
+    /// The address to bind (default 127.0.0.1, port 0 picks a free one),
+    /// or a Unix socket.
+    pub addr: WebAddress,
     /// Whether a non-loopback address may be bound and non-loopback peers
     /// served (every request then needs the token).
     pub allow_remote: bool,
@@ -55,7 +88,15 @@ pub enum WebError {
         /// What went wrong.
         source: std::io::Error,
     },
-    /// A file of the web server (token, URL) could not be written.
+    /// A server already answers on the dashboard's Unix socket.
+    #[error(
+        "web socket {path} is in use by a running server; stop it first or pick another unix:PATH"
+    )]
+    SocketInUse {
+        /// The socket's path.
+        path: PathBuf,
+    },
+    /// A file of the web server (token, URL, socket) could not be written.
     #[error("{path}: {source}")]
     File {
         /// The file.
@@ -86,17 +127,17 @@ impl From<WebError> for String {
     }
 }
 
-/// Binds the server's address, refusing a non-loopback one unless allowed.
-pub async fn bind(opts: &WebOptions) -> Result<tokio::net::TcpListener, WebError> {
-    if !opts.addr.ip().is_loopback() && !opts.allow_remote {
-        return Err(WebError::RemoteNotAllowed { addr: opts.addr });
+/// Binds a TCP address, refusing a non-loopback one unless allowed.
+pub async fn bind(
+    addr: SocketAddr,
+    allow_remote: bool,
+) -> Result<tokio::net::TcpListener, WebError> {
+    if !addr.ip().is_loopback() && !allow_remote {
+        return Err(WebError::RemoteNotAllowed { addr });
     }
-    tokio::net::TcpListener::bind(opts.addr)
+    tokio::net::TcpListener::bind(addr)
         .await
-        .map_err(|source| WebError::Bind {
-            addr: opts.addr,
-            source,
-        })
+        .map_err(|source| WebError::Bind { addr, source })
 }
 
 /// Writes `text` to `path` readable by this user alone (the token's file).
@@ -121,6 +162,15 @@ pub fn write_private(path: &Path, text: &str) -> Result<(), WebError> {
 /// The URL an operator opens, with the token for control actions.
 pub fn url(local: SocketAddr, token: &Token) -> String {
     format!("http://{local}/?token={}", token.as_str())
+}
+
+/// The URL of a dashboard on a Unix socket, with the token: the
+/// `http+unix` form (the socket's path percent-encoded as the host) that
+/// clients of Unix-socket HTTP read; `curl --unix-socket PATH
+/// http://localhost/?token=...` reaches the same page.
+pub fn unix_url(path: &Path, token: &Token) -> String {
+    let host = dashboard::url_encode(&path.display().to_string());
+    format!("http+unix://{host}/?token={}", token.as_str())
 }
 
 /// Escapes text for HTML element content and attribute values.
