@@ -89,7 +89,9 @@ fn side(side: Side, px: (u32, u32), grid: u32) -> SideSetup {
     s
 }
 
-fn get(addr: &str, path: &str) -> (u16, usize) {
+/// One GET: the status, the answer's length and the server's own relight
+/// time (`X-Relight-Ms`), when it sent one.
+fn get(addr: &str, path: &str) -> (u16, usize, Option<f64>) {
     let mut s = std::net::TcpStream::connect(addr).expect("viewer");
     write!(
         s,
@@ -98,13 +100,22 @@ fn get(addr: &str, path: &str) -> (u16, usize) {
     .unwrap();
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).unwrap();
-    let head = String::from_utf8_lossy(&raw[..raw.len().min(64)]).to_string();
+    let end = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or(raw.len());
+    let head = String::from_utf8_lossy(&raw[..end]).to_string();
     let status = head
         .split_whitespace()
         .nth(1)
         .and_then(|v| v.parse().ok())
         .unwrap_or(0);
-    (status, raw.len())
+    let relight_ms = head.lines().find_map(|l| {
+        let (k, v) = l.split_once(':')?;
+        k.eq_ignore_ascii_case("x-relight-ms")
+            .then(|| v.trim().parse().ok())?
+    });
+    (status, raw.len(), relight_ms)
 }
 
 struct Row {
@@ -113,6 +124,8 @@ struct Row {
     updates: usize,
     median_ms: f64,
     p90_ms: f64,
+    /// The relight alone, as the server timed it.
+    median_relight_ms: f64,
     rate: f64,
     cpu_per_update: f64,
     burst: String,
@@ -153,21 +166,23 @@ fn measure(scene: &str, fields: Fields, n: usize) -> Row {
     runtime.spawn(rigd::web::viewer::serve(listener, viewer, gate));
     // Warm-up: the first request also finds the map's white level.
     assert_eq!(get(&addr, "/relight.png?env=sky&rot=0").0, 200);
-    let mut ms = Vec::new();
+    let (mut ms, mut relight_ms) = (Vec::new(), Vec::new());
     let (t0, c0) = (Instant::now(), cpu_seconds());
     for i in 0..n {
         let t = Instant::now();
-        let (status, len) = get(
+        let (status, len, relight) = get(
             &addr,
             &format!("/relight.png?env=sky&rot={}", (i * 7) % 360),
         );
         assert_eq!(status, 200);
         assert!(len > 100);
         ms.push(t.elapsed().as_secs_f64() * 1e3);
+        relight_ms.push(relight.expect("the server's relight time"));
     }
     let wall = t0.elapsed().as_secs_f64();
     let cpu = cpu_seconds() - c0;
     ms.sort_by(f64::total_cmp);
+    relight_ms.sort_by(f64::total_cmp);
     // A burst: 16 requests at once; the stale ones are answered 204
     // without being computed.
     let handles: Vec<_> = (0..16)
@@ -186,6 +201,7 @@ fn measure(scene: &str, fields: Fields, n: usize) -> Row {
         updates: n,
         median_ms: ms[ms.len() / 2],
         p90_ms: ms[(ms.len() * 9 / 10).min(ms.len() - 1)],
+        median_relight_ms: relight_ms[relight_ms.len() / 2],
         rate: n as f64 / wall,
         cpu_per_update: cpu / n as f64,
         burst: format!("{computed} computed, {dropped} dropped"),
@@ -233,12 +249,20 @@ fn main() {
         Fields::lay_out(big).unwrap(),
         if quick { 10 } else { 8 },
     ));
-    println!("| scene | size | updates | median ms | p90 ms | updates/s | CPU s per update | burst of 16 at once |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| scene | size | updates | median ms | p90 ms | median relight ms (server) | updates/s | CPU s per update | burst of 16 at once |");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         println!(
-            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.3} | {} |",
-            r.scene, r.size, r.updates, r.median_ms, r.p90_ms, r.rate, r.cpu_per_update, r.burst
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.3} | {} |",
+            r.scene,
+            r.size,
+            r.updates,
+            r.median_ms,
+            r.p90_ms,
+            r.median_relight_ms,
+            r.rate,
+            r.cpu_per_update,
+            r.burst
         );
     }
 }
