@@ -112,6 +112,9 @@ pub struct Status {
     pub recoveries: u64,
     /// The last side check's verdict.
     pub side_check: Option<SideCheck>,
+    /// Each checked side's last verdict, in the order the sides were
+    /// checked.
+    pub side_checks: Vec<SideCheck>,
     /// Free bytes on the disk holding the session, read after every
     /// photograph (the camera's card is in `health`).
     pub session_free_bytes: Option<u64>,
@@ -1018,7 +1021,11 @@ impl Engine {
             "side check"
         );
         let c = check.clone();
-        self.control.update(|s| s.side_check = Some(c));
+        self.control.update(|s| {
+            s.side_checks.retain(|k| k.expected != side);
+            s.side_checks.push(c.clone());
+            s.side_check = Some(c);
+        });
         Ok(check)
     }
 

@@ -221,10 +221,27 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
     control.confirm_side(Side::Left).unwrap(); // the monitor is still at the back
     let refused = wait(&|e| matches!(e, EngineEvent::SideRefused { .. }));
     assert!(format!("{refused:?}").contains("back"), "{refused:?}");
+    // The status keeps each side's last verdict: the back accepted, the
+    // left refused.
+    let verdicts = |control: &rig::Control| -> Vec<(Side, bool)> {
+        let st = control.status();
+        st.side_checks
+            .iter()
+            .map(|c| (c.expected, c.accepted()))
+            .collect()
+    };
+    assert_eq!(
+        verdicts(&control),
+        vec![(Side::Back, true), (Side::Left, false)]
+    );
     lab.placement.move_to(Side::Left);
     control.confirm_side(Side::Left).unwrap();
     wait(&|e| *e == EngineEvent::SideCaptured(Side::Left));
     assert_eq!(handle.join().unwrap(), Outcome::Complete);
+    assert_eq!(
+        verdicts(&control),
+        vec![(Side::Back, true), (Side::Left, true)]
+    );
 }
 
 /// The key (`side/stage/shutter`) of the last photograph in the journal.

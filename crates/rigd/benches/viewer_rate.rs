@@ -208,6 +208,39 @@ fn measure(scene: &str, fields: Fields, n: usize) -> Row {
     }
 }
 
+/// Median milliseconds of `reps` runs of `f`.
+fn median_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> f64 {
+    let mut ms: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(f());
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    ms[ms.len() / 2]
+}
+
+/// Where an update's time goes, stage by stage, in this process (no
+/// HTTP): the relight, the white level (once per map, cached by the
+/// server), the tone map and the PNG.
+fn profile(scene: &str, fields: &Fields, reps: usize) {
+    use rigd::web::pictures;
+    let env = vlab::envmaps::by_name("sky", 128, 64).expect("the sky map");
+    let img = fields.relight(&[], &env, 0.5, 1.0).unwrap();
+    let white = pictures::white_level(&img, 0.99);
+    let shown = pictures::display_linear(&img, white, 0.0);
+    let png = pictures::png(&shown).unwrap();
+    println!(
+        "| {scene} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} |",
+        median_ms(reps, || fields.relight(&[], &env, 0.5, 1.0).unwrap()),
+        median_ms(reps, || pictures::white_level(&img, 0.99)),
+        median_ms(reps, || pictures::display_linear(&img, white, 0.0)),
+        median_ms(reps, || pictures::png(&shown).unwrap()),
+        png.len() as f64 / 1e6
+    );
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
@@ -244,11 +277,13 @@ fn main() {
         field(side(Side::Back, (1024, 768), 8), w, h, 7),
         PathBuf::new(),
     )];
-    rows.push(measure(
-        if quick { "quarter MP" } else { "1 MP" },
-        Fields::lay_out(big).unwrap(),
-        if quick { 10 } else { 8 },
-    ));
+    let big = Fields::lay_out(big).unwrap();
+    let big_name = if quick { "quarter MP" } else { "1 MP" };
+    println!("| stage, in process | relight ms | white level ms | tone map ms | PNG ms | PNG MB |");
+    println!("|---|---|---|---|---|---|");
+    profile(big_name, &big, 5);
+    println!();
+    rows.push(measure(big_name, big, if quick { 10 } else { 8 }));
     println!("| scene | size | updates | median ms | p90 ms | median relight ms (server) | updates/s | CPU s per update | burst of 16 at once |");
     println!("|---|---|---|---|---|---|---|---|---|");
     for r in rows {

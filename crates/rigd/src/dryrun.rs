@@ -13,6 +13,7 @@
 
 use crate::engine::{
     BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
+    SideVerdict,
 };
 use crate::health::HealthWatch;
 use devices::CameraHealth;
@@ -174,6 +175,8 @@ struct Inner {
     stop_requested: bool,
     pause_requested: bool,
     last_error: Option<String>,
+    /// The rehearsal's side checks: each side's last verdict.
+    side_checks: Vec<SideVerdict>,
     events: VecDeque<EngineEvent>,
     /// The daemon's health watch, run before every photograph.
     health_watch: Option<HealthWatch>,
@@ -241,6 +244,7 @@ impl DryRunEngine {
             stop_requested: false,
             pause_requested: false,
             last_error: None,
+            side_checks: Vec::new(),
             events: VecDeque::new(),
             health_watch: None,
         };
@@ -409,16 +413,32 @@ impl CaptureEngine for DryRunEngine {
         self.lock().check(Command::ConfirmSide(side))?;
         // The rehearsal's test photograph: where the monitor really stands.
         let monitor_at = *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(actual) = monitor_at.filter(|&a| a != side) {
+        let verdict = match monitor_at.filter(|&a| a != side) {
+            Some(actual) => SideVerdict {
+                side,
+                accepted: false,
+                detail: format!(
+                    "test photograph: the light comes from the {} side, not the {} side",
+                    actual.name(),
+                    side.name()
+                ),
+            },
+            None => SideVerdict {
+                side,
+                accepted: true,
+                detail: format!("the light comes from the {} side", side.name()),
+            },
+        };
+        let mut g = self.lock();
+        g.side_checks.retain(|v| v.side != side);
+        g.side_checks.push(verdict.clone());
+        if !verdict.accepted {
             return Err(format!(
-                "confirm-side refused: test photograph: the light comes from the {} side, not the {} side; \
-                 move the monitor to the {} side and confirm again",
-                actual.name(),
-                side.name(),
+                "confirm-side refused: {}; move the monitor to the {} side and confirm again",
+                verdict.detail,
                 side.name()
             ));
         }
-        let mut g = self.lock();
         g.confirmed_through = (g.done / self.plan.per_side()) as usize;
         save_progress(&self.paths.session, g.done, g.confirmed_through)
             .map_err(|e| format!("cannot record the confirmation: {e}"))?;
@@ -474,6 +494,7 @@ impl CaptureEngine for DryRunEngine {
             health_alarm: None,
             bytes_per_photograph: Some(plan.bytes_per_photograph),
             sides_captured: plan.sides[..(g.done / per_side) as usize].to_vec(),
+            side_checks: g.side_checks.clone(),
         }
     }
 

@@ -59,6 +59,53 @@ pub struct EngineSnapshot {
     pub bytes_per_photograph: Option<u64>,
     /// Sides whose photographs are complete.
     pub sides_captured: Vec<Side>,
+    /// Each checked side's last side-check verdict, in the order checked.
+    #[serde(default)]
+    pub side_checks: Vec<SideVerdict>,
+}
+
+/// The side check's verdict on one side: whether the light came from the
+/// side the operator confirmed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SideVerdict {
+    /// The side confirmed.
+    pub side: Side,
+    /// Whether the side was accepted.
+    pub accepted: bool,
+    /// The verdict in words: the apparent side and scores, or the reason
+    /// for the refusal.
+    pub detail: String,
+}
+
+impl SideVerdict {
+    /// The verdict of the rig's side check.
+    pub fn of(check: &rig::SideCheck) -> SideVerdict {
+        let scores: Vec<String> = check
+            .scores
+            .iter()
+            .map(|(s, v)| format!("{} {v:.2}", s.name()))
+            .collect();
+        let detail = match (&check.refusal, check.apparent) {
+            (Some(reason), _) => reason.clone(),
+            (None, Some(apparent)) => format!(
+                "the light comes from the {} side (agreement: {})",
+                apparent.name(),
+                scores.join(", ")
+            ),
+            (None, None) => "the light comes from the monitor (judged by the light alone)".into(),
+        };
+        SideVerdict {
+            side: check.expected,
+            accepted: check.accepted(),
+            detail,
+        }
+    }
+
+    /// `accepted: ...` or `refused: ...`.
+    pub fn describe(&self) -> String {
+        let word = if self.accepted { "accepted" } else { "refused" };
+        format!("{word}: {}", self.detail)
+    }
 }
 
 /// Where a photograph stands in its stage's exposure bracket.

@@ -22,6 +22,7 @@
 
 use crate::engine::{
     BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
+    SideVerdict,
 };
 use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
@@ -299,6 +300,7 @@ impl CaptureEngine for RigEngine {
                 .copied()
                 .filter(|s| ev.captured.contains(s))
                 .collect(),
+            side_checks: status.side_checks.iter().map(SideVerdict::of).collect(),
         }
     }
 

@@ -224,6 +224,9 @@ steps = [ { name = "merge", command = ["true"] } ]
     // The state line follows the daemon's phase (processing, then finished).
     d.wait_for("the workers", 30.0, |s| s.all_done());
     b.wait_for("the finished state", 15.0, "document.getElementById('state').dataset.state === 'finished' && document.getElementById('state').textContent === 'finished'");
+    // The side check's verdict, from the engine's status.
+    let check = b.eval("document.getElementById('check-left').textContent");
+    assert_eq!(check, json!("accepted: the light comes from the left side"));
     let (_, state_now, _) = rigctl_progress(&d.socket);
     assert_eq!(state_now, "finished", "{state}");
     assert!(
@@ -732,7 +735,7 @@ steps = [
     let live = String::from_utf8_lossy(&body).to_string();
     assert!(live.contains("<h2>Side top</h2>"), "{live}");
     assert!(
-        live.contains("id=\"check-top\"") && live.contains("monitor move confirmed"),
+        live.contains("id=\"check-top\" data-accepted=\"true\">accepted: "),
         "the side check's verdict: {live}"
     );
     assert!(live.contains("fit: models"), "{live}");

@@ -795,26 +795,20 @@ fn render_live(shared: &Shared, look: &Look, token: Option<&str>) -> String {
                 esc(&w.error.clone().or(w.step.clone()).unwrap_or_default())
             );
         }
-        // The side check's verdict, as the daemon logged the operator's
-        // confirmation (accepted, or refused with the engine's reason).
-        let verdicts: Vec<&String> = look
-            .logs
-            .iter()
-            .filter(|l| {
-                (l.contains("monitor move confirmed") || l.contains("monitor move refused"))
-                    && l.contains(&format!("side=\"{}\"", side.name()))
-            })
-            .collect();
-        match verdicts.last() {
+        // The side check's verdict, from the engine's status.
+        match e.side_checks.iter().find(|v| v.side == *side) {
             Some(v) => {
                 let _ = write!(
                     h,
-                    "<p>side check: <span id=\"check-{}\">{}</span></p>",
+                    "<p>side check: <span id=\"check-{}\" data-accepted=\"{}\">{}</span></p>",
                     side.name(),
-                    esc(v.trim_end())
+                    v.accepted,
+                    esc(&v.describe())
                 );
             }
-            None => h += "<p>side check: not in the recent log</p>",
+            None => {
+                h += "<p>side check: none recorded (the side was confirmed before this run)</p>"
+            }
         }
         h += &side_results(shared, *side);
     }

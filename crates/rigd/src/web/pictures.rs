@@ -15,7 +15,7 @@ pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, WebError> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
     let mut out = Vec::new();
-    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Up)
         .write_image(
             img.as_raw(),
             img.width(),
@@ -233,26 +233,59 @@ pub fn field_summary(path: &Path) -> Result<FieldSummary, WebError> {
     })
 }
 
-/// Displays a linear relit image: times `2^stops` over `white`, sRGB.
+/// Entries of the linear-to-sRGB table: a step of 1/65535 moves the
+/// encoded value by at most 0.05 of a level (the curve is steepest near
+/// black), so the table gives the formula's level but for values within
+/// that of a rounding edge.
+const SRGB_TABLE_LEN: usize = 1 << 16;
+
+/// The 8-bit sRGB level of each linear value `i / (SRGB_TABLE_LEN - 1)`.
+fn srgb_table() -> &'static [u8] {
+    static TABLE: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..SRGB_TABLE_LEN)
+            .map(|i| {
+                let x = i as f64 / (SRGB_TABLE_LEN - 1) as f64;
+                let s = if x <= 0.003_130_8 {
+                    12.92 * x
+                } else {
+                    1.055 * x.powf(1.0 / 2.4) - 0.055
+                };
+                (s * 255.0 + 0.5) as u8
+            })
+            .collect()
+    })
+}
+
+/// A linear image as 8-bit sRGB, `white` (times `2^-stops`) mapped to 255.
+/// Rows in parallel, each value through one table look-up: the viewer
+/// tone-maps a megapixel on every slider move.
 pub fn display_linear(img: &RgbImage, white: f32, stops: f64) -> image::RgbImage {
+    use rayon::prelude::*;
     let scale = (2f64.powf(stops) / white.max(f32::MIN_POSITIVE) as f64) as f32;
+    let table = srgb_table();
+    let top = (SRGB_TABLE_LEN - 1) as f32;
     let encode = |c: f32| -> u8 {
+        // Not-a-number and infinities go to black, as before any table.
         let x = if c.is_finite() {
             (c * scale).clamp(0.0, 1.0)
         } else {
             0.0
         };
-        let s = if x <= 0.003_130_8 {
-            12.92 * x
-        } else {
-            1.055 * x.powf(1.0 / 2.4) - 0.055
-        };
-        (s * 255.0 + 0.5) as u8
+        table[(x * top + 0.5) as usize]
     };
-    image::RgbImage::from_fn(img.width as u32, img.height as u32, |x, y| {
-        let p = img.get(x as usize, y as usize);
-        image::Rgb([encode(p[0]), encode(p[1]), encode(p[2])])
-    })
+    let (w, h) = (img.width, img.height);
+    let mut out = vec![0u8; 3 * w * h];
+    out.par_chunks_mut(3 * w.max(1))
+        .zip(img.data.par_chunks(w.max(1)))
+        .for_each(|(row, pixels)| {
+            for (o, p) in row.chunks_exact_mut(3).zip(pixels) {
+                o[0] = encode(p[0]);
+                o[1] = encode(p[1]);
+                o[2] = encode(p[2]);
+            }
+        });
+    image::RgbImage::from_raw(w as u32, h as u32, out).expect("3 bytes per pixel")
 }
 
 /// The value at the `percentile` of a linear image's brightest channel:
@@ -274,6 +307,42 @@ pub fn white_level(img: &RgbImage, percentile: f64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn display_is_srgb_of_the_scaled_value_within_a_level() {
+        let formula = |x: f64| -> f64 {
+            let x = x.clamp(0.0, 1.0);
+            let s = if x <= 0.003_130_8 {
+                12.92 * x
+            } else {
+                1.055 * x.powf(1.0 / 2.4) - 0.055
+            };
+            s * 255.0
+        };
+        let n = 4096;
+        let mut img = RgbImage::new(n, 2);
+        for i in 0..n {
+            let x = (i as f32 / (n - 1) as f32).powi(3) * 1.2;
+            img.data[i] = [x, x * 0.5, x * 0.01];
+        }
+        img.data[n] = [f32::NAN, f32::INFINITY, -1.0];
+        img.data[n + 1] = [1e30, 2.0, 0.0];
+        let white = 2.0;
+        let out = display_linear(&img, white, 1.0);
+        for i in 0..n {
+            for c in 0..3 {
+                let want = formula(img.data[i][c] as f64 / white as f64 * 2.0);
+                let got = out.get_pixel(i as u32, 0).0[c] as f64;
+                assert!((got - want).abs() <= 0.55, "{i}/{c}: {got} for {want:.3}");
+            }
+        }
+        assert_eq!(
+            out.get_pixel(0, 1).0,
+            [0, 0, 0],
+            "non-finite and negative: black"
+        );
+        assert_eq!(out.get_pixel(1, 1).0, [255, 255, 0]);
+    }
 
     #[test]
     fn a_photograph_is_summarised_with_its_saturated_fraction() {
