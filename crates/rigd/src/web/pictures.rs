@@ -6,6 +6,9 @@ use super::WebError;
 use hemi::RgbImage;
 use std::path::{Path, PathBuf};
 
+/// A 16-bit RGB photograph as `image` holds it.
+type Rgb16 = image::ImageBuffer<image::Rgb<u16>, Vec<u16>>;
+
 /// The longest side of a picture sent to a page, in pixels.
 pub const PREVIEW_MAX_PX: u32 = 320;
 
@@ -57,11 +60,7 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
 }
 
 /// A raw file's 2x2 cells as RGB, and its white level.
-fn raw_photo(
-    path: &Path,
-    bytes: Vec<u8>,
-    limits: &hemi::Limits,
-) -> Result<(image::ImageBuffer<image::Rgb<u16>, Vec<u16>>, f64), WebError> {
+fn raw_photo(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<(Rgb16, f64), WebError> {
     let frame = camera_raw::decode_raw(path, bytes, limits)
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
     let half = frame.half_rgb();
@@ -73,11 +72,7 @@ fn raw_photo(
 }
 
 /// A JPEG, TIFF or PNG photograph as 16-bit RGB, its size checked first.
-fn picture_photo(
-    path: &Path,
-    bytes: &[u8],
-    limits: &hemi::Limits,
-) -> Result<image::ImageBuffer<image::Rgb<u16>, Vec<u16>>, WebError> {
+fn picture_photo(path: &Path, bytes: &[u8], limits: &hemi::Limits) -> Result<Rgb16, WebError> {
     let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
@@ -94,11 +89,7 @@ fn picture_photo(
 
 /// Histogram, saturated fraction and preview of a photograph whose values
 /// saturate at `white`.
-fn summarise_photo(
-    path: &Path,
-    rgb: &image::ImageBuffer<image::Rgb<u16>, Vec<u16>>,
-    white: f64,
-) -> Result<PhotoView, WebError> {
+fn summarise_photo(path: &Path, rgb: &Rgb16, white: f64) -> Result<PhotoView, WebError> {
     let (w, h) = rgb.dimensions();
     let mut histogram = vec![0u64; 64];
     let mut saturated = 0u64;
