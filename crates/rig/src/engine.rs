@@ -112,8 +112,8 @@ pub struct Status {
     pub recoveries: u64,
     /// The last side check's verdict.
     pub side_check: Option<SideCheck>,
-    /// Each checked side's last verdict, in the order the sides were
-    /// checked.
+    /// Each checked side's last verdict (this run's, else the journal's),
+    /// in the order the sides were first checked.
     pub side_checks: Vec<SideCheck>,
     /// Free bytes on the disk holding the session, read after every
     /// photograph (the camera's card is in `health`).
@@ -513,9 +513,12 @@ impl Engine {
         let control = Control::default();
         let planned = session.plan.estimate().n_photos;
         let done = session.stored.len() as u64;
+        // Verdicts of earlier runs, so a resumed run still shows them.
+        let side_checks = session.side_checks();
         control.update(|s| {
             s.shots_planned = planned;
             s.shots_done = done;
+            s.side_checks = side_checks;
         });
         Engine {
             session,
@@ -1020,10 +1023,19 @@ impl Engine {
             refusal = ?check.refusal,
             "side check"
         );
+        self.session.journal.append(Record::SideCheck {
+            side,
+            apparent: check.apparent,
+            scores: check.scores.clone(),
+            refusal: check.refusal.clone(),
+            clock_ns: self.devices.clock.now().as_nanos() as u64,
+        })?;
         let c = check.clone();
         self.control.update(|s| {
-            s.side_checks.retain(|k| k.expected != side);
-            s.side_checks.push(c.clone());
+            match s.side_checks.iter_mut().find(|k| k.expected == side) {
+                Some(k) => *k = c.clone(),
+                None => s.side_checks.push(c.clone()),
+            }
             s.side_check = Some(c);
         });
         Ok(check)

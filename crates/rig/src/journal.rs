@@ -198,6 +198,19 @@ pub enum Record {
         /// The side.
         side: hemi::Side,
     },
+    /// The side check's verdict on a confirmed monitor move.
+    SideCheck {
+        /// The side the operator confirmed.
+        side: hemi::Side,
+        /// The side the light appeared to come from, if judged.
+        apparent: Option<hemi::Side>,
+        /// Agreement with each side's predicted response, best first.
+        scores: Vec<(hemi::Side, f64)>,
+        /// Why the side was refused; `None` when accepted.
+        refusal: Option<String>,
+        /// Camera clock, nanoseconds.
+        clock_ns: u64,
+    },
 }
 
 /// The open journal.
@@ -211,7 +224,9 @@ pub struct Journal {
 
 fn clock_of(r: &Record) -> Option<u64> {
     match r {
-        Record::Shot { clock_ns, .. } | Record::Incident { clock_ns, .. } => Some(*clock_ns),
+        Record::Shot { clock_ns, .. }
+        | Record::Incident { clock_ns, .. }
+        | Record::SideCheck { clock_ns, .. } => Some(*clock_ns),
         _ => None,
     }
 }

@@ -196,6 +196,35 @@ impl Session {
             .collect()
     }
 
+    /// Each checked side's last side-check verdict in the journal, in the
+    /// order the sides were first checked (what was measured is not kept).
+    pub fn side_checks(&self) -> Vec<crate::side_check::SideCheck> {
+        let mut out: Vec<crate::side_check::SideCheck> = Vec::new();
+        for r in self.journal.records() {
+            if let Record::SideCheck {
+                side,
+                apparent,
+                scores,
+                refusal,
+                ..
+            } = r
+            {
+                let check = crate::side_check::SideCheck {
+                    expected: *side,
+                    apparent: *apparent,
+                    scores: scores.clone(),
+                    measurement: None,
+                    refusal: refusal.clone(),
+                };
+                match out.iter_mut().find(|c| c.expected == *side) {
+                    Some(c) => *c = check,
+                    None => out.push(check),
+                }
+            }
+        }
+        out
+    }
+
     /// The image files (not sidecars) of a stored photograph.
     pub fn image_files(&self, key: &str) -> Option<Vec<PathBuf>> {
         self.stored.files(key).map(|files| {

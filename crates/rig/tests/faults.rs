@@ -242,6 +242,12 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
         verdicts(&control),
         vec![(Side::Back, true), (Side::Left, true)]
     );
+    // The journal keeps them for the next run on the session.
+    let reopened = common::engine(dir.path(), &cfg, false);
+    assert_eq!(
+        verdicts(&reopened.control()),
+        vec![(Side::Back, true), (Side::Left, true)]
+    );
 }
 
 /// The key (`side/stage/shutter`) of the last photograph in the journal.

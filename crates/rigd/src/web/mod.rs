@@ -1,6 +1,7 @@
 //! The daemon's web pages: the live dashboard of a running capture
 //! ([`dashboard`]) and the relighting viewer of a finished session
-//! ([`viewer`]), both served over HTTP by axum on loopback.
+//! ([`viewer`]), both served over HTTP by axum on loopback; the dashboard
+//! also on a Unix socket ([`local`]).
 //!
 //! Who may do what is decided here, once ([`access`]): the server binds
 //! 127.0.0.1 unless [`WebOptions::allow_remote`] is set; requests from a
