@@ -11,7 +11,10 @@
 //! until [`CaptureEngine::sim_move_monitor`] sets it; from then on the test
 //! photograph of [`CaptureEngine::confirm_side`] compares against it.
 
-use crate::engine::{CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths};
+use crate::engine::{
+    BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
+    SideVerdict,
+};
 use crate::health::HealthWatch;
 use devices::CameraHealth;
 use hemi::Side;
@@ -74,6 +77,22 @@ impl Default for DryRunPlan {
     }
 }
 
+/// Where one photograph of a dry run is taken.
+struct DryRunPosition {
+    side: Side,
+    patch: usize,
+    pattern: String,
+    bracket: BracketPosition,
+}
+
+/// The rehearsal's bracket: from 1/1000 s, two stops apart, held at the
+/// longest speed the camera has.
+fn dry_run_shutter(index: usize) -> hemi::ShutterSpeed {
+    let fastest = hemi::ShutterSpeed::from_label("1/1000").expect("1/1000 is a shutter speed");
+    let at = (fastest.index() + 6 * index).min(hemi::exposure::N_SHUTTER_SPEEDS - 1);
+    hemi::ShutterSpeed::from_index(at).expect("index clamped to the set")
+}
+
 impl DryRunPlan {
     /// Photographs per side.
     pub fn per_side(&self) -> u64 {
@@ -83,6 +102,25 @@ impl DryRunPlan {
     /// Photographs in the whole plan.
     pub fn total(&self) -> u64 {
         self.per_side() * self.sides.len() as u64
+    }
+
+    /// Where photograph `i` of the plan (counted from 0) is taken.
+    fn position(&self, i: u64) -> DryRunPosition {
+        let per_side = self.per_side();
+        let exposures = self.exposures_per_pattern as u64;
+        let in_side = i % per_side;
+        let per_patch = self.n_patterns as u64 * exposures;
+        let index = (in_side % exposures) as usize;
+        DryRunPosition {
+            side: self.sides[(i / per_side) as usize],
+            patch: (in_side / per_patch) as usize,
+            pattern: format!("pattern-{}", (in_side % per_patch) / exposures),
+            bracket: BracketPosition {
+                index,
+                count: self.exposures_per_pattern,
+                shutter: dry_run_shutter(index).label().to_string(),
+            },
+        }
     }
 
     fn check(&self) -> Result<(), String> {
@@ -137,6 +175,8 @@ struct Inner {
     stop_requested: bool,
     pause_requested: bool,
     last_error: Option<String>,
+    /// The rehearsal's side checks: each side's last verdict.
+    side_checks: Vec<SideVerdict>,
     events: VecDeque<EngineEvent>,
     /// The daemon's health watch, run before every photograph.
     health_watch: Option<HealthWatch>,
@@ -204,6 +244,7 @@ impl DryRunEngine {
             stop_requested: false,
             pause_requested: false,
             last_error: None,
+            side_checks: Vec::new(),
             events: VecDeque::new(),
             health_watch: None,
         };
@@ -372,16 +413,32 @@ impl CaptureEngine for DryRunEngine {
         self.lock().check(Command::ConfirmSide(side))?;
         // The rehearsal's test photograph: where the monitor really stands.
         let monitor_at = *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(actual) = monitor_at.filter(|&a| a != side) {
+        let verdict = match monitor_at.filter(|&a| a != side) {
+            Some(actual) => SideVerdict {
+                side,
+                accepted: false,
+                detail: format!(
+                    "test photograph: the light comes from the {} side, not the {} side",
+                    actual.name(),
+                    side.name()
+                ),
+            },
+            None => SideVerdict {
+                side,
+                accepted: true,
+                detail: format!("the light comes from the {} side", side.name()),
+            },
+        };
+        let mut g = self.lock();
+        g.side_checks.retain(|v| v.side != side);
+        g.side_checks.push(verdict.clone());
+        if !verdict.accepted {
             return Err(format!(
-                "confirm-side refused: test photograph: the light comes from the {} side, not the {} side; \
-                 move the monitor to the {} side and confirm again",
-                actual.name(),
-                side.name(),
+                "confirm-side refused: {}; move the monitor to the {} side and confirm again",
+                verdict.detail,
                 side.name()
             ));
         }
-        let mut g = self.lock();
         g.confirmed_through = (g.done / self.plan.per_side()) as usize;
         save_progress(&self.paths.session, g.done, g.confirmed_through)
             .map_err(|e| format!("cannot record the confirmation: {e}"))?;
@@ -411,16 +468,14 @@ impl CaptureEngine for DryRunEngine {
         let per_side = plan.per_side();
         let total = plan.total();
         let at = if g.done < total { Some(g.done) } else { None };
-        let (side, patch, pattern) = match at {
-            Some(i) => {
-                let side = plan.sides[(i / per_side) as usize];
-                let in_side = i % per_side;
-                let per_patch = (plan.n_patterns * plan.exposures_per_pattern) as u64;
-                let patch = (in_side / per_patch) as usize;
-                let pattern = ((in_side % per_patch) / plan.exposures_per_pattern as u64) as usize;
-                (Some(side), Some(patch), Some(format!("pattern-{pattern}")))
-            }
-            None => (None, None, None),
+        let (side, patch, pattern, bracket) = match at.map(|i| plan.position(i)) {
+            Some(p) => (
+                Some(p.side),
+                Some(p.patch),
+                Some(p.pattern),
+                Some(p.bracket),
+            ),
+            None => (None, None, None, None),
         };
         EngineSnapshot {
             state: g.state.clone(),
@@ -431,6 +486,7 @@ impl CaptureEngine for DryRunEngine {
             side,
             patch,
             pattern,
+            bracket,
             last_error: g.last_error.clone(),
             health: Some(plan.health_after(g.done)),
             session_free_bytes: rig::plan::free_bytes(&self.paths.session).ok(),
@@ -438,6 +494,7 @@ impl CaptureEngine for DryRunEngine {
             health_alarm: None,
             bytes_per_photograph: Some(plan.bytes_per_photograph),
             sides_captured: plan.sides[..(g.done / per_side) as usize].to_vec(),
+            side_checks: g.side_checks.clone(),
         }
     }
 

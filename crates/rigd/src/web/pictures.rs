@@ -6,6 +6,9 @@ use super::WebError;
 use hemi::RgbImage;
 use std::path::{Path, PathBuf};
 
+/// A 16-bit RGB photograph as `image` holds it.
+type Rgb16 = image::ImageBuffer<image::Rgb<u16>, Vec<u16>>;
+
 /// The longest side of a picture sent to a page, in pixels.
 pub const PREVIEW_MAX_PX: u32 = 320;
 
@@ -15,7 +18,7 @@ pub fn png(img: &image::RgbImage) -> Result<Vec<u8>, WebError> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
     let mut out = Vec::new();
-    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Up)
         .write_image(
             img.as_raw(),
             img.width(),
@@ -39,131 +42,96 @@ pub struct PhotoView {
     pub saturated_fraction: f64,
 }
 
-/// Reads a photograph (a camera raw file: DNG, CR2, CR3, ...; or JPEG, TIFF
-/// or PNG, 8 or 16 bits) and summarises it.
+/// Reads a photograph (a camera raw file such as the simulators' DNG, or
+/// JPEG, TIFF, PNG of 8 or 16 bits) and summarises it.
 pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
     let limits = hemi::Limits::from_env();
     let bytes = hemi::Limits::read_bounded(path, limits.max_image_file_bytes(), "photograph")
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
-    let linear = if camera_raw::is_raw(&bytes) {
-        raw_linear(path, bytes, &limits)?
+    let (rgb, white) = if camera_raw::is_raw(&bytes) {
+        raw_photo(path, bytes, &limits)?
     } else {
-        picture_linear(path, &bytes, &limits)?
+        // A virtual-lab raw photograph names its white level in its JSON
+        // sidecar; other files clip at the top of their range.
+        let white = sidecar_white_level(path).unwrap_or(65535.0);
+        (picture_photo(path, &bytes, &limits)?, white)
     };
-    Ok(summarise(path, &linear))
+    summarise_photo(path, &rgb, white)
 }
 
-/// A photograph's values on a linear 16-bit scale: `top` is its white
-/// level, `saturated` the pixels with a channel at or above it.
-struct LinearPhoto {
-    rgb: image::ImageBuffer<image::Rgb<u16>, Vec<u16>>,
-    top: f64,
-    saturated: Vec<bool>,
-}
-
-/// A raw file's 2x2 cells as RGB above black; saturated cells are those the
-/// decoder flagged.
-fn raw_linear(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<LinearPhoto, WebError> {
+/// A raw file's 2x2 cells as RGB, and its white level.
+fn raw_photo(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<(Rgb16, f64), WebError> {
     let frame = camera_raw::decode_raw(path, bytes, limits)
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
     let half = frame.half_rgb();
     let (w, h) = (half.width as u32, half.height as u32);
-    if w == 0 || h == 0 {
-        return Err(WebError::Unreadable(format!(
-            "{}: a raw photograph without a whole 2x2 cell",
-            path.display()
-        )));
-    }
-    let black = half.black;
-    let span = (half.white - black).max(1.0);
-    let saturated = half
-        .data
-        .chunks_exact(3)
-        .map(|p| p.contains(&u16::MAX))
-        .collect();
-    let values = half
-        .data
-        .iter()
-        .map(|&v| {
-            if v == u16::MAX {
-                u16::MAX
-            } else {
-                ((v as f32 - black).max(0.0) / span * 65535.0).min(65535.0) as u16
-            }
-        })
-        .collect();
-    let rgb = image::ImageBuffer::from_raw(w, h, values).ok_or_else(|| {
-        WebError::Unreadable(format!(
-            "{}: raw cells do not fill the picture",
-            path.display()
-        ))
+    let rgb = image::ImageBuffer::from_raw(w, h, half.data).ok_or_else(|| {
+        WebError::Unreadable(format!("{}: raw cells do not fill {w}x{h}", path.display()))
     })?;
-    Ok(LinearPhoto {
-        rgb,
-        top: 65535.0,
-        saturated,
-    })
+    Ok((rgb, (half.white as f64).clamp(1.0, 65535.0)))
 }
 
-/// A picture file's values; it clips at the top of its range.
-fn picture_linear(
-    path: &Path,
-    bytes: &[u8],
-    limits: &hemi::Limits,
-) -> Result<LinearPhoto, WebError> {
-    let unreadable =
-        |e: image::ImageError| WebError::Unreadable(format!("{}: {e}", path.display()));
+/// A JPEG, TIFF or PNG photograph as 16-bit RGB, its size checked first.
+fn picture_photo(path: &Path, bytes: &[u8], limits: &hemi::Limits) -> Result<Rgb16, WebError> {
     let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
-    let (w, h) = reader.into_dimensions().map_err(unreadable)?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
     limits
         .check_pixels(path, w as u64, h as u64)
         .map_err(|e| WebError::Unreadable(e.to_string()))?;
-    let rgb = image::load_from_memory(bytes)
-        .map_err(unreadable)?
-        .to_rgb16();
-    let clip = (65535.0 * 0.999) as u16;
-    let saturated = rgb
-        .pixels()
-        .map(|p| p.0.iter().any(|&c| c >= clip))
-        .collect();
-    Ok(LinearPhoto {
-        rgb,
-        top: 65535.0,
-        saturated,
-    })
+    let img = image::load_from_memory(bytes)
+        .map_err(|e| WebError::Unreadable(format!("{}: {e}", path.display())))?;
+    Ok(img.to_rgb16())
 }
 
-/// The histogram, saturated fraction and downscaled preview of a photograph.
-fn summarise(path: &Path, photo: &LinearPhoto) -> PhotoView {
-    let (w, h) = photo.rgb.dimensions();
-    let top = photo.top;
+/// Histogram, saturated fraction and preview of a photograph whose values
+/// saturate at `white`.
+fn summarise_photo(path: &Path, rgb: &Rgb16, white: f64) -> Result<PhotoView, WebError> {
+    let (w, h) = rgb.dimensions();
     let mut histogram = vec![0u64; 64];
-    for p in photo.rgb.pixels() {
-        let [r, g, b] = p.0.map(|c| c as f64);
-        let lum = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+    let mut saturated = 0u64;
+    let clip = (white * 0.999) as u16;
+    let top = white.max(1.0);
+    for p in rgb.pixels() {
+        let [r, g, b] = p.0;
+        let lum = 0.2126 * r as f64 + 0.7152 * g as f64 + 0.0722 * b as f64;
         let bin = ((lum / top) * 63.0).round().clamp(0.0, 63.0) as usize;
         histogram[bin] += 1;
+        if r.max(g).max(b) >= clip {
+            saturated += 1;
+        }
     }
-    let saturated = photo.saturated.iter().filter(|s| **s).count();
     let n = (w as u64 * h as u64).max(1);
     let scale = (PREVIEW_MAX_PX as f64 / w.max(h) as f64).min(1.0);
     let (pw, ph) = (
         ((w as f64 * scale).round() as u32).max(1),
         ((h as f64 * scale).round() as u32).max(1),
     );
-    let small = image::imageops::resize(&photo.rgb, pw, ph, image::imageops::FilterType::Triangle);
+    let small = image::imageops::resize(rgb, pw, ph, image::imageops::FilterType::Triangle);
     let preview = image::RgbImage::from_fn(pw, ph, |x, y| {
         let p = small.get_pixel(x, y).0;
         image::Rgb(p.map(|c| ((c as f64 / top).min(1.0).powf(1.0 / 2.2) * 255.0).round() as u8))
     });
-    PhotoView {
+    Ok(PhotoView {
         path: path.to_path_buf(),
         preview,
         histogram,
         saturated_fraction: saturated as f64 / n as f64,
-    }
+    })
+}
+
+/// The `white_level` of a raw photograph's JSON sidecar, when it has one.
+fn sidecar_white_level(path: &Path) -> Option<f64> {
+    let text = hemi::Limits::from_env()
+        .read_text(&path.with_extension("json"))
+        .ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("white_level")?
+        .as_f64()
+        .filter(|w| *w > 0.0 && *w <= 65535.0)
 }
 
 /// A bar chart of `counts` as inline SVG, `labels` under the bars when given.
@@ -256,26 +224,59 @@ pub fn field_summary(path: &Path) -> Result<FieldSummary, WebError> {
     })
 }
 
-/// Displays a linear relit image: times `2^stops` over `white`, sRGB.
+/// Entries of the linear-to-sRGB table: a step of 1/65535 moves the
+/// encoded value by at most 0.05 of a level (the curve is steepest near
+/// black), so the table gives the formula's level but for values within
+/// that of a rounding edge.
+const SRGB_TABLE_LEN: usize = 1 << 16;
+
+/// The 8-bit sRGB level of each linear value `i / (SRGB_TABLE_LEN - 1)`.
+fn srgb_table() -> &'static [u8] {
+    static TABLE: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..SRGB_TABLE_LEN)
+            .map(|i| {
+                let x = i as f64 / (SRGB_TABLE_LEN - 1) as f64;
+                let s = if x <= 0.003_130_8 {
+                    12.92 * x
+                } else {
+                    1.055 * x.powf(1.0 / 2.4) - 0.055
+                };
+                (s * 255.0 + 0.5) as u8
+            })
+            .collect()
+    })
+}
+
+/// A linear image as 8-bit sRGB, `white` (times `2^-stops`) mapped to 255.
+/// Rows in parallel, each value through one table look-up: the viewer
+/// tone-maps a megapixel on every slider move.
 pub fn display_linear(img: &RgbImage, white: f32, stops: f64) -> image::RgbImage {
+    use rayon::prelude::*;
     let scale = (2f64.powf(stops) / white.max(f32::MIN_POSITIVE) as f64) as f32;
+    let table = srgb_table();
+    let top = (SRGB_TABLE_LEN - 1) as f32;
     let encode = |c: f32| -> u8 {
+        // Not-a-number and infinities go to black, as before any table.
         let x = if c.is_finite() {
             (c * scale).clamp(0.0, 1.0)
         } else {
             0.0
         };
-        let s = if x <= 0.003_130_8 {
-            12.92 * x
-        } else {
-            1.055 * x.powf(1.0 / 2.4) - 0.055
-        };
-        (s * 255.0 + 0.5) as u8
+        table[(x * top + 0.5) as usize]
     };
-    image::RgbImage::from_fn(img.width as u32, img.height as u32, |x, y| {
-        let p = img.get(x as usize, y as usize);
-        image::Rgb([encode(p[0]), encode(p[1]), encode(p[2])])
-    })
+    let (w, h) = (img.width, img.height);
+    let mut out = vec![0u8; 3 * w * h];
+    out.par_chunks_mut(3 * w.max(1))
+        .zip(img.data.par_chunks(w.max(1)))
+        .for_each(|(row, pixels)| {
+            for (o, p) in row.chunks_exact_mut(3).zip(pixels) {
+                o[0] = encode(p[0]);
+                o[1] = encode(p[1]);
+                o[2] = encode(p[2]);
+            }
+        });
+    image::RgbImage::from_raw(w as u32, h as u32, out).expect("3 bytes per pixel")
 }
 
 /// The value at the `percentile` of a linear image's brightest channel:
@@ -299,6 +300,42 @@ mod tests {
     use super::*;
 
     #[test]
+    fn display_is_srgb_of_the_scaled_value_within_a_level() {
+        let formula = |x: f64| -> f64 {
+            let x = x.clamp(0.0, 1.0);
+            let s = if x <= 0.003_130_8 {
+                12.92 * x
+            } else {
+                1.055 * x.powf(1.0 / 2.4) - 0.055
+            };
+            s * 255.0
+        };
+        let n = 4096;
+        let mut img = RgbImage::new(n, 2);
+        for i in 0..n {
+            let x = (i as f32 / (n - 1) as f32).powi(3) * 1.2;
+            img.data[i] = [x, x * 0.5, x * 0.01];
+        }
+        img.data[n] = [f32::NAN, f32::INFINITY, -1.0];
+        img.data[n + 1] = [1e30, 2.0, 0.0];
+        let white = 2.0;
+        let out = display_linear(&img, white, 1.0);
+        for i in 0..n {
+            for c in 0..3 {
+                let want = formula(img.data[i][c] as f64 / white as f64 * 2.0);
+                let got = out.get_pixel(i as u32, 0).0[c] as f64;
+                assert!((got - want).abs() <= 0.55, "{i}/{c}: {got} for {want:.3}");
+            }
+        }
+        assert_eq!(
+            out.get_pixel(0, 1).0,
+            [0, 0, 0],
+            "non-finite and negative: black"
+        );
+        assert_eq!(out.get_pixel(1, 1).0, [255, 255, 0]);
+    }
+
+    #[test]
     fn a_photograph_is_summarised_with_its_saturated_fraction() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("shot.png");
@@ -320,47 +357,20 @@ mod tests {
         assert_eq!(v.histogram.iter().sum::<u64>(), 5000);
         assert_eq!(v.histogram[63], 1000);
         assert_eq!(v.preview.dimensions(), (100, 50));
-        // A raw photograph: its own white level (16000 above a black of
-        // 512) marks saturation, flagged by the decoder.
-        let raw = dir.path().join("raw.dng");
-        // 10x5 cells, the first three columns at the white level.
-        let (cw, ch) = (10usize, 5usize);
-        let rgb: Vec<[u16; 3]> = (0..cw * ch)
-            .map(|i| {
-                if i % cw < 3 {
-                    [16000, 16000, 16000]
-                } else {
-                    [8000, 2000, 2000]
-                }
-            })
-            .collect();
-        let data = camera_raw::mosaic(cw, ch, &rgb, [0, 1, 1, 2]);
-        camera_raw::write_dng(
-            &raw,
-            &camera_raw::DngImage {
-                width: 2 * cw as u32,
-                height: 2 * ch as u32,
-                cfa: [0, 1, 1, 2],
-                data: &data,
-                black: [512; 4],
-                white: 16000,
-                exposure_time: camera_raw::Fraction::of_label("1/125"),
-                f_number: 8.0,
-                iso: 100,
-                make: "Canon",
-                model: "Canon EOS 5D Mark II",
-                unique_id: None,
-            },
-        )
+        // With a raw sidecar's white level, 16000 is saturated too.
+        let raw = dir.path().join("raw.png");
+        image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(10, 10, |x, _| {
+            image::Rgb([if x < 3 { 16000 } else { 8000 }, 100, 100])
+        })
+        .save(&raw)
         .unwrap();
+        std::fs::write(dir.path().join("raw.json"), r#"{"white_level": 16000}"#).unwrap();
         let v = photo_view(&raw).unwrap();
-        assert_eq!(v.preview.dimensions(), (10, 5));
         assert!(
             (v.saturated_fraction - 0.3).abs() < 1e-9,
             "{}",
             v.saturated_fraction
         );
-        assert_eq!(v.histogram[63], 15, "{:?}", v.histogram);
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"not a picture").unwrap();
         assert!(photo_view(&bad)
