@@ -728,9 +728,6 @@ impl Session {
                     })?;
                 }
             }
-            // A raw's metadata sidecar (the lab's `.json`) is handed back with
-            // it, as the in-process simulated camera does: the raw cannot be
-            // read without it, so it must be stored with the photograph.
             files.push(CapturedFile { path: dest, format });
             camera_paths.push(full);
         }
@@ -878,20 +875,26 @@ impl Session {
     }
 }
 
-/// The extension of a downloaded file by its first bytes (JPEG, TIFF, a
-/// JSON sidecar), when the camera's name for it cannot be trusted.
+/// The extension of a downloaded file by its first bytes (JPEG, CR2, CR3,
+/// another TIFF-based raw), when the camera's name for it cannot be
+/// trusted. A TIFF-based raw other than CR2 is named `.dng` (what the
+/// simulator serves); the product reads raws by their content whatever
+/// their name.
 fn sniff_extension(path: &Path) -> Option<String> {
     use std::io::Read;
-    let mut head = [0u8; 4];
+    let mut head = [0u8; 12];
     let n = std::fs::File::open(path).ok()?.read(&mut head).ok()?;
     let head = &head[..n];
+    let tiff = head.starts_with(b"II*\0") || head.starts_with(b"MM\0*");
     Some(
         if head.starts_with(&[0xFF, 0xD8]) {
             "jpg"
-        } else if head.starts_with(b"II*\0") || head.starts_with(b"MM\0*") {
-            "tif"
-        } else if head.first().is_some_and(|&b| b == b'{' || b == b'[') {
-            "json"
+        } else if tiff && head.get(8..10) == Some(b"CR") {
+            "cr2"
+        } else if tiff {
+            "dng"
+        } else if head.get(4..8) == Some(b"ftyp") && head.get(8..11) == Some(b"crx") {
+            "cr3"
         } else {
             return None;
         }

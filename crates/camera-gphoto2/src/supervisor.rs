@@ -826,7 +826,7 @@ pub fn files_match_format(files: &[CapturedFile], format: ImageFormat) -> bool {
         .filter(|f| f.format == ImageFormat::Raw)
         .count();
     match format {
-        // A raw may come with sidecar files (counted as raw).
+        // A body may deliver more than one raw object per release.
         ImageFormat::Jpeg => (jpegs, raws) == (1, 0),
         ImageFormat::Raw => jpegs == 0 && raws >= 1,
         ImageFormat::RawPlusJpeg => jpegs == 1 && raws >= 1,
@@ -1014,7 +1014,7 @@ mod tests {
             format: ImageFormat::Jpeg,
         };
         let r = CapturedFile {
-            path: "a.tif".into(),
+            path: "a.dng".into(),
             format: ImageFormat::Raw,
         };
         assert!(files_match_format(

@@ -140,7 +140,7 @@ fn raw_plus_jpeg_across_a_folder_roll_over() {
         for f in &files {
             assert!(f.path.is_file(), "{}", f.path.display());
         }
-        assert!(files.iter().any(|f| f.path.extension().unwrap() == "tif"));
+        assert!(files.iter().any(|f| f.path.extension().unwrap() == "dng"));
     }
     // The third shot went to 101CANON and still came down; nothing remains.
     assert_eq!(r.server.camera().shots(), 3);
@@ -366,7 +366,8 @@ fn canon_eos_raw_plus_jpeg_rolls_folders() {
     for i in 0..2 {
         let files = cam.capture(&out, &format!("shot{i}")).unwrap();
         assert_eq!(files.len(), 2, "{files:?}");
-        assert!(files.iter().any(|f| f.path.extension().unwrap() == "tif"));
+        // An EOS body names its raws `.CR3`.
+        assert!(files.iter().any(|f| f.path.extension().unwrap() == "cr3"));
         assert!(files.iter().all(|f| f.path.is_file()));
     }
     // The second shot opened 101CANON; nothing remains on the card.

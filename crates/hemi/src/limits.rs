@@ -26,7 +26,7 @@ pub const MAX_SAMPLES_PER_PIXEL: u64 = 16;
 /// relvar): all channels of one image together hold at most
 /// `max_pixels x 4` samples, 2 GiB of float32 at the default limit.
 pub const SAMPLES_AT_PIXEL_LIMIT: u64 = 4;
-/// Default largest text file (manifest, sidecar, header): 16 MiB, hundreds
+/// Default largest text file (manifest, response curve, header): 16 MiB, hundreds
 /// of times what any of them holds.
 pub const MAX_TEXT_BYTES: u64 = 16 << 20;
 /// Environment variable overriding [`MAX_PIXELS`].

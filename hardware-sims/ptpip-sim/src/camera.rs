@@ -104,11 +104,9 @@ pub mod prop {
 pub const STORAGE_ID: u32 = 0x0001_0001;
 /// Object format of folders.
 pub const FORMAT_ASSOCIATION: u16 = 0x3001;
-/// Object format of raw files (TIFF; libgphoto2 will not download objects
-/// of undefined format).
+/// Object format of raw files (TIFF-based; libgphoto2 will not download
+/// objects of undefined format).
 pub const FORMAT_RAW: u16 = 0x380D;
-/// Object format of raw sidecars (text).
-pub const FORMAT_TEXT: u16 = 0x3004;
 /// Object format of JPEG files.
 pub const FORMAT_JPEG: u16 = 0x3801;
 
@@ -552,13 +550,21 @@ impl SimCamera {
     /// The extension a raw object is named with: a DNG payload (the
     /// virtual lab's raw) is named `.CR3` by the Canon personality, as an
     /// EOS body names its raws (no CR3 encoder exists, so the payload stays
-    /// DNG, which the product reads by its content), and `.DNG` otherwise;
-    /// any other payload (the direct renderer's linear TIFF) `.TIF`.
-    fn raw_extension(&self, raw: Option<&[u8]>) -> &'static str {
+    /// DNG, which the product reads by its content), and `.DNG` otherwise.
+    /// A raw payload that is no camera raw is the renderer's error: a body
+    /// has no other raw format to give.
+    fn raw_extension(
+        &self,
+        shot: &ShotRequest,
+        raw: Option<&[u8]>,
+    ) -> Result<&'static str, RenderError> {
         match raw {
-            Some(bytes) if camera_raw::is_raw(bytes) && self.is_eos() => "CR3",
-            Some(bytes) if camera_raw::is_raw(bytes) => "DNG",
-            _ => "TIF",
+            Some(bytes) if !camera_raw::is_raw(bytes) => Err(RenderError {
+                sequence: shot.sequence,
+                detail: "the renderer's raw is not a camera raw (DNG)".into(),
+            }),
+            _ if self.is_eos() => Ok("CR3"),
+            _ => Ok("DNG"),
         }
     }
 
@@ -756,7 +762,7 @@ impl SimCamera {
             ]);
         }
         w.array_u16(&[FORMAT_JPEG, FORMAT_RAW]);
-        w.array_u16(&[FORMAT_ASSOCIATION, FORMAT_JPEG, FORMAT_RAW, FORMAT_TEXT]);
+        w.array_u16(&[FORMAT_ASSOCIATION, FORMAT_JPEG, FORMAT_RAW]);
         // The generic body names a maker without "Canon"/"Nikon", so
         // libgphoto2 assumes no vendor quirks.
         w.string(if eos {
@@ -1321,7 +1327,7 @@ impl SimCamera {
         // Cloned out of the lock: rendering takes long, swapping must not wait.
         let renderer = lock(&self.renderer).clone();
         let files = renderer.render(shot)?;
-        let raw_ext = self.raw_extension(files.raw.as_deref());
+        let raw_ext = self.raw_extension(shot, files.raw.as_deref())?;
         let mut s = lock(&self.state);
         let mut added = Vec::new();
         s.shots += 1;
@@ -1330,7 +1336,6 @@ impl SimCamera {
             let mut bytes = 0;
             for (data, ext, format) in [
                 (files.raw, raw_ext, FORMAT_RAW),
-                (files.raw_sidecar, "JSON", FORMAT_TEXT),
                 (files.jpeg, "JPG", FORMAT_JPEG),
             ] {
                 let Some(data) = data else { continue };
@@ -1386,7 +1391,6 @@ impl SimCamera {
         // Raw first, so the JPEG is the last object announced.
         for (data, ext, format) in [
             (files.raw, raw_ext, FORMAT_RAW),
-            (files.raw_sidecar, "JSON", FORMAT_TEXT),
             (files.jpeg, "JPG", FORMAT_JPEG),
         ] {
             let Some(data) = data else { continue };
@@ -1614,7 +1618,7 @@ mod tests {
             "{files:?}"
         );
         assert!(
-            files.contains(&"/DCIM/101CANON/IMG_0003.TIF".to_string()),
+            files.contains(&"/DCIM/101CANON/IMG_0003.DNG".to_string()),
             "{files:?}"
         );
         let info = data(cam.handle(op::GET_OBJECT_INFO, &[announced[2][0]], &[], 10));

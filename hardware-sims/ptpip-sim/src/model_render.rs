@@ -89,11 +89,9 @@ impl ShotRenderer for PhotoModelRenderer {
             let bytes =
                 std::fs::read(&f.path).map_err(|e| bad(format!("{}: {e}", f.path.display())))?;
             let _ = std::fs::remove_file(&f.path);
-            let is_sidecar = f.path.extension().is_some_and(|e| e == "json");
-            let slot = match (f.format, is_sidecar) {
-                (_, true) => &mut out.raw_sidecar,
-                (ImageFormat::Jpeg, false) => &mut out.jpeg,
-                (_, false) => &mut out.raw,
+            let slot = match f.format {
+                ImageFormat::Jpeg => &mut out.jpeg,
+                _ => &mut out.raw,
             };
             if slot.replace(bytes).is_some() {
                 return Err(bad(format!(
@@ -197,7 +195,7 @@ mod tests {
         screen.publish(Side::Left, Picture::black(4, 4));
         *aim.0.lock().unwrap() = CameraView::Scene;
         let second = r.render(&shot("1/30", ImageFormat::Raw, 2)).unwrap();
-        assert!(second.raw.is_some() && second.raw_sidecar.is_none());
+        assert!(second.raw.is_some());
         assert_ne!(first.raw, second.raw);
         // A format the model cannot write is an error, not an empty shot.
         assert!(r.render(&shot("1/30", ImageFormat::Jpeg, 3)).is_err());

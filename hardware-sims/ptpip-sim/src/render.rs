@@ -29,10 +29,8 @@ pub struct ShotRequest {
 pub struct RenderedShot {
     /// JPEG with EXIF, when the format includes a JPEG.
     pub jpeg: Option<Vec<u8>>,
-    /// Linear raw as a TIFF, when the format includes a raw.
+    /// Camera raw (a DNG), when the format includes a raw.
     pub raw: Option<Vec<u8>>,
-    /// Metadata written next to the raw (JSON), if the renderer has any.
-    pub raw_sidecar: Option<Vec<u8>>,
 }
 
 /// A rendering failure, reported to the host as a camera error.
@@ -145,9 +143,11 @@ impl ShotRenderer for DirectViewRenderer {
         }
         if matches!(shot.format, ImageFormat::Raw | ImageFormat::RawPlusJpeg) {
             out.raw = Some(
-                encode_raw_tiff(self.width, self.height, &sensor).map_err(|e| RenderError {
-                    sequence: shot.sequence,
-                    detail: e,
+                encode_raw_dng(self.width, self.height, &sensor, shot).map_err(|e| {
+                    RenderError {
+                        sequence: shot.sequence,
+                        detail: e,
+                    }
                 })?,
             );
         }
@@ -155,18 +155,49 @@ impl ShotRenderer for DirectViewRenderer {
     }
 }
 
-/// A 16-bit RGB TIFF of linear sensor values (0..1 to 0..65535).
-pub fn encode_raw_tiff(width: u32, height: u32, sensor: &[[f64; 3]]) -> Result<Vec<u8>, String> {
-    let data: Vec<u16> = sensor
+/// Black level of the direct renderer's raws (DN).
+const RAW_BLACK: u16 = 256;
+/// White level of the direct renderer's raws (DN, 14 bits).
+const RAW_WHITE: u16 = 16383;
+
+/// A DNG of linear sensor values (0..1 between black and white), each pixel
+/// one RGGB cell, with the shot's exposure in its EXIF: what a body's raw
+/// gives the product, read by the same reader as a real camera's.
+pub fn encode_raw_dng(
+    width: u32,
+    height: u32,
+    sensor: &[[f64; 3]],
+    shot: &ShotRequest,
+) -> Result<Vec<u8>, String> {
+    if sensor.len() != width as usize * height as usize {
+        return Err(format!(
+            "{} values for a {width}x{height} raw",
+            sensor.len()
+        ));
+    }
+    let span = (RAW_WHITE - RAW_BLACK) as f64;
+    let rgb: Vec<[u16; 3]> = sensor
         .iter()
-        .flat_map(|p| p.map(|c| (c.clamp(0.0, 1.0) * 65535.0).round() as u16))
+        .map(|p| p.map(|c| RAW_BLACK + (c.clamp(0.0, 1.0) * span).round() as u16))
         .collect();
-    let img = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_raw(width, height, data)
-        .ok_or_else(|| format!("{} values for a {width}x{height} raw", sensor.len()))?;
-    let mut out = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut out, image::ImageFormat::Tiff)
-        .map_err(|e| format!("TIFF encoding: {e}"))?;
-    Ok(out.into_inner())
+    let cfa = camera_raw::mosaic(width as usize, height as usize, &rgb, camera_raw::RGGB);
+    let exif = Exif::from_shot(shot);
+    let image = camera_raw::DngImage {
+        width: 2 * width,
+        height: 2 * height,
+        cfa: camera_raw::RGGB,
+        data: &cfa,
+        black: [RAW_BLACK; 4],
+        white: RAW_WHITE,
+        exposure_time: camera_raw::Fraction::of_label(shot.settings.shutter.label()),
+        f_number: shot.settings.aperture as f32,
+        iso: exif.iso,
+        make: &exif.make,
+        model: &exif.model,
+        unique_id: None,
+    };
+    camera_raw::encode_dng(std::path::Path::new("shot.dng"), &image)
+        .map_err(|e| format!("DNG encoding: {e}"))
 }
 
 /// The EXIF fields the rig checks on every shot.
@@ -396,9 +427,16 @@ mod tests {
     fn raw_plus_jpeg_gives_both_files_and_labels_become_rationals() {
         let r = DirectViewRenderer::new(Arc::new(SharedScreen::new()), 3, 2);
         let files = r.render(&shot("0.3", ImageFormat::RawPlusJpeg)).unwrap();
-        let raw = image::load_from_memory(&files.raw.unwrap()).unwrap();
-        assert_eq!((raw.width(), raw.height()), (3, 2));
-        assert!(matches!(raw, image::DynamicImage::ImageRgb16(_)));
+        let dir = std::env::temp_dir().join(format!("ptpip-render-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("raw.dng");
+        std::fs::write(&path, files.raw.unwrap()).unwrap();
+        let raw = camera_raw::read_raw(&path, &hemi::Limits::default()).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        // Each pixel one 2x2 cell; the exposure from the file itself.
+        assert_eq!((raw.width, raw.height), (6, 4));
+        assert_eq!(raw.exposure_time.and_then(|t| t.seconds()), Some(0.3));
+        assert_eq!(raw.format, "DNG");
         assert!(files.jpeg.is_some());
         assert_eq!(label_rational("1/4000"), (1, 4000));
         assert_eq!(label_rational("0.3"), (3, 10));

@@ -192,7 +192,6 @@ mod tests {
         );
         assert!(l > d + 5.0, "lit {l} vs dark {d}");
         assert!(l > s, "1/4 s {l} vs 1/250 s {s}");
-        assert!(lit.raw.is_some() && lit.raw_sidecar.is_none());
         assert!(camera_raw::is_raw(lit.raw.as_deref().unwrap()));
         let _ = std::fs::remove_dir_all(&scratch);
     }
