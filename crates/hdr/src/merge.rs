@@ -238,6 +238,10 @@ pub(crate) struct Prepared<'a> {
     pub floor: f64,
     /// Linear signal at the saturation threshold, per channel.
     pub y_sat: [f64; 3],
+    /// Linear signal from which a sample may be a clipped one: 8-bit,
+    /// [`RELIABLE_LEVEL_MARGIN`] levels below saturation (a JPEG rings a
+    /// clipped region down by several levels); raw, `y_sat`.
+    y_clip: [f64; 3],
     /// Per channel, `ln y` of the lowest and highest sample that ratio
     /// estimation trusts (well exposed, at levels the curve is sure of).
     pub reliable_range: [(f64, f64); 3],
@@ -466,6 +470,12 @@ pub(crate) fn prepare<'a>(
                 }
             };
             let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
+            let y_clip = if data8.is_empty() {
+                y_sat
+            } else {
+                let top = hi.saturating_sub(RELIABLE_LEVEL_MARGIN).min(255);
+                [0, 1, 2].map(|c| lin[c][top] as f64)
+            };
             let (reliable8, reliable_range) =
                 reliable_levels(curve, &lin, &steps, floor, y_sat, !data8.is_empty(), hi);
             Ok(Prepared {
@@ -484,6 +494,7 @@ pub(crate) fn prepare<'a>(
                 read_var,
                 floor,
                 y_sat,
+                y_clip,
                 reliable_range,
                 reliable8,
                 first8: Vec::new(),
@@ -774,7 +785,11 @@ fn merge_pixel(
         scratch.clear();
         scratch.extend(shots.iter().map(|s| s.merge_sample(p, c)));
         // First estimate: weights from the measured values.
+        // Samples near the top (possibly clipped) count only when no
+        // other sample is valid: a clipped sample of a long exposure would
+        // otherwise outweigh the short exposure that measures the pixel.
         let (mut sw, mut swx) = (0f64, 0f64);
+        let (mut top_sw, mut top_swx) = (0f64, 0f64);
         let mut n_valid = 0;
         let mut saturated_bound = 0f64;
         for (s, m) in shots.iter().zip(scratch.iter()) {
@@ -784,12 +799,20 @@ fn merge_pixel(
                     if m.y as f64 > s.floor {
                         any_above_floor = true;
                     }
-                    sw += m.w1;
-                    swx += m.wx1;
+                    if m.y as f64 >= s.y_clip[c] {
+                        top_sw += m.w1;
+                        top_swx += m.wx1;
+                    } else {
+                        sw += m.w1;
+                        swx += m.wx1;
+                    }
                 }
                 State::Saturated => saturated_bound = saturated_bound.max(s.y_sat[c] / s.tau),
                 State::Clipped => {}
             }
+        }
+        if sw <= 0.0 {
+            (sw, swx) = (top_sw, top_swx);
         }
         if n_valid == 0 || sw <= 0.0 {
             if saturated_bound > 0.0 {
@@ -805,7 +828,7 @@ fn merge_pixel(
         // Refine: variances at the predicted signal; samples the estimate
         // says should be saturated are dropped too, so that noise just
         // below saturation does not bias the bright end low.
-        let mut v = 0.0;
+        let v: f64;
         {
             let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
             for (s, &Sample { y, q, state, h, .. }) in shots.iter().zip(scratch.iter()) {
@@ -813,7 +836,11 @@ fn merge_pixel(
                     continue;
                 }
                 let pred = x * s.tau;
-                if pred >= s.y_sat[c] * 1.02 && n_valid > 1 {
+                // A sample near the top that the estimate puts at or above
+                // it is taken for a clipped one.
+                let clipped =
+                    pred >= s.y_sat[c] * 1.02 || (y as f64 >= s.y_clip[c] && pred >= s.y_clip[c]);
+                if clipped && n_valid > 1 {
                     continue;
                 }
                 let var_y = s.variance(pred, q);
@@ -839,6 +866,15 @@ fn merge_pixel(
                     Weighting::Noise => 1.0 / sw,
                     Weighting::Hat => sw2v / (sw * sw),
                 };
+            } else {
+                // Every sample lies where the estimate says the shot is
+                // saturated (8-bit levels ringing just below the
+                // saturation level): saturated in every shot, a lower
+                // bound, not a measurement.
+                any_saturated_channel = true;
+                let bound = shots.iter().map(|s| s.y_sat[c] / s.tau).fold(0.0, f64::max);
+                value[c] = bound as f32;
+                continue;
             }
         }
         value[c] = x as f32;
