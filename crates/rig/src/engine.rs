@@ -381,6 +381,9 @@ pub enum EngineError {
         /// Why.
         reason: String,
     },
+    /// The response-curve calibration gave no curve.
+    #[error("response-curve calibration: {0}")]
+    Curve(#[from] crate::curve::CurveError),
     /// Calibration failed.
     #[error("calibration of {side}: {reason}")]
     Calibration {
@@ -927,14 +930,52 @@ impl Engine {
                 }
             }
         }
-        let curve = self.session.config.camera.response_curve.as_deref();
-        merge_files(&files, curve).map_err(|reason| {
+        let curve = self.session.response_curve();
+        merge_files(&files, curve.as_deref()).map_err(|reason| {
             EngineError::Merge {
                 what: what(),
                 reason,
             }
             .into()
         })
+    }
+
+    /// The plan's response-curve calibration, with the monitor on `side`:
+    /// the bracket of [`crate::curve::curve_picture`] photographed (each
+    /// photograph journaled, so a resumed run does not take it again), the
+    /// curve recovered and stored in the session. Nothing to do when the
+    /// plan has no such step or the session's curve is already there.
+    fn calibrate_curve(&mut self, side: Side) -> Result<(), Halt> {
+        let shots = self.session.plan.curve_shots();
+        let Some(path) = self.session.response_curve().filter(|_| !shots.is_empty()) else {
+            return Ok(());
+        };
+        let stored = shots.iter().all(|k| self.session.stored.contains_shot(k));
+        if stored && hdr::ResponseCurve::load(&path).is_ok() {
+            return Ok(());
+        }
+        if !stored {
+            self.ask(OperatorRequest::AimAtMonitor { side })?;
+            let m = &self
+                .session
+                .plan
+                .cube
+                .side(side)
+                .expect("plan sides have geometry")
+                .monitor;
+            let picture = crate::curve::curve_picture((m.px_w, m.px_h));
+            for key in &shots {
+                self.shoot(key, &picture)?;
+            }
+        }
+        let mut files = Vec::new();
+        for key in &shots {
+            files.extend(self.session.image_files(&key.id()).unwrap_or_default());
+        }
+        let curve = crate::curve::recover(&files).map_err(EngineError::from)?;
+        crate::curve::save(&curve, &path).map_err(EngineError::from)?;
+        tracing::info!(id = %curve.id, pinned = curve.exponent_pinned, path = %path.display(), "response curve calibrated");
+        Ok(())
     }
 
     /// Confirms the monitor's move to `side` and checks it from a test
@@ -958,6 +999,8 @@ impl Engine {
             } else if reply == OperatorReply::Pending {
                 return Err(Self::nobody_to_ask(&OperatorRequest::MoveMonitor { side }));
             }
+            // The side check's photographs are merged with the curve.
+            self.calibrate_curve(side)?;
             self.ask(OperatorRequest::AimAtObject { side })?;
             match self.side_check(side)?.refusal {
                 None => {
@@ -1042,22 +1085,18 @@ impl Engine {
         for (name, level) in crate::side_check::pictures(mode) {
             let picture = check_picture(size, *level);
             self.show(side, &format!("check-{name}"), &picture)?;
-            let files = self.photograph(
+            let image = self.photograph(
                 &format!("check {side}"),
                 &dir.join(format!("{side}-{name}")),
                 shutter,
             )?;
-            let image: Vec<PathBuf> = files
-                .into_iter()
-                .filter(|p| p.extension().is_none_or(|e| e != "json"))
-                .collect();
-            let curve = self.session.config.camera.response_curve.as_deref();
-            imgs.push(
-                merge_files(&image, curve).map_err(|reason| EngineError::Merge {
+            let curve = self.session.response_curve();
+            imgs.push(merge_files(&image, curve.as_deref()).map_err(|reason| {
+                EngineError::Merge {
                     what: format!("check {side}"),
                     reason,
-                })?,
-            );
+                }
+            })?);
         }
         let light_only = |refusal: Option<String>| SideCheck {
             expected: side,
@@ -1299,12 +1338,8 @@ impl Engine {
             };
             let err = match res {
                 Ok(files) => {
-                    let main = files
-                        .iter()
-                        .find(|p| p.extension().is_none_or(|e| e != "json"))
-                        .cloned();
-                    // The whole shot (image and sidecar) identifies it: two
-                    // saturated images can be equal, their metadata differ.
+                    let main = files.first().cloned();
+                    // The whole shot (raw and JPEG) identifies it.
                     let mut hasher = blake3::Hasher::new();
                     let mut sorted = files.clone();
                     sorted.sort();

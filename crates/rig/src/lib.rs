@@ -6,6 +6,8 @@
 //! - [`plan`]: the [`Plan`] of a configuration (calibration, black image,
 //!   patches x patterns x bracket), with its estimated camera time and disk
 //!   space; [`Plan::check_disk`] refuses a plan the disk cannot hold.
+//! - [`curve`]: the camera's response curve calibrated by the plan when
+//!   the body shoots JPEG and no curve is configured.
 //! - [`calibration`]: the monitor's measured response and its inverse,
 //!   through which every pattern picture is drawn.
 //! - [`backends`]: the registry from configuration names (`sim`, later
@@ -53,6 +55,7 @@
 pub mod backends;
 pub use ::calibration;
 pub mod config;
+pub mod curve;
 pub mod engine;
 #[cfg(feature = "gphoto2")]
 pub mod gphoto2_backend;

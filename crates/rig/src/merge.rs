@@ -126,7 +126,8 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
             .flatten()
             .collect()
     };
-    let curve = session.config.camera.response_curve.as_deref();
+    let curve = session.response_curve();
+    let curve = curve.as_deref();
     let black = merge_files(&files_of(Stage::Black), curve)?;
     let dataset = session.dir.join("dataset");
     let mut dark = Vec::new();

@@ -2,6 +2,10 @@
 //! estimated camera time and disk space, and the check that the disk can
 //! hold it.
 //!
+//! First, when the body shoots JPEG (or RAW+JPEG) and `[camera]
+//! response_curve` names no curve, the response-curve calibration: one
+//! bracket of [`crate::curve::curve_picture`] with the camera aimed at the
+//! monitor, keyed to the first side (`<side>/curve/<shutter>`).
 //! Per side, in order: monitor calibration (camera aimed at the monitor:
 //! ramp pictures at several places, full white, full black), the object
 //! under an all-black picture, then every patch with the solid pattern
@@ -19,6 +23,8 @@ use std::time::Duration;
 /// What a photograph is of.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Stage {
+    /// The response-curve calibration's picture (camera aimed at the monitor).
+    ResponseCurve,
     /// Calibration ramp picture `picture` arranged for screen place `place`.
     Ramp {
         /// Screen arrangement.
@@ -45,6 +51,7 @@ impl Stage {
     /// Path of the stage's photographs below the side's directory.
     pub fn dir_name(&self) -> String {
         match self {
+            Stage::ResponseCurve => "curve".into(),
             Stage::Ramp { place, picture } => format!("cal/ramp-{place}-{picture:02}"),
             Stage::CalWhite => "cal/white".into(),
             Stage::CalBlack => "cal/black".into(),
@@ -156,8 +163,11 @@ pub struct Plan {
     pub pattern_set: PatternSet,
     /// The full bracket.
     pub bracket: Vec<ShutterSpeed>,
-    /// The calibration bracket.
+    /// The calibration bracket (also the response curve's).
     pub calibration_bracket: Vec<ShutterSpeed>,
+    /// Whether the plan begins with the response-curve calibration (a
+    /// body shooting JPEG without `[camera] response_curve`).
+    pub calibrates_curve: bool,
     /// Screen places per calibration level.
     pub places: u32,
     /// Ramp tiles per picture.
@@ -275,8 +285,15 @@ impl Plan {
                     .collect::<Vec<_>>(),
             ]);
         }
+        let calibrates_curve =
+            cfg.camera.response_curve.is_none() && cfg.camera.format != devices::ImageFormat::Raw;
+        if calibrates_curve {
+            // Plans without the step keep their hash.
+            decisive["response_curve_calibration"] = serde_json::json!(true);
+        }
         let hash = blake3::hash(decisive.to_string().as_bytes()).to_hex()[..32].to_string();
         Ok(Plan {
+            calibrates_curve,
             sides: cfg.capture.sides.clone(),
             pattern_set: cfg.capture.pattern_set,
             bracket,
@@ -328,6 +345,33 @@ impl Plan {
             .collect()
     }
 
+    /// The response-curve calibration's photographs (none when the plan
+    /// does not calibrate the curve), keyed to the first side.
+    pub fn curve_shots(&self) -> Vec<ShotKey> {
+        match self.sides.first() {
+            Some(&side) if self.calibrates_curve => self
+                .calibration_bracket
+                .iter()
+                .map(|&shutter| ShotKey {
+                    side,
+                    stage: Stage::ResponseCurve,
+                    shutter,
+                })
+                .collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Cost of the response-curve calibration (zero without one).
+    pub fn curve_estimate(&self) -> Estimate {
+        if self.curve_shots().is_empty() {
+            return Estimate::default();
+        }
+        let mut e = self.cost(&self.calibration_bracket);
+        e.disk_bytes += self.merged_bytes();
+        e
+    }
+
     /// Cost of shooting `speeds` once each.
     pub fn cost(&self, speeds: &[ShutterSpeed]) -> Estimate {
         let mut e = Estimate::default();
@@ -368,7 +412,7 @@ impl Plan {
 
     /// The full plan's cost.
     pub fn estimate(&self) -> Estimate {
-        let mut e = Estimate::default();
+        let mut e = self.curve_estimate();
         for &s in &self.sides {
             e += self.side_estimate(s);
         }
@@ -404,6 +448,14 @@ impl Plan {
                 r.used,
                 r.frames,
                 100.0 * r.partial_frame_error
+            ));
+        }
+        let ce = self.curve_estimate();
+        if ce.n_photos > 0 {
+            out.push_str(&format!(
+                "  curve: response-curve calibration, {} photographs, {:.2} camera hours\n",
+                ce.n_photos,
+                ce.camera_time.as_secs_f64() / 3600.0
             ));
         }
         for &s in &self.sides {

@@ -8,6 +8,7 @@
 //!   photos/<side>/...  the photographs, one directory per stage
 //!   incoming/          where the camera writes before files are stored
 //!   calibration/<side>.json   measured monitor responses
+//!   response-curve.json  the camera's curve, when the plan calibrates it
 //!   checks/            test photographs of the side checks
 //!   dataset/           the merged dataset (hemi's layout)
 //! ```
@@ -196,14 +197,22 @@ impl Session {
             .collect()
     }
 
-    /// The image files (not sidecars) of a stored photograph.
+    /// The response curve this session's JPEG brackets are merged with:
+    /// `[camera] response_curve` as configured, else the session's own
+    /// [`crate::curve::CURVE_FILE`] when the plan calibrates one, else none
+    /// (raw brackets need none).
+    pub fn response_curve(&self) -> Option<PathBuf> {
+        match &self.config.camera.response_curve {
+            Some(path) => Some(path.clone()),
+            None if self.plan.calibrates_curve => Some(self.dir.join(crate::curve::CURVE_FILE)),
+            None => None,
+        }
+    }
+
+    /// The image files of a stored photograph.
     pub fn image_files(&self, key: &str) -> Option<Vec<PathBuf>> {
-        self.stored.files(key).map(|files| {
-            files
-                .iter()
-                .filter(|f| f.extension().is_none_or(|e| e != "json"))
-                .map(|f| self.dir.join(f))
-                .collect()
-        })
+        self.stored
+            .files(key)
+            .map(|files| files.iter().map(|f| self.dir.join(f)).collect())
     }
 }

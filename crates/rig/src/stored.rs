@@ -46,6 +46,7 @@ pub fn parse_key(key: &str) -> Option<ShotKey> {
         "cal/white" => Stage::CalWhite,
         "cal/black" => Stage::CalBlack,
         "black" => Stage::Black,
+        "curve" => Stage::ResponseCurve,
         s => {
             if let Some(r) = s.strip_prefix("cal/ramp-") {
                 let (place, picture) = r.split_once('-')?;
@@ -187,6 +188,11 @@ mod tests {
             },
             ShotKey {
                 side: Side::Top,
+                stage: Stage::ResponseCurve,
+                shutter: ShutterSpeed::from_label("1/60").unwrap(),
+            },
+            ShotKey {
+                side: Side::Back,
                 stage: Stage::CalWhite,
                 shutter,
             },
@@ -196,18 +202,18 @@ mod tests {
                 shutter,
             },
         ];
-        let mut s = StoredPhotos::with_capacity(4);
+        let mut s = StoredPhotos::with_capacity(5);
         for k in &keys {
             assert_eq!(parse_key(&k.id()), Some(*k), "{}", k.id());
             let id = k.id();
-            s.insert(&id, &[photo_path(&id, "raw"), photo_path(&id, "json")]);
+            s.insert(&id, &[photo_path(&id, "raw"), photo_path(&id, "jpg")]);
         }
-        assert_eq!(s.len(), 4);
+        assert_eq!(s.len(), 5);
         assert!(s.contains_shot(&keys[1]));
         let id = keys[1].id();
         assert_eq!(
             s.files(&id).unwrap(),
-            vec![photo_path(&id, "raw"), photo_path(&id, "json")]
+            vec![photo_path(&id, "raw"), photo_path(&id, "jpg")]
         );
         assert!(photo_path(&id, "raw")
             .to_str()
@@ -215,7 +221,7 @@ mod tests {
             .ends_with("0.3s.raw"));
         // A path of another layout, and a key that is not a shot key.
         s.insert(&id, &["photos/left/p012/elsewhere.raw"]);
-        assert_eq!(s.len(), 4);
+        assert_eq!(s.len(), 5);
         assert_eq!(
             s.files(&id).unwrap(),
             vec![PathBuf::from("photos/left/p012/elsewhere.raw")]
@@ -224,6 +230,6 @@ mod tests {
         s.insert("left/p12/solid/1-250", &["a.raw"]);
         assert!(s.contains("left/p12/solid/1-250"));
         assert!(!s.contains("left/p013/solid/1-250"));
-        assert_eq!(s.len(), 5);
+        assert_eq!(s.len(), 6);
     }
 }

@@ -226,3 +226,44 @@ fn side_check_refuses_an_unmoved_monitor_until_it_is_moved() {
     wait(&|e| *e == EngineEvent::SideCaptured(Side::Left));
     assert_eq!(handle.join().unwrap(), Outcome::Complete);
 }
+
+/// A JPEG side without a configured curve: the plan's response-curve
+/// bracket is taken first and journaled, the curve lands in the session,
+/// and a run stopped later resumes with neither the bracket taken again
+/// nor the curve changed (recovered from the journaled photographs when
+/// the file is gone).
+#[test]
+fn a_resumed_jpeg_run_keeps_its_calibrated_curve_and_takes_no_curve_photograph_again() {
+    let dir = common::tmp();
+    let cfg = common::small_lab("[\"back\"]", "camera|format = \"jpeg\"\n");
+    let plan = rig::Plan::from_config(&cfg).unwrap();
+    let curve_keys: Vec<String> = plan.curve_shots().iter().map(|k| k.id()).collect();
+    assert_eq!(curve_keys.len(), plan.calibration_bracket.len());
+    let mut e = engine(dir.path(), &cfg, true);
+    let control = e.control();
+    let handle = std::thread::spawn(move || e.run().unwrap());
+    let stop_at = curve_keys.len() as u64 + 10;
+    while control.status().shots_done < stop_at {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    control.abort().unwrap();
+    assert!(matches!(handle.join().unwrap(), Outcome::Stopped(_)));
+    let curve_path = dir.path().join(rig::curve::CURVE_FILE);
+    let first = hdr::ResponseCurve::load(&curve_path).unwrap();
+    assert!(!first.exponent_pinned);
+    std::fs::remove_file(&curve_path).unwrap();
+    let mut e = engine(dir.path(), &cfg, true);
+    assert_eq!(e.run().unwrap(), Outcome::Complete);
+    let again = hdr::ResponseCurve::load(&curve_path).unwrap();
+    assert_eq!(again.id, first.id);
+    let journal = std::fs::read_to_string(e.session().journal.path()).unwrap();
+    for key in &curve_keys {
+        let taken = journal.matches(&format!("\"key\":\"{key}\"")).count();
+        assert_eq!(taken, 1, "{key} taken {taken} times");
+    }
+    // The merged images name the session's curve.
+    rig::merge_side(e.session(), Side::Back).unwrap();
+    let rel = hemi::DatasetManifest::image_relpath(Side::Back, 0, hemi::Pattern::Solid);
+    let image = hemi::RgbImage::read_exr(&dir.path().join("dataset").join(rel)).unwrap();
+    assert_eq!(image.meta.get("hdr.curve"), Some(&first.id));
+}

@@ -2,7 +2,10 @@
 //! backend — the real libgphoto2, the `rig camera-host` child, the PTP/IP
 //! camera simulator — against the same side captured with the in-process
 //! `sim` camera: the two datasets agree within the noise the HDR merge
-//! reports, and a third of a stop of exposure error is caught.
+//! reports, and a third of a stop of exposure error is caught. Three
+//! formats: DNG raw; JPEG, whose response curve the plan calibrates first
+//! (no `[camera] response_curve`); RAW+JPEG, merged from the raws, its
+//! curve's exponent pinned by them.
 //!
 //! The simulator photographs through the rig's own virtual-lab photo
 //! model (`rig::lab_model::LabModel`, injected into `ptpip-sim` as a trait
@@ -175,16 +178,19 @@ fn image_z(a: &RgbImage, b: &RgbImage, scale_b: f64) -> (usize, f64, f64) {
     (n, z2, z1)
 }
 
-#[test]
-fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_noise() {
-    let dir = common::tmp();
-    let text = scan_toml();
+/// One side captured twice with the body shooting `format`: in process
+/// (`sim` camera, virtual clock) and through libgphoto2 against the PTP/IP
+/// simulator, the scan being [`scan_toml`] with `extra` lines. The runs lie
+/// in `dir`'s `sim` and `gphoto2` folders.
+fn two_runs(dir: &Path, format: devices::ImageFormat, extra: &str) {
+    let name = serde_json::to_value(format).unwrap();
+    let text = common::apply(&scan_toml(), &format!("camera|format = {name}\n{extra}"));
 
     // The side with the in-process simulated camera, on the virtual clock.
     let cfg_sim = RigConfig::from_toml_str(&text, Path::new("sim.toml")).unwrap();
     let started = Instant::now();
     capture(
-        &dir.path().join("sim"),
+        &dir.join("sim"),
         &cfg_sim,
         rig::backends::build(&cfg_sim).unwrap(),
     );
@@ -193,10 +199,10 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
     // The same side through libgphoto2. The body starts with a stand-in
     // renderer; the rig's display and lab exist only once the devices of a
     // configuration naming the body's port are built.
-    let server = sim_body(devices::ImageFormat::Raw);
+    let server = sim_body(format);
     let camera = gphoto2_camera(
         &server.gphoto_port(),
-        &dir.path().join("home"),
+        &dir.join("home"),
         "camera|open_timeout_s = 20.0\n\
          camera|capture_timeout_s = 20.0\n",
     );
@@ -215,43 +221,44 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
         Arc::new(model),
         Arc::new(lab.screen.clone()),
         lab.world.clone(),
-        dir.path().join("sim-scratch"),
+        dir.join("sim-scratch"),
     )));
     let started = Instant::now();
-    capture(&dir.path().join("gphoto2"), &cfg_gp, devices);
+    capture(&dir.join("gphoto2"), &cfg_gp, devices);
     let gp_s = started.elapsed().as_secs_f64();
     let shots = server.camera().shots();
-    eprintln!("one side: in process {sim_s:.1} s, through gphoto2 {gp_s:.1} s ({shots} captures)");
+    eprintln!(
+        "one side ({name}): in process {sim_s:.1} s, through gphoto2 {gp_s:.1} s ({shots} captures)"
+    );
+}
 
-    // Calibration went through the monitor view in both runs: the same
-    // white (a camera left aimed at the object would see a fraction of it).
+/// The calibrated white of a run: calibration went through the monitor
+/// view in both runs, so the same white (a camera left aimed at the object
+/// would see a fraction of it).
+fn same_white(dir: &Path) {
     let white = |run: &str| {
-        rig::calibration::Calibration::load(
-            &dir.path()
-                .join(run)
-                .join(format!("calibration/{SIDE}.json")),
-        )
-        .unwrap()
-        .white
+        rig::calibration::Calibration::load(&dir.join(run).join(format!("calibration/{SIDE}.json")))
+            .unwrap()
+            .white
     };
     let (wg, ws) = (white("gphoto2"), white("sim"));
     eprintln!("calibrated white: gphoto2 {wg:?}, in process {ws:?}");
     for k in 0..3 {
         assert!((wg[k] / ws[k] - 1.0).abs() < 0.02, "{wg:?} vs {ws:?}");
     }
+}
 
-    // The datasets, against the noise model of the merge. Noise alone gives
-    // a mean z² of 1 (the merge's relvar errs on the safe side: below 1),
-    // within sqrt(2 / pixels) ~ 0.015; the bound leaves room for the two
-    // runs' calibrations, measured with noise of their own. A whole image
-    // off by more than 6 standard errors is a systematic difference.
-    let (a, b) = (
-        dir.path().join("gphoto2/dataset"),
-        dir.path().join("sim/dataset"),
-    );
+/// The datasets, against the noise model of the merge. Noise alone gives
+/// a mean z² of 1 (the merge's relvar errs on the safe side: below 1),
+/// within sqrt(2 / pixels) ~ 0.015; the bound leaves room for the two
+/// runs' calibrations, measured with noise of their own. A whole image
+/// off by more than 6 standard errors is a systematic difference, and so
+/// is a third of a stop of exposure error.
+fn agree_within_noise(dir: &Path, min_images: usize) {
+    let (a, b) = (dir.join("gphoto2/dataset"), dir.join("sim/dataset"));
     let same = agreement(&a, &b, 1.0);
     eprintln!("gphoto2 vs in process: {same:?}");
-    assert!(same.images >= 9, "{same:?}");
+    assert!(same.images >= min_images, "{same:?}");
     assert!(same.pixels > 1000, "{same:?}");
     assert!(same.mean_z2 < 2.0, "{same:?}");
     assert!(
@@ -259,10 +266,139 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
         "image {} is off: {same:?}",
         same.worst_image
     );
-    // A third of a stop of exposure error is far outside the noise.
     let off = agreement(&a, &b, 2f64.powf(1.0 / 3.0));
     eprintln!("with a third of a stop more exposure: {off:?}");
     assert!(off.mean_z2 > 4.0 && off.worst_offset > 12.0, "{off:?}");
+}
+
+/// The curve a run's session calibrated, and the curve every merged image
+/// of its dataset names (`hdr.curve`).
+fn session_curve(run: &Path) -> (hdr::ResponseCurve, Vec<String>) {
+    let curve = hdr::ResponseCurve::load(&run.join(rig::curve::CURVE_FILE)).unwrap();
+    let manifest = DatasetManifest::load(&run.join("dataset")).unwrap();
+    let mut named = Vec::new();
+    for &pattern in manifest.pattern_set.patterns().iter() {
+        let rel = DatasetManifest::image_relpath(SIDE, 0, pattern);
+        let image = RgbImage::read_exr(&run.join("dataset").join(rel)).unwrap();
+        named.push(image.meta.get("hdr.curve").cloned().unwrap_or_default());
+    }
+    (curve, named)
+}
+
+/// The JPEG side's brackets. A JPEG keeps no headroom: the monitor seen
+/// directly is white in every JPEG of the raw bracket (0.5 to 30 s), and so
+/// is the object under a solid pattern, so the monitor is photographed
+/// five stops shorter and the object two; a 500 Hz refresh keeps the
+/// shortest exposure over ten refresh periods.
+const JPEG_BRACKET: &str = "capture|bracket = [\"1/8\", \"0.5\", \"2\", \"8\"]\n\
+                            calibration|bracket = [\"1/60\", \"1/15\", \"1/4\", \"1\"]\n\
+                            display|refresh_hz = 500.0\n\
+                            display|min_exposure_frames = 7.0\n";
+
+/// Few patterns: the JPEG and RAW+JPEG runs cost a few seconds each.
+const FEW_PATTERNS: &str = "capture|pattern_set = \"moments6\"\n";
+
+/// Per image (patch x pattern), the median ratio of the two datasets'
+/// luminance over the pixels well measured and lit in both (at least 1 %
+/// of the monitor's white): a robust measure of a systematic difference
+/// where the stated noise is not the whole story.
+fn median_ratios(a: &Path, b: &Path) -> Vec<(String, f64)> {
+    let ma = DatasetManifest::load(a).unwrap();
+    let n_patches = ma.geometry.side(SIDE).unwrap().grid.n_patches();
+    let mut out = Vec::new();
+    for patch in 0..n_patches {
+        for &pattern in ma.pattern_set.patterns().iter() {
+            let rel = DatasetManifest::image_relpath(SIDE, patch, pattern);
+            let (ia, ib) = (
+                RgbImage::read_exr(&a.join(&rel)).unwrap(),
+                RgbImage::read_exr(&b.join(&rel)).unwrap(),
+            );
+            let (ra, rb) = (ia.relvar.unwrap(), ib.relvar.unwrap());
+            let lum = |p: &[f32; 3]| p.iter().map(|&v| v as f64).sum::<f64>() / 3.0;
+            let mut ratios: Vec<f64> = (0..ia.data.len())
+                .filter(|&i| ra[i] < 0.01 && rb[i] < 0.01)
+                .map(|i| (lum(&ia.data[i]), lum(&ib.data[i])))
+                .filter(|&(la, lb)| la > 0.01 && lb > 0.01)
+                .map(|(la, lb)| la / lb)
+                .collect();
+            if ratios.len() < 10 {
+                continue;
+            }
+            ratios.sort_by(f64::total_cmp);
+            out.push((
+                format!("p{patch}/{}", pattern.name()),
+                ratios[ratios.len() / 2],
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_noise() {
+    let dir = common::tmp();
+    two_runs(dir.path(), devices::ImageFormat::Raw, "");
+    same_white(dir.path());
+    agree_within_noise(dir.path(), 9);
+    // Raw needs no curve: the plan calibrates none.
+    assert!(!dir
+        .path()
+        .join("gphoto2")
+        .join(rig::curve::CURVE_FILE)
+        .exists());
+}
+
+#[test]
+fn a_jpeg_side_through_gphoto2_calibrates_its_curve_and_agrees_within_a_few_percent() {
+    let dir = common::tmp();
+    two_runs(
+        dir.path(),
+        devices::ImageFormat::Jpeg,
+        &format!("{FEW_PATTERNS}{JPEG_BRACKET}"),
+    );
+    for run in ["gphoto2", "sim"] {
+        let (curve, named) = session_curve(&dir.path().join(run));
+        assert!(!curve.exponent_pinned, "{run}: 8-bit data alone");
+        assert!(
+            named.iter().all(|n| *n == curve.id),
+            "{run}: {named:?} vs {}",
+            curve.id
+        );
+    }
+    same_white(dir.path());
+    // Not within the stated noise: each run recovers its own curve and
+    // monitor calibration from 8-bit data (they differ by 1-4 % at mid
+    // levels), so the pattern pictures differ slightly and mirror pixels,
+    // which see the monitor's picture itself, move; and the merge's JPEG
+    // noise model (0.5 levels of encoding noise) is below what these
+    // small, noisy JPEGs carry (median |z| 2.3). The mean z² is printed;
+    // the test bounds each image's median ratio instead, which a third of
+    // a stop (26 %) of exposure error fails by far.
+    let (a, b) = (
+        dir.path().join("gphoto2/dataset"),
+        dir.path().join("sim/dataset"),
+    );
+    let same = agreement(&a, &b, 1.0);
+    eprintln!("JPEG, gphoto2 vs in process: {same:?}");
+    let ratios = median_ratios(&a, &b);
+    eprintln!("JPEG median ratios: {ratios:?}");
+    assert!(ratios.len() >= 20, "{ratios:?}");
+    for (image, r) in &ratios {
+        assert!((r - 1.0).abs() < 0.05, "{image}: median ratio {r:.3}");
+    }
+}
+
+#[test]
+fn a_raw_plus_jpeg_side_through_gphoto2_pins_its_curve_and_merges_the_raws() {
+    let dir = common::tmp();
+    two_runs(dir.path(), devices::ImageFormat::RawPlusJpeg, FEW_PATTERNS);
+    for run in ["gphoto2", "sim"] {
+        let (curve, named) = session_curve(&dir.path().join(run));
+        assert!(curve.exponent_pinned, "{run}: the raws' times pin it");
+        assert!(named.iter().all(|n| n == "linear"), "{run}: {named:?}");
+    }
+    same_white(dir.path());
+    agree_within_noise(dir.path(), 6);
 }
 
 /// A body on 127.0.0.1 writing JPEGs, a rig configuration for it (the `rig
