@@ -604,30 +604,7 @@ impl Session {
         // Trigger and collect the file-added events rather than
         // capture_image(): libgphoto2 reports only the last file of a
         // RAW+JPEG shot there, and its folder cache hides the other.
-        if let Err(e) = camera.trigger_capture().wait() {
-            // libgphoto2 reports PTP Store Full as an unspecified error;
-            // the storage info tells a full card from a broken link.
-            let full = camera
-                .storages()
-                .wait()
-                .map(|st| !st.is_empty() && st.iter().all(|s| s.free_images() == Some(0)))
-                .unwrap_or(false);
-            if full {
-                return Err(fail(
-                    CameraErrorKind::CardFull,
-                    "capture",
-                    format!("card full ({e})"),
-                ));
-            }
-            let mut f = gp("capture")(e);
-            if autofocus && f.kind == CameraErrorKind::Busy {
-                // An EOS on AF that finds no focus refuses the full press
-                // with Device Busy, as it does while still writing a shot.
-                f.detail
-                    .push_str(" (the lens is on autofocus: focus may not have been found)");
-            }
-            return Err(f);
-        }
+        trigger(camera, autofocus)?;
         let added = wait_for_files(camera, shot)?;
         let folder = added[0].0.clone();
         // libgphoto2 files a shot fetched from the body's RAM (a Canon whose
@@ -653,13 +630,7 @@ impl Session {
             .as_ref()
             .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
         let seen = &mut self.seen;
-        let mut names: Vec<String> = added
-            .iter()
-            .filter(|(f, _)| *f == folder)
-            .map(|(_, n)| n.clone())
-            .collect();
-        names.sort();
-        names.dedup();
+        let names = names_in(&added, &folder);
         let fs = camera.fs();
         std::fs::create_dir_all(dest_dir).map_err(|e| {
             fail(
@@ -681,34 +652,14 @@ impl Session {
                     format!("{full} was already downloaded in this session"),
                 ));
             }
-            let named = n
-                .rsplit_once('.')
-                .map_or("", |(_, e)| e)
-                .to_ascii_lowercase();
-            let ext = if from_ram {
-                // libgphoto2 names every shot fetched from RAM `captNNNN.jpg`
-                // whatever it is: the bytes say what it is.
-                let tmp = dest_dir.join(format!("{stem}.ram-{}", files.len()));
-                fs.download_to(&folder, n, &tmp)
-                    .wait()
-                    .map_err(gp("download"))?;
-                let ext = sniff_extension(&tmp).unwrap_or(named);
-                let dest = dest_dir.join(format!("{stem}.{ext}"));
-                std::fs::rename(&tmp, &dest).map_err(|e| {
-                    fail(
-                        CameraErrorKind::Io,
-                        "download",
-                        format!("{}: {e}", dest.display()),
-                    )
-                })?;
-                ext
-            } else {
-                let dest = dest_dir.join(format!("{stem}.{named}"));
-                fs.download_to(&folder, n, &dest)
-                    .wait()
-                    .map_err(gp("download"))?;
-                named
-            };
+            let ext = download(
+                &fs,
+                &folder,
+                n,
+                dest_dir,
+                stem,
+                from_ram.then_some(files.len()),
+            )?;
             let format = if ext == "jpg" || ext == "jpeg" {
                 ImageFormat::Jpeg
             } else {
@@ -917,6 +868,90 @@ struct ShotAsked {
     /// Files the shot makes (at least 1).
     expect_files: usize,
     complete_grace: Duration,
+}
+
+/// The names of the files added in `folder`, sorted, each once.
+fn names_in(added: &[(String, String)], folder: &str) -> Vec<String> {
+    let mut names: Vec<String> = added
+        .iter()
+        .filter(|(f, _)| f == folder)
+        .map(|(_, n)| n.clone())
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
+/// Releases the shutter. libgphoto2 reports PTP Store Full as an
+/// unspecified error, so a failed release asks the storage info whether the
+/// card is full; a busy body on autofocus may have found no focus.
+fn trigger(camera: &Camera, autofocus: bool) -> Result<(), Failure> {
+    if let Err(e) = camera.trigger_capture().wait() {
+        // libgphoto2 reports PTP Store Full as an unspecified error;
+        // the storage info tells a full card from a broken link.
+        let full = camera
+            .storages()
+            .wait()
+            .map(|st| !st.is_empty() && st.iter().all(|s| s.free_images() == Some(0)))
+            .unwrap_or(false);
+        if full {
+            return Err(fail(
+                CameraErrorKind::CardFull,
+                "capture",
+                format!("card full ({e})"),
+            ));
+        }
+        let mut f = gp("capture")(e);
+        if autofocus && f.kind == CameraErrorKind::Busy {
+            // An EOS on AF that finds no focus refuses the full press
+            // with Device Busy, as it does while still writing a shot.
+            f.detail
+                .push_str(" (the lens is on autofocus: focus may not have been found)");
+        }
+        return Err(f);
+    }
+    Ok(())
+}
+
+/// Downloads `name` of `folder` to `<stem>.<ext>` in `dest_dir` and
+/// returns the extension: the camera's, or, for the `ram_index`-th file of
+/// a shot from the body's RAM (which libgphoto2 names `captNNNN.jpg`
+/// whatever it is), the one its bytes say.
+fn download(
+    fs: &gphoto2::filesys::CameraFS<'_>,
+    folder: &str,
+    name: &str,
+    dest_dir: &Path,
+    stem: &str,
+    ram_index: Option<usize>,
+) -> Result<String, Failure> {
+    let named = name
+        .rsplit_once('.')
+        .map_or("", |(_, e)| e)
+        .to_ascii_lowercase();
+    let ext = if let Some(k) = ram_index {
+        let tmp = dest_dir.join(format!("{stem}.ram-{k}"));
+        fs.download_to(folder, name, &tmp)
+            .wait()
+            .map_err(gp("download"))?;
+        let ext = sniff_extension(&tmp).unwrap_or(named);
+        let dest = dest_dir.join(format!("{stem}.{ext}"));
+        std::fs::rename(&tmp, &dest).map_err(|e| {
+            fail(
+                CameraErrorKind::Io,
+                "download",
+                format!("{}: {e}", dest.display()),
+            )
+        })?;
+        ext
+    } else {
+        let dest = dest_dir.join(format!("{stem}.{named}"));
+        fs.download_to(folder, name, &dest)
+            .wait()
+            .map_err(gp("download"))?;
+        named
+    };
+    Ok(ext)
 }
 
 /// Collects the files a triggered shot adds, as (folder, name), from the

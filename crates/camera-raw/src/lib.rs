@@ -354,14 +354,51 @@ pub fn decode_raw(path: &Path, bytes: Vec<u8>, limits: &hemi::Limits) -> Result<
     frame_of(path, format, image, meta.exif)
 }
 
-/// Takes the image area, the CFA, the levels and the exposure from what
-/// rawler decoded.
-fn frame_of(
+/// Refuses a cell that is no Bayer cell (one red, two greens, one blue) or
+/// whose black and white levels leave no signal range.
+fn check_cell(
     path: &Path,
-    format: String,
-    image: rawler::RawImage,
-    exif: rawler::exif::Exif,
-) -> Result<RawFrame> {
+    cfa_name: &str,
+    colours: &[u8; 4],
+    black: &[f32; 4],
+    white: &[f32; 4],
+) -> Result<()> {
+    let mut counts = [0; 3];
+    for &c in colours {
+        counts[c as usize] += 1;
+    }
+    if counts != [1, 2, 1] {
+        return Err(Error::field(
+            path,
+            "CFAPattern",
+            format!(
+                "`{}` is not a Bayer pattern (one red, two greens, one blue)",
+                cfa_name
+            ),
+        ));
+    }
+    for k in 0..4 {
+        if !(black[k].is_finite()
+            && white[k].is_finite()
+            && black[k] >= 0.0
+            && white[k] > black[k] + 1.0)
+        {
+            return Err(Error::field(
+                path,
+                "BlackLevel/WhiteLevel",
+                format!(
+                    "black {} and white {} leave no signal range",
+                    black[k], white[k]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The 2x2 colour filter array and the integer samples of a decoded raw,
+/// or the error naming what makes it no Bayer raw.
+fn bayer_samples<'a>(path: &Path, image: &'a rawler::RawImage) -> Result<(rawler::CFA, &'a [u16])> {
     let cfa = match &image.photometric {
         rawler::rawimage::RawPhotometricInterpretation::Cfa(config) => config.cfa.clone(),
         other => {
@@ -399,6 +436,18 @@ fn frame_of(
             ))
         }
     };
+    Ok((cfa, data))
+}
+
+/// Takes the image area, the CFA, the levels and the exposure from what
+/// rawler decoded.
+fn frame_of(
+    path: &Path,
+    format: String,
+    image: rawler::RawImage,
+    exif: rawler::exif::Exif,
+) -> Result<RawFrame> {
+    let (cfa, data) = bayer_samples(path, &image)?;
     let (full_w, full_h) = (image.width, image.height);
     if data.len() < full_w * full_h {
         return Err(Error::decode(
@@ -461,36 +510,7 @@ fn frame_of(
             .copied()
             .unwrap_or(u16::MAX as u32) as f32;
     }
-    let mut counts = [0; 3];
-    for c in colours {
-        counts[c as usize] += 1;
-    }
-    if counts != [1, 2, 1] {
-        return Err(Error::field(
-            path,
-            "CFAPattern",
-            format!(
-                "`{}` is not a Bayer pattern (one red, two greens, one blue)",
-                cfa.name
-            ),
-        ));
-    }
-    for k in 0..4 {
-        if !(black[k].is_finite()
-            && white[k].is_finite()
-            && black[k] >= 0.0
-            && white[k] > black[k] + 1.0)
-        {
-            return Err(Error::field(
-                path,
-                "BlackLevel/WhiteLevel",
-                format!(
-                    "black {} and white {} leave no signal range",
-                    black[k], white[k]
-                ),
-            ));
-        }
-    }
+    check_cell(path, &cfa.name, &colours, &black, &white)?;
     let mut area_data = Vec::with_capacity(w * h);
     for row in y0..y0 + h {
         area_data.extend_from_slice(&data[row * full_w + x0..row * full_w + x0 + w]);

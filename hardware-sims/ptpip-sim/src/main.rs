@@ -132,69 +132,8 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
-    let format = match args.format.as_str() {
-        "jpeg" => ImageFormat::Jpeg,
-        "raw" => ImageFormat::Raw,
-        "raw-plus-jpeg" => ImageFormat::RawPlusJpeg,
-        other => bail!("--format {other}: expected jpeg, raw or raw-plus-jpeg"),
-    };
-    if args.slow_ms >= 2000 {
-        bail!(
-            "--slow-ms {}: libgphoto2 gives up on a reply after about 2500 ms; use < 2000",
-            args.slow_ms
-        );
-    }
-    for (flag, rate) in [
-        ("--target-to-ram-rate", args.target_to_ram_rate),
-        ("--vanish-rate", args.vanish_rate),
-        ("--focus-fail-rate", args.focus_fail_rate),
-        ("--drift-rate", args.drift_rate),
-    ] {
-        if !(0.0..=1.0).contains(&rate) {
-            bail!("{flag} {rate}: a chance, 0..=1");
-        }
-    }
-    if args.vanish_rate > 0.0 && args.power_switch.is_none() {
-        bail!(
-            "--vanish-rate needs --power-switch FILE: the body comes back only when FILE appears"
-        );
-    }
-    if args.battery > 100 {
-        bail!("--battery {}: a percentage, 0..=100", args.battery);
-    }
-    let screen = Arc::new(ScreenFile::new(&args.screen_file));
-    let (cw, ch) = parse_size("--camera-resolution", &args.camera_resolution)?;
-    let renderer: Arc<dyn ShotRenderer> = match args.renderer.as_str() {
-        "vlab" => {
-            let (mw, mh) = parse_size("--monitor-resolution", &args.monitor_resolution)?;
-            let scene = match &args.scene {
-                Some(p) => {
-                    vlab::Scene::load(p).with_context(|| format!("scene {}", p.display()))?
-                }
-                None => vlab::Scene::default_scene(),
-            };
-            let mut cube = hemi::Hemicube::default().with_monitor_resolution(mw, mh);
-            cube.camera.width = cw;
-            cube.camera.height = ch;
-            let opts = vlab::TransportOptions {
-                samples: args.samples,
-                ..Default::default()
-            };
-            tracing::info!("precomputing the lab's light transport");
-            let transport = vlab::Transport::precompute(&scene, &cube, &opts)
-                .context("light transport precomputation")?;
-            Arc::new(VlabRenderer::new(
-                Arc::new(transport),
-                vlab::Crt::new(vlab::CrtParams::default()).context("CRT model")?,
-                vlab::Dslr::new(vlab::DslrParams::default()).context("DSLR model")?,
-                screen,
-                args.seed,
-                std::env::temp_dir().join(format!("ptpip-sim-{}", std::process::id())),
-            ))
-        }
-        "direct" => Arc::new(DirectViewRenderer::new(screen, cw, ch)),
-        other => bail!("--renderer {other}: expected vlab or direct"),
-    };
+    let format = check_args(&args)?;
+    let renderer = renderer(&args)?;
     let base = match args.vendor.as_str() {
         "generic" => SimConfig::default(),
         "canon-eos" => SimConfig::canon_eos(),
@@ -248,6 +187,79 @@ fn main() -> Result<()> {
     println!("ptpip-sim listening on {}", server.gphoto_port());
     server.wait();
     Ok(())
+}
+
+/// The arguments checked before anything starts; the body's format.
+fn check_args(args: &Args) -> Result<ImageFormat> {
+    let format = match args.format.as_str() {
+        "jpeg" => ImageFormat::Jpeg,
+        "raw" => ImageFormat::Raw,
+        "raw-plus-jpeg" => ImageFormat::RawPlusJpeg,
+        other => bail!("--format {other}: expected jpeg, raw or raw-plus-jpeg"),
+    };
+    if args.slow_ms >= 2000 {
+        bail!(
+            "--slow-ms {}: libgphoto2 gives up on a reply after about 2500 ms; use < 2000",
+            args.slow_ms
+        );
+    }
+    for (flag, rate) in [
+        ("--target-to-ram-rate", args.target_to_ram_rate),
+        ("--vanish-rate", args.vanish_rate),
+        ("--focus-fail-rate", args.focus_fail_rate),
+        ("--drift-rate", args.drift_rate),
+    ] {
+        if !(0.0..=1.0).contains(&rate) {
+            bail!("{flag} {rate}: a chance, 0..=1");
+        }
+    }
+    if args.vanish_rate > 0.0 && args.power_switch.is_none() {
+        bail!(
+            "--vanish-rate needs --power-switch FILE: the body comes back only when FILE appears"
+        );
+    }
+    if args.battery > 100 {
+        bail!("--battery {}: a percentage, 0..=100", args.battery);
+    }
+    Ok(format)
+}
+
+/// The renderer the arguments name.
+fn renderer(args: &Args) -> Result<Arc<dyn ShotRenderer>> {
+    let screen = Arc::new(ScreenFile::new(&args.screen_file));
+    let (cw, ch) = parse_size("--camera-resolution", &args.camera_resolution)?;
+    let renderer: Arc<dyn ShotRenderer> = match args.renderer.as_str() {
+        "vlab" => {
+            let (mw, mh) = parse_size("--monitor-resolution", &args.monitor_resolution)?;
+            let scene = match &args.scene {
+                Some(p) => {
+                    vlab::Scene::load(p).with_context(|| format!("scene {}", p.display()))?
+                }
+                None => vlab::Scene::default_scene(),
+            };
+            let mut cube = hemi::Hemicube::default().with_monitor_resolution(mw, mh);
+            cube.camera.width = cw;
+            cube.camera.height = ch;
+            let opts = vlab::TransportOptions {
+                samples: args.samples,
+                ..Default::default()
+            };
+            tracing::info!("precomputing the lab's light transport");
+            let transport = vlab::Transport::precompute(&scene, &cube, &opts)
+                .context("light transport precomputation")?;
+            Arc::new(VlabRenderer::new(
+                Arc::new(transport),
+                vlab::Crt::new(vlab::CrtParams::default()).context("CRT model")?,
+                vlab::Dslr::new(vlab::DslrParams::default()).context("DSLR model")?,
+                screen,
+                args.seed,
+                std::env::temp_dir().join(format!("ptpip-sim-{}", std::process::id())),
+            ))
+        }
+        "direct" => Arc::new(DirectViewRenderer::new(screen, cw, ch)),
+        other => bail!("--renderer {other}: expected vlab or direct"),
+    };
+    Ok(renderer)
 }
 
 fn parse_size(flag: &str, text: &str) -> Result<(u32, u32)> {

@@ -190,7 +190,7 @@ pub fn encode_raw_dng(
         black: [RAW_BLACK; 4],
         white: RAW_WHITE,
         exposure_time: camera_raw::Fraction::of_label(shot.settings.shutter.label()),
-        f_number: shot.settings.aperture as f32,
+        f_number: shot.settings.aperture,
         iso: exif.iso,
         make: &exif.make,
         model: &exif.model,

@@ -340,90 +340,8 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> i
             }
             .write_to(&mut stream)
         }
-        packet::INIT_COMMAND_REQUEST => {
-            let mut r = Reader::new(&first.payload);
-            for _ in 0..16 {
-                r.u8()?;
-            }
-            let host = r.utf16z().unwrap_or_default();
-            let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
-            // A connecting host wakes the body.
-            shared.touch();
-            info!(%peer, host, id, "host connected");
-            let session = Arc::new(Session {
-                event: Mutex::new(None),
-                command: stream.try_clone()?,
-                alive: AtomicBool::new(true),
-            });
-            shared
-                .sessions
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .insert(id, session.clone());
-            let mut w = Writer::default();
-            w.u32(id);
-            w.bytes(&GUID);
-            w.utf16z(&shared.camera.config().model);
-            w.u32(0x0001_0000);
-            Packet {
-                kind: packet::INIT_COMMAND_ACK,
-                payload: w.into_bytes(),
-            }
-            .write_to(&mut stream)?;
-            let mut open = false;
-            let result = command_loop(&mut stream, &session, &shared, &mut open);
-            if open {
-                shared.session_count(false);
-            }
-            session.close();
-            shared
-                .sessions
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .remove(&id);
-            info!(id, "host disconnected");
-            result
-        }
-        packet::INIT_EVENT_REQUEST => {
-            let id = Reader::new(&first.payload).u32()?;
-            let session = shared
-                .sessions
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .get(&id)
-                .cloned();
-            let Some(session) = session else {
-                let mut w = Writer::default();
-                w.u32(1);
-                Packet {
-                    kind: packet::INIT_FAIL,
-                    payload: w.into_bytes(),
-                }
-                .write_to(&mut stream)?;
-                return Ok(());
-            };
-            // Ack before the stream is shared, so no event precedes it.
-            Packet {
-                kind: packet::INIT_EVENT_ACK,
-                payload: Vec::new(),
-            }
-            .write_to(&mut stream)?;
-            *session.event.lock().unwrap_or_else(|e| e.into_inner()) = Some(stream.try_clone()?);
-            // The host never sends on this channel except probes; read until it closes.
-            while let Some(p) = Packet::read_from(&mut stream)? {
-                if p.kind == packet::PROBE_REQUEST {
-                    let mut g = session.event.lock().unwrap_or_else(|e| e.into_inner());
-                    if let Some(s) = g.as_mut() {
-                        Packet {
-                            kind: packet::PROBE_RESPONSE,
-                            payload: Vec::new(),
-                        }
-                        .write_to(s)?;
-                    }
-                }
-            }
-            Ok(())
-        }
+        packet::INIT_COMMAND_REQUEST => command_connection(stream, peer, &first, &shared),
+        packet::INIT_EVENT_REQUEST => event_connection(stream, &first, &shared),
         other => {
             warn!(%peer, kind = other, "unexpected first packet");
             let mut w = Writer::default();
@@ -435,6 +353,100 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>) -> i
             .write_to(&mut stream)
         }
     }
+}
+
+/// A host's command connection: the session registered, the ack sent, the
+/// commands served until the host leaves.
+fn command_connection(
+    mut stream: TcpStream,
+    peer: SocketAddr,
+    first: &Packet,
+    shared: &Arc<Shared>,
+) -> io::Result<()> {
+    let mut r = Reader::new(&first.payload);
+    for _ in 0..16 {
+        r.u8()?;
+    }
+    let host = r.utf16z().unwrap_or_default();
+    let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
+    // A connecting host wakes the body.
+    shared.touch();
+    info!(%peer, host, id, "host connected");
+    let session = Arc::new(Session {
+        event: Mutex::new(None),
+        command: stream.try_clone()?,
+        alive: AtomicBool::new(true),
+    });
+    shared
+        .sessions
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .insert(id, session.clone());
+    let mut w = Writer::default();
+    w.u32(id);
+    w.bytes(&GUID);
+    w.utf16z(&shared.camera.config().model);
+    w.u32(0x0001_0000);
+    Packet {
+        kind: packet::INIT_COMMAND_ACK,
+        payload: w.into_bytes(),
+    }
+    .write_to(&mut stream)?;
+    let mut open = false;
+    let result = command_loop(&mut stream, &session, shared, &mut open);
+    if open {
+        shared.session_count(false);
+    }
+    session.close();
+    shared
+        .sessions
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .remove(&id);
+    info!(id, "host disconnected");
+    result
+}
+
+/// A host's event connection, joined to its command session.
+fn event_connection(mut stream: TcpStream, first: &Packet, shared: &Arc<Shared>) -> io::Result<()> {
+    let id = Reader::new(&first.payload).u32()?;
+    let session = shared
+        .sessions
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .get(&id)
+        .cloned();
+    let Some(session) = session else {
+        let mut w = Writer::default();
+        w.u32(1);
+        Packet {
+            kind: packet::INIT_FAIL,
+            payload: w.into_bytes(),
+        }
+        .write_to(&mut stream)?;
+        return Ok(());
+    };
+    // Ack before the stream is shared, so no event precedes it.
+    Packet {
+        kind: packet::INIT_EVENT_ACK,
+        payload: Vec::new(),
+    }
+    .write_to(&mut stream)?;
+    *session.event.lock().unwrap_or_else(|e| e.into_inner()) = Some(stream.try_clone()?);
+    // The host never sends on this channel except probes; read until it closes.
+    while let Some(p) = Packet::read_from(&mut stream)? {
+        if p.kind == packet::PROBE_REQUEST {
+            let mut g = session.event.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(s) = g.as_mut() {
+                Packet {
+                    kind: packet::PROBE_RESPONSE,
+                    payload: Vec::new(),
+                }
+                .write_to(s)?;
+            }
+        }
+    }
+    Ok(())
 }
 
 fn read_data_phase(stream: &mut TcpStream) -> io::Result<Vec<u8>> {
