@@ -184,7 +184,10 @@ fn image_z(a: &RgbImage, b: &RgbImage, scale_b: f64) -> (usize, f64, f64) {
 /// in `dir`'s `sim` and `gphoto2` folders.
 fn two_runs(dir: &Path, format: devices::ImageFormat, extra: &str) {
     let name = serde_json::to_value(format).unwrap();
-    let text = common::apply(&scan_toml(), &format!("camera|format = {name}\n{extra}"));
+    let text = common::apply(
+        &scan_toml(),
+        &format!("camera|format = {name}\n{MONITOR_BRACKET}{extra}"),
+    );
 
     // The side with the in-process simulated camera, on the virtual clock.
     let cfg_sim = RigConfig::from_toml_str(&text, Path::new("sim.toml")).unwrap();
@@ -285,15 +288,19 @@ fn session_curve(run: &Path) -> (hdr::ResponseCurve, Vec<String>) {
     (curve, named)
 }
 
-/// The JPEG side's brackets. A JPEG keeps no headroom: the monitor seen
-/// directly is white in every JPEG of the raw bracket (0.5 to 30 s), and so
-/// is the object under a solid pattern, so the monitor is photographed
-/// five stops shorter and the object two; a 500 Hz refresh keeps the
-/// shortest exposure over ten refresh periods.
-const JPEG_BRACKET: &str = "capture|bracket = [\"1/8\", \"0.5\", \"2\", \"8\"]\n\
-                            calibration|bracket = [\"1/60\", \"1/15\", \"1/4\", \"1\"]\n\
-                            display|refresh_hz = 500.0\n\
-                            display|min_exposure_frames = 7.0\n";
+/// The monitor's brackets of the three acceptance sides. Seen directly,
+/// the monitor at f/22 saturates the sensor at 0.5 s from drive level 110
+/// on, so the calibrations (monitor and response curve) photograph it at
+/// 1/60-1 s, with a 500 Hz refresh to keep seven refresh periods in the
+/// shortest exposure.
+const MONITOR_BRACKET: &str = "calibration|bracket = [\"1/60\", \"1/15\", \"1/4\", \"1\"]\n\
+                               display|refresh_hz = 500.0\n\
+                               display|min_exposure_frames = 7.0\n";
+
+/// The JPEG side's bracket of the object. A JPEG keeps no headroom: the
+/// object under a solid pattern is white in every JPEG of the raw bracket
+/// (0.5 to 30 s), so it is photographed two stops shorter.
+const JPEG_BRACKET: &str = "capture|bracket = [\"1/8\", \"0.5\", \"2\", \"8\"]\n";
 
 /// Few patterns: the JPEG and RAW+JPEG runs cost a few seconds each.
 const FEW_PATTERNS: &str = "capture|pattern_set = \"moments6\"\n";
