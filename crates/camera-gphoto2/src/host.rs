@@ -20,7 +20,7 @@ use gphoto2::widget::{RadioWidget, Widget};
 use gphoto2::{Camera, Context};
 use std::collections::{HashSet, VecDeque};
 use std::io::{self, BufRead, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 use tracing::{info, warn};
 
@@ -593,14 +593,26 @@ impl Session {
                 restored,
             });
         }
-        let mut target_fixed = self.pending.iter().any(|c| c.setting == "capturetarget");
-        let added = self.release(shot)?;
+        let target_fixed =
+            !self.pending.is_empty() && self.pending.iter().any(|c| c.setting == "capturetarget");
+        let asked = self.asked;
+        let autofocus = self.autofocus;
+        let camera = self
+            .camera
+            .as_ref()
+            .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
+        // Trigger and collect the file-added events rather than
+        // capture_image(): libgphoto2 reports only the last file of a
+        // RAW+JPEG shot there, and its folder cache hides the other.
+        trigger(camera, autofocus)?;
+        let added = wait_for_files(camera, shot)?;
         let folder = added[0].0.clone();
         // libgphoto2 files a shot fetched from the body's RAM (a Canon whose
         // destination drifted off the card) in its virtual root, named
         // `captNNNN`: it is downloaded like any other, is not on the card,
         // and the target is put back on the card for the next shot.
         let from_ram = folder == "/";
+        let mut target_fixed = target_fixed;
         if from_ram && !self.allow_ram {
             // Put back at once, before anything of this shot can fail: the
             // next shot must go to the card whatever becomes of this one.
@@ -613,22 +625,64 @@ impl Session {
             });
             target_fixed = true;
         }
-        let mut names: Vec<String> = added
-            .iter()
-            .filter(|(f, _)| *f == folder)
-            .map(|(_, n)| n.clone())
-            .collect();
-        names.sort();
-        names.dedup();
-        let shot_files = ShotFiles {
-            folder: &folder,
-            names: &names,
-            from_ram,
-        };
-        let (files, camera_paths) = self.download_shot(&shot_files, dest_dir, stem, shot)?;
+        let camera = self
+            .camera
+            .as_ref()
+            .ok_or_else(|| fail(CameraErrorKind::Disconnected, "capture", "camera not open"))?;
+        let seen = &mut self.seen;
+        let names = names_in(&added, &folder);
+        let fs = camera.fs();
+        std::fs::create_dir_all(dest_dir).map_err(|e| {
+            fail(
+                CameraErrorKind::Io,
+                "download",
+                format!("{}: {e}", dest_dir.display()),
+            )
+        })?;
+        let mut files = Vec::new();
+        let mut camera_paths = Vec::new();
+        for n in &names {
+            let full = format!("{folder}/{n}");
+            // RAM shots are fresh transfers whose names restart with each
+            // connection, so they are not checked against earlier names.
+            if !from_ram && !seen.insert(&full) {
+                return Err(fail(
+                    CameraErrorKind::WrongFile,
+                    "capture",
+                    format!("{full} was already downloaded in this session"),
+                ));
+            }
+            let ext = download(
+                &fs,
+                &folder,
+                n,
+                dest_dir,
+                stem,
+                from_ram.then_some(files.len()),
+            )?;
+            let format = if ext == "jpg" || ext == "jpeg" {
+                ImageFormat::Jpeg
+            } else {
+                ImageFormat::Raw
+            };
+            let dest = dest_dir.join(format!("{stem}.{ext}"));
+            if format == ImageFormat::Jpeg && shot.check_exif {
+                if let Some(asked) = &asked {
+                    let ex = exifcheck::read_exposure(&dest)
+                        .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
+                    exifcheck::check(&ex, asked).map_err(|e| {
+                        fail(
+                            CameraErrorKind::WrongFile,
+                            "check exif",
+                            format!("{}: {e}", dest.display()),
+                        )
+                    })?;
+                }
+            }
+            files.push(CapturedFile { path: dest, format });
+            camera_paths.push(full);
+        }
         if shot.delete_from_card && !from_ram {
-            let camera = self.camera("delete from card")?;
-            let fs = camera.fs();
             for n in &names {
                 fs.delete_file(&folder, n)
                     .wait()
@@ -641,102 +695,6 @@ impl Session {
             camera_paths,
             target_fixed,
             corrections: std::mem::take(&mut self.pending),
-        })
-    }
-
-    /// Releases the shutter and waits for the shot's files to be added.
-    /// Triggers and collects the file-added events rather than calling
-    /// capture_image(): libgphoto2 reports only the last file of a
-    /// RAW+JPEG shot there, and its folder cache hides the other.
-    fn release(&self, shot: &ShotAsked) -> Result<Vec<(String, String)>, Failure> {
-        let camera = self.camera("capture")?;
-        if let Err(e) = camera.trigger_capture().wait() {
-            // libgphoto2 reports PTP Store Full as an unspecified error;
-            // the storage info tells a full card from a broken link.
-            let full = camera
-                .storages()
-                .wait()
-                .map(|st| !st.is_empty() && st.iter().all(|s| s.free_images() == Some(0)))
-                .unwrap_or(false);
-            if full {
-                return Err(fail(
-                    CameraErrorKind::CardFull,
-                    "capture",
-                    format!("card full ({e})"),
-                ));
-            }
-            let mut f = gp("capture")(e);
-            if self.autofocus && f.kind == CameraErrorKind::Busy {
-                // An EOS on AF that finds no focus refuses the full press
-                // with Device Busy, as it does while still writing a shot.
-                f.detail
-                    .push_str(" (the lens is on autofocus: focus may not have been found)");
-            }
-            return Err(f);
-        }
-        wait_for_files(camera, shot)
-    }
-
-    /// Downloads each file of a shot to `dest_dir/stem.EXT` and checks a
-    /// JPEG's EXIF against the settings asked; returns the files and their
-    /// paths on the camera.
-    fn download_shot(
-        &mut self,
-        shot_files: &ShotFiles<'_>,
-        dest_dir: &Path,
-        stem: &str,
-        shot: &ShotAsked,
-    ) -> Result<(Vec<CapturedFile>, Vec<String>), Failure> {
-        std::fs::create_dir_all(dest_dir).map_err(|e| {
-            fail(
-                CameraErrorKind::Io,
-                "download",
-                format!("{}: {e}", dest_dir.display()),
-            )
-        })?;
-        let folder = shot_files.folder;
-        let mut files = Vec::new();
-        let mut camera_paths = Vec::new();
-        for (index, n) in shot_files.names.iter().enumerate() {
-            let full = format!("{folder}/{n}");
-            // RAM shots are fresh transfers whose names restart with each
-            // connection, so they are not checked against earlier names.
-            if !shot_files.from_ram && !self.seen.insert(&full) {
-                return Err(fail(
-                    CameraErrorKind::WrongFile,
-                    "capture",
-                    format!("{full} was already downloaded in this session"),
-                ));
-            }
-            let camera = self.camera("download")?;
-            let (dest, ext) = download_file(&camera.fs(), shot_files, n, dest_dir, stem, index)?;
-            let format = if ext == "jpg" || ext == "jpeg" {
-                ImageFormat::Jpeg
-            } else {
-                ImageFormat::Raw
-            };
-            if format == ImageFormat::Jpeg && shot.check_exif {
-                self.check_exif(&dest)?;
-            }
-            files.push(CapturedFile { path: dest, format });
-            camera_paths.push(full);
-        }
-        Ok((files, camera_paths))
-    }
-
-    /// A downloaded JPEG's EXIF exposure against the settings asked.
-    fn check_exif(&self, path: &Path) -> Result<(), Failure> {
-        let Some(asked) = &self.asked else {
-            return Ok(());
-        };
-        let ex = exifcheck::read_exposure(path)
-            .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
-        exifcheck::check(&ex, asked).map_err(|e| {
-            fail(
-                CameraErrorKind::WrongFile,
-                "check exif",
-                format!("{}: {e}", path.display()),
-            )
         })
     }
 
@@ -868,20 +826,26 @@ impl Session {
     }
 }
 
-/// The extension of a downloaded file by its first bytes (JPEG, TIFF, a
-/// JSON sidecar), when the camera's name for it cannot be trusted.
+/// The extension of a downloaded file by its first bytes (JPEG, CR2, CR3,
+/// another TIFF-based raw), when the camera's name for it cannot be
+/// trusted. A TIFF-based raw other than CR2 is named `.dng` (what the
+/// simulator serves); the product reads raws by their content whatever
+/// their name.
 fn sniff_extension(path: &Path) -> Option<String> {
     use std::io::Read;
-    let mut head = [0u8; 4];
+    let mut head = [0u8; 12];
     let n = std::fs::File::open(path).ok()?.read(&mut head).ok()?;
     let head = &head[..n];
+    let tiff = head.starts_with(b"II*\0") || head.starts_with(b"MM\0*");
     Some(
         if head.starts_with(&[0xFF, 0xD8]) {
             "jpg"
-        } else if head.starts_with(b"II*\0") || head.starts_with(b"MM\0*") {
-            "tif"
-        } else if head.first().is_some_and(|&b| b == b'{' || b == b'[') {
-            "json"
+        } else if tiff && head.get(8..10) == Some(b"CR") {
+            "cr2"
+        } else if tiff {
+            "dng"
+        } else if head.get(4..8) == Some(b"ftyp") && head.get(8..11) == Some(b"crx") {
+            "cr3"
         } else {
             return None;
         }
@@ -906,51 +870,88 @@ struct ShotAsked {
     complete_grace: Duration,
 }
 
-/// The files one release added on the camera.
-struct ShotFiles<'a> {
-    /// Their folder (`/` for a shot fetched from the body's RAM).
-    folder: &'a str,
-    /// Their names in it.
-    names: &'a [String],
-    /// Fetched from the body's RAM, not from the card.
-    from_ram: bool,
+/// The names of the files added in `folder`, sorted, each once.
+fn names_in(added: &[(String, String)], folder: &str) -> Vec<String> {
+    let mut names: Vec<String> = added
+        .iter()
+        .filter(|(f, _)| f == folder)
+        .map(|(_, n)| n.clone())
+        .collect();
+    names.sort();
+    names.dedup();
+    names
 }
 
-/// Downloads `name` (the `index`-th file of the shot) to
-/// `dest_dir/stem.EXT` and returns that path and EXT: the camera's own, or
-/// for a RAM shot the one its bytes say (libgphoto2 names every shot
-/// fetched from RAM `captNNNN.jpg`, whatever it is). The file takes its
-/// name only once whole.
-fn download_file(
+/// Releases the shutter. libgphoto2 reports PTP Store Full as an
+/// unspecified error, so a failed release asks the storage info whether the
+/// card is full; a busy body on autofocus may have found no focus.
+fn trigger(camera: &Camera, autofocus: bool) -> Result<(), Failure> {
+    if let Err(e) = camera.trigger_capture().wait() {
+        // libgphoto2 reports PTP Store Full as an unspecified error;
+        // the storage info tells a full card from a broken link.
+        let full = camera
+            .storages()
+            .wait()
+            .map(|st| !st.is_empty() && st.iter().all(|s| s.free_images() == Some(0)))
+            .unwrap_or(false);
+        if full {
+            return Err(fail(
+                CameraErrorKind::CardFull,
+                "capture",
+                format!("card full ({e})"),
+            ));
+        }
+        let mut f = gp("capture")(e);
+        if autofocus && f.kind == CameraErrorKind::Busy {
+            // An EOS on AF that finds no focus refuses the full press
+            // with Device Busy, as it does while still writing a shot.
+            f.detail
+                .push_str(" (the lens is on autofocus: focus may not have been found)");
+        }
+        return Err(f);
+    }
+    Ok(())
+}
+
+/// Downloads `name` of `folder` to `<stem>.<ext>` in `dest_dir` and
+/// returns the extension: the camera's, or, for the `ram_index`-th file of
+/// a shot from the body's RAM (which libgphoto2 names `captNNNN.jpg`
+/// whatever it is), the one its bytes say.
+fn download(
     fs: &gphoto2::filesys::CameraFS<'_>,
-    shot_files: &ShotFiles<'_>,
+    folder: &str,
     name: &str,
     dest_dir: &Path,
     stem: &str,
-    index: usize,
-) -> Result<(PathBuf, String), Failure> {
+    ram_index: Option<usize>,
+) -> Result<String, Failure> {
     let named = name
         .rsplit_once('.')
         .map_or("", |(_, e)| e)
         .to_ascii_lowercase();
-    let tmp = dest_dir.join(format!("{stem}.download-{index}"));
-    fs.download_to(shot_files.folder, name, &tmp)
-        .wait()
-        .map_err(gp("download"))?;
-    let ext = if shot_files.from_ram {
-        sniff_extension(&tmp).unwrap_or(named)
+    let ext = if let Some(k) = ram_index {
+        let tmp = dest_dir.join(format!("{stem}.ram-{k}"));
+        fs.download_to(folder, name, &tmp)
+            .wait()
+            .map_err(gp("download"))?;
+        let ext = sniff_extension(&tmp).unwrap_or(named);
+        let dest = dest_dir.join(format!("{stem}.{ext}"));
+        std::fs::rename(&tmp, &dest).map_err(|e| {
+            fail(
+                CameraErrorKind::Io,
+                "download",
+                format!("{}: {e}", dest.display()),
+            )
+        })?;
+        ext
     } else {
+        let dest = dest_dir.join(format!("{stem}.{named}"));
+        fs.download_to(folder, name, &dest)
+            .wait()
+            .map_err(gp("download"))?;
         named
     };
-    let dest = dest_dir.join(format!("{stem}.{ext}"));
-    std::fs::rename(&tmp, &dest).map_err(|e| {
-        fail(
-            CameraErrorKind::Io,
-            "download",
-            format!("{}: {e}", dest.display()),
-        )
-    })?;
-    Ok((dest, ext))
+    Ok(ext)
 }
 
 /// Collects the files a triggered shot adds, as (folder, name), from the

@@ -51,10 +51,8 @@ pub fn photo_view(path: &Path) -> Result<PhotoView, WebError> {
     let (rgb, white) = if camera_raw::is_raw(&bytes) {
         raw_photo(path, bytes, &limits)?
     } else {
-        // A virtual-lab raw photograph names its white level in its JSON
-        // sidecar; other files clip at the top of their range.
-        let white = sidecar_white_level(path).unwrap_or(65535.0);
-        (picture_photo(path, &bytes, &limits)?, white)
+        // A picture file clips at the top of its range.
+        (picture_photo(path, &bytes, &limits)?, 65535.0)
     };
     summarise_photo(path, &rgb, white)
 }
@@ -121,17 +119,6 @@ fn summarise_photo(path: &Path, rgb: &Rgb16, white: f64) -> Result<PhotoView, We
         histogram,
         saturated_fraction: saturated as f64 / n as f64,
     })
-}
-
-/// The `white_level` of a raw photograph's JSON sidecar, when it has one.
-fn sidecar_white_level(path: &Path) -> Option<f64> {
-    let text = hemi::Limits::from_env()
-        .read_text(&path.with_extension("json"))
-        .ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    v.get("white_level")?
-        .as_f64()
-        .filter(|w| *w > 0.0 && *w <= 65535.0)
 }
 
 /// A bar chart of `counts` as inline SVG, `labels` under the bars when given.
@@ -357,20 +344,47 @@ mod tests {
         assert_eq!(v.histogram.iter().sum::<u64>(), 5000);
         assert_eq!(v.histogram[63], 1000);
         assert_eq!(v.preview.dimensions(), (100, 50));
-        // With a raw sidecar's white level, 16000 is saturated too.
-        let raw = dir.path().join("raw.png");
-        image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(10, 10, |x, _| {
-            image::Rgb([if x < 3 { 16000 } else { 8000 }, 100, 100])
-        })
-        .save(&raw)
+        // A raw photograph: its own white level (16000 above a black of
+        // 512) marks saturation, flagged by the decoder.
+        let raw = dir.path().join("raw.dng");
+        // 10x5 cells, the first three columns at the white level.
+        let (cw, ch) = (10usize, 5usize);
+        let rgb: Vec<[u16; 3]> = (0..cw * ch)
+            .map(|i| {
+                if i % cw < 3 {
+                    [16000, 16000, 16000]
+                } else {
+                    [8000, 2000, 2000]
+                }
+            })
+            .collect();
+        let data = camera_raw::mosaic(cw, ch, &rgb, [0, 1, 1, 2]);
+        camera_raw::write_dng(
+            &raw,
+            &camera_raw::DngImage {
+                width: 2 * cw as u32,
+                height: 2 * ch as u32,
+                cfa: [0, 1, 1, 2],
+                data: &data,
+                black: [512; 4],
+                white: 16000,
+                exposure_time: camera_raw::Fraction::of_label("1/125"),
+                f_number: 8.0,
+                iso: 100,
+                make: "Canon",
+                model: "Canon EOS 5D Mark II",
+                unique_id: None,
+            },
+        )
         .unwrap();
-        std::fs::write(dir.path().join("raw.json"), r#"{"white_level": 16000}"#).unwrap();
         let v = photo_view(&raw).unwrap();
+        assert_eq!(v.preview.dimensions(), (10, 5));
         assert!(
             (v.saturated_fraction - 0.3).abs() < 1e-9,
             "{}",
             v.saturated_fraction
         );
+        assert_eq!(v.histogram[63], 15, "{:?}", v.histogram);
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"not a picture").unwrap();
         assert!(photo_view(&bad)
