@@ -640,16 +640,6 @@ const KNOWN_STRING_ERRORS: &[&str] = &[
     "rig: crates/rig/src/lab_model.rs shared_lab",
     "rig: crates/rig/src/merge.rs merge_files",
     "rig: crates/rig/src/merge.rs merge_side",
-    "rigd: crates/rigd/src/config.rs load",
-    "rigd: crates/rigd/src/config.rs parse",
-    "rigd: crates/rigd/src/demo.rs run",
-    "rigd: crates/rigd/src/dryrun.rs open",
-    "rigd: crates/rigd/src/protocol.rs parse_request",
-    "rigd: crates/rigd/src/rig_engine.rs open",
-    "rigd: crates/rigd/src/rig_engine.rs open_config",
-    "rigd: crates/rigd/src/steps.rs fit_side",
-    "rigd: crates/rigd/src/steps.rs merge_side",
-    "rigd: crates/rigd/src/workers.rs submit",
 ];
 
 /// Functions still over [`MAX_FUNCTION_LINES`].
@@ -659,5 +649,4 @@ const KNOWN_LONG_FUNCTIONS: &[&str] = &[
     "hdr: crates/hdr/src/merge.rs merge_bracket",
     "rig: crates/rig/src/config.rs validate",
     "rig: crates/rig/src/engine.rs capture_side",
-    "rigd: crates/rigd/src/demo.rs run",
 ];

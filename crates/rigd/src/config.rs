@@ -28,32 +28,100 @@ pub struct DaemonConfig {
     pub dry_run: DryRunPlan,
 }
 
+/// Why `rigd.toml` cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read (missing, too large, not UTF-8).
+    #[error("daemon settings: {source}")]
+    Read {
+        /// What went wrong, naming the file.
+        source: hemi::Error,
+    },
+    /// The text is not valid TOML, or a field is unknown or of the wrong
+    /// type.
+    #[error("{origin}{}: {}{message}", line_suffix(*.line), field_prefix(.field.as_deref()))]
+    Syntax {
+        /// The file (or other origin) of the text.
+        origin: String,
+        /// The line of the offending text, counted from 1, where known.
+        line: Option<usize>,
+        /// The field at that line (`workers.max_parallel`), where one is
+        /// named there.
+        field: Option<String>,
+        /// The parser's account.
+        message: String,
+    },
+    /// The old `[health]` table: its thresholds are the capture's now.
+    #[error("{origin}: [health] has moved: the daemon pauses on the capture's own thresholds, `[camera] min_battery_percent` and `min_shots_margin` of the rig configuration (for --dry-run, `[dry_run] min_battery_percent` and `min_shots_margin`)")]
+    HealthMoved {
+        /// The file (or other origin) of the text.
+        origin: String,
+    },
+}
+
+fn line_suffix(line: Option<usize>) -> String {
+    line.map(|l| format!(":{l}")).unwrap_or_default()
+}
+
+fn field_prefix(field: Option<&str>) -> String {
+    field.map(|f| format!("{f}: ")).unwrap_or_default()
+}
+
 impl DaemonConfig {
-    /// Parses `text`, naming `origin` (a file name) and the line in errors.
-    pub fn parse(text: &str, origin: &str) -> Result<DaemonConfig, String> {
+    /// Parses `text`, naming `origin` (a file name), the line and the field
+    /// in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<DaemonConfig, ConfigError> {
         let config: DaemonConfig = toml::from_str(text).map_err(|e| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
-                .map(|l| format!(":{l}"))
-                .unwrap_or_default();
-            format!("{origin}{line}: {}", e.message())
+            let start = e.span().map(|s| s.start.min(text.len()));
+            ConfigError::Syntax {
+                origin: origin.to_string(),
+                line: start.map(|at| text[..at].matches('\n').count() + 1),
+                field: start.and_then(|at| field_at(text, at)),
+                message: e.message().to_string(),
+            }
         })?;
         if config.health.is_some() {
-            return Err(format!(
-                "{origin}: [health] has moved: the daemon pauses on the capture's own thresholds, `[camera] min_battery_percent` and `min_shots_margin` of the rig configuration (for --dry-run, `[dry_run] min_battery_percent` and `min_shots_margin`)"
-            ));
+            return Err(ConfigError::HealthMoved {
+                origin: origin.to_string(),
+            });
         }
         Ok(config)
     }
 
     /// Reads and parses a file.
-    pub fn load(path: &Path) -> Result<DaemonConfig, String> {
+    pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
         let text = hemi::Limits::from_env()
             .read_text(path)
-            .map_err(|e| e.to_string())?;
+            .map_err(|source| ConfigError::Read { source })?;
         DaemonConfig::parse(&text, &path.display().to_string())
     }
+}
+
+/// The dotted name of the field set on the line holding byte `at`
+/// (`workers.max_parallel`), under the table header above it; `None` where
+/// the line sets no plain key (a header, an inline table).
+fn field_at(text: &str, at: usize) -> Option<String> {
+    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split_once('=')?.0.trim();
+    let bare = |k: &str| {
+        !k.is_empty()
+            && k.chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+    };
+    if !bare(key) {
+        return None;
+    }
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim());
+    Some(match table {
+        Some(t) if bare(t) => format!("{t}.{key}"),
+        _ => key.to_string(),
+    })
 }
 
 #[cfg(test)]
@@ -72,15 +140,43 @@ mod tests {
     fn errors_name_file_line_and_field() {
         let text = "control_group = \"video\"\n[workers]\nmax_parallel = \"two\"\n";
         let err = DaemonConfig::parse(text, "rigd.toml").unwrap_err();
-        assert!(err.starts_with("rigd.toml:3"), "{err}");
-        let err =
-            DaemonConfig::parse("[health]\nmin_battery_percent = 15\n", "rigd.toml").unwrap_err();
+        assert!(
+            matches!(&err, ConfigError::Syntax { line: Some(3), field: Some(f), .. } if f == "workers.max_parallel"),
+            "{err:?}"
+        );
+        let err = err.to_string();
+        assert!(
+            err.starts_with("rigd.toml:3: workers.max_parallel: "),
+            "{err}"
+        );
+        let err = DaemonConfig::parse("[health]\nmin_battery_percent = 15\n", "rigd.toml")
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("[health] has moved") && err.contains("[camera] min_battery_percent"),
             "{err}"
         );
-        let err = DaemonConfig::parse("[workers]\nmax_paralel = 2\n", "rigd.toml").unwrap_err();
-        assert!(err.contains("max_paralel"), "{err}");
+        let err = DaemonConfig::parse("[workers]\nmax_paralel = 2\n", "rigd.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("rigd.toml:2: workers.max_paralel: "),
+            "{err}"
+        );
+        assert!(err.contains("unknown field `max_paralel`"), "{err}");
+        // A line that sets no plain key: file and line alone.
+        let err = DaemonConfig::parse("[workers\n", "rigd.toml").unwrap_err();
+        assert!(
+            matches!(
+                &err,
+                ConfigError::Syntax {
+                    line: Some(1),
+                    field: None,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
     }
 
     /// The unit (systemd/rigd.service, Group=rig) promises a socket its

@@ -227,7 +227,7 @@ async fn handle_connection(
             continue;
         }
         let resp = match parse_request(line) {
-            Err(e) => Response::refused(e),
+            Err(e) => Response::refused(e.to_string()),
             Ok(req) => {
                 tracing::debug!(uid, request = req.name(), "control request");
                 let (tx, rx) = oneshot::channel();

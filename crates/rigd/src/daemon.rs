@@ -569,7 +569,7 @@ impl Daemon {
                             "the {} side's workers started again",
                             side.name()
                         )),
-                        Err(e) => Response::refused(e),
+                        Err(e) => Response::refused(e.to_string()),
                     }
                 }
             }

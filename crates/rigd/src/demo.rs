@@ -16,7 +16,7 @@
 
 use crate::control::Client;
 use crate::engine::RunState;
-use crate::protocol::Request;
+use crate::protocol::{Request, Response};
 use crate::status::{format_duration, DaemonStatus};
 use hemi::{EnvMap, RgbImage, Side};
 use std::fmt::Write as _;
@@ -60,7 +60,179 @@ pub struct DemoReport {
     pub html_path: PathBuf,
 }
 
+/// Why the demo stopped, naming the file, request or side concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// A file or directory of the output cannot be cleared, created or
+    /// written.
+    #[error("cannot {action} {}: {source}", path.display())]
+    File {
+        /// `clear`, `create` or `write`.
+        action: &'static str,
+        /// The file or directory.
+        path: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The daemon's process cannot be started.
+    #[error("cannot start {}: {source}", exe.display())]
+    Start {
+        /// The `rigd` executable.
+        exe: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The daemon exited before its socket answered.
+    #[error("the daemon exited at start ({status}); see {}", log.display())]
+    DaemonExited {
+        /// How it exited.
+        status: std::process::ExitStatus,
+        /// Its log.
+        log: PathBuf,
+    },
+    /// The daemon's socket did not answer within a minute.
+    #[error("the daemon's socket {} never appeared", socket.display())]
+    NoSocket {
+        /// The socket's path.
+        socket: PathBuf,
+    },
+    /// Talking to the daemon failed.
+    #[error(transparent)]
+    Control(#[from] crate::control::ControlError),
+    /// The daemon refused a request of the demo's operator.
+    #[error("{request} refused: {reason}")]
+    Refused {
+        /// The request (`start`, `confirm-side left`).
+        request: String,
+        /// The daemon's reason.
+        reason: String,
+    },
+    /// A status request was answered without a status.
+    #[error("the daemon sent no status")]
+    NoStatus,
+    /// The capture stopped before all sides were captured.
+    #[error("capture ended {state}: {error}")]
+    CaptureEnded {
+        /// The engine's final state.
+        state: &'static str,
+        /// The engine's last error.
+        error: String,
+    },
+    /// Capture and workers did not finish within the demo's deadline.
+    #[error("the demo capture did not finish in {} s:\n{report}", CAPTURE_DEADLINE.as_secs())]
+    Timeout {
+        /// The daemon's status report at the deadline.
+        report: String,
+    },
+    /// A side's merge or fit worker failed.
+    #[error("worker of side {side} failed: {reason}")]
+    WorkerFailed {
+        /// The side.
+        side: Side,
+        /// The worker's error.
+        reason: String,
+    },
+    /// The thread computing the ground truth's transport panicked.
+    #[error("the ground-truth precomputation panicked")]
+    TruthPanicked,
+    /// The embedded configuration is not valid.
+    #[error(transparent)]
+    Config(#[from] rig::ConfigError),
+    /// The virtual lab of the ground truth cannot be built.
+    #[error(transparent)]
+    Lab(#[from] rig::backends::BackendError),
+    /// The captured dataset cannot be read.
+    #[error(transparent)]
+    Dataset(#[from] hemi::Error),
+    /// A side's reflectance field cannot be read.
+    #[error("reflectance field: {source}")]
+    Field {
+        /// The field file.
+        path: PathBuf,
+        /// What went wrong (naming the file).
+        source: fit::Error,
+    },
+    /// The ground truth's camera is not the dataset's.
+    #[error("the ground truth's camera ({}x{}) differs from the dataset's ({}x{})", truth.0, truth.1, dataset.0, dataset.1)]
+    CameraMismatch {
+        /// The ground truth's picture size.
+        truth: (usize, usize),
+        /// The dataset's camera size.
+        dataset: (usize, usize),
+    },
+    /// An environment map of the virtual lab cannot be made.
+    #[error("environment map {map}: {source}")]
+    EnvMap {
+        /// The map's name.
+        map: &'static str,
+        /// What went wrong.
+        source: vlab::Error,
+    },
+    /// The ground truth under a map cannot be computed.
+    #[error("ground truth under {map}: {source}")]
+    Truth {
+        /// The map's name.
+        map: &'static str,
+        /// What went wrong.
+        source: vlab::Error,
+    },
+    /// The fields cannot be relit under a map, or the picture not written.
+    #[error("relighting under {map}: {source}")]
+    Relight {
+        /// The map's name.
+        map: &'static str,
+        /// What went wrong.
+        source: fit::Error,
+    },
+    /// A picture of the report cannot be written.
+    #[error("cannot write {}: {source}", path.display())]
+    Picture {
+        /// The picture's file.
+        path: PathBuf,
+        /// What went wrong.
+        source: image::ImageError,
+    },
+    /// A picture of a side (merged preview, field summary) cannot be made.
+    #[error(transparent)]
+    Web(#[from] crate::web::WebError),
+}
+
+/// How long capture and workers may take before the demo gives up.
+const CAPTURE_DEADLINE: Duration = Duration::from_secs(600);
+
+fn file_error(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> DemoError {
+    let path = path.to_path_buf();
+    move |source| DemoError::File {
+        action,
+        path,
+        source,
+    }
+}
+
+fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), DemoError> {
+    std::fs::write(path, contents).map_err(file_error("write", path))
+}
+
+fn save_picture(picture: &image::RgbImage, path: &Path) -> Result<(), DemoError> {
+    picture.save(path).map_err(|source| DemoError::Picture {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The daemon's process, killed if the demo ends early.
 struct DaemonChild(Child);
+
+impl DaemonChild {
+    /// Asks the daemon to stop (SIGTERM, as systemd would) and waits.
+    fn stop(mut self) {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.0.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+        let _ = self.0.wait();
+    }
+}
 
 impl Drop for DaemonChild {
     fn drop(&mut self) {
@@ -71,134 +243,20 @@ impl Drop for DaemonChild {
 
 /// Runs the demo into `out`, using `exe` (the `rigd` binary) for the daemon
 /// and its worker steps.
-pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
+pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, DemoError> {
     let t0 = Instant::now();
-    // The ground truth's transport: the same configuration gives the same
-    // transport the daemon's camera photographs through (seeded,
-    // deterministic); precomputed while the capture runs.
-    let truth_lab = std::thread::spawn(|| -> Result<(std::sync::Arc<vlab::Lab>, f64), String> {
-        let t = Instant::now();
-        let cfg = rig::RigConfig::from_toml_str(DEMO_CONFIG, Path::new("config/demo.toml"))
-            .map_err(|e| e.to_string())?;
-        let cube = cfg.hemicube().map_err(|e| e.to_string())?;
-        let lab = rig::backends::lab_of(&cfg, &cube).map_err(|e| e.to_string())?;
-        Ok((lab, t.elapsed().as_secs_f64()))
-    });
+    // Precomputed while the capture runs.
+    let truth_lab = std::thread::spawn(ground_truth_lab);
     let session = out.join("session");
-    if session.exists() {
-        std::fs::remove_dir_all(&session)
-            .map_err(|e| format!("cannot clear {}: {e}", session.display()))?;
-    }
-    std::fs::create_dir_all(&session)
-        .map_err(|e| format!("cannot create {}: {e}", session.display()))?;
-    let rig_toml = out.join("rig.toml");
-    std::fs::write(&rig_toml, DEMO_CONFIG).map_err(|e| format!("{}: {e}", rig_toml.display()))?;
-    let exe_s = exe.display().to_string();
-    let daemon_toml = out.join("rigd.toml");
-    std::fs::write(
-        &daemon_toml,
-        format!(
-            "[workers]\nmax_parallel = 1\nsteps = [\n  {{ name = \"merge\", command = [{exe:?}, \"merge-side\", \"--session\", \"{{session}}\", \"--side\", \"{{side}}\"] }},\n  {{ name = \"fit\", command = [{exe:?}, \"fit-side\", \"--dataset\", \"{{dataset}}\", \"--side\", \"{{side}}\", \"--method\", \"fast\", \"--out\", \"{{fields}}/{{side}}.rf\"] }},\n]\n",
-            exe = exe_s
-        ),
-    )
-    .map_err(|e| format!("{}: {e}", daemon_toml.display()))?;
     let socket = session.join("rigd.sock");
-    let log = std::fs::File::create(out.join("rigd.log")).map_err(|e| format!("rigd.log: {e}"))?;
-    let child = Command::new(exe)
-        .arg("run")
-        .arg("--config")
-        .arg(&rig_toml)
-        .arg("--daemon-config")
-        .arg(&daemon_toml)
-        .arg("--session")
-        .arg(&session)
-        .arg("--socket")
-        .arg(&socket)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::from(log))
-        .spawn()
-        .map_err(|e| format!("cannot start {}: {e}", exe.display()))?;
-    let mut daemon = DaemonChild(child);
-    let mut client = connect(&socket, &mut daemon.0)?;
-    let ask = |client: &mut Client, req: Request| -> Result<crate::protocol::Response, String> {
-        client.request(&req).map_err(|e| e.to_string())
-    };
-    let r = ask(&mut client, Request::Start)?;
-    if !r.ok {
-        return Err(format!("start refused: {}", r.error.unwrap_or_default()));
-    }
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40.cyan/blue} {pos}/{len} photographs {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let mut capture_wall_s = None;
-    let deadline = Instant::now() + Duration::from_secs(600);
-    let status: DaemonStatus = loop {
-        let r = ask(&mut client, Request::Status)?;
-        let status = *r.status.ok_or("the daemon sent no status")?;
-        bar.set_length(status.engine.photographs_total);
-        bar.set_position(status.engine.photographs_done);
-        bar.set_message(status.phase());
-        if let Some(side) = status.engine.state.awaited_side() {
-            // The simulated operator's hands, then the confirmation.
-            let r = ask(&mut client, Request::SimMoveMonitor { side })?;
-            if !r.ok {
-                return Err(r.error.unwrap_or_default());
-            }
-            let r = ask(&mut client, Request::ConfirmSide { side })?;
-            if !r.ok {
-                return Err(format!(
-                    "confirm-side {side}: {}",
-                    r.error.unwrap_or_default()
-                ));
-            }
-            tracing::info!(%side, "monitor moved and confirmed");
-        }
-        match &status.engine.state {
-            RunState::Failed { .. } | RunState::Stopped | RunState::Aborted => {
-                return Err(format!(
-                    "capture ended {}: {}",
-                    status.engine.state.name(),
-                    status.engine.last_error.clone().unwrap_or_default()
-                ));
-            }
-            RunState::Finished if capture_wall_s.is_none() => {
-                capture_wall_s = Some(t0.elapsed().as_secs_f64());
-            }
-            _ => {}
-        }
-        if status.all_done() && status.workers.len() == 4 {
-            break status;
-        }
-        if Instant::now() > deadline {
-            return Err(format!(
-                "the demo capture did not finish in time:\n{}",
-                status.report()
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    bar.finish_and_clear();
-    if let Some(w) = status.workers.iter().find(|w| w.error.is_some()) {
-        return Err(format!(
-            "worker failed: {}",
-            w.error.clone().unwrap_or_default()
-        ));
-    }
-    let _ = nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(daemon.0.id() as i32),
-        nix::sys::signal::Signal::SIGTERM,
-    );
-    let _ = daemon.0.wait();
+    let mut daemon = start_daemon(out, &session, &socket, exe)?;
+    let mut client = connect(&socket, &mut daemon.0, &out.join("rigd.log"))?;
+    let (status, capture_wall_s) = operate(&mut client, t0)?;
+    daemon.stop();
 
     let captured_s = t0.elapsed().as_secs_f64();
     let t_wait = Instant::now();
-    let (lab, truth_precompute_s) = truth_lab
-        .join()
-        .map_err(|_| "the ground-truth precomputation panicked".to_string())??;
+    let (lab, truth_precompute_s) = truth_lab.join().map_err(|_| DemoError::TruthPanicked)??;
     let waited_s = t_wait.elapsed().as_secs_f64();
     let t_relight = Instant::now();
     let (relit_error, material_error) = relight_all(out, &session, &lab.transport)?;
@@ -225,7 +283,7 @@ pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
         tracing::info!(phase = %name, seconds = format!("{secs:.1}"), "demo phase");
         eprintln!("phase: {name}: {secs:.1} s");
     }
-    let mut report = DemoReport {
+    let report = DemoReport {
         photographs: status.engine.photographs_done,
         camera_s: status.engine.camera_elapsed_s,
         capture_wall_s: capture_wall_s.unwrap_or_else(|| t0.elapsed().as_secs_f64()),
@@ -241,31 +299,163 @@ pub fn run(out: &Path, exe: &Path) -> Result<DemoReport, String> {
         report_path: out.join("report.md"),
         html_path: out.join("index.html"),
     };
-    report.total_wall_s = t0.elapsed().as_secs_f64();
-    std::fs::write(&report.report_path, markdown(&report))
-        .map_err(|e| format!("{}: {e}", report.report_path.display()))?;
+    write_file(&report.report_path, markdown(&report))?;
     let side_html = side_pictures(out, &session)?;
-    std::fs::write(&report.html_path, html(&report, &side_html))
-        .map_err(|e| format!("{}: {e}", report.html_path.display()))?;
+    write_file(&report.html_path, html(&report, &side_html))?;
     Ok(report)
 }
 
-fn connect(socket: &Path, child: &mut Child) -> Result<Client, String> {
+/// The transport the daemon's simulated camera photographs through: the
+/// same configuration gives the same transport (seeded, deterministic).
+/// Returns it with the seconds it took.
+fn ground_truth_lab() -> Result<(std::sync::Arc<vlab::Lab>, f64), DemoError> {
+    let t = Instant::now();
+    let cfg = rig::RigConfig::from_toml_str(DEMO_CONFIG, Path::new("config/demo.toml"))?;
+    let cube = cfg.hemicube()?;
+    let lab = rig::backends::lab_of(&cfg, &cube)?;
+    Ok((lab, t.elapsed().as_secs_f64()))
+}
+
+/// The daemon's settings for the demo: one side's workers at a time, the
+/// merge and the fast fit as steps of this executable.
+fn daemon_settings(exe: &Path) -> String {
+    format!(
+        "[workers]\nmax_parallel = 1\nsteps = [\n  {{ name = \"merge\", command = [{exe:?}, \"merge-side\", \"--session\", \"{{session}}\", \"--side\", \"{{side}}\"] }},\n  {{ name = \"fit\", command = [{exe:?}, \"fit-side\", \"--dataset\", \"{{dataset}}\", \"--side\", \"{{side}}\", \"--method\", \"fast\", \"--out\", \"{{fields}}/{{side}}.rf\"] }},\n]\n",
+        exe = exe.display().to_string()
+    )
+}
+
+/// Clears the session, writes the rig's and the daemon's settings into
+/// `out` and starts the daemon on them, its log in `out/rigd.log`.
+fn start_daemon(
+    out: &Path,
+    session: &Path,
+    socket: &Path,
+    exe: &Path,
+) -> Result<DaemonChild, DemoError> {
+    if session.exists() {
+        std::fs::remove_dir_all(session).map_err(file_error("clear", session))?;
+    }
+    std::fs::create_dir_all(session).map_err(file_error("create", session))?;
+    let rig_toml = out.join("rig.toml");
+    write_file(&rig_toml, DEMO_CONFIG)?;
+    let daemon_toml = out.join("rigd.toml");
+    write_file(&daemon_toml, daemon_settings(exe))?;
+    let log_path = out.join("rigd.log");
+    let log = std::fs::File::create(&log_path).map_err(file_error("create", &log_path))?;
+    let child = Command::new(exe)
+        .arg("run")
+        .arg("--config")
+        .arg(&rig_toml)
+        .arg("--daemon-config")
+        .arg(&daemon_toml)
+        .arg("--session")
+        .arg(session)
+        .arg("--socket")
+        .arg(socket)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(log))
+        .spawn()
+        .map_err(|source| DemoError::Start {
+            exe: exe.to_path_buf(),
+            source,
+        })?;
+    Ok(DaemonChild(child))
+}
+
+/// Sends `req`, refusing an answer that is not ok.
+fn ask(client: &mut Client, req: Request, what: String) -> Result<Response, DemoError> {
+    let r = client.request(&req)?;
+    if !r.ok {
+        return Err(DemoError::Refused {
+            request: what,
+            reason: r.error.unwrap_or_default(),
+        });
+    }
+    Ok(r)
+}
+
+/// The demo's operator: starts the capture, moves and confirms every
+/// awaited side, and waits until all four sides' workers are done.
+/// Returns the last status and the capture's wall seconds from `t0`.
+fn operate(client: &mut Client, t0: Instant) -> Result<(DaemonStatus, Option<f64>), DemoError> {
+    ask(client, Request::Start, "start".into())?;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40.cyan/blue} {pos}/{len} photographs {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut capture_wall_s = None;
+    let deadline = Instant::now() + CAPTURE_DEADLINE;
+    let status: DaemonStatus = loop {
+        let r = ask(client, Request::Status, "status".into())?;
+        let status = *r.status.ok_or(DemoError::NoStatus)?;
+        bar.set_length(status.engine.photographs_total);
+        bar.set_position(status.engine.photographs_done);
+        bar.set_message(status.phase());
+        if let Some(side) = status.engine.state.awaited_side() {
+            // The simulated operator's hands, then the confirmation.
+            ask(
+                client,
+                Request::SimMoveMonitor { side },
+                format!("sim-move-monitor {side}"),
+            )?;
+            ask(
+                client,
+                Request::ConfirmSide { side },
+                format!("confirm-side {side}"),
+            )?;
+            tracing::info!(%side, "monitor moved and confirmed");
+        }
+        match &status.engine.state {
+            RunState::Failed { .. } | RunState::Stopped | RunState::Aborted => {
+                return Err(DemoError::CaptureEnded {
+                    state: status.engine.state.name(),
+                    error: status.engine.last_error.clone().unwrap_or_default(),
+                });
+            }
+            RunState::Finished if capture_wall_s.is_none() => {
+                capture_wall_s = Some(t0.elapsed().as_secs_f64());
+            }
+            _ => {}
+        }
+        if status.all_done() && status.workers.len() == 4 {
+            break status;
+        }
+        if Instant::now() > deadline {
+            return Err(DemoError::Timeout {
+                report: status.report(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    bar.finish_and_clear();
+    if let Some(w) = status.workers.iter().find(|w| w.error.is_some()) {
+        return Err(DemoError::WorkerFailed {
+            side: w.side,
+            reason: w.error.clone().unwrap_or_default(),
+        });
+    }
+    Ok((status, capture_wall_s))
+}
+
+fn connect(socket: &Path, child: &mut Child, log: &Path) -> Result<Client, DemoError> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         if let Ok(Some(status)) = child.try_wait() {
-            return Err(format!(
-                "the daemon exited at start ({status}); see rigd.log"
-            ));
+            return Err(DemoError::DaemonExited {
+                status,
+                log: log.to_path_buf(),
+            });
         }
         if let Ok(c) = Client::connect(socket) {
             return Ok(c);
         }
         if Instant::now() > deadline {
-            return Err(format!(
-                "the daemon's socket {} never appeared",
-                socket.display()
-            ));
+            return Err(DemoError::NoSocket {
+                socket: socket.to_path_buf(),
+            });
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -281,58 +471,53 @@ fn relight_all(
     out: &Path,
     session: &Path,
     transport: &vlab::Transport,
-) -> Result<MapErrors, String> {
+) -> Result<MapErrors, DemoError> {
     let dataset = session.join("dataset");
-    let manifest = hemi::DatasetManifest::load(&dataset).map_err(|e| e.to_string())?;
+    let manifest = hemi::DatasetManifest::load(&dataset)?;
     let fields: Vec<fit::ReflectanceField> = manifest
         .sides
         .iter()
         .map(|s| {
-            fit::ReflectanceField::load(&session.join("fields").join(format!("{}.rf", s.side)))
+            let path = session.join("fields").join(format!("{}.rf", s.side));
+            fit::ReflectanceField::load(&path).map_err(|source| DemoError::Field { path, source })
         })
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
+        .collect::<Result<_, _>>()?;
     let cube = &manifest.geometry;
-    if (transport.width(), transport.height())
-        != (cube.camera.width as usize, cube.camera.height as usize)
-    {
-        return Err("the ground truth's camera differs from the dataset's".into());
+    let camera = (cube.camera.width as usize, cube.camera.height as usize);
+    if (transport.width(), transport.height()) != camera {
+        return Err(DemoError::CameraMismatch {
+            truth: (transport.width(), transport.height()),
+            dataset: camera,
+        });
     }
     let relit_dir = out.join("relit");
-    std::fs::create_dir_all(&relit_dir).map_err(|e| format!("{}: {e}", relit_dir.display()))?;
+    std::fs::create_dir_all(&relit_dir).map_err(file_error("create", &relit_dir))?;
     let mut maps = Vec::new();
     let mut errors = Vec::new();
     let mut by_material = Vec::new();
-    for name in ENV_MAPS {
-        let env = vlab::envmaps::by_name(name, 128, 64).map_err(|e| e.to_string())?;
-        let img =
-            fit::relight::relight(&fields, cube, &env, 0.0, 1.0).map_err(|e| e.to_string())?;
-        fit::relight::write_relit(&img, &relit_dir.join(format!("{name}.exr")))
-            .map_err(|e| e.to_string())?;
+    for map in ENV_MAPS {
+        let env = vlab::envmaps::by_name(map, 128, 64)
+            .map_err(|source| DemoError::EnvMap { map, source })?;
+        let relit = |source: fit::Error| DemoError::Relight { map, source };
+        let img = fit::relight::relight(&fields, cube, &env, 0.0, 1.0).map_err(relit)?;
+        fit::relight::write_relit(&img, &relit_dir.join(format!("{map}.exr"))).map_err(relit)?;
         let gt = transport
             .ground_truth(&env, 0.0, 1.0)
-            .map_err(|e| e.to_string())?;
-        fit::relight::write_relit(&gt, &relit_dir.join(format!("{name}-truth.exr")))
-            .map_err(|e| e.to_string())?;
+            .map_err(|source| DemoError::Truth { map, source })?;
+        fit::relight::write_relit(&gt, &relit_dir.join(format!("{map}-truth.exr")))
+            .map_err(relit)?;
         let truth: Vec<[f64; 3]> = gt.data.iter().map(|p| p.map(f64::from)).collect();
-        errors.push((name.to_string(), relative_error(&img, &truth)));
+        errors.push((map.to_string(), relative_error(&img, &truth)));
         by_material.push((
-            name.to_string(),
+            map.to_string(),
             material_errors(&img, &truth, transport.materials()),
         ));
         maps.push((img, env));
     }
     let items: Vec<(RgbImage, &EnvMap)> = maps.iter().map(|(i, e)| (i.clone(), e)).collect();
     let sheet = fit::relight::contact_sheet(&items, ENV_MAPS.len());
-    let sheet_path = out.join("contact-sheet.png");
-    sheet
-        .save(&sheet_path)
-        .map_err(|e| format!("{}: {e}", sheet_path.display()))?;
-    let mask_path = out.join("materials.png");
-    transport
-        .material_picture()
-        .save(&mask_path)
-        .map_err(|e| format!("{}: {e}", mask_path.display()))?;
+    save_picture(&sheet, &out.join("contact-sheet.png"))?;
+    save_picture(&transport.material_picture(), &out.join("materials.png"))?;
     Ok((errors, by_material))
 }
 
@@ -426,12 +611,12 @@ pub fn markdown(r: &DemoReport) -> String {
 /// Per side: the merged HDR previews of patch 0 (tone-mapped), the fit's
 /// model histogram and residual map, written under `<out>/html/`; returns
 /// their HTML.
-fn side_pictures(out: &Path, session: &Path) -> Result<String, String> {
+fn side_pictures(out: &Path, session: &Path) -> Result<String, DemoError> {
     use crate::web::{esc, pictures};
     let dir = out.join("html");
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    std::fs::create_dir_all(&dir).map_err(file_error("create", &dir))?;
     let dataset = session.join("dataset");
-    let manifest = hemi::DatasetManifest::load(&dataset).map_err(|e| e.to_string())?;
+    let manifest = hemi::DatasetManifest::load(&dataset)?;
     let mut h = String::new();
     for entry in &manifest.sides {
         let side = entry.side;
@@ -446,9 +631,7 @@ fn side_pictures(out: &Path, session: &Path) -> Result<String, String> {
                 continue;
             }
             let name = format!("{}-{}.png", side.name(), pattern.name());
-            pictures::hdr_preview(&src)?
-                .save(dir.join(&name))
-                .map_err(|e| format!("{name}: {e}"))?;
+            save_picture(&pictures::hdr_preview(&src)?, &dir.join(&name))?;
             let _ = write!(
                 h,
                 "<img src=\"html/{name}\" title=\"{p}\" alt=\"{p}\" width=\"120\"> ",
@@ -459,9 +642,7 @@ fn side_pictures(out: &Path, session: &Path) -> Result<String, String> {
         let field = session.join("fields").join(format!("{}.rf", side.name()));
         let f = pictures::field_summary(&field)?;
         let name = format!("{}-residual.png", side.name());
-        f.residual_map
-            .save(dir.join(&name))
-            .map_err(|e| format!("{name}: {e}"))?;
+        save_picture(&f.residual_map, &dir.join(&name))?;
         let counts: Vec<u64> = f.models.iter().map(|(_, c)| *c).collect();
         let labels: Vec<String> = f.models.iter().map(|(n, _)| n.clone()).collect();
         let _ = write!(
@@ -591,6 +772,37 @@ mod tests {
         assert!(page.contains("3h 30m 00s (3.50 camera hours)"), "{page}");
         assert!(page.contains("rigd view --session session"));
         assert!(page.contains("<h3>Side top</h3>"));
+    }
+
+    #[test]
+    fn a_daemon_that_exits_at_start_points_to_its_log() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut child = Command::new("false").spawn().unwrap();
+        let log = dir.path().join("rigd.log");
+        let err = connect(&dir.path().join("rigd.sock"), &mut child, &log)
+            .err()
+            .unwrap();
+        assert!(matches!(err, DemoError::DaemonExited { .. }), "{err:?}");
+        let text = err.to_string();
+        assert!(
+            text.starts_with("the daemon exited at start (exit status: 1)")
+                && text.ends_with(&format!("see {}", log.display())),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_file_that_cannot_be_written_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("missing").join("report.md");
+        let err = write_file(&path, "x").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "cannot write {}: No such file or directory (os error 2)",
+                path.display()
+            )
+        );
     }
 
     #[test]

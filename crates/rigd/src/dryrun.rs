@@ -123,20 +123,19 @@ impl DryRunPlan {
         }
     }
 
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> Result<(), DryRunError> {
         if self.sides.is_empty() || self.per_side() == 0 {
-            return Err("dry-run plan has no photographs (sides, n_patches, n_patterns and exposures_per_pattern must be positive)".into());
+            return Err(DryRunError::NoPhotographs);
         }
-        for (i, s) in self.sides.iter().enumerate() {
-            if self.sides[..i].contains(s) {
-                return Err(format!("dry-run plan lists side {} twice", s.name()));
+        for (i, &side) in self.sides.iter().enumerate() {
+            if self.sides[..i].contains(&side) {
+                return Err(DryRunError::SideTwice { side });
             }
         }
         if !(self.camera_s_per_photograph.is_finite() && self.camera_s_per_photograph >= 0.0) {
-            return Err(format!(
-                "dry-run plan field camera_s_per_photograph: {} is not a non-negative number",
-                self.camera_s_per_photograph
-            ));
+            return Err(DryRunError::CameraTime {
+                value: self.camera_s_per_photograph,
+            });
         }
         Ok(())
     }
@@ -159,6 +158,55 @@ impl DryRunPlan {
             available_shots: Some(shots.min(u64::from(u32::MAX)) as u32),
         }
     }
+}
+
+/// Why a rehearsal cannot be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum DryRunError {
+    /// The plan holds no photograph.
+    #[error("dry-run plan has no photographs (sides, n_patches, n_patterns and exposures_per_pattern must be positive)")]
+    NoPhotographs,
+    /// A side is listed twice in `sides`.
+    #[error("dry-run plan field sides: lists side {side} twice")]
+    SideTwice {
+        /// The side.
+        side: Side,
+    },
+    /// `camera_s_per_photograph` is negative or not a number.
+    #[error("dry-run plan field camera_s_per_photograph: {value} is not a non-negative number")]
+    CameraTime {
+        /// The value given.
+        value: f64,
+    },
+    /// Another engine holds the session.
+    #[error(transparent)]
+    Locked(#[from] hemi::lock::LockError),
+    /// The recorded progress cannot be read.
+    #[error("{}: {source}", path.display())]
+    ReadProgress {
+        /// The progress file.
+        path: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The recorded progress is not valid JSON of its form.
+    #[error("{}: {source}", path.display())]
+    ParseProgress {
+        /// The progress file.
+        path: PathBuf,
+        /// What is wrong, with line and column.
+        source: serde_json::Error,
+    },
+    /// The recorded progress is beyond the plan: the plan changed.
+    #[error("{}: {done} photographs done but the plan holds {total}; the plan changed, use a new session directory", path.display())]
+    PlanChanged {
+        /// The progress file.
+        path: PathBuf,
+        /// Photographs recorded as done.
+        done: u64,
+        /// Photographs in the plan now.
+        total: u64,
+    },
 }
 
 #[derive(Serialize, Deserialize)]
@@ -206,27 +254,27 @@ const PROGRESS_FILE: &str = "dryrun-progress.json";
 
 impl DryRunEngine {
     /// Opens (or resumes) a rehearsal in `session`.
-    pub fn open(plan: DryRunPlan, session: &Path) -> Result<DryRunEngine, String> {
+    pub fn open(plan: DryRunPlan, session: &Path) -> Result<DryRunEngine, DryRunError> {
         plan.check()?;
-        let lock = hemi::lock::DirLock::acquire(session, rig::session::LOCK_FILE, "session")
-            .map_err(|e| e.to_string())?;
-        let progress_path = session.join(PROGRESS_FILE);
-        let (done, confirmed_through) = match std::fs::read_to_string(&progress_path) {
+        let lock = hemi::lock::DirLock::acquire(session, rig::session::LOCK_FILE, "session")?;
+        let path = session.join(PROGRESS_FILE);
+        let (done, confirmed_through) = match std::fs::read_to_string(&path) {
             Ok(text) => {
-                let p: Progress = serde_json::from_str(&text)
-                    .map_err(|e| format!("{}: {e}", progress_path.display()))?;
+                let p: Progress = match serde_json::from_str(&text) {
+                    Ok(p) => p,
+                    Err(source) => return Err(DryRunError::ParseProgress { path, source }),
+                };
                 if p.done > plan.total() {
-                    return Err(format!(
-                        "{}: {} photographs done but the plan holds {}; the plan changed, use a new session directory",
-                        progress_path.display(),
-                        p.done,
-                        plan.total()
-                    ));
+                    return Err(DryRunError::PlanChanged {
+                        path,
+                        done: p.done,
+                        total: plan.total(),
+                    });
                 }
                 (p.done, p.confirmed_through)
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => (0, 0),
-            Err(e) => return Err(format!("{}: {e}", progress_path.display())),
+            Err(source) => return Err(DryRunError::ReadProgress { path, source }),
         };
         let paths = SessionPaths {
             session: session.to_path_buf(),
@@ -599,13 +647,70 @@ mod tests {
         assert_eq!(e.snapshot().state, RunState::awaiting_side(Side::Left));
         // One engine per session: a second one is refused while it runs.
         let err = DryRunEngine::open(tiny(), dir.path()).err().unwrap();
-        assert!(err.contains("is in use by PID"), "{err}");
+        assert!(matches!(err, DryRunError::Locked(_)), "{err:?}");
+        assert!(err.to_string().contains("is in use by PID"), "{err}");
         e.shutdown();
         drop(e);
         let mut smaller = tiny();
         smaller.sides = vec![Side::Top];
         smaller.n_patches = 1;
         let err = DryRunEngine::open(smaller, dir.path()).err().unwrap();
-        assert!(err.contains("plan changed"), "{err}");
+        assert!(
+            matches!(
+                err,
+                DryRunError::PlanChanged {
+                    done: 4,
+                    total: 2,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("plan changed"), "{err}");
+    }
+
+    #[test]
+    fn a_bad_plan_names_its_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut twice = tiny();
+        twice.sides = vec![Side::Top, Side::Left, Side::Top];
+        let err = DryRunEngine::open(twice, dir.path()).err().unwrap();
+        assert!(
+            matches!(err, DryRunError::SideTwice { side: Side::Top }),
+            "{err:?}"
+        );
+        assert!(
+            err.to_string().contains("sides: lists side top twice"),
+            "{err}"
+        );
+        let mut slow = tiny();
+        slow.camera_s_per_photograph = f64::NAN;
+        let err = DryRunEngine::open(slow, dir.path()).err().unwrap();
+        assert!(
+            err.to_string().contains("camera_s_per_photograph: NaN"),
+            "{err}"
+        );
+        let mut empty = tiny();
+        empty.n_patches = 0;
+        let err = DryRunEngine::open(empty, dir.path()).err().unwrap();
+        assert!(matches!(err, DryRunError::NoPhotographs), "{err:?}");
+    }
+
+    #[test]
+    fn damaged_progress_is_named_with_its_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(PROGRESS_FILE);
+        std::fs::write(&path, "{\n\"done\": \"four\"}").unwrap();
+        let err = DryRunEngine::open(tiny(), dir.path()).err().unwrap();
+        assert!(
+            matches!(&err, DryRunError::ParseProgress { path: p, .. } if *p == path),
+            "{err:?}"
+        );
+        assert!(
+            err.to_string()
+                .starts_with(&format!("{}: ", path.display()))
+                && err.to_string().contains("line 2"),
+            "{err}"
+        );
     }
 }

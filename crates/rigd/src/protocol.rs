@@ -129,13 +129,22 @@ impl Response {
     }
 }
 
+/// A request line the daemon cannot read.
+#[derive(Debug, thiserror::Error)]
+#[error("bad request {line:?}: {source}; expected e.g. {{\"cmd\":\"status\"}} or {{\"cmd\":\"confirm-side\",\"side\":\"left\"}}")]
+pub struct BadRequest {
+    /// The line as sent (its first 80 characters).
+    pub line: String,
+    /// Why it is not a request: not JSON, an unknown command, a missing or
+    /// bad field (with its column).
+    pub source: serde_json::Error,
+}
+
 /// Parses one request line, with an error message fit for the client.
-pub fn parse_request(line: &str) -> Result<Request, String> {
-    serde_json::from_str(line.trim()).map_err(|e| {
-        format!(
-            "bad request {:?}: {e}; expected e.g. {{\"cmd\":\"status\"}} or {{\"cmd\":\"confirm-side\",\"side\":\"left\"}}",
-            truncate(line.trim(), 80)
-        )
+pub fn parse_request(line: &str) -> Result<Request, BadRequest> {
+    serde_json::from_str(line.trim()).map_err(|source| BadRequest {
+        line: truncate(line.trim(), 80),
+        source,
     })
 }
 
@@ -177,12 +186,15 @@ mod tests {
 
     #[test]
     fn bad_requests_say_what_is_expected() {
-        let err = parse_request(r#"{"cmd":"confirm-side","side":"front"}"#).unwrap_err();
+        let err = parse_request(r#"{"cmd":"confirm-side","side":"front"}"#)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("bad request"), "{err}");
         assert!(err.contains("confirm-side"), "{err}");
         assert!(parse_request("not json").is_err());
         assert!(parse_request(r#"{"cmd":"confirm-side"}"#)
             .unwrap_err()
+            .to_string()
             .contains("side"));
     }
 }

@@ -28,7 +28,7 @@ use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
 use rig::{Command, Control};
 use std::collections::VecDeque;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{mpsc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -64,6 +64,32 @@ struct Events {
     last_refusal: Option<(Side, String)>,
 }
 
+/// Why the rig's engine cannot be opened on a session.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// The rig configuration cannot be read or is not valid.
+    #[error(transparent)]
+    Config(#[from] rig::ConfigError),
+    /// The session directory cannot be created.
+    #[error("cannot create session directory {}: {source}", session.display())]
+    CreateSession {
+        /// The session directory.
+        session: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The configuration gives no plan, or the disk cannot hold it.
+    #[error(transparent)]
+    Plan(#[from] rig::plan::PlanError),
+    /// The session cannot be opened or resumed (locked, journal of another
+    /// configuration).
+    #[error(transparent)]
+    Session(#[from] rig::session::SessionError),
+    /// A device the configuration names cannot be built.
+    #[error(transparent)]
+    Devices(#[from] rig::backends::BackendError),
+}
+
 /// The rig's engine behind the daemon's [`CaptureEngine`] trait.
 pub struct RigEngine {
     control: Control,
@@ -82,17 +108,19 @@ impl RigEngine {
     /// Opens (or resumes) the session at `session` with the configuration
     /// file `config`. Refuses a plan the disk cannot hold, and a session
     /// whose recorded configuration differs.
-    pub fn open(config: &Path, session: &Path) -> Result<RigEngine, String> {
-        let cfg = rig::RigConfig::load(config).map_err(|e| e.to_string())?;
+    pub fn open(config: &Path, session: &Path) -> Result<RigEngine, OpenError> {
+        let cfg = rig::RigConfig::load(config)?;
         RigEngine::open_config(&cfg, session)
     }
 
     /// Like [`RigEngine::open`] with a configuration already parsed.
-    pub fn open_config(cfg: &rig::RigConfig, session: &Path) -> Result<RigEngine, String> {
-        std::fs::create_dir_all(session)
-            .map_err(|e| format!("cannot create session directory {}: {e}", session.display()))?;
-        let plan = rig::Plan::from_config(cfg).map_err(|e| e.to_string())?;
-        plan.check_disk(session, cfg).map_err(|e| e.to_string())?;
+    pub fn open_config(cfg: &rig::RigConfig, session: &Path) -> Result<RigEngine, OpenError> {
+        std::fs::create_dir_all(session).map_err(|source| OpenError::CreateSession {
+            session: session.to_path_buf(),
+            source,
+        })?;
+        let plan = rig::Plan::from_config(cfg)?;
+        plan.check_disk(session, cfg)?;
         let estimate = plan.estimate();
         tracing::info!(
             photographs = estimate.n_photos,
@@ -100,8 +128,8 @@ impl RigEngine {
             disk_mb = estimate.disk_bytes as f64 / 1e6,
             "plan"
         );
-        let s = rig::Session::open(session, cfg).map_err(|e| e.to_string())?;
-        let mut devices = rig::backends::build(cfg).map_err(|e| e.to_string())?;
+        let s = rig::Session::open(session, cfg)?;
+        let mut devices = rig::backends::build(cfg)?;
         let sim = devices.sim.clone();
         devices.operator = Box::new(DaemonOperator { sim: sim.clone() });
         let captured = s.sides_done();

@@ -100,6 +100,19 @@ pub enum WorkerStage {
     Failed,
 }
 
+/// Why a side's job cannot be started.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    /// The side's job has not finished yet.
+    #[error("the {side} side's workers are already {}", if *.running { "running" } else { "queued" })]
+    Busy {
+        /// The side asked for.
+        side: Side,
+        /// Whether its job is running (else queued).
+        running: bool,
+    },
+}
+
 /// One side's job, as the status shows it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WorkerStatus {
@@ -201,20 +214,15 @@ impl Supervisor {
 
     /// Starts a side's job (queued until a slot is free). Refused while the
     /// side's job is queued or running. Must be called inside a tokio runtime.
-    pub fn submit(&self, side: Side) -> Result<(), String> {
+    pub fn submit(&self, side: Side) -> Result<(), SubmitError> {
         {
             let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
             let attempts = match jobs.get(&side) {
                 Some(w) if matches!(w.stage, WorkerStage::Queued | WorkerStage::Running) => {
-                    return Err(format!(
-                        "the {} side's workers are already {}",
-                        side.name(),
-                        if w.stage == WorkerStage::Queued {
-                            "queued"
-                        } else {
-                            "running"
-                        }
-                    ));
+                    return Err(SubmitError::Busy {
+                        side,
+                        running: w.stage == WorkerStage::Running,
+                    });
                 }
                 Some(w) => w.attempts + 1,
                 None => 1,
@@ -638,7 +646,19 @@ mod tests {
         let sup = Supervisor::new(config, paths(dir.path()), dir.path().join("fields"));
         sup.submit(Side::Top).unwrap();
         let err = sup.submit(Side::Top).unwrap_err();
-        assert!(err.contains("already"), "{err}");
+        assert!(
+            matches!(
+                err,
+                SubmitError::Busy {
+                    side: Side::Top,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        assert!(err
+            .to_string()
+            .starts_with("the top side's workers are already "));
         wait_idle(&sup).await;
         assert_eq!(sup.status(Side::Top).unwrap().stage, WorkerStage::Done);
     }

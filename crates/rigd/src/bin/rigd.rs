@@ -142,7 +142,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Run(run) => run_daemon(run, ring),
         Cmd::Demo { out } => {
             let exe = std::env::current_exe().context("locating the rigd executable")?;
-            let report = rigd::demo::run(&out, &exe).map_err(anyhow::Error::msg)?;
+            let report = rigd::demo::run(&out, &exe)?;
             print!("{}", rigd::demo::markdown(&report));
             println!("\nreport: {}", report.report_path.display());
             println!("html report: {}", report.html_path.display());
@@ -155,7 +155,7 @@ fn main() -> anyhow::Result<()> {
         }
         Cmd::View(view) => run_viewer(view),
         Cmd::MergeSide { session, side } => {
-            let entry = rigd::steps::merge_side(&session, side).map_err(anyhow::Error::msg)?;
+            let entry = rigd::steps::merge_side(&session, side).map_err(one_line)?;
             println!("merged {side}: dark patches {:?}", entry.dark_patches);
             Ok(())
         }
@@ -166,12 +166,18 @@ fn main() -> anyhow::Result<()> {
             method,
         } => {
             fit::worker::reuse_freed_memory();
-            let line =
-                rigd::steps::fit_side(&dataset, side, &out, &method).map_err(anyhow::Error::msg)?;
+            let line = rigd::steps::fit_side(&dataset, side, &out, &method).map_err(one_line)?;
             println!("{line}");
             Ok(())
         }
     }
+}
+
+/// A worker step's error as one message without its chain of causes: the
+/// supervisor shows a failed worker's last line of output, which must be
+/// the whole account, not its innermost cause.
+fn one_line(e: rigd::steps::StepError) -> anyhow::Error {
+    anyhow::Error::msg(e.to_string())
 }
 
 fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
@@ -208,22 +214,20 @@ fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
 
 fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
     let config = match &args.daemon_config {
-        Some(p) => DaemonConfig::load(p).map_err(anyhow::Error::msg)?,
+        Some(p) => DaemonConfig::load(p)?,
         None => DaemonConfig::default(),
     };
     let engine: Arc<dyn CaptureEngine> = if args.dry_run {
-        Arc::new(
-            rigd::dryrun::DryRunEngine::open(config.dry_run.clone(), &args.session)
-                .map_err(anyhow::Error::msg)?,
-        )
+        Arc::new(rigd::dryrun::DryRunEngine::open(
+            config.dry_run.clone(),
+            &args.session,
+        )?)
     } else {
         let config = args
             .config
             .as_ref()
             .context("--config is required without --dry-run")?;
-        Arc::new(
-            rigd::rig_engine::RigEngine::open(config, &args.session).map_err(anyhow::Error::msg)?,
-        )
+        Arc::new(rigd::rig_engine::RigEngine::open(config, &args.session)?)
     };
     let mut opts = DaemonOptions::new(
         args.socket
