@@ -72,7 +72,13 @@ impl DaemonConfig {
     /// in errors.
     pub fn parse(text: &str, origin: &str) -> Result<DaemonConfig, ConfigError> {
         let config: DaemonConfig = toml::from_str(text).map_err(|e| {
-            let start = e.span().map(|s| s.start.min(text.len()));
+            // The span's start, moved back to a character boundary.
+            let start = e.span().map(|s| {
+                (0..=s.start.min(text.len()))
+                    .rev()
+                    .find(|&i| text.is_char_boundary(i))
+                    .unwrap_or(0)
+            });
             ConfigError::Syntax {
                 origin: origin.to_string(),
                 line: start.map(|at| text[..at].matches('\n').count() + 1),
