@@ -155,7 +155,7 @@ fn main() -> anyhow::Result<()> {
         }
         Cmd::View(view) => run_viewer(view),
         Cmd::MergeSide { session, side } => {
-            let entry = rigd::steps::merge_side(&session, side).map_err(one_line)?;
+            let entry = rigd::steps::merge_side(&session, side).unwrap_or_else(|e| step_failed(e));
             println!("merged {side}: dark patches {:?}", entry.dark_patches);
             Ok(())
         }
@@ -166,18 +166,20 @@ fn main() -> anyhow::Result<()> {
             method,
         } => {
             fit::worker::reuse_freed_memory();
-            let line = rigd::steps::fit_side(&dataset, side, &out, &method).map_err(one_line)?;
+            let line = rigd::steps::fit_side(&dataset, side, &out, &method)
+                .unwrap_or_else(|e| step_failed(e));
             println!("{line}");
             Ok(())
         }
     }
 }
 
-/// A worker step's error as one message without its chain of causes: the
-/// supervisor shows a failed worker's last line of output, which must be
-/// the whole account, not its innermost cause.
-fn one_line(e: rigd::steps::StepError) -> anyhow::Error {
-    anyhow::Error::msg(e.to_string())
+/// A worker step's failure: the supervisor shows a failed worker's last
+/// line of output, which must be the whole account: one line, without a
+/// chain of causes or the backtrace anyhow adds when RUST_BACKTRACE is set.
+fn step_failed(e: rigd::steps::StepError) -> ! {
+    eprintln!("Error: {e}");
+    std::process::exit(1)
 }
 
 fn run_viewer(args: ViewArgs) -> anyhow::Result<()> {
