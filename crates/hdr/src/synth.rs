@@ -12,52 +12,8 @@ use hemi::ShutterSpeed;
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-/// Deterministic random numbers (SplitMix64).
-#[derive(Clone, Debug)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Rng {
-        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u = self.uniform().max(1e-300);
-        let v = self.uniform();
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-
-    /// Poisson with mean `lambda` (normal approximation above 40).
-    pub fn poisson(&mut self, lambda: f64) -> f64 {
-        if lambda <= 0.0 {
-            return 0.0;
-        }
-        if lambda > 40.0 {
-            return (lambda + lambda.sqrt() * self.normal()).round().max(0.0);
-        }
-        let l = (-lambda).exp();
-        let (mut k, mut p) = (0.0, 1.0);
-        loop {
-            p *= self.uniform();
-            if p <= l {
-                return k;
-            }
-            k += 1.0;
-        }
-    }
-}
+/// Deterministic random numbers: the house's one SplitMix64.
+pub use hemi::rng::SplitMix64 as Rng;
 
 /// The known S-shaped response: linear signal (fraction of full scale) to
 /// encoded value in [0, 1] (a 2.2 gamma with a gentle S on top).
