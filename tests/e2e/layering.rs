@@ -631,10 +631,6 @@ const KNOWN_CIRCLES: &[&str] = &[
 
 /// Public functions still returning `Result<_, String>`.
 const KNOWN_STRING_ERRORS: &[&str] = &[
-    "camera-gphoto2: crates/camera-gphoto2/src/exifcheck.rs check",
-    "camera-gphoto2: crates/camera-gphoto2/src/exifcheck.rs read_exposure",
-    "devices: crates/devices/src/sim/toy.rs read_raw",
-    "ptpip-sim: hardware-sims/ptpip-sim/src/render.rs encode_jpeg",
     "rig: crates/rig/src/backends.rs new",
     "rig: crates/rig/src/gphoto2_backend.rs gphoto2_config",
     "rig: crates/rig/src/lab_model.rs shared_lab",

@@ -18,12 +18,70 @@ pub struct ExifExposure {
     pub iso: Option<u32>,
 }
 
+/// Why a JPEG's EXIF cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ExifReadError {
+    /// The file cannot be opened.
+    #[error("{path}: {source}")]
+    Open {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// It holds no EXIF block the reader understands.
+    #[error("{path}: no readable EXIF: {source}")]
+    Exif {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The EXIF reader's reason.
+        source: exif::Error,
+    },
+}
+
+/// An EXIF field that differs from what was asked.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ExifMismatch {
+    /// The exposure time.
+    #[error("EXIF exposure time {found:.6} s, asked {asked_label} ({asked_seconds} s)")]
+    ExposureTime {
+        /// Seconds in the EXIF.
+        found: f64,
+        /// The label asked (`1/125`).
+        asked_label: String,
+        /// Its seconds as the label says them.
+        asked_seconds: f64,
+    },
+    /// The f-number.
+    #[error("EXIF f-number {found}, asked {asked}")]
+    Aperture {
+        /// In the EXIF.
+        found: f64,
+        /// Asked.
+        asked: f32,
+    },
+    /// The ISO.
+    #[error("EXIF ISO {found}, asked {asked}")]
+    Iso {
+        /// In the EXIF.
+        found: u32,
+        /// Asked.
+        asked: u32,
+    },
+}
+
 /// Reads the exposure fields of a JPEG file.
-pub fn read_exposure(path: &Path) -> Result<ExifExposure, String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+pub fn read_exposure(path: &Path) -> Result<ExifExposure, ExifReadError> {
+    let file = std::fs::File::open(path).map_err(|source| ExifReadError::Open {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let ex = exif::Reader::new()
         .read_from_container(&mut std::io::BufReader::new(file))
-        .map_err(|e| format!("{}: no readable EXIF: {e}", path.display()))?;
+        .map_err(|source| ExifReadError::Exif {
+            path: path.to_path_buf(),
+            source,
+        })?;
     let rational = |tag| {
         ex.get_field(tag, exif::In::PRIMARY)
             .and_then(|f| match &f.value {
@@ -43,24 +101,30 @@ pub fn read_exposure(path: &Path) -> Result<ExifExposure, String> {
 
 /// Compares EXIF with what was asked; `Err` says which field differs.
 /// Fields the camera did not write are not held against it.
-pub fn check(exif: &ExifExposure, asked: &ExposureSettings) -> Result<(), String> {
+pub fn check(exif: &ExifExposure, asked: &ExposureSettings) -> Result<(), ExifMismatch> {
     if let Some(t) = exif.seconds {
         if !shutter_matches(t, asked.shutter) {
-            return Err(format!(
-                "EXIF exposure time {t:.6} s, asked {} ({} s)",
-                asked.shutter.label(),
-                asked.shutter.label_seconds()
-            ));
+            return Err(ExifMismatch::ExposureTime {
+                found: t,
+                asked_label: asked.shutter.label().to_string(),
+                asked_seconds: asked.shutter.label_seconds(),
+            });
         }
     }
     if let Some(a) = exif.aperture {
         if (a / asked.aperture as f64 - 1.0).abs() > 0.03 {
-            return Err(format!("EXIF f-number {a}, asked {}", asked.aperture));
+            return Err(ExifMismatch::Aperture {
+                found: a,
+                asked: asked.aperture,
+            });
         }
     }
     if let Some(i) = exif.iso {
         if i != asked.iso {
-            return Err(format!("EXIF ISO {i}, asked {}", asked.iso));
+            return Err(ExifMismatch::Iso {
+                found: i,
+                asked: asked.iso,
+            });
         }
     }
     Ok(())
@@ -88,18 +152,34 @@ mod tests {
             seconds: Some(1.0 / 60.0),
             ..good
         };
-        assert!(check(&slow, &asked).unwrap_err().contains("exposure time"));
+        let e = check(&slow, &asked).unwrap_err();
+        assert!(matches!(e, ExifMismatch::ExposureTime { .. }), "{e:?}");
+        assert!(
+            e.to_string()
+                .contains("exposure time 0.016667 s, asked 1/125"),
+            "{e}"
+        );
         let iso = ExifExposure {
             iso: Some(100),
             ..good
         };
-        assert!(check(&iso, &asked).unwrap_err().contains("ISO"));
+        let e = check(&iso, &asked).unwrap_err();
+        assert_eq!(
+            e,
+            ExifMismatch::Iso {
+                found: 100,
+                asked: 200
+            }
+        );
+        assert_eq!(e.to_string(), "EXIF ISO 100, asked 200");
         let none = ExifExposure {
             seconds: None,
             aperture: None,
             iso: None,
         };
         assert!(check(&none, &asked).is_ok());
-        assert!(read_exposure(Path::new("/nonexistent.jpg")).is_err());
+        let e = read_exposure(Path::new("/nonexistent.jpg")).unwrap_err();
+        assert!(matches!(e, ExifReadError::Open { .. }), "{e:?}");
+        assert!(e.to_string().starts_with("/nonexistent.jpg: "), "{e}");
     }
 }

@@ -668,8 +668,9 @@ impl Session {
             let dest = dest_dir.join(format!("{stem}.{ext}"));
             if format == ImageFormat::Jpeg && shot.check_exif {
                 if let Some(asked) = &asked {
-                    let ex = exifcheck::read_exposure(&dest)
-                        .map_err(|e| fail(CameraErrorKind::WrongFile, "check exif", e))?;
+                    let ex = exifcheck::read_exposure(&dest).map_err(|e| {
+                        fail(CameraErrorKind::WrongFile, "check exif", e.to_string())
+                    })?;
                     exifcheck::check(&ex, asked).map_err(|e| {
                         fail(
                             CameraErrorKind::WrongFile,

@@ -136,7 +136,7 @@ impl ShotRenderer for DirectViewRenderer {
                 encode_jpeg(self.width, self.height, &rgb, &Exif::from_shot(shot)).map_err(
                     |e| RenderError {
                         sequence: shot.sequence,
-                        detail: e,
+                        detail: e.to_string(),
                     },
                 )?,
             );
@@ -334,19 +334,41 @@ pub fn exif_segment(exif: &Exif) -> Vec<u8> {
     seg
 }
 
+/// Why a picture cannot be encoded as a JPEG.
+#[derive(Debug, thiserror::Error)]
+pub enum JpegError {
+    /// The pixels do not fill the size given.
+    #[error("{bytes} bytes for a {width}x{height} RGB image")]
+    Size {
+        /// Bytes given.
+        bytes: usize,
+        /// Width given.
+        width: u32,
+        /// Height given.
+        height: u32,
+    },
+    /// The encoder refused it.
+    #[error("JPEG encoding: {0}")]
+    Encode(#[from] image::ImageError),
+}
+
 /// Encodes 8-bit RGB as a JPEG (quality 92) with the EXIF segment placed
 /// right after the start-of-image marker.
-pub fn encode_jpeg(width: u32, height: u32, rgb: &[u8], exif: &Exif) -> Result<Vec<u8>, String> {
+pub fn encode_jpeg(width: u32, height: u32, rgb: &[u8], exif: &Exif) -> Result<Vec<u8>, JpegError> {
     if rgb.len() != width as usize * height as usize * 3 {
-        return Err(format!(
-            "{} bytes for a {width}x{height} RGB image",
-            rgb.len()
-        ));
+        return Err(JpegError::Size {
+            bytes: rgb.len(),
+            width,
+            height,
+        });
     }
     let mut jpeg = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 92)
-        .encode(rgb, width, height, image::ExtendedColorType::Rgb8)
-        .map_err(|e| format!("JPEG encoding: {e}"))?;
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 92).encode(
+        rgb,
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+    )?;
     let mut out = Vec::with_capacity(jpeg.len() + 256);
     out.extend_from_slice(&jpeg[..2]);
     out.extend_from_slice(&exif_segment(exif));

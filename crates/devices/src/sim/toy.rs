@@ -303,8 +303,8 @@ pub type RawPhoto = (Vec<[f32; 3]>, Vec<bool>);
 /// Reads a raw photograph written by [`ToyModel`] through `camera_raw`:
 /// linear values in units of "radiance x seconds x ISO/100 x (8/f)^2 x
 /// gain", with saturated pixels flagged, as `(values, saturated)`.
-pub fn read_raw(dng: &Path) -> Result<RawPhoto, String> {
-    let frame = camera_raw::read_raw(dng, &hemi::Limits::default()).map_err(|e| e.to_string())?;
+pub fn read_raw(dng: &Path) -> camera_raw::Result<RawPhoto> {
+    let frame = camera_raw::read_raw(dng, &hemi::Limits::default())?;
     let half = frame.half_rgb();
     let span = half.white - half.black;
     let mut values = Vec::with_capacity(half.width * half.height);
