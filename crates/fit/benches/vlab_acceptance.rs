@@ -7,7 +7,11 @@
 //! `cargo bench -p fit --bench vlab_acceptance`: 96x72 camera; `-- --quick`
 //! for 48x36, `-- --large` for 192x144; `-- --turns N` turns of each map
 //! about the vertical axis (default 16); `-- --specular-samples N` sub-pixel
-//! samples of metal and glass pixels (default 256).
+//! samples of metal and glass pixels (default 256); `-- --rel-noise S`
+//! adds Gaussian noise of relative standard deviation `S` to every
+//! photograph (stated in `relvar` as `S^2`; default 0: noise-free, relvar
+//! 1e-6). After the error table, a second table gives each class's relit
+//! energy (sum over pixels, channels, maps and turns) over the truth's.
 
 use fit::basis::PatternBasis;
 use fit::support::PatchFrame;
@@ -56,6 +60,13 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(256);
+    let rel_noise: f64 = args
+        .iter()
+        .position(|a| a == "--rel-noise")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0f64)
+        .max(0.0);
     let opts = TransportOptions {
         progress: false,
         specular_samples,
@@ -64,7 +75,7 @@ fn main() {
     let t = Instant::now();
     let transport = Transport::precompute(&scene, &cube, &opts).expect("transport");
     println!(
-        "# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport ({} samples, {specular_samples} specular, {} bounce) in {:.1} s; each map at {turns} turn(s) about the vertical axis",
+        "# vlab acceptance: camera {cw}x{ch}, 4 sides of 256x192 monitors, 4x4 patches; transport ({} samples, {specular_samples} specular, {} bounce) in {:.1} s; each map at {turns} turn(s) about the vertical axis; relative noise {rel_noise}",
         opts.samples,
         opts.bounce_samples,
         t.elapsed().as_secs_f64()
@@ -90,6 +101,7 @@ fn main() {
         // Photographs: render every pattern in every patch of every side.
         let t = Instant::now();
         let mut photos: Vec<Vec<Vec<RgbImage>>> = Vec::new();
+        let mut rng = hemi::rng::SplitMix64::new(0x5eed);
         for side in &cube.sides {
             let mut per_patch = Vec::new();
             for p in 0..side.grid.n_patches() {
@@ -108,7 +120,7 @@ fn main() {
                             }
                         }
                         let mut img = transport.render(side.side, &pic).expect("render");
-                        img.relvar = Some(vec![1e-6; img.data.len()]);
+                        add_noise(&mut img, rel_noise, &mut rng);
                         img
                     })
                     .collect();
@@ -134,6 +146,8 @@ fn main() {
         println!("|---|---|{}", "---|".repeat(shown.len()));
         // (label, map, material) -> relative RMSE, for the acceptance checks.
         let mut per_map: BTreeMap<(String, usize, Material), f64> = BTreeMap::new();
+        // (label, per class: relit sum, truth sum), for the energy table.
+        let mut energy: Vec<(String, BTreeMap<Material, (f64, f64)>)> = Vec::new();
         for opts in [
             FitOptions::with_method(Method::Lightstage),
             FitOptions::with_method(Method::Paper(Step::Pixels(1))),
@@ -215,6 +229,7 @@ fn main() {
                 label.push_str(" (no shear)");
             }
             let mut acc: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
+            let mut sums: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
             let layouts: Vec<fit::RelightLayout> = fields
                 .iter()
                 .map(|f| fit::RelightLayout::new(f).expect("layout"))
@@ -229,9 +244,12 @@ fn main() {
                     let mut per: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
                     for (i, (a, b)) in img.data.iter().zip(&truth.data).enumerate() {
                         let e = per.entry(materials[i]).or_default();
+                        let s = sums.entry(materials[i]).or_default();
                         for c in 0..3 {
                             e.0 += (a[c] as f64 - b[c] as f64).powi(2);
                             e.1 += (b[c] as f64).powi(2);
+                            s.0 += a[c] as f64;
+                            s.1 += b[c] as f64;
                         }
                     }
                     for (m, (num, den)) in per {
@@ -255,7 +273,9 @@ fn main() {
                 print!(" {:.4} |", (s / n).sqrt());
             }
             println!();
+            energy.push((label, sums));
         }
+        print_energy(&energy, &shown);
         // The acceptance, map by map: fast (and fast + select) against paper
         // on every class, and against the light stage on mirror and glass.
         for cand in ["fast", "fast+refine", "fast+select"] {
@@ -285,5 +305,38 @@ fn main() {
                 );
             }
         }
+    }
+}
+
+/// Gaussian noise of relative standard deviation `rel` on every channel,
+/// stated in `relvar` (noise-free photographs get relvar 1e-6).
+fn add_noise(img: &mut RgbImage, rel: f64, rng: &mut hemi::rng::SplitMix64) {
+    if rel > 0.0 {
+        for px in &mut img.data {
+            for c in px.iter_mut() {
+                *c = (*c as f64 * (1.0 + rel * rng.normal())) as f32;
+            }
+        }
+    }
+    let relvar = if rel > 0.0 { (rel * rel) as f32 } else { 1e-6 };
+    img.relvar = Some(vec![relvar; img.data.len()]);
+}
+
+/// Each class's relit energy over the truth's, per method.
+fn print_energy(energy: &[(String, BTreeMap<Material, (f64, f64)>)], shown: &[Material]) {
+    println!("\nrelit energy / truth (sum over pixels, channels, maps and turns):\n");
+    print!("| method |");
+    for m in shown {
+        print!(" {} |", m.name());
+    }
+    println!();
+    println!("|---|{}", "---|".repeat(shown.len()));
+    for (label, sums) in energy {
+        print!("| {label} |");
+        for m in shown {
+            let (a, b) = sums.get(m).copied().unwrap_or((0.0, 0.0));
+            print!(" {:.4} |", if b > 0.0 { a / b } else { 0.0 });
+        }
+        println!();
     }
 }
