@@ -11,7 +11,7 @@
 //! - [`support::Support`]: a rectangle of patch pixels with its *exact*
 //!   discrete moments (closed-form sums of powers over pixel centres).
 //! - [`stats::PatchStats`]: per pixel, the readings reduced to sufficient
-//!   statistics one photograph at a time (84 bytes per camera pixel).
+//!   statistics one photograph at a time (92 bytes per camera pixel).
 //! - [`methods`]: [`Method::Paper`] (the report's Algorithm 1, 80 moves),
 //!   [`Method::Lightstage`] (whole patch) and [`Method::Fast`] (closed-form
 //!   moment matching with a canonical squarest rectangle on the report set's

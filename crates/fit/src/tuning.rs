@@ -12,8 +12,14 @@
 /// small. Not tuned: about the quantisation step of a 16-bit merge.
 pub const NOISE_FLOOR: f64 = 1e-5;
 
-/// Width of the selection test's acceptance band, in standard deviations of
-/// the chi-square statistic. Not tuned: the conventional three sigma.
+/// The selection's false-alarm rate as a one-sided normal quantile: each
+/// of its tests rejects a true simpler hypothesis with probability
+/// `alpha = 1 - Phi(3) = 0.135 %`. The bands follow from it and the noise
+/// statistics, not from a scene (docs/fit.md, "Selection's decision
+/// rules"): "nothing" while the least-squares solid reading is at most
+/// `z sqrt((G^+)_00) sigma_0` (`sigma_0` the noise of a zero reading), the
+/// nested tests at the upper `alpha` quantile of chi-square with `dp`
+/// degrees of freedom. Not tuned: the conventional three sigma.
 pub const SELECTION_Z: f64 = 3.0;
 
 /// The report's "pixel values differ less than a threshold" for the

@@ -6,7 +6,7 @@
 //! every tile whose fingerprint (manifest, options, image sizes) matches and
 //! fits only the rest; the field file is assembled from the tiles at the end
 //! and written atomically, then the tiles are removed. Memory: one image
-//! plus 84 bytes per camera pixel plus the patch's entries (a 24 MP side
+//! plus 92 bytes per camera pixel plus the patch's entries (a 24 MP side
 //! fits in about 3.5 GB).
 
 use crate::basis::PatternBasis;

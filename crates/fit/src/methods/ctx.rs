@@ -2,6 +2,7 @@
 //! space, the tables that make a support's moments a few lookups, and one
 //! pixel's readings in moment space.
 
+use super::bands::Bands;
 use super::options::FitOptions;
 use crate::basis::PatternBasis;
 use crate::moments::Moments;
@@ -50,6 +51,8 @@ pub(super) struct Ctx<'a> {
     /// Whether the fast method's guarded refinement runs: asked for, or
     /// implied by selection on an aspect-free set ([`FitOptions::refine`]).
     pub(super) refine: bool,
+    /// Selection's decision bands (with [`FitOptions::select`]).
+    pub(super) bands: Option<Bands>,
 }
 
 impl Ctx<'_> {
@@ -208,6 +211,10 @@ impl<'a> Ctx<'a> {
             },
             shear: opts.shear && basis.identifies_aspect(),
             refine: opts.refine || (opts.select && !basis.identifies_aspect()),
+            bands: opts.select.then(|| {
+                let p = if basis.identifies_aspect() { 5.0 } else { 4.0 };
+                Bands::new(opts.z, basis.gram_pinv[0][0], basis.n_patterns() as f64 - p)
+            }),
         }
     }
 }

@@ -27,19 +27,25 @@
 //!   noise, and keeps the result for broad supports or (on a ridge) where it
 //!   pays by [`REFINE_GAIN`].
 //!
-//! Model selection ([`FitOptions::select`]) compares, per pixel and patch,
-//! nothing / diffuse / support / diffuse + support by a nested chi-square
+//! Model selection ([`FitOptions::select`]) decides, per pixel and patch,
+//! at one stated false-alarm rate `1 - Phi(z)`: "nothing" where the
+//! least-squares solid reading is within `z` sigmas of zero for the noise
+//! a zero reading would have (the additive part of the stated noise, never
+//! its relative part, so a faint reading keeps its unbiased estimate);
+//! then among diffuse / support / diffuse + support by a nested chi-square
 //! test on the readings' noise (`relvar` from the HDR merge plus a floor):
 //! the simplest model whose residual exceeds the best model's by no more
-//! than `dp + z sqrt(2 dp)` noise variances (for `dp` extra parameters)
-//! wins. Diffuse + support is fitted only where the support alone leaves
-//! more than `dof + z sqrt(2 dof)` noise variances unexplained.
+//! than the chi-square quantile of `dp` degrees of freedom (for `dp` extra
+//! parameters) wins. Diffuse + support is fitted only where the support
+//! alone leaves more than the `n - p` quantile unexplained; its two terms
+//! sum to the same solid reading as the other models.
 //!
 //! Files: `options` (what a fit is asked), `model` (what it gives),
 //! `ctx` (the per-patch tables every method shares), `search` (the
 //! report's descent), `closed_form` (the fast method), `selection`; every
 //! measured constant is in [`crate::tuning`].
 
+mod bands;
 mod closed_form;
 mod ctx;
 mod model;

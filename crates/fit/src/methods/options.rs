@@ -82,8 +82,11 @@ pub struct FitOptions {
     /// Standard deviation added to every reading's noise, in units of the
     /// monitor's full white (covers read noise where `relvar` is small).
     pub noise_floor: f64,
-    /// Width of the acceptance band of the selection test, in standard
-    /// deviations of the chi-square statistic.
+    /// The selection's false-alarm rate, as a one-sided normal quantile:
+    /// every selection test rejects its simpler hypothesis with probability
+    /// `1 - Phi(z)` where that hypothesis holds (0.135 % for 3). Also the
+    /// width, in standard deviations, of the fast method's own misfit and
+    /// shear bands and the dark-patch test.
     pub z: f64,
     /// The report's "pixel values differ less than a threshold", on the
     /// normalised readings (reading / solid reading).

@@ -1,6 +1,13 @@
-//! Model selection: nothing / diffuse / support / diffuse + support by a
-//! nested chi-square test on the readings' noise.
+//! Model selection: nothing / diffuse / support / diffuse + support.
+//!
+//! "Nothing" is a one-sided test of the solid-reading estimate against the
+//! noise a zero reading would have ([`PatchStats::zero_noise`]); the other
+//! models by a nested chi-square test on the readings' noise. Every band is
+//! a quantile at one stated false-alarm rate ([`super::bands`]). Every
+//! model's coefficients sum to the same least-squares solid reading, so the
+//! choice moves relit light between supports but never adds or drops it.
 
+use super::bands::Bands;
 use super::ctx::{finite, Ctx, PixelData};
 use super::model::{Model, PixelFit};
 use super::options::{Method, Step};
@@ -11,33 +18,30 @@ use crate::tuning::{DIFFUSE_SHARES, MIN_DIFFUSE_SHARE, TWO_TERM_EXPLAINS};
 
 impl Ctx<'_> {
     /// Per-channel coefficients of `r_support * m_s + r_diffuse * m_whole`
-    /// by least squares in reading space, clamped at zero.
+    /// by least squares in reading space with their sum held at the
+    /// channel's least-squares solid reading `R_c` (the one the diffuse and
+    /// support models use), so the split moves light between the terms but
+    /// never changes its total: `r_support = <F M - R_c f_w, f_s - f_w> /
+    /// |f_s - f_w|^2`, clamped to `[0, R_c]`.
     pub(super) fn two_term(&self, mc: &[Moments; 3], ms: &Moments) -> ([f32; 3], [f32; 3]) {
         let fs = self.f_of(ms);
         let fw = self.f_of(&self.whole_m);
-        let dot = |a: &[f64; 6], b: &[f64; 6]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let (ss, sw, ww) = (dot(&fs, &fs), dot(&fs, &fw), dot(&fw, &fw));
-        let det = ss * ww - sw * sw;
+        let diff: [f64; 6] = std::array::from_fn(|i| fs[i] - fw[i]);
+        let dd: f64 = diff.iter().map(|x| x * x).sum();
         let mut rs = [0.0f32; 3];
         let mut rd = [0.0f32; 3];
         for c in 0..3 {
+            let total = mc[c][0].max(0.0);
             let fm = self.f_of(&mc[c]);
-            let (bs, bw) = (dot(&fs, &fm), dot(&fw, &fm));
-            let (mut a, mut b) = if det > 1e-12 * ss * ww {
-                ((bs * ww - bw * sw) / det, (bw * ss - bs * sw) / det)
+            // A support no different from the whole patch: all diffuse.
+            let a = if dd > 1e-12 * fw.iter().map(|x| x * x).sum::<f64>() {
+                let num: f64 = (0..6).map(|i| (fm[i] - total * fw[i]) * diff[i]).sum();
+                (num / dd).clamp(0.0, total)
             } else {
-                (mc[c][0], 0.0)
+                0.0
             };
-            if a < 0.0 {
-                a = 0.0;
-                b = (bw / ww).max(0.0);
-            }
-            if b < 0.0 {
-                b = 0.0;
-                a = (bs / ss).max(0.0);
-            }
             rs[c] = finite(a);
-            rd[c] = finite(b);
+            rd[c] = finite(total - a);
         }
         (rs, rd)
     }
@@ -59,43 +63,46 @@ pub(super) fn select(
     (stats, p): (&PatchStats, usize),
     pixel: u32,
 ) -> Option<PixelFit> {
-    let r_y = d.m[0];
+    let Some(bands) = ctx.bands.as_ref() else {
+        return Some(fit);
+    };
+    if is_nothing(ctx, bands, d.m[0], stats.zero_noise(p)) {
+        return None;
+    }
     let base_model = fit.model;
-    let diffuse_e = || ctx.residual(d, r_y, ctx.whole);
-    let k = ctx.basis.n_patterns() as f64;
     let p_support = if ctx.basis.identifies_aspect() {
         5.0
     } else {
         4.0
     };
-    let mut cands = vec![(d.yy, 0.0), (diffuse_e(), 1.0)];
+    // Candidates (error, parameters), simplest first: diffuse, support,
+    // diffuse + support.
+    let mut cands = vec![(ctx.residual(d, d.m[0], ctx.whole), 1.0)];
     if base_model == Model::Support {
         cands.push((support_e, p_support));
     }
-    let mut winner = choose(&cands, d.sigma2, ctx.opts.z);
+    let mut winner = choose(&cands, d.sigma2, bands);
     // The two-term model is tried only where the support leaves more than
     // noise unexplained.
-    let dof = (k - p_support).max(1.0);
-    let support_misfit = base_model == Model::Support
-        && cands[2].0 > d.sigma2 * (dof + ctx.opts.z * (2.0 * dof).sqrt());
+    let support_misfit = base_model == Model::Support && cands[1].0 > d.sigma2 * bands.fit;
     // A support that already explains nearly everything the whole patch did
     // not (a mirror's compact lobe) is kept as it is: the leftover is its
     // shape error, and re-fitting it (a descent, or a diffuse term spread
     // over the patch) carries a sun into the pixel.
     let support_settled =
-        support_misfit && cands[2].0 <= ctx.opts.support_gain * (cands[1].0 - cands[2].0);
+        support_misfit && cands[1].0 <= ctx.opts.support_gain * (cands[0].0 - cands[1].0);
     // (The descent moves rectangle sides; a sheared support is left as the
     // closed form gave it.)
     if support_misfit && !support_settled && ctx.opts.method == Method::Fast && fit.shear == 0.0 {
         // Before adding a term, let the support itself settle: the report's
         // 80-move descent from the closed form (a few steps at most).
-        let (s, e) = ctx.paper_search(d, r_y, fit.support, Step::Pixels(1));
-        if e < cands[2].0 {
+        let (s, e) = ctx.paper_search(d, d.m[0], fit.support, Step::Pixels(1));
+        if e < cands[1].0 {
             fit.support = s;
             fit.residual = finite(e);
             fit.identifiable = ctx.ridge_is_point(&s);
-            cands[2].0 = e;
-            winner = choose(&cands, d.sigma2, ctx.opts.z);
+            cands[1].0 = e;
+            winner = choose(&cands, d.sigma2, bands);
         }
     }
     if support_misfit {
@@ -103,10 +110,10 @@ pub(super) fn select(
             // Where the support had settled, the two terms must remove most
             // of its leftover (a true diffuse + specular pixel), not a
             // fraction of a lobe's shape error.
-            if !support_settled || e <= TWO_TERM_EXPLAINS * cands[2].0 {
+            if !support_settled || e <= TWO_TERM_EXPLAINS * cands[1].0 {
                 cands.push((e, p_support + 1.0));
-                winner = choose(&cands, d.sigma2, ctx.opts.z);
-                if winner == 3 {
+                winner = choose(&cands, d.sigma2, bands);
+                if winner == 2 {
                     fit = PixelFit {
                         residual: finite(e),
                         ..two
@@ -115,34 +122,45 @@ pub(super) fn select(
             }
         }
     }
-    match winner {
-        0 => None,
-        1 => {
-            fit.model = Model::Diffuse;
-            fit.support = ctx.whole;
-            fit.shear = 0.0;
-            fit.identifiable = true;
-            fit.rd = [0.0; 3];
-            fit.r = r_rgb;
-            fit.residual = finite(cands[1].0);
-            Some(fit)
-        }
-        _ => Some(fit),
+    if winner == 0 {
+        fit.model = Model::Diffuse;
+        fit.support = ctx.whole;
+        fit.shear = 0.0;
+        fit.identifiable = true;
+        fit.rd = [0.0; 3];
+        fit.r = r_rgb;
+        fit.residual = finite(cands[0].0);
     }
+    Some(fit)
+}
+
+/// Whether a pixel-patch is "nothing": its least-squares solid reading
+/// `r_y` is within the band of zero at the stated false-alarm rate, for the
+/// noise its readings would have at zero expectation (`zero_var` from their
+/// stated variances, plus the floor). `r_y = sum_k w_k Y_k` with
+/// `sum_k w_k^2 = (G^+)_00`, so under zero expectation it is normal with
+/// variance `(G^+)_00 sigma_0^2` and passes the band `z sqrt((G^+)_00)
+/// sigma_0` with probability `1 - Phi(z)`. The relative part of the noise
+/// is left out of `sigma_0` (it vanishes with the signal): a faint but
+/// certain reading is kept with its unbiased estimate, never dropped.
+pub(super) fn is_nothing(ctx: &Ctx<'_>, bands: &Bands, r_y: f64, zero_var: f64) -> bool {
+    let floor = ctx.opts.noise_floor;
+    let sigma0 = (zero_var.max(0.0) + floor * floor).sqrt();
+    !(r_y > bands.nothing * sigma0)
 }
 
 /// Chooses, by a nested noise test, among fitted candidates
 /// `(error, n_params)` ordered simplest first: the simplest whose error
-/// exceeds the best candidate's by no more than noise would explain
-/// (`sigma^2 (dp + z sqrt(2 dp))` for `dp` extra parameters).
-pub(super) fn choose(candidates: &[(f64, f64)], sigma2: f64, z: f64) -> usize {
+/// exceeds the best candidate's by no more than noise would explain at the
+/// stated false-alarm rate (`sigma^2` times the chi-square quantile of
+/// `dp` degrees of freedom, for `dp` extra parameters).
+pub(super) fn choose(candidates: &[(f64, f64)], sigma2: f64, bands: &Bands) -> usize {
     let best = (0..candidates.len())
         .min_by(|&a, &b| candidates[a].0.total_cmp(&candidates[b].0))
         .unwrap_or(0);
     let (e_best, p_best) = candidates[best];
     for (i, &(e, p)) in candidates.iter().enumerate().take(best) {
-        let dp = (p_best - p).max(1.0);
-        if e - e_best <= sigma2 * (dp + z * (2.0 * dp).sqrt()) {
+        if e - e_best <= sigma2 * bands.nested_band(p_best - p) {
             return i;
         }
     }

@@ -1,0 +1,193 @@
+//! Model selection against its stated false-alarm rate and for bias, on
+//! purely diffuse pixel-patches whose readings this file makes itself: the
+//! exact moments of a constant function over the patch's pixel centres,
+//! the patterns' coefficients from `hemi`, Gaussian noise of known size,
+//! and `relvar` stated from the measured reading as an HDR merge does.
+
+use fit::basis::PatternBasis;
+use fit::support::{PatchFrame, Support};
+use fit::{FitOptions, Model, PixelFit};
+use hemi::rng::SplitMix64;
+use hemi::PatternSet;
+
+const FRAME: PatchFrame = PatchFrame { w: 32, h: 24 };
+
+/// `mean over pixel centres of [1, u, v, u^2, uv, v^2]`.
+fn diffuse_moments() -> [f64; 6] {
+    let mut m = [0.0; 6];
+    for y in 0..FRAME.h {
+        for x in 0..FRAME.w {
+            let u = (x as f64 + 0.5) / FRAME.w as f64;
+            let v = (y as f64 + 0.5) / FRAME.h as f64;
+            for (mi, t) in m.iter_mut().zip([1.0, u, v, u * u, u * v, v * v]) {
+                *mi += t;
+            }
+        }
+    }
+    m.map(|x| x / (FRAME.w * FRAME.h) as f64)
+}
+
+/// Readings of pixels with solid readings `r[p]` (grey; 0 = sees
+/// nothing), per pattern: `L (1 + rel n) + floor n_c` on channel `c`, with
+/// `n` common to the three channels (a grey surface's sampling noise, as a
+/// path tracer's) and `n_c` each channel's own (read noise), all standard
+/// normal. The stated `relvar` is the variance of the channels' mean
+/// evaluated at the measured mean `Y`, as a merge states it:
+/// `(floor^2 / 3 + (rel Y)^2) / Y^2`.
+fn readings(
+    set: PatternSet,
+    r: &[f64],
+    rel: f64,
+    floor: f64,
+    rng: &mut SplitMix64,
+) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<f32>>) {
+    let mu = diffuse_moments();
+    let mut images = Vec::new();
+    let mut relvars = Vec::new();
+    for pattern in set.patterns() {
+        let a = pattern.coefficients();
+        let level: f64 = (0..6).map(|i| a[i] * mu[i]).sum();
+        let mut img = Vec::with_capacity(r.len());
+        let mut rv = Vec::with_capacity(r.len());
+        for &ri in r {
+            let exact = ri * level;
+            let common = exact * (1.0 + rel * rng.normal());
+            let l: [f32; 3] = std::array::from_fn(|_| (common + floor * rng.normal()) as f32);
+            let y = (l[0] as f64 + l[1] as f64 + l[2] as f64) / 3.0;
+            let var = floor * floor / 3.0 + (rel * y).powi(2);
+            rv.push((var / (y * y).max(1e-30)).min(1e6) as f32);
+            img.push(l);
+        }
+        images.push(img);
+        relvars.push(rv);
+    }
+    (images, relvars)
+}
+
+fn fit(set: PatternSet, images: &[Vec<[f32; 3]>], relvars: &[Vec<f32>], z: f64) -> Vec<PixelFit> {
+    let basis = PatternBasis::new(set);
+    let opts = FitOptions {
+        select: true,
+        z,
+        ..FitOptions::default()
+    };
+    let imgs: Vec<&[[f32; 3]]> = images.iter().map(|i| i.as_slice()).collect();
+    let rvs: Vec<Option<&[f32]>> = relvars.iter().map(|v| Some(v.as_slice())).collect();
+    let width = images[0].len();
+    fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, &opts, width)
+}
+
+/// `1 - Phi(z)`, by the test's own Abramowitz-Stegun 26.2.17 (error under
+/// 1e-7), not the fit's.
+fn normal_tail(z: f64) -> f64 {
+    let t = 1.0 / (1.0 + 0.2316419 * z);
+    let poly = t
+        * (0.319381530
+            + t * (-0.356563782 + t * (1.781477937 + t * (-1.821255978 + t * 1.330274429))));
+    (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt() * poly
+}
+
+/// Zero pixel-patches (noise only) and bright diffuse ones under additive
+/// noise, where the tests' laws are exact: a zero pixel-patch is kept
+/// ("not nothing") at the stated rate `1 - Phi(z)` (two-sided binomial
+/// bound), and a diffuse one gets anything but the diffuse model at most
+/// at that rate (the support's fit is constrained, so its rate is a bound).
+#[test]
+fn selection_holds_its_false_alarm_rate_on_diffuse_scenes() {
+    let z = 2.0;
+    let alpha = normal_tail(z);
+    let n = 6000usize;
+    for set in [PatternSet::Moments11, PatternSet::Report9] {
+        let mut rng = SplitMix64::new(11);
+        let r: Vec<f64> = (0..2 * n)
+            .map(|p| {
+                if p % 2 == 0 {
+                    0.0
+                } else {
+                    0.02 + 0.03 * rng.uniform()
+                }
+            })
+            .collect();
+        let (images, relvars) = readings(set, &r, 0.0, 1e-3, &mut rng);
+        let fits = fit(set, &images, &relvars, z);
+        let kept_zero = fits.iter().filter(|f| f.pixel % 2 == 0).count() as f64;
+        let diffuse_ok = fits
+            .iter()
+            .filter(|f| f.pixel % 2 == 1 && f.model == Model::Diffuse)
+            .count() as f64;
+        let not_diffuse = n as f64 - diffuse_ok;
+        let sd = (n as f64 * alpha * (1.0 - alpha)).sqrt();
+        let expected = n as f64 * alpha;
+        eprintln!(
+            "{set}: alpha {alpha:.4}: zero pixel-patches kept {kept_zero} (expected {expected:.0} +- {sd:.1}), diffuse not diffuse {not_diffuse}"
+        );
+        assert!(
+            (kept_zero - expected).abs() <= 4.0 * sd,
+            "{set}: {kept_zero} of {n} zero pixel-patches kept, stated rate gives {expected:.0} +- {sd:.1}"
+        );
+        assert!(
+            not_diffuse <= expected + 4.0 * sd,
+            "{set}: {not_diffuse} of {n} diffuse pixel-patches not diffuse, stated rate gives at most {expected:.0} +- {sd:.1}"
+        );
+    }
+}
+
+/// `sum over the pixel's entries and channels of r * mean(env over
+/// support) + rd * mean(env over patch)` for `env(u) = 1 + g u`.
+fn relit_energy(fits: &[PixelFit], g: f64) -> f64 {
+    let mean_env = |s: &Support, shear: f32| {
+        let strips = s.strips(shear, FRAME);
+        let (mut num, mut den) = (0.0, 0.0);
+        for b in strips.as_slice() {
+            let area = b.width() as f64 * b.height() as f64;
+            num += area * (1.0 + g * (b.x0 as f64 + b.x1 as f64) / (2.0 * FRAME.w as f64));
+            den += area;
+        }
+        num / den.max(1e-300)
+    };
+    let whole = Support::whole(FRAME);
+    fits.iter()
+        .map(|f| {
+            let shear = if f.is_sheared() { f.shear } else { 0.0 };
+            let e_s = mean_env(&f.support, shear);
+            let e_w = mean_env(&whole, 0.0);
+            (0..3)
+                .map(|c| f.r[c] as f64 * e_s + f.rd[c] as f64 * e_w)
+                .sum::<f64>()
+        })
+        .sum()
+}
+
+/// A faint diffuse patch set (relative noise larger than the reading, the
+/// solid-reading estimate about 2.4 sigma, so the clamp of a coefficient
+/// at zero adds 0.1 %): the relit energy,
+/// under a flat and a sloped environment, is the truth's within 1 % on
+/// average over noise draws; dropping faint readings as "nothing" would
+/// lose a fifth of it.
+#[test]
+fn relit_energy_of_faint_diffuse_patches_is_unbiased() {
+    let (n, draws, r) = (2000usize, 8u64, 0.02);
+    for set in [PatternSet::Moments11, PatternSet::Report9] {
+        for g in [0.0, 1.0] {
+            let mut ratio = 0.0;
+            let mut nothing = 0usize;
+            for draw in 0..draws {
+                let mut rng = SplitMix64::new(100 + draw);
+                let (images, relvars) = readings(set, &vec![r; n], 1.15, 1e-4, &mut rng);
+                let fits = fit(set, &images, &relvars, fit::tuning::SELECTION_Z);
+                nothing += n - fits.len();
+                let truth = n as f64 * 3.0 * r * (1.0 + 0.5 * g);
+                ratio += relit_energy(&fits, g) / truth;
+            }
+            let ratio = ratio / draws as f64;
+            eprintln!(
+                "{set}, env 1 + {g} u: relit / truth {ratio:.4}, nothing {nothing} of {}",
+                n * draws as usize
+            );
+            assert!(
+                (ratio - 1.0).abs() < 0.01,
+                "{set}, env 1 + {g} u: relit energy {ratio:.4} of the truth"
+            );
+        }
+    }
+}
