@@ -147,7 +147,7 @@ fn main() {
         // (label, map, material) -> relative RMSE, for the acceptance checks.
         let mut per_map: BTreeMap<(String, usize, Material), f64> = BTreeMap::new();
         // (label, per class: relit sum, truth sum), for the energy table.
-        let mut energy: Vec<(String, BTreeMap<Material, (f64, f64)>)> = Vec::new();
+        let mut energy: Vec<(String, ClassSums)> = Vec::new();
         for opts in [
             FitOptions::with_method(Method::Lightstage),
             FitOptions::with_method(Method::Paper(Step::Pixels(1))),
@@ -308,6 +308,9 @@ fn main() {
     }
 }
 
+/// Per class: the relit image's sum and the truth's.
+type ClassSums = BTreeMap<Material, (f64, f64)>;
+
 /// Gaussian noise of relative standard deviation `rel` on every channel,
 /// stated in `relvar` (noise-free photographs get relvar 1e-6).
 fn add_noise(img: &mut RgbImage, rel: f64, rng: &mut hemi::rng::SplitMix64) {
@@ -323,7 +326,7 @@ fn add_noise(img: &mut RgbImage, rel: f64, rng: &mut hemi::rng::SplitMix64) {
 }
 
 /// Each class's relit energy over the truth's, per method.
-fn print_energy(energy: &[(String, BTreeMap<Material, (f64, f64)>)], shown: &[Material]) {
+fn print_energy(energy: &[(String, ClassSums)], shown: &[Material]) {
     println!("\nrelit energy / truth (sum over pixels, channels, maps and turns):\n");
     print!("| method |");
     for m in shown {

@@ -167,7 +167,7 @@ impl PatchStats {
         let (sx, sxx) = (self.abs_y[p] as f64, self.yy[p]);
         let (sv, sxv) = (self.noise[p] as f64, self.noise_abs_y[p] as f64);
         let det = k * sxx - sx * sx;
-        if !(det > 1e-6 * k * sxx) {
+        if det.is_nan() || det <= 1e-6 * k * sxx {
             return 0.0;
         }
         let a = (sv * sxx - sx * sxv) / det;

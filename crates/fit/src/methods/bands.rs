@@ -48,7 +48,7 @@ impl Bands {
 /// `Gamma(k / 2)` for a whole `k >= 1` (the degrees of freedom here are
 /// whole): from `Gamma(1) = 1`, `Gamma(1/2) = sqrt(pi)`, `Gamma(x + 1) = x Gamma(x)`.
 fn gamma_half(k: u32) -> f64 {
-    let (mut g, mut x) = if k % 2 == 0 {
+    let (mut g, mut x) = if k.is_multiple_of(2) {
         (1.0, 1.0)
     } else {
         (std::f64::consts::PI.sqrt(), 0.5)
@@ -66,7 +66,8 @@ fn gamma_half(k: u32) -> f64 {
 /// terms are positive, so the sum is accurate; for the few degrees of
 /// freedom and tails selection uses it converges in under 200 terms.
 pub(super) fn chi2_upper_tail(dof: f64, x: f64) -> f64 {
-    if !(x > 0.0) {
+    // (Also a NaN x.)
+    if x.is_nan() || x <= 0.0 {
         return 1.0;
     }
     let k = dof.round().max(1.0) as u32;

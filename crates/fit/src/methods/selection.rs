@@ -146,7 +146,8 @@ pub(super) fn select(
 pub(super) fn is_nothing(ctx: &Ctx<'_>, bands: &Bands, r_y: f64, zero_var: f64) -> bool {
     let floor = ctx.opts.noise_floor;
     let sigma0 = (zero_var.max(0.0) + floor * floor).sqrt();
-    !(r_y > bands.nothing * sigma0)
+    // A NaN estimate is nothing too.
+    r_y.is_nan() || r_y <= bands.nothing * sigma0
 }
 
 /// Chooses, by a nested noise test, among fitted candidates
