@@ -11,7 +11,8 @@
 //! adds Gaussian noise of relative standard deviation `S` to every
 //! photograph (stated in `relvar` as `S^2`; default 0: noise-free, relvar
 //! 1e-6). After the error table, a second table gives each class's relit
-//! energy (sum over pixels, channels, maps and turns) over the truth's.
+//! energy (sum over pixels, channels, maps and turns) over the truth's,
+//! and a third the share of pixel-patches each model got.
 
 use fit::basis::PatternBasis;
 use fit::support::PatchFrame;
@@ -148,6 +149,7 @@ fn main() {
         let mut per_map: BTreeMap<(String, usize, Material), f64> = BTreeMap::new();
         // (label, per class: relit sum, truth sum), for the energy table.
         let mut energy: Vec<(String, ClassSums)> = Vec::new();
+        let mut shares: Vec<(String, fit::Histogram)> = Vec::new();
         for opts in [
             FitOptions::with_method(Method::Lightstage),
             FitOptions::with_method(Method::Paper(Step::Pixels(1))),
@@ -273,9 +275,19 @@ fn main() {
                 print!(" {:.4} |", (s / n).sqrt());
             }
             println!();
+            let mut hist = fit::Histogram::default();
+            for f in &fields {
+                let h = &f.header.histogram;
+                hist.nothing += h.nothing;
+                hist.diffuse += h.diffuse;
+                hist.support += h.support;
+                hist.diffuse_support += h.diffuse_support;
+            }
+            shares.push((label.clone(), hist));
             energy.push((label, sums));
         }
         print_energy(&energy, &shown);
+        print_shares(&shares);
         // The acceptance, map by map: fast (and fast + select) against paper
         // on every class, and against the light stage on mirror and glass.
         for cand in ["fast", "fast+refine", "fast+select"] {
@@ -341,5 +353,22 @@ fn print_energy(energy: &[(String, ClassSums)], shown: &[Material]) {
             print!(" {:.4} |", if b > 0.0 { a / b } else { 0.0 });
         }
         println!();
+    }
+}
+
+/// The share of pixel-patches each model got, per method.
+fn print_shares(shares: &[(String, fit::Histogram)]) {
+    println!("\nshare of pixel-patches per model:\n");
+    println!("| method | nothing | diffuse | support | diffuse+support |");
+    println!("|---|---|---|---|---|");
+    for (label, h) in shares {
+        let n = (h.nothing + h.diffuse + h.support + h.diffuse_support).max(1) as f64;
+        println!(
+            "| {label} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            h.nothing as f64 / n,
+            h.diffuse as f64 / n,
+            h.support as f64 / n,
+            h.diffuse_support as f64 / n
+        );
     }
 }

@@ -28,7 +28,8 @@ struct FitArgs {
     /// Noise floor added to every reading (monitor full white = 1).
     #[arg(long, default_value_t = fit::tuning::NOISE_FLOOR)]
     noise_floor: f64,
-    /// Acceptance band of the selection test, in standard deviations.
+    /// Selection's false-alarm rate as a one-sided normal quantile: each of
+    /// its tests rejects a true simpler model with probability 1 - Phi(z).
     #[arg(long, default_value_t = fit::tuning::SELECTION_Z)]
     z: f64,
     /// Rounds of one-pixel refinement after the fast method's closed form.
