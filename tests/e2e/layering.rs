@@ -634,8 +634,6 @@ const KNOWN_STRING_ERRORS: &[&str] = &[
     "rig: crates/rig/src/backends.rs new",
     "rig: crates/rig/src/gphoto2_backend.rs gphoto2_config",
     "rig: crates/rig/src/lab_model.rs shared_lab",
-    "rig: crates/rig/src/merge.rs merge_files",
-    "rig: crates/rig/src/merge.rs merge_side",
 ];
 
 /// Functions still over [`MAX_FUNCTION_LINES`].

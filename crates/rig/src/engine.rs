@@ -935,10 +935,10 @@ impl Engine {
             }
         }
         let curve = self.session.response_curve();
-        merge_files(&files, curve.as_deref()).map_err(|reason| {
+        merge_files(&files, curve.as_deref()).map_err(|e| {
             EngineError::Merge {
                 what: what(),
-                reason,
+                reason: e.to_string(),
             }
             .into()
         })
@@ -1113,12 +1113,12 @@ impl Engine {
                 shutter,
             )?;
             let curve = self.session.response_curve();
-            imgs.push(merge_files(&image, curve.as_deref()).map_err(|reason| {
-                EngineError::Merge {
+            imgs.push(
+                merge_files(&image, curve.as_deref()).map_err(|e| EngineError::Merge {
                     what: format!("check {side}"),
-                    reason,
-                }
-            })?);
+                    reason: e.to_string(),
+                })?,
+            );
         }
         let light_only = |refusal: Option<String>| SideCheck {
             expected: side,

@@ -77,7 +77,7 @@ pub use config::{ConfigError, RigConfig};
 pub use engine::{
     BracketShot, Control, Engine, EngineEvent, HealthAlarm, HealthReading, Outcome, Status,
 };
-pub use merge::merge_side;
+pub use merge::{merge_side, MergeError};
 pub use plan::{Estimate, Plan};
 pub use run_state::{Command, OperatorRequest, Refusal, RunState, RESUME_HINT};
 pub use session::Session;

@@ -110,7 +110,7 @@ fn main() -> anyhow::Result<()> {
             );
             if merge && outcome == rig::Outcome::Complete {
                 for side in cfg.capture.sides.clone() {
-                    rig::merge_side(engine.session(), side).map_err(anyhow::Error::msg)?;
+                    rig::merge_side(engine.session(), side)?;
                 }
             }
             match status.state {
@@ -130,7 +130,7 @@ fn main() -> anyhow::Result<()> {
             let cfg = rig::RigConfig::from_toml_str(&text, &session.join("config.toml"))?;
             // The capture engine may own the session meanwhile: read only.
             let s = rig::Session::open_read_only(&session, &cfg)?;
-            let entry = rig::merge_side(&s, side).map_err(anyhow::Error::msg)?;
+            let entry = rig::merge_side(&s, side)?;
             println!("merged {side}: dark patches {:?}", entry.dark_patches);
         }
     }

@@ -11,11 +11,72 @@ use crate::session::Session;
 use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry};
 use std::path::{Path, PathBuf};
 
+/// Why a bracket or a side cannot be merged.
+#[derive(Debug, thiserror::Error)]
+pub enum MergeError {
+    /// A bracket's files cannot be read or merged.
+    #[error(transparent)]
+    Hdr(#[from] hdr::Error),
+    /// The configured response curve cannot be loaded.
+    #[error("[camera] response_curve = {path:?}: {source}")]
+    Curve {
+        /// The configured file.
+        path: String,
+        /// Why it cannot be used.
+        source: hdr::Error,
+    },
+    /// An 8-bit JPEG bracket and no curve to linearise it.
+    #[error(
+        "{photograph} is 8-bit non-linear (JPEG): merging it needs the camera's response curve; \
+         set `response_curve = \"cam.json\"` in the rig configuration's [camera] table \
+         (make one with `hdr calibrate --out cam.json` from a bracket of a static, \
+         wide-range scene shot with this camera), or shoot raw (`format = \"raw\"`)"
+    )]
+    NoCurve {
+        /// The first non-linear photograph.
+        photograph: PathBuf,
+    },
+    /// The side is still being captured.
+    #[error("side {0} is not completely captured yet")]
+    NotCaptured(Side),
+    /// The plan has no geometry for the side.
+    #[error("side {0} has no geometry")]
+    NoGeometry(Side),
+    /// A patch's solid pattern, which every patch needs, was not taken.
+    #[error("{side} patch {patch}: the solid pattern is missing")]
+    SolidMissing {
+        /// The side.
+        side: Side,
+        /// The patch.
+        patch: usize,
+    },
+    /// Another merge holds the dataset.
+    #[error(transparent)]
+    Lock(#[from] hemi::lock::LockError),
+    /// The side's monitor calibration cannot be read.
+    #[error(transparent)]
+    Calibration(#[from] crate::calibration::CalibrationError),
+    /// A merged image or the manifest cannot be written or checked.
+    #[error(transparent)]
+    Dataset(#[from] hemi::Error),
+    /// A dataset directory cannot be made.
+    #[error("{path}: {source}")]
+    Directory {
+        /// The directory.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The manifest on disk cannot be read; it is never replaced.
+    #[error("{0}: the dataset's manifest is damaged; repair or remove it (the merged images stay), then merge again")]
+    DamagedManifest(hemi::Error),
+}
+
 /// Reads and merges one bracket's image files. A body that delivers RAW and
 /// JPEG is merged from its raws alone (linear, nothing to calibrate); a
 /// JPEG-only bracket needs the camera's response curve, `curve`
 /// (`[camera] response_curve`), and is refused with what to do without one.
-pub fn merge_files(files: &[PathBuf], curve: Option<&Path>) -> Result<RgbImage, String> {
+pub fn merge_files(files: &[PathBuf], curve: Option<&Path>) -> Result<RgbImage, MergeError> {
     let is_jpeg = |p: &PathBuf| {
         p.extension()
             .and_then(|e| e.to_str())
@@ -23,31 +84,27 @@ pub fn merge_files(files: &[PathBuf], curve: Option<&Path>) -> Result<RgbImage, 
     };
     let raws: Vec<PathBuf> = files.iter().filter(|p| !is_jpeg(p)).cloned().collect();
     let files = if raws.is_empty() { files } else { &raws[..] };
-    let shots =
-        hdr::read_bracket(files, None, &hdr::ReadOptions::default()).map_err(|e| e.to_string())?;
+    let shots = hdr::read_bracket(files, None, &hdr::ReadOptions::default())?;
     let nonlinear = shots
         .iter()
         .find(|s| matches!(s.pixels, hdr::Pixels::Nonlinear8(_)));
     let loaded = match (nonlinear, curve) {
         (None, _) => None,
-        (Some(_), Some(path)) => Some(hdr::ResponseCurve::load(path).map_err(|e| {
-            format!(
-                "[camera] response_curve = {:?}: {e}",
-                path.display().to_string()
+        (Some(_), Some(path)) => {
+            Some(
+                hdr::ResponseCurve::load(path).map_err(|source| MergeError::Curve {
+                    path: path.display().to_string(),
+                    source,
+                })?,
             )
-        })?),
+        }
         (Some(shot), None) => {
-            return Err(format!(
-                "{} is 8-bit non-linear (JPEG): merging it needs the camera's response curve; \
-                 set `response_curve = \"cam.json\"` in the rig configuration's [camera] table \
-                 (make one with `hdr calibrate --out cam.json` from a bracket of a static, \
-                 wide-range scene shot with this camera), or shoot raw (`format = \"raw\"`)",
-                shot.path.display()
-            ))
+            return Err(MergeError::NoCurve {
+                photograph: shot.path.clone(),
+            })
         }
     };
-    let merged = hdr::merge_bracket(&shots, loaded.as_ref(), &hdr::MergeOptions::default())
-        .map_err(|e| e.to_string())?;
+    let merged = hdr::merge_bracket(&shots, loaded.as_ref(), &hdr::MergeOptions::default())?;
     Ok(merged.image)
 }
 
@@ -91,25 +148,20 @@ pub const DATASET_LOCK_WAIT: std::time::Duration = std::time::Duration::from_sec
 /// Merges side `side` of the session into the dataset; returns its entry.
 /// One merge at a time writes a dataset: a second waits for the first
 /// (up to [`DATASET_LOCK_WAIT`]).
-pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
+pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError> {
     if !session.sides_done().contains(&side) {
-        return Err(format!("side {side} is not completely captured yet"));
+        return Err(MergeError::NotCaptured(side));
     }
     let _lock = hemi::lock::DirLock::acquire_waiting(
         &session.dir.join("dataset"),
         "dataset.lock",
         "dataset",
         DATASET_LOCK_WAIT,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let plan = &session.plan;
-    let setup = plan
-        .cube
-        .side(side)
-        .ok_or_else(|| format!("side {side} has no geometry"))?;
+    let setup = plan.cube.side(side).ok_or(MergeError::NoGeometry(side))?;
     let cal_rel = PathBuf::from("calibration").join(format!("{side}.json"));
-    let cal = crate::calibration::Calibration::load(&session.dir.join(&cal_rel))
-        .map_err(|e| e.to_string())?;
+    let cal = crate::calibration::Calibration::load(&session.dir.join(&cal_rel))?;
     let files_of = |stage: Stage| -> Vec<PathBuf> {
         crate::config_speeds(plan)
             .iter()
@@ -136,9 +188,7 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
             let files = files_of(Stage::Pattern { patch, pattern });
             if files.is_empty() {
                 if pattern == Pattern::Solid {
-                    return Err(format!(
-                        "{side} patch {patch}: the solid pattern is missing"
-                    ));
+                    return Err(MergeError::SolidMissing { side, patch });
                 }
                 if !dark.contains(&patch) {
                     dark.push(patch);
@@ -156,10 +206,13 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
             img.meta.insert("hemi.pattern".into(), pattern.name());
             let rel = DatasetManifest::image_relpath(side, patch, pattern);
             let path = dataset.join(&rel);
-            std::fs::create_dir_all(path.parent().expect("has parent"))
-                .map_err(|e| format!("{}: {e}", path.display()))?;
-            img.write_exr(&path, hemi::image::ExrPrecision::F32)
-                .map_err(|e| e.to_string())?;
+            std::fs::create_dir_all(path.parent().expect("has parent")).map_err(|source| {
+                MergeError::Directory {
+                    path: path.clone(),
+                    source,
+                }
+            })?;
+            img.write_exr(&path, hemi::image::ExrPrecision::F32)?;
         }
     }
     // A dark patch's solid image stays: it says the patch lights nothing.
@@ -177,11 +230,9 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, String> {
 /// Adds or replaces `entry` in the manifest (the caller holds the
 /// dataset's lock). A manifest that cannot be read is an error: replacing
 /// it would drop the entries of the sides merged before.
-fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Result<(), String> {
+fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Result<(), MergeError> {
     let mut manifest = if dataset.join(hemi::dataset::MANIFEST_FILE).exists() {
-        DatasetManifest::load(dataset).map_err(|e| {
-            format!("{e}: the dataset's manifest is damaged; repair or remove it (the merged images stay), then merge again")
-        })?
+        DatasetManifest::load(dataset).map_err(MergeError::DamagedManifest)?
     } else {
         DatasetManifest::new(
             session.plan.cube.clone(),
@@ -200,8 +251,9 @@ fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Resul
     manifest
         .sides
         .sort_by_key(|s| order.iter().position(|o| *o == s.side));
-    manifest.validate().map_err(|e| e.to_string())?;
-    manifest.save(dataset).map_err(|e| e.to_string())
+    manifest.validate()?;
+    manifest.save(dataset)?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -238,6 +290,8 @@ mod tests {
             );
         }
         let e = merge_files(&jpegs, None).unwrap_err();
+        assert!(matches!(e, MergeError::NoCurve { .. }), "{e:?}");
+        let e = e.to_string();
         assert!(
             e.contains("shot0.jpg") && e.contains("response_curve") && e.contains("hdr calibrate"),
             "{e}"
@@ -249,7 +303,9 @@ mod tests {
         let from_jpeg = merge_files(&jpegs, Some(&curve_path)).unwrap();
         assert_eq!((from_jpeg.width, from_jpeg.height), (w, h));
         assert!(from_jpeg.all_finite());
-        let missing = merge_files(&jpegs, Some(&dir.path().join("nope.json"))).unwrap_err();
+        let missing = merge_files(&jpegs, Some(&dir.path().join("nope.json")))
+            .unwrap_err()
+            .to_string();
         assert!(
             missing.contains("response_curve") && missing.contains("nope.json"),
             "{missing}"
