@@ -630,11 +630,7 @@ const KNOWN_CIRCLES: &[&str] = &[
 ];
 
 /// Public functions still returning `Result<_, String>`.
-const KNOWN_STRING_ERRORS: &[&str] = &[
-    "rig: crates/rig/src/backends.rs new",
-    "rig: crates/rig/src/gphoto2_backend.rs gphoto2_config",
-    "rig: crates/rig/src/lab_model.rs shared_lab",
-];
+const KNOWN_STRING_ERRORS: &[&str] = &[];
 
 /// Functions still over [`MAX_FUNCTION_LINES`].
 const KNOWN_LONG_FUNCTIONS: &[&str] = &[

@@ -327,10 +327,10 @@ impl BuildContext {
         let f = &cfg.sim.faults;
         let faults: Box<dyn FaultSource> =
             if f.rate > 0.0 || !f.crash_at.is_empty() || !f.scripted.is_empty() {
-                Box::new(LabFaults::new(f).map_err(|reason| BackendError {
+                Box::new(LabFaults::new(f).map_err(|e| BackendError {
                     device: "camera",
                     backend: "sim".into(),
-                    reason,
+                    reason: e.to_string(),
                 })?)
             } else {
                 Box::new(NoFaults)
@@ -382,7 +382,7 @@ pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, 
         },
         dslr: vlab::DslrParams::default(),
     };
-    shared_lab(&spec).map_err(err)
+    shared_lab(&spec).map_err(|e| err(e.to_string()))
 }
 
 /// The virtual lab's fault plan ([`vlab::FaultPlan`]) as the simulated
@@ -401,9 +401,9 @@ impl LabFaults {
     /// The plan of `sim.faults`: `rate` shared evenly among `kinds` (each
     /// drawn independently per call where it applies), the scripted faults
     /// as they are, the draw seeded by `seed`.
-    pub fn new(cfg: &crate::config::SimFaultsConfig) -> Result<LabFaults, String> {
+    pub fn new(cfg: &crate::config::SimFaultsConfig) -> vlab::Result<LabFaults> {
         Ok(LabFaults {
-            plan: vlab::FaultPlan::new(lab_fault_config(cfg)).map_err(|e| e.to_string())?,
+            plan: vlab::FaultPlan::new(lab_fault_config(cfg))?,
             rng: vlab::Rng::new(cfg.seed),
             crash_at: cfg.crash_at.clone(),
         })

@@ -29,37 +29,66 @@ use std::time::Duration;
 /// Subcommand of the `rig` binary that serves as camera host.
 pub const CAMERA_HOST_MODE: &str = "camera-host";
 
-fn seconds(field: &str, v: Option<f64>, default: f64) -> Result<Duration, String> {
+/// A `[camera]` setting the gphoto2 backend cannot use.
+#[derive(Debug, thiserror::Error)]
+pub enum Gphoto2ConfigError {
+    /// A setting the backend needs is not given.
+    #[error("camera.{field}: required by the gphoto2 backend ({example})")]
+    Missing {
+        /// The setting.
+        field: &'static str,
+        /// What a value looks like.
+        example: &'static str,
+    },
+    /// The port names no bus libgphoto2 can reach.
+    #[error("camera.port: `{0}` is neither `usb:BUS,ADDR` nor `ptpip:HOST:PORT[:EVENTPORT]`")]
+    Port(String),
+    /// `host = []`.
+    #[error("camera.host: empty (give the program, then its arguments)")]
+    EmptyHost,
+    /// A time that is not a positive number of seconds.
+    #[error("camera.{field}: {value} is not a positive number of seconds")]
+    Seconds {
+        /// The setting.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// No camera host program could be found.
+    #[error("camera host: {0}")]
+    Host(#[from] devices::CameraError),
+}
+
+fn seconds(
+    field: &'static str,
+    v: Option<f64>,
+    default: f64,
+) -> Result<Duration, Gphoto2ConfigError> {
     let s = v.unwrap_or(default);
     if s.is_finite() && s > 0.0 {
         Ok(Duration::from_secs_f64(s))
     } else {
-        Err(format!(
-            "camera.{field}: {s} is not a positive number of seconds"
-        ))
+        Err(Gphoto2ConfigError::Seconds { field, value: s })
     }
 }
 
 /// The backend's settings from the configuration.
-pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
+pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, Gphoto2ConfigError> {
     let c = &cfg.camera;
-    let model = c
-        .model
-        .as_deref()
-        .ok_or("camera.model: required by the gphoto2 backend (e.g. \"Canon EOS 5D Mark II\")")?;
-    let port = c.port.as_deref().ok_or(
-        "camera.port: required by the gphoto2 backend (`usb:BUS,ADDR` or `ptpip:HOST:PORT`)",
-    )?;
+    let model = c.model.as_deref().ok_or(Gphoto2ConfigError::Missing {
+        field: "model",
+        example: "e.g. \"Canon EOS 5D Mark II\"",
+    })?;
+    let port = c.port.as_deref().ok_or(Gphoto2ConfigError::Missing {
+        field: "port",
+        example: "`usb:BUS,ADDR` or `ptpip:HOST:PORT`",
+    })?;
     if !(port.starts_with("usb:") || port.starts_with("ptpip:")) {
-        return Err(format!(
-            "camera.port: `{port}` is neither `usb:BUS,ADDR` nor `ptpip:HOST:PORT[:EVENTPORT]`"
-        ));
+        return Err(Gphoto2ConfigError::Port(port.to_string()));
     }
     let host = match &c.host {
         Some(cmd) => {
-            let (program, args) = cmd
-                .split_first()
-                .ok_or("camera.host: empty (give the program, then its arguments)")?;
+            let (program, args) = cmd.split_first().ok_or(Gphoto2ConfigError::EmptyHost)?;
             HostCommand {
                 program: program.into(),
                 args: args.to_vec(),
@@ -107,14 +136,12 @@ pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, String> {
     })
 }
 
-fn default_host() -> Result<HostCommand, String> {
+fn default_host() -> Result<HostCommand, Gphoto2ConfigError> {
     match HostCommand::sibling() {
         Ok(h) => Ok(h),
         // The rig binary serves as its own host.
-        Err(_) if is_rig_binary() => {
-            HostCommand::this_exe(CAMERA_HOST_MODE).map_err(|e| e.to_string())
-        }
-        Err(e) => Err(e.to_string()),
+        Err(_) if is_rig_binary() => Ok(HostCommand::this_exe(CAMERA_HOST_MODE)?),
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -133,10 +160,10 @@ pub fn gphoto2_camera(
     cfg: &RigConfig,
     _ctx: &mut BuildContext,
 ) -> Result<CameraFactory, BackendError> {
-    let g = gphoto2_config(cfg).map_err(|reason| BackendError {
+    let g = gphoto2_config(cfg).map_err(|e| BackendError {
         device: "camera",
         backend: "gphoto2".into(),
-        reason,
+        reason: e.to_string(),
     })?;
     if let Some(home) = &g.home {
         std::fs::create_dir_all(home).map_err(|e| BackendError {
@@ -230,17 +257,21 @@ mod tests {
         assert_eq!(g.open_timeout, Duration::from_secs(5));
         assert_eq!(g.host.args, vec!["camera-host".to_string()]);
         assert_eq!(g.home.as_deref(), Some(std::path::Path::new("/tmp/h")));
-        let e = gphoto2_config(&cfg("backend = \"gphoto2\"\nport = \"usb:001,002\"")).unwrap_err();
+        let e = gphoto2_config(&cfg("backend = \"gphoto2\"\nport = \"usb:001,002\""))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("camera.model"), "{e}");
         let e = gphoto2_config(&cfg(
             "backend = \"gphoto2\"\nmodel = \"x\"\nport = \"serial:/dev/ttyS0\"\nhost = [\"h\"]",
         ))
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("camera.port"), "{e}");
         let e = gphoto2_config(&cfg(
             "backend = \"gphoto2\"\nmodel = \"x\"\nport = \"usb:1,2\"\nhost = [\"h\"]\ncapture_timeout_s = -1.0",
         ))
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("capture_timeout_s"), "{e}");
     }
 }

@@ -196,7 +196,7 @@ static LABS: LabCache = Mutex::new(Vec::new());
 
 /// The lab of `spec`, precomputed on first use and shared afterwards (one
 /// precomputation per distinct spec per process).
-pub fn shared_lab(spec: &LabSpec) -> Result<Arc<Lab>, String> {
+pub fn shared_lab(spec: &LabSpec) -> vlab::Result<Arc<Lab>> {
     let key = spec.key();
     // Held across the precomputation so two callers wait for one result.
     let mut labs = LABS.lock().unwrap_or_else(|e| e.into_inner());
@@ -208,14 +208,13 @@ pub fn shared_lab(spec: &LabSpec) -> Result<Arc<Lab>, String> {
         samples = spec.options.samples,
         "precomputing the virtual lab's light transport"
     );
-    let transport =
-        Transport::precompute(&spec.scene, &spec.cube, &spec.options).map_err(|e| e.to_string())?;
+    let transport = Transport::precompute(&spec.scene, &spec.cube, &spec.options)?;
     tracing::info!(
         seconds = transport.precompute_seconds(),
         "light transport ready"
     );
-    let crt = Crt::new(spec.crt.clone()).map_err(|e| e.to_string())?;
-    let dslr = Dslr::new(spec.dslr.clone()).map_err(|e| e.to_string())?;
+    let crt = Crt::new(spec.crt.clone())?;
+    let dslr = Dslr::new(spec.dslr.clone())?;
     let lab = Arc::new(Lab::new(transport, crt, dslr));
     // Few specs per process (tests build a handful); keep the last few.
     if labs.len() >= 4 {
