@@ -641,8 +641,6 @@ const KNOWN_STRING_ERRORS: &[&str] = &[
 /// Functions still over [`MAX_FUNCTION_LINES`].
 const KNOWN_LONG_FUNCTIONS: &[&str] = &[
     "hdr: crates/hdr/src/main.rs run",
-    "hdr: crates/hdr/src/merge.rs prepare",
-    "hdr: crates/hdr/src/merge.rs merge_bracket",
     "rig: crates/rig/src/config.rs validate",
     "rig: crates/rig/src/engine.rs capture_side",
 ];

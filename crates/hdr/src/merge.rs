@@ -28,10 +28,11 @@ use crate::error::{Error, Result};
 use crate::noise::SensorNoise;
 use crate::ratio::{self, ExposureDecision, ShotEstimate};
 use crate::response::{ResponseCurve, N_LEVELS};
-use crate::shot::{check_bracket, Pixels, Shot};
+use crate::shot::{check_bracket, Exposure, Pixels, Shot};
 use hemi::image::ExrPrecision;
 use hemi::RgbImage;
 use rayon::prelude::*;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Relative variance written for a pixel saturated in every shot: its value
@@ -366,6 +367,20 @@ impl Prepared<'_> {
     }
 }
 
+/// The per-level tables shared by every shot of a bracket: for 8-bit
+/// input, linear value, quantisation step and variance, state and hat
+/// weight of each level (zero tables for linear input).
+#[derive(Clone, Copy)]
+struct LevelTables {
+    lin: [[f32; N_LEVELS]; 3],
+    steps: [[f32; N_LEVELS]; 3],
+    qvar8: [[f32; N_LEVELS]; 3],
+    state8: [State; N_LEVELS],
+    hat8: [f32; N_LEVELS],
+    /// 8-bit levels at and above this are saturated.
+    saturation_level: usize,
+}
+
 pub(crate) fn prepare<'a>(
     shots: &'a [Shot],
     curve: Option<&ResponseCurve>,
@@ -373,23 +388,46 @@ pub(crate) fn prepare<'a>(
 ) -> Result<Vec<Prepared<'a>>> {
     check_bracket(shots)?;
     options.noise.validate()?;
-    let reference = &shots[0].exposure;
-    let (iso_ref, f_ref) = (reference.iso, reference.aperture);
+    let curve = bracket_curve(shots, curve)?;
+    let tables = level_tables(curve, options)?;
+    if !(options.raw_saturation > 0.0 && options.raw_saturation <= 1.0) {
+        return Err(Error::invalid("raw_saturation", "must be in (0, 1]"));
+    }
+    shots
+        .iter()
+        .map(|s| {
+            let mut p = prepare_shot(s, &shots[0].exposure, curve, &tables, options)?;
+            p.set_tau(p.tau);
+            Ok(p)
+        })
+        .collect()
+}
+
+/// The response curve the bracket is merged through: required for 8-bit
+/// non-linear shots, ignored (with a warning) for linear ones.
+fn bracket_curve<'c>(
+    shots: &[Shot],
+    curve: Option<&'c ResponseCurve>,
+) -> Result<Option<&'c ResponseCurve>> {
     let nonlinear = matches!(shots[0].pixels, Pixels::Nonlinear8(_));
-    let curve = match (nonlinear, curve) {
-        (true, None) => {
-            return Err(Error::Bracket(format!(
-                "{} is 8-bit non-linear: merging it needs a response curve (hdr calibrate)",
-                shots[0].path.display()
-            )))
-        }
-        (true, Some(c)) => Some(c),
+    match (nonlinear, curve) {
+        (true, None) => Err(Error::Bracket(format!(
+            "{} is 8-bit non-linear: merging it needs a response curve (hdr calibrate)",
+            shots[0].path.display()
+        ))),
+        (true, Some(c)) => Ok(Some(c)),
         (false, Some(c)) => {
             tracing::warn!(curve = %c.id, "linear input: the response curve is not used");
-            None
+            Ok(None)
         }
-        (false, None) => None,
-    };
+        (false, None) => Ok(None),
+    }
+}
+
+/// The per-level tables of 8-bit input from the curve and the JPEG
+/// settings: quantisation plus encoding noise, and which levels are
+/// clipped black, valid or saturated.
+fn level_tables(curve: Option<&ResponseCurve>, options: &MergeOptions) -> Result<LevelTables> {
     let lin = curve
         .map(|c| c.linear_tables())
         .unwrap_or([[0.0; N_LEVELS]; 3]);
@@ -425,90 +463,113 @@ pub(crate) fn prepare<'a>(
         };
         hat8[z] = ((z - lo.min(z)).min(hi.saturating_sub(z))) as f32;
     }
-    if !(options.raw_saturation > 0.0 && options.raw_saturation <= 1.0) {
-        return Err(Error::invalid("raw_saturation", "must be in (0, 1]"));
+    Ok(LevelTables {
+        lin,
+        steps,
+        qvar8,
+        state8,
+        hat8,
+        saturation_level: hi,
+    })
+}
+
+/// A shot's effective exposure: its time scaled to the ISO and aperture of
+/// the reference shot; an error if that is not a positive finite time.
+fn effective_exposure(s: &Shot, reference: &Exposure) -> Result<f64> {
+    let e = &s.exposure;
+    let mut scale = 1.0;
+    if let (Some(a), Some(b)) = (e.iso, reference.iso) {
+        scale *= a as f64 / b as f64;
     }
-    shots
-        .iter()
-        .map(|s| {
-            let e = &s.exposure;
-            let mut scale = 1.0;
-            if let (Some(a), Some(b)) = (e.iso, iso_ref) {
-                scale *= a as f64 / b as f64;
-            }
-            if let (Some(a), Some(b)) = (e.aperture, f_ref) {
-                scale *= (b as f64 / a as f64).powi(2);
-            }
-            let tau = e.seconds * scale;
-            if !(tau.is_finite() && tau > 0.0) {
-                return Err(Error::bad_field(
-                    &s.path,
-                    "exposure time",
-                    format!("{tau} s is not usable"),
-                ));
-            }
-            let full_scale = options.noise.full_scale_e(e.iso);
-            let read_var = options.noise.floor(e.iso).powi(2);
-            let (data8, data16, black, inv_range, sat_dn, qvar16, y_sat) = match &s.pixels {
-                Pixels::Nonlinear8(d) => {
-                    let ys = [0, 1, 2].map(|c| lin[c][hi.min(255)] as f64);
-                    (d.as_slice(), &[][..], 0.0, 0.0, 0.0, 0.0, ys)
-                }
-                Pixels::Linear16 { data, black, white } => {
-                    let range = white - black;
-                    let sat = black + options.raw_saturation * range;
-                    let ys = (options.raw_saturation) as f64;
-                    (
-                        &[][..],
-                        data.as_slice(),
-                        *black,
-                        1.0 / range,
-                        sat,
-                        1.0 / (12.0 * range * range),
-                        [ys; 3],
-                    )
-                }
-            };
-            let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
-            let y_clip = if data8.is_empty() {
-                y_sat
-            } else {
-                let top = hi.saturating_sub(RELIABLE_LEVEL_MARGIN).min(255);
-                [0, 1, 2].map(|c| lin[c][top] as f64)
-            };
-            let (reliable8, reliable_range) =
-                reliable_levels(curve, &lin, &steps, floor, y_sat, !data8.is_empty(), hi);
-            Ok(Prepared {
-                tau,
-                data8,
-                data16,
-                lin,
-                qvar8,
-                state8,
-                hat8,
-                black,
-                inv_range,
-                sat_dn,
-                qvar16,
-                full_scale,
-                read_var,
-                floor,
-                y_sat,
-                y_clip,
-                reliable_range,
-                reliable8,
-                first8: Vec::new(),
-                weighting: options.weighting,
-                inv_tau: 1.0 / tau,
-            })
-        })
-        .map(|p: Result<Prepared>| {
-            p.map(|mut p| {
-                p.set_tau(p.tau);
-                p
-            })
-        })
-        .collect()
+    if let (Some(a), Some(b)) = (e.aperture, reference.aperture) {
+        scale *= (b as f64 / a as f64).powi(2);
+    }
+    let tau = e.seconds * scale;
+    if !(tau.is_finite() && tau > 0.0) {
+        return Err(Error::bad_field(
+            &s.path,
+            "exposure time",
+            format!("{tau} s is not usable"),
+        ));
+    }
+    Ok(tau)
+}
+
+/// One shot prepared for the merge: its effective exposure, noise at its
+/// ISO, how its native samples decode, its saturation and noise floor, and
+/// which of its samples ratio estimation may use. The first-pass weights
+/// are filled in by [`Prepared::set_tau`].
+fn prepare_shot<'a>(
+    s: &'a Shot,
+    reference: &Exposure,
+    curve: Option<&ResponseCurve>,
+    tables: &LevelTables,
+    options: &MergeOptions,
+) -> Result<Prepared<'a>> {
+    let LevelTables {
+        lin,
+        steps,
+        qvar8,
+        state8,
+        hat8,
+        saturation_level: hi,
+    } = *tables;
+    let e = &s.exposure;
+    let tau = effective_exposure(s, reference)?;
+    let full_scale = options.noise.full_scale_e(e.iso);
+    let read_var = options.noise.floor(e.iso).powi(2);
+    let (data8, data16, black, inv_range, sat_dn, qvar16, y_sat) = match &s.pixels {
+        Pixels::Nonlinear8(d) => {
+            let ys = [0, 1, 2].map(|c| lin[c][hi.min(255)] as f64);
+            (d.as_slice(), &[][..], 0.0, 0.0, 0.0, 0.0, ys)
+        }
+        Pixels::Linear16 { data, black, white } => {
+            let range = white - black;
+            let sat = black + options.raw_saturation * range;
+            let ys = (options.raw_saturation) as f64;
+            (
+                &[][..],
+                data.as_slice(),
+                *black,
+                1.0 / range,
+                sat,
+                1.0 / (12.0 * range * range),
+                [ys; 3],
+            )
+        }
+    };
+    let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
+    let y_clip = if data8.is_empty() {
+        y_sat
+    } else {
+        let top = hi.saturating_sub(RELIABLE_LEVEL_MARGIN).min(255);
+        [0, 1, 2].map(|c| lin[c][top] as f64)
+    };
+    let (reliable8, reliable_range) =
+        reliable_levels(curve, &lin, &steps, floor, y_sat, !data8.is_empty(), hi);
+    Ok(Prepared {
+        tau,
+        data8,
+        data16,
+        lin,
+        qvar8,
+        state8,
+        hat8,
+        black,
+        inv_range,
+        sat_dn,
+        qvar16,
+        full_scale,
+        read_var,
+        floor,
+        y_sat,
+        y_clip,
+        reliable_range,
+        reliable8,
+        first8: Vec::new(),
+        weighting: options.weighting,
+        inv_tau: 1.0 / tau,
+    })
 }
 
 /// Lowest level ratio estimation uses (JPEG noise and the toe's steep
@@ -569,6 +630,57 @@ pub fn merge_bracket(
 ) -> Result<Merged> {
     let mut prepared = prepare(shots, curve, options)?;
     let nominal: Vec<f64> = prepared.iter().map(|p| p.tau).collect();
+    let estimates = correct_exposures(&mut prepared, shots, curve, options);
+    let (width, height) = (shots[0].width, shots[0].height);
+    let tau_min = prepared.iter().map(|p| p.tau).fold(f64::INFINITY, f64::min);
+    let tau_max = prepared.iter().map(|p| p.tau).fold(0.0, f64::max);
+    let floor_radiance = prepared
+        .iter()
+        .map(|p| p.floor / p.tau)
+        .fold(f64::INFINITY, f64::min);
+    let pixels = merge_pixels(&prepared, width, height, options.weighting, floor_radiance);
+    let report = MergeReport {
+        shots: shot_reports(shots, &prepared, &nominal, &estimates),
+        curve_id: curve
+            .filter(|_| !prepared[0].data8.is_empty())
+            .map(|c| c.id.clone()),
+        weighting: options.weighting,
+        n_saturated: pixels.n_saturated,
+        n_dark: pixels.n_dark,
+    };
+    log_exposures(&report);
+    // Built around the merged buffers: `RgbImage::new` would allocate (and
+    // zero) a second full-size pixel array only to drop it.
+    let mut image = RgbImage {
+        width,
+        height,
+        data: pixels.data,
+        relvar: Some(pixels.relvar),
+        meta: Default::default(),
+    };
+    write_metadata(
+        &mut image.meta,
+        &report,
+        &shots[0].exposure,
+        floor_radiance,
+        (tau_min, tau_max),
+    );
+    Ok(Merged {
+        image,
+        confidence: pixels.confidence,
+        report,
+    })
+}
+
+/// Measures the true exposure ratios when asked to (and there is more than
+/// one shot) and applies the accepted corrections to the shots' effective
+/// exposures; returns each shot's estimate and decision.
+fn correct_exposures(
+    prepared: &mut [Prepared],
+    shots: &[Shot],
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+) -> Vec<ShotEstimate> {
     let mut estimates = vec![
         ShotEstimate {
             measured_stops: 0.0,
@@ -581,22 +693,36 @@ pub fn merge_bracket(
         let remove_trend =
             curve.is_some_and(|c| !c.exponent_pinned) && !prepared[0].data8.is_empty();
         estimates =
-            ratio::estimate_exposures(&prepared, shots[0].width * shots[0].height, remove_trend);
+            ratio::estimate_exposures(prepared, shots[0].width * shots[0].height, remove_trend);
         for (p, e) in prepared.iter_mut().zip(&estimates) {
             p.set_tau(p.tau * e.applied_stops().exp2());
         }
     }
-    let (width, height) = (shots[0].width, shots[0].height);
+    estimates
+}
+
+/// The merged pixels of a bracket with their flags counted.
+struct MergedPixels {
+    data: Vec<[f32; 3]>,
+    relvar: Vec<f32>,
+    confidence: Vec<Confidence>,
+    n_saturated: usize,
+    n_dark: usize,
+}
+
+/// Merges every pixel of the prepared shots: radiance, relative variance
+/// and confidence, counting saturated and dark pixels.
+fn merge_pixels(
+    prepared: &[Prepared],
+    width: usize,
+    height: usize,
+    weighting: Weighting,
+    floor_radiance: f64,
+) -> MergedPixels {
     let n = width * height;
     let mut data = vec![[0f32; 3]; n];
     let mut relvar = vec![0f32; n];
     let mut confidence = vec![Confidence::Measured; n];
-    let tau_min = prepared.iter().map(|p| p.tau).fold(f64::INFINITY, f64::min);
-    let tau_max = prepared.iter().map(|p| p.tau).fold(0.0, f64::max);
-    let floor_radiance = prepared
-        .iter()
-        .map(|p| p.floor / p.tau)
-        .fold(f64::INFINITY, f64::min);
     // Row blocks: each task merges `ROW_BLOCK` whole rows straight from the
     // shots' native samples into its slice of the output, counting its
     // flags on the way; no per-shot float copy of the bracket is ever made.
@@ -611,9 +737,9 @@ pub fn merge_bracket(
             let (mut sat, mut dark) = (0usize, 0usize);
             for x in 0..d.len() {
                 let (value, rv, conf) = merge_pixel(
-                    &prepared,
+                    prepared,
                     b * block + x,
-                    options.weighting,
+                    weighting,
                     floor_radiance,
                     &mut scratch,
                 );
@@ -629,28 +755,42 @@ pub fn merge_bracket(
             (sat, dark)
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    let report = MergeReport {
-        shots: shots
-            .iter()
-            .zip(prepared.iter().zip(&nominal).zip(&estimates))
-            .map(|(s, ((p, nom), e))| {
-                let scale = p.tau / nom;
-                ShotReport {
-                    path: s.path.clone(),
-                    nominal_seconds: s.exposure.seconds,
-                    seconds: s.exposure.seconds * scale,
-                    correction_stops: scale.log2(),
-                    estimate: *e,
-                }
-            })
-            .collect(),
-        curve_id: curve
-            .filter(|_| !prepared[0].data8.is_empty())
-            .map(|c| c.id.clone()),
-        weighting: options.weighting,
+    MergedPixels {
+        data,
+        relvar,
+        confidence,
         n_saturated,
         n_dark,
-    };
+    }
+}
+
+/// Per shot, the nominal and the used exposure time, the correction
+/// between them and the estimate behind it.
+fn shot_reports(
+    shots: &[Shot],
+    prepared: &[Prepared],
+    nominal: &[f64],
+    estimates: &[ShotEstimate],
+) -> Vec<ShotReport> {
+    shots
+        .iter()
+        .zip(prepared.iter().zip(nominal).zip(estimates))
+        .map(|(s, ((p, nom), e))| {
+            let scale = p.tau / nom;
+            ShotReport {
+                path: s.path.clone(),
+                nominal_seconds: s.exposure.seconds,
+                seconds: s.exposure.seconds * scale,
+                correction_stops: scale.log2(),
+                estimate: *e,
+            }
+        })
+        .collect()
+}
+
+/// Logs each shot's exposure: nominal and used time, the measured
+/// correction, its uncertainty and the decision taken.
+fn log_exposures(report: &MergeReport) {
     for r in &report.shots {
         tracing::info!(
             shot = %r.path.display(),
@@ -663,21 +803,24 @@ pub fn merge_bracket(
             "exposure"
         );
     }
-    // Built around the merged buffers: `RgbImage::new` would allocate (and
-    // zero) a second full-size pixel array only to drop it.
-    let mut image = RgbImage {
-        width,
-        height,
-        data,
-        relvar: Some(relvar),
-        meta: Default::default(),
-    };
+}
+
+/// Writes the `hdr.*` metadata of a merge: the shots and their exposure
+/// corrections with the evidence, the curve and weights, the radiance unit
+/// (from the `reference` shot), the meaning of `relvar` and its flags, the
+/// flag counts, the dark bound and the range of effective exposures.
+fn write_metadata(
+    m: &mut BTreeMap<String, String>,
+    report: &MergeReport,
+    reference: &Exposure,
+    floor_radiance: f64,
+    (tau_min, tau_max): (f64, f64),
+) {
     let name = |p: &Path| {
         p.file_name()
             .map(|f| f.to_string_lossy().into_owned())
             .unwrap_or_default()
     };
-    let m = &mut image.meta;
     m.insert(
         "hdr.shots".into(),
         report
@@ -718,18 +861,13 @@ pub fn merge_bracket(
         "hdr.curve".into(),
         report.curve_id.clone().unwrap_or_else(|| "linear".into()),
     );
-    m.insert("hdr.weighting".into(), options.weighting.name().into());
+    m.insert("hdr.weighting".into(), report.weighting.name().into());
     m.insert(
         "hdr.unit".into(),
         format!(
             "full-scale fraction per second at ISO {} f/{}",
-            shots[0]
-                .exposure
-                .iso
-                .map(|i| i.to_string())
-                .unwrap_or("?".into()),
-            shots[0]
-                .exposure
+            reference.iso.map(|i| i.to_string()).unwrap_or("?".into()),
+            reference
                 .aperture
                 .map(|a| a.to_string())
                 .unwrap_or("?".into())
@@ -744,8 +882,8 @@ pub fn merge_bracket(
         format!("{RELVAR_SATURATED:e}"),
     );
     m.insert("hdr.relvar_dark".into(), format!("{RELVAR_DARK:e}"));
-    m.insert("hdr.n_saturated".into(), n_saturated.to_string());
-    m.insert("hdr.n_dark".into(), n_dark.to_string());
+    m.insert("hdr.n_saturated".into(), report.n_saturated.to_string());
+    m.insert("hdr.n_dark".into(), report.n_dark.to_string());
     m.insert(
         "hdr.dark_upper_bound".into(),
         format!("{:e}", floor_radiance),
@@ -754,11 +892,6 @@ pub fn merge_bracket(
         "hdr.tau_range_s".into(),
         format!("{tau_min:e}..{tau_max:e}"),
     );
-    Ok(Merged {
-        image,
-        confidence,
-        report,
-    })
 }
 
 fn ascii(s: &str) -> String {
