@@ -625,7 +625,6 @@ const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &["rig -> vlab", "rigd -> vlab"];
 
 /// Module import circles still to be cut.
 const KNOWN_CIRCLES: &[&str] = &[
-    "hdr: merge <-> ratio",
     "rig: backends <-> engine <-> supervise",
 ];
 

@@ -59,7 +59,9 @@
 pub mod error;
 pub mod merge;
 pub mod noise;
+mod options;
 pub mod plan;
+mod prepared;
 pub mod ratio;
 pub mod response;
 pub mod shot;

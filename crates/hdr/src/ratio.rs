@@ -19,7 +19,8 @@
 //! bracket usually means the curve is wrong, not the shutter. Every decision
 //! and its evidence is kept ([`ShotEstimate`]) and written into the merge.
 
-use crate::merge::{MergeOptions, Prepared};
+use crate::options::MergeOptions;
+use crate::prepared::Prepared;
 use crate::response::ResponseCurve;
 use crate::shot::Shot;
 use rayon::prelude::*;
@@ -397,7 +398,7 @@ pub fn exposure_estimates(
     curve: Option<&ResponseCurve>,
     options: &MergeOptions,
 ) -> crate::Result<Vec<ShotEstimate>> {
-    let prepared = crate::merge::prepare(shots, curve, options)?;
+    let prepared = crate::prepared::prepare(shots, curve, options)?;
     let n_pixels = shots[0].width * shots[0].height;
     let remove_trend = curve.is_some_and(|c| !c.exponent_pinned)
         && matches!(shots[0].pixels, crate::shot::Pixels::Nonlinear8(_));

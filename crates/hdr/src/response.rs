@@ -193,7 +193,7 @@ impl ResponseCurve {
             // curve and times (g -> a g, ln t -> a ln t) is pinned by taking
             // out the part of the correction that is linear in ln t.
             let merge_options = crate::merge::MergeOptions::default();
-            let mut prepared = crate::merge::prepare(shots, Some(&curve), &merge_options)?;
+            let mut prepared = crate::prepared::prepare(shots, Some(&curve), &merge_options)?;
             for ((p, s), &t) in prepared.iter_mut().zip(shots).zip(seconds) {
                 if t != s.exposure.seconds {
                     p.set_tau(p.tau / s.exposure.seconds * t);
