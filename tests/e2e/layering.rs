@@ -639,7 +639,6 @@ const KNOWN_STRING_ERRORS: &[&str] = &[
 
 /// Functions still over [`MAX_FUNCTION_LINES`].
 const KNOWN_LONG_FUNCTIONS: &[&str] = &[
-    "hdr: crates/hdr/src/main.rs run",
     "rig: crates/rig/src/config.rs validate",
     "rig: crates/rig/src/engine.rs capture_side",
 ];

@@ -297,30 +297,7 @@ fn run(cli: Cli) -> Result<()> {
                 refine_rounds,
                 ..defaults
             };
-            let curve = if ratios_from.is_empty() {
-                ResponseCurve::recover(&shots, &options)?
-            } else {
-                let paths = expand_reference(&ratios_from)?;
-                let reference = read_bracket(&paths, None, &ReadOptions::default())
-                    .context("reading the --ratios-from bracket")?;
-                ResponseCurve::recover_with_linear_reference(&shots, &reference, &options)?
-            };
-            curve.save(&out)?;
-            let plot = plot.unwrap_or_else(|| with_ext(&out, "png"));
-            curve.write_plot_png(&plot)?;
-            let unobserved: Vec<usize> = curve
-                .observed
-                .iter()
-                .map(|o| o.iter().filter(|k| **k == 0).count())
-                .collect();
-            say!(
-                "curve {} ({} shots) written to {} (plot {})",
-                curve.id,
-                shots.len(),
-                out.display(),
-                plot.display()
-            );
-            say!("levels filled in (never observed) per channel R,G,B: {unobserved:?}");
+            calibrate(&shots, &ratios_from, &options, &out, plot)
         }
         Command::Merge {
             out,
@@ -341,58 +318,13 @@ fn run(cli: Cli) -> Result<()> {
                 estimate_ratios: !nominal,
                 ..Default::default()
             };
-            let start = std::time::Instant::now();
-            let merged = hdr::merge_bracket(&shots, curve.as_ref(), &options)?;
-            // The samples are no longer needed: free them before the EXR
-            // writer makes its channel copies.
-            let n_shots = shots.len();
-            drop(shots);
-            let precision = if half {
-                ExrPrecision::F16
-            } else {
-                ExrPrecision::F32
+            let outputs = MergeOutputs {
+                out,
+                half,
+                preview,
+                confidence,
             };
-            let over = merged.write_exr(&out, precision)?;
-            let preview = preview.unwrap_or_else(|| with_ext(&out, "png"));
-            merged.image.write_preview_png(&preview)?;
-            if let Some(c) = confidence {
-                merged.write_confidence_png(&c)?;
-            }
-            say!(
-                "{:<40} {:>14} {:>14} {:>10} {:>17}  decision",
-                "shot",
-                "nominal s",
-                "used s",
-                "stops",
-                "measured stops"
-            );
-            for r in &merged.report.shots {
-                say!(
-                    "{:<40} {:>14.6e} {:>14.6e} {:>+10.4} {:>+9.4} ± {:<6.4}  {}",
-                    r.path.display(),
-                    r.nominal_seconds,
-                    r.seconds,
-                    r.correction_stops,
-                    r.estimate.measured_stops,
-                    r.estimate.sigma_stops,
-                    r.estimate.decision.name()
-                );
-            }
-            say!(
-                "merged {} shots into {} ({}x{}, {:?}) in {:.2} s; {} saturated and {} dark pixels flagged; preview {}",
-                n_shots,
-                out.display(),
-                merged.image.width,
-                merged.image.height,
-                precision,
-                start.elapsed().as_secs_f64(),
-                merged.report.n_saturated,
-                merged.report.n_dark,
-                preview.display()
-            );
-            if half && over > 0 {
-                say!("warning: {over} values above 65504 were clamped in the half-float file");
-            }
+            merge(shots, curve.as_ref(), &options, outputs)
         }
         Command::Plan {
             snr,
@@ -407,40 +339,14 @@ fn run(cli: Cli) -> Result<()> {
             noise,
         } => {
             let noise = noise.noise();
-            let stats = match (from, range) {
-                (Some(path), _)
-                    if path
-                        .extension()
-                        .is_some_and(|e| e.eq_ignore_ascii_case("exr")) =>
-                {
-                    let img = hemi::RgbImage::read_exr(&path)?;
-                    RadianceStats::from_image(&img, 0.01, 0.9999, headroom)?
-                }
-                (Some(path), _) => {
-                    let options = ReadOptions {
-                        seconds: time
-                            .as_deref()
-                            .map(|t| {
-                                hdr::shot::parse_seconds(t)
-                                    .context("--time is not an exposure time")
-                            })
-                            .transpose()?,
-                        ..Default::default()
-                    };
-                    let shot = hdr::read_shot(&path, &options)?;
-                    let curve = curve.map(|p| ResponseCurve::load(&p)).transpose()?;
-                    let m = MergeOptions {
-                        noise,
-                        ..Default::default()
-                    };
-                    RadianceStats::from_shot(&shot, curve.as_ref(), &m, headroom)?
-                }
-                (None, Some(r)) => {
-                    let (a, b) = r.split_once(':').context("--range must be MIN:MAX")?;
-                    RadianceStats::new(a.trim().parse()?, b.trim().parse()?)?
-                }
-                (None, None) => bail!("give --from FILE or --range MIN:MAX"),
+            let metering = Metering {
+                from,
+                range,
+                curve,
+                time,
+                headroom,
             };
+            let stats = radiance_stats(metering, &noise)?;
             let options = PlanOptions {
                 iso,
                 ..Default::default()
@@ -450,37 +356,220 @@ fn run(cli: Cli) -> Result<()> {
                 say!("{}", serde_json::to_string_pretty(&plan)?);
                 return Ok(());
             }
-            say!(
-                "radiance {:.3e} .. {:.3e}{} ({:.1} stops), target SNR {snr}",
-                stats.min,
-                stats.max,
-                if stats.top_clipped {
-                    " (top clipped: headroom added)"
-                } else {
-                    ""
-                },
-                (stats.max / stats.min).log2()
-            );
-            say!(
-                "{} exposures: {}",
-                plan.speeds.len(),
-                plan.speeds
-                    .iter()
-                    .map(|s| s.label())
-                    .collect::<Vec<_>>()
-                    .join(" ")
-            );
-            say!("{:>12} {:>10} {:>7}", "radiance", "SNR", "shots");
-            let step = (plan.levels.len() / 24).max(1);
-            for (k, l) in plan.levels.iter().enumerate() {
-                if k % step == 0 || k + 1 == plan.levels.len() {
-                    say!("{:>12.4e} {:>10.1} {:>7}", l.radiance, l.snr, l.n_shots);
-                }
-            }
-            if !plan.covered {
-                say!("warning: target SNR {snr} not reached everywhere (lowest {:.1}); allow more speeds or a lower target", plan.min_snr);
-            }
+            print_plan(&stats, &plan, snr)
         }
+    }
+}
+
+/// `hdr calibrate`: recovers the response curve from the shots (its
+/// exponent pinned by the linear bracket `ratios_from`, when given), saves
+/// it with its plot and says how many levels were never observed.
+fn calibrate(
+    shots: &[hdr::Shot],
+    ratios_from: &[PathBuf],
+    options: &CalibrateOptions,
+    out: &Path,
+    plot: Option<PathBuf>,
+) -> Result<()> {
+    let curve = if ratios_from.is_empty() {
+        ResponseCurve::recover(shots, options)?
+    } else {
+        let paths = expand_reference(ratios_from)?;
+        let reference = read_bracket(&paths, None, &ReadOptions::default())
+            .context("reading the --ratios-from bracket")?;
+        ResponseCurve::recover_with_linear_reference(shots, &reference, options)?
+    };
+    curve.save(out)?;
+    let plot = plot.unwrap_or_else(|| with_ext(out, "png"));
+    curve.write_plot_png(&plot)?;
+    let unobserved: Vec<usize> = curve
+        .observed
+        .iter()
+        .map(|o| o.iter().filter(|k| **k == 0).count())
+        .collect();
+    say!(
+        "curve {} ({} shots) written to {} (plot {})",
+        curve.id,
+        shots.len(),
+        out.display(),
+        plot.display()
+    );
+    say!("levels filled in (never observed) per channel R,G,B: {unobserved:?}");
+    Ok(())
+}
+
+/// The files `hdr merge` writes: the EXR (half floats or not), its preview
+/// and the optional confidence picture.
+struct MergeOutputs {
+    out: PathBuf,
+    half: bool,
+    preview: Option<PathBuf>,
+    confidence: Option<PathBuf>,
+}
+
+/// `hdr merge`: merges the bracket, writes the EXR, preview and confidence
+/// pictures, and prints each shot's exposure decision and a summary.
+fn merge(
+    shots: Vec<hdr::Shot>,
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+    outputs: MergeOutputs,
+) -> Result<()> {
+    let MergeOutputs {
+        out,
+        half,
+        preview,
+        confidence,
+    } = outputs;
+    let start = std::time::Instant::now();
+    let merged = hdr::merge_bracket(&shots, curve, options)?;
+    // The samples are no longer needed: free them before the EXR
+    // writer makes its channel copies.
+    let n_shots = shots.len();
+    drop(shots);
+    let precision = if half {
+        ExrPrecision::F16
+    } else {
+        ExrPrecision::F32
+    };
+    let over = merged.write_exr(&out, precision)?;
+    let preview = preview.unwrap_or_else(|| with_ext(&out, "png"));
+    merged.image.write_preview_png(&preview)?;
+    if let Some(c) = confidence {
+        merged.write_confidence_png(&c)?;
+    }
+    print_exposures(&merged.report)?;
+    say!(
+        "merged {} shots into {} ({}x{}, {:?}) in {:.2} s; {} saturated and {} dark pixels flagged; preview {}",
+        n_shots,
+        out.display(),
+        merged.image.width,
+        merged.image.height,
+        precision,
+        start.elapsed().as_secs_f64(),
+        merged.report.n_saturated,
+        merged.report.n_dark,
+        preview.display()
+    );
+    if half && over > 0 {
+        say!("warning: {over} values above 65504 were clamped in the half-float file");
+    }
+    Ok(())
+}
+
+/// Prints the table of shots of a merge: nominal and used time, the
+/// correction applied, the measured one with its uncertainty, the decision.
+fn print_exposures(report: &hdr::MergeReport) -> Result<()> {
+    say!(
+        "{:<40} {:>14} {:>14} {:>10} {:>17}  decision",
+        "shot",
+        "nominal s",
+        "used s",
+        "stops",
+        "measured stops"
+    );
+    for r in &report.shots {
+        say!(
+            "{:<40} {:>14.6e} {:>14.6e} {:>+10.4} {:>+9.4} ± {:<6.4}  {}",
+            r.path.display(),
+            r.nominal_seconds,
+            r.seconds,
+            r.correction_stops,
+            r.estimate.measured_stops,
+            r.estimate.sigma_stops,
+            r.estimate.decision.name()
+        );
+    }
+    Ok(())
+}
+
+/// Where `hdr plan` takes the scene's radiance from: a previous merge or a
+/// metering shot (with its curve and time), or a range given outright.
+struct Metering {
+    from: Option<PathBuf>,
+    range: Option<String>,
+    curve: Option<PathBuf>,
+    time: Option<String>,
+    headroom: f64,
+}
+
+/// The radiance range to plan for: read from a previous merge (EXR),
+/// measured on a metering shot (headroom added above its saturated
+/// pixels), or parsed from `MIN:MAX`.
+fn radiance_stats(metering: Metering, noise: &SensorNoise) -> Result<RadianceStats> {
+    let Metering {
+        from,
+        range,
+        curve,
+        time,
+        headroom,
+    } = metering;
+    Ok(match (from, range) {
+        (Some(path), _)
+            if path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("exr")) =>
+        {
+            let img = hemi::RgbImage::read_exr(&path)?;
+            RadianceStats::from_image(&img, 0.01, 0.9999, headroom)?
+        }
+        (Some(path), _) => {
+            let options = ReadOptions {
+                seconds: time
+                    .as_deref()
+                    .map(|t| hdr::shot::parse_seconds(t).context("--time is not an exposure time"))
+                    .transpose()?,
+                ..Default::default()
+            };
+            let shot = hdr::read_shot(&path, &options)?;
+            let curve = curve.map(|p| ResponseCurve::load(&p)).transpose()?;
+            let m = MergeOptions {
+                noise: *noise,
+                ..Default::default()
+            };
+            RadianceStats::from_shot(&shot, curve.as_ref(), &m, headroom)?
+        }
+        (None, Some(r)) => {
+            let (a, b) = r.split_once(':').context("--range must be MIN:MAX")?;
+            RadianceStats::new(a.trim().parse()?, b.trim().parse()?)?
+        }
+        (None, None) => bail!("give --from FILE or --range MIN:MAX"),
+    })
+}
+
+/// Prints a bracket plan: the radiance range and target, the speeds, a
+/// table of the SNR reached over the range, and a warning where the target
+/// is not reached.
+fn print_plan(stats: &RadianceStats, plan: &hdr::BracketPlan, snr: f64) -> Result<()> {
+    say!(
+        "radiance {:.3e} .. {:.3e}{} ({:.1} stops), target SNR {snr}",
+        stats.min,
+        stats.max,
+        if stats.top_clipped {
+            " (top clipped: headroom added)"
+        } else {
+            ""
+        },
+        (stats.max / stats.min).log2()
+    );
+    say!(
+        "{} exposures: {}",
+        plan.speeds.len(),
+        plan.speeds
+            .iter()
+            .map(|s| s.label())
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    say!("{:>12} {:>10} {:>7}", "radiance", "SNR", "shots");
+    let step = (plan.levels.len() / 24).max(1);
+    for (k, l) in plan.levels.iter().enumerate() {
+        if k % step == 0 || k + 1 == plan.levels.len() {
+            say!("{:>12.4e} {:>10.1} {:>7}", l.radiance, l.snr, l.n_shots);
+        }
+    }
+    if !plan.covered {
+        say!("warning: target SNR {snr} not reached everywhere (lowest {:.1}); allow more speeds or a lower target", plan.min_snr);
     }
     Ok(())
 }
