@@ -624,19 +624,13 @@ fn no_function_over_the_line_limit() {
 const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &["rig -> vlab", "rigd -> vlab"];
 
 /// Module import circles still to be cut.
-const KNOWN_CIRCLES: &[&str] = &[
-    "hdr: merge <-> ratio",
-    "rig: backends <-> engine <-> supervise",
-];
+const KNOWN_CIRCLES: &[&str] = &["rig: backends <-> engine <-> supervise"];
 
 /// Public functions still returning `Result<_, String>`.
 const KNOWN_STRING_ERRORS: &[&str] = &[];
 
 /// Functions still over [`MAX_FUNCTION_LINES`].
 const KNOWN_LONG_FUNCTIONS: &[&str] = &[
-    "hdr: crates/hdr/src/main.rs run",
-    "hdr: crates/hdr/src/merge.rs prepare",
-    "hdr: crates/hdr/src/merge.rs merge_bracket",
     "rig: crates/rig/src/config.rs validate",
     "rig: crates/rig/src/engine.rs capture_side",
 ];

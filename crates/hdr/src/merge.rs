@@ -25,13 +25,15 @@
 //! allocation. The result does not depend on the thread count.
 
 use crate::error::{Error, Result};
-use crate::noise::SensorNoise;
+pub use crate::options::{MergeOptions, Weighting};
+use crate::prepared::{prepare, Prepared, Sample, State};
 use crate::ratio::{self, ExposureDecision, ShotEstimate};
-use crate::response::{ResponseCurve, N_LEVELS};
-use crate::shot::{check_bracket, Pixels, Shot};
+use crate::response::ResponseCurve;
+use crate::shot::{Exposure, Shot};
 use hemi::image::ExrPrecision;
 use hemi::RgbImage;
 use rayon::prelude::*;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Relative variance written for a pixel saturated in every shot: its value
@@ -61,77 +63,6 @@ pub enum Confidence {
     /// Some channel was saturated in every shot; that channel holds the
     /// lower bound `y_sat / τ_min` and `relvar` is [`RELVAR_SATURATED`].
     Saturated = 2,
-}
-
-/// How samples are weighted.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Weighting {
-    /// Inverse variance from photon, read and quantisation noise.
-    Noise,
-    /// Debevec–Malik hat over the level range (for comparison).
-    Hat,
-}
-
-impl std::str::FromStr for Weighting {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "noise" => Ok(Weighting::Noise),
-            "hat" => Ok(Weighting::Hat),
-            _ => Err(Error::invalid(
-                "weights",
-                format!("`{s}` is not `noise` or `hat`"),
-            )),
-        }
-    }
-}
-
-impl Weighting {
-    fn name(self) -> &'static str {
-        match self {
-            Weighting::Noise => "noise",
-            Weighting::Hat => "hat",
-        }
-    }
-}
-
-/// Settings of [`merge_bracket`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct MergeOptions {
-    /// Sample weights.
-    pub weighting: Weighting,
-    /// Sensor noise model used by the weights and the variance.
-    pub noise: SensorNoise,
-    /// Estimate the true exposure ratios from the images (else trust the
-    /// nominal times).
-    pub estimate_ratios: bool,
-    /// Linear input: fraction of the black-to-white range at and above which
-    /// a sample counts as saturated.
-    pub raw_saturation: f32,
-    /// 8-bit input: levels at and above this are saturated.
-    pub jpeg_saturation_level: u8,
-    /// 8-bit input: levels at and below this are clipped black (no weight).
-    pub jpeg_dark_level: u8,
-    /// 8-bit input: extra noise of the encoding (JPEG), in levels (std).
-    pub jpeg_noise_levels: f32,
-    /// A sample is above the noise floor when its signal exceeds this many
-    /// read-noise standard deviations.
-    pub dark_floor_sigmas: f64,
-}
-
-impl Default for MergeOptions {
-    fn default() -> Self {
-        MergeOptions {
-            weighting: Weighting::Noise,
-            noise: SensorNoise::default(),
-            estimate_ratios: true,
-            raw_saturation: 0.98,
-            jpeg_saturation_level: 254,
-            jpeg_dark_level: 0,
-            jpeg_noise_levels: 0.5,
-            dark_floor_sigmas: 3.0,
-        }
-    }
 }
 
 /// What happened to one shot in a merge.
@@ -207,359 +138,6 @@ impl Merged {
     }
 }
 
-/// Whether a sample may be used.
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub(crate) enum State {
-    Valid,
-    Saturated,
-    Clipped,
-}
-
-/// One shot prepared for the merge: how to turn its values into linear
-/// samples with a variance.
-pub(crate) struct Prepared<'a> {
-    /// Effective exposure (seconds, scaled to the reference ISO/aperture).
-    pub tau: f64,
-    data8: &'a [u8],
-    data16: &'a [u16],
-    lin: [[f32; N_LEVELS]; 3],
-    qvar8: [[f32; N_LEVELS]; 3],
-    state8: [State; N_LEVELS],
-    hat8: [f32; N_LEVELS],
-    black: f32,
-    inv_range: f32,
-    sat_dn: f32,
-    qvar16: f32,
-    /// Electrons at full scale.
-    full_scale: f64,
-    /// Read variance in full-scale units.
-    read_var: f64,
-    /// Signal above which a sample is above the noise floor.
-    pub floor: f64,
-    /// Linear signal at the saturation threshold, per channel.
-    pub y_sat: [f64; 3],
-    /// Linear signal from which a sample may be a clipped one: 8-bit,
-    /// [`RELIABLE_LEVEL_MARGIN`] levels below saturation (a JPEG rings a
-    /// clipped region down by several levels); raw, `y_sat`.
-    y_clip: [f64; 3],
-    /// Per channel, `ln y` of the lowest and highest sample that ratio
-    /// estimation trusts (well exposed, at levels the curve is sure of).
-    pub reliable_range: [(f64, f64); 3],
-    /// 8-bit input: per channel and level, whether ratio estimation may use it.
-    reliable8: [[bool; N_LEVELS]; 3],
-    /// 8-bit input: per channel and level, the first-pass weight and
-    /// weight times radiance, `(w, w y / τ)` (weights from the measured
-    /// value depend on the level alone). Refreshed by [`Prepared::set_tau`].
-    first8: Vec<[[f64; 2]; N_LEVELS]>,
-    weighting: Weighting,
-    /// `1 / tau`, so the inner loops multiply.
-    inv_tau: f64,
-}
-
-/// A sample decoded for the merge, with its first-pass weight.
-#[derive(Clone, Copy)]
-pub(crate) struct Sample {
-    y: f32,
-    q: f32,
-    state: State,
-    h: f32,
-    w1: f64,
-    wx1: f64,
-}
-
-impl Prepared<'_> {
-    /// Sets the effective exposure and refreshes what depends on it.
-    pub(crate) fn set_tau(&mut self, tau: f64) {
-        self.tau = tau;
-        self.inv_tau = 1.0 / tau;
-        if self.data8.is_empty() {
-            return;
-        }
-        let mut tables = std::mem::take(&mut self.first8);
-        tables.resize(3, [[0.0; 2]; N_LEVELS]);
-        for (c, table) in tables.iter_mut().enumerate() {
-            for (z, entry) in table.iter_mut().enumerate() {
-                let y = self.lin[c][z] as f64;
-                let w = self.first_weight(y, self.qvar8[c][z], self.hat8[z]);
-                *entry = [w, w * y / self.tau];
-            }
-        }
-        self.first8 = tables;
-    }
-
-    #[inline]
-    fn first_weight(&self, y: f64, q: f32, h: f32) -> f64 {
-        match self.weighting {
-            Weighting::Noise => self.tau * self.tau / self.variance(y, q),
-            Weighting::Hat => h as f64,
-        }
-    }
-
-    /// The sample of pixel `p`, channel `c`, with its first-pass weight.
-    #[inline]
-    fn merge_sample(&self, p: usize, c: usize) -> Sample {
-        if !self.data8.is_empty() {
-            let z = self.data8[3 * p + c] as usize;
-            let [w1, wx1] = self.first8[c][z];
-            Sample {
-                y: self.lin[c][z],
-                q: self.qvar8[c][z],
-                state: self.state8[z],
-                h: self.hat8[z],
-                w1,
-                wx1,
-            }
-        } else {
-            let (y, q, state, h) = self.sample(p, c);
-            let w1 = self.first_weight(y as f64, q, h);
-            Sample {
-                y,
-                q,
-                state,
-                h,
-                w1,
-                wx1: w1 * y as f64 * self.inv_tau,
-            }
-        }
-    }
-
-    /// Linear value, quantisation variance, state and hat weight.
-    #[inline]
-    pub(crate) fn sample(&self, p: usize, c: usize) -> (f32, f32, State, f32) {
-        if !self.data8.is_empty() {
-            let z = self.data8[3 * p + c] as usize;
-            (
-                self.lin[c][z],
-                self.qvar8[c][z],
-                self.state8[z],
-                self.hat8[z],
-            )
-        } else {
-            let dn = self.data16[3 * p + c] as f32;
-            let y = (dn - self.black) * self.inv_range;
-            let state = if dn >= self.sat_dn {
-                State::Saturated
-            } else {
-                State::Valid
-            };
-            (y, self.qvar16, state, y.min(1.0 - y).max(0.0) + 1e-3)
-        }
-    }
-
-    /// Linear value if ratio estimation may use the sample: unsaturated,
-    /// well above the noise floor, and (8-bit) at a level the curve is sure of.
-    #[inline]
-    pub(crate) fn reliable(&self, p: usize, c: usize) -> Option<f32> {
-        if !self.data8.is_empty() {
-            let z = self.data8[3 * p + c] as usize;
-            return self.reliable8[c][z].then_some(self.lin[c][z]);
-        }
-        let (y, _, s, _) = self.sample(p, c);
-        let (lo, hi) = self.reliable_range[c];
-        let ln = (y.max(1e-30) as f64).ln();
-        (s == State::Valid && ln > lo && ln < hi).then_some(y)
-    }
-
-    #[inline]
-    fn variance(&self, y: f64, qvar: f32) -> f64 {
-        y.max(0.0) / self.full_scale + self.read_var + qvar as f64
-    }
-}
-
-pub(crate) fn prepare<'a>(
-    shots: &'a [Shot],
-    curve: Option<&ResponseCurve>,
-    options: &MergeOptions,
-) -> Result<Vec<Prepared<'a>>> {
-    check_bracket(shots)?;
-    options.noise.validate()?;
-    let reference = &shots[0].exposure;
-    let (iso_ref, f_ref) = (reference.iso, reference.aperture);
-    let nonlinear = matches!(shots[0].pixels, Pixels::Nonlinear8(_));
-    let curve = match (nonlinear, curve) {
-        (true, None) => {
-            return Err(Error::Bracket(format!(
-                "{} is 8-bit non-linear: merging it needs a response curve (hdr calibrate)",
-                shots[0].path.display()
-            )))
-        }
-        (true, Some(c)) => Some(c),
-        (false, Some(c)) => {
-            tracing::warn!(curve = %c.id, "linear input: the response curve is not used");
-            None
-        }
-        (false, None) => None,
-    };
-    let lin = curve
-        .map(|c| c.linear_tables())
-        .unwrap_or([[0.0; N_LEVELS]; 3]);
-    let steps = curve
-        .map(|c| c.step_tables())
-        .unwrap_or([[0.0; N_LEVELS]; 3]);
-    let mut qvar8 = [[0f32; N_LEVELS]; 3];
-    let extra = options.jpeg_noise_levels.max(0.0).powi(2);
-    for c in 0..3 {
-        for z in 0..N_LEVELS {
-            qvar8[c][z] = steps[c][z].powi(2) * (1.0 / 12.0 + extra);
-        }
-    }
-    let mut state8 = [State::Valid; N_LEVELS];
-    let mut hat8 = [0f32; N_LEVELS];
-    let (lo, hi) = (
-        options.jpeg_dark_level as usize,
-        options.jpeg_saturation_level as usize,
-    );
-    if hi <= lo + 1 {
-        return Err(Error::invalid(
-            "jpeg_saturation_level",
-            "must be above jpeg_dark_level + 1",
-        ));
-    }
-    for z in 0..N_LEVELS {
-        state8[z] = if z >= hi {
-            State::Saturated
-        } else if z <= lo {
-            State::Clipped
-        } else {
-            State::Valid
-        };
-        hat8[z] = ((z - lo.min(z)).min(hi.saturating_sub(z))) as f32;
-    }
-    if !(options.raw_saturation > 0.0 && options.raw_saturation <= 1.0) {
-        return Err(Error::invalid("raw_saturation", "must be in (0, 1]"));
-    }
-    shots
-        .iter()
-        .map(|s| {
-            let e = &s.exposure;
-            let mut scale = 1.0;
-            if let (Some(a), Some(b)) = (e.iso, iso_ref) {
-                scale *= a as f64 / b as f64;
-            }
-            if let (Some(a), Some(b)) = (e.aperture, f_ref) {
-                scale *= (b as f64 / a as f64).powi(2);
-            }
-            let tau = e.seconds * scale;
-            if !(tau.is_finite() && tau > 0.0) {
-                return Err(Error::bad_field(
-                    &s.path,
-                    "exposure time",
-                    format!("{tau} s is not usable"),
-                ));
-            }
-            let full_scale = options.noise.full_scale_e(e.iso);
-            let read_var = options.noise.floor(e.iso).powi(2);
-            let (data8, data16, black, inv_range, sat_dn, qvar16, y_sat) = match &s.pixels {
-                Pixels::Nonlinear8(d) => {
-                    let ys = [0, 1, 2].map(|c| lin[c][hi.min(255)] as f64);
-                    (d.as_slice(), &[][..], 0.0, 0.0, 0.0, 0.0, ys)
-                }
-                Pixels::Linear16 { data, black, white } => {
-                    let range = white - black;
-                    let sat = black + options.raw_saturation * range;
-                    let ys = (options.raw_saturation) as f64;
-                    (
-                        &[][..],
-                        data.as_slice(),
-                        *black,
-                        1.0 / range,
-                        sat,
-                        1.0 / (12.0 * range * range),
-                        [ys; 3],
-                    )
-                }
-            };
-            let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
-            let y_clip = if data8.is_empty() {
-                y_sat
-            } else {
-                let top = hi.saturating_sub(RELIABLE_LEVEL_MARGIN).min(255);
-                [0, 1, 2].map(|c| lin[c][top] as f64)
-            };
-            let (reliable8, reliable_range) =
-                reliable_levels(curve, &lin, &steps, floor, y_sat, !data8.is_empty(), hi);
-            Ok(Prepared {
-                tau,
-                data8,
-                data16,
-                lin,
-                qvar8,
-                state8,
-                hat8,
-                black,
-                inv_range,
-                sat_dn,
-                qvar16,
-                full_scale,
-                read_var,
-                floor,
-                y_sat,
-                y_clip,
-                reliable_range,
-                reliable8,
-                first8: Vec::new(),
-                weighting: options.weighting,
-                inv_tau: 1.0 / tau,
-            })
-        })
-        .map(|p: Result<Prepared>| {
-            p.map(|mut p| {
-                p.set_tau(p.tau);
-                p
-            })
-        })
-        .collect()
-}
-
-/// Lowest level ratio estimation uses (JPEG noise and the toe's steep
-/// curve make darker levels poor evidence).
-const RELIABLE_LEVEL_MIN: usize = 8;
-/// Levels this far below saturation are the highest ratio estimation uses
-/// (knees and JPEG ringing next to white).
-const RELIABLE_LEVEL_MARGIN: usize = 10;
-/// A level whose quantisation step exceeds this fraction of its value is
-/// too coarse (a knee) to measure ratios with.
-const RELIABLE_STEP: f32 = 0.08;
-
-/// Which samples ratio estimation may use: per channel and level for 8-bit
-/// input (observed during curve recovery, away from black and saturation,
-/// not in a knee), and per channel the range of `ln y` in use. Linear input
-/// uses the signal range alone: 20 noise floors (or 2 %) to 80 % of
-/// saturation.
-fn reliable_levels(
-    curve: Option<&ResponseCurve>,
-    lin: &[[f32; N_LEVELS]; 3],
-    steps: &[[f32; N_LEVELS]; 3],
-    floor: f64,
-    y_sat: [f64; 3],
-    eight_bit: bool,
-    saturation_level: usize,
-) -> ([[bool; N_LEVELS]; 3], [(f64, f64); 3]) {
-    let mut ok = [[false; N_LEVELS]; 3];
-    let mut range = [(0.0, 0.0); 3];
-    let y_lo = (20.0 * floor).max(0.02);
-    for c in 0..3 {
-        let y_hi = 0.8 * y_sat[c];
-        range[c] = (y_lo.ln(), y_hi.ln());
-        let Some(curve) = curve.filter(|_| eight_bit) else {
-            continue;
-        };
-        let top = saturation_level.saturating_sub(RELIABLE_LEVEL_MARGIN);
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for z in RELIABLE_LEVEL_MIN..top.min(N_LEVELS) {
-            let y = lin[c][z] as f64;
-            let fine = steps[c][z] <= RELIABLE_STEP * lin[c][z];
-            if curve.observed[c][z] > 0 && fine && y > y_lo && y < y_hi {
-                ok[c][z] = true;
-                lo = lo.min(y.ln());
-                hi = hi.max(y.ln());
-            }
-        }
-        range[c] = if lo < hi { (lo, hi + 1e-9) } else { (0.0, 1.0) };
-    }
-    (ok, range)
-}
-
 /// Merges a bracket (any order, any number of shots, same size and
 /// encoding). 8-bit shots need `curve`.
 pub fn merge_bracket(
@@ -569,6 +147,57 @@ pub fn merge_bracket(
 ) -> Result<Merged> {
     let mut prepared = prepare(shots, curve, options)?;
     let nominal: Vec<f64> = prepared.iter().map(|p| p.tau).collect();
+    let estimates = correct_exposures(&mut prepared, shots, curve, options);
+    let (width, height) = (shots[0].width, shots[0].height);
+    let tau_min = prepared.iter().map(|p| p.tau).fold(f64::INFINITY, f64::min);
+    let tau_max = prepared.iter().map(|p| p.tau).fold(0.0, f64::max);
+    let floor_radiance = prepared
+        .iter()
+        .map(|p| p.floor / p.tau)
+        .fold(f64::INFINITY, f64::min);
+    let pixels = merge_pixels(&prepared, width, height, options.weighting, floor_radiance);
+    let report = MergeReport {
+        shots: shot_reports(shots, &prepared, &nominal, &estimates),
+        curve_id: curve
+            .filter(|_| !prepared[0].data8.is_empty())
+            .map(|c| c.id.clone()),
+        weighting: options.weighting,
+        n_saturated: pixels.n_saturated,
+        n_dark: pixels.n_dark,
+    };
+    log_exposures(&report);
+    // Built around the merged buffers: `RgbImage::new` would allocate (and
+    // zero) a second full-size pixel array only to drop it.
+    let mut image = RgbImage {
+        width,
+        height,
+        data: pixels.data,
+        relvar: Some(pixels.relvar),
+        meta: Default::default(),
+    };
+    write_metadata(
+        &mut image.meta,
+        &report,
+        &shots[0].exposure,
+        floor_radiance,
+        (tau_min, tau_max),
+    );
+    Ok(Merged {
+        image,
+        confidence: pixels.confidence,
+        report,
+    })
+}
+
+/// Measures the true exposure ratios when asked to (and there is more than
+/// one shot) and applies the accepted corrections to the shots' effective
+/// exposures; returns each shot's estimate and decision.
+fn correct_exposures(
+    prepared: &mut [Prepared],
+    shots: &[Shot],
+    curve: Option<&ResponseCurve>,
+    options: &MergeOptions,
+) -> Vec<ShotEstimate> {
     let mut estimates = vec![
         ShotEstimate {
             measured_stops: 0.0,
@@ -581,22 +210,36 @@ pub fn merge_bracket(
         let remove_trend =
             curve.is_some_and(|c| !c.exponent_pinned) && !prepared[0].data8.is_empty();
         estimates =
-            ratio::estimate_exposures(&prepared, shots[0].width * shots[0].height, remove_trend);
+            ratio::estimate_exposures(prepared, shots[0].width * shots[0].height, remove_trend);
         for (p, e) in prepared.iter_mut().zip(&estimates) {
             p.set_tau(p.tau * e.applied_stops().exp2());
         }
     }
-    let (width, height) = (shots[0].width, shots[0].height);
+    estimates
+}
+
+/// The merged pixels of a bracket with their flags counted.
+struct MergedPixels {
+    data: Vec<[f32; 3]>,
+    relvar: Vec<f32>,
+    confidence: Vec<Confidence>,
+    n_saturated: usize,
+    n_dark: usize,
+}
+
+/// Merges every pixel of the prepared shots: radiance, relative variance
+/// and confidence, counting saturated and dark pixels.
+fn merge_pixels(
+    prepared: &[Prepared],
+    width: usize,
+    height: usize,
+    weighting: Weighting,
+    floor_radiance: f64,
+) -> MergedPixels {
     let n = width * height;
     let mut data = vec![[0f32; 3]; n];
     let mut relvar = vec![0f32; n];
     let mut confidence = vec![Confidence::Measured; n];
-    let tau_min = prepared.iter().map(|p| p.tau).fold(f64::INFINITY, f64::min);
-    let tau_max = prepared.iter().map(|p| p.tau).fold(0.0, f64::max);
-    let floor_radiance = prepared
-        .iter()
-        .map(|p| p.floor / p.tau)
-        .fold(f64::INFINITY, f64::min);
     // Row blocks: each task merges `ROW_BLOCK` whole rows straight from the
     // shots' native samples into its slice of the output, counting its
     // flags on the way; no per-shot float copy of the bracket is ever made.
@@ -611,9 +254,9 @@ pub fn merge_bracket(
             let (mut sat, mut dark) = (0usize, 0usize);
             for x in 0..d.len() {
                 let (value, rv, conf) = merge_pixel(
-                    &prepared,
+                    prepared,
                     b * block + x,
-                    options.weighting,
+                    weighting,
                     floor_radiance,
                     &mut scratch,
                 );
@@ -629,28 +272,42 @@ pub fn merge_bracket(
             (sat, dark)
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    let report = MergeReport {
-        shots: shots
-            .iter()
-            .zip(prepared.iter().zip(&nominal).zip(&estimates))
-            .map(|(s, ((p, nom), e))| {
-                let scale = p.tau / nom;
-                ShotReport {
-                    path: s.path.clone(),
-                    nominal_seconds: s.exposure.seconds,
-                    seconds: s.exposure.seconds * scale,
-                    correction_stops: scale.log2(),
-                    estimate: *e,
-                }
-            })
-            .collect(),
-        curve_id: curve
-            .filter(|_| !prepared[0].data8.is_empty())
-            .map(|c| c.id.clone()),
-        weighting: options.weighting,
+    MergedPixels {
+        data,
+        relvar,
+        confidence,
         n_saturated,
         n_dark,
-    };
+    }
+}
+
+/// Per shot, the nominal and the used exposure time, the correction
+/// between them and the estimate behind it.
+fn shot_reports(
+    shots: &[Shot],
+    prepared: &[Prepared],
+    nominal: &[f64],
+    estimates: &[ShotEstimate],
+) -> Vec<ShotReport> {
+    shots
+        .iter()
+        .zip(prepared.iter().zip(nominal).zip(estimates))
+        .map(|(s, ((p, nom), e))| {
+            let scale = p.tau / nom;
+            ShotReport {
+                path: s.path.clone(),
+                nominal_seconds: s.exposure.seconds,
+                seconds: s.exposure.seconds * scale,
+                correction_stops: scale.log2(),
+                estimate: *e,
+            }
+        })
+        .collect()
+}
+
+/// Logs each shot's exposure: nominal and used time, the measured
+/// correction, its uncertainty and the decision taken.
+fn log_exposures(report: &MergeReport) {
     for r in &report.shots {
         tracing::info!(
             shot = %r.path.display(),
@@ -663,21 +320,24 @@ pub fn merge_bracket(
             "exposure"
         );
     }
-    // Built around the merged buffers: `RgbImage::new` would allocate (and
-    // zero) a second full-size pixel array only to drop it.
-    let mut image = RgbImage {
-        width,
-        height,
-        data,
-        relvar: Some(relvar),
-        meta: Default::default(),
-    };
+}
+
+/// Writes the `hdr.*` metadata of a merge: the shots and their exposure
+/// corrections with the evidence, the curve and weights, the radiance unit
+/// (from the `reference` shot), the meaning of `relvar` and its flags, the
+/// flag counts, the dark bound and the range of effective exposures.
+fn write_metadata(
+    m: &mut BTreeMap<String, String>,
+    report: &MergeReport,
+    reference: &Exposure,
+    floor_radiance: f64,
+    (tau_min, tau_max): (f64, f64),
+) {
     let name = |p: &Path| {
         p.file_name()
             .map(|f| f.to_string_lossy().into_owned())
             .unwrap_or_default()
     };
-    let m = &mut image.meta;
     m.insert(
         "hdr.shots".into(),
         report
@@ -718,18 +378,13 @@ pub fn merge_bracket(
         "hdr.curve".into(),
         report.curve_id.clone().unwrap_or_else(|| "linear".into()),
     );
-    m.insert("hdr.weighting".into(), options.weighting.name().into());
+    m.insert("hdr.weighting".into(), report.weighting.name().into());
     m.insert(
         "hdr.unit".into(),
         format!(
             "full-scale fraction per second at ISO {} f/{}",
-            shots[0]
-                .exposure
-                .iso
-                .map(|i| i.to_string())
-                .unwrap_or("?".into()),
-            shots[0]
-                .exposure
+            reference.iso.map(|i| i.to_string()).unwrap_or("?".into()),
+            reference
                 .aperture
                 .map(|a| a.to_string())
                 .unwrap_or("?".into())
@@ -744,8 +399,8 @@ pub fn merge_bracket(
         format!("{RELVAR_SATURATED:e}"),
     );
     m.insert("hdr.relvar_dark".into(), format!("{RELVAR_DARK:e}"));
-    m.insert("hdr.n_saturated".into(), n_saturated.to_string());
-    m.insert("hdr.n_dark".into(), n_dark.to_string());
+    m.insert("hdr.n_saturated".into(), report.n_saturated.to_string());
+    m.insert("hdr.n_dark".into(), report.n_dark.to_string());
     m.insert(
         "hdr.dark_upper_bound".into(),
         format!("{:e}", floor_radiance),
@@ -754,11 +409,6 @@ pub fn merge_bracket(
         "hdr.tau_range_s".into(),
         format!("{tau_min:e}..{tau_max:e}"),
     );
-    Ok(Merged {
-        image,
-        confidence,
-        report,
-    })
 }
 
 fn ascii(s: &str) -> String {
