@@ -624,7 +624,7 @@ fn no_function_over_the_line_limit() {
 const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &["rig -> vlab", "rigd -> vlab"];
 
 /// Module import circles still to be cut.
-const KNOWN_CIRCLES: &[&str] = &["rig: backends <-> engine <-> supervise"];
+const KNOWN_CIRCLES: &[&str] = &[];
 
 /// Public functions still returning `Result<_, String>`.
 const KNOWN_STRING_ERRORS: &[&str] = &[];

@@ -16,8 +16,9 @@
 //! runs), never the default.
 
 use crate::config::RigConfig;
-use crate::engine::{Operator, OperatorReply, OperatorRequest};
 use crate::lab_model::{shared_lab, LabModel, LabSpec, LabTiming};
+use crate::operator::{Operator, OperatorReply};
+use crate::run_state::OperatorRequest;
 use devices::sim::faults::CameraCall;
 use devices::sim::toy::ToyModel;
 use devices::sim::{

@@ -20,6 +20,7 @@ use crate::calibration::{flat_picture, ramp_picture, Calibration};
 use crate::config::SideCheckMode;
 use crate::journal::{store_atomically, JournalError, Record};
 use crate::merge::{merge_files, net_of_black};
+pub use crate::operator::{Operator, OperatorReply};
 use crate::plan::{ShotKey, Stage};
 use crate::recovery::{Ladder, Step};
 pub use crate::run_state::{Command, OperatorRequest, Refusal, RunState, RESUME_HINT};
@@ -33,21 +34,6 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
-
-/// Whether the operator did it at once.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OperatorReply {
-    /// Done now.
-    Done,
-    /// Will be confirmed through the [`Control`] handle.
-    Pending,
-}
-
-/// Who moves the monitor and aims the camera.
-pub trait Operator: Send {
-    /// Asks for `request`.
-    fn request(&mut self, request: &OperatorRequest) -> OperatorReply;
-}
 
 /// What the engine reports as it goes.
 #[derive(Clone, Debug, PartialEq, Serialize)]

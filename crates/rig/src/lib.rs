@@ -62,6 +62,7 @@ pub mod gphoto2_backend;
 pub mod journal;
 pub mod lab_model;
 pub mod merge;
+pub mod operator;
 pub mod photodiode;
 pub mod plan;
 pub mod recovery;
