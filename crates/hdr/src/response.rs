@@ -347,7 +347,8 @@ impl ResponseCurve {
             exponent_pinned: self.exponent_pinned,
         };
         let text = serde_json::to_string_pretty(&file).map_err(|e| Error::Curve(e.to_string()))?;
-        std::fs::write(path, text).map_err(|e| Error::io(path, e))
+        // A crash leaves the old curve or the new one, never half of one.
+        Ok(hemi::files::write_atomically(path, text.as_bytes())?)
     }
 
     /// Reads a curve written by [`ResponseCurve::save`], checking every value.

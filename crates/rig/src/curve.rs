@@ -73,18 +73,14 @@ pub fn curve_picture((w, h): (u32, u32)) -> Picture {
     picture
 }
 
-fn is_jpeg(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
-}
-
 /// The curve from the files of the curve's bracket: its JPEGs, with the
 /// raws among `files` (a RAW+JPEG body) as the linear reference that pins
 /// the exponent.
 pub fn recover(files: &[PathBuf]) -> Result<hdr::ResponseCurve, CurveError> {
-    let (jpegs, raws): (Vec<PathBuf>, Vec<PathBuf>) =
-        files.iter().cloned().partition(|p| is_jpeg(p));
+    let (jpegs, raws): (Vec<PathBuf>, Vec<PathBuf>) = files
+        .iter()
+        .cloned()
+        .partition(|p| crate::merge::is_jpeg(p));
     if jpegs.is_empty() {
         return Err(CurveError::NoJpeg { files: files.len() });
     }
@@ -103,19 +99,10 @@ pub fn recover(files: &[PathBuf]) -> Result<hdr::ResponseCurve, CurveError> {
 /// Writes `curve` to `path` in one step (a crash leaves the old file or
 /// the new one, never half of one).
 pub fn save(curve: &hdr::ResponseCurve, path: &Path) -> Result<(), CurveError> {
-    let fail = |reason: String| CurveError::Save {
+    curve.save(path).map_err(|e| CurveError::Save {
         path: path.into(),
-        reason,
-    };
-    let mut tmp = path.as_os_str().to_os_string();
-    tmp.push(".partial");
-    let tmp = PathBuf::from(tmp);
-    curve.save(&tmp).map_err(|e| fail(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| fail(e.to_string()))?;
-    if let Some(dir) = path.parent() {
-        hemi::files::sync_dir(dir).map_err(|e| fail(e.to_string()))?;
-    }
-    Ok(())
+        reason: e.to_string(),
+    })
 }
 
 #[cfg(test)]
@@ -172,7 +159,7 @@ mod tests {
         );
         let raws: Vec<PathBuf> = bracket(dir.path(), false, true)
             .into_iter()
-            .filter(|p| !is_jpeg(p))
+            .filter(|p| !crate::merge::is_jpeg(p))
             .collect();
         assert!(matches!(
             recover(&raws),

@@ -954,14 +954,10 @@ impl Engine {
                 .expect("plan sides have geometry")
                 .monitor;
             let picture = crate::curve::curve_picture((m.px_w, m.px_h));
-            for (index, key) in shots.iter().enumerate() {
-                let at = BracketShot {
-                    index,
-                    count: shots.len(),
-                    shutter: key.shutter,
-                };
-                self.shoot(key, &picture, at)?;
-            }
+            // The curve's shots are the calibration bracket, keyed to the
+            // plan's first side.
+            let bracket = self.session.plan.calibration_bracket.clone();
+            self.shoot_bracket(shots[0].side, Stage::ResponseCurve, &bracket, &picture)?;
         }
         let mut files = Vec::new();
         for key in &shots {
@@ -1066,10 +1062,7 @@ impl Engine {
         })?;
         let c = check.clone();
         self.control.update(|s| {
-            match s.side_checks.iter_mut().find(|k| k.expected == side) {
-                Some(k) => *k = c.clone(),
-                None => s.side_checks.push(c.clone()),
-            }
+            SideCheck::keep_latest(&mut s.side_checks, c.clone());
             s.side_check = Some(c);
         });
         Ok(check)
@@ -1220,7 +1213,7 @@ impl Engine {
         }
         self.checkpoint()?;
         let stage = key.stage.dir_name();
-        // One lock for the stage and the bracket position, as before.
+        // The stage and the bracket position in one update of the status.
         self.control.update(|s| {
             s.stage = Some(stage.clone());
             s.bracket = Some(at);

@@ -72,16 +72,19 @@ pub enum MergeError {
     DamagedManifest(hemi::Error),
 }
 
+/// Whether a photograph's file is a JPEG (by its extension, as cameras
+/// name them).
+pub(crate) fn is_jpeg(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+}
+
 /// Reads and merges one bracket's image files. A body that delivers RAW and
 /// JPEG is merged from its raws alone (linear, nothing to calibrate); a
 /// JPEG-only bracket needs the camera's response curve, `curve`
 /// (`[camera] response_curve`), and is refused with what to do without one.
 pub fn merge_files(files: &[PathBuf], curve: Option<&Path>) -> Result<RgbImage, MergeError> {
-    let is_jpeg = |p: &PathBuf| {
-        p.extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
-    };
     let raws: Vec<PathBuf> = files.iter().filter(|p| !is_jpeg(p)).cloned().collect();
     let files = if raws.is_empty() { files } else { &raws[..] };
     let shots = hdr::read_bracket(files, None, &hdr::ReadOptions::default())?;

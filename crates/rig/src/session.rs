@@ -217,10 +217,7 @@ impl Session {
                     measurement: None,
                     refusal: refusal.clone(),
                 };
-                match out.iter_mut().find(|c| c.expected == *side) {
-                    Some(c) => *c = check,
-                    None => out.push(check),
-                }
+                crate::side_check::SideCheck::keep_latest(&mut out, check);
             }
         }
         out

@@ -135,6 +135,15 @@ pub struct SideCheck {
 }
 
 impl SideCheck {
+    /// Keeps `check` as its side's last verdict in `checks` (each side's
+    /// last, in the order the sides were first checked).
+    pub fn keep_latest(checks: &mut Vec<SideCheck>, check: SideCheck) {
+        match checks.iter_mut().find(|c| c.expected == check.expected) {
+            Some(c) => *c = check,
+            None => checks.push(check),
+        }
+    }
+
     /// Whether the side is accepted.
     pub fn accepted(&self) -> bool {
         self.refusal.is_none()

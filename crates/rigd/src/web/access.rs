@@ -77,6 +77,17 @@ pub enum Want {
     Act,
 }
 
+impl Want {
+    /// What a request wants: POSTs are actions, everything else reads.
+    pub fn of_method(method: &axum::http::Method) -> Want {
+        if method == axum::http::Method::POST {
+            Want::Act
+        } else {
+            Want::Read
+        }
+    }
+}
+
 /// Why a request was refused: the HTTP status and a message for the page.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Refusal {
@@ -89,6 +100,12 @@ pub struct Refusal {
 /// The token presented in a request's `X-Rigd-Token` header.
 pub fn header_token(headers: &HeaderMap) -> Option<&str> {
     headers.get("x-rigd-token").and_then(|v| v.to_str().ok())
+}
+
+/// The token a request presents: from its query string, else its
+/// `X-Rigd-Token` header.
+pub fn presented_token<B>(req: &HttpRequest<B>) -> Option<String> {
+    query_token(req.uri()).or_else(|| header_token(req.headers()).map(String::from))
 }
 
 /// Decides a request from `peer` that presents `token` (if any).
@@ -184,11 +201,7 @@ pub async fn guard(
     req: HttpRequest<axum::body::Body>,
     next: Next,
 ) -> HttpResponse {
-    let want = if req.method() == axum::http::Method::POST {
-        Want::Act
-    } else {
-        Want::Read
-    };
+    let want = Want::of_method(req.method());
     if let Err(r) = check_request(gate.allow_remote, &gate.token, peer, &req, want) {
         tracing::warn!(peer = %peer, path = %req.uri().path(), "web request refused: {}", r.message);
         return refusal_page(r.status, &r.message);
@@ -208,8 +221,7 @@ pub fn check_request<B>(
         .headers()
         .get(header::HOST)
         .and_then(|h| h.to_str().ok());
-    let presented =
-        query_token(req.uri()).or_else(|| header_token(req.headers()).map(String::from));
+    let presented = presented_token(req);
     check(peer, host, allow_remote, token, presented.as_deref(), want)
 }
 

@@ -3,7 +3,7 @@
 //! control socket's own rule ([`AccessPolicy::allows`]) or by the token,
 //! while reading is open to anyone the socket file's mode lets connect.
 
-use super::access::{header_token, query_token, refusal_page, Refusal, Token, Want};
+use super::access::{presented_token, refusal_page, Refusal, Token, Want};
 use super::WebError;
 use crate::control::{bind_socket, AccessPolicy, SocketBindError};
 use axum::extract::connect_info::Connected;
@@ -125,11 +125,7 @@ pub async fn guard(
     mut req: HttpRequest<axum::body::Body>,
     next: Next,
 ) -> HttpResponse {
-    let want = if req.method() == axum::http::Method::POST {
-        Want::Act
-    } else {
-        Want::Read
-    };
+    let want = Want::of_method(req.method());
     match check_request(peer, &gate, &req, want) {
         Err(r) => {
             tracing::warn!(peer = ?peer.cred, path = %req.uri().path(), "web request refused: {}", r.message);
@@ -152,11 +148,11 @@ fn check_request<B>(
     want: Want,
 ) -> Result<bool, Refusal> {
     let text = |name| req.headers().get(name).and_then(|v| v.to_str().ok());
-    let query = query_token(req.uri());
+    let token = presented_token(req);
     let presented = Presented {
         host: text(header::HOST),
         origin: text(header::ORIGIN),
-        token: query.as_deref().or_else(|| header_token(req.headers())),
+        token: token.as_deref(),
     };
     check_local(peer, gate, presented, want)
 }
