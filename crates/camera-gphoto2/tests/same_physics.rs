@@ -55,9 +55,11 @@ fn gphoto2_capture_matches_the_in_process_camera() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("home")).unwrap();
     let renderer = VlabRenderer::new(
-        transport.clone(),
-        Crt::new(CrtParams::default()).unwrap(),
-        Dslr::new(DslrParams::default()).unwrap(),
+        Arc::new(vlab::Lab::new(
+            (*transport).clone(),
+            Crt::new(CrtParams::default()).unwrap(),
+            Dslr::new(DslrParams::default()).unwrap(),
+        )),
         Arc::new(screen),
         11,
         dir.join("scratch"),

@@ -9,6 +9,7 @@
 //! be in the loop.
 
 use crate::display::Picture;
+use crate::sim::CameraView;
 use hemi::Side;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -23,6 +24,10 @@ pub struct ScreenState {
     pub picture: Arc<Picture>,
     /// Increases by one with every new picture.
     pub generation: u64,
+    /// Where the camera is aimed, when the publisher knows it (a screen
+    /// file written by the rig's simulated display, which follows the
+    /// simulated operator); `None` leaves the aim to the reader.
+    pub aim: Option<CameraView>,
 }
 
 /// A source of the monitor's current state.
@@ -51,6 +56,7 @@ impl SharedScreen {
             side,
             picture: Arc::new(picture),
             generation,
+            aim: None,
         });
     }
 }
@@ -63,9 +69,12 @@ impl ScreenSource for SharedScreen {
 
 /// Screen state in a file, for simulators in other processes.
 ///
-/// Format: ASCII header line `hemi-screen 1 <side> <width> <height> <generation>\n`
-/// followed by `width * height * 3` bytes of RGB drive levels. Written to a
-/// temporary file and renamed, so a reader never sees half a picture.
+/// Format: ASCII header line
+/// `hemi-screen 2 <side> <aim> <width> <height> <generation>\n` (`aim`:
+/// `scene` or `monitor`, where the camera is turned) followed by
+/// `width * height * 3` bytes of RGB drive levels. Version 1 files (no aim)
+/// are read too. Written to a temporary file and renamed, so a reader never
+/// sees half a picture.
 #[derive(Clone, Debug)]
 pub struct ScreenFile {
     path: PathBuf,
@@ -82,14 +91,21 @@ impl ScreenFile {
         &self.path
     }
 
-    /// Publishes a picture atomically.
-    pub fn publish(&self, side: Side, picture: &Picture, generation: u64) -> std::io::Result<()> {
+    /// Publishes a picture, and where the camera is aimed, atomically.
+    pub fn publish(
+        &self,
+        side: Side,
+        aim: CameraView,
+        picture: &Picture,
+        generation: u64,
+    ) -> std::io::Result<()> {
         let tmp = self.path.with_extension("tmp");
         let mut f = std::fs::File::create(&tmp)?;
         writeln!(
             f,
-            "hemi-screen 1 {} {} {} {}",
+            "hemi-screen 2 {} {} {} {} {}",
             side.name(),
+            aim_name(aim),
             picture.width,
             picture.height,
             generation
@@ -115,10 +131,19 @@ impl ScreenFile {
             .position(|&b| b == b'\n')
             .ok_or_else(|| bad("no header line"))?;
         let header = std::str::from_utf8(&bytes[..nl]).map_err(|_| bad("header is not text"))?;
-        let fields: Vec<&str> = header.split_whitespace().collect();
-        if fields.len() != 6 || fields[0] != "hemi-screen" || fields[1] != "1" {
-            return Err(bad("not a version 1 screen file"));
-        }
+        let mut fields: Vec<&str> = header.split_whitespace().collect();
+        let aim = match (fields.first(), fields.get(1), fields.len()) {
+            (Some(&"hemi-screen"), Some(&"1"), 6) => None,
+            (Some(&"hemi-screen"), Some(&"2"), 7) => {
+                let aim = match fields.remove(3) {
+                    "scene" => CameraView::Scene,
+                    "monitor" => CameraView::Monitor,
+                    other => return Err(bad(&format!("unknown aim `{other}`"))),
+                };
+                Some(aim)
+            }
+            _ => return Err(bad("not a hemi-screen file of version 1 or 2")),
+        };
         let side: Side = fields[2].parse().map_err(|_| bad("unknown side"))?;
         let width: u32 = fields[3].parse().map_err(|_| bad("bad width"))?;
         let height: u32 = fields[4].parse().map_err(|_| bad("bad height"))?;
@@ -136,7 +161,16 @@ impl ScreenFile {
                 data,
             }),
             generation,
+            aim,
         })
+    }
+}
+
+/// The aim's word in a screen file.
+fn aim_name(aim: CameraView) -> &'static str {
+    match aim {
+        CameraView::Scene => "scene",
+        CameraView::Monitor => "monitor",
     }
 }
 
@@ -168,11 +202,24 @@ mod tests {
         assert!(f.current().is_none());
         let mut p = Picture::black(3, 2);
         p.data[4] = [1, 2, 3];
-        f.publish(Side::Left, &p, 7).unwrap();
+        f.publish(Side::Left, CameraView::Monitor, &p, 7).unwrap();
         let st = f.read().unwrap();
-        assert_eq!((st.side, st.generation, &*st.picture), (Side::Left, 7, &p));
+        assert_eq!(
+            (st.side, st.generation, &*st.picture, st.aim),
+            (Side::Left, 7, &p, Some(CameraView::Monitor))
+        );
         std::fs::write(f.path(), b"hemi-screen 1 left 3 2 7\nabc").unwrap();
         assert!(f.read().unwrap_err().to_string().contains("does not match"));
+        // Version 1 carries no aim.
+        let mut v1 = b"hemi-screen 1 top 1 1 3\n".to_vec();
+        v1.extend([9, 8, 7]);
+        std::fs::write(f.path(), &v1).unwrap();
+        let st = f.read().unwrap();
+        assert_eq!((st.side, st.aim, st.picture.data[0]), (Side::Top, None, [9, 8, 7]));
+        std::fs::write(f.path(), b"hemi-screen 2 top sideways 1 1 3\nabc").unwrap();
+        assert!(f.read().unwrap_err().to_string().contains("unknown aim `sideways`"));
+        std::fs::write(f.path(), b"hemi-screen 3 top scene 1 1 3\nabc").unwrap();
+        assert!(f.read().unwrap_err().to_string().contains("version 1 or 2"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

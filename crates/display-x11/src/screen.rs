@@ -142,6 +142,7 @@ impl XScreen {
                 side,
                 picture: Arc::new(picture),
                 generation: last.as_ref().map_or(1, |l| l.generation + 1),
+                aim: None,
             },
         };
         inner.last = Some(state.clone());

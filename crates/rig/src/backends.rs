@@ -128,6 +128,21 @@ pub struct SimLab {
     pub lab: Option<Arc<vlab::Lab>>,
     /// The camera's battery (outlives every connection, like the card).
     pub battery: SimBattery,
+    /// The screen file the simulated display publishes to as well
+    /// (`display.screen_file`), for camera simulators in other processes.
+    pub published: Option<Arc<devices::sim::PublishedScreen>>,
+}
+
+impl SimLab {
+    /// The camera was turned: a screen file gets the new aim at once (the
+    /// picture may stay for a while).
+    fn aim_changed(&self) {
+        if let Some(published) = &self.published {
+            if let Err(e) = published.republish() {
+                tracing::warn!(error = %e, "the screen file keeps the previous aim");
+            }
+        }
+    }
 }
 
 /// The simulated camera's battery: every photograph drains
@@ -345,10 +360,15 @@ impl BuildContext {
             cfg.camera.format,
             cfg.sim.card_bytes,
         );
+        let published = match &cfg.display.screen_file {
+            Some(path) => Some(publish_screen(cfg, &cube, path, &screen, &world)?),
+            None => None,
+        };
         let lab = SimLab {
             screen,
             placement,
             world,
+            published,
             lab: vlab_lab,
             battery: SimBattery::new(
                 cfg.sim.battery.start_percent,
@@ -364,16 +384,26 @@ impl BuildContext {
 /// (camera resolution from the camera pose), the transport options and the
 /// display's refresh rate; precomputed once per process and shared.
 pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, BackendError> {
-    let err = |reason: String| BackendError {
+    let spec = lab_spec_of(cfg, cube)?;
+    shared_lab(&spec).map_err(|e| BackendError {
         device: "camera",
         backend: "sim".into(),
-        reason,
-    };
+        reason: e.to_string(),
+    })
+}
+
+/// The virtual lab a configuration describes: its scene, geometry,
+/// transport options, monitor and camera.
+pub fn lab_spec_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<LabSpec, BackendError> {
     let scene = match &cfg.sim.scene {
-        Some(path) => vlab::Scene::load(path).map_err(|e| err(format!("sim.scene: {e}")))?,
+        Some(path) => vlab::Scene::load(path).map_err(|e| BackendError {
+            device: "camera",
+            backend: "sim".into(),
+            reason: format!("sim.scene: {e}"),
+        })?,
         None => vlab::Scene::default_scene(),
     };
-    let spec = LabSpec {
+    Ok(LabSpec {
         scene,
         cube: cube.clone(),
         options: cfg.sim.transport.clone(),
@@ -382,8 +412,48 @@ pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, 
             ..vlab::CrtParams::default()
         },
         dslr: vlab::DslrParams::default(),
+    })
+}
+
+/// Where the lab's spec is written beside a screen file.
+pub fn lab_spec_path(screen_file: &std::path::Path) -> std::path::PathBuf {
+    let mut name = screen_file.as_os_str().to_owned();
+    name.push(".lab.json");
+    name.into()
+}
+
+/// The simulated display's publication to `display.screen_file`: the
+/// screen file (with the camera's aim), and for the `lab` model the lab's
+/// spec beside it, so that a camera simulator in another process stands in
+/// the same lab.
+fn publish_screen(
+    cfg: &RigConfig,
+    cube: &hemi::Hemicube,
+    path: &std::path::Path,
+    screen: &SharedScreen,
+    world: &Arc<SimWorld>,
+) -> Result<Arc<devices::sim::PublishedScreen>, BackendError> {
+    let err = |reason: String| BackendError {
+        device: "display",
+        backend: "sim".into(),
+        reason: format!("display.screen_file {}: {reason}", path.display()),
     };
-    shared_lab(&spec).map_err(|e| err(e.to_string()))
+    if cfg.sim.model == "lab" {
+        let spec_path = lab_spec_path(path);
+        lab_spec_of(cfg, cube)?
+            .save(&spec_path)
+            .map_err(|e| err(e.to_string()))?;
+        tracing::info!(screen = %path.display(), lab = %spec_path.display(), "publishing the monitor's pictures");
+    }
+    let published = devices::sim::PublishedScreen::new(
+        screen.clone(),
+        devices::ScreenFile::new(path),
+        world.clone(),
+    );
+    // A fresh file from the start: a simulator never photographs a picture
+    // of an earlier run.
+    let _ = std::fs::remove_file(path);
+    Ok(Arc::new(published))
 }
 
 /// The virtual lab's fault plan ([`vlab::FaultPlan`]) as the simulated
@@ -482,8 +552,12 @@ fn sim_display(cfg: &RigConfig, ctx: &mut BuildContext) -> Result<Box<dyn Displa
         reason: e.to_string(),
     })?;
     let m = &cube.sides[0].monitor;
+    let sink: Arc<dyn devices::sim::ScreenSink> = match &lab.published {
+        Some(published) => published.clone(),
+        None => Arc::new(lab.screen.clone()),
+    };
     Ok(Box::new(SimDisplay::new(
-        Arc::new(lab.screen.clone()),
+        sink,
         ctx.clock.clone(),
         lab.placement.clone(),
         (m.px_w, m.px_h),
@@ -507,10 +581,12 @@ impl Operator for SimOperator {
             }
             OperatorRequest::AimAtMonitor { .. } => {
                 self.lab.world.set_view(CameraView::Monitor);
+                self.lab.aim_changed();
                 OperatorReply::Done
             }
             OperatorRequest::AimAtObject { .. } => {
                 self.lab.world.set_view(CameraView::Scene);
+                self.lab.aim_changed();
                 OperatorReply::Done
             }
             _ => OperatorReply::Pending,

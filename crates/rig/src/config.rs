@@ -417,6 +417,14 @@ pub struct DisplayConfig {
     /// spanning the minimum is used instead, and the plan says so).
     #[serde(default = "default_short_exposures")]
     pub short_exposures: String,
+    /// `sim`: also publish what the monitor shows, and where the simulated
+    /// operator aimed the camera, to this file (the `hemi-screen` format),
+    /// with the virtual lab's spec beside it (`<file>.lab.json`), so that a
+    /// camera simulator in another process (`ptpip-sim --screen-file FILE
+    /// --lab FILE.lab.json`) photographs what the monitor shows. Relative to
+    /// the configuration file.
+    #[serde(default)]
+    pub screen_file: Option<PathBuf>,
 }
 
 impl DisplayConfig {
@@ -485,6 +493,7 @@ impl Default for DisplayConfig {
             sync: default_sync(),
             window: default_window(),
             short_exposures: default_short_exposures(),
+            screen_file: None,
         }
     }
 }
@@ -814,6 +823,12 @@ impl RigConfig {
                 cfg.sim.scene = Some(base.join(file));
             }
         }
+        if let Some(file) = &cfg.display.screen_file {
+            if file.is_relative() {
+                let base = origin.parent().unwrap_or(Path::new("."));
+                cfg.display.screen_file = Some(base.join(file));
+            }
+        }
         cfg.validate(origin)?;
         Ok(cfg)
     }
@@ -1107,6 +1122,15 @@ impl RigConfig {
                 format!(
                     "the simulated camera needs a display it can watch, `sim` or `x11` (camera `{}`, display `{}`)",
                     self.camera.backend, self.display.backend
+                ),
+            ));
+        }
+        if self.display.screen_file.is_some() && self.display.backend != "sim" {
+            return Err(bad(
+                "display.screen_file",
+                format!(
+                    "only the simulated display publishes a screen file (display `{}`)",
+                    self.display.backend
                 ),
             ));
         }

@@ -23,11 +23,10 @@
 
 use devices::sim::{CameraView, PhotoModel, ShotRequest, ShotTiming};
 use devices::{CapturedFile, ExposureSettings, ImageFormat};
-use hemi::Hemicube;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use vlab::{Crt, CrtParams, Dslr, DslrParams, DslrTiming, Lab, Scene, Transport, TransportOptions};
+use vlab::{DslrParams, DslrTiming, Lab, Transport};
 
 /// Photographs through the virtual lab.
 #[derive(Clone)]
@@ -163,33 +162,8 @@ impl ShotTiming for LabTiming {
     }
 }
 
-/// Everything the shared lab is built from.
-#[derive(Clone, Debug, PartialEq)]
-pub struct LabSpec {
-    /// The scene.
-    pub scene: Scene,
-    /// The rig's geometry (camera resolution from its camera pose).
-    pub cube: Hemicube,
-    /// Transport precomputation options.
-    pub options: TransportOptions,
-    /// The monitor.
-    pub crt: CrtParams,
-    /// The camera.
-    pub dslr: DslrParams,
-}
-
-impl LabSpec {
-    fn key(&self) -> String {
-        let mut h = blake3::Hasher::new();
-        h.update(self.scene.to_toml().as_bytes());
-        h.update(
-            serde_json::to_string(&(&self.cube, &self.options, &self.crt, &self.dslr))
-                .unwrap_or_default()
-                .as_bytes(),
-        );
-        h.finalize().to_hex().to_string()
-    }
-}
+/// Everything the shared lab is built from (the virtual lab's own spec).
+pub use vlab::LabSpec;
 
 type LabCache = Mutex<Vec<(String, Arc<Lab>)>>;
 static LABS: LabCache = Mutex::new(Vec::new());
@@ -208,14 +182,11 @@ pub fn shared_lab(spec: &LabSpec) -> vlab::Result<Arc<Lab>> {
         samples = spec.options.samples,
         "precomputing the virtual lab's light transport"
     );
-    let transport = Transport::precompute(&spec.scene, &spec.cube, &spec.options)?;
+    let lab = Arc::new(spec.build()?);
     tracing::info!(
-        seconds = transport.precompute_seconds(),
+        seconds = lab.transport.precompute_seconds(),
         "light transport ready"
     );
-    let crt = Crt::new(spec.crt.clone())?;
-    let dslr = Dslr::new(spec.dslr.clone())?;
-    let lab = Arc::new(Lab::new(transport, crt, dslr));
     // Few specs per process (tests build a handful); keep the last few.
     if labs.len() >= 4 {
         labs.remove(0);
@@ -228,7 +199,8 @@ pub fn shared_lab(spec: &LabSpec) -> vlab::Result<Arc<Lab>> {
 mod tests {
     use super::*;
     use devices::{Picture, ScreenState};
-    use hemi::{ShutterSpeed, Side};
+    use hemi::{Hemicube, ShutterSpeed, Side};
+    use vlab::{CrtParams, Scene, TransportOptions};
 
     fn spec() -> LabSpec {
         let mut cube = Hemicube::default().with_monitor_resolution(32, 24);
@@ -257,6 +229,7 @@ mod tests {
                 side: Side::Top,
                 picture: Arc::new(pic),
                 generation: 1,
+                aim: None,
             }),
             settings: ExposureSettings {
                 shutter: ShutterSpeed::from_label(shutter).unwrap(),

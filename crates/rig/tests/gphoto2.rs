@@ -395,6 +395,107 @@ fn a_jpeg_side_through_gphoto2_calibrates_its_curve_and_agrees_within_a_few_perc
     }
 }
 
+/// The `ptpip-sim` binary beside this test's own (built by `cargo build
+/// --workspace`; built here when missing).
+fn ptpip_sim_binary() -> std::path::PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let bin = exe
+        .parent()
+        .and_then(Path::parent)
+        .unwrap()
+        .join("ptpip-sim");
+    if !bin.exists() {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args(["build", "-p", "ptpip-sim"])
+            .status()
+            .unwrap();
+        assert!(status.success(), "cargo build -p ptpip-sim");
+    }
+    bin
+}
+
+/// A child process killed when dropped.
+struct Child(std::process::Child);
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `ptpip-sim` standing in the lab the rig's display publishes at
+/// `screen` (its spec beside it); returns the process and its gphoto2 port.
+fn standalone_body(screen: &Path, format: &str) -> (Child, String) {
+    use std::io::BufRead;
+    let mut child = std::process::Command::new(ptpip_sim_binary())
+        .arg("--port")
+        .arg("0")
+        .arg("--screen-file")
+        .arg(screen)
+        .arg("--lab")
+        .arg(rig::backends::lab_spec_path(screen))
+        .args(["--format", format, "--overhead-ms", "5"])
+        .args(["--shutter-time-scale", "0", "--seed", "77"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(stdout).read_line(&mut line).unwrap();
+    let port = line
+        .trim()
+        .strip_prefix("ptpip-sim listening on ")
+        .unwrap_or_else(|| panic!("ptpip-sim said {line:?}"))
+        .to_string();
+    (Child(child), port)
+}
+
+#[test]
+fn a_ptpip_sim_process_photographs_what_the_rig_display_publishes_to_its_screen_file() {
+    // Both sides of the comparison stand in one lab: the in-process camera
+    // in the rig's, the simulator in another process in the lab whose spec
+    // the rig's simulated display writes beside its screen file, aimed
+    // where the screen file says the simulated operator turned the camera.
+    let dir = common::tmp();
+    let text = common::apply(
+        &scan_toml(),
+        &format!("camera|format = \"raw\"\n{MONITOR_BRACKET}{FEW_PATTERNS}"),
+    );
+    let cfg_sim = RigConfig::from_toml_str(&text, Path::new("sim.toml")).unwrap();
+    capture(
+        &dir.path().join("sim"),
+        &cfg_sim,
+        rig::backends::build(&cfg_sim).unwrap(),
+    );
+
+    let screen = dir.path().join("run/screen");
+    std::fs::create_dir_all(screen.parent().unwrap()).unwrap();
+    let (_body, port) = standalone_body(&screen, "raw");
+    let camera = gphoto2_camera(
+        &port,
+        &dir.path().join("home"),
+        &format!(
+            "camera|open_timeout_s = 20.0\n\
+             camera|capture_timeout_s = 60.0\n\
+             display|screen_file = \"{}\"\n",
+            screen.display()
+        ),
+    );
+    let cfg_gp =
+        RigConfig::from_toml_str(&common::apply(&text, &camera), Path::new("gphoto2.toml"))
+            .unwrap();
+    let devices = rig::backends::build(&cfg_gp).unwrap();
+    let spec = vlab::LabSpec::load(&rig::backends::lab_spec_path(&screen)).unwrap();
+    assert_eq!(spec.cube, cfg_gp.hemicube().unwrap());
+    capture(&dir.path().join("gphoto2"), &cfg_gp, devices);
+    let state = devices::ScreenFile::new(&screen).read().unwrap();
+    assert_eq!(state.aim, Some(devices::sim::CameraView::Scene));
+    same_white(dir.path());
+    agree_within_noise(dir.path(), 6);
+}
+
 #[test]
 fn a_raw_plus_jpeg_side_through_gphoto2_pins_its_curve_and_merges_the_raws() {
     let dir = common::tmp();

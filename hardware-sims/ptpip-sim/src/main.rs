@@ -36,6 +36,13 @@ struct Args {
     /// models) or `direct` (a camera looking straight at the monitor).
     #[arg(long, default_value = "vlab")]
     renderer: String,
+    /// The lab to stand in (`vlab`): a spec file the rig's simulated display
+    /// writes beside its screen file (`[display] screen_file = "F"` writes
+    /// `F.lab.json`), read at the first shot and whenever it changes; the
+    /// camera then sees what the rig's lab would, aimed where the screen
+    /// file says. Without it, the lab of the flags below.
+    #[arg(long, conflicts_with_all = ["scene", "monitor_resolution", "camera_resolution", "samples"])]
+    lab: Option<PathBuf>,
     /// Scene file for the virtual lab (default: the lab's built-in scene).
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -228,7 +235,14 @@ fn check_args(args: &Args) -> Result<ImageFormat> {
 fn renderer(args: &Args) -> Result<Arc<dyn ShotRenderer>> {
     let screen = Arc::new(ScreenFile::new(&args.screen_file));
     let (cw, ch) = parse_size("--camera-resolution", &args.camera_resolution)?;
+    let scratch = std::env::temp_dir().join(format!("ptpip-sim-{}", std::process::id()));
     let renderer: Arc<dyn ShotRenderer> = match args.renderer.as_str() {
+        "vlab" if args.lab.is_some() => Arc::new(VlabRenderer::from_spec_file(
+            args.lab.clone().unwrap_or_default(),
+            screen,
+            args.seed,
+            scratch,
+        )),
         "vlab" => {
             let (mw, mh) = parse_size("--monitor-resolution", &args.monitor_resolution)?;
             let scene = match &args.scene {
@@ -248,14 +262,17 @@ fn renderer(args: &Args) -> Result<Arc<dyn ShotRenderer>> {
             let transport = vlab::Transport::precompute(&scene, &cube, &opts)
                 .context("light transport precomputation")?;
             Arc::new(VlabRenderer::new(
-                Arc::new(transport),
-                vlab::Crt::new(vlab::CrtParams::default()).context("CRT model")?,
-                vlab::Dslr::new(vlab::DslrParams::default()).context("DSLR model")?,
+                Arc::new(vlab::Lab::new(
+                    transport,
+                    vlab::Crt::new(vlab::CrtParams::default()).context("CRT model")?,
+                    vlab::Dslr::new(vlab::DslrParams::default()).context("DSLR model")?,
+                )),
                 screen,
                 args.seed,
-                std::env::temp_dir().join(format!("ptpip-sim-{}", std::process::id())),
+                scratch,
             ))
         }
+        "direct" if args.lab.is_some() => bail!("--lab: only the `vlab` renderer stands in a lab"),
         "direct" => Arc::new(DirectViewRenderer::new(screen, cw, ch)),
         other => bail!("--renderer {other}: expected vlab or direct"),
     };

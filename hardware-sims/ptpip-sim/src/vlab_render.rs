@@ -1,23 +1,40 @@
 //! Shots through the virtual lab: the scene under what the display shows.
 //!
 //! [`VlabRenderer`] takes the monitor's picture from a
-//! [`devices::ScreenSource`], turns drive levels into radiance with the lab's
-//! CRT model, carries it to the camera through the precomputed light
-//! transport, and exposes the lab's DSLR model at the settings of the shot
-//! (noise, clipping, JPEG response and EXIF included): the same physics as
-//! the in-process simulated camera.
+//! [`devices::ScreenSource`], and photographs it through a [`vlab::Lab`]:
+//! drive levels to radiance by the lab's CRT model (the refresh scan
+//! included), through the precomputed light transport to the camera, then
+//! the lab's DSLR model at the settings of the shot (noise, clipping, JPEG
+//! response and EXIF included): the same physics as the in-process
+//! simulated camera. The camera looks at the object, or at the monitor when
+//! the screen file says the operator turned it there (calibration).
+//!
+//! The lab is given, or read from a spec file ([`vlab::LabSpec`], written
+//! by the rig's simulated display beside its screen file): read at the
+//! first shot and again whenever the file changes, so a simulator started
+//! before the rig stands in the rig's lab.
 
 use crate::render::{RenderError, RenderedShot, ShotRenderer, ShotRequest};
+use devices::sim::CameraView;
 use devices::{Picture, ScreenSource};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use vlab::{Crt, Dslr, Rng, Transport};
+use vlab::{Lab, LabSpec, Rng};
+
+/// Where the renderer's lab comes from.
+enum LabSource {
+    /// One lab for the renderer's life.
+    Fixed(Arc<Lab>),
+    /// A spec file, and the lab built from its current text.
+    SpecFile {
+        path: PathBuf,
+        current: Mutex<Option<(String, Arc<Lab>)>>,
+    },
+}
 
 /// The virtual lab's camera model behind the PTP/IP protocol.
 pub struct VlabRenderer {
-    transport: Arc<Transport>,
-    crt: Crt,
-    dslr: Dslr,
+    lab: LabSource,
     screen: Arc<dyn ScreenSource>,
     rng: Mutex<Rng>,
     scratch: PathBuf,
@@ -25,25 +42,74 @@ pub struct VlabRenderer {
 }
 
 impl VlabRenderer {
-    /// A renderer over a precomputed transport; files are written through
+    /// A renderer photographing through `lab`; files are written through
     /// `scratch` (a private directory) and read back as bytes.
     pub fn new(
-        transport: Arc<Transport>,
-        crt: Crt,
-        dslr: Dslr,
+        lab: Arc<Lab>,
+        screen: Arc<dyn ScreenSource>,
+        seed: u64,
+        scratch: PathBuf,
+    ) -> VlabRenderer {
+        VlabRenderer::with_source(LabSource::Fixed(lab), screen, seed, scratch)
+    }
+
+    /// A renderer photographing through the lab that the spec file at
+    /// `spec` describes, read at the first shot and whenever it changes.
+    pub fn from_spec_file(
+        spec: PathBuf,
+        screen: Arc<dyn ScreenSource>,
+        seed: u64,
+        scratch: PathBuf,
+    ) -> VlabRenderer {
+        VlabRenderer::with_source(
+            LabSource::SpecFile {
+                path: spec,
+                current: Mutex::new(None),
+            },
+            screen,
+            seed,
+            scratch,
+        )
+    }
+
+    fn with_source(
+        lab: LabSource,
         screen: Arc<dyn ScreenSource>,
         seed: u64,
         scratch: PathBuf,
     ) -> VlabRenderer {
         VlabRenderer {
-            transport,
-            crt,
-            dslr,
+            lab,
             screen,
             rng: Mutex::new(Rng::new(seed)),
             scratch,
             started: std::time::Instant::now(),
         }
+    }
+
+    /// The lab to photograph through now.
+    fn lab(&self) -> Result<Arc<Lab>, String> {
+        let (path, current) = match &self.lab {
+            LabSource::Fixed(lab) => return Ok(lab.clone()),
+            LabSource::SpecFile { path, current } => (path, current),
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            format!(
+                "lab spec {}: {e} (the rig writes it when `[display] screen_file` is set)",
+                path.display()
+            )
+        })?;
+        let mut current = current.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((seen, lab)) = current.as_ref() {
+            if *seen == text {
+                return Ok(lab.clone());
+            }
+        }
+        let spec = LabSpec::from_json_str(&text, path).map_err(|e| e.to_string())?;
+        tracing::info!(spec = %path.display(), "precomputing the lab's light transport");
+        let lab = Arc::new(spec.build().map_err(|e| format!("{}: {e}", path.display()))?);
+        *current = Some((text, lab.clone()));
+        Ok(lab)
     }
 }
 
@@ -53,41 +119,39 @@ impl ShotRenderer for VlabRenderer {
             sequence: shot.sequence,
             detail,
         };
-        let cube = self.transport.hemicube();
-        let (side, picture) = match self.screen.current() {
-            Some(s) => (s.side, s.picture),
+        let lab = self.lab().map_err(bad)?;
+        let cube = lab.transport.hemicube();
+        let (side, picture, aim) = match self.screen.current() {
+            Some(s) => (s.side, s.picture, s.aim.unwrap_or(CameraView::Scene)),
             // Nothing shown yet: the monitors are dark.
             None => (
                 cube.sides.first().map_or(hemi::Side::Top, |s| s.side),
                 Arc::new(Picture::black(1, 1)),
+                CameraView::Scene,
             ),
         };
         let setup = cube
             .side(side)
             .ok_or_else(|| bad(format!("the lab has no monitor on side {}", side.name())))?;
         let picture = fit_picture(&picture, setup.monitor.px_w, setup.monitor.px_h);
-        let emitted = self
-            .crt
-            .emit(&picture)
-            .map_err(|e| bad(format!("CRT: {e}")))?;
-        let radiance = self
-            .transport
-            .render(side, &emitted)
-            .map_err(|e| bad(format!("transport: {e}")))?;
-        let exposure_s = self.dslr.params().actual_seconds(shot.settings.shutter);
-        let light = self
-            .crt
-            .exposure_fraction(exposure_s, self.started.elapsed().as_secs_f64());
+        // The shutter opens where the wall clock is in the refresh cycle.
+        let start_s = self.started.elapsed().as_secs_f64();
         let taken = {
             let mut rng = self.rng.lock().unwrap_or_else(|e| e.into_inner());
-            self.dslr
-                .expose(&radiance, &shot.settings, light, &mut rng)
-                .map_err(|e| bad(format!("DSLR: {e}")))?
+            match aim {
+                CameraView::Scene => {
+                    lab.photograph(side, &picture, &shot.settings, start_s, &mut rng)
+                }
+                CameraView::Monitor => {
+                    lab.photograph_monitor(side, &picture, &shot.settings, start_s, &mut rng)
+                }
+            }
+            .map_err(|e| bad(format!("lab: {e}")))?
         };
         std::fs::create_dir_all(&self.scratch)
             .map_err(|e| bad(format!("{}: {e}", self.scratch.display())))?;
         let stem = format!("shot{}", shot.sequence);
-        let files = self
+        let files = lab
             .dslr
             .write_files(&taken, &self.scratch, &stem, shot.format)
             .map_err(|e| bad(format!("writing files: {e}")))?;
@@ -152,14 +216,15 @@ mod tests {
             progress: false,
             ..Default::default()
         };
-        let t =
-            Arc::new(vlab::Transport::precompute(&Scene::default_scene(), &cube, &opts).unwrap());
+        let t = vlab::Transport::precompute(&Scene::default_scene(), &cube, &opts).unwrap();
         let screen = SharedScreen::new();
         let scratch = std::env::temp_dir().join(format!("ptpip-vlab-{}", std::process::id()));
         let r = VlabRenderer::new(
-            t,
-            Crt::new(CrtParams::default()).unwrap(),
-            Dslr::new(DslrParams::default()).unwrap(),
+            Arc::new(Lab::new(
+                t,
+                vlab::Crt::new(CrtParams::default()).unwrap(),
+                vlab::Dslr::new(DslrParams::default()).unwrap(),
+            )),
             Arc::new(screen.clone()),
             7,
             scratch.clone(),

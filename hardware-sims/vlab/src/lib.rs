@@ -63,7 +63,7 @@ pub use crt::{Crt, CrtParams};
 pub use dslr::{Dslr, DslrParams, Shot};
 pub use error::{Error, Result};
 pub use faults::{CameraOp, Card, FaultKind, FaultPlan};
-pub use lab::Lab;
+pub use lab::{Lab, LabSpec};
 pub use rng::Rng;
 pub use scene::{Bsdf, Scene, Shape};
 pub use timing::DslrTiming;

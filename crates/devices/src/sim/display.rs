@@ -2,7 +2,8 @@
 
 use crate::clock::Clock;
 use crate::display::{Display, DisplayError, DisplayInfo, OnScreen, Picture};
-use crate::screen::{ScreenFile, SharedScreen};
+use crate::screen::{ScreenFile, ScreenSource, SharedScreen};
+use crate::sim::SimWorld;
 use hemi::Side;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -21,29 +22,55 @@ impl ScreenSink for SharedScreen {
     }
 }
 
-/// A [`ScreenFile`] with its own generation counter.
-#[derive(Debug)]
-pub struct CountingScreenFile {
+/// The in-process screen, published also to a [`ScreenFile`] with the
+/// camera's aim, so that a camera simulator in another process (the
+/// standalone PTP/IP simulator) photographs what the monitor shows, aimed
+/// where the simulated operator turned the camera.
+pub struct PublishedScreen {
+    shared: SharedScreen,
     file: ScreenFile,
+    world: Arc<SimWorld>,
     generation: AtomicU64,
 }
 
-impl CountingScreenFile {
-    /// Publishes into `file`, generations counting from 1.
-    pub fn new(file: ScreenFile) -> CountingScreenFile {
-        CountingScreenFile {
+impl PublishedScreen {
+    /// Publishes into `shared` and `file`, the aim read from `world`.
+    pub fn new(shared: SharedScreen, file: ScreenFile, world: Arc<SimWorld>) -> PublishedScreen {
+        PublishedScreen {
+            shared,
             file,
+            world,
             generation: AtomicU64::new(0),
         }
     }
-}
 
-impl ScreenSink for CountingScreenFile {
-    fn publish(&self, side: Side, picture: Picture) -> Result<(), DisplayError> {
+    /// The file published to.
+    pub fn file(&self) -> &ScreenFile {
+        &self.file
+    }
+
+    /// Writes the current picture again with the current aim: the camera
+    /// was turned while the picture stayed.
+    pub fn republish(&self) -> Result<(), DisplayError> {
+        match self.shared.current() {
+            Some(state) => self.write(state.side, &state.picture),
+            None => Ok(()),
+        }
+    }
+
+    fn write(&self, side: Side, picture: &Picture) -> Result<(), DisplayError> {
         let generation = self.generation.fetch_add(1, Ordering::SeqCst) + 1;
         self.file
-            .publish(side, &picture, generation)
+            .publish(side, self.world.view(), picture, generation)
             .map_err(|e| DisplayError::Backend(format!("{}: {e}", self.file.path().display())))
+    }
+}
+
+impl ScreenSink for PublishedScreen {
+    fn publish(&self, side: Side, picture: Picture) -> Result<(), DisplayError> {
+        self.write(side, &picture)?;
+        SharedScreen::publish(&self.shared, side, picture);
+        Ok(())
     }
 }
 

@@ -1,8 +1,9 @@
 //! Simulated backends: a monitor, a camera and the faults they can show.
 //!
 //! - [`SimDisplay`] publishes every picture to a [`ScreenSink`] (a
-//!   [`crate::SharedScreen`] in process, a [`crate::ScreenFile`] across
-//!   processes) and takes its on-screen time from the refresh rate and settle
+//!   [`crate::SharedScreen`] in process; [`PublishedScreen`] also to a
+//!   [`crate::ScreenFile`], with the camera's aim, for camera simulators in
+//!   other processes) and takes its on-screen time from the refresh rate and settle
 //!   frames, on the shared [`crate::Clock`].
 //! - [`SimCamera`] photographs whatever the screen shows through a
 //!   [`PhotoModel`] (the virtual lab's light transport and DSLR, plugged in
@@ -25,5 +26,5 @@ pub mod faults;
 pub mod toy;
 
 pub use camera::{CameraView, PhotoModel, ShotRequest, ShotTiming, SimCamera, SimTiming, SimWorld};
-pub use display::{MonitorPlacement, ScreenSink, SimDisplay};
+pub use display::{MonitorPlacement, PublishedScreen, ScreenSink, SimDisplay};
 pub use faults::{FaultSource, NoFaults, RandomFaults, SimFault};

@@ -335,6 +335,7 @@ mod tests {
                 side: Side::Back,
                 picture: Arc::new(pic),
                 generation: 1,
+                aim: None,
             }),
             settings: ExposureSettings {
                 shutter: ShutterSpeed::from_label(shutter).unwrap(),
