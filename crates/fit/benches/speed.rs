@@ -184,14 +184,11 @@ fn report_scale(quick: bool) {
     };
     cube.camera.width = w;
     cube.camera.height = h;
-    let mut manifest = hemi::DatasetManifest::new(cube, PatternSet::Report9, "fit speed bench");
-    manifest.sides.push(hemi::SideEntry {
-        side: Side::Back,
-        complete: true,
-        calibration: None,
-        dark_patches: vec![],
-    });
-    if hemi::DatasetManifest::load(&dir).is_err() {
+    if hemi::DatasetReader::open(&dir).is_err() {
+        let mut writer = hemi::DatasetWriter::create(
+            &dir,
+            hemi::DatasetManifest::new(cube, PatternSet::Report9, "fit speed bench"),
+        );
         let t = Instant::now();
         let mut rng = Rng::new(2);
         for patch in 0..16 {
@@ -200,38 +197,38 @@ fn report_scale(quick: bool) {
             for (pattern, mut img) in PatternSet::Report9.patterns().into_iter().zip(imgs) {
                 img.width = w as usize;
                 img.height = h as usize;
-                let path = dir.join(hemi::DatasetManifest::image_relpath(
-                    Side::Back,
-                    patch,
-                    pattern,
-                ));
-                std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-                img.write_exr(&path, hemi::image::ExrPrecision::F32)
+                writer
+                    .write_image(Side::Back, patch, pattern, &img)
                     .unwrap();
             }
         }
-        manifest.save(&dir).unwrap();
+        writer.put_side(
+            hemi::SideEntry {
+                side: Side::Back,
+                complete: true,
+                calibration: None,
+                dark_patches: vec![],
+            },
+            &[Side::Back],
+        );
+        writer.commit().unwrap();
         println!(
             "(wrote the dataset to {} in {:.1} s)",
             dir.display(),
             t.elapsed().as_secs_f64()
         );
     }
+    let dataset = hemi::DatasetReader::open(&dir).unwrap();
     let (t, cpu0) = (Instant::now(), cpu_seconds());
     for patch in 0..16 {
         for pattern in PatternSet::Report9.patterns() {
-            let img = RgbImage::read_exr(&dir.join(hemi::DatasetManifest::image_relpath(
-                Side::Back,
-                patch,
-                pattern,
-            )))
-            .unwrap();
+            let img = dataset.read_image(Side::Back, patch, pattern).unwrap();
             std::hint::black_box(&img);
         }
     }
     let (read, read_cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
     let (t, cpu0) = (Instant::now(), cpu_seconds());
-    let field = fit::fit_side(&manifest, &dir, Side::Back, &FitOptions::default()).unwrap();
+    let field = fit::fit_side(&dataset, Side::Back, &FitOptions::default()).unwrap();
     let (total, total_cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
     std::hint::black_box(&field);
     println!(

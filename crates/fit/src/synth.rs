@@ -10,7 +10,9 @@
 //! `relvar` channel as the HDR merge would.
 
 use crate::support::PatchFrame;
-use hemi::{DatasetManifest, Hemicube, PatternSet, RgbImage, Side, SideEntry, SideSetup};
+use hemi::{
+    DatasetManifest, DatasetWriter, Hemicube, PatternSet, RgbImage, Side, SideEntry, SideSetup,
+};
 use std::path::Path;
 
 /// One component of a synthetic reflectance function.
@@ -327,7 +329,7 @@ impl SynthScene {
     }
 
     /// Writes the scene as a dataset (manifest plus one EXR per patch and
-    /// pattern) in `dir`.
+    /// pattern) in `dir`, through [`hemi::DatasetWriter`].
     pub fn write_dataset(
         &self,
         dir: &Path,
@@ -341,28 +343,24 @@ impl SynthScene {
         };
         cube.camera.width = self.width as u32;
         cube.camera.height = self.height as u32;
-        let mut manifest = DatasetManifest::new(cube, set, "fit::synth");
-        manifest.sides.push(SideEntry {
-            side: self.side.side,
-            complete: true,
-            calibration: None,
-            dark_patches: vec![],
-        });
+        let mut writer = DatasetWriter::create(dir, DatasetManifest::new(cube, set, "fit::synth"));
         for patch in 0..self.side.grid.n_patches() {
             let images = self.patch_images(set, patch, rel_noise, floor, 17);
             for (pattern, img) in set.patterns().iter().zip(&images) {
-                let path = dir.join(DatasetManifest::image_relpath(
-                    self.side.side,
-                    patch,
-                    *pattern,
-                ));
-                std::fs::create_dir_all(path.parent().expect("image paths have a parent"))
-                    .map_err(|e| hemi::Error::io(&path, e))?;
-                img.write_exr(&path, hemi::image::ExrPrecision::F32)?;
+                writer.write_image(self.side.side, patch, *pattern, img)?;
             }
         }
-        manifest.save(dir)?;
-        Ok(manifest)
+        writer.put_side(
+            SideEntry {
+                side: self.side.side,
+                complete: true,
+                calibration: None,
+                dark_patches: vec![],
+            },
+            &[self.side.side],
+        );
+        writer.commit()?;
+        Ok(writer.manifest().clone())
     }
 
     /// The side.

@@ -15,7 +15,7 @@ use crate::field::{self, FieldHeader, Histogram, ReflectanceField};
 use crate::methods::{fit_patch, fit_patch_readings, FitOptions, Method, Model, PixelFit};
 use crate::stats::PatchStats;
 use crate::support::{PatchFrame, Support};
-use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry, SideSetup};
+use hemi::{DatasetManifest, DatasetReader, Pattern, RgbImage, Side, SideEntry, SideSetup};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -60,17 +60,14 @@ pub struct FitReport {
 }
 
 /// Where a side stands in a manifest.
-fn side_entry<'a>(
-    manifest: &'a DatasetManifest,
-    dir: &Path,
-    side: Side,
-) -> Result<(&'a SideEntry, &'a SideSetup)> {
+fn side_entry(dataset: &DatasetReader, side: Side) -> Result<(&SideEntry, &SideSetup)> {
+    let manifest = dataset.manifest();
     let entry = manifest
         .sides
         .iter()
         .find(|s| s.side == side)
         .ok_or_else(|| Error::Dataset {
-            path: dir.join(hemi::dataset::MANIFEST_FILE),
+            path: dataset.manifest_path(),
             reason: format!(
                 "side `{side}` is not in the dataset (it has: {})",
                 manifest
@@ -83,12 +80,12 @@ fn side_entry<'a>(
         })?;
     if !entry.complete {
         return Err(Error::Dataset {
-            path: dir.join(hemi::dataset::MANIFEST_FILE),
+            path: dataset.manifest_path(),
             reason: format!("side `{side}` is not complete yet (complete = false)"),
         });
     }
     let setup = manifest.geometry.side(side).ok_or_else(|| Error::Dataset {
-        path: dir.join(hemi::dataset::MANIFEST_FILE),
+        path: dataset.manifest_path(),
         reason: format!("side `{side}` has no geometry"),
     })?;
     Ok((entry, setup))
@@ -96,17 +93,7 @@ fn side_entry<'a>(
 
 /// Reads one image and checks it against the camera size.
 pub fn read_image(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
-    let img = RgbImage::read_exr_sized(path, width, height)?;
-    if img.width != width || img.height != height {
-        return Err(Error::Dataset {
-            path: path.into(),
-            reason: format!(
-                "{}x{} pixels, the camera gives {width}x{height}",
-                img.width, img.height
-            ),
-        });
-    }
-    Ok(img)
+    Ok(hemi::dataset::read_camera_image(path, width, height)?)
 }
 
 /// Fits one patch from its photographs in memory (one image per pattern of
@@ -194,15 +181,11 @@ fn fingerprint(manifest: &DatasetManifest, entry: &SideEntry, opts: &FitOptions)
 
 /// Fingerprint of one patch's tile: the fit's, plus the sizes of the
 /// patch's images (all present when the tile was written).
-fn tile_fingerprint(
-    fp: u64,
-    manifest: &DatasetManifest,
-    dir: &Path,
-    entry: &SideEntry,
-    patch: usize,
-) -> u64 {
+fn tile_fingerprint(fp: u64, dataset: &DatasetReader, entry: &SideEntry, patch: usize) -> u64 {
     let mut h = fnv(&(patch as u64).to_le_bytes(), fp);
-    for (_, _, rel) in manifest
+    let dir = dataset.dir();
+    for (_, _, rel) in dataset
+        .manifest()
         .expected_images(entry)
         .iter()
         .filter(|(p, _, _)| *p == patch)
@@ -234,20 +217,18 @@ fn header_for(
 
 /// Fits one side in memory, without tiles or progress.
 pub fn fit_side(
-    manifest: &DatasetManifest,
-    dir: &Path,
+    dataset: &DatasetReader,
     side: Side,
     opts: &FitOptions,
 ) -> Result<ReflectanceField> {
-    fit_side_inner(manifest, dir, side, opts, None, false).map(|(f, _)| f)
+    fit_side_inner(dataset, side, opts, None, false).map(|(f, _)| f)
 }
 
 /// Fits one side and writes the field to `out`, keeping finished patches
 /// as tiles beside it so that a restarted run resumes; shows a progress bar
 /// when `progress` is set.
 pub fn fit_side_to_file(
-    manifest: &DatasetManifest,
-    dir: &Path,
+    dataset: &DatasetReader,
     side: Side,
     opts: &FitOptions,
     out: &Path,
@@ -268,27 +249,24 @@ pub fn fit_side_to_file(
     tiles.push(".tiles");
     let tiles = PathBuf::from(tiles);
     std::fs::create_dir_all(&tiles).map_err(|e| Error::io(&tiles, e))?;
-    let (field, report) = fit_side_inner(manifest, dir, side, opts, Some(&tiles), progress)?;
+    let (field, report) = fit_side_inner(dataset, side, opts, Some(&tiles), progress)?;
     field.save(out)?;
     std::fs::remove_dir_all(&tiles).map_err(|e| Error::io(&tiles, e))?;
     Ok(report)
 }
 
 fn fit_side_inner(
-    manifest: &DatasetManifest,
-    dir: &Path,
+    dataset: &DatasetReader,
     side: Side,
     opts: &FitOptions,
     tiles: Option<&Path>,
     progress: bool,
 ) -> Result<(ReflectanceField, FitReport)> {
-    let (entry, setup) = side_entry(manifest, dir, side)?;
+    let (entry, setup) = side_entry(dataset, side)?;
+    let manifest = dataset.manifest();
     let basis = PatternBasis::new(manifest.pattern_set);
     let patterns: Vec<Pattern> = manifest.pattern_set.patterns();
-    let (w, h) = (
-        manifest.geometry.camera.width as usize,
-        manifest.geometry.camera.height as usize,
-    );
+    let (w, h) = dataset.camera_size();
     let n_patches = setup.grid.n_patches();
     let fp = fingerprint(manifest, entry, opts);
     let bar = progress_bar(progress, (n_patches * patterns.len()) as u64, side);
@@ -303,9 +281,9 @@ fn fit_side_inner(
         let mut images = Vec::with_capacity(patterns.len());
         let mut secs = 0.0;
         for &pattern in &patterns {
-            let path = dir.join(DatasetManifest::image_relpath(side, patch, pattern));
+            let path = dataset.image_path(side, patch, pattern);
             let t_read = Instant::now();
-            let img = read_image(&path, w, h)?;
+            let img = dataset.read_image(side, patch, pattern)?;
             secs += t_read.elapsed().as_secs_f64();
             check_relvar(&img, &path)?;
             images.push(img);
@@ -329,7 +307,7 @@ fn fit_side_inner(
         for patch in 0..n_patches {
             let frame = PatchFrame::of(&setup.patch_rect(patch));
             let tile_path = tiles.map(|t| t.join(format!("p{patch:03}.tile")));
-            let tile_fp = tile_fingerprint(fp, manifest, dir, entry, patch);
+            let tile_fp = tile_fingerprint(fp, dataset, entry, patch);
             let kept = tile_path
                 .as_deref()
                 .and_then(|tp| kept_tile(tp, tile_fp, patch, frame, w * h));
@@ -342,8 +320,7 @@ fn fit_side_inner(
             let dark = entry.dark_patches.contains(&patch);
             let t0 = Instant::now();
             let entries = if dark {
-                let path = dir.join(DatasetManifest::image_relpath(side, patch, Pattern::Solid));
-                let solid = read_image(&path, w, h)?;
+                let solid = dataset.read_image(side, patch, Pattern::Solid)?;
                 report.read_s += t0.elapsed().as_secs_f64();
                 bar.inc(patterns.len() as u64);
                 let t1 = Instant::now();
@@ -371,10 +348,9 @@ fn fit_side_inner(
                 e
             } else {
                 let source = PatchSource {
-                    dir,
+                    dataset,
                     side,
                     patch,
-                    size: (w, h),
                 };
                 fit_streamed_patch(&source, &basis, frame, opts, &mut report, &bar)?
             };
@@ -443,12 +419,11 @@ fn kept_tile(
     }
 }
 
-/// Where one patch's photographs are: the dataset, side, patch and camera size.
+/// Where one patch's photographs are: the dataset, side and patch.
 struct PatchSource<'a> {
-    dir: &'a Path,
+    dataset: &'a DatasetReader,
     side: Side,
     patch: usize,
-    size: (usize, usize),
 }
 
 /// A patch too large to hold in memory: its photographs are read one at a
@@ -461,14 +436,12 @@ fn fit_streamed_patch(
     report: &mut FitReport,
     bar: &indicatif::ProgressBar,
 ) -> Result<Vec<PixelFit>> {
-    let (w, h) = src.size;
+    let (w, h) = src.dataset.camera_size();
     let mut stats = PatchStats::new(w * h);
     for (k, &pattern) in basis.set.patterns().iter().enumerate() {
-        let path = src
-            .dir
-            .join(DatasetManifest::image_relpath(src.side, src.patch, pattern));
+        let path = src.dataset.image_path(src.side, src.patch, pattern);
         let t_read = Instant::now();
-        let img = read_image(&path, w, h)?;
+        let img = src.dataset.read_image(src.side, src.patch, pattern)?;
         report.read_s += t_read.elapsed().as_secs_f64();
         let t_fit = Instant::now();
         check_relvar(&img, &path)?;
@@ -485,16 +458,14 @@ fn fit_streamed_patch(
 /// Checks a dataset: the manifest, every image of every complete side, and
 /// each `relvar` channel. Returns every problem found (empty when sound).
 pub fn validate_dataset(dir: &Path) -> Result<Vec<String>> {
-    let manifest = DatasetManifest::load(dir)?;
+    let dataset = DatasetReader::open(dir)?;
+    let manifest = dataset.manifest();
     let mut problems: Vec<String> = Vec::new();
-    let (w, h) = (
-        manifest.geometry.camera.width as usize,
-        manifest.geometry.camera.height as usize,
-    );
+    let (w, _) = dataset.camera_size();
     for entry in manifest.sides.iter().filter(|s| s.complete) {
-        for (_, _, rel) in manifest.expected_images(entry) {
-            let path = dir.join(&rel);
-            match read_image(&path, w, h) {
+        for (patch, pattern, _) in manifest.expected_images(entry) {
+            let path = dataset.image_path(entry.side, patch, pattern);
+            match dataset.read_image(entry.side, patch, pattern) {
                 Ok(img) => {
                     if let Some(rv) = &img.relvar {
                         if rv.len() != img.data.len() {
@@ -522,7 +493,7 @@ pub fn validate_dataset(dir: &Path) -> Result<Vec<String>> {
     if manifest.sides.iter().all(|s| !s.complete) {
         problems.push(format!(
             "{}: no side is complete",
-            dir.join(hemi::dataset::MANIFEST_FILE).display()
+            dataset.manifest_path().display()
         ));
     }
     Ok(problems)

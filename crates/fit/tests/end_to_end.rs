@@ -43,6 +43,8 @@ fn dataset_fit_resume_relight() {
     let manifest = scene
         .write_dataset(&data, PatternSet::Moments11, 1e-3, 1e-6)
         .unwrap();
+    let dataset = hemi::DatasetReader::open(&data).unwrap();
+    assert_eq!(dataset.manifest(), &manifest);
     assert!(fit::validate_dataset(&data).unwrap().is_empty());
 
     // The binary: validate, then fit.
@@ -74,7 +76,7 @@ fn dataset_fit_resume_relight() {
         select: true,
         ..FitOptions::default()
     };
-    let lib = fit::fit_side(&manifest, &data, Side::Back, &opts).unwrap();
+    let lib = fit::fit_side(&dataset, Side::Back, &opts).unwrap();
     assert_eq!(lib.patches, from_cli.patches);
 
     // Resume: a run that dies at patch 9 (an image not there yet) keeps the
@@ -88,7 +90,7 @@ fn dataset_fit_resume_relight() {
     ));
     let hidden = dir.path().join("hidden.exr");
     std::fs::rename(&late, &hidden).unwrap();
-    let e = fit::fit_side_to_file(&manifest, &data, Side::Back, &opts, &out2, false).unwrap_err();
+    let e = fit::fit_side_to_file(&dataset, Side::Back, &opts, &out2, false).unwrap_err();
     assert!(e.to_string().contains("p009/uv.exr"), "{e}");
     assert!(!out2.exists());
     let tiles = dir.path().join("again.rf.tiles");
@@ -100,7 +102,7 @@ fn dataset_fit_resume_relight() {
     )
     .unwrap();
     std::fs::rename(&hidden, &late).unwrap();
-    let report = fit::fit_side_to_file(&manifest, &data, Side::Back, &opts, &out2, false).unwrap();
+    let report = fit::fit_side_to_file(&dataset, Side::Back, &opts, &out2, false).unwrap();
     assert_eq!(report.resumed_patches, 7);
     assert_eq!(
         ReflectanceField::load(&out2).unwrap().patches,

@@ -16,6 +16,12 @@
 //! reads 1.0. Pattern formulas, `(u, v)` orientation and side orientation
 //! are those of [`crate::patterns`] and [`crate::geometry`]. An optional
 //! `relvar` channel holds the relative variance of each pixel.
+//!
+//! This module owns the format: [`DatasetWriter`] is the one writer
+//! (the rig's merge and the synthetic scenes of `fit::synth` write through
+//! it; images and manifest are written durably, see [`crate::files`]) and
+//! [`DatasetReader`] the one reader (the fit worker and `fit validate` read
+//! through it). `docs/dataset.md` states the same layout for other tools.
 
 use crate::error::{Error, Result};
 use crate::geometry::{Hemicube, Side};
@@ -192,12 +198,11 @@ impl DatasetManifest {
         Ok(())
     }
 
-    /// Writes the manifest atomically to `dir/dataset.toml`. Paths are
+    /// Writes the manifest atomically and durably to `dir/dataset.toml`. Paths are
     /// stored relative to `dir` (an absolute calibration path is rewritten),
     /// so that the same dataset written in two places gives the same file.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let path = dir.join(MANIFEST_FILE);
-        let tmp = dir.join(format!("{MANIFEST_FILE}.tmp"));
         let mut stored = self.clone();
         for entry in &mut stored.sides {
             if let Some(c) = entry.calibration.as_mut().filter(|c| c.is_absolute()) {
@@ -208,8 +213,7 @@ impl DatasetManifest {
             path: path.clone(),
             message: format!("cannot serialise the manifest: {e}"),
         })?;
-        std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))
+        crate::files::write_atomically(&path, text.as_bytes())
     }
 
     /// Every image a complete side must have: `(patch, pattern, relative path)`.
@@ -244,21 +248,169 @@ impl DatasetManifest {
         let mut problems = Vec::new();
         for entry in self.sides.iter().filter(|s| s.complete) {
             for (_, _, rel) in self.expected_images(entry) {
-                let path = dir.join(&rel);
-                match RgbImage::read_exr_sized(&path, w, h) {
-                    Ok(img) if img.width != w || img.height != h => problems.push(Error::Image {
-                        path,
-                        reason: format!(
-                            "{}x{} pixels, the camera gives {w}x{h}",
-                            img.width, img.height
-                        ),
-                    }),
-                    Ok(_) => {}
-                    Err(e) => problems.push(e),
+                if let Err(e) = read_camera_image(&dir.join(&rel), w, h) {
+                    problems.push(e);
                 }
             }
         }
         problems
+    }
+}
+
+/// Reads one image of a dataset and checks that it is `width x height`
+/// (the camera's size), naming the file when it is not.
+pub fn read_camera_image(path: &Path, width: usize, height: usize) -> Result<RgbImage> {
+    let img = RgbImage::read_exr_sized(path, width, height)?;
+    if img.width != width || img.height != height {
+        return Err(Error::Image {
+            path: path.into(),
+            reason: format!(
+                "{}x{} pixels, the camera gives {width}x{height}",
+                img.width, img.height
+            ),
+        });
+    }
+    Ok(img)
+}
+
+/// Writes a dataset: its images, each at its place in the layout, and its
+/// manifest. Every file is written durably (a crash leaves it absent or
+/// whole); the manifest is written last, by [`DatasetWriter::commit`], so
+/// that it lists only sides whose images are on disk.
+#[derive(Debug)]
+pub struct DatasetWriter {
+    dir: PathBuf,
+    manifest: DatasetManifest,
+}
+
+impl DatasetWriter {
+    /// A new dataset in `dir` described by `manifest` (its sides are
+    /// listed as given; a manifest already in `dir` is replaced on
+    /// [`DatasetWriter::commit`]).
+    pub fn create(dir: &Path, manifest: DatasetManifest) -> DatasetWriter {
+        DatasetWriter {
+            dir: dir.to_path_buf(),
+            manifest,
+        }
+    }
+
+    /// Opens the dataset in `dir` to add or replace sides: with its
+    /// manifest when it has one, else with `fresh()`. A manifest that is
+    /// there but cannot be read or checked is an error, never replaced:
+    /// replacing it would drop the sides written before. The caller holds
+    /// the dataset's lock ([`crate::lock`]) while it writes.
+    pub fn open_or_create(
+        dir: &Path,
+        fresh: impl FnOnce() -> DatasetManifest,
+    ) -> Result<DatasetWriter> {
+        let manifest = if dir.join(MANIFEST_FILE).exists() {
+            DatasetManifest::load(dir)?
+        } else {
+            fresh()
+        };
+        Ok(DatasetWriter::create(dir, manifest))
+    }
+
+    /// The dataset's directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The manifest as it will be written.
+    pub fn manifest(&self) -> &DatasetManifest {
+        &self.manifest
+    }
+
+    /// Writes the image of `side`, `patch` and `pattern` (32-bit float EXR)
+    /// at its place, making its directories; returns its path.
+    pub fn write_image(
+        &self,
+        side: Side,
+        patch: usize,
+        pattern: Pattern,
+        image: &RgbImage,
+    ) -> Result<PathBuf> {
+        let path = self
+            .dir
+            .join(DatasetManifest::image_relpath(side, patch, pattern));
+        let bytes = image.encode_exr(&path, crate::image::ExrPrecision::F32)?;
+        crate::files::write_atomically(&path, &bytes)?;
+        Ok(path)
+    }
+
+    /// Adds `entry`, replacing the side's earlier entry if any; sides are
+    /// kept in the order of `order` (sides not in it go last).
+    pub fn put_side(&mut self, entry: SideEntry, order: &[Side]) {
+        let sides = &mut self.manifest.sides;
+        sides.retain(|s| s.side != entry.side);
+        sides.push(entry);
+        sides.sort_by_key(|s| order.iter().position(|o| *o == s.side));
+    }
+
+    /// Checks the manifest and writes it to `dir/dataset.toml`.
+    pub fn commit(&self) -> Result<()> {
+        self.manifest.validate()?;
+        std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
+        self.manifest.save(&self.dir)
+    }
+}
+
+/// Reads a dataset: its manifest, checked when opened, and its images,
+/// each checked against the camera's size.
+#[derive(Clone, Debug)]
+pub struct DatasetReader {
+    dir: PathBuf,
+    manifest: DatasetManifest,
+}
+
+impl DatasetReader {
+    /// Opens the dataset in `dir`: reads and checks its manifest (not the
+    /// images: see [`DatasetReader::validate_images`]).
+    pub fn open(dir: &Path) -> Result<DatasetReader> {
+        Ok(DatasetReader {
+            dir: dir.to_path_buf(),
+            manifest: DatasetManifest::load(dir)?,
+        })
+    }
+
+    /// The dataset's directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The path of the manifest, `dir/dataset.toml`.
+    pub fn manifest_path(&self) -> PathBuf {
+        self.dir.join(MANIFEST_FILE)
+    }
+
+    /// The manifest.
+    pub fn manifest(&self) -> &DatasetManifest {
+        &self.manifest
+    }
+
+    /// Width and height of every image (the camera's).
+    pub fn camera_size(&self) -> (usize, usize) {
+        let c = &self.manifest.geometry.camera;
+        (c.width as usize, c.height as usize)
+    }
+
+    /// Where the image of `side`, `patch` and `pattern` is.
+    pub fn image_path(&self, side: Side, patch: usize, pattern: Pattern) -> PathBuf {
+        self.dir
+            .join(DatasetManifest::image_relpath(side, patch, pattern))
+    }
+
+    /// Reads the image of `side`, `patch` and `pattern`, checked against
+    /// the camera's size.
+    pub fn read_image(&self, side: Side, patch: usize, pattern: Pattern) -> Result<RgbImage> {
+        let (w, h) = self.camera_size();
+        read_camera_image(&self.image_path(side, patch, pattern), w, h)
+    }
+
+    /// Every problem of the images of the complete sides (see
+    /// [`DatasetManifest::validate_images`]).
+    pub fn validate_images(&self) -> Vec<Error> {
+        self.manifest.validate_images(&self.dir)
     }
 }
 
@@ -356,6 +508,74 @@ mod tests {
             relative_to(Path::new("/a/b/c"), Path::new("/a/x/./y/../z")).unwrap(),
             Path::new("../../x/z")
         );
+    }
+
+    #[test]
+    fn a_writer_adds_sides_reads_back_and_never_replaces_a_damaged_manifest() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut geometry = Hemicube::default().with_grid(PatchGrid { nu: 1, nv: 1 });
+        geometry.camera.width = 3;
+        geometry.camera.height = 2;
+        let fresh = || DatasetManifest::new(geometry.clone(), PatternSet::Moments6, "test");
+        let order = [Side::Top, Side::Back];
+        for side in [Side::Back, Side::Top] {
+            let mut w = DatasetWriter::open_or_create(dir.path(), fresh).unwrap();
+            for pattern in PatternSet::Moments6.patterns() {
+                let mut img = RgbImage::new(3, 2);
+                img.data[0] = [pattern.coefficients()[0] as f32, 0.5, 0.25];
+                w.write_image(side, 0, pattern, &img).unwrap();
+            }
+            w.put_side(
+                SideEntry {
+                    side,
+                    complete: true,
+                    calibration: None,
+                    dark_patches: vec![],
+                },
+                &order,
+            );
+            w.commit().unwrap();
+        }
+        let r = DatasetReader::open(dir.path()).unwrap();
+        let sides: Vec<Side> = r.manifest().sides.iter().map(|s| s.side).collect();
+        assert_eq!(sides, vec![Side::Top, Side::Back]);
+        assert!(r.validate_images().is_empty());
+        assert_eq!(r.camera_size(), (3, 2));
+        let img = r.read_image(Side::Top, 0, Pattern::Solid).unwrap();
+        assert_eq!(img.data[0], [1.0, 0.5, 0.25]);
+        assert!(!r
+            .image_path(Side::Top, 0, Pattern::Solid)
+            .with_extension("exr.tmp")
+            .exists());
+
+        // An image of the wrong size is named.
+        RgbImage::new(2, 2)
+            .write_exr(
+                &r.image_path(Side::Back, 0, Pattern::Solid),
+                crate::image::ExrPrecision::F32,
+            )
+            .unwrap();
+        let e = r
+            .read_image(Side::Back, 0, Pattern::Solid)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("back/p000/solid.exr") && e.contains("2x2"),
+            "{e}"
+        );
+
+        // A damaged manifest is an error for the writer, and stays on disk.
+        let manifest = dir.path().join(MANIFEST_FILE);
+        std::fs::write(&manifest, "format = \"hemicube-dataset\"\nversion = [").unwrap();
+        let e = DatasetWriter::open_or_create(dir.path(), fresh)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("dataset.toml"), "{e}");
+        assert_eq!(
+            std::fs::read_to_string(&manifest).unwrap(),
+            "format = \"hemicube-dataset\"\nversion = ["
+        );
+        assert!(DatasetReader::open(dir.path()).is_err());
     }
 
     #[test]

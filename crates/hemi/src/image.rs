@@ -85,6 +85,16 @@ impl RgbImage {
     /// [`ExrPrecision::F16`] values beyond the half range are clamped to
     /// ±[`HALF_MAX`]; the caller can warn with [`RgbImage::count_above_half_max`].
     pub fn write_exr(&self, path: &Path, precision: ExrPrecision) -> Result<()> {
+        let bytes = self.encode_exr(path, precision)?;
+        let tmp = path.with_extension("exr.tmp");
+        std::fs::write(&tmp, &bytes).map_err(|e| Error::io(&tmp, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    }
+
+    /// The bytes [`RgbImage::write_exr`] writes, for a writer that stores
+    /// them itself (durably, see [`crate::files`]); `path` only names the
+    /// file in errors.
+    pub fn encode_exr(&self, path: &Path, precision: ExrPrecision) -> Result<Vec<u8>> {
         if self.data.len() != self.width * self.height {
             return Err(Error::Image {
                 path: path.into(),
@@ -163,9 +173,7 @@ impl RgbImage {
             path: path.into(),
             reason: format!("writing EXR: {reason}"),
         })?;
-        let tmp = path.with_extension("exr.tmp");
-        std::fs::write(&tmp, &bytes).map_err(|e| Error::io(&tmp, e))?;
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+        Ok(bytes)
     }
 
     /// Reads an EXR written by [`RgbImage::write_exr`] or any EXR with

@@ -43,7 +43,7 @@ pub mod lock;
 pub mod patterns;
 pub mod rng;
 
-pub use dataset::{DatasetManifest, SideEntry};
+pub use dataset::{DatasetManifest, DatasetReader, DatasetWriter, SideEntry};
 pub use envmap::EnvMap;
 pub use error::{Error, Result};
 pub use exposure::ShutterSpeed;

@@ -80,9 +80,10 @@ fn run(set: PatternSet, grid: u32, adaptive: bool, env: &EnvMap) -> Row {
         rig::merge_side(engine.session(), side).unwrap();
     }
     let ds = dir.path().join("dataset");
-    let manifest = hemi::DatasetManifest::load(&ds).unwrap();
+    let dataset = hemi::DatasetReader::open(&ds).unwrap();
+    let manifest = dataset.manifest();
     for &side in &cfg.capture.sides {
-        fields.push(fit::fit_side(&manifest, &ds, side, &fit::FitOptions::default()).unwrap());
+        fields.push(fit::fit_side(&dataset, side, &fit::FitOptions::default()).unwrap());
     }
     let relit = fit::relight(&fields, &cube, env, 0.0, 1.0).unwrap();
     // The truth: the same lab's transport under the map projected onto the

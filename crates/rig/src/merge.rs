@@ -8,7 +8,7 @@
 
 use crate::plan::{ShotKey, Stage};
 use crate::session::Session;
-use hemi::{DatasetManifest, Pattern, RgbImage, Side, SideEntry};
+use hemi::{DatasetManifest, DatasetWriter, Pattern, RgbImage, Side, SideEntry};
 use std::path::{Path, PathBuf};
 
 /// Why a bracket or a side cannot be merged.
@@ -59,14 +59,6 @@ pub enum MergeError {
     /// A merged image or the manifest cannot be written or checked.
     #[error(transparent)]
     Dataset(#[from] hemi::Error),
-    /// A dataset directory cannot be made.
-    #[error("{path}: {source}")]
-    Directory {
-        /// The directory.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
     /// The manifest on disk cannot be read; it is never replaced.
     #[error("{0}: the dataset's manifest is damaged; repair or remove it (the merged images stay), then merge again")]
     DamagedManifest(hemi::Error),
@@ -184,7 +176,21 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError
     let curve = session.response_curve();
     let curve = curve.as_deref();
     let black = merge_files(&files_of(Stage::Black), curve)?;
-    let dataset = session.dir.join("dataset");
+    let mut dataset = DatasetWriter::open_or_create(&session.dir.join("dataset"), || {
+        DatasetManifest::new(
+            session.plan.cube.clone(),
+            session.plan.pattern_set,
+            // No path: the same capture merged in another directory must
+            // give the same manifest, byte for byte.
+            format!(
+                "rig capture \"{}\", plan {}",
+                session.config.name, session.plan.hash
+            ),
+        )
+    })
+    // Replacing a manifest that cannot be read would drop the entries of
+    // the sides merged before.
+    .map_err(MergeError::DamagedManifest)?;
     let mut dark = Vec::new();
     for patch in 0..setup.grid.n_patches() {
         for pattern in plan.pattern_set.patterns() {
@@ -207,15 +213,7 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError
             img.meta.insert("hemi.side".into(), side.name().into());
             img.meta.insert("hemi.patch".into(), patch.to_string());
             img.meta.insert("hemi.pattern".into(), pattern.name());
-            let rel = DatasetManifest::image_relpath(side, patch, pattern);
-            let path = dataset.join(&rel);
-            std::fs::create_dir_all(path.parent().expect("has parent")).map_err(|source| {
-                MergeError::Directory {
-                    path: path.clone(),
-                    source,
-                }
-            })?;
-            img.write_exr(&path, hemi::image::ExrPrecision::F32)?;
+            dataset.write_image(side, patch, pattern, &img)?;
         }
     }
     // A dark patch's solid image stays: it says the patch lights nothing.
@@ -225,38 +223,10 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError
         calibration: Some(PathBuf::from("..").join(&cal_rel)),
         dark_patches: dark,
     };
-    update_manifest(&dataset, session, entry.clone())?;
+    dataset.put_side(entry.clone(), &session.plan.sides);
+    dataset.commit()?;
     tracing::info!(%side, "side merged into the dataset");
     Ok(entry)
-}
-
-/// Adds or replaces `entry` in the manifest (the caller holds the
-/// dataset's lock). A manifest that cannot be read is an error: replacing
-/// it would drop the entries of the sides merged before.
-fn update_manifest(dataset: &Path, session: &Session, entry: SideEntry) -> Result<(), MergeError> {
-    let mut manifest = if dataset.join(hemi::dataset::MANIFEST_FILE).exists() {
-        DatasetManifest::load(dataset).map_err(MergeError::DamagedManifest)?
-    } else {
-        DatasetManifest::new(
-            session.plan.cube.clone(),
-            session.plan.pattern_set,
-            // No path: the same capture merged in another directory must
-            // give the same manifest, byte for byte.
-            format!(
-                "rig capture \"{}\", plan {}",
-                session.config.name, session.plan.hash
-            ),
-        )
-    };
-    manifest.sides.retain(|s| s.side != entry.side);
-    manifest.sides.push(entry);
-    let order = &session.plan.sides;
-    manifest
-        .sides
-        .sort_by_key(|s| order.iter().position(|o| *o == s.side));
-    manifest.validate()?;
-    manifest.save(dataset)?;
-    Ok(())
 }
 
 #[cfg(test)]

@@ -39,7 +39,8 @@ fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
         rig::merge_side(engine.session(), side).unwrap();
     }
     let ds = dir.path().join("dataset");
-    let manifest = DatasetManifest::load(&ds).unwrap();
+    let dataset = hemi::DatasetReader::open(&ds).unwrap();
+    let manifest = dataset.manifest();
     assert_eq!(manifest.sides.len(), 2);
     let problems = manifest.validate_images(&ds);
     assert!(problems.is_empty(), "{problems:?}");
@@ -77,7 +78,7 @@ fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
     let mut fields = Vec::new();
     for side in [Side::Back, Side::Left] {
         let out = dir.path().join(format!("{side}.rf"));
-        fit::fit_side_to_file(&manifest, &ds, side, &opts, &out, false).unwrap();
+        fit::fit_side_to_file(&dataset, side, &opts, &out, false).unwrap();
         fields.push(fit::ReflectanceField::load(&out).unwrap());
     }
     let env = vlab::envmaps::by_name("sky", 128, 64).unwrap();

@@ -33,11 +33,11 @@ fn run(cfg: &Path, session: &Path) {
     );
     rig(&["merge-side", "--side", "back"], session);
     let dataset = session.join("dataset");
-    let manifest = hemi::DatasetManifest::load(&dataset).unwrap();
+    let reader = hemi::DatasetReader::open(&dataset).unwrap();
     let opts = fit::FitOptions::default();
     let out = session.join("fields/back.rf");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    fit::fit_side_to_file(&manifest, &dataset, hemi::Side::Back, &opts, &out, false).unwrap();
+    fit::fit_side_to_file(&reader, hemi::Side::Back, &opts, &out, false).unwrap();
 }
 
 /// Every file under `dir`, relative to it, sorted.

@@ -2,7 +2,7 @@
 //! the rig's merge and the fit crate's worker, run as separate processes by
 //! the daemon's supervisor.
 
-use hemi::{DatasetManifest, Side, SideEntry};
+use hemi::{DatasetReader, Side, SideEntry};
 use std::path::{Path, PathBuf};
 
 /// Why a worker step failed, naming the session, dataset or file.
@@ -97,21 +97,20 @@ pub fn fit_side(dataset: &Path, side: Side, out: &Path, method: &str) -> Result<
         method,
         ..fit::FitOptions::default()
     };
-    let manifest = DatasetManifest::load(dataset)?;
+    let reader = DatasetReader::open(dataset)?;
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).map_err(|source| StepError::CreateDir {
             dir: dir.to_path_buf(),
             source,
         })?;
     }
-    let report =
-        fit::fit_side_to_file(&manifest, dataset, side, &opts, out, false).map_err(|source| {
-            StepError::Fit {
-                side,
-                dataset: dataset.to_path_buf(),
-                source,
-            }
-        })?;
+    let report = fit::fit_side_to_file(&reader, side, &opts, out, false).map_err(|source| {
+        StepError::Fit {
+            side,
+            dataset: dataset.to_path_buf(),
+            source,
+        }
+    })?;
     Ok(format!(
         "{side}: {} pixel-patches fitted ({} patches resumed) in {:.3} s fit + {:.3} s read -> {}",
         report.pixel_patches,

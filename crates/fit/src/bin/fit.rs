@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use fit::{FitOptions, Method, ReflectanceField};
-use hemi::{DatasetManifest, EnvMap, Side};
+use hemi::{DatasetReader, EnvMap, Side};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -137,16 +137,10 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
     })
 }
 
-fn fit_one(
-    manifest: &DatasetManifest,
-    dataset: &Path,
-    side: Side,
-    out: &Path,
-    args: &FitArgs,
-) -> Result<()> {
+fn fit_one(dataset: &DatasetReader, side: Side, out: &Path, args: &FitArgs) -> Result<()> {
     let opts = options(args)?;
-    let report = fit::fit_side_to_file(manifest, dataset, side, &opts, out, !args.quiet)
-        .with_context(|| format!("fitting side {side} of {}", dataset.display()))?;
+    let report = fit::fit_side_to_file(dataset, side, &opts, out, !args.quiet)
+        .with_context(|| format!("fitting side {side} of {}", dataset.dir().display()))?;
     println!(
         "{side}: {} pixel-patches fitted ({} patches resumed) in {:.2} s fit + {:.2} s read -> {}",
         report.pixel_patches,
@@ -175,18 +169,18 @@ fn main() -> Result<()> {
             fit,
         } => {
             let side: Side = side.parse()?;
-            let manifest = DatasetManifest::load(&dataset)?;
-            fit_one(&manifest, &dataset, side, &out, &fit)?;
+            fit_one(&DatasetReader::open(&dataset)?, side, &out, &fit)?;
         }
         Cmd::Scan {
             dataset,
             out_dir,
             fit,
         } => {
-            let manifest = DatasetManifest::load(&dataset)?;
+            let reader = DatasetReader::open(&dataset)?;
             std::fs::create_dir_all(&out_dir)
                 .with_context(|| format!("creating {}", out_dir.display()))?;
-            let sides: Vec<Side> = manifest
+            let sides: Vec<Side> = reader
+                .manifest()
                 .sides
                 .iter()
                 .filter(|s| s.complete)
@@ -196,13 +190,7 @@ fn main() -> Result<()> {
                 bail!("{}: no complete side to fit", dataset.display());
             }
             for side in sides {
-                fit_one(
-                    &manifest,
-                    &dataset,
-                    side,
-                    &out_dir.join(format!("{side}.rf")),
-                    &fit,
-                )?;
+                fit_one(&reader, side, &out_dir.join(format!("{side}.rf")), &fit)?;
             }
         }
         Cmd::Validate { dataset } => {
