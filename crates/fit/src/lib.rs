@@ -23,7 +23,10 @@
 //! - [`relight()`]: fields x environment map -> image, through
 //!   [`hemi::EnvMap::project_onto`] and per-patch f64 summed-area tables;
 //!   [`RelightLayout`] is a field laid out once for many maps.
-//! - [`synth`]: synthetic scenes (non-rectangular lobes) for tests and benches.
+//! - `synth` (cargo feature `testing`): synthetic scenes (non-rectangular
+//!   lobes) for tests and benchmarks; no product build needs them, the
+//!   tests and benchmarks of this crate and of the crates above it enable
+//!   the feature in their dev-dependencies.
 //!
 //! Architecture invariant: this crate never touches devices or sockets; it
 //! reads datasets and writes fields and images.
@@ -54,6 +57,7 @@ pub mod moments;
 pub mod relight;
 pub mod stats;
 pub mod support;
+#[cfg(any(test, feature = "testing"))]
 pub mod synth;
 pub mod tuning;
 pub mod worker;

@@ -33,8 +33,11 @@
 //! - [`plan`]: [`plan_bracket`] picks the fewest shutter speeds that reach a
 //!   target SNR over a radiance range measured from a metering shot or the
 //!   previous merge ([`RadianceStats`]), and reports the expected SNR per level.
-//! - [`synth`]: a synthetic camera (known radiance, S-shaped response,
-//!   Poisson + Gaussian noise, JPEG or raw) for tests and benchmarks.
+//! - `synth` (cargo feature `testing`): a synthetic camera (known radiance,
+//!   S-shaped response, Poisson + Gaussian noise, JPEG or raw) for tests and
+//!   benchmarks. No product build needs it; the tests, benchmarks and
+//!   examples of this crate and of the crates above it enable the feature
+//!   in their dev-dependencies.
 //!
 //! ```
 //! use hdr::{merge_bracket, MergeOptions, Shot, Exposure, Pixels};
@@ -65,6 +68,7 @@ mod prepared;
 pub mod ratio;
 pub mod response;
 pub mod shot;
+#[cfg(any(test, feature = "testing"))]
 pub mod synth;
 mod tiff_check;
 
