@@ -341,6 +341,7 @@ fn build_status(
     let health_alarm = health_alarm.or_else(|| snapshot.health_alarm.clone());
     let operator_action = operator_action(&snapshot.state, health_alarm.as_deref(), &workers);
     DaemonStatus {
+        version: crate::status::STATUS_FORMAT,
         pid: std::process::id(),
         uptime_s: started_at.elapsed().as_secs_f64(),
         session: engine.paths().session.display().to_string(),

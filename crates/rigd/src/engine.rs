@@ -64,6 +64,63 @@ pub struct EngineSnapshot {
     pub side_checks: Vec<SideVerdict>,
 }
 
+/// What the daemon's adapter knows beside the rig's own status: the sides
+/// whose `SideCaptured` event it has seen, and the bytes one photograph
+/// takes on the camera's target.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct AdapterFacts {
+    /// Sides reported captured, in any order.
+    pub sides_captured: Vec<Side>,
+    /// Bytes per photograph, if known.
+    pub bytes_per_photograph: Option<u64>,
+}
+
+impl EngineSnapshot {
+    /// The snapshot of the rig's engine, field for field from its own
+    /// [`rig::Status`]: the state as it is; photographs to take are the
+    /// plan's less those adaptive capture skipped (never fewer than those
+    /// taken); the last error is the failure's reason while the run has
+    /// failed; the health alarm is the one of the rig's last health
+    /// reading; captured sides are listed in [`Side::ALL`]'s order.
+    pub fn of_rig(status: &rig::Status, facts: &AdapterFacts) -> EngineSnapshot {
+        let last_error = match &status.state {
+            RunState::Failed { reason, .. } => Some(reason.clone()),
+            _ => status.last_error.clone(),
+        };
+        let total = status.shots_planned.saturating_sub(status.shots_skipped);
+        EngineSnapshot {
+            state: status.state.clone(),
+            photographs_done: status.shots_done,
+            photographs_total: total.max(status.shots_done),
+            camera_elapsed_s: status.camera_clock_s,
+            camera_remaining_s: status.eta_s,
+            side: status.side,
+            patch: status.patch,
+            pattern: status.stage.clone(),
+            bracket: status.bracket.as_ref().map(|b| BracketPosition {
+                index: b.index,
+                count: b.count,
+                shutter: b.shutter.label().to_string(),
+            }),
+            last_error,
+            health: status.health,
+            session_free_bytes: status.session_free_bytes,
+            health_alarm: status
+                .health_reading
+                .as_ref()
+                .and_then(|r| r.alarm.as_ref())
+                .map(|a| a.to_string()),
+            bytes_per_photograph: facts.bytes_per_photograph,
+            sides_captured: Side::ALL
+                .iter()
+                .copied()
+                .filter(|s| facts.sides_captured.contains(s))
+                .collect(),
+            side_checks: status.side_checks.iter().map(SideVerdict::of).collect(),
+        }
+    }
+}
+
 /// The side check's verdict on one side: whether the light came from the
 /// side the operator confirmed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -21,8 +21,7 @@
 //! [`EngineEvent`].
 
 use crate::engine::{
-    BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
-    SideVerdict,
+    AdapterFacts, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
 };
 use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
@@ -294,42 +293,12 @@ impl CaptureEngine for RigEngine {
     fn snapshot(&self) -> EngineSnapshot {
         self.pump();
         let status = self.control.status();
-        let last_error = match &status.state {
-            RunState::Failed { reason, .. } => Some(reason.clone()),
-            _ => status.last_error.clone(),
-        };
         let ev = self.events.lock().unwrap_or_else(|e| e.into_inner());
-        let total = status.shots_planned.saturating_sub(status.shots_skipped);
-        EngineSnapshot {
-            state: status.state.clone(),
-            photographs_done: status.shots_done,
-            photographs_total: total.max(status.shots_done),
-            camera_elapsed_s: status.camera_clock_s,
-            camera_remaining_s: status.eta_s,
-            side: status.side,
-            patch: status.patch,
-            pattern: status.stage.clone(),
-            bracket: status.bracket.map(|b| BracketPosition {
-                index: b.index,
-                count: b.count,
-                shutter: b.shutter.label().to_string(),
-            }),
-            last_error,
-            health: status.health,
-            session_free_bytes: status.session_free_bytes,
-            health_alarm: status
-                .health_reading
-                .as_ref()
-                .and_then(|r| r.alarm.as_ref())
-                .map(|a| a.to_string()),
+        let facts = AdapterFacts {
+            sides_captured: ev.captured.clone(),
             bytes_per_photograph: self.bytes_per_photograph,
-            sides_captured: Side::ALL
-                .iter()
-                .copied()
-                .filter(|s| ev.captured.contains(s))
-                .collect(),
-            side_checks: status.side_checks.iter().map(SideVerdict::of).collect(),
-        }
+        };
+        EngineSnapshot::of_rig(&status, &facts)
     }
 
     fn next_event(&self) -> Option<EngineEvent> {

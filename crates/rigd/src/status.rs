@@ -1,12 +1,98 @@
-//! The daemon's status snapshot, as `rigctl status` shows it.
+//! The daemon's status snapshot on the wire, as `rigctl status`, the web
+//! dashboard and its event stream read it.
+//!
+//! [`DaemonStatus`] is the status's data-transfer type: the `status` of a
+//! control-socket [`crate::protocol::Response`], the body of the
+//! dashboard's `/status.json` (its page and event stream render it). It carries
+//! its own format version, [`STATUS_FORMAT`] (`"version": "1.0"`): a new
+//! field raises the minor version, a field changed or removed the major
+//! one, and every reader refuses a major version it does not know (see
+//! [`StatusVersion`]) rather than misread it. The engine's part, `engine`,
+//! is built from the rig's own `rig::Status` and `rig::RunState` by
+//! [`EngineSnapshot::of_rig`], field for field. The format is documented in
+//! `docs/daemon.md`.
 
 use crate::engine::EngineSnapshot;
 use crate::workers::{WorkerStage, WorkerStatus};
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-/// Everything an operator checking in wants to see.
+/// The version of the status format this daemon writes and reads.
+pub const STATUS_FORMAT: StatusVersion = StatusVersion { major: 1, minor: 0 };
+
+/// A status format version, `MAJOR.MINOR` on the wire (`"1.0"`).
+///
+/// Reading one whose major version is not [`STATUS_FORMAT`]'s fails with
+/// an error that names both versions; a higher minor version of the same
+/// major one is read (its new fields are ignored).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StatusVersion {
+    /// Raised when a field changes meaning or goes.
+    pub major: u32,
+    /// Raised when a field is added.
+    pub minor: u32,
+}
+
+impl std::fmt::Display for StatusVersion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}.{}", self.major, self.minor)
+    }
+}
+
+/// Why a status's version cannot be read.
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum StatusVersionError {
+    /// Not `MAJOR.MINOR`.
+    #[error("status format version {0:?} is not MAJOR.MINOR (e.g. \"1.0\")")]
+    Malformed(String),
+    /// A major version this reader does not know.
+    #[error(
+        "status format version {found} is not readable here: this reader knows version {}.x; \
+         use the rigctl of the daemon's own release",
+        STATUS_FORMAT.major
+    )]
+    UnknownMajor {
+        /// The version the status carries.
+        found: StatusVersion,
+    },
+}
+
+impl StatusVersion {
+    /// Parses `MAJOR.MINOR` and checks that this reader knows the major
+    /// version.
+    pub fn parse_readable(text: &str) -> Result<StatusVersion, StatusVersionError> {
+        let malformed = || StatusVersionError::Malformed(text.to_string());
+        let (major, minor) = text.split_once('.').ok_or_else(malformed)?;
+        let found = StatusVersion {
+            major: major.parse().map_err(|_| malformed())?,
+            minor: minor.parse().map_err(|_| malformed())?,
+        };
+        if found.major != STATUS_FORMAT.major {
+            return Err(StatusVersionError::UnknownMajor { found });
+        }
+        Ok(found)
+    }
+}
+
+impl Serialize for StatusVersion {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for StatusVersion {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<StatusVersion, D::Error> {
+        let text = String::deserialize(d)?;
+        StatusVersion::parse_readable(&text).map_err(serde::de::Error::custom)
+    }
+}
+
+/// Everything an operator checking in wants to see: the status's
+/// data-transfer type (see the module's documentation).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DaemonStatus {
+    /// The status format's version, [`STATUS_FORMAT`] when this daemon
+    /// wrote it.
+    pub version: StatusVersion,
     /// The daemon's process id.
     pub pid: u32,
     /// Wall-clock seconds since the daemon started.
@@ -228,6 +314,46 @@ pub fn format_duration(seconds: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_status_carries_its_version_and_unknown_majors_are_refused() {
+        let status = DaemonStatus {
+            version: STATUS_FORMAT,
+            pid: 7,
+            uptime_s: 1.5,
+            session: "/s".into(),
+            engine: EngineSnapshot::of_rig(&rig::Status::default(), &Default::default()),
+            health_alarm: None,
+            operator_action: None,
+            workers: vec![],
+        };
+        let mut json = serde_json::to_value(&status).unwrap();
+        assert_eq!(json["version"], "1.0");
+        assert_eq!(json["engine"]["photographs_done"], 0);
+        let back: DaemonStatus = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(back, status);
+        // A later minor version with a new field is read.
+        json["version"] = "1.4".into();
+        json["added_later"] = true.into();
+        let newer: DaemonStatus = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(newer.version, StatusVersion { major: 1, minor: 4 });
+        // Another major version is refused, naming both.
+        json["version"] = "2.0".into();
+        let e = serde_json::from_value::<DaemonStatus>(json.clone())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("2.0") && e.contains("1.x"), "{e}");
+        json["version"] = "one".into();
+        let e = serde_json::from_value::<DaemonStatus>(json.clone())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("MAJOR.MINOR"), "{e}");
+        json.as_object_mut().unwrap().remove("version");
+        let e = serde_json::from_value::<DaemonStatus>(json)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("version"), "{e}");
+    }
 
     #[test]
     fn durations_read_naturally() {
