@@ -209,6 +209,41 @@ fn use_paths(text: &str) -> Vec<String> {
     out
 }
 
+/// The `crate::` paths written out in full in the code of `text` (outside
+/// `use` lines, comments and test modules), e.g. `crate::a::f(x)` gives
+/// `crate::a::f`: a module reached by full path is imported as surely as
+/// by a `use` line.
+fn full_path_references(text: &str) -> Vec<String> {
+    let code = without_test_modules(text);
+    let mut out = Vec::new();
+    for line in code.lines() {
+        let line = line.split("//").next().unwrap_or("");
+        let trimmed = line.trim_start();
+        if trimmed.starts_with("use ")
+            || trimmed.starts_with("pub use ")
+            || (trimmed.starts_with("pub(") && trimmed.contains(" use "))
+        {
+            continue;
+        }
+        let mut rest = line;
+        while let Some(i) = rest.find("crate::") {
+            let before = rest[..i].chars().next_back();
+            let after = &rest[i..];
+            rest = &rest[i + "crate::".len()..];
+            // `$crate::` in macros and `some_crate::` are other paths.
+            if before.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == '$') {
+                continue;
+            }
+            let path: String = after
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':')
+                .collect();
+            out.push(path.trim_end_matches(':').to_string());
+        }
+    }
+    out
+}
+
 /// Flattens `a::{b, c::{d, e}}` into `a::b`, `a::c::d`, `a::c::e`.
 fn expand_use(stmt: &str, prefix: String, out: &mut Vec<String>) {
     match stmt.find('{') {
@@ -346,8 +381,9 @@ fn cycles(edges: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
 }
 
 /// The import graph of one crate's library modules: an edge `a -> b` for
-/// each `use crate::b::..` or `use super::..` in module `a` that names an
-/// item of module `b` (the longest module prefix of the path).
+/// each `use crate::b::..` or `use super::..` in module `a`, and each full
+/// path `crate::b::..` in its code, that names an item of module `b` (the
+/// longest module prefix of the path).
 fn import_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
     let files = rust_files(src);
     let modules: BTreeMap<String, PathBuf> = files
@@ -357,7 +393,10 @@ fn import_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
     let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for (m, f) in &modules {
         let text = std::fs::read_to_string(f).unwrap_or_default();
-        for p in use_paths(&text) {
+        for p in use_paths(&text)
+            .into_iter()
+            .chain(full_path_references(&text))
+        {
             let segs: Vec<&str> = p.split("::").collect();
             let mut abs: Vec<String> = match segs.first() {
                 Some(&"crate") => Vec::new(),
@@ -443,6 +482,11 @@ fn module_graph_reader_sees_circles_and_groups() {
     assert_eq!(
         use_paths(text),
         ["crate::a::B", "crate::e::F", "crate::e::G"]
+    );
+    let text = "//! See [`crate::docs`].\nuse crate::a::B;\nfn f() {\n    let x = crate::b::c(1) + $crate::m::n + my_crate::z::w; // crate::note\n    crate::d::E::new()\n}\n#[cfg(test)]\nmod tests {\n    fn t() { crate::t::u(); }\n}\n";
+    assert_eq!(
+        full_path_references(text),
+        ["crate::b::c", "crate::d::E::new"]
     );
 }
 
@@ -623,8 +667,13 @@ fn no_function_over_the_line_limit() {
 /// Product crates that still link the virtual lab unconditionally.
 const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &["rig -> vlab", "rigd -> vlab"];
 
-/// Module import circles still to be cut.
-const KNOWN_CIRCLES: &[&str] = &[];
+/// Module import circles still to be cut. The backend registry and the
+/// backends it lists name each other by full path (`crate::x11_backend::..`
+/// in the registry's table, `use crate::backends::BackendError` in each
+/// backend), and the configuration checks backend names against the
+/// registry's tables.
+const KNOWN_CIRCLES: &[&str] =
+    &["rig: backends <-> config <-> gphoto2_backend <-> photodiode <-> x11_backend"];
 
 /// Public functions still returning `Result<_, String>`.
 const KNOWN_STRING_ERRORS: &[&str] = &[];

@@ -66,6 +66,7 @@ mod options;
 pub mod plan;
 mod prepared;
 pub mod ratio;
+mod recover;
 pub mod response;
 pub mod shot;
 #[cfg(any(test, feature = "testing"))]

@@ -14,6 +14,14 @@
 use devices::Picture;
 use std::path::{Path, PathBuf};
 
+/// Whether a photograph's file is a JPEG (by its extension, as cameras
+/// name them).
+pub(crate) fn is_jpeg(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+}
+
 /// The session's calibrated curve, relative to the session directory.
 pub const CURVE_FILE: &str = "response-curve.json";
 
@@ -77,10 +85,8 @@ pub fn curve_picture((w, h): (u32, u32)) -> Picture {
 /// raws among `files` (a RAW+JPEG body) as the linear reference that pins
 /// the exponent.
 pub fn recover(files: &[PathBuf]) -> Result<hdr::ResponseCurve, CurveError> {
-    let (jpegs, raws): (Vec<PathBuf>, Vec<PathBuf>) = files
-        .iter()
-        .cloned()
-        .partition(|p| crate::merge::is_jpeg(p));
+    let (jpegs, raws): (Vec<PathBuf>, Vec<PathBuf>) =
+        files.iter().cloned().partition(|p| is_jpeg(p));
     if jpegs.is_empty() {
         return Err(CurveError::NoJpeg { files: files.len() });
     }
@@ -159,7 +165,7 @@ mod tests {
         );
         let raws: Vec<PathBuf> = bracket(dir.path(), false, true)
             .into_iter()
-            .filter(|p| !crate::merge::is_jpeg(p))
+            .filter(|p| !is_jpeg(p))
             .collect();
         assert!(matches!(
             recover(&raws),

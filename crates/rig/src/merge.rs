@@ -6,6 +6,7 @@
 //! black image, divides by the calibrated white, and writes
 //! `dataset/<side>/p<patch>/<pattern>.exr` plus the manifest entry.
 
+use crate::curve::is_jpeg;
 use crate::plan::{ShotKey, Stage};
 use crate::session::Session;
 use hemi::{DatasetManifest, DatasetWriter, Pattern, RgbImage, Side, SideEntry};
@@ -62,14 +63,6 @@ pub enum MergeError {
     /// The manifest on disk cannot be read; it is never replaced.
     #[error("{0}: the dataset's manifest is damaged; repair or remove it (the merged images stay), then merge again")]
     DamagedManifest(hemi::Error),
-}
-
-/// Whether a photograph's file is a JPEG (by its extension, as cameras
-/// name them).
-pub(crate) fn is_jpeg(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
 }
 
 /// Reads and merges one bracket's image files. A body that delivers RAW and
