@@ -528,11 +528,11 @@ impl Daemon {
                     self.save_state();
                     Response::ok("capture started")
                 }
-                Err(e) => Response::refused(e),
+                Err(e) => Response::refused(e.to_string()),
             },
             Request::Pause => match self.engine.pause() {
                 Ok(()) => Response::ok("pausing after the current photograph"),
-                Err(e) => Response::refused(e),
+                Err(e) => Response::refused(e.to_string()),
             },
             Request::Resume => self.resume(),
             Request::Abort => match self.engine.abort() {
@@ -543,7 +543,7 @@ impl Daemon {
                     self.save_state();
                     Response::ok("capture aborted; photographs taken stay on disk")
                 }
-                Err(e) => Response::refused(e),
+                Err(e) => Response::refused(e.to_string()),
             },
             Request::ConfirmSide { side } => {
                 self.confirm_side(side, reply);
@@ -554,7 +554,7 @@ impl Daemon {
                     "simulated monitor moved to the {} side",
                     side.name()
                 )),
-                Err(e) => Response::refused(e),
+                Err(e) => Response::refused(e.to_string()),
             },
             Request::RerunWorker { side } => {
                 if !self.engine.snapshot().sides_captured.contains(&side) {
@@ -603,7 +603,7 @@ impl Daemon {
         self.health.clear();
         match self.engine.resume() {
             Ok(()) => Response::ok("capture resumed"),
-            Err(e) => Response::refused(e),
+            Err(e) => Response::refused(e.to_string()),
         }
     }
 
@@ -628,7 +628,7 @@ impl Daemon {
                 }
                 Ok(Err(e)) => {
                     tracing::warn!(side = side.name(), "monitor move refused: {e}");
-                    Response::refused(e)
+                    Response::refused(e.to_string())
                 }
                 Err(e) => Response::refused(format!("confirm-side {} failed: {e}", side.name())),
             };

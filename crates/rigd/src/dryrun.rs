@@ -12,8 +12,8 @@
 //! photograph of [`CaptureEngine::confirm_side`] compares against it.
 
 use crate::engine::{
-    BracketPosition, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
-    SideVerdict,
+    BracketPosition, CaptureEngine, CommandError, EngineEvent, EngineSnapshot, RunState,
+    SessionPaths, SideVerdict,
 };
 use crate::health::HealthWatch;
 use devices::CameraHealth;
@@ -243,10 +243,8 @@ pub struct DryRunEngine {
 
 impl Inner {
     /// Whether `command` may act now: the rig's own rules.
-    fn check(&self, command: Command) -> Result<(), String> {
-        self.state
-            .permits(command, self.pause_requested)
-            .map_err(|r| r.to_string())
+    fn check(&self, command: Command) -> Result<(), rig::Refusal> {
+        self.state.permits(command, self.pause_requested)
     }
 }
 
@@ -411,7 +409,7 @@ fn run_thread(plan: DryRunPlan, session: PathBuf, shared: Arc<(Mutex<Inner>, Con
 }
 
 impl CaptureEngine for DryRunEngine {
-    fn start(&self) -> Result<(), String> {
+    fn start(&self) -> Result<(), CommandError> {
         let mut g = self.lock();
         g.check(Command::Start)?;
         g.state = DryRunEngine::resume_state(&self.plan, g.done, g.confirmed_through);
@@ -423,13 +421,13 @@ impl CaptureEngine for DryRunEngine {
         let handle = std::thread::Builder::new()
             .name("dryrun-engine".into())
             .spawn(move || run_thread(plan, session, shared))
-            .map_err(|e| format!("cannot start the engine thread: {e}"))?;
+            .map_err(CommandError::Thread)?;
         *self.thread.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
         self.shared.1.notify_all();
         Ok(())
     }
 
-    fn pause(&self) -> Result<(), String> {
+    fn pause(&self) -> Result<(), CommandError> {
         let mut g = self.lock();
         g.check(Command::Pause)?;
         // The photograph in flight is finished first.
@@ -438,7 +436,7 @@ impl CaptureEngine for DryRunEngine {
         Ok(())
     }
 
-    fn resume(&self) -> Result<(), String> {
+    fn resume(&self) -> Result<(), CommandError> {
         let mut g = self.lock();
         g.check(Command::Resume)?;
         g.pause_requested = false;
@@ -449,7 +447,7 @@ impl CaptureEngine for DryRunEngine {
         Ok(())
     }
 
-    fn abort(&self) -> Result<(), String> {
+    fn abort(&self) -> Result<(), CommandError> {
         let mut g = self.lock();
         g.check(Command::Abort)?;
         g.state = RunState::Aborted;
@@ -457,7 +455,7 @@ impl CaptureEngine for DryRunEngine {
         Ok(())
     }
 
-    fn confirm_side(&self, side: Side) -> Result<(), String> {
+    fn confirm_side(&self, side: Side) -> Result<(), CommandError> {
         self.lock().check(Command::ConfirmSide(side))?;
         // The rehearsal's test photograph: where the monitor really stands.
         let monitor_at = *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner());
@@ -481,15 +479,14 @@ impl CaptureEngine for DryRunEngine {
         g.side_checks.retain(|v| v.side != side);
         g.side_checks.push(verdict.clone());
         if !verdict.accepted {
-            return Err(format!(
-                "confirm-side refused: {}; move the monitor to the {} side and confirm again",
-                verdict.detail,
-                side.name()
-            ));
+            return Err(CommandError::WrongSide {
+                side,
+                detail: verdict.detail,
+            });
         }
         g.confirmed_through = (g.done / self.plan.per_side()) as usize;
         save_progress(&self.paths.session, g.done, g.confirmed_through)
-            .map_err(|e| format!("cannot record the confirmation: {e}"))?;
+            .map_err(CommandError::Record)?;
         g.state = RunState::Running;
         self.shared.1.notify_all();
         Ok(())
@@ -566,7 +563,7 @@ impl CaptureEngine for DryRunEngine {
         true
     }
 
-    fn sim_move_monitor(&self, side: Side) -> Result<(), String> {
+    fn sim_move_monitor(&self, side: Side) -> Result<(), CommandError> {
         *self.monitor_at.lock().unwrap_or_else(|e| e.into_inner()) = Some(side);
         Ok(())
     }
@@ -617,13 +614,19 @@ mod tests {
         assert_eq!(s.state, RunState::awaiting_side(Side::Left));
         assert_eq!((s.photographs_done, s.camera_elapsed_s), (4, 40.0));
         assert_eq!(e.next_event(), Some(EngineEvent::SideCaptured(Side::Top)));
-        assert!(e
-            .confirm_side(Side::Top)
-            .unwrap_err()
-            .contains("must go to the left side"));
+        let err = e.confirm_side(Side::Top).unwrap_err();
+        assert!(matches!(err, CommandError::Refused(_)), "{err:?}");
+        assert!(
+            err.to_string().contains("must go to the left side"),
+            "{err}"
+        );
         e.sim_move_monitor(Side::Top).unwrap();
         let err = e.confirm_side(Side::Left).unwrap_err();
-        assert!(err.contains("light comes from the top side"), "{err}");
+        assert!(matches!(err, CommandError::WrongSide { .. }), "{err:?}");
+        assert!(
+            err.to_string().contains("light comes from the top side"),
+            "{err}"
+        );
         e.sim_move_monitor(Side::Left).unwrap();
         e.confirm_side(Side::Left).unwrap();
         let s = wait_for(&e, |s| s.state == RunState::Finished);

@@ -202,23 +202,75 @@ pub struct SessionPaths {
     pub config: PathBuf,
 }
 
+/// Why an engine did not carry out a command.
+#[derive(Debug, thiserror::Error)]
+pub enum CommandError {
+    /// The run's state does not allow the command (the rig's state
+    /// machine says why and what to do instead).
+    #[error(transparent)]
+    Refused(#[from] rig::Refusal),
+    /// This daemon's engine has run its capture already.
+    #[error(
+        "start refused: this daemon has run its capture already (state {state}); \
+         restart rigd on the session to resume it"
+    )]
+    AlreadyRan {
+        /// The run's state now.
+        state: &'static str,
+    },
+    /// The engine's thread cannot be started.
+    #[error("cannot start the engine thread: {0}")]
+    Thread(#[source] std::io::Error),
+    /// The rig's test photograph refused the monitor move.
+    #[error("test photograph: {reason}")]
+    TestPhotograph {
+        /// The side check's reason.
+        reason: String,
+    },
+    /// The rehearsal's test photograph refused the monitor move.
+    #[error(
+        "confirm-side refused: {detail}; move the monitor to the {side} side and confirm again"
+    )]
+    WrongSide {
+        /// The side confirmed.
+        side: Side,
+        /// What the test photograph saw.
+        detail: String,
+    },
+    /// The test photograph gave no verdict in time.
+    #[error("no verdict from the test photograph within {timeout:?}; see `rigctl logs`")]
+    NoVerdict {
+        /// How long the engine waited.
+        timeout: std::time::Duration,
+    },
+    /// A confirmed move cannot be recorded in the session.
+    #[error("cannot record the confirmation: {0}")]
+    Record(#[source] std::io::Error),
+    /// Only the simulated lab's monitor can be moved by a command.
+    #[error("this rig has real hardware: move the monitor to the {side} side by hand")]
+    RealHardware {
+        /// Where the monitor was to go.
+        side: Side,
+    },
+}
+
 /// A capture engine running on its own thread, seen through its handle.
 ///
 /// Every method returns promptly except [`CaptureEngine::confirm_side`],
 /// which may take a test photograph; the daemon calls it off its event loop.
 pub trait CaptureEngine: Send + Sync {
     /// Begins (or, after a restart, resumes) the capture.
-    fn start(&self) -> Result<(), String>;
+    fn start(&self) -> Result<(), CommandError>;
     /// Pauses after the current photograph.
-    fn pause(&self) -> Result<(), String>;
+    fn pause(&self) -> Result<(), CommandError>;
     /// Resumes a paused capture.
-    fn resume(&self) -> Result<(), String>;
+    fn resume(&self) -> Result<(), CommandError>;
     /// Stops for good; photographs taken stay on disk.
-    fn abort(&self) -> Result<(), String>;
+    fn abort(&self) -> Result<(), CommandError>;
     /// The operator says the monitor stands at `side`; the engine checks
     /// from a test photograph that the light comes from there, and refuses
     /// with a message for the operator when it does not.
-    fn confirm_side(&self, side: Side) -> Result<(), String>;
+    fn confirm_side(&self, side: Side) -> Result<(), CommandError>;
     /// Finishes the current photograph, then stops leaving the session
     /// resumable (SIGTERM).
     fn shutdown(&self);
@@ -242,10 +294,7 @@ pub trait CaptureEngine: Send + Sync {
     }
     /// Simulated lab only: the simulated operator's hands move the monitor
     /// to `side` (what a person does before `confirm-side` on a real rig).
-    fn sim_move_monitor(&self, side: Side) -> Result<(), String> {
-        Err(format!(
-            "this rig has real hardware: move the monitor to the {} side by hand",
-            side.name()
-        ))
+    fn sim_move_monitor(&self, side: Side) -> Result<(), CommandError> {
+        Err(CommandError::RealHardware { side })
     }
 }

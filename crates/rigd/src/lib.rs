@@ -46,7 +46,8 @@ pub mod web;
 pub mod workers;
 
 pub use engine::{
-    CaptureEngine, EngineEvent, EngineSnapshot, OperatorRequest, RunState, SessionPaths,
+    CaptureEngine, CommandError, EngineEvent, EngineSnapshot, OperatorRequest, RunState,
+    SessionPaths,
 };
 pub use protocol::{Request, Response};
 pub use status::DaemonStatus;

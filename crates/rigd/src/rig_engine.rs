@@ -21,7 +21,7 @@
 //! [`EngineEvent`].
 
 use crate::engine::{
-    AdapterFacts, CaptureEngine, EngineEvent, EngineSnapshot, RunState, SessionPaths,
+    AdapterFacts, CaptureEngine, CommandError, EngineEvent, EngineSnapshot, RunState, SessionPaths,
 };
 use hemi::Side;
 use rig::engine::{Operator, OperatorReply, OperatorRequest};
@@ -186,15 +186,12 @@ impl RigEngine {
 }
 
 impl CaptureEngine for RigEngine {
-    fn start(&self) -> Result<(), String> {
-        self.control
-            .check(Command::Start)
-            .map_err(|r| r.to_string())?;
+    fn start(&self) -> Result<(), CommandError> {
+        self.control.check(Command::Start)?;
         let Some(mut engine) = self.engine.lock().unwrap_or_else(|e| e.into_inner()).take() else {
-            return Err(format!(
-                "start refused: this daemon has run its capture already (state {}); restart rigd on the session to resume it",
-                self.control.status().state.name()
-            ));
+            return Err(CommandError::AlreadyRan {
+                state: self.control.status().state.name(),
+            });
         };
         let handle = std::thread::Builder::new()
             .name("rig-engine".into())
@@ -206,7 +203,7 @@ impl CaptureEngine for RigEngine {
                 ),
                 Err(e) => tracing::error!(error = %e, "engine run failed"),
             })
-            .map_err(|e| format!("cannot start the engine thread: {e}"))?;
+            .map_err(CommandError::Thread)?;
         *self.thread.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
         // The thread marks the run `running` itself; wait for it so that the
         // next command sees the state the start led to.
@@ -217,19 +214,19 @@ impl CaptureEngine for RigEngine {
         Ok(())
     }
 
-    fn pause(&self) -> Result<(), String> {
-        self.control.pause().map_err(|r| r.to_string())
+    fn pause(&self) -> Result<(), CommandError> {
+        Ok(self.control.pause()?)
     }
 
-    fn resume(&self) -> Result<(), String> {
-        self.control.resume().map_err(|r| r.to_string())
+    fn resume(&self) -> Result<(), CommandError> {
+        Ok(self.control.resume()?)
     }
 
-    fn abort(&self) -> Result<(), String> {
-        self.control.abort().map_err(|r| r.to_string())
+    fn abort(&self) -> Result<(), CommandError> {
+        Ok(self.control.abort()?)
     }
 
-    fn confirm_side(&self, side: Side) -> Result<(), String> {
+    fn confirm_side(&self, side: Side) -> Result<(), CommandError> {
         self.pump();
         let status = self.control.status();
         let refusals_before = self
@@ -238,7 +235,7 @@ impl CaptureEngine for RigEngine {
             .unwrap_or_else(|e| e.into_inner())
             .refusals;
         let shots_before = status.shots_done;
-        self.control.confirm_side(side).map_err(|r| r.to_string())?;
+        self.control.confirm_side(side)?;
         // The engine takes its test photograph; wait for its verdict: a
         // refusal event, or the capture moving on.
         let deadline = Instant::now() + self.confirm_timeout;
@@ -254,7 +251,7 @@ impl CaptureEngine for RigEngine {
                         .as_ref()
                         .map(|(_, r)| r.clone())
                         .unwrap_or_default();
-                    return Err(format!("test photograph: {reason}"));
+                    return Err(CommandError::TestPhotograph { reason });
                 }
                 if ev.captured.contains(&side) {
                     return Ok(());
@@ -277,10 +274,9 @@ impl CaptureEngine for RigEngine {
                 return Ok(());
             }
             if Instant::now() >= deadline {
-                return Err(format!(
-                    "no verdict from the test photograph within {:?}; see `rigctl logs`",
-                    self.confirm_timeout
-                ));
+                return Err(CommandError::NoVerdict {
+                    timeout: self.confirm_timeout,
+                });
             }
         }
     }
@@ -318,16 +314,13 @@ impl CaptureEngine for RigEngine {
         self.health.clone()
     }
 
-    fn sim_move_monitor(&self, side: Side) -> Result<(), String> {
+    fn sim_move_monitor(&self, side: Side) -> Result<(), CommandError> {
         match &self.sim {
             Some(lab) => {
                 lab.placement.move_to(side);
                 Ok(())
             }
-            None => Err(format!(
-                "this rig has real hardware: move the monitor to the {} side by hand",
-                side.name()
-            )),
+            None => Err(CommandError::RealHardware { side }),
         }
     }
 }

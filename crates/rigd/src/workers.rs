@@ -113,6 +113,48 @@ pub enum SubmitError {
     },
 }
 
+/// Why one step of a side's job failed.
+#[derive(Debug, thiserror::Error)]
+enum StepError {
+    /// The step's command line is empty.
+    #[error("empty command line")]
+    EmptyCommand,
+    /// The step's log file (or its directory) cannot be made.
+    #[error("cannot create {}: {source}", .path.display())]
+    Log {
+        /// The file or directory.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The program cannot be started.
+    #[error("cannot start {program:?}: {source}")]
+    Spawn {
+        /// The program named by the step.
+        program: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Waiting for the program failed.
+    #[error("waiting for {program:?}: {source}")]
+    Wait {
+        /// The program.
+        program: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The program ran and failed.
+    #[error("{program} exited with {status}{}", .last_line.as_ref().map(|l| format!(": {l}")).unwrap_or_default())]
+    Exited {
+        /// The program.
+        program: String,
+        /// Its exit status.
+        status: std::process::ExitStatus,
+        /// Its last line of output, if any.
+        last_line: Option<String>,
+    },
+}
+
 /// One side's job, as the status shows it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WorkerStatus {
@@ -353,15 +395,20 @@ impl Supervisor {
         argv: &[String],
         log_path: &Path,
         started: Instant,
-    ) -> Result<(), String> {
-        let (program, args) = argv.split_first().ok_or("empty command line")?;
+    ) -> Result<(), StepError> {
+        let (program, args) = argv.split_first().ok_or(StepError::EmptyCommand)?;
         if let Some(dir) = log_path.parent() {
-            std::fs::create_dir_all(dir)
-                .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+            std::fs::create_dir_all(dir).map_err(|source| StepError::Log {
+                path: dir.to_path_buf(),
+                source,
+            })?;
         }
         let mut log = tokio::fs::File::create(log_path)
             .await
-            .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
+            .map_err(|source| StepError::Log {
+                path: log_path.to_path_buf(),
+                source,
+            })?;
         let mut cmd = tokio::process::Command::new(resolve_program(program));
         cmd.args(args)
             // Plain text in logs and in the status: no colour codes.
@@ -385,11 +432,17 @@ impl Supervisor {
                 Ok(())
             });
         }
-        let mut child = cmd
-            .spawn()
-            .map_err(|e| format!("cannot start {program:?}: {e}"))?;
-        let stdout = child.stdout.take().ok_or("no stdout")?;
-        let stderr = child.stderr.take().ok_or("no stderr")?;
+        let mut child = cmd.spawn().map_err(|source| StepError::Spawn {
+            program: program.clone(),
+            source,
+        })?;
+        // Both are piped above; a child without them is a spawn failure.
+        let pipe = |name: &str| StepError::Spawn {
+            program: program.clone(),
+            source: std::io::Error::other(format!("no {name} pipe")),
+        };
+        let stdout = child.stdout.take().ok_or_else(|| pipe("stdout"))?;
+        let stderr = child.stderr.take().ok_or_else(|| pipe("stderr"))?;
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<String>();
         let tx2 = tx.clone();
         tokio::spawn(forward_lines(stdout, tx));
@@ -416,17 +469,18 @@ impl Supervisor {
             last_line = Some(shown);
         }
         let _ = log.flush().await;
-        let status = child
-            .wait()
-            .await
-            .map_err(|e| format!("waiting for {program:?}: {e}"))?;
+        let status = child.wait().await.map_err(|source| StepError::Wait {
+            program: program.clone(),
+            source,
+        })?;
         if status.success() {
             Ok(())
         } else {
-            Err(format!(
-                "{program} exited with {status}{}",
-                last_line.map(|l| format!(": {l}")).unwrap_or_default()
-            ))
+            Err(StepError::Exited {
+                program: program.clone(),
+                status,
+                last_line,
+            })
         }
     }
 }
