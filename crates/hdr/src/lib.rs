@@ -60,6 +60,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod error;
+pub mod measured;
 pub mod merge;
 pub mod noise;
 mod options;
@@ -74,6 +75,7 @@ pub mod synth;
 mod tiff_check;
 
 pub use error::{Error, Result};
+pub use measured::MeasuredNoise;
 pub use merge::{
     merge_bracket, Confidence, MergeOptions, MergeReport, Merged, ShotReport, Weighting,
     RELVAR_DARK, RELVAR_MEASURED_MAX, RELVAR_SATURATED,

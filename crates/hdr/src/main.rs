@@ -379,6 +379,25 @@ fn calibrate(
             .context("reading the --ratios-from bracket")?;
         ResponseCurve::recover_with_linear_reference(shots, &reference, options)?
     };
+    let mut curve = curve;
+    // Two shots at one exposure measure the camera's 8-bit noise, which
+    // the curve then carries into every merge.
+    if let Some((a, b)) = repeated_pair(shots) {
+        match hdr::MeasuredNoise::measure(a, b, &curve, 2, 250) {
+            Ok(noise) => {
+                say!(
+                    "noise measured from {} and {}: encoding {:.2} levels (R,G,B {:.2?}), shot {:.2e}",
+                    a.path.display(),
+                    b.path.display(),
+                    noise.encoding[1].sqrt(),
+                    noise.encoding.map(f64::sqrt),
+                    noise.shot[1]
+                );
+                curve.noise = Some(noise);
+            }
+            Err(e) => say!("noise not measured ({e}): merges will state the sensor model's noise"),
+        }
+    }
     curve.save(out)?;
     let plot = plot.unwrap_or_else(|| with_ext(out, "png"));
     curve.write_plot_png(&plot)?;
@@ -396,6 +415,20 @@ fn calibrate(
     );
     say!("levels filled in (never observed) per channel R,G,B: {unobserved:?}");
     Ok(())
+}
+
+/// The first two shots taken at one exposure (time, ISO and aperture), if
+/// any.
+fn repeated_pair(shots: &[hdr::Shot]) -> Option<(&hdr::Shot, &hdr::Shot)> {
+    let alike = |a: &hdr::Exposure, b: &hdr::Exposure| {
+        (a.seconds / b.seconds - 1.0).abs() < 0.01 && a.iso == b.iso && a.aperture == b.aperture
+    };
+    shots.iter().enumerate().find_map(|(i, a)| {
+        shots[i + 1..]
+            .iter()
+            .find(|b| alike(&a.exposure, &b.exposure))
+            .map(|b| (a, b))
+    })
 }
 
 /// The files `hdr merge` writes: the EXR (half floats or not), its preview

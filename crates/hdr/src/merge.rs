@@ -87,6 +87,9 @@ pub struct MergeReport {
     pub shots: Vec<ShotReport>,
     /// Id of the response curve used (`None` for linear input).
     pub curve_id: Option<String>,
+    /// Whose noise the variances state: `measured` (the curve carries its
+    /// camera's 8-bit noise), `sensor model` otherwise.
+    pub noise_model: &'static str,
     /// Weights used.
     pub weighting: Weighting,
     /// Pixels flagged [`Confidence::Saturated`].
@@ -161,6 +164,10 @@ pub fn merge_bracket(
         curve_id: curve
             .filter(|_| !prepared[0].data8.is_empty())
             .map(|c| c.id.clone()),
+        noise_model: match curve.and_then(|c| c.noise.as_ref()) {
+            Some(_) if !prepared[0].data8.is_empty() => "measured",
+            _ => "sensor model",
+        },
         weighting: options.weighting,
         n_saturated: pixels.n_saturated,
         n_dark: pixels.n_dark,
@@ -379,6 +386,7 @@ fn write_metadata(
         report.curve_id.clone().unwrap_or_else(|| "linear".into()),
     );
     m.insert("hdr.weighting".into(), report.weighting.name().into());
+    m.insert("hdr.noise".into(), report.noise_model.into());
     m.insert(
         "hdr.unit".into(),
         format!(
@@ -439,7 +447,8 @@ fn merge_pixel(
         // other sample is valid: a clipped sample of a long exposure would
         // otherwise outweigh the short exposure that measures the pixel.
         let (mut sw, mut swx) = (0f64, 0f64);
-        let (mut top_sw, mut top_swx) = (0f64, 0f64);
+        let mut n_top = 0;
+        let mut top_bound = 0f64;
         let mut n_valid = 0;
         let mut saturated_bound = 0f64;
         for (s, m) in shots.iter().zip(scratch.iter()) {
@@ -450,8 +459,8 @@ fn merge_pixel(
                         any_above_floor = true;
                     }
                     if m.y as f64 >= s.y_clip[c] {
-                        top_sw += m.w1;
-                        top_swx += m.wx1;
+                        n_top += 1;
+                        top_bound = top_bound.max(m.y as f64 * s.inv_tau);
                     } else {
                         sw += m.w1;
                         swx += m.wx1;
@@ -461,8 +470,15 @@ fn merge_pixel(
                 State::Clipped => {}
             }
         }
-        if sw <= 0.0 {
-            (sw, swx) = (top_sw, top_swx);
+        if sw <= 0.0 && n_top > 0 {
+            // Every sample lies in the band just below saturation where a
+            // JPEG rings a clipped region down (the shortest exposure
+            // included): the pixel may be clipped in every shot, so its
+            // samples bound it from below and measure nothing.
+            any_saturated_channel = true;
+            value[c] = saturated_bound.max(top_bound) as f32;
+            var[c] = 0.0;
+            continue;
         }
         if n_valid == 0 || sw <= 0.0 {
             if saturated_bound > 0.0 {
@@ -493,7 +509,7 @@ fn merge_pixel(
                 if clipped && n_valid > 1 {
                     continue;
                 }
-                let var_y = s.variance(pred, q);
+                let var_y = s.variance(c, pred, q);
                 match weighting {
                     // Inverse variance: the variance of the mean is 1 / Σw,
                     // so only one division per sample is needed.

@@ -31,10 +31,11 @@ pub(crate) struct Prepared<'a> {
     inv_range: f32,
     sat_dn: f32,
     qvar16: f32,
-    /// Electrons at full scale.
-    full_scale: f64,
-    /// Read variance in full-scale units.
-    read_var: f64,
+    /// Per channel, photon-noise variance per unit of linear signal (the
+    /// inverse of the electrons at full scale for the sensor model).
+    shot_var: [f64; 3],
+    /// Per channel, read variance in full-scale units.
+    read_var: [f64; 3],
     /// Signal above which a sample is above the noise floor.
     pub floor: f64,
     /// Linear signal at the saturation threshold, per channel.
@@ -81,7 +82,7 @@ impl Prepared<'_> {
         for (c, table) in tables.iter_mut().enumerate() {
             for (z, entry) in table.iter_mut().enumerate() {
                 let y = self.lin[c][z] as f64;
-                let w = self.first_weight(y, self.qvar8[c][z], self.hat8[z]);
+                let w = self.first_weight(c, y, self.qvar8[c][z], self.hat8[z]);
                 *entry = [w, w * y / self.tau];
             }
         }
@@ -89,9 +90,9 @@ impl Prepared<'_> {
     }
 
     #[inline]
-    fn first_weight(&self, y: f64, q: f32, h: f32) -> f64 {
+    fn first_weight(&self, c: usize, y: f64, q: f32, h: f32) -> f64 {
         match self.weighting {
-            Weighting::Noise => self.tau * self.tau / self.variance(y, q),
+            Weighting::Noise => self.tau * self.tau / self.variance(c, y, q),
             Weighting::Hat => h as f64,
         }
     }
@@ -112,7 +113,7 @@ impl Prepared<'_> {
             }
         } else {
             let (y, q, state, h) = self.sample(p, c);
-            let w1 = self.first_weight(y as f64, q, h);
+            let w1 = self.first_weight(c, y as f64, q, h);
             Sample {
                 y,
                 q,
@@ -161,9 +162,11 @@ impl Prepared<'_> {
         (s == State::Valid && ln > lo && ln < hi).then_some(y)
     }
 
+    /// Variance of a linear sample `y` of channel `c` whose level (or DN)
+    /// contributes the quantisation/encoding variance `qvar`.
     #[inline]
-    pub(crate) fn variance(&self, y: f64, qvar: f32) -> f64 {
-        y.max(0.0) / self.full_scale + self.read_var + qvar as f64
+    pub(crate) fn variance(&self, c: usize, y: f64, qvar: f32) -> f64 {
+        y.max(0.0) * self.shot_var[c] + self.read_var[c] + qvar as f64
     }
 }
 
@@ -225,8 +228,9 @@ fn bracket_curve<'c>(
 }
 
 /// The per-level tables of 8-bit input from the curve and the JPEG
-/// settings: quantisation plus encoding noise, and which levels are
-/// clipped black, valid or saturated.
+/// settings: quantisation plus encoding noise (measured, when the curve
+/// carries its camera's noise; else 1/12 level² plus `jpeg_noise_levels`),
+/// and which levels are clipped black, valid or saturated.
 fn level_tables(curve: Option<&ResponseCurve>, options: &MergeOptions) -> Result<LevelTables> {
     let lin = curve
         .map(|c| c.linear_tables())
@@ -235,10 +239,12 @@ fn level_tables(curve: Option<&ResponseCurve>, options: &MergeOptions) -> Result
         .map(|c| c.step_tables())
         .unwrap_or([[0.0; N_LEVELS]; 3]);
     let mut qvar8 = [[0f32; N_LEVELS]; 3];
-    let extra = options.jpeg_noise_levels.max(0.0).powi(2);
+    let assumed: f64 = 1.0 / 12.0 + f64::from(options.jpeg_noise_levels).max(0.0).powi(2);
+    let measured = curve.and_then(|c| c.noise.as_ref());
     for c in 0..3 {
+        let levels2 = measured.map_or(assumed, |n| n.encoding[c]) as f32;
         for z in 0..N_LEVELS {
-            qvar8[c][z] = steps[c][z].powi(2) * (1.0 / 12.0 + extra);
+            qvar8[c][z] = steps[c][z].powi(2) * levels2;
         }
     }
     let mut state8 = [State::Valid; N_LEVELS];
@@ -316,8 +322,22 @@ fn prepare_shot<'a>(
     } = *tables;
     let e = &s.exposure;
     let tau = effective_exposure(s, reference)?;
-    let full_scale = options.noise.full_scale_e(e.iso);
-    let read_var = options.noise.floor(e.iso).powi(2);
+    // 8-bit shots through a curve that carries its camera's measured noise
+    // state that noise; everything else the sensor model's.
+    let measured = match (&s.pixels, curve.and_then(|c| c.noise.as_ref())) {
+        (Pixels::Nonlinear8(_), Some(n)) => Some(n),
+        _ => None,
+    };
+    let (shot_var, read_var) = match measured {
+        Some(n) => {
+            let gain = n.iso_scale(e.iso);
+            (n.shot.map(|k| k * gain), n.read.map(|k| k * gain * gain))
+        }
+        None => (
+            [1.0 / options.noise.full_scale_e(e.iso); 3],
+            [options.noise.floor(e.iso).powi(2); 3],
+        ),
+    };
     let (data8, data16, black, inv_range, sat_dn, qvar16, y_sat) = match &s.pixels {
         Pixels::Nonlinear8(d) => {
             let ys = [0, 1, 2].map(|c| lin[c][hi.min(255)] as f64);
@@ -338,7 +358,8 @@ fn prepare_shot<'a>(
             )
         }
     };
-    let floor = options.dark_floor_sigmas * (read_var + qvar16 as f64).sqrt();
+    let read_max = read_var.iter().copied().fold(0.0, f64::max);
+    let floor = options.dark_floor_sigmas * (read_max + qvar16 as f64).sqrt();
     let y_clip = if data8.is_empty() {
         y_sat
     } else {
@@ -359,7 +380,7 @@ fn prepare_shot<'a>(
         inv_range,
         sat_dn,
         qvar16,
-        full_scale,
+        shot_var,
         read_var,
         floor,
         y_sat,

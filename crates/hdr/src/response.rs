@@ -96,6 +96,10 @@ pub struct ResponseCurve {
     /// alone leave it free, so a merge with such a curve does not read a
     /// trend of the measured exposure ratios as shutter errors.
     pub exponent_pinned: bool,
+    /// The noise of this camera's 8-bit shots, measured from a repeated
+    /// photograph ([`crate::MeasuredNoise`]); without it a merge states
+    /// the sensor model's noise plus `jpeg_noise_levels`.
+    pub noise: Option<crate::MeasuredNoise>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -112,6 +116,10 @@ struct CurveFile {
     /// [`ResponseCurve::exponent_pinned`]); absent in older files.
     #[serde(default)]
     exponent_pinned: bool,
+    /// Measured noise of the 8-bit shots; absent in older files and in
+    /// curves recovered without a repeated photograph.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    noise: Option<crate::MeasuredNoise>,
 }
 
 impl ResponseCurve {
@@ -125,6 +133,7 @@ impl ResponseCurve {
             log_exposure: [g.clone(), g.clone(), g],
             observed: [vec![1; N_LEVELS], vec![1; N_LEVELS], vec![1; N_LEVELS]],
             exponent_pinned: true,
+            noise: None,
         };
         for c in 0..3 {
             curve.log_exposure[c] = make_monotone(&curve.log_exposure[c], &curve.observed[c])
@@ -205,6 +214,7 @@ impl ResponseCurve {
             channels,
             observed,
             exponent_pinned: self.exponent_pinned,
+            noise: self.noise.clone(),
         };
         let text = serde_json::to_string_pretty(&file).map_err(|e| Error::Curve(e.to_string()))?;
         // A crash leaves the old curve or the new one, never half of one.
@@ -275,12 +285,18 @@ impl ResponseCurve {
                 .cloned()
                 .unwrap_or_else(|| vec![1; N_LEVELS]);
         }
+        if let Some(noise) = &file.noise {
+            noise
+                .validate()
+                .map_err(|e| Error::bad_field(path, "noise", e.to_string()))?;
+        }
         Ok(ResponseCurve {
             id: file.id,
             method: file.method,
             log_exposure,
             observed,
             exponent_pinned: file.exponent_pinned,
+            noise: file.noise,
         })
     }
 
@@ -371,6 +387,7 @@ pub(crate) fn solve_channels(
         log_exposure,
         observed,
         exponent_pinned: false,
+        noise: None,
     })
 }
 
