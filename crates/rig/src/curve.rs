@@ -83,8 +83,12 @@ pub fn curve_picture((w, h): (u32, u32)) -> Picture {
 
 /// The curve from the files of the curve's bracket: its JPEGs, with the
 /// raws among `files` (a RAW+JPEG body) as the linear reference that pins
-/// the exponent.
-pub fn recover(files: &[PathBuf]) -> Result<hdr::ResponseCurve, CurveError> {
+/// the exponent. With `repeat`, the picture photographed again at one of
+/// the bracket's speeds, the camera's 8-bit noise is measured from the
+/// pair and stored with the curve ([`hdr::MeasuredNoise`]); a pair that
+/// cannot measure it (or none, in sessions from before the repeat) leaves
+/// the merges with the sensor model's noise, and says so in the log.
+pub fn recover(files: &[PathBuf], repeat: &[PathBuf]) -> Result<hdr::ResponseCurve, CurveError> {
     let (jpegs, raws): (Vec<PathBuf>, Vec<PathBuf>) =
         files.iter().cloned().partition(|p| is_jpeg(p));
     if jpegs.is_empty() {
@@ -93,13 +97,57 @@ pub fn recover(files: &[PathBuf]) -> Result<hdr::ResponseCurve, CurveError> {
     let read = hdr::ReadOptions::default();
     let shots = hdr::read_bracket(&jpegs, None, &read)?;
     let options = hdr::CalibrateOptions::default();
-    let curve = if raws.is_empty() {
+    let mut curve = if raws.is_empty() {
         hdr::ResponseCurve::recover(&shots, &options)?
     } else {
         let reference = hdr::read_bracket(&raws, None, &read)?;
         hdr::ResponseCurve::recover_with_linear_reference(&shots, &reference, &options)?
     };
+    match measure_noise(&shots, repeat, &curve, &read) {
+        Ok(Some(noise)) => curve.noise = Some(noise),
+        Ok(None) => tracing::warn!(
+            "the response-curve bracket has no repeated photograph: merges state the sensor model's noise"
+        ),
+        Err(e) => tracing::warn!(
+            error = %e,
+            "the camera's noise could not be measured from the repeated photograph: merges state the sensor model's noise"
+        ),
+    }
     Ok(curve)
+}
+
+/// Levels left out of the noise measurement at either end: their noise is
+/// cut off by black and white.
+const NOISE_DARK_LEVEL: u8 = 2;
+const NOISE_SATURATION_LEVEL: u8 = 250;
+
+/// The noise from the repeated JPEG and the bracket's JPEG of the same
+/// exposure; `None` without a repeated JPEG.
+fn measure_noise(
+    bracket: &[hdr::Shot],
+    repeat: &[PathBuf],
+    curve: &hdr::ResponseCurve,
+    read: &hdr::ReadOptions,
+) -> Result<Option<hdr::MeasuredNoise>, hdr::Error> {
+    let Some(again) = repeat.iter().find(|p| is_jpeg(p)) else {
+        return Ok(None);
+    };
+    let again = hdr::read_shot(again, read)?;
+    let same = bracket
+        .iter()
+        .min_by(|a, b| {
+            let d = |s: &hdr::Shot| (s.exposure.seconds / again.exposure.seconds).ln().abs();
+            d(a).total_cmp(&d(b))
+        })
+        .expect("a recovered bracket has shots");
+    hdr::MeasuredNoise::measure(
+        same,
+        &again,
+        curve,
+        NOISE_DARK_LEVEL,
+        NOISE_SATURATION_LEVEL,
+    )
+    .map(Some)
 }
 
 /// Writes `curve` to `path` in one step (a crash leaves the old file or
@@ -117,13 +165,12 @@ mod tests {
     use hdr::synth::{radiance_ramp, SynthCamera};
 
     fn bracket(dir: &Path, flat: bool, raw: bool) -> Vec<PathBuf> {
-        let (w, h) = (64, 16);
+        bracket_of(dir, (64, 16), flat, raw)
+    }
+
+    fn bracket_of(dir: &Path, (w, h): (usize, usize), flat: bool, raw: bool) -> Vec<PathBuf> {
         let cam = SynthCamera::new(w, h);
-        let truth = if flat {
-            radiance_ramp(w, h, 10.0, 10.0)
-        } else {
-            radiance_ramp(w, h, 0.5, 2000.0)
-        };
+        let truth = ramp(w, h, flat);
         let mut files = Vec::new();
         for (k, label) in ["1/250", "1/60", "1/15", "1/4"].iter().enumerate() {
             let s = hemi::ShutterSpeed::from_label(label).unwrap();
@@ -141,12 +188,57 @@ mod tests {
         files
     }
 
+    fn ramp(w: usize, h: usize, flat: bool) -> Vec<[f64; 3]> {
+        if flat {
+            radiance_ramp(w, h, 10.0, 10.0)
+        } else {
+            radiance_ramp(w, h, 0.5, 2000.0)
+        }
+    }
+
+    #[test]
+    fn a_repeated_photograph_measures_the_noise_the_curve_then_carries() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (256, 64);
+        let files = bracket_of(dir.path(), (w, h), false, false);
+        let cam = SynthCamera::new(w, h);
+        let s = hemi::ShutterSpeed::from_label("1/60").unwrap();
+        let again = dir.path().join("again.jpg");
+        let jpeg = cam.jpeg(&ramp(w, h, false), s, s.seconds(), 99).unwrap();
+        std::fs::write(&again, jpeg).unwrap();
+        let curve = recover(&files, std::slice::from_ref(&again)).unwrap();
+        let noise = curve.noise.clone().expect("noise measured");
+        noise.validate().unwrap();
+        assert!(noise.levels_used.iter().all(|&n| n >= 8), "{noise:?}");
+        let path = dir.path().join(CURVE_FILE);
+        save(&curve, &path).unwrap();
+        let loaded = hdr::ResponseCurve::load(&path).unwrap().noise.unwrap();
+        for (a, b) in [
+            (loaded.encoding, noise.encoding),
+            (loaded.read, noise.read),
+            (loaded.shot, noise.shot),
+        ] {
+            for c in 0..3 {
+                assert!(
+                    (a[c] - b[c]).abs() <= 1e-12 * b[c].abs(),
+                    "{loaded:?} vs {noise:?}"
+                );
+            }
+        }
+        // The same bracket without the repeat carries none.
+        assert!(recover(&files, &[]).unwrap().noise.is_none());
+        // A repeat that is the same file is no measurement: the curve is
+        // still recovered, without noise.
+        let same = files[1].clone();
+        assert!(recover(&files, &[same]).unwrap().noise.is_none());
+    }
+
     #[test]
     fn a_wide_bracket_gives_a_curve_and_raws_pin_its_exponent() {
         let dir = tempfile::tempdir().unwrap();
-        let jpeg = recover(&bracket(dir.path(), false, false)).unwrap();
+        let jpeg = recover(&bracket(dir.path(), false, false), &[]).unwrap();
         assert!(!jpeg.exponent_pinned);
-        let both = recover(&bracket(dir.path(), false, true)).unwrap();
+        let both = recover(&bracket(dir.path(), false, true), &[]).unwrap();
         assert!(both.exponent_pinned);
         let path = dir.path().join(CURVE_FILE);
         save(&both, &path).unwrap();
@@ -156,7 +248,7 @@ mod tests {
     #[test]
     fn a_flat_bracket_is_refused_with_what_to_do() {
         let dir = tempfile::tempdir().unwrap();
-        let e = recover(&bracket(dir.path(), true, false))
+        let e = recover(&bracket(dir.path(), true, false), &[])
             .unwrap_err()
             .to_string();
         assert!(
@@ -168,7 +260,7 @@ mod tests {
             .filter(|p| !is_jpeg(p))
             .collect();
         assert!(matches!(
-            recover(&raws),
+            recover(&raws, &[]),
             Err(CurveError::NoJpeg { files: 4 })
         ));
     }

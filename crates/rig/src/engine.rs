@@ -958,14 +958,23 @@ impl Engine {
             // plan's first side.
             let bracket = self.session.plan.calibration_bracket.clone();
             self.shoot_bracket(shots[0].side, Stage::ResponseCurve, &bracket, &picture)?;
+            // The same picture again at one speed: the pair measures the
+            // noise that merges of this camera's JPEGs state.
+            let repeat: Vec<ShutterSpeed> =
+                self.session.plan.curve_repeat_speed().into_iter().collect();
+            self.shoot_bracket(shots[0].side, Stage::CurveRepeat, &repeat, &picture)?;
         }
-        let mut files = Vec::new();
+        let (mut files, mut repeat) = (Vec::new(), Vec::new());
         for key in &shots {
-            files.extend(self.session.image_files(&key.id()).unwrap_or_default());
+            let found = self.session.image_files(&key.id()).unwrap_or_default();
+            match key.stage {
+                Stage::CurveRepeat => repeat.extend(found),
+                _ => files.extend(found),
+            }
         }
-        let curve = crate::curve::recover(&files).map_err(EngineError::from)?;
+        let curve = crate::curve::recover(&files, &repeat).map_err(EngineError::from)?;
         crate::curve::save(&curve, &path).map_err(EngineError::from)?;
-        tracing::info!(id = %curve.id, pinned = curve.exponent_pinned, path = %path.display(), "response curve calibrated");
+        tracing::info!(id = %curve.id, pinned = curve.exponent_pinned, noise_measured = curve.noise.is_some(), path = %path.display(), "response curve calibrated");
         Ok(())
     }
 

@@ -25,6 +25,11 @@ use std::time::Duration;
 pub enum Stage {
     /// The response-curve calibration's picture (camera aimed at the monitor).
     ResponseCurve,
+    /// The response-curve picture photographed once more at the middle
+    /// speed of the calibration bracket: two photographs of one still
+    /// picture differ by the camera's noise alone, which is measured from
+    /// them and stored with the curve.
+    CurveRepeat,
     /// Calibration ramp picture `picture` arranged for screen place `place`.
     Ramp {
         /// Screen arrangement.
@@ -52,6 +57,7 @@ impl Stage {
     pub fn dir_name(&self) -> String {
         match self {
             Stage::ResponseCurve => "curve".into(),
+            Stage::CurveRepeat => "curve-repeat".into(),
             Stage::Ramp { place, picture } => format!("cal/ramp-{place}-{picture:02}"),
             Stage::CalWhite => "cal/white".into(),
             Stage::CalBlack => "cal/black".into(),
@@ -346,7 +352,9 @@ impl Plan {
     }
 
     /// The response-curve calibration's photographs (none when the plan
-    /// does not calibrate the curve), keyed to the first side.
+    /// does not calibrate the curve), keyed to the first side: the
+    /// calibration bracket, then its middle speed again
+    /// ([`Stage::CurveRepeat`]).
     pub fn curve_shots(&self) -> Vec<ShotKey> {
         match self.sides.first() {
             Some(&side) if self.calibrates_curve => self
@@ -357,9 +365,23 @@ impl Plan {
                     stage: Stage::ResponseCurve,
                     shutter,
                 })
+                .chain(self.curve_repeat_speed().map(|shutter| ShotKey {
+                    side,
+                    stage: Stage::CurveRepeat,
+                    shutter,
+                }))
                 .collect(),
             _ => Vec::new(),
         }
+    }
+
+    /// The speed at which the curve's picture is photographed twice: the
+    /// calibration bracket's middle one, where most of the picture's
+    /// levels are well exposed.
+    pub fn curve_repeat_speed(&self) -> Option<ShutterSpeed> {
+        self.calibration_bracket
+            .get(self.calibration_bracket.len() / 2)
+            .copied()
     }
 
     /// Cost of the response-curve calibration (zero without one).
@@ -367,7 +389,13 @@ impl Plan {
         if self.curve_shots().is_empty() {
             return Estimate::default();
         }
-        let mut e = self.cost(&self.calibration_bracket);
+        let speeds: Vec<ShutterSpeed> = self
+            .calibration_bracket
+            .iter()
+            .copied()
+            .chain(self.curve_repeat_speed())
+            .collect();
+        let mut e = self.cost(&speeds);
         e.disk_bytes += self.merged_bytes();
         e
     }

@@ -47,6 +47,7 @@ pub fn parse_key(key: &str) -> Option<ShotKey> {
         "cal/black" => Stage::CalBlack,
         "black" => Stage::Black,
         "curve" => Stage::ResponseCurve,
+        "curve-repeat" => Stage::CurveRepeat,
         s => {
             if let Some(r) = s.strip_prefix("cal/ramp-") {
                 let (place, picture) = r.split_once('-')?;
@@ -192,6 +193,11 @@ mod tests {
                 shutter: ShutterSpeed::from_label("1/60").unwrap(),
             },
             ShotKey {
+                side: Side::Top,
+                stage: Stage::CurveRepeat,
+                shutter: ShutterSpeed::from_label("1/60").unwrap(),
+            },
+            ShotKey {
                 side: Side::Back,
                 stage: Stage::CalWhite,
                 shutter,
@@ -202,13 +208,13 @@ mod tests {
                 shutter,
             },
         ];
-        let mut s = StoredPhotos::with_capacity(5);
+        let mut s = StoredPhotos::with_capacity(6);
         for k in &keys {
             assert_eq!(parse_key(&k.id()), Some(*k), "{}", k.id());
             let id = k.id();
             s.insert(&id, &[photo_path(&id, "raw"), photo_path(&id, "jpg")]);
         }
-        assert_eq!(s.len(), 5);
+        assert_eq!(s.len(), keys.len());
         assert!(s.contains_shot(&keys[1]));
         let id = keys[1].id();
         assert_eq!(
@@ -221,7 +227,7 @@ mod tests {
             .ends_with("0.3s.raw"));
         // A path of another layout, and a key that is not a shot key.
         s.insert(&id, &["photos/left/p012/elsewhere.raw"]);
-        assert_eq!(s.len(), 5);
+        assert_eq!(s.len(), keys.len());
         assert_eq!(
             s.files(&id).unwrap(),
             vec![PathBuf::from("photos/left/p012/elsewhere.raw")]
@@ -230,6 +236,6 @@ mod tests {
         s.insert("left/p12/solid/1-250", &["a.raw"]);
         assert!(s.contains("left/p12/solid/1-250"));
         assert!(!s.contains("left/p013/solid/1-250"));
-        assert_eq!(s.len(), 6);
+        assert_eq!(s.len(), keys.len() + 1);
     }
 }

@@ -318,7 +318,8 @@ fn a_resumed_jpeg_run_keeps_its_calibrated_curve_and_takes_no_curve_photograph_a
     let cfg = common::small_lab("[\"back\"]", "camera|format = \"jpeg\"\n");
     let plan = rig::Plan::from_config(&cfg).unwrap();
     let curve_keys: Vec<String> = plan.curve_shots().iter().map(|k| k.id()).collect();
-    assert_eq!(curve_keys.len(), plan.calibration_bracket.len());
+    // The calibration bracket and the repeat of its middle speed.
+    assert_eq!(curve_keys.len(), plan.calibration_bracket.len() + 1);
     let mut e = engine(dir.path(), &cfg, true);
     let control = e.control();
     let handle = std::thread::spawn(move || e.run().unwrap());

@@ -136,6 +136,12 @@ fn agreement(a: &Path, b: &Path, scale_b: f64) -> Agreement {
             pixels += n;
             z2 += sum_z2;
             let offset = sum_z.abs() / (n.max(1) as f64).sqrt();
+            eprintln!(
+                "DIAG p{patch}/{} n {n} z2 {:.2} offset {:.1}",
+                pattern.name(),
+                sum_z2 / n.max(1) as f64,
+                sum_z / (n.max(1) as f64).sqrt()
+            );
             if offset > worst_offset {
                 worst_offset = offset;
                 worst_image = format!("p{patch}/{}", pattern.name());
@@ -183,25 +189,40 @@ fn image_z(a: &RgbImage, b: &RgbImage, scale_b: f64) -> (usize, f64, f64) {
 /// simulator, the scan being [`scan_toml`] with `extra` lines. The runs lie
 /// in `dir`'s `sim` and `gphoto2` folders.
 fn two_runs(dir: &Path, format: devices::ImageFormat, extra: &str) {
+    let text = scan_text(format, extra);
+    let sim_s = in_process_run(dir, &text);
+    let gp_s = gphoto2_run(dir, &text, format);
+    eprintln!("one side ({format:?}): in process {sim_s:.1} s, through gphoto2 {gp_s:.1} s");
+}
+
+/// The scan's configuration with the body shooting `format`.
+fn scan_text(format: devices::ImageFormat, extra: &str) -> String {
     let name = serde_json::to_value(format).unwrap();
-    let text = common::apply(
+    common::apply(
         &scan_toml(),
         &format!("camera|format = {name}\n{MONITOR_BRACKET}{extra}"),
-    );
+    )
+}
 
-    // The side with the in-process simulated camera, on the virtual clock.
-    let cfg_sim = RigConfig::from_toml_str(&text, Path::new("sim.toml")).unwrap();
+/// The side with the in-process simulated camera, on the virtual clock, in
+/// `dir/sim`; returns its wall seconds.
+fn in_process_run(dir: &Path, text: &str) -> f64 {
+    let cfg_sim = RigConfig::from_toml_str(text, Path::new("sim.toml")).unwrap();
     let started = Instant::now();
     capture(
         &dir.join("sim"),
         &cfg_sim,
         rig::backends::build(&cfg_sim).unwrap(),
     );
-    let sim_s = started.elapsed().as_secs_f64();
+    started.elapsed().as_secs_f64()
+}
 
-    // The same side through libgphoto2. The body starts with a stand-in
-    // renderer; the rig's display and lab exist only once the devices of a
-    // configuration naming the body's port are built.
+/// The same side through libgphoto2, in `dir/gphoto2`; returns its wall
+/// seconds. The body starts with a stand-in renderer; the rig's display and
+/// lab exist only once the devices of a configuration naming the body's
+/// port are built.
+fn gphoto2_run(dir: &Path, text: &str, format: devices::ImageFormat) -> f64 {
+    let cfg_sim = RigConfig::from_toml_str(text, Path::new("sim.toml")).unwrap();
     let server = sim_body(format);
     let camera = gphoto2_camera(
         &server.gphoto_port(),
@@ -210,8 +231,7 @@ fn two_runs(dir: &Path, format: devices::ImageFormat, extra: &str) {
          camera|capture_timeout_s = 20.0\n",
     );
     let cfg_gp =
-        RigConfig::from_toml_str(&common::apply(&text, &camera), Path::new("gphoto2.toml"))
-            .unwrap();
+        RigConfig::from_toml_str(&common::apply(text, &camera), Path::new("gphoto2.toml")).unwrap();
     assert_eq!(cfg_gp.camera.backend, "gphoto2");
     let devices = rig::backends::build(&cfg_gp).unwrap();
     assert!(devices.virtual_clock.is_none(), "gphoto2 runs in real time");
@@ -228,11 +248,9 @@ fn two_runs(dir: &Path, format: devices::ImageFormat, extra: &str) {
     )));
     let started = Instant::now();
     capture(&dir.join("gphoto2"), &cfg_gp, devices);
-    let gp_s = started.elapsed().as_secs_f64();
-    let shots = server.camera().shots();
-    eprintln!(
-        "one side ({name}): in process {sim_s:.1} s, through gphoto2 {gp_s:.1} s ({shots} captures)"
-    );
+    let took = started.elapsed().as_secs_f64();
+    eprintln!("through gphoto2: {} captures", server.camera().shots());
+    took
 }
 
 /// The calibrated white of a run: calibration went through the monitor
@@ -355,32 +373,72 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
         .exists());
 }
 
+/// A JPEG side: the gphoto2 run's plan calibrates the curve (its bracket
+/// and the repeat of its middle speed); the in-process run reuses that
+/// curve through `[camera] response_curve`, as a lab reuses a body's
+/// curve, so both runs' merges go through one curve.
+///
+/// Not within the stated noise: the simulated sensor's noise is seeded by
+/// the request, so the repeat is the same file and no noise is measured
+/// (the merges state the sensor model's, below what these 24x18 JPEGs
+/// carry: about 2 levels per shot of the object's textured pictures), and
+/// each run calibrates the monitor from its own JPEGs, so the pattern
+/// pictures differ by about 1 % between runs. The mean z² is printed; the
+/// test bounds each image's median ratio instead, which a third of a stop
+/// (26 %) of exposure error fails by far.
 #[test]
 fn a_jpeg_side_through_gphoto2_calibrates_its_curve_and_agrees_within_a_few_percent() {
     let dir = common::tmp();
-    two_runs(
-        dir.path(),
+    let text = scan_text(
         devices::ImageFormat::Jpeg,
         &format!("{FEW_PATTERNS}{JPEG_BRACKET}"),
     );
-    for run in ["gphoto2", "sim"] {
-        let (curve, named) = session_curve(&dir.path().join(run));
-        assert!(!curve.exponent_pinned, "{run}: 8-bit data alone");
-        assert!(
-            named.iter().all(|n| *n == curve.id),
-            "{run}: {named:?} vs {}",
-            curve.id
+    let gp_s = gphoto2_run(dir.path(), &text, devices::ImageFormat::Jpeg);
+    let (curve, named) = session_curve(&dir.path().join("gphoto2"));
+    assert!(!curve.exponent_pinned, "8-bit data alone");
+    eprintln!("JPEG noise stored with the curve: {:?}", curve.noise);
+    let repeat = dir
+        .path()
+        .join("gphoto2/photos")
+        .join(SIDE.to_string())
+        .join("curve-repeat");
+    assert_eq!(
+        std::fs::read_dir(&repeat).unwrap().count(),
+        1,
+        "one repeated photograph"
+    );
+    let noise_named = if curve.noise.is_some() {
+        "measured"
+    } else {
+        "sensor model"
+    };
+    assert!(
+        named.iter().all(|n| *n == curve.id),
+        "{named:?} vs {}",
+        curve.id
+    );
+    let reuse = format!(
+        "camera|response_curve = {:?}\n",
+        dir.path().join("gphoto2").join(rig::curve::CURVE_FILE)
+    );
+    let sim_s = in_process_run(dir.path(), &common::apply(&text, &reuse));
+    eprintln!("one JPEG side: through gphoto2 {gp_s:.1} s, in process {sim_s:.1} s");
+    // The reused curve: no calibration bracket in process, and every
+    // merged image names it and whose noise it states.
+    let sim_photos = dir.path().join("sim/photos").join(SIDE.to_string());
+    assert!(sim_photos.join("black").exists());
+    assert!(!sim_photos.join("curve").exists());
+    let manifest = DatasetManifest::load(&dir.path().join("sim/dataset")).unwrap();
+    for &pattern in manifest.pattern_set.patterns().iter() {
+        let rel = DatasetManifest::image_relpath(SIDE, 0, pattern);
+        let image = RgbImage::read_exr(&dir.path().join("sim/dataset").join(rel)).unwrap();
+        assert_eq!(image.meta.get("hdr.curve"), Some(&curve.id));
+        assert_eq!(
+            image.meta.get("hdr.noise").map(String::as_str),
+            Some(noise_named)
         );
     }
     same_white(dir.path());
-    // Not within the stated noise: each run recovers its own curve and
-    // monitor calibration from 8-bit data (they differ by 1-4 % at mid
-    // levels), so the pattern pictures differ slightly and mirror pixels,
-    // which see the monitor's picture itself, move; and the merge's JPEG
-    // noise model (0.5 levels of encoding noise) is below what these
-    // small, noisy JPEGs carry (median |z| 2.3). The mean z² is printed;
-    // the test bounds each image's median ratio instead, which a third of
-    // a stop (26 %) of exposure error fails by far.
     let (a, b) = (
         dir.path().join("gphoto2/dataset"),
         dir.path().join("sim/dataset"),
@@ -443,7 +501,9 @@ fn standalone_body(screen: &Path, format: &str) -> (Child, String) {
         .unwrap();
     let stdout = child.stdout.take().unwrap();
     let mut line = String::new();
-    std::io::BufReader::new(stdout).read_line(&mut line).unwrap();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .unwrap();
     let port = line
         .trim()
         .strip_prefix("ptpip-sim listening on ")
