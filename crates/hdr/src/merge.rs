@@ -90,6 +90,10 @@ pub struct MergeReport {
     /// Whose noise the variances state: `measured` (the curve carries its
     /// camera's 8-bit noise), `sensor model` otherwise.
     pub noise_model: &'static str,
+    /// The factor by which an 8-bit merge's variances were raised to the
+    /// scatter its own samples show (1 when they show no more than stated;
+    /// always 1 for linear input).
+    pub noise_scale: f64,
     /// Weights used.
     pub weighting: Weighting,
     /// Pixels flagged [`Confidence::Saturated`].
@@ -158,7 +162,8 @@ pub fn merge_bracket(
         .iter()
         .map(|p| p.floor / p.tau)
         .fold(f64::INFINITY, f64::min);
-    let pixels = merge_pixels(&prepared, width, height, options.weighting, floor_radiance);
+    let mut pixels = merge_pixels(&prepared, width, height, options.weighting, floor_radiance);
+    let noise_scale = state_the_scatter(&mut pixels, !prepared[0].data8.is_empty());
     let report = MergeReport {
         shots: shot_reports(shots, &prepared, &nominal, &estimates),
         curve_id: curve
@@ -168,6 +173,7 @@ pub fn merge_bracket(
             Some(_) if !prepared[0].data8.is_empty() => "measured",
             _ => "sensor model",
         },
+        noise_scale,
         weighting: options.weighting,
         n_saturated: pixels.n_saturated,
         n_dark: pixels.n_dark,
@@ -232,6 +238,8 @@ struct MergedPixels {
     confidence: Vec<Confidence>,
     n_saturated: usize,
     n_dark: usize,
+    /// The consistency of the pixels measured by two samples.
+    pair_chi2: Chi2Histogram,
 }
 
 /// Merges every pixel of the prepared shots: radiance, relative variance
@@ -251,7 +259,7 @@ fn merge_pixels(
     // shots' native samples into its slice of the output, counting its
     // flags on the way; no per-shot float copy of the bracket is ever made.
     let block = width.max(1) * ROW_BLOCK;
-    let (n_saturated, n_dark) = data
+    let (n_saturated, n_dark, pair_chi2) = data
         .par_chunks_mut(block)
         .zip(relvar.par_chunks_mut(block))
         .zip(confidence.par_chunks_mut(block))
@@ -259,6 +267,8 @@ fn merge_pixels(
         .map(|(b, ((d, v), k))| {
             let mut scratch = Vec::with_capacity(prepared.len());
             let (mut sat, mut dark) = (0usize, 0usize);
+            let mut chi2 = [0f32; 3];
+            let mut histogram = Chi2Histogram::default();
             for x in 0..d.len() {
                 let (value, rv, conf) = merge_pixel(
                     prepared,
@@ -266,6 +276,7 @@ fn merge_pixels(
                     weighting,
                     floor_radiance,
                     &mut scratch,
+                    &mut chi2,
                 );
                 d[x] = value;
                 v[x] = rv;
@@ -273,19 +284,122 @@ fn merge_pixels(
                 match conf {
                     Confidence::Saturated => sat += 1,
                     Confidence::Dark => dark += 1,
-                    Confidence::Measured => {}
+                    Confidence::Measured => histogram.add(&chi2),
                 }
             }
-            (sat, dark)
+            (sat, dark, histogram)
         })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        .reduce(
+            || (0, 0, Chi2Histogram::default()),
+            |a, b| (a.0 + b.0, a.1 + b.1, a.2.merged(b.2)),
+        );
     MergedPixels {
         data,
         relvar,
         confidence,
         n_saturated,
         n_dark,
+        pair_chi2,
     }
+}
+
+/// Low end of [`Chi2Histogram`]: its bins are the top 16 bits of a
+/// positive f32 (128 per octave, 0.5 % wide), from 2^-40 to 2^40.
+const CHI2_LOW: f32 = 9.094_947e-13;
+const CHI2_HIGH: f32 = 1.099_511_6e12;
+/// Median of χ² with one degree of freedom.
+const CHI2_1_MEDIAN: f64 = 0.454_936_4;
+/// Fewest pixel channels measured by two or more samples for the noise's
+/// consistency to be judged.
+const MIN_PAIRS_FOR_SCALE: u64 = 200;
+
+/// Histogram of `χ² = (x₁ - x₂)² / (v₁ + v₂)` of the first two samples of
+/// the channels measured by two or more: one degree of freedom each, so
+/// its median is 0.455 when the stated variances are right.
+#[derive(Clone)]
+pub(crate) struct Chi2Histogram {
+    counts: Vec<u64>,
+}
+
+impl Default for Chi2Histogram {
+    fn default() -> Self {
+        Chi2Histogram {
+            counts: vec![
+                0;
+                (Chi2Histogram::key(CHI2_HIGH) - Chi2Histogram::key(CHI2_LOW)) as usize + 1
+            ],
+        }
+    }
+}
+
+impl Chi2Histogram {
+    /// The ordered bin key of a positive finite value: a float's bits
+    /// order like its value, and the top 16 hold the exponent and 7
+    /// bits of mantissa.
+    fn key(v: f32) -> u32 {
+        v.to_bits() >> 16
+    }
+
+    fn add(&mut self, chi2: &[f32; 3]) {
+        let (low, last) = (Chi2Histogram::key(CHI2_LOW), self.counts.len() - 1);
+        for &v in chi2 {
+            if !(v >= 0.0 && v.is_finite()) {
+                continue;
+            }
+            let bin = (Chi2Histogram::key(v.clamp(CHI2_LOW, CHI2_HIGH)) - low) as usize;
+            self.counts[bin.min(last)] += 1;
+        }
+    }
+
+    fn merged(mut self, other: Chi2Histogram) -> Chi2Histogram {
+        for (a, b) in self.counts.iter_mut().zip(other.counts) {
+            *a += b;
+        }
+        self
+    }
+
+    /// How much larger the scatter of two-sample pixels is than their
+    /// stated variances say (median χ² over its expected median); `None`
+    /// with too few such pixels.
+    pub(crate) fn excess(&self) -> Option<f64> {
+        let total: u64 = self.counts.iter().sum();
+        if total < MIN_PAIRS_FOR_SCALE {
+            return None;
+        }
+        let mut seen = 0;
+        for (bin, &n) in self.counts.iter().enumerate() {
+            seen += n;
+            if 2 * seen >= total {
+                // The middle of the bin.
+                let key = bin as u32 + Chi2Histogram::key(CHI2_LOW);
+                let middle = f32::from_bits((key << 16) | 0x8000);
+                return Some(middle as f64 / CHI2_1_MEDIAN);
+            }
+        }
+        None
+    }
+}
+
+/// Raises the variances of an 8-bit merge to the scatter of its own
+/// samples: two shots' samples of one pixel have `χ² = (x₁ - x₂)² / (v₁ +
+/// v₂)` with median 0.455 when the stated noise is right, and a JPEG's
+/// encoding error grows with the picture's detail, which no per-camera
+/// model foresees. Never lowers them (what the model states is the least
+/// noise there is); linear input, whose sensor model is the noise, is left
+/// alone. Returns the factor applied.
+fn state_the_scatter(pixels: &mut MergedPixels, eight_bit: bool) -> f64 {
+    let scale = match pixels.pair_chi2.excess() {
+        Some(k) if eight_bit && k > 1.0 => k,
+        _ => return 1.0,
+    };
+    pixels
+        .relvar
+        .par_iter_mut()
+        .zip(pixels.confidence.par_iter())
+        .filter(|(_, c)| **c == Confidence::Measured)
+        .for_each(|(rv, _)| *rv = (*rv as f64 * scale).min(RELVAR_MEASURED_MAX as f64) as f32);
+    tracing::debug!(scale, "8-bit variances raised to the samples' scatter");
+    scale
 }
 
 /// Per shot, the nominal and the used exposure time, the correction
@@ -388,6 +502,10 @@ fn write_metadata(
     m.insert("hdr.weighting".into(), report.weighting.name().into());
     m.insert("hdr.noise".into(), report.noise_model.into());
     m.insert(
+        "hdr.noise_scale".into(),
+        format!("{:.4}", report.noise_scale),
+    );
+    m.insert(
         "hdr.unit".into(),
         format!(
             "full-scale fraction per second at ISO {} f/{}",
@@ -433,7 +551,9 @@ fn merge_pixel(
     weighting: Weighting,
     floor_radiance: f64,
     scratch: &mut Vec<Sample>,
+    pair_chi2: &mut [f32; 3],
 ) -> ([f32; 3], f32, Confidence) {
+    *pair_chi2 = [-1.0; 3];
     let mut value = [0f32; 3];
     let mut var = [0f64; 3];
     let mut any_saturated_channel = false;
@@ -497,6 +617,11 @@ fn merge_pixel(
         let v: f64;
         {
             let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
+            // The radiance and variance of the first two samples used:
+            // their difference measures the consistency of the stated
+            // noise whatever the number of samples.
+            let mut used = 0usize;
+            let mut first = [(0f64, 0f64); 2];
             for (s, &Sample { y, q, state, h, .. }) in shots.iter().zip(scratch.iter()) {
                 if state != State::Valid {
                     continue;
@@ -510,6 +635,10 @@ fn merge_pixel(
                     continue;
                 }
                 let var_y = s.variance(c, pred, q);
+                if used < 2 {
+                    first[used] = (y as f64 * s.inv_tau, var_y * s.inv_tau * s.inv_tau);
+                }
+                used += 1;
                 match weighting {
                     // Inverse variance: the variance of the mean is 1 / Σw,
                     // so only one division per sample is needed.
@@ -524,6 +653,12 @@ fn merge_pixel(
                         swx += w * y as f64 * s.inv_tau;
                         sw2v += w * w * var_y * s.inv_tau * s.inv_tau;
                     }
+                }
+            }
+            if used >= 2 {
+                let (d, vd) = (first[0].0 - first[1].0, first[0].1 + first[1].1);
+                if vd > 0.0 {
+                    pair_chi2[c] = (d * d / vd) as f32;
                 }
             }
             if sw > 0.0 {

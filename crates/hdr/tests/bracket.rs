@@ -761,3 +761,89 @@ fn raw_reference_times_remove_the_tilt_8_bit_data_cannot_see() {
     // An 8-bit reference is refused.
     assert!(ResponseCurve::recover_with_linear_reference(&jpeg, &jpeg, &options).is_err());
 }
+
+/// An 8-bit bracket noisier than the merge's model (a JPEG's error grows
+/// with detail) gets its variances raised to its samples' own scatter
+/// (`hdr.noise_scale`), never lowered; the values do not change, and a
+/// linear bracket is left alone.
+#[test]
+fn jpeg_scatter_beyond_the_model_raises_the_stated_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (192, 96);
+    let cam = SynthCamera::new(w, h);
+    let truth = radiance_ramp(w, h, 0.5, 2000.0);
+    let labels = ["1/1000", "1/250", "1/60", "1/15", "1/4"];
+    let paths = jpeg_bracket(&cam, &truth, &labels, dir.path());
+    let shots = read_bracket(&paths, None, &ReadOptions::default()).unwrap();
+    let curve = ResponseCurve::from_fn("s", |z| inverse_s_curve(z).max(1e-6)).unwrap();
+    let options = MergeOptions {
+        estimate_ratios: false,
+        ..Default::default()
+    };
+    let clean = merge_bracket(&shots, Some(&curve), &options).unwrap();
+    let k0 = clean.report.noise_scale;
+    assert!(k0 >= 1.0, "{k0}");
+    // Three levels of extra noise per sample, from a generator of this
+    // test's own.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut noisy = shots.clone();
+    for s in &mut noisy {
+        let Pixels::Nonlinear8(data) = &mut s.pixels else {
+            panic!("JPEG shots are 8-bit")
+        };
+        for v in data.iter_mut() {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let step = (state % 7) as i32 - 3;
+            *v = (*v as i32 + step).clamp(0, 255) as u8;
+        }
+    }
+    let merged = merge_bracket(&noisy, Some(&curve), &options).unwrap();
+    let k = merged.report.noise_scale;
+    assert!(k > 2.0 * k0, "{k} vs {k0}");
+    assert_eq!(
+        merged.image.meta.get("hdr.noise_scale").unwrap(),
+        &format!("{k:.4}")
+    );
+    // The stated noise follows: relvar of measured pixels raised by k.
+    let rv = |m: &hdr::Merged| {
+        let mut v: Vec<f32> = m
+            .image
+            .relvar
+            .as_ref()
+            .unwrap()
+            .iter()
+            .zip(&m.confidence)
+            .filter(|(_, c)| **c == Confidence::Measured)
+            .map(|(r, _)| *r)
+            .collect();
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2] as f64
+    };
+    assert!(
+        rv(&merged) > 2.0 * rv(&clean),
+        "{} vs {}",
+        rv(&merged),
+        rv(&clean)
+    );
+    // Raw: the sensor model is the noise.
+    let raws: Vec<PathBuf> = labels
+        .iter()
+        .enumerate()
+        .map(|(k, l)| {
+            cam.write_raw(
+                &truth,
+                speed(l),
+                speed(l).seconds(),
+                k as u64 + 1,
+                dir.path(),
+                &format!("raw{k}"),
+            )
+            .unwrap()
+        })
+        .collect();
+    let raw = read_bracket(&raws, None, &ReadOptions::default()).unwrap();
+    let m = merge_bracket(&raw, None, &options).unwrap();
+    assert_eq!(m.report.noise_scale, 1.0);
+}
