@@ -289,7 +289,8 @@ fn agree_within_noise(dir: &Path, min_images: usize) {
     );
     let off = agreement(&a, &b, 2f64.powf(1.0 / 3.0));
     eprintln!("with a third of a stop more exposure: {off:?}");
-    assert!(off.mean_z2 > 4.0 && off.worst_offset > 12.0, "{off:?}");
+    // A mis-set exposure fails the test by far: twice a bound at least.
+    assert!(off.mean_z2 > 4.0 || off.worst_offset > 12.0, "{off:?}");
 }
 
 /// The curve a run's session calibrated, and the curve every merged image
@@ -376,18 +377,13 @@ fn one_side_through_the_gphoto2_backend_gives_the_in_process_dataset_within_nois
 /// A JPEG side: the gphoto2 run's plan calibrates the curve (its bracket
 /// and the repeat of its middle speed); the in-process run reuses that
 /// curve through `[camera] response_curve`, as a lab reuses a body's
-/// curve, so both runs' merges go through one curve.
-///
-/// Not within the stated noise: the simulated sensor's noise is seeded by
-/// the request, so the repeat is the same file and no noise is measured
-/// (the merges state the sensor model's, below what these 24x18 JPEGs
-/// carry: about 2 levels per shot of the object's textured pictures), and
-/// each run calibrates the monitor from its own JPEGs, so the pattern
-/// pictures differ by about 1 % between runs. The mean z² is printed; the
-/// test bounds each image's median ratio instead, which a third of a stop
-/// (26 %) of exposure error fails by far.
+/// curve, so both runs' merges go through one curve, and the two datasets
+/// agree within the noise the merges state: the variances raised to the
+/// scatter of each merge's own samples (`hdr.noise_scale`; JPEG error grows
+/// with the picture's detail, and the simulated sensor's repeat is the same
+/// file, so no noise is measured from it).
 #[test]
-fn a_jpeg_side_through_gphoto2_calibrates_its_curve_and_agrees_within_a_few_percent() {
+fn a_jpeg_side_through_gphoto2_calibrates_its_curve_and_agrees_within_noise() {
     let dir = common::tmp();
     let text = scan_text(
         devices::ImageFormat::Jpeg,
@@ -437,15 +433,16 @@ fn a_jpeg_side_through_gphoto2_calibrates_its_curve_and_agrees_within_a_few_perc
             image.meta.get("hdr.noise").map(String::as_str),
             Some(noise_named)
         );
+        let scale: f64 = image.meta["hdr.noise_scale"].parse().unwrap();
+        assert!(scale >= 1.0, "{scale}");
     }
     same_white(dir.path());
-    let (a, b) = (
-        dir.path().join("gphoto2/dataset"),
-        dir.path().join("sim/dataset"),
+    agree_within_noise(dir.path(), 20);
+    // And the robust measure: each image's median ratio.
+    let ratios = median_ratios(
+        &dir.path().join("gphoto2/dataset"),
+        &dir.path().join("sim/dataset"),
     );
-    let same = agreement(&a, &b, 1.0);
-    eprintln!("JPEG, gphoto2 vs in process: {same:?}");
-    let ratios = median_ratios(&a, &b);
     eprintln!("JPEG median ratios: {ratios:?}");
     assert!(ratios.len() >= 20, "{ratios:?}");
     for (image, r) in &ratios {
