@@ -118,6 +118,16 @@ pub struct BracketShot {
     pub shutter: ShutterSpeed,
 }
 
+/// What every patch of a side is captured with.
+struct PatchContext<'a> {
+    side: Side,
+    plan: &'a crate::plan::Plan,
+    setup: &'a hemi::SideSetup,
+    calibration: &'a Calibration,
+    /// The object's black level (adaptive capture only).
+    black: Option<&'a hemi::RgbImage>,
+}
+
 /// One reading of the camera's health and what it means for the capture.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct HealthReading {
@@ -715,82 +725,7 @@ impl Engine {
             .expect("plan sides have geometry")
             .clone();
         let size = (setup.monitor.px_w, setup.monitor.px_h);
-
-        // Calibration, camera aimed at the monitor.
-        let cal_path = self
-            .session
-            .dir
-            .join("calibration")
-            .join(format!("{side}.json"));
-        let calibration = match Calibration::load(&cal_path) {
-            Ok(c)
-                if plan
-                    .calibration_shots(side)
-                    .iter()
-                    .all(|k| self.session.stored.contains_shot(k)) =>
-            {
-                c
-            }
-            _ => {
-                self.ask(OperatorRequest::AimAtMonitor { side })?;
-                let shots = plan.calibration_shots(side);
-                for key in &shots {
-                    let picture = match key.stage {
-                        Stage::CalBlack => flat_picture(size, 0),
-                        Stage::CalWhite => flat_picture(size, 255),
-                        Stage::Ramp { place, picture } => {
-                            ramp_picture(size, plan.tiles, plan.places, place, picture)
-                        }
-                        _ => unreachable_stage(),
-                    };
-                    let index = plan
-                        .calibration_bracket
-                        .iter()
-                        .position(|&s| s == key.shutter)
-                        .unwrap_or(0);
-                    let at = BracketShot {
-                        index,
-                        count: plan.calibration_bracket.len(),
-                        shutter: key.shutter,
-                    };
-                    self.shoot(key, &picture, at)?;
-                }
-                let merge =
-                    |s: &Self, stage: Stage| s.merge_stage(side, stage, &plan.calibration_bracket);
-                let black = merge(self, Stage::CalBlack)?;
-                let white = merge(self, Stage::CalWhite)?;
-                let mut ramps = Vec::new();
-                for place in 0..plan.places {
-                    for picture in 0..plan.ramp_pictures() {
-                        ramps.push((
-                            (place, picture),
-                            merge(self, Stage::Ramp { place, picture })?,
-                        ));
-                    }
-                }
-                let cal = Calibration::from_images(
-                    side,
-                    size,
-                    plan.tiles,
-                    plan.places,
-                    &black,
-                    &white,
-                    &ramps,
-                )
-                .map_err(|reason| EngineError::Calibration { side, reason })?;
-                cal.save(&cal_path).map_err(|e| match e {
-                    calibration::CalibrationError::File(f) => {
-                        Halt::from(JournalError::from_file_error(f))
-                    }
-                    other => Halt::Error(EngineError::Calibration {
-                        side,
-                        reason: other.to_string(),
-                    }),
-                })?;
-                tracing::info!(%side, white = ?cal.white, "monitor calibrated");
-                cal
-            }
-        };
+        let calibration = self.calibrate_side(side, &plan, size)?;
         self.ask(OperatorRequest::AimAtObject { side })?;
 
         // The object's black level.
@@ -801,43 +736,129 @@ impl Engine {
         } else {
             None
         };
+        let patches = PatchContext {
+            side,
+            plan: &plan,
+            setup: &setup,
+            calibration: &calibration,
+            black: black.as_ref(),
+        };
+        for patch in 0..setup.grid.n_patches() {
+            self.capture_patch(&patches, patch)?;
+        }
+        Ok(())
+    }
 
+    /// The side's monitor calibration: the stored one when every
+    /// calibration photograph is stored too, else photographed (camera
+    /// aimed at the monitor), measured and saved.
+    fn calibrate_side(
+        &mut self,
+        side: Side,
+        plan: &crate::plan::Plan,
+        size: (u32, u32),
+    ) -> Result<Calibration, Halt> {
+        let cal_path = self
+            .session
+            .dir
+            .join("calibration")
+            .join(format!("{side}.json"));
+        if let Ok(c) = Calibration::load(&cal_path) {
+            if plan
+                .calibration_shots(side)
+                .iter()
+                .all(|k| self.session.stored.contains_shot(k))
+            {
+                return Ok(c);
+            }
+        }
+        self.ask(OperatorRequest::AimAtMonitor { side })?;
+        let shots = plan.calibration_shots(side);
+        for key in &shots {
+            let picture = match key.stage {
+                Stage::CalBlack => flat_picture(size, 0),
+                Stage::CalWhite => flat_picture(size, 255),
+                Stage::Ramp { place, picture } => {
+                    ramp_picture(size, plan.tiles, plan.places, place, picture)
+                }
+                _ => unreachable_stage(),
+            };
+            let index = plan
+                .calibration_bracket
+                .iter()
+                .position(|&s| s == key.shutter)
+                .unwrap_or(0);
+            let at = BracketShot {
+                index,
+                count: plan.calibration_bracket.len(),
+                shutter: key.shutter,
+            };
+            self.shoot(key, &picture, at)?;
+        }
+        let merge = |s: &Self, stage: Stage| s.merge_stage(side, stage, &plan.calibration_bracket);
+        let black = merge(self, Stage::CalBlack)?;
+        let white = merge(self, Stage::CalWhite)?;
+        let mut ramps = Vec::new();
+        for place in 0..plan.places {
+            for picture in 0..plan.ramp_pictures() {
+                ramps.push((
+                    (place, picture),
+                    merge(self, Stage::Ramp { place, picture })?,
+                ));
+            }
+        }
+        let cal =
+            Calibration::from_images(side, size, plan.tiles, plan.places, &black, &white, &ramps)
+                .map_err(|reason| EngineError::Calibration { side, reason })?;
+        cal.save(&cal_path).map_err(|e| match e {
+            calibration::CalibrationError::File(f) => Halt::from(JournalError::from_file_error(f)),
+            other => Halt::Error(EngineError::Calibration {
+                side,
+                reason: other.to_string(),
+            }),
+        })?;
+        tracing::info!(%side, white = ?cal.white, "monitor calibrated");
+        Ok(cal)
+    }
+
+    /// One patch of the side: its solid pattern, then (unless adaptive
+    /// capture finds the patch dark) the gradients, each over its bracket.
+    fn capture_patch(&mut self, at: &PatchContext<'_>, patch: usize) -> Result<(), Halt> {
+        let (side, plan, calibration) = (at.side, at.plan, at.calibration);
+        let size = (at.setup.monitor.px_w, at.setup.monitor.px_h);
+        let grid = &at.setup.grid;
         let patterns = plan.pattern_set.patterns();
         let dither = self.session.config.capture.dither;
-        for patch in 0..setup.grid.n_patches() {
-            self.control.update(|s| s.patch = Some(patch));
-            let solid = Stage::Pattern {
-                patch,
-                pattern: Pattern::Solid,
-            };
-            let picture =
-                calibration.pattern_picture(&setup.grid, patch, Pattern::Solid, size, dither);
-            self.shoot_bracket(side, solid, &plan.bracket, &picture)?;
-            let bracket = match &black {
-                Some(black) => {
-                    let solid_img = self.merge_stage(side, solid, &plan.bracket)?;
-                    let net = net_of_black(&solid_img, black);
-                    match self.adaptive_bracket(&net, &calibration) {
-                        None => {
-                            tracing::info!(%side, patch, "dark patch: gradients skipped");
-                            let n = (patterns.len() as u64 - 1) * plan.bracket.len() as u64;
-                            self.control.update(|s| s.shots_skipped += n);
-                            continue;
-                        }
-                        Some(b) => b,
+        self.control.update(|s| s.patch = Some(patch));
+        let solid = Stage::Pattern {
+            patch,
+            pattern: Pattern::Solid,
+        };
+        let picture = calibration.pattern_picture(grid, patch, Pattern::Solid, size, dither);
+        self.shoot_bracket(side, solid, &plan.bracket, &picture)?;
+        let bracket = match at.black {
+            Some(black) => {
+                let solid_img = self.merge_stage(side, solid, &plan.bracket)?;
+                let net = net_of_black(&solid_img, black);
+                match self.adaptive_bracket(&net, calibration) {
+                    None => {
+                        tracing::info!(%side, patch, "dark patch: gradients skipped");
+                        let n = (patterns.len() as u64 - 1) * plan.bracket.len() as u64;
+                        self.control.update(|s| s.shots_skipped += n);
+                        return Ok(());
                     }
+                    Some(b) => b,
                 }
-                None => plan.bracket.clone(),
-            };
-            let skipped = (patterns.len() as u64 - 1)
-                * (plan.bracket.len() as u64).saturating_sub(bracket.len() as u64);
-            self.control.update(|s| s.shots_skipped += skipped);
-            for &pattern in &patterns[1..] {
-                let picture =
-                    calibration.pattern_picture(&setup.grid, patch, pattern, size, dither);
-                let stage = Stage::Pattern { patch, pattern };
-                self.shoot_bracket(side, stage, &bracket, &picture)?;
             }
+            None => plan.bracket.clone(),
+        };
+        let skipped = (patterns.len() as u64 - 1)
+            * (plan.bracket.len() as u64).saturating_sub(bracket.len() as u64);
+        self.control.update(|s| s.shots_skipped += skipped);
+        for &pattern in &patterns[1..] {
+            let picture = calibration.pattern_picture(grid, patch, pattern, size, dither);
+            let stage = Stage::Pattern { patch, pattern };
+            self.shoot_bracket(side, stage, &bracket, &picture)?;
         }
         Ok(())
     }
