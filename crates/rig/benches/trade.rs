@@ -81,7 +81,6 @@ fn run(set: PatternSet, grid: u32, adaptive: bool, env: &EnvMap) -> Row {
     }
     let ds = dir.path().join("dataset");
     let dataset = hemi::DatasetReader::open(&ds).unwrap();
-    let manifest = dataset.manifest();
     for &side in &cfg.capture.sides {
         fields.push(fit::fit_side(&dataset, side, &fit::FitOptions::default()).unwrap());
     }
