@@ -215,9 +215,16 @@ mod tests {
         v1.extend([9, 8, 7]);
         std::fs::write(f.path(), &v1).unwrap();
         let st = f.read().unwrap();
-        assert_eq!((st.side, st.aim, st.picture.data[0]), (Side::Top, None, [9, 8, 7]));
+        assert_eq!(
+            (st.side, st.aim, st.picture.data[0]),
+            (Side::Top, None, [9, 8, 7])
+        );
         std::fs::write(f.path(), b"hemi-screen 2 top sideways 1 1 3\nabc").unwrap();
-        assert!(f.read().unwrap_err().to_string().contains("unknown aim `sideways`"));
+        assert!(f
+            .read()
+            .unwrap_err()
+            .to_string()
+            .contains("unknown aim `sideways`"));
         std::fs::write(f.path(), b"hemi-screen 3 top scene 1 1 3\nabc").unwrap();
         assert!(f.read().unwrap_err().to_string().contains("version 1 or 2"));
         std::fs::remove_dir_all(&dir).unwrap();

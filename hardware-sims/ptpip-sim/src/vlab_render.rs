@@ -107,7 +107,10 @@ impl VlabRenderer {
         }
         let spec = LabSpec::from_json_str(&text, path).map_err(|e| e.to_string())?;
         tracing::info!(spec = %path.display(), "precomputing the lab's light transport");
-        let lab = Arc::new(spec.build().map_err(|e| format!("{}: {e}", path.display()))?);
+        let lab = Arc::new(
+            spec.build()
+                .map_err(|e| format!("{}: {e}", path.display()))?,
+        );
         *current = Some((text, lab.clone()));
         Ok(lab)
     }
