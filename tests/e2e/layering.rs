@@ -33,6 +33,21 @@ struct Member {
     /// Normal dependencies: (package, optional).
     deps: Vec<(String, bool)>,
     dev_deps: Vec<String>,
+    /// `[features]`: each feature and what it enables.
+    features: BTreeMap<String, Vec<String>>,
+}
+
+impl Member {
+    /// The features that switch on the optional dependency `dep` by
+    /// name (`dep:NAME`, or `NAME` itself, the older spelling).
+    fn features_enabling(&self, dep: &str) -> Vec<&str> {
+        let explicit = format!("dep:{dep}");
+        self.features
+            .iter()
+            .filter(|(_, enables)| enables.iter().any(|e| *e == explicit || e == dep))
+            .map(|(f, _)| f.as_str())
+            .collect()
+    }
 }
 
 fn members() -> Vec<Member> {
@@ -67,6 +82,23 @@ fn members() -> Vec<Member> {
                 })
                 .unwrap_or_default()
         };
+        let features = man
+            .get("features")
+            .and_then(|f| f.as_table())
+            .map(|t| {
+                t.iter()
+                    .map(|(k, v)| {
+                        let enables = v
+                            .as_array()
+                            .into_iter()
+                            .flatten()
+                            .filter_map(|e| e.as_str().map(String::from))
+                            .collect();
+                        (k.clone(), enables)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
         out.push(Member {
             name,
             dir,
@@ -75,6 +107,7 @@ fn members() -> Vec<Member> {
                 .into_iter()
                 .map(|(n, _)| n)
                 .collect(),
+            features,
         });
     }
     out
@@ -106,7 +139,8 @@ fn is_simulator(m: &Member) -> bool {
 }
 
 /// Library crates (under `crates/`) reach a simulator crate only through an
-/// optional dependency, a cargo feature the product's own build can leave out.
+/// optional dependency that a named feature switches on (`dep:NAME`), so
+/// the product's own build can leave it out.
 #[test]
 fn product_crates_reach_simulators_only_through_features() {
     let ms = members();
@@ -127,8 +161,16 @@ fn product_crates_reach_simulators_only_through_features() {
             .is_some_and(|n| n == "crates")
     }) {
         for (d, optional) in &m.deps {
-            if sims.contains(d.as_str()) && !optional {
+            if !sims.contains(d.as_str()) {
+                continue;
+            }
+            if !optional {
                 offenders.push(format!("{} -> {d}", m.name));
+            } else if m.features_enabling(d).is_empty() {
+                offenders.push(format!(
+                    "{} -> {d} (optional, but no feature names dep:{d})",
+                    m.name
+                ));
             }
         }
     }
@@ -137,6 +179,25 @@ fn product_crates_reach_simulators_only_through_features() {
         offenders,
         KNOWN_SIMULATOR_DEPENDENCIES,
     );
+}
+
+#[test]
+fn an_optional_dependency_counts_only_behind_a_named_feature() {
+    let m = Member {
+        name: "x".into(),
+        dir: PathBuf::new(),
+        deps: vec![("vlab".into(), true), ("ptpip-sim".into(), true)],
+        dev_deps: Vec::new(),
+        features: [
+            ("sim".to_string(), vec!["dep:vlab".to_string()]),
+            ("old".to_string(), vec!["vlab".to_string()]),
+            ("other".to_string(), vec!["rig/sim".to_string()]),
+        ]
+        .into_iter()
+        .collect(),
+    };
+    assert_eq!(m.features_enabling("vlab"), ["old", "sim"]);
+    assert!(m.features_enabling("ptpip-sim").is_empty());
 }
 
 /// A dev-dependency never points up: no crate's tests use a crate that
@@ -665,7 +726,7 @@ fn no_function_over_the_line_limit() {
 // of the layering work (ARCHITECTURE.md, "Layering rules").
 
 /// Product crates that still link the virtual lab unconditionally.
-const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &["rig -> vlab", "rigd -> vlab"];
+const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &[];
 
 /// Module import circles still to be cut. The backend registry and the
 /// backends it lists name each other by full path (`crate::x11_backend::..`
@@ -679,7 +740,4 @@ const KNOWN_CIRCLES: &[&str] =
 const KNOWN_STRING_ERRORS: &[&str] = &[];
 
 /// Functions still over [`MAX_FUNCTION_LINES`].
-const KNOWN_LONG_FUNCTIONS: &[&str] = &[
-    "rig: crates/rig/src/config.rs validate",
-    "rig: crates/rig/src/engine.rs capture_side",
-];
+const KNOWN_LONG_FUNCTIONS: &[&str] = &[];

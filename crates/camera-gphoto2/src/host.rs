@@ -221,7 +221,7 @@ impl Session {
                         tried_stopping = true;
                         let left = crate::usb::stop_holders(&holders, Duration::from_secs(3));
                         if left.is_empty() {
-                            warn!("{advice}: stopped them (camera.stop_holders); opening again");
+                            warn!("{advice}: stopped them (camera.gphoto2.stop_holders); opening again");
                             continue;
                         }
                     }
@@ -275,7 +275,7 @@ impl Session {
                 format!(
                     "the body offers no memory card as capture target (choices: {}): is a card in it? \
                      Shots held in its RAM are lost when their download fails; put a card in, or set \
-                     camera.allow_ram_target = true",
+                     camera.gphoto2.allow_ram_target = true",
                     choices.join(", ")
                 ),
             ));
@@ -307,7 +307,7 @@ impl Session {
                 format!(
                     "the body is on autofocus ({mode}): set the lens's AF/MF switch to MF and focus \
                      once by hand (a dark pattern gives autofocus nothing to find), or set \
-                     camera.autofocus = \"allow\""
+                     camera.gphoto2.autofocus = \"allow\""
                 ),
             )),
             AutofocusPolicy::SwitchToManual => {
@@ -327,7 +327,7 @@ impl Session {
                         format!(
                             "the body is on autofocus ({mode}) and does not let the host switch it \
                              to manual focus (choices: {}; its lens switch owns it): set the lens's \
-                             AF/MF switch to MF and focus once by hand, or set camera.autofocus = \
+                             AF/MF switch to MF and focus once by hand, or set camera.gphoto2.autofocus = \
                              \"allow\" to shoot with autofocus (a dark pattern may find no focus)",
                             choices.join(", ")
                         ),

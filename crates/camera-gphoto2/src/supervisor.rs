@@ -696,7 +696,7 @@ impl Gphoto2Camera {
                 format!(
                     "focus not found: the body is on autofocus and refused the release through {over}; \
                      set the lens's AF/MF switch to MF and focus once by hand (a dark pattern gives \
-                     autofocus no contrast), or set camera.autofocus = \"switch-to-manual\""
+                     autofocus no contrast), or set camera.gphoto2.autofocus = \"switch-to-manual\""
                 ),
             );
         }

@@ -178,7 +178,7 @@ pub fn socket_advice(port: &str, holders: &[Holder]) -> String {
         .map(|h| format!("PID {} ({})", h.pid, h.command))
         .collect();
     format!(
-        "the camera at {port} takes one host and is held by {}: stop {} (`kill {}`, or set camera.stop_holders = true), then resume",
+        "the camera at {port} takes one host and is held by {}: stop {} (`kill {}`, or set camera.gphoto2.stop_holders = true), then resume",
         named.join(", "),
         if holders.len() == 1 { "it" } else { "them" },
         holders
@@ -299,7 +299,7 @@ pub fn find_by_serial<'a>(
                 "usb",
                 format!(
                     "no camera with serial number {serial} on the USB bus (seen: {}); \
-                     check camera.serial and that the body is switched on",
+                     check camera.gphoto2.serial and that the body is switched on",
                     if seen.is_empty() {
                         "none".to_string()
                     } else {

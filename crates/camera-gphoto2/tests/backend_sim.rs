@@ -599,7 +599,7 @@ fn canon_eos_on_autofocus_is_switched_refused_or_reports_focus_not_found() {
     let e = Gphoto2Camera::open(config(&r)).err().expect("refused");
     assert_eq!(e.kind, CameraErrorKind::Misconfigured, "{e}");
     assert!(e.detail.contains("AF/MF switch to MF"), "{e}");
-    assert!(e.detail.contains("camera.autofocus"), "{e}");
+    assert!(e.detail.contains("camera.gphoto2.autofocus"), "{e}");
 
     let mut cfg = config(&r);
     cfg.autofocus = camera_gphoto2::AutofocusPolicy::Allow;
@@ -660,7 +660,7 @@ fn a_second_program_holding_the_body_is_named_and_stopped_when_configured() {
     let pid = holder.0.id();
     assert!(e.detail.contains(&format!("PID {pid}")), "{e}");
     assert!(e.detail.contains("gphoto2"), "{e}");
-    assert!(e.detail.contains("camera.stop_holders"), "{e}");
+    assert!(e.detail.contains("camera.gphoto2.stop_holders"), "{e}");
     cfg.stop_holders = true;
     let mut cam = Gphoto2Camera::open(cfg).unwrap();
     assert!(

@@ -8,22 +8,28 @@
 //! world), built on first use inside the [`BuildContext`].
 //!
 //! The simulated camera photographs through the model named by `sim.model`:
-//! `lab` (the default) is the virtual lab ([`crate::lab_model::LabModel`]:
+//! `lab` (the default) is the virtual lab (`crate::lab_model::LabModel`:
 //! the scene's light transport, precomputed once per process by
-//! [`lab_of`], the CRT and the DSLR), whose transport also gives the ground
-//! truth of re-lighting ([`SimLab::lab`]); `toy` is a cheap stand-in kept
+//! `lab_of`, the CRT and the DSLR), whose transport also gives the ground
+//! truth of re-lighting (`SimLab::lab`); `toy` is a cheap stand-in kept
 //! for tests of the engine's bookkeeping (journal, crashes, faults, long
-//! runs), never the default.
+//! runs), never the default. The virtual lab, and with it the `lab` model
+//! and injected faults, is compiled in with the `sim` cargo feature only.
+//!
+//! A new camera backend is its own crate, its name in
+//! [`crate::config::CameraKind`], its row in [`CAMERA_BACKENDS`] and its own
+//! table in the configuration (`[camera.NAME]`); docs/camera.md lists the
+//! files.
 
-use crate::config::RigConfig;
-use crate::lab_model::{shared_lab, LabModel, LabSpec, LabTiming};
+use crate::config::{CameraKind, DisplayKind, RigConfig, SimModel};
+#[cfg(feature = "sim")]
+use crate::lab_model::{shared_lab, LabFaults, LabModel, LabSpec, LabTiming};
 use crate::operator::{Operator, OperatorReply};
 use crate::run_state::OperatorRequest;
-use devices::sim::faults::CameraCall;
 use devices::sim::toy::ToyModel;
 use devices::sim::{
     CameraView, FaultSource, MonitorPlacement, NoFaults, ShotTiming, SimCamera, SimDisplay,
-    SimFault, SimTiming, SimWorld,
+    SimTiming, SimWorld,
 };
 use devices::{Camera, CameraError, Clock, Display, SharedScreen, SystemClock, VirtualClock};
 use std::sync::Arc;
@@ -51,16 +57,16 @@ pub type DisplayBuilder =
 
 /// A camera backend.
 pub struct CameraBackend {
-    /// Name used in `[camera] backend`.
-    pub name: &'static str,
+    /// The backend `[camera] backend` names.
+    pub kind: CameraKind,
     /// Builds the factory.
     pub build: fn(&RigConfig, &mut BuildContext) -> Result<CameraFactory, BackendError>,
 }
 
 /// A display backend.
 pub struct DisplayBackend {
-    /// Name used in `[display] backend`.
-    pub name: &'static str,
+    /// The backend `[display] backend` names.
+    pub kind: DisplayKind,
     /// Opens the display.
     pub build: DisplayBuilder,
 }
@@ -68,12 +74,12 @@ pub struct DisplayBackend {
 /// Known camera backends.
 pub const CAMERA_BACKENDS: &[CameraBackend] = &[
     CameraBackend {
-        name: "sim",
+        kind: CameraKind::Sim,
         build: sim_camera,
     },
     #[cfg(feature = "gphoto2")]
     CameraBackend {
-        name: "gphoto2",
+        kind: CameraKind::Gphoto2,
         build: crate::gphoto2_backend::gphoto2_camera,
     },
 ];
@@ -81,35 +87,30 @@ pub const CAMERA_BACKENDS: &[CameraBackend] = &[
 /// Known display backends.
 pub const DISPLAY_BACKENDS: &[DisplayBackend] = &[
     DisplayBackend {
-        name: "sim",
+        kind: DisplayKind::Sim,
         build: sim_display,
     },
     #[cfg(feature = "x11")]
     DisplayBackend {
-        name: "x11",
+        kind: DisplayKind::X11,
         build: crate::x11_backend::x11_display,
     },
 ];
 
-/// Models the simulated camera can photograph through.
-/// `lab` (the default) photographs through the virtual lab; `toy` is the
-/// cheap stand-in for tests of the engine's bookkeeping.
-pub const SIM_MODELS: &[&str] = &["lab", "toy"];
-
-/// Names of the camera backends, for messages.
+/// Names of the camera backends compiled in, for messages.
 pub fn camera_backend_names() -> String {
     CAMERA_BACKENDS
         .iter()
-        .map(|b| b.name)
+        .map(|b| b.kind.as_str())
         .collect::<Vec<_>>()
         .join(", ")
 }
 
-/// Names of the display backends, for messages.
+/// Names of the display backends compiled in, for messages.
 pub fn display_backend_names() -> String {
     DISPLAY_BACKENDS
         .iter()
-        .map(|b| b.name)
+        .map(|b| b.kind.as_str())
         .collect::<Vec<_>>()
         .join(", ")
 }
@@ -125,6 +126,7 @@ pub struct SimLab {
     pub world: Arc<SimWorld>,
     /// The virtual lab photographed through (`lab` model): its transport
     /// gives the ground truth of re-lighting.
+    #[cfg(feature = "sim")]
     pub lab: Option<Arc<vlab::Lab>>,
     /// The camera's battery (outlives every connection, like the card).
     pub battery: SimBattery,
@@ -289,10 +291,14 @@ impl BuildContext {
         let screen = SharedScreen::new();
         // Under the `x11` window the camera watches the X framebuffer (opened
         // before the lab's precomputation, so a missing server fails fast).
-        let source: Arc<dyn devices::ScreenSource> = match cfg.display.backend.as_str() {
+        let source: Arc<dyn devices::ScreenSource> = match cfg.display.backend {
             #[cfg(feature = "x11")]
-            "x11" => crate::x11_backend::x_screen_source(cfg, placement.clone())?,
-            _ => Arc::new(screen.clone()),
+            DisplayKind::X11 => crate::x11_backend::x_screen_source(cfg, placement.clone())?,
+            // Not compiled in, an `x11` display is refused before it comes
+            // to this.
+            #[cfg(not(feature = "x11"))]
+            DisplayKind::X11 => Arc::new(screen.clone()),
+            DisplayKind::Sim => Arc::new(screen.clone()),
         };
         let toy_timing = || -> Arc<dyn ShotTiming> {
             Arc::new(SimTiming {
@@ -300,10 +306,22 @@ impl BuildContext {
                 ..SimTiming::default()
             })
         };
+        let toy = || -> (Arc<dyn devices::sim::PhotoModel>, Arc<dyn ShotTiming>) {
+            (
+                Arc::new(ToyModel {
+                    camera: (cube.camera.width, cube.camera.height),
+                    refresh_hz: cfg.display.refresh_hz,
+                    ..ToyModel::default()
+                }),
+                toy_timing(),
+            )
+        };
+        #[cfg(feature = "sim")]
         let mut vlab_lab = None;
         let (model, timing): (Arc<dyn devices::sim::PhotoModel>, Arc<dyn ShotTiming>) =
-            match cfg.sim.model.as_str() {
-                "lab" => {
+            match cfg.sim.model {
+                #[cfg(feature = "sim")]
+                SimModel::Lab => {
                     let lab = lab_of(cfg, &cube)?;
                     vlab_lab = Some(lab.clone());
                     let dslr = lab.dslr.params().clone();
@@ -324,33 +342,23 @@ impl BuildContext {
                         Arc::new(timing),
                     )
                 }
-                "toy" => (
-                    Arc::new(ToyModel {
-                        camera: (cube.camera.width, cube.camera.height),
-                        refresh_hz: cfg.display.refresh_hz,
-                        ..ToyModel::default()
-                    }),
-                    toy_timing(),
-                ),
-                other => {
+                #[cfg(not(feature = "sim"))]
+                SimModel::Lab if cfg.camera.backend == CameraKind::Sim => {
                     return Err(BackendError {
                         device: "camera",
                         backend: "sim".into(),
-                        reason: format!("unknown model `{other}`"),
+                        reason: "model `lab`: the virtual lab is not compiled into this build (build with the `sim` cargo feature)".into(),
                     })
                 }
+                // Without the virtual lab, a simulated display that no
+                // simulated camera of this process photographs (the camera
+                // is real, or a simulator in another process) needs no
+                // model of the lab: the toy stands in and is never used.
+                #[cfg(not(feature = "sim"))]
+                SimModel::Lab => toy(),
+                SimModel::Toy => toy(),
             };
-        let f = &cfg.sim.faults;
-        let faults: Box<dyn FaultSource> =
-            if f.rate > 0.0 || !f.crash_at.is_empty() || !f.scripted.is_empty() {
-                Box::new(LabFaults::new(f).map_err(|e| BackendError {
-                    device: "camera",
-                    backend: "sim".into(),
-                    reason: e.to_string(),
-                })?)
-            } else {
-                Box::new(NoFaults)
-            };
+        let faults = fault_source(cfg)?;
         let world = SimWorld::new(
             self.clock.clone(),
             source,
@@ -369,6 +377,7 @@ impl BuildContext {
             placement,
             world,
             published,
+            #[cfg(feature = "sim")]
             lab: vlab_lab,
             battery: SimBattery::new(
                 cfg.sim.battery.start_percent,
@@ -380,9 +389,38 @@ impl BuildContext {
     }
 }
 
+/// The simulated camera's fault source: the virtual lab's fault plan of
+/// `sim.faults` ([`LabFaults`](crate::lab_model::LabFaults)), or none when
+/// no fault is asked for.
+fn fault_source(cfg: &RigConfig) -> Result<Box<dyn FaultSource>, BackendError> {
+    if !cfg.sim.faults.any() {
+        return Ok(Box::new(NoFaults));
+    }
+    #[cfg(feature = "sim")]
+    {
+        let f = &cfg.sim.faults;
+        let plan =
+            LabFaults::new(f.lab_fault_config(), f.seed, f.crash_at.clone()).map_err(|e| {
+                BackendError {
+                    device: "camera",
+                    backend: "sim".into(),
+                    reason: e.to_string(),
+                }
+            })?;
+        Ok(Box::new(plan))
+    }
+    #[cfg(not(feature = "sim"))]
+    Err(BackendError {
+        device: "camera",
+        backend: "sim".into(),
+        reason: "sim.faults: injected faults are the virtual lab's fault plan, not compiled into this build (build with the `sim` cargo feature)".into(),
+    })
+}
+
 /// The virtual lab of a configuration: its scene, the geometry `cube`
 /// (camera resolution from the camera pose), the transport options and the
 /// display's refresh rate; precomputed once per process and shared.
+#[cfg(feature = "sim")]
 pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, BackendError> {
     let spec = lab_spec_of(cfg, cube)?;
     shared_lab(&spec).map_err(|e| BackendError {
@@ -394,6 +432,7 @@ pub fn lab_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<Arc<vlab::Lab>, 
 
 /// The virtual lab a configuration describes: its scene, geometry,
 /// transport options, monitor and camera.
+#[cfg(feature = "sim")]
 pub fn lab_spec_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<LabSpec, BackendError> {
     let scene = match &cfg.sim.scene {
         Some(path) => vlab::Scene::load(path).map_err(|e| BackendError {
@@ -406,7 +445,7 @@ pub fn lab_spec_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<LabSpec, Ba
     Ok(LabSpec {
         scene,
         cube: cube.clone(),
-        options: cfg.sim.transport.clone(),
+        options: cfg.sim.transport.lab_options(),
         crt: vlab::CrtParams {
             refresh_hz: cfg.display.refresh_hz,
             ..vlab::CrtParams::default()
@@ -433,17 +472,8 @@ fn publish_screen(
     screen: &SharedScreen,
     world: &Arc<SimWorld>,
 ) -> Result<Arc<devices::sim::PublishedScreen>, BackendError> {
-    let err = |reason: String| BackendError {
-        device: "display",
-        backend: "sim".into(),
-        reason: format!("display.screen_file {}: {reason}", path.display()),
-    };
-    if cfg.sim.model == "lab" {
-        let spec_path = lab_spec_path(path);
-        lab_spec_of(cfg, cube)?
-            .save(&spec_path)
-            .map_err(|e| err(e.to_string()))?;
-        tracing::info!(screen = %path.display(), lab = %spec_path.display(), "publishing the monitor's pictures");
+    if cfg.sim.model == SimModel::Lab {
+        publish_lab_spec(cfg, cube, path)?;
     }
     let published = devices::sim::PublishedScreen::new(
         screen.clone(),
@@ -456,80 +486,44 @@ fn publish_screen(
     Ok(Arc::new(published))
 }
 
-/// The virtual lab's fault plan ([`vlab::FaultPlan`]) as the simulated
-/// camera's fault source: the plan decides, call by call, which fault of the
-/// lab's modes (busy, I/O error, hang, disconnect with a new USB address,
-/// stale file, crash; card-full when scripted) the call acts out, from its
-/// script and its seeded rates; `sim.faults.crash_at` adds camera process
-/// crashes at chosen call numbers (counted over every call).
-pub struct LabFaults {
-    plan: vlab::FaultPlan,
-    rng: vlab::Rng,
-    crash_at: Vec<u64>,
-}
-
-impl LabFaults {
-    /// The plan of `sim.faults`: `rate` shared evenly among `kinds` (each
-    /// drawn independently per call where it applies), the scripted faults
-    /// as they are, the draw seeded by `seed`.
-    pub fn new(cfg: &crate::config::SimFaultsConfig) -> vlab::Result<LabFaults> {
-        Ok(LabFaults {
-            plan: vlab::FaultPlan::new(lab_fault_config(cfg))?,
-            rng: vlab::Rng::new(cfg.seed),
-            crash_at: cfg.crash_at.clone(),
-        })
-    }
-
-    /// The plan (faults fired so far, calls counted per operation).
-    pub fn plan(&self) -> &vlab::FaultPlan {
-        &self.plan
+/// The error of the screen file `path`.
+fn screen_file_error(path: &std::path::Path, reason: String) -> BackendError {
+    BackendError {
+        device: "display",
+        backend: "sim".into(),
+        reason: format!("display.screen_file {}: {reason}", path.display()),
     }
 }
 
-/// The virtual lab's fault configuration of `sim.faults`.
-pub fn lab_fault_config(cfg: &crate::config::SimFaultsConfig) -> vlab::faults::FaultConfig {
-    let mut rates = vlab::faults::FaultRates::default();
-    let each = cfg.rate / cfg.kinds.len().max(1) as f64;
-    for k in &cfg.kinds {
-        match k.as_str() {
-            "busy" => rates.busy = each,
-            "io" => rates.io_error = each,
-            "hang" => rates.hang = each,
-            "disconnect" => rates.disconnect = each,
-            "stale" => rates.stale_file = each,
-            "crash" => rates.crash = each,
-            _ => {}
-        }
-    }
-    vlab::faults::FaultConfig {
-        scripted: cfg.scripted.clone(),
-        rates,
-        disconnect_downtime_s: 0.0,
-    }
+/// Writes the virtual lab's spec beside the screen file
+/// ([`lab_spec_path`]).
+#[cfg(feature = "sim")]
+fn publish_lab_spec(
+    cfg: &RigConfig,
+    cube: &hemi::Hemicube,
+    screen_file: &std::path::Path,
+) -> Result<(), BackendError> {
+    let spec_path = lab_spec_path(screen_file);
+    lab_spec_of(cfg, cube)?
+        .save(&spec_path)
+        .map_err(|e| screen_file_error(screen_file, e.to_string()))?;
+    tracing::info!(screen = %screen_file.display(), lab = %spec_path.display(), "publishing the monitor's pictures");
+    Ok(())
 }
 
-impl FaultSource for LabFaults {
-    fn next(&mut self, call_idx: u64, call: CameraCall) -> Option<SimFault> {
-        if self.crash_at.contains(&call_idx) {
-            return Some(SimFault::Crash);
-        }
-        let op = match call {
-            CameraCall::SetExposure => vlab::CameraOp::SetExposure,
-            CameraCall::Capture => vlab::CameraOp::Capture,
-            CameraCall::Health => vlab::CameraOp::Health,
-        };
-        Some(match self.plan.next_fault(op, &mut self.rng)? {
-            vlab::FaultKind::Busy => SimFault::Busy,
-            vlab::FaultKind::IoError => SimFault::Io,
-            vlab::FaultKind::Hang => SimFault::Hang,
-            // Two reopen attempts fail before the camera is back on the bus,
-            // at a new address.
-            vlab::FaultKind::Disconnect => SimFault::Disconnect { reopen_failures: 2 },
-            vlab::FaultKind::CardFull => SimFault::CardFull,
-            vlab::FaultKind::StaleFile => SimFault::StaleFile,
-            vlab::FaultKind::Crash => SimFault::Crash,
-        })
-    }
+/// Without the virtual lab there is no spec to write. The configuration's
+/// check refuses such a screen file first; this refuses devices built from
+/// a configuration that was never checked.
+#[cfg(not(feature = "sim"))]
+fn publish_lab_spec(
+    _cfg: &RigConfig,
+    _cube: &hemi::Hemicube,
+    screen_file: &std::path::Path,
+) -> Result<(), BackendError> {
+    Err(screen_file_error(
+        screen_file,
+        "the virtual lab's spec beside it (`<file>.lab.json`) needs the virtual lab, not compiled into this build: build with the `sim` cargo feature, or choose `[sim] model = \"toy\"`".into(),
+    ))
 }
 
 fn sim_camera(cfg: &RigConfig, ctx: &mut BuildContext) -> Result<CameraFactory, BackendError> {
@@ -626,7 +620,7 @@ pub struct Devices {
 /// Builds the devices named by the configuration.
 pub fn build(cfg: &RigConfig) -> Result<Devices, BackendError> {
     let virtual_clock =
-        (cfg.camera.backend == "sim" && cfg.sim.virtual_clock).then(VirtualClock::new);
+        (cfg.camera.backend == CameraKind::Sim && cfg.sim.virtual_clock).then(VirtualClock::new);
     build_on(cfg, virtual_clock)
 }
 
@@ -647,20 +641,20 @@ fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devi
         virtual_clock: virtual_clock.clone(),
         sim: None,
     };
-    let unknown = |device: &'static str, backend: &str| BackendError {
+    let unknown = |device: &'static str, backend: &'static str| BackendError {
         device,
         backend: backend.into(),
-        reason: "not registered".into(),
+        reason: format!("not compiled into this build (build with the `{backend}` cargo feature)"),
     };
     let cam = CAMERA_BACKENDS
         .iter()
-        .find(|b| b.name == cfg.camera.backend)
-        .ok_or_else(|| unknown("camera", &cfg.camera.backend))?;
+        .find(|b| b.kind == cfg.camera.backend)
+        .ok_or_else(|| unknown("camera", cfg.camera.backend.as_str()))?;
     let camera = (cam.build)(cfg, &mut ctx)?;
     let disp = DISPLAY_BACKENDS
         .iter()
-        .find(|b| b.name == cfg.display.backend)
-        .ok_or_else(|| unknown("display", &cfg.display.backend))?;
+        .find(|b| b.kind == cfg.display.backend)
+        .ok_or_else(|| unknown("display", cfg.display.backend.as_str()))?;
     let display = (disp.build)(cfg, &mut ctx)?;
     let (display, display_lag) =
         crate::photodiode::confirm_display(cfg, display, ctx.clock.clone())?;

@@ -170,12 +170,16 @@ impl RigConfig {
     /// `toy` model, else `direction`).
     pub fn side_check(&self) -> SideCheckMode {
         match self.capture.side_check {
-            SideCheckMode::Auto if self.camera.backend == "sim" && self.sim.model == "toy" => {
-                SideCheckMode::Light
-            }
+            SideCheckMode::Auto if self.photographs_toy() => SideCheckMode::Light,
             SideCheckMode::Auto => SideCheckMode::Direction,
             m => m,
         }
+    }
+
+    /// Whether the camera is the simulated one photographing through the
+    /// `toy` model (whose pixels are no light transport).
+    pub fn photographs_toy(&self) -> bool {
+        self.camera.backend == CameraKind::Sim && self.sim.model == SimModel::Toy
     }
 }
 
@@ -208,13 +212,91 @@ impl Default for CalibrationConfig {
     }
 }
 
-/// The camera backend.
+/// The camera backends a configuration can name (`[camera] backend`), by
+/// their names in the file. Which of them a build holds is decided by its
+/// cargo features (a backend's feature is named after it); the registry,
+/// `crate::backends::CAMERA_BACKENDS`, lists those compiled in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraKind {
+    /// The simulated camera (`devices::sim`), photographing through the
+    /// model of `[sim] model`.
+    Sim,
+    /// A tethered camera over libgphoto2 (`camera-gphoto2`, feature
+    /// `gphoto2`), set up by `[camera.gphoto2]`.
+    Gphoto2,
+}
+
+/// The display backends a configuration can name (`[display] backend`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DisplayKind {
+    /// The simulated monitor.
+    Sim,
+    /// A full-screen window on an X server's output (`display-x11`,
+    /// feature `x11`).
+    X11,
+}
+
+/// The models the simulated camera photographs through (`[sim] model`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimModel {
+    /// The virtual lab's light transport, CRT and DSLR (the default;
+    /// feature `sim`).
+    Lab,
+    /// The cheap stand-in of `devices::sim::toy`, for tests of the
+    /// engine's bookkeeping only.
+    Toy,
+}
+
+/// Names in the configuration file of the kinds above, one list each.
+macro_rules! named_kinds {
+    ($($t:ident { $($v:ident => $n:literal),+ $(,)? })+) => {$(
+        impl $t {
+            /// Every kind, in the order messages list them.
+            pub const ALL: &'static [$t] = &[$($t::$v),+];
+
+            /// The name in the configuration file.
+            pub fn as_str(self) -> &'static str {
+                match self {
+                    $($t::$v => $n),+
+                }
+            }
+
+            /// The kind of a name in the configuration file.
+            pub fn from_name(name: &str) -> Option<$t> {
+                $t::ALL.iter().copied().find(|k| k.as_str() == name)
+            }
+
+            /// Every name, comma-separated, for messages.
+            pub fn names() -> String {
+                $t::ALL.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(", ")
+            }
+        }
+
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+    )+};
+}
+
+named_kinds! {
+    CameraKind { Sim => "sim", Gphoto2 => "gphoto2" }
+    DisplayKind { Sim => "sim", X11 => "x11" }
+    SimModel { Lab => "lab", Toy => "toy" }
+}
+
+/// The camera backend: what every camera shares, and each backend's own
+/// table (`[camera.gphoto2]`), checked by itself.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
-    /// Backend name (`sim`; `gphoto2` once registered).
-    #[serde(default = "default_sim")]
-    pub backend: String,
+    /// Backend (`sim`, `gphoto2`).
+    #[serde(default = "default_camera_kind")]
+    pub backend: CameraKind,
     /// Backend port (`usb:`, `ptpip:127.0.0.1:15740`).
     #[serde(default)]
     pub port: Option<String>,
@@ -228,32 +310,6 @@ pub struct CameraConfig {
     /// download), for estimates and the simulated camera.
     #[serde(default = "default_overhead")]
     pub overhead_s: f64,
-    /// `gphoto2`: the camera model as libgphoto2 names it (`Canon EOS 5D
-    /// Mark II`, `PTP/IP Camera`); cameras are opened by model and port,
-    /// never autodetected.
-    #[serde(default)]
-    pub model: Option<String>,
-    /// `gphoto2`: seconds to open the camera (default 30).
-    #[serde(default)]
-    pub open_timeout_s: Option<f64>,
-    /// `gphoto2`: seconds a capture may take beyond its shutter time
-    /// (default 30).
-    #[serde(default)]
-    pub capture_timeout_s: Option<f64>,
-    /// `gphoto2`: seconds a shot waits for its file once the camera reported
-    /// the capture complete, and for the rest of its files once the first
-    /// came (default 2); then the camera is reported misconfigured.
-    #[serde(default)]
-    pub complete_grace_s: Option<f64>,
-    /// `gphoto2`: HOME of the camera host, where libgphoto2 keeps its
-    /// settings (`rig capture` puts it inside the session directory).
-    #[serde(default)]
-    pub home: Option<PathBuf>,
-    /// `gphoto2`: the camera host's program and arguments (default: the
-    /// `gphoto2-camera-host` binary next to the running program, else the
-    /// `rig` binary's `camera-host` mode).
-    #[serde(default)]
-    pub host: Option<Vec<String>>,
     /// Camera health, read after every photograph: the capture pauses
     /// (stops, in an unattended run) when the battery is at or below this
     /// level, in percent, before it runs out.
@@ -270,35 +326,6 @@ pub struct CameraConfig {
     /// brackets need none; a RAW+JPEG body is merged from its raws.
     #[serde(default)]
     pub response_curve: Option<PathBuf>,
-    /// `gphoto2`: a body found on autofocus: `switch-to-manual` (default;
-    /// refused when its lens switch owns the focus mode), `refuse`, or
-    /// `allow` (each release waits for focus; a shot whose focus is not
-    /// found fails as such).
-    #[serde(default)]
-    pub autofocus: AutofocusMode,
-    /// `gphoto2`: let a body that offers no memory card shoot to its RAM
-    /// (each shot is downloaded from there; one whose download fails is
-    /// lost on the body and taken again). Off: such a body is refused.
-    #[serde(default)]
-    pub allow_ram_target: bool,
-    /// `gphoto2`: stop (SIGTERM) the processes found holding the camera
-    /// (the desktop's gphoto2 monitor, another capture program) and open it
-    /// again. Off: the run stops naming them and the fix.
-    #[serde(default)]
-    pub stop_holders: bool,
-    /// `gphoto2`, USB: the body's serial number (`gphoto2 --summary`
-    /// prints it; `lsusb -v` as iSerial). With it the run opens that body
-    /// among several of one model (`port = "usb:"` is then enough) and
-    /// follows it by it after a power cycle or a move to another port,
-    /// never taking another body for it. Unset: the body is followed by
-    /// its physical port path.
-    #[serde(default)]
-    pub serial: Option<String>,
-    /// `gphoto2`: restart the camera host between photographs once its
-    /// resident memory passes this many MiB (measured after every capture;
-    /// libgphoto2 leaks in long event loops). Unset: never.
-    #[serde(default)]
-    pub host_rss_limit_mb: Option<f64>,
     /// The last rung of the recovery ladder: a command that switches the
     /// camera's power off and on (`["uhubctl", "-a", "cycle", "-l", "1-1",
     /// "-p", "2"]`, a smart-plug script), run only after reopening and a
@@ -317,9 +344,104 @@ pub struct CameraConfig {
     /// drops off again sooner is failing, and the operator is asked.
     #[serde(default = "default_power_cycle_interval")]
     pub power_cycle_min_interval_s: f64,
+    /// The `gphoto2` backend's own settings (`[camera.gphoto2]`).
+    #[serde(default)]
+    pub gphoto2: Gphoto2CameraConfig,
 }
 
-/// What to do with a camera found on autofocus (`[camera] autofocus`).
+/// Settings of the `gphoto2` camera backend, `[camera.gphoto2]`: only that
+/// backend reads them, and [`Gphoto2CameraConfig::validate`] checks them on
+/// their own (whatever the backend, so a file is right before it is used).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gphoto2CameraConfig {
+    /// The camera model as libgphoto2 names it (`Canon EOS 5D Mark II`,
+    /// `PTP/IP Camera`); cameras are opened by model and port, never
+    /// autodetected.
+    #[serde(default)]
+    pub model: Option<String>,
+    /// Seconds to open the camera (default 30).
+    #[serde(default)]
+    pub open_timeout_s: Option<f64>,
+    /// Seconds a capture may take beyond its shutter time (default 30).
+    #[serde(default)]
+    pub capture_timeout_s: Option<f64>,
+    /// Seconds a shot waits for its file once the camera reported the
+    /// capture complete, and for the rest of its files once the first came
+    /// (default 2); then the camera is reported misconfigured.
+    #[serde(default)]
+    pub complete_grace_s: Option<f64>,
+    /// HOME of the camera host, where libgphoto2 keeps its settings (`rig
+    /// capture` puts it inside the session directory).
+    #[serde(default)]
+    pub home: Option<PathBuf>,
+    /// The camera host's program and arguments (default: the
+    /// `gphoto2-camera-host` binary next to the running program, else the
+    /// `rig` binary's `camera-host` mode).
+    #[serde(default)]
+    pub host: Option<Vec<String>>,
+    /// A body found on autofocus: `switch-to-manual` (default; refused when
+    /// its lens switch owns the focus mode), `refuse`, or `allow` (each
+    /// release waits for focus; a shot whose focus is not found fails as
+    /// such).
+    #[serde(default)]
+    pub autofocus: AutofocusMode,
+    /// Let a body that offers no memory card shoot to its RAM (each shot is
+    /// downloaded from there; one whose download fails is lost on the body
+    /// and taken again). Off: such a body is refused.
+    #[serde(default)]
+    pub allow_ram_target: bool,
+    /// Stop (SIGTERM) the processes found holding the camera (the
+    /// desktop's gphoto2 monitor, another capture program) and open it
+    /// again. Off: the run stops naming them and the fix.
+    #[serde(default)]
+    pub stop_holders: bool,
+    /// USB: the body's serial number (`gphoto2 --summary` prints it; `lsusb
+    /// -v` as iSerial). With it the run opens that body among several of
+    /// one model (`port = "usb:"` is then enough) and follows it by it
+    /// after a power cycle or a move to another port, never taking another
+    /// body for it. Unset: the body is followed by its physical port path.
+    #[serde(default)]
+    pub serial: Option<String>,
+    /// Restart the camera host between photographs once its resident memory
+    /// passes this many MiB (measured after every capture; libgphoto2 leaks
+    /// in long event loops). Unset: never.
+    #[serde(default)]
+    pub host_rss_limit_mb: Option<f64>,
+}
+
+impl Gphoto2CameraConfig {
+    /// The keys of this table, which older files set in `[camera]` itself.
+    pub const KEYS: [&'static str; 11] = [
+        "model",
+        "open_timeout_s",
+        "capture_timeout_s",
+        "complete_grace_s",
+        "home",
+        "host",
+        "autofocus",
+        "allow_ram_target",
+        "stop_holders",
+        "serial",
+        "host_rss_limit_mb",
+    ];
+
+    /// Checks the table's values; `bad` makes the error of a field
+    /// (`camera.gphoto2.KEY`) and its reason.
+    pub fn validate(&self, bad: &dyn Fn(&str, String) -> ConfigError) -> Result<(), ConfigError> {
+        if let Some(mb) = self.host_rss_limit_mb {
+            if !(mb.is_finite() && mb >= 16.0) {
+                return Err(bad(
+                    "camera.gphoto2.host_rss_limit_mb",
+                    format!("{mb} MiB: a camera host needs more than that to run at all; give at least 16"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What to do with a camera found on autofocus (`[camera.gphoto2] autofocus`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AutofocusMode {
@@ -348,29 +470,19 @@ fn default_power_cycle_interval() -> f64 {
 impl Default for CameraConfig {
     fn default() -> Self {
         CameraConfig {
-            backend: default_sim(),
+            backend: default_camera_kind(),
             port: None,
             call_timeout_s: default_call_timeout(),
             format: default_format(),
             overhead_s: default_overhead(),
-            model: None,
-            open_timeout_s: None,
-            capture_timeout_s: None,
-            complete_grace_s: None,
-            home: None,
-            host: None,
             min_battery_percent: default_min_battery(),
             min_shots_margin: default_min_shots(),
             response_curve: None,
-            autofocus: AutofocusMode::default(),
-            allow_ram_target: false,
-            stop_holders: false,
-            serial: None,
-            host_rss_limit_mb: None,
             power_cycle: None,
             power_cycle_settle_s: default_power_cycle_settle(),
             power_cycle_wait_s: default_power_cycle_wait(),
             power_cycle_min_interval_s: default_power_cycle_interval(),
+            gphoto2: Gphoto2CameraConfig::default(),
         }
     }
 }
@@ -379,10 +491,10 @@ impl Default for CameraConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisplayConfig {
-    /// Backend name: `sim` (the simulated monitor) or `x11` (a full-screen
+    /// Backend: `sim` (the simulated monitor) or `x11` (a full-screen
     /// window on an X server's output, `display_x11`).
-    #[serde(default = "default_sim")]
-    pub backend: String,
+    #[serde(default = "default_display_kind")]
+    pub backend: DisplayKind,
     /// `x11`: the output, by RandR name (`DVI-0`) or index (`0`, the
     /// default: the first active output).
     #[serde(default)]
@@ -483,7 +595,7 @@ pub struct PhotodiodeConfig {
 impl Default for DisplayConfig {
     fn default() -> Self {
         DisplayConfig {
-            backend: default_sim(),
+            backend: default_display_kind(),
             output: None,
             refresh_hz: default_refresh(),
             settle_frames: default_settle(),
@@ -567,19 +679,19 @@ impl Default for DiskConfig {
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
     /// Photograph model: `lab` (the default: the virtual lab's light
-    /// transport, CRT and DSLR, [`crate::lab_model::LabModel`]) or `toy`
-    /// (the cheap stand-in of `devices::sim::toy`, for tests of the
-    /// engine's bookkeeping only).
+    /// transport, CRT and DSLR, `crate::lab_model::LabModel`, in builds
+    /// with the `sim` feature) or `toy` (the cheap stand-in of
+    /// `devices::sim::toy`, for tests of the engine's bookkeeping only).
     #[serde(default = "default_model")]
-    pub model: String,
+    pub model: SimModel,
     /// The virtual lab's scene: a `vlab::Scene` TOML file (relative to the
     /// configuration file); absent, the default scene.
     #[serde(default)]
     pub scene: Option<PathBuf>,
     /// Light transport precomputation of the `lab` model (samples, cells,
     /// seed; the seed also seeds the sensor noise).
-    #[serde(default = "default_transport")]
-    pub transport: vlab::TransportOptions,
+    #[serde(default = "TransportConfig::quick")]
+    pub transport: TransportConfig,
     /// Run on the virtual clock (else the system clock).
     #[serde(default = "yes")]
     pub virtual_clock: bool,
@@ -599,7 +711,7 @@ impl Default for SimConfig {
         SimConfig {
             model: default_model(),
             scene: None,
-            transport: default_transport(),
+            transport: TransportConfig::quick(),
             virtual_clock: true,
             card_bytes: default_card(),
             battery: SimBatteryConfig::default(),
@@ -654,7 +766,109 @@ pub struct SimFaultsConfig {
     /// `capture`, `health`; kinds `busy`, `io-error`, `hang`, `disconnect`,
     /// `card-full`, `stale-file`, `crash`).
     #[serde(default)]
-    pub scripted: Vec<vlab::faults::ScheduledFault>,
+    pub scripted: Vec<ScriptedFault>,
+}
+
+/// The virtual lab's light transport precomputation (`[sim.transport]`,
+/// the fields of `vlab::TransportOptions`; a key left out takes that
+/// type's default, the whole table left out the quick settings of
+/// [`TransportConfig::quick`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default = "TransportConfig::full")]
+pub struct TransportConfig {
+    /// Sub-pixel samples for pixels whose first hit is diffuse (or nothing).
+    pub samples: u32,
+    /// Sub-pixel samples for pixels whose first hit is metal or glass.
+    pub specular_samples: u32,
+    /// Indirect rays from the first diffuse vertex of each sample.
+    pub bounce_samples: u32,
+    /// Cells per monitor, `[across, down]`.
+    pub cells: [u32; 2],
+    /// Longest path, in scattering events.
+    pub max_depth: u32,
+    /// Seed of the transport, and of the simulated sensor's noise.
+    pub seed: u64,
+    /// Show a progress bar on a terminal.
+    pub progress: bool,
+}
+
+impl TransportConfig {
+    /// The defaults of a key left out (those of `vlab::TransportOptions`).
+    pub fn full() -> TransportConfig {
+        TransportConfig {
+            samples: 4,
+            specular_samples: 64,
+            bounce_samples: 24,
+            cells: [16, 12],
+            max_depth: 6,
+            seed: 1,
+            progress: true,
+        }
+    }
+
+    /// The table left out: few samples (`vlab::TransportOptions::quick`),
+    /// a 64x48 camera precomputes in about a second; no progress bar.
+    pub fn quick() -> TransportConfig {
+        TransportConfig {
+            samples: 2,
+            specular_samples: 16,
+            bounce_samples: 4,
+            progress: false,
+            ..TransportConfig::full()
+        }
+    }
+}
+
+/// A camera fault at a fixed call (`[[sim.faults.scripted]]`, the virtual
+/// lab's `vlab::faults::ScheduledFault`): the `nth` call (from 1) of `op`
+/// fails as `kind`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScriptedFault {
+    /// The camera operation.
+    pub op: FaultOp,
+    /// Which call of it, counting from 1.
+    pub nth: u64,
+    /// The fault.
+    pub kind: ScriptedFaultKind,
+}
+
+/// The camera operation a scripted fault strikes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultOp {
+    /// Opening the camera.
+    Open,
+    /// Applying exposure settings.
+    SetExposure,
+    /// Triggering a capture.
+    Capture,
+    /// Downloading a captured file.
+    Download,
+    /// Battery and card query.
+    Health,
+    /// Event polling.
+    Events,
+}
+
+/// The fault a scripted call acts out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScriptedFaultKind {
+    /// The camera is busy; a retry after a pause succeeds.
+    Busy,
+    /// A transfer fails.
+    IoError,
+    /// The call never returns until the camera is reopened.
+    Hang,
+    /// The camera leaves the bus and comes back at a new USB address.
+    Disconnect,
+    /// The card has no room for the shot.
+    CardFull,
+    /// The download returns an older file.
+    StaleFile,
+    /// The process driving the camera dies.
+    Crash,
 }
 
 fn yes() -> bool {
@@ -677,8 +891,11 @@ fn default_places() -> u32 {
 }
 /// The finest calibration grid used when `calibration.tiles` is absent.
 pub const DEFAULT_TILES: [u32; 2] = [16, 16];
-fn default_sim() -> String {
-    "sim".into()
+fn default_camera_kind() -> CameraKind {
+    CameraKind::Sim
+}
+fn default_display_kind() -> DisplayKind {
+    DisplayKind::Sim
 }
 fn default_call_timeout() -> f64 {
     30.0
@@ -753,14 +970,8 @@ fn default_max_attempts() -> u32 {
 fn default_reserve() -> u64 {
     1 << 30
 }
-fn default_model() -> String {
-    "lab".into()
-}
-fn default_transport() -> vlab::TransportOptions {
-    vlab::TransportOptions {
-        progress: false,
-        ..vlab::TransportOptions::quick()
-    }
+fn default_model() -> SimModel {
+    SimModel::Lab
 }
 fn default_overhead() -> f64 {
     1.8
@@ -791,26 +1002,445 @@ pub const MIN_TILE_CAMERA_PX: u32 = 4;
 /// Fault kind names accepted in `sim.faults.kinds`.
 pub const FAULT_KINDS: [&str; 6] = ["busy", "io", "hang", "disconnect", "stale", "crash"];
 
+/// The checks of one file: every error names it.
+struct Check<'a> {
+    origin: &'a Path,
+}
+
+impl Check<'_> {
+    /// The error of `field`.
+    fn bad(&self, field: &str, reason: String) -> ConfigError {
+        ConfigError::Invalid {
+            path: self.origin.into(),
+            field: field.into(),
+            reason,
+        }
+    }
+
+    /// `v` is a finite number in `(0, max]`.
+    fn positive(&self, field: &str, v: f64, max: f64) -> Result<(), ConfigError> {
+        if v.is_finite() && v > 0.0 && v <= max {
+            Ok(())
+        } else {
+            Err(self.bad(field, format!("{v} is not between 0 and {max}")))
+        }
+    }
+
+    /// `value` is one of `known`.
+    fn one_of(&self, field: &str, value: &str, known: &[&str]) -> Result<(), ConfigError> {
+        if known.contains(&value) {
+            Ok(())
+        } else {
+            Err(self.bad(
+                field,
+                format!("`{value}` is not one of {}", known.join(", ")),
+            ))
+        }
+    }
+}
+
+/// What the typed reading cannot say well, checked on the file's table
+/// first: a backend or model name nobody registered (the message lists the
+/// known ones).
+fn check_names(raw: &toml::Table, v: &Check) -> Result<(), ConfigError> {
+    let name = |table: &str, key: &str| {
+        raw.get(table)
+            .and_then(|t| t.get(key))
+            .and_then(|n| n.as_str())
+            .map(str::to_string)
+    };
+    if let Some(n) = name("camera", "backend") {
+        if CameraKind::from_name(&n).is_none() {
+            return Err(v.bad(
+                "camera.backend",
+                format!(
+                    "`{n}` is not a known camera backend (known: {})",
+                    CameraKind::names()
+                ),
+            ));
+        }
+    }
+    if let Some(n) = name("display", "backend") {
+        if DisplayKind::from_name(&n).is_none() {
+            return Err(v.bad(
+                "display.backend",
+                format!(
+                    "`{n}` is not a known display backend (known: {})",
+                    DisplayKind::names()
+                ),
+            ));
+        }
+    }
+    if let Some(n) = name("sim", "model") {
+        if SimModel::from_name(&n).is_none() {
+            return Err(v.bad(
+                "sim.model",
+                format!("`{n}` is not a known model (known: {})", SimModel::names()),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// How settings that older rigs wrote in `[camera]` itself, and that now
+/// have their own table, are taken.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum OldCameraKeys {
+    /// A file the operator writes: refused, naming the key and its new
+    /// place, so that the file is fixed once rather than warned about on
+    /// every run.
+    Refuse,
+    /// A session's own `config.toml`, written by the rig that started the
+    /// session: read in their new place, so that a session started before
+    /// the move can still be resumed, merged and viewed.
+    Move,
+}
+
+/// The gphoto2 backend's settings in `[camera]` itself, where older files
+/// set them, in the order of [`Gphoto2CameraConfig::KEYS`].
+fn old_gphoto2_keys(raw: &toml::Table) -> Vec<&'static str> {
+    let Some(camera) = raw.get("camera").and_then(|c| c.as_table()) else {
+        return Vec::new();
+    };
+    Gphoto2CameraConfig::KEYS
+        .iter()
+        .copied()
+        .filter(|k| camera.contains_key(*k))
+        .collect()
+}
+
+/// The error of gphoto2 settings written in `[camera]` (`old`, not empty):
+/// the first names the field; the message says where each goes.
+fn moved_gphoto2_keys(old: &[&str], v: &Check) -> ConfigError {
+    let first = old[0];
+    let others = match &old[1..] {
+        [] => String::new(),
+        rest => format!(
+            " (and so do {})",
+            rest.iter()
+                .map(|k| format!("`{k}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    v.bad(
+        &format!("camera.{first}"),
+        format!(
+            "the gphoto2 backend's settings moved to their own table: write `{first}` under `[camera.gphoto2]`, as `camera.gphoto2.{first}`{others}"
+        ),
+    )
+}
+
+/// Moves the gphoto2 settings of an older session's `[camera]` into
+/// `[camera.gphoto2]`; one note per key moved, naming the file, the key and
+/// its new place. A key set in both places is refused: which of the two is
+/// meant cannot be told.
+fn move_old_gphoto2_keys(raw: &mut toml::Table, v: &Check) -> Result<Vec<String>, ConfigError> {
+    let old = old_gphoto2_keys(raw);
+    let Some(camera) = raw.get_mut("camera").and_then(|c| c.as_table_mut()) else {
+        return Ok(Vec::new());
+    };
+    if old.is_empty() {
+        return Ok(Vec::new());
+    }
+    let values: Vec<(&str, toml::Value)> = old
+        .iter()
+        .filter_map(|k| camera.remove(*k).map(|value| (*k, value)))
+        .collect();
+    let table = camera
+        .entry("gphoto2")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+        .as_table_mut()
+        .ok_or_else(|| {
+            v.bad(
+                "camera.gphoto2",
+                "is not a table: the gphoto2 backend's settings go in `[camera.gphoto2]`".into(),
+            )
+        })?;
+    let mut notes = Vec::new();
+    for (key, value) in values {
+        if table.contains_key(key) {
+            return Err(v.bad(
+                &format!("camera.{key}"),
+                format!(
+                    "set both here and in `[camera.gphoto2]`: keep only `camera.gphoto2.{key}`"
+                ),
+            ));
+        }
+        table.insert(key.to_string(), value);
+        notes.push(format!(
+            "{}: `camera.{key}` is read as `camera.gphoto2.{key}`: the session was started by an older rig, which kept the gphoto2 backend's settings in `[camera]`",
+            v.origin.display()
+        ));
+    }
+    Ok(notes)
+}
+
+impl PhotodiodeConfig {
+    /// `[photodiode]`: port, timing and the region under the box.
+    fn validate(&self, v: &Check) -> Result<(), ConfigError> {
+        if self.port.trim().is_empty() {
+            return Err(v.bad("photodiode.port", "name the serial port".into()));
+        }
+        if !(300..=4_000_000).contains(&self.baud) {
+            return Err(v.bad(
+                "photodiode.baud",
+                format!("{} is not between 300 and 4000000", self.baud),
+            ));
+        }
+        if !(1..=60_000).contains(&self.answer_timeout_ms) {
+            return Err(v.bad(
+                "photodiode.answer_timeout_ms",
+                format!("{} is not between 1 and 60000", self.answer_timeout_ms),
+            ));
+        }
+        let [x0, y0, x1, y1] = self.region;
+        if x1 <= x0 || y1 <= y0 {
+            return Err(v.bad(
+                "photodiode.region",
+                format!("[{x0}, {y0}, {x1}, {y1}] is empty: give [x0, y0, x1, y1] with x1 > x0 and y1 > y0"),
+            ));
+        }
+        v.positive("photodiode.gamma", self.gamma, 10.0)?;
+        v.positive(
+            "photodiode.confirm_timeout_s",
+            self.confirm_timeout_s,
+            600.0,
+        )?;
+        v.positive("photodiode.poll_ms", self.poll_ms, 10_000.0)?;
+        if !(self.settle_ms.is_finite() && (0.0..=60_000.0).contains(&self.settle_ms)) {
+            return Err(v.bad(
+                "photodiode.settle_ms",
+                format!("{} is not between 0 and 60000", self.settle_ms),
+            ));
+        }
+        if !(1..=100).contains(&self.lag_trials) {
+            return Err(v.bad(
+                "photodiode.lag_trials",
+                format!("{} is not between 1 and 100", self.lag_trials),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl RecoveryConfig {
+    /// `[recovery]`: back-off, attempts and the operator's time.
+    fn validate(&self, v: &Check) -> Result<(), ConfigError> {
+        v.positive("recovery.backoff_s", self.backoff_s, 600.0)?;
+        v.positive("recovery.backoff_max_s", self.backoff_max_s, 3600.0)?;
+        if self.backoff_max_s < self.backoff_s {
+            return Err(v.bad(
+                "recovery.backoff_max_s",
+                format!(
+                    "{} is below recovery.backoff_s = {}",
+                    self.backoff_max_s, self.backoff_s
+                ),
+            ));
+        }
+        v.positive(
+            "recovery.operator_timeout_s",
+            self.operator_timeout_s,
+            7.0 * 86400.0,
+        )?;
+        if self.max_attempts == 0 {
+            return Err(v.bad("recovery.max_attempts", "must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+impl SimFaultsConfig {
+    /// `[sim.faults]`: rate, kinds and script (the virtual lab's fault
+    /// plan, so only in builds with the `sim` feature, where the simulated
+    /// camera would act them out).
+    fn validate(&self, v: &Check, simulated: bool) -> Result<(), ConfigError> {
+        if !(self.rate.is_finite() && (0.0..=0.5).contains(&self.rate)) {
+            return Err(v.bad(
+                "sim.faults.rate",
+                format!("{} is not between 0 and 0.5", self.rate),
+            ));
+        }
+        for (i, k) in self.kinds.iter().enumerate() {
+            if k == "card-full" {
+                return Err(v.bad(
+                    &format!("sim.faults.kinds[{i}]"),
+                    "the virtual lab's card fills by itself: set sim.card_bytes, or script it in sim.faults.scripted".into(),
+                ));
+            }
+            if !FAULT_KINDS.contains(&k.as_str()) {
+                return Err(v.bad(
+                    &format!("sim.faults.kinds[{i}]"),
+                    format!(
+                        "`{k}` is not a fault kind (known: {})",
+                        FAULT_KINDS.join(", ")
+                    ),
+                ));
+            }
+        }
+        if self.rate > 0.0 && self.kinds.is_empty() {
+            return Err(v.bad(
+                "sim.faults.kinds",
+                "a fault rate needs at least one kind".into(),
+            ));
+        }
+        #[cfg(feature = "sim")]
+        {
+            let _ = simulated;
+            vlab::FaultPlan::new(self.lab_fault_config())
+                .map_err(|e| v.bad("sim.faults", e.to_string()))?;
+        }
+        #[cfg(not(feature = "sim"))]
+        if simulated && self.any() {
+            return Err(v.bad(
+                "sim.faults",
+                "injected faults are the virtual lab's fault plan, not compiled into this build: build with the `sim` cargo feature".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether any fault is asked for.
+    pub fn any(&self) -> bool {
+        self.rate > 0.0 || !self.crash_at.is_empty() || !self.scripted.is_empty()
+    }
+}
+
+// The virtual lab's forms of `[sim.transport]` and `[sim.faults]`: the
+// configuration reads its own types in every build and hands them to the
+// lab, when it is compiled in, as the lab's types.
+
+#[cfg(feature = "sim")]
+impl SimFaultsConfig {
+    /// The virtual lab's fault configuration: `rate` shared evenly among
+    /// `kinds`, the scripted faults as they are.
+    pub fn lab_fault_config(&self) -> vlab::faults::FaultConfig {
+        let mut rates = vlab::faults::FaultRates::default();
+        let each = self.rate / self.kinds.len().max(1) as f64;
+        for k in &self.kinds {
+            match k.as_str() {
+                "busy" => rates.busy = each,
+                "io" => rates.io_error = each,
+                "hang" => rates.hang = each,
+                "disconnect" => rates.disconnect = each,
+                "stale" => rates.stale_file = each,
+                "crash" => rates.crash = each,
+                _ => {}
+            }
+        }
+        vlab::faults::FaultConfig {
+            scripted: self.scripted.iter().map(ScriptedFault::lab_form).collect(),
+            rates,
+            disconnect_downtime_s: 0.0,
+        }
+    }
+}
+
+#[cfg(feature = "sim")]
+impl ScriptedFault {
+    /// The virtual lab's form of the fault.
+    pub fn lab_form(&self) -> vlab::faults::ScheduledFault {
+        use vlab::{CameraOp as Op, FaultKind as Kind};
+        vlab::faults::ScheduledFault {
+            op: match self.op {
+                FaultOp::Open => Op::Open,
+                FaultOp::SetExposure => Op::SetExposure,
+                FaultOp::Capture => Op::Capture,
+                FaultOp::Download => Op::Download,
+                FaultOp::Health => Op::Health,
+                FaultOp::Events => Op::Events,
+            },
+            nth: self.nth,
+            kind: match self.kind {
+                ScriptedFaultKind::Busy => Kind::Busy,
+                ScriptedFaultKind::IoError => Kind::IoError,
+                ScriptedFaultKind::Hang => Kind::Hang,
+                ScriptedFaultKind::Disconnect => Kind::Disconnect,
+                ScriptedFaultKind::CardFull => Kind::CardFull,
+                ScriptedFaultKind::StaleFile => Kind::StaleFile,
+                ScriptedFaultKind::Crash => Kind::Crash,
+            },
+        }
+    }
+}
+
+#[cfg(feature = "sim")]
+impl TransportConfig {
+    /// The virtual lab's transport options.
+    pub fn lab_options(&self) -> vlab::TransportOptions {
+        vlab::TransportOptions {
+            samples: self.samples,
+            specular_samples: self.specular_samples,
+            bounce_samples: self.bounce_samples,
+            cells: self.cells,
+            max_depth: self.max_depth,
+            seed: self.seed,
+            progress: self.progress,
+        }
+    }
+}
+
+/// The text of a configuration file, bounded before it is read: a
+/// configuration is a few kilobytes.
+fn read_config_text(path: &Path) -> Result<String, ConfigError> {
+    hemi::Limits::from_env()
+        .read_text(path)
+        .map_err(|e| ConfigError::Parse {
+            path: path.into(),
+            message: e.to_string(),
+        })
+}
+
 impl RigConfig {
     /// Reads, parses and validates a configuration file.
     pub fn load(path: &Path) -> Result<RigConfig, ConfigError> {
-        // Bounded before it is read: a configuration is a few kilobytes.
-        let text = hemi::Limits::from_env()
-            .read_text(path)
-            .map_err(|e| ConfigError::Parse {
-                path: path.into(),
-                message: e.to_string(),
-            })?;
-        RigConfig::from_toml_str(&text, path)
+        RigConfig::from_toml_str(&read_config_text(path)?, path)
+    }
+
+    /// Reads, parses and validates a session's `config.toml` (the one
+    /// [`crate::Session::open`] writes). A session started by an older rig
+    /// may have the gphoto2 backend's settings in `[camera]`; they are read
+    /// in `[camera.gphoto2]`, with a warning, where a file of the
+    /// operator's ([`RigConfig::load`]) is refused.
+    pub fn load_session(path: &Path) -> Result<RigConfig, ConfigError> {
+        RigConfig::from_session_toml_str(&read_config_text(path)?, path)
     }
 
     /// Parses and validates TOML text; `origin` names it in errors and
     /// anchors relative paths.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<RigConfig, ConfigError> {
-        let mut cfg: RigConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        RigConfig::parse(text, origin, OldCameraKeys::Refuse)
+    }
+
+    /// Parses and validates the text of a session's `config.toml`, as
+    /// [`RigConfig::load_session`] does.
+    pub fn from_session_toml_str(text: &str, origin: &Path) -> Result<RigConfig, ConfigError> {
+        RigConfig::parse(text, origin, OldCameraKeys::Move)
+    }
+
+    fn parse(text: &str, origin: &Path, old_keys: OldCameraKeys) -> Result<RigConfig, ConfigError> {
+        let parse = |e: toml::de::Error| ConfigError::Parse {
             path: origin.into(),
             message: e.to_string(),
-        })?;
+        };
+        let v = Check { origin };
+        let mut raw: toml::Table = toml::from_str(text).map_err(parse)?;
+        check_names(&raw, &v)?;
+        let old = old_gphoto2_keys(&raw);
+        if !old.is_empty() && old_keys == OldCameraKeys::Refuse {
+            return Err(moved_gphoto2_keys(&old, &v));
+        }
+        let moved = move_old_gphoto2_keys(&mut raw, &v)?;
+        for note in &moved {
+            tracing::warn!("{note}");
+        }
+        // Read from the text itself where nothing moved, so that errors
+        // keep their line and column.
+        let mut cfg: RigConfig = if moved.is_empty() {
+            toml::from_str(text).map_err(parse)?
+        } else {
+            toml::Value::Table(raw).try_into().map_err(parse)?
+        };
         if let Some(file) = &cfg.geometry.file {
             if file.is_relative() {
                 let base = origin.parent().unwrap_or(Path::new("."));
@@ -867,34 +1497,45 @@ impl RigConfig {
         Ok(cube)
     }
 
-    /// Checks every value.
+    /// Checks every value, section by section.
     pub fn validate(&self, origin: &Path) -> Result<(), ConfigError> {
-        let bad = |field: &str, reason: String| ConfigError::Invalid {
-            path: origin.into(),
-            field: field.into(),
-            reason,
-        };
+        let v = Check { origin };
+        self.validate_capture(&v)?;
+        self.validate_calibration(&v)?;
+        self.validate_display(&v)?;
+        if let Some(p) = &self.photodiode {
+            p.validate(&v)?;
+        }
+        self.recovery.validate(&v)?;
+        self.validate_backends(&v)?;
+        self.validate_sim(&v)?;
+        self.validate_camera(&v)?;
+        self.validate_geometry(&v)
+    }
+
+    /// `[capture]`: sides, bracket, exposure and targets.
+    fn validate_capture(&self, v: &Check) -> Result<(), ConfigError> {
         let c = &self.capture;
         if c.sides.is_empty() {
-            return Err(bad("capture.sides", "at least one side is needed".into()));
+            return Err(v.bad("capture.sides", "at least one side is needed".into()));
         }
         for (i, s) in c.sides.iter().enumerate() {
             if c.sides[..i].contains(s) {
-                return Err(bad(
+                return Err(v.bad(
                     &format!("capture.sides[{i}]"),
                     format!("`{s}` is listed twice"),
                 ));
             }
         }
         if c.bracket.is_empty() {
-            return Err(bad(
+            return Err(v.bad(
                 "capture.bracket",
                 "at least one shutter speed is needed".into(),
             ));
         }
         for i in 1..c.bracket.len() {
             if c.bracket[i] <= c.bracket[i - 1] {
-                return Err(bad(
+                return Err(v.bad(
                     &format!("capture.bracket[{i}]"),
                     format!(
                         "`{}` does not follow `{}`: list speeds shortest first, each once",
@@ -905,25 +1546,25 @@ impl RigConfig {
             }
         }
         if !(50..=102_400).contains(&c.iso) {
-            return Err(bad(
+            return Err(v.bad(
                 "capture.iso",
                 format!("{} is not between 50 and 102400", c.iso),
             ));
         }
         if !(c.aperture.is_finite() && (1.0..=64.0).contains(&c.aperture)) {
-            return Err(bad(
+            return Err(v.bad(
                 "capture.aperture",
                 format!("f/{} is not between f/1 and f/64", c.aperture),
             ));
         }
         if !(c.target_snr.is_finite() && c.target_snr > 0.0 && c.target_snr <= 10_000.0) {
-            return Err(bad(
+            return Err(v.bad(
                 "capture.target_snr",
                 format!("{} is not between 0 and 10000", c.target_snr),
             ));
         }
         if !(c.noise_floor.is_finite() && c.noise_floor > 0.0 && c.noise_floor < 1.0) {
-            return Err(bad(
+            return Err(v.bad(
                 "capture.noise_floor",
                 format!(
                     "{} is not a fraction of white between 0 and 1",
@@ -931,63 +1572,62 @@ impl RigConfig {
                 ),
             ));
         }
-        if !(1..=16).contains(&self.calibration.places) {
-            return Err(bad(
-                "calibration.places",
-                format!("{} is not between 1 and 16", self.calibration.places),
+        if c.side_check == SideCheckMode::Direction && self.photographs_toy() {
+            return Err(v.bad(
+                "capture.side_check",
+                "`direction` needs light transport; the `toy` model has none (use `light` or `auto`)"
+                    .into(),
             ));
         }
-        if let Some([tx, ty]) = self.calibration.tiles {
+        Ok(())
+    }
+
+    /// `[calibration]`: places, tiles and bracket.
+    fn validate_calibration(&self, v: &Check) -> Result<(), ConfigError> {
+        let cal = &self.calibration;
+        if !(1..=16).contains(&cal.places) {
+            return Err(v.bad(
+                "calibration.places",
+                format!("{} is not between 1 and 16", cal.places),
+            ));
+        }
+        if let Some([tx, ty]) = cal.tiles {
             if !(1..=64).contains(&tx) || !(1..=64).contains(&ty) || tx * ty < 2 {
-                return Err(bad(
+                return Err(v.bad(
                     "calibration.tiles",
                     format!("{tx}x{ty} is not between 1x2 and 64x64 tiles"),
                 ));
             }
         }
-        if let Some(b) = &self.calibration.bracket {
+        if let Some(b) = &cal.bracket {
             if b.is_empty() {
-                return Err(bad(
+                return Err(v.bad(
                     "calibration.bracket",
                     "give at least one shutter speed or leave it out".into(),
                 ));
             }
         }
-        let positive = |field: &str, v: f64, max: f64| {
-            if v.is_finite() && v > 0.0 && v <= max {
-                Ok(())
-            } else {
-                Err(bad(field, format!("{v} is not between 0 and {max}")))
-            }
-        };
-        positive("camera.call_timeout_s", self.camera.call_timeout_s, 3600.0)?;
-        positive("display.refresh_hz", self.display.refresh_hz, 500.0)?;
-        if !(self.display.min_exposure_frames.is_finite()
-            && self.display.min_exposure_frames >= 0.0)
-        {
-            return Err(bad(
+        Ok(())
+    }
+
+    /// `[display]`: timing, the `x11` window's settings, and the CRT rule
+    /// over every bracket.
+    fn validate_display(&self, v: &Check) -> Result<(), ConfigError> {
+        let d = &self.display;
+        v.positive("display.refresh_hz", d.refresh_hz, 500.0)?;
+        if !(d.min_exposure_frames.is_finite() && d.min_exposure_frames >= 0.0) {
+            return Err(v.bad(
                 "display.min_exposure_frames",
-                format!("{} is not a frame count", self.display.min_exposure_frames),
+                format!("{} is not a frame count", d.min_exposure_frames),
             ));
         }
-        let d = &self.display;
-        let one_of = |field: &str, value: &str, known: &[&str]| {
-            if known.contains(&value) {
-                Ok(())
-            } else {
-                Err(bad(
-                    field,
-                    format!("`{value}` is not one of {}", known.join(", ")),
-                ))
-            }
-        };
-        one_of(
+        v.one_of(
             "display.short_exposures",
             &d.short_exposures,
             &SHORT_EXPOSURE_POLICIES,
         )?;
-        one_of("display.sync", &d.sync, &DISPLAY_SYNCS)?;
-        one_of("display.window", &d.window, &DISPLAY_WINDOWS)?;
+        v.one_of("display.sync", &d.sync, &DISPLAY_SYNCS)?;
+        v.one_of("display.window", &d.window, &DISPLAY_WINDOWS)?;
         if let Some(x) = &d.x_display {
             // `[host]:number[.screen]`; X11 TCP ports are 6000 + number.
             let number = x
@@ -995,14 +1635,14 @@ impl RigConfig {
                 .map(|(_, n)| n.split('.').next().unwrap_or(""))
                 .and_then(|n| n.parse::<u32>().ok());
             if !matches!(number, Some(n) if n <= 59_535) {
-                return Err(bad(
+                return Err(v.bad(
                     "display.x_display",
                     format!("`{x}` is not an X display name such as `:0` or `host:1.0`"),
                 ));
             }
         }
         if d.black_between_frames > 1000 {
-            return Err(bad(
+            return Err(v.bad(
                 "display.black_between_frames",
                 format!("{} is not between 0 and 1000", d.black_between_frames),
             ));
@@ -1011,102 +1651,45 @@ impl RigConfig {
         // listed by the plan.
         if let Some(crt) = d.crt_timing() {
             let brackets = [
-                ("capture.bracket", Some(&c.bracket)),
+                ("capture.bracket", Some(&self.capture.bracket)),
                 ("calibration.bracket", self.calibration.bracket.as_ref()),
             ];
             for (name, b) in brackets {
                 for (i, s) in b.into_iter().flatten().enumerate() {
                     if let Err(e) = crt.check(*s) {
-                        return Err(bad(&format!("{name}[{i}]"), e.to_string()));
+                        return Err(v.bad(&format!("{name}[{i}]"), e.to_string()));
                     }
                 }
             }
         }
-        if let Some(p) = &self.photodiode {
-            if p.port.trim().is_empty() {
-                return Err(bad("photodiode.port", "name the serial port".into()));
-            }
-            if !(300..=4_000_000).contains(&p.baud) {
-                return Err(bad(
-                    "photodiode.baud",
-                    format!("{} is not between 300 and 4000000", p.baud),
-                ));
-            }
-            if !(1..=60_000).contains(&p.answer_timeout_ms) {
-                return Err(bad(
-                    "photodiode.answer_timeout_ms",
-                    format!("{} is not between 1 and 60000", p.answer_timeout_ms),
-                ));
-            }
-            let [x0, y0, x1, y1] = p.region;
-            if x1 <= x0 || y1 <= y0 {
-                return Err(bad(
-                    "photodiode.region",
-                    format!("[{x0}, {y0}, {x1}, {y1}] is empty: give [x0, y0, x1, y1] with x1 > x0 and y1 > y0"),
-                ));
-            }
-            positive("photodiode.gamma", p.gamma, 10.0)?;
-            positive("photodiode.confirm_timeout_s", p.confirm_timeout_s, 600.0)?;
-            positive("photodiode.poll_ms", p.poll_ms, 10_000.0)?;
-            if !(p.settle_ms.is_finite() && (0.0..=60_000.0).contains(&p.settle_ms)) {
-                return Err(bad(
-                    "photodiode.settle_ms",
-                    format!("{} is not between 0 and 60000", p.settle_ms),
-                ));
-            }
-            if !(1..=100).contains(&p.lag_trials) {
-                return Err(bad(
-                    "photodiode.lag_trials",
-                    format!("{} is not between 1 and 100", p.lag_trials),
-                ));
-            }
-        }
-        positive("display.refresh_hz", self.display.refresh_hz, 500.0)?;
-        positive("recovery.backoff_s", self.recovery.backoff_s, 600.0)?;
-        positive(
-            "recovery.backoff_max_s",
-            self.recovery.backoff_max_s,
-            3600.0,
-        )?;
-        if self.recovery.backoff_max_s < self.recovery.backoff_s {
-            return Err(bad(
-                "recovery.backoff_max_s",
-                format!(
-                    "{} is below recovery.backoff_s = {}",
-                    self.recovery.backoff_max_s, self.recovery.backoff_s
-                ),
-            ));
-        }
-        positive(
-            "recovery.operator_timeout_s",
-            self.recovery.operator_timeout_s,
-            7.0 * 86400.0,
-        )?;
-        if self.recovery.max_attempts == 0 {
-            return Err(bad("recovery.max_attempts", "must be at least 1".into()));
-        }
+        Ok(())
+    }
+
+    /// The backends named are compiled into this build, and the simulated
+    /// camera has a display it can watch.
+    fn validate_backends(&self, v: &Check) -> Result<(), ConfigError> {
+        let camera = self.camera.backend;
         if !crate::backends::CAMERA_BACKENDS
             .iter()
-            .any(|b| b.name == self.camera.backend)
+            .any(|b| b.kind == camera)
         {
-            return Err(bad(
+            return Err(v.bad(
                 "camera.backend",
                 format!(
-                    "`{}` is not a known camera backend (known: {})",
-                    self.camera.backend,
+                    "`{camera}` is not compiled into this build (build with the `{camera}` cargo feature; compiled in: {})",
                     crate::backends::camera_backend_names()
                 ),
             ));
         }
+        let display = self.display.backend;
         if !crate::backends::DISPLAY_BACKENDS
             .iter()
-            .any(|b| b.name == self.display.backend)
+            .any(|b| b.kind == display)
         {
-            return Err(bad(
+            return Err(v.bad(
                 "display.backend",
                 format!(
-                    "`{}` is not a known display backend (known: {})",
-                    self.display.backend,
+                    "`{display}` is not compiled into this build (build with the `{display}` cargo feature; compiled in: {})",
                     crate::backends::display_backend_names()
                 ),
             ));
@@ -1114,156 +1697,123 @@ impl RigConfig {
         // The simulated display alone is fine: a camera simulator outside the
         // process (PTP/IP) can watch the screen it publishes. The simulated
         // camera watches the simulated display, or the X server's
-        // framebuffer under the `x11` window (the display path in the loop).
-        if self.camera.backend == "sim" && !["sim", "x11"].contains(&self.display.backend.as_str())
-        {
-            return Err(bad(
+        // framebuffer under the `x11` window (the display path in the loop);
+        // a display backend added later must give it a screen to watch.
+        let watchable = matches!(display, DisplayKind::Sim | DisplayKind::X11);
+        if camera == CameraKind::Sim && !watchable {
+            return Err(v.bad(
                 "display.backend",
                 format!(
-                    "the simulated camera needs a display it can watch, `sim` or `x11` (camera `{}`, display `{}`)",
-                    self.camera.backend, self.display.backend
+                    "the simulated camera needs a display it can watch, `sim` or `x11` (camera `{camera}`, display `{display}`)"
                 ),
             ));
         }
-        if self.display.screen_file.is_some() && self.display.backend != "sim" {
-            return Err(bad(
+        if self.display.screen_file.is_some() && display != DisplayKind::Sim {
+            return Err(v.bad(
                 "display.screen_file",
-                format!(
-                    "only the simulated display publishes a screen file (display `{}`)",
-                    self.display.backend
-                ),
+                format!("only the simulated display publishes a screen file (display `{display}`)"),
             ));
         }
+        Ok(())
+    }
+
+    /// `[sim]`: the model (the virtual lab only in builds with the `sim`
+    /// feature), its scene and transport, the faults and the battery.
+    fn validate_sim(&self, v: &Check) -> Result<(), ConfigError> {
         let s = &self.sim;
-        if !crate::backends::SIM_MODELS.contains(&s.model.as_str()) {
-            return Err(bad(
+        let simulated = self.camera.backend == CameraKind::Sim;
+        if s.model == SimModel::Lab && simulated && !cfg!(feature = "sim") {
+            return Err(v.bad(
                 "sim.model",
-                format!(
-                    "`{}` is not a known model (known: {})",
-                    s.model,
-                    crate::backends::SIM_MODELS.join(", ")
-                ),
+                "`lab`, the virtual lab, is not compiled into this build: build with the `sim` cargo feature, or choose `model = \"toy\"`".into(),
             ));
         }
-        if s.model == "lab" {
+        if s.model == SimModel::Lab && self.display.screen_file.is_some() && !cfg!(feature = "sim")
+        {
+            return Err(v.bad(
+                "display.screen_file",
+                "the virtual lab's spec beside the screen file (`<file>.lab.json`) needs the virtual lab, not compiled into this build: build with the `sim` cargo feature, or choose `[sim] model = \"toy\"`".into(),
+            ));
+        }
+        #[cfg(feature = "sim")]
+        if s.model == SimModel::Lab {
             if let Some(scene) = &s.scene {
-                vlab::Scene::load(scene).map_err(|e| bad("sim.scene", e.to_string()))?;
+                vlab::Scene::load(scene).map_err(|e| v.bad("sim.scene", e.to_string()))?;
             }
         }
         if s.transport.samples == 0 || s.transport.cells.contains(&0) {
-            return Err(bad(
+            return Err(v.bad(
                 "sim.transport",
                 "samples and cells must be at least 1".into(),
             ));
         }
-        positive("camera.overhead_s", self.camera.overhead_s, 600.0)?;
-        if !(s.faults.rate.is_finite() && (0.0..=0.5).contains(&s.faults.rate)) {
-            return Err(bad(
-                "sim.faults.rate",
-                format!("{} is not between 0 and 0.5", s.faults.rate),
-            ));
-        }
-        for (i, k) in s.faults.kinds.iter().enumerate() {
-            if k == "card-full" {
-                return Err(bad(
-                    &format!("sim.faults.kinds[{i}]"),
-                    "the virtual lab's card fills by itself: set sim.card_bytes, or script it in sim.faults.scripted".into(),
-                ));
-            }
-            if !FAULT_KINDS.contains(&k.as_str()) {
-                return Err(bad(
-                    &format!("sim.faults.kinds[{i}]"),
-                    format!(
-                        "`{k}` is not a fault kind (known: {})",
-                        FAULT_KINDS.join(", ")
-                    ),
-                ));
-            }
-        }
-        if s.faults.rate > 0.0 && s.faults.kinds.is_empty() {
-            return Err(bad(
-                "sim.faults.kinds",
-                "a fault rate needs at least one kind".into(),
-            ));
-        }
-        vlab::FaultPlan::new(crate::backends::lab_fault_config(&s.faults))
-            .map_err(|e| bad("sim.faults", e.to_string()))?;
-        if self.camera.backend == "sim"
-            && s.model == "toy"
-            && self.camera.format != devices::ImageFormat::Raw
-        {
-            return Err(bad(
+        s.faults.validate(v, simulated)?;
+        if self.photographs_toy() && self.camera.format != devices::ImageFormat::Raw {
+            return Err(v.bad(
                 "camera.format",
                 "the `toy` model writes raw files only".into(),
             ));
         }
         let b = &s.battery;
         if !(b.start_percent.is_finite() && b.start_percent > 0.0 && b.start_percent <= 100.0) {
-            return Err(bad(
+            return Err(v.bad(
                 "sim.battery.start_percent",
                 format!("{} is not a charge between 0 and 100 %", b.start_percent),
             ));
         }
-        if self.camera.min_battery_percent >= 100 {
-            return Err(bad(
+        Ok(())
+    }
+
+    /// `[camera]`: what every camera shares, then the backends' own
+    /// tables.
+    fn validate_camera(&self, v: &Check) -> Result<(), ConfigError> {
+        let c = &self.camera;
+        v.positive("camera.call_timeout_s", c.call_timeout_s, 3600.0)?;
+        v.positive("camera.overhead_s", c.overhead_s, 600.0)?;
+        if c.min_battery_percent >= 100 {
+            return Err(v.bad(
                 "camera.min_battery_percent",
                 format!(
                     "{} % would pause at once: give a level below 100",
-                    self.camera.min_battery_percent
+                    c.min_battery_percent
                 ),
             ));
         }
-        if let Some(cmd) = &self.camera.power_cycle {
+        if let Some(cmd) = &c.power_cycle {
             if cmd.first().is_none_or(|p| p.trim().is_empty()) {
-                return Err(bad(
+                return Err(v.bad(
                     "camera.power_cycle",
                     "empty: give the program, then its arguments (e.g. [\"uhubctl\", \"-a\", \"cycle\", \"-l\", \"1-1\", \"-p\", \"2\"])".into(),
                 ));
             }
         }
-        for (field, v) in [
-            (
-                "camera.power_cycle_settle_s",
-                self.camera.power_cycle_settle_s,
-            ),
-            ("camera.power_cycle_wait_s", self.camera.power_cycle_wait_s),
+        for (field, s) in [
+            ("camera.power_cycle_settle_s", c.power_cycle_settle_s),
+            ("camera.power_cycle_wait_s", c.power_cycle_wait_s),
             (
                 "camera.power_cycle_min_interval_s",
-                self.camera.power_cycle_min_interval_s,
+                c.power_cycle_min_interval_s,
             ),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(bad(field, format!("{v} is not a number of seconds >= 0")));
+            if !(s.is_finite() && s >= 0.0) {
+                return Err(v.bad(field, format!("{s} is not a number of seconds >= 0")));
             }
         }
-        if let Some(mb) = self.camera.host_rss_limit_mb {
-            if !(mb.is_finite() && mb >= 16.0) {
-                return Err(bad(
-                    "camera.host_rss_limit_mb",
-                    format!("{mb} MiB: a camera host needs more than that to run at all; give at least 16"),
-                ));
-            }
-        }
-        if self.camera.min_shots_margin == 0 {
-            return Err(bad(
+        if c.min_shots_margin == 0 {
+            return Err(v.bad(
                 "camera.min_shots_margin",
                 "must be at least 1: the photograph after the pause must still fit".into(),
             ));
         }
-        if self.capture.side_check == SideCheckMode::Direction
-            && self.camera.backend == "sim"
-            && s.model == "toy"
-        {
-            return Err(bad(
-                "capture.side_check",
-                "`direction` needs light transport; the `toy` model has none (use `light` or `auto`)"
-                    .into(),
-            ));
-        }
+        c.gphoto2.validate(&|field, reason| v.bad(field, reason))
+    }
+
+    /// The geometry (file and overrides) and the calibration tiles on it.
+    fn validate_geometry(&self, v: &Check) -> Result<(), ConfigError> {
         let cube = self.hemicube().map_err(|e| match e {
             ConfigError::Invalid { field, reason, .. } if field == "geometry" => {
                 ConfigError::Invalid {
-                    path: origin.into(),
+                    path: v.origin.into(),
                     field,
                     reason,
                 }
@@ -1271,8 +1821,7 @@ impl RigConfig {
             other => other,
         })?;
         self.check_tiles(&cube)
-            .map_err(|reason| bad("calibration.tiles", reason))?;
-        Ok(())
+            .map_err(|reason| v.bad("calibration.tiles", reason))
     }
 
     /// The calibration's ramp tiles: `calibration.tiles`, or when absent
@@ -1377,6 +1926,7 @@ aperture = 22.0
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn small_config_loads_and_roundtrips() {
         let cfg = RigConfig::from_toml_str(SMALL, Path::new("x.toml")).unwrap();
         assert_eq!(cfg.capture.sides, vec![Side::Back, Side::Left]);
@@ -1387,10 +1937,247 @@ aperture = 22.0
         assert_eq!(again, cfg);
         assert_eq!(again.hash(), cfg.hash());
         // The virtual lab is the simulated camera's default model.
-        assert_eq!(cfg.sim.model, "lab");
+        assert_eq!(cfg.sim.model, SimModel::Lab);
+    }
+
+    /// Backend and model names read as their kinds and are written back
+    /// as the same names.
+    #[test]
+    fn backend_names_read_and_write_as_in_the_file() {
+        let text = format!(
+            "{SMALL}[camera]\nbackend = \"gphoto2\"\nport = \"usb:\"\n[camera.gphoto2]\nmodel = \"PTP/IP Camera\"\nautofocus = \"refuse\"\n[display]\nbackend = \"x11\"\n[sim]\nmodel = \"toy\"\n"
+        );
+        let cfg: RigConfig = toml::from_str(&text).unwrap();
+        assert_eq!(cfg.camera.backend, CameraKind::Gphoto2);
+        assert_eq!(cfg.display.backend, DisplayKind::X11);
+        assert_eq!(cfg.sim.model, SimModel::Toy);
+        assert_eq!(cfg.camera.gphoto2.model.as_deref(), Some("PTP/IP Camera"));
+        assert_eq!(cfg.camera.gphoto2.autofocus, AutofocusMode::Refuse);
+        let again = cfg.to_toml();
+        for line in [
+            "backend = \"gphoto2\"",
+            "backend = \"x11\"",
+            "model = \"toy\"",
+            "[camera.gphoto2]",
+        ] {
+            assert!(again.contains(line), "{line} in:\n{again}");
+        }
+        let back: RigConfig = toml::from_str(&again).unwrap();
+        assert_eq!(back, cfg);
+        for kind in CameraKind::ALL {
+            assert_eq!(CameraKind::from_name(kind.as_str()), Some(*kind));
+        }
+        assert_eq!(DisplayKind::names(), "sim, x11");
+        assert_eq!(SimModel::from_name("lab"), Some(SimModel::Lab));
+        assert_eq!(SimModel::from_name("Lab"), None);
+    }
+
+    /// A value of each gphoto2 setting, as TOML.
+    fn gphoto2_value(key: &str) -> &'static str {
+        match key {
+            "host" => "[\"h\"]",
+            "allow_ram_target" | "stop_holders" => "true",
+            "autofocus" => "\"allow\"",
+            "open_timeout_s" | "capture_timeout_s" | "complete_grace_s" | "host_rss_limit_mb" => {
+                "30.0"
+            }
+            _ => "\"x\"",
+        }
+    }
+
+    /// A gphoto2 setting written in `[camera]`, as older files did, is
+    /// refused with the file, the field and the place it moved to, not as
+    /// an unknown field; so is each of several, named in one message.
+    #[test]
+    fn gphoto2_settings_in_the_camera_table_are_refused_naming_their_new_place() {
+        for key in Gphoto2CameraConfig::KEYS {
+            let value = gphoto2_value(key);
+            let old = format!("{SMALL}[camera]\nbackend = \"gphoto2\"\n{key} = {value}\n");
+            let e = RigConfig::from_toml_str(&old, Path::new("cfg/rig.toml")).unwrap_err();
+            assert_eq!(e.field(), Some(format!("camera.{key}").as_str()), "{e}");
+            let msg = e.to_string();
+            assert!(
+                msg.starts_with(&format!("cfg/rig.toml: field `camera.{key}`")),
+                "{msg}"
+            );
+            assert!(
+                msg.contains(&format!(
+                    "write `{key}` under `[camera.gphoto2]`, as `camera.gphoto2.{key}`"
+                )),
+                "{msg}"
+            );
+            assert!(!msg.contains("unknown field"), "{msg}");
+            // Where the message says, it is read.
+            let new = format!(
+                "{SMALL}[camera]\nbackend = \"gphoto2\"\n[camera.gphoto2]\n{key} = {value}\n"
+            );
+            let cfg = RigConfig::from_toml_str(&new, Path::new("cfg/rig.toml")).unwrap();
+            assert_ne!(cfg.camera.gphoto2, Gphoto2CameraConfig::default(), "{key}");
+        }
+        // Several: the first in the table's order is the field, the others
+        // are named too.
+        check(
+            &format!("{SMALL}[camera]\nstop_holders = true\nmodel = \"x\"\nserial = \"1\"\n"),
+            "camera.model",
+            "(and so do `stop_holders`, `serial`)",
+        );
+        // A file on disk names its path.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rig.toml");
+        std::fs::write(&path, format!("{SMALL}[camera]\nhome = \"/var/lib/rig\"\n")).unwrap();
+        let msg = RigConfig::load(&path).unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&format!("{}: field `camera.home`", path.display())),
+            "{msg}"
+        );
+        assert!(msg.contains("`camera.gphoto2.home`"), "{msg}");
+        check(
+            &format!("{SMALL}[camera.gphoto2]\nbackend = \"sim\"\n"),
+            "backend",
+            "unknown field",
+        );
+    }
+
+    /// A session's `config.toml` written by an older rig, with the gphoto2
+    /// settings in `[camera]`, reads as the same settings in
+    /// `[camera.gphoto2]` (so the session can still be resumed, merged and
+    /// viewed); set in both places they are refused.
+    #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
+    fn an_older_sessions_gphoto2_settings_are_read_in_their_new_place() {
+        for key in Gphoto2CameraConfig::KEYS {
+            let value = gphoto2_value(key);
+            let old = format!("{SMALL}[camera]\nbackend = \"gphoto2\"\n{key} = {value}\n");
+            let new = format!(
+                "{SMALL}[camera]\nbackend = \"gphoto2\"\n[camera.gphoto2]\n{key} = {value}\n"
+            );
+            let origin = Path::new("session/config.toml");
+            let read_old = RigConfig::from_session_toml_str(&old, origin).unwrap();
+            let read_new = RigConfig::from_session_toml_str(&new, origin).unwrap();
+            assert_eq!(read_old, read_new, "{key}");
+            assert_eq!(read_new, RigConfig::from_toml_str(&new, origin).unwrap());
+            let mut raw: toml::Table = toml::from_str(&old).unwrap();
+            let notes = move_old_gphoto2_keys(
+                &mut raw,
+                &Check {
+                    origin: Path::new("s/config.toml"),
+                },
+            )
+            .unwrap();
+            assert_eq!(notes.len(), 1, "{notes:?}");
+            assert!(
+                notes[0].starts_with(&format!(
+                    "s/config.toml: `camera.{key}` is read as `camera.gphoto2.{key}`"
+                )),
+                "{}",
+                notes[0]
+            );
+            let both = format!("{old}[camera.gphoto2]\n{key} = {value}\n");
+            let msg = RigConfig::from_session_toml_str(&both, Path::new("cfg/rig.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(msg.contains(&format!("camera.{key}")), "{msg}");
+            assert!(
+                msg.contains(&format!("keep only `camera.gphoto2.{key}`")),
+                "{msg}"
+            );
+        }
+        // The whole `[camera]` of an older session's config.toml, with the
+        // keys it always wrote, reads as the same settings.
+        let session = format!(
+            "{SMALL}[camera]\nbackend = \"sim\"\ncall_timeout_s = 30.0\nformat = \"raw\"\noverhead_s = 1.8\n\
+             min_battery_percent = 10\nmin_shots_margin = 10\nautofocus = \"refuse\"\n\
+             allow_ram_target = false\nstop_holders = true\npower_cycle_settle_s = 5.0\n"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, &session).unwrap();
+        let cfg = RigConfig::load_session(&path).unwrap();
+        assert_eq!(cfg.camera.gphoto2.autofocus, AutofocusMode::Refuse);
+        assert!(cfg.camera.gphoto2.stop_holders);
+        assert!(!cfg.camera.gphoto2.allow_ram_target);
+        assert_eq!(cfg.camera.power_cycle_settle_s, 5.0);
+        // Its canonical form is today's, which any reader takes.
+        let again = RigConfig::from_toml_str(&cfg.to_toml(), Path::new("x.toml")).unwrap();
+        assert_eq!(again, cfg);
+        let msg = RigConfig::from_session_toml_str(
+            &format!("{SMALL}[camera]\nmodel = \"x\"\ngphoto2 = 3\n"),
+            Path::new("cfg/rig.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            msg.contains("camera.gphoto2") && msg.contains("is not a table"),
+            "{msg}"
+        );
+    }
+
+    /// The configuration's transport defaults are the virtual lab's: a key
+    /// left out of `[sim.transport]` and the table left out.
+    #[cfg(feature = "sim")]
+    #[test]
+    fn transport_defaults_are_the_virtual_labs() {
+        assert_eq!(
+            TransportConfig::full().lab_options(),
+            vlab::TransportOptions::default()
+        );
+        assert_eq!(
+            TransportConfig::quick().lab_options(),
+            vlab::TransportOptions {
+                progress: false,
+                ..vlab::TransportOptions::quick()
+            }
+        );
+        let cfg = RigConfig::from_toml_str(
+            &format!("{SMALL}[sim.transport]\nsamples = 3\n"),
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        assert_eq!(
+            cfg.sim.transport.lab_options(),
+            vlab::TransportOptions {
+                samples: 3,
+                ..vlab::TransportOptions::default()
+            }
+        );
+    }
+
+    /// Every scripted fault reaches the fault plan as written in the file.
+    #[cfg(feature = "sim")]
+    #[test]
+    fn scripted_faults_read_as_the_virtual_lab_reads_them() {
+        for text in [
+            "op = \"capture\"\nnth = 3\nkind = \"io-error\"",
+            "op = \"set-exposure\"\nnth = 1\nkind = \"busy\"",
+            "op = \"health\"\nnth = 2\nkind = \"card-full\"",
+            "op = \"download\"\nnth = 9\nkind = \"stale-file\"",
+            "op = \"open\"\nnth = 1\nkind = \"disconnect\"",
+            "op = \"events\"\nnth = 4\nkind = \"hang\"",
+            "op = \"capture\"\nnth = 5\nkind = \"crash\"",
+        ] {
+            let ours: ScriptedFault = toml::from_str(text).unwrap();
+            let theirs: vlab::faults::ScheduledFault = toml::from_str(text).unwrap();
+            assert_eq!(ours.lab_form(), theirs, "{text}");
+        }
+    }
+
+    /// Without the virtual lab compiled in, a configuration photographing
+    /// through it is refused, naming the feature; the `toy` model runs.
+    #[cfg(not(feature = "sim"))]
+    #[test]
+    fn the_lab_model_needs_the_sim_feature() {
+        check(SMALL, "sim.model", "build with the `sim` cargo feature");
+        let toy = format!("{SMALL}[sim]\nmodel = \"toy\"\n");
+        RigConfig::from_toml_str(&toy, Path::new("t.toml")).unwrap();
+        check(
+            &format!("{toy}[sim.faults]\ncrash_at = [3]\n"),
+            "sim.faults",
+            "build with the `sim` cargo feature",
+        );
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn bad_configurations_name_field_and_reason() {
         check(
             &SMALL.replace("\"left\"]", "\"back\"]"),
@@ -1504,8 +2291,8 @@ aperture = 22.0
             "number of seconds",
         );
         check(
-            &format!("{SMALL}[camera]\nhost_rss_limit_mb = 2.0\n"),
-            "camera.host_rss_limit_mb",
+            &format!("{SMALL}[camera.gphoto2]\nhost_rss_limit_mb = 2.0\n"),
+            "camera.gphoto2.host_rss_limit_mb",
             "at least 16",
         );
         check(
@@ -1526,6 +2313,7 @@ aperture = 22.0
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn calibration_tiles_must_suit_the_monitor_and_the_camera() {
         // 32x16 tiles on the 64x48 monitor are 2x3 pixels.
         check(

@@ -2,14 +2,15 @@
 //! (`camera_gphoto2::Gphoto2Camera`), run in a supervised camera host
 //! process.
 //!
-//! Configuration (`[camera]`): `backend = "gphoto2"`, `model` (as
-//! libgphoto2 names it), `port` (`usb:BUS,ADDR` or
-//! `ptpip:HOST:PORT[:EVENTPORT]`), `format`, `call_timeout_s`,
-//! `open_timeout_s`, `capture_timeout_s`, `complete_grace_s`, `home` (HOME
-//! of the host, where libgphoto2 keeps its settings; `rig capture` puts it
-//! inside the session directory), `autofocus`, `allow_ram_target`,
-//! `stop_holders`, `host_rss_limit_mb` (see `docs/camera.md`, "Field
-//! failures"). The host is the `gphoto2-camera-host`
+//! Configuration: in `[camera]`, `backend = "gphoto2"`, `port`
+//! (`usb:BUS,ADDR` or `ptpip:HOST:PORT[:EVENTPORT]`), `format` and
+//! `call_timeout_s`; in the backend's own table `[camera.gphoto2]`,
+//! `model` (as libgphoto2 names it), `open_timeout_s`, `capture_timeout_s`,
+//! `complete_grace_s`, `home` (HOME of the host, where libgphoto2 keeps its
+//! settings; `rig capture` puts it inside the session directory),
+//! `autofocus`, `allow_ram_target`, `stop_holders`, `serial`,
+//! `host_rss_limit_mb` (see `docs/camera.md`, "Field failures"). The host
+//! is the `gphoto2-camera-host`
 //! binary next to the running program, or else the `rig` binary itself in
 //! its `camera-host` mode.
 //!
@@ -29,13 +30,14 @@ use std::time::Duration;
 /// Subcommand of the `rig` binary that serves as camera host.
 pub const CAMERA_HOST_MODE: &str = "camera-host";
 
-/// A `[camera]` setting the gphoto2 backend cannot use.
+/// A `[camera]` or `[camera.gphoto2]` setting the gphoto2 backend cannot
+/// use.
 #[derive(Debug, thiserror::Error)]
 pub enum Gphoto2ConfigError {
     /// A setting the backend needs is not given.
-    #[error("camera.{field}: required by the gphoto2 backend ({example})")]
+    #[error("{field}: required by the gphoto2 backend ({example})")]
     Missing {
-        /// The setting.
+        /// The setting, dotted (`camera.gphoto2.model`).
         field: &'static str,
         /// What a value looks like.
         example: &'static str,
@@ -44,12 +46,12 @@ pub enum Gphoto2ConfigError {
     #[error("camera.port: `{0}` is neither `usb:BUS,ADDR` nor `ptpip:HOST:PORT[:EVENTPORT]`")]
     Port(String),
     /// `host = []`.
-    #[error("camera.host: empty (give the program, then its arguments)")]
+    #[error("camera.gphoto2.host: empty (give the program, then its arguments)")]
     EmptyHost,
     /// A time that is not a positive number of seconds.
-    #[error("camera.{field}: {value} is not a positive number of seconds")]
+    #[error("{field}: {value} is not a positive number of seconds")]
     Seconds {
-        /// The setting.
+        /// The setting, dotted.
         field: &'static str,
         /// Its value.
         value: f64,
@@ -75,18 +77,19 @@ fn seconds(
 /// The backend's settings from the configuration.
 pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, Gphoto2ConfigError> {
     let c = &cfg.camera;
-    let model = c.model.as_deref().ok_or(Gphoto2ConfigError::Missing {
-        field: "model",
+    let g = &c.gphoto2;
+    let model = g.model.as_deref().ok_or(Gphoto2ConfigError::Missing {
+        field: "camera.gphoto2.model",
         example: "e.g. \"Canon EOS 5D Mark II\"",
     })?;
     let port = c.port.as_deref().ok_or(Gphoto2ConfigError::Missing {
-        field: "port",
+        field: "camera.port",
         example: "`usb:BUS,ADDR` or `ptpip:HOST:PORT`",
     })?;
     if !(port.starts_with("usb:") || port.starts_with("ptpip:")) {
         return Err(Gphoto2ConfigError::Port(port.to_string()));
     }
-    let host = match &c.host {
+    let host = match &g.host {
         Some(cmd) => {
             let (program, args) = cmd.split_first().ok_or(Gphoto2ConfigError::EmptyHost)?;
             HostCommand {
@@ -99,37 +102,37 @@ pub fn gphoto2_config(cfg: &RigConfig) -> Result<Gphoto2Config, Gphoto2ConfigErr
     // Everything the configuration leaves out is the backend's default.
     let d = Gphoto2Config::with_host(model, port, host);
     Ok(Gphoto2Config {
-        home: c.home.clone(),
+        home: g.home.clone(),
         open_timeout: seconds(
-            "open_timeout_s",
-            c.open_timeout_s,
+            "camera.gphoto2.open_timeout_s",
+            g.open_timeout_s,
             d.open_timeout.as_secs_f64(),
         )?,
         call_timeout: seconds(
-            "call_timeout_s",
+            "camera.call_timeout_s",
             Some(c.call_timeout_s),
             d.call_timeout.as_secs_f64(),
         )?,
         capture_timeout: seconds(
-            "capture_timeout_s",
-            c.capture_timeout_s,
+            "camera.gphoto2.capture_timeout_s",
+            g.capture_timeout_s,
             d.capture_timeout.as_secs_f64(),
         )?,
         complete_grace: seconds(
-            "complete_grace_s",
-            c.complete_grace_s,
+            "camera.gphoto2.complete_grace_s",
+            g.complete_grace_s,
             d.complete_grace.as_secs_f64(),
         )?,
         format: c.format,
-        autofocus: match c.autofocus {
+        autofocus: match g.autofocus {
             AutofocusMode::SwitchToManual => AutofocusPolicy::SwitchToManual,
             AutofocusMode::Refuse => AutofocusPolicy::Refuse,
             AutofocusMode::Allow => AutofocusPolicy::Allow,
         },
-        allow_ram_target: c.allow_ram_target,
-        stop_holders: c.stop_holders,
-        serial: c.serial.clone(),
-        host_rss_limit: c
+        allow_ram_target: g.allow_ram_target,
+        stop_holders: g.stop_holders,
+        serial: g.serial.clone(),
+        host_rss_limit: g
             .host_rss_limit_mb
             .map(|mb| (mb * (1u64 << 20) as f64) as u64),
         ..d
@@ -169,7 +172,7 @@ pub fn gphoto2_camera(
         std::fs::create_dir_all(home).map_err(|e| BackendError {
             device: "camera",
             backend: "gphoto2".into(),
-            reason: format!("camera.home: {}: {e}", home.display()),
+            reason: format!("camera.gphoto2.home: {}: {e}", home.display()),
         })?;
     }
     Ok(Arc::new(move || {
@@ -187,8 +190,9 @@ mod tests {
             "/../../config/rig.sim.toml"
         ))
         .unwrap();
-        let mut cfg =
-            RigConfig::from_toml_str(&text, std::path::Path::new("rig.sim.toml")).unwrap();
+        // Read, not checked: its `lab` model is refused by a build without
+        // the virtual lab, and these tests replace its camera anyway.
+        let mut cfg: RigConfig = toml::from_str(&text).unwrap();
         let c: crate::config::CameraConfig = toml::from_str(camera).unwrap();
         cfg.camera = c;
         cfg
@@ -200,13 +204,21 @@ mod tests {
     fn engine_deadlines_exceed_the_backends_whole_retry_budget() {
         use crate::supervise::{call_deadline, NEST_MARGIN};
         use devices::CameraOp;
-        let base = "backend = \"gphoto2\"\nmodel = \"PTP/IP Camera\"\nport = \"usb:001,002\"\nhost = [\"h\"]";
-        for extra in [
-            "",
-            "\ncall_timeout_s = 1.0\nopen_timeout_s = 60.0\ncapture_timeout_s = 5.0",
-            "\ncall_timeout_s = 120.0\ncapture_timeout_s = 1.0\ncomplete_grace_s = 0.5",
+        let base = "backend = \"gphoto2\"\nport = \"usb:001,002\"";
+        let table = "[gphoto2]\nmodel = \"PTP/IP Camera\"\nhost = [\"h\"]";
+        for (camera, gphoto2) in [
+            ("", ""),
+            (
+                "\ncall_timeout_s = 1.0",
+                "\nopen_timeout_s = 60.0\ncapture_timeout_s = 5.0",
+            ),
+            (
+                "\ncall_timeout_s = 120.0",
+                "\ncapture_timeout_s = 1.0\ncomplete_grace_s = 0.5",
+            ),
         ] {
-            let rig = cfg(&format!("{base}{extra}"));
+            let extra = format!("{camera}{gphoto2}");
+            let rig = cfg(&format!("{base}{camera}\n{table}{gphoto2}"));
             let g = gphoto2_config(&rig).unwrap();
             let timeout = Duration::from_secs_f64(rig.camera.call_timeout_s);
             for (op, expected) in [
@@ -231,7 +243,7 @@ mod tests {
         // 1/10 s capture may take the backend 9 x 30.1 + 7.75 (busy
         // pauses 0.25 .. 2 s) + 2 x (30 + 2 x 30 + 0.5) = 459.65 s; the
         // engine waits 464.65 s.
-        let g = gphoto2_config(&cfg(base)).unwrap();
+        let g = gphoto2_config(&cfg(&format!("{base}\n{table}"))).unwrap();
         let b = g.call_budget(CameraOp::Capture, Duration::from_millis(100));
         assert_eq!(b, Duration::from_millis(459_650));
         assert_eq!(
@@ -248,7 +260,7 @@ mod tests {
     #[test]
     fn settings_come_from_the_configuration_and_bad_ones_are_named() {
         let g = gphoto2_config(&cfg(
-            "backend = \"gphoto2\"\nmodel = \"PTP/IP Camera\"\nport = \"ptpip:127.0.0.1:15740:15741\"\n\
+            "backend = \"gphoto2\"\nport = \"ptpip:127.0.0.1:15740:15741\"\n[gphoto2]\nmodel = \"PTP/IP Camera\"\n\
              open_timeout_s = 5.0\nhost = [\"/usr/bin/host\", \"camera-host\"]\nhome = \"/tmp/h\"",
         ))
         .unwrap();
@@ -260,18 +272,18 @@ mod tests {
         let e = gphoto2_config(&cfg("backend = \"gphoto2\"\nport = \"usb:001,002\""))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("camera.model"), "{e}");
+        assert!(e.contains("camera.gphoto2.model"), "{e}");
         let e = gphoto2_config(&cfg(
-            "backend = \"gphoto2\"\nmodel = \"x\"\nport = \"serial:/dev/ttyS0\"\nhost = [\"h\"]",
+            "backend = \"gphoto2\"\nport = \"serial:/dev/ttyS0\"\n[gphoto2]\nmodel = \"x\"\nhost = [\"h\"]",
         ))
         .unwrap_err()
         .to_string();
         assert!(e.contains("camera.port"), "{e}");
         let e = gphoto2_config(&cfg(
-            "backend = \"gphoto2\"\nmodel = \"x\"\nport = \"usb:1,2\"\nhost = [\"h\"]\ncapture_timeout_s = -1.0",
+            "backend = \"gphoto2\"\nport = \"usb:1,2\"\n[gphoto2]\nmodel = \"x\"\nhost = [\"h\"]\ncapture_timeout_s = -1.0",
         ))
         .unwrap_err()
         .to_string();
-        assert!(e.contains("capture_timeout_s"), "{e}");
+        assert!(e.contains("camera.gphoto2.capture_timeout_s"), "{e}");
     }
 }

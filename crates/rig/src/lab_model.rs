@@ -21,7 +21,8 @@
 //! uninterrupted one. The refresh phase still varies from shot to shot, so
 //! short exposures catch the partial scans a real CRT shows.
 
-use devices::sim::{CameraView, PhotoModel, ShotRequest, ShotTiming};
+use devices::sim::faults::CameraCall;
+use devices::sim::{CameraView, FaultSource, PhotoModel, ShotRequest, ShotTiming, SimFault};
 use devices::{CapturedFile, ExposureSettings, ImageFormat};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -193,6 +194,65 @@ pub fn shared_lab(spec: &LabSpec) -> vlab::Result<Arc<Lab>> {
     }
     labs.push((key, lab.clone()));
     Ok(lab)
+}
+
+/// The virtual lab's fault plan ([`vlab::FaultPlan`]) as the simulated
+/// camera's fault source: the plan decides, call by call, which fault of the
+/// lab's modes (busy, I/O error, hang, disconnect with a new USB address,
+/// stale file, crash; card-full when scripted) the call acts out, from its
+/// script and its seeded rates; `sim.faults.crash_at` adds camera process
+/// crashes at chosen call numbers (counted over every call).
+pub struct LabFaults {
+    plan: vlab::FaultPlan,
+    rng: vlab::Rng,
+    crash_at: Vec<u64>,
+}
+
+impl LabFaults {
+    /// The plan of the lab's fault configuration (for `sim.faults`, its
+    /// `SimFaultsConfig::lab_fault_config`), its draws seeded by `seed`,
+    /// with crashes at the call numbers `crash_at`. The lab's own types,
+    /// not the configuration's: the lab model knows nothing of the file.
+    pub fn new(
+        faults: vlab::faults::FaultConfig,
+        seed: u64,
+        crash_at: Vec<u64>,
+    ) -> vlab::Result<LabFaults> {
+        Ok(LabFaults {
+            plan: vlab::FaultPlan::new(faults)?,
+            rng: vlab::Rng::new(seed),
+            crash_at,
+        })
+    }
+
+    /// The plan (faults fired so far, calls counted per operation).
+    pub fn plan(&self) -> &vlab::FaultPlan {
+        &self.plan
+    }
+}
+
+impl FaultSource for LabFaults {
+    fn next(&mut self, call_idx: u64, call: CameraCall) -> Option<SimFault> {
+        if self.crash_at.contains(&call_idx) {
+            return Some(SimFault::Crash);
+        }
+        let op = match call {
+            CameraCall::SetExposure => vlab::CameraOp::SetExposure,
+            CameraCall::Capture => vlab::CameraOp::Capture,
+            CameraCall::Health => vlab::CameraOp::Health,
+        };
+        Some(match self.plan.next_fault(op, &mut self.rng)? {
+            vlab::FaultKind::Busy => SimFault::Busy,
+            vlab::FaultKind::IoError => SimFault::Io,
+            vlab::FaultKind::Hang => SimFault::Hang,
+            // Two reopen attempts fail before the camera is back on the bus,
+            // at a new address.
+            vlab::FaultKind::Disconnect => SimFault::Disconnect { reopen_failures: 2 },
+            vlab::FaultKind::CardFull => SimFault::CardFull,
+            vlab::FaultKind::StaleFile => SimFault::StaleFile,
+            vlab::FaultKind::Crash => SimFault::Crash,
+        })
+    }
 }
 
 #[cfg(test)]

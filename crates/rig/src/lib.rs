@@ -60,6 +60,7 @@ pub mod engine;
 #[cfg(feature = "gphoto2")]
 pub mod gphoto2_backend;
 pub mod journal;
+#[cfg(feature = "sim")]
 pub mod lab_model;
 pub mod merge;
 pub mod operator;

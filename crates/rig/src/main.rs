@@ -92,8 +92,10 @@ fn main() -> anyhow::Result<()> {
             // libgphoto2 keeps its settings under HOME: the session's own,
             // not the operator's (set after opening: not part of the plan).
             let mut cfg = cfg;
-            if cfg.camera.backend == "gphoto2" && cfg.camera.home.is_none() {
-                cfg.camera.home = Some(session.join("gphoto2"));
+            if cfg.camera.backend == rig::config::CameraKind::Gphoto2
+                && cfg.camera.gphoto2.home.is_none()
+            {
+                cfg.camera.gphoto2.home = Some(session.join("gphoto2"));
             }
             let devices = rig::backends::build(&cfg)?;
             let mut engine = rig::Engine::new(s, devices, auto_confirm);

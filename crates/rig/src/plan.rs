@@ -539,6 +539,7 @@ places = 2
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn estimate_counts_photographs_and_time() {
         let cfg = small();
         let plan = Plan::from_config(&cfg).unwrap();
@@ -575,6 +576,7 @@ places = 2
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn crt_short_exposures_are_refused_or_rounded_and_the_summary_says_which() {
         let text = |policy: &str, frames: &str| {
             format!(
@@ -654,6 +656,7 @@ short_exposures = "{policy}"
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn refuses_when_disk_too_small_and_hash_tracks_decisive_fields() {
         let mut cfg = small();
         let plan = Plan::from_config(&cfg).unwrap();

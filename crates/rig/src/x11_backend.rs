@@ -191,6 +191,7 @@ model = "toy"
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn the_example_configuration_documents_the_display_keys() {
         let path = Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),

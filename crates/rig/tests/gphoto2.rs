@@ -80,10 +80,10 @@ fn sim_body(format: devices::ImageFormat) -> SimServer {
 fn gphoto2_camera(port: &str, home: &Path, extra: &str) -> String {
     format!(
         "camera|backend = \"gphoto2\"\n\
-         camera|model = \"PTP/IP Camera\"\n\
+         camera.gphoto2|model = \"PTP/IP Camera\"\n\
          camera|port = \"{port}\"\n\
-         camera|host = [\"{}\", \"camera-host\"]\n\
-         camera|home = \"{}\"\n{extra}",
+         camera.gphoto2|host = [\"{}\", \"camera-host\"]\n\
+         camera.gphoto2|home = \"{}\"\n{extra}",
         env!("CARGO_BIN_EXE_rig"),
         home.display()
     )
@@ -206,13 +206,13 @@ fn two_runs(dir: &Path, format: devices::ImageFormat, extra: &str) {
     let camera = gphoto2_camera(
         &server.gphoto_port(),
         &dir.join("home"),
-        "camera|open_timeout_s = 20.0\n\
-         camera|capture_timeout_s = 20.0\n",
+        "camera.gphoto2|open_timeout_s = 20.0\n\
+         camera.gphoto2|capture_timeout_s = 20.0\n",
     );
     let cfg_gp =
         RigConfig::from_toml_str(&common::apply(&text, &camera), Path::new("gphoto2.toml"))
             .unwrap();
-    assert_eq!(cfg_gp.camera.backend, "gphoto2");
+    assert_eq!(cfg_gp.camera.backend, rig::config::CameraKind::Gphoto2);
     let devices = rig::backends::build(&cfg_gp).unwrap();
     assert!(devices.virtual_clock.is_none(), "gphoto2 runs in real time");
     let lab = devices.sim.clone().expect("the simulated display's lab");
@@ -443,7 +443,9 @@ fn standalone_body(screen: &Path, format: &str) -> (Child, String) {
         .unwrap();
     let stdout = child.stdout.take().unwrap();
     let mut line = String::new();
-    std::io::BufReader::new(stdout).read_line(&mut line).unwrap();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .unwrap();
     let port = line
         .trim()
         .strip_prefix("ptpip-sim listening on ")
@@ -477,8 +479,8 @@ fn a_ptpip_sim_process_photographs_what_the_rig_display_publishes_to_its_screen_
         &port,
         &dir.path().join("home"),
         &format!(
-            "camera|open_timeout_s = 20.0\n\
-             camera|capture_timeout_s = 60.0\n\
+            "camera.gphoto2|open_timeout_s = 20.0\n\
+             camera.gphoto2|capture_timeout_s = 60.0\n\
              display|screen_file = \"{}\"\n",
             screen.display()
         ),
@@ -579,7 +581,8 @@ fn an_abandoned_camera_worker_and_its_host_are_gone_before_another_opens() {
     use devices::{CameraOp, VirtualClock};
     use rig::supervise::SupervisedCamera;
     let dir = common::tmp();
-    let (server, _cfg, factory) = body_and_factory(dir.path(), "camera|capture_timeout_s = 20.0\n");
+    let (server, _cfg, factory) =
+        body_and_factory(dir.path(), "camera.gphoto2|capture_timeout_s = 20.0\n");
     let clock = VirtualClock::new();
     let mut cam = SupervisedCamera::new(factory, Arc::new(clock.clone()), Duration::from_secs(30));
     let s = one_125();
@@ -690,8 +693,8 @@ fn unattended_against(
         &dir.path().join("home"),
         &format!(
             "camera|call_timeout_s = 2.0\n\
-             camera|open_timeout_s = 4.0\n\
-             camera|capture_timeout_s = 3.0\n\
+             camera.gphoto2|open_timeout_s = 4.0\n\
+             camera.gphoto2|capture_timeout_s = 3.0\n\
              recovery|busy_retries = 1\n\
              recovery|backoff_s = 0.05\n\
              recovery|backoff_max_s = 0.1\n\
@@ -833,8 +836,8 @@ fn canon_run(dir: &Path, server: &SimServer, scan: &str, extra: &str) -> CanonRu
         &format!(
             "camera|format = \"raw\"\n\
              camera|call_timeout_s = 3.0\n\
-             camera|open_timeout_s = 4.0\n\
-             camera|capture_timeout_s = 4.0\n\
+             camera.gphoto2|open_timeout_s = 4.0\n\
+             camera.gphoto2|capture_timeout_s = 4.0\n\
              camera|power_cycle = [\"touch\", \"{}\"]\n\
              camera|power_cycle_settle_s = 0.2\n\
              camera|power_cycle_wait_s = 10.0\n\
@@ -988,7 +991,7 @@ fn every_field_fault(scan: &str, seed: u64) -> (CanonRun, ptpip_sim::FaultCounts
         dir.path(),
         &server,
         scan,
-        "camera|host_rss_limit_mb = 400.0\n",
+        "camera.gphoto2|host_rss_limit_mb = 400.0\n",
     );
     let counts = server.camera().fault_counts();
     eprintln!(

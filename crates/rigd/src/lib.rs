@@ -21,6 +21,9 @@
 //!   `Type=notify` units; [`logs`]: tracing to stderr (text or JSON) and a
 //!   ring of recent lines for `rigctl logs`.
 //! - [`status`]: the [`DaemonStatus`] snapshot and its terminal rendering.
+//! - `demo` (with the `sim` feature, on by default): the whole simulated
+//!   scan of `rigd demo` in the virtual lab, graded against its ground
+//!   truth.
 //! - [`web`]: the live dashboard (`rigd run --web`) and the relighting
 //!   viewer (`rigd view`), over HTTP on loopback.
 //!
@@ -32,6 +35,7 @@
 pub mod config;
 pub mod control;
 pub mod daemon;
+#[cfg(feature = "sim")]
 pub mod demo;
 pub mod dryrun;
 pub mod engine;

@@ -86,7 +86,7 @@ fn a_side_through_xvfb_and_the_photodiode_matches_the_in_process_run() {
     let cfg_path = dir.path().join("rig.fullstack.toml");
     std::fs::write(&cfg_path, full_text).unwrap();
     let full_cfg = RigConfig::load(&cfg_path).unwrap();
-    assert_eq!(full_cfg.display.backend, "x11");
+    assert_eq!(full_cfg.display.backend.as_str(), "x11");
     assert!(full_cfg.photodiode.is_some());
     let devices = rig::backends::build_with_clock(&full_cfg, clock.clone()).unwrap();
     // The lag was measured once, at build: three trials of black (five

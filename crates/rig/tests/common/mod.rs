@@ -33,6 +33,10 @@ pub fn apply(text: &str, extra: &str) -> String {
         let (table, kv) = line.split_once('|').unwrap_or(("", line));
         let key = kv.split('=').next().unwrap().trim();
         let header = format!("[{table}]\n");
+        if !table.is_empty() && !out.contains(&header) {
+            // A table the text leaves out (a backend's own) goes at the end.
+            out = format!("{}\n{header}", out.trim_end());
+        }
         let start = if table.is_empty() {
             0
         } else {

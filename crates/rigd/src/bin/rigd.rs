@@ -140,6 +140,7 @@ fn main() -> anyhow::Result<()> {
     rigd::logs::init(args.log_format, &ring);
     match args.cmd {
         Cmd::Run(run) => run_daemon(run, ring),
+        #[cfg(feature = "sim")]
         Cmd::Demo { out } => {
             let exe = std::env::current_exe().context("locating the rigd executable")?;
             let report = rigd::demo::run(&out, &exe)?;
@@ -153,6 +154,12 @@ fn main() -> anyhow::Result<()> {
             );
             Ok(())
         }
+        #[cfg(not(feature = "sim"))]
+        Cmd::Demo { out } => anyhow::bail!(
+            "the demo runs in the virtual lab, which this build leaves out: build rigd with the \
+             `sim` cargo feature (`--features sim`) to write {}",
+            out.display()
+        ),
         Cmd::View(view) => run_viewer(view),
         Cmd::MergeSide { session, side } => {
             let entry = rigd::steps::merge_side(&session, side).unwrap_or_else(|e| step_failed(e));

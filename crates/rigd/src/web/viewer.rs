@@ -10,6 +10,10 @@
 //! builds a queue; the page itself keeps at most one request in flight and
 //! sends only the latest position when it returns.
 //!
+//! The virtual lab's parts (its ground truth and its procedural maps) are
+//! there in builds with the `sim` feature; without it the viewer shows the
+//! fields under the maps of `--env-dir` and uploads, with no ground truth.
+//!
 //! Environment maps come from the virtual lab's procedural ones, from a
 //! directory (`--env-dir`) and from uploads (`.exr` or `.hdr`, at most
 //! [`UPLOAD_MAX_BYTES`], read by `hemi`'s readers within
@@ -185,12 +189,20 @@ pub struct Viewer {
     token: Token,
 }
 
+/// The ground truth of a virtual-lab session: the lab's transport.
+#[cfg(feature = "sim")]
+pub type GroundTruth = Arc<vlab::Lab>;
+/// Without the virtual lab compiled in (the `sim` feature) there is no
+/// ground truth: no value of this type exists.
+#[cfg(not(feature = "sim"))]
+pub type GroundTruth = std::convert::Infallible;
+
 /// Whether the ground truth is there.
 pub enum TruthState {
     /// Being precomputed.
     Computing,
     /// The virtual lab's transport of the session's configuration.
-    Ready(Arc<vlab::Lab>),
+    Ready(GroundTruth),
     /// Not available, and why.
     None(String),
 }
@@ -209,12 +221,7 @@ impl Viewer {
 
     /// The viewer of fields already laid out.
     pub fn new(fields: Fields, opts: &ViewerOptions) -> Result<Viewer, WebError> {
-        let mut envs = Vec::new();
-        for name in vlab::envmaps::NAMES {
-            let env = vlab::envmaps::by_name(name, LAB_MAP_SIZE.0, LAB_MAP_SIZE.1)
-                .map_err(|e| WebError::Viewer(e.to_string()))?;
-            envs.push((name.to_string(), Arc::new(env)));
-        }
+        let mut envs = lab_maps()?;
         if let Some(dir) = &opts.env_dir {
             let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
                 .map_err(|e| WebError::Viewer(format!("{}: {e}", dir.display())))?
@@ -251,15 +258,8 @@ impl Viewer {
         {
             let truth = truth.clone();
             std::thread::spawn(move || {
-                let state = match lab_of_session(&config) {
-                    Ok(lab)
-                        if (lab.transport.width(), lab.transport.height()) == (width, height) =>
-                    {
-                        TruthState::Ready(lab)
-                    }
-                    Ok(_) => {
-                        TruthState::None("the virtual lab's camera differs from the fields'".into())
-                    }
+                let state = match truth_of_session(&config, (width, height)) {
+                    Ok(truth) => TruthState::Ready(truth),
                     Err(e) => TruthState::None(e),
                 };
                 *truth.write().unwrap_or_else(|e| e.into_inner()) = state;
@@ -390,17 +390,71 @@ impl Drop for Viewer {
     }
 }
 
-fn lab_of_session(config: &Path) -> Result<Arc<vlab::Lab>, String> {
+/// The virtual lab's procedural environment maps, at [`LAB_MAP_SIZE`]
+/// (none without the `sim` feature).
+fn lab_maps() -> Result<Vec<(String, Arc<EnvMap>)>, WebError> {
+    #[cfg(feature = "sim")]
+    {
+        vlab::envmaps::NAMES
+            .iter()
+            .map(|name| {
+                vlab::envmaps::by_name(name, LAB_MAP_SIZE.0, LAB_MAP_SIZE.1)
+                    .map(|env| (name.to_string(), Arc::new(env)))
+                    .map_err(|e| WebError::Viewer(e.to_string()))
+            })
+            .collect()
+    }
+    #[cfg(not(feature = "sim"))]
+    Ok(Vec::new())
+}
+
+/// The ground truth of the session configured by `config`, whose fields
+/// are `camera` pixels wide and high; or why there is none.
+fn truth_of_session(config: &Path, camera: (usize, usize)) -> Result<GroundTruth, String> {
     if !config.exists() {
         return Err(format!(
             "{}: no configuration, so no ground truth",
             config.display()
         ));
     }
-    let cfg = rig::RigConfig::load(config).map_err(|e| e.to_string())?;
-    let cube = cfg.hemicube().map_err(|e| e.to_string())?;
-    rig::backends::lab_of(&cfg, &cube)
-        .map_err(|e| format!("no ground truth (not a virtual-lab session): {e}"))
+    #[cfg(feature = "sim")]
+    {
+        let cfg = rig::RigConfig::load(config).map_err(|e| e.to_string())?;
+        let cube = cfg.hemicube().map_err(|e| e.to_string())?;
+        let lab = rig::backends::lab_of(&cfg, &cube)
+            .map_err(|e| format!("no ground truth (not a virtual-lab session): {e}"))?;
+        if (lab.transport.width(), lab.transport.height()) != camera {
+            return Err("the virtual lab's camera differs from the fields'".into());
+        }
+        Ok(lab)
+    }
+    #[cfg(not(feature = "sim"))]
+    {
+        let _ = camera;
+        Err("this build has no virtual lab (the `sim` cargo feature), so no ground truth".into())
+    }
+}
+
+/// The ground truth under `env`, turned by `rotation` radians and scaled
+/// by `exposure`.
+fn render_truth(
+    truth: &GroundTruth,
+    env: &EnvMap,
+    rotation: f64,
+    exposure: f64,
+) -> Result<RgbImage, String> {
+    #[cfg(feature = "sim")]
+    {
+        truth
+            .transport
+            .ground_truth(env, rotation, exposure)
+            .map_err(|e| e.to_string())
+    }
+    #[cfg(not(feature = "sim"))]
+    {
+        let _ = (env, rotation, exposure);
+        match *truth {}
+    }
 }
 
 /// A relight request's parameters.
@@ -535,8 +589,13 @@ async fn render(
                 .relight(&view.sides, &env, view.rotation_deg, exposure)
                 .map_err(|e| (StatusCode::BAD_REQUEST, e.to_string()))?
         } else {
-            let lab = match &*v.truth.read().unwrap_or_else(|e| e.into_inner()) {
-                TruthState::Ready(lab) => lab.clone(),
+            // Rendered under the read lock: the state is written once, when
+            // the precomputation ends, so no reader waits on another.
+            match &*v.truth.read().unwrap_or_else(|e| e.into_inner()) {
+                TruthState::Ready(truth) => {
+                    render_truth(truth, &env, view.rotation_deg.to_radians(), exposure)
+                        .map_err(|e| (StatusCode::BAD_REQUEST, e))?
+                }
                 TruthState::Computing => {
                     return Err((
                         StatusCode::SERVICE_UNAVAILABLE,
@@ -544,10 +603,7 @@ async fn render(
                     ))
                 }
                 TruthState::None(why) => return Err((StatusCode::NOT_FOUND, why.clone())),
-            };
-            lab.transport
-                .ground_truth(&env, view.rotation_deg.to_radians(), exposure)
-                .map_err(|e| (StatusCode::BAD_REQUEST, e.to_string()))?
+            }
         };
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         // Both pictures scale to the relit one's white at rotation 0 and
