@@ -129,7 +129,7 @@ fn main() -> anyhow::Result<()> {
         Command::MergeSide { session, side } => {
             let text = std::fs::read_to_string(session.join("config.toml"))
                 .with_context(|| format!("{}: not a session directory", session.display()))?;
-            let cfg = rig::RigConfig::from_toml_str(&text, &session.join("config.toml"))?;
+            let cfg = rig::RigConfig::from_session_toml_str(&text, &session.join("config.toml"))?;
             // The capture engine may own the session meanwhile: read only.
             let s = rig::Session::open_read_only(&session, &cfg)?;
             let entry = rig::merge_side(&s, side)?;

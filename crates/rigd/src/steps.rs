@@ -74,7 +74,7 @@ pub fn merge_side(session: &Path, side: Side) -> Result<SideEntry, StepError> {
         session: session.to_path_buf(),
         source,
     })?;
-    let cfg = rig::RigConfig::from_toml_str(&text, &cfg_path)?;
+    let cfg = rig::RigConfig::from_session_toml_str(&text, &cfg_path)?;
     // The daemon's engine owns the session while this worker runs: read only.
     let s = rig::Session::open_read_only(session, &cfg).map_err(|source| StepError::Session {
         session: session.to_path_buf(),

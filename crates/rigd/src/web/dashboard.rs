@@ -244,7 +244,8 @@ impl Shared {
         let cube = self
             .cube
             .get_or_init(|| {
-                let cfg = rig::RigConfig::load(&self.ctx.session.join("config.toml")).ok()?;
+                let cfg =
+                    rig::RigConfig::load_session(&self.ctx.session.join("config.toml")).ok()?;
                 cfg.hemicube().ok()
             })
             .as_ref()?;

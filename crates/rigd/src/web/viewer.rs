@@ -419,7 +419,7 @@ fn truth_of_session(config: &Path, camera: (usize, usize)) -> Result<GroundTruth
     }
     #[cfg(feature = "sim")]
     {
-        let cfg = rig::RigConfig::load(config).map_err(|e| e.to_string())?;
+        let cfg = rig::RigConfig::load_session(config).map_err(|e| e.to_string())?;
         let cube = cfg.hemicube().map_err(|e| e.to_string())?;
         let lab = rig::backends::lab_of(&cfg, &cube)
             .map_err(|e| format!("no ground truth (not a virtual-lab session): {e}"))?;
