@@ -92,8 +92,10 @@ fn main() -> anyhow::Result<()> {
             // libgphoto2 keeps its settings under HOME: the session's own,
             // not the operator's (set after opening: not part of the plan).
             let mut cfg = cfg;
-            if cfg.camera.backend == "gphoto2" && cfg.camera.home.is_none() {
-                cfg.camera.home = Some(session.join("gphoto2"));
+            if cfg.camera.backend == rig::config::CameraKind::Gphoto2
+                && cfg.camera.gphoto2.home.is_none()
+            {
+                cfg.camera.gphoto2.home = Some(session.join("gphoto2"));
             }
             let devices = rig::backends::build(&cfg)?;
             let mut engine = rig::Engine::new(s, devices, auto_confirm);
@@ -127,7 +129,7 @@ fn main() -> anyhow::Result<()> {
         Command::MergeSide { session, side } => {
             let text = std::fs::read_to_string(session.join("config.toml"))
                 .with_context(|| format!("{}: not a session directory", session.display()))?;
-            let cfg = rig::RigConfig::from_toml_str(&text, &session.join("config.toml"))?;
+            let cfg = rig::RigConfig::from_session_toml_str(&text, &session.join("config.toml"))?;
             // The capture engine may own the session meanwhile: read only.
             let s = rig::Session::open_read_only(&session, &cfg)?;
             let entry = rig::merge_side(&s, side)?;

@@ -567,6 +567,7 @@ places = 2
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn estimate_counts_photographs_and_time() {
         let cfg = small();
         let plan = Plan::from_config(&cfg).unwrap();
@@ -603,6 +604,7 @@ places = 2
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn crt_short_exposures_are_refused_or_rounded_and_the_summary_says_which() {
         let text = |policy: &str, frames: &str| {
             format!(
@@ -682,6 +684,7 @@ short_exposures = "{policy}"
     }
 
     #[test]
+    #[cfg_attr(not(feature = "sim"), ignore = "needs the virtual lab (feature `sim`)")]
     fn refuses_when_disk_too_small_and_hash_tracks_decisive_fields() {
         let mut cfg = small();
         let plan = Plan::from_config(&cfg).unwrap();
