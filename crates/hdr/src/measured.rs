@@ -55,7 +55,7 @@ impl MeasuredNoise {
     /// `dark_level` and at or above `saturation_level` are left out (their
     /// noise is clipped). A global change of brightness between the two
     /// (a monitor's refresh phase) is not noise of a shot and is removed
-    /// per level.
+    /// first.
     pub fn measure(
         a: &Shot,
         b: &Shot,
@@ -94,14 +94,6 @@ impl MeasuredNoise {
         }
         let lin = curve.linear_tables();
         let steps = curve.step_tables();
-        let clipped = |z: u8| z <= dark_level || z >= saturation_level;
-        // The pairs of samples both shots measured, per channel.
-        let pairs = |c: usize| {
-            da.chunks_exact(3)
-                .zip(db.chunks_exact(3))
-                .map(move |(pa, pb)| (pa[c], pb[c]))
-                .filter(|&(za, zb)| !clipped(za) && !clipped(zb))
-        };
         let mut noise = MeasuredNoise {
             iso: ea.iso,
             encoding: [0.0; 3],
@@ -110,53 +102,13 @@ impl MeasuredNoise {
             levels_used: [0; 3],
         };
         for c in 0..3 {
-            let y = |z: u8| lin[c][z as usize] as f64;
-            // A change of the whole picture's brightness between the two
-            // (a monitor's refresh phase, a flicker) is a gain, not noise:
-            // `b` is scaled to `a` before they are compared.
-            let (sa, sb) = pairs(c).fold((0.0, 0.0), |(sa, sb), (za, zb)| (sa + y(za), sb + y(zb)));
-            let gain = if sa > 0.0 && sb > 0.0 { sa / sb } else { 1.0 };
-            let mut bins = vec![Bin::default(); 511];
-            for (za, zb) in pairs(c) {
-                let (ya, yb) = (y(za), y(zb));
-                let (qa, qb) = (steps[c][za as usize] as f64, steps[c][zb as usize] as f64);
-                let bin = &mut bins[za as usize + zb as usize];
-                let d = ya - gain * yb;
-                bin.n += 1;
-                bin.d += d;
-                bin.d2 += d * d;
-                bin.y += 0.5 * (ya + yb);
-                bin.step2 += 0.5 * (qa * qa + qb * qb);
-            }
-            // Neighbouring half-levels pooled until each group holds
-            // enough pairs (small pictures spread few pixels over many
-            // levels).
-            let mut groups = Vec::new();
-            let mut acc = Bin::default();
-            for b in bins.iter().filter(|b| b.n > 0) {
-                acc.n += b.n;
-                acc.d += b.d;
-                acc.d2 += b.d2;
-                acc.y += b.y;
-                acc.step2 += b.step2;
-                if acc.n >= MIN_PAIRS_PER_BIN {
-                    groups.push(acc);
-                    acc = Bin::default();
-                }
-            }
-            // Per group: the sample variance of one shot (the difference
-            // holds `1 + gain²` of it), its regressors, and its degrees of
-            // freedom.
-            let rows: Vec<([f64; 3], f64, f64)> = groups
-                .iter()
-                .map(|b| {
-                    let n = b.n as f64;
-                    let mean = b.d / n;
-                    let var =
-                        ((b.d2 / n - mean * mean) * n / (n - 1.0)).max(0.0) / (1.0 + gain * gain);
-                    ([b.step2 / n, 1.0, b.y / n], var, n - 1.0)
-                })
-                .collect();
+            let levels = Levels {
+                lin: &lin[c],
+                steps: &steps[c],
+                dark: dark_level,
+                saturation: saturation_level,
+            };
+            let rows = levels.rows(da, db, c);
             if rows.len() < MIN_BINS {
                 return Err(Error::Bracket(format!(
                     "noise measurement: channel {} of {} and {} has {} groups of levels with {} or more pixels, {} are needed; photograph a picture with a wider range of levels",
@@ -222,6 +174,75 @@ impl MeasuredNoise {
             }
         }
         Ok(())
+    }
+}
+
+/// One channel's decoding tables and the levels a measurement leaves out.
+struct Levels<'a> {
+    lin: &'a [f32; crate::response::N_LEVELS],
+    steps: &'a [f32; crate::response::N_LEVELS],
+    dark: u8,
+    saturation: u8,
+}
+
+impl Levels<'_> {
+    /// Per group of neighbouring levels of channel `c`: the sample variance
+    /// of one shot, its regressors `[step², 1, y]` and its degrees of
+    /// freedom, from the pairs of samples both shots measured.
+    fn rows(&self, da: &[u8], db: &[u8], c: usize) -> Vec<([f64; 3], f64, f64)> {
+        let clipped = |z: u8| z <= self.dark || z >= self.saturation;
+        let pairs = || {
+            da.chunks_exact(3)
+                .zip(db.chunks_exact(3))
+                .map(move |(pa, pb)| (pa[c], pb[c]))
+                .filter(|&(za, zb)| !clipped(za) && !clipped(zb))
+        };
+        let y = |z: u8| self.lin[z as usize] as f64;
+        // A change of the whole picture's brightness between the two (a
+        // monitor's refresh phase, a flicker) is a gain, not noise: `b` is
+        // scaled to `a` before they are compared.
+        let (sa, sb) = pairs().fold((0.0, 0.0), |(sa, sb), (za, zb)| (sa + y(za), sb + y(zb)));
+        let gain = if sa > 0.0 && sb > 0.0 { sa / sb } else { 1.0 };
+        let mut bins = vec![Bin::default(); 511];
+        for (za, zb) in pairs() {
+            let (ya, yb) = (y(za), y(zb));
+            let (qa, qb) = (
+                self.steps[za as usize] as f64,
+                self.steps[zb as usize] as f64,
+            );
+            let bin = &mut bins[za as usize + zb as usize];
+            let d = ya - gain * yb;
+            bin.n += 1;
+            bin.d += d;
+            bin.d2 += d * d;
+            bin.y += 0.5 * (ya + yb);
+            bin.step2 += 0.5 * (qa * qa + qb * qb);
+        }
+        // Neighbouring half-levels pooled until each group holds enough
+        // pairs (small pictures spread few pixels over many levels).
+        let mut groups = Vec::new();
+        let mut acc = Bin::default();
+        for b in bins.iter().filter(|b| b.n > 0) {
+            acc.n += b.n;
+            acc.d += b.d;
+            acc.d2 += b.d2;
+            acc.y += b.y;
+            acc.step2 += b.step2;
+            if acc.n >= MIN_PAIRS_PER_BIN {
+                groups.push(acc);
+                acc = Bin::default();
+            }
+        }
+        // The difference holds `1 + gain²` of one shot's variance.
+        groups
+            .iter()
+            .map(|b| {
+                let n = b.n as f64;
+                let mean = b.d / n;
+                let var = ((b.d2 / n - mean * mean) * n / (n - 1.0)).max(0.0) / (1.0 + gain * gain);
+                ([b.step2 / n, 1.0, b.y / n], var, n - 1.0)
+            })
+            .collect()
     }
 }
 

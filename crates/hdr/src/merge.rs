@@ -543,6 +543,85 @@ fn ascii(s: &str) -> String {
         .collect()
 }
 
+/// A channel's refined estimate: radiance, its variance, and the χ² of its
+/// first two samples (negative with fewer).
+struct Refined {
+    x: f64,
+    v: f64,
+    chi2: f32,
+}
+
+/// Refines the first estimate `x` of channel `c`: variances at the
+/// predicted signal; samples the estimate says should be saturated are
+/// dropped too (unless the pixel has one sample only), so that noise just
+/// below saturation does not bias the bright end low. `None` when no
+/// sample is left.
+#[inline]
+fn refine(
+    shots: &[Prepared],
+    scratch: &[Sample],
+    c: usize,
+    x: f64,
+    several: bool,
+    weighting: Weighting,
+) -> Option<Refined> {
+    let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
+    // The radiance and variance of the first two samples used: their
+    // difference measures the consistency of the stated noise whatever the
+    // number of samples.
+    let mut used = 0usize;
+    let mut first = [(0f64, 0f64); 2];
+    for (s, &Sample { y, q, state, h, .. }) in shots.iter().zip(scratch.iter()) {
+        if state != State::Valid {
+            continue;
+        }
+        let pred = x * s.tau;
+        // A sample near the top that the estimate puts at or above it is
+        // taken for a clipped one.
+        let clipped = pred >= s.y_sat[c] * 1.02 || (y as f64 >= s.y_clip[c] && pred >= s.y_clip[c]);
+        if clipped && several {
+            continue;
+        }
+        let var_y = s.variance(c, pred, q);
+        if used < 2 {
+            first[used] = (y as f64 * s.inv_tau, var_y * s.inv_tau * s.inv_tau);
+        }
+        used += 1;
+        match weighting {
+            // Inverse variance: the variance of the mean is 1 / Σw, so only
+            // one division per sample is needed.
+            Weighting::Noise => {
+                let w = s.tau * s.tau / var_y;
+                sw += w;
+                swx += w * y as f64 * s.inv_tau;
+            }
+            Weighting::Hat => {
+                let w = h as f64;
+                sw += w;
+                swx += w * y as f64 * s.inv_tau;
+                sw2v += w * w * var_y * s.inv_tau * s.inv_tau;
+            }
+        }
+    }
+    if sw <= 0.0 {
+        return None;
+    }
+    let (d, vd) = (first[0].0 - first[1].0, first[0].1 + first[1].1);
+    let chi2 = if used >= 2 && vd > 0.0 {
+        (d * d / vd) as f32
+    } else {
+        -1.0
+    };
+    Some(Refined {
+        x: swx / sw,
+        v: match weighting {
+            Weighting::Noise => 1.0 / sw,
+            Weighting::Hat => sw2v / (sw * sw),
+        },
+        chi2,
+    })
+}
+
 /// Merges one pixel: value, relative variance, confidence.
 #[inline]
 fn merge_pixel(
@@ -610,64 +689,13 @@ fn merge_pixel(
             var[c] = 0.0;
             continue;
         }
-        let mut x = swx / sw;
-        // Refine: variances at the predicted signal; samples the estimate
-        // says should be saturated are dropped too, so that noise just
-        // below saturation does not bias the bright end low.
-        let v: f64;
-        {
-            let (mut sw, mut swx, mut sw2v) = (0f64, 0f64, 0f64);
-            // The radiance and variance of the first two samples used:
-            // their difference measures the consistency of the stated
-            // noise whatever the number of samples.
-            let mut used = 0usize;
-            let mut first = [(0f64, 0f64); 2];
-            for (s, &Sample { y, q, state, h, .. }) in shots.iter().zip(scratch.iter()) {
-                if state != State::Valid {
-                    continue;
-                }
-                let pred = x * s.tau;
-                // A sample near the top that the estimate puts at or above
-                // it is taken for a clipped one.
-                let clipped =
-                    pred >= s.y_sat[c] * 1.02 || (y as f64 >= s.y_clip[c] && pred >= s.y_clip[c]);
-                if clipped && n_valid > 1 {
-                    continue;
-                }
-                let var_y = s.variance(c, pred, q);
-                if used < 2 {
-                    first[used] = (y as f64 * s.inv_tau, var_y * s.inv_tau * s.inv_tau);
-                }
-                used += 1;
-                match weighting {
-                    // Inverse variance: the variance of the mean is 1 / Σw,
-                    // so only one division per sample is needed.
-                    Weighting::Noise => {
-                        let w = s.tau * s.tau / var_y;
-                        sw += w;
-                        swx += w * y as f64 * s.inv_tau;
-                    }
-                    Weighting::Hat => {
-                        let w = h as f64;
-                        sw += w;
-                        swx += w * y as f64 * s.inv_tau;
-                        sw2v += w * w * var_y * s.inv_tau * s.inv_tau;
-                    }
-                }
+        match refine(shots, scratch, c, swx / sw, n_valid > 1, weighting) {
+            Some(Refined { x, v, chi2 }) => {
+                value[c] = x as f32;
+                var[c] = v;
+                pair_chi2[c] = chi2;
             }
-            if used >= 2 {
-                let (d, vd) = (first[0].0 - first[1].0, first[0].1 + first[1].1);
-                if vd > 0.0 {
-                    pair_chi2[c] = (d * d / vd) as f32;
-                }
-            }
-            if sw > 0.0 {
-                x = swx / sw;
-                v = match weighting {
-                    Weighting::Noise => 1.0 / sw,
-                    Weighting::Hat => sw2v / (sw * sw),
-                };
-            } else {
+            None => {
                 // Every sample lies where the estimate says the shot is
                 // saturated (8-bit levels ringing just below the
                 // saturation level): saturated in every shot, a lower
@@ -675,11 +703,8 @@ fn merge_pixel(
                 any_saturated_channel = true;
                 let bound = shots.iter().map(|s| s.y_sat[c] / s.tau).fold(0.0, f64::max);
                 value[c] = bound as f32;
-                continue;
             }
         }
-        value[c] = x as f32;
-        var[c] = v;
     }
     if any_saturated_channel {
         return (value, RELVAR_SATURATED, Confidence::Saturated);

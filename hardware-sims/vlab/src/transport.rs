@@ -707,53 +707,9 @@ impl Tracer<'_> {
                 *w = [c.x as f32, c.y as f32, c.z as f32];
             }
             for (si, list) in acc.sparse.iter_mut().enumerate() {
-                list.sort_unstable_by_key(|e| e.0);
-                let mut merged: Vec<FootprintEntry> = Vec::new();
-                let mut last: Option<(u32, DVec3)> = None;
-                for &(p, w) in list.iter() {
-                    match &mut last {
-                        Some((lp, lw)) if *lp == p => *lw += w,
-                        _ => {
-                            if let Some((lp, lw)) = last {
-                                merged.push(entry(lp, lw));
-                            }
-                            last = Some((p, w));
-                        }
-                    }
-                }
-                if let Some((lp, lw)) = last {
-                    merged.push(entry(lp, lw));
-                }
-                merged.retain(|e| e.weight.iter().any(|&c| c > 0.0));
-                out.sparse[si].push(merged);
+                out.sparse[si].push(merged_footprint(list));
             }
-            let st = acc.stats;
-            let material = if direct_monitor {
-                Material::Monitor
-            } else {
-                match surface {
-                    None => Material::Background,
-                    Some(Surface::Glass { .. }) => Material::Glass,
-                    Some(Surface::Metal { roughness, .. }) => {
-                        if roughness < crate::scene::MIRROR_ROUGHNESS {
-                            Material::Mirror
-                        } else {
-                            Material::Glossy
-                        }
-                    }
-                    Some(Surface::Diffuse(_)) => {
-                        if st.caustic > 0.25 * st.nee_visible.max(1e-30)
-                            && st.caustic > 0.02 * st.nee_unoccluded
-                        {
-                            Material::Caustic
-                        } else if st.nee_visible < 0.85 * st.nee_unoccluded {
-                            Material::Shadowed
-                        } else {
-                            Material::Diffuse
-                        }
-                    }
-                }
-            };
+            let material = material_of(direct_monitor, surface.as_ref(), &acc.stats);
             out.materials.push(material);
         }
         out
@@ -790,6 +746,60 @@ fn dot3(w: &[f32], m: &[f32]) -> [f32; 3] {
         out[i % 3] += a * b;
     }
     out
+}
+
+/// One pixel's footprint on a side: its (pixel, weight) contributions
+/// summed per monitor pixel, in pixel order, zero weights dropped.
+fn merged_footprint(list: &mut [(u32, DVec3)]) -> Vec<FootprintEntry> {
+    list.sort_unstable_by_key(|e| e.0);
+    let mut merged: Vec<FootprintEntry> = Vec::new();
+    let mut last: Option<(u32, DVec3)> = None;
+    for &(p, w) in list.iter() {
+        match &mut last {
+            Some((lp, lw)) if *lp == p => *lw += w,
+            _ => {
+                if let Some((lp, lw)) = last {
+                    merged.push(entry(lp, lw));
+                }
+                last = Some((p, w));
+            }
+        }
+    }
+    if let Some((lp, lw)) = last {
+        merged.push(entry(lp, lw));
+    }
+    merged.retain(|e| e.weight.iter().any(|&c| c > 0.0));
+    merged
+}
+
+/// The material class of a pixel from what its centre ray hit and what
+/// its paths saw (caustics and shadows of diffuse surfaces).
+fn material_of(direct_monitor: bool, surface: Option<&Surface>, st: &Stats) -> Material {
+    if direct_monitor {
+        return Material::Monitor;
+    }
+    match surface {
+        None => Material::Background,
+        Some(Surface::Glass { .. }) => Material::Glass,
+        Some(Surface::Metal { roughness, .. }) => {
+            if *roughness < crate::scene::MIRROR_ROUGHNESS {
+                Material::Mirror
+            } else {
+                Material::Glossy
+            }
+        }
+        Some(Surface::Diffuse(_)) => {
+            if st.caustic > 0.25 * st.nee_visible.max(1e-30)
+                && st.caustic > 0.02 * st.nee_unoccluded
+            {
+                Material::Caustic
+            } else if st.nee_visible < 0.85 * st.nee_unoccluded {
+                Material::Shadowed
+            } else {
+                Material::Diffuse
+            }
+        }
+    }
 }
 
 fn entry(p: u32, w: DVec3) -> FootprintEntry {
