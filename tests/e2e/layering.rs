@@ -352,9 +352,11 @@ fn without_test_modules(text: &str) -> String {
 }
 
 /// Byte offset just past the item starting in `text` (through its
-/// matching `}` or its `;`, whichever comes first at depth 0).
+/// matching `}` or its `;`, whichever comes first at depth 0; a `;` inside
+/// brackets, as in `[u32; 2]`, ends nothing).
 fn item_end(text: &str) -> Option<usize> {
     let mut depth = 0usize;
+    let mut nest = 0i32;
     let mut opened = false;
     let b = text.as_bytes();
     let mut i = 0;
@@ -394,7 +396,9 @@ fn item_end(text: &str) -> Option<usize> {
                     return Some(i + 1);
                 }
             }
-            b';' if !opened && depth == 0 => return Some(i + 1),
+            b'(' | b'[' => nest += 1,
+            b')' | b']' => nest -= 1,
+            b';' if !opened && depth == 0 && nest <= 0 => return Some(i + 1),
             _ => {}
         }
         i += 1;
@@ -590,7 +594,7 @@ fn functions(text: &str) -> Vec<(usize, String, usize)> {
         .any(|p| t.starts_with(p));
         if is_fn {
             let rest = &code[offset..];
-            let sig_end = rest.find(['{', ';']).unwrap_or(rest.len());
+            let sig_end = signature_end(rest);
             let sig: String = rest[..sig_end]
                 .split_whitespace()
                 .collect::<Vec<_>>()
@@ -606,6 +610,21 @@ fn functions(text: &str) -> Vec<(usize, String, usize)> {
         offset += line.len();
     }
     out
+}
+
+/// Where a signature starting `text` ends: its body's `{` or its `;`,
+/// outside brackets (`[u32; 2]` and `(u8, u8)` are part of it).
+fn signature_end(text: &str) -> usize {
+    let mut depth = 0i32;
+    for (i, c) in text.char_indices() {
+        match c {
+            '(' | '[' => depth += 1,
+            ')' | ']' => depth -= 1,
+            '{' | ';' if depth <= 0 => return i,
+            _ => {}
+        }
+    }
+    text.len()
 }
 
 /// Like [`without_test_modules`], keeping line numbers (test items blanked).
@@ -649,6 +668,10 @@ fn function_reader_measures_bodies_and_joins_signatures() {
     assert_eq!(f[1].0, 11);
     assert!(returns_string_error(&f[0].1));
     assert!(!returns_string_error("pub fn c() -> Result<String, Error>"));
+    // An array type's `;` is part of the signature.
+    let f = functions("pub fn d(t: [u32; 2]) -> Result<(), String> {\n    t\n}\n");
+    assert_eq!(f[0].2, 3, "{f:?}");
+    assert!(returns_string_error(&f[0].1), "{f:?}");
 }
 
 /// Prints where a long function is and its length (shown with a failure).
@@ -679,6 +702,30 @@ fn returns_string_error(sig: &str) -> bool {
     ret.starts_with("Result<") && ret.ends_with(",String>")
 }
 
+/// The first and last lines of each `pub trait` block (its methods are
+/// public API whatever their own visibility says).
+fn public_trait_lines(text: &str) -> Vec<(usize, usize)> {
+    let code = without_test_modules_keep_lines(text);
+    let mut out = Vec::new();
+    let mut offset = 0;
+    for line in code.split_inclusive('\n') {
+        if line.trim_start().starts_with("pub trait ") {
+            let rest = &code[offset..];
+            let end = item_end(rest).unwrap_or(rest.len());
+            let first = code[..offset].lines().count() + 1;
+            out.push((first, first + rest[..end].lines().count().saturating_sub(1)));
+        }
+        offset += line.len();
+    }
+    out
+}
+
+#[test]
+fn a_public_traits_methods_count_as_public() {
+    let text = "pub trait T {\n    fn a(&self) -> Result<(), String>;\n}\ntrait U {\n    fn b(&self) -> Result<(), String>;\n}\n";
+    assert_eq!(public_trait_lines(text), vec![(1, 3)]);
+}
+
 /// Public functions report errors as typed values a caller can match, not
 /// as strings.
 #[test]
@@ -686,8 +733,10 @@ fn no_public_function_returns_a_string_error() {
     let mut offenders = Vec::new();
     for (name, f) in product_files() {
         let text = std::fs::read_to_string(&f).unwrap_or_default();
-        for (_, sig, _) in functions(&text) {
-            if sig.starts_with("pub fn") && returns_string_error(&sig) {
+        let traits = public_trait_lines(&text);
+        for (line, sig, _) in functions(&text) {
+            let in_public_trait = traits.iter().any(|&(a, b)| line > a && line <= b);
+            if (sig.starts_with("pub fn") || in_public_trait) && returns_string_error(&sig) {
                 offenders.push(format!("{name}: {} {}", relative(&f), fn_name(&sig)));
             }
         }

@@ -38,6 +38,32 @@ pub enum CalibrationError {
     },
 }
 
+/// Monitor-view photographs from which no calibration can be made.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum MeasureError {
+    /// The white picture is not brighter than the black one anywhere.
+    #[error("the white picture is not brighter than the black one on side {side} ({white_mean:?}): is the camera aimed at the monitor?")]
+    NoContrast {
+        /// The side.
+        side: Side,
+        /// Mean of white minus black per channel.
+        white_mean: [f64; 3],
+    },
+    /// No screen-shaped bright region in the white photograph.
+    #[error("the screen cannot be found in the white photograph of side {side}: is the camera aimed at the monitor?")]
+    NoScreen {
+        /// The side.
+        side: Side,
+    },
+    /// A drive level no ramp picture showed where the camera sees it.
+    #[error("level {level} was not sampled")]
+    LevelNotSampled {
+        /// The level.
+        level: usize,
+    },
+}
+
 /// Levels of the 8-bit input.
 pub const N_LEVELS: usize = 256;
 
@@ -252,7 +278,7 @@ impl Calibration {
         black: &RgbImage,
         white: &RgbImage,
         ramps: &[((u32, u32), RgbImage)],
-    ) -> Result<Calibration, String> {
+    ) -> Result<Calibration, MeasureError> {
         let cam = (black.width, black.height);
         let n = cam.0 * cam.1;
         let mut white_sum = [0.0f64; 3];
@@ -263,9 +289,7 @@ impl Calibration {
         }
         let white_mean = white_sum.map(|s| s / n as f64);
         if white_mean.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
-            return Err(format!(
-                "the white picture is not brighter than the black one on side {side} ({white_mean:?}): is the camera aimed at the monitor?"
-            ));
+            return Err(MeasureError::NoContrast { side, white_mean });
         }
         let net: Vec<f64> = (0..n)
             .map(|i| {
@@ -274,9 +298,7 @@ impl Calibration {
                     .sum()
             })
             .collect();
-        let screen = ScreenBox::locate(&net, cam).ok_or_else(|| {
-            format!("the screen cannot be found in the white photograph of side {side}: is the camera aimed at the monitor?")
-        })?;
+        let screen = ScreenBox::locate(&net, cam).ok_or(MeasureError::NoScreen { side })?;
         tracing::debug!(%side, ?screen, "screen in the calibration view");
         let mut sum = vec![[0.0f64; 3]; N_LEVELS];
         let mut count = vec![0u32; N_LEVELS];
@@ -298,7 +320,7 @@ impl Calibration {
             }
         }
         if let Some(l) = count.iter().position(|&c| c == 0) {
-            return Err(format!("level {l} was not sampled"));
+            return Err(MeasureError::LevelNotSampled { level: l });
         }
         let mut response: Vec<[f64; 3]> = sum
             .iter()

@@ -809,7 +809,10 @@ impl Engine {
         }
         let cal =
             Calibration::from_images(side, size, plan.tiles, plan.places, &black, &white, &ramps)
-                .map_err(|reason| EngineError::Calibration { side, reason })?;
+                .map_err(|e| EngineError::Calibration {
+                side,
+                reason: e.to_string(),
+            })?;
         cal.save(&cal_path).map_err(|e| match e {
             calibration::CalibrationError::File(f) => Halt::from(JournalError::from_file_error(f)),
             other => Halt::Error(EngineError::Calibration {

@@ -22,7 +22,9 @@
 //! short exposures catch the partial scans a real CRT shows.
 
 use devices::sim::faults::CameraCall;
-use devices::sim::{CameraView, FaultSource, PhotoModel, ShotRequest, ShotTiming, SimFault};
+use devices::sim::{
+    CameraView, FaultSource, PhotoError, PhotoModel, ShotRequest, ShotTiming, SimFault,
+};
 use devices::{CapturedFile, ExposureSettings, ImageFormat};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -87,7 +89,7 @@ impl PhotoModel for LabModel {
         request: &ShotRequest,
         dest_dir: &Path,
         stem: &str,
-    ) -> Result<Vec<CapturedFile>, String> {
+    ) -> Result<Vec<CapturedFile>, PhotoError> {
         let seed = self.request_seed(request);
         let mut rng = vlab::Rng::new(seed);
         // Where in the refresh cycle the shutter opens: from the request,
@@ -119,11 +121,11 @@ impl PhotoModel for LabModel {
                     .expose(&dark, &request.settings, 1.0, &mut rng)
             }
         }
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| PhotoError::Render(e.into()))?;
         self.lab
             .dslr
             .write_files(&shot, dest_dir, stem, request.format)
-            .map_err(|e| e.to_string())
+            .map_err(|e| PhotoError::Write(e.into()))
     }
 
     fn bytes_per_shot(&self, format: ImageFormat) -> u64 {

@@ -138,7 +138,7 @@ mod tests {
             request: &devices::sim::ShotRequest,
             dest_dir: &std::path::Path,
             stem: &str,
-        ) -> Result<Vec<devices::CapturedFile>, String> {
+        ) -> Result<Vec<devices::CapturedFile>, devices::sim::PhotoError> {
             self.asked.lock().unwrap().push((
                 request.view,
                 request.screen.as_ref().map(|s| s.side),

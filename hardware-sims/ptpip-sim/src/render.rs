@@ -146,7 +146,7 @@ impl ShotRenderer for DirectViewRenderer {
                 encode_raw_dng(self.width, self.height, &sensor, shot).map_err(|e| {
                     RenderError {
                         sequence: shot.sequence,
-                        detail: e,
+                        detail: e.to_string(),
                     }
                 })?,
             );
@@ -160,6 +160,25 @@ const RAW_BLACK: u16 = 256;
 /// White level of the direct renderer's raws (DN, 14 bits).
 const RAW_WHITE: u16 = 16383;
 
+/// Why a raw could not be encoded.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RawEncodeError {
+    /// The values do not fill the frame.
+    #[error("{values} values for a {width}x{height} raw")]
+    Size {
+        /// Values given.
+        values: usize,
+        /// Frame width.
+        width: u32,
+        /// Frame height.
+        height: u32,
+    },
+    /// The DNG writer refused the frame.
+    #[error("DNG encoding: {0}")]
+    Dng(#[from] camera_raw::Error),
+}
+
 /// A DNG of linear sensor values (0..1 between black and white), each pixel
 /// one RGGB cell, with the shot's exposure in its EXIF: what a body's raw
 /// gives the product, read by the same reader as a real camera's.
@@ -168,12 +187,13 @@ pub fn encode_raw_dng(
     height: u32,
     sensor: &[[f64; 3]],
     shot: &ShotRequest,
-) -> Result<Vec<u8>, String> {
+) -> Result<Vec<u8>, RawEncodeError> {
     if sensor.len() != width as usize * height as usize {
-        return Err(format!(
-            "{} values for a {width}x{height} raw",
-            sensor.len()
-        ));
+        return Err(RawEncodeError::Size {
+            values: sensor.len(),
+            width,
+            height,
+        });
     }
     let span = (RAW_WHITE - RAW_BLACK) as f64;
     let rgb: Vec<[u16; 3]> = sensor
@@ -196,8 +216,10 @@ pub fn encode_raw_dng(
         model: &exif.model,
         unique_id: None,
     };
-    camera_raw::encode_dng(std::path::Path::new("shot.dng"), &image)
-        .map_err(|e| format!("DNG encoding: {e}"))
+    Ok(camera_raw::encode_dng(
+        std::path::Path::new("shot.dng"),
+        &image,
+    )?)
 }
 
 /// The EXIF fields the rig checks on every shot.

@@ -35,6 +35,26 @@ pub struct ShotRequest {
     pub format: ImageFormat,
 }
 
+/// Why a photo model could not take a photograph.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PhotoError {
+    /// The model does not deliver the format asked for.
+    #[error("the {model} model does not write {format:?} files")]
+    Format {
+        /// The model.
+        model: &'static str,
+        /// The format asked for.
+        format: ImageFormat,
+    },
+    /// Rendering the photograph failed.
+    #[error("rendering the photograph: {0}")]
+    Render(#[source] Box<dyn std::error::Error + Send + Sync>),
+    /// Writing its files failed.
+    #[error("writing the photograph's files: {0}")]
+    Write(#[source] Box<dyn std::error::Error + Send + Sync>),
+}
+
 /// Renders and writes one photograph: light transport, sensor, file format.
 pub trait PhotoModel: Send + Sync {
     /// Image size in pixels.
@@ -46,7 +66,7 @@ pub trait PhotoModel: Send + Sync {
         request: &ShotRequest,
         dest_dir: &Path,
         stem: &str,
-    ) -> Result<Vec<CapturedFile>, String>;
+    ) -> Result<Vec<CapturedFile>, PhotoError>;
     /// Bytes one shot takes in `format` (for card usage and plan estimates).
     fn bytes_per_shot(&self, format: ImageFormat) -> u64;
 }
@@ -373,7 +393,7 @@ impl Camera for SimCamera {
             .world
             .model
             .photograph(&request, dest_dir, stem)
-            .map_err(|e| CameraError::new(CameraErrorKind::Io, "capture", e))?;
+            .map_err(|e| CameraError::new(CameraErrorKind::Io, "capture", e.to_string()))?;
         let mut kept = Vec::new();
         for f in &files {
             kept.push((std::fs::read(&f.path).map_err(write_err)?, f.format));

@@ -25,6 +25,8 @@ pub mod display;
 pub mod faults;
 pub mod toy;
 
-pub use camera::{CameraView, PhotoModel, ShotRequest, ShotTiming, SimCamera, SimTiming, SimWorld};
+pub use camera::{
+    CameraView, PhotoError, PhotoModel, ShotRequest, ShotTiming, SimCamera, SimTiming, SimWorld,
+};
 pub use display::{MonitorPlacement, PublishedScreen, ScreenSink, SimDisplay};
 pub use faults::{FaultSource, NoFaults, RandomFaults, SimFault};

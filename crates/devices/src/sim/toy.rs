@@ -18,7 +18,7 @@
 
 #![allow(clippy::needless_range_loop)] // per-channel arithmetic reads best indexed
 
-use super::camera::{CameraView, PhotoModel, ShotRequest};
+use super::camera::{CameraView, PhotoError, PhotoModel, ShotRequest};
 use crate::camera::{CapturedFile, ImageFormat};
 use crate::display::Picture;
 use hemi::rng::splitmix64;
@@ -233,9 +233,12 @@ impl PhotoModel for ToyModel {
         request: &ShotRequest,
         dest_dir: &Path,
         stem: &str,
-    ) -> Result<Vec<CapturedFile>, String> {
+    ) -> Result<Vec<CapturedFile>, PhotoError> {
         if request.format != ImageFormat::Raw {
-            return Err("the stand-in model writes raw files only".into());
+            return Err(PhotoError::Format {
+                model: "toy",
+                format: request.format,
+            });
         }
         let (cw, ch) = self.camera;
         let seed = hash_request(request);
@@ -285,7 +288,7 @@ impl PhotoModel for ToyModel {
             // tells them apart.
             unique_id: Some(seed as u128),
         };
-        camera_raw::write_dng(&path, &image).map_err(|e| e.to_string())?;
+        camera_raw::write_dng(&path, &image).map_err(|e| PhotoError::Write(e.into()))?;
         Ok(vec![CapturedFile {
             path,
             format: ImageFormat::Raw,
