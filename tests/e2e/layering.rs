@@ -777,13 +777,8 @@ fn no_function_over_the_line_limit() {
 /// Product crates that still link the virtual lab unconditionally.
 const KNOWN_SIMULATOR_DEPENDENCIES: &[&str] = &[];
 
-/// Module import circles still to be cut. The backend registry and the
-/// backends it lists name each other by full path (`crate::x11_backend::..`
-/// in the registry's table, `use crate::backends::BackendError` in each
-/// backend), and the configuration checks backend names against the
-/// registry's tables.
-const KNOWN_CIRCLES: &[&str] =
-    &["rig: backends <-> config <-> gphoto2_backend <-> photodiode <-> x11_backend"];
+/// Module import circles still to be cut.
+const KNOWN_CIRCLES: &[&str] = &[];
 
 /// Public functions still returning `Result<_, String>`.
 const KNOWN_STRING_ERRORS: &[&str] = &[];

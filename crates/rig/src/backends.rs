@@ -21,6 +21,7 @@
 //! table in the configuration (`[camera.NAME]`); docs/camera.md lists the
 //! files.
 
+pub use crate::build_context::{BackendError, BuildContext, CameraFactory, SimBattery, SimLab};
 use crate::config::{CameraKind, DisplayKind, RigConfig, SimModel};
 #[cfg(feature = "sim")]
 use crate::lab_model::{shared_lab, LabFaults, LabModel, LabSpec, LabTiming};
@@ -34,22 +35,6 @@ use devices::sim::{
 use devices::{Camera, CameraError, Clock, Display, SharedScreen, SystemClock, VirtualClock};
 use std::sync::Arc;
 use std::time::Duration;
-
-/// Opens a camera; called again whenever the camera must be reopened from
-/// scratch (after a crash or a hang of its worker).
-pub type CameraFactory = Arc<dyn Fn() -> Result<Box<dyn Camera>, CameraError> + Send + Sync>;
-
-/// A backend could not be built.
-#[derive(Debug, thiserror::Error)]
-#[error("{device} backend `{backend}`: {reason}")]
-pub struct BackendError {
-    /// `camera` or `display`.
-    pub device: &'static str,
-    /// The backend's name.
-    pub backend: String,
-    /// Why.
-    pub reason: String,
-}
 
 /// Builds a display from the configuration.
 pub type DisplayBuilder =
@@ -115,98 +100,6 @@ pub fn display_backend_names() -> String {
         .join(", ")
 }
 
-/// The simulated lab shared by the `sim` backends.
-#[derive(Clone)]
-pub struct SimLab {
-    /// What the monitor shows.
-    pub screen: SharedScreen,
-    /// Where the monitor stands.
-    pub placement: MonitorPlacement,
-    /// The camera's lasting state.
-    pub world: Arc<SimWorld>,
-    /// The virtual lab photographed through (`lab` model): its transport
-    /// gives the ground truth of re-lighting.
-    #[cfg(feature = "sim")]
-    pub lab: Option<Arc<vlab::Lab>>,
-    /// The camera's battery (outlives every connection, like the card).
-    pub battery: SimBattery,
-    /// The screen file the simulated display publishes to as well
-    /// (`display.screen_file`), for camera simulators in other processes.
-    pub published: Option<Arc<devices::sim::PublishedScreen>>,
-}
-
-impl SimLab {
-    /// The camera was turned: a screen file gets the new aim at once (the
-    /// picture may stay for a while).
-    fn aim_changed(&self) {
-        if let Some(published) = &self.published {
-            if let Err(e) = published.republish() {
-                tracing::warn!(error = %e, "the screen file keeps the previous aim");
-            }
-        }
-    }
-}
-
-/// The simulated camera's battery: every photograph drains
-/// `100 / shots_per_charge` percent; an empty battery switches the camera
-/// off (calls fail as if it left the bus) until it is charged. With
-/// `shots_per_charge = 0` the camera runs on a mains adapter and reports a
-/// full battery forever.
-#[derive(Clone, Debug)]
-pub struct SimBattery {
-    state: Arc<std::sync::Mutex<(f64, f64)>>,
-}
-
-impl SimBattery {
-    /// A battery at `percent` that lasts `shots_per_charge` photographs
-    /// (0: mains power).
-    pub fn new(percent: f64, shots_per_charge: u64) -> SimBattery {
-        let per_shot = if shots_per_charge == 0 {
-            0.0
-        } else {
-            100.0 / shots_per_charge as f64
-        };
-        SimBattery {
-            state: Arc::new(std::sync::Mutex::new((percent.clamp(0.0, 100.0), per_shot))),
-        }
-    }
-
-    fn lock(&self) -> std::sync::MutexGuard<'_, (f64, f64)> {
-        self.state.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// Charge left, percent.
-    pub fn level(&self) -> f64 {
-        self.lock().0
-    }
-
-    /// Whether it is empty (the camera is off).
-    pub fn is_empty(&self) -> bool {
-        self.level() <= 0.0
-    }
-
-    /// The operator puts in a charged battery.
-    pub fn charge(&self) {
-        self.lock().0 = 100.0;
-    }
-
-    fn drain_one_shot(&self) {
-        let mut st = self.lock();
-        st.0 = (st.0 - st.1).max(0.0);
-    }
-
-    /// The level as a camera reports it: whole percent, rounded down, and
-    /// never 0 % while any charge is left.
-    fn reported(&self) -> u8 {
-        let l = self.level();
-        if l <= 0.0 {
-            0
-        } else {
-            (l.floor() as u8).max(1)
-        }
-    }
-}
-
 /// The simulated camera with its battery: a [`SimCamera`] whose captures
 /// drain the [`SimBattery`] and whose health reports its level.
 struct SimBody {
@@ -264,16 +157,6 @@ impl Camera for SimBody {
     fn overhead_hint(&self, settings: &devices::ExposureSettings) -> Option<Duration> {
         self.camera.overhead_hint(settings)
     }
-}
-
-/// State shared while building the backends of one configuration.
-pub struct BuildContext {
-    /// The clock every device runs on.
-    pub clock: Arc<dyn Clock>,
-    /// The same clock when it is virtual (so a session can restore it).
-    pub virtual_clock: Option<VirtualClock>,
-    /// The simulated lab, once a `sim` backend asked for it.
-    pub sim: Option<SimLab>,
 }
 
 impl BuildContext {
@@ -671,4 +554,22 @@ fn build_on(cfg: &RigConfig, virtual_clock: Option<VirtualClock>) -> Result<Devi
         sim: ctx.sim,
         display_lag,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The configuration's notion of what this build holds is the registry's.
+    #[test]
+    fn the_registry_holds_exactly_the_kinds_the_configuration_accepts() {
+        for &kind in CameraKind::ALL {
+            let listed = CAMERA_BACKENDS.iter().any(|b| b.kind == kind);
+            assert_eq!(listed, kind.compiled_in(), "{kind}");
+        }
+        for &kind in DisplayKind::ALL {
+            let listed = DISPLAY_BACKENDS.iter().any(|b| b.kind == kind);
+            assert_eq!(listed, kind.compiled_in(), "{kind}");
+        }
+    }
 }

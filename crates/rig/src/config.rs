@@ -214,8 +214,9 @@ impl Default for CalibrationConfig {
 
 /// The camera backends a configuration can name (`[camera] backend`), by
 /// their names in the file. Which of them a build holds is decided by its
-/// cargo features (a backend's feature is named after it); the registry,
-/// `crate::backends::CAMERA_BACKENDS`, lists those compiled in.
+/// cargo features (a backend's feature is named after it); the registry
+/// `CAMERA_BACKENDS` of `backends` lists those compiled in
+/// ([`CameraKind::compiled_in`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CameraKind {
@@ -287,6 +288,38 @@ named_kinds! {
     CameraKind { Sim => "sim", Gphoto2 => "gphoto2" }
     DisplayKind { Sim => "sim", X11 => "x11" }
     SimModel { Lab => "lab", Toy => "toy" }
+}
+
+impl CameraKind {
+    /// Whether this build holds the backend (its cargo feature is on); the
+    /// registry of `backends`, `CAMERA_BACKENDS`, has a row for exactly
+    /// these (a test of the registry checks it).
+    pub fn compiled_in(self) -> bool {
+        match self {
+            CameraKind::Sim => true,
+            CameraKind::Gphoto2 => cfg!(feature = "gphoto2"),
+        }
+    }
+}
+
+impl DisplayKind {
+    /// Whether this build holds the backend (its cargo feature is on), as
+    /// for [`CameraKind::compiled_in`].
+    pub fn compiled_in(self) -> bool {
+        match self {
+            DisplayKind::Sim => true,
+            DisplayKind::X11 => cfg!(feature = "x11"),
+        }
+    }
+}
+
+/// The names of the kinds in `all` this build holds, for messages.
+fn compiled_names<K: Copy + std::fmt::Display>(all: &[K], compiled_in: fn(K) -> bool) -> String {
+    all.iter()
+        .filter(|&&k| compiled_in(k))
+        .map(|k| k.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// The camera backend: what every camera shares, and each backend's own
@@ -1669,28 +1702,22 @@ impl RigConfig {
     /// camera has a display it can watch.
     fn validate_backends(&self, v: &Check) -> Result<(), ConfigError> {
         let camera = self.camera.backend;
-        if !crate::backends::CAMERA_BACKENDS
-            .iter()
-            .any(|b| b.kind == camera)
-        {
+        if !camera.compiled_in() {
             return Err(v.bad(
                 "camera.backend",
                 format!(
                     "`{camera}` is not compiled into this build (build with the `{camera}` cargo feature; compiled in: {})",
-                    crate::backends::camera_backend_names()
+                    compiled_names(CameraKind::ALL, CameraKind::compiled_in)
                 ),
             ));
         }
         let display = self.display.backend;
-        if !crate::backends::DISPLAY_BACKENDS
-            .iter()
-            .any(|b| b.kind == display)
-        {
+        if !display.compiled_in() {
             return Err(v.bad(
                 "display.backend",
                 format!(
                     "`{display}` is not compiled into this build (build with the `{display}` cargo feature; compiled in: {})",
-                    crate::backends::display_backend_names()
+                    compiled_names(DisplayKind::ALL, DisplayKind::compiled_in)
                 ),
             ));
         }

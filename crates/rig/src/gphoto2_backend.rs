@@ -20,7 +20,7 @@
 //! long plus a margin ([`crate::supervise::call_deadline`]), whatever
 //! `call_timeout_s` says.
 
-use crate::backends::{BackendError, BuildContext, CameraFactory};
+use crate::build_context::{BackendError, BuildContext, CameraFactory};
 use crate::config::{AutofocusMode, RigConfig};
 use camera_gphoto2::{AutofocusPolicy, Gphoto2Camera, Gphoto2Config, HostCommand};
 use devices::Camera;

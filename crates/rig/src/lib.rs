@@ -53,6 +53,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod backends;
+mod build_context;
 pub use ::calibration;
 pub mod config;
 pub mod curve;

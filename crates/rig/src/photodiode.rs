@@ -12,7 +12,7 @@
 //! instead. Without `[photodiode]` the display is returned as it is, and
 //! its settle frames alone say when a picture is steady.
 
-use crate::backends::BackendError;
+use crate::build_context::BackendError;
 use crate::config::{PhotodiodeConfig, RigConfig};
 use aux_serial::{
     ConfirmedDisplay, LagReport, PatternWaiter, PortSettings, SensorRegion, SerialPhotodiode,

@@ -9,7 +9,7 @@
 //! the camera the X framebuffer read back at the monitor's resolution, so
 //! a full-stack simulation photographs what the window really drew.
 
-use crate::backends::{BackendError, BuildContext};
+use crate::build_context::{BackendError, BuildContext};
 use crate::config::RigConfig;
 use devices::sim::MonitorPlacement;
 use devices::{Display, ScreenSource, ScreenState};
