@@ -98,11 +98,18 @@ impl std::fmt::Display for ShutterSpeed {
     }
 }
 
+/// A label that names no speed of the camera's set.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("`{label}` is not a shutter speed between 1/4000 and 30")]
+pub struct UnknownShutterSpeed {
+    /// The label given.
+    pub label: String,
+}
+
 impl TryFrom<String> for ShutterSpeed {
-    type Error = String;
-    fn try_from(s: String) -> Result<Self, String> {
-        ShutterSpeed::from_label(&s)
-            .ok_or_else(|| format!("`{s}` is not a shutter speed between 1/4000 and 30"))
+    type Error = UnknownShutterSpeed;
+    fn try_from(s: String) -> Result<Self, UnknownShutterSpeed> {
+        ShutterSpeed::from_label(&s).ok_or(UnknownShutterSpeed { label: s })
     }
 }
 

@@ -46,7 +46,7 @@ pub mod rng;
 pub use dataset::{DatasetManifest, DatasetReader, DatasetWriter, SideEntry};
 pub use envmap::EnvMap;
 pub use error::{Error, Result};
-pub use exposure::ShutterSpeed;
+pub use exposure::{ShutterSpeed, UnknownShutterSpeed};
 pub use geometry::{CameraPose, Hemicube, MonitorPose, PatchGrid, PixelRect, Side, SideSetup};
 pub use image::RgbImage;
 pub use limits::Limits;
