@@ -420,13 +420,10 @@ fn calibrate(
 /// The first two shots taken at one exposure (time, ISO and aperture), if
 /// any.
 fn repeated_pair(shots: &[hdr::Shot]) -> Option<(&hdr::Shot, &hdr::Shot)> {
-    let alike = |a: &hdr::Exposure, b: &hdr::Exposure| {
-        (a.seconds / b.seconds - 1.0).abs() < 0.01 && a.iso == b.iso && a.aperture == b.aperture
-    };
     shots.iter().enumerate().find_map(|(i, a)| {
         shots[i + 1..]
             .iter()
-            .find(|b| alike(&a.exposure, &b.exposure))
+            .find(|b| a.exposure.alike(&b.exposure))
             .map(|b| (a, b))
     })
 }

@@ -70,20 +70,9 @@ impl MeasuredNoise {
                 b.path.display()
             )));
         };
-        if (a.width, a.height) != (b.width, b.height) {
-            return Err(Error::Bracket(format!(
-                "noise measurement: {} is {}x{}, {} is {}x{}",
-                a.path.display(),
-                a.width,
-                a.height,
-                b.path.display(),
-                b.width,
-                b.height
-            )));
-        }
-        let same = |x: f64, y: f64| (x / y - 1.0).abs() < 0.01;
+        crate::shot::check_pair(a, b)?;
         let (ea, eb) = (&a.exposure, &b.exposure);
-        if !same(ea.seconds, eb.seconds) || ea.iso != eb.iso || ea.aperture != eb.aperture {
+        if !ea.alike(eb) {
             return Err(Error::Bracket(format!(
                 "noise measurement: {} and {} are not exposed alike ({} s vs {} s)",
                 a.path.display(),

@@ -52,6 +52,14 @@ impl Exposure {
             source: TimeSource::Explicit,
         }
     }
+
+    /// Whether two shots were exposed alike: the same ISO and aperture, and
+    /// times within 1 % (labels round differently from file to file).
+    pub fn alike(&self, other: &Exposure) -> bool {
+        (self.seconds / other.seconds - 1.0).abs() < 0.01
+            && self.iso == other.iso
+            && self.aperture == other.aperture
+    }
 }
 
 /// Pixel values of a shot, interleaved RGB, row-major, top row first.
@@ -219,27 +227,30 @@ pub fn check_bracket(shots: &[Shot]) -> Result<()> {
     let first = shots
         .first()
         .ok_or_else(|| Error::Bracket("no shots given".into()))?;
-    for s in &shots[1..] {
-        if (s.width, s.height) != (first.width, first.height) {
-            return Err(Error::Bracket(format!(
-                "mixed image sizes: {} is {}x{} but {} is {}x{}",
-                first.path.display(),
-                first.width,
-                first.height,
-                s.path.display(),
-                s.width,
-                s.height
-            )));
-        }
-        if std::mem::discriminant(&s.pixels) != std::mem::discriminant(&first.pixels) {
-            return Err(Error::Bracket(format!(
-                "mixed formats: {} is {} but {} is {}",
-                first.path.display(),
-                first.pixels.kind(),
-                s.path.display(),
-                s.pixels.kind()
-            )));
-        }
+    shots[1..].iter().try_for_each(|s| check_pair(first, s))
+}
+
+/// Checks that `s` fits with `first`: same size, same encoding.
+pub(crate) fn check_pair(first: &Shot, s: &Shot) -> Result<()> {
+    if (s.width, s.height) != (first.width, first.height) {
+        return Err(Error::Bracket(format!(
+            "mixed image sizes: {} is {}x{} but {} is {}x{}",
+            first.path.display(),
+            first.width,
+            first.height,
+            s.path.display(),
+            s.width,
+            s.height
+        )));
+    }
+    if std::mem::discriminant(&s.pixels) != std::mem::discriminant(&first.pixels) {
+        return Err(Error::Bracket(format!(
+            "mixed formats: {} is {} but {} is {}",
+            first.path.display(),
+            first.pixels.kind(),
+            s.path.display(),
+            s.pixels.kind()
+        )));
     }
     Ok(())
 }
