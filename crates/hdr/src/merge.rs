@@ -163,7 +163,7 @@ pub fn merge_bracket(
         .map(|p| p.floor / p.tau)
         .fold(f64::INFINITY, f64::min);
     let mut pixels = merge_pixels(&prepared, width, height, options.weighting, floor_radiance);
-    let noise_scale = state_the_scatter(&mut pixels, !prepared[0].data8.is_empty());
+    let noise_scale = state_the_scatter(&mut pixels);
     let report = MergeReport {
         shots: shot_reports(shots, &prepared, &nominal, &estimates),
         curve_id: curve
@@ -259,40 +259,50 @@ fn merge_pixels(
     // shots' native samples into its slice of the output, counting its
     // flags on the way; no per-shot float copy of the bracket is ever made.
     let block = width.max(1) * ROW_BLOCK;
-    let (n_saturated, n_dark, pair_chi2) = data
+    // The consistency of the stated noise is judged for 8-bit input only
+    // (linear input's noise is the sensor model's).
+    let eight_bit = !prepared[0].data8.is_empty();
+    // Per task: its counts and histogram, and the decoded samples of the
+    // pixel at hand, reused from pixel to pixel.
+    let task = || {
+        (
+            0usize,
+            0usize,
+            Chi2Histogram::new(eight_bit),
+            Vec::with_capacity(prepared.len()),
+        )
+    };
+    let (n_saturated, n_dark, pair_chi2, _) = data
         .par_chunks_mut(block)
         .zip(relvar.par_chunks_mut(block))
         .zip(confidence.par_chunks_mut(block))
         .enumerate()
-        .map(|(b, ((d, v), k))| {
-            let mut scratch = Vec::with_capacity(prepared.len());
-            let (mut sat, mut dark) = (0usize, 0usize);
-            let mut chi2 = [0f32; 3];
-            let mut histogram = Chi2Histogram::default();
-            for x in 0..d.len() {
-                let (value, rv, conf) = merge_pixel(
-                    prepared,
-                    b * block + x,
-                    weighting,
-                    floor_radiance,
-                    &mut scratch,
-                    &mut chi2,
-                );
-                d[x] = value;
-                v[x] = rv;
-                k[x] = conf;
-                match conf {
-                    Confidence::Saturated => sat += 1,
-                    Confidence::Dark => dark += 1,
-                    Confidence::Measured => histogram.add(&chi2),
+        .fold(
+            task,
+            |(mut sat, mut dark, mut histogram, mut scratch), (b, ((d, v), k))| {
+                let mut chi2 = [0f32; 3];
+                for x in 0..d.len() {
+                    let (value, rv, conf) = merge_pixel(
+                        prepared,
+                        b * block + x,
+                        weighting,
+                        floor_radiance,
+                        &mut scratch,
+                        &mut chi2,
+                    );
+                    d[x] = value;
+                    v[x] = rv;
+                    k[x] = conf;
+                    match conf {
+                        Confidence::Saturated => sat += 1,
+                        Confidence::Dark => dark += 1,
+                        Confidence::Measured => histogram.add(&chi2),
+                    }
                 }
-            }
-            (sat, dark, histogram)
-        })
-        .reduce(
-            || (0, 0, Chi2Histogram::default()),
-            |a, b| (a.0 + b.0, a.1 + b.1, a.2.merged(b.2)),
-        );
+                (sat, dark, histogram, scratch)
+            },
+        )
+        .reduce(task, |a, b| (a.0 + b.0, a.1 + b.1, a.2.merged(b.2), a.3));
     MergedPixels {
         data,
         relvar,
@@ -316,23 +326,20 @@ const MIN_PAIRS_FOR_SCALE: u64 = 200;
 /// Histogram of `χ² = (x₁ - x₂)² / (v₁ + v₂)` of the first two samples of
 /// the channels measured by two or more: one degree of freedom each, so
 /// its median is 0.455 when the stated variances are right.
-#[derive(Clone)]
 pub(crate) struct Chi2Histogram {
     counts: Vec<u64>,
 }
 
-impl Default for Chi2Histogram {
-    fn default() -> Self {
+impl Chi2Histogram {
+    /// An empty histogram; a disabled one counts nothing (and holds no
+    /// bins).
+    fn new(enabled: bool) -> Chi2Histogram {
+        let bins = (Chi2Histogram::key(CHI2_HIGH) - Chi2Histogram::key(CHI2_LOW)) as usize + 1;
         Chi2Histogram {
-            counts: vec![
-                0;
-                (Chi2Histogram::key(CHI2_HIGH) - Chi2Histogram::key(CHI2_LOW)) as usize + 1
-            ],
+            counts: if enabled { vec![0; bins] } else { Vec::new() },
         }
     }
-}
 
-impl Chi2Histogram {
     /// The ordered bin key of a positive finite value: a float's bits
     /// order like its value, and the top 16 hold the exponent and 7
     /// bits of mantissa.
@@ -341,7 +348,10 @@ impl Chi2Histogram {
     }
 
     fn add(&mut self, chi2: &[f32; 3]) {
-        let (low, last) = (Chi2Histogram::key(CHI2_LOW), self.counts.len() - 1);
+        let Some(last) = self.counts.len().checked_sub(1) else {
+            return;
+        };
+        let low = Chi2Histogram::key(CHI2_LOW);
         for &v in chi2 {
             if !(v >= 0.0 && v.is_finite()) {
                 continue;
@@ -352,6 +362,9 @@ impl Chi2Histogram {
     }
 
     fn merged(mut self, other: Chi2Histogram) -> Chi2Histogram {
+        if self.counts.is_empty() {
+            return other;
+        }
         for (a, b) in self.counts.iter_mut().zip(other.counts) {
             *a += b;
         }
@@ -387,9 +400,10 @@ impl Chi2Histogram {
 /// model foresees. Never lowers them (what the model states is the least
 /// noise there is); linear input, whose sensor model is the noise, is left
 /// alone. Returns the factor applied.
-fn state_the_scatter(pixels: &mut MergedPixels, eight_bit: bool) -> f64 {
+fn state_the_scatter(pixels: &mut MergedPixels) -> f64 {
+    // A linear merge's histogram is disabled: no excess.
     let scale = match pixels.pair_chi2.excess() {
-        Some(k) if eight_bit && k > 1.0 => k,
+        Some(k) if k > 1.0 => k,
         _ => return 1.0,
     };
     pixels
