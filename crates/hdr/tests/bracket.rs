@@ -92,15 +92,39 @@ fn seen_mask(truth: &[[f64; 3]], times: &[f64]) -> Vec<bool> {
         .collect()
 }
 
-#[test]
-fn jpeg_bracket_with_recovered_curve_matches_radiance() {
-    let dir = tempfile::tempdir().unwrap();
+/// A five-shot JPEG bracket (1/1000 to 1/4 s) of a 12-stop ramp at
+/// 192x96, written to `dir` and read back.
+struct RampBracket {
+    cam: SynthCamera,
+    truth: Vec<[f64; 3]>,
+    labels: [&'static str; 5],
+    shots: Vec<Shot>,
+}
+
+fn ramp_bracket(dir: &Path) -> RampBracket {
     let (w, h) = (192, 96);
     let cam = SynthCamera::new(w, h);
     let truth = radiance_ramp(w, h, 0.5, 2000.0);
     let labels = ["1/1000", "1/250", "1/60", "1/15", "1/4"];
-    let paths = jpeg_bracket(&cam, &truth, &labels, dir.path());
+    let paths = jpeg_bracket(&cam, &truth, &labels, dir);
     let shots = read_bracket(&paths, None, &ReadOptions::default()).unwrap();
+    RampBracket {
+        cam,
+        truth,
+        labels,
+        shots,
+    }
+}
+
+#[test]
+fn jpeg_bracket_with_recovered_curve_matches_radiance() {
+    let dir = tempfile::tempdir().unwrap();
+    let RampBracket {
+        truth,
+        labels,
+        shots,
+        ..
+    } = ramp_bracket(dir.path());
     assert_eq!(
         shots[2].exposure.seconds,
         2f64.powi(-6),
@@ -769,12 +793,12 @@ fn raw_reference_times_remove_the_tilt_8_bit_data_cannot_see() {
 #[test]
 fn jpeg_scatter_beyond_the_model_raises_the_stated_noise() {
     let dir = tempfile::tempdir().unwrap();
-    let (w, h) = (192, 96);
-    let cam = SynthCamera::new(w, h);
-    let truth = radiance_ramp(w, h, 0.5, 2000.0);
-    let labels = ["1/1000", "1/250", "1/60", "1/15", "1/4"];
-    let paths = jpeg_bracket(&cam, &truth, &labels, dir.path());
-    let shots = read_bracket(&paths, None, &ReadOptions::default()).unwrap();
+    let RampBracket {
+        cam,
+        truth,
+        labels,
+        shots,
+    } = ramp_bracket(dir.path());
     let curve = ResponseCurve::from_fn("s", |z| inverse_s_curve(z).max(1e-6)).unwrap();
     let options = MergeOptions {
         estimate_ratios: false,
