@@ -223,7 +223,7 @@ fn correct_exposures(
         let remove_trend =
             curve.is_some_and(|c| !c.exponent_pinned) && !prepared[0].data8.is_empty();
         estimates =
-            ratio::estimate_exposures(prepared, shots[0].width * shots[0].height, remove_trend);
+            ratio::estimate_exposures(prepared, (shots[0].width, shots[0].height), remove_trend);
         for (p, e) in prepared.iter_mut().zip(&estimates) {
             p.set_tau(p.tau * e.applied_stops().exp2());
         }

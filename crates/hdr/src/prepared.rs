@@ -162,6 +162,14 @@ impl Prepared<'_> {
         (s == State::Valid && ln > lo && ln < hi).then_some(y)
     }
 
+    /// 8-bit input: whether level `z` of channel `c` may be a clipped
+    /// sample (saturated, or in the band a JPEG rings a clipped region
+    /// down to).
+    #[inline]
+    pub(crate) fn clips8(&self, c: usize, z: u8) -> bool {
+        self.lin[c][z as usize] as f64 >= self.y_clip[c]
+    }
+
     /// Variance of a linear sample `y` of channel `c` whose level (or DN)
     /// contributes the quantisation/encoding variance `qvar`.
     #[inline]

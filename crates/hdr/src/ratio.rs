@@ -5,9 +5,15 @@
 //! Each pair of nearby exposures gives a measured log ratio over their
 //! overlap, taken separately per channel and per band of levels (the
 //! "cells"). Pixels saturated, near black, or at levels the curve is not
-//! sure of are left out. The cells disagree when the curve is wrong at some
-//! levels; that disagreement is the pair's systematic uncertainty, on top of
-//! the statistical one of the pixels used. A weighted least-squares fit of
+//! sure of are left out, and so are 8-bit pixels in a JPEG block that holds
+//! a clipped sample in either shot (a lamp's or a sun's halo rings there):
+//! a pair seen only there is measured from them, if they fill enough cells
+//! to be checked, with the bias that halo samples show against clean ones
+//! in the same cells of other pairs added to its uncertainty.
+//!
+//! The cells disagree when the curve is wrong at some levels; that
+//! disagreement is the pair's systematic uncertainty, on top of the
+//! statistical one of the pixels used. A weighted least-squares fit of
 //! all pairs gives each shot's correction and its standard error, in the
 //! gauge where the median correction is zero (most shutters are right; a
 //! common factor only scales the result).
@@ -44,6 +50,10 @@ const UNCHECKED_LN: f64 = 0.05;
 /// Cells a pair needs for its cells' disagreement to stand for its
 /// systematic uncertainty.
 const MIN_CHECKED_CELLS: usize = 3;
+/// Bias (ln units) assumed for samples next to clipped regions (see
+/// [`ClipBlocks`]) when no cell of the bracket has both kinds to measure it
+/// from.
+const NEAR_CLIP_LN: f64 = 0.1;
 /// A sample whose log ratio is farther than this (ln units, one stop) from
 /// the nominal one is left out of its pair.
 const SAMPLE_WINDOW_LN: f64 = std::f64::consts::LN_2;
@@ -135,9 +145,10 @@ struct Cell {
 /// where an exponent error is only a constant factor.
 pub(crate) fn estimate_exposures(
     shots: &[Prepared],
-    n_pixels: usize,
+    (width, height): (usize, usize),
     remove_trend: bool,
 ) -> Vec<ShotEstimate> {
+    let n_pixels = width * height;
     let n = shots.len();
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| shots[a].tau.total_cmp(&shots[b].tau));
@@ -148,9 +159,22 @@ pub(crate) fn estimate_exposures(
         }
     }
     let stride = n_pixels.div_ceil(MAX_PIXELS).max(1);
-    let ratios: Vec<PairRatio> = pairs
+    let near_clip: Vec<ClipBlocks> = shots
         .par_iter()
-        .filter_map(|&(a, b)| pair_ratio(&shots[a], &shots[b], n_pixels, stride, (a, b)))
+        .map(|s| ClipBlocks::of(s, width, height))
+        .collect();
+    let cells: Vec<PairCells> = pairs
+        .par_iter()
+        .map(|&(a, b)| {
+            let shot = |i: usize| (&shots[i], &near_clip[i]);
+            pair_cells(shot(a), shot(b), n_pixels, stride, (a, b))
+        })
+        .collect();
+    let halo_var = halo_bias(&cells).unwrap_or(NEAR_CLIP_LN * NEAR_CLIP_LN);
+    tracing::debug!(halo_bias_ln = halo_var.sqrt(), "samples next to clipping");
+    let ratios: Vec<PairRatio> = cells
+        .iter()
+        .filter_map(|c| pair_ratio(c, halo_var))
         .collect();
     let nominal_gap = |r: &PairRatio| r.log_ratio - (shots[r.b].tau / shots[r.a].tau).ln();
     let mut fit = fit_corrections(n, &ratios, nominal_gap);
@@ -399,44 +423,139 @@ pub fn exposure_estimates(
     options: &MergeOptions,
 ) -> crate::Result<Vec<ShotEstimate>> {
     let prepared = crate::prepared::prepare(shots, curve, options)?;
-    let n_pixels = shots[0].width * shots[0].height;
+    let size = (shots[0].width, shots[0].height);
     let remove_trend = curve.is_some_and(|c| !c.exponent_pinned)
         && matches!(shots[0].pixels, crate::shot::Pixels::Nonlinear8(_));
     Ok(if prepared.len() > 1 {
-        estimate_exposures(&prepared, n_pixels, remove_trend)
+        estimate_exposures(&prepared, size, remove_trend)
     } else {
         vec![decide(f64::NAN, f64::NAN)]
     })
 }
 
-/// The log ratio `ln(τ_b / τ_a)` of two shots with its variance, from the
-/// samples both saw well exposed at levels the curve is sure of.
-fn pair_ratio(
-    a: &Prepared,
-    b: &Prepared,
+/// Side of the square blocks in which an 8-bit shot's clipping is looked
+/// for: a JPEG's minimum coded unit with 4:2:0 chroma (16 x 16 pixels).
+const CLIP_BLOCK: usize = 16;
+
+/// 8-bit shots: which blocks of [`CLIP_BLOCK`] pixels lie next to a clipped
+/// sample (in the block itself or one of its eight neighbours).
+///
+/// A JPEG spreads a clipped region's error over its coded block (the DCT's
+/// ringing, subsampled chroma, and chroma upsampling that blends in the
+/// next block), so the unclipped-looking levels around a lamp or a sun
+/// are not the scene's: a pair measured from such halos reads a ratio
+/// that is half a stop off. Ratio estimation leaves them out. Linear
+/// (raw) shots have no such spread: nothing is flagged.
+struct ClipBlocks {
+    width: usize,
+    blocks_x: usize,
+    flagged: Vec<bool>,
+}
+
+impl ClipBlocks {
+    fn of(shot: &Prepared, width: usize, height: usize) -> ClipBlocks {
+        let blocks_x = width.div_ceil(CLIP_BLOCK);
+        let blocks_y = height.div_ceil(CLIP_BLOCK);
+        if shot.data8.is_empty() || width == 0 {
+            return ClipBlocks {
+                width,
+                blocks_x,
+                flagged: Vec::new(),
+            };
+        }
+        let mut clips = [[false; 256]; 3];
+        for (c, table) in clips.iter_mut().enumerate() {
+            for (z, entry) in table.iter_mut().enumerate() {
+                *entry = shot.clips8(c, z as u8);
+            }
+        }
+        let mut clipped = vec![false; blocks_x * blocks_y];
+        for (y, row) in shot.data8.chunks_exact(3 * width).enumerate() {
+            let flags = &mut clipped[(y / CLIP_BLOCK) * blocks_x..][..blocks_x];
+            for (flag, run) in flags.iter_mut().zip(row.chunks(3 * CLIP_BLOCK)) {
+                if !*flag {
+                    *flag = run.chunks_exact(3).any(|px| {
+                        clips[0][px[0] as usize]
+                            || clips[1][px[1] as usize]
+                            || clips[2][px[2] as usize]
+                    });
+                }
+            }
+        }
+        ClipBlocks {
+            width,
+            blocks_x,
+            flagged: clipped,
+        }
+    }
+
+    /// Whether pixel `p` lies near a clipped sample.
+    #[inline]
+    fn near(&self, p: usize) -> bool {
+        !self.flagged.is_empty()
+            && self.flagged
+                [(p / self.width / CLIP_BLOCK) * self.blocks_x + (p % self.width) / CLIP_BLOCK]
+    }
+}
+
+/// The cells of one pair: per channel and band of the shorter shot's
+/// levels, the samples away from either shot's clipped regions and those
+/// next to them.
+struct PairCells {
+    a: usize,
+    b: usize,
+    clean: [[Cell; BANDS]; 3],
+    halo: [[Cell; BANDS]; 3],
+}
+
+impl Cell {
+    fn usable(&self) -> bool {
+        self.n >= MIN_CELL && self.sa > 0.0 && self.sb > 0.0
+    }
+
+    fn log_ratio(&self) -> f64 {
+        (self.sb / self.sa).ln()
+    }
+}
+
+/// Sums the samples both shots of a pair saw well exposed, at levels the
+/// curve is sure of, into their cells.
+fn pair_cells(
+    (a, clip_a): (&Prepared, &ClipBlocks),
+    (b, clip_b): (&Prepared, &ClipBlocks),
     n_pixels: usize,
     stride: usize,
     (ia, ib): (usize, usize),
-) -> Option<PairRatio> {
-    let mut cells = [[Cell::default(); BANDS]; 3];
+) -> PairCells {
+    let mut cells = PairCells {
+        a: ia,
+        b: ib,
+        clean: [[Cell::default(); BANDS]; 3],
+        halo: [[Cell::default(); BANDS]; 3],
+    };
     // The window on each sample's ratio, `nominal / 2 ..= nominal * 2`.
     let nominal = b.tau / a.tau;
     let window = SAMPLE_WINDOW_LN.exp();
     let (r_lo, r_hi) = (nominal / window, nominal * window);
     for p in (0..n_pixels).step_by(stride) {
+        let near_clip = clip_a.near(p) || clip_b.near(p);
         for c in 0..3 {
             let (Some(ya), Some(yb)) = (a.reliable(p, c), b.reliable(p, c)) else {
                 continue;
             };
             let (ya, yb) = (ya as f64, yb as f64);
-            let (lo, hi) = a.reliable_range[c];
-            let band = (((ya.ln() - lo) / (hi - lo)) * BANDS as f64) as usize;
-            let cell = &mut cells[c][band.min(BANDS - 1)];
             if yb < r_lo * ya || yb > r_hi * ya {
                 // Not a shutter's doing: a clipped or ringing sample (a
                 // lamp's halo, a sun's edge) or one of the curve's mistakes.
                 continue;
             }
+            let (lo, hi) = a.reliable_range[c];
+            let band = ((((ya.ln() - lo) / (hi - lo)) * BANDS as f64) as usize).min(BANDS - 1);
+            let cell = if near_clip {
+                &mut cells.halo[c][band]
+            } else {
+                &mut cells.clean[c][band]
+            };
             cell.sa += ya;
             cell.sb += yb;
             cell.saa += ya * ya;
@@ -445,38 +564,76 @@ fn pair_ratio(
             cell.n += 1;
         }
     }
-    let used: Vec<&Cell> = cells
-        .iter()
-        .flatten()
-        .filter(|k| k.n >= MIN_CELL && k.sa > 0.0 && k.sb > 0.0)
-        .collect();
+    tracing::debug!(
+        pair = ?(ia, ib),
+        clean = ?cells.clean.iter().flatten().map(|k| (k.n, k.usable().then(|| k.log_ratio()))).collect::<Vec<_>>(),
+        halo = ?cells.halo.iter().flatten().map(|k| (k.n, k.usable().then(|| k.log_ratio()))).collect::<Vec<_>>(),
+        "pair ratio cells"
+    );
+    cells
+}
+
+/// How far (ln units, squared) samples next to clipped regions read from
+/// those away from them, measured in the cells (same pair, channel and
+/// band) that have enough of both, weighted by the smaller count; `None`
+/// when no cell has both.
+fn halo_bias(pairs: &[PairCells]) -> Option<f64> {
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for p in pairs {
+        for (clean, halo) in p.clean.iter().flatten().zip(p.halo.iter().flatten()) {
+            if clean.usable() && halo.usable() {
+                let w = clean.n.min(halo.n) as f64;
+                sum += w * (halo.log_ratio() - clean.log_ratio()).powi(2);
+                weight += w;
+            }
+        }
+    }
+    (weight > 0.0).then(|| sum / weight)
+}
+
+/// The log ratio `ln(τ_b / τ_a)` of a pair with its variance, from its
+/// cells away from clipping; from those next to it when it has no other,
+/// with `halo_var` (the squared bias measured by [`halo_bias`]) added to
+/// its systematic uncertainty.
+fn pair_ratio(cells: &PairCells, halo_var: f64) -> Option<PairRatio> {
+    let usable = |cells: &[[Cell; BANDS]; 3]| -> Vec<Cell> {
+        cells
+            .iter()
+            .flatten()
+            .filter(|k| k.usable())
+            .copied()
+            .collect()
+    };
+    let mut used = usable(&cells.clean);
+    let near_clip = used.is_empty();
+    if near_clip {
+        used = usable(&cells.halo);
+        // Halo samples in too few cells to show whether they agree across
+        // levels and channels: a lamp's edge, not a measurement.
+        if used.len() < MIN_CHECKED_CELLS {
+            return None;
+        }
+    }
     if used.is_empty() {
         return None;
     }
-    tracing::debug!(
-        pair = ?(ia, ib),
-        cells = ?cells
-            .iter()
-            .flatten()
-            .map(|k| (k.n, if k.sa > 0.0 { (k.sb / k.sa).ln() } else { 0.0 }))
-            .collect::<Vec<_>>(),
-        "pair ratio cells"
-    );
     let total: f64 = used.iter().map(|k| k.n as f64).sum();
-    let cell_ratio = |k: &Cell| (k.sb / k.sa).ln();
-    let mean = used.iter().map(|k| k.n as f64 * cell_ratio(k)).sum::<f64>() / total;
+    let mean = used.iter().map(|k| k.n as f64 * k.log_ratio()).sum::<f64>() / total;
     // Disagreement between channels and level bands: the curve's error at
     // these levels, which more pixels do not average away.
     let scatter = used
         .iter()
-        .map(|k| k.n as f64 * (cell_ratio(k) - mean).powi(2))
+        .map(|k| k.n as f64 * (k.log_ratio() - mean).powi(2))
         .sum::<f64>()
         / total;
-    let systematic = if used.len() >= MIN_CHECKED_CELLS {
+    let mut systematic = if used.len() >= MIN_CHECKED_CELLS {
         scatter
     } else {
         scatter.max(UNCHECKED_LN * UNCHECKED_LN)
     };
+    if near_clip {
+        systematic += halo_var;
+    }
     // Relative variance of each cell's ratio of sums r = Σb / Σa: the
     // residuals of b ≈ r a over (Σb)², combined over the cells as their
     // mean is.
@@ -491,8 +648,8 @@ fn pair_ratio(
         * CORRELATED_PIXELS;
     let variance = statistical + systematic + FLOOR_LN * FLOOR_LN;
     variance.is_finite().then_some(PairRatio {
-        a: ia,
-        b: ib,
+        a: cells.a,
+        b: cells.b,
         log_ratio: mean,
         variance,
     })
@@ -600,6 +757,72 @@ mod tests {
         let d: Vec<ExposureDecision> = e.iter().map(|e| e.decision).collect();
         use ExposureDecision::*;
         assert_eq!(d, [Corrected, Corrected, Nominal, Implausible], "{e:?}");
+    }
+
+    fn cell(n: usize, ratio: f64) -> Cell {
+        // n samples of a = 1, b = ratio.
+        let n_f = n as f64;
+        Cell {
+            sa: n_f,
+            sb: n_f * ratio,
+            saa: n_f,
+            sbb: n_f * ratio * ratio,
+            sab: n_f * ratio,
+            n,
+        }
+    }
+
+    fn cells(clean: &[(usize, usize, Cell)], halo: &[(usize, usize, Cell)]) -> PairCells {
+        let mut p = PairCells {
+            a: 0,
+            b: 1,
+            clean: [[Cell::default(); BANDS]; 3],
+            halo: [[Cell::default(); BANDS]; 3],
+        };
+        for &(c, band, k) in clean {
+            p.clean[c][band] = k;
+        }
+        for &(c, band, k) in halo {
+            p.halo[c][band] = k;
+        }
+        p
+    }
+
+    #[test]
+    fn the_halo_bias_is_measured_where_both_kinds_of_sample_exist() {
+        let e = std::f64::consts::E;
+        // One cell with both: halo reads 0.1 ln high; weighted by the
+        // smaller count. A halo cell without a clean twin says nothing.
+        let p = cells(
+            &[(0, 0, cell(400, e)), (1, 0, cell(400, e))],
+            &[(0, 0, cell(100, e * 0.1f64.exp())), (2, 1, cell(500, 1.0))],
+        );
+        let bias = halo_bias(&[p]).unwrap();
+        assert!((bias - 0.01).abs() < 1e-9, "{bias}");
+        assert!(halo_bias(&[cells(&[(0, 0, cell(400, e))], &[])]).is_none());
+    }
+
+    #[test]
+    fn a_pair_seen_only_next_to_clipping_needs_cells_that_can_check_it() {
+        let r = 4.0f64;
+        // Clean cells win over halo ones.
+        let both = cells(&[(0, 0, cell(60, r))], &[(0, 1, cell(900, 2.0 * r))]);
+        let m = pair_ratio(&both, 0.0).unwrap();
+        assert!((m.log_ratio - r.ln()).abs() < 1e-9);
+        // Halo only, in one cell: a lamp's edge, not a measurement.
+        assert!(pair_ratio(&cells(&[], &[(0, 1, cell(900, r))]), 0.0).is_none());
+        // Halo only, in three cells: measured, with the halo's bias added.
+        let halo = cells(
+            &[],
+            &[
+                (0, 1, cell(900, r)),
+                (1, 1, cell(900, r)),
+                (2, 1, cell(900, r)),
+            ],
+        );
+        let m = pair_ratio(&halo, 0.04).unwrap();
+        assert!((m.log_ratio - r.ln()).abs() < 1e-9);
+        assert!(m.variance >= 0.04, "{}", m.variance);
     }
 
     #[test]

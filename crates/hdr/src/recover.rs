@@ -81,7 +81,7 @@ impl ResponseCurve {
                     p.set_tau(p.tau / s.exposure.seconds * t);
                 }
             }
-            let estimates = estimate_exposures(&prepared, n_pixels, true);
+            let estimates = estimate_exposures(&prepared, (shots[0].width, shots[0].height), true);
             let d: Vec<f64> = estimates
                 .iter()
                 .map(|e| e.applied_stops() * std::f64::consts::LN_2)

@@ -15,7 +15,18 @@ const SIZE: (usize, usize) = (144, 96);
 
 /// A bracket of `scene` with the given shutter errors (stops).
 fn bracket(cam: &Camera, scene: &Scene, errors: &[f64], seed: u64) -> (Vec<Shot>, Fixture) {
-    let truth = scene.render(SIZE.0, SIZE.1, seed);
+    bracket_sized(cam, scene, errors, seed, SIZE)
+}
+
+/// [`bracket`] at another image size.
+fn bracket_sized(
+    cam: &Camera,
+    scene: &Scene,
+    errors: &[f64],
+    seed: u64,
+    size: (usize, usize),
+) -> (Vec<Shot>, Fixture) {
+    let truth = scene.render(size.0, size.1, seed);
     let nominal = nominal_times();
     let true_t: Vec<f64> = nominal
         .iter()
@@ -26,7 +37,7 @@ fn bracket(cam: &Camera, scene: &Scene, errors: &[f64], seed: u64) -> (Vec<Shot>
         .iter()
         .zip(&true_t)
         .enumerate()
-        .map(|(k, (n, t))| cam.shoot(&truth, SIZE, *t, *n, seed * 16 + k as u64))
+        .map(|(k, (n, t))| cam.shoot(&truth, size, *t, *n, seed * 16 + k as u64))
         .collect();
     let mask = cam.seen(&truth, &true_t);
     (shots, Fixture { truth, mask })
@@ -119,6 +130,40 @@ fn a_night_street_with_lamps_merges_without_nan() {
         .unwrap()
         .iter()
         .all(|v| v.is_finite()));
+}
+
+#[test]
+fn right_shutters_at_night_stay_right_next_to_lamps() {
+    // A short exposure at night sees the lamps' steep halos and little
+    // else; next to the clipped cores a JPEG's values are not the scene's
+    // (at quality 70 a ratio read there is 0.3-0.5 stops off), so they must
+    // not move a shutter that is right.
+    let mut moved = Vec::new();
+    for shape in ["gamma_per_channel", "filmic", "rec709", "s_per_channel"] {
+        let cam = Camera {
+            quality: 70,
+            full_well_e: 15_000.0,
+            read_noise_e: 5.0,
+            ..Camera::new(shape)
+        };
+        let night = Scene::Night { lamp_ratio: 1e5 };
+        let (shots, f) = bracket_sized(&cam, &night, &[0.0; 7], 31, (480, 320));
+        let (err, nominal, merged) = calibrate_and_merge(&shots, &f);
+        assert!(err <= nominal * 1.02, "{shape}: {err} vs {nominal}");
+        for (i, r) in merged.report.shots.iter().enumerate() {
+            if r.correction_stops.abs() >= 0.04 {
+                moved.push(format!(
+                    "{shape}: shot {i} moved {:+.3} stops ({:?})",
+                    r.correction_stops, r.estimate
+                ));
+            }
+        }
+    }
+    assert!(
+        moved.is_empty(),
+        "right shutters moved:\n{}",
+        moved.join("\n")
+    );
 }
 
 #[test]
