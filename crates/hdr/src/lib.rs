@@ -85,8 +85,8 @@ pub use plan::{
     plan_bracket, plan_bracket_with, BracketPlan, PlanOptions, PlannedLevel, RadianceStats,
 };
 pub use ratio::{
-    estimate_exposure_times, exposure_estimates, ExposureDecision, ShotEstimate,
-    MAX_CORRECTION_STOPS,
+    estimate_exposure_times, exposure_estimates, ExposureDecision, ShotEstimate, ShutterSurvey,
+    SpeedEstimate, MAX_CORRECTION_STOPS,
 };
 pub use response::{CalibrateOptions, CurveMethod, ResponseCurve};
 pub use shot::{read_bracket, read_shot, Exposure, Pixels, ReadOptions, Shot, TimeSource};

@@ -134,6 +134,32 @@ struct Cell {
     n: usize,
 }
 
+/// The cells of every pair of a bracket that ratio estimation measures:
+/// each shot with the next two longer ones.
+fn bracket_cells(shots: &[Prepared], (width, height): (usize, usize)) -> Vec<PairCells> {
+    let n_pixels = width * height;
+    let mut order: Vec<usize> = (0..shots.len()).collect();
+    order.sort_by(|&a, &b| shots[a].tau.total_cmp(&shots[b].tau));
+    let mut pairs = Vec::new();
+    for (k, &a) in order.iter().enumerate() {
+        for &b in order.iter().skip(k + 1).take(2) {
+            pairs.push((a, b));
+        }
+    }
+    let stride = n_pixels.div_ceil(MAX_PIXELS).max(1);
+    let near_clip: Vec<ClipBlocks> = shots
+        .par_iter()
+        .map(|s| ClipBlocks::of(s, width, height))
+        .collect();
+    pairs
+        .par_iter()
+        .map(|&(a, b)| {
+            let shot = |i: usize| (&shots[i], &near_clip[i]);
+            pair_cells(shot(a), shot(b), n_pixels, stride, (a, b))
+        })
+        .collect()
+}
+
 /// Measured corrections of the shots' effective exposures and the decision
 /// on each, in the order of `shots` (relative to each shot's `tau`).
 ///
@@ -148,28 +174,8 @@ pub(crate) fn estimate_exposures(
     (width, height): (usize, usize),
     remove_trend: bool,
 ) -> Vec<ShotEstimate> {
-    let n_pixels = width * height;
     let n = shots.len();
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| shots[a].tau.total_cmp(&shots[b].tau));
-    let mut pairs = Vec::new();
-    for (k, &a) in order.iter().enumerate() {
-        for &b in order.iter().skip(k + 1).take(2) {
-            pairs.push((a, b));
-        }
-    }
-    let stride = n_pixels.div_ceil(MAX_PIXELS).max(1);
-    let near_clip: Vec<ClipBlocks> = shots
-        .par_iter()
-        .map(|s| ClipBlocks::of(s, width, height))
-        .collect();
-    let cells: Vec<PairCells> = pairs
-        .par_iter()
-        .map(|&(a, b)| {
-            let shot = |i: usize| (&shots[i], &near_clip[i]);
-            pair_cells(shot(a), shot(b), n_pixels, stride, (a, b))
-        })
-        .collect();
+    let cells = bracket_cells(shots, (width, height));
     let halo_var = halo_bias(&cells).unwrap_or(NEAR_CLIP_LN * NEAR_CLIP_LN);
     tracing::debug!(halo_bias_ln = halo_var.sqrt(), "samples next to clipping");
     let ratios: Vec<PairRatio> = cells
@@ -498,6 +504,143 @@ impl ClipBlocks {
     }
 }
 
+/// Exposure corrections per shutter speed, pooled over many brackets shot
+/// at the same speeds with the same camera settings (every bracket of a
+/// captured side): one set of times for all of them.
+///
+/// A bracket measured alone has its corrections in the gauge where the
+/// median of its measured shots is zero, so a shot that is measurable in
+/// one bracket and not in the next (dark or clipped) moves a whole merge
+/// by half of a shutter's error; and a pair measured in one bracket only
+/// has that bracket's noise. Pooling the pairs' sums over the brackets
+/// measures each speed once, in one gauge, with the evidence of all.
+#[derive(Default)]
+pub struct ShutterSurvey {
+    /// Nominal seconds of each speed seen, in the order first seen.
+    speeds: Vec<f64>,
+    /// Pooled cells per pair of speeds (indices into `speeds`, the
+    /// shorter first).
+    pairs: std::collections::BTreeMap<(usize, usize), PairCells>,
+    /// Brackets added.
+    brackets: usize,
+    /// Whether the trend in `ln t` is taken out (8-bit with an unpinned
+    /// curve, as for a single bracket).
+    remove_trend: bool,
+}
+
+/// What a [`ShutterSurvey`] found for one shutter speed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpeedEstimate {
+    /// The speed's nominal time, in seconds.
+    pub nominal_s: f64,
+    /// The measured correction and the decision on it.
+    pub estimate: ShotEstimate,
+}
+
+impl ShutterSurvey {
+    /// An empty survey.
+    pub fn new() -> ShutterSurvey {
+        ShutterSurvey::default()
+    }
+
+    /// Brackets added so far.
+    pub fn brackets(&self) -> usize {
+        self.brackets
+    }
+
+    /// The index of the speed of nominal time `seconds` (within 0.1 %).
+    fn speed(&mut self, seconds: f64) -> usize {
+        match self
+            .speeds
+            .iter()
+            .position(|&s| (s / seconds - 1.0).abs() < 1e-3)
+        {
+            Some(k) => k,
+            None => {
+                self.speeds.push(seconds);
+                self.speeds.len() - 1
+            }
+        }
+    }
+
+    /// Adds the evidence of one bracket (8-bit shots need `curve`).
+    pub fn add(
+        &mut self,
+        shots: &[Shot],
+        curve: Option<&ResponseCurve>,
+        options: &MergeOptions,
+    ) -> crate::Result<()> {
+        let prepared = crate::prepared::prepare(shots, curve, options)?;
+        if self.brackets == 0 {
+            self.remove_trend = curve.is_some_and(|c| !c.exponent_pinned)
+                && matches!(shots[0].pixels, crate::shot::Pixels::Nonlinear8(_));
+        }
+        self.brackets += 1;
+        let speed: Vec<usize> = shots
+            .iter()
+            .map(|s| self.speed(s.exposure.seconds))
+            .collect();
+        for cells in bracket_cells(&prepared, (shots[0].width, shots[0].height)) {
+            let (a, b) = (speed[cells.a], speed[cells.b]);
+            if a == b {
+                continue;
+            }
+            let key = (a, b);
+            let pooled = self.pairs.entry(key).or_insert_with(|| PairCells {
+                a,
+                b,
+                clean: [[Cell::default(); BANDS]; 3],
+                halo: [[Cell::default(); BANDS]; 3],
+            });
+            pooled.add(&cells);
+        }
+        Ok(())
+    }
+
+    /// Per speed seen, its measured correction and the decision (see
+    /// [`exposure_estimates`]).
+    pub fn estimates(&self) -> Vec<SpeedEstimate> {
+        let cells: Vec<&PairCells> = self.pairs.values().collect();
+        let halo_var = halo_bias(cells.iter().copied()).unwrap_or(NEAR_CLIP_LN * NEAR_CLIP_LN);
+        let ratios: Vec<PairRatio> = cells
+            .iter()
+            .filter_map(|c| pair_ratio(c, halo_var))
+            .collect();
+        let speeds = &self.speeds;
+        let gap = |r: &PairRatio| r.log_ratio - (speeds[r.b] / speeds[r.a]).ln();
+        let mut fit = fit_corrections(speeds.len(), &ratios, gap);
+        if self.remove_trend {
+            let log_t: Vec<f64> = speeds.iter().map(|s| s.ln()).collect();
+            remove_linear_part(&log_t, &mut fit);
+        }
+        speeds
+            .iter()
+            .zip(decide_all(&fit))
+            .map(|(&nominal_s, estimate)| SpeedEstimate {
+                nominal_s,
+                estimate,
+            })
+            .collect()
+    }
+
+    /// The exposure times (seconds) the survey gives `shots`, in their
+    /// order: each speed's nominal time with its applied correction; a
+    /// speed the survey has not seen keeps its nominal time.
+    pub fn times(&self, shots: &[Shot]) -> Vec<f64> {
+        let estimates = self.estimates();
+        shots
+            .iter()
+            .map(|s| {
+                let t = s.exposure.seconds;
+                estimates
+                    .iter()
+                    .find(|e| (e.nominal_s / t - 1.0).abs() < 1e-3)
+                    .map_or(t, |e| t * e.estimate.applied_stops().exp2())
+            })
+            .collect()
+    }
+}
+
 /// The cells of one pair: per channel and band of the shorter shot's
 /// levels, the samples away from either shot's clipped regions and those
 /// next to them.
@@ -509,12 +652,35 @@ struct PairCells {
 }
 
 impl Cell {
+    fn add(&mut self, other: &Cell) {
+        self.sa += other.sa;
+        self.sb += other.sb;
+        self.saa += other.saa;
+        self.sbb += other.sbb;
+        self.sab += other.sab;
+        self.n += other.n;
+    }
+
     fn usable(&self) -> bool {
         self.n >= MIN_CELL && self.sa > 0.0 && self.sb > 0.0
     }
 
     fn log_ratio(&self) -> f64 {
         (self.sb / self.sa).ln()
+    }
+}
+
+impl PairCells {
+    /// Adds another measurement of the same pair, cell by cell.
+    fn add(&mut self, other: &PairCells) {
+        for (mine, theirs) in [
+            (&mut self.clean, &other.clean),
+            (&mut self.halo, &other.halo),
+        ] {
+            for (m, t) in mine.iter_mut().flatten().zip(theirs.iter().flatten()) {
+                m.add(t);
+            }
+        }
     }
 }
 
@@ -577,7 +743,7 @@ fn pair_cells(
 /// those away from them, measured in the cells (same pair, channel and
 /// band) that have enough of both, weighted by the smaller count; `None`
 /// when no cell has both.
-fn halo_bias(pairs: &[PairCells]) -> Option<f64> {
+fn halo_bias<'a>(pairs: impl IntoIterator<Item = &'a PairCells>) -> Option<f64> {
     let (mut sum, mut weight) = (0.0, 0.0);
     for p in pairs {
         for (clean, halo) in p.clean.iter().flatten().zip(p.halo.iter().flatten()) {

@@ -681,6 +681,123 @@ fn exposure_ratios_correct_an_inexact_shutter() {
     );
 }
 
+/// Brackets of one camera whose shutter speeds each run a fixed amount
+/// off, of scenes of different brightness, so that a different set of
+/// shots is measurable in each (the longest clip in the bright ones, the
+/// shortest are dark in the dim ones).
+fn surveyed_brackets() -> (Vec<Vec<Shot>>, Vec<Vec<[f64; 3]>>, [f64; 5]) {
+    let (w, h) = (96, 32);
+    let cam = SynthCamera::new(w, h);
+    let nominal = [1.0 / 512.0, 1.0 / 128.0, 1.0 / 32.0, 1.0 / 8.0, 0.5];
+    let errors_stops: [f64; 5] = [0.04, -0.02, 0.03, -0.035, 0.0];
+    let mut brackets = Vec::new();
+    let mut truths = Vec::new();
+    for (b, (lo, hi)) in [(0.5, 60.0), (3.0, 400.0), (20.0, 3000.0), (0.2, 20.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let truth = radiance_ramp(w, h, lo, hi);
+        let shots = (0..5)
+            .map(|k| Shot {
+                path: format!("b{b}-{k}").into(),
+                width: w,
+                height: h,
+                exposure: Exposure::explicit(nominal[k]),
+                pixels: Pixels::Linear16 {
+                    data: cam.raw(
+                        &truth,
+                        nominal[k] * errors_stops[k].exp2(),
+                        (10 * b + k) as u64,
+                    ),
+                    black: 512.0,
+                    white: 16383.0,
+                },
+            })
+            .collect();
+        brackets.push(shots);
+        truths.push(truth);
+    }
+    (brackets, truths, errors_stops)
+}
+
+/// The scale of a merge against its truth: the median of merged / true
+/// over the pixels measured in every channel.
+fn scale_of(merged: &hdr::Merged, truth: &[[f64; 3]]) -> f64 {
+    let mut r: Vec<f64> = (0..truth.len())
+        .filter(|&i| merged.confidence[i] == Confidence::Measured)
+        .flat_map(|i| (0..3).map(move |c| (i, c)))
+        .map(|(i, c)| merged.image.data[i][c] as f64 / truth[i][c])
+        .collect();
+    r.sort_by(f64::total_cmp);
+    r[r.len() / 2]
+}
+
+#[test]
+fn a_survey_of_a_sides_brackets_gives_every_bracket_the_same_scale() {
+    let (brackets, truths, errors) = surveyed_brackets();
+    let mut survey = hdr::ShutterSurvey::new();
+    for shots in &brackets {
+        survey.add(shots, None, &MergeOptions::default()).unwrap();
+    }
+    assert_eq!(survey.brackets(), 4);
+    let found = survey.estimates();
+    assert_eq!(found.len(), 5, "{found:?}");
+    // Relative to the median speed, each speed's error is found.
+    let mut rel: Vec<f64> = errors.to_vec();
+    rel.sort_by(f64::total_cmp);
+    let median = rel[2];
+    for (e, truth) in found.iter().zip(errors) {
+        let applied = e.estimate.applied_stops();
+        assert!(
+            (applied - (truth - median)).abs() < 0.008,
+            "{:.4} s: applied {applied:+.4}, true {:+.4}; all {found:?}",
+            e.nominal_s,
+            truth - median
+        );
+    }
+    let nominal_only = MergeOptions {
+        estimate_ratios: false,
+        ..Default::default()
+    };
+    let (mut surveyed, mut alone) = (Vec::new(), Vec::new());
+    for (shots, truth) in brackets.iter().zip(&truths) {
+        let times = survey.times(shots);
+        let timed: Vec<Shot> = shots
+            .iter()
+            .zip(&times)
+            .map(|(s, &t)| Shot {
+                exposure: Exposure::explicit(t),
+                ..s.clone()
+            })
+            .collect();
+        surveyed.push(scale_of(
+            &merge_bracket(&timed, None, &nominal_only).unwrap(),
+            truth,
+        ));
+        let own = merge_bracket(shots, None, &MergeOptions::default()).unwrap();
+        alone.push(scale_of(&own, truth));
+    }
+    let spread = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(0.0, f64::max);
+        hi / lo - 1.0
+    };
+    println!(
+        "scale spread over brackets: surveyed {:.3} %, each alone {:.3} %",
+        100.0 * spread(&surveyed),
+        100.0 * spread(&alone)
+    );
+    // Alone, each bracket's gauge is the median of its own measured shots.
+    assert!(
+        spread(&surveyed) < 0.004,
+        "surveyed scales {surveyed:?} (each bracket alone: {alone:?})"
+    );
+    assert!(
+        spread(&alone) > 2.0 * spread(&surveyed),
+        "alone {alone:?} vs surveyed {surveyed:?}"
+    );
+}
+
 #[test]
 fn curve_file_roundtrip_keeps_id_and_values() {
     let dir = tempfile::tempdir().unwrap();

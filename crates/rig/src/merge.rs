@@ -69,31 +69,100 @@ pub enum MergeError {
 /// JPEG is merged from its raws alone (linear, nothing to calibrate); a
 /// JPEG-only bracket needs the camera's response curve, `curve`
 /// (`[camera] response_curve`), and is refused with what to do without one.
+/// The bracket's exposure ratios are measured from itself; [`merge_side`]
+/// measures them once for all brackets of a side instead.
 pub fn merge_files(files: &[PathBuf], curve: Option<&Path>) -> Result<RgbImage, MergeError> {
+    let curve = curve.map(load_curve).transpose()?;
+    let shots = read_files(files, curve.as_ref())?;
+    let merged = hdr::merge_bracket(&shots, curve.as_ref(), &hdr::MergeOptions::default())?;
+    Ok(merged.image)
+}
+
+/// The configured response curve.
+fn load_curve(path: &Path) -> Result<hdr::ResponseCurve, MergeError> {
+    hdr::ResponseCurve::load(path).map_err(|source| MergeError::Curve {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Reads one bracket's shots: the raws when the body gave both, else the
+/// files as they are, refusing 8-bit ones when there is no curve.
+fn read_files(
+    files: &[PathBuf],
+    curve: Option<&hdr::ResponseCurve>,
+) -> Result<Vec<hdr::Shot>, MergeError> {
     let raws: Vec<PathBuf> = files.iter().filter(|p| !is_jpeg(p)).cloned().collect();
     let files = if raws.is_empty() { files } else { &raws[..] };
     let shots = hdr::read_bracket(files, None, &hdr::ReadOptions::default())?;
     let nonlinear = shots
         .iter()
         .find(|s| matches!(s.pixels, hdr::Pixels::Nonlinear8(_)));
-    let loaded = match (nonlinear, curve) {
-        (None, _) => None,
-        (Some(_), Some(path)) => {
-            Some(
-                hdr::ResponseCurve::load(path).map_err(|source| MergeError::Curve {
-                    path: path.display().to_string(),
-                    source,
-                })?,
-            )
-        }
-        (Some(shot), None) => {
-            return Err(MergeError::NoCurve {
-                photograph: shot.path.clone(),
-            })
-        }
+    if let (Some(shot), None) = (nonlinear, curve) {
+        return Err(MergeError::NoCurve {
+            photograph: shot.path.clone(),
+        });
+    }
+    Ok(shots)
+}
+
+/// The side's shutter speeds measured once, from every patch's solid
+/// bracket (the brightest, so the one whose shots overlap most), so that
+/// every bracket of the side is merged with the same times: a bracket
+/// measured alone has its own gauge (the median of the shots it could
+/// measure), which moves its scale against its neighbours' by half a
+/// shutter's error, and the fit reads those images side by side.
+fn survey_side(
+    brackets: &[Vec<PathBuf>],
+    curve: Option<&hdr::ResponseCurve>,
+) -> Result<hdr::ShutterSurvey, MergeError> {
+    let mut survey = hdr::ShutterSurvey::new();
+    for files in brackets.iter().filter(|f| !f.is_empty()) {
+        let shots = read_files(files, curve)?;
+        survey.add(&shots, curve, &hdr::MergeOptions::default())?;
+    }
+    for e in survey.estimates() {
+        tracing::info!(
+            nominal_s = e.nominal_s,
+            measured_stops = format!("{:+.4}", e.estimate.measured_stops),
+            sigma_stops = format!("{:.4}", e.estimate.sigma_stops),
+            decision = e.estimate.decision.name(),
+            brackets = survey.brackets(),
+            "side's shutter speed"
+        );
+    }
+    Ok(survey)
+}
+
+/// Merges one bracket with the times of the side's survey.
+fn merge_surveyed(
+    files: &[PathBuf],
+    curve: Option<&hdr::ResponseCurve>,
+    survey: &hdr::ShutterSurvey,
+) -> Result<RgbImage, MergeError> {
+    let mut shots = read_files(files, curve)?;
+    let times = survey.times(&shots);
+    for (shot, t) in shots.iter_mut().zip(times) {
+        shot.exposure.seconds = t;
+    }
+    let options = hdr::MergeOptions {
+        estimate_ratios: false,
+        ..hdr::MergeOptions::default()
     };
-    let merged = hdr::merge_bracket(&shots, loaded.as_ref(), &hdr::MergeOptions::default())?;
-    Ok(merged.image)
+    let mut image = hdr::merge_bracket(&shots, curve, &options)?.image;
+    image.meta.insert(
+        "rig.exposure_times".into(),
+        format!(
+            "measured over the side's {} solid brackets: {}",
+            survey.brackets(),
+            shots
+                .iter()
+                .map(|s| format!("{:.6e}", s.exposure.seconds))
+                .collect::<Vec<_>>()
+                .join(",")
+        ),
+    );
+    Ok(image)
 }
 
 /// `image - black`, with the relative variance of the difference; flagged
@@ -166,9 +235,22 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError
             .flatten()
             .collect()
     };
-    let curve = session.response_curve();
-    let curve = curve.as_deref();
-    let black = merge_files(&files_of(Stage::Black), curve)?;
+    let curve = session
+        .response_curve()
+        .as_deref()
+        .map(load_curve)
+        .transpose()?;
+    let curve = curve.as_ref();
+    let solids: Vec<Vec<PathBuf>> = (0..setup.grid.n_patches())
+        .map(|patch| {
+            files_of(Stage::Pattern {
+                patch,
+                pattern: Pattern::Solid,
+            })
+        })
+        .collect();
+    let survey = survey_side(&solids, curve)?;
+    let black = merge_surveyed(&files_of(Stage::Black), curve, &survey)?;
     let mut dataset = DatasetWriter::open_or_create(&session.dir.join("dataset"), || {
         DatasetManifest::new(
             session.plan.cube.clone(),
@@ -197,7 +279,7 @@ pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError
                 }
                 continue;
             }
-            let mut img = net_of_black(&merge_files(&files, curve)?, &black);
+            let mut img = net_of_black(&merge_surveyed(&files, curve, &survey)?, &black);
             for p in &mut img.data {
                 for k in 0..3 {
                     p[k] = (p[k] as f64 / cal.white[k]) as f32;

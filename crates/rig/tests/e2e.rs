@@ -62,6 +62,19 @@ fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
         }
     }
     assert!(norm > 0.0);
+    eprintln!(
+        "gradient + inverse against solid: {:.2} %",
+        100.0 * err / norm
+    );
+    // Every bracket of a side is merged with the side's one set of times.
+    let times: Vec<&str> = [&solid, &g, &inv]
+        .iter()
+        .map(|img| img.meta["rig.exposure_times"].as_str())
+        .collect();
+    assert!(
+        times.iter().all(|t| t.contains("over the side's")),
+        "{times:?}"
+    );
     assert!(
         // The lab's calibration is measured through a noisy DSLR and a CRT
         // with edge falloff: a few per cent.
