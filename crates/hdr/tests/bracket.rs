@@ -681,11 +681,14 @@ fn exposure_ratios_correct_an_inexact_shutter() {
     );
 }
 
+/// Brackets, their radiance, and the shutter speeds' errors (stops).
+type SurveyedBrackets = (Vec<Vec<Shot>>, Vec<Vec<[f64; 3]>>, [f64; 5]);
+
 /// Brackets of one camera whose shutter speeds each run a fixed amount
 /// off, of scenes of different brightness, so that a different set of
 /// shots is measurable in each (the longest clip in the bright ones, the
 /// shortest are dark in the dim ones).
-fn surveyed_brackets() -> (Vec<Vec<Shot>>, Vec<Vec<[f64; 3]>>, [f64; 5]) {
+fn surveyed_brackets() -> SurveyedBrackets {
     let (w, h) = (96, 32);
     let cam = SynthCamera::new(w, h);
     let nominal = [1.0 / 512.0, 1.0 / 128.0, 1.0 / 32.0, 1.0 / 8.0, 0.5];
