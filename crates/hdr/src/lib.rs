@@ -59,6 +59,7 @@
 // Per-channel, per-level numerics read clearest with explicit indices.
 #![allow(clippy::needless_range_loop)]
 
+mod blocks;
 pub mod error;
 pub mod measured;
 pub mod merge;

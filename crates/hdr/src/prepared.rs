@@ -3,6 +3,7 @@
 //! linear values with a quantisation variance, a state (valid, saturated,
 //! clipped) and a first-pass weight, at the shot's effective exposure.
 
+use crate::blocks::ClipBlocks;
 use crate::error::{Error, Result};
 use crate::options::{MergeOptions, Weighting};
 use crate::response::{ResponseCurve, N_LEVELS};
@@ -160,6 +161,21 @@ impl Prepared<'_> {
         let (lo, hi) = self.reliable_range[c];
         let ln = (y.max(1e-30) as f64).ln();
         (s == State::Valid && ln > lo && ln < hi).then_some(y)
+    }
+
+    /// Where this shot's clipped samples are (8-bit; nothing for linear
+    /// input).
+    pub(crate) fn clip_blocks(&self, width: usize, height: usize) -> ClipBlocks {
+        if self.data8.is_empty() {
+            return ClipBlocks::none(width);
+        }
+        let mut clips = [[false; 256]; 3];
+        for (c, table) in clips.iter_mut().enumerate() {
+            for (z, entry) in table.iter_mut().enumerate() {
+                *entry = self.clips8(c, z as u8);
+            }
+        }
+        ClipBlocks::of(self.data8, (width, height), &clips)
     }
 
     /// 8-bit input: whether level `z` of channel `c` may be a clipped

@@ -25,6 +25,7 @@
 //! bracket usually means the curve is wrong, not the shutter. Every decision
 //! and its evidence is kept ([`ShotEstimate`]) and written into the merge.
 
+use crate::blocks::ClipBlocks;
 use crate::options::MergeOptions;
 use crate::prepared::Prepared;
 use crate::response::ResponseCurve;
@@ -149,7 +150,7 @@ fn bracket_cells(shots: &[Prepared], (width, height): (usize, usize)) -> Vec<Pai
     let stride = n_pixels.div_ceil(MAX_PIXELS).max(1);
     let near_clip: Vec<ClipBlocks> = shots
         .par_iter()
-        .map(|s| ClipBlocks::of(s, width, height))
+        .map(|s| s.clip_blocks(width, height))
         .collect();
     pairs
         .par_iter()
@@ -437,71 +438,6 @@ pub fn exposure_estimates(
     } else {
         vec![decide(f64::NAN, f64::NAN)]
     })
-}
-
-/// Side of the square blocks in which an 8-bit shot's clipping is looked
-/// for: a JPEG's minimum coded unit with 4:2:0 chroma (16 x 16 pixels).
-const CLIP_BLOCK: usize = 16;
-
-/// 8-bit shots: which blocks of [`CLIP_BLOCK`] pixels lie next to a clipped
-/// sample (in the block itself or one of its eight neighbours).
-///
-/// A JPEG spreads a clipped region's error over its coded block (the DCT's
-/// ringing, subsampled chroma, and chroma upsampling that blends in the
-/// next block), so the unclipped-looking levels around a lamp or a sun
-/// are not the scene's: a pair measured from such halos reads a ratio
-/// that is half a stop off. Ratio estimation leaves them out. Linear
-/// (raw) shots have no such spread: nothing is flagged.
-struct ClipBlocks {
-    width: usize,
-    blocks_x: usize,
-    flagged: Vec<bool>,
-}
-
-impl ClipBlocks {
-    fn of(shot: &Prepared, width: usize, height: usize) -> ClipBlocks {
-        let blocks_x = width.div_ceil(CLIP_BLOCK);
-        let blocks_y = height.div_ceil(CLIP_BLOCK);
-        if shot.data8.is_empty() || width == 0 {
-            return ClipBlocks {
-                width,
-                blocks_x,
-                flagged: Vec::new(),
-            };
-        }
-        let mut clips = [[false; 256]; 3];
-        for (c, table) in clips.iter_mut().enumerate() {
-            for (z, entry) in table.iter_mut().enumerate() {
-                *entry = shot.clips8(c, z as u8);
-            }
-        }
-        let mut clipped = vec![false; blocks_x * blocks_y];
-        for (y, row) in shot.data8.chunks_exact(3 * width).enumerate() {
-            let flags = &mut clipped[(y / CLIP_BLOCK) * blocks_x..][..blocks_x];
-            for (flag, run) in flags.iter_mut().zip(row.chunks(3 * CLIP_BLOCK)) {
-                if !*flag {
-                    *flag = run.chunks_exact(3).any(|px| {
-                        clips[0][px[0] as usize]
-                            || clips[1][px[1] as usize]
-                            || clips[2][px[2] as usize]
-                    });
-                }
-            }
-        }
-        ClipBlocks {
-            width,
-            blocks_x,
-            flagged: clipped,
-        }
-    }
-
-    /// Whether pixel `p` lies near a clipped sample.
-    #[inline]
-    fn near(&self, p: usize) -> bool {
-        !self.flagged.is_empty()
-            && self.flagged
-                [(p / self.width / CLIP_BLOCK) * self.blocks_x + (p % self.width) / CLIP_BLOCK]
-    }
 }
 
 /// Exposure corrections per shutter speed, pooled over many brackets shot
