@@ -510,7 +510,7 @@ fn standalone_body(screen: &Path, format: &str) -> (Child, String) {
 }
 
 #[test]
-#[ignore = "about one run in six, under load, has one image off by 1-2 % (offset ~20), the size of offset the merge's exposure gauge (the median of the measured shots) gives when it moves with noise between two runs' brackets; run with --ignored"]
+#[ignore = "under load one run in twelve still has one image just past the bound (offset 7 against 6), though the side's brackets now share surveyed shutter times; the process's CRT phase comes from its real clock, so a failing run cannot be replayed; run with --ignored"]
 fn a_ptpip_sim_process_photographs_what_the_rig_display_publishes_to_its_screen_file() {
     // Both sides of the comparison stand in one lab: the in-process camera
     // in the rig's, the simulator in another process in the lab whose spec
