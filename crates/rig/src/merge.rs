@@ -141,6 +141,22 @@ fn merge_surveyed(
     survey: &hdr::ShutterSurvey,
 ) -> Result<RgbImage, MergeError> {
     let mut shots = read_files(files, curve)?;
+    let speeds = survey.estimates();
+    let decisions: Vec<String> = shots
+        .iter()
+        .map(|s| {
+            let t = s.exposure.seconds;
+            match speeds.iter().find(|e| (e.nominal_s / t - 1.0).abs() < 1e-3) {
+                Some(e) => format!(
+                    "{}:{:+.4}+-{:.4}",
+                    e.estimate.decision.name(),
+                    e.estimate.measured_stops,
+                    e.estimate.sigma_stops
+                ),
+                None => "not-surveyed".into(),
+            }
+        })
+        .collect();
     let times = survey.times(&shots);
     for (shot, t) in shots.iter_mut().zip(times) {
         shot.exposure.seconds = t;
@@ -162,6 +178,10 @@ fn merge_surveyed(
                 .join(",")
         ),
     );
+    // The evidence: each speed's measured correction and the decision.
+    image
+        .meta
+        .insert("rig.exposure_decisions".into(), decisions.join(","));
     Ok(image)
 }
 

@@ -75,6 +75,14 @@ fn full_simulated_scan_captures_merges_fits_and_relights_like_ground_truth() {
         times.iter().all(|t| t.contains("over the side's")),
         "{times:?}"
     );
+    // With its evidence: the raws of the lab's DSLR measure every speed.
+    let decisions = &solid.meta["rig.exposure_decisions"];
+    assert!(
+        decisions
+            .split(',')
+            .all(|d| d.starts_with("corrected:") || d.starts_with("nominal:")),
+        "{decisions}"
+    );
     assert!(
         // The lab's calibration is measured through a noisy DSLR and a CRT
         // with edge falloff: a few per cent.
