@@ -29,6 +29,7 @@ use crate::blocks::ClipBlocks;
 use crate::options::MergeOptions;
 use crate::prepared::Prepared;
 use crate::response::ResponseCurve;
+use crate::shot::Exposure;
 use crate::shot::Shot;
 use rayon::prelude::*;
 
@@ -441,8 +442,9 @@ pub fn exposure_estimates(
 }
 
 /// Exposure corrections per shutter speed, pooled over many brackets shot
-/// at the same speeds with the same camera settings (every bracket of a
-/// captured side): one set of times for all of them.
+/// at the same speeds (every bracket of a captured side): one set of times
+/// for all of them. A speed used at another ISO or aperture counts as
+/// another speed (its gain is not the same).
 ///
 /// A bracket measured alone has its corrections in the gauge where the
 /// median of its measured shots is zero, so a shot that is measurable in
@@ -452,8 +454,8 @@ pub fn exposure_estimates(
 /// measures each speed once, in one gauge, with the evidence of all.
 #[derive(Default)]
 pub struct ShutterSurvey {
-    /// Nominal seconds of each speed seen, in the order first seen.
-    speeds: Vec<f64>,
+    /// Each speed (with its ISO and aperture) seen, in the order first seen.
+    speeds: Vec<Speed>,
     /// Pooled cells per pair of speeds (indices into `speeds`, the
     /// shorter first).
     pairs: std::collections::BTreeMap<(usize, usize), PairCells>,
@@ -464,13 +466,63 @@ pub struct ShutterSurvey {
     remove_trend: bool,
 }
 
+/// A shutter speed at one ISO and aperture: shots that share all three
+/// share a shutter and a gain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Speed {
+    seconds: f64,
+    iso: Option<u32>,
+    aperture: Option<f32>,
+}
+
+impl Speed {
+    fn of(e: &Exposure) -> Speed {
+        Speed {
+            seconds: e.seconds,
+            iso: e.iso,
+            aperture: e.aperture,
+        }
+    }
+
+    /// Whether `e` was taken at this speed, ISO and aperture (times within
+    /// 0.1 %).
+    fn matches(&self, e: &Exposure) -> bool {
+        (self.seconds / e.seconds - 1.0).abs() < 1e-3
+            && self.iso == e.iso
+            && self.aperture == e.aperture
+    }
+
+    /// The nominal exposure, `t * ISO / N^2` (ISO 100 and f/1 when unknown).
+    fn exposure(&self) -> f64 {
+        let n = self.aperture.map_or(1.0, f64::from);
+        self.seconds * f64::from(self.iso.unwrap_or(100)) / (n * n)
+    }
+}
+
 /// What a [`ShutterSurvey`] found for one shutter speed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpeedEstimate {
     /// The speed's nominal time, in seconds.
     pub nominal_s: f64,
+    /// The ISO it was used at, when known.
+    pub iso: Option<u32>,
+    /// The aperture it was used at, when known.
+    pub aperture: Option<f32>,
     /// The measured correction and the decision on it.
     pub estimate: ShotEstimate,
+}
+
+impl SpeedEstimate {
+    /// Whether a shot of exposure `e` was taken at this speed, ISO and
+    /// aperture.
+    pub fn matches(&self, e: &Exposure) -> bool {
+        Speed {
+            seconds: self.nominal_s,
+            iso: self.iso,
+            aperture: self.aperture,
+        }
+        .matches(e)
+    }
 }
 
 impl ShutterSurvey {
@@ -484,16 +536,12 @@ impl ShutterSurvey {
         self.brackets
     }
 
-    /// The index of the speed of nominal time `seconds` (within 0.1 %).
-    fn speed(&mut self, seconds: f64) -> usize {
-        match self
-            .speeds
-            .iter()
-            .position(|&s| (s / seconds - 1.0).abs() < 1e-3)
-        {
+    /// The index of the speed that `e` was taken at.
+    fn speed(&mut self, e: &Exposure) -> usize {
+        match self.speeds.iter().position(|s| s.matches(e)) {
             Some(k) => k,
             None => {
-                self.speeds.push(seconds);
+                self.speeds.push(Speed::of(e));
                 self.speeds.len() - 1
             }
         }
@@ -512,10 +560,7 @@ impl ShutterSurvey {
                 && matches!(shots[0].pixels, crate::shot::Pixels::Nonlinear8(_));
         }
         self.brackets += 1;
-        let speed: Vec<usize> = shots
-            .iter()
-            .map(|s| self.speed(s.exposure.seconds))
-            .collect();
+        let speed: Vec<usize> = shots.iter().map(|s| self.speed(&s.exposure)).collect();
         for cells in bracket_cells(&prepared, (shots[0].width, shots[0].height)) {
             let (a, b) = (speed[cells.a], speed[cells.b]);
             if a == b {
@@ -543,17 +588,20 @@ impl ShutterSurvey {
             .filter_map(|c| pair_ratio(c, halo_var))
             .collect();
         let speeds = &self.speeds;
-        let gap = |r: &PairRatio| r.log_ratio - (speeds[r.b] / speeds[r.a]).ln();
+        let gap =
+            |r: &PairRatio| r.log_ratio - (speeds[r.b].exposure() / speeds[r.a].exposure()).ln();
         let mut fit = fit_corrections(speeds.len(), &ratios, gap);
         if self.remove_trend {
-            let log_t: Vec<f64> = speeds.iter().map(|s| s.ln()).collect();
+            let log_t: Vec<f64> = speeds.iter().map(|s| s.exposure().ln()).collect();
             remove_linear_part(&log_t, &mut fit);
         }
         speeds
             .iter()
             .zip(decide_all(&fit))
-            .map(|(&nominal_s, estimate)| SpeedEstimate {
-                nominal_s,
+            .map(|(s, estimate)| SpeedEstimate {
+                nominal_s: s.seconds,
+                iso: s.iso,
+                aperture: s.aperture,
                 estimate,
             })
             .collect()
@@ -570,7 +618,7 @@ impl ShutterSurvey {
                 let t = s.exposure.seconds;
                 estimates
                     .iter()
-                    .find(|e| (e.nominal_s / t - 1.0).abs() < 1e-3)
+                    .find(|e| e.matches(&s.exposure))
                     .map_or(t, |e| t * e.estimate.applied_stops().exp2())
             })
             .collect()

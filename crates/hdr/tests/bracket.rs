@@ -802,6 +802,40 @@ fn a_survey_of_a_sides_brackets_gives_every_bracket_the_same_scale() {
 }
 
 #[test]
+fn a_speed_at_another_iso_is_surveyed_as_another_speed() {
+    let (mut brackets, truths, errors) = surveyed_brackets();
+    // The last bracket's longest shot at ISO 200: twice the signal.
+    let cam = SynthCamera::new(96, 32);
+    let last = brackets.last_mut().unwrap();
+    let t = last[4].exposure.seconds;
+    last[4].exposure.iso = Some(200);
+    last[4].pixels = Pixels::Linear16 {
+        data: cam.raw(truths.last().unwrap(), 2.0 * t * errors[4].exp2(), 99),
+        black: 512.0,
+        white: 16383.0,
+    };
+    for s in brackets.iter_mut().flatten() {
+        s.exposure.iso.get_or_insert(100);
+    }
+    let mut survey = hdr::ShutterSurvey::new();
+    for shots in &brackets {
+        survey.add(shots, None, &MergeOptions::default()).unwrap();
+    }
+    let found = survey.estimates();
+    assert_eq!(found.len(), 6, "{found:?}");
+    let at_200 = found.iter().find(|e| e.iso == Some(200)).unwrap();
+    let at_100 = found
+        .iter()
+        .find(|e| e.iso == Some(100) && e.nominal_s == t)
+        .unwrap();
+    // The same shutter at either gain: the same correction, not a stop.
+    let d = at_200.estimate.measured_stops - at_100.estimate.measured_stops;
+    assert!(d.abs() < 0.01, "{found:?}");
+    let iso_200 = &brackets[3][4].exposure;
+    assert!(at_200.matches(iso_200) && !at_100.matches(iso_200));
+}
+
+#[test]
 fn curve_file_roundtrip_keeps_id_and_values() {
     let dir = tempfile::tempdir().unwrap();
     let curve = ResponseCurve::from_fn("cam-a", |z| ((z as f64 + 1.0) / 256.0).powf(2.2)).unwrap();

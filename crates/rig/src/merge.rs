@@ -144,17 +144,14 @@ fn merge_surveyed(
     let speeds = survey.estimates();
     let decisions: Vec<String> = shots
         .iter()
-        .map(|s| {
-            let t = s.exposure.seconds;
-            match speeds.iter().find(|e| (e.nominal_s / t - 1.0).abs() < 1e-3) {
-                Some(e) => format!(
-                    "{}:{:+.4}+-{:.4}",
-                    e.estimate.decision.name(),
-                    e.estimate.measured_stops,
-                    e.estimate.sigma_stops
-                ),
-                None => "not-surveyed".into(),
-            }
+        .map(|s| match speeds.iter().find(|e| e.matches(&s.exposure)) {
+            Some(e) => format!(
+                "{}:{:+.4}+-{:.4}",
+                e.estimate.decision.name(),
+                e.estimate.measured_stops,
+                e.estimate.sigma_stops
+            ),
+            None => "not-surveyed".into(),
         })
         .collect();
     let times = survey.times(&shots);
