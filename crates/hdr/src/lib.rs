@@ -87,7 +87,7 @@ pub use plan::{
 };
 pub use ratio::{
     estimate_exposure_times, exposure_estimates, ExposureDecision, ShotEstimate, ShutterSurvey,
-    SpeedEstimate, MAX_CORRECTION_STOPS,
+    ShutterTimes, SpeedEstimate, MAX_CORRECTION_STOPS,
 };
 pub use response::{CalibrateOptions, CurveMethod, ResponseCurve};
 pub use shot::{read_bracket, read_shot, Exposure, Pixels, ReadOptions, Shot, TimeSource};

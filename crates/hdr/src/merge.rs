@@ -498,14 +498,7 @@ fn write_metadata(
         report
             .shots
             .iter()
-            .map(|r| {
-                format!(
-                    "{}:{:+.4}+-{:.4}",
-                    r.estimate.decision.name(),
-                    r.estimate.measured_stops,
-                    r.estimate.sigma_stops
-                )
-            })
+            .map(|r| r.estimate.describe())
             .collect::<Vec<_>>()
             .join(","),
     );

@@ -105,6 +105,17 @@ pub struct ShotEstimate {
 }
 
 impl ShotEstimate {
+    /// `decision:measured+-sigma` (stops), as merges store it:
+    /// `corrected:+0.2437+-0.0049`.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}:{:+.4}+-{:.4}",
+            self.decision.name(),
+            self.measured_stops,
+            self.sigma_stops
+        )
+    }
+
     /// The correction applied (stops): the measured one if corrected, else 0.
     pub fn applied_stops(&self) -> f64 {
         if self.decision == ExposureDecision::Corrected {
@@ -176,21 +187,9 @@ pub(crate) fn estimate_exposures(
     (width, height): (usize, usize),
     remove_trend: bool,
 ) -> Vec<ShotEstimate> {
-    let n = shots.len();
     let cells = bracket_cells(shots, (width, height));
-    let halo_var = halo_bias(&cells).unwrap_or(NEAR_CLIP_LN * NEAR_CLIP_LN);
-    tracing::debug!(halo_bias_ln = halo_var.sqrt(), "samples next to clipping");
-    let ratios: Vec<PairRatio> = cells
-        .iter()
-        .filter_map(|c| pair_ratio(c, halo_var))
-        .collect();
-    let nominal_gap = |r: &PairRatio| r.log_ratio - (shots[r.b].tau / shots[r.a].tau).ln();
-    let mut fit = fit_corrections(n, &ratios, nominal_gap);
-    if remove_trend {
-        let log_tau: Vec<f64> = shots.iter().map(|s| s.tau.ln()).collect();
-        remove_linear_part(&log_tau, &mut fit);
-    }
-    let estimates = decide_all(&fit);
+    let log_tau: Vec<f64> = shots.iter().map(|s| s.tau.ln()).collect();
+    let estimates = decide_cells(&cells, &log_tau, remove_trend);
     for (k, e) in estimates.iter().enumerate() {
         if e.decision == ExposureDecision::Implausible {
             tracing::warn!(
@@ -203,6 +202,27 @@ pub(crate) fn estimate_exposures(
         }
     }
     estimates
+}
+
+/// The decision on each exposure (indexed as `log_nominal`, the log of
+/// each one's nominal exposure) from the cells of its measured pairs.
+fn decide_cells<'a>(
+    cells: impl IntoIterator<Item = &'a PairCells> + Clone,
+    log_nominal: &[f64],
+    remove_trend: bool,
+) -> Vec<ShotEstimate> {
+    let halo_var = halo_bias(cells.clone()).unwrap_or(NEAR_CLIP_LN * NEAR_CLIP_LN);
+    tracing::debug!(halo_bias_ln = halo_var.sqrt(), "samples next to clipping");
+    let ratios: Vec<PairRatio> = cells
+        .into_iter()
+        .filter_map(|c| pair_ratio(c, halo_var))
+        .collect();
+    let gap = |r: &PairRatio| r.log_ratio - (log_nominal[r.b] - log_nominal[r.a]);
+    let mut fit = fit_corrections(log_nominal.len(), &ratios, gap);
+    if remove_trend {
+        remove_linear_part(log_nominal, &mut fit);
+    }
+    decide_all(&fit)
 }
 
 /// The decisions for the fitted corrections `(d, variance)` (ln units).
@@ -578,47 +598,61 @@ impl ShutterSurvey {
         Ok(())
     }
 
-    /// Per speed seen, its measured correction and the decision (see
-    /// [`exposure_estimates`]).
-    pub fn estimates(&self) -> Vec<SpeedEstimate> {
-        let cells: Vec<&PairCells> = self.pairs.values().collect();
-        let halo_var = halo_bias(cells.iter().copied()).unwrap_or(NEAR_CLIP_LN * NEAR_CLIP_LN);
-        let ratios: Vec<PairRatio> = cells
-            .iter()
-            .filter_map(|c| pair_ratio(c, halo_var))
-            .collect();
-        let speeds = &self.speeds;
-        let gap =
-            |r: &PairRatio| r.log_ratio - (speeds[r.b].exposure() / speeds[r.a].exposure()).ln();
-        let mut fit = fit_corrections(speeds.len(), &ratios, gap);
-        if self.remove_trend {
-            let log_t: Vec<f64> = speeds.iter().map(|s| s.exposure().ln()).collect();
-            remove_linear_part(&log_t, &mut fit);
+    /// Each speed's measured correction and the decision on it: what
+    /// every bracket of the survey is to be merged with.
+    pub fn times(&self) -> ShutterTimes {
+        let log_exposure: Vec<f64> = self.speeds.iter().map(|s| s.exposure().ln()).collect();
+        let decided = decide_cells(self.pairs.values(), &log_exposure, self.remove_trend);
+        ShutterTimes {
+            speeds: self
+                .speeds
+                .iter()
+                .zip(decided)
+                .map(|(s, estimate)| SpeedEstimate {
+                    nominal_s: s.seconds,
+                    iso: s.iso,
+                    aperture: s.aperture,
+                    estimate,
+                })
+                .collect(),
+            brackets: self.brackets,
         }
-        speeds
-            .iter()
-            .zip(decide_all(&fit))
-            .map(|(s, estimate)| SpeedEstimate {
-                nominal_s: s.seconds,
-                iso: s.iso,
-                aperture: s.aperture,
-                estimate,
-            })
-            .collect()
+    }
+}
+
+/// What a [`ShutterSurvey`] measured, per speed: the times its brackets
+/// are merged with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShutterTimes {
+    speeds: Vec<SpeedEstimate>,
+    brackets: usize,
+}
+
+impl ShutterTimes {
+    /// Each speed seen, in the order first seen.
+    pub fn speeds(&self) -> &[SpeedEstimate] {
+        &self.speeds
     }
 
-    /// The exposure times (seconds) the survey gives `shots`, in their
-    /// order: each speed's nominal time with its applied correction; a
-    /// speed the survey has not seen keeps its nominal time.
-    pub fn times(&self, shots: &[Shot]) -> Vec<f64> {
-        let estimates = self.estimates();
+    /// Brackets the survey pooled.
+    pub fn brackets(&self) -> usize {
+        self.brackets
+    }
+
+    /// What the survey found for the speed (ISO, aperture) of `e`.
+    pub fn estimate_of(&self, e: &Exposure) -> Option<&SpeedEstimate> {
+        self.speeds.iter().find(|s| s.matches(e))
+    }
+
+    /// The exposure times (seconds) of `shots`, in their order: each
+    /// speed's nominal time with its applied correction; a speed the survey
+    /// has not seen keeps its nominal time.
+    pub fn of(&self, shots: &[Shot]) -> Vec<f64> {
         shots
             .iter()
             .map(|s| {
                 let t = s.exposure.seconds;
-                estimates
-                    .iter()
-                    .find(|e| e.matches(&s.exposure))
+                self.estimate_of(&s.exposure)
                     .map_or(t, |e| t * e.estimate.applied_stops().exp2())
             })
             .collect()
@@ -763,9 +797,6 @@ fn pair_ratio(cells: &PairCells, halo_var: f64) -> Option<PairRatio> {
         if used.len() < MIN_CHECKED_CELLS {
             return None;
         }
-    }
-    if used.is_empty() {
-        return None;
     }
     let total: f64 = used.iter().map(|k| k.n as f64).sum();
     let mean = used.iter().map(|k| k.n as f64 * k.log_ratio()).sum::<f64>() / total;

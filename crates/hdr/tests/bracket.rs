@@ -743,7 +743,8 @@ fn a_survey_of_a_sides_brackets_gives_every_bracket_the_same_scale() {
         survey.add(shots, None, &MergeOptions::default()).unwrap();
     }
     assert_eq!(survey.brackets(), 4);
-    let found = survey.estimates();
+    let times = survey.times();
+    let found = times.speeds();
     assert_eq!(found.len(), 5, "{found:?}");
     // Relative to the median speed, each speed's error is found.
     let mut rel: Vec<f64> = errors.to_vec();
@@ -764,7 +765,7 @@ fn a_survey_of_a_sides_brackets_gives_every_bracket_the_same_scale() {
     };
     let (mut surveyed, mut alone) = (Vec::new(), Vec::new());
     for (shots, truth) in brackets.iter().zip(&truths) {
-        let times = survey.times(shots);
+        let times = times.of(shots);
         let timed: Vec<Shot> = shots
             .iter()
             .zip(&times)
@@ -821,7 +822,8 @@ fn a_speed_at_another_iso_is_surveyed_as_another_speed() {
     for shots in &brackets {
         survey.add(shots, None, &MergeOptions::default()).unwrap();
     }
-    let found = survey.estimates();
+    let times = survey.times();
+    let found = times.speeds();
     assert_eq!(found.len(), 6, "{found:?}");
     let at_200 = found.iter().find(|e| e.iso == Some(200)).unwrap();
     let at_100 = found

@@ -115,46 +115,41 @@ fn read_files(
 fn survey_side(
     brackets: &[Vec<PathBuf>],
     curve: Option<&hdr::ResponseCurve>,
-) -> Result<hdr::ShutterSurvey, MergeError> {
+) -> Result<hdr::ShutterTimes, MergeError> {
     let mut survey = hdr::ShutterSurvey::new();
     for files in brackets.iter().filter(|f| !f.is_empty()) {
         let shots = read_files(files, curve)?;
         survey.add(&shots, curve, &hdr::MergeOptions::default())?;
     }
-    for e in survey.estimates() {
+    let times = survey.times();
+    for e in times.speeds() {
         tracing::info!(
             nominal_s = e.nominal_s,
             measured_stops = format!("{:+.4}", e.estimate.measured_stops),
             sigma_stops = format!("{:.4}", e.estimate.sigma_stops),
             decision = e.estimate.decision.name(),
-            brackets = survey.brackets(),
+            brackets = times.brackets(),
             "side's shutter speed"
         );
     }
-    Ok(survey)
+    Ok(times)
 }
 
 /// Merges one bracket with the times of the side's survey.
 fn merge_surveyed(
     files: &[PathBuf],
     curve: Option<&hdr::ResponseCurve>,
-    survey: &hdr::ShutterSurvey,
+    survey: &hdr::ShutterTimes,
 ) -> Result<RgbImage, MergeError> {
     let mut shots = read_files(files, curve)?;
-    let speeds = survey.estimates();
     let decisions: Vec<String> = shots
         .iter()
-        .map(|s| match speeds.iter().find(|e| e.matches(&s.exposure)) {
-            Some(e) => format!(
-                "{}:{:+.4}+-{:.4}",
-                e.estimate.decision.name(),
-                e.estimate.measured_stops,
-                e.estimate.sigma_stops
-            ),
+        .map(|s| match survey.estimate_of(&s.exposure) {
+            Some(e) => e.estimate.describe(),
             None => "not-surveyed".into(),
         })
         .collect();
-    let times = survey.times(&shots);
+    let times = survey.of(&shots);
     for (shot, t) in shots.iter_mut().zip(times) {
         shot.exposure.seconds = t;
     }
