@@ -1072,6 +1072,16 @@ impl Check<'_> {
     }
 }
 
+/// A name the file may give: table, key, what it names, whether a name is
+/// known, and the known ones.
+type NameCheck = (
+    &'static str,
+    &'static str,
+    &'static str,
+    fn(&str) -> bool,
+    fn() -> String,
+);
+
 /// What the typed reading cannot say well, checked on the file's table
 /// first: a backend or model name nobody registered (the message lists the
 /// known ones).
@@ -1082,33 +1092,34 @@ fn check_names(raw: &toml::Table, v: &Check) -> Result<(), ConfigError> {
             .and_then(|n| n.as_str())
             .map(str::to_string)
     };
-    if let Some(n) = name("camera", "backend") {
-        if CameraKind::from_name(&n).is_none() {
+    let named: [NameCheck; 3] = [
+        (
+            "camera",
+            "backend",
+            "camera backend",
+            |n| CameraKind::from_name(n).is_some(),
+            CameraKind::names,
+        ),
+        (
+            "display",
+            "backend",
+            "display backend",
+            |n| DisplayKind::from_name(n).is_some(),
+            DisplayKind::names,
+        ),
+        (
+            "sim",
+            "model",
+            "model",
+            |n| SimModel::from_name(n).is_some(),
+            SimModel::names,
+        ),
+    ];
+    for (table, key, what, known, names) in named {
+        if let Some(n) = name(table, key).filter(|n| !known(n)) {
             return Err(v.bad(
-                "camera.backend",
-                format!(
-                    "`{n}` is not a known camera backend (known: {})",
-                    CameraKind::names()
-                ),
-            ));
-        }
-    }
-    if let Some(n) = name("display", "backend") {
-        if DisplayKind::from_name(&n).is_none() {
-            return Err(v.bad(
-                "display.backend",
-                format!(
-                    "`{n}` is not a known display backend (known: {})",
-                    DisplayKind::names()
-                ),
-            ));
-        }
-    }
-    if let Some(n) = name("sim", "model") {
-        if SimModel::from_name(&n).is_none() {
-            return Err(v.bad(
-                "sim.model",
-                format!("`{n}` is not a known model (known: {})", SimModel::names()),
+                &format!("{table}.{key}"),
+                format!("`{n}` is not a known {what} (known: {})", names()),
             ));
         }
     }
