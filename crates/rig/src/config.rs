@@ -165,6 +165,9 @@ impl SideCheckMode {
     }
 }
 
+/// The widest photograph of a rehearsal ([`RigConfig::rehearsal`]).
+pub const REHEARSAL_CAMERA_WIDTH: u32 = 320;
+
 impl RigConfig {
     /// The side check in force: `auto` resolved (`light` for the simulated
     /// `toy` model, else `direction`).
@@ -180,6 +183,54 @@ impl RigConfig {
     /// `toy` model (whose pixels are no light transport).
     pub fn photographs_toy(&self) -> bool {
         self.camera.backend == CameraKind::Sim && self.sim.model == SimModel::Toy
+    }
+
+    /// The rehearsal of this configuration (`rigd run --dry-run`): the same
+    /// plan (geometry, sides, patterns, brackets, calibration, recovery,
+    /// health thresholds, disk margins) taken by the simulated camera
+    /// through its `toy` model, on the simulated monitor, on the virtual
+    /// clock, without a photodiode, a power-cycle command or injected
+    /// faults. The simulated battery and card (`[sim.battery]`,
+    /// `sim.card_bytes`) are kept, so that the health watch can be
+    /// rehearsed too. The toy writes raw files, and judges a side by its
+    /// light (it has no light transport, so no direction). Its photographs
+    /// are at most [`REHEARSAL_CAMERA_WIDTH`] pixels wide (the aspect
+    /// kept), so that a ten-hour plan rehearses in minutes on a few
+    /// hundred megabytes; where the calibration's tiles do not suit that
+    /// size, at the camera's own.
+    pub fn rehearsal(&self) -> Result<RigConfig, ConfigError> {
+        let mut cfg = self.clone();
+        cfg.name = format!("rehearsal of {:?}", self.name);
+        cfg.camera.backend = CameraKind::Sim;
+        cfg.camera.port = None;
+        cfg.camera.format = devices::ImageFormat::Raw;
+        cfg.camera.response_curve = None;
+        cfg.camera.power_cycle = None;
+        cfg.display.backend = DisplayKind::Sim;
+        cfg.display.screen_file = None;
+        cfg.photodiode = None;
+        cfg.sim.model = SimModel::Toy;
+        cfg.sim.scene = None;
+        cfg.sim.virtual_clock = true;
+        cfg.sim.faults = SimFaultsConfig::default();
+        if cfg.capture.side_check == SideCheckMode::Direction {
+            cfg.capture.side_check = SideCheckMode::Light;
+        }
+        let cube = cfg.hemicube()?;
+        if cube.camera.width > REHEARSAL_CAMERA_WIDTH {
+            let mut small = cfg.clone();
+            let height = (u64::from(cube.camera.height) * u64::from(REHEARSAL_CAMERA_WIDTH))
+                .div_ceil(u64::from(cube.camera.width)) as u32;
+            small.geometry.camera = Some([REHEARSAL_CAMERA_WIDTH, height.max(1)]);
+            // The same plan: the calibration keeps its tiles.
+            let same_tiles = small
+                .hemicube()
+                .is_ok_and(|c| small.calibration_tiles(&c) == cfg.calibration_tiles(&cube));
+            if same_tiles && small.validate(Path::new("rehearsal")).is_ok() {
+                return Ok(small);
+            }
+        }
+        Ok(cfg)
     }
 }
 
@@ -1976,6 +2027,64 @@ aperture = 22.0
         assert_eq!(again.hash(), cfg.hash());
         // The virtual lab is the simulated camera's default model.
         assert_eq!(cfg.sim.model, SimModel::Lab);
+    }
+
+    /// The rehearsal of a configuration for real hardware (camera over
+    /// gphoto2 in JPEG with its curve, an X window, the photodiode, faults,
+    /// the light check) is a valid configuration of the simulated
+    /// devices with the same plan; its battery and card are kept.
+    #[test]
+    fn a_hardware_configuration_rehearses_its_plan_on_the_simulated_devices() {
+        let text = format!(
+            "{SMALL}side_check = \"light\"\n[camera]\nbackend = \"gphoto2\"\nport = \"usb:\"\nformat = \"jpeg\"\nresponse_curve = \"/etc/rig/cam.json\"\npower_cycle = [\"uhubctl\"]\nmin_battery_percent = 30\n[display]\nbackend = \"x11\"\noutput = \"DVI-0\"\n[photodiode]\nport = \"/dev/ttyUSB0\"\n[sim]\nmodel = \"lab\"\nvirtual_clock = false\ncard_bytes = 5000000\n[sim.battery]\nshots_per_charge = 40\n[sim.faults]\nrate = 0.2\nkinds = [\"busy\"]\n"
+        );
+        let hardware: RigConfig = toml::from_str(&text).unwrap();
+        let r = hardware.rehearsal().unwrap();
+        r.validate(Path::new("rehearsal")).unwrap();
+        assert_eq!(
+            (r.camera.backend, r.display.backend, r.sim.model),
+            (CameraKind::Sim, DisplayKind::Sim, SimModel::Toy)
+        );
+        assert!(r.sim.virtual_clock && !r.sim.faults.any());
+        assert!(r.photodiode.is_none() && r.camera.power_cycle.is_none());
+        assert_eq!(r.camera.format, devices::ImageFormat::Raw);
+        assert_eq!(r.side_check(), SideCheckMode::Light);
+        assert_eq!(
+            (r.sim.card_bytes, r.sim.battery.shots_per_charge),
+            (5000000, 40)
+        );
+        assert_eq!(r.camera.min_battery_percent, 30);
+        let (a, b) = (
+            crate::Plan::from_config(&hardware).unwrap().estimate(),
+            crate::Plan::from_config(&r).unwrap().estimate(),
+        );
+        assert_eq!((a.n_photos, a.camera_time), (b.n_photos, b.camera_time));
+        assert_eq!(r.capture, hardware.capture);
+        // The toy has no light transport: a side is judged by its light.
+        let mut direction = hardware.clone();
+        direction.capture.side_check = SideCheckMode::Direction;
+        let r = direction.rehearsal().unwrap();
+        r.validate(Path::new("rehearsal")).unwrap();
+        assert_eq!(r.side_check(), SideCheckMode::Light);
+        // A full-size camera photographs thumbnails in rehearsal, the plan
+        // unchanged (the calibration keeps its tiles).
+        let example = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/rig.example.toml"
+        ));
+        let mut big = RigConfig::load(example).unwrap();
+        big.geometry.camera = Some([5616, 3744]);
+        big.capture.side_check = SideCheckMode::Light;
+        let r = big.rehearsal().unwrap();
+        r.validate(Path::new("rehearsal")).unwrap();
+        let c = r.hemicube().unwrap().camera;
+        assert_eq!((c.width, c.height), (REHEARSAL_CAMERA_WIDTH, 214));
+        let (a, b) = (
+            crate::Plan::from_config(&big).unwrap().estimate(),
+            crate::Plan::from_config(&r).unwrap().estimate(),
+        );
+        assert_eq!((a.n_photos, a.camera_time), (b.n_photos, b.camera_time));
+        assert!(b.disk_bytes * 300 < a.disk_bytes, "{b:?} {a:?}");
     }
 
     /// Backend and model names read as their kinds and are written back

@@ -510,14 +510,29 @@ impl Engine {
             Duration::from_secs_f64(session.config.camera.call_timeout_s),
         );
         let control = Control::default();
-        let planned = session.plan.estimate().n_photos;
+        // Photographs stored, not the side checks' test photographs: the
+        // count of those taken reaches it at the end.
+        let planned = session.plan.stored_photos();
         let done = session.stored.len() as u64;
         // Verdicts of earlier runs, so a resumed run still shows them.
         let side_checks = session.side_checks();
+        // Where the camera clock stands and what is left, from the first
+        // status on (a resumed run waits for its side's confirmation
+        // before its first photograph updates them).
+        let clock_s = session
+            .journal
+            .last_clock()
+            .map_or(0.0, |t| t.as_secs_f64());
+        let plan_time = session.plan.estimate().camera_time.as_secs_f64();
+        let left = 1.0 - (done as f64 / planned.max(1) as f64).min(1.0);
+        let free = crate::plan::free_bytes(&session.dir).ok();
         control.update(|s| {
             s.shots_planned = planned;
             s.shots_done = done;
             s.side_checks = side_checks;
+            s.camera_clock_s = clock_s;
+            s.eta_s = plan_time * left;
+            s.session_free_bytes = free;
         });
         Engine {
             session,

@@ -438,6 +438,14 @@ impl Plan {
         e
     }
 
+    /// Photographs the plan stores (those of the estimate less the side
+    /// checks' test photographs, which are kept apart in `checks/`): what
+    /// a run's count of photographs taken reaches at its end.
+    pub fn stored_photos(&self) -> u64 {
+        let checks = (self.side_check_shots * self.sides.len()) as u64;
+        self.estimate().n_photos.saturating_sub(checks)
+    }
+
     /// The full plan's cost.
     pub fn estimate(&self) -> Estimate {
         let mut e = self.curve_estimate();
