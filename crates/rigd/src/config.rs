@@ -1,5 +1,5 @@
-//! The daemon's own settings (`rigd.toml`): worker commands, the control
-//! group, and the rehearsal plan. The camera health thresholds are the
+//! The daemon's own settings (`rigd.toml`): worker commands and the
+//! control group. The camera health thresholds are the
 //! capture's, in the rig configuration (`[camera] min_battery_percent`,
 //! `min_shots_margin`): one rule, configured in one place.
 //!
@@ -7,7 +7,6 @@
 //! holds only what the daemon adds around it. Every field has a default, so
 //! an empty file (or none) is valid.
 
-use crate::dryrun::DryRunPlan;
 use crate::workers::WorkerConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -24,8 +23,10 @@ pub struct DaemonConfig {
     pub health: Option<toml::Value>,
     /// Group whose members may use the control socket (mode 0660).
     pub control_group: Option<String>,
-    /// The plan walked by `--dry-run`.
-    pub dry_run: DryRunPlan,
+    /// Where the rehearsal's own plan once was: refused, naming what a
+    /// rehearsal runs now.
+    #[serde(skip_serializing)]
+    pub dry_run: Option<toml::Value>,
 }
 
 /// Why `rigd.toml` cannot be used.
@@ -52,8 +53,15 @@ pub enum ConfigError {
         message: String,
     },
     /// The old `[health]` table: its thresholds are the capture's now.
-    #[error("{origin}: [health] has moved: the daemon pauses on the capture's own thresholds, `[camera] min_battery_percent` and `min_shots_margin` of the rig configuration (for --dry-run, `[dry_run] min_battery_percent` and `min_shots_margin`)")]
+    #[error("{origin}: [health] has moved: the daemon pauses on the capture's own thresholds, `[camera] min_battery_percent` and `min_shots_margin` of the rig configuration")]
     HealthMoved {
+        /// The file (or other origin) of the text.
+        origin: String,
+    },
+    /// The old `[dry_run]` plan: a rehearsal takes the rig configuration's
+    /// own plan now.
+    #[error("{origin}: [dry_run] is gone: `rigd run --dry-run --config RIG.toml` rehearses the rig configuration's own plan on the simulated camera and monitor (its battery and card in `[sim.battery]` and `sim.card_bytes`, the health thresholds in `[camera]`)")]
+    DryRunMoved {
         /// The file (or other origin) of the text.
         origin: String,
     },
@@ -88,6 +96,11 @@ impl DaemonConfig {
         })?;
         if config.health.is_some() {
             return Err(ConfigError::HealthMoved {
+                origin: origin.to_string(),
+            });
+        }
+        if config.dry_run.is_some() {
+            return Err(ConfigError::DryRunMoved {
                 origin: origin.to_string(),
             });
         }
@@ -160,6 +173,14 @@ mod tests {
             .to_string();
         assert!(
             err.contains("[health] has moved") && err.contains("[camera] min_battery_percent"),
+            "{err}"
+        );
+        let err = DaemonConfig::parse("[dry_run]\nn_patches = 4\n", "rigd.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("rigd.toml: [dry_run] is gone")
+                && err.contains("rigd run --dry-run --config RIG.toml"),
             "{err}"
         );
         let err = DaemonConfig::parse("[workers]\nmax_paralel = 2\n", "rigd.toml")

@@ -183,9 +183,6 @@ pub async fn run(
 
     // The capture's own thresholds: one rule, configured in one place.
     let health = HealthWatch::new(engine.health_thresholds());
-    if engine.watch_health(health.clone()) {
-        tracing::debug!("the engine checks camera health before every photograph");
-    }
     let mut d = Daemon {
         engine,
         opts,
@@ -482,9 +479,9 @@ impl Daemon {
                 .notifier
                 .status(&format!("waiting {waited} for the operator: {action}"));
         }
-        // Engines that watch health themselves pause before the photograph;
-        // this catches the others (a real camera takes seconds per shot, far
-        // more than a tick).
+        // The engine pauses itself before the photograph; this is the second
+        // line, on the status the daemon shows (a real camera takes seconds
+        // per shot, far more than a tick).
         if snapshot.state == RunState::Running {
             if let Some(alarm) = self.health_alarm(&snapshot) {
                 tracing::warn!(reason = %alarm.reason, "camera health: pausing the capture");

@@ -3,11 +3,12 @@
 //! The daemon drives an engine that runs on its own thread and answers
 //! through a handle: start, pause, resume, abort, confirm a monitor move,
 //! stop after the current photograph, a status snapshot, and events. The
-//! adapter over the `rig` crate's engine and the [`crate::dryrun`] rehearsal
-//! engine both implement [`CaptureEngine`], so the daemon's operator flow,
-//! control socket and worker supervision are the same for either.
+//! adapter over the `rig` crate's engine ([`crate::rig_engine::RigEngine`])
+//! implements [`CaptureEngine`] for a capture and for its rehearsal alike
+//! (the rehearsal is the same engine on the simulated devices), so the
+//! daemon's operator flow, control socket and worker supervision never
+//! depend on which runs.
 
-use crate::health::HealthWatch;
 use devices::CameraHealth;
 use hemi::Side;
 use serde::{Deserialize, Serialize};
@@ -227,25 +228,12 @@ pub enum CommandError {
         /// The side check's reason.
         reason: String,
     },
-    /// The rehearsal's test photograph refused the monitor move.
-    #[error(
-        "confirm-side refused: {detail}; move the monitor to the {side} side and confirm again"
-    )]
-    WrongSide {
-        /// The side confirmed.
-        side: Side,
-        /// What the test photograph saw.
-        detail: String,
-    },
     /// The test photograph gave no verdict in time.
     #[error("no verdict from the test photograph within {timeout:?}; see `rigctl logs`")]
     NoVerdict {
         /// How long the engine waited.
         timeout: std::time::Duration,
     },
-    /// A confirmed move cannot be recorded in the session.
-    #[error("cannot record the confirmation: {0}")]
-    Record(#[source] std::io::Error),
     /// Only the simulated lab's monitor can be moved by a command.
     #[error("this rig has real hardware: move the monitor to the {side} side by hand")]
     RealHardware {
@@ -283,15 +271,6 @@ pub trait CaptureEngine: Send + Sync {
     /// The camera health thresholds the capture runs with (the rig
     /// configuration's `[camera]` ones): the daemon's watch uses them too.
     fn health_thresholds(&self) -> crate::health::HealthThresholds;
-    /// Lets the engine run the daemon's health watch itself, between
-    /// photographs: before each one it checks the camera's health against
-    /// what remains and, when the watch fires, pauses instead of taking it.
-    /// Returns false when the engine cannot; the daemon's tick then watches
-    /// alone.
-    fn watch_health(&self, watch: HealthWatch) -> bool {
-        let _ = watch;
-        false
-    }
     /// Simulated lab only: the simulated operator's hands move the monitor
     /// to `side` (what a person does before `confirm-side` on a real rig).
     fn sim_move_monitor(&self, side: Side) -> Result<(), CommandError> {

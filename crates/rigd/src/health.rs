@@ -3,14 +3,13 @@
 //!
 //! The rule is the capture engine's own (`rig::engine::health_alarm`),
 //! with the thresholds the engine runs with (the rig configuration's
-//! `[camera] min_battery_percent` and `min_shots_margin`; the rehearsal's
-//! `[dry_run]` ones), so the daemon and the engine never disagree on when
-//! to pause or in what words. [`HealthWatch`] holds the thresholds and the
-//! raised alarm: an engine that can (see
-//! [`crate::CaptureEngine::watch_health`]) runs it between photographs,
-//! before each one, so the pause never comes late however fast photographs
-//! follow each other; the daemon also runs it on every status tick, for
-//! engines that cannot, and pauses the engine with the reason when it fires.
+//! `[camera] min_battery_percent` and `min_shots_margin`), so the daemon
+//! and the engine never disagree on when to pause or in what words. The
+//! engine checks after every photograph and pauses itself before the next
+//! one, so the pause never comes late however fast photographs follow each
+//! other; [`HealthWatch`] holds the thresholds and the raised alarm of the
+//! daemon's own check on every status tick (the alarm it shows, and the
+//! condition `rigctl resume` waits on).
 
 use devices::CameraHealth;
 use serde::{Deserialize, Serialize};
@@ -81,8 +80,8 @@ pub fn check(
     })
 }
 
-/// The health watch shared by the daemon and its engine: the thresholds
-/// and the alarm raised, if any, until the operator resumes.
+/// The daemon's health watch: the thresholds and the alarm raised, if any,
+/// until the operator resumes.
 #[derive(Clone, Debug, Default)]
 pub struct HealthWatch {
     thresholds: HealthThresholds,

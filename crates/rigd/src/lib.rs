@@ -6,8 +6,9 @@
 //!
 //! - [`engine`]: the [`CaptureEngine`] trait the daemon drives (start,
 //!   pause, resume, abort, confirm a monitor move, stop after the current
-//!   photograph, snapshots and events). [`dryrun::DryRunEngine`] walks a
-//!   plan without hardware for rehearsals and tests.
+//!   photograph, snapshots and events), and [`rig_engine::RigEngine`], the
+//!   `rig` crate's engine behind it: the capture, and its rehearsal
+//!   (`rigd run --dry-run`, the same plan on the simulated devices).
 //! - [`daemon`]: the event loop ([`daemon::run`]): the operator flow (after
 //!   each side, wait for the monitor to be moved and the move confirmed),
 //!   the [`health`] watch that pauses before the camera's battery, card or
@@ -37,7 +38,6 @@ pub mod control;
 pub mod daemon;
 #[cfg(feature = "sim")]
 pub mod demo;
-pub mod dryrun;
 pub mod engine;
 pub mod health;
 pub mod logs;

@@ -1,4 +1,5 @@
-//! The adapter over the `rig` crate's capture engine.
+//! The adapter over the `rig` crate's capture engine, for a capture and
+//! for its rehearsal ([`RigEngine::rehearse`]).
 //!
 //! [`RigEngine::open`] loads a rig configuration, opens (or resumes) the
 //! session, builds the devices the configuration names, and replaces the
@@ -109,6 +110,19 @@ impl RigEngine {
     /// whose recorded configuration differs.
     pub fn open(config: &Path, session: &Path) -> Result<RigEngine, OpenError> {
         let cfg = rig::RigConfig::load(config)?;
+        RigEngine::open_config(&cfg, session)
+    }
+
+    /// Opens (or resumes) the rehearsal of the configuration file `config`
+    /// at `session` (`rigd run --dry-run`): the same engine, plan and
+    /// operator flow on the simulated devices and the virtual clock
+    /// ([`rig::RigConfig::rehearsal`]); no hardware is opened. The session
+    /// records the rehearsal's configuration, so a real capture is refused
+    /// on it.
+    pub fn rehearse(config: &Path, session: &Path) -> Result<RigEngine, OpenError> {
+        let cfg = rig::RigConfig::load(config)?.rehearsal()?;
+        cfg.validate(config)?;
+        tracing::info!(config = %config.display(), "rehearsal: the simulated camera and monitor take the plan");
         RigEngine::open_config(&cfg, session)
     }
 

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::Daemon;
+use common::{example_rig_config, Daemon};
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::process::CommandExt;
 use std::process::Command;
@@ -44,7 +44,7 @@ fn is_root() -> bool {
 fn socket_is_created_with_mode_0600_and_answers_its_owner() {
     let dir = session_dir();
     let session = dir.path().join("session");
-    let d = Daemon::start(&session, &["--dry-run"]);
+    let d = Daemon::start(&session, &["--dry-run", "--config", &example_rig_config()]);
     let mode = std::fs::metadata(&d.socket).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode, 0o600);
     let out = Command::new(env!("CARGO_BIN_EXE_rigctl"))
@@ -75,7 +75,7 @@ fn another_user_is_refused_by_the_socket_mode() {
     let session = dir.path().join("session");
     std::fs::create_dir_all(&session).unwrap();
     std::fs::set_permissions(&session, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let d = Daemon::start(&session, &["--dry-run"]);
+    let d = Daemon::start(&session, &["--dry-run", "--config", &example_rig_config()]);
     let out = rigctl_as_nobody(&d.socket);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
@@ -97,7 +97,7 @@ fn another_user_is_refused_by_the_peer_check_even_on_a_widened_socket() {
     let session = dir.path().join("session");
     std::fs::create_dir_all(&session).unwrap();
     std::fs::set_permissions(&session, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let d = Daemon::start(&session, &["--dry-run"]);
+    let d = Daemon::start(&session, &["--dry-run", "--config", &example_rig_config()]);
     std::fs::set_permissions(&d.socket, std::fs::Permissions::from_mode(0o666)).unwrap();
     let out = rigctl_as_nobody(&d.socket);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
@@ -134,7 +134,16 @@ fn dashboard_on_a_unix_socket_reads_freely_and_lets_its_owner_act() {
     // A stale socket file (no server behind it) is replaced.
     drop(std::os::unix::net::UnixListener::bind(&web).unwrap());
     let arg = format!("unix:{}", web.display());
-    let d = Daemon::start(&session, &["--dry-run", "--web", &arg]);
+    let d = Daemon::start(
+        &session,
+        &[
+            "--dry-run",
+            "--config",
+            &example_rig_config(),
+            "--web",
+            &arg,
+        ],
+    );
     let url = web_socket_url(&session, &web);
     assert!(url.starts_with("http+unix://"), "{url}");
     let mode = std::fs::metadata(&web).unwrap().permissions().mode() & 0o777;
@@ -175,7 +184,8 @@ fn dashboard_on_a_unix_socket_reads_freely_and_lets_its_owner_act() {
     // A second daemon may not take the live socket.
     let other = dir.path().join("other");
     let out = Command::new(env!("CARGO_BIN_EXE_rigd"))
-        .args(["run", "--dry-run", "--web", &arg, "--session"])
+        .args(["run", "--dry-run", "--config", &example_rig_config()])
+        .args(["--web", &arg, "--session"])
         .arg(&other)
         .output()
         .unwrap();

@@ -102,15 +102,6 @@ fn dashboard_shows_the_run_as_rigctl_does_and_its_buttons_drive_it() {
     std::fs::write(
         &cfg,
         r#"
-[dry_run]
-sides = ["top", "left"]
-n_patches = 4
-n_patterns = 3
-exposures_per_pattern = 2
-camera_s_per_photograph = 10.0
-wall_ms_per_photograph = 15
-bytes_per_photograph = 1000
-card_free_bytes = 1000000000
 [workers]
 nice = 0
 max_parallel = 1
@@ -118,11 +109,41 @@ steps = [ { name = "merge", command = ["true"] } ]
 "#,
     )
     .unwrap();
+    // A small plan of two sides, rehearsed.
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(
+        &rig,
+        r#"
+[geometry]
+camera = [48, 36]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = ["top", "left"]
+pattern_set = "report9"
+adaptive = false
+bracket = ["0.5", "2"]
+aperture = 22.0
+[calibration]
+places = 1
+tiles = [4, 4]
+[display]
+min_exposure_frames = 40.0
+[disk]
+reserve_bytes = 1000000
+"#,
+    )
+    .unwrap();
+    let plan =
+        rig::Plan::from_config(&rig::RigConfig::load(&rig).unwrap().rehearsal().unwrap()).unwrap();
+    let total = plan.stored_photos();
     let session = dir.path().join("session");
     let d = Daemon::start(
         &session,
         &[
             "--dry-run",
+            "--config",
+            rig.to_str().unwrap(),
             "--daemon-config",
             cfg.to_str().unwrap(),
             "--web",
@@ -165,24 +186,31 @@ steps = [ { name = "merge", command = ["true"] } ]
         json!(false)
     );
 
-    // Moment 1: idle, at the first exposure of the first bracket.
+    // Moment 1: idle, nothing taken.
     b.goto(&url);
     let (p, state, bracket) = rigctl_progress(&d.socket);
-    assert_eq!((p.as_str(), bracket.as_str()), ("0/48", "1/2 at 1/1000"));
+    assert_eq!(p, format!("0/{total}"));
     assert_eq!(page_progress(&mut b, &p), (p.clone(), state, bracket));
 
-    // The start button.
+    // The start button; the monitor's first place is confirmed like
+    // every other.
     b.eval("document.querySelector('#start button').click(), true");
     b.wait_for("the start to be confirmed", 10.0, "!!document.getElementById('message') && document.getElementById('message').textContent.includes('capture started')");
+    d.wait_for("the top side to be awaited", 30.0, |s| {
+        s.engine.state == RunState::awaiting_side(Side::Top)
+    });
+    assert!(d.request(Request::ConfirmSide { side: Side::Top }).ok);
 
     // Moment 2: waiting for the monitor to go to the left side; the page
     // says so in large type, with the button.
     let s = d.wait_for("the move to the left side", 30.0, |s| {
-        matches!(s.engine.state, RunState::WaitingForOperator { .. })
+        s.engine.state == RunState::awaiting_side(Side::Left)
     });
-    assert_eq!(s.engine.photographs_done, 24);
+    assert_eq!(
+        s.engine.photographs_done,
+        plan.side_estimate(Side::Top).n_photos - plan.side_check_shots as u64
+    );
     let (p, state, bracket) = rigctl_progress(&d.socket);
-    assert_eq!(bracket, "1/2 at 1/1000", "the left side's first photograph");
     assert_eq!(page_progress(&mut b, &p), (p.clone(), state, bracket));
     b.wait_for(
         "the confirm button",
@@ -218,7 +246,9 @@ steps = [ { name = "merge", command = ["true"] } ]
         s.engine.state == RunState::Finished
     });
     let (p, state, bracket) = rigctl_progress(&d.socket);
-    assert_eq!((p.as_str(), bracket.as_str()), ("48/48", "-"));
+    // The status names the last photograph's exposure to the end.
+    assert_eq!(p, format!("{total}/{total}"));
+    assert_eq!(bracket, "2/2 at 2", "the last exposure of the last bracket");
     let shown = page_progress(&mut b, &p);
     assert_eq!((&shown.0, &shown.2), (&p, &bracket));
     // The state line follows the daemon's phase (processing, then finished).
@@ -226,7 +256,10 @@ steps = [ { name = "merge", command = ["true"] } ]
     b.wait_for("the finished state", 15.0, "document.getElementById('state').dataset.state === 'finished' && document.getElementById('state').textContent === 'finished'");
     // The side check's verdict, from the engine's status.
     let check = b.eval("document.getElementById('check-left').textContent");
-    assert_eq!(check, json!("accepted: the light comes from the left side"));
+    assert_eq!(
+        check,
+        json!("accepted: the light comes from the monitor (judged by the light alone)")
+    );
     let (_, state_now, _) = rigctl_progress(&d.socket);
     assert_eq!(state_now, "finished", "{state}");
     assert!(
@@ -530,8 +563,10 @@ fn viewer_relights_as_the_fit_library_does_and_refuses_bad_uploads() {
     // three uploads the server refused (400), one each.
     let refused =
         "log: \"Failed to load resource: the server responded with a status of 400 (Bad Request)\"";
-    let (notes, unexpected): (Vec<&String>, Vec<&String>) =
-        b.console_errors.iter().partition(|e| e.as_str() == refused);
+    let (notes, unexpected): (Vec<&String>, Vec<&String>) = b
+        .console_errors
+        .iter()
+        .partition(|e| e.starts_with(refused) && e.contains("/upload?"));
     assert!(unexpected.is_empty(), "console errors: {unexpected:?}");
     assert_eq!(notes.len(), 3, "{:?}", b.console_errors);
 }

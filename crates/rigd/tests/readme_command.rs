@@ -100,7 +100,13 @@ fn the_readme_daemon_command_runs_to_fitted_fields_and_owns_its_session() {
     // So is a rehearsal engine on it.
     let rehearsal = Command::new(env!("CARGO_BIN_EXE_rigd"))
         .current_dir(repo_root())
-        .args(["run", "--dry-run", "--session"])
+        .args([
+            "run",
+            "--dry-run",
+            "--config",
+            "config/rig.sim.toml",
+            "--session",
+        ])
         .arg(&session)
         .arg("--socket")
         .arg(dir.path().join("third.sock"))

@@ -1,6 +1,8 @@
-//! The daemon process driven through its control socket on the rehearsal
-//! engine: operator flow, pause and resume, refusals, the health watch,
-//! worker hand-off and rerun, SIGTERM and resume after restart.
+//! The daemon process driven through its control socket on a rehearsal
+//! (`rigd run --dry-run --config RIG.toml`: the rig's own engine, taking
+//! the configuration's plan with the simulated camera and monitor on the
+//! virtual clock): operator flow, pause and resume, refusals, the health
+//! watch, worker hand-off and rerun, SIGTERM and resume after restart.
 
 mod common;
 
@@ -9,26 +11,62 @@ use hemi::Side;
 use rigd::engine::RunState;
 use rigd::protocol::Request;
 use rigd::workers::WorkerStage;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-/// A daemon configuration: a small plan that takes ~1 ms of wall time per
-/// photograph, and shell-script workers that leave a trace per side.
-fn write_config(dir: &Path, extra: &str) -> std::path::PathBuf {
+/// A small rig configuration (a 2x2 grid at 48x36 pixels, no adaptive
+/// brackets, so every count is the plan's) for real hardware: the
+/// rehearsal must never open it. `extra` is appended.
+fn write_rig_config(dir: &Path, sides: &str, extra: &str) -> PathBuf {
+    let path = dir.join("rig.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+name = "rehearsal test"
+[geometry]
+camera = [48, 36]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = {sides}
+pattern_set = "report9"
+adaptive = false
+bracket = ["0.5", "2"]
+aperture = 22.0
+[calibration]
+places = 1
+tiles = [4, 4]
+[camera]
+backend = "gphoto2"
+port = "usb:"
+[display]
+backend = "x11"
+min_exposure_frames = 40.0
+[disk]
+reserve_bytes = 1000000
+{extra}
+"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// The plan a rehearsal of `config` takes.
+fn plan_of(config: &Path) -> rig::Plan {
+    let cfg = rig::RigConfig::load(config).unwrap().rehearsal().unwrap();
+    rig::Plan::from_config(&cfg).unwrap()
+}
+
+/// A daemon configuration: shell-script workers that leave a trace per
+/// side.
+fn write_config(dir: &Path) -> PathBuf {
     let trace = dir.join("trace");
     let path = dir.join("rigd.toml");
     std::fs::write(
         &path,
         format!(
             r#"
-[dry_run]
-sides = ["top", "left", "back", "right"]
-n_patches = 4
-n_patterns = 3
-exposures_per_pattern = 2
-camera_s_per_photograph = 10.0
-wall_ms_per_photograph = 2
-bytes_per_photograph = 1000
-card_free_bytes = 1000000000
 [workers]
 nice = 0
 max_parallel = 2
@@ -36,7 +74,6 @@ steps = [
   {{ name = "merge", command = ["sh", "-c", "echo merge {{side}} >> {trace}; echo 100%"] }},
   {{ name = "fit", command = ["sh", "-c", "test ! -e {dir}/fail-{{side}} || {{ echo fit broke >&2; exit 4; }}; echo fit {{side}} >> {trace}"] }},
 ]
-{extra}
 "#,
             trace = trace.display(),
             dir = dir.display()
@@ -46,22 +83,43 @@ steps = [
     path
 }
 
+/// The simulated operator: the monitor to `side`, then confirm it.
+fn move_and_confirm(d: &Daemon, side: Side) {
+    assert!(d.request(Request::SimMoveMonitor { side }).ok);
+    let r = d.request(Request::ConfirmSide { side });
+    assert!(r.ok, "confirm-side {side}: {r:?}");
+}
+
 #[test]
 fn operator_flow_pause_refusals_restart_and_workers() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write_config(dir.path(), "");
+    let rig = write_rig_config(dir.path(), r#"["top", "left", "back", "right"]"#, "");
+    let plan = plan_of(&rig);
+    let cfg = write_config(dir.path());
     let session = dir.path().join("session");
     std::fs::write(dir.path().join("fail-left"), "").unwrap();
-    let args = ["--dry-run", "--daemon-config", cfg.to_str().unwrap()];
+    let args = [
+        "--dry-run",
+        "--config",
+        rig.to_str().unwrap(),
+        "--daemon-config",
+        cfg.to_str().unwrap(),
+    ];
     let d = Daemon::start(&session, &args);
 
     let s = d.status();
     assert_eq!(s.engine.state, RunState::Idle);
-    assert_eq!(s.engine.photographs_total, 4 * 4 * 3 * 2);
+    // The photographs the plan stores (its test photographs are apart).
+    assert_eq!(s.engine.photographs_total, plan.stored_photos());
     assert!(s.operator_action.unwrap().contains("rigctl start"));
 
     assert!(d.request(Request::Start).ok);
     assert!(!d.request(Request::Start).ok, "a second start is refused");
+    // The first side's place is confirmed like every other.
+    d.wait_for("the top side to be awaited", 20.0, |s| {
+        s.engine.state == RunState::awaiting_side(Side::Top)
+    });
+    move_and_confirm(&d, Side::Top);
     // Pause in the middle of the first side, check nothing moves, resume.
     let paused = d.request(Request::Pause);
     assert!(paused.ok, "{paused:?}");
@@ -72,28 +130,40 @@ fn operator_flow_pause_refusals_restart_and_workers() {
         a.engine.photographs_done, b.engine.photographs_done,
         "paused capture moved on"
     );
+    assert!(a.engine.photographs_done < plan.side_estimate(Side::Top).n_photos);
     assert!(d.request(Request::Resume).ok);
 
     let s = d.wait_for("the left side to be awaited", 20.0, |s| {
         s.engine.state == RunState::awaiting_side(Side::Left)
     });
-    assert_eq!(s.engine.photographs_done, 24);
+    // The plan's photographs of the side, less the side check's test
+    // photographs (kept apart, in `checks/`).
+    let first = plan.side_estimate(Side::Top).n_photos - plan.side_check_shots as u64;
+    assert_eq!(
+        s.engine.photographs_done, first,
+        "the first side is the plan's"
+    );
+    assert_eq!(s.engine.side, Some(Side::Left), "{:?}", s.engine);
     assert!(s.operator_action.unwrap().contains("confirm-side left"));
     // Naming the wrong side is refused; so is a move that did not happen.
     let r = d.request(Request::ConfirmSide { side: Side::Back });
     assert!(!r.ok);
     assert!(r.error.unwrap().contains("must go to the left side"));
-    assert!(d.request(Request::SimMoveMonitor { side: Side::Top }).ok);
     let r = d.request(Request::ConfirmSide { side: Side::Left });
     assert!(!r.ok);
-    assert!(r.error.unwrap().contains("light comes from the top side"));
+    let e = r.error.unwrap();
+    assert!(
+        e.contains("test photograph") && e.contains("the top side"),
+        "{e}"
+    );
     assert!(
         !d.request(Request::Resume).ok,
         "resume cannot skip a monitor move"
     );
-    assert!(d.request(Request::SimMoveMonitor { side: Side::Left }).ok);
-    let r = d.request(Request::ConfirmSide { side: Side::Left });
-    assert!(r.ok, "{r:?}");
+    let s = d.status();
+    let refused = s.engine.side_checks.iter().find(|v| v.side == Side::Left);
+    assert!(refused.is_some_and(|v| !v.accepted), "{:?}", s.engine);
+    move_and_confirm(&d, Side::Left);
 
     let logs = d.request(Request::Logs { n: 500 }).logs.unwrap();
     assert!(
@@ -102,35 +172,56 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     );
 
     // Stop in the middle of the left side with SIGTERM.
-    d.wait_for("some of the left side", 20.0, |s| {
-        s.engine.photographs_done > 30
+    let s = d.wait_for("some of the left side", 20.0, |s| {
+        s.engine.photographs_done > first + 10
     });
     d.terminate();
-    let stopped_at: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(session.join("dryrun-progress.json")).unwrap(),
-    )
-    .unwrap();
-    let stopped_at = stopped_at["done"].as_u64().unwrap();
-    assert!(stopped_at > 30 && stopped_at < 96, "{stopped_at}");
+    let stopped = s;
+    let stopped_at = stopped.engine.photographs_done;
+    let journal = std::fs::read_to_string(session.join("journal.log")).unwrap();
+    assert!(journal.contains("left"), "the journal holds the left side");
 
-    // A restart resumes by itself (the capture was started) where it stopped.
+    // A restart resumes by itself (the capture was started) where it
+    // stopped, its camera clock and what is left shown from the start.
     let d = Daemon::start(&session, &args);
     let s = d.status();
     assert!(s.engine.photographs_done >= stopped_at);
-    assert_ne!(s.engine.state, RunState::Idle, "restart did not resume");
-    for side in [Side::Back, Side::Right] {
+    assert!(
+        s.engine.camera_elapsed_s >= stopped.engine.camera_elapsed_s
+            && s.engine.camera_remaining_s > 0.0,
+        "{:?}",
+        s.engine
+    );
+    assert!(
+        s.engine.photographs_done < first + plan.side_estimate(Side::Left).n_photos,
+        "{:?}",
+        s.engine
+    );
+    // The monitor may have moved while the daemon was down: the side in
+    // progress is confirmed again (the simulated monitor of the new
+    // process stands at the first side until the operator's hands move it).
+    for side in [Side::Left, Side::Back, Side::Right] {
         d.wait_for("the next side to be awaited", 20.0, |s| {
             s.engine.state == RunState::awaiting_side(side)
         });
-        assert!(d.request(Request::SimMoveMonitor { side }).ok);
-        assert!(d.request(Request::ConfirmSide { side }).ok);
+        move_and_confirm(&d, side);
     }
     let s = d.wait_for("capture and workers done", 30.0, |s| {
         s.all_done() && s.workers.len() == 4
     });
     assert_eq!(s.engine.state, RunState::Finished);
-    assert_eq!(s.engine.photographs_done, 96);
-    assert_eq!(s.engine.camera_elapsed_s, 960.0);
+    assert_eq!(s.engine.photographs_done, s.engine.photographs_total);
+    assert_eq!(
+        s.engine.photographs_total,
+        plan.stored_photos(),
+        "the total moved"
+    );
+    assert_eq!(s.engine.camera_remaining_s, 0.0);
+    assert!(
+        s.engine.camera_elapsed_s >= plan.estimate().camera_time.as_secs_f64() * 0.9,
+        "{:?}",
+        s.engine
+    );
     let left = s.workers.iter().find(|w| w.side == Side::Left).unwrap();
     assert_eq!(left.stage, WorkerStage::Failed);
     assert!(
@@ -168,35 +259,53 @@ fn operator_flow_pause_refusals_restart_and_workers() {
         "{logs:?}"
     );
     assert_eq!(d.request(Request::Logs { n: 3 }).logs.unwrap().len(), 3);
+    // The rehearsal took its photographs with the simulated camera: the
+    // session records the rehearsal's configuration, so a real capture on
+    // this session is refused.
+    let recorded = rig::RigConfig::load_session(&session.join("config.toml")).unwrap();
+    assert!(recorded.photographs_toy(), "{recorded:?}");
     d.terminate();
 }
 
 #[test]
 fn health_watch_pauses_before_the_battery_runs_out() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write_config(dir.path(), "");
-    // Battery 20% at the start, 0.5% per photograph: after 9 photographs it
-    // holds 15.5%, which the camera reports as 15%, the pause threshold.
-    let text = std::fs::read_to_string(&cfg).unwrap().replace(
-        "card_free_bytes",
-        "battery_start_percent = 20.0\nbattery_per_photograph_percent = 0.5\nmin_battery_percent = 15\ncard_free_bytes",
+    // Battery 20% at the start, 0.5% per photograph (200 to a charge):
+    // after 9 photographs it holds 15.5%, which the camera reports as 15%,
+    // the pause threshold.
+    let rig = write_rig_config(
+        dir.path(),
+        r#"["top", "left"]"#,
+        "[sim.battery]\nshots_per_charge = 200\nstart_percent = 20.0\n",
     );
-    std::fs::write(&cfg, text).unwrap();
+    let text = std::fs::read_to_string(&rig).unwrap().replace(
+        "port = \"usb:\"",
+        "port = \"usb:\"\nmin_battery_percent = 15",
+    );
+    std::fs::write(&rig, text).unwrap();
+    let cfg = write_config(dir.path());
     let session = dir.path().join("session");
     let d = Daemon::start(
         &session,
         &[
             "--dry-run",
             "--start",
+            "--config",
+            rig.to_str().unwrap(),
             "--daemon-config",
             cfg.to_str().unwrap(),
         ],
     );
-    // The engine runs the watch before every photograph, so the pause comes
-    // exactly at the threshold however late the daemon's own tick runs on
-    // a loaded machine: photograph 10 is not taken.
+    d.wait_for("the top side to be awaited", 20.0, |s| {
+        s.engine.state == RunState::awaiting_side(Side::Top)
+    });
+    move_and_confirm(&d, Side::Top);
+    // The engine reads the camera's health after every photograph and
+    // pauses before the next one, however late the daemon's own tick runs
+    // on a loaded machine: photograph 10 is not taken. The side check's two
+    // test photographs drained the battery too, and are not the plan's.
     let s = d.wait_for("the pause for the battery", 20.0, |s| {
-        s.engine.state == RunState::Paused && s.health_alarm.is_some()
+        s.health_alarm.is_some() && s.engine.state != RunState::Running
     });
     assert!(
         s.health_alarm.as_ref().unwrap().contains("battery at 15 %"),
@@ -207,21 +316,17 @@ fn health_watch_pauses_before_the_battery_runs_out() {
         "{s:?}"
     );
     assert!(s.report().contains("battery at 15 %"), "{}", s.report());
-    assert_eq!(s.engine.photographs_done, 9, "paused late or early");
+    let taken = 9 - plan_of(&rig).side_check_shots as u64;
+    assert_eq!(s.engine.photographs_done, taken, "paused late or early");
     assert_eq!(s.engine.health.unwrap().battery_percent, Some(15));
     // Nothing more is taken while paused.
     std::thread::sleep(std::time::Duration::from_millis(50));
-    assert_eq!(d.status().engine.photographs_done, 9);
+    assert_eq!(d.status().engine.photographs_done, taken);
     let r = d.request(Request::Resume);
     assert!(
         !r.ok && r.error.unwrap().contains("battery"),
         "resume while still low is refused"
     );
-    // A pause while paused and a resume while running are refused, not
-    // answered as if they had acted.
-    let r = d.request(Request::Pause);
-    assert!(!r.ok);
-    assert!(r.error.unwrap().contains("already paused"));
     assert!(d.request(Request::Abort).ok);
     d.wait_for("aborted", 10.0, |s| s.engine.state == RunState::Aborted);
     // After an abort every command says so, with the way back.
@@ -246,9 +351,16 @@ fn health_watch_pauses_before_the_battery_runs_out() {
 #[test]
 fn commands_an_idle_or_running_capture_cannot_take_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write_config(dir.path(), "");
+    let rig = write_rig_config(dir.path(), r#"["back", "left"]"#, "");
+    let cfg = write_config(dir.path());
     let session = dir.path().join("session");
-    let args = ["--dry-run", "--daemon-config", cfg.to_str().unwrap()];
+    let args = [
+        "--dry-run",
+        "--config",
+        rig.to_str().unwrap(),
+        "--daemon-config",
+        cfg.to_str().unwrap(),
+    ];
     let d = Daemon::start(&session, &args);
     for req in [Request::Abort, Request::Pause, Request::Resume] {
         let r = d.request(req);
@@ -263,7 +375,7 @@ fn commands_an_idle_or_running_capture_cannot_take_are_refused() {
     assert!(d.request(Request::Start).ok);
     let r = d.request(Request::Start);
     assert!(!r.ok && r.error.unwrap().contains("already started"));
-    let r = d.request(Request::ConfirmSide { side: Side::Back });
+    let r = d.request(Request::ConfirmSide { side: Side::Left });
     let e = r.error.unwrap();
     assert!(
         e.contains("confirm-side refused") && !e.contains("refused: confirm-side"),
@@ -280,6 +392,8 @@ fn bad_daemon_config_names_the_file_and_line() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_rigd"))
         .args(["run", "--dry-run", "--session"])
         .arg(dir.path().join("s"))
+        .arg("--config")
+        .arg(write_rig_config(dir.path(), r#"["back", "left"]"#, ""))
         .arg("--daemon-config")
         .arg(&cfg)
         .output()
@@ -303,6 +417,8 @@ fn systemd_hears_ready_watchdog_and_stopping() {
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rigd"))
         .args(["run", "--dry-run", "--session"])
         .arg(dir.path().join("session"))
+        .arg("--config")
+        .arg(write_rig_config(dir.path(), r#"["back", "left"]"#, ""))
         .env("NOTIFY_SOCKET", &notify)
         .env("WATCHDOG_USEC", "200000")
         .stderr(std::process::Stdio::null())

@@ -66,16 +66,16 @@ struct RunArgs {
     #[arg(long)]
     session: PathBuf,
     /// The rig configuration (capture plan and devices).
-    #[arg(long, required_unless_present = "dry_run")]
-    config: Option<PathBuf>,
-    /// The daemon's own settings (worker commands, health thresholds).
+    #[arg(long)]
+    config: PathBuf,
+    /// The daemon's own settings (worker commands, control group).
     #[arg(long)]
     daemon_config: Option<PathBuf>,
     /// The control socket (default: <session>/rigd.sock).
     #[arg(long, env = "RIGD_SOCKET")]
     socket: Option<PathBuf>,
-    /// Rehearse: walk the dry-run plan of the daemon configuration without
-    /// camera or monitor.
+    /// Rehearse: the configuration's own plan, taken by the simulated
+    /// camera and monitor on the virtual clock (no hardware is opened).
     #[arg(long)]
     dry_run: bool,
     /// Start capturing at once instead of waiting for `rigctl start`.
@@ -226,18 +226,11 @@ fn run_daemon(args: RunArgs, ring: LogRing) -> anyhow::Result<()> {
         Some(p) => DaemonConfig::load(p)?,
         None => DaemonConfig::default(),
     };
-    let engine: Arc<dyn CaptureEngine> = if args.dry_run {
-        Arc::new(rigd::dryrun::DryRunEngine::open(
-            config.dry_run.clone(),
-            &args.session,
-        )?)
+    let engine: Arc<dyn CaptureEngine> = Arc::new(if args.dry_run {
+        rigd::rig_engine::RigEngine::rehearse(&args.config, &args.session)?
     } else {
-        let config = args
-            .config
-            .as_ref()
-            .context("--config is required without --dry-run")?;
-        Arc::new(rigd::rig_engine::RigEngine::open(config, &args.session)?)
-    };
+        rigd::rig_engine::RigEngine::open(&args.config, &args.session)?
+    });
     let mut opts = DaemonOptions::new(
         args.socket
             .clone()

@@ -58,6 +58,8 @@ struct Shared {
     /// Photographs done over wall time, for the wall-clock ETA.
     progress: Mutex<VecDeque<(Instant, u64)>>,
     photos: Mutex<Option<(PathBuf, SystemTime, Arc<PhotoView>)>>,
+    /// The last monitor picture drawn for a page.
+    monitor: Mutex<Option<image::RgbImage>>,
     fields: Mutex<HashMap<PathBuf, (SystemTime, Arc<FieldSummary>)>>,
     /// The session's geometry (from its `config.toml`), once read.
     cube: std::sync::OnceLock<Option<hemi::Hemicube>>,
@@ -69,6 +71,7 @@ fn routes(ctx: DashboardContext) -> Router {
         ctx,
         progress: Mutex::new(VecDeque::new()),
         photos: Mutex::new(None),
+        monitor: Mutex::new(None),
         fields: Mutex::new(HashMap::new()),
         cube: std::sync::OnceLock::new(),
     });
@@ -186,8 +189,19 @@ impl Shared {
         Some(left / rate)
     }
 
-    /// The newest photograph in the directory of the current stage.
+    /// The newest photograph in the directory of the current stage, or,
+    /// where that has none yet (a stage just begun, a side awaited, the
+    /// run finished), the last one shown: the page's picture and the
+    /// request for it never disagree on whether there is one.
     fn last_photo(&self, s: &DaemonStatus) -> Option<Arc<PhotoView>> {
+        self.newest_photo(s).or_else(|| {
+            let cache = self.photos.lock().unwrap_or_else(|e| e.into_inner());
+            cache.as_ref().map(|(_, _, v)| v.clone())
+        })
+    }
+
+    /// The newest photograph in the directory of the current stage.
+    fn newest_photo(&self, s: &DaemonStatus) -> Option<Arc<PhotoView>> {
         let side = s.engine.side?;
         let stage = s.engine.pattern.as_ref()?;
         if stage.contains("..") {
@@ -237,6 +251,24 @@ impl Shared {
     /// levels, before the monitor's calibration), when the stage is a
     /// pattern photograph and the session's geometry is known.
     fn monitor_picture(&self, s: &DaemonStatus) -> Option<image::RgbImage> {
+        let img = self.draw_monitor(s)?;
+        *self.monitor.lock().unwrap_or_else(|e| e.into_inner()) = Some(img.clone());
+        Some(img)
+    }
+
+    /// [`Shared::monitor_picture`], or the last one drawn where the stage
+    /// shows none now: a page's picture, requested after the run moved on,
+    /// is still served.
+    fn last_monitor_picture(&self, s: &DaemonStatus) -> Option<image::RgbImage> {
+        self.monitor_picture(s).or_else(|| {
+            self.monitor
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .clone()
+        })
+    }
+
+    fn draw_monitor(&self, s: &DaemonStatus) -> Option<image::RgbImage> {
         let side = s.engine.side?;
         let (patch, pattern) = s.engine.pattern.as_ref()?.split_once('/')?;
         let patch: usize = patch.strip_prefix('p')?.parse().ok()?;
@@ -515,7 +547,7 @@ async fn monitor_image(State(shared): State<Arc<Shared>>) -> HttpResponse {
     };
     png_response(
         shared
-            .monitor_picture(&look.status)
+            .last_monitor_picture(&look.status)
             .ok_or_else(|| WebError::Unreadable("no pattern on the monitor now".into()))
             .and_then(|img| pictures::png(&img)),
     )

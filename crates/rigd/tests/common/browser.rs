@@ -145,8 +145,11 @@ impl Browser {
                     .push(format!("exception: {}", p["exceptionDetails"]));
             }
             Some("Log.entryAdded") if p["entry"]["level"] == "error" => {
-                self.console_errors
-                    .push(format!("log: {}", p["entry"]["text"]));
+                self.console_errors.push(format!(
+                    "log: {} ({})",
+                    p["entry"]["text"],
+                    p["entry"]["url"].as_str().unwrap_or("no url")
+                ));
             }
             _ => {}
         }

@@ -11,6 +11,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// `config/rig.example.toml`, the configuration docs/daemon.md rehearses
+/// (`rigd run --dry-run --config config/rig.example.toml ...`).
+pub fn example_rig_config() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../config/rig.example.toml")
+        .display()
+        .to_string()
+}
+
 /// A running `rigd` process.
 pub struct Daemon {
     pub child: Child,
