@@ -200,6 +200,75 @@ fn an_optional_dependency_counts_only_behind_a_named_feature() {
     assert!(m.features_enabling("ptpip-sim").is_empty());
 }
 
+/// The dependencies of a crate's commands (argument parsing, error
+/// reports, log set-up) stay out of its library: each is optional, behind
+/// a feature its binaries require (`cli`, on by default); and a library
+/// that depends on a workspace crate with such a feature leaves it off
+/// (`default-features = false`), so the library's users never link them.
+#[test]
+fn command_line_dependencies_stay_out_of_libraries() {
+    const CLI: [&str; 3] = ["clap", "anyhow", "tracing-subscriber"];
+    let root = workspace_root();
+    let ws: toml::Table =
+        toml::from_str(&std::fs::read_to_string(root.join("Cargo.toml")).unwrap()).unwrap();
+    let manifests: Vec<(PathBuf, toml::Table)> = ws["workspace"]["members"]
+        .as_array()
+        .expect("members")
+        .iter()
+        .map(|m| {
+            let dir = root.join(m.as_str().expect("member path"));
+            let text = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
+            (dir, toml::from_str(&text).expect("member manifest parses"))
+        })
+        .collect();
+    let name = |man: &toml::Table| man["package"]["name"].as_str().unwrap().to_string();
+    let default_cli: BTreeSet<String> = manifests
+        .iter()
+        .filter(|(_, man)| {
+            man.get("features")
+                .and_then(|f| f.get("default"))
+                .and_then(|d| d.as_array())
+                .is_some_and(|d| d.iter().any(|f| f.as_str() == Some("cli")))
+        })
+        .map(|(_, man)| name(man))
+        .collect();
+    assert!(default_cli.contains("hdr"), "{default_cli:?}");
+    let mut offenders = Vec::new();
+    for (dir, man) in &manifests {
+        if !dir.join("src/lib.rs").exists() {
+            continue;
+        }
+        let me = name(man);
+        let features = man.get("features").and_then(|f| f.as_table());
+        let Some(deps) = man.get("dependencies").and_then(|d| d.as_table()) else {
+            continue;
+        };
+        for (dep, spec) in deps {
+            let table = spec.as_table();
+            let flag = |key: &str| table.and_then(|t| t.get(key)).and_then(|v| v.as_bool());
+            if CLI.contains(&dep.as_str()) {
+                let enabled = features.is_some_and(|f| {
+                    f.values().any(|v| {
+                        v.as_array().into_iter().flatten().any(|e| {
+                            e.as_str() == Some(&format!("dep:{dep}")) || e.as_str() == Some(dep)
+                        })
+                    })
+                });
+                if flag("optional") != Some(true) || !enabled {
+                    offenders.push(format!("{me} -> {dep}"));
+                }
+            } else if default_cli.contains(dep) && flag("default-features") != Some(false) {
+                offenders.push(format!("{me} -> {dep} (with its `cli` feature)"));
+            }
+        }
+    }
+    ratchet(
+        "libraries that link command-line dependencies",
+        offenders,
+        KNOWN_CLI_IN_LIBRARIES,
+    );
+}
+
 /// A dev-dependency never points up: no crate's tests use a crate that
 /// itself depends on the crate under test.
 #[test]
@@ -782,6 +851,16 @@ const KNOWN_CIRCLES: &[&str] = &[];
 
 /// Public functions still returning `Result<_, String>`.
 const KNOWN_STRING_ERRORS: &[&str] = &[];
+
+/// Libraries that still link command-line dependencies. The daemon's
+/// library sets up its own logging (`rigd::logs`: text or JSON for
+/// journald, and the ring of lines `rigctl logs` reads), with its format
+/// as a command-line value; its commands are the library's only users.
+const KNOWN_CLI_IN_LIBRARIES: &[&str] = &[
+    "rigd -> anyhow",
+    "rigd -> clap",
+    "rigd -> tracing-subscriber",
+];
 
 /// Functions still over [`MAX_FUNCTION_LINES`].
 const KNOWN_LONG_FUNCTIONS: &[&str] = &[];
