@@ -2072,7 +2072,10 @@ aperture = 22.0
             env!("CARGO_MANIFEST_DIR"),
             "/../../config/rig.example.toml"
         ));
-        let mut big = RigConfig::load(example).unwrap();
+        // Parsed, not checked: builds without the virtual lab refuse the
+        // example's `lab` model, which the rehearsal replaces.
+        let mut big: RigConfig =
+            toml::from_str(&std::fs::read_to_string(example).unwrap()).unwrap();
         big.geometry.camera = Some([5616, 3744]);
         big.capture.side_check = SideCheckMode::Light;
         let r = big.rehearsal().unwrap();
