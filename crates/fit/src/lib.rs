@@ -12,7 +12,7 @@
 //!   discrete moments (closed-form sums of powers over pixel centres).
 //! - [`stats::PatchStats`]: per pixel, the readings reduced to sufficient
 //!   statistics one photograph at a time (92 bytes per camera pixel).
-//! - [`methods`]: [`Method::Paper`] (the report's Algorithm 1, 80 moves),
+//! - `methods` (private; its API re-exported here): [`Method::Paper`] (the report's Algorithm 1, 80 moves),
 //!   [`Method::Lightstage`] (whole patch) and [`Method::Fast`] (closed-form
 //!   moment matching with a canonical squarest rectangle on the report set's
 //!   ridge), plus noise-aware [model selection](FitOptions::select) between
@@ -50,10 +50,10 @@
 #![deny(missing_docs)]
 
 pub mod basis;
-pub mod error;
+mod error;
 pub mod field;
-pub mod methods;
-pub mod moments;
+mod methods;
+mod moments;
 pub mod relight;
 pub mod stats;
 pub mod support;

@@ -62,7 +62,7 @@ pub enum CurveError {
 }
 
 /// The picture of the curve's bracket: a ramp of drive levels in tiles of
-/// at least [`MIN_TILE_PX`] pixels, from black to white in raster order, as
+/// at least 4 pixels, from black to white in raster order, as
 /// many levels as the monitor has room for (up to 256): with the monitor's
 /// own range of about 10 stops and the bracket's, every JPEG level is seen
 /// in two or more exposures.

@@ -14,12 +14,12 @@
 //!   `gphoto2`, `x11`) to devices.
 //! - [`x11_backend`]: the `x11` display (the pattern window of
 //!   `display_x11`), and the X framebuffer as the simulated camera's screen.
-//! - [`photodiode`]: `[photodiode]` wraps every display so that a pattern
+//! - `photodiode` (private): `[photodiode]` wraps every display so that a pattern
 //!   counts as shown once the photodiode confirms it (lag measured once).
 //! - [`supervise`]: camera calls with deadlines that exceed the backend's own
 //!   retry budget, on a worker that is interrupted, stopped and replaced
 //!   when it hangs or dies (never two sessions on the camera at once).
-//! - [`recovery`]: the recovery ladder.
+//! - `recovery` (private): the recovery ladder.
 //! - [`journal`]: the crash-safe journal and atomic photograph storage.
 //! - [`session`]: a session directory, opened or resumed.
 //! - [`side_check`]: the rule that judges, from test photographs, whether
@@ -29,9 +29,13 @@
 //! - [`engine`]: the [`Engine`] that captures a session, steered through
 //!   its [`Control`] handle (pause, resume, abort, confirm_side, status,
 //!   events).
-//! - [`merge`]: [`merge_side`] turns a captured side into hemi's dataset
+//! - `merge` (private): [`merge_side`] turns a captured side into hemi's dataset
 //!   layout (HDR merge by the `hdr` crate, net of black, in units of the
 //!   calibrated white).
+//!
+//! The private modules (`merge`, `operator`, `photodiode`, `recovery`,
+//! `stored`, `build_context`) are the engine's own; what of them is API is
+//! re-exported here or from [`engine`] and [`backends`].
 //!
 //! ```no_run
 //! use rig::{RigConfig, Session, Engine};
@@ -63,15 +67,15 @@ pub mod gphoto2_backend;
 pub mod journal;
 #[cfg(feature = "sim")]
 pub mod lab_model;
-pub mod merge;
-pub mod operator;
-pub mod photodiode;
+mod merge;
+mod operator;
+mod photodiode;
 pub mod plan;
-pub mod recovery;
+mod recovery;
 pub mod run_state;
 pub mod session;
 pub mod side_check;
-pub mod stored;
+mod stored;
 pub mod supervise;
 #[cfg(feature = "x11")]
 pub mod x11_backend;
@@ -85,6 +89,7 @@ pub use plan::{Estimate, Plan};
 pub use run_state::{Command, OperatorRequest, Refusal, RunState, RESUME_HINT};
 pub use session::Session;
 pub use side_check::SideCheck;
+pub use stored::StoredPhotos;
 
 /// Every shutter speed a plan may photograph with (full and calibration
 /// brackets), shortest first.

@@ -216,7 +216,7 @@ pub const DATASET_LOCK_WAIT: std::time::Duration = std::time::Duration::from_sec
 
 /// Merges side `side` of the session into the dataset; returns its entry.
 /// One merge at a time writes a dataset: a second waits for the first
-/// (up to [`DATASET_LOCK_WAIT`]).
+/// (up to 30 minutes).
 pub fn merge_side(session: &Session, side: Side) -> Result<SideEntry, MergeError> {
     if !session.sides_done().contains(&side) {
         return Err(MergeError::NotCaptured(side));

@@ -56,7 +56,7 @@ pub struct Session {
     pub plan: Plan,
     /// The journal.
     pub journal: Journal,
-    /// Stored photographs by key (compact: see [`crate::stored`]).
+    /// Stored photographs by key (compact: see [`crate::StoredPhotos`]).
     pub stored: StoredPhotos,
     /// Photographs found damaged on opening (to be taken again).
     pub retake: Vec<String>,

@@ -461,8 +461,9 @@ pub fn label_rational(label: &str) -> (u32, u32) {
 }
 
 /// Reads the exposure time (seconds, as the rational says), ISO and
-/// f-number back from a JPEG's EXIF.
-pub fn read_jpeg_exif(path: &Path) -> Result<(f64, u32, f64)> {
+/// f-number back from a JPEG's EXIF (the tests' check of what is written).
+#[cfg(test)]
+fn read_jpeg_exif(path: &Path) -> Result<(f64, u32, f64)> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let exif = exif::Reader::new()
         .read_from_container(&mut std::io::BufReader::new(file))

@@ -13,15 +13,15 @@
 //!   pixel shows, for per-material error reports.
 //! - [`envmaps`]: procedural HDR environment maps (sky with sun, studio,
 //!   interior).
-//! - [`crt`]: the monitor: 8-bit drive levels to radiance, black level,
+//! - [`Crt`]: the monitor: 8-bit drive levels to radiance, black level,
 //!   edge falloff, and refresh flashes that short exposures catch partly.
-//! - [`dslr`]: the camera: exposure times from the 1/3-stop set, shot and
+//! - [`Dslr`]: the camera: exposure times from the 1/3-stop set, shot and
 //!   read noise, full well, 14-bit raw, an S-shaped JPEG response, files with
 //!   EXIF. The raw is a DNG written through
 //!   `camera_raw`, the reader's own crate.
-//! - [`timing`]: how long a slow DSLR takes per shot, on a
+//! - [`DslrTiming`]: how long a slow DSLR takes per shot, on a
 //!   [`devices::VirtualClock`].
-//! - [`lab`]: [`Lab`] puts transport, CRT and DSLR together: show an
+//! - [`Lab`] puts transport, CRT and DSLR together: show an
 //!   8-bit picture on a side, take a photograph at a clock time.
 //! - [`grade`]: relative error of a relit picture against the ground truth
 //!   after the one global scale that fits best.
@@ -47,16 +47,16 @@
 // RGB channel loops `for c in 0..3` read clearer with an index.
 #![allow(clippy::needless_range_loop)]
 
-pub mod crt;
-pub mod dslr;
+mod crt;
+mod dslr;
 pub mod envmaps;
-pub mod error;
+mod error;
 pub mod faults;
 pub mod grade;
-pub mod lab;
-pub mod rng;
+mod lab;
+mod rng;
 pub mod scene;
-pub mod timing;
+mod timing;
 pub mod transport;
 
 pub use crt::{Crt, CrtParams};

@@ -115,7 +115,7 @@ pub struct FitOptions {
     #[serde(default)]
     pub refine: bool,
     /// With an identifiable set, the fast method's support may be sheared
-    /// ([`Support::strips`]) to match the `uv` moment an axis-aligned
+    /// ([`crate::support::Support::strips`]) to match the `uv` moment an axis-aligned
     /// rectangle leaves out; kept only where it lowers the error by more
     /// than the noise explains.
     #[serde(default = "default_shear")]
