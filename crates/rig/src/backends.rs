@@ -328,7 +328,7 @@ pub fn lab_spec_of(cfg: &RigConfig, cube: &hemi::Hemicube) -> Result<LabSpec, Ba
     Ok(LabSpec {
         scene,
         cube: cube.clone(),
-        options: cfg.sim.transport.lab_options(),
+        options: cfg.sim.transport.clone(),
         crt: vlab::CrtParams {
             refresh_hz: cfg.display.refresh_hz,
             ..vlab::CrtParams::default()

@@ -774,8 +774,8 @@ pub struct SimConfig {
     pub scene: Option<PathBuf>,
     /// Light transport precomputation of the `lab` model (samples, cells,
     /// seed; the seed also seeds the sensor noise).
-    #[serde(default = "TransportConfig::quick")]
-    pub transport: TransportConfig,
+    #[serde(default = "TransportOptions::quick")]
+    pub transport: TransportOptions,
     /// Run on the virtual clock (else the system clock).
     #[serde(default = "yes")]
     pub virtual_clock: bool,
@@ -795,7 +795,7 @@ impl Default for SimConfig {
         SimConfig {
             model: default_model(),
             scene: None,
-            transport: TransportConfig::quick(),
+            transport: TransportOptions::quick(),
             virtual_clock: true,
             card_bytes: default_card(),
             battery: SimBatteryConfig::default(),
@@ -850,110 +850,19 @@ pub struct SimFaultsConfig {
     /// `capture`, `health`; kinds `busy`, `io-error`, `hang`, `disconnect`,
     /// `card-full`, `stale-file`, `crash`).
     #[serde(default)]
-    pub scripted: Vec<ScriptedFault>,
+    pub scripted: Vec<ScheduledFault>,
 }
 
-/// The virtual lab's light transport precomputation (`[sim.transport]`,
-/// the fields of `vlab::TransportOptions`; a key left out takes that
-/// type's default, the whole table left out the quick settings of
-/// [`TransportConfig::quick`]).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default = "TransportConfig::full")]
-pub struct TransportConfig {
-    /// Sub-pixel samples for pixels whose first hit is diffuse (or nothing).
-    pub samples: u32,
-    /// Sub-pixel samples for pixels whose first hit is metal or glass.
-    pub specular_samples: u32,
-    /// Indirect rays from the first diffuse vertex of each sample.
-    pub bounce_samples: u32,
-    /// Cells per monitor, `[across, down]`.
-    pub cells: [u32; 2],
-    /// Longest path, in scattering events.
-    pub max_depth: u32,
-    /// Seed of the transport, and of the simulated sensor's noise.
-    pub seed: u64,
-    /// Show a progress bar on a terminal.
-    pub progress: bool,
-}
+/// The virtual lab's light transport precomputation (`[sim.transport]`):
+/// the lab's own settings type, defined below both the lab and the rig so
+/// that it reads the same with the lab compiled in or not. A key left out
+/// takes the type's default; the whole table left out, the quick settings
+/// of [`TransportOptions::quick`].
+pub use devices::sim::lab_settings::TransportOptions;
 
-impl TransportConfig {
-    /// The defaults of a key left out (those of `vlab::TransportOptions`).
-    pub fn full() -> TransportConfig {
-        TransportConfig {
-            samples: 4,
-            specular_samples: 64,
-            bounce_samples: 24,
-            cells: [16, 12],
-            max_depth: 6,
-            seed: 1,
-            progress: true,
-        }
-    }
-
-    /// The table left out: few samples (`vlab::TransportOptions::quick`),
-    /// a 64x48 camera precomputes in about a second; no progress bar.
-    pub fn quick() -> TransportConfig {
-        TransportConfig {
-            samples: 2,
-            specular_samples: 16,
-            bounce_samples: 4,
-            progress: false,
-            ..TransportConfig::full()
-        }
-    }
-}
-
-/// A camera fault at a fixed call (`[[sim.faults.scripted]]`, the virtual
-/// lab's `vlab::faults::ScheduledFault`): the `nth` call (from 1) of `op`
-/// fails as `kind`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScriptedFault {
-    /// The camera operation.
-    pub op: FaultOp,
-    /// Which call of it, counting from 1.
-    pub nth: u64,
-    /// The fault.
-    pub kind: ScriptedFaultKind,
-}
-
-/// The camera operation a scripted fault strikes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FaultOp {
-    /// Opening the camera.
-    Open,
-    /// Applying exposure settings.
-    SetExposure,
-    /// Triggering a capture.
-    Capture,
-    /// Downloading a captured file.
-    Download,
-    /// Battery and card query.
-    Health,
-    /// Event polling.
-    Events,
-}
-
-/// The fault a scripted call acts out.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ScriptedFaultKind {
-    /// The camera is busy; a retry after a pause succeeds.
-    Busy,
-    /// A transfer fails.
-    IoError,
-    /// The call never returns until the camera is reopened.
-    Hang,
-    /// The camera leaves the bus and comes back at a new USB address.
-    Disconnect,
-    /// The card has no room for the shot.
-    CardFull,
-    /// The download returns an older file.
-    StaleFile,
-    /// The process driving the camera dies.
-    Crash,
-}
+/// A camera fault at a fixed call (`[[sim.faults.scripted]]`): the `nth`
+/// call (from 1) of `op` fails as `kind`, the lab's own type.
+pub use devices::sim::lab_settings::ScheduledFault;
 
 fn yes() -> bool {
     true
@@ -1401,9 +1310,8 @@ impl SimFaultsConfig {
     }
 }
 
-// The virtual lab's forms of `[sim.transport]` and `[sim.faults]`: the
-// configuration reads its own types in every build and hands them to the
-// lab, when it is compiled in, as the lab's types.
+// The virtual lab's form of `[sim.faults]`: the operator's rate shared
+// among named kinds, handed to the lab when it is compiled in.
 
 #[cfg(feature = "sim")]
 impl SimFaultsConfig {
@@ -1424,53 +1332,9 @@ impl SimFaultsConfig {
             }
         }
         vlab::faults::FaultConfig {
-            scripted: self.scripted.iter().map(ScriptedFault::lab_form).collect(),
+            scripted: self.scripted.clone(),
             rates,
             disconnect_downtime_s: 0.0,
-        }
-    }
-}
-
-#[cfg(feature = "sim")]
-impl ScriptedFault {
-    /// The virtual lab's form of the fault.
-    pub fn lab_form(&self) -> vlab::faults::ScheduledFault {
-        use vlab::{CameraOp as Op, FaultKind as Kind};
-        vlab::faults::ScheduledFault {
-            op: match self.op {
-                FaultOp::Open => Op::Open,
-                FaultOp::SetExposure => Op::SetExposure,
-                FaultOp::Capture => Op::Capture,
-                FaultOp::Download => Op::Download,
-                FaultOp::Health => Op::Health,
-                FaultOp::Events => Op::Events,
-            },
-            nth: self.nth,
-            kind: match self.kind {
-                ScriptedFaultKind::Busy => Kind::Busy,
-                ScriptedFaultKind::IoError => Kind::IoError,
-                ScriptedFaultKind::Hang => Kind::Hang,
-                ScriptedFaultKind::Disconnect => Kind::Disconnect,
-                ScriptedFaultKind::CardFull => Kind::CardFull,
-                ScriptedFaultKind::StaleFile => Kind::StaleFile,
-                ScriptedFaultKind::Crash => Kind::Crash,
-            },
-        }
-    }
-}
-
-#[cfg(feature = "sim")]
-impl TransportConfig {
-    /// The virtual lab's transport options.
-    pub fn lab_options(&self) -> vlab::TransportOptions {
-        vlab::TransportOptions {
-            samples: self.samples,
-            specular_samples: self.specular_samples,
-            bounce_samples: self.bounce_samples,
-            cells: self.cells,
-            max_depth: self.max_depth,
-            seed: self.seed,
-            progress: self.progress,
         }
     }
 }
@@ -1830,12 +1694,9 @@ impl RigConfig {
                 vlab::Scene::load(scene).map_err(|e| v.bad("sim.scene", e.to_string()))?;
             }
         }
-        if s.transport.samples == 0 || s.transport.cells.contains(&0) {
-            return Err(v.bad(
-                "sim.transport",
-                "samples and cells must be at least 1".into(),
-            ));
-        }
+        s.transport
+            .check()
+            .map_err(|e| v.bad(&format!("sim.transport.{}", e.key), e.reason))?;
         s.faults.validate(v, simulated)?;
         if self.photographs_toy() && self.camera.format != devices::ImageFormat::Raw {
             return Err(v.bad(
@@ -2262,53 +2123,36 @@ aperture = 22.0
         );
     }
 
-    /// The configuration's transport defaults are the virtual lab's: a key
-    /// left out of `[sim.transport]` and the table left out.
-    #[cfg(feature = "sim")]
+    /// `[sim.transport]` is the lab's own settings type: a key left out
+    /// takes its default, the table left out the quick settings.
     #[test]
-    fn transport_defaults_are_the_virtual_labs() {
-        assert_eq!(
-            TransportConfig::full().lab_options(),
-            vlab::TransportOptions::default()
-        );
-        assert_eq!(
-            TransportConfig::quick().lab_options(),
-            vlab::TransportOptions {
-                progress: false,
-                ..vlab::TransportOptions::quick()
-            }
-        );
+    fn transport_settings_are_the_labs_own() {
+        let cfg = RigConfig::from_toml_str(SMALL, Path::new("t.toml")).unwrap();
+        assert_eq!(cfg.sim.transport, TransportOptions::quick());
         let cfg = RigConfig::from_toml_str(
             &format!("{SMALL}[sim.transport]\nsamples = 3\n"),
             Path::new("t.toml"),
         )
         .unwrap();
         assert_eq!(
-            cfg.sim.transport.lab_options(),
-            vlab::TransportOptions {
+            cfg.sim.transport,
+            TransportOptions {
                 samples: 3,
-                ..vlab::TransportOptions::default()
+                ..TransportOptions::default()
             }
         );
-    }
-
-    /// Every scripted fault reaches the fault plan as written in the file.
-    #[cfg(feature = "sim")]
-    #[test]
-    fn scripted_faults_read_as_the_virtual_lab_reads_them() {
-        for text in [
-            "op = \"capture\"\nnth = 3\nkind = \"io-error\"",
-            "op = \"set-exposure\"\nnth = 1\nkind = \"busy\"",
-            "op = \"health\"\nnth = 2\nkind = \"card-full\"",
-            "op = \"download\"\nnth = 9\nkind = \"stale-file\"",
-            "op = \"open\"\nnth = 1\nkind = \"disconnect\"",
-            "op = \"events\"\nnth = 4\nkind = \"hang\"",
-            "op = \"capture\"\nnth = 5\nkind = \"crash\"",
-        ] {
-            let ours: ScriptedFault = toml::from_str(text).unwrap();
-            let theirs: vlab::faults::ScheduledFault = toml::from_str(text).unwrap();
-            assert_eq!(ours.lab_form(), theirs, "{text}");
-        }
+        let text = format!(
+            "{SMALL}[[sim.faults.scripted]]\nop = \"capture\"\nnth = 3\nkind = \"io-error\"\n"
+        );
+        let cfg = RigConfig::from_toml_str(&text, Path::new("t.toml")).unwrap();
+        assert_eq!(
+            cfg.sim.faults.scripted,
+            [ScheduledFault {
+                op: devices::sim::lab_settings::CameraOp::Capture,
+                nth: 3,
+                kind: devices::sim::lab_settings::FaultKind::IoError,
+            }]
+        );
     }
 
     /// Without the virtual lab compiled in, a configuration photographing
@@ -2386,8 +2230,8 @@ aperture = 22.0
         );
         check(
             &format!("{SMALL}[sim.transport]\nsamples = 0\n"),
-            "sim.transport",
-            "at least 1",
+            "sim.transport.samples",
+            "0 is not between 1 and 4096",
         );
         check(
             &format!("{SMALL}[sim.faults]\nrate = 0.05\nkinds = [\"gremlins\"]\n"),

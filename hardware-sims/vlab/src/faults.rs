@@ -15,68 +15,10 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// The camera call being served.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum CameraOp {
-    /// Opening the camera.
-    Open,
-    /// Applying exposure settings.
-    SetExposure,
-    /// Triggering a capture.
-    Capture,
-    /// Downloading a captured file.
-    Download,
-    /// Battery and card query.
-    Health,
-    /// Event polling.
-    Events,
-}
-
-/// A fault the simulated camera acts out.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FaultKind {
-    /// PTP Device Busy: the call fails, a retry after a pause succeeds.
-    Busy,
-    /// A transfer fails (mid-bracket for captures and downloads).
-    IoError,
-    /// The call never returns (past any timeout) until the camera is reopened.
-    Hang,
-    /// The camera leaves the bus and comes back at a new USB address.
-    Disconnect,
-    /// The card has no room for the shot.
-    CardFull,
-    /// The download returns an older file instead of the one just taken.
-    StaleFile,
-    /// The process driving the camera dies.
-    Crash,
-}
-
-impl FaultKind {
-    /// Whether this fault can happen during `op`.
-    pub fn applies_to(self, op: CameraOp) -> bool {
-        use CameraOp::*;
-        match self {
-            FaultKind::Busy | FaultKind::Hang | FaultKind::Disconnect | FaultKind::Crash => true,
-            FaultKind::IoError => matches!(op, SetExposure | Capture | Download),
-            FaultKind::CardFull => op == Capture,
-            FaultKind::StaleFile => matches!(op, Capture | Download),
-        }
-    }
-}
-
-/// A fault fixed in advance: the `nth` call (1-based) of `op` fails so.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScheduledFault {
-    /// The operation.
-    pub op: CameraOp,
-    /// Which call of it, counting from 1.
-    pub nth: u64,
-    /// The fault.
-    pub kind: FaultKind,
-}
+/// The camera call being served, the faults acted out and the faults fixed
+/// in advance: plain data below the lab, read by the rig's configuration
+/// (`[sim.faults] scripted`) as they are.
+pub use devices::sim::lab_settings::{CameraOp, FaultKind, ScheduledFault};
 
 /// Probabilities per call (each in `[0, 1)`) of each fault kind, where it
 /// applies. Card-full comes from the [`Card`], not from a rate.

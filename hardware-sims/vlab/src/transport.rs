@@ -113,78 +113,14 @@ impl std::str::FromStr for Material {
     }
 }
 
-/// Knobs of the precomputation.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TransportOptions {
-    /// Sub-pixel samples for pixels whose first hit is diffuse (or nothing);
-    /// each does next-event estimation to every cell of every monitor.
-    pub samples: u32,
-    /// Sub-pixel samples for pixels whose first hit is metal or glass (their
-    /// footprints on the monitors are made of these samples).
-    pub specular_samples: u32,
-    /// Indirect rays from the first diffuse vertex of each sample (carry
-    /// caustics and inter-reflection).
-    pub bounce_samples: u32,
-    /// Cells per monitor, `[across, down]`.
-    pub cells: [u32; 2],
-    /// Longest path, in scattering events.
-    pub max_depth: u32,
-    /// Seed: the same seed gives the same transport, on any thread count.
-    pub seed: u64,
-    /// Show a progress bar on a terminal.
-    pub progress: bool,
-}
+/// Knobs of the precomputation: plain data below the lab, so that the
+/// rig's configuration reads them as they are without the lab compiled in.
+pub use devices::sim::lab_settings::TransportOptions;
 
-impl Default for TransportOptions {
-    fn default() -> Self {
-        TransportOptions {
-            samples: 4,
-            specular_samples: 64,
-            bounce_samples: 24,
-            cells: [16, 12],
-            max_depth: 6,
-            seed: 1,
-            progress: true,
-        }
-    }
-}
-
-impl TransportOptions {
-    /// Fewer samples for tests at small resolutions (a 64x48 camera
-    /// precomputes in about a second): noisier, same physics.
-    pub fn quick() -> TransportOptions {
-        TransportOptions {
-            samples: 2,
-            specular_samples: 16,
-            bounce_samples: 4,
-            progress: false,
-            ..TransportOptions::default()
-        }
-    }
-
-    fn validate(&self) -> Result<()> {
-        for (name, v, max) in [
-            ("samples", self.samples, 4096),
-            ("specular_samples", self.specular_samples, 65536),
-            ("bounce_samples", self.bounce_samples, 4096),
-            ("max_depth", self.max_depth, 64),
-        ] {
-            if v == 0 || v > max {
-                return Err(Error::invalid(
-                    format!("transport.{name}"),
-                    format!("{v} is not between 1 and {max}"),
-                ));
-            }
-        }
-        if self.cells.iter().any(|&c| c == 0 || c > 256) {
-            return Err(Error::invalid(
-                "transport.cells",
-                format!("{:?} is not between 1 and 256 per axis", self.cells),
-            ));
-        }
-        Ok(())
-    }
+/// Checks the options' ranges, naming the setting (`transport.samples`).
+fn check_options(opts: &TransportOptions) -> Result<()> {
+    opts.check()
+        .map_err(|e| Error::invalid(format!("transport.{}", e.key), e.reason))
 }
 
 /// The coarse cells of one monitor: column `i` covers pixel `x` from
@@ -522,7 +458,7 @@ impl Transport {
     ) -> Result<Transport> {
         scene.validate()?;
         cube.validate()?;
-        opts.validate()?;
+        check_options(opts)?;
         let start = Instant::now();
         let (width, height) = (cube.camera.width as usize, cube.camera.height as usize);
         let mut sides = Vec::new();

@@ -16,6 +16,10 @@
 //! - [`MonitorPlacement`] is the side the monitor stands on; a simulated
 //!   operator moves it.
 //!
+//! - [`lab_settings`]: the virtual lab's settings as plain data (transport
+//!   precomputation, scripted faults), read by the rig's configuration in
+//!   every build and used by the lab as they are.
+//!
 //! Photographs are deterministic functions of what the camera sees and its
 //! settings (noise is seeded from them), so a photograph taken again after a
 //! crash is the same file.
@@ -23,6 +27,7 @@
 pub mod camera;
 pub mod display;
 pub mod faults;
+pub mod lab_settings;
 pub mod toy;
 
 pub use camera::{
