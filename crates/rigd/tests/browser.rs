@@ -6,7 +6,7 @@
 mod common;
 
 use common::browser::{fnv1a, http, Browser, FNV_OF_IMG_JS};
-use common::Daemon;
+use common::{plan_of, write_rig_config, Daemon};
 use hemi::Side;
 use rigd::engine::RunState;
 use rigd::protocol::Request;
@@ -110,32 +110,8 @@ steps = [ { name = "merge", command = ["true"] } ]
     )
     .unwrap();
     // A small plan of two sides, rehearsed.
-    let rig = dir.path().join("rig.toml");
-    std::fs::write(
-        &rig,
-        r#"
-[geometry]
-camera = [48, 36]
-monitor = [64, 48]
-grid = [2, 2]
-[capture]
-sides = ["top", "left"]
-pattern_set = "report9"
-adaptive = false
-bracket = ["0.5", "2"]
-aperture = 22.0
-[calibration]
-places = 1
-tiles = [4, 4]
-[display]
-min_exposure_frames = 40.0
-[disk]
-reserve_bytes = 1000000
-"#,
-    )
-    .unwrap();
-    let plan =
-        rig::Plan::from_config(&rig::RigConfig::load(&rig).unwrap().rehearsal().unwrap()).unwrap();
+    let rig = write_rig_config(dir.path(), r#"["top", "left"]"#, "");
+    let plan = plan_of(&rig);
     let total = plan.stored_photos();
     let session = dir.path().join("session");
     let d = Daemon::start(

@@ -20,6 +20,51 @@ pub fn example_rig_config() -> String {
         .to_string()
 }
 
+/// A small rig configuration (a 2x2 grid at 48x36 pixels, no adaptive
+/// brackets, so every count is the plan's) for real hardware: the
+/// rehearsal must never open it. `extra` is appended.
+pub fn write_rig_config(dir: &Path, sides: &str, extra: &str) -> PathBuf {
+    let path = dir.join("rig.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+name = "rehearsal test"
+[geometry]
+camera = [48, 36]
+monitor = [64, 48]
+grid = [2, 2]
+[capture]
+sides = {sides}
+pattern_set = "report9"
+adaptive = false
+bracket = ["0.5", "2"]
+aperture = 22.0
+[calibration]
+places = 1
+tiles = [4, 4]
+[camera]
+backend = "gphoto2"
+port = "usb:"
+[display]
+backend = "x11"
+min_exposure_frames = 40.0
+[disk]
+reserve_bytes = 1000000
+{extra}
+"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// The plan a rehearsal of `config` takes.
+pub fn plan_of(config: &Path) -> rig::Plan {
+    let cfg = rig::RigConfig::load(config).unwrap().rehearsal().unwrap();
+    rig::Plan::from_config(&cfg).unwrap()
+}
+
 /// A running `rigd` process.
 pub struct Daemon {
     pub child: Child,
