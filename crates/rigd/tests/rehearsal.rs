@@ -401,3 +401,49 @@ fn systemd_hears_ready_watchdog_and_stopping() {
     assert!(child.wait().unwrap().success());
     assert!(seen[0].contains("STATUS=idle"), "{seen:?}");
 }
+
+/// The rehearsal as the README prints it, from the repository's root with
+/// every default (`rigd run --dry-run --config config/rig.example.toml
+/// --session DIR`): it takes the example's plan with the simulated camera
+/// at thumbnail size, and the operator's first steps go through.
+#[test]
+fn the_readme_rehearsal_takes_the_examples_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("rehearsal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .current_dir(&root)
+        .args([
+            "run",
+            "--dry-run",
+            "--config",
+            "config/rig.example.toml",
+            "--session",
+        ])
+        .arg(&session)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let d = Daemon::attach(child, session.join("rigd.sock"));
+    let plan = plan_of(&root.join("config/rig.example.toml"));
+    let s = d.status();
+    assert_eq!(s.engine.state, RunState::Idle);
+    assert_eq!(s.engine.photographs_total, plan.stored_photos());
+    assert!(d.request(Request::Start).ok);
+    let first = plan.sides[0];
+    d.wait_for("the first side to be awaited", 20.0, |s| {
+        s.engine.state == RunState::awaiting_side(first)
+    });
+    move_and_confirm(&d, first);
+    d.wait_for("photographs", 30.0, |s| s.engine.photographs_done > 20);
+    let recorded = rig::RigConfig::load_session(&session.join("config.toml")).unwrap();
+    assert!(recorded.photographs_toy(), "{recorded:?}");
+    let camera = recorded.hemicube().unwrap().camera;
+    assert!(
+        camera.width <= rig::config::REHEARSAL_CAMERA_WIDTH,
+        "{camera:?}"
+    );
+    d.terminate();
+}

@@ -93,6 +93,12 @@ impl Daemon {
                     .unwrap(),
             ));
         let child = cmd.spawn().expect("rigd starts");
+        Daemon::attach(child, socket)
+    }
+
+    /// A `rigd run` started by the caller (as a document prints it), once
+    /// its socket answers.
+    pub fn attach(child: Child, socket: PathBuf) -> Daemon {
         let mut d = Daemon { child, socket };
         d.wait_for_socket();
         d
