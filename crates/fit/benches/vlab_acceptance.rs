@@ -12,7 +12,9 @@
 //! photograph (stated in `relvar` as `S^2`; default 0: noise-free, relvar
 //! 1e-6). After the error table, a second table gives each class's relit
 //! energy (sum over pixels, channels, maps and turns) over the truth's,
-//! and a third the share of pixel-patches each model got.
+//! and a third the share of pixel-patches each model got. `-- --family N`
+//! takes member N of the randomised scene family (`vlab::family`; odd
+//! members are held out) instead of the default scene.
 
 use fit::basis::PatternBasis;
 use fit::support::PatchFrame;
@@ -50,7 +52,17 @@ fn main() {
     let mut cube = Hemicube::default().with_monitor_resolution(256, 192);
     cube.camera.width = cw;
     cube.camera.height = ch;
-    let scene = vlab::scene::Scene::default_scene();
+    // `--family N`: member N of the randomised scene family instead of the
+    // default scene (odd members are held out: report on them only).
+    let family: Option<u64> = args
+        .iter()
+        .position(|a| a == "--family")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok());
+    let scene = match family {
+        Some(n) => vlab::family::member(n),
+        None => vlab::scene::Scene::default_scene(),
+    };
     // Specular footprints are made of sub-pixel samples: with few of them a
     // glass or mirror pixel's lobe is a handful of isolated points (16
     // samples: two points in a patch with a window between them), which no
@@ -81,6 +93,23 @@ fn main() {
         opts.bounce_samples,
         t.elapsed().as_secs_f64()
     );
+    match family {
+        Some(n) => println!(
+            "# scene: family member {n} ({}): {}",
+            if vlab::family::held_out(n) {
+                "held out"
+            } else {
+                "tuning half"
+            },
+            scene
+                .objects
+                .iter()
+                .map(|o| o.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        None => println!("# scene: the default scene"),
+    }
     let maps: Vec<(&str, hemi::EnvMap)> = ["sky_with_sun", "studio", "interior"]
         .iter()
         .map(|n| (*n, vlab::envmaps::by_name(n, 256, 128).expect("env map")))

@@ -11,6 +11,9 @@
 //!   [`Transport::ground_truth`] re-lights the scene under an environment map
 //!   projected onto the monitors. Per-pixel [`Material`] masks name what each
 //!   pixel shows, for per-material error reports.
+//! - [`family`]: a randomised family of test scenes (floors plain, coloured
+//!   or checkered; two to five objects from diffuse to mirror and glass),
+//!   its odd members held out for reporting.
 //! - [`envmaps`]: procedural HDR environment maps (sky with sun, studio,
 //!   interior).
 //! - [`Crt`]: the monitor: 8-bit drive levels to radiance, black level,
@@ -51,6 +54,7 @@ mod crt;
 mod dslr;
 pub mod envmaps;
 mod error;
+pub mod family;
 pub mod faults;
 pub mod grade;
 mod lab;
