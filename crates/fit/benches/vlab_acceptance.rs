@@ -14,7 +14,8 @@
 //! energy (sum over pixels, channels, maps and turns) over the truth's,
 //! and a third the share of pixel-patches each model got. `-- --family N`
 //! takes member N of the randomised scene family (`vlab::family`; odd
-//! members are held out) instead of the default scene.
+//! members are held out), with its camera and monitor poses, instead of the
+//! default scene.
 
 use fit::basis::PatternBasis;
 use fit::support::PatchFrame;
@@ -63,6 +64,10 @@ fn main() {
         Some(n) => vlab::family::member(n),
         None => vlab::scene::Scene::default_scene(),
     };
+    // A member's camera and monitors stand where its own draws put them.
+    if let Some(n) = family {
+        cube = vlab::family::poses(n, &cube);
+    }
     // Specular footprints are made of sub-pixel samples: with few of them a
     // glass or mirror pixel's lobe is a handful of isolated points (16
     // samples: two points in a patch with a window between them), which no
@@ -95,12 +100,14 @@ fn main() {
     );
     match family {
         Some(n) => println!(
-            "# scene: family member {n} ({}): {}",
+            "# scene: family member {n} ({}), camera at {:.2?} (vfov {:.1} deg): {}",
             if vlab::family::held_out(n) {
                 "held out"
             } else {
                 "tuning half"
             },
+            cube.camera.position,
+            cube.camera.vfov_deg,
             scene
                 .objects
                 .iter()

@@ -6,12 +6,18 @@
 //! turned boxes) standing on it without touching each other, each of one
 //! surface class of [`SurfaceClass::ALL`] (diffuse, rough, glossy and
 //! near-mirror metal in gold, silver, copper or a random tint, clear or
-//! tinted glass). The same index always gives the same scene. Odd indices
-//! are [`held_out`]: a constant of the product may be set on even members
-//! only, and figures are reported on odd ones.
+//! tinted glass). [`poses`] draws the member's camera and monitor poses
+//! around a rig geometry: the camera 0.8-1.1 m away, up to 20 degrees to
+//! either side and 5-25 degrees up; each monitor 0.36-0.48 m from the
+//! object and turned up to 6 degrees. The same index always gives the same
+//! scene and poses. Odd indices are [`held_out`]: a constant of the
+//! product may be set on even members only, and figures are reported on
+//! odd ones.
 
 use crate::rng::Rng;
 use crate::scene::{Bsdf, Floor, Object, Region, Scene, Shape, MIRROR_ROUGHNESS};
+use glam::{DMat3, DVec3};
+use hemi::Hemicube;
 
 /// The seed the family's draws start from (with the member's index).
 const FAMILY_SEED: u64 = 0x5ce4_e5fa_7011;
@@ -132,6 +138,50 @@ pub fn member(index: u64) -> Scene {
         });
     }
     Scene { floor, objects }
+}
+
+/// Member `index`'s camera and monitor poses: `base` (its resolutions,
+/// grids and sides kept) with the camera and every monitor moved.
+pub fn poses(index: u64, base: &Hemicube) -> Hemicube {
+    // Draws of their own, so the scene and the poses vary independently.
+    let mut rng = Rng::for_item(FAMILY_SEED ^ 0x9e37_79b9, index);
+    let mut cube = base.clone();
+    let between = |rng: &mut Rng, lo: f64, hi: f64| lo + (hi - lo) * rng.uniform();
+    let distance = between(&mut rng, 0.8, 1.1);
+    let azimuth = between(&mut rng, -20.0, 20.0).to_radians();
+    let elevation = between(&mut rng, 5.0, 25.0).to_radians();
+    let look_at = DVec3::new(
+        between(&mut rng, -0.02, 0.02),
+        between(&mut rng, -0.05, -0.01),
+        between(&mut rng, -0.02, 0.02),
+    );
+    let eye = look_at
+        + distance
+            * DVec3::new(
+                elevation.cos() * azimuth.sin(),
+                elevation.sin(),
+                elevation.cos() * azimuth.cos(),
+            );
+    cube.camera.position = eye.to_array();
+    cube.camera.look_at = look_at.to_array();
+    cube.camera.up = [0.0, 1.0, 0.0];
+    // The object fills about as much of the frame as in the default rig.
+    cube.camera.vfov_deg = base.camera.vfov_deg * 0.95 / distance * between(&mut rng, 0.9, 1.1);
+    for s in &mut cube.sides {
+        let m = &mut s.monitor;
+        let d = between(&mut rng, 0.36, 0.48);
+        let turn = DMat3::from_axis_angle(
+            DVec3::from_array(m.y_axis),
+            between(&mut rng, -6.0, 6.0).to_radians(),
+        ) * DMat3::from_axis_angle(
+            DVec3::from_array(m.x_axis),
+            between(&mut rng, -6.0, 6.0).to_radians(),
+        );
+        m.center = (s.side.outward() * d).to_array();
+        m.x_axis = (turn * DVec3::from_array(m.x_axis)).normalize().to_array();
+        m.y_axis = (turn * DVec3::from_array(m.y_axis)).normalize().to_array();
+    }
+    cube
 }
 
 fn grey(rng: &mut Rng, lo: f64, hi: f64) -> [f64; 3] {
@@ -277,6 +327,39 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn poses_move_camera_and_monitors_within_their_ranges() {
+        let base = Hemicube::default();
+        let mut distances = Vec::new();
+        for i in 0..20 {
+            let cube = poses(i, &base);
+            cube.validate()
+                .unwrap_or_else(|e| panic!("member {i}: {e}"));
+            assert_eq!(cube, poses(i, &base), "member {i} changed between draws");
+            let eye = DVec3::from_array(cube.camera.position);
+            let d = (eye - DVec3::from_array(cube.camera.look_at)).length();
+            assert!((0.8..=1.1 + 1e-12).contains(&d), "member {i}: {d}");
+            distances.push(d);
+            for s in &cube.sides {
+                let m = &s.monitor;
+                let (x, y) = (DVec3::from_array(m.x_axis), DVec3::from_array(m.y_axis));
+                assert!(x.dot(y).abs() < 1e-9 && (x.length() - 1.0).abs() < 1e-9);
+                let r = m.center().length();
+                assert!((0.36..=0.48).contains(&r), "member {i} {}: {r}", s.side);
+                // Still facing the object: the normal within 9 degrees of
+                // the way to it.
+                let facing = x.cross(y).normalize().dot(-m.center().normalize()).abs();
+                assert!(
+                    facing > 9f64.to_radians().cos(),
+                    "member {i} {}: {facing}",
+                    s.side
+                );
+                assert_eq!((m.px_w, m.px_h), (1024, 768));
+            }
+        }
+        assert!(distances.windows(2).any(|w| w[0] != w[1]));
     }
 
     #[test]
