@@ -87,16 +87,13 @@ fn main() {
         opts.samples, opts.specular_samples, opts.bounce_samples
     );
     let materials = transports[0].materials().to_vec();
-    let classes = [
-        Material::Diffuse,
-        Material::Shadowed,
-        Material::Caustic,
-        Material::Glossy,
-        Material::Mirror,
-        Material::Glass,
-    ];
+    // The scene's classes: every material but the monitors and the dark.
+    let classes: Vec<Material> = Material::ALL
+        .into_iter()
+        .filter(|m| !matches!(m, Material::Monitor | Material::Background))
+        .collect();
     print!("| map | scene |");
-    for m in classes {
+    for m in &classes {
         print!(" {} |", m.name());
     }
     println!();
@@ -107,7 +104,7 @@ fn main() {
         let b = transports[1].ground_truth(&env, 0.0, 1.0).expect("truth");
         let scene_px = |i: usize| !matches!(materials[i], Material::Monitor | Material::Background);
         print!("| {name} | {:.2} % |", 100.0 * rel_diff(&a, &b, &scene_px));
-        for m in classes {
+        for &m in &classes {
             let n = materials.iter().filter(|&&x| x == m).count();
             if n == 0 {
                 print!(" - |");
