@@ -492,6 +492,13 @@ pub struct Engine {
     last_power_cycle: Option<Duration>,
 }
 
+/// Camera seconds the plan still needs with `accounted` of its `planned`
+/// photographs taken or skipped: its estimate in proportion.
+fn camera_time_left(plan: &crate::plan::Plan, accounted: u64, planned: u64) -> f64 {
+    let frac = (accounted as f64 / planned.max(1) as f64).min(1.0);
+    plan.estimate().camera_time.as_secs_f64() * (1.0 - frac)
+}
+
 impl Engine {
     /// An engine for `session` on `devices`. With `auto_confirm` the run is
     /// unattended: the engine confirms every side itself (the simulated
@@ -523,15 +530,14 @@ impl Engine {
             .journal
             .last_clock()
             .map_or(0.0, |t| t.as_secs_f64());
-        let plan_time = session.plan.estimate().camera_time.as_secs_f64();
-        let left = 1.0 - (done as f64 / planned.max(1) as f64).min(1.0);
+        let eta_s = camera_time_left(&session.plan, done, planned);
         let free = crate::plan::free_bytes(&session.dir).ok();
         control.update(|s| {
             s.shots_planned = planned;
             s.shots_done = done;
             s.side_checks = side_checks;
             s.camera_clock_s = clock_s;
-            s.eta_s = plan_time * left;
+            s.eta_s = eta_s;
             s.session_free_bytes = free;
         });
         Engine {
@@ -1287,15 +1293,14 @@ impl Engine {
         })?;
         self.session.stored.insert(&id, &paths);
         self.shots_this_run += 1;
-        let plan_time = self.session.plan.estimate().camera_time.as_secs_f64();
         let done = self.session.stored.len() as u64;
         let free = crate::plan::free_bytes(&self.session.dir).ok();
+        let plan = &self.session.plan;
         self.control.update(|s| {
             s.session_free_bytes = free;
             s.shots_done = done;
             s.camera_clock_s = clock_ns as f64 / 1e9;
-            let frac = ((done + s.shots_skipped) as f64 / s.shots_planned.max(1) as f64).min(1.0);
-            s.eta_s = plan_time * (1.0 - frac);
+            s.eta_s = camera_time_left(plan, done + s.shots_skipped, s.shots_planned);
         });
         // Before the next photograph, not after the battery or card failed it.
         self.watch_health()
