@@ -197,8 +197,9 @@ impl RigConfig {
     /// are at most [`REHEARSAL_CAMERA_WIDTH`] pixels wide (the aspect
     /// kept), so that a ten-hour plan rehearses in minutes on a few
     /// hundred megabytes; where the calibration's tiles do not suit that
-    /// size, at the camera's own.
-    pub fn rehearsal(&self) -> Result<RigConfig, ConfigError> {
+    /// size, at the camera's own. The result is checked; `origin` (the
+    /// configuration file) names it in errors.
+    pub fn rehearsal(&self, origin: &Path) -> Result<RigConfig, ConfigError> {
         let mut cfg = self.clone();
         cfg.name = format!("rehearsal of {:?}", self.name);
         cfg.camera.backend = CameraKind::Sim;
@@ -226,10 +227,11 @@ impl RigConfig {
             let same_tiles = small
                 .hemicube()
                 .is_ok_and(|c| small.calibration_tiles(&c) == cfg.calibration_tiles(&cube));
-            if same_tiles && small.validate(Path::new("rehearsal")).is_ok() {
+            if same_tiles && small.validate(origin).is_ok() {
                 return Ok(small);
             }
         }
+        cfg.validate(origin)?;
         Ok(cfg)
     }
 }
@@ -1900,7 +1902,7 @@ aperture = 22.0
             "{SMALL}side_check = \"light\"\n[camera]\nbackend = \"gphoto2\"\nport = \"usb:\"\nformat = \"jpeg\"\nresponse_curve = \"/etc/rig/cam.json\"\npower_cycle = [\"uhubctl\"]\nmin_battery_percent = 30\n[display]\nbackend = \"x11\"\noutput = \"DVI-0\"\n[photodiode]\nport = \"/dev/ttyUSB0\"\n[sim]\nmodel = \"lab\"\nvirtual_clock = false\ncard_bytes = 5000000\n[sim.battery]\nshots_per_charge = 40\n[sim.faults]\nrate = 0.2\nkinds = [\"busy\"]\n"
         );
         let hardware: RigConfig = toml::from_str(&text).unwrap();
-        let r = hardware.rehearsal().unwrap();
+        let r = hardware.rehearsal(Path::new("rehearsal")).unwrap();
         r.validate(Path::new("rehearsal")).unwrap();
         assert_eq!(
             (r.camera.backend, r.display.backend, r.sim.model),
@@ -1924,7 +1926,7 @@ aperture = 22.0
         // The toy has no light transport: a side is judged by its light.
         let mut direction = hardware.clone();
         direction.capture.side_check = SideCheckMode::Direction;
-        let r = direction.rehearsal().unwrap();
+        let r = direction.rehearsal(Path::new("rehearsal")).unwrap();
         r.validate(Path::new("rehearsal")).unwrap();
         assert_eq!(r.side_check(), SideCheckMode::Light);
         // A full-size camera photographs thumbnails in rehearsal, the plan
@@ -1939,7 +1941,7 @@ aperture = 22.0
             toml::from_str(&std::fs::read_to_string(example).unwrap()).unwrap();
         big.geometry.camera = Some([5616, 3744]);
         big.capture.side_check = SideCheckMode::Light;
-        let r = big.rehearsal().unwrap();
+        let r = big.rehearsal(Path::new("rehearsal")).unwrap();
         r.validate(Path::new("rehearsal")).unwrap();
         let c = r.hemicube().unwrap().camera;
         assert_eq!((c.width, c.height), (REHEARSAL_CAMERA_WIDTH, 214));

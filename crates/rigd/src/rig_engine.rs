@@ -120,8 +120,7 @@ impl RigEngine {
     /// records the rehearsal's configuration, so a real capture is refused
     /// on it.
     pub fn rehearse(config: &Path, session: &Path) -> Result<RigEngine, OpenError> {
-        let cfg = rig::RigConfig::load(config)?.rehearsal()?;
-        cfg.validate(config)?;
+        let cfg = rig::RigConfig::load(config)?.rehearsal(config)?;
         tracing::info!(config = %config.display(), "rehearsal: the simulated camera and monitor take the plan");
         RigEngine::open_config(&cfg, session)
     }

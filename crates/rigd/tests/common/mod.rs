@@ -61,7 +61,10 @@ reserve_bytes = 1000000
 
 /// The plan a rehearsal of `config` takes.
 pub fn plan_of(config: &Path) -> rig::Plan {
-    let cfg = rig::RigConfig::load(config).unwrap().rehearsal().unwrap();
+    let cfg = rig::RigConfig::load(config)
+        .unwrap()
+        .rehearsal(config)
+        .unwrap();
     rig::Plan::from_config(&cfg).unwrap()
 }
 
