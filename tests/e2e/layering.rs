@@ -35,6 +35,8 @@ struct Member {
     dev_deps: Vec<String>,
     /// `[features]`: each feature and what it enables.
     features: BTreeMap<String, Vec<String>>,
+    /// The whole manifest, for rules about other dependencies.
+    manifest: toml::Table,
 }
 
 impl Member {
@@ -108,6 +110,7 @@ fn members() -> Vec<Member> {
                 .map(|(n, _)| n)
                 .collect(),
             features,
+            manifest: man,
         });
     }
     out
@@ -195,6 +198,7 @@ fn an_optional_dependency_counts_only_behind_a_named_feature() {
         ]
         .into_iter()
         .collect(),
+        manifest: toml::Table::new(),
     };
     assert_eq!(m.features_enabling("vlab"), ["old", "sim"]);
     assert!(m.features_enabling("ptpip-sim").is_empty());
@@ -208,57 +212,32 @@ fn an_optional_dependency_counts_only_behind_a_named_feature() {
 #[test]
 fn command_line_dependencies_stay_out_of_libraries() {
     const CLI: [&str; 3] = ["clap", "anyhow", "tracing-subscriber"];
-    let root = workspace_root();
-    let ws: toml::Table =
-        toml::from_str(&std::fs::read_to_string(root.join("Cargo.toml")).unwrap()).unwrap();
-    let manifests: Vec<(PathBuf, toml::Table)> = ws["workspace"]["members"]
-        .as_array()
-        .expect("members")
+    let ms = members();
+    let default_cli: BTreeSet<&str> = ms
         .iter()
-        .map(|m| {
-            let dir = root.join(m.as_str().expect("member path"));
-            let text = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
-            (dir, toml::from_str(&text).expect("member manifest parses"))
+        .filter(|m| {
+            m.features
+                .get("default")
+                .is_some_and(|d| d.iter().any(|f| f == "cli"))
         })
-        .collect();
-    let name = |man: &toml::Table| man["package"]["name"].as_str().unwrap().to_string();
-    let default_cli: BTreeSet<String> = manifests
-        .iter()
-        .filter(|(_, man)| {
-            man.get("features")
-                .and_then(|f| f.get("default"))
-                .and_then(|d| d.as_array())
-                .is_some_and(|d| d.iter().any(|f| f.as_str() == Some("cli")))
-        })
-        .map(|(_, man)| name(man))
+        .map(|m| m.name.as_str())
         .collect();
     assert!(default_cli.contains("hdr"), "{default_cli:?}");
     let mut offenders = Vec::new();
-    for (dir, man) in &manifests {
-        if !dir.join("src/lib.rs").exists() {
-            continue;
-        }
-        let me = name(man);
-        let features = man.get("features").and_then(|f| f.as_table());
-        let Some(deps) = man.get("dependencies").and_then(|d| d.as_table()) else {
+    for m in ms.iter().filter(|m| m.dir.join("src/lib.rs").exists()) {
+        let Some(deps) = m.manifest.get("dependencies").and_then(|d| d.as_table()) else {
             continue;
         };
         for (dep, spec) in deps {
             let table = spec.as_table();
             let flag = |key: &str| table.and_then(|t| t.get(key)).and_then(|v| v.as_bool());
             if CLI.contains(&dep.as_str()) {
-                let enabled = features.is_some_and(|f| {
-                    f.values().any(|v| {
-                        v.as_array().into_iter().flatten().any(|e| {
-                            e.as_str() == Some(&format!("dep:{dep}")) || e.as_str() == Some(dep)
-                        })
-                    })
-                });
-                if flag("optional") != Some(true) || !enabled {
-                    offenders.push(format!("{me} -> {dep}"));
+                if flag("optional") != Some(true) || m.features_enabling(dep).is_empty() {
+                    offenders.push(format!("{} -> {dep}", m.name));
                 }
-            } else if default_cli.contains(dep) && flag("default-features") != Some(false) {
-                offenders.push(format!("{me} -> {dep} (with its `cli` feature)"));
+            } else if default_cli.contains(dep.as_str()) && flag("default-features") != Some(false)
+            {
+                offenders.push(format!("{} -> {dep} (with its `cli` feature)", m.name));
             }
         }
     }
