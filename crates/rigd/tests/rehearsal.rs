@@ -38,6 +38,26 @@ steps = [
     path
 }
 
+/// `rigd run --dry-run` of the rig configuration `rig` with the daemon
+/// settings `cfg`, and `extra` arguments.
+fn rehearse(session: &Path, rig: &Path, cfg: &Path, extra: &[&str]) -> Daemon {
+    let (rig, cfg) = (rig.to_str().unwrap(), cfg.to_str().unwrap());
+    let mut args = vec!["--dry-run", "--config", rig, "--daemon-config", cfg];
+    args.extend_from_slice(extra);
+    Daemon::start(session, &args)
+}
+
+/// Every request of `requests` is refused with an error naming each of
+/// `needles`.
+fn all_refused<const N: usize>(d: &Daemon, requests: [Request; N], needles: &[&str]) {
+    for req in requests {
+        let r = d.request(req);
+        assert!(!r.ok);
+        let e = r.error.unwrap();
+        assert!(needles.iter().all(|n| e.contains(n)), "{e}");
+    }
+}
+
 /// The simulated operator: the monitor to `side`, then confirm it.
 fn move_and_confirm(d: &Daemon, side: Side) {
     assert!(d.request(Request::SimMoveMonitor { side }).ok);
@@ -53,14 +73,7 @@ fn operator_flow_pause_refusals_restart_and_workers() {
     let cfg = write_config(dir.path());
     let session = dir.path().join("session");
     std::fs::write(dir.path().join("fail-left"), "").unwrap();
-    let args = [
-        "--dry-run",
-        "--config",
-        rig.to_str().unwrap(),
-        "--daemon-config",
-        cfg.to_str().unwrap(),
-    ];
-    let d = Daemon::start(&session, &args);
+    let d = rehearse(&session, &rig, &cfg, &[]);
 
     let s = d.status();
     assert_eq!(s.engine.state, RunState::Idle);
@@ -138,7 +151,7 @@ fn operator_flow_pause_refusals_restart_and_workers() {
 
     // A restart resumes by itself (the capture was started) where it
     // stopped, its camera clock and what is left shown from the start.
-    let d = Daemon::start(&session, &args);
+    let d = rehearse(&session, &rig, &cfg, &[]);
     let s = d.status();
     assert!(s.engine.photographs_done >= stopped_at);
     assert!(
@@ -240,17 +253,7 @@ fn health_watch_pauses_before_the_battery_runs_out() {
     std::fs::write(&rig, text).unwrap();
     let cfg = write_config(dir.path());
     let session = dir.path().join("session");
-    let d = Daemon::start(
-        &session,
-        &[
-            "--dry-run",
-            "--start",
-            "--config",
-            rig.to_str().unwrap(),
-            "--daemon-config",
-            cfg.to_str().unwrap(),
-        ],
-    );
+    let d = rehearse(&session, &rig, &cfg, &["--start"]);
     d.wait_for("the top side to be awaited", 20.0, |s| {
         s.engine.state == RunState::awaiting_side(Side::Top)
     });
@@ -285,20 +288,16 @@ fn health_watch_pauses_before_the_battery_runs_out() {
     assert!(d.request(Request::Abort).ok);
     d.wait_for("aborted", 10.0, |s| s.engine.state == RunState::Aborted);
     // After an abort every command says so, with the way back.
-    for req in [
-        Request::Start,
-        Request::Resume,
-        Request::Pause,
-        Request::Abort,
-    ] {
-        let r = d.request(req);
-        assert!(!r.ok);
-        let e = r.error.unwrap();
-        assert!(
-            e.contains("(state aborted)") && e.contains("resume the session"),
-            "{e}"
-        );
-    }
+    all_refused(
+        &d,
+        [
+            Request::Start,
+            Request::Resume,
+            Request::Pause,
+            Request::Abort,
+        ],
+        &["(state aborted)", "resume the session"],
+    );
     assert_eq!(d.status().engine.state, RunState::Aborted);
     d.terminate();
 }
@@ -309,23 +308,12 @@ fn commands_an_idle_or_running_capture_cannot_take_are_refused() {
     let rig = write_rig_config(dir.path(), r#"["back", "left"]"#, "");
     let cfg = write_config(dir.path());
     let session = dir.path().join("session");
-    let args = [
-        "--dry-run",
-        "--config",
-        rig.to_str().unwrap(),
-        "--daemon-config",
-        cfg.to_str().unwrap(),
-    ];
-    let d = Daemon::start(&session, &args);
-    for req in [Request::Abort, Request::Pause, Request::Resume] {
-        let r = d.request(req);
-        assert!(!r.ok);
-        let e = r.error.unwrap();
-        assert!(
-            e.contains("(state idle)") && e.contains("rigctl start"),
-            "{e}"
-        );
-    }
+    let d = rehearse(&session, &rig, &cfg, &[]);
+    all_refused(
+        &d,
+        [Request::Abort, Request::Pause, Request::Resume],
+        &["(state idle)", "rigctl start"],
+    );
     assert_eq!(d.status().engine.state, RunState::Idle);
     assert!(d.request(Request::Start).ok);
     let r = d.request(Request::Start);
