@@ -274,6 +274,7 @@ fn relight_bench(quick: bool) {
                         },
                         shear: 0.0,
                         residual: 0.0,
+                        shape: [0.0; 5],
                     }
                 })
                 .collect()

@@ -212,6 +212,11 @@ fn main() {
                 shear: false,
                 ..FitOptions::default()
             },
+            FitOptions {
+                select: true,
+                smooth: false,
+                ..FitOptions::default()
+            },
         ] {
             let t = Instant::now();
             let fields: Vec<ReflectanceField> = cube
@@ -263,6 +268,9 @@ fn main() {
             if opts.polish > 0 {
                 label.push_str(&format!("+polish{}", opts.polish));
             }
+            if !opts.smooth {
+                label.push_str(" (no smooth)");
+            }
             if !opts.shear {
                 label.push_str(" (no shear)");
             }
@@ -313,11 +321,7 @@ fn main() {
             println!();
             let mut hist = fit::Histogram::default();
             for f in &fields {
-                let h = &f.header.histogram;
-                hist.nothing += h.nothing;
-                hist.diffuse += h.diffuse;
-                hist.support += h.support;
-                hist.diffuse_support += h.diffuse_support;
+                hist += f.header.histogram;
             }
             shares.push((label.clone(), hist));
             energy.push((label, sums));
@@ -395,16 +399,17 @@ fn print_energy(energy: &[(String, ClassSums)], shown: &[Material]) {
 /// The share of pixel-patches each model got, per method.
 fn print_shares(shares: &[(String, fit::Histogram)]) {
     println!("\nshare of pixel-patches per model:\n");
-    println!("| method | nothing | diffuse | support | diffuse+support |");
-    println!("|---|---|---|---|---|");
+    println!("| method | nothing | diffuse | support | diffuse+support | smooth |");
+    println!("|---|---|---|---|---|---|");
     for (label, h) in shares {
-        let n = (h.nothing + h.diffuse + h.support + h.diffuse_support).max(1) as f64;
+        let n = h.total().max(1) as f64;
         println!(
-            "| {label} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {label} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
             h.nothing as f64 / n,
             h.diffuse as f64 / n,
             h.support as f64 / n,
-            h.diffuse_support as f64 / n
+            h.diffuse_support as f64 / n,
+            h.smooth as f64 / n
         );
     }
 }

@@ -7,7 +7,8 @@
 //! ```text
 //! offset  size  content
 //! 0       8     magic "HEMIRFLD"
-//! 8       4     u32 version (2; version 1 files, which have no shear, are read too)
+//! 8       4     u32 version (3; versions 1 (no shear) and 2 (no smooth
+//!               weight) are read too)
 //! 12      4     u32 H: length of the header
 //! 16      H     header, UTF-8 TOML (FieldHeader: side set-up with monitor
 //!               pose and patch grid, camera size, pattern set, method, ...)
@@ -15,11 +16,14 @@
 //!         4     u32 patch index
 //!         4     u32 n: number of entries
 //!         n x   entry: u32 camera pixel (row-major, strictly increasing)
-//!                      u8 model (1 diffuse, 2 support, 3 diffuse+support)
+//!                      u8 model (1 diffuse, 2 support, 3 diffuse+support,
+//!                               4 smooth, version 3)
 //!                      u8 flags (bit 0: support identifiable,
 //!                               bit 1: support sheared, version 2)
 //!                      f32 x3 r           (all models)
 //!                      f32 x3 rd          (model 3 only)
+//!                      f32 x5 shape       (model 4 only: E u, E v, E u^2,
+//!                                          E uv, E v^2 of its weight)
 //!                      u16 x4 x0 y0 x1 y1 (models 2 and 3; patch-local pixels)
 //!                      f32 shear          (flag bit 1 only: pixels of
 //!                                          horizontal offset per row)
@@ -29,7 +33,8 @@
 //!
 //! A pixel-patch with no entry sees nothing of that patch. Relighting adds
 //! `r * mean(env over support) + rd * mean(env over whole patch)`; for model
-//! 1 the support is the whole patch. A sheared support is the union of the
+//! 1 the support is the whole patch; model 4 adds `r` times the environment
+//! under the quadratic weight of its shape ([`crate::smooth`]). A sheared support is the union of the
 //! strips [`crate::support::Support::strips`] cuts the rectangle into (at
 //! most 8 bands of rows, each moved by `round(shear * row offset)` pixels
 //! and clipped to the patch); its mean is over the strips' pixels. Files are written to a temporary name
@@ -37,6 +42,7 @@
 
 use crate::error::{Error, Result};
 use crate::methods::{Model, PixelFit};
+use crate::smooth::{SmoothFrame, MIN_WEIGHT_TOLERANCE};
 use crate::support::{PatchFrame, Support};
 use hemi::{Limits, PatternSet, SideSetup};
 use serde::{Deserialize, Serialize};
@@ -46,8 +52,9 @@ use std::path::Path;
 pub const MAGIC: &[u8; 8] = b"HEMIRFLD";
 /// Magic bytes of one finished tile (patch) of a fit in progress.
 pub const TILE_MAGIC: &[u8; 8] = b"HEMIRFTL";
-/// Current version of both formats (version 1, without shears, is read too).
-pub const VERSION: u32 = 2;
+/// Current version of both formats (version 1, without shears, and 2,
+/// without smooth weights, are read too).
+pub const VERSION: u32 = 3;
 
 /// Entry flag: the support is determined by the readings.
 const FLAG_IDENTIFIABLE: u8 = 1;
@@ -70,6 +77,9 @@ pub struct Histogram {
     /// Supports that are sheared (version 2 fields).
     #[serde(default)]
     pub sheared: u64,
+    /// Smooth weights over the patch (version 3 fields).
+    #[serde(default)]
+    pub smooth: u64,
 }
 
 impl Histogram {
@@ -91,6 +101,7 @@ impl Histogram {
                 Model::Diffuse => self.diffuse += 1,
                 Model::Support => self.support += 1,
                 Model::DiffuseSupport => self.diffuse_support += 1,
+                Model::Smooth => self.smooth += 1,
             }
             if !e.identifiable {
                 self.not_identifiable += 1;
@@ -103,7 +114,20 @@ impl Histogram {
 
     /// Total pixel-patches.
     pub fn total(&self) -> u64 {
-        self.nothing + self.diffuse + self.support + self.diffuse_support
+        self.nothing + self.diffuse + self.support + self.diffuse_support + self.smooth
+    }
+}
+
+impl std::ops::AddAssign for Histogram {
+    /// Adds another field's counts (several sides' histograms as one).
+    fn add_assign(&mut self, o: Histogram) {
+        self.nothing += o.nothing;
+        self.diffuse += o.diffuse;
+        self.support += o.support;
+        self.diffuse_support += o.diffuse_support;
+        self.not_identifiable += o.not_identifiable;
+        self.sheared += o.sheared;
+        self.smooth += o.smooth;
     }
 }
 
@@ -113,7 +137,7 @@ impl std::fmt::Display for Histogram {
         let pct = |n: u64| 100.0 * n as f64 / t;
         write!(
             f,
-            "nothing {} ({:.1}%), diffuse {} ({:.1}%), support {} ({:.1}%), diffuse+support {} ({:.1}%); supports not identifiable: {} ({:.1}%), sheared: {} ({:.1}%)",
+            "nothing {} ({:.1}%), diffuse {} ({:.1}%), support {} ({:.1}%), diffuse+support {} ({:.1}%), smooth {} ({:.1}%); supports not identifiable: {} ({:.1}%), sheared: {} ({:.1}%)",
             self.nothing,
             pct(self.nothing),
             self.diffuse,
@@ -122,6 +146,8 @@ impl std::fmt::Display for Histogram {
             pct(self.support),
             self.diffuse_support,
             pct(self.diffuse_support),
+            self.smooth,
+            pct(self.smooth),
             self.not_identifiable,
             pct(self.not_identifiable),
             self.sheared,
@@ -482,6 +508,11 @@ fn encode_block(out: &mut Vec<u8>, patch_idx: u32, entries: &[PixelFit]) {
                 out.extend_from_slice(&c.to_le_bytes());
             }
         }
+        if e.model == Model::Smooth {
+            for m in e.shape {
+                out.extend_from_slice(&m.to_le_bytes());
+            }
+        }
         if matches!(e.model, Model::Support | Model::DiffuseSupport) {
             for v in [e.support.x0, e.support.y0, e.support.x1, e.support.y1] {
                 out.extend_from_slice(&v.to_le_bytes());
@@ -534,13 +565,21 @@ fn decode_block(
             .u8()
             .and_then(|m| Model::from_u8(m).filter(|&m| m != Model::Nothing))
             .ok_or_else(|| bad(at + 4, "unknown model".into()))?;
+        if model == Model::Smooth && version < 3 {
+            return Err(bad(
+                at + 4,
+                format!("a smooth weight (model 4) in a version {version} file"),
+            ));
+        }
         let flags = r.u8().ok_or_else(trunc)?;
         let known = if version >= 2 {
             FLAG_IDENTIFIABLE | FLAG_SHEARED
         } else {
             FLAG_IDENTIFIABLE
         };
-        if flags & !known != 0 || (flags & FLAG_SHEARED != 0 && model == Model::Diffuse) {
+        if flags & !known != 0
+            || (flags & FLAG_SHEARED != 0 && matches!(model, Model::Diffuse | Model::Smooth))
+        {
             return Err(bad(
                 at + 5,
                 format!("flags {flags:#04x} not valid for a version {version} {model:?} entry"),
@@ -553,7 +592,27 @@ fn decode_block(
         } else {
             [0.0; 3]
         };
-        let support = if model == Model::Diffuse {
+        let shape = if model == Model::Smooth {
+            let mut m = [0.0f32; 5];
+            for x in &mut m {
+                *x = r.f32().ok_or_else(trunc)?;
+            }
+            let ok = SmoothFrame::new(frame)
+                .is_some_and(|sf| sf.is_nonnegative(&m.map(f64::from), MIN_WEIGHT_TOLERANCE));
+            if !ok {
+                return Err(bad(
+                    at,
+                    format!(
+                        "smooth weight {m:?} at pixel {pixel} is negative somewhere on the {}x{} patch (or the patch is under 3x3)",
+                        frame.w, frame.h
+                    ),
+                ));
+            }
+            m
+        } else {
+            [0.0; 5]
+        };
+        let support = if matches!(model, Model::Diffuse | Model::Smooth) {
             Support::whole(frame)
         } else {
             let s = Support {
@@ -603,6 +662,7 @@ fn decode_block(
             support,
             shear,
             residual,
+            shape,
         });
     }
     Ok(out)
@@ -703,6 +763,7 @@ mod tests {
                 0.0
             },
             residual: 1e-3,
+            shape: [0.0; 5],
         };
         let spot = Support {
             x0: 1,
@@ -717,10 +778,66 @@ mod tests {
                 mk(11, Model::DiffuseSupport, spot),
             ],
             vec![],
-            vec![mk(5, Model::Support, Support::whole(frame))],
+            vec![mk(5, Model::Support, Support::whole(frame)), smooth(9)],
             vec![],
         ];
         ReflectanceField { header, patches }
+    }
+
+    /// A smooth entry at `pixel` of a patch of [`small_field`]: light
+    /// falling off across the patch.
+    fn smooth(pixel: u32) -> PixelFit {
+        let frame = small_field_frame();
+        let shape = crate::smooth::shape_of(frame, |u, v| 1.0 + u - 0.5 * v * v);
+        PixelFit {
+            pixel,
+            model: Model::Smooth,
+            identifiable: true,
+            r: [0.3, 0.2, 0.1],
+            rd: [0.0; 3],
+            support: Support::whole(frame),
+            shear: 0.0,
+            residual: 2e-3,
+            shape: shape.map(|x| x as f32),
+        }
+    }
+
+    fn small_field_frame() -> PatchFrame {
+        PatchFrame { w: 20, h: 15 }
+    }
+
+    #[test]
+    fn smooth_weights_need_version_3_and_a_weight_nowhere_negative() {
+        let path = Path::new("smooth.rf");
+        let field = small_field();
+        assert_eq!(field.header.frame(2), small_field_frame());
+        assert!(field
+            .patches
+            .iter()
+            .flatten()
+            .any(|e| e.model == Model::Smooth));
+        assert_eq!(
+            ReflectanceField::from_bytes(&field.to_bytes(), path).unwrap(),
+            field
+        );
+        let e = ReflectanceField::from_bytes(&as_version(field.to_bytes(), 2), path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("smooth.rf") && e.contains("smooth weight") && e.contains("version 2"),
+            "{e}"
+        );
+        // Moments no weight nowhere negative has (its mean at the edge, its
+        // spread that of the whole patch) are refused, naming the pixel.
+        let mut bad = field.clone();
+        bad.patches[2][1].shape = [0.97, 0.5, 0.4, 0.485, 0.33];
+        let e = ReflectanceField::from_bytes(&bad.to_bytes(), path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("negative") && e.contains("pixel 9"), "{e}");
+        let mut nan = field;
+        nan.patches[2][1].shape[3] = f32::NAN;
+        assert!(ReflectanceField::from_bytes(&nan.to_bytes(), path).is_err());
     }
 
     /// `bytes` re-labelled as `version`, with the checksum redone.
@@ -738,6 +855,9 @@ mod tests {
         let sheared = small_field();
         assert!(sheared.patches.iter().flatten().any(|e| e.shear != 0.0));
         let mut plain = sheared.clone();
+        for entries in &mut plain.patches {
+            entries.retain(|e| e.model != Model::Smooth);
+        }
         for e in plain.patches.iter_mut().flatten() {
             e.shear = 0.0;
         }
@@ -749,7 +869,9 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("old.rf") && e.contains("flags"), "{e}");
-        assert!(ReflectanceField::from_bytes(&as_version(plain.to_bytes(), 3), path).is_err());
+        assert!(
+            ReflectanceField::from_bytes(&as_version(plain.to_bytes(), VERSION + 1), path).is_err()
+        );
         // A shear that moves every strip out of the patch is refused.
         let mut out = sheared.clone();
         let e0 = out.patches[0]

@@ -16,7 +16,8 @@
 //!   [`Method::Lightstage`] (whole patch) and [`Method::Fast`] (closed-form
 //!   moment matching with a canonical squarest rectangle on the report set's
 //!   ridge), plus noise-aware [model selection](FitOptions::select) between
-//!   nothing, diffuse, support and diffuse + support. Output: [`PixelFit`].
+//!   nothing, diffuse, support, diffuse + support and (identifiable sets)
+//!   the [`smooth`] weight. Output: [`PixelFit`].
 //! - [`field::ReflectanceField`]: a side's fit and its versioned binary file.
 //! - [`worker`]: [`fit_side`] / [`fit_side_to_file`] stream a dataset side
 //!   from EXR, tile by tile (one patch per tile), resumable after a crash.
@@ -55,6 +56,7 @@ pub mod field;
 mod methods;
 mod moments;
 pub mod relight;
+pub mod smooth;
 pub mod stats;
 pub mod support;
 #[cfg(any(test, feature = "testing"))]

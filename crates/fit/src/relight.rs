@@ -9,6 +9,8 @@
 
 use crate::error::{Error, Result};
 use crate::field::ReflectanceField;
+use crate::methods::Model;
+use crate::smooth::{self, SmoothFrame};
 use crate::support::{PatchFrame, Support};
 use hemi::{EnvMap, Hemicube, RgbImage};
 use rayon::prelude::*;
@@ -91,6 +93,15 @@ struct PatchLayout {
     r: Vec<[f32; 3]>,
     /// Diffuse coefficient per entry, empty when every entry's is zero.
     rd: Vec<[f32; 3]>,
+    /// The smooth weights ([`crate::smooth`]), banded as the supports:
+    /// `n_bands + 1` offsets, empty when the patch has none.
+    smooth_start: Vec<u32>,
+    /// Pixel minus the band's first pixel.
+    smooth_offset: Vec<u16>,
+    /// Solid reading per channel.
+    smooth_r: Vec<[f32; 3]>,
+    /// The weight's coefficients on `[1, u, v, u^2, uv, v^2]`.
+    smooth_c: Vec<[f64; 6]>,
 }
 
 /// A side's reflectance field laid out for relighting: built once per
@@ -139,7 +150,19 @@ impl RelightLayout {
                 // Strips are cut again in the second pass rather than kept
                 // (72 bytes per entry).
                 let mut n = 0usize;
+                let smooth_frame = SmoothFrame::new(frame);
+                let mut smooth_counts = vec![0u32; n_bands + 1];
                 for e in entries {
+                    if e.model == Model::Smooth {
+                        if e.pixel as usize >= n_pixels || smooth_frame.is_none() {
+                            return Err(Error::Mismatch(format!(
+                                "side {} patch {p}: smooth weight at pixel {} outside the {w}x{h} camera or on a {}x{} patch (at least 3x3 needed)",
+                                hd.side.side, e.pixel, frame.w, frame.h
+                            )));
+                        }
+                        smooth_counts[e.pixel as usize / BAND + 1] += 1;
+                        continue;
+                    }
                     let st = e.support.strips(e.shear, frame);
                     if e.pixel as usize >= n_pixels || !e.support.is_valid(frame) || st.n == 0 {
                         return Err(Error::Mismatch(format!(
@@ -152,7 +175,9 @@ impl RelightLayout {
                 }
                 for b in 0..n_bands {
                     counts[b + 1] += counts[b];
+                    smooth_counts[b + 1] += smooth_counts[b];
                 }
+                let n_smooth = smooth_counts[n_bands] as usize;
                 let has_rd = entries.iter().any(|e| e.rd != [0.0; 3]);
                 let mut lay = PatchLayout {
                     band_start: counts.clone(),
@@ -161,9 +186,29 @@ impl RelightLayout {
                     extent: vec![[0; 2]; n],
                     r: vec![[0.0; 3]; n],
                     rd: if has_rd { vec![[0.0; 3]; n] } else { Vec::new() },
+                    smooth_start: if n_smooth > 0 {
+                        smooth_counts.clone()
+                    } else {
+                        Vec::new()
+                    },
+                    smooth_offset: vec![0; n_smooth],
+                    smooth_r: vec![[0.0; 3]; n_smooth],
+                    smooth_c: vec![[0.0; 6]; n_smooth],
                 };
                 let mut next = counts;
+                let mut next_smooth = smooth_counts;
                 for e in entries {
+                    if e.model == Model::Smooth {
+                        let band = e.pixel as usize / BAND;
+                        let i = next_smooth[band] as usize;
+                        next_smooth[band] += 1;
+                        lay.smooth_offset[i] = (e.pixel as usize - band * BAND) as u16;
+                        lay.smooth_r[i] = e.r;
+                        if let Some(sf) = &smooth_frame {
+                            lay.smooth_c[i] = sf.coefficients(&e.shape.map(f64::from));
+                        }
+                        continue;
+                    }
                     let st = e.support.strips(e.shear, frame);
                     let band = e.pixel as usize / BAND;
                     let inv_area = 1.0 / st.area().max(1.0);
@@ -193,9 +238,12 @@ impl RelightLayout {
     }
 
     /// Number of laid-out entries: one per support, one per strip of a
-    /// sheared support.
+    /// sheared support, one per smooth weight.
     pub fn n_entries(&self) -> usize {
-        self.patches.iter().map(|p| p.r.len()).sum()
+        self.patches
+            .iter()
+            .map(|p| p.r.len() + p.smooth_r.len())
+            .sum()
     }
 }
 
@@ -326,13 +374,13 @@ fn project_rows(
 }
 
 /// The summed-area tables of every patch of a side under `env`, with each
-/// patch's whole mean.
+/// patch's whole mean and the picture's moments ([`smooth::picture_moments`]).
 fn side_tables(
     setup: &hemi::SideSetup,
     env: &EnvMap,
     rotation_rad: f64,
     exposure: f64,
-) -> Vec<(PatchSat, [f64; 3])> {
+) -> Vec<(PatchSat, [f64; 3], [[f64; 3]; 6])> {
     let picture = env.project_onto(&setup.monitor, rotation_rad, exposure);
     (0..setup.grid.n_patches())
         .into_par_iter()
@@ -340,7 +388,8 @@ fn side_tables(
             let rect = setup.patch_rect(p);
             let sat = PatchSat::new(&picture, setup.monitor.px_w as usize, &rect);
             let whole = sat.mean(&Support::whole(PatchFrame::of(&rect)));
-            (sat, whole)
+            let moments = smooth::picture_moments(&picture, setup.monitor.px_w as usize, &rect);
+            (sat, whole, moments)
         })
         .collect()
 }
@@ -385,19 +434,37 @@ pub fn relight_layouts(
             (w, h),
         )?;
         let picture = project_rows(env, &setup.monitor, rotation_rad, exposure);
-        let sats: Vec<(PatchSat4, [f64; 3])> = (0..setup.grid.n_patches())
+        type Tables = (PatchSat4, [f64; 3], Option<[[f64; 3]; 6]>);
+        let sats: Vec<Tables> = (0..setup.grid.n_patches())
             .into_par_iter()
             .map(|p| {
                 let rect = setup.patch_rect(p);
-                let sat = PatchSat4::new(&picture, setup.monitor.px_w as usize, &rect);
+                let px_w = setup.monitor.px_w as usize;
+                let sat = PatchSat4::new(&picture, px_w, &rect);
                 let whole = sat.sum(0, [rect.width() as u16, rect.height() as u16]);
                 let inv = 1.0 / (rect.width() as f64 * rect.height() as f64).max(1.0);
-                (sat, std::array::from_fn(|k| whole[k] * inv))
+                // The picture's moments only where a smooth weight needs them.
+                let moments = lay
+                    .patches
+                    .get(p)
+                    .is_some_and(|pl| !pl.smooth_r.is_empty())
+                    .then(|| smooth::picture_moments(&picture, px_w, &rect));
+                (sat, std::array::from_fn(|k| whole[k] * inv), moments)
             })
             .collect();
         let band = lay.band;
         acc.par_chunks_mut(band).enumerate().for_each(|(bi, out)| {
-            for (pl, (sat, whole)) in lay.patches.iter().zip(&sats) {
+            for (pl, (sat, whole, moments)) in lay.patches.iter().zip(&sats) {
+                if let (Some(mo), false) = (moments, pl.smooth_start.is_empty()) {
+                    let range = pl.smooth_start[bi] as usize..pl.smooth_start[bi + 1] as usize;
+                    for i in range {
+                        let l = smooth::light(pl.smooth_r[i], &pl.smooth_c[i], mo);
+                        let o = &mut out[pl.smooth_offset[i] as usize];
+                        for c in 0..3 {
+                            o[c] += l[c];
+                        }
+                    }
+                }
                 let range = pl.band_start[bi] as usize..pl.band_start[bi + 1] as usize;
                 let (offset, corner, extent, r) = (
                     &pl.offset[range.clone()],
@@ -453,17 +520,34 @@ pub fn relight_entries(
         let size = (hd.camera_width as usize, hd.camera_height as usize);
         let setup = check_side(cube, &hd.side, size, (w, h))?;
         let sats = side_tables(setup, env, rotation_rad, exposure);
+        let smooth_frames: Vec<Option<SmoothFrame>> = (0..setup.grid.n_patches())
+            .map(|p| SmoothFrame::new(PatchFrame::of(&setup.patch_rect(p))))
+            .collect();
         // Camera pixels are split into bands; each band walks every patch's
         // (pixel-sorted) entries that fall in it, so bands never share output.
         let band = 4096usize;
         acc.par_chunks_mut(band).enumerate().for_each(|(bi, out)| {
             let lo = (bi * band) as u32;
             let hi = lo + out.len() as u32;
-            for (entries, (sat, whole)) in field.patches.iter().zip(&sats) {
+            for ((entries, (sat, whole, moments)), sf) in
+                field.patches.iter().zip(&sats).zip(&smooth_frames)
+            {
                 let start = entries.partition_point(|e| e.pixel < lo);
                 for e in entries[start..].iter().take_while(|e| e.pixel < hi) {
-                    let m = sat.mean_sheared(&e.support, e.shear);
                     let o = &mut out[(e.pixel - lo) as usize];
+                    if e.model == Model::Smooth {
+                        // A field read from a file has its frames checked;
+                        // one built in memory on a narrow patch adds nothing.
+                        if let Some(sf) = sf {
+                            let c = sf.coefficients(&e.shape.map(f64::from));
+                            let l = smooth::light(e.r, &c, moments);
+                            for c in 0..3 {
+                                o[c] += l[c];
+                            }
+                        }
+                        continue;
+                    }
+                    let m = sat.mean_sheared(&e.support, e.shear);
                     for c in 0..3 {
                         o[c] += e.r[c] as f64 * m[c] + e.rd[c] as f64 * whole[c];
                     }
@@ -597,6 +681,29 @@ mod tests {
                         } else {
                             0.0
                         };
+                        // Every fifth entry of the patches of one column a
+                        // smooth weight (light falling off across the patch).
+                        if p % 4 == 2 && rng.uniform() < 0.2 {
+                            let (a, b, c) = (
+                                0.6 * rng.uniform() - 0.3,
+                                0.6 * rng.uniform() - 0.3,
+                                0.6 * rng.uniform() - 0.3,
+                            );
+                            let shape = crate::smooth::shape_of(frame, |u, v| {
+                                1.0 + a * u + b * v + c * u * v
+                            });
+                            return PixelFit {
+                                pixel,
+                                model: Model::Smooth,
+                                identifiable: true,
+                                r: [rng.uniform() as f32, 0.5, 0.25],
+                                rd: [0.0; 3],
+                                support: Support::whole(frame),
+                                shear: 0.0,
+                                residual: 0.0,
+                                shape: shape.map(|x| x as f32),
+                            };
+                        }
                         PixelFit {
                             pixel,
                             model: if two {
@@ -614,6 +721,7 @@ mod tests {
                             support,
                             shear,
                             residual: 0.0,
+                            shape: [0.0; 5],
                         }
                     })
                     .collect()
@@ -666,12 +774,76 @@ mod tests {
                 let frame = PatchFrame::of(&field.header.side.patch_rect(p));
                 entries
                     .iter()
-                    .map(|e| e.support.strips(e.shear, frame).n)
+                    .map(|e| match e.model {
+                        Model::Smooth => 1,
+                        _ => e.support.strips(e.shear, frame).n,
+                    })
                     .sum::<usize>()
             })
             .sum();
         assert!(total > field.n_entries());
         assert_eq!(layout.n_entries(), total);
+        assert!(field
+            .patches
+            .iter()
+            .flatten()
+            .any(|e| e.model == Model::Smooth));
+    }
+
+    #[test]
+    fn a_smooth_entry_relights_as_its_weight_over_the_monitor_pixels() {
+        let (mut field, cube) = random_field(6, 4, 0.0);
+        let p = 5;
+        let rect = field.header.side.patch_rect(p);
+        let frame = PatchFrame::of(&rect);
+        let weight = |u: f64, v: f64| 0.2 + u * u + 0.5 * v;
+        let shape = crate::smooth::shape_of(frame, weight);
+        field.patches[p] = vec![crate::PixelFit {
+            pixel: 7,
+            model: Model::Smooth,
+            identifiable: true,
+            r: [2.0, 1.0, 0.5],
+            rd: [0.0; 3],
+            support: Support::whole(frame),
+            shear: 0.0,
+            residual: 0.0,
+            shape: shape.map(|x| x as f32),
+        }];
+        // A sky with a sun that lands on the patch.
+        let mut env_data = vec![[0.1f32, 0.2, 0.3]; 64 * 32];
+        env_data[12 * 64 + 40] = [1e4; 3];
+        let env = EnvMap::new(64, 32, env_data).unwrap();
+        let side = cube.side(field.header.side.side).unwrap();
+        let picture = env.project_onto(&side.monitor, 0.0, 1.0);
+        let (mut want, mut total) = ([0.0f64; 3], 0.0f64);
+        for y in rect.y0..rect.y1 {
+            for x in rect.x0..rect.x1 {
+                let (u, v) = rect.uv_of_pixel(x, y);
+                let q = weight(u, v);
+                total += q;
+                let e = picture[(y * side.monitor.px_w + x) as usize];
+                for c in 0..3 {
+                    want[c] += q * e[c] as f64;
+                }
+            }
+        }
+        let direct = relight_entries(std::slice::from_ref(&field), &cube, &env, 0.0, 1.0).unwrap();
+        let laid = relight(std::slice::from_ref(&field), &cube, &env, 0.0, 1.0).unwrap();
+        for (c, r) in [2.0, 1.0, 0.5].iter().enumerate() {
+            let want = r * want[c] / total;
+            for img in [&direct, &laid] {
+                let got = img.data[7][c] as f64;
+                assert!(
+                    (got - want).abs() <= 1e-5 * want,
+                    "channel {c}: {got} against {want}"
+                );
+            }
+        }
+        assert!(direct
+            .data
+            .iter()
+            .enumerate()
+            .all(|(i, p)| i == 7 || *p == [0.0; 3]));
     }
 
     #[test]
@@ -692,8 +864,8 @@ mod tests {
     #[test]
     fn layout_rejects_supports_outside_their_patch() {
         let (mut field, _) = random_field(20, 10, 0.5);
-        field.patches[2][0].support.x1 = 500;
+        field.patches[1][0].support.x1 = 500;
         let err = RelightLayout::new(&field).unwrap_err().to_string();
-        assert!(err.contains("patch 2"), "{err}");
+        assert!(err.contains("patch 1"), "{err}");
     }
 }

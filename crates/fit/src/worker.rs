@@ -136,6 +136,7 @@ fn fit_dark_patch(solid: &RgbImage, frame: PatchFrame, opts: &FitOptions) -> Vec
                 support: whole,
                 shear: 0.0,
                 residual: 0.0,
+                shape: [0.0; 5],
             })
         })
         .collect()

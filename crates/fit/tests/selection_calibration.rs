@@ -41,7 +41,19 @@ fn readings(
     floor: f64,
     rng: &mut SplitMix64,
 ) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<f32>>) {
-    let mu = diffuse_moments();
+    readings_of(set, diffuse_moments(), r, rel, floor, rng)
+}
+
+/// [`readings`] of pixels whose light over the patch has the normalised
+/// moments `mu`.
+fn readings_of(
+    set: PatternSet,
+    mu: [f64; 6],
+    r: &[f64],
+    rel: f64,
+    floor: f64,
+    rng: &mut SplitMix64,
+) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<f32>>) {
     let mut images = Vec::new();
     let mut relvars = Vec::new();
     for pattern in set.patterns() {
@@ -148,6 +160,11 @@ fn relit_energy(fits: &[PixelFit], g: f64) -> f64 {
     let whole = Support::whole(FRAME);
     fits.iter()
         .map(|f| {
+            if f.model == Model::Smooth {
+                // The weight's mean of `1 + g u` is `1 + g E u`.
+                let e = 1.0 + g * f.shape[0] as f64;
+                return (0..3).map(|c| f.r[c] as f64 * e).sum::<f64>();
+            }
             let shear = if f.is_sheared() { f.shear } else { 0.0 };
             let e_s = mean_env(&f.support, shear);
             let e_w = mean_env(&whole, 0.0);
@@ -187,6 +204,63 @@ fn relit_energy_of_faint_diffuse_patches_is_unbiased() {
             assert!(
                 (ratio - 1.0).abs() < 0.01,
                 "{set}, env 1 + {g} u: relit energy {ratio:.4} of the truth"
+            );
+        }
+    }
+}
+
+/// Pixel-patches whose light falls off across the patch, as a diffuse
+/// surface near the monitor sees it (weight `1 + 1.5 u - 0.6 v + 0.8 uv`
+/// over the pixel centres, positive everywhere), with little noise: on the
+/// identifiable sets selection gives them the smooth weight, whose light
+/// under an environment linear over the patch is the truth's, where the
+/// diffuse model's uniform weight misses by several per cent; `report9`,
+/// which cannot determine the weight, never chooses it.
+#[test]
+fn a_smooth_falloff_gets_the_smooth_weight_and_its_light() {
+    let weight = |u: f64, v: f64| 1.0 + 1.5 * u - 0.6 * v + 0.8 * u * v;
+    let (mut mu, mut total) = ([0.0f64; 6], 0.0f64);
+    for y in 0..FRAME.h {
+        for x in 0..FRAME.w {
+            let u = (x as f64 + 0.5) / FRAME.w as f64;
+            let v = (y as f64 + 0.5) / FRAME.h as f64;
+            let q = weight(u, v);
+            total += q;
+            for (mi, t) in mu.iter_mut().zip([1.0, u, v, u * u, u * v, v * v]) {
+                *mi += q * t;
+            }
+        }
+    }
+    let mu = mu.map(|x| x / total);
+    let (n, r, g) = (500usize, 0.05, 1.0);
+    let truth = n as f64 * 3.0 * r * (1.0 + g * mu[1]);
+    let uniform = n as f64 * 3.0 * r * (1.0 + g * 0.5);
+    assert!(
+        (uniform / truth - 1.0).abs() > 0.03,
+        "the case must tell the models apart"
+    );
+    for set in [
+        PatternSet::Moments11,
+        PatternSet::Moments6,
+        PatternSet::Report9,
+    ] {
+        let mut rng = SplitMix64::new(21);
+        let (images, relvars) = readings_of(set, mu, &vec![r; n], 0.0, 1e-5, &mut rng);
+        let fits = fit(set, &images, &relvars, fit::tuning::SELECTION_Z);
+        let smooth = fits.iter().filter(|f| f.model == Model::Smooth).count();
+        let ratio = relit_energy(&fits, g) / truth;
+        let models: Vec<(Model, usize)> = Model::ALL
+            .iter()
+            .map(|&m| (m, fits.iter().filter(|f| f.model == m).count()))
+            .collect();
+        eprintln!("{set}: smooth {smooth} of {n}, relit / truth {ratio:.5} {models:?}");
+        if set == PatternSet::Report9 {
+            assert_eq!(smooth, 0, "report9 cannot determine a smooth weight");
+        } else {
+            assert!(smooth >= n * 95 / 100, "{set}: smooth for {smooth} of {n}");
+            assert!(
+                (ratio - 1.0).abs() < 2e-3,
+                "{set}: relit energy {ratio:.5} of the truth"
             );
         }
     }

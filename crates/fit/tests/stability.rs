@@ -61,6 +61,18 @@ fn fit_all(
                 );
                 assert!(f.residual.is_finite() && f.residual >= 0.0);
                 assert!(f.model != Model::Nothing);
+                if f.model == Model::Smooth {
+                    // A smooth weight as the reader accepts it: finite and
+                    // nowhere negative on the patch.
+                    let sf = fit::smooth::SmoothFrame::new(frame).expect("a 3x3 patch at least");
+                    assert!(
+                        sf.is_nonnegative(
+                            &f.shape.map(f64::from),
+                            fit::smooth::MIN_WEIGHT_TOLERANCE
+                        ),
+                        "{f:?}"
+                    );
+                }
             }
             fits
         })
@@ -247,6 +259,7 @@ fn relight_with_a_sun_matches_exact_sums() {
                         // Some supports sheared: strips near the sun too.
                         shear: if pixel % 4 == 1 { 1.5 } else { 0.0 },
                         residual: 0.0,
+                        shape: [0.0; 5],
                     }
                 })
                 .collect::<Vec<_>>(),

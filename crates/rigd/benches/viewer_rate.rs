@@ -60,6 +60,7 @@ fn field(side: SideSetup, w: usize, h: usize, seed: u64) -> ReflectanceField {
                         },
                         shear: 0.0,
                         residual: 0.0,
+                        shape: [0.0; 5],
                     }
                 })
                 .collect()

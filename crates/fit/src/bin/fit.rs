@@ -22,7 +22,7 @@ struct FitArgs {
     /// Method: fast, paper (one-pixel steps), paper-<n>px, paper-<p>%, lightstage.
     #[arg(long, default_value = "fast")]
     method: String,
-    /// Choose per pixel and patch between nothing, diffuse, support, diffuse+support.
+    /// Choose per pixel and patch between nothing, diffuse, support, diffuse+support, smooth.
     #[arg(long)]
     select: bool,
     /// Noise floor added to every reading (monitor full white = 1).
@@ -47,6 +47,10 @@ struct FitArgs {
     /// pattern sets (no sheared supports for tilted lobes).
     #[arg(long)]
     no_shear: bool,
+    /// Leave the smooth weight over the patch out of --select's models
+    /// (identifiable pattern sets).
+    #[arg(long)]
+    no_smooth: bool,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -133,6 +137,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         support_gain: args.support_gain,
         refine: args.refine,
         shear: !args.no_shear,
+        smooth: !args.no_smooth,
         ..FitOptions::default()
     })
 }

@@ -6,6 +6,7 @@ use super::bands::Bands;
 use super::options::FitOptions;
 use crate::basis::PatternBasis;
 use crate::moments::Moments;
+use crate::smooth::SmoothFrame;
 use crate::stats::PatchStats;
 use crate::support::{axis_variance, axis_width, PatchFrame, Support};
 
@@ -53,6 +54,9 @@ pub(super) struct Ctx<'a> {
     pub(super) refine: bool,
     /// Selection's decision bands (with [`FitOptions::select`]).
     pub(super) bands: Option<Bands>,
+    /// The smooth model's algebra, where selection may choose it: an
+    /// identifiable set and a patch of at least 3x3 pixels.
+    pub(super) smooth: Option<SmoothFrame>,
 }
 
 impl Ctx<'_> {
@@ -215,6 +219,9 @@ impl<'a> Ctx<'a> {
                 let p = if basis.identifies_aspect() { 5.0 } else { 4.0 };
                 Bands::new(opts.z, basis.gram_pinv[0][0], basis.n_patterns() as f64 - p)
             }),
+            smooth: (opts.select && opts.smooth && basis.identifies_aspect())
+                .then(|| SmoothFrame::new(frame))
+                .flatten(),
         }
     }
 }

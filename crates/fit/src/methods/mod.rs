@@ -104,6 +104,7 @@ fn fit_pixel(
         support,
         shear,
         residual: finite(support_e),
+        shape: [0.0; 5],
     };
     let Some((stats, p)) = stats.filter(|_| ctx.opts.select) else {
         return Some((fit, n));

@@ -15,15 +15,19 @@ pub enum Model {
     Support = 2,
     /// A diffuse term plus a support.
     DiffuseSupport = 3,
+    /// `R` times a quadratic weight over the whole patch
+    /// ([`crate::smooth`]): its moments are the readings'.
+    Smooth = 4,
 }
 
 impl Model {
     /// All models, simplest first.
-    pub const ALL: [Model; 4] = [
+    pub const ALL: [Model; 5] = [
         Model::Nothing,
         Model::Diffuse,
         Model::Support,
         Model::DiffuseSupport,
+        Model::Smooth,
     ];
 
     /// Decodes the stored byte.
@@ -38,12 +42,14 @@ impl Model {
             Model::Diffuse => "diffuse",
             Model::Support => "support",
             Model::DiffuseSupport => "diffuse+support",
+            Model::Smooth => "smooth",
         }
     }
 }
 
 /// The fit of one pixel for one patch. Relighting adds
-/// `r * mean(env over support) + rd * mean(env over patch)`.
+/// `r * mean(env over support) + rd * mean(env over patch)`, or for
+/// [`Model::Smooth`] `r` times the environment under the weight of `shape`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PixelFit {
     /// Camera pixel index (row-major).
@@ -64,6 +70,9 @@ pub struct PixelFit {
     pub shear: f32,
     /// Squared luminance residual over the patterns.
     pub residual: f32,
+    /// [`Model::Smooth`]: the weight's normalised moments `[E u, E v, E u^2,
+    /// E uv, E v^2]` over the patch ([`crate::smooth`]); zero otherwise.
+    pub shape: [f32; 5],
 }
 
 impl PixelFit {

@@ -76,7 +76,7 @@ impl Method {
 pub struct FitOptions {
     /// The method.
     pub method: Method,
-    /// Choose per pixel and patch between nothing, diffuse, support and
+    /// Choose per pixel and patch between nothing, diffuse, support, smooth and
     /// diffuse + support.
     pub select: bool,
     /// Standard deviation added to every reading's noise, in units of the
@@ -120,9 +120,17 @@ pub struct FitOptions {
     /// than the noise explains.
     #[serde(default = "default_shear")]
     pub shear: bool,
+    /// With selection and an identifiable set, the smooth weight over the
+    /// patch ([`crate::smooth`]) is one of the models.
+    #[serde(default = "default_smooth")]
+    pub smooth: bool,
 }
 
 fn default_shear() -> bool {
+    true
+}
+
+fn default_smooth() -> bool {
     true
 }
 
@@ -142,6 +150,7 @@ impl Default for FitOptions {
             support_gain: default_support_gain(),
             refine: false,
             shear: default_shear(),
+            smooth: default_smooth(),
         }
     }
 }

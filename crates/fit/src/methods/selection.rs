@@ -1,4 +1,5 @@
-//! Model selection: nothing / diffuse / support / diffuse + support.
+//! Model selection: nothing / diffuse / support / diffuse + support /
+//! smooth.
 //!
 //! "Nothing" is a one-sided test of the solid-reading estimate against the
 //! noise a zero reading would have ([`PatchStats::zero_noise`]); the other
@@ -15,6 +16,9 @@ use crate::moments::Moments;
 use crate::stats::PatchStats;
 use crate::support::Support;
 use crate::tuning::{DIFFUSE_SHARES, MIN_DIFFUSE_SHARE, TWO_TERM_EXPLAINS};
+
+/// Parameters of the smooth model: the six moments.
+const SMOOTH_PARAMETERS: f64 = 6.0;
 
 impl Ctx<'_> {
     /// Per-channel coefficients of `r_support * m_s + r_diffuse * m_whole`
@@ -105,12 +109,31 @@ pub(super) fn select(
             winner = choose(&cands, d.sigma2, bands);
         }
     }
+    // The smooth weight, where the set determines it and it is nowhere
+    // negative on the patch; never where a compact support has settled (a
+    // support over more than half the patch that explains most of the
+    // diffuse model's misfit is a falloff across it, not a lobe).
+    let broad = |s: &Support| 2 * s.width() * s.height() > ctx.frame.w * ctx.frame.h;
+    let smooth_shape = ctx
+        .smooth
+        .as_ref()
+        .filter(|_| !support_settled || broad(&fit.support))
+        .and_then(|sf| {
+            let n = d.m.normalised();
+            let shape = [n[1], n[2], n[3], n[4], n[5]];
+            sf.is_nonnegative(&shape, 0.0).then_some(shape)
+        });
     if support_misfit {
         if let Some((two, e)) = diffuse_plus_support(ctx, d, stats, p, pixel) {
             // Where the support had settled, the two terms must remove most
             // of its leftover (a true diffuse + specular pixel), not a
             // fraction of a lobe's shape error.
-            if !support_settled || e <= TWO_TERM_EXPLAINS * cands[1].0 {
+            let settled_ok = !support_settled || e <= TWO_TERM_EXPLAINS * cands[1].0;
+            // Both the two terms and the smooth weight match the six
+            // moments: a lobe over more than half the patch on a constant is
+            // a step drawn through a gradient, which the smooth weight is.
+            let step = smooth_shape.is_some() && (broad(&two.support) || e > d.sigma2 * bands.fit);
+            if settled_ok && !step {
                 cands.push((e, p_support + 1.0));
                 winner = choose(&cands, d.sigma2, bands);
                 if winner == 2 {
@@ -119,6 +142,28 @@ pub(super) fn select(
                         ..two
                     };
                 }
+            }
+        }
+    }
+    // Only where neither the diffuse model nor a lobe explains the readings
+    // within the noise: a lobe that does extrapolates a sun better than a
+    // polynomial.
+    if let Some(shape) = smooth_shape {
+        if cands[winner].0 > d.sigma2 * bands.fit {
+            cands.push((d.pure, SMOOTH_PARAMETERS));
+            // Chosen, or the choice among the others stands as it was.
+            if choose(&cands, d.sigma2, bands) == cands.len() - 1 {
+                return Some(PixelFit {
+                    model: Model::Smooth,
+                    support: ctx.whole,
+                    shear: 0.0,
+                    identifiable: true,
+                    r: r_rgb,
+                    rd: [0.0; 3],
+                    residual: finite(d.pure),
+                    shape: shape.map(|x| x as f32),
+                    ..fit
+                });
             }
         }
     }
@@ -231,6 +276,7 @@ pub(super) fn diffuse_plus_support(
             support: s,
             shear,
             residual: finite(e),
+            shape: [0.0; 5],
         },
         e,
     ))

@@ -181,7 +181,7 @@ pub fn field_summary(path: &Path) -> Result<FieldSummary, WebError> {
         field.header.camera_width as usize,
         field.header.camera_height as usize,
     );
-    let mut counts = [0u64; 4];
+    let mut counts = [0u64; fit::Model::ALL.len()];
     let mut residual = vec![0f64; w * h];
     for entries in &field.patches {
         for e in entries {
