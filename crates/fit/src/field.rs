@@ -593,44 +593,14 @@ fn decode_block(
             [0.0; 3]
         };
         let shape = if model == Model::Smooth {
-            let mut m = [0.0f32; 5];
-            for x in &mut m {
-                *x = r.f32().ok_or_else(trunc)?;
-            }
-            let ok = SmoothFrame::new(frame)
-                .is_some_and(|sf| sf.is_nonnegative(&m.map(f64::from), MIN_WEIGHT_TOLERANCE));
-            if !ok {
-                return Err(bad(
-                    at,
-                    format!(
-                        "smooth weight {m:?} at pixel {pixel} is negative somewhere on the {}x{} patch (or the patch is under 3x3)",
-                        frame.w, frame.h
-                    ),
-                ));
-            }
-            m
+            read_shape(r, frame, pixel).map_err(|e| bad(at, e))?
         } else {
             [0.0; 5]
         };
         let support = if matches!(model, Model::Diffuse | Model::Smooth) {
             Support::whole(frame)
         } else {
-            let s = Support {
-                x0: r.u16().ok_or_else(trunc)?,
-                y0: r.u16().ok_or_else(trunc)?,
-                x1: r.u16().ok_or_else(trunc)?,
-                y1: r.u16().ok_or_else(trunc)?,
-            };
-            if !s.is_valid(frame) {
-                return Err(bad(
-                    at,
-                    format!(
-                        "support {s} is not inside the {}x{} patch",
-                        frame.w, frame.h
-                    ),
-                ));
-            }
-            s
+            read_support(r, frame).map_err(|e| bad(at, e))?
         };
         let shear = if flags & FLAG_SHEARED != 0 {
             let shear = r.f32().ok_or_else(trunc)?;
@@ -666,6 +636,46 @@ fn decode_block(
         });
     }
     Ok(out)
+}
+
+/// A smooth entry's shape, refused where its weight is negative somewhere
+/// on the patch (or the patch is too narrow for one).
+fn read_shape(
+    r: &mut Reader<'_>,
+    frame: PatchFrame,
+    pixel: u32,
+) -> std::result::Result<[f32; 5], String> {
+    let mut m = [0.0f32; 5];
+    for x in &mut m {
+        *x = r.f32().ok_or("truncated entry")?;
+    }
+    let ok = SmoothFrame::new(frame)
+        .is_some_and(|sf| sf.is_nonnegative(&m.map(f64::from), MIN_WEIGHT_TOLERANCE));
+    if !ok {
+        return Err(format!(
+            "smooth weight {m:?} at pixel {pixel} is negative somewhere on the {}x{} patch (or the patch is under 3x3)",
+            frame.w, frame.h
+        ));
+    }
+    Ok(m)
+}
+
+/// A support's rectangle, refused where it is not inside the patch.
+fn read_support(r: &mut Reader<'_>, frame: PatchFrame) -> std::result::Result<Support, String> {
+    let mut side = || r.u16().ok_or("truncated entry");
+    let s = Support {
+        x0: side()?,
+        y0: side()?,
+        x1: side()?,
+        y1: side()?,
+    };
+    if !s.is_valid(frame) {
+        return Err(format!(
+            "support {s} is not inside the {}x{} patch",
+            frame.w, frame.h
+        ));
+    }
+    Ok(s)
 }
 
 struct Reader<'a> {
