@@ -10,15 +10,18 @@
 //!   whole picture; writes `target/rig-trade.png` and `target/rig-trade.csv`
 //!   at the workspace root.
 //! - `cargo bench -p rig --bench trade -- --family held-out` (or a list,
-//!   `--family 1,3`): the relit error per photograph on members of the
+//!   `--family 1,3`; `--sets moments6,moments11` and `--grids 3,4` narrow
+//!   it, `--monitor 256,192` sets the monitors' resolution): the relit error per photograph on members of the
 //!   virtual lab's scene family (`vlab::family`, scene and poses; the
 //!   held-out half is members 1, 3, 5 and 7), all three pattern sets, fitted
-//!   by plain fast and fast + select, relit under the lab's three maps and
+//!   by plain fast, fast + select and fast + select without the smooth
+//!   weight, relit under the lab's three maps and
 //!   graded over the objects and the floor (pixels that see a monitor or
 //!   the dark room left out); writes `docs/img/fit-error-per-photograph.png`
 //!   and `target/rig-trade-family.csv`.
 
 use hemi::{EnvMap, Hemicube, PatternSet, Side};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use rig::{Engine, Outcome, RigConfig, Session};
 use std::path::{Path, PathBuf};
@@ -32,6 +35,26 @@ const FAMILY_GRIDS: [u32; 5] = [2, 3, 4, 6, 8];
 /// The maps of the family mode (those of fit's `vlab_acceptance`).
 const FAMILY_MAPS: [&str; 3] = ["sky_with_sun", "studio", "interior"];
 
+/// The fits of the family mode, by name; the plot shows the second (the
+/// accurate configuration).
+fn family_fits() -> [(&'static str, fit::FitOptions); 3] {
+    let select = fit::FitOptions {
+        select: true,
+        ..fit::FitOptions::default()
+    };
+    [
+        ("fast", fit::FitOptions::default()),
+        ("fast + select", select.clone()),
+        (
+            "fast + select, no smooth",
+            fit::FitOptions {
+                smooth: false,
+                ..select
+            },
+        ),
+    ]
+}
+
 struct Row {
     member: Option<u64>,
     set: PatternSet,
@@ -39,11 +62,11 @@ struct Row {
     adaptive: bool,
     photos: u64,
     hours: f64,
-    /// Default scene: the whole picture's error under [`env_map`]. Family:
-    /// the RMS over the maps of the error over objects and floor.
+    /// Default scene: the whole picture's error under [`env_map`].
     relit_err: f64,
-    /// Family only: the same with fast + select.
-    relit_err_select: f64,
+    /// Family only: per fit of [`FAMILY_FITS`], the RMS over the maps of the
+    /// error over objects and floor.
+    errors: Vec<f64>,
     /// Family only: plain fast's error per map.
     per_map: Vec<f64>,
     wall_s: f64,
@@ -78,13 +101,15 @@ fn env_map() -> EnvMap {
 /// name them.
 struct Member {
     index: u64,
+    /// Monitor resolution, where it is not the configuration's 64x48.
+    monitor: Option<[u32; 2]>,
     scene: PathBuf,
     geometry: PathBuf,
     description: String,
 }
 
 impl Member {
-    fn write(index: u64, dir: &Path) -> Member {
+    fn write(index: u64, dir: &Path, monitor: Option<[u32; 2]>) -> Member {
         let scene = vlab::family::member(index);
         let cube = vlab::family::poses(index, &Hemicube::default());
         let scene_file = dir.join(format!("member{index}.scene.toml"));
@@ -99,6 +124,7 @@ impl Member {
             .join(", ");
         Member {
             index,
+            monitor,
             scene: scene_file,
             geometry,
             description,
@@ -119,6 +145,9 @@ fn config(set: PatternSet, grid: u32, adaptive: bool, member: Option<&Member>) -
             &format!("pattern_set = \"{}\"", set.name()),
         )
         .replace("adaptive = true", &format!("adaptive = {adaptive}"));
+    if let Some([w, h]) = member.and_then(|m| m.monitor) {
+        text = text.replace("monitor = [64, 48]", &format!("monitor = [{w}, {h}]"));
+    }
     if let Some(m) = member {
         let quoted = |p: &Path| toml::Value::String(p.display().to_string()).to_string();
         text = text
@@ -138,7 +167,10 @@ fn config(set: PatternSet, grid: u32, adaptive: bool, member: Option<&Member>) -
 
 /// Captures, merges and fits every side of `cfg`; the fields of each fit
 /// options, the photographs and camera hours.
-fn capture(cfg: &RigConfig, options: &[fit::FitOptions]) -> (Vec<Vec<fit::ReflectanceField>>, u64, f64) {
+fn capture(
+    cfg: &RigConfig,
+    options: &[fit::FitOptions],
+) -> (Vec<Vec<fit::ReflectanceField>>, u64, f64) {
     let dir = tempfile::tempdir_in(if Path::new("/dev/shm").is_dir() {
         "/dev/shm"
     } else {
@@ -203,7 +235,7 @@ fn run(set: PatternSet, grid: u32, adaptive: bool, env: &EnvMap) -> Row {
         photos,
         hours,
         relit_err,
-        relit_err_select: f64::NAN,
+        errors: Vec::new(),
         per_map: Vec::new(),
         wall_s: wall.elapsed().as_secs_f64(),
     }
@@ -254,13 +286,7 @@ fn rms(v: &[f64]) -> f64 {
 fn run_member(member: &Member, set: PatternSet, grid: u32, adaptive: bool) -> Row {
     let cfg = config(set, grid, adaptive, Some(member));
     let wall = std::time::Instant::now();
-    let options = [
-        fit::FitOptions::default(),
-        fit::FitOptions {
-            select: true,
-            ..fit::FitOptions::default()
-        },
-    ];
+    let options: Vec<fit::FitOptions> = family_fits().into_iter().map(|(_, o)| o).collect();
     let (fields, photos, hours) = capture(&cfg, &options);
     let cube = cfg.hemicube().unwrap();
     let lab = rig::backends::lab_of(&cfg, &cube).unwrap();
@@ -297,7 +323,7 @@ fn run_member(member: &Member, set: PatternSet, grid: u32, adaptive: bool) -> Ro
         photos,
         hours,
         relit_err: rms(&errors[0]),
-        relit_err_select: rms(&errors[1]),
+        errors: errors.iter().map(|e| rms(e)).collect(),
         per_map: errors[0].clone(),
         wall_s: wall.elapsed().as_secs_f64(),
     }
@@ -313,18 +339,45 @@ fn plan_name(adaptive: bool) -> &'static str {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let family = args
-        .iter()
-        .position(|a| a == "--family")
-        .map(|i| match args.get(i + 1).map(String::as_str) {
+    let family = args.iter().position(|a| a == "--family").map(|i| {
+        match args.get(i + 1).map(String::as_str) {
             Some("held-out") | None => vec![1, 3, 5, 7],
             Some(list) => list
                 .split(',')
                 .map(|n| n.trim().parse::<u64>().expect("--family: member numbers"))
                 .collect(),
-        });
+        }
+    });
+    let list = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .map(|v| {
+                v.split(',')
+                    .map(str::trim)
+                    .map(String::from)
+                    .collect::<Vec<_>>()
+            })
+    };
+    let sets: Vec<PatternSet> = list("--sets").map_or(PatternSet::ALL.to_vec(), |v| {
+        v.iter()
+            .map(|n| PatternSet::from_name(n).expect("--sets: pattern set names"))
+            .collect()
+    });
+    let grids: Vec<u32> = list("--grids").map_or(FAMILY_GRIDS.to_vec(), |v| {
+        v.iter()
+            .map(|n| n.parse().expect("--grids: numbers"))
+            .collect()
+    });
+    let monitor = list("--monitor").map(|v| {
+        let n: Vec<u32> = v
+            .iter()
+            .map(|x| x.parse().expect("--monitor W,H"))
+            .collect();
+        [n[0], n[1]]
+    });
     match family {
-        Some(members) => family_main(&members),
+        Some(members) => family_main(&members, &sets, &grids, monitor),
         None => default_main(),
     }
 }
@@ -409,15 +462,18 @@ fn default_main() {
         "Capture trade: camera hours vs relit error",
         "camera hours",
         &out.join("rig-trade.png"),
+        false,
     );
     println!("plot: {}", out.join("rig-trade.png").display());
 }
 
-fn family_main(members: &[u64]) {
+fn family_main(members: &[u64], sets: &[PatternSet], grids: &[u32], monitor: Option<[u32; 2]>) {
+    let fits = family_fits();
+    let fit_names: Vec<&str> = fits.iter().map(|f| f.0).collect();
     let dir = tempfile::tempdir().unwrap();
     let mut rows = Vec::new();
     for &index in members {
-        let member = Member::write(index, dir.path());
+        let member = Member::write(index, dir.path(), monitor);
         println!(
             "# member {index} ({}): {}",
             if vlab::family::held_out(index) {
@@ -427,8 +483,8 @@ fn family_main(members: &[u64]) {
             },
             member.description
         );
-        for set in PatternSet::ALL {
-            for grid in FAMILY_GRIDS {
+        for &set in sets {
+            for &grid in grids {
                 for adaptive in [false, true] {
                     let row = run_member(&member, set, grid, adaptive);
                     eprintln!(
@@ -442,11 +498,25 @@ fn family_main(members: &[u64]) {
         }
     }
     println!("\nRelit error over objects and floor (RMS over the maps {}; relative, after one scale per capture):\n", FAMILY_MAPS.join(", "));
-    println!("| member | pattern set | grid | plan | photographs | camera hours | fast | fast + select | {} (fast) |", FAMILY_MAPS.join(" | "));
-    println!("|---|---|---|---|---|---|---|---|{}", "---|".repeat(FAMILY_MAPS.len()));
+    println!(
+        "| member | pattern set | grid | plan | photographs | camera hours | {} | {} (fast) |",
+        fit_names.join(" | "),
+        FAMILY_MAPS.join(" | ")
+    );
+    println!(
+        "|---|---|---|---|---|---|{}{}",
+        "---|".repeat(fits.len()),
+        "---|".repeat(FAMILY_MAPS.len())
+    );
+    let join = |v: &[f64]| {
+        v.iter()
+            .map(|e| format!("{e:.4}"))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    };
     for r in &rows {
         println!(
-            "| {} | {} | {}x{} | {} | {} | {:.2} | {:.4} | {:.4} | {} |",
+            "| {} | {} | {}x{} | {} | {} | {:.2} | {} | {} |",
             r.member.unwrap_or_default(),
             r.set.name(),
             r.grid,
@@ -454,39 +524,39 @@ fn family_main(members: &[u64]) {
             plan_name(r.adaptive),
             r.photos,
             r.hours,
-            r.relit_err,
-            r.relit_err_select,
-            r.per_map
-                .iter()
-                .map(|e| format!("{e:.4}"))
-                .collect::<Vec<_>>()
-                .join(" | ")
+            join(&r.errors),
+            join(&r.per_map)
         );
     }
     // Over the members: mean photographs, geometric mean error (members'
     // errors differ by their scenes, not by the plan).
     let mut series = Vec::new();
     println!("\nOver members {members:?} (photographs: mean; error: geometric mean):\n");
-    println!("| pattern set | plan | grid | photographs | fast | fast + select |");
-    println!("|---|---|---|---|---|---|");
-    for set in PatternSet::ALL {
+    println!(
+        "| pattern set | plan | grid | photographs | {} |",
+        fit_names.join(" | ")
+    );
+    println!("|---|---|---|---|{}", "---|".repeat(fits.len()));
+    for &set in sets {
         for adaptive in [false, true] {
             let mut points = Vec::new();
-            for grid in FAMILY_GRIDS {
+            for &grid in grids {
                 let of: Vec<&Row> = rows
                     .iter()
                     .filter(|r| r.set == set && r.adaptive == adaptive && r.grid == grid)
                     .collect();
                 let n = of.len() as f64;
                 let photos = of.iter().map(|r| r.photos as f64).sum::<f64>() / n;
-                let geo = |f: fn(&Row) -> f64| (of.iter().map(|r| f(r).ln()).sum::<f64>() / n).exp();
-                let (e, es) = (geo(|r| r.relit_err), geo(|r| r.relit_err_select));
+                let geo: Vec<f64> = (0..fits.len())
+                    .map(|k| (of.iter().map(|r| r.errors[k].ln()).sum::<f64>() / n).exp())
+                    .collect();
                 println!(
-                    "| {} | {} | {grid}x{grid} | {photos:.0} | {e:.4} | {es:.4} |",
+                    "| {} | {} | {grid}x{grid} | {photos:.0} | {} |",
                     set.name(),
-                    plan_name(adaptive)
+                    plan_name(adaptive),
+                    join(&geo)
                 );
-                points.push((photos, e.min(es), format!("{grid}x{grid}")));
+                points.push((photos, geo[1], format!("{grid}x{grid}")));
             }
             series.push(Series {
                 name: format!("{} {}", set.name(), plan_name(adaptive)),
@@ -497,29 +567,39 @@ fn family_main(members: &[u64]) {
     }
     let target = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target");
     std::fs::create_dir_all(&target).unwrap();
-    let mut csv = String::from(
-        "member,pattern_set,grid,adaptive,photographs,camera_hours,relit_error_fast,relit_error_select\n",
+    let mut csv = format!(
+        "member,pattern_set,grid,adaptive,photographs,camera_hours,{}\n",
+        fit_names
+            .iter()
+            .map(|n| format!("relit_error {n}"))
+            .collect::<Vec<_>>()
+            .join(",")
     );
     for r in &rows {
         csv.push_str(&format!(
-            "{},{},{},{},{},{:.4},{:.6},{:.6}\n",
+            "{},{},{},{},{},{:.4},{}\n",
             r.member.unwrap_or_default(),
             r.set.name(),
             r.grid,
             r.adaptive,
             r.photos,
             r.hours,
-            r.relit_err,
-            r.relit_err_select
+            r.errors
+                .iter()
+                .map(|e| format!("{e:.6}"))
+                .collect::<Vec<_>>()
+                .join(",")
         ));
     }
     std::fs::write(target.join("rig-trade-family.csv"), csv).unwrap();
-    let png = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/img/fit-error-per-photograph.png");
+    let png =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/img/fit-error-per-photograph.png");
     plot(
         &series,
-        &format!("Relit error per photograph, family members {members:?} (better of fast, fast + select)"),
-        "photographs (mean over members)",
+        &format!("Relit error per photograph, family members {members:?} (fast + select)"),
+        "photographs (mean over members; logarithmic)",
         &png,
+        true,
     );
     println!("\nplot: {}", png.display());
 }
@@ -542,25 +622,56 @@ fn colour_of(set: PatternSet, adaptive: bool) -> RGBColor {
     }
 }
 
-fn plot(series: &[Series], caption: &str, x_desc: &str, path: &Path) {
+/// Draws `series` on linear axes, or with `log_x` on a logarithmic x axis
+/// from the least x.
+fn plot(series: &[Series], caption: &str, x_desc: &str, path: &Path, log_x: bool) {
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE).unwrap();
     let all = series.iter().flat_map(|s| &s.points);
     let max_x = all.clone().map(|p| p.0).fold(0.0, f64::max) * 1.1;
+    let min_x = all.clone().map(|p| p.0).fold(f64::INFINITY, f64::min) * 0.9;
     let max_e = all.map(|p| p.1).fold(0.0, f64::max) * 1.2;
-    let mut chart = ChartBuilder::on(&root)
+    let mut builder = ChartBuilder::on(&root);
+    builder
         .caption(caption, ("sans-serif", 20))
         .margin(15)
         .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..max_x.max(0.1), 0.0..max_e.max(1e-3))
-        .unwrap();
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc("relit error (RMS, relative)")
-        .draw()
-        .unwrap();
+        .y_label_area_size(60);
+    if log_x {
+        let mut chart = builder
+            .build_cartesian_2d(
+                (min_x.max(1.0)..max_x.max(2.0)).log_scale(),
+                0.0..max_e.max(1e-3),
+            )
+            .unwrap();
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc("relit error (RMS, relative)")
+            .draw()
+            .unwrap();
+        draw_series(&mut chart, series);
+    } else {
+        let mut chart = builder
+            .build_cartesian_2d(0.0..max_x.max(0.1), 0.0..max_e.max(1e-3))
+            .unwrap();
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc("relit error (RMS, relative)")
+            .draw()
+            .unwrap();
+        draw_series(&mut chart, series);
+    }
+    root.present().unwrap();
+}
+
+fn draw_series<'a, X>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, Cartesian2d<X, RangedCoordf64>>,
+    series: &[Series],
+) where
+    X: Ranged<ValueType = f64>,
+{
     for s in series {
         let colour = s.colour;
         let pts: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();
@@ -588,5 +699,4 @@ fn plot(series: &[Series], caption: &str, x_desc: &str, path: &Path) {
         .border_style(BLACK)
         .draw()
         .unwrap();
-    root.present().unwrap();
 }
