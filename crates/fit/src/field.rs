@@ -799,17 +799,7 @@ mod tests {
     fn smooth(pixel: u32) -> PixelFit {
         let frame = small_field_frame();
         let shape = crate::smooth::shape_of(frame, |u, v| 1.0 + u - 0.5 * v * v);
-        PixelFit {
-            pixel,
-            model: Model::Smooth,
-            identifiable: true,
-            r: [0.3, 0.2, 0.1],
-            rd: [0.0; 3],
-            support: Support::whole(frame),
-            shear: 0.0,
-            residual: 2e-3,
-            shape: shape.map(|x| x as f32),
-        }
+        PixelFit::smooth(pixel, [0.3, 0.2, 0.1], shape, frame, 2e-3)
     }
 
     fn small_field_frame() -> PatchFrame {

@@ -692,17 +692,13 @@ mod tests {
                             let shape = crate::smooth::shape_of(frame, |u, v| {
                                 1.0 + a * u + b * v + c * u * v
                             });
-                            return PixelFit {
+                            return PixelFit::smooth(
                                 pixel,
-                                model: Model::Smooth,
-                                identifiable: true,
-                                r: [rng.uniform() as f32, 0.5, 0.25],
-                                rd: [0.0; 3],
-                                support: Support::whole(frame),
-                                shear: 0.0,
-                                residual: 0.0,
-                                shape: shape.map(|x| x as f32),
-                            };
+                                [rng.uniform() as f32, 0.5, 0.25],
+                                shape,
+                                frame,
+                                0.0,
+                            );
                         }
                         PixelFit {
                             pixel,
@@ -798,17 +794,13 @@ mod tests {
         let frame = PatchFrame::of(&rect);
         let weight = |u: f64, v: f64| 0.2 + u * u + 0.5 * v;
         let shape = crate::smooth::shape_of(frame, weight);
-        field.patches[p] = vec![crate::PixelFit {
-            pixel: 7,
-            model: Model::Smooth,
-            identifiable: true,
-            r: [2.0, 1.0, 0.5],
-            rd: [0.0; 3],
-            support: Support::whole(frame),
-            shear: 0.0,
-            residual: 0.0,
-            shape: shape.map(|x| x as f32),
-        }];
+        field.patches[p] = vec![crate::PixelFit::smooth(
+            7,
+            [2.0, 1.0, 0.5],
+            shape,
+            frame,
+            0.0,
+        )];
         // A sky with a sun that lands on the patch.
         let mut env_data = vec![[0.1f32, 0.2, 0.3]; 64 * 32];
         env_data[12 * 64 + 40] = [1e4; 3];

@@ -32,17 +32,7 @@ fn entry(pixel: u32, frame: PatchFrame, rng: &mut Rng) -> PixelFit {
     if rng.chance(0.2) {
         let tilt = rng.below(100) as f64 / 100.0;
         let shape = fit::smooth::shape_of(frame, |u, v| 1.0 + tilt * u - 0.5 * u * v);
-        return PixelFit {
-            pixel,
-            model: Model::Smooth,
-            identifiable: true,
-            r: [0.2, 0.5, 1.5],
-            rd: [0.0; 3],
-            support: Support::whole(frame),
-            shear: 0.0,
-            residual: 1e-3,
-            shape: shape.map(|x| x as f32),
-        };
+        return PixelFit::smooth(pixel, [0.2, 0.5, 1.5], shape, frame, 1e-3);
     }
     let model = [Model::Diffuse, Model::Support, Model::DiffuseSupport][rng.below(3)];
     let x0 = rng.below(frame.w as usize - 1) as u16;

@@ -21,6 +21,7 @@
 //!   and `target/rig-trade-family.csv`.
 
 use hemi::{EnvMap, Hemicube, PatternSet, Side};
+use plotters::coord::ranged1d::ValueFormatter;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use rig::{Engine, Outcome, RigConfig, Session};
@@ -644,34 +645,30 @@ fn plot(series: &[Series], caption: &str, x_desc: &str, path: &Path, log_x: bool
                 0.0..max_e.max(1e-3),
             )
             .unwrap();
-        chart
-            .configure_mesh()
-            .x_desc(x_desc)
-            .y_desc("relit error (RMS, relative)")
-            .draw()
-            .unwrap();
-        draw_series(&mut chart, series);
+        draw_series(&mut chart, x_desc, series);
     } else {
         let mut chart = builder
             .build_cartesian_2d(0.0..max_x.max(0.1), 0.0..max_e.max(1e-3))
             .unwrap();
-        chart
-            .configure_mesh()
-            .x_desc(x_desc)
-            .y_desc("relit error (RMS, relative)")
-            .draw()
-            .unwrap();
-        draw_series(&mut chart, series);
+        draw_series(&mut chart, x_desc, series);
     }
     root.present().unwrap();
 }
 
+/// The mesh, each series' line, points and labels, and the legend.
 fn draw_series<'a, X>(
     chart: &mut ChartContext<'a, BitMapBackend<'a>, Cartesian2d<X, RangedCoordf64>>,
+    x_desc: &str,
     series: &[Series],
 ) where
-    X: Ranged<ValueType = f64>,
+    X: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc("relit error (RMS, relative)")
+        .draw()
+        .unwrap();
     for s in series {
         let colour = s.colour;
         let pts: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();

@@ -1,6 +1,6 @@
 //! What a fit produces per pixel and patch.
 
-use crate::support::Support;
+use crate::support::{PatchFrame, Support};
 use serde::{Deserialize, Serialize};
 
 /// Which model a pixel-patch got.
@@ -76,6 +76,28 @@ pub struct PixelFit {
 }
 
 impl PixelFit {
+    /// A [`Model::Smooth`] entry: `r` times the weight of normalised moments
+    /// `shape` over the whole patch `frame` ([`crate::smooth`]).
+    pub fn smooth(
+        pixel: u32,
+        r: [f32; 3],
+        shape: [f64; 5],
+        frame: PatchFrame,
+        residual: f32,
+    ) -> PixelFit {
+        PixelFit {
+            pixel,
+            model: Model::Smooth,
+            identifiable: true,
+            r,
+            rd: [0.0; 3],
+            support: Support::whole(frame),
+            shear: 0.0,
+            residual,
+            shape: shape.map(|x| x as f32),
+        }
+    }
+
     /// Whether the entry's support is sheared (a shear on a model with a
     /// support).
     pub fn is_sheared(&self) -> bool {

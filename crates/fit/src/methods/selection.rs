@@ -153,17 +153,13 @@ pub(super) fn select(
             cands.push((d.pure, SMOOTH_PARAMETERS));
             // Chosen, or the choice among the others stands as it was.
             if choose(&cands, d.sigma2, bands) == cands.len() - 1 {
-                return Some(PixelFit {
-                    model: Model::Smooth,
-                    support: ctx.whole,
-                    shear: 0.0,
-                    identifiable: true,
-                    r: r_rgb,
-                    rd: [0.0; 3],
-                    residual: finite(d.pure),
-                    shape: shape.map(|x| x as f32),
-                    ..fit
-                });
+                return Some(PixelFit::smooth(
+                    pixel,
+                    r_rgb,
+                    shape,
+                    ctx.frame,
+                    finite(d.pure),
+                ));
             }
         }
     }
