@@ -131,7 +131,9 @@ pub(super) fn select(
             let settled_ok = !support_settled || e <= TWO_TERM_EXPLAINS * cands[1].0;
             // Both the two terms and the smooth weight match the six
             // moments: a lobe over more than half the patch on a constant is
-            // a step drawn through a gradient, which the smooth weight is.
+            // a step drawn through a gradient, and the smooth weight is that
+            // gradient; where the two terms leave more than noise, the
+            // smooth weight (which leaves none) is tried in their place.
             let step = smooth_shape.is_some() && (broad(&two.support) || e > d.sigma2 * bands.fit);
             if settled_ok && !step {
                 cands.push((e, p_support + 1.0));
