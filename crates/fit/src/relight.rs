@@ -373,23 +373,37 @@ fn project_rows(
     out
 }
 
-/// The summed-area tables of every patch of a side under `env`, with each
-/// patch's whole mean and the picture's moments ([`smooth::picture_moments`]).
+/// A patch's tables for the direct path: its summed-area table, its whole
+/// mean, and where the field has a smooth weight on it, the smooth algebra
+/// of its frame with the picture's moments ([`smooth::picture_moments`]).
+type DirectTables = (PatchSat, [f64; 3], Option<(SmoothFrame, [[f64; 3]; 6])>);
+
+/// [`DirectTables`] of every patch of a side under `env`; `entries` are
+/// the field's, per patch.
 fn side_tables(
     setup: &hemi::SideSetup,
+    entries: &[Vec<crate::PixelFit>],
     env: &EnvMap,
     rotation_rad: f64,
     exposure: f64,
-) -> Vec<(PatchSat, [f64; 3], [[f64; 3]; 6])> {
+) -> Vec<DirectTables> {
     let picture = env.project_onto(&setup.monitor, rotation_rad, exposure);
+    let px_w = setup.monitor.px_w as usize;
     (0..setup.grid.n_patches())
         .into_par_iter()
         .map(|p| {
             let rect = setup.patch_rect(p);
-            let sat = PatchSat::new(&picture, setup.monitor.px_w as usize, &rect);
-            let whole = sat.mean(&Support::whole(PatchFrame::of(&rect)));
-            let moments = smooth::picture_moments(&picture, setup.monitor.px_w as usize, &rect);
-            (sat, whole, moments)
+            let frame = PatchFrame::of(&rect);
+            let sat = PatchSat::new(&picture, px_w, &rect);
+            let whole = sat.mean(&Support::whole(frame));
+            let has_smooth = entries
+                .get(p)
+                .is_some_and(|es| es.iter().any(|e| e.model == Model::Smooth));
+            let smooth = has_smooth
+                .then(|| SmoothFrame::new(frame))
+                .flatten()
+                .map(|sf| (sf, smooth::picture_moments(&picture, px_w, &rect)));
+            (sat, whole, smooth)
         })
         .collect()
 }
@@ -455,7 +469,8 @@ pub fn relight_layouts(
         let band = lay.band;
         acc.par_chunks_mut(band).enumerate().for_each(|(bi, out)| {
             for (pl, (sat, whole, moments)) in lay.patches.iter().zip(&sats) {
-                if let (Some(mo), false) = (moments, pl.smooth_start.is_empty()) {
+                // Moments exist exactly where the patch has smooth entries.
+                if let Some(mo) = moments {
                     let range = pl.smooth_start[bi] as usize..pl.smooth_start[bi + 1] as usize;
                     for i in range {
                         let l = smooth::light(pl.smooth_r[i], &pl.smooth_c[i], mo);
@@ -519,26 +534,21 @@ pub fn relight_entries(
         let hd = &field.header;
         let size = (hd.camera_width as usize, hd.camera_height as usize);
         let setup = check_side(cube, &hd.side, size, (w, h))?;
-        let sats = side_tables(setup, env, rotation_rad, exposure);
-        let smooth_frames: Vec<Option<SmoothFrame>> = (0..setup.grid.n_patches())
-            .map(|p| SmoothFrame::new(PatchFrame::of(&setup.patch_rect(p))))
-            .collect();
+        let sats = side_tables(setup, &field.patches, env, rotation_rad, exposure);
         // Camera pixels are split into bands; each band walks every patch's
         // (pixel-sorted) entries that fall in it, so bands never share output.
         let band = 4096usize;
         acc.par_chunks_mut(band).enumerate().for_each(|(bi, out)| {
             let lo = (bi * band) as u32;
             let hi = lo + out.len() as u32;
-            for ((entries, (sat, whole, moments)), sf) in
-                field.patches.iter().zip(&sats).zip(&smooth_frames)
-            {
+            for (entries, (sat, whole, smooth)) in field.patches.iter().zip(&sats) {
                 let start = entries.partition_point(|e| e.pixel < lo);
                 for e in entries[start..].iter().take_while(|e| e.pixel < hi) {
                     let o = &mut out[(e.pixel - lo) as usize];
                     if e.model == Model::Smooth {
                         // A field read from a file has its frames checked;
                         // one built in memory on a narrow patch adds nothing.
-                        if let Some(sf) = sf {
+                        if let Some((sf, moments)) = smooth {
                             let c = sf.coefficients(&e.shape.map(f64::from));
                             let l = smooth::light(e.r, &c, moments);
                             for c in 0..3 {

@@ -114,10 +114,13 @@ pub(super) fn select(
     // support over more than half the patch that explains most of the
     // diffuse model's misfit is a falloff across it, not a lobe).
     let broad = |s: &Support| 2 * s.width() * s.height() > ctx.frame.w * ctx.frame.h;
+    // Both uses below need a misfit: of the support (the two-term model's
+    // place) or of the model chosen so far.
+    let misfit_so_far = support_misfit || cands[winner].0 > d.sigma2 * bands.fit;
     let smooth_shape = ctx
         .smooth
         .as_ref()
-        .filter(|_| !support_settled || broad(&fit.support))
+        .filter(|_| misfit_so_far && (!support_settled || broad(&fit.support)))
         .and_then(|sf| {
             let n = d.m.normalised();
             let shape = [n[1], n[2], n[3], n[4], n[5]];
