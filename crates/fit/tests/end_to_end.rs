@@ -78,6 +78,43 @@ fn dataset_fit_resume_relight() {
     };
     let lib = fit::fit_side(&dataset, Side::Back, &opts).unwrap();
     assert_eq!(lib.patches, from_cli.patches);
+    // `--no-smooth` as printed in docs/fit.md: the library's `smooth: false`,
+    // and no smooth weight in the field where the default has some.
+    let plain = dir.path().join("no-smooth.rf");
+    let o = Command::new(exe)
+        .args(["side", "--dataset"])
+        .arg(&data)
+        .args([
+            "--side",
+            "back",
+            "--method",
+            "fast",
+            "--select",
+            "--no-smooth",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&plain)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let no_smooth = FitOptions {
+        smooth: false,
+        ..opts.clone()
+    };
+    let plain = ReflectanceField::load(&plain).unwrap();
+    assert_eq!(
+        plain.patches,
+        fit::fit_side(&dataset, Side::Back, &no_smooth)
+            .unwrap()
+            .patches
+    );
+    assert_eq!(plain.header.histogram.smooth, 0);
+    assert!(
+        from_cli.header.histogram.smooth > 0,
+        "{}",
+        from_cli.header.histogram
+    );
 
     // Resume: a run that dies at patch 9 (an image not there yet) keeps the
     // tiles of patches 0..9; the rerun fits only the rest and gives the same
