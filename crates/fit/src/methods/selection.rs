@@ -117,15 +117,9 @@ pub(super) fn select(
     // Both uses below need a misfit: of the support (the two-term model's
     // place) or of the model chosen so far.
     let misfit_so_far = support_misfit || cands[winner].0 > d.sigma2 * bands.fit;
-    let smooth_shape = ctx
-        .smooth
-        .as_ref()
-        .filter(|_| misfit_so_far && (!support_settled || broad(&fit.support)))
-        .and_then(|sf| {
-            let n = d.m.normalised();
-            let shape = [n[1], n[2], n[3], n[4], n[5]];
-            sf.is_nonnegative(&shape, 0.0).then_some(shape)
-        });
+    let smooth_shape = (misfit_so_far && (!support_settled || broad(&fit.support)))
+        .then(|| nonnegative_smooth_shape(ctx, d))
+        .flatten();
     if support_misfit {
         if let Some((two, e)) = diffuse_plus_support(ctx, d, stats, p, pixel) {
             // Where the support had settled, the two terms must remove most
@@ -178,6 +172,15 @@ pub(super) fn select(
         fit.residual = finite(cands[0].0);
     }
     Some(fit)
+}
+
+/// The normalised moments of `d`'s smooth weight, where the set determines
+/// one ([`Ctx::smooth`]) and it is nowhere negative on the patch.
+fn nonnegative_smooth_shape(ctx: &Ctx<'_>, d: &PixelData) -> Option<[f64; 5]> {
+    let sf = ctx.smooth.as_ref()?;
+    let n = d.m.normalised();
+    let shape = [n[1], n[2], n[3], n[4], n[5]];
+    sf.is_nonnegative(&shape, 0.0).then_some(shape)
 }
 
 /// Whether a pixel-patch is "nothing": its least-squares solid reading
