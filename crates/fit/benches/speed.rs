@@ -114,6 +114,14 @@ fn in_memory(quick: bool, only: Option<&str>, set: PatternSet) {
             n,
         ),
         (
+            "fast+pool",
+            FitOptions {
+                pool: true,
+                ..FitOptions::default()
+            },
+            n,
+        ),
+        (
             "paper (1 px)",
             FitOptions::with_method(Method::Paper(Step::Pixels(1))),
             2000,

@@ -217,6 +217,15 @@ fn main() {
                 smooth: false,
                 ..FitOptions::default()
             },
+            FitOptions {
+                pool: true,
+                ..FitOptions::default()
+            },
+            FitOptions {
+                select: true,
+                pool: true,
+                ..FitOptions::default()
+            },
         ] {
             let t = Instant::now();
             let fields: Vec<ReflectanceField> = cube
@@ -267,6 +276,9 @@ fn main() {
             }
             if opts.polish > 0 {
                 label.push_str(&format!("+polish{}", opts.polish));
+            }
+            if opts.pool {
+                label.push_str("+pool");
             }
             if !opts.smooth {
                 label.push_str(" (no smooth)");

@@ -115,6 +115,34 @@ fn dataset_fit_resume_relight() {
         "{}",
         from_cli.header.histogram
     );
+    // `--pool` as printed in docs/fit.md: the library's `pool: true`, which
+    // moves some supports on this noisy scene's shared lobes.
+    let pooled = dir.path().join("pool.rf");
+    let o = Command::new(exe)
+        .args(["side", "--dataset"])
+        .arg(&data)
+        .args([
+            "--side", "back", "--method", "fast", "--pool", "--quiet", "--out",
+        ])
+        .arg(&pooled)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let pool = FitOptions {
+        pool: true,
+        ..FitOptions::default()
+    };
+    let pooled = ReflectanceField::load(&pooled).unwrap();
+    assert_eq!(
+        pooled.patches,
+        fit::fit_side(&dataset, Side::Back, &pool).unwrap().patches
+    );
+    assert_ne!(
+        pooled.patches,
+        fit::fit_side(&dataset, Side::Back, &FitOptions::default())
+            .unwrap()
+            .patches
+    );
 
     // Resume: a run that dies at patch 9 (an image not there yet) keeps the
     // tiles of patches 0..9; the rerun fits only the rest and gives the same

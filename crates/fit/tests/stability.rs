@@ -25,6 +25,14 @@ fn all_methods() -> Vec<FitOptions> {
             ..FitOptions::with_method(m)
         });
     }
+    // The joint fit over neighbours, alone and under selection.
+    for select in [false, true] {
+        v.push(FitOptions {
+            select,
+            pool: true,
+            ..FitOptions::default()
+        });
+    }
     v
 }
 

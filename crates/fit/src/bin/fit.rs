@@ -51,6 +51,11 @@ struct FitArgs {
     /// (identifiable pattern sets).
     #[arg(long)]
     no_smooth: bool,
+    /// Fit each pixel's support jointly with those of its eight neighbours
+    /// whose lobe shape agrees with its own within the noise (the fast
+    /// method; see docs/fit.md, "Spatial coherence").
+    #[arg(long)]
+    pool: bool,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -138,6 +143,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         refine: args.refine,
         shear: !args.no_shear,
         smooth: !args.no_smooth,
+        pool: args.pool,
         ..FitOptions::default()
     })
 }

@@ -28,8 +28,7 @@ impl Bands {
     /// freedom left by a support.
     pub(super) fn new(z: f64, g00: f64, dof: f64) -> Bands {
         let z = if z.is_finite() { z.max(0.0) } else { 3.0 };
-        // P(N > z) = P(chi2_1 > z^2) / 2.
-        let alpha = (0.5 * chi2_upper_tail(1.0, z * z)).clamp(1e-300, 0.5);
+        let alpha = alpha_of(z);
         Bands {
             nothing: z * g00.max(0.0).sqrt(),
             nested: std::array::from_fn(|i| chi2_upper_quantile(i as f64 + 1.0, alpha)),
@@ -43,6 +42,14 @@ impl Bands {
         let i = (dp.round().clamp(1.0, 6.0) as usize) - 1;
         self.nested[i]
     }
+}
+
+/// The one-sided normal tail `alpha = 1 - Phi(z)` of a rate stated as `z`
+/// (3 where `z` is not finite).
+pub(super) fn alpha_of(z: f64) -> f64 {
+    let z = if z.is_finite() { z.max(0.0) } else { 3.0 };
+    // P(N > z) = P(chi2_1 > z^2) / 2.
+    (0.5 * chi2_upper_tail(1.0, z * z)).clamp(1e-300, 0.5)
 }
 
 /// `Gamma(k / 2)` for a whole `k >= 1` (the degrees of freedom here are

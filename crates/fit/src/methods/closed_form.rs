@@ -73,6 +73,15 @@ impl Ctx<'_> {
         )
     }
 
+    /// The error of `r` times a support with `shear` (0: the rectangle).
+    pub(super) fn own_error(&self, d: &PixelData, r: f64, s: Support, shear: f32) -> f64 {
+        if shear == 0.0 {
+            self.residual(d, r, s)
+        } else {
+            self.residual_strips(d, r, &s.strips(shear, self.frame))
+        }
+    }
+
     /// [`Ctx::residual`] and the projection of the unexplained moments
     /// `dm` on the uv direction, `e_uv^T G dm`.
     #[inline]

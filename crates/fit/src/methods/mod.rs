@@ -42,7 +42,8 @@
 //!
 //! Files: `options` (what a fit is asked), `model` (what it gives),
 //! `ctx` (the per-patch tables every method shares), `search` (the
-//! report's descent), `closed_form` (the fast method), `selection`; every
+//! report's descent), `closed_form` (the fast method), `selection`, `pool`
+//! (the joint fit over agreeing neighbours, [`FitOptions::pool`]); every
 //! measured constant is in [`crate::tuning`].
 
 mod bands;
@@ -50,6 +51,7 @@ mod closed_form;
 mod ctx;
 mod model;
 mod options;
+mod pool;
 mod search;
 mod selection;
 
@@ -61,18 +63,21 @@ use crate::moments::Moments;
 use crate::stats::PatchStats;
 use crate::support::{PatchFrame, Support};
 use ctx::{finite, Ctx, PixelData};
+use pool::{ShapeMap, ShapeSample};
 use rayon::prelude::*;
 use selection::select;
 
 /// Fits one pixel; `prev` is the left neighbour's normalised moments and
 /// support (the paper's warm start).
-/// `stats` (with the pixel's index in it) is needed only by selection.
+/// `stats` (with the pixel's index in it) is needed only by selection;
+/// `shapes`, only with [`FitOptions::pool`].
 fn fit_pixel(
     ctx: &Ctx<'_>,
     (d, r_rgb): (PixelData, [f32; 3]),
     stats: Option<(&PatchStats, usize)>,
     pixel: u32,
     prev: Option<&(Moments, Support)>,
+    shapes: Option<&ShapeMap>,
 ) -> Option<(PixelFit, Moments)> {
     let r_y = d.m[0];
     if !(r_y > 0.0 && r_y.is_finite()) {
@@ -81,8 +86,15 @@ fn fit_pixel(
     let inv_r = 1.0 / r_y;
     let n = d.m.map(|x| x * inv_r);
     let diffuse_e = || ctx.residual(&d, r_y, ctx.whole);
+    let joint = shapes.and_then(|m| m.joint(ctx, pixel as usize, &d));
     let (support, shear, support_e, identifiable) = match ctx.opts.method {
         Method::Lightstage => (ctx.whole, 0.0, diffuse_e(), true),
+        // The neighbourhood's shape, each pixel's error its own.
+        Method::Fast if joint.is_some() => {
+            let joint = joint.as_ref().expect("checked");
+            let (s, shear, _, identifiable) = ctx.fast_support(joint, 1.0, &joint.m);
+            (s, shear, ctx.own_error(&d, r_y, s, shear), identifiable)
+        }
         Method::Fast => ctx.fast_support(&d, r_y, &n),
         Method::Paper(step) => {
             let start = ctx.paper_start(&n, prev);
@@ -125,12 +137,17 @@ pub fn fit_patch(
     let ctx = Ctx::new(basis, frame, opts);
     let row_len = camera_width.max(1);
     let n_rows = stats.n_pixels.div_ceil(row_len);
+    let shapes = pooled(&ctx).then(|| {
+        ShapeMap::new(&ctx, stats.n_pixels, row_len, |p| {
+            ShapeSample::of(&ctx.pixel_data(stats, p).0)
+        })
+    });
     let rows: Vec<Vec<PixelFit>> = (0..n_rows)
         .into_par_iter()
         .map(|row| {
             let start = row * row_len;
             let end = (start + row_len).min(stats.n_pixels);
-            fit_row(&ctx, stats, start..end, start)
+            fit_row(&ctx, stats, start..end, start, shapes.as_ref())
         })
         .collect();
     concat_rows(rows)
@@ -151,6 +168,12 @@ pub fn fit_patch_readings(
     let n_pixels = images.first().map_or(0, |i| i.len());
     let row_len = camera_width.max(1);
     let n_rows = n_pixels.div_ceil(row_len);
+    let shapes = pooled(&ctx).then(|| {
+        ShapeMap::new(&ctx, n_pixels, row_len, |p| {
+            ShapeSample::of(&ctx.pixel_data_readings(images, relvars, p).0)
+        })
+    });
+    let shapes = shapes.as_ref();
     let rows: Vec<Vec<PixelFit>> = (0..n_rows)
         .into_par_iter()
         .map(|row| {
@@ -158,13 +181,19 @@ pub fn fit_patch_readings(
             let end = (start + row_len).min(n_pixels);
             if opts.select {
                 let stats = PatchStats::from_images(basis, images, relvars, start..end);
-                fit_row(&ctx, &stats, 0..end - start, start)
+                fit_row(&ctx, &stats, 0..end - start, start, shapes)
             } else {
-                fit_row_readings(&ctx, images, relvars, start..end)
+                fit_row_readings(&ctx, images, relvars, start..end, shapes)
             }
         })
         .collect();
     concat_rows(rows)
+}
+
+/// Whether the fit pools lobe shapes over neighbours (the fast method
+/// only: the others have no closed form to give the joint data).
+fn pooled(ctx: &Ctx<'_>) -> bool {
+    ctx.opts.pool && ctx.opts.method == Method::Fast
 }
 
 /// The rows' entries in one vector, allocated once (growing it row by row
@@ -183,6 +212,7 @@ fn fit_row(
     stats: &PatchStats,
     range: std::ops::Range<usize>,
     first_pixel: usize,
+    shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
     let mut out = Vec::new();
     let mut prev: Option<(Moments, Support)> = None;
@@ -190,7 +220,7 @@ fn fit_row(
     for p in range {
         let pixel = (first_pixel + p - base) as u32;
         let input = ctx.pixel_data(stats, p);
-        match fit_pixel(ctx, input, Some((stats, p)), pixel, prev.as_ref()) {
+        match fit_pixel(ctx, input, Some((stats, p)), pixel, prev.as_ref(), shapes) {
             Some((fit, n)) => {
                 prev = Some((n, fit.support));
                 out.push(fit);
@@ -208,12 +238,13 @@ fn fit_row_readings(
     images: &[&[[f32; 3]]],
     relvars: &[Option<&[f32]>],
     range: std::ops::Range<usize>,
+    shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
     let mut out = Vec::with_capacity(range.len());
     let mut prev: Option<(Moments, Support)> = None;
     for p in range {
         let input = ctx.pixel_data_readings(images, relvars, p);
-        match fit_pixel(ctx, input, None, p as u32, prev.as_ref()) {
+        match fit_pixel(ctx, input, None, p as u32, prev.as_ref(), shapes) {
             Some((fit, n)) => {
                 prev = Some((n, fit.support));
                 out.push(fit);

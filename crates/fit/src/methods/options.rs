@@ -124,6 +124,14 @@ pub struct FitOptions {
     /// patch ([`crate::smooth`]) is one of the models.
     #[serde(default = "default_smooth")]
     pub smooth: bool,
+    /// Spatial coherence for the fast method: each pixel's support is the
+    /// joint fit of the pixel and those of its eight neighbours whose lobe
+    /// shape agrees with its own within their noise (at the false-alarm
+    /// rate of `z`), each with its own amplitude ([`super::pool`]). Cuts
+    /// the shape's noise where neighbours share a lobe; leaves edges, and
+    /// every pixel whose neighbours differ, as they were.
+    #[serde(default)]
+    pub pool: bool,
 }
 
 fn default_shear() -> bool {
@@ -151,6 +159,7 @@ impl Default for FitOptions {
             refine: false,
             shear: default_shear(),
             smooth: default_smooth(),
+            pool: false,
         }
     }
 }

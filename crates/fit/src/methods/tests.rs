@@ -385,3 +385,132 @@ fn selection_picks_the_simplest_adequate_model() {
         "{ds:?}"
     );
 }
+
+/// Readings of `mus` (one per camera pixel) with Gaussian noise of
+/// relative standard deviation `rel`, stated in `relvar`.
+fn noisy_stats_of(
+    set: PatternSet,
+    mus: &[Moments],
+    rel: f64,
+    seed: u64,
+) -> (PatternBasis, PatchStats) {
+    let basis = PatternBasis::new(set);
+    let mut rng = hemi::rng::SplitMix64::new(seed);
+    let mut stats = PatchStats::new(mus.len());
+    let relvar = vec![(rel * rel) as f32; mus.len()];
+    for k in 0..basis.n_patterns() {
+        let data: Vec<[f32; 3]> = mus
+            .iter()
+            .map(|mu| {
+                let l = basis.readings(mu)[k] * (1.0 + rel * rng.normal());
+                [l as f32; 3]
+            })
+            .collect();
+        stats.add(&basis, k, &data, Some(&relvar));
+    }
+    (basis, stats)
+}
+
+#[test]
+fn pooling_cuts_the_noise_of_a_shared_lobe_and_keeps_its_edge() {
+    // A 16x12 camera image: the left half sees lobe A, the right half lobe
+    // B, each pixel with its own amplitude (a texture).
+    let frame = PatchFrame { w: 64, h: 48 };
+    let (cw, ch) = (16usize, 12usize);
+    let lobe_a = Support {
+        x0: 8,
+        x1: 30,
+        y0: 6,
+        y1: 22,
+    };
+    let lobe_b = Support {
+        x0: 38,
+        x1: 62,
+        y0: 26,
+        y1: 46,
+    };
+    let truth = |p: usize| if p % cw < cw / 2 { lobe_a } else { lobe_b };
+    let mus: Vec<Moments> = (0..cw * ch)
+        .map(|p| {
+            rect_mu(
+                truth(p),
+                frame,
+                0.3 + 0.15 * ((p * 7 + p / cw * 3) % 5) as f64,
+            )
+        })
+        .collect();
+    for set in [PatternSet::Report9, PatternSet::Moments11] {
+        let mut own_err = 0.0;
+        let mut pooled_err = 0.0;
+        for seed in 0..4 {
+            let (basis, stats) = noisy_stats_of(set, &mus, 0.03, seed);
+            let plain = fit_patch(&stats, &basis, frame, &FitOptions::default(), cw);
+            let opts = FitOptions {
+                pool: true,
+                ..FitOptions::default()
+            };
+            let pooled = fit_patch(&stats, &basis, frame, &opts, cw);
+            assert_eq!(plain.len(), cw * ch, "{set}");
+            assert_eq!(pooled.len(), cw * ch, "{set}");
+            // Error of the support's centre and spread against the truth's.
+            let err = |f: &PixelFit| {
+                let (a, b) = (
+                    f.support.moments(frame),
+                    truth(f.pixel as usize).moments(frame),
+                );
+                let spread = |m: &Moments| m.var_u() + m.var_v();
+                let (ca, cb) = (a.centre(), b.centre());
+                (ca.0 - cb.0).powi(2) + (ca.1 - cb.1).powi(2) + (spread(&a) - spread(&b)).powi(2)
+            };
+            own_err += plain.iter().map(err).sum::<f64>();
+            pooled_err += pooled.iter().map(err).sum::<f64>();
+            // The edge stays: no pixel takes the other half's lobe, or a
+            // blend of the two (its centre between them).
+            for f in &pooled {
+                let c = f.support.moments(frame).centre();
+                let t = truth(f.pixel as usize).moments(frame).centre();
+                assert!(
+                    (c.0 - t.0).abs() < 0.1 && (c.1 - t.1).abs() < 0.1,
+                    "{set} pixel {}: centre {c:?}, its lobe's {t:?}",
+                    f.pixel
+                );
+            }
+        }
+        assert!(
+            pooled_err < 0.5 * own_err,
+            "{set}: pooled {pooled_err:.3e} against its own {own_err:.3e}"
+        );
+    }
+}
+
+#[test]
+fn pooling_leaves_noise_free_pixels_with_different_lobes_alone() {
+    // Neighbours whose lobes differ by far more than the noise never join:
+    // the fit is the one without pooling.
+    let frame = PatchFrame { w: 40, h: 30 };
+    let mus: Vec<Moments> = (0..36)
+        .map(|p| {
+            let (x, y) = ((p % 6) as u16, (p / 6) as u16);
+            let s = Support {
+                x0: 2 + 5 * x,
+                x1: 6 + 5 * x,
+                y0: 1 + 4 * y,
+                y1: 4 + 4 * y,
+            };
+            rect_mu(s, frame, 1.0)
+        })
+        .collect();
+    for set in [
+        PatternSet::Report9,
+        PatternSet::Moments6,
+        PatternSet::Moments11,
+    ] {
+        let (basis, stats) = noisy_stats_of(set, &mus, 1e-4, 9);
+        let plain = fit_patch(&stats, &basis, frame, &FitOptions::default(), 6);
+        let opts = FitOptions {
+            pool: true,
+            ..FitOptions::default()
+        };
+        assert_eq!(fit_patch(&stats, &basis, frame, &opts, 6), plain, "{set}");
+    }
+}
