@@ -38,7 +38,7 @@ const FAMILY_MAPS: [&str; 3] = ["sky_with_sun", "studio", "interior"];
 
 /// The fits of the family mode, by name; the plot shows the second (the
 /// accurate configuration).
-fn family_fits() -> [(&'static str, fit::FitOptions); 3] {
+fn family_fits() -> [(&'static str, fit::FitOptions); 5] {
     let select = fit::FitOptions {
         select: true,
         ..fit::FitOptions::default()
@@ -50,6 +50,20 @@ fn family_fits() -> [(&'static str, fit::FitOptions); 3] {
             "fast + select, no smooth",
             fit::FitOptions {
                 smooth: false,
+                ..select.clone()
+            },
+        ),
+        (
+            "fast + pool",
+            fit::FitOptions {
+                pool: true,
+                ..fit::FitOptions::default()
+            },
+        ),
+        (
+            "fast + select + pool",
+            fit::FitOptions {
+                pool: true,
                 ..select
             },
         ),
