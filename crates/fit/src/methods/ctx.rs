@@ -10,7 +10,11 @@ use crate::smooth::SmoothFrame;
 use crate::stats::PatchStats;
 use crate::support::{axis_variance, axis_width, PatchFrame, Support};
 
+/// Pixels whose readings [`Ctx::pixel_data_block`] sums at once.
+pub(super) const PIXEL_BLOCK: usize = 64;
+
 /// What one pixel's readings say, in moment space.
+#[derive(Clone, Copy, Debug, Default)]
 pub(super) struct PixelData {
     /// Luminance moments `G^+ b_Y`.
     pub(super) m: Moments,
@@ -122,6 +126,64 @@ impl Ctx<'_> {
             self.pixel_data_of(Moments(m), yy, noise),
             rgb.map(|x| finite(x.max(0.0))),
         )
+    }
+
+    /// [`Ctx::pixel_data_readings`] for the pixels `start..start + out.len()`
+    /// at once, pattern by pattern over contiguous pixels (so the sums
+    /// vectorise across pixels); each pixel's sums run over the patterns in
+    /// the same order, so the results are the same to the last bit.
+    pub(super) fn pixel_data_block(
+        &self,
+        images: &[&[[f32; 3]]],
+        relvars: &[Option<&[f32]>],
+        start: usize,
+        out: &mut [(PixelData, [f32; 3])],
+    ) {
+        const B: usize = PIXEL_BLOCK;
+        let n = out.len().min(B);
+        let mut m = [[0.0f64; B]; 6];
+        let mut rgb = [[0.0f64; B]; 3];
+        let mut yy = [0.0f64; B];
+        let mut noise = [0.0f64; B];
+        for ((img, rv), w) in images.iter().zip(relvars).zip(&self.lum_w) {
+            let img = &img[start..start + n];
+            let mut y = [0.0f64; B];
+            for (i, px) in img.iter().enumerate() {
+                let l = px.map(|c| if c.is_finite() { c as f64 } else { 0.0 });
+                y[i] = (l[0] + l[1] + l[2]) * (1.0 / 3.0);
+                for c in 0..3 {
+                    rgb[c][i] += w[0] * l[c];
+                }
+            }
+            for j in 0..6 {
+                let wj = w[j];
+                for i in 0..n {
+                    m[j][i] += wj * y[i];
+                }
+            }
+            for i in 0..n {
+                yy[i] += y[i] * y[i];
+            }
+            if let Some(rv) = rv {
+                for (i, &r) in rv[start..start + n].iter().enumerate() {
+                    // As in [`PatchStats::add`]: a huge or non-finite relvar
+                    // is "very noisy", not infinity.
+                    let r = if r.is_finite() {
+                        r.clamp(0.0, 1e6)
+                    } else {
+                        1e6
+                    };
+                    noise[i] += r as f64 * y[i] * y[i];
+                }
+            }
+        }
+        for (i, o) in out.iter_mut().enumerate().take(n) {
+            let mi = Moments(std::array::from_fn(|j| m[j][i]));
+            *o = (
+                self.pixel_data_of(mi, yy[i], noise[i]),
+                std::array::from_fn(|c| finite(rgb[c][i].max(0.0))),
+            );
+        }
     }
 
     #[inline]

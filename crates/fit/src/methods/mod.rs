@@ -242,15 +242,22 @@ fn fit_row_readings(
 ) -> Vec<PixelFit> {
     let mut out = Vec::with_capacity(range.len());
     let mut prev: Option<(Moments, Support)> = None;
-    for p in range {
-        let input = ctx.pixel_data_readings(images, relvars, p);
-        match fit_pixel(ctx, input, None, p as u32, prev.as_ref(), shapes) {
-            Some((fit, n)) => {
-                prev = Some((n, fit.support));
-                out.push(fit);
+    let mut block = [(PixelData::default(), [0.0f32; 3]); ctx::PIXEL_BLOCK];
+    let mut start = range.start;
+    while start < range.end {
+        let n = (range.end - start).min(ctx::PIXEL_BLOCK);
+        ctx.pixel_data_block(images, relvars, start, &mut block[..n]);
+        for (i, &input) in block[..n].iter().enumerate() {
+            let p = start + i;
+            match fit_pixel(ctx, input, None, p as u32, prev.as_ref(), shapes) {
+                Some((fit, n)) => {
+                    prev = Some((n, fit.support));
+                    out.push(fit);
+                }
+                None => prev = None,
             }
-            None => prev = None,
         }
+        start += n;
     }
     out
 }

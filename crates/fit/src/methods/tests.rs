@@ -514,3 +514,58 @@ fn pooling_leaves_noise_free_pixels_with_different_lobes_alone() {
         assert_eq!(fit_patch(&stats, &basis, frame, &opts, 6), plain, "{set}");
     }
 }
+
+#[test]
+fn block_sums_equal_the_per_pixel_sums_to_the_bit() {
+    // 150 pixels (two full blocks and a partial one) of random readings
+    // with non-finite values and extreme relvars mixed in.
+    let basis = PatternBasis::new(PatternSet::Moments11);
+    let opts = FitOptions::default();
+    let ctx = Ctx::new(&basis, PatchFrame { w: 30, h: 20 }, &opts);
+    let mut rng = hemi::rng::SplitMix64::new(5);
+    let n = 150;
+    let mut images = Vec::new();
+    let mut relvars = Vec::new();
+    for _ in 0..basis.n_patterns() {
+        let img: Vec<[f32; 3]> = (0..n)
+            .map(|i| match i % 37 {
+                3 => [f32::NAN, 1.0, 2.0],
+                7 => [f32::INFINITY, -1.0, 0.5],
+                _ => std::array::from_fn(|_| (rng.normal() * 3.0) as f32),
+            })
+            .collect();
+        let rv: Vec<f32> = (0..n)
+            .map(|i| match i % 41 {
+                5 => f32::NAN,
+                9 => 1e30,
+                _ => (rng.uniform() * 1e-2) as f32,
+            })
+            .collect();
+        images.push(img);
+        relvars.push(rv);
+    }
+    let imgs: Vec<&[[f32; 3]]> = images.iter().map(|v| v.as_slice()).collect();
+    for with_relvar in [true, false] {
+        let rvs: Vec<Option<&[f32]>> = relvars
+            .iter()
+            .map(|v| with_relvar.then_some(v.as_slice()))
+            .collect();
+        let mut start = 0;
+        while start < n {
+            let len = (n - start).min(ctx::PIXEL_BLOCK);
+            let mut block = vec![(PixelData::default(), [0.0f32; 3]); len];
+            ctx.pixel_data_block(&imgs, &rvs, start, &mut block);
+            for (i, (d, rgb)) in block.iter().enumerate() {
+                let (e, rgb_e) = ctx.pixel_data_readings(&imgs, &rvs, start + i);
+                let bits = |d: &PixelData| {
+                    let mut v: Vec<u64> = d.m.0.iter().chain(&d.fm).map(|x| x.to_bits()).collect();
+                    v.extend([d.pure, d.yy, d.sigma2].map(f64::to_bits));
+                    v
+                };
+                assert_eq!(bits(d), bits(&e), "pixel {}", start + i);
+                assert_eq!(rgb.map(f32::to_bits), rgb_e.map(f32::to_bits));
+            }
+            start += len;
+        }
+    }
+}
