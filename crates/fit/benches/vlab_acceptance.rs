@@ -340,6 +340,7 @@ fn main() {
         }
         print_energy(&energy, &shown);
         print_shares(&shares);
+        print_summary(set, &per_map, maps.len(), &shown);
         // The acceptance, map by map: fast (and fast + select) against paper
         // on every class, and against the light stage on mirror and glass.
         for cand in ["fast", "fast+refine", "fast+select"] {
@@ -370,6 +371,38 @@ fn main() {
             }
         }
     }
+}
+
+/// One line per set that sums can combine across scenes
+/// (`scripts/tuning-sweep.sh`): over the object and floor classes, fast +
+/// select's error over paper's (each the RMS over the maps), as the count,
+/// the sum of the logarithms and the worst ratio.
+fn print_summary(
+    set: PatternSet,
+    per_map: &BTreeMap<(String, usize, Material), f64>,
+    n_maps: usize,
+    shown: &[Material],
+) {
+    let rms = |label: &str, m: Material| -> Option<f64> {
+        let v: Vec<f64> = (0..n_maps)
+            .filter_map(|mi| per_map.get(&(label.to_string(), mi, m)).copied())
+            .collect();
+        (v.len() == n_maps).then(|| (v.iter().map(|e| e * e).sum::<f64>() / n_maps as f64).sqrt())
+    };
+    let (mut n, mut sum_log, mut worst) = (0usize, 0.0f64, 0.0f64);
+    for &m in shown {
+        if matches!(m, Material::Monitor | Material::Background) {
+            continue;
+        }
+        if let (Some(c), Some(p)) = (rms("fast+select", m), rms("paper", m)) {
+            if c > 0.0 && p > 0.0 {
+                n += 1;
+                sum_log += (c / p).ln();
+                worst = worst.max(c / p);
+            }
+        }
+    }
+    println!("\nsummary {set} fast+select/paper: n {n} sum_log {sum_log:.6} worst {worst:.4}");
 }
 
 /// Per class: the relit image's sum and the truth's.
