@@ -23,8 +23,12 @@ root=$(git rev-parse --show-toplevel)
 scratch=$(mktemp -d)
 trap 'git -C "$root" worktree remove --force "$scratch/tree" >/dev/null 2>&1 || true; rm -rf "$scratch"' EXIT
 git -C "$root" worktree add --detach "$scratch/tree" HEAD >/dev/null
-# The checkout's own target directory: dependencies are built once.
-export CARGO_TARGET_DIR="$root/target"
+# A target directory of its own: the scratch tree's crates have the same
+# names and versions as the checkout's, so building them into the
+# checkout's target directory would leave cargo taking the patched
+# constants for a fresh build of the checkout. (The first setting builds
+# the dependencies once, a few minutes.)
+export CARGO_TARGET_DIR="$root/target/tuning-sweep"
 tuning="$scratch/tree/crates/fit/src/tuning.rs"
 printf '| setting | members | report9 geo | report9 worst | moments11 geo | moments11 worst |\n|---|---|---|---|---|---|\n'
 for setting in "$@"; do

@@ -5,7 +5,9 @@
 //! The measurements are the benchmarks of docs/fit.md: `vlab_acceptance`
 //! (relit error per material class over three maps and 16 turns, camera
 //! 48x36 / 96x72 / 192x144) and `speed`. A constant marked "not tuned" is a
-//! conventional choice no benchmark moved.
+//! conventional choice no benchmark moved. `scripts/tuning-sweep.sh`
+//! re-measures them on members of the scene family (docs/fit.md, "The
+//! constants on the tuning half").
 
 /// Standard deviation added to every reading's noise, in units of the
 /// monitor's full white: covers read noise where the merge's `relvar` is
