@@ -10,7 +10,7 @@ use crate::smooth::SmoothFrame;
 use crate::stats::PatchStats;
 use crate::support::{axis_variance, axis_width, PatchFrame, Support};
 
-/// Pixels whose readings [`Ctx::pixel_data_block`] sums at once.
+/// Pixels the fast method's row loop sums at once ([`Ctx::pixel_data_block`]).
 pub(super) const PIXEL_BLOCK: usize = 64;
 
 /// What one pixel's readings say, in moment space.
@@ -97,49 +97,24 @@ impl Ctx<'_> {
         relvars: &[Option<&[f32]>],
         p: usize,
     ) -> (PixelData, [f32; 3]) {
-        let mut m = [0.0f64; 6];
-        let mut rgb = [0.0f64; 3];
-        let (mut yy, mut noise) = (0.0f64, 0.0f64);
-        for ((img, rv), w) in images.iter().zip(relvars).zip(&self.lum_w) {
-            let l = img[p].map(|c| if c.is_finite() { c as f64 } else { 0.0 });
-            let y = (l[0] + l[1] + l[2]) * (1.0 / 3.0);
-            for j in 0..6 {
-                m[j] += w[j] * y;
-            }
-            for c in 0..3 {
-                rgb[c] += w[0] * l[c];
-            }
-            yy += y * y;
-            if let Some(rv) = rv {
-                // As in [`PatchStats::add`]: a huge or non-finite relvar is
-                // "very noisy", not infinity.
-                let r = rv[p];
-                let r = if r.is_finite() {
-                    r.clamp(0.0, 1e6)
-                } else {
-                    1e6
-                };
-                noise += r as f64 * y * y;
-            }
-        }
-        (
-            self.pixel_data_of(Moments(m), yy, noise),
-            rgb.map(|x| finite(x.max(0.0))),
-        )
+        let mut one = [(PixelData::default(), [0.0f32; 3])];
+        self.pixel_data_block::<1>(images, relvars, p, &mut one);
+        one[0]
     }
 
     /// [`Ctx::pixel_data_readings`] for the pixels `start..start + out.len()`
-    /// at once, pattern by pattern over contiguous pixels (so the sums
-    /// vectorise across pixels); each pixel's sums run over the patterns in
-    /// the same order, so the results are the same to the last bit.
-    pub(super) fn pixel_data_block(
+    /// (at most `B`) at once, pattern by pattern over contiguous pixels (so
+    /// the sums vectorise across pixels); each pixel's sums run over the
+    /// patterns in the same order whatever `B`, so every block length gives
+    /// the same results to the last bit.
+    #[inline]
+    pub(super) fn pixel_data_block<const B: usize>(
         &self,
         images: &[&[[f32; 3]]],
         relvars: &[Option<&[f32]>],
         start: usize,
         out: &mut [(PixelData, [f32; 3])],
     ) {
-        const B: usize = PIXEL_BLOCK;
         let n = out.len().min(B);
         let mut m = [[0.0f64; B]; 6];
         let mut rgb = [[0.0f64; B]; 3];

@@ -89,13 +89,14 @@ fn fit_pixel(
     let joint = shapes.and_then(|m| m.joint(ctx, pixel as usize, &d));
     let (support, shear, support_e, identifiable) = match ctx.opts.method {
         Method::Lightstage => (ctx.whole, 0.0, diffuse_e(), true),
-        // The neighbourhood's shape, each pixel's error its own.
-        Method::Fast if joint.is_some() => {
-            let joint = joint.as_ref().expect("checked");
-            let (s, shear, _, identifiable) = ctx.fast_support(joint, 1.0, &joint.m);
-            (s, shear, ctx.own_error(&d, r_y, s, shear), identifiable)
-        }
-        Method::Fast => ctx.fast_support(&d, r_y, &n),
+        Method::Fast => match &joint {
+            // The neighbourhood's shape, each pixel's error its own.
+            Some(j) => {
+                let (s, shear, _, identifiable) = ctx.fast_support(j, 1.0, &j.m);
+                (s, shear, ctx.own_error(&d, r_y, s, shear), identifiable)
+            }
+            None => ctx.fast_support(&d, r_y, &n),
+        },
         Method::Paper(step) => {
             let start = ctx.paper_start(&n, prev);
             let (s, e) = ctx.paper_search(&d, r_y, start, step);
@@ -246,7 +247,7 @@ fn fit_row_readings(
     let mut start = range.start;
     while start < range.end {
         let n = (range.end - start).min(ctx::PIXEL_BLOCK);
-        ctx.pixel_data_block(images, relvars, start, &mut block[..n]);
+        ctx.pixel_data_block::<{ ctx::PIXEL_BLOCK }>(images, relvars, start, &mut block[..n]);
         for (i, &input) in block[..n].iter().enumerate() {
             let p = start + i;
             match fit_pixel(ctx, input, None, p as u32, prev.as_ref(), shapes) {

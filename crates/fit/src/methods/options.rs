@@ -126,8 +126,9 @@ pub struct FitOptions {
     pub smooth: bool,
     /// Spatial coherence for the fast method: each pixel's support is the
     /// joint fit of the pixel and those of its eight neighbours whose lobe
-    /// shape agrees with its own within their noise (at the false-alarm
-    /// rate of `z`), each with its own amplitude ([`super::pool`]). Cuts
+    /// shape agrees with its own within their noise (where averaging them
+    /// lowers the shape's expected squared error), each with its own
+    /// amplitude ([`super::pool`]). Cuts
     /// the shape's noise where neighbours share a lobe; leaves edges, and
     /// every pixel whose neighbours differ, as they were.
     #[serde(default)]

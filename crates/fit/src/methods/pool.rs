@@ -9,14 +9,17 @@
 //! moments, with noise `1 / W`: nothing is blurred but the lobe's shape,
 //! and the amplitude stays the pixel's own.
 //!
-//! Edges: a neighbour joins only where its shape agrees with the pixel's
-//! within the noise of both, `|f_q - f_p|^2 <= chi2_{rank - 1}(alpha) (1 /
-//! w_p + 1 / w_q)`, at the selection's stated false-alarm rate (the
-//! difference of two estimates of one shape is chi-square with `rank - 1`
-//! degrees of freedom in those units: normalising removes the solid
-//! reading's direction). A mirror pixel beside the floor, or a lobe that
-//! moves across the pixels of a curved surface faster than the noise, is
-//! fitted alone.
+//! Edges: who joins is a bias-variance rule on the stated noise. Averaging
+//! a neighbour's shape into the pixel's lowers the expected squared error
+//! of the shape if and only if their true shapes differ by less than the
+//! noise of the difference, `dof (1 / w_p + 1 / w_q)` with `dof = rank -
+//! 1` (normalising removes the solid reading's direction); `|f_q - f_p|^2`
+//! less that noise estimates the squared difference without bias, so a
+//! neighbour joins where `|f_q - f_p|^2 <= 2 dof (1 / w_p + 1 / w_q)`, and
+//! the pooled shape is kept only where, by the same rule, it is nearer the
+//! pixel's true shape than its own estimate. A mirror pixel beside the
+//! floor, or a lobe that moves across the pixels of a curved surface
+//! faster than the noise, is fitted alone.
 
 use super::ctx::{Ctx, PixelData};
 use crate::moments::Moments;
@@ -52,7 +55,8 @@ impl ShapeSample {
 pub(super) struct ShapeMap {
     samples: Vec<ShapeSample>,
     width: usize,
-    /// The agreement band in units of the difference's variance.
+    /// The agreement band in units of the difference's variance per
+    /// degree of freedom: `2 dof`.
     band: f64,
 }
 

@@ -516,9 +516,12 @@ fn pooling_leaves_noise_free_pixels_with_different_lobes_alone() {
 }
 
 #[test]
-fn block_sums_equal_the_per_pixel_sums_to_the_bit() {
+fn block_sums_equal_the_per_pixel_sums_to_the_bit_and_the_statistics() {
     // 150 pixels (two full blocks and a partial one) of random readings
-    // with non-finite values and extreme relvars mixed in.
+    // with non-finite values and extreme relvars mixed in. The per-pixel
+    // sums are a block of one; the statistics path (`PatchStats`, f32 sums
+    // per channel, then `G^+ b`) is written apart and agrees to f32
+    // rounding.
     let basis = PatternBasis::new(PatternSet::Moments11);
     let opts = FitOptions::default();
     let ctx = Ctx::new(&basis, PatchFrame { w: 30, h: 20 }, &opts);
@@ -550,20 +553,33 @@ fn block_sums_equal_the_per_pixel_sums_to_the_bit() {
             .iter()
             .map(|v| with_relvar.then_some(v.as_slice()))
             .collect();
+        let stats = PatchStats::from_images(&basis, &imgs, &rvs, 0..n);
         let mut start = 0;
         while start < n {
             let len = (n - start).min(ctx::PIXEL_BLOCK);
             let mut block = vec![(PixelData::default(), [0.0f32; 3]); len];
-            ctx.pixel_data_block(&imgs, &rvs, start, &mut block);
+            ctx.pixel_data_block::<{ ctx::PIXEL_BLOCK }>(&imgs, &rvs, start, &mut block);
             for (i, (d, rgb)) in block.iter().enumerate() {
-                let (e, rgb_e) = ctx.pixel_data_readings(&imgs, &rvs, start + i);
+                let p = start + i;
+                let (e, rgb_e) = ctx.pixel_data_readings(&imgs, &rvs, p);
                 let bits = |d: &PixelData| {
                     let mut v: Vec<u64> = d.m.0.iter().chain(&d.fm).map(|x| x.to_bits()).collect();
                     v.extend([d.pure, d.yy, d.sigma2].map(f64::to_bits));
                     v
                 };
-                assert_eq!(bits(d), bits(&e), "pixel {}", start + i);
+                assert_eq!(bits(d), bits(&e), "pixel {p}");
                 assert_eq!(rgb.map(f32::to_bits), rgb_e.map(f32::to_bits));
+                let (s, rgb_s) = ctx.pixel_data(&stats, p);
+                let scale = d.m.0.iter().fold(1.0f64, |a, x| a.max(x.abs()));
+                for j in 0..6 {
+                    assert!((d.m[j] - s.m[j]).abs() <= 1e-4 * scale, "pixel {p} m{j}");
+                }
+                let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * (1.0 + a.abs().max(b.abs()));
+                assert!(close(d.yy, s.yy), "pixel {p} yy {} vs {}", d.yy, s.yy);
+                assert!(close(d.sigma2, s.sigma2), "pixel {p} sigma2");
+                for c in 0..3 {
+                    assert!(close(rgb[c] as f64, rgb_s[c] as f64), "pixel {p} rgb {c}");
+                }
             }
             start += len;
         }
