@@ -14,8 +14,9 @@
 //!   it, `--monitor 256,192` sets the monitors' resolution): the relit error per photograph on members of the
 //!   virtual lab's scene family (`vlab::family`, scene and poses; the
 //!   held-out half is members 1, 3, 5 and 7), all three pattern sets, fitted
-//!   by plain fast, fast + select and fast + select without the smooth
-//!   weight, relit under the lab's three maps and
+//!   by plain fast, fast + select, fast + select without the smooth
+//!   weight, and fast and fast + select pooled over neighbours (`pool`),
+//!   relit under the lab's three maps and
 //!   graded over the objects and the floor (pixels that see a monitor or
 //!   the dark room left out); writes `docs/img/fit-error-per-photograph.png`
 //!   and `target/rig-trade-family.csv`.
@@ -79,7 +80,7 @@ struct Row {
     hours: f64,
     /// Default scene: the whole picture's error under [`env_map`].
     relit_err: f64,
-    /// Family only: per fit of [`FAMILY_FITS`], the RMS over the maps of the
+    /// Family only: per fit of [`family_fits`], the RMS over the maps of the
     /// error over objects and floor.
     errors: Vec<f64>,
     /// Family only: plain fast's error per map.
