@@ -240,6 +240,16 @@ pub(super) fn diffuse_plus_support(
             continue;
         }
         let n_rest = rest.map(|x| x / r_rest);
+        // No weight over the patch has a negative spread (one monitor pixel
+        // has zero): a share that leaves one is too large, and the closed
+        // form would clamp the remainder to a one-pixel spike that carries
+        // a lamp into the pixel (a broad rough lobe taken as diffuse +
+        // spike). Only where the set sees the spread alone: with both axes
+        // seen, keeping such shares measured better on the floor
+        // (docs/fit.md, "A remainder with a negative spread").
+        if !ctx.basis.identifies_aspect() && n_rest.spread() < 0.0 {
+            continue;
+        }
         let d_rest = PixelData {
             m: rest,
             fm: ctx.f_of(&rest),

@@ -585,3 +585,85 @@ fn block_sums_equal_the_per_pixel_sums_to_the_bit_and_the_statistics() {
         }
     }
 }
+
+/// A broad lobe: `levels` nested rectangles (a stepped falloff) around
+/// `(cx, cy)`, each clipped to the patch, total reading 1; and its densest
+/// weight (on the innermost rectangle) over the patch mean.
+fn stepped_lobe(frame: PatchFrame, cx: f64, cy: f64, half: f64, levels: u32) -> (Moments, f64) {
+    let mut sum = Moments::ZERO;
+    let mut peak = 0.0;
+    for l in 1..=levels {
+        let k = half * l as f64 / levels as f64;
+        let clip = |c: f64, len: u32| {
+            let a = (c - k * len as f64).max(0.0) as u16;
+            let b = ((c + k * len as f64).ceil() as u32).clamp(a as u32 + 1, len) as u16;
+            (a, b)
+        };
+        let (x0, x1) = clip(cx * frame.w as f64, frame.w);
+        let (y0, y1) = clip(cy * frame.h as f64, frame.h);
+        let s = Support { x0, x1, y0, y1 };
+        let m = rect_mu(s, frame, 1.0 / levels as f64);
+        sum = Moments(std::array::from_fn(|i| sum[i] + m[i]));
+        peak += (frame.w * frame.h) as f64 / (levels * s.width() * s.height()) as f64;
+    }
+    (sum, peak)
+}
+
+#[test]
+fn report9_two_terms_put_no_spike_on_a_broad_lobe_and_keep_a_one_pixel_caustic() {
+    let frame = PatchFrame { w: 64, h: 48 };
+    let area = (frame.w * frame.h) as f64;
+    let mut rng = hemi::rng::SplitMix64::new(13);
+    let (mut mus, mut peaks) = (Vec::new(), Vec::new());
+    for _ in 0..400 {
+        // Broad lobes centred anywhere, often past the middle towards an
+        // edge (where one rectangle cannot reach their spread).
+        let (cx, cy) = (rng.uniform(), rng.uniform());
+        let half = 0.3 + 0.5 * rng.uniform();
+        let levels = 2 + (rng.uniform() * 4.0) as u32;
+        let (m, peak) = stepped_lobe(frame, cx, cy, half, levels);
+        mus.push(m);
+        peaks.push(peak);
+    }
+    // A diffuse floor with a one-pixel caustic on it: the remainder of the
+    // right share is that pixel, of spread zero.
+    let spot = Support {
+        x0: 40,
+        x1: 41,
+        y0: 10,
+        y1: 11,
+    };
+    let whole = rect_mu(Support::whole(frame), frame, 0.5);
+    let caustic = rect_mu(spot, frame, 0.5);
+    mus.push(Moments(std::array::from_fn(|i| whole[i] + caustic[i])));
+    let (basis, stats) = stats_of(PatternSet::Report9, &mus);
+    let opts = FitOptions {
+        select: true,
+        ..FitOptions::default()
+    };
+    let fits = fit_patch(&stats, &basis, frame, &opts, mus.len());
+    let mut two_terms = 0;
+    for f in &fits {
+        let p = f.pixel as usize;
+        if p == mus.len() - 1 {
+            assert_eq!(f.model, Model::DiffuseSupport, "{f:?}");
+            assert_eq!(f.support, spot, "{f:?}");
+            continue;
+        }
+        if f.model != Model::DiffuseSupport {
+            continue;
+        }
+        two_terms += 1;
+        // Densest weight of the fit (over the patch mean) against the
+        // lobe's: a spike's is fifty times the lobe's or more, a rectangle
+        // on the lobe's bright side a few times.
+        let a_s = (f.support.width() * f.support.height()) as f64;
+        let fit_peak = (f.r[0] as f64 / a_s + f.rd[0] as f64 / area) * area;
+        assert!(
+            fit_peak < 10.0 * peaks[p],
+            "pixel {p}: diffuse + support peaks at {fit_peak:.0}x the patch mean, the lobe at {:.1}x ({f:?})",
+            peaks[p]
+        );
+    }
+    assert!(two_terms > 0, "no broad lobe took two terms");
+}
