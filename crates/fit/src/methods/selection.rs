@@ -217,7 +217,23 @@ pub(super) fn choose(candidates: &[(f64, f64)], sigma2: f64, bands: &Bands) -> u
     best
 }
 
-/// The diffuse + support model: for a grid of diffuse shares, the closed
+/// The diffuse share at which what is left has no covariance, as an
+/// axis-aligned support has none: the mixture of the patch (weight `s`,
+/// centre `W`) and a support centred at `c` has centre `E = s W + (1 - s)
+/// c` and covariance `s / (1 - s) (E_u - W_u)(E_v - W_v)`, so `s = cov /
+/// ((E_u - W_u)(E_v - W_v) + cov)`. Only inside `[MIN_DIFFUSE_SHARE, 1)`;
+/// none where the readings' covariance has the other sign (no such
+/// mixture) or the centre is on a midline (any share).
+fn uncorrelated_share(ctx: &Ctx<'_>, d: &PixelData) -> Option<f64> {
+    let n = d.m.normalised();
+    let w = ctx.whole_m;
+    let cov = n.cov_uv();
+    let s = cov / ((n[1] - w[1]) * (n[2] - w[2]) + cov);
+    (s.is_finite() && (MIN_DIFFUSE_SHARE..1.0).contains(&s)).then_some(s)
+}
+
+/// The diffuse + support model: for a grid of diffuse shares and the
+/// share that leaves no covariance ([`uncorrelated_share`]), the closed
 /// form on the remaining moments; the best rectangle then gets per-channel
 /// least-squares coefficients.
 pub(super) fn diffuse_plus_support(
@@ -232,7 +248,7 @@ pub(super) fn diffuse_plus_support(
     // the chosen share's (2.4x faster on the speed bench) left vlab 96x72
     // report9 mirror behind paper (0.0680 against 0.0677; 0.0668 this way).
     let mut best: Option<(Support, f32, f64, bool)> = None;
-    for share in DIFFUSE_SHARES {
+    for share in DIFFUSE_SHARES.into_iter().chain(uncorrelated_share(ctx, d)) {
         let diffuse = ctx.whole_m.map(|x| x * share * r_y);
         let rest = Moments(std::array::from_fn(|i| d.m[i] - diffuse[i]));
         let r_rest = rest[0];

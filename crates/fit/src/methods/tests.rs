@@ -667,3 +667,40 @@ fn report9_two_terms_put_no_spike_on_a_broad_lobe_and_keep_a_one_pixel_caustic()
     }
     assert!(two_terms > 0, "no broad lobe took two terms");
 }
+
+#[test]
+fn two_terms_recover_a_diffuse_share_between_the_grid_values() {
+    let frame = PatchFrame { w: 64, h: 48 };
+    let spot = Support {
+        x0: 41,
+        x1: 50,
+        y0: 6,
+        y1: 13,
+    };
+    // Diffuse shares off the grid of `DIFFUSE_SHARES`.
+    let shares = [0.3, 0.42, 0.57, 0.72, 0.86];
+    let mus: Vec<Moments> = shares
+        .iter()
+        .map(|&b| {
+            let whole = rect_mu(Support::whole(frame), frame, b);
+            let lobe = rect_mu(spot, frame, 1.0 - b);
+            Moments(std::array::from_fn(|i| whole[i] + lobe[i]))
+        })
+        .collect();
+    for set in [PatternSet::Report9, PatternSet::Moments11] {
+        let (basis, stats) = stats_of(set, &mus);
+        // (The smooth weight matches the same six moments on moments11.)
+        let opts = FitOptions {
+            select: true,
+            smooth: false,
+            ..FitOptions::default()
+        };
+        let fits = fit_patch(&stats, &basis, frame, &opts, mus.len());
+        assert_eq!(fits.len(), shares.len(), "{set}");
+        for (f, &b) in fits.iter().zip(&shares) {
+            assert_eq!(f.model, Model::DiffuseSupport, "{set} share {b}: {f:?}");
+            assert_eq!(f.support, spot, "{set} share {b}: {f:?}");
+            assert!((f.rd[0] as f64 - b).abs() < 1e-3, "{set} share {b}: {f:?}");
+        }
+    }
+}
