@@ -223,8 +223,13 @@ pub(super) fn choose(candidates: &[(f64, f64)], sigma2: f64, bands: &Bands) -> u
 /// c` and covariance `s / (1 - s) (E_u - W_u)(E_v - W_v)`, so `s = cov /
 /// ((E_u - W_u)(E_v - W_v) + cov)`. Only inside `[MIN_DIFFUSE_SHARE, 1)`;
 /// none where the readings' covariance has the other sign (no such
-/// mixture) or the centre is on a midline (any share).
+/// mixture) or the centre is on a midline (any share). Only on sets that
+/// identify the aspect: on report9 it gave mirror pixels a diffuse term
+/// (vlab 192x144 mirror 0.0699 -> 0.0859, paper 0.0724).
 fn uncorrelated_share(ctx: &Ctx<'_>, d: &PixelData) -> Option<f64> {
+    if !ctx.basis.identifies_aspect() {
+        return None;
+    }
     let n = d.m.normalised();
     let w = ctx.whole_m;
     let cov = n.cov_uv();

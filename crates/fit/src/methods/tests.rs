@@ -687,7 +687,7 @@ fn two_terms_recover_a_diffuse_share_between_the_grid_values() {
             Moments(std::array::from_fn(|i| whole[i] + lobe[i]))
         })
         .collect();
-    for set in [PatternSet::Report9, PatternSet::Moments11] {
+    for set in [PatternSet::Moments6, PatternSet::Moments11] {
         let (basis, stats) = stats_of(set, &mus);
         // (The smooth weight matches the same six moments on moments11.)
         let opts = FitOptions {
