@@ -226,6 +226,11 @@ fn main() {
                 pool: true,
                 ..FitOptions::default()
             },
+            FitOptions {
+                select: true,
+                cp: true,
+                ..FitOptions::default()
+            },
         ] {
             let t = Instant::now();
             let fields: Vec<ReflectanceField> = cube
@@ -279,6 +284,9 @@ fn main() {
             }
             if opts.pool {
                 label.push_str("+pool");
+            }
+            if opts.cp {
+                label.push_str(" (cp)");
             }
             if !opts.smooth {
                 label.push_str(" (no smooth)");

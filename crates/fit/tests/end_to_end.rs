@@ -143,6 +143,38 @@ fn dataset_fit_resume_relight() {
             .unwrap()
             .patches
     );
+    // `--select --cp` as printed in docs/fit.md: the library's `cp: true`,
+    // which keeps some of this noisy scene's lobes the nested test drops.
+    let by_cp = dir.path().join("cp.rf");
+    let o = Command::new(exe)
+        .args(["side", "--dataset"])
+        .arg(&data)
+        .args([
+            "--side", "back", "--method", "fast", "--select", "--cp", "--quiet", "--out",
+        ])
+        .arg(&by_cp)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let select = FitOptions {
+        select: true,
+        ..FitOptions::default()
+    };
+    let cp = FitOptions {
+        cp: true,
+        ..select.clone()
+    };
+    let by_cp = ReflectanceField::load(&by_cp).unwrap();
+    assert_eq!(
+        by_cp.patches,
+        fit::fit_side(&dataset, Side::Back, &cp).unwrap().patches
+    );
+    assert_ne!(
+        by_cp.patches,
+        fit::fit_side(&dataset, Side::Back, &select)
+            .unwrap()
+            .patches
+    );
 
     // Resume: a run that dies at patch 9 (an image not there yet) keeps the
     // tiles of patches 0..9; the rerun fits only the rest and gives the same

@@ -265,3 +265,50 @@ fn a_smooth_falloff_gets_the_smooth_weight_and_its_light() {
         }
     }
 }
+
+/// A lobe over an off-centre quarter of the patch, its readings noisy
+/// enough that the nested test at the default rate often calls it diffuse:
+/// choosing by prediction error (`FitOptions::cp`) keeps more of them as
+/// lobes and relights them closer to the truth under a sloped environment
+/// (`1 + g u`, where a diffuse fit misplaces the lobe's light).
+#[test]
+fn choosing_by_prediction_error_relights_noisy_lobes_closer() {
+    let lobe = Support {
+        x0: 20,
+        x1: 32,
+        y0: 4,
+        y1: 16,
+    };
+    let mu = lobe.moments(FRAME).0;
+    let (n, r, g) = (3000usize, 0.05, 4.0);
+    let truth = 3.0 * r * (1.0 + g * mu[1]);
+    for set in [PatternSet::Moments11, PatternSet::Report9] {
+        let mut rng = SplitMix64::new(7);
+        let (images, relvars) = readings_of(set, mu, &vec![r; n], 0.0, 0.02, &mut rng);
+        let imgs: Vec<&[[f32; 3]]> = images.iter().map(|i| i.as_slice()).collect();
+        let rvs: Vec<Option<&[f32]>> = relvars.iter().map(|v| Some(v.as_slice())).collect();
+        let basis = PatternBasis::new(set);
+        let mut rms = [0.0; 2];
+        let mut lobes = [0usize; 2];
+        for (i, cp) in [false, true].into_iter().enumerate() {
+            let opts = FitOptions {
+                select: true,
+                cp,
+                ..FitOptions::default()
+            };
+            let fits = fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, &opts, n);
+            let mut sq = (n - fits.len()) as f64 * truth * truth;
+            for f in &fits {
+                sq += (relit_energy(std::slice::from_ref(f), g) - truth).powi(2);
+                lobes[i] += usize::from(f.model != Model::Diffuse);
+            }
+            rms[i] = (sq / n as f64).sqrt() / truth;
+        }
+        eprintln!(
+            "{set}: relative relit RMS test {:.4} ({} lobes), cp {:.4} ({} lobes)",
+            rms[0], lobes[0], rms[1], lobes[1]
+        );
+        assert!(lobes[1] > lobes[0], "{set}: {lobes:?}");
+        assert!(rms[1] < 0.9 * rms[0], "{set}: relit RMS {rms:?}");
+    }
+}

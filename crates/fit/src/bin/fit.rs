@@ -56,6 +56,11 @@ struct FitArgs {
     /// method; see docs/fit.md, "Spatial coherence").
     #[arg(long)]
     pool: bool,
+    /// With --select, choose among the models by their estimated
+    /// prediction error (Mallows' Cp) instead of the nested test at --z
+    /// (see docs/fit.md, "Choosing by prediction error").
+    #[arg(long)]
+    cp: bool,
     /// Threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -144,6 +149,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         shear: !args.no_shear,
         smooth: !args.no_smooth,
         pool: args.pool,
+        cp: args.cp,
         ..FitOptions::default()
     })
 }

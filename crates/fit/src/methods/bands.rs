@@ -15,7 +15,8 @@ pub(super) struct Bands {
     /// many zero-expectation noise sigmas of one reading (`z sqrt(G+_00)`).
     pub(super) nothing: f64,
     /// `nested[dp - 1]`: the upper `alpha` quantile of chi-square with `dp`
-    /// degrees of freedom, for `dp = 1..=6` extra parameters.
+    /// degrees of freedom, for `dp = 1..=6` extra parameters; with
+    /// [`crate::FitOptions::cp`], `2 dp` (Mallows' Cp).
     pub(super) nested: [f64; 6],
     /// The upper `alpha` quantile of chi-square with `n_patterns - p`
     /// degrees of freedom (`p` the support's parameters): the band of a
@@ -25,13 +26,26 @@ pub(super) struct Bands {
 
 impl Bands {
     /// Bands for rate `1 - Phi(z)`, `g00 = (G^+)_00` and `dof` degrees of
-    /// freedom left by a support.
-    pub(super) fn new(z: f64, g00: f64, dof: f64) -> Bands {
+    /// freedom left by a support; `cp`: the nested tests by the estimated
+    /// prediction error instead.
+    pub(super) fn new(z: f64, g00: f64, dof: f64, cp: bool) -> Bands {
         let z = if z.is_finite() { z.max(0.0) } else { 3.0 };
         let alpha = alpha_of(z);
+        // Mallows' Cp: a model with p parameters fitted to n readings of
+        // noise sigma^2 predicts the noise-free readings with expected
+        // squared error E[e] - n sigma^2 + 2 p sigma^2, so the simpler model
+        // is no worse while its error exceeds the richer one's by at most
+        // 2 dp sigma^2.
+        let nested = |dp: f64| {
+            if cp {
+                2.0 * dp
+            } else {
+                chi2_upper_quantile(dp, alpha)
+            }
+        };
         Bands {
             nothing: z * g00.max(0.0).sqrt(),
-            nested: std::array::from_fn(|i| chi2_upper_quantile(i as f64 + 1.0, alpha)),
+            nested: std::array::from_fn(|i| nested(i as f64 + 1.0)),
             fit: chi2_upper_quantile(dof.max(1.0), alpha),
         }
     }
@@ -124,7 +138,7 @@ mod tests {
         assert!((chi2_upper_tail(5.0, 20.5150) - 0.001).abs() < 1e-6);
         let alpha = 0.5 * chi2_upper_tail(1.0, 9.0);
         assert!((alpha - 0.0013499).abs() < 1e-7, "{alpha}");
-        let b = Bands::new(3.0, 1.0, 6.0);
+        let b = Bands::new(3.0, 1.0, 6.0, false);
         assert!((b.nested[0] - 9.0).abs() > 1.0, "two-sided, not z^2");
         assert!((chi2_upper_tail(1.0, b.nested[0]) - alpha).abs() < 1e-9);
         assert!((chi2_upper_tail(6.0, b.fit) - alpha).abs() < 1e-9);

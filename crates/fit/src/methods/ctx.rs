@@ -254,7 +254,12 @@ impl<'a> Ctx<'a> {
             refine: opts.refine || (opts.select && !basis.identifies_aspect()),
             bands: opts.select.then(|| {
                 let p = if basis.identifies_aspect() { 5.0 } else { 4.0 };
-                Bands::new(opts.z, basis.gram_pinv[0][0], basis.n_patterns() as f64 - p)
+                Bands::new(
+                    opts.z,
+                    basis.gram_pinv[0][0],
+                    basis.n_patterns() as f64 - p,
+                    opts.cp,
+                )
             }),
             smooth: (opts.select && opts.smooth && basis.identifies_aspect())
                 .then(|| SmoothFrame::new(frame))

@@ -133,6 +133,15 @@ pub struct FitOptions {
     /// every pixel whose neighbours differ, as they were.
     #[serde(default)]
     pub pool: bool,
+    /// Selection's nested choice by the estimated prediction error
+    /// (Mallows' Cp: the simpler model while its error exceeds the
+    /// richer one's by at most `2 dp sigma^2`) instead of the test at
+    /// rate `1 - Phi(z)`; "nothing" and the misfit bands keep `z`. Lower
+    /// relit error on noisy report9 readings (docs/fit.md, "Choosing by
+    /// prediction error"); its false-alarm rate is that of `chi2_dp > 2
+    /// dp` (16 % for one extra parameter), not `z`'s.
+    #[serde(default)]
+    pub cp: bool,
 }
 
 fn default_shear() -> bool {
@@ -161,6 +170,7 @@ impl Default for FitOptions {
             shear: default_shear(),
             smooth: default_smooth(),
             pool: false,
+            cp: false,
         }
     }
 }
