@@ -14,7 +14,7 @@
 //!   statistics one photograph at a time (92 bytes per camera pixel).
 //! - `methods` (private; its API re-exported here): [`Method::Paper`] (the report's Algorithm 1, 80 moves),
 //!   [`Method::Lightstage`] (whole patch) and [`Method::Fast`] (closed-form
-//!   moment matching with a canonical squarest rectangle on the report set's
+//!   moment matching with a canonical rectangle, square in monitor pixels, on the report set's
 //!   ridge), plus noise-aware [model selection](FitOptions::select) between
 //!   nothing, diffuse, support, diffuse + support and (identifiable sets)
 //!   the [`smooth`] weight. Output: [`PixelFit`].

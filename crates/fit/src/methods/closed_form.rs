@@ -48,7 +48,12 @@ impl Ctx<'_> {
         } else {
             let s = n.spread().max(0.0);
             let (mu, mv) = (max_var(cu, w), max_var(cv, h));
-            let mut var_u = (s / 2.0).min(mu);
+            // The squarest rectangle in monitor pixels (`var_u w^2 = var_v
+            // h^2`): a lobe's footprint has no reason to follow the patch's
+            // aspect. (Squarest in patch coordinates, `var_u = var_v`, made
+            // lobes 4:3 on 64x48 patches: vlab member 2's report9 mirror
+            // 1.15x paper.)
+            let mut var_u = (s * (h * h) / (w * w + h * h)).min(mu);
             let var_v = (s - var_u).min(mv);
             var_u = (s - var_v).min(mu);
             // Ends of the ridge var_u + var_v = s inside the patch.

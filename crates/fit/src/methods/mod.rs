@@ -17,9 +17,9 @@
 //!   give the centre (first moments) and, where the set identifies them, the
 //!   two variances; the pixel widths follow from the exact discrete variance
 //!   `(n^2 - 1) / (12 len^2)`. With `report9` only `var_u + var_v` is known:
-//!   the canonical rectangle on that ridge is the squarest in patch
-//!   coordinates (`var_u = var_v`), moved along the ridge only as far as the
-//!   patch border forces; the result says whether the ridge had any length
+//!   the canonical rectangle on that ridge is the squarest in monitor
+//!   pixels (`var_u w^2 = var_v h^2`), moved along the ridge only as far as
+//!   the patch border forces; the result says whether the ridge had any length
 //!   ([`PixelFit::identifiable`]). Snapping to whole pixels and clipping at the
 //!   border evaluate the few candidates exactly, then `polish` rounds of
 //!   one-pixel single-side moves refine. [`FitOptions::refine`] instead

@@ -310,6 +310,21 @@ fn report_set_lands_on_the_ridge_and_says_so() {
         let (w, h) = (f.support.width() as i32, f.support.height() as i32);
         assert!((w - h).abs() <= 2, "{}", f.support);
     }
+    // On a patch that is not square, the canonical answer is square in
+    // monitor pixels, not in patch coordinates.
+    let frame = PatchFrame { w: 64, h: 48 };
+    for (x0, y0, side) in [(10u16, 8u16, 12u16), (30, 20, 7), (40, 5, 20)] {
+        let lobe = Support {
+            x0,
+            x1: x0 + side,
+            y0,
+            y1: y0 + side,
+        };
+        let (basis, stats) = stats_of(PatternSet::Report9, &[rect_mu(lobe, frame, 1.0)]);
+        let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+        assert_eq!(fits[0].support, lobe);
+    }
+    let frame = PatchFrame { w: 100, h: 100 };
     // A single-pixel support has no ridge.
     let dot = Support {
         x0: 10,
