@@ -34,6 +34,27 @@ fn rel_rmse(a: &hemi::RgbImage, b: &hemi::RgbImage, mask: impl Fn(usize) -> bool
     (num / den.max(1e-300)).sqrt()
 }
 
+/// `fit side --dataset DATA --side back --method fast ARGS... --quiet --out
+/// OUT`, which must succeed.
+fn fit_side_cli(
+    exe: &str,
+    data: &std::path::Path,
+    args: &[&str],
+    out: &std::path::Path,
+) -> std::process::Output {
+    let o = Command::new(exe)
+        .args(["side", "--dataset"])
+        .arg(data)
+        .args(["--side", "back", "--method", "fast"])
+        .args(args)
+        .args(["--quiet", "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
 #[test]
 fn dataset_fit_resume_relight() {
     let dir = tempfile::tempdir().unwrap();
@@ -56,16 +77,7 @@ fn dataset_fit_resume_relight() {
         .unwrap();
     assert!(st.success());
     let out = dir.path().join("back.rf");
-    let o = Command::new(exe)
-        .args(["side", "--dataset"])
-        .arg(&data)
-        .args([
-            "--side", "back", "--method", "fast", "--select", "--quiet", "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = fit_side_cli(exe, &data, &["--select"], &out);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("diffuse+support"), "{stdout}");
     let from_cli = ReflectanceField::load(&out).unwrap();
@@ -81,23 +93,7 @@ fn dataset_fit_resume_relight() {
     // `--no-smooth` as printed in docs/fit.md: the library's `smooth: false`,
     // and no smooth weight in the field where the default has some.
     let plain = dir.path().join("no-smooth.rf");
-    let o = Command::new(exe)
-        .args(["side", "--dataset"])
-        .arg(&data)
-        .args([
-            "--side",
-            "back",
-            "--method",
-            "fast",
-            "--select",
-            "--no-smooth",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&plain)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    fit_side_cli(exe, &data, &["--select", "--no-smooth"], &plain);
     let no_smooth = FitOptions {
         smooth: false,
         ..opts.clone()
@@ -118,16 +114,7 @@ fn dataset_fit_resume_relight() {
     // `--pool` as printed in docs/fit.md: the library's `pool: true`, which
     // moves some supports on this noisy scene's shared lobes.
     let pooled = dir.path().join("pool.rf");
-    let o = Command::new(exe)
-        .args(["side", "--dataset"])
-        .arg(&data)
-        .args([
-            "--side", "back", "--method", "fast", "--pool", "--quiet", "--out",
-        ])
-        .arg(&pooled)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    fit_side_cli(exe, &data, &["--pool"], &pooled);
     let pool = FitOptions {
         pool: true,
         ..FitOptions::default()
@@ -146,35 +133,18 @@ fn dataset_fit_resume_relight() {
     // `--select --cp` as printed in docs/fit.md: the library's `cp: true`,
     // which keeps some of this noisy scene's lobes the nested test drops.
     let by_cp = dir.path().join("cp.rf");
-    let o = Command::new(exe)
-        .args(["side", "--dataset"])
-        .arg(&data)
-        .args([
-            "--side", "back", "--method", "fast", "--select", "--cp", "--quiet", "--out",
-        ])
-        .arg(&by_cp)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let select = FitOptions {
-        select: true,
-        ..FitOptions::default()
-    };
+    fit_side_cli(exe, &data, &["--select", "--cp"], &by_cp);
     let cp = FitOptions {
         cp: true,
-        ..select.clone()
+        ..opts.clone()
     };
     let by_cp = ReflectanceField::load(&by_cp).unwrap();
     assert_eq!(
         by_cp.patches,
         fit::fit_side(&dataset, Side::Back, &cp).unwrap().patches
     );
-    assert_ne!(
-        by_cp.patches,
-        fit::fit_side(&dataset, Side::Back, &select)
-            .unwrap()
-            .patches
-    );
+    // (`lib` is the default `--select`'s field.)
+    assert_ne!(by_cp.patches, lib.patches);
 
     // Resume: a run that dies at patch 9 (an image not there yet) keeps the
     // tiles of patches 0..9; the rerun fits only the rest and gives the same
