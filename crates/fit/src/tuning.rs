@@ -69,6 +69,7 @@ pub const TWO_TERM_EXPLAINS: f64 = 0.1;
 pub const MIN_DIFFUSE_SHARE: f64 = 0.25;
 
 /// The diffuse shares the diffuse + support model tries (each with the
-/// closed form on the remaining moments). Starts at [`MIN_DIFFUSE_SHARE`];
-/// not tuned beyond that.
+/// closed form on the remaining moments), beside the share the readings
+/// fix where the set identifies the aspect (the one that leaves no
+/// covariance). Starts at [`MIN_DIFFUSE_SHARE`]; not tuned beyond that.
 pub const DIFFUSE_SHARES: [f64; 6] = [MIN_DIFFUSE_SHARE, 0.35, 0.5, 0.65, 0.8, 0.9];

@@ -310,6 +310,17 @@ fn report_set_lands_on_the_ridge_and_says_so() {
         let (w, h) = (f.support.width() as i32, f.support.height() as i32);
         assert!((w - h).abs() <= 2, "{}", f.support);
     }
+    // A single-pixel support has no ridge.
+    let dot = Support {
+        x0: 10,
+        x1: 11,
+        y0: 70,
+        y1: 71,
+    };
+    let (basis, stats) = stats_of(PatternSet::Report9, &[rect_mu(dot, frame, 2.0)]);
+    let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
+    assert_eq!(fits[0].support, dot);
+    assert!(fits[0].identifiable);
     // On a patch that is not square, the canonical answer is square in
     // monitor pixels, not in patch coordinates.
     let frame = PatchFrame { w: 64, h: 48 };
@@ -324,18 +335,6 @@ fn report_set_lands_on_the_ridge_and_says_so() {
         let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
         assert_eq!(fits[0].support, lobe);
     }
-    let frame = PatchFrame { w: 100, h: 100 };
-    // A single-pixel support has no ridge.
-    let dot = Support {
-        x0: 10,
-        x1: 11,
-        y0: 70,
-        y1: 71,
-    };
-    let (basis, stats) = stats_of(PatternSet::Report9, &[rect_mu(dot, frame, 2.0)]);
-    let fits = fit_patch(&stats, &basis, frame, &FitOptions::default(), 1);
-    assert_eq!(fits[0].support, dot);
-    assert!(fits[0].identifiable);
 }
 
 #[test]
