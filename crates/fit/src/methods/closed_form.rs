@@ -9,6 +9,7 @@ use crate::tuning::{REFINE_GAIN, REFINE_MIN_AREA, REFINE_ROUNDS, SHEAR_GAIN};
 impl Ctx<'_> {
     /// One axis of the closed form: candidate `(start, width)` pairs for a
     /// centre `c` and wanted width `wd`, both in pixels.
+    #[inline(always)]
     pub(super) fn axis_candidates(c: f64, wd: f64, len: u32) -> ([(u32, u32); 2], usize) {
         let len_f = len as f64;
         let c = c.clamp(0.0, len_f);
@@ -35,6 +36,7 @@ impl Ctx<'_> {
     /// The closed-form rectangle for normalised moments `n` (centre and
     /// widths in pixels), and the length in pixels of the ridge of equally
     /// good rectangles through it (0 where the readings determine it).
+    #[inline(always)]
     pub(super) fn closed_form(&self, n: &Moments) -> (f64, f64, f64, f64, f64) {
         let (w, h) = (self.frame.w as f64, self.frame.h as f64);
         let (cu, cv) = (n.centre().0 * w, n.centre().1 * h);
@@ -144,6 +146,7 @@ impl Ctx<'_> {
 
     /// The fast method's support for normalised moments `n` with amplitude
     /// `r`: the support, its shear, its error and whether it is identifiable.
+    #[inline(always)]
     pub(super) fn fast_support(
         &self,
         d: &PixelData,

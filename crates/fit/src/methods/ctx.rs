@@ -11,7 +11,7 @@ use crate::stats::PatchStats;
 use crate::support::{axis_variance, axis_width, PatchFrame, Support};
 
 /// Pixels the fast method's row loop sums at once ([`Ctx::pixel_data_block`]).
-pub(super) const PIXEL_BLOCK: usize = 64;
+pub(super) const PIXEL_BLOCK: usize = 256;
 
 /// What one pixel's readings say, in moment space.
 #[derive(Clone, Copy, Debug, Default)]
@@ -64,6 +64,7 @@ pub(super) struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
+    #[inline(always)]
     pub(super) fn f_of(&self, x: &Moments) -> [f64; 6] {
         // Column by column: six independent lanes the compiler vectorises.
         let mut out = [0.0f64; 6];
@@ -107,7 +108,7 @@ impl Ctx<'_> {
     /// the sums vectorise across pixels); each pixel's sums run over the
     /// patterns in the same order whatever `B`, so every block length gives
     /// the same results to the last bit.
-    #[inline]
+    #[inline(always)]
     pub(super) fn pixel_data_block<const B: usize>(
         &self,
         images: &[&[[f32; 3]]],
@@ -204,6 +205,7 @@ impl Ctx<'_> {
 
     /// Whether a support's error `e` exceeds what the noise explains (the
     /// chi-square band of the selection test).
+    #[inline(always)]
     pub(super) fn misfit(&self, d: &PixelData, e: f64) -> bool {
         e > d.sigma2 * self.misfit_band
     }

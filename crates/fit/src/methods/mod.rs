@@ -71,6 +71,7 @@ use selection::select;
 /// support (the paper's warm start).
 /// `stats` (with the pixel's index in it) is needed only by selection;
 /// `shapes`, only with [`FitOptions::pool`].
+#[inline(always)]
 fn fit_pixel(
     ctx: &Ctx<'_>,
     (d, r_rgb): (PixelData, [f32; 3]),
@@ -233,8 +234,52 @@ fn fit_row(
 }
 
 /// [`fit_row`] without selection, straight from the readings of camera
-/// pixels `range`.
+/// pixels `range`: the fast path of every plain fit. Where the CPU has
+/// AVX2 and FMA it runs a copy compiled for them (the build targets plain
+/// x86-64): wider vectors and single-instruction rounding, the same
+/// arithmetic (Rust never fuses or reorders floating-point operations), so
+/// both copies give the same fits to the last bit.
 fn fit_row_readings(
+    ctx: &Ctx<'_>,
+    images: &[&[[f32; 3]]],
+    relvars: &[Option<&[f32]>],
+    range: std::ops::Range<usize>,
+    shapes: Option<&ShapeMap>,
+) -> Vec<PixelFit> {
+    #[cfg(target_arch = "x86_64")]
+    if wide_vectors() {
+        // SAFETY: the CPU has every feature the copy was compiled for.
+        return unsafe { fit_row_readings_avx2(ctx, images, relvars, range, shapes) };
+    }
+    fit_row_readings_body(ctx, images, relvars, range, shapes)
+}
+
+/// Whether this CPU runs [`fit_row_readings_avx2`]; `FIT_NO_AVX2` set
+/// forces the portable copy (for comparing the two).
+#[cfg(target_arch = "x86_64")]
+fn wide_vectors() -> bool {
+    static WIDE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *WIDE.get_or_init(|| {
+        std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::env::var_os("FIT_NO_AVX2").is_none()
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,sse4.1,sse4.2,popcnt,bmi1,bmi2,lzcnt")]
+fn fit_row_readings_avx2(
+    ctx: &Ctx<'_>,
+    images: &[&[[f32; 3]]],
+    relvars: &[Option<&[f32]>],
+    range: std::ops::Range<usize>,
+    shapes: Option<&ShapeMap>,
+) -> Vec<PixelFit> {
+    fit_row_readings_body(ctx, images, relvars, range, shapes)
+}
+
+#[inline(always)]
+fn fit_row_readings_body(
     ctx: &Ctx<'_>,
     images: &[&[[f32; 3]]],
     relvars: &[Option<&[f32]>],

@@ -718,3 +718,101 @@ fn two_terms_recover_a_diffuse_share_between_the_grid_values() {
         }
     }
 }
+
+/// The AVX2 copy of the plain fit's row loop is the portable one compiled
+/// for wider vectors: on random rectangles, sheared lobes, diffuse parts,
+/// noise and bad readings, both give the same fits to the last bit.
+#[test]
+fn the_wide_vector_row_loop_fits_exactly_as_the_portable_one() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if !wide_vectors() {
+            eprintln!("this CPU has no AVX2 and FMA: only the portable copy runs here");
+            return;
+        }
+        let frame = PatchFrame { w: 64, h: 48 };
+        let mut rng = hemi::rng::SplitMix64::new(11);
+        let n = 700;
+        let whole = Support::whole(frame).moments(frame);
+        for set in [
+            PatternSet::Report9,
+            PatternSet::Moments6,
+            PatternSet::Moments11,
+        ] {
+            let basis = PatternBasis::new(set);
+            let mus: Vec<Moments> = (0..n)
+                .map(|i| {
+                    let w = 1 + (rng.uniform() * 30.0) as u16;
+                    let h = 1 + (rng.uniform() * 30.0) as u16;
+                    let x0 = (rng.uniform() * (64 - w) as f64) as u16;
+                    let y0 = (rng.uniform() * (48 - h) as f64) as u16;
+                    let s = Support {
+                        x0,
+                        x1: x0 + w,
+                        y0,
+                        y1: y0 + h,
+                    };
+                    let shear = if i % 3 == 0 {
+                        (rng.uniform() - 0.5) as f32 * 2.0
+                    } else {
+                        0.0
+                    };
+                    let m = s.strips(shear, frame).moments(frame);
+                    let (r, d) = (rng.uniform(), 0.3 * rng.uniform());
+                    Moments(std::array::from_fn(|j| r * m[j] + d * whole[j]))
+                })
+                .collect();
+            let images: Vec<Vec<[f32; 3]>> = (0..basis.n_patterns())
+                .map(|k| {
+                    mus.iter()
+                        .enumerate()
+                        .map(|(i, mu)| match i % 97 {
+                            13 => [f32::NAN, 0.1, 0.2],
+                            _ => {
+                                let y = basis.readings(mu)[k] * (1.0 + 0.001 * rng.normal());
+                                [y as f32, (0.9 * y) as f32, (0.7 * y) as f32]
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let relvar = vec![1e-6f32; n];
+            let imgs: Vec<&[[f32; 3]]> = images.iter().map(|v| v.as_slice()).collect();
+            let rvs: Vec<Option<&[f32]>> = imgs.iter().map(|_| Some(relvar.as_slice())).collect();
+            for opts in [
+                FitOptions::default(),
+                FitOptions {
+                    polish: 2,
+                    ..FitOptions::default()
+                },
+                FitOptions {
+                    refine: true,
+                    ..FitOptions::default()
+                },
+            ] {
+                let ctx = Ctx::new(&basis, frame, &opts);
+                // SAFETY: `wide_vectors` said the CPU has the features.
+                let wide = unsafe { fit_row_readings_avx2(&ctx, &imgs, &rvs, 0..n, None) };
+                let portable = fit_row_readings_body(&ctx, &imgs, &rvs, 0..n, None);
+                assert!(wide.len() > n / 2, "{set}: {} fits", wide.len());
+                assert!(
+                    wide.iter().any(|f| f.shear != 0.0) || set == PatternSet::Report9,
+                    "{set}: no sheared fit"
+                );
+                let bits = |f: &PixelFit| {
+                    let mut v: Vec<u32> =
+                        f.r.iter()
+                            .chain(&f.rd)
+                            .chain(&f.shape)
+                            .map(|x| x.to_bits())
+                            .collect();
+                    v.extend([f.shear.to_bits(), f.residual.to_bits(), f.pixel]);
+                    (v, f.model, f.identifiable, f.support)
+                };
+                let a: Vec<_> = wide.iter().map(bits).collect();
+                let b: Vec<_> = portable.iter().map(bits).collect();
+                assert_eq!(a, b, "{set}");
+            }
+        }
+    }
+}
