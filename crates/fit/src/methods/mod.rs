@@ -181,12 +181,7 @@ pub fn fit_patch_readings(
         .map(|row| {
             let start = row * row_len;
             let end = (start + row_len).min(n_pixels);
-            if opts.select {
-                let stats = PatchStats::from_images(basis, images, relvars, start..end);
-                fit_row(&ctx, &stats, 0..end - start, start, shapes)
-            } else {
-                fit_row_readings(&ctx, images, relvars, start..end, shapes)
-            }
+            fit_row_readings(&ctx, images, relvars, start..end, shapes)
         })
         .collect();
     concat_rows(rows)
@@ -209,6 +204,7 @@ fn concat_rows(rows: Vec<Vec<PixelFit>>) -> Vec<PixelFit> {
 }
 
 /// Fits stats indices `range`, whose first is camera pixel `first_pixel`.
+#[inline]
 fn fit_row(
     ctx: &Ctx<'_>,
     stats: &PatchStats,
@@ -216,7 +212,7 @@ fn fit_row(
     first_pixel: usize,
     shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
-    let mut out = Vec::new();
+    let mut out = Vec::with_capacity(range.len());
     let mut prev: Option<(Moments, Support)> = None;
     let base = range.start;
     for p in range {
@@ -233,8 +229,9 @@ fn fit_row(
     out
 }
 
-/// [`fit_row`] without selection, straight from the readings of camera
-/// pixels `range`: the fast path of every plain fit. Where the CPU has
+/// Fits camera pixels `range` straight from their readings: with
+/// selection through the row's statistics ([`fit_row`]), without it by the
+/// fast path of every plain fit. Where the CPU has
 /// AVX2 and FMA it runs a copy compiled for them (the build targets plain
 /// x86-64): wider vectors and single-instruction rounding, the same
 /// arithmetic (Rust never fuses or reorders floating-point operations), so
@@ -286,6 +283,10 @@ fn fit_row_readings_body(
     range: std::ops::Range<usize>,
     shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
+    if ctx.opts.select {
+        let stats = PatchStats::from_images(ctx.basis, images, relvars, range.clone());
+        return fit_row(ctx, &stats, 0..range.len(), range.start, shapes);
+    }
     let mut out = Vec::with_capacity(range.len());
     let mut prev: Option<(Moments, Support)> = None;
     let mut block = [(PixelData::default(), [0.0f32; 3]); ctx::PIXEL_BLOCK];

@@ -81,7 +81,9 @@ pub(super) fn select(
     };
     // Candidates (error, parameters), simplest first: diffuse, support,
     // diffuse + support.
-    let mut cands = vec![(ctx.residual(d, d.m[0], ctx.whole), 1.0)];
+    // (At most four, so no allocation per pixel.)
+    let mut cands = arrayvec::ArrayVec::<(f64, f64), 4>::new();
+    cands.push((ctx.residual(d, d.m[0], ctx.whole), 1.0));
     if base_model == Model::Support {
         cands.push((support_e, p_support));
     }

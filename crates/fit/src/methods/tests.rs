@@ -719,9 +719,10 @@ fn two_terms_recover_a_diffuse_share_between_the_grid_values() {
     }
 }
 
-/// The AVX2 copy of the plain fit's row loop is the portable one compiled
-/// for wider vectors: on random rectangles, sheared lobes, diffuse parts,
-/// noise and bad readings, both give the same fits to the last bit.
+/// The AVX2 copy of the row loop (plain and with selection) is the
+/// portable one compiled for wider vectors: on random rectangles, sheared
+/// lobes, diffuse parts, noise and bad readings, both give the same fits to
+/// the last bit.
 #[test]
 fn the_wide_vector_row_loop_fits_exactly_as_the_portable_one() {
     #[cfg(target_arch = "x86_64")]
@@ -789,12 +790,27 @@ fn the_wide_vector_row_loop_fits_exactly_as_the_portable_one() {
                     refine: true,
                     ..FitOptions::default()
                 },
+                FitOptions {
+                    select: true,
+                    ..FitOptions::default()
+                },
+                FitOptions {
+                    select: true,
+                    cp: true,
+                    ..FitOptions::default()
+                },
             ] {
                 let ctx = Ctx::new(&basis, frame, &opts);
                 // SAFETY: `wide_vectors` said the CPU has the features.
                 let wide = unsafe { fit_row_readings_avx2(&ctx, &imgs, &rvs, 0..n, None) };
                 let portable = fit_row_readings_body(&ctx, &imgs, &rvs, 0..n, None);
                 assert!(wide.len() > n / 2, "{set}: {} fits", wide.len());
+                if opts.select {
+                    assert!(
+                        wide.iter().any(|f| f.model == Model::DiffuseSupport),
+                        "{set}"
+                    );
+                }
                 assert!(
                     wide.iter().any(|f| f.shear != 0.0) || set == PatternSet::Report9,
                     "{set}: no sheared fit"
