@@ -18,8 +18,10 @@
 //!   weight, and fast and fast + select pooled over neighbours (`pool`),
 //!   relit under the lab's three maps and
 //!   graded over the objects and the floor (pixels that see a monitor or
-//!   the dark room left out); writes `docs/img/fit-error-per-photograph.png`
-//!   and `target/rig-trade-family.csv`.
+//!   the dark room left out); writes `target/rig-trade-family.csv` and the
+//!   plot, `docs/img/fit-error-per-photograph.png` for the documented run
+//!   (`--family held-out`, nothing narrowed) and `target/rig-trade-family.png`
+//!   for any other.
 
 use hemi::{EnvMap, Hemicube, PatternSet, Side};
 use plotters::coord::ranged1d::ValueFormatter;
@@ -353,11 +355,14 @@ fn plan_name(adaptive: bool) -> &'static str {
     }
 }
 
+/// The family's held-out members that the documented run grades.
+const HELD_OUT: [u64; 4] = [1, 3, 5, 7];
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let family = args.iter().position(|a| a == "--family").map(|i| {
         match args.get(i + 1).map(String::as_str) {
-            Some("held-out") | None => vec![1, 3, 5, 7],
+            Some("held-out") | None => HELD_OUT.to_vec(),
             Some(list) => list
                 .split(',')
                 .map(|n| n.trim().parse::<u64>().expect("--family: member numbers"))
@@ -608,8 +613,18 @@ fn family_main(members: &[u64], sets: &[PatternSet], grids: &[u32], monitor: Opt
         ));
     }
     std::fs::write(target.join("rig-trade-family.csv"), csv).unwrap();
-    let png =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/img/fit-error-per-photograph.png");
+    // Only the documented run (the held-out members, every set and grid,
+    // the default monitors) replaces the docs' picture; a narrowed one
+    // would leave docs/fit.md showing a partial curve.
+    let full = members == HELD_OUT
+        && sets == PatternSet::ALL.as_slice()
+        && grids == FAMILY_GRIDS.as_slice()
+        && monitor.is_none();
+    let png = if full {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/img/fit-error-per-photograph.png")
+    } else {
+        target.join("rig-trade-family.png")
+    };
     plot(
         &series,
         &format!("Relit error per photograph, family members {members:?} (fast + select)"),
