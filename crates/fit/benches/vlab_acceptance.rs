@@ -231,6 +231,11 @@ fn main() {
                 cp: true,
                 ..FitOptions::default()
             },
+            FitOptions {
+                select: true,
+                shrink: false,
+                ..FitOptions::default()
+            },
         ] {
             let t = Instant::now();
             let fields: Vec<ReflectanceField> = cube
@@ -290,6 +295,9 @@ fn main() {
             }
             if !opts.smooth {
                 label.push_str(" (no smooth)");
+            }
+            if !opts.shrink {
+                label.push_str(" (no shrink)");
             }
             if !opts.shear {
                 label.push_str(" (no shear)");

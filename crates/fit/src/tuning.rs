@@ -73,3 +73,10 @@ pub const MIN_DIFFUSE_SHARE: f64 = 0.25;
 /// fix where the set identifies the aspect (the one that leaves no
 /// covariance). Starts at [`MIN_DIFFUSE_SHARE`]; not tuned beyond that.
 pub const DIFFUSE_SHARES: [f64; 6] = [MIN_DIFFUSE_SHARE, 0.35, 0.5, 0.65, 0.8, 0.9];
+
+/// The least diffuse share selection's shrinkage stores
+/// (`FitOptions::shrink`): a smaller one would turn almost every support of
+/// noise-free readings (whose only noise is the floor) into a two-term
+/// entry for a change far below any relit error. A storage floor, not
+/// tuned: no other value was tried.
+pub const SHRINK_MIN_SHARE: f64 = 0.01;

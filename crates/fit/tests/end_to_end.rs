@@ -145,6 +145,22 @@ fn dataset_fit_resume_relight() {
     );
     // (`lib` is the default `--select`'s field.)
     assert_ne!(by_cp.patches, lib.patches);
+    // `--select --no-shrink` as printed in docs/fit.md: the library's
+    // `shrink: false`, whose supports this noisy scene's default shrinks.
+    let unshrunk = dir.path().join("no-shrink.rf");
+    fit_side_cli(exe, &data, &["--select", "--no-shrink"], &unshrunk);
+    let no_shrink = FitOptions {
+        shrink: false,
+        ..opts.clone()
+    };
+    let unshrunk = ReflectanceField::load(&unshrunk).unwrap();
+    assert_eq!(
+        unshrunk.patches,
+        fit::fit_side(&dataset, Side::Back, &no_shrink)
+            .unwrap()
+            .patches
+    );
+    assert_ne!(unshrunk.patches, lib.patches);
 
     // Resume: a run that dies at patch 9 (an image not there yet) keeps the
     // tiles of patches 0..9; the rerun fits only the rest and gives the same

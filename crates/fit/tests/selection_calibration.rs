@@ -312,3 +312,111 @@ fn choosing_by_prediction_error_relights_noisy_lobes_closer() {
         assert!(rms[1] < 0.9 * rms[0], "{set}: relit RMS {rms:?}");
     }
 }
+
+/// Selection's shrinkage of a noisy support towards the patch
+/// (`FitOptions::shrink`): on noisy lobes of the identifiable sets (5 %
+/// noise per reading) the relit error under maps with a sun and a sky
+/// falls (2-3 % here: the shares are small where the lobe stands well
+/// above the noise), each pixel keeps its solid reading, and noise-free
+/// readings keep the support as it was.
+#[test]
+fn shrinking_noisy_shapes_towards_the_patch_relights_them_closer() {
+    let lobe = Support {
+        x0: 6,
+        x1: 16,
+        y0: 5,
+        y1: 13,
+    };
+    let mu = lobe.moments(FRAME).0;
+    let n = 3000usize;
+    // Maps over the patch: a sky sloping across it and a 3x3-pixel sun, at
+    // a few places inside and beside the lobe.
+    let maps: Vec<Vec<f64>> = [(3, 3), (10, 8), (14, 11), (22, 6), (28, 20)]
+        .iter()
+        .map(|&(sx, sy)| {
+            (0..FRAME.w * FRAME.h)
+                .map(|i| {
+                    let (x, y) = ((i % FRAME.w) as i64, (i / FRAME.w) as i64);
+                    let sun = (x - sx).abs() <= 2 && (y - sy).abs() <= 2;
+                    0.5 + x as f64 / FRAME.w as f64 + if sun { 4.0 } else { 0.0 }
+                })
+                .collect()
+        })
+        .collect();
+    let mean_over = |s: &Support, shear: f32, map: &[f64]| {
+        let (mut sum, mut count) = (0.0, 0.0);
+        for b in s.strips(shear, FRAME).as_slice() {
+            for y in b.y0..b.y1 {
+                for x in b.x0..b.x1 {
+                    sum += map[y as usize * FRAME.w as usize + x as usize];
+                    count += 1.0;
+                }
+            }
+        }
+        sum / count
+    };
+    let whole = Support::whole(FRAME);
+    for set in [PatternSet::Moments11, PatternSet::Moments6] {
+        let basis = PatternBasis::new(set);
+        for (rel, noisy) in [(0.05, true), (0.0, false)] {
+            let mut rng = SplitMix64::new(3);
+            let (images, relvars) = readings_of(set, mu, &vec![0.2; n], rel, 1e-4, &mut rng);
+            let imgs: Vec<&[[f32; 3]]> = images.iter().map(|i| i.as_slice()).collect();
+            let rvs: Vec<Option<&[f32]>> = relvars.iter().map(|v| Some(v.as_slice())).collect();
+            let mut err = [0.0f64; 2];
+            let mut fitted = Vec::new();
+            for (i, shrink) in [false, true].into_iter().enumerate() {
+                let opts = FitOptions {
+                    select: true,
+                    shrink,
+                    ..FitOptions::default()
+                };
+                let fits = fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, &opts, n);
+                assert_eq!(fits.len(), n, "{set}: every pixel sees the lobe");
+                for map in &maps {
+                    let truth = 3.0 * 0.2 * mean_over(&lobe, 0.0, map);
+                    for f in &fits {
+                        let e_w = mean_over(&whole, 0.0, map);
+                        let relit: f64 = if f.model == Model::Smooth {
+                            continue;
+                        } else {
+                            let e_s = mean_over(&f.support, f.shear, map);
+                            (0..3)
+                                .map(|c| f.r[c] as f64 * e_s + f.rd[c] as f64 * e_w)
+                                .sum()
+                        };
+                        err[i] += (relit - truth).powi(2);
+                    }
+                }
+                fitted.push(fits);
+            }
+            let (plain, shrunk) = (&fitted[0], &fitted[1]);
+            let moved = plain
+                .iter()
+                .zip(shrunk)
+                .filter(|(a, b)| a.model == Model::Support && b.model == Model::DiffuseSupport)
+                .count();
+            for (a, b) in plain.iter().zip(shrunk) {
+                if a.model == Model::Support && b.model == Model::DiffuseSupport {
+                    assert_eq!(a.support, b.support);
+                    for c in 0..3 {
+                        let total = b.r[c] + b.rd[c];
+                        assert!((total - a.r[c]).abs() <= 1e-6 * a.r[c].abs().max(1e-6));
+                    }
+                }
+            }
+            eprintln!(
+                "{set} noise {rel}: relit RMS without shrinkage {:.4}, with {:.4}; {moved} of {n} shrunk",
+                err[0].sqrt(),
+                err[1].sqrt()
+            );
+            if noisy {
+                assert!(moved > n / 4, "{set}: {moved} shrunk");
+                assert!(err[1] < 0.99 * err[0], "{set}: {err:?}");
+            } else {
+                assert_eq!(moved, 0, "{set}: noise-free supports stay as fitted");
+                assert_eq!(err[0], err[1]);
+            }
+        }
+    }
+}

@@ -51,6 +51,11 @@ struct FitArgs {
     /// (identifiable pattern sets).
     #[arg(long)]
     no_smooth: bool,
+    /// Keep --select's chosen supports as fitted instead of shrinking their
+    /// shape towards the patch by the share the noise explains
+    /// (identifiable pattern sets).
+    #[arg(long)]
+    no_shrink: bool,
     /// Fit each pixel's support jointly with those of its eight neighbours
     /// whose lobe shape agrees with its own within the noise (the fast
     /// method; see docs/fit.md, "Spatial coherence").
@@ -148,6 +153,7 @@ fn options(args: &FitArgs) -> Result<FitOptions> {
         refine: args.refine,
         shear: !args.no_shear,
         smooth: !args.no_smooth,
+        shrink: !args.no_shrink,
         pool: args.pool,
         cp: args.cp,
         ..FitOptions::default()

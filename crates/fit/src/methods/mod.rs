@@ -38,7 +38,10 @@
 //! than the chi-square quantile of `dp` degrees of freedom (for `dp` extra
 //! parameters) wins. Diffuse + support is fitted only where the support
 //! alone leaves more than the `n - p` quantile unexplained; its two terms
-//! sum to the same solid reading as the other models.
+//! sum to the same solid reading as the other models. On identifiable
+//! sets a chosen support is then shrunk towards the whole patch by the
+//! share of its shape deviation that the noise explains (the plug-in
+//! Wiener share, stored as diffuse + support; [`FitOptions::shrink`]).
 //!
 //! Files: `options` (what a fit is asked), `model` (what it gives),
 //! `ctx` (the per-patch tables every method shares), `search` (the

@@ -142,6 +142,17 @@ pub struct FitOptions {
     /// dp` (16 % for one extra parameter), not `z`'s.
     #[serde(default)]
     pub cp: bool,
+    /// With selection and an identifiable set, a chosen support's shape is
+    /// shrunk towards the whole patch by the share of its deviation that
+    /// the noise explains (the plug-in Wiener share, stored as diffuse +
+    /// support with the same solid reading; docs/fit.md, "Shrinking a noisy
+    /// shape"). Noise-free readings keep the support.
+    #[serde(default = "default_shrink")]
+    pub shrink: bool,
+}
+
+fn default_shrink() -> bool {
+    true
 }
 
 fn default_shear() -> bool {
@@ -171,6 +182,7 @@ impl Default for FitOptions {
             smooth: default_smooth(),
             pool: false,
             cp: false,
+            shrink: default_shrink(),
         }
     }
 }

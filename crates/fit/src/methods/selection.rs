@@ -15,7 +15,7 @@ use super::options::{Method, Step};
 use crate::moments::Moments;
 use crate::stats::PatchStats;
 use crate::support::Support;
-use crate::tuning::{DIFFUSE_SHARES, MIN_DIFFUSE_SHARE, TWO_TERM_EXPLAINS};
+use crate::tuning::{DIFFUSE_SHARES, MIN_DIFFUSE_SHARE, SHRINK_MIN_SHARE, TWO_TERM_EXPLAINS};
 
 /// Parameters of the smooth model: the six moments.
 const SMOOTH_PARAMETERS: f64 = 6.0;
@@ -163,6 +163,17 @@ pub(super) fn select(
                 ));
             }
         }
+    }
+    // On an aspect-free set the support's error is mostly the ridge the
+    // readings cannot see, not their noise, and a diffuse share carries a
+    // sun into mirror pixels (vlab noise 0.1, member 2 report9 mirror 1.21
+    // -> 1.55x paper): only where the set identifies the aspect.
+    if winner == 1
+        && fit.model == Model::Support
+        && ctx.opts.shrink
+        && ctx.basis.identifies_aspect()
+    {
+        shrink_towards_diffuse(ctx, d, &mut fit);
     }
     if winner == 0 {
         fit.model = Model::Diffuse;
@@ -317,4 +328,41 @@ pub(super) fn diffuse_plus_support(
         },
         e,
     ))
+}
+
+/// Shrinks the chosen support's shape towards the whole patch's by the
+/// share of its deviation that the noise explains, as the two-term model.
+/// The shape estimate `f = F M / R` (reading space, where `F` whitens the
+/// readings) carries noise of variance `sigma^2 / R^2` in each of its `dof
+/// = rank - 1` coordinates (normalising removes the solid reading's). The
+/// mixture `(1 - l) f + l f_W` (`f_W` the whole patch's) has expected
+/// squared error `(1 - l)^2 dof sigma^2 / R^2 + l^2 |f_true - f_W|^2`,
+/// least at `l = noise / (|f_true - f_W|^2 + noise)`; with the unbiased
+/// estimate `|f - f_W|^2 - noise` of the true deviation that is `l = dof
+/// sigma^2 / (R^2 |f - f_W|^2)`, clipped to `[0, 1]` (the plug-in Wiener
+/// share). The support stays where the closed form put it; its
+/// coefficients become `(1 - l) R`, the diffuse term's `l R`, so the solid
+/// reading is unchanged. Shares under [`SHRINK_MIN_SHARE`] leave the
+/// support as it is.
+fn shrink_towards_diffuse(ctx: &Ctx<'_>, d: &PixelData, fit: &mut PixelFit) {
+    let r = d.m[0];
+    let fw = ctx.f_of(&ctx.whole_m);
+    let deviation: f64 = (0..6).map(|i| (d.fm[i] / r - fw[i]).powi(2)).sum();
+    let dof = ctx.basis.rank as f64 - 1.0;
+    let share = (dof * d.sigma2 / (r * r) / deviation).min(1.0);
+    // A NaN share (no deviation at all) leaves the support too.
+    if share.is_nan() || share < SHRINK_MIN_SHARE {
+        return;
+    }
+    let keep = (1.0 - share) as f32;
+    fit.model = Model::DiffuseSupport;
+    fit.rd = fit.r.map(|c| c * share as f32);
+    fit.r = fit.r.map(|c| c * keep);
+    let ms = fit.support.strips(fit.shear, ctx.frame).moments(ctx.frame);
+    let fs = ctx.f_of(&ms);
+    let e = d.pure
+        + (0..6)
+            .map(|i| (d.fm[i] - r * ((1.0 - share) * fs[i] + share * fw[i])).powi(2))
+            .sum::<f64>();
+    fit.residual = finite(e);
 }
