@@ -184,7 +184,12 @@ pub fn fit_patch_readings(
         .map(|row| {
             let start = row * row_len;
             let end = (start + row_len).min(n_pixels);
-            fit_row_readings(&ctx, images, relvars, start..end, shapes)
+            let row = RowReadings {
+                images,
+                relvars,
+                shapes,
+            };
+            fit_row_readings(&ctx, row, start..end)
         })
         .collect();
     concat_rows(rows)
@@ -232,26 +237,33 @@ fn fit_row(
     out
 }
 
-/// Fits camera pixels `range` straight from their readings: with
-/// selection through the row's statistics ([`fit_row`]), without it by the
-/// fast path of every plain fit. Where the CPU has
-/// AVX2 and FMA it runs a copy compiled for them (the build targets plain
-/// x86-64): wider vectors and single-instruction rounding, the same
-/// arithmetic (Rust never fuses or reorders floating-point operations), so
-/// both copies give the same fits to the last bit.
+/// One row's readings: a pixel slice per pattern, its optional `relvar`,
+/// and the neighbours' shapes where the fit pools them.
+#[derive(Clone, Copy)]
+struct RowReadings<'a> {
+    images: &'a [&'a [[f32; 3]]],
+    relvars: &'a [Option<&'a [f32]>],
+    shapes: Option<&'a ShapeMap>,
+}
+
+/// Fits camera pixels `range` straight from their readings: with selection
+/// through the row's statistics ([`fit_row`]), without it by the fast path
+/// of every plain fit. Where the CPU has AVX2 and FMA it runs a copy
+/// compiled for them (the build targets plain x86-64): wider vectors and
+/// single-instruction rounding, the same arithmetic (Rust never fuses or
+/// reorders floating-point operations), so both copies give the same fits
+/// to the last bit.
 fn fit_row_readings(
     ctx: &Ctx<'_>,
-    images: &[&[[f32; 3]]],
-    relvars: &[Option<&[f32]>],
+    row: RowReadings<'_>,
     range: std::ops::Range<usize>,
-    shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
     #[cfg(target_arch = "x86_64")]
     if wide_vectors() {
         // SAFETY: the CPU has every feature the copy was compiled for.
-        return unsafe { fit_row_readings_avx2(ctx, images, relvars, range, shapes) };
+        return unsafe { fit_row_readings_avx2(ctx, row, range) };
     }
-    fit_row_readings_body(ctx, images, relvars, range, shapes)
+    fit_row_readings_body(ctx, row, range)
 }
 
 /// Whether this CPU runs [`fit_row_readings_avx2`]; `FIT_NO_AVX2` set
@@ -270,22 +282,23 @@ fn wide_vectors() -> bool {
 #[target_feature(enable = "avx2,fma,sse4.1,sse4.2,popcnt,bmi1,bmi2,lzcnt")]
 fn fit_row_readings_avx2(
     ctx: &Ctx<'_>,
-    images: &[&[[f32; 3]]],
-    relvars: &[Option<&[f32]>],
+    row: RowReadings<'_>,
     range: std::ops::Range<usize>,
-    shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
-    fit_row_readings_body(ctx, images, relvars, range, shapes)
+    fit_row_readings_body(ctx, row, range)
 }
 
 #[inline(always)]
 fn fit_row_readings_body(
     ctx: &Ctx<'_>,
-    images: &[&[[f32; 3]]],
-    relvars: &[Option<&[f32]>],
+    row: RowReadings<'_>,
     range: std::ops::Range<usize>,
-    shapes: Option<&ShapeMap>,
 ) -> Vec<PixelFit> {
+    let RowReadings {
+        images,
+        relvars,
+        shapes,
+    } = row;
     if ctx.opts.select {
         let stats = PatchStats::from_images(ctx.basis, images, relvars, range.clone());
         return fit_row(ctx, &stats, 0..range.len(), range.start, shapes);

@@ -802,8 +802,13 @@ fn the_wide_vector_row_loop_fits_exactly_as_the_portable_one() {
             ] {
                 let ctx = Ctx::new(&basis, frame, &opts);
                 // SAFETY: `wide_vectors` said the CPU has the features.
-                let wide = unsafe { fit_row_readings_avx2(&ctx, &imgs, &rvs, 0..n, None) };
-                let portable = fit_row_readings_body(&ctx, &imgs, &rvs, 0..n, None);
+                let row = RowReadings {
+                    images: &imgs,
+                    relvars: &rvs,
+                    shapes: None,
+                };
+                let wide = unsafe { fit_row_readings_avx2(&ctx, row, 0..n) };
+                let portable = fit_row_readings_body(&ctx, row, 0..n);
                 assert!(wide.len() > n / 2, "{set}: {} fits", wide.len());
                 if opts.select {
                     assert!(
