@@ -77,16 +77,26 @@ fn readings_of(
 }
 
 fn fit(set: PatternSet, images: &[Vec<[f32; 3]>], relvars: &[Vec<f32>], z: f64) -> Vec<PixelFit> {
-    let basis = PatternBasis::new(set);
     let opts = FitOptions {
         select: true,
         z,
         ..FitOptions::default()
     };
+    fit_with(set, images, relvars, &opts)
+}
+
+/// The readings of one camera row fitted with `opts`.
+fn fit_with(
+    set: PatternSet,
+    images: &[Vec<[f32; 3]>],
+    relvars: &[Vec<f32>],
+    opts: &FitOptions,
+) -> Vec<PixelFit> {
+    let basis = PatternBasis::new(set);
     let imgs: Vec<&[[f32; 3]]> = images.iter().map(|i| i.as_slice()).collect();
     let rvs: Vec<Option<&[f32]>> = relvars.iter().map(|v| Some(v.as_slice())).collect();
     let width = images[0].len();
-    fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, &opts, width)
+    fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, opts, width)
 }
 
 /// `1 - Phi(z)`, by the test's own Abramowitz-Stegun 26.2.17 (error under
@@ -285,9 +295,6 @@ fn choosing_by_prediction_error_relights_noisy_lobes_closer() {
     for set in [PatternSet::Moments11, PatternSet::Report9] {
         let mut rng = SplitMix64::new(7);
         let (images, relvars) = readings_of(set, mu, &vec![r; n], 0.0, 0.02, &mut rng);
-        let imgs: Vec<&[[f32; 3]]> = images.iter().map(|i| i.as_slice()).collect();
-        let rvs: Vec<Option<&[f32]>> = relvars.iter().map(|v| Some(v.as_slice())).collect();
-        let basis = PatternBasis::new(set);
         let mut rms = [0.0; 2];
         let mut lobes = [0usize; 2];
         for (i, cp) in [false, true].into_iter().enumerate() {
@@ -296,7 +303,7 @@ fn choosing_by_prediction_error_relights_noisy_lobes_closer() {
                 cp,
                 ..FitOptions::default()
             };
-            let fits = fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, &opts, n);
+            let fits = fit_with(set, &images, &relvars, &opts);
             let mut sq = (n - fits.len()) as f64 * truth * truth;
             for f in &fits {
                 sq += (relit_energy(std::slice::from_ref(f), g) - truth).powi(2);
@@ -329,7 +336,7 @@ fn shrinking_noisy_shapes_towards_the_patch_relights_them_closer() {
     };
     let mu = lobe.moments(FRAME).0;
     let n = 3000usize;
-    // Maps over the patch: a sky sloping across it and a 3x3-pixel sun, at
+    // Maps over the patch: a sky sloping across it and a 5x5-pixel sun, at
     // a few places inside and beside the lobe.
     let maps: Vec<Vec<f64>> = [(3, 3), (10, 8), (14, 11), (22, 6), (28, 20)]
         .iter()
@@ -357,12 +364,9 @@ fn shrinking_noisy_shapes_towards_the_patch_relights_them_closer() {
     };
     let whole = Support::whole(FRAME);
     for set in [PatternSet::Moments11, PatternSet::Moments6] {
-        let basis = PatternBasis::new(set);
         for (rel, noisy) in [(0.05, true), (0.0, false)] {
             let mut rng = SplitMix64::new(3);
             let (images, relvars) = readings_of(set, mu, &vec![0.2; n], rel, 1e-4, &mut rng);
-            let imgs: Vec<&[[f32; 3]]> = images.iter().map(|i| i.as_slice()).collect();
-            let rvs: Vec<Option<&[f32]>> = relvars.iter().map(|v| Some(v.as_slice())).collect();
             let mut err = [0.0f64; 2];
             let mut fitted = Vec::new();
             for (i, shrink) in [false, true].into_iter().enumerate() {
@@ -371,20 +375,19 @@ fn shrinking_noisy_shapes_towards_the_patch_relights_them_closer() {
                     shrink,
                     ..FitOptions::default()
                 };
-                let fits = fit::fit_patch_readings(&imgs, &rvs, &basis, FRAME, &opts, n);
+                let fits = fit_with(set, &images, &relvars, &opts);
                 assert_eq!(fits.len(), n, "{set}: every pixel sees the lobe");
+                // (A compact lobe: no pixel takes the smooth weight, whose
+                // relit value this test does not evaluate.)
+                assert!(fits.iter().all(|f| f.model != Model::Smooth), "{set}");
                 for map in &maps {
                     let truth = 3.0 * 0.2 * mean_over(&lobe, 0.0, map);
+                    let e_w = mean_over(&whole, 0.0, map);
                     for f in &fits {
-                        let e_w = mean_over(&whole, 0.0, map);
-                        let relit: f64 = if f.model == Model::Smooth {
-                            continue;
-                        } else {
-                            let e_s = mean_over(&f.support, f.shear, map);
-                            (0..3)
-                                .map(|c| f.r[c] as f64 * e_s + f.rd[c] as f64 * e_w)
-                                .sum()
-                        };
+                        let e_s = mean_over(&f.support, f.shear, map);
+                        let relit: f64 = (0..3)
+                            .map(|c| f.r[c] as f64 * e_s + f.rd[c] as f64 * e_w)
+                            .sum();
                         err[i] += (relit - truth).powi(2);
                     }
                 }
