@@ -164,15 +164,7 @@ pub(super) fn select(
             }
         }
     }
-    // On an aspect-free set the support's error is mostly the ridge the
-    // readings cannot see, not their noise, and a diffuse share carries a
-    // sun into mirror pixels (vlab noise 0.1, member 2 report9 mirror 1.21
-    // -> 1.55x paper): only where the set identifies the aspect.
-    if winner == 1
-        && fit.model == Model::Support
-        && ctx.opts.shrink
-        && ctx.basis.identifies_aspect()
-    {
+    if winner == 1 {
         shrink_towards_diffuse(ctx, d, &mut fit);
     }
     if winner == 0 {
@@ -344,7 +336,16 @@ pub(super) fn diffuse_plus_support(
 /// coefficients become `(1 - l) R`, the diffuse term's `l R`, so the solid
 /// reading is unchanged. Shares under [`SHRINK_MIN_SHARE`] leave the
 /// support as it is.
+///
+/// Only with [`FitOptions::shrink`](super::FitOptions::shrink), on a
+/// support model, where the set identifies the aspect: on an aspect-free
+/// set the support's error is mostly the ridge the readings cannot see,
+/// not their noise, and a diffuse share carries a sun into mirror pixels
+/// (vlab noise 0.1, member 2 report9 mirror 1.21 -> 1.55x paper).
 fn shrink_towards_diffuse(ctx: &Ctx<'_>, d: &PixelData, fit: &mut PixelFit) {
+    if !(fit.model == Model::Support && ctx.opts.shrink && ctx.basis.identifies_aspect()) {
+        return;
+    }
     let r = d.m[0];
     let fw = ctx.f_of(&ctx.whole_m);
     let deviation: f64 = (0..6).map(|i| (d.fm[i] / r - fw[i]).powi(2)).sum();
