@@ -183,6 +183,9 @@ fn main() {
         println!("|---|---|{}", "---|".repeat(shown.len()));
         // (label, map, material) -> relative RMSE, for the acceptance checks.
         let mut per_map: BTreeMap<(String, usize, Material), f64> = BTreeMap::new();
+        // (label, map) -> relative RMSE over the objects and the floor (every
+        // class but monitor and background, pooled): the measure.
+        let mut scene_map: Vec<(String, Vec<f64>)> = Vec::new();
         // (label, per class: relit sum, truth sum), for the energy table.
         let mut energy: Vec<(String, ClassSums)> = Vec::new();
         let mut shares: Vec<(String, fit::Histogram)> = Vec::new();
@@ -311,6 +314,7 @@ fn main() {
             for (mi, ((_, map), truths)) in maps.iter().zip(&truths).enumerate() {
                 // Per class: mean over the turns of the squared relative error.
                 let mut this_map: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
+                let mut scene_rel2 = 0.0;
                 for (&rot, truth) in rotations.iter().zip(truths) {
                     let img = fit::relight::relight_layouts(&layouts, &cube, map, rot, 1.0)
                         .expect("relight");
@@ -326,12 +330,22 @@ fn main() {
                             s.1 += b[c] as f64;
                         }
                     }
+                    let (num, den) = per
+                        .iter()
+                        .filter(|(m, _)| !matches!(m, Material::Monitor | Material::Background))
+                        .fold((0.0, 0.0), |a, (_, e)| (a.0 + e.0, a.1 + e.1));
+                    scene_rel2 += if den > 0.0 { num / den } else { num };
                     for (m, (num, den)) in per {
                         let rel2 = if den > 0.0 { num / den } else { num };
                         let e = this_map.entry(m).or_default();
                         e.0 += rel2;
                         e.1 += 1.0;
                     }
+                }
+                let scene = (scene_rel2 / rotations.len() as f64).sqrt();
+                match scene_map.iter_mut().find(|(l, _)| *l == label) {
+                    Some((_, v)) => v.push(scene),
+                    None => scene_map.push((label.clone(), vec![scene])),
                 }
                 for (m, (sum, n)) in this_map {
                     let rel = (sum / n).sqrt();
@@ -355,6 +369,7 @@ fn main() {
             energy.push((label, sums));
         }
         print_energy(&energy, &shown);
+        print_scene_per_map(&scene_map, &maps);
         print_shares(&shares);
         print_summary(set, &per_map, maps.len(), &shown);
         // The acceptance, map by map: fast (and fast + select) against paper
@@ -419,6 +434,30 @@ fn print_summary(
         }
     }
     println!("\nsummary {set} fast+select/paper: n {n} sum_log {sum_log:.6} worst {worst:.4}");
+}
+
+/// Per map, the relative RMS error over the objects and the floor (the
+/// pixels of every class but monitor and background, pooled; RMS over the
+/// turns), and each method's ratio to paper's under that map.
+fn print_scene_per_map(scene_map: &[(String, Vec<f64>)], maps: &[(&str, hemi::EnvMap)]) {
+    println!("\nrelit error over the objects and the floor, per map (ratio to paper):\n");
+    println!(
+        "| method | {} |",
+        maps.iter().map(|m| m.0).collect::<Vec<_>>().join(" | ")
+    );
+    println!("|---|{}", "---|".repeat(maps.len()));
+    let paper = scene_map.iter().find(|(l, _)| l == "paper").map(|(_, v)| v);
+    for (label, errs) in scene_map {
+        let cells: Vec<String> = errs
+            .iter()
+            .enumerate()
+            .map(|(mi, e)| match paper.and_then(|p| p.get(mi)) {
+                Some(&p) if p > 0.0 => format!("{e:.4} ({:.3})", e / p),
+                _ => format!("{e:.4}"),
+            })
+            .collect();
+        println!("| {label} | {} |", cells.join(" | "));
+    }
 }
 
 /// Per class: the relit image's sum and the truth's.
