@@ -185,7 +185,8 @@ fn main() {
         let mut per_map: BTreeMap<(String, usize, Material), f64> = BTreeMap::new();
         // (label, map) -> relative RMSE over the objects and the floor (every
         // class but monitor and background, pooled): the measure.
-        let mut scene_map: Vec<(String, Vec<f64>)> = Vec::new();
+        // With it, per map, each class's share of that pooled squared error.
+        let mut scene_map: Vec<SceneErrors> = Vec::new();
         // (label, per class: relit sum, truth sum), for the energy table.
         let mut energy: Vec<(String, ClassSums)> = Vec::new();
         let mut shares: Vec<(String, fit::Histogram)> = Vec::new();
@@ -315,6 +316,7 @@ fn main() {
                 // Per class: mean over the turns of the squared relative error.
                 let mut this_map: BTreeMap<Material, (f64, f64)> = BTreeMap::new();
                 let mut scene_rel2 = 0.0;
+                let mut class_rel2: BTreeMap<Material, f64> = BTreeMap::new();
                 for (&rot, truth) in rotations.iter().zip(truths) {
                     let img = fit::relight::relight_layouts(&layouts, &cube, map, rot, 1.0)
                         .expect("relight");
@@ -335,6 +337,11 @@ fn main() {
                         .filter(|(m, _)| !matches!(m, Material::Monitor | Material::Background))
                         .fold((0.0, 0.0), |a, (_, e)| (a.0 + e.0, a.1 + e.1));
                     scene_rel2 += if den > 0.0 { num / den } else { num };
+                    for (m, e) in &per {
+                        if den > 0.0 && !matches!(m, Material::Monitor | Material::Background) {
+                            *class_rel2.entry(*m).or_default() += e.0 / den;
+                        }
+                    }
                     for (m, (num, den)) in per {
                         let rel2 = if den > 0.0 { num / den } else { num };
                         let e = this_map.entry(m).or_default();
@@ -343,9 +350,22 @@ fn main() {
                     }
                 }
                 let scene = (scene_rel2 / rotations.len() as f64).sqrt();
+                let shares: BTreeMap<Material, f64> = class_rel2
+                    .into_iter()
+                    .map(|(m, e)| {
+                        (
+                            m,
+                            if scene_rel2 > 0.0 {
+                                e / scene_rel2
+                            } else {
+                                0.0
+                            },
+                        )
+                    })
+                    .collect();
                 match scene_map.iter_mut().find(|(l, _)| *l == label) {
-                    Some((_, v)) => v.push(scene),
-                    None => scene_map.push((label.clone(), vec![scene])),
+                    Some((_, v)) => v.push((scene, shares)),
+                    None => scene_map.push((label.clone(), vec![(scene, shares)])),
                 }
                 for (m, (sum, n)) in this_map {
                     let rel = (sum / n).sqrt();
@@ -439,7 +459,7 @@ fn print_summary(
 /// Per map, the relative RMS error over the objects and the floor (the
 /// pixels of every class but monitor and background, pooled; RMS over the
 /// turns), and each method's ratio to paper's under that map.
-fn print_scene_per_map(scene_map: &[(String, Vec<f64>)], maps: &[(&str, hemi::EnvMap)]) {
+fn print_scene_per_map(scene_map: &[SceneErrors], maps: &[(&str, hemi::EnvMap)]) {
     println!("\nrelit error over the objects and the floor, per map (ratio to paper):\n");
     println!(
         "| method | {} |",
@@ -451,14 +471,46 @@ fn print_scene_per_map(scene_map: &[(String, Vec<f64>)], maps: &[(&str, hemi::En
         let cells: Vec<String> = errs
             .iter()
             .enumerate()
-            .map(|(mi, e)| match paper.and_then(|p| p.get(mi)) {
-                Some(&p) if p > 0.0 => format!("{e:.4} ({:.3})", e / p),
+            .map(|(mi, (e, _))| match paper.and_then(|p| p.get(mi)) {
+                Some(&(p, _)) if p > 0.0 => format!("{e:.4} ({:.3})", e / p),
                 _ => format!("{e:.4}"),
             })
             .collect();
         println!("| {label} | {} |", cells.join(" | "));
     }
+    // Where that error comes from: each class's share of the pooled
+    // squared error, for paper and fast + select.
+    let classes: Vec<Material> = Material::ALL
+        .into_iter()
+        .filter(|m| !matches!(m, Material::Monitor | Material::Background))
+        .collect();
+    println!("\nshare of that squared error per class:\n");
+    println!(
+        "| method | map | {} |",
+        classes
+            .iter()
+            .map(|m| m.name())
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    println!("|---|---|{}", "---|".repeat(classes.len()));
+    for (label, errs) in scene_map
+        .iter()
+        .filter(|(l, _)| l == "paper" || l == "fast+select")
+    {
+        for ((name, _), (_, shares)) in maps.iter().zip(errs) {
+            let cells: Vec<String> = classes
+                .iter()
+                .map(|m| shares.get(m).map_or("-".into(), |v| format!("{v:.3}")))
+                .collect();
+            println!("| {label} | {name} | {} |", cells.join(" | "));
+        }
+    }
 }
+
+/// Per method: per map, the relative RMS error over the objects and the
+/// floor pooled, and each class's share of its squared error.
+type SceneErrors = (String, Vec<(f64, BTreeMap<Material, f64>)>);
 
 /// Per class: the relit image's sum and the truth's.
 type ClassSums = BTreeMap<Material, (f64, f64)>;

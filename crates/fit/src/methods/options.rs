@@ -146,7 +146,7 @@ pub struct FitOptions {
     /// shrunk towards the whole patch by the share of its deviation that
     /// the noise explains (the plug-in Wiener share, stored as diffuse +
     /// support with the same solid reading; docs/fit.md, "Shrinking a noisy
-    /// shape"). Noise-free readings keep the support.
+    /// shape"). Readings whose only noise is the floor keep the support.
     #[serde(default = "default_shrink")]
     pub shrink: bool,
 }
