@@ -34,6 +34,8 @@ pub(super) struct Ctx<'a> {
     pub(super) opts: &'a FitOptions,
     pub(super) whole: Support,
     pub(super) whole_m: Moments,
+    /// `F` times the whole patch's moments (its shape in reading space).
+    pub(super) whole_f: [f64; 6],
     /// Per axis (u, then v): `sum_{i < n} (i + 1/2)^2 / len^2` for
     /// `n = 0..=len`, so a support's moments need no division.
     pub(super) sq_u: Vec<f64>,
@@ -233,12 +235,13 @@ impl Ctx<'_> {
 impl<'a> Ctx<'a> {
     pub(super) fn new(basis: &'a PatternBasis, frame: PatchFrame, opts: &'a FitOptions) -> Ctx<'a> {
         let whole = Support::whole(frame);
-        Ctx {
+        let mut ctx = Ctx {
             basis,
             frame,
             opts,
             whole,
             whole_m: whole.moments(frame),
+            whole_f: [0.0; 6],
             sq_u: axis_sq_table(frame.w),
             sq_v: axis_sq_table(frame.h),
             recip: (0..=frame.w.max(frame.h))
@@ -266,7 +269,9 @@ impl<'a> Ctx<'a> {
             smooth: (opts.select && opts.smooth && basis.identifies_aspect())
                 .then(|| SmoothFrame::new(frame))
                 .flatten(),
-        }
+        };
+        ctx.whole_f = ctx.f_of(&ctx.whole_m);
+        ctx
     }
 }
 

@@ -27,9 +27,19 @@ impl Ctx<'_> {
     /// support models use), so the split moves light between the terms but
     /// never changes its total: `r_support = <F M - R_c f_w, f_s - f_w> /
     /// |f_s - f_w|^2`, clamped to `[0, R_c]`.
+    /// The error of luminance coefficients `a` on a support of moments `ms`
+    /// and `b` on the whole patch.
+    fn two_term_error(&self, d: &PixelData, a: f64, ms: &Moments, b: f64) -> f64 {
+        let fs = self.f_of(ms);
+        d.pure
+            + (0..6)
+                .map(|i| (d.fm[i] - a * fs[i] - b * self.whole_f[i]).powi(2))
+                .sum::<f64>()
+    }
+
     pub(super) fn two_term(&self, mc: &[Moments; 3], ms: &Moments) -> ([f32; 3], [f32; 3]) {
         let fs = self.f_of(ms);
-        let fw = self.f_of(&self.whole_m);
+        let fw = self.whole_f;
         let diff: [f64; 6] = std::array::from_fn(|i| fs[i] - fw[i]);
         let dd: f64 = diff.iter().map(|x| x * x).sum();
         let mut rs = [0.0f32; 3];
@@ -293,8 +303,6 @@ pub(super) fn diffuse_plus_support(
     let mc = ctx.channel_moments(stats, p);
     let (rs, rd) = ctx.two_term(&mc, &ms);
     let mean = |v: [f32; 3]| (v[0] as f64 + v[1] as f64 + v[2] as f64) / 3.0;
-    let fs = ctx.f_of(&ms);
-    let fw = ctx.f_of(&ctx.whole_m);
     let (a, b) = (mean(rs), mean(rd));
     // A diffuse term of a few percent is the rectangle's shape error, not a
     // diffuse surface; spread over the patch it would carry a sun into a
@@ -302,10 +310,7 @@ pub(super) fn diffuse_plus_support(
     if b.is_nan() || b < MIN_DIFFUSE_SHARE * (a + b) {
         return None;
     }
-    let e = d.pure
-        + (0..6)
-            .map(|i| (d.fm[i] - a * fs[i] - b * fw[i]).powi(2))
-            .sum::<f64>();
+    let e = ctx.two_term_error(d, a, &ms, b);
     Some((
         PixelFit {
             pixel,
@@ -347,8 +352,7 @@ fn shrink_towards_diffuse(ctx: &Ctx<'_>, d: &PixelData, fit: &mut PixelFit) {
         return;
     }
     let r = d.m[0];
-    let fw = ctx.f_of(&ctx.whole_m);
-    let deviation: f64 = (0..6).map(|i| (d.fm[i] / r - fw[i]).powi(2)).sum();
+    let deviation: f64 = (0..6).map(|i| (d.fm[i] / r - ctx.whole_f[i]).powi(2)).sum();
     let dof = ctx.basis.rank as f64 - 1.0;
     let share = (dof * d.sigma2 / (r * r) / deviation).min(1.0);
     // A NaN share (no deviation at all) leaves the support too.
@@ -360,10 +364,5 @@ fn shrink_towards_diffuse(ctx: &Ctx<'_>, d: &PixelData, fit: &mut PixelFit) {
     fit.rd = fit.r.map(|c| c * share as f32);
     fit.r = fit.r.map(|c| c * keep);
     let ms = fit.support.strips(fit.shear, ctx.frame).moments(ctx.frame);
-    let fs = ctx.f_of(&ms);
-    let e = d.pure
-        + (0..6)
-            .map(|i| (d.fm[i] - r * ((1.0 - share) * fs[i] + share * fw[i])).powi(2))
-            .sum::<f64>();
-    fit.residual = finite(e);
+    fit.residual = finite(ctx.two_term_error(d, r * (1.0 - share), &ms, r * share));
 }
