@@ -178,18 +178,17 @@ pub fn fit_patch_readings(
             ShapeSample::of(&ctx.pixel_data_readings(images, relvars, p).0)
         })
     });
-    let shapes = shapes.as_ref();
+    let readings = RowReadings {
+        images,
+        relvars,
+        shapes: shapes.as_ref(),
+    };
     let rows: Vec<Vec<PixelFit>> = (0..n_rows)
         .into_par_iter()
         .map(|row| {
             let start = row * row_len;
             let end = (start + row_len).min(n_pixels);
-            let row = RowReadings {
-                images,
-                relvars,
-                shapes,
-            };
-            fit_row_readings(&ctx, row, start..end)
+            fit_row_readings(&ctx, readings, start..end)
         })
         .collect();
     concat_rows(rows)
