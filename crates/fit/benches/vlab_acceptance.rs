@@ -332,15 +332,16 @@ fn main() {
                             s.1 += b[c] as f64;
                         }
                     }
-                    let (num, den) = per
+                    // Each object or floor class's squared error over the
+                    // objects' and floor's squared truth.
+                    let objects = per
                         .iter()
-                        .filter(|(m, _)| !matches!(m, Material::Monitor | Material::Background))
-                        .fold((0.0, 0.0), |a, (_, e)| (a.0 + e.0, a.1 + e.1));
-                    scene_rel2 += if den > 0.0 { num / den } else { num };
-                    for (m, e) in &per {
-                        if den > 0.0 && !matches!(m, Material::Monitor | Material::Background) {
-                            *class_rel2.entry(*m).or_default() += e.0 / den;
-                        }
+                        .filter(|(m, _)| !matches!(m, Material::Monitor | Material::Background));
+                    let den: f64 = objects.clone().map(|(_, e)| e.1).sum();
+                    for (m, e) in objects {
+                        let rel2 = if den > 0.0 { e.0 / den } else { e.0 };
+                        *class_rel2.entry(*m).or_default() += rel2;
+                        scene_rel2 += rel2;
                     }
                     for (m, (num, den)) in per {
                         let rel2 = if den > 0.0 { num / den } else { num };
