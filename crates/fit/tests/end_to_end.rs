@@ -55,6 +55,25 @@ fn fit_side_cli(
     o
 }
 
+/// `fit side ... ARGS` as printed in docs/fit.md, which must give the
+/// field the library fits with `opts`; returns that field.
+fn cli_field_as_library(
+    exe: &str,
+    dataset: &hemi::DatasetReader,
+    args: &[&str],
+    opts: &FitOptions,
+    out: &std::path::Path,
+) -> ReflectanceField {
+    fit_side_cli(exe, dataset.dir(), args, out);
+    let field = ReflectanceField::load(out).unwrap();
+    assert_eq!(
+        field.patches,
+        fit::fit_side(dataset, Side::Back, opts).unwrap().patches,
+        "{args:?}"
+    );
+    field
+}
+
 #[test]
 fn dataset_fit_resume_relight() {
     let dir = tempfile::tempdir().unwrap();
@@ -90,20 +109,18 @@ fn dataset_fit_resume_relight() {
     };
     let lib = fit::fit_side(&dataset, Side::Back, &opts).unwrap();
     assert_eq!(lib.patches, from_cli.patches);
-    // `--no-smooth` as printed in docs/fit.md: the library's `smooth: false`,
-    // and no smooth weight in the field where the default has some.
-    let plain = dir.path().join("no-smooth.rf");
-    fit_side_cli(exe, &data, &["--select", "--no-smooth"], &plain);
+    // `--no-smooth`: the library's `smooth: false`, and no smooth weight in
+    // the field where the default has some.
     let no_smooth = FitOptions {
         smooth: false,
         ..opts.clone()
     };
-    let plain = ReflectanceField::load(&plain).unwrap();
-    assert_eq!(
-        plain.patches,
-        fit::fit_side(&dataset, Side::Back, &no_smooth)
-            .unwrap()
-            .patches
+    let plain = cli_field_as_library(
+        exe,
+        &dataset,
+        &["--select", "--no-smooth"],
+        &no_smooth,
+        &dir.path().join("no-smooth.rf"),
     );
     assert_eq!(plain.header.histogram.smooth, 0);
     assert!(
@@ -111,18 +128,18 @@ fn dataset_fit_resume_relight() {
         "{}",
         from_cli.header.histogram
     );
-    // `--pool` as printed in docs/fit.md: the library's `pool: true`, which
-    // moves some supports on this noisy scene's shared lobes.
-    let pooled = dir.path().join("pool.rf");
-    fit_side_cli(exe, &data, &["--pool"], &pooled);
+    // `--pool`: the library's `pool: true`, which moves some supports on
+    // this noisy scene's shared lobes.
     let pool = FitOptions {
         pool: true,
         ..FitOptions::default()
     };
-    let pooled = ReflectanceField::load(&pooled).unwrap();
-    assert_eq!(
-        pooled.patches,
-        fit::fit_side(&dataset, Side::Back, &pool).unwrap().patches
+    let pooled = cli_field_as_library(
+        exe,
+        &dataset,
+        &["--pool"],
+        &pool,
+        &dir.path().join("pool.rf"),
     );
     assert_ne!(
         pooled.patches,
@@ -130,35 +147,33 @@ fn dataset_fit_resume_relight() {
             .unwrap()
             .patches
     );
-    // `--select --cp` as printed in docs/fit.md: the library's `cp: true`,
-    // which keeps some of this noisy scene's lobes the nested test drops.
-    let by_cp = dir.path().join("cp.rf");
-    fit_side_cli(exe, &data, &["--select", "--cp"], &by_cp);
+    // `--select --cp`: the library's `cp: true`, which keeps some of this
+    // noisy scene's lobes the nested test drops.
     let cp = FitOptions {
         cp: true,
         ..opts.clone()
     };
-    let by_cp = ReflectanceField::load(&by_cp).unwrap();
-    assert_eq!(
-        by_cp.patches,
-        fit::fit_side(&dataset, Side::Back, &cp).unwrap().patches
+    let by_cp = cli_field_as_library(
+        exe,
+        &dataset,
+        &["--select", "--cp"],
+        &cp,
+        &dir.path().join("cp.rf"),
     );
     // (`lib` is the default `--select`'s field.)
     assert_ne!(by_cp.patches, lib.patches);
-    // `--select --no-shrink` as printed in docs/fit.md: the library's
-    // `shrink: false`, whose supports this noisy scene's default shrinks.
-    let unshrunk = dir.path().join("no-shrink.rf");
-    fit_side_cli(exe, &data, &["--select", "--no-shrink"], &unshrunk);
+    // `--select --no-shrink`: the library's `shrink: false`, whose supports
+    // this noisy scene's default shrinks.
     let no_shrink = FitOptions {
         shrink: false,
         ..opts.clone()
     };
-    let unshrunk = ReflectanceField::load(&unshrunk).unwrap();
-    assert_eq!(
-        unshrunk.patches,
-        fit::fit_side(&dataset, Side::Back, &no_shrink)
-            .unwrap()
-            .patches
+    let unshrunk = cli_field_as_library(
+        exe,
+        &dataset,
+        &["--select", "--no-shrink"],
+        &no_shrink,
+        &dir.path().join("no-shrink.rf"),
     );
     assert_ne!(unshrunk.patches, lib.patches);
 
