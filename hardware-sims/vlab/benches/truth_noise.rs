@@ -6,7 +6,8 @@
 //! the floor) shows here, in the truth itself.
 //!
 //! `cargo bench -p vlab --bench truth_noise -- [--width 160 --height 120]
-//! [--monitor 64x48] [--samples S --specular-samples S --bounce-samples S]`;
+//! [--monitor 64x48] [--samples S --specular-samples S --bounce-samples S]
+//! [--caustic-rays R]`;
 //! the defaults are the demo's (160x120, 64x48 monitors, the quick
 //! transport).
 
@@ -59,6 +60,9 @@ fn main() {
     if let Some(s) = arg(&args, "--bounce-samples") {
         opts.bounce_samples = s;
     }
+    if let Some(s) = arg(&args, "--caustic-rays") {
+        opts.caustic_rays = s;
+    }
     let mut cube = Hemicube::default().with_monitor_resolution(mw, mh);
     cube.camera.width = width;
     cube.camera.height = height;
@@ -83,8 +87,8 @@ fn main() {
         transports.push(t);
     }
     println!(
-        "camera {width}x{height}, monitors {mw}x{mh}, samples {} / specular {} / bounce {}",
-        opts.samples, opts.specular_samples, opts.bounce_samples
+        "camera {width}x{height}, monitors {mw}x{mh}, samples {} / specular {} / bounce {} / caustic rays {}",
+        opts.samples, opts.specular_samples, opts.bounce_samples, opts.caustic_rays
     );
     let materials = transports[0].materials().to_vec();
     // The scene's classes: every material but the monitors and the dark.
@@ -114,6 +118,34 @@ fn main() {
                     100.0 * rel_diff(&a, &b, &|i| materials[i] == m)
                 );
             }
+        }
+        println!();
+    }
+    // Where the scene's difference comes from: each class's share of the
+    // summed squared difference, per map.
+    println!();
+    print!("| map (share of the squared difference) |");
+    for m in &classes {
+        print!(" {} |", m.name());
+    }
+    println!();
+    println!("|---|{}", "---|".repeat(classes.len()));
+    for name in vlab::envmaps::NAMES {
+        let env = vlab::envmaps::by_name(name, 256, 128).expect("map");
+        let a = transports[0].ground_truth(&env, 0.0, 1.0).expect("truth");
+        let b = transports[1].ground_truth(&env, 0.0, 1.0).expect("truth");
+        let mut per_class = vec![0.0f64; classes.len()];
+        for (i, (p, q)) in a.data.iter().zip(&b.data).enumerate() {
+            if let Some(k) = classes.iter().position(|&m| m == materials[i]) {
+                per_class[k] += (0..3)
+                    .map(|c| (f64::from(p[c]) - f64::from(q[c])).powi(2))
+                    .sum::<f64>();
+            }
+        }
+        let total: f64 = per_class.iter().sum::<f64>().max(1e-300);
+        print!("| {name} |");
+        for v in per_class {
+            print!(" {:.0} % |", 100.0 * v / total);
         }
         println!();
     }

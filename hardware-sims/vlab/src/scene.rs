@@ -14,6 +14,18 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 use std::path::Path;
 
+/// A sphere holding a metal or glass object, for aiming rays at it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpecularBound {
+    /// Centre, metres.
+    pub center: DVec3,
+    /// Radius, metres.
+    pub radius: f64,
+    /// Rough metal (at least [`MIRROR_ROUGHNESS`]): its light is spread,
+    /// and found by next-event estimation where a ray meets it.
+    pub rough: bool,
+}
+
 /// How a surface scatters light.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "lowercase", deny_unknown_fields)]
@@ -449,6 +461,35 @@ impl Scene {
         (p.x.abs() <= h && p.z.abs() <= h).then_some(t)
     }
 
+    /// Bounding spheres (centre, radius) of the metal and glass objects,
+    /// the ones that throw caustics.
+    pub fn specular_bounds(&self) -> Vec<SpecularBound> {
+        self.objects
+            .iter()
+            .filter_map(|o| {
+                let rough = match o.bsdf {
+                    Bsdf::Metal { roughness, .. } => roughness >= MIRROR_ROUGHNESS,
+                    Bsdf::Glass { .. } => false,
+                    Bsdf::Lambert { .. } => return None,
+                };
+                let (center, radius) = match &o.shape {
+                    Shape::Sphere { center, radius } => (DVec3::from_array(*center), *radius),
+                    Shape::Box {
+                        center, half_size, ..
+                    } => (
+                        DVec3::from_array(*center),
+                        DVec3::from_array(*half_size).length(),
+                    ),
+                };
+                Some(SpecularBound {
+                    center,
+                    radius,
+                    rough,
+                })
+            })
+            .collect()
+    }
+
     /// The surface behaviour at `hit`.
     pub fn surface(&self, hit: &Hit) -> Surface {
         match hit.object {
@@ -643,6 +684,65 @@ pub fn sample_glass(dir: DVec3, normal: DVec3, ior: f64, tint: [f64; 3], rng: &m
     }
 }
 
+/// Both branches of a smooth glass surface at once: the reflection with
+/// weight `R` and the refraction with weight `(1 - R) tint` (zero under
+/// total internal reflection). Following both instead of choosing one in
+/// proportion to `R` ([`sample_glass`]) removes the choice's noise.
+pub fn split_glass(dir: DVec3, normal: DVec3, ior: f64, tint: [f64; 3]) -> [Scatter; 2] {
+    let entering = dir.dot(normal) < 0.0;
+    let n = if entering { normal } else { -normal };
+    let eta = if entering { 1.0 / ior } else { ior };
+    let cos_i = (-dir.dot(n)).clamp(0.0, 1.0);
+    let r = fresnel_dielectric(cos_i, eta);
+    let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
+    let cos_t = (1.0 - sin2_t).max(0.0).sqrt();
+    [
+        Scatter {
+            dir: (dir + n * (2.0 * cos_i)).normalize(),
+            weight: DVec3::splat(r),
+        },
+        Scatter {
+            dir: (dir * eta + n * (eta * cos_i - cos_t)).normalize(),
+            weight: DVec3::from_array(tint) * (1.0 - r),
+        },
+    ]
+}
+
+/// The GGX metal lobe evaluated for light leaving along `l` towards a
+/// viewer along `v` (both unit, pointing away from the surface):
+/// `(f cos_l, pdf)`, the BRDF times the cosine at `l` per channel, and the
+/// solid-angle density with which [`sample_metal`] draws `l`. `None` where
+/// either direction is below the surface or the half vector faces away.
+pub fn eval_metal(
+    v: DVec3,
+    l: DVec3,
+    normal: DVec3,
+    f0: [f64; 3],
+    alpha: f64,
+) -> Option<(DVec3, f64)> {
+    let n = if normal.dot(v) >= 0.0 {
+        normal
+    } else {
+        -normal
+    };
+    let (n_v, n_l) = (n.dot(v).max(1e-9), n.dot(l));
+    if n_l <= 0.0 {
+        return None;
+    }
+    let h = (v + l).normalize();
+    let (v_h, cos_h) = (v.dot(h), n.dot(h));
+    if v_h <= 0.0 || cos_h <= 0.0 {
+        return None;
+    }
+    let a2 = alpha * alpha;
+    let t = cos_h * cos_h * (a2 - 1.0) + 1.0;
+    let d = a2 / (PI * t * t);
+    let g = smith_g1(alpha, n_v) * smith_g1(alpha, n_l);
+    let schlick = (1.0 - v_h).powi(5);
+    let f = DVec3::from_array(f0.map(|c| c + (1.0 - c) * schlick));
+    Some((f * (d * g / (4.0 * n_v)), d * cos_h / (4.0 * v_h)))
+}
+
 /// Lambertian BRDF value `albedo / pi`.
 pub fn lambert_brdf(albedo: [f64; 3]) -> DVec3 {
     DVec3::from_array(albedo) / PI
@@ -704,6 +804,75 @@ mod tests {
         assert_eq!(s.surface(&hit).albedo(), Some([0.16, 0.55, 0.22]));
         assert!(s.occluded(DVec3::new(0.0, -0.1, 0.07), DVec3::new(0.0, 0.4, 0.07)));
         assert!(!s.occluded(DVec3::new(0.2, -0.1, 0.2), DVec3::new(0.2, 0.4, 0.2)));
+    }
+
+    #[test]
+    fn the_evaluated_lobe_is_the_sampled_one() {
+        // For every direction the sampler draws, the evaluated `f cos / pdf`
+        // is the sampler's weight, and the density integrates to the share
+        // of draws that stay above the surface.
+        let mut rng = Rng::new(7);
+        let n = DVec3::new(0.2, 1.0, -0.1).normalize();
+        for &(alpha, tilt) in &[(0.06, 0.2), (0.22, 0.7), (0.5, 1.2)] {
+            let v = (n * f64::cos(tilt) + basis(n).0 * f64::sin(tilt)).normalize();
+            let (mut kept, draws) = (0usize, 4000usize);
+            for _ in 0..draws {
+                let Some(sc) = sample_metal(-v, n, [0.9, 0.6, 0.3], alpha, &mut rng) else {
+                    continue;
+                };
+                kept += 1;
+                let (f_cos, pdf) = eval_metal(v, sc.dir, n, [0.9, 0.6, 0.3], alpha).unwrap();
+                let w = f_cos / pdf;
+                assert!(
+                    (w - sc.weight).abs().max_element() < 1e-9 * sc.weight.max_element().max(1.0),
+                    "alpha {alpha}: {w} vs {}",
+                    sc.weight
+                );
+            }
+            // Uniform directions over the sphere estimate the density's integral.
+            let mut integral = 0.0;
+            let m = 400_000;
+            for _ in 0..m {
+                let z = 2.0 * rng.uniform() - 1.0;
+                let phi = std::f64::consts::TAU * rng.uniform();
+                let r = (1.0 - z * z).sqrt();
+                let l = DVec3::new(r * phi.cos(), r * phi.sin(), z);
+                if let Some((_, pdf)) = eval_metal(v, l, n, [1.0; 3], alpha) {
+                    integral += pdf * 4.0 * PI / m as f64;
+                }
+            }
+            let share = kept as f64 / draws as f64;
+            assert!(
+                (integral - share).abs() < 0.03,
+                "alpha {alpha}: {integral} vs {share}"
+            );
+        }
+        assert!(eval_metal(n, -n, n, [1.0; 3], 0.2).is_none());
+    }
+
+    #[test]
+    fn split_glass_keeps_both_branches_of_the_sampled_one() {
+        let mut rng = Rng::new(3);
+        let normal = DVec3::Y;
+        for &(dir, ior) in &[
+            (DVec3::new(0.3, -1.0, 0.1), 1.5),
+            (DVec3::new(0.9, 0.3, 0.0), 1.5), // inside, beyond the critical angle
+            (DVec3::new(0.0, -1.0, 0.0), 1.33),
+        ] {
+            let dir = dir.normalize();
+            let [r, t] = split_glass(dir, normal, ior, [1.0, 0.9, 0.8]);
+            // Energy: R + (1 - R) per unit tint.
+            assert!((r.weight.x + t.weight.x - 1.0).abs() < 1e-12);
+            // Both directions are ones the sampler draws.
+            let (mut saw_r, mut saw_t) = (false, false);
+            for _ in 0..2000 {
+                let sc = sample_glass(dir, normal, ior, [1.0, 0.9, 0.8], &mut rng);
+                saw_r |= (sc.dir - r.dir).length() < 1e-12;
+                saw_t |= (sc.dir - t.dir).length() < 1e-12 && t.weight.x > 0.0;
+            }
+            assert!(saw_r || r.weight.x == 0.0);
+            assert_eq!(saw_t, t.weight.x > 0.0, "{dir} {ior}");
+        }
     }
 
     #[test]

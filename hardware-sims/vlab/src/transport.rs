@@ -21,7 +21,10 @@
 
 use crate::error::{Error, Result};
 use crate::rng::Rng;
-use crate::scene::{cosine_sample, lambert_brdf, sample_glass, sample_metal, Scene, Surface};
+use crate::scene::{
+    cosine_sample, eval_metal, lambert_brdf, sample_glass, sample_metal, split_glass, Scene,
+    Surface,
+};
 use glam::DVec3;
 use hemi::{EnvMap, Hemicube, MonitorPose, RgbImage, Side};
 use rayon::prelude::*;
@@ -247,12 +250,58 @@ struct PathState {
     /// Whether this path's first diffuse vertex is the primary hit (its
     /// light counts in the pixel's classification statistics).
     stats: bool,
+    /// Glass surfaces this path has split at (both branches followed).
+    splits: u8,
+}
+
+impl PathState {
+    const CAMERA: PathState = PathState {
+        had_diffuse: false,
+        specular_since_diffuse: false,
+        stats: false,
+        splits: 0,
+    };
+}
+
+/// Glass surfaces a path follows both ways before choosing at random: the
+/// first reflection and refraction and the sphere's inner one (`R`, `TT`,
+/// `TRT`, ...) carry nearly all the light a glass pixel sees.
+const GLASS_SPLITS: u8 = 3;
+
+/// How a rough metal vertex's next-event estimation to the monitors'
+/// cells combines with its sampled lobe (multiple importance sampling,
+/// balance heuristic).
+#[derive(Clone, Copy)]
+struct MetalNee {
+    /// Next-event estimates per lobe sample of the pixel (`m / n`).
+    ratio: f64,
+    /// Whether this sample makes one.
+    active: bool,
+}
+
+impl MetalNee {
+    const EVERY: MetalNee = MetalNee {
+        ratio: 1.0,
+        active: true,
+    };
+}
+
+/// The last scattering vertex when it was rough metal: where it was, its
+/// lobe's density for the direction taken, and its next-event ratio, so a
+/// monitor hit can be weighted against the next-event estimate.
+#[derive(Clone, Copy)]
+struct LobeVertex {
+    point: DVec3,
+    pdf: f64,
+    ratio: f64,
 }
 
 struct Tracer<'a> {
     scene: &'a Scene,
     sides: &'a [SideData],
     opts: &'a TransportOptions,
+    /// Bounding spheres of the metal and glass objects.
+    specular_bounds: Vec<crate::scene::SpecularBound>,
 }
 
 struct PixelAccum {
@@ -343,6 +392,116 @@ impl Tracer<'_> {
         }
     }
 
+    /// Next-event estimation from a rough metal vertex at `x` (seen from
+    /// `v`) to a jittered point in every cell of every monitor, weighted
+    /// against the lobe's own sampling of that direction (balance
+    /// heuristic, with `ratio` estimates per lobe sample). The light goes
+    /// into the cells: a rough lobe is smooth across one.
+    #[allow(clippy::too_many_arguments)]
+    fn metal_next_event(
+        &self,
+        x: DVec3,
+        v: DVec3,
+        normal: DVec3,
+        (f0, alpha): ([f64; 3], f64),
+        weight: DVec3,
+        ratio: f64,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+        stats: bool,
+    ) {
+        let facing = if normal.dot(v) >= 0.0 {
+            normal
+        } else {
+            -normal
+        };
+        let origin = x + facing * 1e-7;
+        for s in self.sides {
+            let m = &s.monitor;
+            let area_px = m.pixel_area();
+            for c in 0..s.cells.n_cells() {
+                let (cx, cy) = (c % s.cells.ncx, c / s.cells.ncx);
+                let (y0, y1) = (s.cells.y_edges[cy] as f64, s.cells.y_edges[cy + 1] as f64);
+                let (x0, x1) = (s.cells.x_edges[cx] as f64, s.cells.x_edges[cx + 1] as f64);
+                let px = x0 + (x1 - x0) * rng.uniform();
+                let py = y0 + (y1 - y0) * rng.uniform();
+                let y = m.point_at(px, py);
+                let d = y - x;
+                let r2 = d.length_squared();
+                let dn = d / r2.sqrt();
+                let cos_m = -s.normal.dot(dn);
+                if cos_m <= 0.0 {
+                    continue;
+                }
+                let Some((f_cos, pdf_lobe)) = eval_metal(v, dn, normal, f0, alpha) else {
+                    continue;
+                };
+                let pdf_nee = r2 / (cos_m * (x1 - x0) * (y1 - y0) * area_px);
+                if self.scene.occluded(origin, y) {
+                    continue;
+                }
+                let w = weight * f_cos / (pdf_lobe + ratio * pdf_nee);
+                if stats {
+                    acc.stats.caustic += lum(w);
+                }
+                acc.cells[s.cell_offset + c] += w;
+            }
+        }
+    }
+
+    /// The share of a lobe sample that reached monitor `s` at `(px, py)`
+    /// from the rough metal vertex `lv`, against that vertex's next-event
+    /// estimate of the same point (balance heuristic).
+    fn lobe_share(&self, s: &SideData, lv: &LobeVertex, px: f64, py: f64) -> f64 {
+        let y = s.monitor.point_at(px, py);
+        let d = y - lv.point;
+        let r2 = d.length_squared();
+        let cos_m = -s.normal.dot(d / r2.sqrt());
+        if cos_m <= 0.0 {
+            return 1.0;
+        }
+        let (mx, my) = (
+            (px as u32).min(s.monitor.px_w - 1),
+            (py as u32).min(s.monitor.px_h - 1),
+        );
+        let r = s.cells.cell_rect(s.cells.cell_of(mx, my));
+        let area = f64::from(r.x1 - r.x0) * f64::from(r.y1 - r.y0) * s.monitor.pixel_area();
+        let pdf_nee = r2 / (cos_m * area);
+        lv.pdf / (lv.pdf + lv.ratio * pdf_nee)
+    }
+
+    /// The cones from `x` that hold the specular objects' bounding spheres
+    /// (those `x` is outside of and that rise above its horizon `n`).
+    fn specular_cones(&self, x: DVec3, n: DVec3) -> Vec<Cone> {
+        self.specular_bounds
+            .iter()
+            .filter_map(|b| {
+                let d = b.center - x;
+                let dist = d.length();
+                if dist <= b.radius * (1.0 + 1e-9) {
+                    return None;
+                }
+                let axis = d / dist;
+                let sin_max = b.radius / dist;
+                let cos_max = (1.0 - sin_max * sin_max).max(0.0).sqrt();
+                // Entirely below the horizon: nothing to find there.
+                if axis.dot(n) < -sin_max {
+                    return None;
+                }
+                let rays = if b.rough {
+                    self.opts.caustic_rays.div_ceil(8)
+                } else {
+                    self.opts.caustic_rays
+                };
+                (rays > 0).then_some(Cone {
+                    axis,
+                    cos_max,
+                    rays,
+                })
+            })
+            .collect()
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn trace(
         &self,
@@ -352,9 +511,11 @@ impl Tracer<'_> {
         mut depth: u32,
         mut state: PathState,
         nee_q_first: f64,
+        metal_nee: MetalNee,
         rng: &mut Rng,
         acc: &mut PixelAccum,
     ) {
+        let mut lobe: Option<LobeVertex> = None;
         loop {
             if depth > self.opts.max_depth || beta.max_element() <= 0.0 {
                 return;
@@ -367,6 +528,9 @@ impl Tracer<'_> {
                     (px as u32).min(s.monitor.px_w - 1),
                     (py as u32).min(s.monitor.px_h - 1),
                 );
+                if let Some(lv) = &lobe {
+                    beta *= self.lobe_share(s, lv, px, py);
+                }
                 if !state.had_diffuse {
                     acc.sparse[si].push((my * s.monitor.px_w + mx, beta));
                 } else if state.specular_since_diffuse {
@@ -380,62 +544,80 @@ impl Tracer<'_> {
                 return;
             }
             let Some(hit) = hit else { return };
+            lobe = None;
             match self.scene.surface(&hit) {
                 Surface::Diffuse(albedo) => {
-                    let n = if hit.normal.dot(d) < 0.0 {
-                        hit.normal
-                    } else {
-                        -hit.normal
-                    };
-                    let first = !state.had_diffuse;
-                    let stats = first && depth == 0;
-                    let q = if first {
-                        nee_q_first
-                    } else {
-                        // Deeper diffuse vertices carry little light: thin
-                        // their next-event estimation to ~2 cells per side.
-                        (2.0 / self.sides[0].cells.n_cells() as f64).min(1.0)
-                    };
-                    self.next_event(
-                        hit.point,
-                        n,
-                        beta * lambert_brdf(albedo),
-                        q,
+                    self.scatter_diffuse(
+                        &hit,
+                        albedo,
+                        d,
+                        beta,
+                        depth,
+                        state,
+                        nee_q_first,
                         rng,
                         acc,
-                        stats,
                     );
-                    let n_bounce = if first { self.opts.bounce_samples } else { 1 };
-                    let b = beta * DVec3::from_array(albedo) / n_bounce as f64;
-                    let next = PathState {
-                        had_diffuse: true,
-                        specular_since_diffuse: false,
-                        stats: stats || (state.stats && !first),
-                    };
-                    for _ in 0..n_bounce {
-                        let nd = cosine_sample(n, rng);
-                        self.trace(
-                            hit.point + n * 1e-7,
-                            nd,
-                            b,
-                            depth + 1,
-                            next,
-                            nee_q_first,
-                            rng,
-                            acc,
-                        );
-                    }
                     return;
                 }
                 Surface::Metal { f0, roughness } => {
+                    let rough = roughness >= crate::scene::MIRROR_ROUGHNESS;
+                    let nee = if depth == 0 {
+                        metal_nee
+                    } else {
+                        MetalNee::EVERY
+                    };
+                    if rough && nee.active {
+                        self.metal_next_event(
+                            hit.point,
+                            -d,
+                            hit.normal,
+                            (f0, roughness),
+                            beta,
+                            nee.ratio,
+                            rng,
+                            acc,
+                            state.stats && state.had_diffuse,
+                        );
+                    }
                     let Some(sc) = sample_metal(d, hit.normal, f0, roughness, rng) else {
                         return;
                     };
+                    if rough {
+                        lobe = eval_metal(-d, sc.dir, hit.normal, f0, roughness).map(|(_, pdf)| {
+                            LobeVertex {
+                                point: hit.point,
+                                pdf,
+                                ratio: nee.ratio,
+                            }
+                        });
+                    }
                     beta *= sc.weight;
                     d = sc.dir;
                 }
                 Surface::Glass { ior, tint } => {
-                    let sc = sample_glass(d, hit.normal, ior, tint, rng);
+                    let sc = if state.splits < GLASS_SPLITS {
+                        state.splits += 1;
+                        let [reflected, refracted] = split_glass(d, hit.normal, ior, tint);
+                        let branch = PathState {
+                            specular_since_diffuse: state.had_diffuse,
+                            ..state
+                        };
+                        self.trace(
+                            hit.point + reflected.dir * 1e-6,
+                            reflected.dir,
+                            beta * reflected.weight,
+                            depth + 1,
+                            branch,
+                            nee_q_first,
+                            MetalNee::EVERY,
+                            rng,
+                            acc,
+                        );
+                        refracted
+                    } else {
+                        sample_glass(d, hit.normal, ior, tint, rng)
+                    };
                     beta *= sc.weight;
                     d = sc.dir;
                 }
@@ -444,6 +626,127 @@ impl Tracer<'_> {
             o = hit.point + d * 1e-6;
             depth += 1;
         }
+    }
+
+    /// A diffuse vertex: next-event estimation to the cells, then indirect
+    /// rays. At the first diffuse vertex the indirect light is split by
+    /// direction: the cones holding the specular objects are sampled on
+    /// their own (`caustic_samples` rays each, uniform in the cone), the
+    /// rest of the hemisphere by cosine-weighted rays that skip those
+    /// cones, so the caustics (light off a mirror or through glass) are
+    /// found by aim, not by chance.
+    #[allow(clippy::too_many_arguments)]
+    fn scatter_diffuse(
+        &self,
+        hit: &crate::scene::Hit,
+        albedo: [f64; 3],
+        d: DVec3,
+        beta: DVec3,
+        depth: u32,
+        state: PathState,
+        nee_q_first: f64,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+    ) {
+        let n = if hit.normal.dot(d) < 0.0 {
+            hit.normal
+        } else {
+            -hit.normal
+        };
+        let first = !state.had_diffuse;
+        let stats = first && depth == 0;
+        let q = if first {
+            nee_q_first
+        } else {
+            // Deeper diffuse vertices carry little light: thin
+            // their next-event estimation to ~2 cells per side.
+            (2.0 / self.sides[0].cells.n_cells() as f64).min(1.0)
+        };
+        let brdf = beta * lambert_brdf(albedo);
+        self.next_event(hit.point, n, brdf, q, rng, acc, stats);
+        let next = PathState {
+            had_diffuse: true,
+            specular_since_diffuse: false,
+            stats: stats || (state.stats && !first),
+            splits: state.splits,
+        };
+        let origin = hit.point + n * 1e-7;
+        let cones = if first {
+            self.specular_cones(hit.point, n)
+        } else {
+            Vec::new()
+        };
+        let n_bounce = if first { self.opts.bounce_samples } else { 1 };
+        let b = beta * DVec3::from_array(albedo) / n_bounce as f64;
+        for _ in 0..n_bounce {
+            let nd = cosine_sample(n, rng);
+            if cones.iter().any(|c| c.contains(nd)) {
+                continue;
+            }
+            self.trace(
+                origin,
+                nd,
+                b,
+                depth + 1,
+                next,
+                nee_q_first,
+                MetalNee::EVERY,
+                rng,
+                acc,
+            );
+        }
+        for (k, cone) in cones.iter().enumerate() {
+            // Thinned like the next-event estimate where a pixel's many
+            // specular samples reach this vertex.
+            let m = ((f64::from(cone.rays) * nee_q_first).ceil() as u32).max(1);
+            let scale = cone.solid_angle() / m as f64;
+            for j in 0..m {
+                let nd = cone.sample((j as f64 + rng.uniform()) / m as f64, rng.uniform());
+                let cos = nd.dot(n);
+                if cos <= 0.0 || cones[..k].iter().any(|c| c.contains(nd)) {
+                    continue;
+                }
+                self.trace(
+                    origin,
+                    nd,
+                    brdf * (cos * scale),
+                    depth + 1,
+                    next,
+                    nee_q_first,
+                    MetalNee::EVERY,
+                    rng,
+                    acc,
+                );
+            }
+        }
+    }
+}
+
+/// Directions within `acos(cos_max)` of `axis`.
+#[derive(Clone, Copy)]
+struct Cone {
+    axis: DVec3,
+    cos_max: f64,
+    /// Rays aimed into it.
+    rays: u32,
+}
+
+impl Cone {
+    fn contains(&self, dir: DVec3) -> bool {
+        dir.dot(self.axis) >= self.cos_max
+    }
+
+    fn solid_angle(&self) -> f64 {
+        std::f64::consts::TAU * (1.0 - self.cos_max)
+    }
+
+    /// The direction at `(u, v)` in `[0, 1)^2`, uniform over the cone.
+    fn sample(&self, u: f64, v: f64) -> DVec3 {
+        let cos = 1.0 - u * (1.0 - self.cos_max);
+        let sin = (1.0 - cos * cos).max(0.0).sqrt();
+        let phi = std::f64::consts::TAU * v;
+        let (t, b) = crate::scene::basis(self.axis);
+        (t * (sin * phi.cos()) + b * (sin * phi.sin()) + self.axis * cos).normalize()
     }
 }
 
@@ -494,6 +797,7 @@ impl Transport {
             scene,
             sides: &sides,
             opts,
+            specular_bounds: scene.specular_bounds(),
         };
         let bar = if opts.progress {
             indicatif::ProgressBar::new(height as u64)
@@ -611,6 +915,15 @@ impl Tracer<'_> {
                 self.opts.samples
             };
             let nee_q_first = (self.opts.samples as f64 / n as f64).min(1.0);
+            // A rough metal pixel's next-event estimates are smooth in the
+            // sub-pixel position: `samples` of them serve its `n` lobe samples.
+            let rough_metal = matches!(surface, Some(Surface::Metal { roughness, .. })
+                if roughness >= crate::scene::MIRROR_ROUGHNESS);
+            let m_nee = if rough_metal {
+                self.opts.samples.min(n)
+            } else {
+                n
+            };
             let k = (n as f64).sqrt().floor() as u32;
             for i in 0..n {
                 let (jx, jy) = if i < k * k {
@@ -622,18 +935,20 @@ impl Tracer<'_> {
                     (rng.uniform(), rng.uniform())
                 };
                 let (o, d) = cube.camera.ray(x as f64 + jx, row as f64 + jy);
-                let state = PathState {
-                    had_diffuse: false,
-                    specular_since_diffuse: false,
-                    stats: false,
+                // Every (n / m)-th sample, so the estimates spread over the
+                // pixel's strata instead of crowding into its first rows.
+                let metal_nee = MetalNee {
+                    ratio: m_nee as f64 / n as f64,
+                    active: (i + 1) * m_nee / n > i * m_nee / n,
                 };
                 self.trace(
                     o,
                     d,
                     DVec3::splat(1.0 / n as f64),
                     0,
-                    state,
+                    PathState::CAMERA,
                     nee_q_first,
+                    metal_nee,
                     &mut rng,
                     &mut acc,
                 );

@@ -448,3 +448,199 @@ fn bad_options_and_sizes_are_refused_with_the_field_named() {
         .to_string();
     assert!(e.contains("top") && e.contains("back"), "{e}");
 }
+
+/// A lone rough metal sphere over a black floor: every camera pixel on it
+/// sees the monitors only through one GGX bounce.
+fn rough_sphere_scene() -> Scene {
+    Scene {
+        floor: vlab::scene::Floor {
+            albedo: [0.0; 3],
+            ..Scene::plain_floor([0.0; 3], 0.3).floor
+        },
+        objects: vec![Object {
+            name: "rough sphere".into(),
+            shape: Shape::Sphere {
+                center: [0.0, -0.02, 0.0],
+                radius: 0.07,
+            },
+            bsdf: Bsdf::Metal {
+                f0: [0.9, 0.7, 0.4],
+                roughness: 0.25,
+            },
+        }],
+    }
+}
+
+#[test]
+fn rough_metal_next_event_estimate_agrees_with_the_sampled_lobe() {
+    // The transport estimates a rough pixel mostly by next-event
+    // estimation into the cells, weighted against its lobe samples. Here
+    // the same pixels are estimated the plain way, sampling the lobe alone
+    // (many samples, the picture looked up where each ray lands), under a
+    // picture constant within each cell so the two see the same light.
+    let scene = rough_sphere_scene();
+    let cube = small_cube();
+    let t = Transport::precompute(
+        &scene,
+        &cube,
+        &TransportOptions {
+            samples: 8,
+            specular_samples: 32,
+            bounce_samples: 1,
+            progress: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut rng = vlab::Rng::new(11);
+    let pictures: Vec<(Side, Vec<[f32; 3]>)> = cube
+        .sides
+        .iter()
+        .map(|s| {
+            let grid = t.cell_grid(s.side).unwrap();
+            let levels: Vec<f32> = (0..grid.n_cells())
+                .map(|_| (0.2 + 2.0 * rng.uniform()) as f32)
+                .collect();
+            let (w, h) = (s.monitor.px_w, s.monitor.px_h);
+            let pic = (0..h)
+                .flat_map(|y| (0..w).map(move |x| (x, y)))
+                .map(|(x, y)| [levels[grid.cell_of(x, y)]; 3])
+                .collect();
+            (s.side, pic)
+        })
+        .collect();
+    let refs: Vec<(Side, &[[f32; 3]])> = pictures.iter().map(|(s, p)| (*s, p.as_slice())).collect();
+    let img = t.render_all(&refs).unwrap();
+    let f0 = [0.9, 0.7, 0.4];
+    let (mut sum_t, mut sum_mc, mut pixels) = (0.0, 0.0, 0);
+    for y in (2..46).step_by(3) {
+        for x in (2..62).step_by(3) {
+            if t.materials()[y * 64 + x] != Material::Glossy {
+                continue;
+            }
+            // Near the silhouette the lobe's own samples are the noisy
+            // estimate (grazing weights up to 2 / alpha): leave those out.
+            let (o, d) = cube.camera.ray(x as f64 + 0.5, y as f64 + 0.5);
+            match scene.intersect(o, d, f64::INFINITY) {
+                Some(h) if h.object.is_some() && -d.dot(h.normal) > 0.5 => {}
+                _ => continue,
+            }
+            // The plain estimate: jittered camera rays, lobe samples.
+            let n = 20000;
+            let mut mc = 0.0;
+            for _ in 0..n {
+                let (o, d) = cube
+                    .camera
+                    .ray(x as f64 + rng.uniform(), y as f64 + rng.uniform());
+                let Some(hit) = scene.intersect(o, d, f64::INFINITY) else {
+                    continue;
+                };
+                if hit.object.is_none() {
+                    continue;
+                }
+                let Some(sc) = vlab::scene::sample_metal(d, hit.normal, f0, 0.25, &mut rng) else {
+                    continue;
+                };
+                let p = hit.point + sc.dir * 1e-6;
+                let t_scene = scene
+                    .intersect(p, sc.dir, f64::INFINITY)
+                    .map_or(f64::INFINITY, |h| h.t);
+                let best = cube
+                    .sides
+                    .iter()
+                    .zip(&pictures)
+                    .filter_map(|(s, (_, pic))| {
+                        let (tm, mx, my) = s.monitor.intersect(p, sc.dir)?;
+                        let (mx, my) = (
+                            (mx as u32).min(s.monitor.px_w - 1),
+                            (my as u32).min(s.monitor.px_h - 1),
+                        );
+                        Some((tm, pic[(my * s.monitor.px_w + mx) as usize][1]))
+                    })
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                if let Some((tm, level)) = best {
+                    if tm < t_scene {
+                        mc += sc.weight.y * f64::from(level) / n as f64;
+                    }
+                }
+            }
+            let tv = f64::from(img.get(x, y)[1]);
+            assert!(
+                (tv - mc).abs() < 0.2 * mc + 0.002,
+                "pixel ({x},{y}): transport {tv} vs sampled lobe {mc}"
+            );
+            sum_t += tv;
+            sum_mc += mc;
+            pixels += 1;
+        }
+    }
+    assert!(pixels >= 15, "{pixels} glossy pixels");
+    assert!(
+        (sum_t / sum_mc - 1.0).abs() < 0.03,
+        "transport {sum_t} vs sampled lobe {sum_mc} over {pixels} pixels"
+    );
+}
+
+#[test]
+fn aimed_caustic_rays_change_the_noise_not_the_light() {
+    // Rays aimed at the mirror and glass objects from each floor point
+    // estimate the same caustics as the bounce rays do by chance: the same
+    // mean light on the caustic and diffuse floor, and two seeds closer.
+    let cube = small_cube();
+    let under = |caustic_rays: u32, bounce_samples: u32, seed: u64| {
+        let t = Transport::precompute(
+            &uniform_floor_scene(),
+            &cube,
+            &TransportOptions {
+                samples: 2,
+                specular_samples: 8,
+                bounce_samples,
+                caustic_rays,
+                seed,
+                progress: false,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let white = t.solid_picture(Side::Top, [1.0; 3]).unwrap();
+        (t.render(Side::Top, &white).unwrap(), t.materials().to_vec())
+    };
+    let (plain, materials) = under(0, 4, 1);
+    let (plain2, _) = under(0, 4, 2);
+    let (aimed, _) = under(16, 4, 1);
+    let (aimed2, _) = under(16, 4, 2);
+    // The reference: many more bounce rays, none aimed.
+    let (many, _) = under(0, 96, 3);
+    let caustic: Vec<usize> = (0..64 * 48)
+        .filter(|&i| materials[i] == Material::Caustic)
+        .collect();
+    assert!(caustic.len() >= 10, "{} caustic pixels", caustic.len());
+    let total = |img: &hemi::RgbImage, px: &[usize]| -> f64 {
+        px.iter().map(|&i| f64::from(img.data[i][1])).sum()
+    };
+    let diff = |a: &hemi::RgbImage, b: &hemi::RgbImage, px: &[usize]| -> f64 {
+        px.iter()
+            .map(|&i| (f64::from(a.data[i][1]) - f64::from(b.data[i][1])).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let floor: Vec<usize> = (0..64 * 48)
+        .filter(|&i| matches!(materials[i], Material::Caustic | Material::Diffuse))
+        .collect();
+    for (name, px, tol) in [("floor", &floor, 0.02), ("caustic", &caustic, 0.04)] {
+        let reference = total(&many, px);
+        let aimed = 0.5 * (total(&aimed, px) + total(&aimed2, px));
+        assert!(
+            (aimed / reference - 1.0).abs() < tol,
+            "{name} light {aimed} aimed vs {reference} with many bounce rays"
+        );
+    }
+    let (noise_plain, noise_aimed) = (
+        diff(&plain, &plain2, &caustic),
+        diff(&aimed, &aimed2, &caustic),
+    );
+    assert!(
+        noise_aimed < 0.6 * noise_plain,
+        "seed-to-seed difference on the caustic {noise_aimed} aimed vs {noise_plain} by chance"
+    );
+}

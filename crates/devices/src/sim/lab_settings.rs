@@ -21,6 +21,12 @@ pub struct TransportOptions {
     /// Indirect rays from the first diffuse vertex of each sample (carry
     /// caustics and inter-reflection).
     pub bounce_samples: u32,
+    /// Rays aimed from each primary diffuse point at each mirror or glass
+    /// object (a cone holding its bounding sphere), so caustics are found
+    /// by aim rather than by the bounce rays' chance; a rough metal object
+    /// gets an eighth as many (each one makes a next-event estimate). 0
+    /// leaves caustics to the bounce rays alone.
+    pub caustic_rays: u32,
     /// Cells per monitor, `[across, down]`.
     pub cells: [u32; 2],
     /// Longest path, in scattering events.
@@ -38,6 +44,7 @@ impl Default for TransportOptions {
             samples: 4,
             specular_samples: 64,
             bounce_samples: 24,
+            caustic_rays: 16,
             cells: [16, 12],
             max_depth: 6,
             seed: 1,
@@ -65,6 +72,7 @@ impl TransportOptions {
             samples: 2,
             specular_samples: 16,
             bounce_samples: 4,
+            caustic_rays: 16,
             progress: false,
             ..TransportOptions::default()
         }
@@ -84,6 +92,12 @@ impl TransportOptions {
                     reason: format!("{v} is not between 1 and {max}"),
                 });
             }
+        }
+        if self.caustic_rays > 4096 {
+            return Err(TransportOptionsError {
+                key: "caustic_rays",
+                reason: format!("{} is not between 0 and 4096", self.caustic_rays),
+            });
         }
         if self.cells.iter().any(|&c| c == 0 || c > 256) {
             return Err(TransportOptionsError {
