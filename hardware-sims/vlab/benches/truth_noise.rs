@@ -7,7 +7,8 @@
 //!
 //! `cargo bench -p vlab --bench truth_noise -- [--width 160 --height 120]
 //! [--monitor 64x48] [--samples S --specular-samples S --bounce-samples S]
-//! [--caustic-rays R]`;
+//! [--caustic-rays R] [--worst N]`; `--worst` also names the N pixels
+//! that differ most under each map.
 //! the defaults are the demo's (160x120, 64x48 monitors, the quick
 //! transport).
 
@@ -134,12 +135,40 @@ fn main() {
         let env = vlab::envmaps::by_name(name, 256, 128).expect("map");
         let a = transports[0].ground_truth(&env, 0.0, 1.0).expect("truth");
         let b = transports[1].ground_truth(&env, 0.0, 1.0).expect("truth");
+        let scene_px = |i: usize| !matches!(materials[i], Material::Monitor | Material::Background);
         let mut per_class = vec![0.0f64; classes.len()];
         for (i, (p, q)) in a.data.iter().zip(&b.data).enumerate() {
             if let Some(k) = classes.iter().position(|&m| m == materials[i]) {
                 per_class[k] += (0..3)
                     .map(|c| (f64::from(p[c]) - f64::from(q[c])).powi(2))
                     .sum::<f64>();
+            }
+        }
+        if let Some(worst) = arg::<usize>(&args, "--worst") {
+            let mut by_diff: Vec<(f64, usize)> = a
+                .data
+                .iter()
+                .zip(&b.data)
+                .enumerate()
+                .filter(|(i, _)| scene_px(*i))
+                .map(|(i, (p, q))| {
+                    let d = (0..3)
+                        .map(|c| (f64::from(p[c]) - f64::from(q[c])).powi(2))
+                        .sum::<f64>();
+                    (d, i)
+                })
+                .collect();
+            by_diff.sort_by(|x, y| y.0.total_cmp(&x.0));
+            for &(d, i) in by_diff.iter().take(worst) {
+                eprintln!(
+                    "{name}: pixel ({}, {}) {}: {:.4} vs {:.4} (share {:.1} %)",
+                    i % width as usize,
+                    i / width as usize,
+                    materials[i].name(),
+                    a.data[i][1],
+                    b.data[i][1],
+                    100.0 * d / per_class.iter().sum::<f64>().max(1e-300)
+                );
             }
         }
         let total: f64 = per_class.iter().sum::<f64>().max(1e-300);

@@ -434,6 +434,25 @@ impl Scene {
         best
     }
 
+    /// Nearest hit of the ray with object `object` alone (`None` when it
+    /// misses it, or there is no such object).
+    pub fn intersect_object(
+        &self,
+        object: usize,
+        origin: DVec3,
+        dir: DVec3,
+        t_max: f64,
+    ) -> Option<Hit> {
+        let o = self.objects.get(object)?;
+        let (t, normal) = shape_intersect(&o.shape, origin, dir, t_max)?;
+        Some(Hit {
+            t,
+            point: origin + dir * t,
+            normal,
+            object: Some(object),
+        })
+    }
+
     /// Whether anything blocks the open segment from `a` to `b`.
     pub fn occluded(&self, a: DVec3, b: DVec3) -> bool {
         let d = b - a;
@@ -615,6 +634,20 @@ pub fn sample_metal(
     alpha: f64,
     rng: &mut Rng,
 ) -> Option<Scatter> {
+    let (u1, u2) = (rng.uniform(), rng.uniform());
+    sample_metal_at(dir, normal, f0, alpha, u1, u2)
+}
+
+/// [`sample_metal`] at given uniform numbers `(u1, u2)` in `[0, 1)`, so a
+/// caller can stratify the lobe.
+pub fn sample_metal_at(
+    dir: DVec3,
+    normal: DVec3,
+    f0: [f64; 3],
+    alpha: f64,
+    u1: f64,
+    u2: f64,
+) -> Option<Scatter> {
     let v = -dir;
     let n = if normal.dot(v) >= 0.0 {
         normal
@@ -623,11 +656,11 @@ pub fn sample_metal(
     };
     let n_v = n.dot(v).max(1e-9);
     let (t, b) = basis(n);
-    let xi = rng.uniform();
+    let xi = u1;
     let tan2 = alpha * alpha * xi / (1.0 - xi).max(1e-300);
     let cos_h = 1.0 / (1.0 + tan2).sqrt();
     let sin_h = (1.0 - cos_h * cos_h).max(0.0).sqrt();
-    let phi = std::f64::consts::TAU * rng.uniform();
+    let phi = std::f64::consts::TAU * u2;
     let h = (t * (sin_h * phi.cos()) + b * (sin_h * phi.sin()) + n * cos_h).normalize();
     let v_h = v.dot(h);
     if v_h <= 0.0 {

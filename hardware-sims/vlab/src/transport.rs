@@ -22,7 +22,7 @@
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 use crate::scene::{
-    cosine_sample, eval_metal, lambert_brdf, sample_glass, sample_metal, split_glass, Scene,
+    cosine_sample, eval_metal, lambert_brdf, sample_glass, sample_metal_at, split_glass, Scene,
     Surface,
 };
 use glam::DVec3;
@@ -268,6 +268,13 @@ impl PathState {
 /// `TRT`, ...) carry nearly all the light a glass pixel sees.
 const GLASS_SPLITS: u8 = 3;
 
+/// A metal lobe where the camera sees it is followed as
+/// `MIRROR_LOBE_SPLIT^2` stratified samples per camera sample: a
+/// near-mirror's blur (a few monitor pixels) is then covered evenly, not by
+/// one random offset, and a rough lobe's view of the objects is sampled
+/// that much finer.
+const MIRROR_LOBE_SPLIT: u32 = 4;
+
 /// How a rough metal vertex's next-event estimation to the monitors'
 /// cells combines with its sampled lobe (multiple importance sampling,
 /// balance heuristic).
@@ -285,6 +292,96 @@ impl MetalNee {
         active: true,
     };
 }
+
+/// Three rays beside a sample's, one stratum over in `x`, in `y` and in
+/// both (a camera sample's sub-pixel stratum, or an aimed ray's stratum of
+/// its cone), that follow its chain of mirror and glass surfaces (same
+/// objects, same branches, the same microfacet tilt): where the three land
+/// on a monitor spans the stratum's image there, over which the sample's
+/// light is spread instead of falling on one monitor pixel; the diagonal
+/// one checks that the image is near enough a parallelogram.
+#[derive(Clone, Copy)]
+struct Beside {
+    rays: [(DVec3, DVec3); 3],
+}
+
+/// How a specular event turned the sample's ray, to be repeated on the
+/// rays beside it with their own normals.
+enum Turn {
+    /// Reflection about the normal tilted as the sample's microfacet was.
+    Reflect { normal: DVec3, half: DVec3 },
+    /// Reflection off smooth glass.
+    Mirror,
+    /// Refraction into or out of glass of this index.
+    Refract { ior: f64 },
+}
+
+/// Ideal refraction of `d` at unit `normal` (either side); `None` under
+/// total internal reflection.
+fn refract(d: DVec3, normal: DVec3, ior: f64) -> Option<DVec3> {
+    let entering = d.dot(normal) < 0.0;
+    let n = if entering { normal } else { -normal };
+    let eta = if entering { 1.0 / ior } else { ior };
+    let cos_i = (-d.dot(n)).clamp(0.0, 1.0);
+    let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
+    if sin2_t >= 1.0 {
+        return None;
+    }
+    Some((d * eta + n * (eta * cos_i - (1.0 - sin2_t).sqrt())).normalize())
+}
+
+/// `v` turned by the rotation that takes unit `from` to unit `to`.
+fn rotate_like(from: DVec3, to: DVec3, v: DVec3) -> DVec3 {
+    let axis = from.cross(to);
+    let sin = axis.length();
+    let cos = from.dot(to);
+    if sin < 1e-12 {
+        return v;
+    }
+    let k = axis / sin;
+    v * cos + k.cross(v) * sin + k * (k.dot(v) * (1.0 - cos))
+}
+
+impl Beside {
+    /// The rays beside after the sample's ray met `object` and turned as
+    /// `turn` says; `None` once one of them misses that object or cannot
+    /// take the same branch.
+    fn follow(self, scene: &Scene, object: usize, turn: &Turn) -> Option<Beside> {
+        let mut rays = self.rays;
+        for (o, d) in &mut rays {
+            let hit = scene.intersect_object(object, *o, *d, f64::INFINITY)?;
+            let facing = if hit.normal.dot(*d) < 0.0 {
+                hit.normal
+            } else {
+                -hit.normal
+            };
+            let out = match turn {
+                Turn::Reflect { normal, half } => {
+                    let h = rotate_like(*normal, *half, facing);
+                    let l = *d - h * (2.0 * d.dot(h));
+                    (l.dot(facing) > 0.0).then_some(l.normalize())?
+                }
+                Turn::Mirror => (*d - facing * (2.0 * d.dot(facing))).normalize(),
+                Turn::Refract { ior } => refract(*d, hit.normal, *ior)?,
+            };
+            *o = hit.point + out * 1e-6;
+            *d = out;
+        }
+        Some(Beside { rays })
+    }
+}
+
+/// Longest edge, in monitor pixels, of a stratum's image that is spread:
+/// beyond it the chain is too far from linear over one stratum (grazing
+/// glass, silhouettes), and the sample's light falls on its own pixel.
+const MAX_SPREAD_PX: f64 = 24.0;
+
+/// Times a mirror or glass pixel is traced again with four times the
+/// strata where a stratum's image could not be spread.
+const MAX_REFINEMENTS: u32 = 2;
+
+/// The most sub-pixel samples a refined pixel takes.
+const MAX_REFINED_SAMPLES: u32 = 1024;
 
 /// The last scattering vertex when it was rough metal: where it was, its
 /// lobe's density for the direction taken, and its next-event ratio, so a
@@ -308,6 +405,8 @@ struct PixelAccum {
     cells: Vec<DVec3>,
     sparse: Vec<Vec<(u32, DVec3)>>,
     stats: Stats,
+    /// Samples whose stratum's image could not be spread.
+    diverged: u32,
 }
 
 fn lum(v: DVec3) -> f64 {
@@ -502,6 +601,51 @@ impl Tracer<'_> {
             .collect()
     }
 
+    /// A path reaching monitor `si` at `(px, py)` with throughput `beta`:
+    /// into the footprint (camera chains) or the cells (caustics), spread
+    /// over its stratum's image where the rays beside give one, weighted
+    /// against the next-event estimate after a rough metal vertex.
+    #[allow(clippy::too_many_arguments)]
+    fn deposit(
+        &self,
+        si: usize,
+        (px, py): (f64, f64),
+        mut beta: DVec3,
+        state: PathState,
+        lobe: Option<&LobeVertex>,
+        beside: Option<Beside>,
+        acc: &mut PixelAccum,
+    ) {
+        let s = &self.sides[si];
+        let (mx, my) = (
+            (px as u32).min(s.monitor.px_w - 1),
+            (py as u32).min(s.monitor.px_h - 1),
+        );
+        if let Some(lv) = lobe {
+            beta *= self.lobe_share(s, lv, px, py);
+        }
+        let image = beside.and_then(|b| stratum_image(s, &b, px, py));
+        if beside.is_some() && image.is_none() && !state.had_diffuse {
+            acc.diverged += 1;
+        }
+        if !state.had_diffuse {
+            match image {
+                Some(edges) => spread(s, si, (px, py), edges, beta, acc, false),
+                None => acc.sparse[si].push((my * s.monitor.px_w + mx, beta)),
+            }
+        } else if state.specular_since_diffuse {
+            match image {
+                Some(edges) => spread(s, si, (px, py), edges, beta, acc, true),
+                None => acc.cells[s.cell_offset + s.cells.cell_of(mx, my)] += beta,
+            }
+            if state.stats {
+                acc.stats.caustic += lum(beta);
+                acc.stats.caustic_hits += 1;
+            }
+        }
+        // Diffuse-then-monitor light is counted by next-event estimation.
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn trace(
         &self,
@@ -512,10 +656,11 @@ impl Tracer<'_> {
         mut state: PathState,
         nee_q_first: f64,
         metal_nee: MetalNee,
+        mut beside: Option<Beside>,
+        mut lobe: Option<LobeVertex>,
         rng: &mut Rng,
         acc: &mut PixelAccum,
     ) {
-        let mut lobe: Option<LobeVertex> = None;
         loop {
             if depth > self.opts.max_depth || beta.max_element() <= 0.0 {
                 return;
@@ -523,27 +668,11 @@ impl Tracer<'_> {
             let hit = self.scene.intersect(o, d, f64::INFINITY);
             let t_scene = hit.map_or(f64::INFINITY, |h| h.t);
             if let Some((si, _, px, py)) = self.monitor_hit(o, d, t_scene) {
-                let s = &self.sides[si];
-                let (mx, my) = (
-                    (px as u32).min(s.monitor.px_w - 1),
-                    (py as u32).min(s.monitor.px_h - 1),
-                );
-                if let Some(lv) = &lobe {
-                    beta *= self.lobe_share(s, lv, px, py);
-                }
-                if !state.had_diffuse {
-                    acc.sparse[si].push((my * s.monitor.px_w + mx, beta));
-                } else if state.specular_since_diffuse {
-                    acc.cells[s.cell_offset + s.cells.cell_of(mx, my)] += beta;
-                    if state.stats {
-                        acc.stats.caustic += lum(beta);
-                        acc.stats.caustic_hits += 1;
-                    }
-                }
-                // Diffuse-then-monitor light is counted by next-event estimation.
+                self.deposit(si, (px, py), beta, state, lobe.as_ref(), beside, acc);
                 return;
             }
             let Some(hit) = hit else { return };
+            // The lobe's share applies to the segment right after it only.
             lobe = None;
             match self.scene.surface(&hit) {
                 Surface::Diffuse(albedo) => {
@@ -561,41 +690,25 @@ impl Tracer<'_> {
                     return;
                 }
                 Surface::Metal { f0, roughness } => {
-                    let rough = roughness >= crate::scene::MIRROR_ROUGHNESS;
-                    let nee = if depth == 0 {
-                        metal_nee
-                    } else {
-                        MetalNee::EVERY
-                    };
-                    if rough && nee.active {
-                        self.metal_next_event(
-                            hit.point,
-                            -d,
-                            hit.normal,
-                            (f0, roughness),
-                            beta,
-                            nee.ratio,
-                            rng,
-                            acc,
-                            state.stats && state.had_diffuse,
-                        );
-                    }
-                    let Some(sc) = sample_metal(d, hit.normal, f0, roughness, rng) else {
-                        return;
-                    };
-                    if rough {
-                        lobe = eval_metal(-d, sc.dir, hit.normal, f0, roughness).map(|(_, pdf)| {
-                            LobeVertex {
-                                point: hit.point,
-                                pdf,
-                                ratio: nee.ratio,
-                            }
-                        });
-                    }
-                    beta *= sc.weight;
-                    d = sc.dir;
+                    self.scatter_metal(
+                        &hit,
+                        d,
+                        (f0, roughness),
+                        beta,
+                        (depth, state),
+                        nee_q_first,
+                        metal_nee,
+                        beside,
+                        rng,
+                        acc,
+                    );
+                    return;
                 }
                 Surface::Glass { ior, tint } => {
+                    let follow = |b: Option<Beside>, turn: Turn| {
+                        b.zip(hit.object)
+                            .and_then(|(b, object)| b.follow(self.scene, object, &turn))
+                    };
                     let sc = if state.splits < GLASS_SPLITS {
                         state.splits += 1;
                         let [reflected, refracted] = split_glass(d, hit.normal, ior, tint);
@@ -611,12 +724,23 @@ impl Tracer<'_> {
                             branch,
                             nee_q_first,
                             MetalNee::EVERY,
+                            follow(beside, Turn::Mirror),
+                            None,
                             rng,
                             acc,
                         );
+                        beside = follow(beside, Turn::Refract { ior });
                         refracted
                     } else {
-                        sample_glass(d, hit.normal, ior, tint, rng)
+                        let sc = sample_glass(d, hit.normal, ior, tint, rng);
+                        let reflected = (sc.dir.dot(hit.normal) > 0.0) != (d.dot(hit.normal) > 0.0);
+                        let turn = if reflected {
+                            Turn::Mirror
+                        } else {
+                            Turn::Refract { ior }
+                        };
+                        beside = follow(beside, turn);
+                        sc
                     };
                     beta *= sc.weight;
                     d = sc.dir;
@@ -625,6 +749,96 @@ impl Tracer<'_> {
             state.specular_since_diffuse = state.had_diffuse;
             o = hit.point + d * 1e-6;
             depth += 1;
+        }
+    }
+
+    /// A metal vertex: for rough metal the next-event estimate into the
+    /// cells, then the lobe's samples onwards. Where the camera sees the
+    /// metal the lobe is split into `MIRROR_LOBE_SPLIT^2` stratified
+    /// samples (each with its share of `beta`, its own rays beside, and the
+    /// next-event estimates after it thinned to match), so a near-mirror's
+    /// blur is covered evenly and a rough lobe finds what it reflects.
+    #[allow(clippy::too_many_arguments)]
+    fn scatter_metal(
+        &self,
+        hit: &crate::scene::Hit,
+        d: DVec3,
+        (f0, alpha): ([f64; 3], f64),
+        beta: DVec3,
+        (depth, state): (u32, PathState),
+        nee_q_first: f64,
+        metal_nee: MetalNee,
+        beside: Option<Beside>,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+    ) {
+        let rough = alpha >= crate::scene::MIRROR_ROUGHNESS;
+        let nee = if depth == 0 {
+            metal_nee
+        } else {
+            MetalNee::EVERY
+        };
+        if rough && nee.active {
+            self.metal_next_event(
+                hit.point,
+                -d,
+                hit.normal,
+                (f0, alpha),
+                beta,
+                nee.ratio,
+                rng,
+                acc,
+                state.stats && state.had_diffuse,
+            );
+        }
+        let k = if depth == 0 { MIRROR_LOBE_SPLIT } else { 1 };
+        let facing = if hit.normal.dot(d) < 0.0 {
+            hit.normal
+        } else {
+            -hit.normal
+        };
+        let branch = PathState {
+            specular_since_diffuse: state.had_diffuse,
+            ..state
+        };
+        let share = 1.0 / f64::from(k * k);
+        for j in 0..k * k {
+            let u1 = (f64::from(j % k) + rng.uniform()) / f64::from(k);
+            let u2 = (f64::from(j / k) + rng.uniform()) / f64::from(k);
+            let Some(sc) = sample_metal_at(d, hit.normal, f0, alpha, u1, u2) else {
+                continue;
+            };
+            let (next_beside, lobe) = if rough {
+                let lobe =
+                    eval_metal(-d, sc.dir, hit.normal, f0, alpha).map(|(_, pdf)| LobeVertex {
+                        point: hit.point,
+                        pdf,
+                        ratio: nee.ratio,
+                    });
+                (None, lobe)
+            } else {
+                let turn = Turn::Reflect {
+                    normal: facing,
+                    half: (sc.dir - d).normalize(),
+                };
+                let next = beside
+                    .zip(hit.object)
+                    .and_then(|(b, object)| b.follow(self.scene, object, &turn));
+                (next, None)
+            };
+            self.trace(
+                hit.point + sc.dir * 1e-6,
+                sc.dir,
+                beta * sc.weight * share,
+                depth + 1,
+                branch,
+                nee_q_first * share,
+                MetalNee::EVERY,
+                next_beside,
+                lobe,
+                rng,
+                acc,
+            );
         }
     }
 
@@ -676,8 +890,14 @@ impl Tracer<'_> {
         } else {
             Vec::new()
         };
-        let n_bounce = if first { self.opts.bounce_samples } else { 1 };
-        let b = beta * DVec3::from_array(albedo) / n_bounce as f64;
+        // Thinned like the next-event estimate where many samples of one
+        // pixel reach here through metal or glass.
+        let (n_bounce, boost) = if first {
+            thin(f64::from(self.opts.bounce_samples) * nee_q_first, rng)
+        } else {
+            (1, 1.0)
+        };
+        let b = beta * DVec3::from_array(albedo) * (boost / f64::from(n_bounce.max(1)));
         for _ in 0..n_bounce {
             let nd = cosine_sample(n, rng);
             if cones.iter().any(|c| c.contains(nd)) {
@@ -691,21 +911,49 @@ impl Tracer<'_> {
                 next,
                 nee_q_first,
                 MetalNee::EVERY,
+                None,
+                None,
                 rng,
                 acc,
             );
         }
         for (k, cone) in cones.iter().enumerate() {
             // Thinned like the next-event estimate where a pixel's many
-            // specular samples reach this vertex.
-            let m = ((f64::from(cone.rays) * nee_q_first).ceil() as u32).max(1);
-            let scale = cone.solid_angle() / m as f64;
-            for j in 0..m {
-                let nd = cone.sample((j as f64 + rng.uniform()) / m as f64, rng.uniform());
+            // specular samples reach this vertex. From four rays on, a
+            // g x g grid of equal solid angles, each sampled at its centre
+            // with the rays beside that spread its light over the cells its
+            // image covers (a lens's focus is then not found by a lucky ray
+            // or two); fewer go at random.
+            let (m, boost) = thin(f64::from(cone.rays) * nee_q_first, rng);
+            let g = if m >= 4 {
+                f64::from(m).sqrt().round() as u32
+            } else {
+                0
+            };
+            let rays = if g > 0 { g * g } else { m };
+            let step = if g > 0 { 1.0 / f64::from(g) } else { 0.0 };
+            let scale = cone.solid_angle() * boost / f64::from(rays.max(1));
+            for j in 0..rays {
+                let (u, v) = if g > 0 {
+                    (
+                        (f64::from(j % g) + 0.5) * step,
+                        (f64::from(j / g) + 0.5) * step,
+                    )
+                } else {
+                    (rng.uniform(), rng.uniform())
+                };
+                let nd = cone.sample(u, v);
                 let cos = nd.dot(n);
                 if cos <= 0.0 || cones[..k].iter().any(|c| c.contains(nd)) {
                     continue;
                 }
+                let beside = (g > 0).then(|| Beside {
+                    rays: [
+                        (origin, cone.sample(u + step, v)),
+                        (origin, cone.sample(u, v + step)),
+                        (origin, cone.sample(u + step, v + step)),
+                    ],
+                });
                 self.trace(
                     origin,
                     nd,
@@ -714,11 +962,26 @@ impl Tracer<'_> {
                     next,
                     nee_q_first,
                     MetalNee::EVERY,
+                    beside,
+                    None,
                     rng,
                     acc,
                 );
             }
         }
+    }
+}
+
+/// `want` rays as a whole number: `ceil(want)` rays sharing the weight
+/// from one on, else one ray with probability `want` and its weight raised
+/// by `1 / want` (unbiased either way); with the weight factor.
+fn thin(want: f64, rng: &mut Rng) -> (u32, f64) {
+    if want >= 1.0 {
+        (want.ceil() as u32, 1.0)
+    } else if want > 0.0 && rng.uniform() < want {
+        (1, 1.0 / want)
+    } else {
+        (0, 1.0)
     }
 }
 
@@ -740,11 +1003,28 @@ impl Cone {
         std::f64::consts::TAU * (1.0 - self.cos_max)
     }
 
-    /// The direction at `(u, v)` in `[0, 1)^2`, uniform over the cone.
+    /// The direction at `(u, v)` in `[0, 1)^2`, uniform over the cone:
+    /// the square mapped onto the disk by Shirley and Chiu's concentric map
+    /// (equal areas, compact strata), the disk's `r^2` onto `cos`.
     fn sample(&self, u: f64, v: f64) -> DVec3 {
-        let cos = 1.0 - u * (1.0 - self.cos_max);
+        let (a, b) = (2.0 * u - 1.0, 2.0 * v - 1.0);
+        let (r, phi) = if a == 0.0 && b == 0.0 {
+            (0.0, 0.0)
+        } else if a.abs() > b.abs() {
+            (a, std::f64::consts::FRAC_PI_4 * (b / a))
+        } else {
+            (
+                b,
+                std::f64::consts::FRAC_PI_2 - std::f64::consts::FRAC_PI_4 * (a / b),
+            )
+        };
+        let cos = 1.0 - r * r * (1.0 - self.cos_max);
         let sin = (1.0 - cos * cos).max(0.0).sqrt();
-        let phi = std::f64::consts::TAU * v;
+        let phi = if r < 0.0 {
+            phi + std::f64::consts::PI
+        } else {
+            phi
+        };
         let (t, b) = crate::scene::basis(self.axis);
         (t * (sin * phi.cos()) + b * (sin * phi.sin()) + self.axis * cos).normalize()
     }
@@ -889,6 +1169,7 @@ impl Tracer<'_> {
             cells: vec![DVec3::ZERO; total],
             sparse: vec![Vec::new(); self.sides.len()],
             stats: Stats::default(),
+            diverged: 0,
         };
         let mut out = RowOut {
             materials: Vec::with_capacity(width),
@@ -897,62 +1178,7 @@ impl Tracer<'_> {
         for x in 0..width {
             let pixel = (row * width + x) as u64;
             let mut rng = Rng::for_item(self.opts.seed, pixel);
-            acc.cells.iter_mut().for_each(|c| *c = DVec3::ZERO);
-            acc.sparse.iter_mut().for_each(Vec::clear);
-            acc.stats = Stats::default();
-            // The centre ray decides the sample budget and the material.
-            let (o, d) = cube.camera.ray(x as f64 + 0.5, row as f64 + 0.5);
-            let hit = self.scene.intersect(o, d, f64::INFINITY);
-            let t_scene = hit.map_or(f64::INFINITY, |h| h.t);
-            let direct_monitor = self.monitor_hit(o, d, t_scene).is_some();
-            let surface = hit
-                .filter(|_| !direct_monitor)
-                .map(|h| self.scene.surface(&h));
-            let specular = matches!(surface, Some(Surface::Metal { .. } | Surface::Glass { .. }));
-            let n = if specular {
-                self.opts.specular_samples
-            } else {
-                self.opts.samples
-            };
-            let nee_q_first = (self.opts.samples as f64 / n as f64).min(1.0);
-            // A rough metal pixel's next-event estimates are smooth in the
-            // sub-pixel position: `samples` of them serve its `n` lobe samples.
-            let rough_metal = matches!(surface, Some(Surface::Metal { roughness, .. })
-                if roughness >= crate::scene::MIRROR_ROUGHNESS);
-            let m_nee = if rough_metal {
-                self.opts.samples.min(n)
-            } else {
-                n
-            };
-            let k = (n as f64).sqrt().floor() as u32;
-            for i in 0..n {
-                let (jx, jy) = if i < k * k {
-                    (
-                        ((i % k) as f64 + rng.uniform()) / k as f64,
-                        ((i / k) as f64 + rng.uniform()) / k as f64,
-                    )
-                } else {
-                    (rng.uniform(), rng.uniform())
-                };
-                let (o, d) = cube.camera.ray(x as f64 + jx, row as f64 + jy);
-                // Every (n / m)-th sample, so the estimates spread over the
-                // pixel's strata instead of crowding into its first rows.
-                let metal_nee = MetalNee {
-                    ratio: m_nee as f64 / n as f64,
-                    active: (i + 1) * m_nee / n > i * m_nee / n,
-                };
-                self.trace(
-                    o,
-                    d,
-                    DVec3::splat(1.0 / n as f64),
-                    0,
-                    PathState::CAMERA,
-                    nee_q_first,
-                    metal_nee,
-                    &mut rng,
-                    &mut acc,
-                );
-            }
+            let material = self.trace_pixel(x, row, cube, &mut rng, &mut acc);
             let dst = &mut chunk[x * total..(x + 1) * total];
             for (w, c) in dst.iter_mut().zip(&acc.cells) {
                 *w = [c.x as f32, c.y as f32, c.z as f32];
@@ -960,10 +1186,144 @@ impl Tracer<'_> {
             for (si, list) in acc.sparse.iter_mut().enumerate() {
                 out.sparse[si].push(merged_footprint(list));
             }
-            let material = material_of(direct_monitor, surface.as_ref(), &acc.stats);
             out.materials.push(material);
         }
         out
+    }
+
+    /// What the camera ray through `(px, py)` meets first: a monitor, an
+    /// object, the floor or nothing.
+    fn first_seen(&self, cube: &Hemicube, px: f64, py: f64) -> i64 {
+        let (o, d) = cube.camera.ray(px, py);
+        let hit = self.scene.intersect(o, d, f64::INFINITY);
+        let t = hit.map_or(f64::INFINITY, |h| h.t);
+        match (self.monitor_hit(o, d, t), hit) {
+            (Some((side, ..)), _) => -2 - side as i64,
+            (None, Some(h)) => h.object.map_or(-1, |i| i as i64),
+            (None, None) => i64::MIN,
+        }
+    }
+
+    /// Traces camera pixel `(x, row)` into `acc` (cleared first) and
+    /// returns its material.
+    fn trace_pixel(
+        &self,
+        x: usize,
+        row: usize,
+        cube: &Hemicube,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+    ) -> Material {
+        // The centre ray decides the sample budget and the material.
+        let (o, d) = cube.camera.ray(x as f64 + 0.5, row as f64 + 0.5);
+        let hit = self.scene.intersect(o, d, f64::INFINITY);
+        let t_scene = hit.map_or(f64::INFINITY, |h| h.t);
+        let direct_monitor = self.monitor_hit(o, d, t_scene).is_some();
+        let surface = hit
+            .filter(|_| !direct_monitor)
+            .map(|h| self.scene.surface(&h));
+        // A pixel whose corners see something else than its centre (a
+        // silhouette, a monitor's edge) is sampled like a specular one:
+        // what share of it each side covers is the estimate's largest
+        // noise there.
+        let centre = self.first_seen(cube, x as f64 + 0.5, row as f64 + 0.5);
+        let edge = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
+            .iter()
+            .any(|&(dx, dy)| self.first_seen(cube, x as f64 + dx, row as f64 + dy) != centre);
+        let specular =
+            edge || matches!(surface, Some(Surface::Metal { .. } | Surface::Glass { .. }));
+        let rough_metal = matches!(surface, Some(Surface::Metal { roughness, .. })
+            if roughness >= crate::scene::MIRROR_ROUGHNESS);
+        let mut n = if specular {
+            self.opts.specular_samples
+        } else {
+            self.opts.samples
+        };
+        // Where a stratum's image through glass or off a mirror is too large
+        // or too bent to spread, the pixel is traced again with four times
+        // the strata, up to twice.
+        for refinement in 0..=MAX_REFINEMENTS {
+            acc.cells.iter_mut().for_each(|c| *c = DVec3::ZERO);
+            acc.sparse.iter_mut().for_each(Vec::clear);
+            acc.stats = Stats::default();
+            acc.diverged = 0;
+            self.sample_pixel(x, row, cube, n, specular, rough_metal, rng, acc);
+            if !specular || acc.diverged == 0 || refinement == MAX_REFINEMENTS {
+                break;
+            }
+            n = (n * 4).min(MAX_REFINED_SAMPLES);
+        }
+        material_of(direct_monitor, surface.as_ref(), &acc.stats)
+    }
+
+    /// `n` sub-pixel samples of camera pixel `(x, row)`.
+    #[allow(clippy::too_many_arguments)]
+    fn sample_pixel(
+        &self,
+        x: usize,
+        row: usize,
+        cube: &Hemicube,
+        n: u32,
+        specular: bool,
+        rough_metal: bool,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+    ) {
+        let nee_q_first = (self.opts.samples as f64 / n as f64).min(1.0);
+        // A rough metal pixel's next-event estimates are smooth in the
+        // sub-pixel position: `samples` of them serve its `n` lobe samples.
+        let m_nee = if rough_metal {
+            self.opts.samples.min(n)
+        } else {
+            n
+        };
+        let k = (n as f64).sqrt().floor() as u32;
+        let step = 1.0 / k as f64;
+        let (x, y) = (x as f64, row as f64);
+        for i in 0..n {
+            // A mirror or glass pixel's strata are sampled at their
+            // centres, with the rays beside (one stratum over) that
+            // spread each sample over its stratum's image: together the
+            // images tile the pixel's footprint.
+            let stratified = i < k * k;
+            let (jx, jy) = if stratified && specular {
+                (((i % k) as f64 + 0.5) * step, ((i / k) as f64 + 0.5) * step)
+            } else if stratified {
+                (
+                    ((i % k) as f64 + rng.uniform()) * step,
+                    ((i / k) as f64 + rng.uniform()) * step,
+                )
+            } else {
+                (rng.uniform(), rng.uniform())
+            };
+            let (o, d) = cube.camera.ray(x + jx, y + jy);
+            let beside = (stratified && specular).then(|| Beside {
+                rays: [
+                    cube.camera.ray(x + jx + step, y + jy),
+                    cube.camera.ray(x + jx, y + jy + step),
+                    cube.camera.ray(x + jx + step, y + jy + step),
+                ],
+            });
+            // Every (n / m)-th sample, so the estimates spread over the
+            // pixel's strata instead of crowding into its first rows.
+            let metal_nee = MetalNee {
+                ratio: m_nee as f64 / n as f64,
+                active: (i + 1) * m_nee / n > i * m_nee / n,
+            };
+            self.trace(
+                o,
+                d,
+                DVec3::splat(1.0 / n as f64),
+                0,
+                PathState::CAMERA,
+                nee_q_first,
+                metal_nee,
+                beside,
+                None,
+                rng,
+                acc,
+            );
+        }
     }
 }
 
@@ -997,6 +1357,66 @@ fn dot3(w: &[f32], m: &[f32]) -> [f32; 3] {
         out[i % 3] += a * b;
     }
     out
+}
+
+/// The image on monitor `s` of the stratum whose centre's ray landed at
+/// `(px, py)`: its two edges in monitor pixels, from where the rays beside
+/// land. `None` when one of them misses the monitor, the image is too large
+/// ([`MAX_SPREAD_PX`]) or the diagonal ray lands more than a quarter of an
+/// edge (and half a pixel) away from where a parallelogram puts it.
+fn stratum_image(s: &SideData, b: &Beside, px: f64, py: f64) -> Option<([f64; 2], [f64; 2])> {
+    let edge = |(o, d): (DVec3, DVec3)| {
+        let (_, qx, qy) = s.monitor.intersect(o, d)?;
+        let e = [qx - px, qy - py];
+        (e[0].hypot(e[1]) <= MAX_SPREAD_PX).then_some(e)
+    };
+    let (e1, e2, diagonal) = (edge(b.rays[0])?, edge(b.rays[1])?, edge(b.rays[2])?);
+    let off = (diagonal[0] - e1[0] - e2[0]).hypot(diagonal[1] - e1[1] - e2[1]);
+    let longest = e1[0].hypot(e1[1]).max(e2[0].hypot(e2[1]));
+    (off <= 0.25 * longest + 0.5).then_some((e1, e2))
+}
+
+/// Spreads `weight` evenly over the parallelogram centred on `(px, py)`
+/// with edges `e1`, `e2` (monitor pixels), by a grid of points fine enough
+/// to put several in every pixel it covers, into the footprint's pixels or
+/// (`into_cells`) the cells; points off the screen carry their share into
+/// the dark.
+fn spread(
+    s: &SideData,
+    si: usize,
+    (px, py): (f64, f64),
+    (e1, e2): ([f64; 2], [f64; 2]),
+    weight: DVec3,
+    acc: &mut PixelAccum,
+    into_cells: bool,
+) {
+    // Two points per pixel (or per cell) along the longer edge.
+    let longest = e1[0].hypot(e1[1]).max(e2[0].hypot(e2[1]));
+    let unit = if into_cells {
+        (f64::from(s.cells.x_edges[1] - s.cells.x_edges[0]))
+            .min(f64::from(s.cells.y_edges[1] - s.cells.y_edges[0]))
+            .max(1.0)
+    } else {
+        1.0
+    };
+    let k = ((2.0 * longest / unit).ceil() as usize).clamp(1, 16);
+    let share = weight / (k * k) as f64;
+    let (w, h) = (s.monitor.px_w, s.monitor.px_h);
+    for a in 0..k {
+        let u = (a as f64 + 0.5) / k as f64 - 0.5;
+        for b in 0..k {
+            let v = (b as f64 + 0.5) / k as f64 - 0.5;
+            let (qx, qy) = (px + u * e1[0] + v * e2[0], py + u * e1[1] + v * e2[1]);
+            if qx >= 0.0 && qy >= 0.0 && qx < w as f64 && qy < h as f64 {
+                let (qx, qy) = (qx as u32, qy as u32);
+                if into_cells {
+                    acc.cells[s.cell_offset + s.cells.cell_of(qx, qy)] += share;
+                } else {
+                    acc.sparse[si].push((qy * w + qx, share));
+                }
+            }
+        }
+    }
 }
 
 /// One pixel's footprint on a side: its (pixel, weight) contributions
@@ -1273,11 +1693,17 @@ impl Transport {
                     } else {
                         dot3(s.diffuse_weights(p).as_flattened(), means_flat)
                     };
+                    // A spread footprint has hundreds of entries: summed in
+                    // f64 so the render stays linear to float precision.
+                    let mut sum = [0f64; 3];
                     for e in &s.entries[s.offsets[p] as usize..s.offsets[p + 1] as usize] {
                         let m = picture[e.pixel as usize];
-                        acc[0] += e.weight[0] * m[0];
-                        acc[1] += e.weight[1] * m[1];
-                        acc[2] += e.weight[2] * m[2];
+                        for c in 0..3 {
+                            sum[c] += f64::from(e.weight[c]) * f64::from(m[c]);
+                        }
+                    }
+                    for c in 0..3 {
+                        acc[c] = (f64::from(acc[c]) + sum[c]) as f32;
                     }
                     *dst = acc;
                 }
