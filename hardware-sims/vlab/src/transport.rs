@@ -380,6 +380,11 @@ const MAX_SPREAD_PX: f64 = 24.0;
 /// strata where a stratum's image could not be spread.
 const MAX_REFINEMENTS: u32 = 2;
 
+/// Footprint entries one camera pixel's spread may write (before they merge
+/// per monitor pixel): the spread is coarser where a pixel has many
+/// samples, so fine monitors do not multiply the footprints' memory.
+const SPREAD_POINTS_PER_PIXEL: f64 = 4096.0;
+
 /// The most sub-pixel samples a refined pixel takes.
 const MAX_REFINED_SAMPLES: u32 = 1024;
 
@@ -407,6 +412,9 @@ struct PixelAccum {
     stats: Stats,
     /// Samples whose stratum's image could not be spread.
     diverged: u32,
+    /// Most points per axis a footprint's spread takes, so one pixel's
+    /// footprint stays within [`SPREAD_POINTS_PER_PIXEL`] entries.
+    spread_cap: usize,
 }
 
 fn lum(v: DVec3) -> f64 {
@@ -1170,6 +1178,7 @@ impl Tracer<'_> {
             sparse: vec![Vec::new(); self.sides.len()],
             stats: Stats::default(),
             diverged: 0,
+            spread_cap: 16,
         };
         let mut out = RowOut {
             materials: Vec::with_capacity(width),
@@ -1280,6 +1289,8 @@ impl Tracer<'_> {
         let k = (n as f64).sqrt().floor() as u32;
         let step = 1.0 / k as f64;
         let (x, y) = (x as f64, row as f64);
+        let chains = f64::from(n) * f64::from(MIRROR_LOBE_SPLIT * MIRROR_LOBE_SPLIT);
+        acc.spread_cap = ((SPREAD_POINTS_PER_PIXEL / chains).sqrt() as usize).clamp(1, 16);
         for i in 0..n {
             // A mirror or glass pixel's strata are sampled at their
             // centres, with the rays beside (one stratum over) that
@@ -1399,7 +1410,8 @@ fn spread(
     } else {
         1.0
     };
-    let k = ((2.0 * longest / unit).ceil() as usize).clamp(1, 16);
+    let cap = if into_cells { 16 } else { acc.spread_cap };
+    let k = ((2.0 * longest / unit).ceil() as usize).clamp(1, cap);
     let share = weight / (k * k) as f64;
     let (w, h) = (s.monitor.px_w, s.monitor.px_h);
     for a in 0..k {
