@@ -580,7 +580,8 @@ impl Tracer<'_> {
     /// The cones from `x` that hold the specular objects' bounding spheres
     /// (those `x` is outside of and that rise above its horizon `n`).
     fn specular_cones(&self, x: DVec3, n: DVec3) -> Vec<Cone> {
-        self.specular_bounds
+        let mut cones: Vec<Cone> = self
+            .specular_bounds
             .iter()
             .filter_map(|b| {
                 let d = b.center - x;
@@ -606,7 +607,12 @@ impl Tracer<'_> {
                     rays,
                 })
             })
-            .collect()
+            .collect();
+        // Where cones overlap the first claims the directions: the ones
+        // with the most rays go first, so a mirror seen past a rough box is
+        // found by the mirror's grid, not by the box's few rays.
+        cones.sort_by_key(|c| std::cmp::Reverse(c.rays));
+        cones
     }
 
     /// A path reaching monitor `si` at `(px, py)` with throughput `beta`:
@@ -875,6 +881,10 @@ impl Tracer<'_> {
         } else {
             -hit.normal
         };
+        // A point the camera sees directly is estimated in full even in a
+        // pixel of many samples (a silhouette's): only points seen through
+        // metal or glass share one pixel's budget.
+        let nee_q_first = if depth == 0 { 1.0 } else { nee_q_first };
         let first = !state.had_diffuse;
         let stats = first && depth == 0;
         let q = if first {
