@@ -385,6 +385,10 @@ const MAX_REFINEMENTS: u32 = 2;
 /// samples, so fine monitors do not multiply the footprints' memory.
 const SPREAD_POINTS_PER_PIXEL: f64 = 4096.0;
 
+/// Mixed into the seed for the pilot samples that decide whether a floor
+/// pixel is a caustic's (a stream of its own).
+const PILOT_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
+
 /// The most sub-pixel samples a refined pixel takes.
 const MAX_REFINED_SAMPLES: u32 = 1024;
 
@@ -1197,7 +1201,8 @@ impl Tracer<'_> {
         for x in 0..width {
             let pixel = (row * width + x) as u64;
             let mut rng = Rng::for_item(self.opts.seed, pixel);
-            let material = self.trace_pixel(x, row, cube, &mut rng, &mut acc);
+            let mut pilot_rng = Rng::for_item(self.opts.seed ^ PILOT_STREAM, pixel);
+            let material = self.trace_pixel(x, row, cube, (&mut rng, &mut pilot_rng), &mut acc);
             let dst = &mut chunk[x * total..(x + 1) * total];
             for (w, c) in dst.iter_mut().zip(&acc.cells) {
                 *w = [c.x as f32, c.y as f32, c.z as f32];
@@ -1230,7 +1235,7 @@ impl Tracer<'_> {
         x: usize,
         row: usize,
         cube: &Hemicube,
-        rng: &mut Rng,
+        (rng, pilot_rng): (&mut Rng, &mut Rng),
         acc: &mut PixelAccum,
     ) -> Material {
         // The centre ray decides the sample budget and the material.
@@ -1258,14 +1263,24 @@ impl Tracer<'_> {
         } else {
             self.opts.samples
         };
+        // A caustic changes fast across a pixel: where one is much of a
+        // floor pixel's light, its few samples of the floor are the noise,
+        // and it takes 16 times the samples. Whether it is one is decided
+        // by a one-sample pilot on its own random stream, then dropped, so
+        // the decision does not lean on the estimate that is kept.
+        if !specular {
+            self.sample_pixel(x, row, cube, 1, false, rough_metal, pilot_rng, acc);
+            let caustic =
+                material_of(direct_monitor, surface.as_ref(), &acc.stats) == Material::Caustic;
+            if caustic {
+                n *= 16;
+            }
+        }
         // Where a stratum's image through glass or off a mirror is too large
         // or too bent to spread, the pixel is traced again with four times
-        // the strata, up to twice.
+        // the strata, up to twice (the images depend on the geometry, not on
+        // the noise).
         for refinement in 0..=MAX_REFINEMENTS {
-            acc.cells.iter_mut().for_each(|c| *c = DVec3::ZERO);
-            acc.sparse.iter_mut().for_each(Vec::clear);
-            acc.stats = Stats::default();
-            acc.diverged = 0;
             self.sample_pixel(x, row, cube, n, specular, rough_metal, rng, acc);
             if !specular || acc.diverged == 0 || refinement == MAX_REFINEMENTS {
                 break;
@@ -1288,6 +1303,10 @@ impl Tracer<'_> {
         rng: &mut Rng,
         acc: &mut PixelAccum,
     ) {
+        acc.cells.iter_mut().for_each(|c| *c = DVec3::ZERO);
+        acc.sparse.iter_mut().for_each(Vec::clear);
+        acc.stats = Stats::default();
+        acc.diverged = 0;
         let nee_q_first = (self.opts.samples as f64 / n as f64).min(1.0);
         // A rough metal pixel's next-event estimates are smooth in the
         // sub-pixel position: `samples` of them serve its `n` lobe samples.
