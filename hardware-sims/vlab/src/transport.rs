@@ -389,6 +389,10 @@ const SPREAD_POINTS_PER_PIXEL: f64 = 4096.0;
 /// pixel is a caustic's (a stream of its own).
 const PILOT_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 
+/// Next-event estimates to every cell made per pixel for the diffuse points
+/// its samples reach through metal or glass.
+const DEFERRED_ESTIMATES: usize = 8;
+
 /// The most sub-pixel samples a refined pixel takes.
 const MAX_REFINED_SAMPLES: u32 = 1024;
 
@@ -416,6 +420,9 @@ struct PixelAccum {
     stats: Stats,
     /// Samples whose stratum's image could not be spread.
     diverged: u32,
+    /// Diffuse points reached through metal or glass whose next-event
+    /// estimate waits for the pixel's end: (point, normal, weight).
+    deferred: Vec<(DVec3, DVec3, DVec3)>,
     /// Most points per axis a footprint's spread takes, so one pixel's
     /// footprint stays within [`SPREAD_POINTS_PER_PIXEL`] entries.
     spread_cap: usize,
@@ -899,7 +906,15 @@ impl Tracer<'_> {
             (2.0 / self.sides[0].cells.n_cells() as f64).min(1.0)
         };
         let brdf = beta * lambert_brdf(albedo);
-        self.next_event(hit.point, n, brdf, q, rng, acc, stats);
+        if first && q < 1.0 {
+            // Many of one pixel's samples reach diffuse points through
+            // metal or glass: their estimates are made together at the
+            // pixel's end, on a few of them drawn in proportion to their
+            // weight, each to every cell.
+            acc.deferred.push((hit.point, n, brdf));
+        } else {
+            self.next_event(hit.point, n, brdf, q, rng, acc, stats);
+        }
         let next = PathState {
             had_diffuse: true,
             specular_since_diffuse: false,
@@ -939,6 +954,32 @@ impl Tracer<'_> {
                 acc,
             );
         }
+        self.aim_at_specular_objects(
+            &cones,
+            origin,
+            n,
+            brdf,
+            (depth, next),
+            nee_q_first,
+            rng,
+            acc,
+        );
+    }
+
+    /// The rays aimed from diffuse point `origin` (normal `n`) into each
+    /// of `cones` (see [`Tracer::scatter_diffuse`]).
+    #[allow(clippy::too_many_arguments)]
+    fn aim_at_specular_objects(
+        &self,
+        cones: &[Cone],
+        origin: DVec3,
+        n: DVec3,
+        brdf: DVec3,
+        (depth, next): (u32, PathState),
+        nee_q_first: f64,
+        rng: &mut Rng,
+        acc: &mut PixelAccum,
+    ) {
         for (k, cone) in cones.iter().enumerate() {
             // Thinned like the next-event estimate where a pixel's many
             // specular samples reach this vertex. From four rays on, a
@@ -1192,6 +1233,7 @@ impl Tracer<'_> {
             sparse: vec![Vec::new(); self.sides.len()],
             stats: Stats::default(),
             diverged: 0,
+            deferred: Vec::new(),
             spread_cap: 16,
         };
         let mut out = RowOut {
@@ -1307,6 +1349,7 @@ impl Tracer<'_> {
         acc.sparse.iter_mut().for_each(Vec::clear);
         acc.stats = Stats::default();
         acc.diverged = 0;
+        acc.deferred.clear();
         let nee_q_first = (self.opts.samples as f64 / n as f64).min(1.0);
         // A rough metal pixel's next-event estimates are smooth in the
         // sub-pixel position: `samples` of them serve its `n` lobe samples.
@@ -1364,6 +1407,33 @@ impl Tracer<'_> {
                 acc,
             );
         }
+        self.deferred_next_events(rng, acc);
+    }
+
+    /// The deferred next-event estimates of one pixel: `DEFERRED_ESTIMATES`
+    /// of its points drawn by systematic resampling in proportion to their
+    /// weight's luminance, each estimating every cell with the weight that
+    /// keeps the sum unbiased (`w_i L / (m L_i)`, `L` the total).
+    fn deferred_next_events(&self, rng: &mut Rng, acc: &mut PixelAccum) {
+        let points = std::mem::take(&mut acc.deferred);
+        let total: f64 = points.iter().map(|p| lum(p.2)).sum();
+        if points.is_empty() || total <= 0.0 {
+            acc.deferred = points;
+            return;
+        }
+        let m = DEFERRED_ESTIMATES.min(points.len());
+        let step = total / m as f64;
+        let mut next = step * rng.uniform();
+        let mut run = 0.0;
+        for &(x, n, w) in &points {
+            let l = lum(w);
+            run += l;
+            while next < run && l > 0.0 {
+                self.next_event(x, n, w * (step / l), 1.0, rng, acc, false);
+                next += step;
+            }
+        }
+        acc.deferred = points;
     }
 }
 
