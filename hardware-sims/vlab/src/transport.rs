@@ -385,6 +385,11 @@ const MAX_REFINEMENTS: u32 = 2;
 /// samples, so fine monitors do not multiply the footprints' memory.
 const SPREAD_POINTS_PER_PIXEL: f64 = 4096.0;
 
+/// How many times its samples a floor pixel takes whose light is mostly a
+/// caustic (16 halves its noise again, for about three times the quick
+/// transport's precompute).
+const CAUSTIC_SAMPLES_FACTOR: u32 = 4;
+
 /// Mixed into the seed for the pilot samples that decide whether a floor
 /// pixel is a caustic's (a stream of its own).
 const PILOT_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
@@ -1307,15 +1312,16 @@ impl Tracer<'_> {
         };
         // A caustic changes fast across a pixel: where one is much of a
         // floor pixel's light, its few samples of the floor are the noise,
-        // and it takes 16 times the samples. Whether it is one is decided
-        // by a one-sample pilot on its own random stream, then dropped, so
-        // the decision does not lean on the estimate that is kept.
+        // and it takes `CAUSTIC_SAMPLES_FACTOR` times the samples. Whether
+        // it is one is decided by a one-sample pilot on its own random
+        // stream, then dropped, so the decision does not lean on the
+        // estimate that is kept.
         if !specular {
             self.sample_pixel(x, row, cube, 1, false, rough_metal, pilot_rng, acc);
             let caustic =
                 material_of(direct_monitor, surface.as_ref(), &acc.stats) == Material::Caustic;
             if caustic {
-                n *= 16;
+                n *= CAUSTIC_SAMPLES_FACTOR;
             }
         }
         // Where a stratum's image through glass or off a mirror is too large
