@@ -694,6 +694,20 @@ pub fn fresnel_dielectric(cos_i: f64, eta: f64) -> f64 {
     0.5 * (rs * rs + rp * rp)
 }
 
+/// Ideal refraction of unit `d` at unit `normal` (either side) into or out
+/// of glass of index `ior`; `None` under total internal reflection.
+pub fn refract(d: DVec3, normal: DVec3, ior: f64) -> Option<DVec3> {
+    let entering = d.dot(normal) < 0.0;
+    let n = if entering { normal } else { -normal };
+    let eta = if entering { 1.0 / ior } else { ior };
+    let cos_i = (-d.dot(n)).clamp(0.0, 1.0);
+    let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
+    if sin2_t >= 1.0 {
+        return None;
+    }
+    Some((d * eta + n * (eta * cos_i - (1.0 - sin2_t).sqrt())).normalize())
+}
+
 /// Samples reflection or refraction at a smooth glass surface in
 /// proportion to Fresnel reflectance.
 pub fn sample_glass(dir: DVec3, normal: DVec3, ior: f64, tint: [f64; 3], rng: &mut Rng) -> Scatter {
@@ -708,10 +722,10 @@ pub fn sample_glass(dir: DVec3, normal: DVec3, ior: f64, tint: [f64; 3], rng: &m
             weight: DVec3::ONE,
         }
     } else {
-        let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
-        let cos_t = (1.0 - sin2_t).max(0.0).sqrt();
+        // Under total internal reflection R = 1, so this branch is never
+        // taken there.
         Scatter {
-            dir: (dir * eta + n * (eta * cos_i - cos_t)).normalize(),
+            dir: refract(dir, normal, ior).unwrap_or(dir),
             weight: DVec3::from_array(tint),
         }
     }
@@ -727,15 +741,15 @@ pub fn split_glass(dir: DVec3, normal: DVec3, ior: f64, tint: [f64; 3]) -> [Scat
     let eta = if entering { 1.0 / ior } else { ior };
     let cos_i = (-dir.dot(n)).clamp(0.0, 1.0);
     let r = fresnel_dielectric(cos_i, eta);
-    let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
-    let cos_t = (1.0 - sin2_t).max(0.0).sqrt();
+    let reflected = (dir + n * (2.0 * cos_i)).normalize();
     [
         Scatter {
-            dir: (dir + n * (2.0 * cos_i)).normalize(),
+            dir: reflected,
             weight: DVec3::splat(r),
         },
         Scatter {
-            dir: (dir * eta + n * (eta * cos_i - cos_t)).normalize(),
+            // Under total internal reflection its weight is zero.
+            dir: refract(dir, normal, ior).unwrap_or(reflected),
             weight: DVec3::from_array(tint) * (1.0 - r),
         },
     ]

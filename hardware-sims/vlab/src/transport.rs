@@ -316,18 +316,13 @@ enum Turn {
     Refract { ior: f64 },
 }
 
-/// Ideal refraction of `d` at unit `normal` (either side); `None` under
-/// total internal reflection.
-fn refract(d: DVec3, normal: DVec3, ior: f64) -> Option<DVec3> {
-    let entering = d.dot(normal) < 0.0;
-    let n = if entering { normal } else { -normal };
-    let eta = if entering { 1.0 / ior } else { ior };
-    let cos_i = (-d.dot(n)).clamp(0.0, 1.0);
-    let sin2_t = eta * eta * (1.0 - cos_i * cos_i);
-    if sin2_t >= 1.0 {
-        return None;
+/// Unit `normal` turned to face the side a ray along `d` arrives from.
+fn facing(normal: DVec3, d: DVec3) -> DVec3 {
+    if normal.dot(d) < 0.0 {
+        normal
+    } else {
+        -normal
     }
-    Some((d * eta + n * (eta * cos_i - (1.0 - sin2_t).sqrt())).normalize())
 }
 
 /// `v` turned by the rotation that takes unit `from` to unit `to`.
@@ -350,11 +345,7 @@ impl Beside {
         let mut rays = self.rays;
         for (o, d) in &mut rays {
             let hit = scene.intersect_object(object, *o, *d, f64::INFINITY)?;
-            let facing = if hit.normal.dot(*d) < 0.0 {
-                hit.normal
-            } else {
-                -hit.normal
-            };
+            let facing = facing(hit.normal, *d);
             let out = match turn {
                 Turn::Reflect { normal, half } => {
                     let h = rotate_like(*normal, *half, facing);
@@ -362,7 +353,7 @@ impl Beside {
                     (l.dot(facing) > 0.0).then_some(l.normalize())?
                 }
                 Turn::Mirror => (*d - facing * (2.0 * d.dot(facing))).normalize(),
-                Turn::Refract { ior } => refract(*d, hit.normal, *ior)?,
+                Turn::Refract { ior } => crate::scene::refract(*d, hit.normal, *ior)?,
             };
             *o = hit.point + out * 1e-6;
             *d = out;
@@ -484,13 +475,8 @@ impl Tracer<'_> {
                 } else {
                     rng.below(n_cells as u64) as usize
                 };
-                let (cx, cy) = (c % s.cells.ncx, c / s.cells.ncx);
                 {
-                    let (y0, y1) = (s.cells.y_edges[cy] as f64, s.cells.y_edges[cy + 1] as f64);
-                    let (x0, x1) = (s.cells.x_edges[cx] as f64, s.cells.x_edges[cx + 1] as f64);
-                    let px = x0 + (x1 - x0) * rng.uniform();
-                    let py = y0 + (y1 - y0) * rng.uniform();
-                    let y = m.point_at(px, py);
+                    let (y, (cw, ch)) = s.jittered_point(c, rng);
                     let d = y - x;
                     let r2 = d.length_squared();
                     let dn = d / r2.sqrt();
@@ -499,7 +485,7 @@ impl Tracer<'_> {
                     if cos_x <= 0.0 || cos_m <= 0.0 {
                         continue;
                     }
-                    let g = cos_x * cos_m / r2 * (x1 - x0) * (y1 - y0) * area_px * scale;
+                    let g = cos_x * cos_m / r2 * cw * ch * area_px * scale;
                     if stats {
                         acc.stats.nee_unoccluded += lum(weight) * g;
                     }
@@ -543,12 +529,7 @@ impl Tracer<'_> {
             let m = &s.monitor;
             let area_px = m.pixel_area();
             for c in 0..s.cells.n_cells() {
-                let (cx, cy) = (c % s.cells.ncx, c / s.cells.ncx);
-                let (y0, y1) = (s.cells.y_edges[cy] as f64, s.cells.y_edges[cy + 1] as f64);
-                let (x0, x1) = (s.cells.x_edges[cx] as f64, s.cells.x_edges[cx + 1] as f64);
-                let px = x0 + (x1 - x0) * rng.uniform();
-                let py = y0 + (y1 - y0) * rng.uniform();
-                let y = m.point_at(px, py);
+                let (y, (cw, ch)) = s.jittered_point(c, rng);
                 let d = y - x;
                 let r2 = d.length_squared();
                 let dn = d / r2.sqrt();
@@ -559,7 +540,7 @@ impl Tracer<'_> {
                 let Some((f_cos, pdf_lobe)) = eval_metal(v, dn, normal, f0, alpha) else {
                     continue;
                 };
-                let pdf_nee = r2 / (cos_m * (x1 - x0) * (y1 - y0) * area_px);
+                let pdf_nee = r2 / (cos_m * cw * ch * area_px);
                 if self.scene.occluded(origin, y) {
                     continue;
                 }
@@ -822,11 +803,7 @@ impl Tracer<'_> {
             );
         }
         let k = if depth == 0 { MIRROR_LOBE_SPLIT } else { 1 };
-        let facing = if hit.normal.dot(d) < 0.0 {
-            hit.normal
-        } else {
-            -hit.normal
-        };
+        let facing = facing(hit.normal, d);
         let branch = PathState {
             specular_since_diffuse: state.had_diffuse,
             ..state
@@ -892,11 +869,7 @@ impl Tracer<'_> {
         rng: &mut Rng,
         acc: &mut PixelAccum,
     ) {
-        let n = if hit.normal.dot(d) < 0.0 {
-            hit.normal
-        } else {
-            -hit.normal
-        };
+        let n = facing(hit.normal, d);
         // A point the camera sees directly is estimated in full even in a
         // pixel of many samples (a silhouette's): only points seen through
         // metal or glass share one pixel's budget.
@@ -1262,17 +1235,25 @@ impl Tracer<'_> {
         out
     }
 
-    /// What the camera ray through `(px, py)` meets first: a monitor, an
-    /// object, the floor or nothing.
-    fn first_seen(&self, cube: &Hemicube, px: f64, py: f64) -> i64 {
+    /// What the camera ray through `(px, py)` meets first: the monitor it
+    /// sees directly, else the scene's hit (an object, the floor or
+    /// nothing), and a key that tells these apart.
+    fn first_seen(
+        &self,
+        cube: &Hemicube,
+        px: f64,
+        py: f64,
+    ) -> (Option<usize>, Option<crate::scene::Hit>, i64) {
         let (o, d) = cube.camera.ray(px, py);
         let hit = self.scene.intersect(o, d, f64::INFINITY);
         let t = hit.map_or(f64::INFINITY, |h| h.t);
-        match (self.monitor_hit(o, d, t), hit) {
-            (Some((side, ..)), _) => -2 - side as i64,
+        let monitor = self.monitor_hit(o, d, t).map(|(side, ..)| side);
+        let key = match (monitor, hit) {
+            (Some(side), _) => -2 - side as i64,
             (None, Some(h)) => h.object.map_or(-1, |i| i as i64),
             (None, None) => i64::MIN,
-        }
+        };
+        (monitor, hit, key)
     }
 
     /// Traces camera pixel `(x, row)` into `acc` (cleared first) and
@@ -1286,10 +1267,8 @@ impl Tracer<'_> {
         acc: &mut PixelAccum,
     ) -> Material {
         // The centre ray decides the sample budget and the material.
-        let (o, d) = cube.camera.ray(x as f64 + 0.5, row as f64 + 0.5);
-        let hit = self.scene.intersect(o, d, f64::INFINITY);
-        let t_scene = hit.map_or(f64::INFINITY, |h| h.t);
-        let direct_monitor = self.monitor_hit(o, d, t_scene).is_some();
+        let (monitor, hit, centre) = self.first_seen(cube, x as f64 + 0.5, row as f64 + 0.5);
+        let direct_monitor = monitor.is_some();
         let surface = hit
             .filter(|_| !direct_monitor)
             .map(|h| self.scene.surface(&h));
@@ -1297,10 +1276,9 @@ impl Tracer<'_> {
         // silhouette, a monitor's edge) is sampled like a specular one:
         // what share of it each side covers is the estimate's largest
         // noise there.
-        let centre = self.first_seen(cube, x as f64 + 0.5, row as f64 + 0.5);
         let edge = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
             .iter()
-            .any(|&(dx, dy)| self.first_seen(cube, x as f64 + dx, row as f64 + dy) != centre);
+            .any(|&(dx, dy)| self.first_seen(cube, x as f64 + dx, row as f64 + dy).2 != centre);
         let specular =
             edge || matches!(surface, Some(Surface::Metal { .. } | Surface::Glass { .. }));
         let rough_metal = matches!(surface, Some(Surface::Metal { roughness, .. })
@@ -1444,6 +1422,23 @@ impl Tracer<'_> {
 }
 
 impl SideData {
+    /// A uniformly jittered point of cell `c` on this monitor, and the
+    /// cell's width and height in monitor pixels.
+    fn jittered_point(&self, c: usize, rng: &mut Rng) -> (DVec3, (f64, f64)) {
+        let (cx, cy) = (c % self.cells.ncx, c / self.cells.ncx);
+        let (y0, y1) = (
+            f64::from(self.cells.y_edges[cy]),
+            f64::from(self.cells.y_edges[cy + 1]),
+        );
+        let (x0, x1) = (
+            f64::from(self.cells.x_edges[cx]),
+            f64::from(self.cells.x_edges[cx + 1]),
+        );
+        let px = x0 + (x1 - x0) * rng.uniform();
+        let py = y0 + (y1 - y0) * rng.uniform();
+        (self.monitor.point_at(px, py), (x1 - x0, y1 - y0))
+    }
+
     fn diffuse_weights(&self, p: usize) -> &[[f32; 3]] {
         let n = self.cells.n_cells();
         match self.diffuse_row[p] {
