@@ -103,11 +103,18 @@ fn main() {
     }
     println!();
     println!("|---|---|{}", "---|".repeat(classes.len()));
-    for name in vlab::envmaps::NAMES {
-        let env = vlab::envmaps::by_name(name, 256, 128).expect("map");
-        let a = transports[0].ground_truth(&env, 0.0, 1.0).expect("truth");
-        let b = transports[1].ground_truth(&env, 0.0, 1.0).expect("truth");
-        let scene_px = |i: usize| !matches!(materials[i], Material::Monitor | Material::Background);
+    // Both truths under every map, made once for both tables.
+    let truths: Vec<(&str, hemi::RgbImage, hemi::RgbImage)> = vlab::envmaps::NAMES
+        .iter()
+        .map(|&name| {
+            let env = vlab::envmaps::by_name(name, 256, 128).expect("map");
+            let a = transports[0].ground_truth(&env, 0.0, 1.0).expect("truth");
+            let b = transports[1].ground_truth(&env, 0.0, 1.0).expect("truth");
+            (name, a, b)
+        })
+        .collect();
+    let scene_px = |i: usize| !matches!(materials[i], Material::Monitor | Material::Background);
+    for (name, a, b) in &truths {
         print!("| {name} | {:.2} % |", 100.0 * rel_diff(&a, &b, &scene_px));
         for &m in &classes {
             let n = materials.iter().filter(|&&x| x == m).count();
@@ -131,11 +138,7 @@ fn main() {
     }
     println!();
     println!("|---|{}", "---|".repeat(classes.len()));
-    for name in vlab::envmaps::NAMES {
-        let env = vlab::envmaps::by_name(name, 256, 128).expect("map");
-        let a = transports[0].ground_truth(&env, 0.0, 1.0).expect("truth");
-        let b = transports[1].ground_truth(&env, 0.0, 1.0).expect("truth");
-        let scene_px = |i: usize| !matches!(materials[i], Material::Monitor | Material::Background);
+    for (name, a, b) in &truths {
         let mut per_class = vec![0.0f64; classes.len()];
         for (i, (p, q)) in a.data.iter().zip(&b.data).enumerate() {
             if let Some(k) = classes.iter().position(|&m| m == materials[i]) {
