@@ -115,16 +115,13 @@ fn main() {
         .collect();
     let scene_px = |i: usize| !matches!(materials[i], Material::Monitor | Material::Background);
     for (name, a, b) in &truths {
-        print!("| {name} | {:.2} % |", 100.0 * rel_diff(&a, &b, &scene_px));
+        print!("| {name} | {:.2} % |", 100.0 * rel_diff(a, b, &scene_px));
         for &m in &classes {
             let n = materials.iter().filter(|&&x| x == m).count();
             if n == 0 {
                 print!(" - |");
             } else {
-                print!(
-                    " {:.2} % |",
-                    100.0 * rel_diff(&a, &b, &|i| materials[i] == m)
-                );
+                print!(" {:.2} % |", 100.0 * rel_diff(a, b, &|i| materials[i] == m));
             }
         }
         println!();
