@@ -426,6 +426,17 @@ fn bad_options_and_sizes_are_refused_with_the_field_named() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("transport.cells"), "{e}");
+    let bad = TransportOptions {
+        caustic_rays: 5000,
+        ..TransportOptions::quick()
+    };
+    let e = Transport::precompute(&Scene::default_scene(), &cube, &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("transport.caustic_rays") && e.contains("5000"),
+        "{e}"
+    );
     let mut scene = Scene::default_scene();
     scene.floor.albedo = [1.5, 0.0, 0.0];
     let e = Transport::precompute(&scene, &cube, &TransportOptions::quick())
